@@ -1,0 +1,308 @@
+"""Sets as sublevel sets ``S = {x | h(x) <= 0}`` with values and gradients.
+
+Problem solved
+--------------
+The controller needs, for every set a task mentions, the value ``h(x)`` and
+the gradient ``dh/dx(x)`` (for the Lie derivatives ``L_f h = dh/dx f`` and
+``L_g h = dh/dx g`` of the paper, Section II-A); the verifier needs ``h`` on
+the exact set. Both are needed for one state ``x`` of shape ``(n,)`` and for
+a batch of states of shape ``(..., n)``.
+
+Conventions (DESIGN.md, "Mathematics")
+--------------------------------------
+* ``h(x) <= 0`` inside, the sign of the paper (Garg and Panagou 2019, Sec. III).
+* ``h`` is scaled to be *distance-like*: ``|h(x)|`` never exceeds the
+  Euclidean distance from ``x`` to the boundary of the set, and equals it for
+  balls and half-spaces. Hence ``h(x) <= -m`` guarantees that ``x`` lies at
+  least ``m`` inside, which is what makes :meth:`Set.tightened` sound, and the
+  robustness ``-h`` reported by the verifier is a guaranteed margin.
+
+Every concrete set is a frozen dataclass; adding a kind of set means adding
+one class that implements :meth:`Set.value` and :meth:`Set.gradient`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "Set",
+    "Ball",
+    "Ellipse",
+    "Halfspace",
+    "Complement",
+    "Tightened",
+    "as_vector",
+]
+
+
+def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArray[np.float64]:
+    """Return ``values`` as a finite 1-D float array, or raise ``ValueError``.
+
+    Parameters
+    ----------
+    values : array_like
+        The numbers.
+    name : str
+        What the numbers are, used in the error message.
+    length : int, optional
+        Required length.
+    """
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be a list of numbers, got shape {arr.shape}")
+    if length is not None and arr.shape[0] != length:
+        raise ValueError(f"{name} must have {length} entries, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _positive(value: float, name: str) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be a positive finite number, got {value}")
+    return value
+
+
+class Set(ABC):
+    """A closed set ``{x | h(x) <= 0}`` in ``R^dim``.
+
+    Subclasses implement :meth:`value` and :meth:`gradient` for states of
+    shape ``(..., dim)``; both must accept a single state ``(dim,)``.
+    """
+
+    #: True when ``h`` is continuously differentiable (usable in a CLF/CBF row).
+    smooth: bool = True
+
+    @property
+    @abstractmethod
+    def dim(self) -> int:
+        """Dimension of the ambient space."""
+
+    @abstractmethod
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        """``h(x)`` for states ``x`` of shape ``(..., dim)``; shape ``(...)``."""
+
+    @abstractmethod
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        """``dh/dx`` for states of shape ``(..., dim)``; shape ``(..., dim)``."""
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Both ``h(x)`` and ``dh/dx(x)``; subclasses may share work."""
+        return self.value(x), self.gradient(x)
+
+    def contains(self, x: ArrayLike) -> NDArray[np.bool_]:
+        """Boolean mask of the states with ``h(x) <= 0``."""
+        return self.value(x) <= 0.0
+
+    def complement(self) -> "Set":
+        """The closure of the complement, ``{x | -h(x) <= 0}``."""
+        return Complement(self)
+
+    def tightened(self, margin: float) -> "Set":
+        """The inner set ``{x | h(x) + margin <= 0}`` (at least ``margin`` inside)."""
+        return Tightened(self, float(margin))
+
+    def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """A box ``(lower, upper)`` containing the set, or ``None`` if unbounded."""
+        return None
+
+    def describe(self) -> str:
+        """One-line human description."""
+        return repr(self)
+
+
+@dataclass(frozen=True)
+class Ball(Set):
+    """Euclidean ball ``|x - center| <= radius``; ``h = |x - c| - r`` (signed distance).
+
+    The gradient at the centre, where ``h`` is not differentiable, is taken as 0.
+    """
+
+    center: NDArray[np.float64]
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", as_vector(self.center, "ball center"))
+        object.__setattr__(self, "radius", _positive(self.radius, "ball radius"))
+
+    @property
+    def dim(self) -> int:
+        return int(self.center.shape[0])
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        d = np.asarray(x, dtype=float) - self.center
+        return np.sqrt(np.einsum("...i,...i->...", d, d)) - self.radius
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.value_and_gradient(x)[1]
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        d = np.asarray(x, dtype=float) - self.center
+        norm = np.sqrt(np.einsum("...i,...i->...", d, d))
+        safe = np.where(norm > 0.0, norm, 1.0)
+        return norm - self.radius, d / safe[..., None]
+
+    def bounding_box(self):
+        return self.center - self.radius, self.center + self.radius
+
+    def describe(self) -> str:
+        return f"ball |x - {self.center.tolist()}| <= {self.radius:g}"
+
+
+@dataclass(frozen=True)
+class Ellipse(Set):
+    """Axis-aligned ellipse ``sum_i ((x_i - c_i) / a_i)^2 <= 1``.
+
+    ``h = a_min (q - 1)`` with ``q = |(x - c) / a|`` and ``a_min`` the smallest
+    semi-axis. With ``x = c + a * y``, boundary points ``c + a * z`` (``|z| = 1``)
+    are at distance ``|a * (z - y)| >= a_min |z - y| >= a_min |q - 1|``, so
+    ``|h|`` is a lower bound on the distance to the boundary, with equality for
+    a circle.
+    """
+
+    center: NDArray[np.float64]
+    semi_axes: NDArray[np.float64]
+    _inv_sq: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _scale: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        center = as_vector(self.center, "ellipse center")
+        axes = as_vector(self.semi_axes, "ellipse semi_axes", center.shape[0])
+        if np.any(axes <= 0):
+            raise ValueError(f"ellipse semi_axes must be positive, got {axes.tolist()}")
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "semi_axes", axes)
+        object.__setattr__(self, "_inv_sq", 1.0 / axes**2)
+        object.__setattr__(self, "_scale", float(axes.min()))
+
+    @property
+    def dim(self) -> int:
+        return int(self.center.shape[0])
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        d = np.asarray(x, dtype=float) - self.center
+        q = np.sqrt(np.einsum("...i,i,...i->...", d, self._inv_sq, d))
+        return self._scale * (q - 1.0)
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.value_and_gradient(x)[1]
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        d = np.asarray(x, dtype=float) - self.center
+        w = d * self._inv_sq
+        q = np.sqrt(np.einsum("...i,...i->...", w, d))
+        safe = np.where(q > 0.0, q, 1.0)
+        return self._scale * (q - 1.0), (self._scale / safe)[..., None] * w
+
+    def bounding_box(self):
+        return self.center - self.semi_axes, self.center + self.semi_axes
+
+    def describe(self) -> str:
+        return f"ellipse center {self.center.tolist()} semi-axes {self.semi_axes.tolist()}"
+
+
+@dataclass(frozen=True)
+class Halfspace(Set):
+    """Half-space ``a . x <= b``; ``h = (a . x - b) / |a|`` (signed distance)."""
+
+    normal: NDArray[np.float64]
+    offset: float
+
+    def __post_init__(self) -> None:
+        a = as_vector(self.normal, "halfspace a")
+        norm = float(np.linalg.norm(a))
+        if norm == 0.0:
+            raise ValueError("halfspace a must not be the zero vector")
+        b = float(self.offset)
+        if not np.isfinite(b):
+            raise ValueError(f"halfspace b must be finite, got {b}")
+        object.__setattr__(self, "normal", a / norm)
+        object.__setattr__(self, "offset", b / norm)
+
+    @property
+    def dim(self) -> int:
+        return int(self.normal.shape[0])
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        return np.asarray(x, dtype=float) @ self.normal - self.offset
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(self.normal, x.shape).copy()
+
+    def describe(self) -> str:
+        return f"halfspace {self.normal.tolist()} . x <= {self.offset:g}"
+
+
+@dataclass(frozen=True)
+class Complement(Set):
+    """Closure of the complement of ``inner``: ``h = -h_inner`` (an obstacle's outside)."""
+
+    inner: Set
+
+    @property
+    def smooth(self) -> bool:  # type: ignore[override]
+        return self.inner.smooth
+
+    @property
+    def dim(self) -> int:
+        return self.inner.dim
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        return -self.inner.value(x)
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return -self.inner.gradient(x)
+
+    def value_and_gradient(self, x: ArrayLike):
+        h, dh = self.inner.value_and_gradient(x)
+        return -h, -dh
+
+    def complement(self) -> Set:
+        return self.inner
+
+    def describe(self) -> str:
+        return f"outside of ({self.inner.describe()})"
+
+
+@dataclass(frozen=True)
+class Tightened(Set):
+    """``{x | h_base(x) + margin <= 0}``: points at least ``margin`` inside ``base``.
+
+    Sound because ``|h_base|`` never exceeds the distance to the boundary
+    (module docstring), so ``h_base <= -margin`` implies a distance of at
+    least ``margin`` from the complement.
+    """
+
+    base: Set
+    margin: float
+
+    @property
+    def smooth(self) -> bool:  # type: ignore[override]
+        return self.base.smooth
+
+    @property
+    def dim(self) -> int:
+        return self.base.dim
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.base.value(x) + self.margin
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.base.gradient(x)
+
+    def value_and_gradient(self, x: ArrayLike):
+        h, dh = self.base.value_and_gradient(x)
+        return h + self.margin, dh
+
+    def bounding_box(self):
+        return self.base.bounding_box()
+
+    def describe(self) -> str:
+        return f"({self.base.describe()}) tightened by {self.margin:g}"
