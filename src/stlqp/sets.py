@@ -23,6 +23,7 @@ one class that implements :meth:`Set.value` and :meth:`Set.gradient`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -144,12 +145,21 @@ class Ball(Set):
 
     def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         d = np.asarray(x, dtype=float) - self.center
+        if d.ndim == 1:  # one state: avoid the batch machinery (controller hot path)
+            norm = math.sqrt(float(d @ d))
+            return norm - self.radius, (d / norm if norm > 0.0 else d * 0.0)
         norm = np.sqrt(np.einsum("...i,...i->...", d, d))
         safe = np.where(norm > 0.0, norm, 1.0)
         return norm - self.radius, d / safe[..., None]
 
     def bounding_box(self):
         return self.center - self.radius, self.center + self.radius
+
+    def tightened(self, margin: float) -> Set:
+        """The concentric ball of radius ``radius - margin`` (exact for a signed distance)."""
+        if margin >= self.radius:
+            raise ValueError(f"margin {margin} is not smaller than the ball radius {self.radius}")
+        return Ball(self.center, self.radius - float(margin))
 
     def describe(self) -> str:
         return f"ball |x - {self.center.tolist()}| <= {self.radius:g}"
@@ -196,6 +206,9 @@ class Ellipse(Set):
     def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         d = np.asarray(x, dtype=float) - self.center
         w = d * self._inv_sq
+        if d.ndim == 1:  # one state: avoid the batch machinery (controller hot path)
+            q = math.sqrt(float(w @ d))
+            return self._scale * (q - 1.0), (w * (self._scale / q) if q > 0.0 else w * 0.0)
         q = np.sqrt(np.einsum("...i,...i->...", w, d))
         safe = np.where(q > 0.0, q, 1.0)
         return self._scale * (q - 1.0), (self._scale / safe)[..., None] * w

@@ -1,0 +1,488 @@
+"""The feedback law ``u = k(t, x)``: one QP per control instant, with diagnostics.
+
+Problem solved
+--------------
+Given the phases of a mission (paper, Problem 2: on ``[t_i, t_{i+1})`` keep
+some sets and reach others by their deadlines), return the input of the QP of
+:mod:`stlqp.qp` for the phase that contains ``t``, and say what happened:
+which rows were active, how much slack the PT-CLF rows needed and which
+settling-time bound that slack still allows (Garg, Arabi, Panagou 2022,
+Lemma 1), the solver status and time.
+
+Failure handling (documented fallback)
+--------------------------------------
+The sound formulation relaxes only reach rows, so a solve fails only when the
+keep rows (CBFs) and the input limits conflict, or in ``strict`` / ``paper``
+mode when a PT-CLF row cannot be met. Then the controller solves the
+*least-violation* problem: every task row gets a nonnegative violation
+variable ``s`` with weight ``1e6 (s + s^2/2)``, inputs stay inside ``A_u v <=
+b_u``. That QP is always feasible (the input polytope is checked nonempty),
+its input is returned, and the rows with positive violation are reported as
+the conflicting ones. Should even that solve fail, the input of least norm
+in ``A_u v <= b_u`` is returned. The controller never returns NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .dynamics import ControlAffine
+from .fixedtime import FixedTimeGains, gains_for_deadline
+from .qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, build_layout
+from .sets import Set
+
+__all__ = [
+    "KeepTask",
+    "ReachTask",
+    "Phase",
+    "ControllerOptions",
+    "StepInfo",
+    "Controller",
+    "reach_and_stay",
+]
+
+#: Weight of the violation variables of the least-violation fallback.
+FALLBACK_WEIGHT = 1e6
+
+#: Slack values below this count as zero (status "optimal", not "relaxed").
+SLACK_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class KeepTask:
+    """Stay in ``region`` during the phase (a CBF row, paper eq. (S inv), (Si inv const))."""
+
+    region: Set
+    label: str
+
+
+@dataclass(frozen=True)
+class ReachTask:
+    """Reach ``target`` by ``deadline`` (a PT-CLF row, paper eq. (Si+1 FxTS reach)).
+
+    ``target`` is the set the controller drives to, normally the exact goal
+    tightened by the margin; ``goal`` is the set the user asked for (used by
+    the verifier and the figures).
+    """
+
+    target: Set
+    deadline: float
+    label: str
+    goal: Set | None = None
+
+
+@dataclass(frozen=True)
+class Phase:
+    """Time window ``[start, end)`` with its keep and reach tasks."""
+
+    start: float
+    end: float
+    keep: tuple[KeepTask, ...] = ()
+    reach: tuple[ReachTask, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start) and self.end > self.start):
+            raise ValueError(f"phase [{self.start}, {self.end}) is empty or not finite at its start")
+        for task in self.reach:
+            if not task.deadline > self.start:
+                raise ValueError(
+                    f"reach task {task.label!r}: deadline {task.deadline} is not after the phase start {self.start}"
+                )
+        for task in self.keep + self.reach:
+            region = task.region if isinstance(task, KeepTask) else task.target
+            if not region.smooth:
+                raise ValueError(
+                    f"task {task.label!r}: the controller needs a continuously differentiable set; "
+                    "use a smooth inner approximation (stlqp.smoothing)"
+                )
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Settings of the controller (DESIGN.md, spec ``[controller]``).
+
+    Attributes
+    ----------
+    mu : float
+        Exponents ``gamma = 1 +- 1/mu``.
+    gains : {"tight", "paper"}
+        Gain rule for a deadline (``fixedtime.gains_for_deadline``).
+    formulation : {"sound", "paper"}
+        See :mod:`stlqp.qp`.
+    cbf_gain : float
+        Fixed CBF gain ``lam > 0`` of the sound formulation.
+    slack_weight : float
+        ``w`` in the slack penalty.
+    strict : bool
+        Sound formulation without slack: refuse (fallback, reported) instead of relaxing.
+    """
+
+    mu: float = 5.0
+    gains: str = "tight"
+    formulation: str = "sound"
+    cbf_gain: float = 1.0
+    slack_weight: float = 1e3
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        if self.formulation not in ("sound", "paper"):
+            raise ValueError(f"formulation must be 'sound' or 'paper', got {self.formulation!r}")
+        if self.gains not in ("tight", "paper"):
+            raise ValueError(f"gains must be 'tight' or 'paper', got {self.gains!r}")
+        if not (math.isfinite(self.cbf_gain) and self.cbf_gain > 0):
+            raise ValueError(f"cbf_gain must be a positive number, got {self.cbf_gain}")
+        if not (math.isfinite(self.slack_weight) and self.slack_weight > 0):
+            raise ValueError(f"slack_weight must be a positive number, got {self.slack_weight}")
+        if not (math.isfinite(self.mu) and self.mu > 1):
+            raise ValueError(f"mu must be a number > 1, got {self.mu}")
+
+
+class StepInfo(NamedTuple):
+    """Diagnostics of one controller evaluation (a NamedTuple: one is built per step).
+
+    Attributes
+    ----------
+    phase : int
+        Index of the phase used (-1 after the last phase: zero-cost input).
+    status : str
+        ``"optimal"``, ``"relaxed"`` (a reach row needed slack), or
+        ``"fallback"`` (the QP failed; least-violation input returned).
+    solver_status : str
+        The backend's status text of the main solve.
+    slack : ndarray
+        ``delta_j`` per reach row (zeros without slack).
+    settling_bounds : ndarray
+        Settling-time bound that the slack still allows, per reach row.
+    multipliers : ndarray
+        Lagrange multiplier per task row (keep rows, then reach rows); a
+        row is active where it is nonzero (:attr:`active`).
+    conflicting : tuple of str
+        Labels of the rows that could not be met (fallback only).
+    solve_time : float
+        Seconds spent in the solver (main solve plus fallback).
+    """
+
+    phase: int
+    status: str
+    solver_status: str
+    slack: NDArray[np.float64]
+    settling_bounds: NDArray[np.float64]
+    multipliers: NDArray[np.float64]
+    conflicting: tuple[str, ...]
+    solve_time: float
+
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        """Per task row: the constraint is active (nonzero multiplier)."""
+        return self.multipliers != 0.0
+
+
+_IDLE = StepInfo(-1, "optimal", "no phase", np.zeros(0), np.zeros(0), np.zeros(0), (), 0.0)
+
+
+@dataclass(frozen=True)
+class _PhasePlan:
+    """Everything about a phase that does not change from step to step.
+
+    ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
+    the task rows into at every step (so a Controller is not thread-safe;
+    use one per thread).
+    """
+
+    phase: Phase
+    layout: QPLayout
+    gains: tuple[FixedTimeGains, ...]
+    labels: tuple[str, ...]
+    fallback: QPLayout
+    sets: tuple[Set, ...]
+    base_bounds: NDArray[np.float64]
+    A_work: NDArray[np.float64]
+    bupper_work: NDArray[np.float64]
+    grads_work: NDArray[np.float64]
+    h_work: NDArray[np.float64]
+    workspace: object
+    slack_list: list[int]
+    zero_slack: NDArray[np.float64]
+
+
+class Controller:
+    """Sampled-data CLF-CBF QP controller for a list of phases.
+
+    Parameters
+    ----------
+    system : ControlAffine
+        The model.
+    phases : sequence of Phase
+        Consecutive, non-overlapping windows, sorted by start.
+    input_limits : InputPolytope, optional
+        ``A_u u <= b_u``; unbounded when omitted.
+    options : ControllerOptions, optional
+    backend : QPBackend, optional
+        Defaults to daqp.
+
+    Notes
+    -----
+    The PT-CLF gains of a reach row are chosen for the time from the phase
+    start to the task's deadline (paper, Theorem 5: ``t_{i+1} - t_i >= Tbar``).
+    """
+
+    def __init__(
+        self,
+        system: ControlAffine,
+        phases: list[Phase] | tuple[Phase, ...],
+        input_limits: InputPolytope | None = None,
+        options: ControllerOptions | None = None,
+        backend: QPBackend | None = None,
+    ) -> None:
+        self.system = system
+        self.options = options or ControllerOptions()
+        self.input_limits = input_limits or InputPolytope.unbounded(system.input_dim)
+        if self.input_limits.input_dim != system.input_dim:
+            raise ValueError(
+                f"input_limits act on {self.input_limits.input_dim} inputs but the system has {system.input_dim}"
+            )
+        self.backend = backend or DaqpBackend()
+        phases = tuple(sorted(phases, key=lambda p: p.start))
+        if not phases:
+            raise ValueError("at least one phase is needed")
+        for before, after in zip(phases, phases[1:]):
+            if after.start < before.end - 1e-12:
+                raise ValueError(f"phases [{before.start}, {before.end}) and [{after.start}, {after.end}) overlap")
+        for phase in phases:
+            for task in phase.keep + phase.reach:
+                region = task.region if isinstance(task, KeepTask) else task.target
+                if region.dim != system.state_dim:
+                    raise ValueError(
+                        f"task {task.label!r}: set has dimension {region.dim}, the state has {system.state_dim}"
+                    )
+        self.phases = phases
+        self._starts = np.array([p.start for p in phases])
+        self._last_phase = 0
+        self._plans = tuple(self._plan(p) for p in phases)
+        self._min_norm_input = self._least_norm_input()
+
+    # ----------------------------------------------------------------- setup
+    def _plan(self, phase: Phase) -> _PhasePlan:
+        opt = self.options
+        gains = tuple(
+            gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach
+        )
+        paper_lower = [
+            (2.0 / (g.deadline * (g.gamma1 - 1.0)), 2.0 / (g.deadline * (1.0 - g.gamma2))) for g in gains
+        ]
+        layout = build_layout(
+            opt.formulation, self.input_limits, len(phase.keep), len(phase.reach),
+            strict=opt.strict, slack_weight=opt.slack_weight, paper_gain_lower=paper_lower,
+        )
+        n_task = len(phase.keep) + len(phase.reach)
+        # least-violation fallback: variables (v, s_1..s_n_task), rows: task rows with -s, inputs
+        fallback = build_layout("sound", self.input_limits, 0, n_task, slack_weight=FALLBACK_WEIGHT)
+        labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
+        sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
+        base_bounds = np.array([g.settling_bound for g in gains])
+        return _PhasePlan(
+            phase, layout, gains, labels, fallback, sets, base_bounds,
+            layout.A.copy(), layout.bupper.copy(), np.zeros((n_task, self.system.state_dim)),
+            np.zeros(n_task),
+            self.backend.workspace(layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense),
+            layout.slack_columns.tolist(), np.zeros(len(phase.reach)),
+        )
+
+    def _least_norm_input(self) -> NDArray[np.float64]:
+        m = self.system.input_dim
+        P = self.input_limits
+        if P.A.shape[0] == 0:
+            return np.zeros(m)
+        n_in = P.A.shape[0]
+        sol = self.backend.solve(
+            np.eye(m), np.zeros(m), P.A, np.concatenate([np.full(m, INF), P.b]),
+            np.full(m + n_in, -INF), np.zeros(m + n_in, dtype=np.int32),
+        )
+        if not sol.ok:
+            raise ValueError("input_limits: could not find an admissible input (is A u <= b empty?)")
+        return sol.z[:m]
+
+    # ------------------------------------------------------------- per step
+    def phase_index(self, t: float) -> int:
+        """Index of the phase containing ``t``; -1 after the last phase ends.
+
+        Before the first phase starts, the first phase is used.
+        """
+        k = self._last_phase
+        phase = self.phases[k]
+        if phase.start <= t < phase.end:  # the common case: same phase as last step
+            return k
+        k = max(int(np.searchsorted(self._starts, t, side="right")) - 1, 0)
+        if t >= self.phases[k].end:
+            if k == len(self.phases) - 1:
+                return -1
+            k += 1  # in a gap between phases: the next phase's tasks apply
+        self._last_phase = k
+        return k
+
+    def rows(self, k: int, x: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
+        """Values, ``L_f h`` and ``L_g h`` of every task row of phase ``k`` at ``x``.
+
+        Returns
+        -------
+        h : (p + r,) values, keep rows then reach rows
+        lf : (p + r,) ``L_f h = dh/dx f(x)`` (paper, Sec. II-A)
+        lg : (p + r, m) ``L_g h = dh/dx g(x)``
+        """
+        plan = self._plans[k]
+        grads = plan.grads_work
+        h = plan.h_work
+        for i, s in enumerate(plan.sets):
+            h[i], grads[i] = s.value_and_gradient(x)
+        return h, grads @ self.system.f(x), grads @ self.system.g(x)
+
+    def assemble(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
+        """The QP at ``(t, x)``: ``(phase, layout, A, bupper)``.
+
+        ``layout.H``, ``layout.cost``, ``layout.blower`` and ``layout.sense``
+        complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
+        overwritten by the next call: copy them to keep them.
+        """
+        x = np.asarray(x, dtype=float)
+        k = self.phase_index(t)
+        if k < 0:
+            return k, None, None, None
+        plan = self._plans[k]
+        layout = plan.layout
+        p = layout.n_keep
+        h_arr, lf_arr, lg = self.rows(k, x)
+        A = plan.A_work
+        bupper = plan.bupper_work
+        nv = layout.n_var
+        A[: layout.n_task_rows, : layout.input_dim] = lg
+        # small loops over Python floats: cheaper than NumPy calls on 2-5 rows
+        h = h_arr.tolist()
+        lf = lf_arr.tolist()
+        lam = self.options.cbf_gain
+        if layout.formulation == "sound":
+            for i in range(p):
+                # keep row (CBF, paper eq. (safety set Sh) with fixed gain): Lf h + Lg h v <= -lam h
+                bupper[nv + i] = -lf[i] - lam * h[i]
+            slack_cols = plan.slack_list
+            for j, g in enumerate(plan.gains):
+                i = p + j
+                hj = h[i]
+                if hj > 0.0:
+                    # PT-CLF (paper eq. (conv const)) with slack delta [h]+ (Garg et al. 2022)
+                    bupper[nv + i] = -lf[i] - g.a1 * hj**g.gamma1 - g.a2 * hj**g.gamma2
+                    if slack_cols:
+                        A[i, slack_cols[j]] = -hj
+                else:
+                    # inside the target: CBF condition keeps it invariant
+                    bupper[nv + i] = -lf[i] - lam * hj
+                    if slack_cols:
+                        A[i, slack_cols[j]] = 0.0
+        else:
+            # paper QP u P2: Lg v + lam_k h_k <= -Lf ; Lg v + a1 [h]+^g1 + a2 [h]+^g2 <= -Lf
+            for i in range(p):
+                A[i, layout.lam_columns[i]] = h[i]
+                bupper[nv + i] = -lf[i]
+            for j, g in enumerate(plan.gains):
+                i = p + j
+                hp = max(0.0, h[i])
+                A[i, layout.gain_columns[j, 0]] = hp**g.gamma1
+                A[i, layout.gain_columns[j, 1]] = hp**g.gamma2
+                bupper[nv + i] = -lf[i]
+        return k, layout, A, bupper
+
+    def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
+        """Input and diagnostics at time ``t`` and state ``x``."""
+        k, layout, A, bupper = self.assemble(t, x)
+        if k < 0:
+            return self._min_norm_input.copy(), _IDLE
+        plan = self._plans[k]
+        m = layout.input_dim
+        sol = plan.workspace.solve(A, bupper)
+        n_task = layout.n_task_rows
+        if sol.ok:
+            z = sol.z
+            if plan.slack_list:
+                slack = z[m:]  # slack columns are the last ones (qp.build_layout)
+                if max(slack.tolist()) > SLACK_TOLERANCE:
+                    slack = np.maximum(slack, 0.0)
+                    bounds = np.array([g.settling_bound_with_slack(float(d)) for g, d in zip(plan.gains, slack)])
+                    return z[:m], StepInfo(
+                        k, "relaxed", sol.status, slack, bounds, sol.multipliers[:n_task], (), sol.solve_time
+                    )
+            else:
+                slack = plan.zero_slack
+            return z[:m], StepInfo(
+                k, "optimal", sol.status, slack, plan.base_bounds, sol.multipliers[:n_task], (), sol.solve_time
+            )
+        u, conflicting, extra_time = self._fallback(k, A, bupper, layout)
+        return u, StepInfo(
+            k, "fallback", sol.status, plan.zero_slack, np.full(layout.n_reach, np.inf),
+            np.ones(n_task), conflicting, sol.solve_time + extra_time,
+        )
+
+    def __call__(self, t: float, x: ArrayLike) -> NDArray[np.float64]:
+        """The input ``u = k(t, x)``."""
+        return self.step(t, x)[0]
+
+    def _fallback(self, k: int, A_main, b_main, layout: QPLayout) -> tuple[NDArray, tuple[str, ...], float]:
+        """Least-violation input (module docstring); returns (u, conflicting rows, time)."""
+        plan = self._plans[k]
+        fb = plan.fallback
+        m = layout.input_dim
+        n_task = layout.n_task_rows
+        nv_main = layout.n_var
+        A = fb.A.copy()
+        bupper = fb.bupper.copy()
+        # task rows: v part as in the main QP with the main formulation's fixed
+        # gains; in the paper formulation, gains at their lower bounds and lam = 0
+        # (the least-violation input of the paper's rows)
+        A[:n_task, :m] = A_main[:n_task, :m]
+        rhs = b_main[nv_main : nv_main + n_task].copy()
+        if layout.formulation == "paper":
+            for j in range(layout.n_reach):
+                lo1 = layout.blower[layout.gain_columns[j, 0]]
+                lo2 = layout.blower[layout.gain_columns[j, 1]]
+                rhs[layout.n_keep + j] -= lo1 * A_main[layout.n_keep + j, layout.gain_columns[j, 0]]
+                rhs[layout.n_keep + j] -= lo2 * A_main[layout.n_keep + j, layout.gain_columns[j, 1]]
+        A[:n_task, m : m + n_task] = -np.eye(n_task)
+        bupper[fb.n_var : fb.n_var + n_task] = rhs
+        sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense)
+        if not sol.ok:
+            return self._min_norm_input.copy(), plan.labels, sol.solve_time
+        violation = sol.z[m : m + n_task]
+        conflicting = tuple(lbl for lbl, s in zip(plan.labels, violation) if s > 1e-7)
+        return sol.z[:m].copy(), conflicting, sol.solve_time
+
+
+def reach_and_stay(
+    target: Set,
+    deadline: float,
+    *,
+    safe: Set | None = None,
+    horizon: float | None = None,
+    label: str = "target",
+) -> list[Phase]:
+    """Phases for the paper's Problem 1 with a safe set (Theorem 3, Corollary 2).
+
+    Reach ``target`` by ``deadline`` and stay (the PT-CLF row keeps the set
+    invariant once reached), never leaving ``safe``.
+
+    Parameters
+    ----------
+    target : Set
+        The set the controller drives to (smooth; tightened by the caller if wanted).
+    deadline : float
+        Prescribed time ``T``.
+    safe : Set, optional
+        Set to stay in at all times (a CBF row).
+    horizon : float, optional
+        End of the phase (default ``inf``: the task holds forever).
+    """
+    keep = (KeepTask(safe, "safe"),) if safe is not None else ()
+    end = math.inf if horizon is None else float(horizon)
+    return [Phase(0.0, end, keep, (ReachTask(target, float(deadline), label),))]

@@ -1,0 +1,141 @@
+"""Control-affine models ``x' = f(x) + g(x) u`` (paper, eq. (cont aff sys)).
+
+Problem solved
+--------------
+The QP needs ``f(x)`` (shape ``(n,)``) and ``g(x)`` (shape ``(n, m)``) at the
+current state, and the simulator needs ``f(x) + g(x) u``. A user gives the two
+vector fields as functions; this module checks their shapes once, with a
+clear error, and offers the ready models the paper uses: a single integrator
+of any dimension (scenarios 2 and 3) and the unstable nonlinear system of
+scenario 1.
+
+The functions ``f`` and ``g`` of a :class:`ControlAffine` accept a state of
+shape ``(n,)``. When ``vectorized`` is true they also accept a batch
+``(..., n)`` and return ``(..., n)`` and ``(..., n, m)``; otherwise the
+batched helpers loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ControlAffine", "single_integrator", "paper_scenario1"]
+
+VectorField = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+@dataclass(frozen=True)
+class ControlAffine:
+    """A control-affine system ``x' = f(x) + g(x) u``.
+
+    Parameters
+    ----------
+    f : callable
+        Drift, ``f(x) -> (n,)`` for ``x`` of shape ``(n,)``.
+    g : callable
+        Input matrix, ``g(x) -> (n, m)``.
+    state_dim, input_dim : int
+        ``n`` and ``m``.
+    name : str
+        Label for reports.
+    vectorized : bool
+        True when ``f`` and ``g`` accept batches ``(..., n)``.
+    linear : tuple of ndarray, optional
+        ``(A, B)`` when the model is linear, ``f(x) = A x`` and ``g(x) = B``;
+        the simulator then integrates it exactly under a held input.
+    """
+
+    f: VectorField
+    g: VectorField
+    state_dim: int
+    input_dim: int
+    name: str = "custom"
+    vectorized: bool = False
+    linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def __post_init__(self) -> None:
+        if not callable(self.f) or not callable(self.g):
+            raise TypeError("f and g must be callables of the state")
+        n, m = int(self.state_dim), int(self.input_dim)
+        if n < 1 or m < 1:
+            raise ValueError(f"state and input dimensions must be >= 1, got n={n}, m={m}")
+        probe = np.full(n, 0.1234)
+        fx = np.asarray(self.f(probe), dtype=float)
+        gx = np.asarray(self.g(probe), dtype=float)
+        if fx.shape != (n,):
+            raise ValueError(f"f(x) must have shape ({n},), got {fx.shape}")
+        if gx.shape != (n, m):
+            raise ValueError(f"g(x) must have shape ({n}, {m}), got {gx.shape}")
+        if self.linear is not None:
+            A, B = (np.asarray(M, dtype=float) for M in self.linear)
+            if A.shape != (n, n) or B.shape != (n, m):
+                raise ValueError(f"linear model needs A of shape ({n}, {n}) and B of shape ({n}, {m})")
+            if not (np.allclose(A @ probe, fx) and np.allclose(B, gx)):
+                raise ValueError("linear (A, B) does not match f and g")
+            object.__setattr__(self, "linear", (A, B))
+
+    def drift(self, x: ArrayLike) -> NDArray[np.float64]:
+        """``f(x)`` for one state or a batch ``(..., n)``."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1 or self.vectorized:
+            return np.asarray(self.f(x), dtype=float)
+        flat = x.reshape(-1, self.state_dim)
+        out = np.array([self.f(row) for row in flat], dtype=float)
+        return out.reshape(x.shape)
+
+    def input_matrix(self, x: ArrayLike) -> NDArray[np.float64]:
+        """``g(x)`` for one state or a batch; shape ``(..., n, m)``."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1 or self.vectorized:
+            return np.asarray(self.g(x), dtype=float)
+        flat = x.reshape(-1, self.state_dim)
+        out = np.array([self.g(row) for row in flat], dtype=float)
+        return out.reshape(x.shape + (self.input_dim,))
+
+    def rhs(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """``f(x) + g(x) u`` for one state or matching batches of states and inputs."""
+        u = np.asarray(u, dtype=float)
+        return self.drift(x) + np.einsum("...ij,...j->...i", self.input_matrix(x), u)
+
+
+def single_integrator(dim: int = 2) -> ControlAffine:
+    """``x' = u`` with ``x, u`` in ``R^dim`` (paper, scenarios 2 and 3)."""
+    dim = int(dim)
+    eye = np.eye(dim)
+
+    def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.zeros_like(x)
+
+    def g(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        if x.ndim == 1:
+            return eye
+        return np.broadcast_to(eye, x.shape[:-1] + (dim, dim))
+
+    return ControlAffine(
+        f, g, dim, dim, name=f"single_integrator({dim})", vectorized=True,
+        linear=(np.zeros((dim, dim)), eye.copy()),
+    )
+
+
+def paper_scenario1() -> ControlAffine:
+    """The unstable system of the paper's scenario 1 (Section V).
+
+    ``x1' = -x2 + x1^2 + x1 u``, ``x2' = x1 + x2 tanh(x2) + x2 u``, ``u`` scalar.
+    """
+
+    def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        if x.ndim == 1:  # one state: plain floats are 5x faster than stacking
+            x1, x2 = float(x[0]), float(x[1])
+            return np.array([-x2 + x1 * x1, x1 + x2 * math.tanh(x2)])
+        x1, x2 = x[..., 0], x[..., 1]
+        return np.stack([-x2 + x1 * x1, x1 + x2 * np.tanh(x2)], axis=-1)
+
+    def g(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return x[..., :, None].copy()
+
+    return ControlAffine(f, g, 2, 1, name="paper_scenario1", vectorized=True)

@@ -1,0 +1,372 @@
+"""The per-step quadratic program: layout, assembly and solver backends.
+
+Problem solved
+--------------
+At every control instant, in phase ``[t_i, t_{i+1})``, the controller solves
+(paper, QP u P2, with the changes of the ``sound`` formulation):
+
+``sound`` (default), decision ``z = (v, delta_1..delta_r)``::
+
+    min  1/2 |v|^2 + w sum_j (delta_j + delta_j^2 / 2)
+    s.t. Lf h_k + Lg h_k v <= -lam h_k                        keep rows (CBF), k = 1..p
+         Lf h_j + Lg h_j v <= delta_j [h_j]+ - a1 [h_j]+^g1 - a2 [h_j]+^g2
+                              - lam min(0, h_j)               reach rows (PT-CLF), j = 1..r
+         A_u v <= b_u,   delta_j >= 0                         input polytope
+
+``[h]+ = max(0, h)`` is taken before the fractional powers (paper, Corollary 2).
+The CBF gain ``lam > 0`` is fixed (NOTES item 1); ``a1, a2`` come from the gain
+rule for the phase's deadline (NOTES item 2, ``fixedtime``); the slack
+``delta_j [h_j]+`` is that of Garg, Arabi, Panagou (Automatica 2022, eq. (9)),
+penalised linearly and quadratically so that ``delta_j = 0`` whenever the
+unrelaxed row is feasible and its multiplier is below ``w``. Safety rows are
+never relaxed. With ``strict`` there is no slack. Inside the target the
+row becomes the CBF condition ``dh/dt <= -lam h`` (``- lam min(0, h)``),
+which keeps the reached set invariant and, unlike the paper's
+``dh/dt <= 0``, does not ask for more than a barrier function needs.
+
+``paper``, decision ``z = (v, a1_j, a2_j, lam_k)``, verbatim QP u P2::
+
+    min  1/2 |v|^2
+    s.t. Lf h_k + Lg h_k v + lam_k h_k <= 0                   (safety set Sh), (Si)
+         Lf h_j + Lg h_j v <= -a1_j [h_j]+^g1 - a2_j [h_j]+^g2   (conv const)
+         A_u v <= b_u                                          (input bound const)
+         2/T <= a1_j (g1 - 1),  2/T <= a2_j (1 - g2)           (a1, a2 T const)
+
+daqp needs a positive definite Hessian, so ``a`` and ``lam`` get the tiny
+weight ``1e-8``; this changes ``v`` by at most that order.
+
+The QP is written for daqp (``blower <= A z <= bupper``, with the first
+entries of the bounds being simple bounds on ``z``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple, Protocol
+
+import daqp
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "INF",
+    "InputPolytope",
+    "QPLayout",
+    "QPSolution",
+    "QPBackend",
+    "QPWorkspace",
+    "DaqpBackend",
+    "build_layout",
+]
+
+#: What daqp reads as an infinite bound.
+INF = 1e30
+
+#: Hessian weight of the paper formulation's gain variables (see module docstring).
+PAPER_REGULARIZATION = 1e-8
+
+
+@dataclass(frozen=True)
+class InputPolytope:
+    """Admissible inputs ``U = {u | A u <= b}`` (paper, Problem 1).
+
+    ``A`` may have zero rows (no input limit, scenario 1 of the paper).
+    """
+
+    A: NDArray[np.float64]
+    b: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        A = np.atleast_2d(np.asarray(self.A, dtype=float))
+        b = np.asarray(self.b, dtype=float).reshape(-1)
+        if A.shape[0] != b.shape[0]:
+            raise ValueError(f"input_limits: A has {A.shape[0]} rows but b has {b.shape[0]} entries")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise ValueError("input_limits: A and b must be finite")
+        if A.shape[0] and np.any(np.all(A == 0.0, axis=1)):
+            raise ValueError("input_limits: A has a zero row")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "b", b)
+        if A.shape[0]:
+            self._check_nonempty()
+
+    @property
+    def input_dim(self) -> int:
+        return int(self.A.shape[1])
+
+    @classmethod
+    def box(cls, lower: ArrayLike, upper: ArrayLike) -> "InputPolytope":
+        """``lower <= u <= upper`` as ``A u <= b``."""
+        lower = np.asarray(lower, dtype=float).reshape(-1)
+        upper = np.asarray(upper, dtype=float).reshape(-1)
+        if lower.shape != upper.shape:
+            raise ValueError("input_limits: box lower and upper differ in length")
+        if np.any(lower > upper):
+            raise ValueError(f"input_limits: box lower {lower.tolist()} exceeds upper {upper.tolist()}")
+        m = lower.shape[0]
+        eye = np.eye(m)
+        return cls(np.vstack([eye, -eye]), np.concatenate([upper, -lower]))
+
+    @classmethod
+    def unbounded(cls, input_dim: int) -> "InputPolytope":
+        """No input limit."""
+        return cls(np.zeros((0, int(input_dim))), np.zeros(0))
+
+    def _check_nonempty(self) -> None:
+        from scipy.optimize import linprog
+
+        m = self.A.shape[1]
+        res = linprog(np.zeros(m), A_ub=self.A, b_ub=self.b, bounds=[(None, None)] * m, method="highs")
+        if res.status == 2:
+            raise ValueError("input_limits: the input polytope A u <= b is empty")
+
+    def contains(self, u: ArrayLike, tol: float = 1e-9) -> NDArray[np.bool_]:
+        """True where ``A u <= b + tol``; ``u`` of shape ``(..., m)``."""
+        u = np.asarray(u, dtype=float)
+        if self.A.shape[0] == 0:
+            return np.ones(u.shape[:-1], dtype=bool)
+        return np.all(u @ self.A.T <= self.b + tol, axis=-1)
+
+    def violation(self, u: ArrayLike) -> NDArray[np.float64]:
+        """Largest ``max(0, A u - b)`` per input, shape ``(...)``."""
+        u = np.asarray(u, dtype=float)
+        if self.A.shape[0] == 0:
+            return np.zeros(u.shape[:-1])
+        return np.maximum(0.0, (u @ self.A.T - self.b).max(axis=-1))
+
+
+@dataclass(frozen=True)
+class QPLayout:
+    """The fixed structure of one phase's QP; only task rows change per step.
+
+    Attributes
+    ----------
+    formulation : str
+        ``"sound"`` or ``"paper"``.
+    input_dim : int
+        ``m``, the first ``m`` decision variables are ``v``.
+    n_keep, n_reach : int
+        Number of CBF and PT-CLF rows; rows ``0..n_keep-1`` are keep rows,
+        then ``n_reach`` reach rows, then the input rows.
+    n_var : int
+        Number of decision variables.
+    H, cost : ndarray
+        Hessian and linear cost.
+    A, bupper, blower, sense : ndarray
+        Templates: input rows and simple bounds filled in; task rows are
+        overwritten per step (on copies).
+    slack_columns : ndarray of int
+        Column of ``delta_j`` per reach row (sound, not strict), else empty.
+    """
+
+    formulation: str
+    input_dim: int
+    n_keep: int
+    n_reach: int
+    n_var: int
+    H: NDArray[np.float64]
+    cost: NDArray[np.float64]
+    A: NDArray[np.float64]
+    bupper: NDArray[np.float64]
+    blower: NDArray[np.float64]
+    sense: NDArray[np.int32]
+    slack_columns: NDArray[np.intp]
+    gain_columns: NDArray[np.intp] = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
+    lam_columns: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+
+    @property
+    def n_task_rows(self) -> int:
+        return self.n_keep + self.n_reach
+
+
+def build_layout(
+    formulation: str,
+    input_polytope: InputPolytope,
+    n_keep: int,
+    n_reach: int,
+    *,
+    strict: bool = False,
+    slack_weight: float = 1e3,
+    paper_gain_lower: list[tuple[float, float]] | None = None,
+) -> QPLayout:
+    """Build the QP structure of a phase (see the module docstring).
+
+    Parameters
+    ----------
+    formulation : {"sound", "paper"}
+    input_polytope : InputPolytope
+    n_keep, n_reach : int
+        Number of keep (CBF) and reach (PT-CLF) rows.
+    strict : bool
+        Sound formulation without slack variables.
+    slack_weight : float
+        ``w`` in the slack penalty ``w (delta + delta^2/2)``.
+    paper_gain_lower : list of (float, float)
+        Paper formulation: lower bounds ``(2/(T (g1-1)), 2/(T (1-g2)))`` per reach row.
+    """
+    m = input_polytope.input_dim
+    n_in = input_polytope.A.shape[0]
+    slack_cols = np.zeros(0, dtype=np.intp)
+    gain_cols = np.zeros((0, 2), dtype=np.intp)
+    lam_cols = np.zeros(0, dtype=np.intp)
+    if formulation == "sound":
+        n_slack = 0 if strict else n_reach
+        n_var = m + n_slack
+        slack_cols = np.arange(m, m + n_slack, dtype=np.intp)
+        H = np.eye(n_var)
+        cost = np.zeros(n_var)
+        H[m:, m:] *= slack_weight
+        cost[m:] = slack_weight
+        lower = np.full(n_var, -INF)
+        upper = np.full(n_var, INF)
+        lower[m:] = 0.0
+    elif formulation == "paper":
+        n_var = m + 2 * n_reach + n_keep
+        gain_cols = (m + np.arange(2 * n_reach, dtype=np.intp)).reshape(n_reach, 2)
+        lam_cols = np.arange(m + 2 * n_reach, n_var, dtype=np.intp)
+        H = np.eye(n_var)
+        H[m:, m:] *= PAPER_REGULARIZATION
+        cost = np.zeros(n_var)
+        lower = np.full(n_var, -INF)
+        upper = np.full(n_var, INF)
+        if paper_gain_lower is None or len(paper_gain_lower) != n_reach:
+            raise ValueError("paper formulation needs the gain lower bounds of every reach row")
+        for j, (lo1, lo2) in enumerate(paper_gain_lower):
+            lower[gain_cols[j, 0]] = lo1
+            lower[gain_cols[j, 1]] = lo2
+    else:
+        raise ValueError(f"formulation must be 'sound' or 'paper', got {formulation!r}")
+
+    n_rows = n_keep + n_reach + n_in
+    A = np.zeros((n_rows, n_var))
+    A[n_keep + n_reach :, :m] = input_polytope.A
+    bupper = np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b])
+    blower = np.concatenate([lower, np.full(n_rows, -INF)])
+    sense = np.zeros(n_var + n_rows, dtype=np.int32)
+    return QPLayout(
+        formulation, m, n_keep, n_reach, n_var, H, cost, A, bupper, blower, sense,
+        slack_cols, gain_cols, lam_cols,
+    )
+
+
+class QPSolution(NamedTuple):
+    """Result of one solve (a NamedTuple: built at every control step, 5x cheaper than a dataclass).
+
+    Attributes
+    ----------
+    z : ndarray
+        Decision vector (finite; zeros when ``ok`` is False).
+    ok : bool
+        The solver reported an optimal solution.
+    exitflag : int
+        The backend's own status code.
+    status : str
+        Human-readable status.
+    multipliers : ndarray
+        Lagrange multipliers of the general rows (nonzero = active).
+    solve_time : float
+        Wall-clock seconds of the solver call.
+    """
+
+    z: NDArray[np.float64]
+    ok: bool
+    exitflag: int
+    status: str
+    multipliers: NDArray[np.float64]
+    solve_time: float
+
+
+class QPWorkspace(Protocol):
+    """A QP of fixed structure, re-solved with new ``A`` and ``bupper``."""
+
+    def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution: ...
+
+
+class QPBackend(Protocol):
+    """A solver of ``min 1/2 z'Hz + c'z  s.t.  blower <= [I; A] z <= bupper``.
+
+    The first ``len(z)`` entries of ``bupper``/``blower`` are simple bounds on
+    ``z`` (daqp's convention); the rest belong to the rows of ``A``.
+    """
+
+    name: str
+
+    def solve(
+        self,
+        H: NDArray[np.float64],
+        cost: NDArray[np.float64],
+        A: NDArray[np.float64],
+        bupper: NDArray[np.float64],
+        blower: NDArray[np.float64],
+        sense: NDArray[np.int32],
+    ) -> QPSolution: ...
+
+    def workspace(
+        self,
+        H: NDArray[np.float64],
+        cost: NDArray[np.float64],
+        A: NDArray[np.float64],
+        bupper: NDArray[np.float64],
+        blower: NDArray[np.float64],
+        sense: NDArray[np.int32],
+    ) -> QPWorkspace: ...
+
+
+_DAQP_STATUS = {
+    1: "optimal",
+    2: "optimal (soft constraints violated)",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "initial point infeasible",
+}
+
+
+def _daqp_result(z, exitflag, info, n_var: int, elapsed: float) -> QPSolution:
+    # exitflag 1 is optimal; z @ z is a cheap finiteness check of all of z
+    ok = exitflag == 1 and math.isfinite(float(z @ z))
+    if not ok:
+        z = np.zeros(n_var)
+    status = "optimal" if ok else _DAQP_STATUS.get(int(exitflag), f"exitflag {exitflag}")
+    return QPSolution(z, ok, int(exitflag), status, info["lam"][n_var:], elapsed)
+
+
+@dataclass(frozen=True)
+class DaqpBackend:
+    """daqp, the dual active-set solver (Arnstrom, Bemporad, Axehill 2022); exact.
+
+    DESIGN.md, Dependencies: 8-14 us per solve of this size from Python, the
+    fastest exact solver measured here. :meth:`workspace` keeps one daqp
+    ``Model`` per QP structure and only updates ``A`` and ``bupper``, which
+    saves the set-up and warm-starts from the previous active set.
+    """
+
+    name: str = "daqp"
+
+    def solve(self, H, cost, A, bupper, blower, sense) -> QPSolution:
+        start = time.perf_counter()
+        z, _, exitflag, info = daqp.solve(H, cost, A, bupper, blower, sense)
+        return _daqp_result(z, exitflag, info, H.shape[0], time.perf_counter() - start)
+
+    def workspace(self, H, cost, A, bupper, blower, sense) -> "DaqpWorkspace":
+        return DaqpWorkspace(H, cost, A, bupper, blower, sense)
+
+
+class DaqpWorkspace:
+    """One daqp ``Model`` for a QP structure; :meth:`solve` updates ``A`` and ``bupper``."""
+
+    def __init__(self, H, cost, A, bupper, blower, sense) -> None:
+        self._model = daqp.Model()
+        self._model.setup(H, cost, A.copy(), bupper.copy(), blower, sense)
+        self._n_var = H.shape[0]
+
+    def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution:
+        start = time.perf_counter()
+        model = self._model
+        model.update(A=A, bupper=bupper)
+        z, _, exitflag, info = model.solve()
+        return _daqp_result(z, exitflag, info, self._n_var, time.perf_counter() - start)

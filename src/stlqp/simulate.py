@@ -1,0 +1,255 @@
+"""Closed-loop simulation with a sampled-data (zero-order hold) controller.
+
+Problem solved
+--------------
+The paper's guarantees are for continuous time; a real controller computes
+``u_k = k(t_k, x(t_k))`` every ``dt`` and holds it until the next sample
+(NOTES item 4). This module simulates exactly that: the input is held over
+``[t_k, t_k + dt)`` and the plant ``x' = f(x) + g(x) u_k`` is integrated
+between samples by classical fourth-order Runge-Kutta with ``substeps``
+steps per period (or, for validation, SciPy's adaptive DOP853 with tight
+tolerances). The states at the substeps are kept, so that the verifier sees
+excursions between samples.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .controller import Controller, StepInfo
+from .dynamics import ControlAffine
+
+__all__ = ["Trajectory", "QPStats", "simulate", "simulate_many"]
+
+
+@dataclass(frozen=True)
+class QPStats:
+    """Solver statistics of one run (``report.json``: ``qp``)."""
+
+    solves: int
+    failures: int
+    relaxed: int
+    median_us: float
+    max_us: float
+    max_slack: float
+    conflicts: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Times, every substep of every control period.
+    x : ndarray, shape (N, n)
+        States at ``t``.
+    u : ndarray, shape (N, m)
+        Input held at ``t`` (the last entry repeats the last input).
+    control_times : ndarray, shape (K,)
+        The sampling instants ``t_k``.
+    steps : tuple of StepInfo
+        Controller diagnostics per sampling instant.
+    dt : float
+        Control period.
+    wall_time : float
+        Seconds the simulation took.
+    """
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    control_times: NDArray[np.float64]
+    steps: tuple[StepInfo, ...]
+    dt: float
+    wall_time: float
+
+    @property
+    def x0(self) -> NDArray[np.float64]:
+        return self.x[0]
+
+    def qp_stats(self) -> QPStats:
+        """Solver counts, median and largest solve time, largest slack."""
+        times = np.array([s.solve_time for s in self.steps if s.phase >= 0]) * 1e6
+        slacks = [float(s.slack.max()) for s in self.steps if s.slack.size]
+        conflicts: list[str] = []
+        for s in self.steps:
+            for c in s.conflicting:
+                if c not in conflicts:
+                    conflicts.append(c)
+        return QPStats(
+            solves=int(times.size),
+            failures=sum(1 for s in self.steps if s.status == "fallback"),
+            relaxed=sum(1 for s in self.steps if s.status == "relaxed"),
+            median_us=float(np.median(times)) if times.size else 0.0,
+            max_us=float(times.max()) if times.size else 0.0,
+            max_slack=max(slacks) if slacks else 0.0,
+            conflicts=tuple(conflicts),
+        )
+
+
+def _rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    """States after each of ``substeps`` RK4 steps of length ``h`` with ``u`` held."""
+    f, g = system.f, system.g
+    out = np.empty((substeps, x.shape[0]))
+
+    def rhs(y: NDArray) -> NDArray:
+        return f(y) + g(y) @ u
+
+    for i in range(substeps):
+        k1 = rhs(x)
+        k2 = rhs(x + 0.5 * h * k1)
+        k3 = rhs(x + 0.5 * h * k2)
+        k4 = rhs(x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out[i] = x
+    return out
+
+
+def _zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
+    """Exact discretisation of ``x' = A x + B u`` over ``h`` with ``u`` held.
+
+    ``expm([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]]`` (Van Loan 1978).
+    """
+    from scipy.linalg import expm
+
+    A, B = system.linear  # type: ignore[misc]
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+def _adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    from scipy.integrate import solve_ivp
+
+    dt = h * substeps
+    sol = solve_ivp(
+        lambda t, y: system.f(y) + system.g(y) @ u, (0.0, dt), x, method="DOP853",
+        t_eval=np.linspace(h, dt, substeps), rtol=1e-11, atol=1e-12,
+    )
+    return sol.y.T
+
+
+def simulate(
+    controller: Controller | Callable[[float, NDArray], NDArray],
+    system: ControlAffine,
+    x0: ArrayLike,
+    t_final: float,
+    dt: float = 1e-3,
+    *,
+    substeps: int = 4,
+    integrator: str = "rk4",
+    t0: float = 0.0,
+) -> Trajectory:
+    """Simulate the sampled-data closed loop from ``x0`` over ``[t0, t_final]``.
+
+    Parameters
+    ----------
+    controller : Controller or callable
+        The feedback law; a plain callable ``u = k(t, x)`` is also accepted
+        (no diagnostics then).
+    system : ControlAffine
+        The plant.
+    x0 : array_like, shape (n,)
+        Initial state.
+    t_final : float
+        End time.
+    dt : float
+        Control period; the input is held constant over each period.
+    substeps : int
+        Integration steps per period.
+    integrator : {"rk4", "adaptive"}
+        Fixed-step RK4, or SciPy DOP853 with ``rtol = 1e-11`` (validation).
+        Linear models (``system.linear``) are always integrated exactly.
+    t0 : float
+        Start time.
+
+    Returns
+    -------
+    Trajectory
+    """
+    x = np.asarray(x0, dtype=float).reshape(-1)
+    n, m = system.state_dim, system.input_dim
+    if x.shape[0] != n:
+        raise ValueError(f"x0 has {x.shape[0]} entries, the state has {n}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"x0 must be finite, got {x.tolist()}")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be a positive number, got {dt}")
+    if not t_final > t0:
+        raise ValueError(f"t_final ({t_final}) must be after t0 ({t0})")
+    if substeps < 1:
+        raise ValueError("substeps must be >= 1")
+    hold = {"rk4": _rk4_hold, "adaptive": _adaptive_hold}.get(integrator)
+    if hold is None:
+        raise ValueError(f"integrator must be 'rk4' or 'adaptive', got {integrator!r}")
+
+    n_steps = int(math.ceil((t_final - t0) / dt - 1e-9))
+    h = dt / substeps
+    xs = np.empty((n_steps * substeps + 1, n))
+    us = np.empty((n_steps * substeps + 1, m))
+    xs[0] = x
+    control_times = t0 + dt * np.arange(n_steps)
+    steps: list[StepInfo] = []
+    has_info = isinstance(controller, Controller)
+    if system.linear is not None:
+        phi, gamma = _zoh_matrices(system, h)
+
+        def hold(system, x, u, h, substeps):  # noqa: ARG001 - same signature as the others
+            out = np.empty((substeps, n))
+            drive = gamma @ u
+            for i in range(substeps):
+                x = phi @ x + drive
+                out[i] = x
+            return out
+
+    start = time.perf_counter()
+    for k in range(n_steps):
+        tk = control_times[k]
+        if has_info:
+            u, info = controller.step(tk, x)
+            steps.append(info)
+        else:
+            u = np.asarray(controller(tk, x), dtype=float).reshape(m)
+        if not np.all(np.isfinite(u)):
+            raise FloatingPointError(f"controller returned a non-finite input at t = {tk}: {u}")
+        block = hold(system, x, u, h, substeps)
+        if not np.all(np.isfinite(block)):
+            raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
+        xs[1 + k * substeps : 1 + (k + 1) * substeps] = block
+        us[k * substeps : (k + 1) * substeps] = u
+        x = block[-1]
+    us[-1] = us[-2] if n_steps else 0.0
+    wall = time.perf_counter() - start
+    t = t0 + h * np.arange(n_steps * substeps + 1)
+    return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
+
+
+def simulate_many(
+    controller: Controller,
+    system: ControlAffine,
+    initial_states: Sequence[ArrayLike],
+    t_final: float,
+    dt: float = 1e-3,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    **kwargs,
+) -> list[Trajectory]:
+    """:func:`simulate` from each initial state in turn; ``progress(done, total)`` after each."""
+    out = []
+    total = len(initial_states)
+    for i, x0 in enumerate(initial_states):
+        out.append(simulate(controller, system, x0, t_final, dt, **kwargs))
+        if progress is not None:
+            progress(i + 1, total)
+    return out
