@@ -289,7 +289,9 @@ class Controller:
             phase, layout, gains, labels, fallback, sets, base_bounds,
             layout.A.copy(), layout.bupper.copy(), np.zeros((n_task, self.system.state_dim)),
             np.zeros(n_task),
-            self.backend.workspace(layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense),
+            self.backend.workspace(
+                layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
+            ),
             layout.slack_columns.tolist(), np.zeros(len(phase.reach)),
         )
 

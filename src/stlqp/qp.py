@@ -32,8 +32,9 @@ which keeps the reached set invariant and, unlike the paper's
          A_u v <= b_u                                          (input bound const)
          2/T <= a1_j (g1 - 1),  2/T <= a2_j (1 - g2)           (a1, a2 T const)
 
-daqp needs a positive definite Hessian, so ``a`` and ``lam`` get the tiny
-weight ``1e-8``; this changes ``v`` by at most that order.
+The Hessian is singular in ``a`` and ``lam`` (they carry no cost); daqp
+solves such QPs exactly with its proximal-point iterations (setting
+``eps_prox``), so no artificial weight is added.
 
 The QP is written for daqp (``blower <= A z <= bupper``, with the first
 entries of the bounds being simple bounds on ``z``).
@@ -64,8 +65,10 @@ __all__ = [
 #: What daqp reads as an infinite bound.
 INF = 1e30
 
-#: Hessian weight of the paper formulation's gain variables (see module docstring).
-PAPER_REGULARIZATION = 1e-8
+#: daqp settings for a QP whose Hessian is singular (paper formulation):
+#: proximal-point iterations with automatic regularization (daqp docs, eps_prox),
+#: run to a 1e-12 fixed-point tolerance (eta_prox) so that v is exact to ~1e-12.
+SINGULAR_HESSIAN_SETTINGS = (("eps_prox", -1.0), ("eta_prox", 1e-12), ("primal_tol", 1e-10))
 
 
 @dataclass(frozen=True)
@@ -159,6 +162,10 @@ class QPLayout:
         overwritten per step (on copies).
     slack_columns : ndarray of int
         Column of ``delta_j`` per reach row (sound, not strict), else empty.
+    gain_columns, lam_columns : ndarray of int
+        Paper formulation: columns of ``(a1_j, a2_j)`` and of ``lam_k``.
+    settings : tuple of (str, float)
+        Solver settings this structure needs.
     """
 
     formulation: str
@@ -175,6 +182,7 @@ class QPLayout:
     slack_columns: NDArray[np.intp]
     gain_columns: NDArray[np.intp] = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
     lam_columns: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    settings: tuple[tuple[str, float], ...] = ()
 
     @property
     def n_task_rows(self) -> int:
@@ -226,8 +234,8 @@ def build_layout(
         n_var = m + 2 * n_reach + n_keep
         gain_cols = (m + np.arange(2 * n_reach, dtype=np.intp)).reshape(n_reach, 2)
         lam_cols = np.arange(m + 2 * n_reach, n_var, dtype=np.intp)
-        H = np.eye(n_var)
-        H[m:, m:] *= PAPER_REGULARIZATION
+        H = np.zeros((n_var, n_var))
+        H[:m, :m] = np.eye(m)
         cost = np.zeros(n_var)
         lower = np.full(n_var, -INF)
         upper = np.full(n_var, INF)
@@ -245,9 +253,10 @@ def build_layout(
     bupper = np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b])
     blower = np.concatenate([lower, np.full(n_rows, -INF)])
     sense = np.zeros(n_var + n_rows, dtype=np.int32)
+    settings = SINGULAR_HESSIAN_SETTINGS if formulation == "paper" else ()
     return QPLayout(
         formulation, m, n_keep, n_reach, n_var, H, cost, A, bupper, blower, sense,
-        slack_cols, gain_cols, lam_cols,
+        slack_cols, gain_cols, lam_cols, settings,
     )
 
 
@@ -301,6 +310,7 @@ class QPBackend(Protocol):
         bupper: NDArray[np.float64],
         blower: NDArray[np.float64],
         sense: NDArray[np.int32],
+        settings: tuple[tuple[str, float], ...] = (),
     ) -> QPSolution: ...
 
     def workspace(
@@ -311,6 +321,7 @@ class QPBackend(Protocol):
         bupper: NDArray[np.float64],
         blower: NDArray[np.float64],
         sense: NDArray[np.int32],
+        settings: tuple[tuple[str, float], ...] = (),
     ) -> QPWorkspace: ...
 
 
@@ -347,21 +358,25 @@ class DaqpBackend:
 
     name: str = "daqp"
 
-    def solve(self, H, cost, A, bupper, blower, sense) -> QPSolution:
+    def solve(self, H, cost, A, bupper, blower, sense, settings=()) -> QPSolution:
         start = time.perf_counter()
-        z, _, exitflag, info = daqp.solve(H, cost, A, bupper, blower, sense)
+        z, _, exitflag, info = daqp.solve(H, cost, A, bupper, blower, sense, **dict(settings))
         return _daqp_result(z, exitflag, info, H.shape[0], time.perf_counter() - start)
 
-    def workspace(self, H, cost, A, bupper, blower, sense) -> "DaqpWorkspace":
-        return DaqpWorkspace(H, cost, A, bupper, blower, sense)
+    def workspace(self, H, cost, A, bupper, blower, sense, settings=()) -> "DaqpWorkspace":
+        return DaqpWorkspace(H, cost, A, bupper, blower, sense, settings)
 
 
 class DaqpWorkspace:
     """One daqp ``Model`` for a QP structure; :meth:`solve` updates ``A`` and ``bupper``."""
 
-    def __init__(self, H, cost, A, bupper, blower, sense) -> None:
+    def __init__(self, H, cost, A, bupper, blower, sense, settings=()) -> None:
         self._model = daqp.Model()
         self._model.setup(H, cost, A.copy(), bupper.copy(), blower, sense)
+        if settings:
+            current = dict(self._model.settings)
+            current.update(dict(settings))
+            self._model.settings = current
         self._n_var = H.shape[0]
 
     def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution:

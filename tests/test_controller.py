@@ -1,0 +1,158 @@
+"""The controller: statuses, slack, fallback, no NaN, and closed-loop guarantees."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.dynamics import paper_scenario1, single_integrator
+from stlqp.qp import InputPolytope
+from stlqp.sets import Ball, Complement, Ellipse, Halfspace
+from stlqp.simulate import simulate
+
+BOX5 = InputPolytope.box([-5, -5], [5, 5])
+
+
+def test_unconstrained_pt_clf_row_closed_form():
+    # single integrator, one reach row, no limits: the QP is a projection with the
+    # closed form v = -(rate) * grad / |grad|^2 with rate = a1 h^g1 + a2 h^g2 (grad unit)
+    system = single_integrator(2)
+    target = Ball([0.0, 0.0], 1.0)
+    c = Controller(system, reach_and_stay(target, 4.0))
+    x = np.array([3.0, 4.0])
+    u, info = c.step(0.0, x)
+    g = c._plans[0].gains[0]
+    h = 4.0
+    rate = g.a1 * h**g.gamma1 + g.a2 * h**g.gamma2
+    np.testing.assert_allclose(u, -rate * x / 5.0, rtol=1e-9)
+    assert info.status == "optimal"
+    assert info.active.tolist() == [True]
+
+
+def test_slack_under_input_limits_is_reported_with_its_bound():
+    # ISSUE 2: a ball 5.7 away with a 3 s deadline asks for a rate near 35 where ~7 is available
+    system = single_integrator(2)
+    target = Ball([6.7, 0.0], 1.0)
+    c = Controller(system, reach_and_stay(target, 3.0), BOX5)
+    u, info = c.step(0.0, np.zeros(2))
+    assert info.status == "relaxed"
+    assert info.slack[0] > 0
+    assert info.settling_bounds[0] > 3.0
+    # all effort goes toward the target: u saturates the box along +x
+    np.testing.assert_allclose(u, [5.0, 0.0], atol=1e-6)
+    # strict mode refuses and reports the row that conflicted
+    strict = Controller(system, reach_and_stay(target, 3.0), BOX5, ControllerOptions(strict=True))
+    u, info = strict.step(0.0, np.zeros(2))
+    assert info.status == "fallback"
+    assert info.conflicting == ("target",)
+    assert BOX5.contains(u)
+    np.testing.assert_allclose(u, [5.0, 0.0], atol=1e-5)
+
+
+def test_conflicting_keep_rows_fall_back_and_name_the_conflict():
+    system = single_integrator(2)
+    # two half-spaces: x <= -1 and x >= 1, state at 0: both CBF rows can't hold
+    phase = Phase(0.0, 10.0, (KeepTask(Halfspace([1, 0], -1), "left"), KeepTask(Halfspace([-1, 0], -1), "right")), ())
+    c = Controller(system, [phase], BOX5)
+    u, info = c.step(0.0, np.zeros(2))
+    assert info.status == "fallback"
+    assert set(info.conflicting) <= {"left", "right"} and info.conflicting
+    assert np.all(np.isfinite(u)) and BOX5.contains(u)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    x=st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2),
+    t=st.floats(-1.0, 30.0),
+    formulation=st.sampled_from(["sound", "paper"]),
+    strict=st.booleans(),
+)
+def test_never_nan(x, t, formulation, strict):
+    system = single_integrator(2)
+    phases = [
+        Phase(0.0, 5.0, (KeepTask(Complement(Ball([0, 0], 1.0)), "obstacle"),), (ReachTask(Ball([3, 3], 1), 5.0, "A"),)),
+        Phase(5.0, 10.0, (KeepTask(Ball([3, 3], 1), "A"),), (ReachTask(Ball([0, 0], 0.5), 10.0, "centre"),)),
+    ]
+    c = Controller(system, phases, BOX5, ControllerOptions(formulation=formulation, strict=strict))
+    for point in (np.array(x), np.array([0.0, 0.0]), np.array([3.0, 3.0])):
+        u, info = c.step(t, point)
+        assert np.all(np.isfinite(u))
+        assert BOX5.contains(u, tol=1e-6)
+
+
+def test_paper_formulation_cbf_row_is_vacuous_off_the_boundary():
+    # NOTES item 1: with lam free, a keep row with h != 0 never binds
+    system = single_integrator(2)
+    keep = KeepTask(Halfspace([1.0, 0.0], 0.0), "x<=0")  # state x = -0.5: h = -0.5
+    reach = ReachTask(Ball([5.0, 0.0], 1.0), 4.0, "far")
+    paper = Controller(system, [Phase(0, 4, (keep,), (reach,))], options=ControllerOptions(formulation="paper"))
+    no_keep = Controller(system, [Phase(0, 4, (), (reach,))], options=ControllerOptions(formulation="paper"))
+    sound = Controller(system, [Phase(0, 4, (keep,), (reach,))])
+    x = np.array([-0.5, 0.0])
+    u_paper, _ = paper.step(0.0, x)
+    u_free, _ = no_keep.step(0.0, x)
+    u_sound, _ = sound.step(0.0, x)
+    np.testing.assert_allclose(u_paper, u_free, atol=1e-9)
+    assert u_paper[0] > 1.0  # races toward the far target, across the keep boundary
+    assert u_sound[0] <= 0.5 + 1e-9  # sound CBF: dh/dt <= -lam h = 0.5
+
+
+def test_phase_selection():
+    system = single_integrator(2)
+    phases = [
+        Phase(0.0, 5.0, (), (ReachTask(Ball([3, 3], 1), 5.0, "A"),)),
+        Phase(5.0, 15.0, (), (ReachTask(Ball([-3, 3], 1), 15.0, "B"),)),
+    ]
+    c = Controller(system, phases)
+    assert [c.phase_index(t) for t in (-1.0, 0.0, 4.999, 5.0, 14.9, 15.0, 20.0, 2.0)] == [0, 0, 0, 1, 1, -1, -1, 0]
+    u, info = c.step(20.0, np.zeros(2))
+    assert info.phase == -1 and np.all(u == 0)
+
+
+def test_bad_construction():
+    system = single_integrator(2)
+    with pytest.raises(ValueError, match="dimension"):
+        Controller(system, reach_and_stay(Ball([0, 0, 0], 1), 2.0))
+    with pytest.raises(ValueError, match="inputs"):
+        Controller(system, reach_and_stay(Ball([0, 0], 1), 2.0), InputPolytope.box([-1], [1]))
+    with pytest.raises(ValueError, match="empty"):
+        InputPolytope(np.array([[1.0], [-1.0]]), np.array([-1.0, -1.0]))
+    with pytest.raises(ValueError, match="deadline"):
+        Phase(2.0, 5.0, (), (ReachTask(Ball([0, 0], 1), 1.0, "late"),))
+    with pytest.raises(ValueError, match="overlap"):
+        Controller(system, [Phase(0, 5), Phase(4, 6)])
+    with pytest.raises(ValueError, match="formulation"):
+        ControllerOptions(formulation="fast")
+    with pytest.raises(ValueError, match="cbf_gain"):
+        ControllerOptions(cbf_gain=0.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    start=st.tuples(st.floats(-8, 8), st.floats(-8, 8)),
+    centre=st.tuples(st.floats(-4, 4), st.floats(-4, 4)),
+    radius=st.floats(0.5, 2.0),
+    deadline=st.floats(1.0, 6.0),
+)
+def test_single_integrator_reaches_by_deadline_and_stays(start, centre, radius, deadline):
+    # without input limits the PT-CLF row is always feasible: the theorem applies
+    system = single_integrator(2)
+    target = Ball(centre, radius)
+    c = Controller(system, reach_and_stay(target.tightened(0.05), deadline))
+    traj = simulate(c, system, start, deadline + 1.0, dt=1e-3)
+    h = target.value(traj.x)
+    after = traj.t >= deadline
+    assert np.all(h[after] <= 0.0)
+    assert traj.qp_stats().failures == 0
+
+
+def test_scenario1_sound_reaches_and_stays_safe():
+    system = paper_scenario1()
+    s1, s2 = Ball([0, 0], 1.0), Ellipse([0, 0], [9, 0.9])
+    c = Controller(system, reach_and_stay(s1.tightened(0.05), 10.0, safe=s2))
+    for x0 in [(-8.5, 0.1), (3.0, -0.8)]:
+        traj = simulate(c, system, x0, 11.0, dt=1e-3)
+        assert s2.value(traj.x).max() < 0.0
+        assert np.all(s1.value(traj.x[traj.t >= 10.0]) < 0.0)

@@ -1,0 +1,150 @@
+"""The assembled QP against an independent CVXPY formulation of the same mathematics.
+
+For random systems, sets, states, deadlines and input polytopes, the CVXPY
+problem is written directly from the formulas in the module docstring of
+``stlqp.qp`` (using only the sets' values and gradients, which
+``test_sets.py`` checks against finite differences); the controller's
+input must agree to 1e-6.
+"""
+
+import numpy as np
+import pytest
+
+cp = pytest.importorskip("cvxpy", reason="cvxpy is the independent reference formulation")
+
+from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask
+from stlqp.dynamics import ControlAffine
+from stlqp.fixedtime import gains_for_deadline
+from stlqp.qp import InputPolytope
+from stlqp.sets import Ball, Ellipse, Halfspace
+
+N_INSTANCES = 1000
+
+
+def random_set(rng, n):
+    kind = rng.integers(3)
+    c = rng.uniform(-2, 2, n)
+    if kind == 0:
+        return Ball(c, rng.uniform(0.3, 2.0))
+    if kind == 1:
+        return Ellipse(c, rng.uniform(0.3, 2.0, n))
+    return Halfspace(rng.normal(size=n), rng.normal())
+
+
+def random_instance(rng, formulation):
+    n = int(rng.integers(2, 4))
+    m = int(rng.integers(1, 4))
+    F = rng.normal(size=(n, n)) * 0.5
+    f0 = rng.normal(size=n)
+    G0 = rng.normal(size=(n, m))
+    G1 = rng.normal(size=(n, m)) * 0.3
+
+    def f(x):
+        return F @ x + f0
+
+    def g(x):
+        return G0 + G1 * np.tanh(x[0])
+
+    system = ControlAffine(f, g, n, m)
+    p = int(rng.integers(0, 3))
+    r = int(rng.integers(1, 3))
+    keep = tuple(KeepTask(random_set(rng, n), f"keep{i}") for i in range(p))
+    start = rng.uniform(0, 5)
+    reach = tuple(
+        ReachTask(random_set(rng, n), start + rng.uniform(0.5, 10.0), f"reach{j}") for j in range(r)
+    )
+    phase = Phase(start, start + 20.0, keep, reach)
+    if rng.random() < 0.2:
+        limits = InputPolytope.unbounded(m)
+    elif rng.random() < 0.5:
+        bound = rng.uniform(0.5, 10.0, m)
+        limits = InputPolytope.box(-bound, bound)
+    else:
+        # random polytope containing the origin
+        A = rng.normal(size=(m + 3, m))
+        limits = InputPolytope(A, rng.uniform(0.5, 5.0, m + 3))
+    options = ControllerOptions(
+        mu=float(rng.uniform(2, 8)),
+        gains=str(rng.choice(["tight", "paper"])),
+        formulation=formulation,
+        cbf_gain=float(rng.uniform(0.2, 5.0)),
+    )
+    x = rng.uniform(-3, 3, n)
+    return system, phase, limits, options, x
+
+
+def cvxpy_reference(system, phase, limits, options, x):
+    """(QP u P2) written out in CVXPY; returns v or None when infeasible."""
+    m = system.input_dim
+    fx, gx = system.f(x), system.g(x)
+    v = cp.Variable(m)
+    cons = []
+    cost = 0.5 * cp.sum_squares(v)
+    lam = options.cbf_gain
+    for task in phase.keep:
+        h, dh = task.region.value(x), task.region.gradient(x)
+        if options.formulation == "sound":
+            cons.append(dh @ fx + (dh @ gx) @ v <= -lam * h)
+        else:
+            lam_k = cp.Variable()
+            cons.append(dh @ fx + (dh @ gx) @ v + lam_k * h <= 0)
+    for task in phase.reach:
+        h, dh = task.target.value(x), task.target.gradient(x)
+        gains = gains_for_deadline(task.deadline - phase.start, options.mu, options.gains)
+        hp = max(h, 0.0)
+        if options.formulation == "sound":
+            delta = cp.Variable(nonneg=True)
+            cost = cost + options.slack_weight * (delta + 0.5 * cp.square(delta))
+            decay = gains.a1 * hp**gains.gamma1 + gains.a2 * hp**gains.gamma2 + lam * min(h, 0.0)
+            cons.append(dh @ fx + (dh @ gx) @ v <= delta * hp - decay)
+        else:
+            a1, a2 = cp.Variable(), cp.Variable()
+            T = task.deadline - phase.start
+            cons += [
+                dh @ fx + (dh @ gx) @ v <= -a1 * hp**gains.gamma1 - a2 * hp**gains.gamma2,
+                2 / T <= a1 * (gains.gamma1 - 1),
+                2 / T <= a2 * (1 - gains.gamma2),
+            ]
+    if limits.A.shape[0]:
+        cons.append(limits.A @ v <= limits.b)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    for tol in (1e-11, 1e-9):
+        try:
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, max_iter=500)
+            break
+        except cp.error.SolverError:
+            continue
+    else:
+        return "failed"
+    if prob.status in ("infeasible", "infeasible_inaccurate"):
+        return None
+    assert prob.status == "optimal", prob.status
+    return v.value
+
+
+@pytest.mark.parametrize("formulation", ["sound", "paper"])
+def test_assembled_qp_matches_cvxpy(formulation):
+    rng = np.random.default_rng(20191211 if formulation == "sound" else 7)
+    worst = 0.0
+    compared = infeasible = reference_failures = 0
+    for _ in range(N_INSTANCES):
+        system, phase, limits, options, x = random_instance(rng, formulation)
+        controller = Controller(system, [phase], limits, options)
+        u, info = controller.step(phase.start + 0.1, x)
+        assert np.all(np.isfinite(u))
+        ref = cvxpy_reference(system, phase, limits, options, x)
+        if isinstance(ref, str):
+            reference_failures += 1
+            continue
+        if ref is None:
+            infeasible += 1
+            assert info.status == "fallback", "daqp found a solution CVXPY calls infeasible"
+            assert limits.contains(u), "fallback input leaves the input polytope"
+            continue
+        assert info.status != "fallback", f"daqp failed ({info.solver_status}) where CVXPY solved"
+        scale = max(1.0, float(np.abs(ref).max()))
+        worst = max(worst, float(np.abs(u - ref).max()) / scale)
+        compared += 1
+    assert compared >= N_INSTANCES * 0.5
+    assert reference_failures <= N_INSTANCES * 0.01, f"CVXPY failed on {reference_failures} instances"
+    assert worst <= 1e-6, f"largest relative difference in u: {worst:.2e}"
