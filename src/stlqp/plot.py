@@ -1,0 +1,195 @@
+"""Figures: sets and trajectories in the plane, ``|u(t)|``, and ``h(x(t))`` per task.
+
+Problem solved
+--------------
+A control engineer checks a result by looking at it: where the trajectories
+go relative to the sets, whether the input stays inside its bound, and
+whether each task's ``h`` crosses zero before its deadline. These functions
+draw exactly that with Matplotlib's object-oriented API (``Figure``, no
+``pyplot``, so no global state and no display needed).
+
+Sets are drawn from their ``h`` on a grid (the zero level set), so every
+kind of set, smooth or not, is drawn the same way; exact sets are drawn as
+filled regions with a solid edge, the smooth sets the controller used as
+dashed outlines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from .sets import Set
+from .simulate import Trajectory
+
+__all__ = [
+    "SetStyle",
+    "TaskLine",
+    "draw_set",
+    "draw_trajectories",
+    "draw_input_norm",
+    "draw_task_values",
+    "overview_figure",
+    "save",
+]
+
+_RUN_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
+
+
+@dataclass(frozen=True)
+class SetStyle:
+    """How to draw one set."""
+
+    colour: str = "#4c72b0"
+    fill: bool = True
+    alpha: float = 0.18
+    linestyle: str = "-"
+    label: str | None = None
+    invert: bool = False  # fill the outside (for an obstacle given as a complement)
+
+
+@dataclass(frozen=True)
+class TaskLine:
+    """One line of the ``h(x(t))`` panel: a set and, optionally, its deadline."""
+
+    label: str
+    region: Set
+    deadline: float | None = None
+    window: tuple[float, float] | None = None  # where the task must hold (shaded)
+    colour: str = "#333333"
+
+
+def run_colour(i: int) -> str:
+    """Colour of run ``i`` (cycled)."""
+    return _RUN_COLOURS[i % len(_RUN_COLOURS)]
+
+
+def draw_set(ax: Axes, region: Set, limits: tuple[float, float, float, float], style: SetStyle, resolution: int = 400) -> None:
+    """Draw ``{h <= 0}`` of a 2-D set within ``limits = (xmin, xmax, ymin, ymax)``."""
+    xs = np.linspace(limits[0], limits[1], resolution)
+    ys = np.linspace(limits[2], limits[3], resolution)
+    X, Y = np.meshgrid(xs, ys)
+    H = region.value(np.stack([X, Y], axis=-1))
+    if style.fill:
+        levels = [0.0, np.inf] if style.invert else [-np.inf, 0.0]
+        ax.contourf(X, Y, H, levels=levels, colors=[style.colour], alpha=style.alpha)
+    cs = ax.contour(X, Y, H, levels=[0.0], colors=[style.colour], linestyles=style.linestyle, linewidths=1.4)
+    if style.label and cs.allsegs and cs.allsegs[0]:
+        ax.plot([], [], color=style.colour, linestyle=style.linestyle, label=style.label)
+
+
+def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequence[str] | None = None) -> None:
+    """Planar trajectories (first two states), start marked o and end marked x."""
+    for i, traj in enumerate(trajectories):
+        c = run_colour(i)
+        label = labels[i] if labels is not None else None
+        ax.plot(traj.x[:, 0], traj.x[:, 1], color=c, lw=1.5, label=label)
+        ax.plot(traj.x[0, 0], traj.x[0, 1], "o", color=c, ms=6, mfc="white", mew=1.5)
+        ax.plot(traj.x[-1, 0], traj.x[-1, 1], "x", color=c, ms=7, mew=2)
+
+
+def draw_input_norm(
+    ax: Axes,
+    trajectories: Sequence[Trajectory],
+    bound: float | None = None,
+    marks: Iterable[float] = (),
+    norm: str = "2",
+) -> None:
+    """``|u(t)|`` per run (Euclidean, or ``norm="inf"``), with the bound and phase switches."""
+    for i, traj in enumerate(trajectories):
+        values = np.abs(traj.u).max(axis=1) if norm == "inf" else np.linalg.norm(traj.u, axis=1)
+        ax.plot(traj.t, values, color=run_colour(i), lw=1.2, drawstyle="steps-post")
+    if bound is not None:
+        ax.axhline(bound, color="k", ls="--", lw=1, label=f"bound {bound:g}")
+        ax.legend(loc="upper right", fontsize=8)
+    for t in marks:
+        ax.axvline(t, color="0.5", ls=":", lw=1)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("|u(t)|" + ("$_\\infty$" if norm == "inf" else ""))
+    ax.grid(alpha=0.3)
+
+
+def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLine) -> None:
+    """``h(x(t))`` of one task for every run; zero line, deadline, and the hold window shaded."""
+    for i, traj in enumerate(trajectories):
+        ax.plot(traj.t, task.region.value(traj.x), color=run_colour(i), lw=1.2)
+    ax.axhline(0.0, color="k", lw=0.8)
+    if task.window is not None:
+        end = min(task.window[1], max(tr.t[-1] for tr in trajectories))
+        ax.axvspan(task.window[0], end, color="#2ca02c", alpha=0.08, label="must hold")
+    if task.deadline is not None:
+        ax.axvline(task.deadline, color="#d62728", ls="--", lw=1.2, label=f"deadline {task.deadline:g} s")
+    ax.set_ylabel(f"h {task.label}")
+    ax.set_xlabel("t [s]")
+    ax.grid(alpha=0.3)
+    if task.window is not None or task.deadline is not None:
+        ax.legend(loc="upper right", fontsize=8)
+
+
+def plane_limits(sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08) -> tuple[float, float, float, float]:
+    """A window containing the bounded sets and the trajectories."""
+    lows, highs = [], []
+    for s in sets:
+        box = s.bounding_box()
+        if box is not None:
+            lows.append(box[0][:2])
+            highs.append(box[1][:2])
+    for traj in trajectories:
+        lows.append(traj.x[:, :2].min(axis=0))
+        highs.append(traj.x[:, :2].max(axis=0))
+    lo = np.min(lows, axis=0)
+    hi = np.max(highs, axis=0)
+    span = np.maximum(hi - lo, 1e-6)
+    lo, hi = lo - pad * span, hi + pad * span
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def overview_figure(
+    title: str,
+    trajectories: Sequence[Trajectory],
+    sets: Mapping[str, tuple[Set, SetStyle]],
+    tasks: Sequence[TaskLine],
+    input_bound: float | None = None,
+    marks: Iterable[float] = (),
+    limits: tuple[float, float, float, float] | None = None,
+    run_labels: Sequence[str] | None = None,
+    input_norm: str = "2",
+) -> Figure:
+    """Plane view (2-D states) beside ``|u(t)|`` and one ``h(x(t))`` panel per task."""
+    n_right = 1 + len(tasks)
+    planar = trajectories and trajectories[0].x.shape[1] >= 2
+    fig = Figure(figsize=(12, max(4.5, 2.0 * n_right)), layout="constrained")
+    grid = fig.add_gridspec(n_right, 2, width_ratios=[1.15, 1.0])
+    if planar:
+        ax = fig.add_subplot(grid[:, 0])
+        lim = limits or plane_limits([s for s, _ in sets.values()], trajectories)
+        for name, (region, style) in sets.items():
+            draw_set(ax, region, lim, style if style.label else SetStyle(**{**style.__dict__, "label": name}))
+        draw_trajectories(ax, trajectories, run_labels)
+        ax.set_xlim(lim[0], lim[1])
+        ax.set_ylim(lim[2], lim[3])
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x1")
+        ax.set_ylabel("x2")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.set_title("trajectories (o start, x end)")
+    ax_u = fig.add_subplot(grid[0, 1])
+    draw_input_norm(ax_u, trajectories, input_bound, marks, input_norm)
+    for k, task in enumerate(tasks):
+        draw_task_values(fig.add_subplot(grid[1 + k, 1], sharex=ax_u), trajectories, task)
+    fig.suptitle(title)
+    return fig
+
+
+def save(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
+    """Write ``fig`` to ``path`` (PNG by extension), creating the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path
