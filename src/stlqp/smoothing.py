@@ -1,0 +1,638 @@
+r"""Smooth inner approximations of non-smooth sets, with a proved inclusion.
+
+Problem solved
+--------------
+The CLF and CBF rows of the controller need a continuously differentiable
+``h``; the sets of scenario 3 of Garg and Panagou (CDC 2019) are not smooth:
+the square ``|x|_inf <= 2`` with the unit disk removed, and the diamonds
+``|x - c_i|_1 <= 0.5`` (``paper/NOTES.md`` items 5 and 6). Given an exact set
+``E = {h_E <= 0}`` (the classes of :mod:`stlqp.nonsmooth`, intersections,
+complements and tightenings of them, and any smooth :class:`stlqp.sets.Set`),
+:func:`smooth_inner` builds a ``C^1`` (indeed ``C^infinity`` where its smooth
+parts are) function ``h~`` with, for every ``x``:
+
+* **inclusion**: ``h~(x) <= 0  =>  h_E(x) <= h~(x)``. So ``{h~ <= 0}`` lies
+  inside ``E``, and a margin reached in the smooth set (``h~ <= -m``) is a
+  margin in the exact set (``h_E <= -m``): the robustness the verifier
+  measures on ``E`` is at least the one the controller aims for.
+* **gap**: ``h_E(x) <= -gap  =>  h~(x) <= 0`` with the reported ``gap``. When
+  ``h_E`` is the exact distance inside (norm balls, boxes, polytopes and
+  intersections of them), this says every point at least ``gap`` deep in
+  ``E`` is in the smooth set: no point of the smooth boundary is deeper than
+  ``gap`` inside ``E``. (The other one-sided distance, from ``E``'s boundary to
+  the smooth set, can be larger at sharp vertices: the smooth set contains the
+  inner parallel set ``{h_E <= -gap}``, whose vertex lies ``gap / sin(theta/2)``
+  from a polygon vertex of interior angle ``theta``; that is the bound there.)
+* **1-Lipschitz** (so distance-like): ``|grad h~| <= 1`` whenever the smooth
+  sets used as parts are 1-Lipschitz (balls, ellipses, half-spaces are),
+  so ``|h~(x) - h~(y)| <= |x - y|`` (mean value theorem on the segment). For a
+  boundary point ``y`` of ``{h~ <= 0}``, ``h~(y) = 0`` by continuity, hence
+  ``|h~(x)| <= dist(x, boundary)``: exactly the distance-like property of
+  :mod:`stlqp.sets`, and ``h~(x) <= -m`` implies the ball ``B(x, m)`` lies in
+  the smooth set, which is what makes :meth:`Set.tightened` sound on it.
+
+Constructions
+-------------
+*Soft maximum* (log-sum-exp, e.g. Boyd and Vandenberghe, *Convex
+Optimization*, 2004, Sec. 3.1.5; used as a smooth conjunction of barrier
+functions by Lindemann and Dimarogonas, IEEE L-CSS 2019): for pieces
+``h_1..h_N`` and ``k > 0``,
+
+.. math:: \mathrm{LSE}_k(h) = \tfrac1k \log \textstyle\sum_i e^{k h_i},
+          \qquad \max_i h_i \le \mathrm{LSE}_k(h) \le \max_i h_i + \tfrac{\log N}{k},
+
+computed with the maximum subtracted before ``exp``. Its gradient is
+``sum_i w_i grad h_i`` with softmax weights ``w_i >= 0``, ``sum w_i = 1``,
+so ``|grad LSE| <= max_i |grad h_i|`` (triangle inequality).
+
+* Polytope, box, infinity-norm ball: the pieces are the facet distances
+  ``(a_i.x - b_i)/|a_i|`` (unit normals, so each is 1-Lipschitz and the soft
+  max is too). Inner: ``h~ = LSE_k``; ``h~ <= 0`` gives ``max_i h_i <= 0``,
+  the point is in the polytope, where ``h_E = max_i h_i <= h~``. Gap
+  ``log N / k``.
+* 1-norm ball: the ``2^n`` facets ``s.(x - c) <= r``, ``s in {-1, 1}^n``,
+  with norm ``sqrt n``. Their soft max factorises,
+  ``sum_s exp(k s.z) = prod_j 2 cosh(k z_j)``, so with ``z = (x - c)/sqrt n``
+  ``h~ = (1/k) sum_j log(2 cosh(k z_j)) - r / sqrt n`` costs ``O(n)``, has
+  gradient ``tanh(k z)/sqrt n`` (norm ``<= 1``) and, by
+  ``|t| <= log(2 cosh t) <= |t| + log 2``, gap ``n log 2 / k``.
+* Intersection: ``h~ = LSE_k(h~_j)`` of the parts' inner approximations.
+  ``h~ <= 0`` gives every ``h~_j <= h~ <= 0``, so ``h_{E,j} <= h~_j <= h~`` for
+  all ``j`` and ``h_E = max_j h_{E,j} <= h~``. (With the same ``k``, nesting
+  soft maxima is the soft maximum of all pieces, so nothing is lost.)
+* Complement (an obstacle's outside): the obstacle is approximated from
+  *outside* by ``h_O`` with ``h_O(x) >= 0 => h_O(x) <= h_X(x)``, and
+  ``h~ = -h_O``. For polytope-like obstacles ``h_O = LSE_k - log N / k <=
+  max_i h_i <= h_X`` (the exact ``h_X`` of a box or norm ball is at least the
+  facet maximum outside, and equal inside); for intersections
+  ``h_O = LSE_k(h_{O,j}) - log J / k <= max_j h_{O,j}``; the complement of a
+  complement uses the inner approximation again.
+* Tightened sets ``h_X + m`` (``m >= 0`` for inner, ``m <= 0`` for outer
+  approximations): the approximation of ``X`` tightened by ``m``.
+
+Gap bookkeeping
+---------------
+Each approximation carries an *offset* ``g`` and a *slope* ``c >= 1`` with
+``h~ <= g + h_E / c`` wherever ``h_E <= 0`` (inner), respectively
+``h_O >= h_X / c - g`` wherever ``h_X >= 0`` (outer); the reported gap is
+``c g``. Polytope-like pieces: ``c = 1``, ``g = log N / k``, except the
+outer approximation of a box, infinity- or 1-norm ball, whose exact ``h`` is
+the Euclidean distance outside, at most ``sqrt(n)`` times the facet maximum
+(``|max(q,0)|_2 <= sqrt(n) max_j q_j``; for the 1-ball, the point
+``r d / |d|_1`` is in the ball, at distance ``<= |d|_1 - r``), so ``c = sqrt n``.
+Intersections: inner ``g = LSE_k(g_j)``, outer ``g = max_j g_j + log J / k``,
+``c = max_j c_j`` (using ``h_{E,j} / c_j <= h_E / c`` where ``h_E <= 0``).
+Complements swap inner and outer with the same ``(g, c)``. Tightening by
+``m`` adds ``|m| (1 - 1/c)`` to ``g``. The bound is also checked by sampling
+(:attr:`SmoothApproximation.gap_measured`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
+from stlqp.sets import Complement, Set, Tightened, as_vector
+
+__all__ = [
+    "DEFAULT_TIGHTNESS",
+    "SmoothApproximation",
+    "SoftMaxAffine",
+    "SoftL1Ball",
+    "SoftMax",
+    "smooth_inner",
+]
+
+#: Default soft-max sharpness ``k`` (1 / state unit). With it the square of
+#: scenario 3 gets a gap bound ``log 4 / 50 = 0.028`` and the diamonds
+#: ``2 log 2 / 50 = 0.028`` (5.6 % of their radius 0.5); pass a larger value
+#: for smaller sets, a smaller one for gentler curvature (the boundary's
+#: curvature at a rounded corner is of order ``k``).
+DEFAULT_TIGHTNESS: float = 50.0
+
+
+def _positive(value: float, name: str) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be a positive finite number, got {value}")
+    return value
+
+
+def _finite(value: float, name: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _lse(z: NDArray[np.float64], k: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Soft maximum along the last axis and its softmax weights (stable)."""
+    zmax = z.max(axis=-1, keepdims=True)
+    e = np.exp(k * (z - zmax))
+    total = e.sum(axis=-1)
+    return zmax[..., 0] + np.log(total) / k, e / total[..., None]
+
+
+def _lse_scalar(values: list[float], k: float) -> float:
+    top = max(values)
+    return top + math.log(sum(math.exp(k * (v - top)) for v in values)) / k
+
+
+@dataclass(frozen=True)
+class SoftMaxAffine(Set):
+    """``h(x) = (1/k) log sum_i exp(k (a_i.x - b_i)) - shift`` with unit ``a_i``.
+
+    The soft maximum of the signed distances to the hyperplanes ``a_i.x = b_i``:
+    ``max_i (a_i.x - b_i) - shift <= h <= max_i (a_i.x - b_i) + log(N)/k - shift``,
+    ``|grad h| <= 1``, ``C^infinity``. With ``shift = 0`` its zero-sublevel set
+    lies inside the polytope ``{A x <= b}``; with ``shift = log(N)/k`` it
+    contains it.
+
+    Parameters
+    ----------
+    normals : array_like, shape (N, n)
+        Rows ``a_i``, finite and non-zero; rescaled to unit length (with
+        ``offsets``), which leaves the polytope unchanged.
+    offsets : array_like, shape (N,)
+        ``b_i``.
+    k : float
+        Sharpness, positive.
+    shift : float, default 0
+        Constant subtracted from the soft maximum.
+    """
+
+    normals: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+    k: float
+    shift: float = 0.0
+
+    def __post_init__(self) -> None:
+        A = np.asarray(self.normals, dtype=float)
+        if A.ndim != 2 or A.shape[0] == 0 or A.shape[1] == 0 or not np.all(np.isfinite(A)):
+            raise ValueError(f"soft-max normals must be a finite non-empty matrix, got shape {A.shape}")
+        b = as_vector(self.offsets, "soft-max offsets", A.shape[0])
+        norms = np.linalg.norm(A, axis=1)
+        if np.any(norms == 0.0):
+            raise ValueError("soft-max normals must not have a zero row")
+        object.__setattr__(self, "normals", A / norms[:, None])
+        object.__setattr__(self, "offsets", b / norms)
+        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
+
+    @property
+    def dim(self) -> int:
+        return int(self.normals.shape[1])
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        z = np.asarray(x, dtype=float) @ self.normals.T - self.offsets
+        return _lse(z, self.k)[0] - self.shift
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.value_and_gradient(x)[1]
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:  # one state: fewer array operations (controller hot path)
+            z = self.normals @ x - self.offsets
+            top = float(z.max())
+            e = np.exp(self.k * (z - top))
+            total = float(e.sum())
+            return np.float64(top + math.log(total) / self.k - self.shift), (e @ self.normals) / total
+        z = x @ self.normals.T - self.offsets
+        value, weights = _lse(z, self.k)
+        return value - self.shift, weights @ self.normals
+
+    def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        # {h <= 0} lies in {max_i (a_i.x - b_i) <= shift}.
+        return polytope_bounding_box(self.normals, self.offsets + self.shift)
+
+    def describe(self) -> str:
+        return f"soft max (k = {self.k:g}) of {self.normals.shape[0]} facets, shift {self.shift:g}"
+
+
+@dataclass(frozen=True)
+class SoftL1Ball(Set):
+    """Soft maximum of the ``2^n`` facets of a 1-norm ball, in ``O(n)``.
+
+    ``h(x) = (1/k) sum_j log(2 cosh(k z_j)) - r / sqrt(n) - shift`` with
+    ``z = (x - c)/sqrt(n)``, which equals ``(1/k) log sum_s exp(k (s.(x - c) -
+    r)/sqrt(n)) - shift`` over the sign vectors ``s`` (the product
+    ``prod_j (e^{k z_j} + e^{-k z_j})`` expands into that sum). With
+    ``m(x) = (|x - c|_1 - r)/sqrt(n)``: ``m - shift <= h <= m + n log(2)/k -
+    shift``, gradient ``tanh(k z)/sqrt(n)`` of norm ``<= 1``, ``C^infinity``.
+    Evaluated as ``log(2 cosh t) = |t| + log1p(exp(-2|t|))`` (no overflow).
+
+    Parameters
+    ----------
+    center : array_like, shape (n,)
+    radius : float
+        Positive.
+    k : float
+        Sharpness, positive.
+    shift : float, default 0
+    """
+
+    center: NDArray[np.float64]
+    radius: float
+    k: float
+    shift: float = 0.0
+    _root_n: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        center = as_vector(self.center, "soft 1-ball center")
+        if center.shape[0] == 0:
+            raise ValueError("soft 1-ball center must have at least one entry")
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "radius", _positive(self.radius, "soft 1-ball radius"))
+        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "shift", _finite(self.shift, "soft 1-ball shift"))
+        object.__setattr__(self, "_root_n", math.sqrt(center.shape[0]))
+
+    @property
+    def dim(self) -> int:
+        return int(self.center.shape[0])
+
+    def _scaled(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.k * (np.asarray(x, dtype=float) - self.center) / self._root_n
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        t = np.abs(self._scaled(x))
+        logcosh2 = t + np.log1p(np.exp(-2.0 * t))  # log(2 cosh t)
+        return logcosh2.sum(axis=-1) / self.k - self.radius / self._root_n - self.shift
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return np.tanh(self._scaled(x)) / self._root_n
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        z = self._scaled(x)
+        t = np.abs(z)
+        logcosh2 = t + np.log1p(np.exp(-2.0 * t))  # log(2 cosh t)
+        value = logcosh2.sum(axis=-1) / self.k - self.radius / self._root_n - self.shift
+        return value, np.tanh(z) / self._root_n
+
+    def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # {h <= 0} lies in {|x - c|_1 <= r + sqrt(n) shift} (when that is >= 0).
+        reach = max(self.radius + self._root_n * self.shift, 0.0)
+        return self.center - reach, self.center + reach
+
+    def describe(self) -> str:
+        return f"soft 1-ball (k = {self.k:g}) |x - {self.center.tolist()}|_1 <~ {self.radius:g}, shift {self.shift:g}"
+
+
+@dataclass(frozen=True)
+class SoftMax(Set):
+    """``h(x) = (1/k) log sum_j exp(k h_j(x)) - shift`` of smooth parts.
+
+    ``max_j h_j - shift <= h <= max_j h_j + log(J)/k - shift``; the gradient
+    ``sum_j w_j grad h_j`` (softmax weights) has norm at most
+    ``max_j |grad h_j|``, so ``h`` is 1-Lipschitz when every part is. ``C^1``
+    wherever every part is.
+
+    Parameters
+    ----------
+    parts : iterable of Set
+        Smooth sets of one dimension; stored as a tuple.
+    k : float
+        Sharpness, positive.
+    shift : float, default 0
+    """
+
+    parts: tuple[Set, ...]
+    k: float
+    shift: float = 0.0
+
+    def __post_init__(self) -> None:
+        parts = tuple(self.parts)
+        if not parts:
+            raise ValueError("soft max needs at least one part")
+        for i, part in enumerate(parts):
+            if not isinstance(part, Set):
+                raise ValueError(f"soft-max part {i} is not a set: {part!r}")
+            if not part.smooth:
+                raise ValueError(f"soft-max part {i} is not smooth: {part.describe()}")
+        dims = [part.dim for part in parts]
+        if len(set(dims)) != 1:
+            raise ValueError(f"soft-max parts must have the same dimension, got {dims}")
+        object.__setattr__(self, "parts", parts)
+        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
+
+    @property
+    def dim(self) -> int:
+        return self.parts[0].dim
+
+    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=float)
+        z = np.stack([np.asarray(part.value(x), dtype=float) for part in self.parts], axis=-1)
+        return _lse(z, self.k)[0] - self.shift
+
+    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
+        return self.value_and_gradient(x)[1]
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = np.asarray(x, dtype=float)
+        pairs = [part.value_and_gradient(x) for part in self.parts]
+        if x.ndim == 1:  # one state: scalar arithmetic (controller hot path)
+            values = [float(v) for v, _ in pairs]
+            top = max(values)
+            weights = [math.exp(self.k * (v - top)) for v in values]
+            total = math.fsum(weights)
+            grad = sum(w * np.asarray(g, dtype=float) for w, (_, g) in zip(weights, pairs)) / total
+            return np.float64(top + math.log(total) / self.k - self.shift), grad
+        z = np.stack([np.asarray(v, dtype=float) for v, _ in pairs], axis=-1)
+        grads = np.stack([np.broadcast_to(np.asarray(g, dtype=float), x.shape) for _, g in pairs], axis=-2)
+        value, weights = _lse(z, self.k)
+        return value - self.shift, np.einsum("...j,...ji->...i", weights, grads)
+
+    def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        if self.shift > 0.0:  # the parts' sets grow by an unknown amount
+            return None
+        # {h <= 0} lies in every part's set.
+        boxes = [box for box in (part.bounding_box() for part in self.parts) if box is not None]
+        if not boxes:
+            return None
+        lower = np.max([lo for lo, _ in boxes], axis=0)
+        upper = np.min([hi for _, hi in boxes], axis=0)
+        return lower, np.maximum(upper, lower)
+
+    def describe(self) -> str:
+        inner = ", ".join(part.describe() for part in self.parts)
+        return f"soft max (k = {self.k:g}, shift {self.shift:g}) of [{inner}]"
+
+
+@dataclass(frozen=True)
+class SmoothApproximation:
+    """A smooth inner approximation and what is guaranteed about it.
+
+    Attributes
+    ----------
+    exact : Set
+        The exact set ``{h_E <= 0}`` (for the verifier).
+    smooth : Set
+        The smooth set ``{h~ <= 0}`` (for the controller), ``smooth = True``.
+        Guarantee: ``h~(x) <= 0`` implies ``h_E(x) <= h~(x)``.
+    gap : float
+        Proved bound: ``h_E(x) <= -gap`` implies ``h~(x) <= 0``. ``0`` when the
+        exact set was already smooth.
+    gap_measured : float
+        Largest ``-h_E`` found at sampled points of the exact set that are
+        not strictly inside the smooth set (uniform samples around the set
+        and points on the smooth boundary): a lower estimate of the smallest
+        valid gap, at most ``gap``. ``nan`` when no bounded sampling region is
+        known (e.g. the outside of a half-space) or sampling was switched off.
+    method : str
+        The construction used, in words.
+    tightness : float
+        The soft-max sharpness ``k`` used.
+    """
+
+    exact: Set
+    smooth: Set
+    gap: float
+    gap_measured: float
+    method: str
+    tightness: float
+
+
+@dataclass(frozen=True)
+class _Approx:
+    """A smooth approximation with its offset ``g`` and slope ``c`` (module docstring)."""
+
+    set: Set
+    offset: float
+    slope: float
+    method: str
+
+    @property
+    def gap(self) -> float:
+        return self.slope * self.offset
+
+
+def _negate(s: Set) -> Set:
+    return s.inner if isinstance(s, Complement) else Complement(s)
+
+
+def _box_rows(center: NDArray[np.float64], half: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    n = center.shape[0]
+    eye = np.eye(n)
+    return np.vstack([eye, -eye]), np.concatenate([center + half, half - center])
+
+
+def _polyhedral_rows(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64], bool] | None:
+    """Unit facet rows of a box-like set, and whether its ``h`` is the Euclidean distance outside."""
+    if isinstance(s, Box):
+        return (*_box_rows(0.5 * (s.lower + s.upper), 0.5 * (s.upper - s.lower)), True)
+    if isinstance(s, NormBall) and s.p == math.inf:
+        return (*_box_rows(s.center, np.full(s.dim, s.radius)), True)
+    if isinstance(s, Polytope):
+        A, b = s.unit_rows
+        return A, b, False
+    return None
+
+
+def _unsupported(s: Set) -> TypeError:
+    return TypeError(
+        f"no smooth approximation is known for {s.describe()} ({type(s).__name__}); supported: smooth sets, "
+        "NormBall, Box, Polytope, Intersection, Complement and Tightened of these"
+    )
+
+
+def _inner(s: Set, k: float) -> _Approx:
+    """Smooth ``h~`` with ``h~ <= 0 => h_E <= h~`` and ``h~ <= g + h_E/c`` where ``h_E <= 0``."""
+    if s.smooth:
+        return _Approx(s, 0.0, 1.0, f"smooth, used as is: {s.describe()}")
+    rows = _polyhedral_rows(s)
+    if rows is not None:
+        A, b, _ = rows
+        n_rows = A.shape[0]
+        return _Approx(SoftMaxAffine(A, b, k), math.log(n_rows) / k, 1.0, f"log-sum-exp of {n_rows} facets")
+    if isinstance(s, NormBall) and s.p == 1.0:
+        n = s.dim
+        return _Approx(SoftL1Ball(s.center, s.radius, k), n * math.log(2.0) / k, 1.0,
+                       f"log-sum-exp of the 2^{n} facets of a 1-ball (product of cosh)")
+    if isinstance(s, Intersection):
+        parts = [_inner(part, k) for part in s.parts]
+        if len(parts) == 1:
+            return parts[0]
+        offset = _lse_scalar([p.offset for p in parts], k)
+        slope = max(p.slope for p in parts)
+        method = "log-sum-exp of [" + "; ".join(p.method for p in parts) + "]"
+        return _Approx(SoftMax(tuple(p.set for p in parts), k), offset, slope, method)
+    if isinstance(s, Complement):
+        outer = _outer(s.inner, k)
+        return _Approx(_negate(outer.set), outer.offset, outer.slope,
+                       f"outside of an outer approximation ({outer.method})")
+    if isinstance(s, Tightened):
+        if s.margin < 0.0:
+            raise ValueError(
+                f"cannot build a smooth inner approximation of {s.describe()}: the margin {s.margin:g} is "
+                "negative (a loosened non-smooth set); tighten by a margin >= 0"
+            )
+        base = _inner(s.base, k)
+        offset = base.offset + s.margin * (1.0 - 1.0 / base.slope)
+        return _Approx(Tightened(base.set, s.margin), offset, base.slope,
+                       f"({base.method}) tightened by {s.margin:g}")
+    raise _unsupported(s)
+
+
+def _outer(s: Set, k: float) -> _Approx:
+    """Smooth ``h_O`` with ``h_O >= 0 => h_O <= h_X`` and ``h_O >= h_X/c - g`` where ``h_X >= 0``."""
+    if s.smooth:
+        return _Approx(s, 0.0, 1.0, f"smooth, used as is: {s.describe()}")
+    rows = _polyhedral_rows(s)
+    if rows is not None:
+        A, b, euclidean_outside = rows
+        n_rows = A.shape[0]
+        offset = math.log(n_rows) / k
+        slope = math.sqrt(s.dim) if euclidean_outside else 1.0
+        return _Approx(SoftMaxAffine(A, b, k, shift=offset), offset, slope,
+                       f"log-sum-exp of {n_rows} facets minus log({n_rows})/k")
+    if isinstance(s, NormBall) and s.p == 1.0:
+        n = s.dim
+        offset = n * math.log(2.0) / k
+        return _Approx(SoftL1Ball(s.center, s.radius, k, shift=offset), offset, math.sqrt(n),
+                       f"log-sum-exp of the 2^{n} facets of a 1-ball minus {n} log(2)/k")
+    if isinstance(s, Intersection):
+        parts = [_outer(part, k) for part in s.parts]
+        if len(parts) == 1:
+            return parts[0]
+        shift = math.log(len(parts)) / k
+        offset = max(p.offset for p in parts) + shift
+        slope = max(p.slope for p in parts)
+        method = f"log-sum-exp minus log({len(parts)})/k of [" + "; ".join(p.method for p in parts) + "]"
+        return _Approx(SoftMax(tuple(p.set for p in parts), k, shift=shift), offset, slope, method)
+    if isinstance(s, Complement):
+        inner = _inner(s.inner, k)
+        return _Approx(_negate(inner.set), inner.offset, inner.slope,
+                       f"outside of an inner approximation ({inner.method})")
+    if isinstance(s, Tightened):
+        if s.margin > 0.0:
+            raise ValueError(
+                f"cannot build a smooth outer approximation of {s.describe()} (needed for its complement): "
+                f"the margin {s.margin:g} is positive; use the complement of the base set, tightened"
+            )
+        base = _outer(s.base, k)
+        offset = base.offset - s.margin * (1.0 - 1.0 / base.slope)
+        return _Approx(Tightened(base.set, s.margin), offset, base.slope,
+                       f"({base.method}) tightened by {s.margin:g}")
+    raise _unsupported(s)
+
+
+def _sampling_box(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """A box that holds the part of the boundary of ``s`` where the gap lives."""
+    box = s.bounding_box()
+    if box is not None:
+        return box
+    if isinstance(s, Complement):
+        return _sampling_box(s.inner)
+    if isinstance(s, Tightened):
+        return _sampling_box(s.base)
+    if isinstance(s, Intersection):
+        boxes = [b for b in (_sampling_box(part) for part in s.parts) if b is not None]
+        if boxes:
+            return np.min([lo for lo, _ in boxes], axis=0), np.max([hi for _, hi in boxes], axis=0)
+    return None
+
+
+def _project_to_boundary(s: Set, x: NDArray[np.float64], scale: float, iterations: int = 40) -> NDArray[np.float64]:
+    """Newton steps ``x -= h grad / |grad|^2`` towards ``{h = 0}``; returns the converged points."""
+    y = x.copy()
+    for _ in range(iterations):
+        h, g = s.value_and_gradient(y)
+        g2 = np.einsum("...i,...i->...", g, g)
+        ok = g2 > 1e-12
+        step = np.where(ok, h / np.where(ok, g2, 1.0), 0.0)[..., None] * g
+        length = np.linalg.norm(step, axis=-1, keepdims=True)
+        step = step * np.minimum(1.0, scale / np.maximum(length, 1e-300))
+        y = y - step
+    h = s.value(y)
+    return y[np.abs(h) <= 1e-10 * (1.0 + scale)]
+
+
+def _measure(exact: Set, smooth: Set, gap: float, samples: int, seed: int) -> tuple[float, bool]:
+    """Sampled gap and whether the smooth set looks empty while the exact one is not."""
+    box = _sampling_box(exact)
+    if box is None or samples <= 0:
+        return math.nan, False
+    lower, upper = (np.asarray(v, dtype=float) for v in box)
+    extent = float(np.max(upper - lower))
+    pad = 2.0 * gap + 0.05 * extent + 1e-9
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(lower - pad, upper + pad, size=(samples, exact.dim))
+    on_boundary = _project_to_boundary(smooth, x[: max(1, samples // 4)], scale=extent + 2.0 * pad)
+    points = np.concatenate([x, on_boundary], axis=0)
+    h_exact = np.asarray(exact.value(points), dtype=float)
+    h_smooth = np.asarray(smooth.value(points), dtype=float)
+    in_exact = h_exact <= 0.0
+    missed = in_exact & (h_smooth >= 0.0)
+    measured = float(np.max(-h_exact[missed])) if np.any(missed) else 0.0
+    looks_empty = bool(np.any(in_exact)) and not bool(np.any(h_smooth <= 1e-12))
+    return max(measured, 0.0), looks_empty
+
+
+def smooth_inner(
+    set_: Set,
+    tightness: float | None = None,
+    *,
+    samples: int = 10_000,
+    seed: int = 0,
+) -> SmoothApproximation:
+    """A continuously differentiable inner approximation of ``set_``.
+
+    Parameters
+    ----------
+    set_ : Set
+        The exact set: a smooth :class:`~stlqp.sets.Set` (returned as is), a
+        :class:`~stlqp.nonsmooth.NormBall`, :class:`~stlqp.nonsmooth.Box`,
+        :class:`~stlqp.nonsmooth.Polytope`,
+        :class:`~stlqp.nonsmooth.Intersection`,
+        :class:`~stlqp.sets.Complement` or :class:`~stlqp.sets.Tightened`
+        (margin ``>= 0``) built from these.
+    tightness : float, optional
+        Soft-max sharpness ``k > 0`` in 1 / state unit; default
+        :data:`DEFAULT_TIGHTNESS`. The gap bound scales as ``1/k``.
+    samples : int, default 10000
+        Number of random states used to measure the gap (0: skip).
+    seed : int, default 0
+        Seed of the sampling (the result is deterministic).
+
+    Returns
+    -------
+    SmoothApproximation
+        ``smooth`` with ``h~ <= 0 => h_E <= h~`` (inclusion, margins carry
+        over), ``h_E <= -gap => h~ <= 0``, and ``|grad h~| <= 1`` when the
+        smooth parts are 1-Lipschitz (module docstring for the proofs).
+
+    Raises
+    ------
+    TypeError
+        For a kind of set with no known construction.
+    ValueError
+        For a non-positive ``tightness``, a tightened set with a negative
+        margin (or a complement of one with a positive margin), or when the
+        sampled smooth set is empty although the exact one is not (the gap is
+        larger than the set: increase ``tightness``).
+    """
+    if not isinstance(set_, Set):
+        raise TypeError(f"smooth_inner needs a Set, got {type(set_).__name__}")
+    k = DEFAULT_TIGHTNESS if tightness is None else _positive(tightness, "tightness")
+    if isinstance(samples, bool) or int(samples) != samples or samples < 0:
+        raise ValueError(f"samples must be a non-negative integer, got {samples!r}")
+    if set_.smooth:
+        return SmoothApproximation(set_, set_, 0.0, 0.0, "already smooth: used as is", k)
+    approx = _inner(set_, k)
+    gap = approx.gap
+    measured, looks_empty = _measure(set_, approx.set, gap, int(samples), seed)
+    if looks_empty:
+        raise ValueError(
+            f"the smooth inner approximation of {set_.describe()} is empty at tightness {k:g} "
+            f"(gap bound {gap:.3g} exceeds the set's depth); increase tightness"
+        )
+    return SmoothApproximation(set_, approx.set, gap, measured, approx.method, k)
