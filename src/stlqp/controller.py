@@ -203,8 +203,7 @@ class _PhasePlan:
     base_bounds: NDArray[np.float64]
     A_work: NDArray[np.float64]
     bupper_work: NDArray[np.float64]
-    grads_work: NDArray[np.float64]
-    h_work: NDArray[np.float64]
+    zero_rows: list[float]
     workspace: object
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
@@ -263,6 +262,10 @@ class Controller:
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
+        self._drift_free = system.linear is not None and not np.any(system.linear[0])
+        self._identity_input = system.linear is not None and (
+            system.linear[1].shape[0] == system.linear[1].shape[1] and np.array_equal(system.linear[1], np.eye(system.input_dim))
+        )
         self._plans = tuple(self._plan(p) for p in phases)
         self._min_norm_input = self._least_norm_input()
 
@@ -287,8 +290,8 @@ class Controller:
         base_bounds = np.array([g.settling_bound for g in gains])
         return _PhasePlan(
             phase, layout, gains, labels, fallback, sets, base_bounds,
-            layout.A.copy(), layout.bupper.copy(), np.zeros((n_task, self.system.state_dim)),
-            np.zeros(n_task),
+            layout.A.copy(), layout.bupper.copy(),
+            [0.0] * n_task,
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
             ),
@@ -336,12 +339,27 @@ class Controller:
         lf : (p + r,) ``L_f h = dh/dx f(x)`` (paper, Sec. II-A)
         lg : (p + r, m) ``L_g h = dh/dx g(x)``
         """
-        plan = self._plans[k]
-        grads = plan.grads_work
-        h = plan.h_work
-        for i, s in enumerate(plan.sets):
-            h[i], grads[i] = s.value_and_gradient(x)
-        return h, grads @ self.system.f(x), grads @ self.system.g(x)
+        h, lf, lg = self._rows(self._plans[k], np.asarray(x, dtype=float))
+        return np.array(h), np.array(lf), lg.copy()
+
+    def _rows(self, plan: _PhasePlan, x: NDArray[np.float64]) -> tuple[list[float], list[float], NDArray]:
+        """:meth:`rows` as the hot path needs it: Python lists for the scalars."""
+        xl = x.tolist()
+        h = []
+        grads = []
+        for s in plan.sets:
+            value, grad = s.value_and_gradient_list(xl)
+            h.append(value)
+            grads.append(grad)
+        G = np.array(grads)
+        linear = self.system.linear
+        if linear is None:
+            return h, (G @ self.system.f(x)).tolist(), G @ self.system.g(x)
+        # linear model f = A x, g = B: no calls of f and g; drift-free skips L_f h
+        lg = G if self._identity_input else G @ linear[1]
+        if self._drift_free:
+            return h, plan.zero_rows, lg
+        return h, (G @ (linear[0] @ x)).tolist(), lg
 
     def assemble(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
         """The QP at ``(t, x)``: ``(phase, layout, A, bupper)``.
@@ -357,14 +375,14 @@ class Controller:
         plan = self._plans[k]
         layout = plan.layout
         p = layout.n_keep
-        h_arr, lf_arr, lg = self.rows(k, x)
+        # small loops over Python floats: cheaper than NumPy calls on 2-5 rows
+        h, lf, lg = self._rows(plan, x)
+        if not math.isfinite(sum(h) + sum(lf)):
+            raise FloatingPointError(f"non-finite set value or Lie derivative at t = {t}, x = {x.tolist()}")
         A = plan.A_work
         bupper = plan.bupper_work
         nv = layout.n_var
         A[: layout.n_task_rows, : layout.input_dim] = lg
-        # small loops over Python floats: cheaper than NumPy calls on 2-5 rows
-        h = h_arr.tolist()
-        lf = lf_arr.tolist()
         lam = self.options.cbf_gain
         if layout.formulation == "sound":
             for i in range(p):

@@ -338,12 +338,12 @@ _DAQP_STATUS = {
 
 
 def _daqp_result(z, exitflag, info, n_var: int, elapsed: float) -> QPSolution:
-    # exitflag 1 is optimal; z @ z is a cheap finiteness check of all of z
-    ok = exitflag == 1 and math.isfinite(float(z @ z))
-    if not ok:
-        z = np.zeros(n_var)
-    status = "optimal" if ok else _DAQP_STATUS.get(int(exitflag), f"exitflag {exitflag}")
-    return QPSolution(z, ok, int(exitflag), status, info["lam"][n_var:], elapsed)
+    # exitflag 1: optimal. The caller guarantees finite problem data (the
+    # controller checks its rows), so an optimal z is finite.
+    if exitflag == 1:
+        return QPSolution(z, True, 1, "optimal", info["lam"][n_var:], elapsed)
+    status = _DAQP_STATUS.get(int(exitflag), f"exitflag {exitflag}")
+    return QPSolution(np.zeros(n_var), False, int(exitflag), status, info["lam"][n_var:], elapsed)
 
 
 @dataclass(frozen=True)

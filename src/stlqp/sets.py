@@ -24,6 +24,7 @@ one class that implements :meth:`Set.value` and :meth:`Set.gradient`.
 from __future__ import annotations
 
 import math
+import operator
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -97,6 +98,16 @@ class Set(ABC):
         """Both ``h(x)`` and ``dh/dx(x)``; subclasses may share work."""
         return self.value(x), self.gradient(x)
 
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        """``h`` and ``dh/dx`` at one state given as a list of floats, as Python numbers.
+
+        The controller's hot path: for the few-dimensional states of these
+        problems, plain float arithmetic is several times cheaper than NumPy
+        calls. Subclasses override it; this default goes through NumPy.
+        """
+        h, g = self.value_and_gradient(np.asarray(x, dtype=float))
+        return float(h), g.tolist()
+
     def contains(self, x: ArrayLike) -> NDArray[np.bool_]:
         """Boolean mask of the states with ``h(x) <= 0``."""
         return self.value(x) <= 0.0
@@ -127,10 +138,12 @@ class Ball(Set):
 
     center: NDArray[np.float64]
     radius: float
+    _center_list: list[float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", as_vector(self.center, "ball center"))
         object.__setattr__(self, "radius", _positive(self.radius, "ball radius"))
+        object.__setattr__(self, "_center_list", self.center.tolist())
 
     @property
     def dim(self) -> int:
@@ -151,6 +164,13 @@ class Ball(Set):
         norm = np.sqrt(np.einsum("...i,...i->...", d, d))
         safe = np.where(norm > 0.0, norm, 1.0)
         return norm - self.radius, d / safe[..., None]
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        c = self._center_list
+        norm = math.dist(x, c)
+        if norm == 0.0:
+            return -self.radius, [0.0] * len(c)
+        return norm - self.radius, [(xi - ci) / norm for xi, ci in zip(x, c)]
 
     def bounding_box(self):
         return self.center - self.radius, self.center + self.radius
@@ -180,6 +200,8 @@ class Ellipse(Set):
     semi_axes: NDArray[np.float64]
     _inv_sq: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _scale: float = field(init=False, repr=False, compare=False)
+    _center_list: list[float] = field(init=False, repr=False, compare=False)
+    _inv_sq_list: list[float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         center = as_vector(self.center, "ellipse center")
@@ -190,6 +212,8 @@ class Ellipse(Set):
         object.__setattr__(self, "semi_axes", axes)
         object.__setattr__(self, "_inv_sq", 1.0 / axes**2)
         object.__setattr__(self, "_scale", float(axes.min()))
+        object.__setattr__(self, "_center_list", center.tolist())
+        object.__setattr__(self, "_inv_sq_list", self._inv_sq.tolist())
 
     @property
     def dim(self) -> int:
@@ -213,6 +237,15 @@ class Ellipse(Set):
         safe = np.where(q > 0.0, q, 1.0)
         return self._scale * (q - 1.0), (self._scale / safe)[..., None] * w
 
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        d = [xi - ci for xi, ci in zip(x, self._center_list)]
+        w = [di * wi for di, wi in zip(d, self._inv_sq_list)]
+        q = math.sqrt(sum(map(operator.mul, d, w)))
+        if q == 0.0:
+            return -self._scale, [0.0] * len(d)
+        c = self._scale / q
+        return self._scale * (q - 1.0), [wi * c for wi in w]
+
     def bounding_box(self):
         return self.center - self.semi_axes, self.center + self.semi_axes
 
@@ -226,6 +259,7 @@ class Halfspace(Set):
 
     normal: NDArray[np.float64]
     offset: float
+    _normal_list: list[float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a = as_vector(self.normal, "halfspace a")
@@ -237,6 +271,7 @@ class Halfspace(Set):
             raise ValueError(f"halfspace b must be finite, got {b}")
         object.__setattr__(self, "normal", a / norm)
         object.__setattr__(self, "offset", b / norm)
+        object.__setattr__(self, "_normal_list", (a / norm).tolist())
 
     @property
     def dim(self) -> int:
@@ -248,6 +283,10 @@ class Halfspace(Set):
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(self.normal, x.shape).copy()
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        normal = self._normal_list
+        return sum(map(operator.mul, normal, x)) - self.offset, list(normal)
 
     def describe(self) -> str:
         return f"halfspace {self.normal.tolist()} . x <= {self.offset:g}"
@@ -276,6 +315,10 @@ class Complement(Set):
     def value_and_gradient(self, x: ArrayLike):
         h, dh = self.inner.value_and_gradient(x)
         return -h, -dh
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        h, dh = self.inner.value_and_gradient_list(x)
+        return -h, [-v for v in dh]
 
     def complement(self) -> Set:
         return self.inner
@@ -312,6 +355,10 @@ class Tightened(Set):
 
     def value_and_gradient(self, x: ArrayLike):
         h, dh = self.base.value_and_gradient(x)
+        return h + self.margin, dh
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        h, dh = self.base.value_and_gradient_list(x)
         return h + self.margin, dh
 
     def bounding_box(self):

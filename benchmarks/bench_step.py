@@ -1,0 +1,113 @@
+"""One controller step against the raw daqp solve and CVXPY, measured side by side.
+
+For each problem, the states are taken along a closed-loop run (realistic
+active sets). On the same states, in the same process, interleaved, this
+times:
+
+* ``stlqp``: ``Controller.step(t, x)``: rows, assembly, solve, diagnostics;
+* ``raw daqp``: ``daqp.solve`` on the very matrices ``step`` assembled
+  (assembly excluded): the floor a Python caller can reach with daqp;
+* ``cvxpy``: the same QP as a parametrised CVXPY problem (DPP: the row
+  data are Parameters, so CVXPY compiles once), solved per state.
+
+Only ratios measured in this one run are meaningful (shared, noisy
+machine). Run: ``python benchmarks/bench_step.py [--states N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import daqp
+import numpy as np
+
+from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.dynamics import paper_scenario1, single_integrator
+from stlqp.qp import InputPolytope
+from stlqp.sets import Ball, Ellipse
+from stlqp.simulate import simulate
+
+
+def problems():
+    """(name, controller, system, x0, t_final, time at which to evaluate)."""
+    s1 = paper_scenario1()
+    c1 = Controller(s1, reach_and_stay(Ball([0, 0], 0.95), 10.0, safe=Ellipse([0, 0], [9, 0.9])))
+    yield "scenario 1 (1 input, keep + reach)", c1, s1, (8.5, -0.1), 2.0
+    s2 = single_integrator(2)
+    S1, S2 = Ball([10, 5], 10), Ball([10, 0], 5)
+    phases = [
+        Phase(0.0, 5.0, (), (ReachTask(S1.tightened(0.05), 5.0, "S1"),)),
+        Phase(5.0, 15.0, (KeepTask(S1.tightened(0.025), "S1"),), (ReachTask(S2.tightened(0.05), 15.0, "S2"),)),
+    ]
+    c2 = Controller(s2, phases, InputPolytope.box([-7, -7], [7, 7]))
+    yield "scenario 2 (box |u_i| <= 7, keep + reach + slack)", c2, s2, (-5.0, -5.0), 15.0
+
+
+def cvxpy_problem(controller: Controller, phase_index: int):
+    import cvxpy as cp
+
+    plan = controller._plans[phase_index]
+    layout = plan.layout
+    n_rows = layout.A.shape[0]
+    z = cp.Variable(layout.n_var)
+    A = cp.Parameter((n_rows, layout.n_var))
+    b = cp.Parameter(n_rows)
+    nv = layout.n_var
+    lo, up = layout.blower[:nv], layout.bupper[:nv]
+    cons = [A @ z <= b]
+    for i in range(nv):
+        if lo[i] > -1e29:
+            cons.append(z[i] >= lo[i])
+        if up[i] < 1e29:
+            cons.append(z[i] <= up[i])
+    cost = 0.5 * cp.quad_form(z, layout.H) + layout.cost @ z
+    return cp.Problem(cp.Minimize(cost), cons), z, A, b
+
+
+def time_call(fn, repeats: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--states", type=int, default=400, help="states per problem (default 400)")
+    parser.add_argument("--cvxpy-states", type=int, default=60, help="states solved with CVXPY (slow)")
+    args = parser.parse_args()
+    print(f"{'problem':<52} {'stlqp step':>11} {'raw daqp':>9} {'cvxpy':>9}  {'step/daqp':>9} {'cvxpy/step':>10}")
+    for name, controller, system, x0, t_eval in problems():
+        traj = simulate(controller, system, x0, t_eval, dt=1e-2)
+        idx = np.linspace(0, traj.x.shape[0] - 1, args.states).astype(int)
+        states = traj.x[idx]
+        times = traj.t[idx]
+        step_us, raw_us, cvx_us = [], [], []
+        k_phase = len(controller.phases) - 1  # the phase with the most rows
+        prob, z, A_par, b_par = cvxpy_problem(controller, k_phase)
+        for j, (t, x) in enumerate(zip(times, states)):
+            t = controller.phases[k_phase].start  # every state on the last phase's QP
+            step_us.append(time_call(lambda: controller.step(t, x)) * 1e6)
+            k, layout, A, bupper = controller.assemble(t, x)
+            A, bupper = A.copy(), bupper.copy()
+            H, cost, blower, sense = layout.H, layout.cost, layout.blower, layout.sense
+            raw_us.append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense)) * 1e6)
+            if j < args.cvxpy_states:
+                A_par.value = A
+                b_par.value = bupper[layout.n_var:]
+                cvx_us.append(time_call(lambda: prob.solve(), repeats=1) * 1e6)
+                u_ref = z.value[: layout.input_dim]
+                u = controller.step(t, x)[0]
+                assert np.abs(u - u_ref).max() < 1e-4 * max(1.0, np.abs(u).max()), (u, u_ref)
+        s, r, c = (statistics.median(v) for v in (step_us, raw_us, cvx_us))
+        print(f"{name:<52} {s:>9.1f}us {r:>7.1f}us {c:>7.0f}us  {s / r:>9.2f} {c / s:>10.0f}")
+    print(f"(medians of the best of 3 per state; cvxpy {__import__('cvxpy').__version__} "
+          f"with its default solver, daqp {getattr(daqp, '__version__', '')})")
+
+
+if __name__ == "__main__":
+    main()
