@@ -1,0 +1,1118 @@
+r"""From an STL formula to timed phases of keep (CBF) and reach (PT-CLF) rows.
+
+Problem solved
+--------------
+The controller (:mod:`stlqp.controller`) works on *phases*: on each window
+``[t_i, t_{i+1})`` it keeps some sets (CBF rows, paper eqs. (S inv),
+(Si inv const)) and drives to others by a deadline (PT-CLF rows, eq.
+(Si+1 FxTS reach)). A mission is written as an STL formula over named sets
+(DESIGN.md, "Spec file"). This module
+
+* checks that the formula lies in the fragment the method handles,
+* translates it into :class:`~stlqp.controller.Phase` objects, with smooth,
+  tightened controller sets,
+* checks, with numeric margins, the assumptions the paper makes in Section IV
+  before Problem 2 (``S_i`` meets ``S_{i+1}``, ``S_s`` meets ``S_0``,
+  ``t_{i+1} - t_i >= Tbar > 0``), and
+* describes the result for people (:meth:`Schedule.describe`, printed by
+  ``stlqp check``) and for ``report.json`` (:meth:`Schedule.to_dict`).
+
+Fragment
+--------
+A conjunction (``&``, or a single conjunct) of ``G[a,b] P`` and ``F[a,b] P``
+where ``P`` is the name of a set and ``b`` may be ``inf`` for ``G`` (``G[0,inf)
+P`` is an always-safe set ``S_s``). ``F[a,inf) P`` has no deadline, so no
+prescribed-time row can serve it, and is refused too. Anything else --
+nesting (``G F P``), ``|``, ``!``, ``U``, ``true``/``false``, a predicate
+without a temporal operator, a temporal operator over a compound formula --
+raises :class:`FragmentError` naming the conjunct. Open and closed interval
+ends are treated alike by the translation (it enforces the closed version,
+which implies the open one for ``G``); the verifier evaluates the formula as
+written.
+
+Translation rule
+----------------
+Breakpoints ``B = {0} U {every finite interval end}``, sorted. The phases are
+the windows ``[B_k, B_{k+1})``; the last one ends at ``max B``, or at ``inf``
+when some ``G`` has an unbounded interval. For a breakpoint ``c > 0`` let
+``s(c)`` be the largest breakpoint ``< c``. Rows:
+
+* ``G[a,b] P`` with ``a = 0``: keep ``P`` in every phase of ``[0, b)``; it
+  needs ``x(0) in P`` (reported by :func:`check_schedule` when initial states
+  are given, and measured by the verifier).
+* ``G[a,b] P`` with ``a > 0``: reach ``P`` by ``a`` in the phase
+  ``[s(a), a)``; keep ``P`` in the phases of ``[a, b)``.
+* ``F[a,b] P``: reach ``P`` by ``b`` in the phases of ``[a, b)`` if ``a < b``,
+  in ``[s(b), b)`` if ``a = b > 0``; ``F[0,0] P`` needs ``x(0) in P``. Once
+  inside, the reach row of stlqp becomes the CBF ``dh/dt <= -lam h`` on the
+  target (:mod:`stlqp.qp`), which keeps the state there until ``b``.
+* Merging, per phase: keep rows of the same set are one row; reach rows of
+  the same set are one row with the *earliest* deadline (reaching by the
+  earlier deadline reaches by the later one, and the row keeps the target
+  afterwards); a set that is kept in a phase gets no reach row in it (see
+  below).
+
+The paper's chain ``G[t0,t1] phi_0 & F[t0,t1] phi_1 & G[t1,t2] phi_1 & F[t1,t2]
+phi_2 & ...`` (Problem 3, the STL form of Problem 2) becomes exactly the
+paper's construction: on ``[t_i, t_{i+1})`` keep ``S_i`` (and ``S_s``) and
+reach ``S_{i+1}`` by ``t_{i+1}`` (the reach row of ``G[t_{i+1}, .] phi_{i+1}``
+coincides with that of ``F[t_i, t_{i+1}] phi_{i+1}`` and is merged).
+Scenario 2, ``F[5,15] S2 & G[5,15] S1``, gives ``[0,5)``: reach ``S1`` by 5;
+``[5,15)``: keep ``S1``, reach ``S2`` by 15.
+
+Why it is sound
+---------------
+Within a phase the rows are exactly the conditions of Theorem 4 (eqs. (S
+inv), (Si inv const), (Si+1 FxTS reach)); Theorem 5 says the QP (QP u P2)
+meets them when it is feasible. Then, phase by phase, in continuous time:
+
+1. A keep row on ``P`` in ``[B_k, B_{k+1})`` makes ``P`` forward invariant
+   there (a ZCBF with fixed gain), *provided the state is in* ``P`` at
+   ``B_k``. By construction it is: a keep window ``[a, b)`` of ``G[a,b] P``
+   starts either at 0 (``x(0) in P`` is required) or at ``a > 0``, preceded
+   by a reach row with deadline ``a`` in ``[s(a), a)`` (or by a keep row of
+   ``P`` there, which then replaced the reach row). Because the sets are
+   closed and the trajectory is continuous, being in ``P`` on ``[a, b)``
+   gives ``x(b) in P`` too: ``G[a,b] P`` holds on the closed interval.
+2. A reach row with deadline ``d`` in ``[B_k, B_{k+1})``, ``B_{k+1} <= d``,
+   uses gains for the time ``d - B_k`` (fixed-time rule, Theorem 2 with
+   ``T = d - B_k``; :func:`stlqp.fixedtime.gains_for_deadline`), so the
+   target is reached by ``d`` (if the row is never relaxed) and kept
+   afterwards. A reach window that spans several phases restarts with the
+   remaining time at every breakpoint, a valid guarantee from any state.
+3. ``F[a,b] P``: the target is reached at some time ``<= b`` within
+   ``[a, b]`` and kept, so ``P`` holds at a time of ``[a, b]``.
+   If ``P`` is *kept* in a phase of ``[a, b)``, item 1 puts the state in
+   ``P`` at that phase's start, which satisfies ``F[a,b] P`` already; that is
+   why a kept set gets no reach row in the same phase. The same argument
+   covers ``G[a,b] P`` whose reach row would fall in a phase where ``P`` is
+   already kept (``G[0,10] P & G[5,15] P``): the state is in ``P`` at ``a``.
+4. Rows can only be met together if their sets share points: a reach target
+   must meet everything kept in its phase (the paper's ``S_i cap S_{i+1} !=
+   {}`` and ``S_s cap S_0 != {}``), the kept sets must share a point, and --
+   since a reached target stays invariant -- all targets of a phase and its
+   kept sets must share a point. These are the checks below.
+
+Margins (DESIGN.md, "Mathematics")
+----------------------------------
+Controller sets are smooth inner approximations of the exact sets (the set
+itself when ``smooth``; otherwise ``stlqp.smoothing.smooth_inner(set).smooth``,
+whose inclusion ``h~ <= 0 => h_E <= h~`` carries margins over to the exact
+set), then tightened: reach targets by ``margin``, keep sets by
+``margin / 2``. With distance-like ``h`` (:mod:`stlqp.sets`):
+
+* a PT-CLF alone stops *on* the boundary of its target; the target being
+  ``margin`` deep, the state arrives at robustness ``>= margin`` in the exact
+  set;
+* the state then has to be kept in the same set, whose keep version is only
+  ``margin / 2`` deep, so it starts *strictly inside* what it must keep
+  (``margin / 2`` of room for sampled-data effects, NOTES item 4), and the
+  verified robustness of the ``G`` is about ``margin / 2 > 0``.
+
+The goal of every :class:`~stlqp.controller.ReachTask` is the exact set.
+
+Assumption checks
+-----------------
+Each :class:`Check` has a numeric margin (positive = holds with that much
+room):
+
+1. every reach deadline ``d`` of a task leaves time after its window start
+   ``s``: margin ``d - s`` (the paper's ``Tbar > 0``);
+2. per phase, the *depth of a common point* of the tightened controller sets
+   that must hold together (each target with the kept sets; all targets
+   with the kept sets; the kept sets): ``max_x -max_i h_i(x)``, see
+   :func:`intersection_depth`. Positive: they intersect with that much room;
+   negative: they miss each other, and no point lies within ``|depth|`` of
+   all of them (for two sets with exact distances, half the gap);
+3. every reach target is nonempty after tightening (its depth is positive);
+4. when initial states are given, each lies in every set that ``x(0)`` must
+   be in (margin ``-h(x0)`` on the exact set).
+
+:func:`build_schedule` raises :class:`ScheduleError` listing every failed
+check unless called with ``check=False``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .controller import ControllerOptions, KeepTask, Phase, ReachTask
+from .fixedtime import gains_for_deadline
+from .sets import Ball, Ellipse, Set, Tightened
+from .stl import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Interval,
+    Literal,
+    Not,
+    Or,
+    Predicate,
+    Until,
+    conjuncts,
+    parse,
+)
+
+__all__ = [
+    "FragmentError",
+    "UnknownSetError",
+    "ScheduleError",
+    "Task",
+    "Check",
+    "SmoothedSet",
+    "Schedule",
+    "build_schedule",
+    "check_schedule",
+    "intersection_depth",
+    "fragment_tasks",
+    "format_time",
+    "json_float",
+]
+
+#: What every fragment error says the fragment is.
+FRAGMENT_TEXT = "only G[a,b] NAME and F[a,b] NAME over set names are supported, joined by '&'"
+
+
+class FragmentError(ValueError):
+    """A formula outside the fragment ``G[a,b] P`` / ``F[a,b] P`` joined by ``&``.
+
+    Attributes
+    ----------
+    conjunct : str
+        The text of the offending conjunct.
+    """
+
+    def __init__(self, conjunct: str, hint: str = "") -> None:
+        message = f"conjunct '{conjunct}': {FRAGMENT_TEXT}"
+        if hint:
+            message += f" ({hint})"
+        super().__init__(message)
+        self.conjunct = conjunct
+
+
+class UnknownSetError(ValueError):
+    """A predicate that names no known set.
+
+    Attributes
+    ----------
+    name : str
+        The unknown predicate name.
+    known : tuple of str
+        The names that are defined.
+    """
+
+    def __init__(self, name: str, conjunct: str, known: Sequence[str]) -> None:
+        names = ", ".join(sorted(known)) if known else "(none)"
+        super().__init__(f"conjunct '{conjunct}': unknown set '{name}'; known sets: {names}")
+        self.name = name
+        self.known = tuple(sorted(known))
+
+
+class ScheduleError(ValueError):
+    """Some assumption check failed (the message lists every failed check).
+
+    Attributes
+    ----------
+    failed : tuple of Check
+        The failed checks.
+    schedule : Schedule
+        The schedule that was built (for inspection).
+    """
+
+    def __init__(self, failed: Sequence["Check"], schedule: "Schedule") -> None:
+        lines = "\n".join(f"  - {c.message}" for c in failed)
+        super().__init__(
+            f"{len(failed)} assumption check(s) of the schedule failed "
+            f"(paper Sec. IV: consecutive sets must intersect, deadlines must leave time):\n{lines}"
+        )
+        self.failed = tuple(failed)
+        self.schedule = schedule
+
+
+def format_time(value: float) -> str:
+    """Short text of a time: ``5``, ``2.5``, ``inf``."""
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return f"{value:g}"
+
+
+def json_float(value: float) -> float | str | None:
+    """``value`` for JSON: ``+-inf`` as ``"inf"``/``"-inf"``, NaN as ``None``."""
+    value = float(value)
+    if math.isnan(value):
+        return None
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return value
+
+
+def _window_text(start: float, end: float) -> str:
+    return f"[{format_time(start)}, {format_time(end)})"
+
+
+# --------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Task:
+    """One conjunct of the formula and the windows it was given.
+
+    Attributes
+    ----------
+    text : str
+        The conjunct as text (``str`` of the formula node).
+    kind : {"G", "F"}
+        The temporal operator.
+    set_name : str
+        The predicate (set) name.
+    interval : Interval
+        The operator's interval.
+    reach_window : (float, float) or None
+        ``(start, deadline)``: the conjunct asks for a reach row on
+        ``[start, deadline)`` (before merging, see the module docstring).
+    keep_window : (float, float) or None
+        ``(start, end)``: keep rows on ``[start, end)``.
+    initial : bool
+        The conjunct needs ``x(0)`` in the set (``G[0,b]``, ``F[0,0]``).
+    """
+
+    text: str
+    kind: str
+    set_name: str
+    interval: Interval
+    reach_window: tuple[float, float] | None
+    keep_window: tuple[float, float] | None
+    initial: bool = False
+
+    @property
+    def deadline(self) -> float | None:
+        """The reach deadline, or ``None`` if the task has no reach window."""
+        return None if self.reach_window is None else self.reach_window[1]
+
+    @property
+    def reach_key(self) -> str | None:
+        """``"S2 by 15"``: the key of the task's reach time in reports."""
+        if self.reach_window is None:
+            return None
+        return f"{self.set_name} by {format_time(self.reach_window[1])}"
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary."""
+
+        def win(w):
+            return None if w is None else [json_float(w[0]), json_float(w[1])]
+
+        return {
+            "text": self.text,
+            "kind": self.kind,
+            "set": self.set_name,
+            "interval": str(self.interval),
+            "reach_window": win(self.reach_window),
+            "keep_window": win(self.keep_window),
+            "initial": self.initial,
+        }
+
+
+@dataclass(frozen=True)
+class Check:
+    """One assumption check.
+
+    Attributes
+    ----------
+    name : str
+        Short identifier, e.g. ``"phase [5, 15): reach S2 with keep S1"``.
+    passed : bool
+        Whether the assumption holds (``margin > 0``).
+    margin : float
+        How much room there is (positive) or how much is missing (negative),
+        in the units of the check (time or state distance).
+    message : str
+        A sentence for people, with the margin.
+    witness : tuple of float, optional
+        A point achieving the margin (intersection checks).
+    """
+
+    name: str
+    passed: bool
+    margin: float
+    message: str
+    witness: tuple[float, ...] | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary."""
+        return {
+            "name": self.name,
+            "passed": self.passed,
+            "margin": json_float(self.margin),
+            "message": self.message,
+            "witness": None if self.witness is None else [float(v) for v in self.witness],
+        }
+
+
+@dataclass(frozen=True)
+class SmoothedSet:
+    """A non-smooth set replaced by a smooth inner approximation in the controller.
+
+    Attributes
+    ----------
+    name : str
+    method : str
+        The construction (``SmoothApproximation.method``).
+    gap : float
+        Proved gap bound (``SmoothApproximation.gap``).
+    """
+
+    name: str
+    method: str
+    gap: float
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The formula as phases for the controller, with the assumption checks.
+
+    Attributes
+    ----------
+    phases : tuple of Phase
+        Consecutive windows ``[start, end)`` with their keep and reach rows
+        (labels are the set names); pass them to
+        :class:`~stlqp.controller.Controller`.
+    tasks : tuple of Task
+        The conjuncts, in formula order.
+    checks : tuple of Check
+        Every assumption check (module docstring).
+    horizon : float
+        End of the last phase (``inf`` when some ``G`` is unbounded).
+    options : ControllerOptions
+        The options the gains in :meth:`describe` are computed with.
+    margin : float
+        Tightening margin (reach targets by ``margin``, keep sets by half).
+    smoothed : tuple of SmoothedSet
+        Sets the controller uses a smooth inner approximation of.
+    """
+
+    phases: tuple[Phase, ...]
+    tasks: tuple[Task, ...]
+    checks: tuple[Check, ...]
+    horizon: float
+    options: ControllerOptions = field(default_factory=ControllerOptions)
+    margin: float = 0.05
+    smoothed: tuple[SmoothedSet, ...] = ()
+
+    @property
+    def passed(self) -> bool:
+        """True when every check passed."""
+        return all(c.passed for c in self.checks)
+
+    @property
+    def failed_checks(self) -> tuple[Check, ...]:
+        """The checks that failed."""
+        return tuple(c for c in self.checks if not c.passed)
+
+    @property
+    def last_breakpoint(self) -> float:
+        """The largest finite phase boundary (a natural simulation length)."""
+        ends = [p.end for p in self.phases if math.isfinite(p.end)]
+        return max(ends) if ends else self.phases[-1].start
+
+    def reach_tasks(self) -> tuple[Task, ...]:
+        """The tasks with a reach window."""
+        return tuple(t for t in self.tasks if t.reach_window is not None)
+
+    def describe(self, checks: bool = True) -> str:
+        """Readable multi-line text of the phases (and checks).
+
+        For every reach row: the deadline, the time ``T`` from the phase
+        start, and the gains ``a1, a2`` and settling-time bound that meet it
+        (:func:`stlqp.fixedtime.gains_for_deadline` with the options' ``mu``
+        and gain rule; for the ``paper`` formulation, where ``a1, a2`` are
+        decision variables, their lower bounds from (a1 T const),
+        (a2 T const)). The settling bound is Parsegov's
+        (``FixedTimeGains.settling_bound``).
+
+        Parameters
+        ----------
+        checks : bool, default True
+            Also list the assumption checks with their margins.
+
+        Returns
+        -------
+        str
+        """
+        opt = self.options
+        lines = [
+            f"{len(self.phases)} phase(s), horizon {format_time(self.horizon)}; "
+            f"margin {self.margin:g} (reach targets tightened by {self.margin:g}, "
+            f"keep sets by {self.margin / 2:g}); mu = {opt.mu:g}, gain rule '{opt.gains}', "
+            f"formulation '{opt.formulation}'"
+        ]
+        for s in self.smoothed:
+            lines.append(f"  set '{s.name}': smooth inner approximation ({s.method}), gap <= {s.gap:.3g}")
+        for i, phase in enumerate(self.phases, 1):
+            lines.append(f"  phase {i} {_window_text(phase.start, phase.end)}:")
+            keep = ", ".join(t.label for t in phase.keep) or "(nothing)"
+            lines.append(f"    keep   {keep}")
+            if not phase.reach:
+                lines.append("    reach  (nothing)")
+            for t in phase.reach:
+                T = t.deadline - phase.start
+                if opt.formulation == "paper":
+                    # QP u P2: a1, a2 are decision variables bounded below by (a1 T const), (a2 T const)
+                    g = gains_for_deadline(T, opt.mu, "paper")
+                    gains = f"a1 >= {g.a1:.4g}, a2 >= {g.a2:.4g} (free in QP u P2)"
+                else:
+                    g = gains_for_deadline(T, opt.mu, opt.gains)  # type: ignore[arg-type]
+                    gains = f"a1 = {g.a1:.4g}, a2 = {g.a2:.4g}"
+                lines.append(
+                    f"    reach  {t.label} by {format_time(t.deadline)} (T = {T:g}: "
+                    f"{gains}, settling bound {g.settling_bound:.4g})"
+                )
+        if checks:
+            lines.append("checks:")
+            for c in self.checks:
+                lines.append(f"  [{'ok' if c.passed else 'FAIL'}] {c.message}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary for ``report.json`` (DESIGN.md contract).
+
+        ``phases`` holds ``start``, ``end`` (``"inf"`` for an unbounded end),
+        ``keep`` (set names) and ``reach`` (list of ``{set, deadline}``).
+        """
+        return {
+            "horizon": json_float(self.horizon),
+            "margin": self.margin,
+            "phases": [
+                {
+                    "start": json_float(p.start),
+                    "end": json_float(p.end),
+                    "keep": [t.label for t in p.keep],
+                    "reach": [{"set": t.label, "deadline": json_float(t.deadline)} for t in p.reach],
+                }
+                for p in self.phases
+            ],
+            "tasks": [t.to_dict() for t in self.tasks],
+            "checks": [c.to_dict() for c in self.checks],
+            "smoothed": [{"set": s.name, "method": s.method, "gap": s.gap} for s in self.smoothed],
+        }
+
+
+# --------------------------------------------------------------------------
+# Fragment and translation
+# --------------------------------------------------------------------------
+
+
+def _as_formula(formula: Formula | str) -> Formula:
+    if isinstance(formula, str):
+        return parse(formula)
+    if not isinstance(formula, Formula):
+        raise TypeError(f"formula must be a Formula or its text, got {type(formula).__name__}")
+    return formula
+
+
+def _hint(c: Formula) -> str:
+    """Why ``c`` is not in the fragment, in a few words."""
+    if isinstance(c, (Always, Eventually)):
+        op = "G" if isinstance(c, Always) else "F"
+        child = c.child
+        if isinstance(child, (Always, Eventually, Until)):
+            return f"nested temporal operators: {op} over another temporal formula"
+        if isinstance(child, And):
+            return f"{op} over a conjunction: write one {op} per set"
+        if isinstance(child, Or):
+            return "disjunction '|' inside a task"
+        if isinstance(child, Not):
+            return "negation '!' inside a task: use the complement set (outside = NAME)"
+        if isinstance(child, Literal):
+            return f"{op} over the constant '{child}'"
+        return f"{op} over a compound formula"
+    if isinstance(c, Predicate):
+        return "a predicate without G or F: write G[0,0] NAME for 'x(0) in NAME'"
+    if isinstance(c, Or):
+        return "disjunction '|'"
+    if isinstance(c, Not):
+        return "negation '!' of a task"
+    if isinstance(c, Until):
+        return "until 'U'"
+    if isinstance(c, Literal):
+        return f"the constant '{c}'"
+    return type(c).__name__
+
+
+def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None) -> tuple[Task, ...]:
+    """Check the fragment and give every conjunct its reach and keep windows.
+
+    Parameters
+    ----------
+    formula : Formula or str
+        The formula (text is parsed with :func:`stlqp.stl.parse`).
+    sets : mapping str -> Set, optional
+        When given, every predicate must name one of them.
+
+    Returns
+    -------
+    tuple of Task
+        One per top-level conjunct, in formula order (module docstring,
+        "Translation rule").
+
+    Raises
+    ------
+    FragmentError
+        For a conjunct outside the fragment.
+    UnknownSetError
+        For a predicate that is not in ``sets``.
+    """
+    f = _as_formula(formula)
+    parts = conjuncts(f)
+    checked: list[tuple[str, str, str, Interval]] = []
+    for c in parts:
+        text = str(c)
+        if not (isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate)):
+            raise FragmentError(text, _hint(c))
+        kind = "G" if isinstance(c, Always) else "F"
+        if kind == "F" and not c.interval.bounded:
+            raise FragmentError(text, "F needs a finite deadline: F[a,inf) cannot be prescribed")
+        name = c.child.name
+        if sets is not None and name not in sets:
+            raise UnknownSetError(name, text, list(sets))
+        checked.append((text, kind, name, c.interval))
+    breakpoints = _breakpoints(iv for _, _, _, iv in checked)
+    tasks = []
+    for text, kind, name, iv in checked:
+        a, b = iv.start, iv.end
+        reach: tuple[float, float] | None = None
+        keep: tuple[float, float] | None = None
+        initial = False
+        if kind == "G":
+            if b > a:
+                keep = (a, b)
+            if a == 0.0:
+                initial = True
+            else:
+                reach = (_previous(breakpoints, a), a)
+        else:
+            if a < b:
+                reach = (a, b)
+            elif b > 0.0:
+                reach = (_previous(breakpoints, b), b)
+            else:
+                initial = True
+        tasks.append(Task(text, kind, name, iv, reach, keep, initial))
+    return tuple(tasks)
+
+
+def _breakpoints(intervals) -> list[float]:
+    points = {0.0}
+    for iv in intervals:
+        points.add(float(iv.start))
+        if math.isfinite(iv.end):
+            points.add(float(iv.end))
+    return sorted(points)
+
+
+def _previous(breakpoints: Sequence[float], c: float) -> float:
+    """The largest breakpoint strictly below ``c`` (``c > 0``, so 0 qualifies)."""
+    return max(p for p in breakpoints if p < c)
+
+
+def _windows(tasks: Sequence[Task]) -> list[tuple[float, float]]:
+    points = _breakpoints(t.interval for t in tasks)
+    wins = list(zip(points[:-1], points[1:]))
+    unbounded = any(t.kind == "G" and not t.interval.bounded for t in tasks)
+    if unbounded or not wins:
+        wins.append((points[-1], math.inf))
+    return wins
+
+
+def _covers(window: tuple[float, float] | None, start: float) -> bool:
+    return window is not None and window[0] <= start < window[1]
+
+
+def _rows(tasks: Sequence[Task], start: float) -> tuple[list[str], list[tuple[str, float]]]:
+    """Merged keep names and reach ``(name, deadline)`` of the phase starting at ``start``."""
+    keep: list[str] = []
+    for t in tasks:
+        if _covers(t.keep_window, start) and t.set_name not in keep:
+            keep.append(t.set_name)
+    reach: dict[str, float] = {}
+    for t in tasks:
+        if _covers(t.reach_window, start) and t.set_name not in keep:
+            d = t.reach_window[1]  # type: ignore[index]
+            reach[t.set_name] = min(d, reach.get(t.set_name, math.inf))
+    return keep, list(reach.items())
+
+
+# --------------------------------------------------------------------------
+# Controller sets
+# --------------------------------------------------------------------------
+
+
+def _smooth_version(name: str, set_: Set) -> tuple[Set, SmoothedSet | None]:
+    if set_.smooth:
+        return set_, None
+    try:  # lazily: only non-smooth sets need it
+        smoothing = importlib.import_module("stlqp.smoothing")
+    except ImportError as exc:
+        raise ValueError(
+            f"set '{name}' ({set_.describe()}) is not smooth and stlqp.smoothing is not available "
+            f"to build a smooth inner approximation: {exc}"
+        ) from None
+    try:
+        approx = smoothing.smooth_inner(set_)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"set '{name}' ({set_.describe()}) is not smooth and has no usable smooth inner approximation: {exc}"
+        ) from None
+    return approx.smooth, SmoothedSet(name, approx.method, float(approx.gap))
+
+
+def _tighten(set_: Set, margin: float) -> Set:
+    if margin == 0.0:
+        return set_
+    try:
+        return set_.tightened(margin)
+    except ValueError:
+        # e.g. a ball with radius <= margin: keep the (empty) generic tightening,
+        # the nonemptiness check reports it
+        return Tightened(set_, float(margin))
+
+
+# --------------------------------------------------------------------------
+# Depth of a common point
+# --------------------------------------------------------------------------
+
+
+def _ball_params(s: Set) -> tuple[NDArray[np.float64], float] | None:
+    """``(c, r)`` with ``h = |x - c| - r`` (``r`` may be <= 0), else None."""
+    if isinstance(s, Ball):
+        return s.center, float(s.radius)
+    if isinstance(s, Tightened):
+        inner = _ball_params(s.base)
+        if inner is not None:
+            return inner[0], inner[1] - float(s.margin)
+    return None
+
+
+def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
+    """Depth ``max_x -h(x)`` of one ball or ellipse (tightened or not)."""
+    shift = 0.0
+    base = s
+    while isinstance(base, Tightened):
+        shift += float(base.margin)
+        base = base.base
+    if isinstance(base, Ball):
+        return float(base.radius) - shift, base.center.copy()
+    if isinstance(base, Ellipse):
+        return float(base.semi_axes.min()) - shift, base.center.copy()
+    return None
+
+
+def _two_balls(p1, p2) -> tuple[float, NDArray[np.float64]]:
+    """``max_x min(r1 - |x - c1|, r2 - |x - c2|) = min((r1 + r2 - d)/2, r1, r2)``.
+
+    For any ``x``, ``|x - c1| + |x - c2| >= d`` gives the first bound; ``x`` on
+    the segment at ``s = (d + r1 - r2)/2`` from ``c1`` attains it when
+    ``d >= |r1 - r2|``; otherwise the smaller ball's centre gives its radius.
+    """
+    (c1, r1), (c2, r2) = p1, p2
+    delta = c2 - c1
+    d = float(np.linalg.norm(delta))
+    depth = min(0.5 * (r1 + r2 - d), r1, r2)
+    if d >= abs(r1 - r2) and d > 0.0:
+        x = c1 + (0.5 * (d + r1 - r2) / d) * delta
+    elif r1 >= r2:
+        x = c2.copy()
+    else:
+        x = c1.copy()
+    return float(depth), x
+
+
+def _center_of(s: Set) -> NDArray[np.float64] | None:
+    base = s
+    while isinstance(base, Tightened):
+        base = base.base
+    c = getattr(base, "center", None)
+    if c is None:
+        return None
+    c = np.asarray(c, dtype=float)
+    return c if c.shape == (s.dim,) else None
+
+
+def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+    from scipy.optimize import minimize
+
+    dim = sets[0].dim
+
+    def fmax(x: NDArray[np.float64]) -> float:
+        v = max(float(s.value(x)) for s in sets)
+        return v if math.isfinite(v) else math.inf
+
+    starts: list[NDArray[np.float64]] = []
+    lows, highs = [], []
+    for s in sets:
+        c = _center_of(s)
+        if c is not None:
+            starts.append(c)
+        bb = s.bounding_box()
+        if bb is not None:
+            lo, hi = (np.asarray(v, dtype=float) for v in bb)
+            lows.append(lo)
+            highs.append(hi)
+            starts.append(0.5 * (lo + hi))
+    if lows:
+        lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
+    else:
+        centre = np.mean(starts, axis=0) if starts else np.zeros(dim)
+        lo, hi = centre - 10.0, centre + 10.0
+    span = np.maximum(hi - lo, 1.0)
+    bounds = [(float(a), float(b)) for a, b in zip(lo - span, hi + span)]
+    rng = np.random.default_rng(seed)
+    starts.extend(rng.uniform(lo, hi, size=(n_random, dim)))
+    starts.append(0.5 * (lo + hi))
+
+    def con(z):
+        x = z[:-1]
+        return z[-1] - np.array([float(s.value(x)) for s in sets])
+
+    def con_jac(z):
+        x = z[:-1]
+        J = np.empty((len(sets), dim + 1))
+        for i, s in enumerate(sets):
+            J[i, :dim] = -np.asarray(s.gradient(x), dtype=float)
+        J[:, dim] = 1.0
+        return J
+
+    def obj(z):
+        return z[-1]
+
+    def obj_jac(z):
+        g = np.zeros(dim + 1)
+        g[-1] = 1.0
+        return g
+
+    best_x = starts[0]
+    best = fmax(best_x)
+    scored = sorted(starts, key=fmax)
+    for x0 in scored[: max(4, len(scored) // 2)]:
+        x0 = np.clip(x0, lo - span, hi + span)
+        if fmax(x0) < best:
+            best, best_x = fmax(x0), x0
+        z0 = np.append(x0, fmax(x0))
+        if not math.isfinite(z0[-1]):
+            continue
+        try:
+            res = minimize(
+                obj, z0, jac=obj_jac, method="SLSQP",
+                constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
+                bounds=bounds + [(None, None)], options={"maxiter": 200, "ftol": 1e-12},
+            )
+            x = np.asarray(res.x[:-1], dtype=float)
+        except (ValueError, FloatingPointError):  # pragma: no cover - defensive
+            continue
+        v = fmax(x)
+        if v < best:
+            best, best_x = v, x
+    # Nelder-Mead polish: robust at kinks of max_i h_i (and of h at a ball centre)
+    step = 0.05 * span
+    simplex = np.vstack([best_x] + [best_x + step[i] * np.eye(dim)[i] for i in range(dim)])
+    res = minimize(
+        fmax, best_x, method="Nelder-Mead",
+        options={"initial_simplex": simplex, "xatol": 1e-10, "fatol": 1e-13, "maxiter": 400 * (dim + 1)},
+    )
+    x = np.asarray(res.x, dtype=float)
+    v = fmax(x)
+    if v < best:
+        best, best_x = v, x
+    return -best, np.asarray(best_x, dtype=float)
+
+
+def intersection_depth(
+    sets: Sequence[Set], *, seed: int = 0, n_random: int = 8
+) -> tuple[float, NDArray[np.float64]]:
+    """Depth of the deepest common point, ``max_x -max_i h_i(x)``, and that point.
+
+    Positive: the sets intersect, and the returned point is at least that
+    deep in each (in ``h``, a lower bound on the distance to each boundary
+    for distance-like ``h``). Negative: no common point; no point is within
+    ``|depth|`` of all sets (``h_i(y) <= dist(y, S_i)`` outside).
+
+    Exact for one ball or ellipse and for two balls (tightened or not):
+    ``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``. Otherwise numerical: SLSQP on
+    the epigraph form ``min t s.t. h_i(x) <= t`` from the sets' centres and
+    bounding-box centres and ``n_random`` seeded random points of the union
+    of their bounding boxes, then a Nelder-Mead polish of ``max_i h_i``.
+    The point found is a witness, so a positive numerical depth is certain
+    (``max_i h_i`` is evaluated there); a negative one could in principle be
+    an optimiser miss.
+
+    Parameters
+    ----------
+    sets : sequence of Set
+        At least one set, all of one dimension.
+    seed : int, default 0
+        Seed of the random starts (the result is deterministic).
+    n_random : int, default 8
+        Number of random starts.
+
+    Returns
+    -------
+    depth : float
+    point : ndarray, shape (n,)
+    """
+    sets = list(sets)
+    if not sets:
+        raise ValueError("intersection_depth needs at least one set")
+    dims = {s.dim for s in sets}
+    if len(dims) != 1:
+        raise ValueError(f"sets of different dimensions: {sorted(dims)}")
+    if len(sets) == 1:
+        closed = _single_closed(sets[0])
+        if closed is not None:
+            return closed
+    if len(sets) == 2:
+        p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
+        if p1 is not None and p2 is not None:
+            return _two_balls(p1, p2)
+    return _numeric_depth(sets, seed, n_random)
+
+
+# --------------------------------------------------------------------------
+# Checks
+# --------------------------------------------------------------------------
+
+
+def _names(role: str, names: Sequence[str]) -> str:
+    return f"{role} " + ", ".join(f"'{n}'" for n in names)
+
+
+def _intersection_check(
+    label: str, subject: str, obj: str, plural: bool, sets: Sequence[Set], cache: dict, key
+) -> Check:
+    if key not in cache:
+        cache[key] = intersection_depth(sets)
+    depth, x = cache[key]
+    point = tuple(float(v) for v in x)
+    if obj:
+        if depth > 0:
+            msg = f"{label}: {subject} meets {obj}: common depth {depth:.3g}"
+        else:
+            msg = f"{label}: {subject} does not meet {obj}: they miss by {-depth:.3g}"
+    elif plural:
+        if depth > 0:
+            msg = f"{label}: {subject} have a common point: depth {depth:.3g}"
+        else:
+            msg = f"{label}: {subject} have no common point: they miss by {-depth:.3g}"
+    else:
+        if depth > 0:
+            msg = f"{subject} is nonempty after tightening: depth {depth:.3g}"
+        else:
+            msg = f"{subject} is empty after tightening: its depth is {depth:.3g}"
+    name = f"{label}: {subject}" + (f" with {obj}" if obj else "")
+    return Check(name, bool(depth > 0), float(depth), msg, point)
+
+
+def _phase_checks(phase: Phase, cache: dict) -> list[Check]:
+    label = f"phase {_window_text(phase.start, phase.end)}"
+    keep_names = [t.label for t in phase.keep]
+    keep_sets = [t.region for t in phase.keep]
+    keep_key = tuple(("keep", n) for n in keep_names)
+    out = []
+    for r in phase.reach:
+        if keep_sets:
+            out.append(_intersection_check(
+                label, f"reach '{r.label}'", _names("keep", keep_names), False,
+                [r.target] + keep_sets, cache, (("reach", r.label),) + keep_key,
+            ))
+    if len(phase.reach) >= 2:
+        reach_names = [t.label for t in phase.reach]
+        subject = _names("reach targets", reach_names) + " (each held once reached)"
+        if keep_names:
+            subject += " and " + _names("keep", keep_names)
+        out.append(_intersection_check(
+            label, subject, "", True, [t.target for t in phase.reach] + keep_sets, cache,
+            tuple(("reach", n) for n in reach_names) + keep_key,
+        ))
+    if keep_sets and (len(keep_sets) >= 2 or not phase.reach):
+        out.append(_intersection_check(
+            label, _names("keep", keep_names), "", len(keep_sets) >= 2, keep_sets, cache, keep_key,
+        ))
+    return out
+
+
+def _checks(
+    schedule_phases: Sequence[Phase],
+    tasks: Sequence[Task],
+    targets: Mapping[str, Set],
+    exact: Mapping[str, Set],
+    margin: float,
+    initial_states: Sequence[ArrayLike] | None,
+) -> list[Check]:
+    checks: list[Check] = []
+    cache: dict = {}
+    # (1) deadlines leave time after the window start (Tbar > 0)
+    for t in tasks:
+        if t.reach_window is None:
+            continue
+        s, d = t.reach_window
+        T = d - s
+        checks.append(Check(
+            f"deadline '{t.reach_key}'", T > 0, T,
+            f"deadline '{t.reach_key}' ({t.text}): {T:g} s from the window start {format_time(s)}"
+            + ("" if T > 0 else ": no time to reach it"),
+        ))
+    # (3) reach targets nonempty after tightening
+    for name, target in targets.items():
+        checks.append(_intersection_check(
+            f"target '{name}'", f"reach target '{name}' (tightened by {margin:g})", "", False,
+            [target], cache, (("reach", name),),
+        ))
+    # (2) sets that must hold together share a point
+    for phase in schedule_phases:
+        checks.extend(_phase_checks(phase, cache))
+    # (4) initial states in the sets x(0) must be in
+    if initial_states is not None:
+        names: list[tuple[str, str]] = []
+        for t in tasks:
+            if t.initial and t.set_name not in [n for n, _ in names]:
+                names.append((t.set_name, t.text))
+        for x0 in initial_states:
+            x = np.asarray(x0, dtype=float).reshape(-1)
+            xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
+            for name, text in names:
+                set_ = exact[name]
+                if x.shape[0] != set_.dim:
+                    raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{set_.dim}")
+                m = -float(set_.value(x))
+                if m > 0:
+                    msg = f"initial state {xt} is inside '{name}' by {m:.3g} ({text} needs x(0) in {name})"
+                    if m < margin / 2:
+                        msg += f"; less than the keep margin {margin / 2:g}, the CBF row pulls it deeper"
+                else:
+                    msg = f"initial state {xt} is outside '{name}' by {-m:.3g}, but {text} needs x(0) in {name}"
+                checks.append(Check(f"x0 {xt} in '{name}'", m > 0, m, msg, tuple(float(v) for v in x)))
+    return checks
+
+
+# --------------------------------------------------------------------------
+# Public entry points
+# --------------------------------------------------------------------------
+
+
+def build_schedule(
+    formula: Formula | str,
+    sets: Mapping[str, Set],
+    options: ControllerOptions | None = None,
+    *,
+    margin: float = 0.05,
+    check: bool = True,
+    initial_states: Sequence[ArrayLike] | None = None,
+) -> Schedule:
+    """Translate ``formula`` into phases for the controller and check the assumptions.
+
+    Parameters
+    ----------
+    formula : Formula or str
+        A conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME`` (module docstring).
+    sets : mapping str -> Set
+        The exact sets by name (smooth or not; non-smooth ones are replaced
+        by smooth inner approximations in the controller).
+    options : ControllerOptions, optional
+        Controller options (``mu`` and gain rule for :meth:`Schedule.describe`).
+    margin : float, default 0.05
+        Reach targets are tightened by ``margin``, keep sets by ``margin / 2``
+        (state units).
+    check : bool, default True
+        Raise :class:`ScheduleError` when a check fails.
+    initial_states : sequence of array_like, optional
+        Initial states to check against the sets ``x(0)`` must be in.
+
+    Returns
+    -------
+    Schedule
+
+    Raises
+    ------
+    FragmentError, UnknownSetError
+        For a formula outside the fragment or a predicate that names no set.
+    ScheduleError
+        When ``check`` and some assumption check fails (all failures listed).
+    ValueError
+        For a bad margin, sets of different dimensions, or a non-smooth set
+        without a smooth inner approximation.
+    """
+    options = options or ControllerOptions()
+    margin = float(margin)
+    if not (math.isfinite(margin) and margin >= 0.0):
+        raise ValueError(f"margin must be a finite number >= 0, got {margin}")
+    if not isinstance(sets, Mapping):
+        raise TypeError(f"sets must be a mapping name -> Set, got {type(sets).__name__}")
+    tasks = fragment_tasks(formula, sets)
+    used = []
+    for t in tasks:
+        if t.set_name not in used:
+            used.append(t.set_name)
+    for name in used:
+        if not isinstance(sets[name], Set):
+            raise TypeError(f"set '{name}' must be a Set, got {type(sets[name]).__name__}")
+    dims = {name: sets[name].dim for name in used}
+    if len(set(dims.values())) > 1:
+        raise ValueError(
+            "the sets of the formula have different dimensions: "
+            + ", ".join(f"{n} in R^{d}" for n, d in dims.items())
+        )
+
+    smooth: dict[str, Set] = {}
+    smoothed: list[SmoothedSet] = []
+    for name in used:
+        s, info = _smooth_version(name, sets[name])
+        smooth[name] = s
+        if info is not None:
+            smoothed.append(info)
+    keep_sets = {n: _tighten(smooth[n], margin / 2.0) for n in used}
+    reach_sets = {n: _tighten(smooth[n], margin) for n in used}
+
+    phases = []
+    targets: dict[str, Set] = {}
+    for start, end in _windows(tasks):
+        keep, reach = _rows(tasks, start)
+        for n, _ in reach:
+            targets.setdefault(n, reach_sets[n])
+        phases.append(Phase(
+            start, end,
+            tuple(KeepTask(keep_sets[n], n) for n in keep),
+            tuple(ReachTask(reach_sets[n], d, n, goal=sets[n]) for n, d in reach),
+        ))
+    checks = _checks(phases, tasks, targets, sets, margin, initial_states)
+    schedule = Schedule(
+        tuple(phases), tasks, tuple(checks), phases[-1].end, options, margin, tuple(smoothed)
+    )
+    if check and not schedule.passed:
+        raise ScheduleError(schedule.failed_checks, schedule)
+    return schedule
+
+
+def check_schedule(
+    formula: Formula | str,
+    sets: Mapping[str, Set],
+    options: ControllerOptions | None = None,
+    *,
+    margin: float = 0.05,
+    initial_states: Sequence[ArrayLike] | None = None,
+) -> tuple[Check, ...]:
+    """All assumption checks of ``formula`` on ``sets``, without raising on failures.
+
+    Same parameters as :func:`build_schedule`; returns its ``checks``.
+    Fragment and unknown-set errors are still raised.
+    """
+    return build_schedule(
+        formula, sets, options, margin=margin, check=False, initial_states=initial_states
+    ).checks

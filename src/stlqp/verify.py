@@ -1,0 +1,328 @@
+"""Verify a closed-loop run against the ORIGINAL formula on the EXACT sets.
+
+Problem solved
+--------------
+The controller works with smooth, tightened stand-ins of the sets
+(:mod:`stlqp.schedule`); a claim that the mission is met must be checked on
+what the user asked for. Given a :class:`~stlqp.simulate.Trajectory`, this
+module computes
+
+* the predicate signals ``rho_P(t_k) = -h_P(x(t_k))`` on the exact sets at
+  *every* stored sample, integration substeps included, so that excursions
+  between control instants are seen (NOTES item 4);
+* the quantitative STL robustness (Donze and Maler 2010, as implemented by
+  :mod:`stlqp.stl`) of the whole formula and of each top-level conjunct at
+  the first sample time (``t = 0`` for the runs of :func:`stlqp.simulate.simulate`);
+* the first time each reach task of the schedule is in its exact goal set;
+* the input: largest ``|u_i|`` (infinity norm), largest Euclidean norm, and
+  largest violation ``max(0, A u - b)`` of the input polytope;
+* the solver statistics of the run.
+
+Verdict
+-------
+``satisfied`` is ``robustness > 0``, strictly. Robustness exactly 0 means
+the trajectory touches a boundary (the paper's non-strict ``h <= 0`` would
+count it), which is no margin at all: any perturbation could break it, so it
+is not reported as satisfied.
+
+Horizon
+-------
+The trajectory ends at its last sample, and windows that reach past it use
+the samples that exist (:mod:`stlqp.stl`). So a formula with an unbounded
+``G`` (``G[0,inf) S``) is checked over the simulated horizon only;
+:attr:`RunReport.horizon` records up to when, and :attr:`RunReport.complete`
+whether that covers the formula's own horizon (never, for an unbounded
+formula). A window that lies entirely after the last sample gives ``-inf`` for
+``F`` (no witness) and ``+inf`` for ``G`` (vacuous).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .qp import InputPolytope
+from .schedule import Schedule, json_float
+from .sets import Set
+from .simulate import QPStats, Trajectory
+from .stl import Formula, conjuncts, parse, robustness_signal
+
+__all__ = [
+    "ConjunctReport",
+    "RunReport",
+    "predicate_signals",
+    "verify_signal",
+    "first_entry_time",
+    "verify_run",
+]
+
+
+@dataclass(frozen=True)
+class ConjunctReport:
+    """Robustness of one top-level conjunct.
+
+    Attributes
+    ----------
+    text : str
+        The conjunct as text.
+    robustness : float
+        Its robustness at the first sample time.
+    satisfied : bool
+        ``robustness > 0``.
+    """
+
+    text: str
+    robustness: float
+    satisfied: bool
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary."""
+        return {"text": self.text, "robustness": json_float(self.robustness), "satisfied": self.satisfied}
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """The verdict on one run (``report.json``: one entry of ``runs``).
+
+    Attributes
+    ----------
+    x0 : tuple of float
+        Initial state.
+    satisfied : bool
+        ``robustness > 0`` (strictly; module docstring).
+    robustness : float
+        Robustness of the whole formula at the first sample, on the exact sets.
+    conjuncts : tuple of ConjunctReport
+        Per top-level conjunct.
+    reach_times : dict str -> float
+        Per reach task of the schedule (key ``"S2 by 15"``): the first
+        sample time at or after the start of its reach window at which the
+        state is in the exact goal set; ``inf`` if never.
+    max_input : float
+        Largest ``|u_i|`` over the run (infinity norm).
+    max_input_norm : float
+        Largest Euclidean norm ``|u|`` over the run.
+    input_violation : float
+        Largest ``max(0, A u - b)`` (0 without input limits).
+    qp : QPStats
+        Solver statistics.
+    deadlines : dict str -> float
+        The deadline of each entry of ``reach_times``.
+    horizon : float
+        Last sample time: the formula is checked up to here.
+    complete : bool
+        The trajectory covers the formula's horizon (``False`` for a formula
+        with an unbounded interval).
+    """
+
+    x0: tuple[float, ...]
+    satisfied: bool
+    robustness: float
+    conjuncts: tuple[ConjunctReport, ...]
+    reach_times: dict[str, float]
+    max_input: float
+    max_input_norm: float
+    input_violation: float
+    qp: QPStats
+    deadlines: dict[str, float]
+    horizon: float
+    complete: bool
+
+    @property
+    def late(self) -> tuple[str, ...]:
+        """Reach tasks whose reach time is after their deadline."""
+        return tuple(k for k, t in self.reach_times.items() if not t <= self.deadlines[k] + 1e-9)
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary (DESIGN.md ``report.json`` contract keys, and more).
+
+        ``+-inf`` become ``"inf"`` / ``"-inf"``.
+        """
+        qp = self.qp
+        return {
+            "x0": [float(v) for v in self.x0],
+            "satisfied": self.satisfied,
+            "robustness": json_float(self.robustness),
+            "conjuncts": [c.to_dict() for c in self.conjuncts],
+            "reach_times": {k: json_float(v) for k, v in self.reach_times.items()},
+            "deadlines": {k: json_float(v) for k, v in self.deadlines.items()},
+            "max_input": json_float(self.max_input),
+            "max_input_norm": json_float(self.max_input_norm),
+            "input_violation": json_float(self.input_violation),
+            "qp": {
+                "solves": qp.solves,
+                "failures": qp.failures,
+                "relaxed": qp.relaxed,
+                "median_us": json_float(qp.median_us),
+                "max_us": json_float(qp.max_us),
+                "max_slack": json_float(qp.max_slack),
+                "conflicts": list(qp.conflicts),
+            },
+            "horizon": json_float(self.horizon),
+            "complete": self.complete,
+        }
+
+
+def _as_formula(formula: Formula | str) -> Formula:
+    if isinstance(formula, str):
+        return parse(formula)
+    if not isinstance(formula, Formula):
+        raise TypeError(f"formula must be a Formula or its text, got {type(formula).__name__}")
+    return formula
+
+
+def predicate_signals(
+    formula: Formula | str, sets: Mapping[str, Set], states: ArrayLike
+) -> dict[str, NDArray[np.float64]]:
+    """``rho_P = -h_P(x)`` on the exact sets for every predicate of ``formula``.
+
+    Parameters
+    ----------
+    formula : Formula or str
+    sets : mapping str -> Set
+        The exact sets.
+    states : array_like, shape (N, n)
+
+    Returns
+    -------
+    dict str -> ndarray of shape (N,)
+
+    Raises
+    ------
+    ValueError
+        For a predicate without a set, or states of the wrong dimension.
+    """
+    f = _as_formula(formula)
+    x = np.asarray(states, dtype=float)
+    if x.ndim != 2:
+        raise ValueError(f"states must have shape (N, n), got {x.shape}")
+    out = {}
+    for name in sorted(f.predicates()):
+        if name not in sets:
+            known = ", ".join(sorted(sets)) or "(none)"
+            raise ValueError(f"unknown set '{name}' in the formula; known sets: {known}")
+        s = sets[name]
+        if s.dim != x.shape[1]:
+            raise ValueError(f"set '{name}' is in R^{s.dim} but the states have {x.shape[1]} entries")
+        out[name] = -np.asarray(s.value(x), dtype=float).reshape(x.shape[0])
+    return out
+
+
+def verify_signal(
+    formula: Formula | str, sets: Mapping[str, Set], times: ArrayLike, states: ArrayLike
+) -> tuple[float, tuple[ConjunctReport, ...]]:
+    """Robustness of ``formula`` and of each top-level conjunct on a sampled state signal.
+
+    Parameters
+    ----------
+    formula : Formula or str
+    sets : mapping str -> Set
+        The exact sets.
+    times : array_like, shape (N,)
+        Strictly increasing sample times.
+    states : array_like, shape (N, n)
+
+    Returns
+    -------
+    robustness : float
+        At the first sample time.
+    conjuncts : tuple of ConjunctReport
+    """
+    f = _as_formula(formula)
+    t = np.asarray(times, dtype=float)
+    sig = predicate_signals(f, sets, states)
+    rho = float(robustness_signal(f, t, sig)[0])
+    parts = []
+    for c in conjuncts(f):
+        r = float(robustness_signal(c, t, {n: sig[n] for n in c.predicates()})[0])
+        parts.append(ConjunctReport(str(c), r, r > 0))
+    return rho, tuple(parts)
+
+
+def first_entry_time(
+    set_: Set, times: ArrayLike, states: ArrayLike, after: float = -math.inf
+) -> float:
+    """First sample time ``t_k >= after`` with ``h(x(t_k)) <= 0``; ``inf`` if none.
+
+    ``after`` is compared with a relative tolerance of ``1e-9``.
+    """
+    t = np.asarray(times, dtype=float)
+    x = np.asarray(states, dtype=float)
+    tol = 1e-9 * max(1.0, abs(after)) if math.isfinite(after) else 0.0
+    ok = (t >= after - tol) & (np.asarray(set_.value(x), dtype=float) <= 0.0)
+    idx = np.flatnonzero(ok)
+    return float(t[idx[0]]) if idx.size else math.inf
+
+
+def verify_run(
+    formula: Formula | str,
+    sets: Mapping[str, Set],
+    trajectory: Trajectory,
+    input_limits: InputPolytope | None = None,
+    schedule: Schedule | None = None,
+) -> RunReport:
+    """Verify one closed-loop run on the exact sets.
+
+    Parameters
+    ----------
+    formula : Formula or str
+        The original formula.
+    sets : mapping str -> Set
+        The exact sets by name.
+    trajectory : Trajectory
+        The run; every sample of ``trajectory.t`` is used.
+    input_limits : InputPolytope, optional
+        ``A u <= b``; the violation is 0 when omitted.
+    schedule : Schedule, optional
+        When given, the first entry time of each of its reach tasks is
+        reported. Tasks with the same key (``"S1 by 5"``) are merged, with
+        the latest of their window starts.
+
+    Returns
+    -------
+    RunReport
+    """
+    f = _as_formula(formula)
+    t = np.asarray(trajectory.t, dtype=float)
+    x = np.asarray(trajectory.x, dtype=float)
+    u = np.asarray(trajectory.u, dtype=float)
+    if x.ndim != 2 or x.shape[0] != t.shape[0]:
+        raise ValueError(f"trajectory states have shape {x.shape}, expected ({t.shape[0]}, n)")
+    rho, parts = verify_signal(f, sets, t, x)
+
+    starts: dict[str, float] = {}
+    deadlines: dict[str, float] = {}
+    names: dict[str, str] = {}
+    if schedule is not None:
+        for task in schedule.reach_tasks():
+            key = task.reach_key
+            s, d = task.reach_window  # type: ignore[misc]
+            starts[key] = max(s, starts.get(key, -math.inf))
+            deadlines[key] = d
+            names[key] = task.set_name
+    reach_times = {}
+    for key, start in starts.items():
+        name = names[key]
+        if name not in sets:
+            raise ValueError(f"schedule task '{key}': unknown set '{name}'")
+        reach_times[key] = first_entry_time(sets[name], t, x, after=start)
+
+    if u.size:
+        max_input = float(np.max(np.abs(u)))
+        max_norm = float(np.max(np.linalg.norm(u.reshape(u.shape[0], -1), axis=1)))
+    else:
+        max_input = max_norm = 0.0
+    violation = 0.0
+    if input_limits is not None and u.size:
+        violation = float(np.max(input_limits.violation(u)))
+    span = float(t[-1] - t[0])
+    fh = f.horizon()
+    complete = math.isfinite(fh) and span >= fh - 1e-9 * max(1.0, fh)
+    return RunReport(
+        tuple(float(v) for v in x[0]), rho > 0, rho, parts, reach_times,
+        max_input, max_norm, violation, trajectory.qp_stats(), deadlines, float(t[-1]), complete,
+    )
