@@ -1,0 +1,1039 @@
+"""Safe parsing of the math expressions of spec files, to SymPy and to NumPy.
+
+Problem solved
+--------------
+A spec file (DESIGN.md, "Spec file (contract)") gives the dynamics and some
+sets as strings: ``f = ["-y + x**2", "x + y*tanh(y)"]``, ``g = [["x"], ["y"]]``,
+``expr = "x**2 + y**2 - 1"``. The controller needs these as fast NumPy
+functions of the state, together with their derivatives (the gradient of a
+set's ``h`` for the CBF and PT-CLF rows, the Jacobian of ``f`` for
+linearisations). A spec file is data and must never be able to run code, so
+the text is never given to ``eval``, ``sympy.sympify`` or ``parse_expr``.
+
+How
+---
+:func:`parse_expression` parses the text with :func:`ast.parse` (which only
+builds a syntax tree, it executes nothing), walks that tree against a strict
+whitelist and builds the SymPy expression node by node itself:
+
+* numbers: ``int`` and ``float`` literals, finite (``1e999`` is refused);
+  booleans, complex numbers, strings, bytes, ``None`` are refused;
+* names: the declared state/input names and the constants ``pi`` and ``e``;
+* operators: ``+ - * / **`` and unary ``-`` and ``+``;
+* calls of a bare name among ``sin cos tan exp log sqrt tanh abs`` (one
+  argument) and ``min max`` (at least two), positional arguments only.
+
+Everything else (attribute access, subscripts, lambdas, comprehensions,
+strings, f-strings, comparisons, ``and``/``or``, conditional expressions,
+``:=``, ``*args``, keyword arguments, calls of any other name) raises
+:class:`ExpressionError` naming the construct and where it is.
+
+Resource limits, all checked before any SymPy object is built, so that a
+hostile file cannot exhaust time or memory either: at most
+:data:`MAX_LENGTH` characters (checked first, so :func:`ast.parse` never
+sees a huge input; its ``RecursionError``/``MemoryError`` are caught too),
+at most :data:`MAX_NODES` syntax nodes and :data:`MAX_DEPTH` levels of
+nesting (measured without recursion; a left-to-right chain
+``a + b - c + ...`` or ``a * b / c ...`` counts as one level, so that a
+long polynomial is not mistaken for deep nesting), at most
+:data:`MAX_MINMAX_ARGS` arguments of ``min``/``max`` in total (SymPy's
+derivatives of ``Min``/``Max`` grow quadratically with their size).
+A constant exponent must be finite with ``|p| <= MAX_EXPONENT`` (so
+``x**1000`` and ``9**9**9**9`` are refused before anything is computed), and
+a constant that overflows a float (``exp(1000)``, ``10.0**300 * 1e300``) or
+would need more than :data:`MAX_CONSTANT_BITS` bits as an exact fraction is
+refused, as is a division by a constant zero.
+
+Constants and the real line
+---------------------------
+Symbols are real (``sympy.Symbol(name, real=True)``), so ``abs`` and ``min``
+/``max`` differentiate to ``sign`` and ``Heaviside`` (value 1/2 at ties).
+SymPy simplifies constant subexpressions exactly (``sin(pi)`` is ``0``).
+It would turn ``log`` of a non-positive constant, ``sqrt`` of a negative
+one or a negative constant to a fractional power into complex numbers;
+instead such a constant takes the value NumPy gives it (``log(0) = -inf``,
+``log(-1) = nan``, ``sqrt(-1) = nan``), which then propagates through the
+expression as it would at run time; this is not an error at parse time.
+A constant that SymPy finds infinite or undefined (``tan(pi/2)``,
+``x/(x - x)``) is refused.
+
+The compiled functions (:class:`ExpressionFunction`) take states of shape
+``(n,)`` or ``(..., n)`` and follow NumPy's rules at run time (``nan`` and a
+``RuntimeWarning`` outside the domain of ``log`` or ``sqrt``).
+"""
+
+from __future__ import annotations
+
+import ast
+import keyword
+import math
+import unicodedata
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, NamedTuple, NoReturn
+
+import numpy as np
+import sympy
+from numpy.typing import ArrayLike, NDArray
+from sympy.printing.numpy import NumPyPrinter
+
+__all__ = [
+    "ExpressionError",
+    "ExpressionFunction",
+    "Compiled",
+    "ScalarWithGradient",
+    "FUNCTIONS",
+    "CONSTANTS",
+    "MAX_LENGTH",
+    "MAX_DEPTH",
+    "MAX_NODES",
+    "MAX_EXPONENT",
+    "MAX_CONSTANT_BITS",
+    "MAX_MINMAX_ARGS",
+    "make_symbols",
+    "parse_expression",
+    "compile_vector",
+    "compile_matrix",
+    "compile_jacobian",
+    "compile_scalar_with_gradient",
+]
+
+#: Longest accepted expression text, in characters.
+MAX_LENGTH = 2_000
+#: Deepest accepted nesting of the syntax tree (a left-associated chain of
+#: ``+``/``-`` or of ``*``/``/`` counts as one level).
+MAX_DEPTH = 50
+#: Largest accepted number of syntax-tree nodes.
+MAX_NODES = 2_000
+#: Largest accepted absolute value of a constant exponent.
+MAX_EXPONENT = 100
+#: Largest accepted size, in bits, of the numerator or denominator of an
+#: exact constant.
+MAX_CONSTANT_BITS = 4_096
+#: Largest accepted total number of arguments of all ``min``/``max`` calls.
+MAX_MINMAX_ARGS = 16
+
+#: Functions an expression may call; ``min``/``max`` take two or more arguments.
+FUNCTIONS = frozenset({"sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "abs", "min", "max"})
+#: Constants an expression may use.
+CONSTANTS = frozenset({"pi", "e"})
+
+_VARIADIC = frozenset({"min", "max"})
+
+# Read-only tables (no mutable module state).
+_OPERATOR_SYMBOLS: MappingProxyType[type, str] = MappingProxyType({
+    ast.FloorDiv: "//",
+    ast.Mod: "%",
+    ast.MatMult: "@",
+    ast.BitAnd: "&",
+    ast.BitOr: "|",
+    ast.BitXor: "^",
+    ast.LShift: "<<",
+    ast.RShift: ">>",
+    ast.Invert: "~",
+    ast.Not: "not",
+})
+
+_REFUSED_NODES: MappingProxyType[type, str] = MappingProxyType({
+    ast.Attribute: "attribute access ('.') is not allowed",
+    ast.Subscript: "subscripts ('[...]') are not allowed",
+    ast.Slice: "slices are not allowed",
+    ast.Lambda: "lambda expressions are not allowed",
+    ast.ListComp: "list comprehensions are not allowed",
+    ast.SetComp: "set comprehensions are not allowed",
+    ast.DictComp: "dict comprehensions are not allowed",
+    ast.GeneratorExp: "generator expressions are not allowed",
+    ast.List: "lists ('[...]') are not allowed",
+    ast.Tuple: "tuples (',') are not allowed",
+    ast.Set: "sets ('{...}') are not allowed",
+    ast.Dict: "dicts ('{...}') are not allowed",
+    ast.JoinedStr: "f-strings are not allowed",
+    ast.FormattedValue: "f-strings are not allowed",
+    ast.Starred: "starred expressions ('*') are not allowed",
+    ast.IfExp: "conditional expressions ('... if ... else ...') are not allowed",
+    ast.BoolOp: "boolean operators ('and', 'or') are not allowed",
+    ast.Compare: "comparisons are not allowed",
+    ast.NamedExpr: "assignment expressions (':=') are not allowed",
+    ast.Await: "'await' is not allowed",
+    ast.Yield: "'yield' is not allowed",
+    ast.YieldFrom: "'yield from' is not allowed",
+})
+
+# Syntax-tree nodes that are tokens of their parent, not counted as nodes.
+_TOKEN_NODES = (ast.expr_context, ast.operator, ast.unaryop, ast.boolop, ast.cmpop)
+
+
+class ExpressionError(ValueError):
+    """An expression of a spec file is malformed, unsafe or too large.
+
+    The message starts with the ``where`` prefix given by the caller (for
+    example ``"sets.S1.expr"``) and names the offending construct.
+    """
+
+
+def _prefixed(where: str, message: str) -> str:
+    return f"{where}: {message}" if where else message
+
+
+def _fail(where: str, message: str) -> NoReturn:
+    raise ExpressionError(_prefixed(where, message))
+
+
+def _shorten(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# --------------------------------------------------------------------------
+# names and symbols
+# --------------------------------------------------------------------------
+
+
+def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:
+    if isinstance(names, (str, bytes)) or not isinstance(names, Sequence):
+        _fail(where, f"the declared names must be a list of strings, got {type(names).__name__}")
+    out: list[str] = []
+    for name in names:
+        if not isinstance(name, str):
+            _fail(where, f"declared name {name!r} is not a string")
+        if not name.isidentifier() or keyword.iskeyword(name):
+            _fail(where, f"declared name {name!r} is not a valid identifier")
+        if unicodedata.normalize("NFKC", name) != name:
+            _fail(where, f"declared name {name!r} is not in Unicode normal form NFKC")
+        if name.startswith("__"):
+            _fail(where, f"declared name {name!r} must not start with '__'")
+        if name in FUNCTIONS or name in CONSTANTS:
+            _fail(where, f"declared name {name!r} is reserved (a function or constant of expressions)")
+        if name in out:
+            _fail(where, f"name {name!r} is declared twice")
+        out.append(name)
+    return tuple(out)
+
+
+def make_symbols(names: Sequence[str], *, where: str = "") -> tuple[sympy.Symbol, ...]:
+    """The SymPy symbols used for ``names`` by every function of this module.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Declared state (and input) names, in order.
+    where : str, optional
+        Prefix of error messages.
+
+    Returns
+    -------
+    tuple of sympy.Symbol
+        ``sympy.Symbol(name, real=True)`` for each name; SymPy caches
+        symbols, so equal names give equal symbols across calls.
+
+    Raises
+    ------
+    ExpressionError
+        If a name is not an identifier, is duplicated, starts with ``__`` or
+        is one of :data:`FUNCTIONS` or :data:`CONSTANTS`.
+    """
+    return tuple(sympy.Symbol(n, real=True) for n in _check_names(names, where))
+
+
+# --------------------------------------------------------------------------
+# parsing
+# --------------------------------------------------------------------------
+
+
+def _measure(tree: ast.AST) -> tuple[int, int]:
+    """Node count and nesting depth of ``tree``, without recursion.
+
+    A ``BinOp`` that is the left operand of a ``BinOp`` of the same family
+    (``+``/``-`` or ``*``/``/``) does not add a level.
+    """
+    count = 0
+    deepest = 0
+    stack: list[tuple[ast.AST, int]] = [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        deepest = max(deepest, depth)
+        family = _family(node)
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, _TOKEN_NODES):
+                continue
+            same_chain = (
+                family is not None
+                and isinstance(node, ast.BinOp)
+                and child is node.left
+                and _family(child) == family
+            )
+            stack.append((child, depth if same_chain else depth + 1))
+    return count, deepest
+
+
+def _family(node: ast.AST) -> str | None:
+    if isinstance(node, ast.BinOp):
+        if isinstance(node.op, (ast.Add, ast.Sub)):
+            return "add"
+        if isinstance(node.op, (ast.Mult, ast.Div)):
+            return "mul"
+    return None
+
+
+class _Term(NamedTuple):
+    """A built subexpression and, when it is a constant, its float value."""
+
+    expr: sympy.Expr
+    value: float | None
+
+
+def _finite(*values: float | None) -> bool:
+    return all(v is not None and math.isfinite(v) for v in values)
+
+
+class _Builder:
+    """Walks a whitelisted syntax tree and builds the SymPy expression."""
+
+    def __init__(self, text: str, symbols: dict[str, sympy.Symbol], where: str, column: int = 0) -> None:
+        self.text = text
+        self.column = column
+        self.symbols = symbols
+        self.where = where
+        self.minmax_args = 0
+
+    # -- errors ------------------------------------------------------------
+
+    def fail(self, node: ast.AST | None, message: str) -> NoReturn:
+        if node is not None and hasattr(node, "col_offset"):
+            segment = ast.get_source_segment(self.text, node) or ""
+            line = getattr(node, "lineno", 1)
+            column = node.col_offset + 1 + (self.column if line == 1 else 0)
+            place = f"line {line}, column {column}" if line > 1 else f"column {column}"
+            message = f"{message}, in {_shorten(segment)!r} at {place}"
+        _fail(self.where, message)
+
+    def check_constant(self, node: ast.AST, term: _Term, *inputs: float | None) -> _Term:
+        """Refuse overflowing, infinite or oversized constants built at ``node``."""
+        expr = term.expr
+        if expr is sympy.S.ComplexInfinity or (expr is sympy.S.NaN and _finite(*inputs)):
+            self.fail(node, "this constant is infinite or undefined")
+        if term.value is not None and math.isinf(term.value) and _finite(*inputs):
+            self.fail(node, "this constant overflows a floating-point number")
+        bits = max(expr.p.bit_length(), expr.q.bit_length()) if expr.is_Rational else 0
+        if bits > MAX_CONSTANT_BITS:
+            self.fail(node, f"this constant needs more than {MAX_CONSTANT_BITS} bits")
+        return term
+
+    # -- dispatch ----------------------------------------------------------
+
+    def build(self, node: ast.AST) -> _Term:
+        if isinstance(node, ast.Constant):
+            return self.constant(node)
+        if isinstance(node, ast.Name):
+            return self.name(node)
+        if isinstance(node, ast.UnaryOp):
+            return self.unary(node)
+        if isinstance(node, ast.BinOp):
+            return self.binary(node)
+        if isinstance(node, ast.Call):
+            return self.call(node)
+        for kind, message in _REFUSED_NODES.items():
+            if isinstance(node, kind):
+                self.fail(node, message)
+        self.fail(node, f"{type(node).__name__} expressions are not allowed")
+
+    @staticmethod
+    def as_term(expr: sympy.Expr, value: float | None) -> _Term:
+        """Attach the float value of ``expr`` when SymPy has reduced it to a number."""
+        if expr.is_Number or expr.is_NumberSymbol:
+            try:
+                value = float(expr)
+            except (OverflowError, TypeError, ValueError):  # pragma: no cover - refused later
+                value = math.inf
+        return _Term(expr, value)
+
+    # -- leaves ------------------------------------------------------------
+
+    def constant(self, node: ast.Constant) -> _Term:
+        value = node.value
+        if isinstance(value, bool):
+            self.fail(node, f"booleans ({value}) are not allowed")
+        if isinstance(value, int):
+            try:
+                as_float = float(value)
+            except OverflowError:
+                self.fail(node, "this integer is too large")
+            return _Term(sympy.Integer(value), as_float)
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                self.fail(node, "numbers must be finite (this literal is out of the floating-point range)")
+            return _Term(sympy.Float(value), value)
+        if isinstance(value, complex):
+            self.fail(node, "complex numbers are not allowed")
+        if isinstance(value, str):
+            self.fail(node, "strings are not allowed")
+        if isinstance(value, bytes):
+            self.fail(node, "bytes are not allowed")
+        self.fail(node, f"{value!r} is not allowed")
+
+    def name(self, node: ast.Name) -> _Term:
+        ident = node.id
+        if ident in self.symbols:
+            return _Term(self.symbols[ident], None)
+        if ident == "pi":
+            return _Term(sympy.pi, math.pi)
+        if ident == "e":
+            return _Term(sympy.E, math.e)
+        if ident in FUNCTIONS:
+            self.fail(node, f"{ident!r} is a function; call it as {ident}(...)")
+        declared = ", ".join(self.symbols) or "none"
+        self.fail(node, f"{_shorten(ident)!r} is not a declared name (declared: {declared})")
+
+    # -- operators ---------------------------------------------------------
+
+    def unary(self, node: ast.UnaryOp) -> _Term:
+        if isinstance(node.op, ast.UAdd):
+            return self.build(node.operand)
+        if isinstance(node.op, ast.USub):
+            inner = self.build(node.operand)
+            value = None if inner.value is None else -inner.value
+            return self.as_term(-inner.expr, value)
+        self.fail(node, f"operator {_OPERATOR_SYMBOLS.get(type(node.op), '?')!r} is not allowed")
+
+    def binary(self, node: ast.BinOp) -> _Term:
+        family = _family(node)
+        if family is None:
+            if isinstance(node.op, ast.Pow):
+                return self.power(node, self.build(node.left), self.build(node.right))
+            symbol = _OPERATOR_SYMBOLS.get(type(node.op), type(node.op).__name__)
+            self.fail(node, f"operator {symbol!r} is not allowed")
+        # Flatten the left-associated chain a + b - c + ... (or a * b / c ...)
+        # iteratively, so that a long sum neither recurses nor is rebuilt
+        # by SymPy once per term.
+        chain: list[tuple[ast.operator | None, ast.AST]] = []
+        current: ast.AST = node
+        while isinstance(current, ast.BinOp) and _family(current) == family:
+            chain.append((current.op, current.right))
+            current = current.left
+        chain.append((None, current))
+        chain.reverse()
+        exprs: list[sympy.Expr] = []
+        values: list[float | None] = []
+        for op, operand in chain:
+            term = self.build(operand)
+            values.append(term.value)
+            if isinstance(op, ast.Sub):
+                exprs.append(-term.expr)
+            elif isinstance(op, ast.Div):
+                if term.expr.is_zero if term.expr.is_Number else term.value == 0.0:
+                    self.fail(operand, "division by zero (the divisor is a constant 0)")
+                exprs.append(sympy.Pow(term.expr, -1))
+            else:
+                exprs.append(term.expr)
+        value: float | None = None
+        if all(v is not None for v in values):
+            value = values[0]
+            for (op, _), v in zip(chain[1:], values[1:]):
+                if isinstance(op, ast.Add):
+                    value += v
+                elif isinstance(op, ast.Sub):
+                    value -= v
+                elif isinstance(op, ast.Mult):
+                    value *= v
+                else:
+                    value = _divide(value, v)
+        expr = sympy.Add(*exprs) if family == "add" else sympy.Mul(*exprs)
+        # Overflow: finite operands, infinite result.
+        return self.check_constant(node, self.as_term(expr, value), *values)
+
+    def power(self, node: ast.BinOp, base: _Term, exponent: _Term) -> _Term:
+        if exponent.value is not None:
+            if not math.isfinite(exponent.value):
+                self.fail(node.right, "the exponent is not a finite number")
+            if abs(exponent.value) > MAX_EXPONENT:
+                self.fail(node, f"huge exponent (|exponent| > {MAX_EXPONENT})")
+        if base.value is None or exponent.value is None:
+            expr = sympy.Pow(base.expr, exponent.expr)
+            if expr.is_Pow and expr.exp.is_Number and abs(float(expr.exp)) > MAX_EXPONENT:
+                self.fail(node, f"huge exponent (|exponent| > {MAX_EXPONENT} after simplification)")
+            return self.check_constant(node, self.as_term(expr, None))
+        b, p = base.value, exponent.value
+        integer_exponent = bool(exponent.expr.is_Integer) or float(p).is_integer()
+        negative_base = bool(base.expr.is_negative) if base.expr.is_Number else b < 0
+        zero_base = bool(base.expr.is_zero) if base.expr.is_Number else b == 0.0
+        if zero_base and p < 0:
+            self.fail(node, "division by zero (zero to a negative power)")
+        if negative_base and not integer_exponent:
+            # NumPy's value, not SymPy's complex one (module docstring).
+            return _Term(sympy.S.NaN, math.nan)
+        if base.expr.is_Rational and exponent.expr.is_Integer:
+            size = max(base.expr.p.bit_length(), base.expr.q.bit_length()) * abs(int(exponent.expr))
+            if size > MAX_CONSTANT_BITS:
+                self.fail(node, f"this constant needs more than {MAX_CONSTANT_BITS} bits")
+        try:
+            value = math.pow(b, p) if math.isfinite(b) else float(np.power(b, p))
+        except OverflowError:
+            self.fail(node, "this constant overflows a floating-point number")
+        except ValueError:
+            value = math.nan
+        return self.check_constant(node, self.as_term(sympy.Pow(base.expr, exponent.expr), value), b, p)
+
+    # -- calls -------------------------------------------------------------
+
+    def call(self, node: ast.Call) -> _Term:
+        func = node.func
+        if not isinstance(func, ast.Name):
+            if isinstance(func, ast.Attribute):
+                self.fail(func, "attribute access ('.') is not allowed")
+            self.fail(node, f"only the functions {', '.join(sorted(FUNCTIONS))} can be called")
+        fname = func.id
+        if fname not in FUNCTIONS:
+            self.fail(
+                node,
+                f"{_shorten(fname)!r} is not an allowed function (allowed: {', '.join(sorted(FUNCTIONS))})",
+            )
+        if node.keywords:
+            self.fail(node, f"keyword arguments are not allowed (in a call of {fname})")
+        for arg in node.args:
+            if isinstance(arg, ast.Starred):
+                self.fail(arg, "starred arguments ('*') are not allowed")
+        nargs = len(node.args)
+        if fname in _VARIADIC:
+            if nargs < 2:
+                self.fail(node, f"{fname} takes at least 2 arguments, got {nargs}")
+            self.minmax_args += nargs
+            if self.minmax_args > MAX_MINMAX_ARGS:
+                self.fail(node, f"too many min/max arguments (more than {MAX_MINMAX_ARGS} in one expression)")
+        elif nargs != 1:
+            self.fail(node, f"{fname} takes exactly 1 argument, got {nargs}")
+        args = [self.build(arg) for arg in node.args]
+        if fname in _VARIADIC:
+            return self.minmax(node, fname, args)
+        return self.unary_function(node, fname, args[0])
+
+    def unary_function(self, node: ast.Call, fname: str, arg: _Term) -> _Term:
+        v = arg.value
+        if fname == "log" and v is not None and not v > 0.0:
+            # log(0) = -inf, log(negative or nan) = nan, as NumPy gives.
+            value = -math.inf if v == 0.0 else math.nan
+            return _Term(sympy.S.NegativeInfinity if v == 0.0 else sympy.S.NaN, value)
+        if fname == "sqrt" and v is not None and not v >= 0.0:
+            return _Term(sympy.S.NaN, math.nan)
+        builder, numeric = _unary_functions()[fname]
+        value = None
+        if v is not None:
+            try:
+                value = numeric(v)
+            except OverflowError:
+                self.fail(node, "this constant overflows a floating-point number")
+            except ValueError:
+                value = math.nan
+        return self.check_constant(node, self.as_term(builder(arg.expr), value), v)
+
+    def minmax(self, node: ast.Call, fname: str, args: list[_Term]) -> _Term:
+        exprs = [a.expr for a in args]
+        kind = sympy.Max if fname == "max" else sympy.Min
+        if all(e.is_Number for e in exprs):
+            expr = kind(*exprs)
+        else:
+            # Unevaluated, as a left fold of two-argument Max/Min: SymPy's
+            # simplification and derivative of an n-argument Max/Min compare
+            # every pair of arguments symbolically, which takes seconds for
+            # n = 16; two arguments at a time it takes milliseconds.
+            expr = exprs[0]
+            for other in exprs[1:]:
+                expr = kind(expr, other, evaluate=False)
+        values = [a.value for a in args]
+        value = None
+        if all(v is not None for v in values):
+            if any(math.isnan(v) for v in values):  # type: ignore[arg-type]
+                value = math.nan  # NumPy's maximum/minimum propagate nan
+            else:
+                value = (max if fname == "max" else min)(values)  # type: ignore[type-var]
+        return _Term(expr, value)
+
+
+def _divide(a: float, b: float) -> float:
+    try:
+        return a / b
+    except ZeroDivisionError:
+        return math.nan
+
+
+def _unary_functions() -> dict[str, tuple[Callable[[Any], Any], Callable[[float], float]]]:
+    """SymPy builder and float counterpart of each one-argument function."""
+    return {
+        "sin": (sympy.sin, math.sin),
+        "cos": (sympy.cos, math.cos),
+        "tan": (sympy.tan, math.tan),
+        "exp": (sympy.exp, math.exp),
+        "log": (sympy.log, math.log),
+        "sqrt": (sympy.sqrt, math.sqrt),
+        "tanh": (sympy.tanh, math.tanh),
+        "abs": (sympy.Abs, abs),
+    }
+
+
+def _parse(text: object, symbols: dict[str, sympy.Symbol], where: str) -> sympy.Expr:
+    if not isinstance(text, str):
+        _fail(where, f"an expression must be a string, got {type(text).__name__} {_shorten(repr(text))}")
+    if len(text) > MAX_LENGTH:
+        _fail(where, f"expression too long ({len(text)} characters, at most {MAX_LENGTH})")
+    stripped = text.strip()
+    column = len(text) - len(text.lstrip())
+    if not stripped:
+        _fail(where, "empty expression")
+    try:
+        with warnings.catch_warnings():
+            # The parser may warn (SyntaxWarning for an invalid escape in a
+            # string literal, say); such input is refused below anyway. Note
+            # that catch_warnings swaps the warnings filters of the process
+            # for the duration of the parse.
+            warnings.simplefilter("ignore")
+            tree = ast.parse(stripped, mode="eval")
+    except SyntaxError as exc:
+        where_col = f" at column {column + exc.offset}" if exc.offset else ""
+        _fail(where, f"not a valid expression{where_col}: {exc.msg}")
+    except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
+        _fail(where, f"not a valid expression: {type(exc).__name__}: {_shorten(str(exc), 80)}")
+    count, depth = _measure(tree.body)
+    if count > MAX_NODES:
+        _fail(where, f"expression too large ({count} nodes, at most {MAX_NODES})")
+    if depth > MAX_DEPTH:
+        _fail(where, f"expression nested too deeply ({depth} levels, at most {MAX_DEPTH})")
+    builder = _Builder(stripped, symbols, where, column)
+    expr = builder.build(tree.body).expr
+    if expr.has(sympy.S.ComplexInfinity, sympy.S.ImaginaryUnit):
+        _fail(where, "the expression contains an infinite, undefined or complex constant")
+    return expr
+
+
+def parse_expression(text: str, names: Sequence[str], *, where: str = "") -> sympy.Expr:
+    """Parse a whitelisted math expression into a SymPy expression, safely.
+
+    Parameters
+    ----------
+    text : str
+        The expression, for example ``"x**2 + y**2 - 1"``. Allowed: int and
+        float literals, the names in ``names``, ``pi``, ``e``, ``+ - * / **``,
+        unary ``-``/``+``, parentheses and calls of ``sin cos tan exp log
+        sqrt tanh abs`` (one argument) and ``min max`` (two or more).
+    names : sequence of str
+        The declared state and input names that ``text`` may use.
+    where : str, optional
+        Location of the expression, prefixed to error messages, for example
+        ``"sets.S1.expr"``.
+
+    Returns
+    -------
+    sympy.Expr
+        The expression in the real symbols :func:`make_symbols` gives.
+
+    Raises
+    ------
+    ExpressionError
+        If ``text`` is not a string, is empty, too long, too large or too
+        deeply nested, is not valid syntax, or uses anything outside the
+        whitelist (the message says what, and where). See the module
+        docstring for the limits and the treatment of constants.
+
+    Notes
+    -----
+    The text is parsed with :func:`ast.parse`, which executes nothing, and
+    the SymPy expression is built node by node; no ``eval``, ``sympify`` or
+    ``parse_expr`` ever sees the text. ``log`` of a constant that is not
+    positive is not an error: it takes NumPy's value (``-inf`` or ``nan``).
+
+    Examples
+    --------
+    >>> parse_expression("x**2 + y*tanh(y)", ["x", "y"])
+    x**2 + y*tanh(y)
+    """
+    symbols = make_symbols(names, where=where)
+    return _parse(text, {s.name: s for s in symbols}, where)
+
+
+# --------------------------------------------------------------------------
+# NumPy functions
+# --------------------------------------------------------------------------
+
+
+class _Printer(NumPyPrinter):
+    """NumPy code printer with exact floats and a fast ``Heaviside``."""
+
+    def _print_Float(self, expr: sympy.Float) -> str:
+        return repr(float(expr))
+
+    def _print_Integer(self, expr: sympy.Integer) -> str:
+        # Beyond 2**53 a Python int in NumPy code could overflow int64.
+        return str(expr.p) if abs(expr.p) < 2**53 else repr(float(expr.p))
+
+    def _print_Heaviside(self, expr: sympy.Heaviside) -> str:
+        h0 = expr.args[1] if len(expr.args) > 1 else sympy.S.Half
+        return f"{self._module_format(self._module + '.heaviside')}({self._print(expr.args[0])}, {self._print(h0)})"
+
+
+_INERT_NAMES = MappingProxyType({"Max": "_stlqp_maximum", "Min": "_stlqp_minimum"})
+
+
+def _inert_minmax(expr: sympy.Expr, memo: dict[sympy.Basic, sympy.Basic]) -> sympy.Basic:
+    """``expr`` with every ``Max``/``Min`` replaced by an inert function.
+
+    :func:`sympy.lambdify` rebuilds expressions (for common subexpressions
+    and dummy arguments), and rebuilding a ``Max`` or ``Min`` re-runs its
+    pairwise symbolic comparisons, which can take seconds. The inert
+    functions print as ``numpy.maximum``/``numpy.minimum``.
+    """
+    if not expr.args:
+        return expr
+    done = memo.get(expr)
+    if done is not None:
+        return done
+    args = tuple(_inert_minmax(a, memo) for a in expr.args)
+    if isinstance(expr, (sympy.Max, sympy.Min)):
+        inert = sympy.Function(_INERT_NAMES[type(expr).__name__])
+        out: sympy.Basic = args[0]
+        for other in args[1:]:
+            out = inert(out, other)
+    elif args == expr.args:
+        out = expr
+    else:
+        out = expr.func(*args)
+    memo[expr] = out
+    return out
+
+
+def _lambdify(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Callable[..., Any]:
+    memo: dict[sympy.Basic, sympy.Basic] = {}
+    inert = [_inert_minmax(e, memo) for e in exprs]
+    user_functions = {
+        _INERT_NAMES["Max"]: "numpy.maximum",
+        _INERT_NAMES["Min"]: "numpy.minimum",
+    }
+    printer = _Printer(
+        {
+            "fully_qualified_modules": False,
+            "inline": True,
+            "allow_unknown_functions": False,
+            "user_functions": user_functions,
+        }
+    )
+    return sympy.lambdify(symbols, inert, modules="numpy", printer=printer, dummify=True, cse=True)
+
+
+@dataclass(frozen=True)
+class ExpressionFunction:
+    """A SymPy expression (scalar or array) compiled to a vectorised NumPy function.
+
+    Calling it on states ``x`` of shape ``(n,)`` or ``(..., n)`` (``n`` the
+    number of symbols, in order) returns an array of shape ``shape`` or
+    ``(...) + shape``; constant entries are broadcast to the batch shape.
+    A single state with ``shape == ()`` gives a ``numpy.float64``.
+
+    Parameters
+    ----------
+    expr : sympy.Expr or sympy.MatrixBase
+        What to compute; stored as a ``sympy.ImmutableMatrix`` when it is a
+        matrix.
+    symbols : tuple of sympy.Symbol
+        The arguments, in the order of the last axis of ``x``.
+    shape : tuple of int, optional
+        Output shape per state. Default: ``()`` for a scalar, the matrix's
+        shape for a matrix. A column ``n x 1`` matrix may be given shape
+        ``(n,)``.
+    where : str, optional
+        Prefix of error messages.
+
+    Notes
+    -----
+    The NumPy code is generated by :func:`sympy.lambdify` (with common
+    subexpression elimination) from the SymPy expression, never from spec
+    text. Instances pickle by their expression and are recompiled on
+    unpickling.
+    """
+
+    expr: sympy.Expr | sympy.ImmutableMatrix
+    symbols: tuple[sympy.Symbol, ...]
+    shape: tuple[int, ...] | None = None
+    where: str = ""
+    _function: Callable[..., Any] = field(init=False, repr=False, compare=False)
+    _size: int = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        expr = self.expr
+        if isinstance(expr, sympy.MatrixBase):
+            expr = sympy.ImmutableMatrix(expr)
+            entries = list(expr)
+            default = tuple(expr.shape)
+        elif isinstance(expr, sympy.Expr):
+            entries = [expr]
+            default = ()
+        else:
+            raise TypeError(f"expr must be a SymPy expression or matrix, got {type(expr).__name__}")
+        shape = default if self.shape is None else tuple(int(s) for s in self.shape)
+        if math.prod(shape) != len(entries):
+            raise ValueError(f"shape {shape} does not hold {len(entries)} entries")
+        symbols = tuple(self.symbols)
+        if not all(isinstance(s, sympy.Symbol) for s in symbols):
+            raise TypeError("symbols must be SymPy symbols")
+        object.__setattr__(self, "expr", expr)
+        object.__setattr__(self, "symbols", symbols)
+        object.__setattr__(self, "shape", shape)
+        object.__setattr__(self, "_size", len(entries))
+        object.__setattr__(self, "_function", _lambdify(symbols, entries))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.expr, self.symbols, self.shape, self.where))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The argument names, in order."""
+        return tuple(s.name for s in self.symbols)
+
+    def __call__(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Evaluate at states ``x`` of shape ``(n,)`` or ``(..., n)``.
+
+        Parameters
+        ----------
+        x : array_like
+            States; the last axis holds the values of :attr:`symbols`.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(...) + shape`` (a ``numpy.float64`` for one state and a
+            scalar expression).
+
+        Raises
+        ------
+        ValueError
+            If the last axis of ``x`` does not have one entry per symbol.
+        """
+        arr = np.asarray(x, dtype=float)
+        n = len(self.symbols)
+        if arr.ndim == 0 or arr.shape[-1] != n:
+            raise ValueError(_prefixed(self.where, f"expected states of shape (..., {n}), got shape {arr.shape}"))
+        shape = self.shape
+        assert shape is not None
+        if arr.ndim == 1:
+            # One state: NumPy scalars (NumPy semantics, no array overhead).
+            results = self._function(*arr)
+            if not shape:
+                return np.float64(results[0])
+            out = np.array(results, dtype=float)
+            return out if len(shape) == 1 else out.reshape(shape)
+        batch = arr.shape[:-1]
+        results = self._function(*(arr[..., i] for i in range(n)))
+        flat = np.empty(batch + (self._size,))
+        for k, value in enumerate(results):
+            flat[..., k] = value  # broadcasts constant entries
+        return flat.reshape(batch + shape)
+
+
+class Compiled(NamedTuple):
+    """A SymPy matrix and its compiled NumPy function.
+
+    Attributes
+    ----------
+    expr : sympy.ImmutableMatrix
+        The parsed (or differentiated) expressions.
+    function : ExpressionFunction
+        ``expr`` as a vectorised NumPy function of the states.
+    """
+
+    expr: sympy.ImmutableMatrix
+    function: ExpressionFunction
+
+
+class ScalarWithGradient(NamedTuple):
+    """A scalar expression ``h``, its gradient, and their compiled functions.
+
+    Attributes
+    ----------
+    expr : sympy.Expr
+        ``h``.
+    gradient_expr : sympy.ImmutableMatrix
+        ``dh/dx`` as an ``n x 1`` matrix, from :func:`sympy.diff`.
+    value : ExpressionFunction
+        ``h(x)``, shape ``(...)`` for states ``(..., n)``.
+    gradient : ExpressionFunction
+        ``dh/dx(x)``, shape ``(..., n)``.
+    both : ExpressionFunction
+        ``[h, dh/dx_1, ..., dh/dx_n]``, shape ``(..., 1 + n)``; one call that
+        shares subexpressions, used by :meth:`value_and_gradient`.
+    """
+
+    expr: sympy.Expr
+    gradient_expr: sympy.ImmutableMatrix
+    value: ExpressionFunction
+    gradient: ExpressionFunction
+    both: ExpressionFunction
+
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Both ``h(x)`` and ``dh/dx(x)`` in one call.
+
+        Parameters
+        ----------
+        x : array_like
+            States of shape ``(n,)`` or ``(..., n)``.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            Shapes ``(...)`` and ``(..., n)`` (views into one array).
+        """
+        out = self.both(x)
+        if out.ndim == 1:
+            return out[0], out[1:]
+        return out[..., 0], out[..., 1:]
+
+
+def _sequence(value: object, what: str, where: str) -> Sequence[Any]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        _fail(where, f"{what} must be a list, got {type(value).__name__}")
+    if len(value) == 0:
+        _fail(where, f"{what} must not be empty")
+    return value
+
+
+def _parse_vector(exprs: Sequence[str], names: Sequence[str], where: str) -> tuple[sympy.ImmutableMatrix, tuple[sympy.Symbol, ...]]:
+    symbols = make_symbols(names, where=where)
+    table = {s.name: s for s in symbols}
+    items = _sequence(exprs, "the expressions", where)
+    column = [_parse(text, table, f"{where}[{i}]") for i, text in enumerate(items)]
+    return sympy.ImmutableMatrix(column), symbols
+
+
+def compile_vector(exprs: Sequence[str], names: Sequence[str], where: str = "") -> Compiled:
+    """Parse and compile a vector of expressions, such as the drift ``f``.
+
+    Parameters
+    ----------
+    exprs : sequence of str
+        One expression per output entry (for ``f``, one per state).
+    names : sequence of str
+        The argument names (for ``f``, the state names).
+    where : str, optional
+        Prefix of error messages; entry ``i`` is reported as ``where[i]``.
+
+    Returns
+    -------
+    Compiled
+        ``(expr, function)``: the ``m x 1`` ``sympy.ImmutableMatrix`` and an
+        :class:`ExpressionFunction` mapping ``(..., n)`` to ``(..., m)``.
+
+    Raises
+    ------
+    ExpressionError
+        If ``exprs`` is not a non-empty list or an entry is refused by
+        :func:`parse_expression`.
+    """
+    matrix, symbols = _parse_vector(exprs, names, where)
+    return Compiled(matrix, ExpressionFunction(matrix, symbols, (matrix.rows,), where))
+
+
+def compile_matrix(rows: Sequence[Sequence[str]], names: Sequence[str], where: str = "") -> Compiled:
+    """Parse and compile a matrix of expressions, such as the input matrix ``g``.
+
+    Parameters
+    ----------
+    rows : sequence of sequence of str
+        ``n`` rows of ``m`` expressions each.
+    names : sequence of str
+        The argument names (for ``g``, the state names).
+    where : str, optional
+        Prefix of error messages; entry ``(i, j)`` is reported as
+        ``where[i][j]``.
+
+    Returns
+    -------
+    Compiled
+        ``(expr, function)``: the ``n x m`` ``sympy.ImmutableMatrix`` and an
+        :class:`ExpressionFunction` mapping ``(..., n_names)`` to
+        ``(..., n, m)``.
+
+    Raises
+    ------
+    ExpressionError
+        If ``rows`` is not a non-empty list of non-empty lists of equal
+        length, or an entry is refused by :func:`parse_expression`.
+    """
+    symbols = make_symbols(names, where=where)
+    table = {s.name: s for s in symbols}
+    rows = _sequence(rows, "the matrix", where)
+    parsed: list[list[sympy.Expr]] = []
+    width: int | None = None
+    for i, row in enumerate(rows):
+        row = _sequence(row, f"row {i}", f"{where}[{i}]")
+        if width is None:
+            width = len(row)
+        elif len(row) != width:
+            _fail(where, f"row {i} has {len(row)} entries, row 0 has {width}")
+        parsed.append([_parse(text, table, f"{where}[{i}][{j}]") for j, text in enumerate(row)])
+    matrix = sympy.ImmutableMatrix(parsed)
+    return Compiled(matrix, ExpressionFunction(matrix, symbols, tuple(matrix.shape), where))
+
+
+def compile_jacobian(exprs: Sequence[str], names: Sequence[str], where: str = "") -> Compiled:
+    """Parse a vector of expressions and compile its Jacobian.
+
+    Parameters
+    ----------
+    exprs : sequence of str
+        ``m`` expressions (for ``f``, one per state).
+    names : sequence of str
+        The ``n`` names to differentiate with respect to.
+    where : str, optional
+        Prefix of error messages.
+
+    Returns
+    -------
+    Compiled
+        ``(J, function)`` with ``J[i, j] = d exprs[i] / d names[j]`` (an
+        ``m x n`` ``sympy.ImmutableMatrix``) and an
+        :class:`ExpressionFunction` mapping ``(..., n)`` to ``(..., m, n)``.
+
+    Raises
+    ------
+    ExpressionError
+        As :func:`compile_vector`.
+    """
+    matrix, symbols = _parse_vector(exprs, names, where)
+    jac = sympy.ImmutableMatrix(matrix.jacobian(list(symbols)))
+    return Compiled(jac, ExpressionFunction(jac, symbols, tuple(jac.shape), where))
+
+
+def compile_scalar_with_gradient(text: str, names: Sequence[str], where: str = "") -> ScalarWithGradient:
+    """Parse and compile a scalar expression, such as a set's ``h``, and its gradient.
+
+    Parameters
+    ----------
+    text : str
+        The expression.
+    names : sequence of str
+        The ``n`` argument names (the state names).
+    where : str, optional
+        Prefix of error messages, e.g. ``"sets.S1.expr"``.
+
+    Returns
+    -------
+    ScalarWithGradient
+        ``expr``, ``gradient_expr`` (``n x 1``, from :func:`sympy.diff`),
+        ``value`` (``(..., n)`` to ``(...)``), ``gradient`` (``(..., n)`` to
+        ``(..., n)``) and ``both`` (``(..., n)`` to ``(..., 1 + n)``, value
+        first), used by :meth:`ScalarWithGradient.value_and_gradient`.
+
+    Raises
+    ------
+    ExpressionError
+        As :func:`parse_expression`.
+    """
+    symbols = make_symbols(names, where=where)
+    expr = _parse(text, {s.name: s for s in symbols}, where)
+    grad = sympy.ImmutableMatrix([sympy.diff(expr, s) for s in symbols])
+    n = len(symbols)
+    both = sympy.ImmutableMatrix([expr, *grad])
+    return ScalarWithGradient(
+        expr,
+        grad,
+        ExpressionFunction(expr, symbols, (), where),
+        ExpressionFunction(grad, symbols, (n,), where),
+        ExpressionFunction(both, symbols, (n + 1,), where),
+    )
