@@ -294,7 +294,7 @@ class Controller:
             [0.0] * n_task,
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
-            ),
+            ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(), np.zeros(len(phase.reach)),
         )
 
@@ -351,7 +351,7 @@ class Controller:
             value, grad = s.value_and_gradient_list(xl)
             h.append(value)
             grads.append(grad)
-        G = np.array(grads)
+        G = np.array(grads) if grads else np.zeros((0, x.shape[0]))  # a phase may have no rows
         linear = self.system.linear
         if linear is None:
             return h, (G @ self.system.f(x)).tolist(), G @ self.system.g(x)
@@ -421,6 +421,10 @@ class Controller:
         if k < 0:
             return self._min_norm_input.copy(), _IDLE
         plan = self._plans[k]
+        if plan.workspace is None:  # nothing to keep or reach in this phase
+            return self._min_norm_input.copy(), StepInfo(
+                k, "optimal", "no task rows", plan.zero_slack, plan.base_bounds, np.zeros(0), (), 0.0
+            )
         m = layout.input_dim
         sol = plan.workspace.solve(A, bupper)
         n_task = layout.n_task_rows

@@ -125,7 +125,7 @@ def polytope_bounding_box(
     return lower, upper
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class NormBall(Set):
     """Norm ball ``|x - center|_p <= radius`` for ``p`` in 1, 2, infinity.
 
@@ -261,7 +261,7 @@ def _l1_signed_distance(d: NDArray[np.float64], radius: float) -> tuple[NDArray[
     return value, grad
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Box(Set):
     """Axis-aligned box ``lower <= x <= upper``; ``h`` is the exact signed distance.
 
@@ -324,7 +324,7 @@ class Box(Set):
         return f"box {self.lower.tolist()} <= x <= {self.upper.tolist()}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Polytope(Set):
     """Polyhedron ``{x | A x <= b}``; ``h = max_i (a_i.x - b_i) / |a_i|``.
 
@@ -415,7 +415,7 @@ class Polytope(Set):
         return f"polytope A x <= b with {self.A.shape[0]} rows in R^{self.dim}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Intersection(Set):
     """Intersection of sets; ``h = max_j h_j``.
 

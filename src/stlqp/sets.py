@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import operator
 from abc import ABC, abstractmethod
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -128,8 +129,32 @@ class Set(ABC):
         """One-line human description."""
         return repr(self)
 
+    # Value equality and hashing over the dataclass fields, arrays compared by
+    # value (the dataclass-generated __eq__ fails on NumPy arrays). Subclasses
+    # are declared with ``eq=False`` so that these are used.
+    def _identity(self) -> tuple:
+        parts = []
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            if not f.compare:
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = (value.shape, tuple(value.ravel().tolist()))
+            elif isinstance(value, list):
+                value = tuple(value)
+            parts.append(value)
+        return (type(self), tuple(parts))
 
-@dataclass(frozen=True)
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return self._identity() == other._identity()  # type: ignore[attr-defined]
+
+    def __hash__(self) -> int:
+        return hash(self._identity())
+
+
+@dataclass(frozen=True, eq=False)
 class Ball(Set):
     """Euclidean ball ``|x - center| <= radius``; ``h = |x - c| - r`` (signed distance).
 
@@ -185,7 +210,7 @@ class Ball(Set):
         return f"ball |x - {self.center.tolist()}| <= {self.radius:g}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Ellipse(Set):
     """Axis-aligned ellipse ``sum_i ((x_i - c_i) / a_i)^2 <= 1``.
 
@@ -253,7 +278,7 @@ class Ellipse(Set):
         return f"ellipse center {self.center.tolist()} semi-axes {self.semi_axes.tolist()}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Halfspace(Set):
     """Half-space ``a . x <= b``; ``h = (a . x - b) / |a|`` (signed distance)."""
 
@@ -292,7 +317,7 @@ class Halfspace(Set):
         return f"halfspace {self.normal.tolist()} . x <= {self.offset:g}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Complement(Set):
     """Closure of the complement of ``inner``: ``h = -h_inner`` (an obstacle's outside)."""
 
@@ -327,7 +352,7 @@ class Complement(Set):
         return f"outside of ({self.inner.describe()})"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Tightened(Set):
     """``{x | h_base(x) + margin <= 0}``: points at least ``margin`` inside ``base``.
 

@@ -145,7 +145,7 @@ def _lse_scalar(values: list[float], k: float) -> float:
     return top + math.log(sum(math.exp(k * (v - top)) for v in values)) / k
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SoftMaxAffine(Set):
     """``h(x) = (1/k) log sum_i exp(k (a_i.x - b_i)) - shift`` with unit ``a_i``.
 
@@ -217,7 +217,7 @@ class SoftMaxAffine(Set):
         return f"soft max (k = {self.k:g}) of {self.normals.shape[0]} facets, shift {self.shift:g}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SoftL1Ball(Set):
     """Soft maximum of the ``2^n`` facets of a 1-norm ball, in ``O(n)``.
 
@@ -286,7 +286,7 @@ class SoftL1Ball(Set):
         return f"soft 1-ball (k = {self.k:g}) |x - {self.center.tolist()}|_1 <~ {self.radius:g}, shift {self.shift:g}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SoftMax(Set):
     """``h(x) = (1/k) log sum_j exp(k h_j(x)) - shift`` of smooth parts.
 
