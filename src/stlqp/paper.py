@@ -9,6 +9,18 @@ verified or not, for the paper's QP as written (``formulation = "paper"``)
 and for stlqp's sound default. The details the paper leaves out are chosen
 as recorded in ``docs/method.md`` and ``NOTES.md`` (items 7-9).
 
+Scenario 2 (Lindemann and Dimarogonas 2019, Example 2): single integrator,
+``F[5,15] |x - (10,0)| <= 5 & G[5,15] |x - (10,5)| <= 10``, box ``|u_i| <= 7``,
+eight starts outside ``S1`` spread around it.
+
+Scenario 3 (motion planning): single integrator, box ``|u_i| <= 7`` (the
+paper's ``|u| <= 10`` "as in scenario 2"), ``G[0,8] Ss & F[0,2] C2 & F[2,4] C3
+& F[4,6] C4 & F[6,8] C1`` with ``Ss = {|x|_inf <= 2} & {|x| >= 1}`` (the
+paper's 1-norm square cannot contain the targets, NOTES item 5) and the
+diamonds ``C_i``; three starts in ``C1``. Run twice: (a) the paper's
+construction verbatim (its eight bridging sets and ``Sbar``, ``t_j = 1..8``),
+verified on the exact ``C_i``; (b) stlqp's translation of the formula itself.
+
 Scenario 1 (Section V, first example): the unstable system
 ``x1' = -x2 + x1^2 + x1 u``, ``x2' = x1 + x2 tanh(x2) + x2 u`` must reach the
 unit disk ``S1`` within ``T = 10`` s and stay, while never leaving the
@@ -28,12 +40,16 @@ from typing import Callable
 import numpy as np
 
 from .controller import Controller, ControllerOptions, reach_and_stay
-from .dynamics import paper_scenario1
-from .plot import SetStyle, TaskLine, overview_figure, run_colour, save
-from .sets import Ball, Ellipse
+from .dynamics import ControlAffine, paper_scenario1, single_integrator
+from .nonsmooth import Intersection, NormBall
+from .plot import SetStyle, TaskLine, draw_set, draw_trajectories, overview_figure, run_colour, save
+from .qp import InputPolytope
+from .schedule import Schedule, build_schedule
+from .sets import Ball, Complement, Ellipse, Set
 from .simulate import Trajectory, simulate
+from .verify import RunReport, verify_run
 
-__all__ = ["Claim", "ScenarioResult", "scenario1", "run_scenarios", "format_claims"]
+__all__ = ["Claim", "ScenarioResult", "scenario1", "scenario2", "scenario3", "run_scenarios", "format_claims"]
 
 
 @dataclass(frozen=True)
@@ -195,6 +211,242 @@ def _scenario1_figures(out_dir: Path, runs, s1, s2, deadline) -> tuple[str, ...]
     return (str(p1), str(p2))
 
 
+@dataclass(frozen=True)
+class _Batch:
+    """Runs of one controller on one formula: schedule, trajectories, reports."""
+
+    schedule: Schedule
+    trajectories: tuple[Trajectory, ...]
+    reports: tuple[RunReport, ...]
+
+
+def _run_formula(
+    system: ControlAffine,
+    sets: dict[str, Set],
+    control_formula: str,
+    verify_formula: str,
+    limits: InputPolytope,
+    options: ControllerOptions,
+    starts,
+    t_final: float,
+    dt: float,
+    margin: float,
+) -> _Batch:
+    """Schedule ``control_formula``, simulate each start, verify ``verify_formula`` on exact sets."""
+    schedule = build_schedule(control_formula, sets, options, margin=margin, check=False, initial_states=starts)
+    controller = Controller(system, schedule.phases, limits, options)
+    trajs, reports = [], []
+    for x0 in starts:
+        traj = simulate(controller, system, x0, t_final, dt)
+        trajs.append(traj)
+        reports.append(verify_run(verify_formula, sets, traj, limits, schedule if control_formula == verify_formula else None))
+    return _Batch(schedule, tuple(trajs), tuple(reports))
+
+
+def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> list[dict]:
+    rows = []
+    for report in batch.reports:
+        row = {"formulation": formulation, **report.to_dict()}
+        if extra:
+            row.update(extra)
+        rows.append(row)
+    return rows
+
+
+SCENARIO2_STARTS = tuple(
+    (round(10.0 + 13.0 * math.cos(a), 3), round(5.0 + 13.0 * math.sin(a), 3))
+    for a in np.deg2rad(np.arange(0, 360, 60))
+) + ((-5.0, -5.0), (25.0, 20.0))
+
+
+def scenario2(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05) -> ScenarioResult:
+    """Scenario 2: ``F[5,15] S2 & G[5,15] S1`` with ``|u_i| <= 7``, sound and paper QPs."""
+    out_dir = Path(out_dir)
+    system = single_integrator(2)
+    sets = {"S1": Ball([10.0, 5.0], 10.0), "S2": Ball([10.0, 0.0], 5.0)}
+    formula = "F[5,15] S2 & G[5,15] S1"
+    limits = InputPolytope.box([-7.0, -7.0], [7.0, 7.0])
+    batches = {}
+    for formulation, gains in (("sound", "tight"), ("paper", "paper")):
+        options = ControllerOptions(mu=5.0, gains=gains, formulation=formulation)
+        batches[formulation] = _run_formula(
+            system, sets, formula, formula, limits, options, SCENARIO2_STARTS, 16.0, dt, margin
+        )
+    rows, claims = [], []
+    for formulation, batch in batches.items():
+        jumps = []
+        for traj in batch.trajectories:
+            before = np.abs(traj.u[(traj.t >= 4.9) & (traj.t < 5.0)]).max(axis=1).mean()
+            after = np.abs(traj.u[(traj.t >= 5.0) & (traj.t < 5.1)]).max(axis=1).mean()
+            jumps.append(float(after - before))
+        rows += _report_rows(formulation, batch)
+        for row, jump in zip(rows[-len(jumps):], jumps):
+            row["input_jump_at_5s"] = jump
+        reps = batch.reports
+        worst = min(r.robustness for r in reps)
+        late = [k for r in reps for k in r.late]
+        biggest = max(r.max_input for r in reps)
+        failures = sum(r.qp.failures for r in reps)
+        claims += [
+            Claim("2", "trajectories from outside S1 reach S1 by t = 5, stay in S1 on [5, 15] and reach S2 by t = 15",
+                  formulation, all(r.satisfied for r in reps) and not late,
+                  f"{sum(r.satisfied for r in reps)}/{len(reps)} runs satisfy the formula, least robustness "
+                  f"{worst:.3f}, late: {late or 'none'}, QP fallbacks {failures}"),
+            Claim("2", "the input satisfies |u_x|, |u_y| <= 7", formulation, biggest <= 7.0 + 1e-9,
+                  f"largest |u_i| {biggest:.6f}"),
+            Claim("2", "the control input jumps at t = 5 s, when the trajectories reach S1", formulation,
+                  min(abs(j) for j in jumps) > 0.5, f"change of |u|_inf across t = 5 s: {min(jumps):.2f} to {max(jumps):.2f}"),
+        ]
+    files = []
+    styles = {"S1": (sets["S1"], SetStyle("#4c72b0", label="S1 (reach by 5, hold on [5, 15])")),
+              "S2": (sets["S2"], SetStyle("#dd8452", alpha=0.3, label="S2 (reach by 15)"))}
+    tasks = [TaskLine("S1", sets["S1"], deadline=5.0, window=(5.0, 15.0)), TaskLine("S2", sets["S2"], deadline=15.0)]
+    for formulation, batch in batches.items():
+        fig = overview_figure(
+            f"Scenario 2 ({formulation} QP): F[5,15] S2 & G[5,15] S1, |u_i| <= 7, dt = {dt:g} s",
+            batch.trajectories, styles, tasks, input_bound=7.0, marks=(5.0,), input_norm="inf",
+        )
+        files.append(str(save(fig, out_dir / f"scenario2_{formulation}.png")))
+    result = ScenarioResult("scenario 2", tuple(claims), tuple(rows), tuple(files))
+    path = out_dir / "scenario2.json"
+    path.write_text(json.dumps(_jsonable(asdict(result)), indent=2))
+    return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
+
+
+def scenario3_sets() -> dict[str, Set]:
+    """Exact sets of scenario 3 (``Ss`` with the infinity-norm square, NOTES item 5)."""
+    centres = {"C1": (-1.5, 1.5), "C2": (1.5, 1.5), "C3": (1.5, -1.5), "C4": (-1.5, -1.5)}
+    sets: dict[str, Set] = {
+        "Ss": Intersection((NormBall([0.0, 0.0], 2.0, math.inf), Complement(Ball([0.0, 0.0], 1.0)))),
+    }
+    sets.update({name: NormBall(c, 0.5, 1) for name, c in centres.items()})
+    return sets
+
+
+def paper_bridging_sets() -> dict[str, Set]:
+    """The paper's ``Sbar`` and ``Sbar_1..Sbar_8`` (Section V, Fig. "Construction of sets")."""
+    p1, p2 = (1.2, 0.5), (0.5, 1.2)
+    return {
+        "Sbar_out": Complement(Ball([0.0, 0.0], 1.5)),
+        "B1": Ball([-1.5, 1.5], 1.0), "B2": Ellipse([0.0, 1.5], p1),
+        "B3": Ball([1.5, 1.5], 1.0), "B4": Ellipse([1.5, 0.0], p2),
+        "B5": Ball([1.5, -1.5], 1.0), "B6": Ellipse([0.0, -1.5], p1),
+        "B7": Ball([-1.5, -1.5], 1.0), "B8": Ellipse([-1.5, 0.0], p2),
+    }
+
+
+SCENARIO3_FORMULA = "G[0,8] Ss & F[0,2] C2 & F[2,4] C3 & F[4,6] C4 & F[6,8] C1"
+SCENARIO3_STARTS = ((-1.5, 1.5), (-1.75, 1.5), (-1.5, 1.25))
+
+
+def _paper_construction_formula() -> str:
+    """Eq. (robot STL req) with ``t_j = j + 1``: hold ``Sbar_i`` on ``[t_{i-1}, t_i]``, reach ``Sbar_{i+1}``."""
+    parts = ["G[0,8] Ss", "G[0,8] Sbar_out", "G[0,1] B1", "F[0,1] B2"]
+    chain = [2, 3, 4, 5, 6, 7, 8, 1]
+    for k in range(1, 8):
+        held, nxt = chain[k - 1], chain[k]
+        parts += [f"G[{k},{k + 1}] B{held}", f"F[{k},{k + 1}] B{nxt}"]
+    return " & ".join(parts)
+
+
+def scenario3(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05) -> ScenarioResult:
+    """Scenario 3 twice: (a) the paper's bridging construction verbatim, (b) stlqp from the formula."""
+    out_dir = Path(out_dir)
+    system = single_integrator(2)
+    limits = InputPolytope.box([-7.0, -7.0], [7.0, 7.0])
+    options = ControllerOptions(mu=5.0)
+    exact = scenario3_sets()
+    bridging = paper_bridging_sets()
+    variants = {
+        "(a) paper construction": _run_formula(
+            system, {**exact, **bridging}, _paper_construction_formula(), SCENARIO3_FORMULA, limits, options,
+            SCENARIO3_STARTS, 8.0, dt, margin,
+        ),
+        "(b) stlqp from the formula": _run_formula(
+            system, exact, SCENARIO3_FORMULA, SCENARIO3_FORMULA, limits, options, SCENARIO3_STARTS, 8.0, dt, margin,
+        ),
+    }
+    rows, claims = [], []
+    for name, batch in variants.items():
+        rows += _report_rows(name, batch)
+        reps = batch.reports
+        per_target = {}
+        for conj in reps[0].conjuncts:
+            per_target[conj.text] = min(r.conjuncts[[c.text for c in r.conjuncts].index(conj.text)].robustness for r in reps)
+        safe_text = "G[0,8] Ss"
+        visits = {k: v for k, v in per_target.items() if k != safe_text}
+        claims += [
+            Claim("3", "the robot always remains in the safe set S_s", name, per_target[safe_text] > 0,
+                  f"least robustness of {safe_text}: {per_target[safe_text]:.3f}"),
+            Claim("3", "the robot visits C2, C3, C4 and C1 in their windows", name, all(v > 0 for v in visits.values()),
+                  ", ".join(f"{k}: {v:.3f}" for k, v in visits.items())),
+            Claim("3", "the input constraint is satisfied at all times", name,
+                  max(r.max_input for r in reps) <= 7.0 + 1e-9, f"largest |u_i| {max(r.max_input for r in reps):.6f}"),
+        ]
+    files = list(_scenario3_figures(out_dir, exact, bridging, variants, dt))
+    result = ScenarioResult("scenario 3", tuple(claims), tuple(rows), tuple(files))
+    path = out_dir / "scenario3.json"
+    path.write_text(json.dumps(_jsonable(asdict(result)), indent=2))
+    return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
+
+
+def _scenario3_figures(out_dir: Path, exact, bridging, variants, dt) -> list[str]:
+    from matplotlib.figure import Figure
+
+    limits = (-2.6, 2.6, -2.6, 2.6)
+    colours = {"C1": "#d62728", "C2": "#2ca02c", "C3": "#9467bd", "C4": "#ff7f0e"}
+    path_colours = ("#000000", "#1f3b99", "#7f4f24")  # dark, distinct from the targets
+
+    def setting(ax):
+        draw_set(ax, exact["Ss"], limits, SetStyle("#4c72b0", alpha=0.12, label="S_s"))
+        for name in ("C1", "C2", "C3", "C4"):
+            draw_set(ax, exact[name], limits, SetStyle(colours[name], alpha=0.45, label=name))
+        ax.set_xlim(limits[:2])
+        ax.set_ylim(limits[2:])
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+
+    files = []
+    fig = Figure(figsize=(12, 5.6), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    setting(ax1)
+    ax1.set_title("problem setting: stay in S_s, visit C2, C3, C4, C1 by t = 2, 4, 6, 8")
+    ax1.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    setting(ax2)
+    for name, region in bridging.items():
+        style = SetStyle("#555555", fill=False, linestyle="--") if name != "Sbar_out" else SetStyle("#8c564b", fill=False, linestyle=":")
+        draw_set(ax2, region, limits, style)
+    for k, name in enumerate(["B1", "B2", "B3", "B4", "B5", "B6", "B7", "B8"]):
+        region = bridging[name]
+        ax2.annotate(f"Sbar_{k + 1}", region.center, fontsize=8, ha="center")
+    ax2.set_title("paper's construction: Sbar_1..Sbar_8 (dashed), Sbar (dotted)")
+    files.append(str(save(fig, out_dir / "scenario3_setting.png")))
+
+    for name, batch in variants.items():
+        tag = "a" if name.startswith("(a)") else "b"
+        for half, times in (("1-4", (1, 2, 3, 4)), ("5-8", (5, 6, 7, 8))):
+            fig = Figure(figsize=(12, 3.6), layout="constrained")
+            axes = fig.subplots(1, 4)
+            for ax, t_snap in zip(axes, times):
+                setting(ax)
+                for i, traj in enumerate(batch.trajectories):
+                    upto = traj.t <= t_snap + 1e-9
+                    colour = path_colours[i % len(path_colours)]
+                    ax.plot(traj.x[upto, 0], traj.x[upto, 1], color=colour, lw=1.2)
+                    ax.plot(*traj.x[upto][-1], "o", color=colour, ms=5)
+                ax.set_title(f"t = {t_snap} s", fontsize=10)
+            fig.suptitle(f"Scenario 3 {name}: snapshots at t = {half} s")
+            files.append(str(save(fig, out_dir / f"scenario3{tag}_snapshots_{half}.png")))
+        fig = Figure(figsize=(12, 3.6), layout="constrained")
+        ax = fig.subplots(1, 1)
+        from .plot import draw_input_norm
+
+        draw_input_norm(ax, batch.trajectories, 7.0, marks=(2, 4, 6), norm="inf")
+        ax.set_title(f"Scenario 3 {name}: |u(t)|_inf with the bound 7 (dt = {dt:g} s)")
+        files.append(str(save(fig, out_dir / f"scenario3{tag}_input.png")))
+    return files
+
+
 def _jsonable(obj):
     if isinstance(obj, dict):
         return {k: _jsonable(v) for k, v in obj.items()}
@@ -207,7 +459,7 @@ def _jsonable(obj):
     return obj
 
 
-SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {"1": scenario1}
+SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {"1": scenario1, "2": scenario2, "3": scenario3}
 
 
 def run_scenarios(which: str, out_dir: str | Path) -> list[ScenarioResult]:
