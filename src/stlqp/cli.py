@@ -1,22 +1,47 @@
-"""The ``stlqp`` command line (DESIGN.md, "Command line (contract)").
+"""The ``stlqp`` command line (DESIGN.md, "Command line (contract)"; ``docs/cli.md``).
 
 Problem solved
 --------------
-Let a user reproduce the paper, check a spec and run it without writing
-Python. Bad input never produces a traceback: it is reported on one line of
-stderr and the exit code is 2. Exit 0 means every run satisfied its formula,
-1 that one did not.
+Let a user check a spec, run it and reproduce the paper without writing
+Python:
+
+* ``stlqp run SPEC [--out DIR] [--json] [--x0 X,Y,...]... [--dt DT] [--no-plot]``
+  simulates every initial state, verifies the formula on each run, prints
+  one table row per run and writes ``report.json``, ``trajectories.npz``
+  and figures to ``DIR`` (default ``out/<spec stem>``);
+* ``stlqp check SPEC [--x0 X,Y,...]...`` translates the formula into phases
+  and prints them with every assumption check and its margin, without
+  simulating;
+* ``stlqp paper [1|2|3|all] [--out DIR]`` reproduces the paper's scenarios
+  (:mod:`stlqp.paper`).
+
+Exit codes
+----------
+``0`` every run satisfies the formula (``check``: every check passes);
+``1`` some run does not (``check``: some check fails; ``run``: also a run
+whose state diverged); ``2`` bad input (unreadable or invalid spec, bad
+option): one line on stderr naming the file, the key and what is wrong,
+never a traceback; ``3`` an unexpected internal error, reported on one line
+``stlqp: internal error: ...`` (set the environment variable
+``STLQP_TRACEBACK=1`` to see the traceback instead).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import re
 import sys
-from typing import Sequence
+import tomllib
+from pathlib import Path
+from typing import Sequence, TextIO
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_UNSATISFIED", "EXIT_BAD_INPUT", "EXIT_INTERNAL"]
 
-EXIT_OK, EXIT_UNSATISFIED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_UNSATISFIED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+_NUMBER_LIST = re.compile(r"\s*[-+]?(\d|\.\d|inf|nan)", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,7 +58,131 @@ def build_parser() -> argparse.ArgumentParser:
     paper = sub.add_parser("paper", help="reproduce the paper's scenarios and print the table of its claims")
     paper.add_argument("which", nargs="?", default="all", choices=["1", "2", "3", "all"])
     paper.add_argument("--out", default="out", help="output folder (default: out)")
+
+    run = sub.add_parser("run", help="simulate every initial state of a spec, verify, report")
+    run.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+    run.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>)")
+    run.add_argument("--json", action="store_true", help="print report.json to stdout instead of the table")
+    run.add_argument("--x0", metavar="X,Y,...", action="append", default=None,
+                     help="an initial state (repeatable); replaces simulation.x0 of the spec")
+    run.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
+    run.add_argument("--no-plot", action="store_true", help="do not draw the figures")
+
+    check = sub.add_parser("check", help="translate a spec into phases and print the assumption checks")
+    check.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+    check.add_argument("--x0", metavar="X,Y,...", action="append", default=None,
+                       help="an initial state to check (repeatable); replaces simulation.x0 of the spec")
     return parser
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--x0 -1,2`` as ``--x0=-1,2`` (argparse would take ``-1,2`` for an option)."""
+    out: list[str] = []
+    i = 0
+    argv = list(argv)
+    while i < len(argv):
+        token = argv[i]
+        if token in ("--x0", "--dt") and i + 1 < len(argv) and argv[i + 1].startswith("-") and _NUMBER_LIST.match(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
+# --------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------
+
+
+def _one_line(text: object) -> str:
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip()) or "(no message)"
+
+
+def _parse_x0(texts: Sequence[str] | None, problem) -> tuple[tuple[float, ...], ...] | None:
+    from .spec import SpecError
+
+    if not texts:
+        return None
+    states = []
+    for i, text in enumerate(texts):
+        key = "--x0" if len(texts) == 1 else f"--x0 #{i + 1}"
+        parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
+        values = []
+        for p in parts:
+            try:
+                values.append(float(p))
+            except ValueError:
+                raise SpecError(problem.source, key, f"{p!r} is not a number; write X,Y,... e.g. --x0=1.5,-2") from None
+        if not values:
+            raise SpecError(problem.source, key, "is empty; write X,Y,... e.g. --x0=1.5,-2")
+        states.append(problem.check_x0(values, key))
+    return tuple(states)
+
+
+def _parse_dt(text: str | None, problem) -> float:
+    from .spec import SpecError
+
+    if text is None:
+        return problem.dt
+    try:
+        dt = float(text)
+    except ValueError:
+        raise SpecError(problem.source, "--dt", f"{text!r} is not a number") from None
+    if not (math.isfinite(dt) and dt > 0):
+        raise SpecError(problem.source, "--dt", f"must be a positive number, got {text}")
+    if not dt < problem.t_final:
+        raise SpecError(problem.source, "--dt", f"must be smaller than simulation.t_final = {problem.t_final:g}, got {text}")
+    return dt
+
+
+class _Progress:
+    """``\\r``-redrawn progress bar on a terminal stream; silent otherwise."""
+
+    def __init__(self, stream: TextIO, label: str, enabled: bool) -> None:
+        self.stream = stream
+        self.label = label
+        self.enabled = enabled
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        width = 24
+        filled = int(round(width * done / total)) if total else width
+        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _describe_problem(problem) -> str:
+    from .spec import DEFAULTS  # noqa: F401  (documented defaults live there)
+
+    lines = [f"spec: {problem.name} ({problem.source})"]
+    lines.append(
+        f"system: {problem.system.name}, {problem.state_dim} state(s) ({', '.join(problem.state_names)}), "
+        f"{problem.input_dim} input(s) ({', '.join(problem.input_names)})"
+    )
+    if problem.input_box is not None:
+        lo, hi = problem.input_box
+        box = ", ".join(f"{n} in [{a:g}, {b:g}]" for n, a, b in zip(problem.input_names, lo, hi))
+        lines.append(f"input limits: {box}")
+    elif problem.input_limits.A.shape[0]:
+        lines.append(f"input limits: A u <= b with {problem.input_limits.A.shape[0]} rows")
+    else:
+        lines.append("input limits: none")
+    lines.append("sets:")
+    for name, s in problem.sets.items():
+        lines.append(f"  {name}: {s.describe()}")
+    lines.append(f"formula: {problem.formula_text}")
+    lines.append(f"simulation: t_final = {problem.t_final:g}, dt = {problem.dt:g}, {len(problem.x0)} initial state(s)")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
@@ -47,16 +196,101 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return EXIT_OK if all(c.verified for r in results for c in r.claims if c.formulation == "sound") else EXIT_UNSATISFIED
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .spec import build, load_spec
+
+    problem = load_spec(args.spec)
+    states = _parse_x0(args.x0, problem) or problem.x0
+    _, schedule = build(problem, initial_states=states)
+    print(_describe_problem(problem))
+    print(schedule.describe(checks=True))
+    failed = schedule.failed_checks
+    total = len(schedule.checks)
+    if failed:
+        print(f"{len(failed)} of {total} checks FAIL")
+        return EXIT_UNSATISFIED
+    print(f"all {total} checks pass")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .report import format_table, report_dict, report_json, save_trajectories, write_figures
+    from .spec import SpecError, build, load_spec, run
+
+    problem = load_spec(args.spec)
+    states = _parse_x0(args.x0, problem) or problem.x0
+    if not states:
+        raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
+    dt = _parse_dt(args.dt, problem)
+    out_dir = Path(args.out) if args.out is not None else Path("out") / (Path(args.spec).stem or "spec")
+    _, schedule = build(problem, initial_states=states)
+    for c in schedule.failed_checks:
+        print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
+    progress = _Progress(sys.stderr, f"running {problem.name}", enabled=(not args.json) and sys.stderr.isatty())
+    progress(0, len(states))
+    try:
+        results = run(problem, states, dt, progress, schedule=schedule)
+    except FloatingPointError as exc:
+        if progress.enabled:
+            sys.stderr.write("\n")
+        print(f"stlqp: {problem.source}: the closed loop diverged: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_UNSATISFIED
+    report = report_dict(problem, schedule, results, dt)
+    text = report_json(report)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "report.json"]
+    written[0].write_text(text, encoding="utf-8")
+    written.append(save_trajectories(out_dir / "trajectories.npz", problem, results))
+    if not args.no_plot:
+        written.extend(write_figures(out_dir, problem, schedule, results))
+    if args.json:
+        sys.stdout.write(text)
+    else:
+        print(f"{problem.name}: {problem.formula_text} ({problem.source}, dt = {dt:g}, t_final = {problem.t_final:g})")
+        print(format_table(problem, results))
+        for path in written:
+            print(f"wrote {path}")
+    return EXIT_OK if report["satisfied"] else EXIT_UNSATISFIED
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    """Entry point; returns the exit code (module docstring).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0, 1, 2 or 3 (module docstring, "Exit codes").
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(_join_negative_values(argv))
+    except SystemExit as exc:  # --help (0) or a usage error (2, one line already printed)
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
         if args.command == "paper":
             return _cmd_paper(args)
-    except (ValueError, OSError) as exc:
-        print(f"stlqp: {exc}", file=sys.stderr)
+        if args.command == "run":
+            return _cmd_run(args)
+        if args.command == "check":
+            return _cmd_check(args)
+    except KeyboardInterrupt:
+        print("stlqp: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
+        # SpecError (a ValueError) already reads "FILE: KEY: what is wrong"
+        print(f"stlqp: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return EXIT_BAD_INPUT
+    except Exception as exc:  # noqa: BLE001 - the documented last resort, exit 3
+        if os.environ.get("STLQP_TRACEBACK"):
+            raise
+        print(f"stlqp: internal error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_INTERNAL
+    return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a command
 
 
 if __name__ == "__main__":  # pragma: no cover
