@@ -10,8 +10,20 @@ times:
 * ``cvxpy``: the same QP as a parametrised CVXPY problem (DPP: the row
   data are Parameters, so CVXPY compiles once), solved per state.
 
+Problems: scenario 1 (nonlinear, unbounded input), scenario 2 (phase
+``[5, 15)``: keep ``S1``, reach ``S2``, box ``|u_i| <= 7``) and scenario 3
+(phase ``[2, 4)`` of ``build_schedule(SCENARIO3_FORMULA, scenario3_sets(),
+ControllerOptions())``: keep the smooth inner approximation of ``Ss``, reach
+the smoothed ``C3``, box ``|u_i| <= 7``, single integrator). Scenarios 1 and
+2 evaluate states from the whole run on the last phase's QP; scenario 3
+evaluates the states of its phase window ``[2, 4)`` (the run from ``C1``
+through ``C2`` to ``C3``) on that phase's QP.
+
+``--profile`` additionally runs ``cProfile`` over the scenario-3 steps and
+prints where the time goes.
+
 Only ratios measured in this one run are meaningful (shared, noisy
-machine). Run: ``python benchmarks/bench_step.py [--states N]``.
+machine). Run: ``python benchmarks/bench_step.py [--states N] [--profile]``.
 """
 
 from __future__ import annotations
@@ -19,22 +31,38 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from typing import NamedTuple
 
 import daqp
 import numpy as np
 
 from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
 from stlqp.dynamics import paper_scenario1, single_integrator
+from stlqp.paper import SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets
 from stlqp.qp import InputPolytope
+from stlqp.schedule import build_schedule
 from stlqp.sets import Ball, Ellipse
 from stlqp.simulate import simulate
 
 
+class Problem(NamedTuple):
+    """One benchmark problem: states come from ``simulate(controller, system, x0, t_final, dt)``
+    restricted to ``window``, and are all evaluated on the QP of phase ``phase``."""
+
+    name: str
+    controller: Controller
+    system: object
+    x0: tuple
+    t_final: float
+    dt: float
+    phase: int
+    window: tuple[float, float]
+
+
 def problems():
-    """(name, controller, system, x0, t_final, time at which to evaluate)."""
     s1 = paper_scenario1()
     c1 = Controller(s1, reach_and_stay(Ball([0, 0], 0.95), 10.0, safe=Ellipse([0, 0], [9, 0.9])))
-    yield "scenario 1 (1 input, keep + reach)", c1, s1, (8.5, -0.1), 2.0
+    yield Problem("scenario 1 (1 input, keep + reach)", c1, s1, (8.5, -0.1), 2.0, 1e-2, 0, (0.0, 2.0))
     s2 = single_integrator(2)
     S1, S2 = Ball([10, 5], 10), Ball([10, 0], 5)
     phases = [
@@ -42,7 +70,15 @@ def problems():
         Phase(5.0, 15.0, (KeepTask(S1.tightened(0.025), "S1"),), (ReachTask(S2.tightened(0.05), 15.0, "S2"),)),
     ]
     c2 = Controller(s2, phases, InputPolytope.box([-7, -7], [7, 7]))
-    yield "scenario 2 (box |u_i| <= 7, keep + reach + slack)", c2, s2, (-5.0, -5.0), 15.0
+    yield Problem("scenario 2 (box |u_i| <= 7, keep + reach + slack)", c2, s2, (-5.0, -5.0), 15.0, 1e-2, 1,
+                  (0.0, 15.0))
+    # scenario 3, phase [2, 4): keep the smooth inner approximation of Ss, reach C3 (smoothed, tightened)
+    options = ControllerOptions()
+    schedule = build_schedule(SCENARIO3_FORMULA, scenario3_sets(), options)
+    c3 = Controller(s2, schedule.phases, InputPolytope.box([-7, -7], [7, 7]), options)
+    k3 = next(i for i, p in enumerate(c3.phases) if p.start == 2.0 and p.end == 4.0)
+    yield Problem("scenario 3 (phase [2,4): smooth Ss + C3, box)", c3, s2, SCENARIO3_STARTS[0], 4.0, 1e-3, k3,
+                  (2.0, 4.0))
 
 
 def cvxpy_problem(controller: Controller, phase_index: int):
@@ -75,22 +111,40 @@ def time_call(fn, repeats: int = 3) -> float:
     return best
 
 
+def profile_steps(controller: Controller, t: float, states: np.ndarray, rounds: int = 20) -> None:
+    """cProfile of ``controller.step(t, x)`` over ``states`` (``rounds`` passes), top functions by own time."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(rounds):
+        for x in states:
+            controller.step(t, x)
+    prof.disable()
+    print(f"\ncProfile of Controller.step on the scenario-3 states ({rounds} x {len(states)} calls), by own time:")
+    pstats.Stats(prof).strip_dirs().sort_stats("tottime").print_stats(18)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=400, help="states per problem (default 400)")
     parser.add_argument("--cvxpy-states", type=int, default=60, help="states solved with CVXPY (slow)")
+    parser.add_argument("--profile", action="store_true", help="cProfile the scenario-3 step afterwards")
     args = parser.parse_args()
     print(f"{'problem':<52} {'stlqp step':>11} {'raw daqp':>9} {'cvxpy':>9}  {'step/daqp':>9} {'cvxpy/step':>10}")
-    for name, controller, system, x0, t_eval in problems():
-        traj = simulate(controller, system, x0, t_eval, dt=1e-2)
-        idx = np.linspace(0, traj.x.shape[0] - 1, args.states).astype(int)
+    profile_input = None
+    for name, controller, system, x0, t_final, dt, k_phase, (w0, w1) in problems():
+        traj = simulate(controller, system, x0, t_final, dt=dt)
+        inside = np.flatnonzero((traj.t >= w0) & (traj.t < w1))
+        idx = inside[np.linspace(0, inside.size - 1, args.states).astype(int)]
         states = traj.x[idx]
-        times = traj.t[idx]
         step_us, raw_us, cvx_us = [], [], []
-        k_phase = len(controller.phases) - 1  # the phase with the most rows
         prob, z, A_par, b_par = cvxpy_problem(controller, k_phase)
-        for j, (t, x) in enumerate(zip(times, states)):
-            t = controller.phases[k_phase].start  # every state on the last phase's QP
+        t = controller.phases[k_phase].start  # every state on phase k_phase's QP
+        if name.startswith("scenario 3"):
+            profile_input = (controller, t, states)
+        for j, x in enumerate(states):
             step_us.append(time_call(lambda: controller.step(t, x)) * 1e6)
             k, layout, A, bupper = controller.assemble(t, x)
             A, bupper = A.copy(), bupper.copy()
@@ -105,8 +159,12 @@ def main() -> None:
                 assert np.abs(u - u_ref).max() < 1e-4 * max(1.0, np.abs(u).max()), (u, u_ref)
         s, r, c = (statistics.median(v) for v in (step_us, raw_us, cvx_us))
         print(f"{name:<52} {s:>9.1f}us {r:>7.1f}us {c:>7.0f}us  {s / r:>9.2f} {c / s:>10.0f}")
-    print(f"(medians of the best of 3 per state; cvxpy {__import__('cvxpy').__version__} "
-          f"with its default solver, daqp {getattr(daqp, '__version__', '')})")
+    from importlib.metadata import version
+
+    print(f"(medians of the best of 3 per state; cvxpy {version('cvxpy')} "
+          f"with its default solver, daqp {version('daqp')}, numpy {np.__version__})")
+    if args.profile and profile_input is not None:
+        profile_steps(*profile_input)
 
 
 if __name__ == "__main__":
