@@ -1,0 +1,332 @@
+"""Monte Carlo sweeps over initial conditions, on Dask.
+
+Problem solved
+--------------
+A prescribed-time guarantee is a claim about *every* start. A user wants to
+know from what fraction of starts the closed loop actually satisfies the
+formula (sampled data, input limits and slack included), how the robustness
+is distributed, and which starts are worst, so they can be replayed. This
+module samples initial conditions from a named set (optionally minus other
+sets) or a box, simulates and verifies every one, and summarises:
+
+* the satisfaction rate with a 95 % Wilson score interval
+  (Wilson 1927; Agresti and Coull 1998, eq. (4)):
+  ``(p + z^2/2n +- z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``, ``z = 1.96``;
+* the robustness histogram (figure);
+* the worst runs with the ``stlqp run --x0`` command that replays each;
+* QP fallback counts.
+
+Reproducibility: the samples are drawn in the calling process from
+``numpy.random.default_rng(seed)`` and split into chunks of a fixed size
+that does not depend on the number of workers; each chunk is evaluated in
+order by one worker with its own controller, and the results are put back
+in sample order. So a seed gives the same report with 1, 2 or any number
+of workers, on a local cluster or on one at ``scheduler``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk"]
+
+#: Samples per Dask task (fixed: it must not depend on the number of workers).
+CHUNK_SIZE = 20
+
+
+@dataclass(frozen=True)
+class SweepRecord:
+    """The verdict on one sampled start."""
+
+    index: int
+    x0: tuple[float, ...]
+    satisfied: bool
+    robustness: float
+    qp_failures: int
+    max_slack: float
+
+
+@dataclass(frozen=True)
+class SweepReport:
+    """Summary of a sweep (``sweep.json``)."""
+
+    spec: str
+    samples: int
+    seed: int
+    sampler: str
+    satisfied: int
+    rate: float
+    rate_low: float
+    rate_high: float
+    robustness_quantiles: dict[str, float]
+    qp_failures: int
+    runs_with_failures: int
+    worst: tuple[SweepRecord, ...]
+    records: tuple[SweepRecord, ...]
+
+    def to_dict(self, include_records: bool = True) -> dict:
+        """JSON-safe dictionary."""
+        data = asdict(self)
+        if not include_records:
+            data.pop("records")
+        return _finite(data)
+
+    def summary(self, spec_path: str) -> str:
+        """Readable text: rate, interval, quantiles, worst runs with replay commands."""
+        q = self.robustness_quantiles
+        lines = [
+            f"{self.spec}: {self.satisfied}/{self.samples} sampled starts satisfy the formula "
+            f"({100 * self.rate:.1f} %, 95 % interval {100 * self.rate_low:.1f}-{100 * self.rate_high:.1f} %)",
+            f"  samples: {self.sampler}, seed {self.seed}",
+            "  robustness: " + ", ".join(f"{k} {v:.4f}" for k, v in q.items()),
+            f"  QP fallbacks: {self.qp_failures} steps in {self.runs_with_failures} runs",
+            "  worst runs (replay with the command shown):",
+        ]
+        for r in self.worst:
+            x0 = ",".join(f"{v:.6g}" for v in r.x0)
+            lines.append(
+                f"    #{r.index:<5} robustness {r.robustness:+.4f}  satisfied {str(r.satisfied):<5}  "
+                f"stlqp run {spec_path} --x0={x0}"
+            )
+        return "\n".join(lines)
+
+
+def _finite(obj):
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return "inf" if obj > 0 else "-inf" if obj < 0 else "nan"
+    return obj
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (module docstring)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def sample_initial_states(
+    samples: int,
+    rng: np.random.Generator,
+    *,
+    dim: int,
+    region=None,
+    outside: Sequence = (),
+    box: tuple[NDArray, NDArray] | None = None,
+    max_rounds: int = 200,
+) -> NDArray[np.float64]:
+    """Uniform samples from ``region`` (a Set) within ``box``, not in any of ``outside``.
+
+    Rejection sampling from the box (the region's bounding box when no box
+    is given). Raises ``ValueError`` if the accepted fraction is too small
+    to reach ``samples`` within ``max_rounds`` rounds.
+    """
+    if samples < 1:
+        raise ValueError(f"--samples must be at least 1, got {samples}")
+    if box is None:
+        if region is None or region.bounding_box() is None:
+            raise ValueError("give --box LO,HI,... when the region is unbounded or not given")
+        lower, upper = (np.asarray(v, dtype=float)[:dim] for v in region.bounding_box())
+    else:
+        lower, upper = (np.asarray(v, dtype=float) for v in box)
+        if lower.shape != (dim,) or upper.shape != (dim,):
+            raise ValueError(f"--box needs {dim} lower and {dim} upper bounds")
+        if np.any(lower >= upper):
+            raise ValueError("--box lower bounds must be below the upper bounds")
+    accepted: list[NDArray] = []
+    count = 0
+    batch = max(1024, 4 * samples)
+    for _ in range(max_rounds):
+        X = lower + (upper - lower) * rng.random((batch, dim))
+        keep = np.ones(batch, dtype=bool)
+        if region is not None:
+            keep &= region.value(X) <= 0.0
+        for excluded in outside:
+            keep &= excluded.value(X) > 0.0
+        accepted.append(X[keep])
+        count += int(keep.sum())
+        if count >= samples:
+            return np.concatenate(accepted)[:samples]
+    raise ValueError(f"only {count} of {samples} samples fell in the region after {max_rounds} rounds")
+
+
+def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
+    """Simulate and verify ``starts`` with the spec's controller (one Dask task).
+
+    Module-level so that Dask can ship it to workers by reference.
+    """
+    from .spec import load_spec, run
+
+    problem = load_spec(spec_path)
+    out = []
+    for k, (traj, report) in enumerate(run(problem, x0s=[tuple(map(float, x)) for x in starts], dt=dt)):
+        stats = traj.qp_stats()
+        out.append(
+            SweepRecord(
+                first_index + k, tuple(float(v) for v in starts[k]), bool(report.satisfied),
+                float(report.robustness), int(stats.failures), float(stats.max_slack),
+            )
+        )
+    return out
+
+
+def run_sweep(
+    spec_path: str,
+    samples: int,
+    *,
+    region: str | None = None,
+    outside: Sequence[str] = (),
+    box: tuple[Sequence[float], Sequence[float]] | None = None,
+    seed: int = 0,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dt: float | None = None,
+    worst: int = 10,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepReport:
+    """Sample starts, evaluate them on Dask, and summarise (module docstring).
+
+    Parameters
+    ----------
+    spec_path : str
+        Spec file (TOML).
+    samples : int
+        Number of initial conditions.
+    region : str, optional
+        Name of a set of the spec to sample from.
+    outside : sequence of str
+        Names of sets the samples must not be in.
+    box : (lower, upper), optional
+        Sampling box (needed when the region is unbounded or absent).
+    seed : int
+        Seed of the sampler; the report depends only on it (and the spec).
+    workers : int, optional
+        Local cluster size (default: all cores). Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of an existing Dask scheduler.
+    dt : float, optional
+        Control period (default: the spec's).
+    worst : int
+        Number of worst runs to list.
+    progress : callable, optional
+        ``progress(done, total)`` after each finished chunk.
+    """
+    from .spec import load_spec
+
+    problem = load_spec(spec_path)
+    names = dict(problem.sets)
+    for name in ([region] if region else []) + list(outside):
+        if name not in names:
+            raise ValueError(f"unknown set {name!r}; the spec defines: {', '.join(sorted(names))}")
+    rng = np.random.default_rng(seed)
+    dim = problem.system.state_dim
+    starts = sample_initial_states(
+        samples, rng, dim=dim, region=names[region] if region else None,
+        outside=[names[n] for n in outside], box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
+    )
+    sampler = "uniform in " + (f"set {region}" if region else "the box") + (
+        f" within box {list(box[0])}..{list(box[1])}" if box and region else (f" {list(box[0])}..{list(box[1])}" if box else "")
+    ) + (f", outside {', '.join(outside)}" if outside else "")
+    chunks = [(i, starts[i : i + CHUNK_SIZE]) for i in range(0, samples, CHUNK_SIZE)]
+    records = _evaluate_on_dask(str(spec_path), dt, chunks, workers, scheduler, progress)
+    records.sort(key=lambda r: r.index)
+    rob = np.array([r.robustness for r in records])
+    satisfied = sum(r.satisfied for r in records)
+    low, high = wilson_interval(satisfied, samples)
+    quantiles = {
+        "min": float(rob.min()), "p01": float(np.quantile(rob, 0.01)), "p10": float(np.quantile(rob, 0.10)),
+        "median": float(np.median(rob)), "max": float(rob.max()),
+    }
+    order = np.argsort(rob, kind="stable")[:worst]
+    return SweepReport(
+        spec=problem.name, samples=samples, seed=seed, sampler=sampler, satisfied=int(satisfied),
+        rate=satisfied / samples, rate_low=low, rate_high=high, robustness_quantiles=quantiles,
+        qp_failures=sum(r.qp_failures for r in records),
+        runs_with_failures=sum(1 for r in records if r.qp_failures), worst=tuple(records[i] for i in order),
+        records=tuple(records),
+    )
+
+
+def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> list[SweepRecord]:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        n = workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(evaluate_chunk, spec_path, dt, first, block, pure=False) for first, block in chunks]
+        records: list[SweepRecord] = []
+        done = 0
+        for future in as_completed(futures):
+            records.extend(future.result())
+            done += 1
+            if progress is not None:
+                progress(done, len(futures))
+        return records
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
+    """``sweep.json`` and ``robustness_hist.png`` under ``out_dir``."""
+    from matplotlib.figure import Figure
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "sweep.json"
+    path.write_text(json.dumps(report.to_dict(), indent=2))
+    rob = np.array([r.robustness for r in report.records])
+    fig = Figure(figsize=(8, 4.5), layout="constrained")
+    ax = fig.subplots()
+    finite = rob[np.isfinite(rob)]
+    ax.hist(finite, bins=min(60, max(10, int(np.sqrt(finite.size)))), color="#4c72b0", alpha=0.85)
+    ax.axvline(0.0, color="#d62728", ls="--", label="robustness 0 (boundary)")
+    ax.set_xlabel("robustness of the formula (exact sets)")
+    ax.set_ylabel("runs")
+    ax.set_title(
+        f"{report.spec}: {report.satisfied}/{report.samples} satisfied "
+        f"({100 * report.rate:.1f} %, 95 % CI {100 * report.rate_low:.1f}-{100 * report.rate_high:.1f} %)"
+    )
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig_path = out_dir / "robustness_hist.png"
+    fig.savefig(fig_path, dpi=130)
+    return [str(path), str(fig_path)]
+
+
+def terminal_progress(stream=sys.stderr) -> Callable[[int, int], None] | None:
+    """A ``progress(done, total)`` that redraws one line, or None when not a terminal."""
+    if not stream.isatty():
+        return None
+
+    def show(done: int, total: int) -> None:
+        width = 30
+        filled = int(width * done / total)
+        stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} chunks")
+        if done == total:
+            stream.write("\n")
+        stream.flush()
+
+    return show
