@@ -497,3 +497,28 @@ def test_result_is_frozen_and_described():
     lo, hi = approx.smooth.bounding_box()
     np.testing.assert_allclose(lo, [-2, -2], atol=1e-9)
     np.testing.assert_allclose(hi, [2, 2], atol=1e-9)
+
+
+def test_float_fast_path_matches_numpy_path():
+    """value_and_gradient_list (the controller's hot path) equals value_and_gradient."""
+    import math as _math
+
+    from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope
+    from stlqp.sets import Ball, Complement
+
+    rng = np.random.default_rng(5)
+    exact_sets = [
+        Intersection((NormBall([0.0, 0.0], 2.0, _math.inf), Complement(Ball([0.0, 0.0], 1.0)))),
+        NormBall([1.5, -1.5], 0.5, 1),
+        NormBall([0.2, 0.1, -0.3], 0.7, 1),
+        Box([-1.0, -2.0], [1.0, 0.5]),
+        Polytope(rng.normal(size=(5, 3)), np.ones(5)),
+        Complement(Box([-0.5, -3.0], [0.5, 3.0])),
+    ]
+    for exact in exact_sets:
+        smooth = smooth_inner(exact).smooth
+        for x in rng.uniform(-3, 3, (200, exact.dim)):
+            h, g = smooth.value_and_gradient(x)
+            hl, gl = smooth.value_and_gradient_list(x.tolist())
+            assert abs(float(h) - hl) <= 1e-12 * max(1.0, abs(hl))
+            np.testing.assert_allclose(gl, g, rtol=1e-12, atol=1e-12)

@@ -90,6 +90,7 @@ Complements swap inner and outer with the same ``(g, c)``. Tightening by
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -172,6 +173,7 @@ class SoftMaxAffine(Set):
     offsets: NDArray[np.float64]
     k: float
     shift: float = 0.0
+    _rows_list: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         A = np.asarray(self.normals, dtype=float)
@@ -183,6 +185,7 @@ class SoftMaxAffine(Set):
             raise ValueError("soft-max normals must not have a zero row")
         object.__setattr__(self, "normals", A / norms[:, None])
         object.__setattr__(self, "offsets", b / norms)
+        object.__setattr__(self, "_rows_list", ((A / norms[:, None]).tolist(), (b / norms).tolist()))
         object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
 
@@ -208,6 +211,21 @@ class SoftMaxAffine(Set):
         z = x @ self.normals.T - self.offsets
         value, weights = _lse(z, self.k)
         return value - self.shift, weights @ self.normals
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        # plain floats for one state (controller hot path); same formula as above
+        rows, offsets = self._rows_list
+        z = [sum(map(operator.mul, a, x)) - b for a, b in zip(rows, offsets)]
+        top = max(z)
+        k = self.k
+        total = 0.0
+        grad = [0.0] * len(x)
+        for v, a in zip(z, rows):
+            w = math.exp(k * (v - top))
+            total += w
+            for i, ai in enumerate(a):
+                grad[i] += w * ai
+        return top + math.log(total) / k - self.shift, [gi / total for gi in grad]
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         # {h <= 0} lies in {max_i (a_i.x - b_i) <= shift}.
@@ -244,6 +262,7 @@ class SoftL1Ball(Set):
     k: float
     shift: float = 0.0
     _root_n: float = field(init=False, repr=False, compare=False)
+    _center_list: list = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         center = as_vector(self.center, "soft 1-ball center")
@@ -254,6 +273,7 @@ class SoftL1Ball(Set):
         object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft 1-ball shift"))
         object.__setattr__(self, "_root_n", math.sqrt(center.shape[0]))
+        object.__setattr__(self, "_center_list", center.tolist())
 
     @property
     def dim(self) -> int:
@@ -276,6 +296,13 @@ class SoftL1Ball(Set):
         logcosh2 = t + np.log1p(np.exp(-2.0 * t))  # log(2 cosh t)
         value = logcosh2.sum(axis=-1) / self.k - self.radius / self._root_n - self.shift
         return value, np.tanh(z) / self._root_n
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        # plain floats for one state (controller hot path); same formula as above
+        k, root_n = self.k, self._root_n
+        z = [k * (xi - ci) / root_n for xi, ci in zip(x, self._center_list)]
+        logcosh2 = sum(abs(t) + math.log1p(math.exp(-2.0 * abs(t))) for t in z)
+        return logcosh2 / k - self.radius / root_n - self.shift, [math.tanh(t) / root_n for t in z]
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         # {h <= 0} lies in {|x - c|_1 <= r + sqrt(n) shift} (when that is >= 0).
@@ -350,6 +377,20 @@ class SoftMax(Set):
         grads = np.stack([np.broadcast_to(np.asarray(g, dtype=float), x.shape) for _, g in pairs], axis=-2)
         value, weights = _lse(z, self.k)
         return value - self.shift, np.einsum("...j,...ji->...i", weights, grads)
+
+    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
+        # plain floats for one state (controller hot path); same formula as above
+        pairs = [part.value_and_gradient_list(x) for part in self.parts]
+        top = max(v for v, _ in pairs)
+        k = self.k
+        total = 0.0
+        grad = [0.0] * len(x)
+        for v, g in pairs:
+            w = math.exp(k * (v - top))
+            total += w
+            for i, gi in enumerate(g):
+                grad[i] += w * gi
+        return top + math.log(total) / k - self.shift, [gi / total for gi in grad]
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         if self.shift > 0.0:  # the parts' sets grow by an unknown amount
