@@ -1,0 +1,61 @@
+"""Automatic bridging: blocked reach phases get a chain, clear ones are left alone."""
+
+import numpy as np
+
+from stlqp.controller import Controller, ControllerOptions
+from stlqp.dynamics import single_integrator
+from stlqp.nonsmooth import Box, Intersection
+from stlqp.paper import SCENARIO3_FORMULA, scenario3_sets
+from stlqp.planning import plan_phases, segment_clearance
+from stlqp.qp import InputPolytope
+from stlqp.schedule import build_schedule
+from stlqp.sets import Ball, Complement
+from stlqp.simulate import simulate
+from stlqp.verify import verify_run
+
+LIMITS = InputPolytope.box([-5, -5], [5, 5])
+
+
+def wall_problem():
+    sets = {
+        "safe": Intersection((Box([-5, -5], [5, 5]), Complement(Box([-0.5, -3], [0.5, 3])))),
+        "T": Ball([4.0, 0.0], 0.5),
+        "A": Ball([-4.0, 3.5], 0.6),
+    }
+    return sets, "G[0,16] safe & F[0,8] T & F[8,16] A"
+
+
+def test_segment_clearance_closed_form():
+    outside_disk = Complement(Ball([0.0, 0.0], 1.0))
+    assert abs(segment_clearance(outside_disk, [-3, 2], [3, 2]) - 1.0) < 1e-3  # nearest at (0, 2)
+    assert segment_clearance(outside_disk, [-3, 0], [3, 0]) < 0
+
+
+def test_wall_blocks_the_direct_controller_and_bridging_satisfies():
+    sets, formula = wall_problem()
+    options = ControllerOptions(cbf_gain=3.0)
+    schedule = build_schedule(formula, sets, options)
+    system = single_integrator(2)
+    x0 = (-4.0, 0.0)
+    plan = plan_phases(schedule, x0, LIMITS, options)
+    assert [k for k, _ in plan.bridges] == [0, 1]  # both legs cross the wall
+    for bridge_index, bridge in plan.bridges:
+        assert bridge.deadlines[-1] == schedule.phases[bridge_index].end
+    direct = simulate(Controller(system, schedule.phases, LIMITS, options), system, x0, 16.0, 1e-2)
+    bridged = simulate(Controller(system, plan.phases, LIMITS, options), system, x0, 16.0, 1e-2)
+    r_direct = verify_run(formula, sets, direct, LIMITS)
+    r_bridged = verify_run(formula, sets, bridged, LIMITS)
+    assert not r_direct.satisfied  # stalls against the wall
+    assert r_bridged.satisfied and r_bridged.robustness > 0.02
+    assert r_bridged.conjuncts[0].robustness > 0  # never left the exact safe set
+    assert r_bridged.max_input <= 5 + 1e-9
+
+
+def test_clear_ways_are_not_bridged():
+    # scenario 3: every leg from C_i to C_{i+1} runs along a side of the square, clear of the disk
+    sets = scenario3_sets()
+    schedule = build_schedule(SCENARIO3_FORMULA, sets, ControllerOptions())
+    plan = plan_phases(schedule, (-1.5, 1.5), InputPolytope.box([-7, -7], [7, 7]), ControllerOptions())
+    assert plan.bridges == ()
+    assert plan.phases == schedule.phases
+    assert "no bridging needed" in plan.describe()
