@@ -214,6 +214,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .report import format_table, report_dict, report_json, save_trajectories, write_figures
     from .spec import SpecError, build, load_spec, run
 
@@ -229,7 +231,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = _Progress(sys.stderr, f"running {problem.name}", enabled=(not args.json) and sys.stderr.isatty())
     progress(0, len(states))
     try:
-        results = run(problem, states, dt, progress, schedule=schedule)
+        # a diverging state is reported below (FloatingPointError), not as NumPy warnings
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            results = run(problem, states, dt, progress, schedule=schedule)
     except FloatingPointError as exc:
         if progress.enabled:
             sys.stderr.write("\n")

@@ -192,11 +192,19 @@ def _show(value: object) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _suggest(word: str, options: Sequence[str]) -> str:
+def _suggest(word: str, options: Sequence[str], what: str = "expected one of") -> str:
     close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
     if close:
         return f"; did you mean '{close[0]}'?"
-    return "; expected one of: " + ", ".join(options) if options else ""
+    return f"; {what}: " + ", ".join(options) if options else ""
+
+
+def _count(k: int, noun: str) -> str:
+    """``1 entry``, ``3 entries``: ``noun`` is the singular; plural by ``s``/``ies``."""
+    if k == 1:
+        return f"1 {noun}"
+    plural = noun[:-1] + "ies" if noun.endswith("y") else noun + "s"
+    return f"{k} {plural}"
 
 
 class _Reader:
@@ -288,7 +296,7 @@ class _Reader:
             self.fail(key, "must not be empty")
         out = np.array([self.number(v, _join(key, i)) for i, v in enumerate(value)], dtype=float)
         if length is not None and out.shape[0] != length:
-            self.fail(key, f"has {out.shape[0]} entries, expected {length}" + (f" ({what})" if what else ""))
+            self.fail(key, f"has {_count(out.shape[0], 'entry')}, expected {length}" + (f" ({what})" if what else ""))
         return out
 
     def matrix(self, value: object, key: str, columns: int | None = None, what: str = "") -> NDArray[np.float64]:
@@ -304,9 +312,9 @@ class _Reader:
         width = rows[0].shape[0]
         for i, row in enumerate(rows):
             if row.shape[0] != width:
-                self.fail(_join(key, i), f"has {row.shape[0]} entries, row 0 has {width}")
+                self.fail(_join(key, i), f"has {_count(row.shape[0], 'entry')}, row 0 has {width}")
         if columns is not None and width != columns:
-            self.fail(key, f"rows have {width} entries, expected {columns}" + (f" ({what})" if what else ""))
+            self.fail(key, f"rows have {_count(width, 'entry')}, expected {columns}" + (f" ({what})" if what else ""))
         return np.array(rows, dtype=float)
 
     def names(self, value: object, key: str) -> tuple[str, ...]:
@@ -501,7 +509,10 @@ class Problem:
         """``x0`` as a tuple of floats, or :class:`SpecError` (wrong length, not finite)."""
         arr = np.asarray(x0, dtype=float).reshape(-1)
         if arr.shape[0] != self.state_dim:
-            raise SpecError(self.source, key, f"has {arr.shape[0]} entries, the state has {self.state_dim} ({', '.join(self.state_names)})")
+            raise SpecError(
+                self.source, key,
+                f"has {_count(arr.shape[0], 'entry')}, the state has {self.state_dim} ({', '.join(self.state_names)})",
+            )
         if not np.all(np.isfinite(arr)):
             raise SpecError(self.source, key, f"must be finite, got {arr.tolist()}")
         return tuple(float(v) for v in arr)
@@ -652,11 +663,11 @@ def _system(r: _Reader, table: dict) -> tuple[ControlAffine, tuple[str, ...], tu
     if not isinstance(f_raw, list) or not all(isinstance(e, str) for e in f_raw):
         r.fail("system.f", "must be a list of expressions (strings), one per state")
     if len(f_raw) != n:
-        r.fail("system.f", f"has {len(f_raw)} expressions, the state has {n} ({', '.join(state)})")
+        r.fail("system.f", f"has {_count(len(f_raw), 'expression')}, the state has {n} ({', '.join(state)})")
     if not isinstance(g_raw, list) or not all(isinstance(row, list) for row in g_raw):
         r.fail("system.g", "must be a list of rows (lists of expressions), one row per state")
     if len(g_raw) != n:
-        r.fail("system.g", f"has {len(g_raw)} rows, the state has {n}: g is n x m (states x inputs)")
+        r.fail("system.g", f"has {_count(len(g_raw), 'row')}, the state has {n}: g is n x m (states x inputs)")
     for i, row in enumerate(g_raw):
         if not row:
             r.fail(f"system.g[{i}]", "must not be empty")
@@ -698,7 +709,7 @@ def _input_names(r: _Reader, table: dict, m: int, state: tuple[str, ...]) -> tup
     if "input" in table:
         inputs = r.names(table["input"], "system.input")
         if len(inputs) != m:
-            r.fail("system.input", f"names {len(inputs)} inputs, the model has {m}")
+            r.fail("system.input", f"names {_count(len(inputs), 'input')}, the model has {m}")
     else:
         inputs = ("u",) if m == 1 else tuple(f"u{i + 1}" for i in range(m))
     clash = [x for x in inputs if x in state]
@@ -722,7 +733,7 @@ def _input_limits(
             r.fail("input_limits.box", "give either box or A and b, not both")
         rows = r.matrix(table["box"], "input_limits.box", 2, "a [lower, upper] pair per input")
         if rows.shape[0] != m:
-            r.fail("input_limits.box", f"has {rows.shape[0]} [lower, upper] pairs, the system has {m} inputs ({', '.join(input_names)})")
+            r.fail("input_limits.box", f"has {_count(rows.shape[0], '[lower, upper] pair')}, the system has {_count(m, 'input')} ({', '.join(input_names)})")
         for i, (lo, hi) in enumerate(rows):
             if lo > hi:
                 r.fail(f"input_limits.box[{i}]", f"lower {lo:g} exceeds upper {hi:g}")
@@ -797,7 +808,7 @@ def _sets(r: _Reader, table: dict, state: tuple[str, ...]) -> dict[str, Set]:
         parts = []
         for ref, ref_key in zip(refs, keys):
             if ref not in kinds:
-                r.fail(ref_key, f"unknown set '{ref}'" + _suggest(ref, list(kinds)))
+                r.fail(ref_key, f"unknown set '{ref}'" + _suggest(ref, [k for k in kinds if k != name], "known sets"))
             if ref == name or ref in chain:
                 cycle = " -> ".join(chain[chain.index(ref):] + (name, ref)) if ref in chain else f"{name} -> {name}"
                 r.fail(ref_key, f"reference cycle {cycle}")
@@ -915,10 +926,10 @@ def _formula(r: _Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula,
         try:
             smooth_inner(s)
         except (TypeError, ValueError) as exc:
-            hint = ""
             if _has_nonsmooth_expression(s):
-                hint = "an expr set that uses abs, min or max is not continuously differentiable and has no known smooth approximation; "
-            r.fail(f"sets.{name}", f"the controller cannot use this set: {hint}{exc}")
+                r.fail(f"sets.{name}", "the controller cannot use this set: an expr set that uses abs, min or max "
+                       "is not continuously differentiable and has no known smooth approximation")
+            r.fail(f"sets.{name}", f"the controller cannot use this set: {exc}")
     return formula, text
 
 

@@ -1,0 +1,307 @@
+"""``stlqp run`` and ``stlqp check``: options, exit codes, report.json contract, files."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import stlqp.spec
+from stlqp import cli
+from stlqp.cli import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_UNSATISFIED, build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+STLQP = Path(sys.executable).with_name("stlqp")
+
+SMALL = """
+name = "small"
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+input = ["ux", "uy"]
+[input_limits]
+box = [[-3, 3], [-3, 3]]
+[sets.arena]
+box = { lower = [-4, -4], upper = [4, 4] }
+[sets.goal]
+ball = { center = [2, 1], radius = 0.6 }
+[spec]
+formula = "G[0,2.5] arena & F[0,2] goal"
+[controller]
+dt = 0.01
+[simulation]
+t_final = 2.5
+x0 = [[-1, -0.5], [0, 1.5]]
+"""
+
+# three states: only the time figure is drawn
+SMALL3 = """
+[system]
+model = "single_integrator"
+state = ["x", "y", "z"]
+[input_limits]
+box = [[-2, 2], [-2, 2], [-2, 2]]
+[sets.goal]
+ball = { center = [1, 1, 1], radius = 0.5 }
+[spec]
+formula = "F[0,1.5] goal"
+[controller]
+dt = 0.01
+[simulation]
+x0 = [[0, 0, 0]]
+"""
+
+# the goal is 10 away, inputs at most 1, deadline 1 s: cannot be met
+UNREACHABLE = """
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+[input_limits]
+box = [[-1, 1], [-1, 1]]
+[sets.goal]
+ball = { center = [10, 0], radius = 0.5 }
+[spec]
+formula = "F[0,1] goal"
+[controller]
+dt = 0.01
+[simulation]
+x0 = [[0, 0]]
+"""
+
+# x0 outside the set it must start in, and two targets that do not meet
+FAILS_CHECKS = """
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+[sets.safe]
+ball = { center = [0, 0], radius = 1 }
+[sets.far]
+ball = { center = [5, 0], radius = 1 }
+[spec]
+formula = "G[0,2] safe & F[0,1] far"
+[simulation]
+x0 = [[3, 0]]
+"""
+
+# x' = x^2 with tiny inputs blows up before t = 1 from x = 5
+DIVERGES = """
+[system]
+state = ["x", "y"]
+f = ["x**2", "0"]
+g = [["1", "0"], ["0", "1"]]
+[input_limits]
+box = [[-0.1, 0.1], [-0.1, 0.1]]
+[sets.goal]
+ball = { center = [0, 0], radius = 1 }
+[spec]
+formula = "F[0,2] goal"
+[controller]
+dt = 0.01
+[simulation]
+x0 = [[5, 0]]
+"""
+
+CONTRACT_RUN_KEYS = {"x0", "satisfied", "robustness", "conjuncts", "reach_times", "max_input", "input_violation", "qp"}
+CONTRACT_QP_KEYS = {"solves", "failures", "median_us", "max_slack"}
+
+
+def write(tmp_path: Path, text: str, name: str = "small.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_run_writes_report_trajectories_and_figures(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    out = tmp_path / "out"
+    assert main(["run", str(spec), "--out", str(out)]) == EXIT_OK
+    captured = capsys.readouterr()
+    assert captured.err == ""  # not a terminal: no progress bar
+    text = captured.out
+    assert "run" in text and "satisfied" in text and "robustness" in text and "reach goal by 2" in text
+    assert "2/2 runs satisfy G[0,2.5] arena & F[0,2] goal" in text
+    lines = [ln for ln in text.splitlines() if ln.strip().startswith(("0 ", "1 "))]
+    assert len(lines) == 2 and all(" yes " in ln for ln in lines)
+    assert {p.name for p in out.iterdir()} == {"report.json", "trajectories.npz", "trajectories.png", "signals.png"}
+    for name in ("report.json", "trajectories.npz", "trajectories.png", "signals.png"):
+        assert f"wrote {out / name}" in text
+
+    report = json.loads((out / "report.json").read_text())
+    assert {"spec", "schedule", "runs", "versions"} <= set(report)
+    assert report["spec"]["name"] == "small" and report["spec"]["formula"] == "G[0,2.5] arena & F[0,2] goal"
+    phases = report["schedule"]["phases"]
+    assert [(p["start"], p["end"], p["keep"]) for p in phases] == [(0.0, 2.0, ["arena"]), (2.0, 2.5, ["arena"])]
+    assert phases[0]["reach"] == [{"set": "goal", "deadline": 2.0}] and phases[1]["reach"] == []
+    assert set(report["versions"]) >= {"stlqp", "numpy", "scipy", "daqp", "python"}
+    assert len(report["runs"]) == 2 and report["satisfied"] is True
+    for run, x0 in zip(report["runs"], [[-1.0, -0.5], [0.0, 1.5]]):
+        assert CONTRACT_RUN_KEYS <= set(run) and CONTRACT_QP_KEYS <= set(run["qp"])
+        assert run["x0"] == x0 and run["satisfied"] is True and run["robustness"] > 0
+        assert [c["text"] for c in run["conjuncts"]] == ["G[0,2.5] arena", "F[0,2] goal"]
+        assert all(c["robustness"] > 0 for c in run["conjuncts"])
+        assert 0 < run["reach_times"]["goal by 2"] <= 2
+        assert 0 < run["max_input"] <= 3 + 1e-9 and run["input_violation"] <= 1e-9
+        assert run["qp"]["solves"] == 250 and run["qp"]["failures"] == 0 and run["qp"]["median_us"] > 0
+
+    npz = np.load(out / "trajectories.npz")
+    assert set(npz.files) == {"state_names", "input_names", *(f"run{i}_{k}" for i in range(2) for k in "txu")}
+    assert list(npz["state_names"]) == ["x", "y"] and list(npz["input_names"]) == ["ux", "uy"]
+    n = 250 * 4 + 1  # control periods times substeps, plus the initial sample
+    assert npz["run0_t"].shape == (n,) and npz["run0_x"].shape == (n, 2) and npz["run0_u"].shape == (n, 2)
+    np.testing.assert_array_equal(npz["run1_x"][0], [0.0, 1.5])
+    assert npz["run0_t"][-1] == pytest.approx(2.5)
+
+
+def test_json_prints_the_report_and_nothing_else(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    out = tmp_path / "o"
+    assert main(["run", str(spec), "--out", str(out), "--json", "--no-plot"]) == EXIT_OK
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    printed = json.loads(captured.out)
+    assert printed == json.loads((out / "report.json").read_text())
+    assert "NaN" not in captured.out and "Infinity" not in captured.out
+    assert {p.name for p in out.iterdir()} == {"report.json", "trajectories.npz"}  # --no-plot
+
+
+def test_x0_options_replace_the_spec_states(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot",
+                 "--x0", "-1.5,0.25", "--x0=0.5, -0.5", "--x0", "1 1"])
+    assert code == EXIT_OK
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert [r["x0"] for r in runs] == [[-1.5, 0.25], [0.5, -0.5], [1.0, 1.0]]
+
+
+def test_dt_option_sets_the_control_period(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot", "--dt", "0.05"]) == EXIT_OK
+    report = json.loads(capsys.readouterr().out)
+    assert report["spec"]["controller"]["dt"] == 0.05
+    assert all(r["qp"]["solves"] == 50 for r in report["runs"])
+
+
+def test_three_states_draw_the_time_figure_only(tmp_path, capsys):
+    spec = write(tmp_path, SMALL3, "three.toml")
+    out = tmp_path / "o3"
+    assert main(["run", str(spec), "--out", str(out)]) == EXIT_OK
+    assert {p.name for p in out.iterdir()} == {"report.json", "trajectories.npz", "signals.png"}
+    assert (out / "signals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_default_output_folder_is_out_slash_stem(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    spec = write(tmp_path, SMALL, "mission.toml")
+    assert main(["run", str(spec), "--no-plot"]) == EXIT_OK
+    assert (tmp_path / "out" / "mission" / "report.json").is_file()
+
+
+def test_unsatisfied_run_exits_1(tmp_path, capsys):
+    spec = write(tmp_path, UNREACHABLE, "far.toml")
+    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot"]) == EXIT_UNSATISFIED
+    out = capsys.readouterr().out
+    assert " NO " in out and "0/1 runs satisfy" in out
+    assert "inf!" in out  # the goal is never reached: reach time inf, after its deadline
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert report["satisfied"] is False and report["runs"][0]["robustness"] < 0
+    assert report["runs"][0]["reach_times"]["goal by 1"] == "inf"
+
+
+def test_mixed_runs_exit_1(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot", "--x0", "0,0", "--x0", "40,40"])
+    assert code == EXIT_UNSATISFIED
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert [r["satisfied"] for r in runs] == [True, False]
+
+
+def test_diverging_run_exits_1_with_one_line(tmp_path, capsys):
+    spec = write(tmp_path, DIVERGES, "div.toml")
+    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot"]) == EXIT_UNSATISFIED
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0] and str(spec) in err[0]
+
+
+def test_check_prints_phases_and_checks(tmp_path, capsys):
+    spec = write(tmp_path, SMALL)
+    assert main(["check", str(spec)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "phase 1 [0, 2):" in out and "reach  goal by 2" in out and "keep   arena" in out
+    assert "[ok] phase [0, 2): reach 'goal' meets keep 'arena'" in out
+    assert "[ok] initial state (-1, -0.5) is inside 'arena'" in out
+    assert "all " in out and " checks pass" in out
+    assert not (tmp_path / "out").exists()  # check simulates nothing, writes nothing
+
+
+def test_check_failing_exits_1(tmp_path, capsys):
+    spec = write(tmp_path, FAILS_CHECKS, "fails.toml")
+    assert main(["check", str(spec)]) == EXIT_UNSATISFIED
+    out = capsys.readouterr().out
+    assert "[FAIL] phase [0, 1): reach 'far' does not meet keep 'safe'" in out
+    assert "[FAIL] initial state (3, 0) is outside 'safe'" in out
+    assert "checks FAIL" in out
+    # --x0 replaces the spec's states: (0, 0) is inside, only the geometry fails
+    assert main(["check", str(spec), "--x0", "0,0"]) == EXIT_UNSATISFIED
+    out = capsys.readouterr().out
+    assert "initial state (0, 0) is inside 'safe'" in out and "(3, 0)" not in out
+
+
+def test_run_warns_about_failed_checks_but_runs(tmp_path, capsys):
+    spec = write(tmp_path, FAILS_CHECKS, "fails.toml")
+    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot", "--dt", "0.01"])
+    assert code == EXIT_UNSATISFIED
+    err = capsys.readouterr().err
+    assert "warning: assumption check failed" in err and "Traceback" not in err
+
+
+def test_progress_bar_on_a_terminal_only():
+    stream = io.StringIO()
+    bar = cli._Progress(stream, "running", enabled=True)
+    bar(0, 2)
+    bar(1, 2)
+    bar(2, 2)
+    text = stream.getvalue()
+    assert text.count("\r") == 3 and "1/2" in text and text.endswith("2/2\n")
+    quiet = io.StringIO()
+    cli._Progress(quiet, "running", enabled=False)(1, 2)
+    assert quiet.getvalue() == ""
+
+
+def test_internal_error_exits_3_with_one_line(tmp_path, capsys, monkeypatch):
+    spec = write(tmp_path, SMALL)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom\nsecond line")
+
+    monkeypatch.setattr(stlqp.spec, "run", broken)
+    monkeypatch.delenv("STLQP_TRACEBACK", raising=False)
+    assert main(["run", str(spec), "--out", str(tmp_path / "o")]) == EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert err == "stlqp: internal error: RuntimeError: boom; second line\n"
+
+
+def test_usage_errors_exit_2(capsys):
+    assert main(["run"]) == EXIT_BAD_INPUT
+    assert main(["frobnicate"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("stlqp: ") for line in err)
+
+
+def test_paper_subcommand_is_unchanged():
+    args = build_parser().parse_args(["paper", "2", "--out", "x"])
+    assert (args.command, args.which, args.out) == ("paper", "2", "x")
+    args = build_parser().parse_args(["paper"])
+    assert (args.which, args.out) == ("all", "out")
+
+
+def test_installed_entry_point(tmp_path):
+    spec = write(tmp_path, SMALL)
+    proc = subprocess.run([str(STLQP), "check", str(spec)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "all " in proc.stdout and proc.stderr == ""
