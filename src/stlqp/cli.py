@@ -228,7 +228,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _, schedule = build(problem, initial_states=states)
     for c in schedule.failed_checks:
         print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
-    progress = _Progress(sys.stderr, f"running {problem.name}", enabled=(not args.json) and sys.stderr.isatty())
+    label = f"running {Path(args.spec).name}"
+    label = label if len(label) <= 40 else label[:37] + "..."  # keep the bar on one terminal line
+    progress = _Progress(sys.stderr, label, enabled=(not args.json) and sys.stderr.isatty())
     progress(0, len(states))
     try:
         # a diverging state is reported below (FloatingPointError), not as NumPy warnings
