@@ -157,8 +157,6 @@ class _Progress:
 
 
 def _describe_problem(problem) -> str:
-    from .spec import DEFAULTS  # noqa: F401  (documented defaults live there)
-
     lines = [f"spec: {problem.name} ({problem.source})"]
     lines.append(
         f"system: {problem.system.name}, {problem.state_dim} state(s) ({', '.join(problem.state_names)}), "

@@ -391,13 +391,14 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
         for j in range(state_panels):
             ax = axes[k]
             k += 1
+            per_component = n <= 4
             for i, tr in enumerate(trajs):
-                if state_panels == 1:
+                if per_component:
+                    ax.plot(tr.t, tr.x[:, j], color=run_colour(i), lw=1.2)
+                else:  # many states: all in one panel, one line style per state
                     for jj in range(n):
                         ax.plot(tr.t, tr.x[:, jj], color=run_colour(i), lw=1.1, ls=("-", "--", ":", "-.")[jj % 4])
-                else:
-                    ax.plot(tr.t, tr.x[:, j], color=run_colour(i), lw=1.2)
-            ax.set_ylabel(problem.state_names[j] if state_panels > 1 else "x(t)")
+            ax.set_ylabel(problem.state_names[j] if per_component else "x(t)")
             ax.grid(alpha=0.3)
             for t in marks:
                 ax.axvline(t, color="0.6", ls=":", lw=0.9)
