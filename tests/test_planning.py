@@ -59,3 +59,22 @@ def test_clear_ways_are_not_bridged():
     assert plan.bridges == ()
     assert plan.phases == schedule.phases
     assert "no bridging needed" in plan.describe()
+
+
+def test_spec_with_a_wall_is_bridged_end_to_end(tmp_path):
+    """examples/wall.toml, through the command line: satisfied, chains in report.json."""
+    import json
+    from pathlib import Path
+
+    from stlqp.cli import main
+
+    spec = Path(__file__).resolve().parents[1] / "examples" / "wall.toml"
+    code = main(["run", str(spec), "--out", str(tmp_path), "--dt", "0.01", "--no-plot", "--x0", "-4,0"])
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert code == 0 and report["satisfied"]
+    run = report["runs"][0]
+    assert [b["replaces_phase"] for b in run["bridges"]] == [0, 1]
+    assert all(len(b["sets"]) >= 3 for b in run["bridges"])
+    off = tmp_path / "off.toml"
+    off.write_text(spec.read_text().replace("cbf_gain = 3.0", "cbf_gain = 3.0\nbridging = \"off\""))
+    assert main(["run", str(off), "--out", str(tmp_path / "off"), "--dt", "0.01", "--no-plot", "--x0", "-4,0"]) == 1

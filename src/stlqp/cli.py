@@ -195,13 +195,16 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from .spec import build, load_spec
+    from .spec import build, load_spec, plan_runs
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
     _, schedule = build(problem, initial_states=states)
     print(_describe_problem(problem))
     print(schedule.describe(checks=True))
+    if problem.bridging == "auto" and states:
+        for x0, plan in zip(states, plan_runs(problem, schedule, states)):
+            print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
     failed = schedule.failed_checks
     total = len(schedule.checks)
     if failed:
@@ -215,7 +218,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .report import format_table, report_dict, report_json, save_trajectories, write_figures
-    from .spec import SpecError, build, load_spec, run
+    from .spec import SpecError, build, load_spec, plan_runs, run
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -233,20 +236,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         # a diverging state is reported below (FloatingPointError), not as NumPy warnings
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            results = run(problem, states, dt, progress, schedule=schedule)
+            plans = plan_runs(problem, schedule, states)
+            results = run(problem, states, dt, progress, schedule=schedule, plans=plans)
     except FloatingPointError as exc:
         if progress.enabled:
             sys.stderr.write("\n")
         print(f"stlqp: {problem.source}: the closed loop diverged: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNSATISFIED
-    report = report_dict(problem, schedule, results, dt)
+    report = report_dict(problem, schedule, results, dt, plans)
     text = report_json(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "report.json"]
     written[0].write_text(text, encoding="utf-8")
     written.append(save_trajectories(out_dir / "trajectories.npz", problem, results))
     if not args.no_plot:
-        written.extend(write_figures(out_dir, problem, schedule, results))
+        written.extend(write_figures(out_dir, problem, schedule, results, plans))
     if args.json:
         sys.stdout.write(text)
     else:

@@ -48,9 +48,12 @@ class BridgedPlan:
 
     phases: tuple[Phase, ...]
     bridges: tuple[tuple[int, Bridge], ...]  # (index of the replaced schedule phase, bridge)
+    note: str = ""  # why no bridge was used where one was wanted (planning failed)
 
     def describe(self) -> str:
         """The bridges, one block each."""
+        if self.note:
+            return f"bridging failed, the direct schedule is used: {self.note}"
         if not self.bridges:
             return "no bridging needed: every reach phase has a clear straight way"
         return "\n".join(f"phase {k} bridged:\n{bridge.describe()}" for k, bridge in self.bridges)

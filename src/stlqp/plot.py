@@ -162,7 +162,7 @@ def overview_figure(
 ) -> Figure:
     """Plane view (2-D states) beside ``|u(t)|`` and one ``h(x(t))`` panel per task."""
     n_right = 1 + len(tasks)
-    planar = trajectories and trajectories[0].x.shape[1] >= 2
+    planar = bool(trajectories) and trajectories[0].x.shape[1] == 2
     fig = Figure(figsize=(12, max(4.5, 2.0 * n_right)), layout="constrained")
     grid = fig.add_gridspec(n_right, 2, width_ratios=[1.15, 1.0])
     if planar:

@@ -82,7 +82,23 @@ def _options_dict(problem: Problem, dt: float) -> dict[str, Any]:
     }
 
 
-def report_dict(problem: Problem, schedule: Schedule, results: Results, dt: float | None = None) -> dict[str, Any]:
+def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
+    """A bridge chain for ``report.json``: the balls and their deadlines."""
+    balls = []
+    for region, deadline in zip(bridge.sets, bridge.deadlines):
+        centre = getattr(region, "center", None)
+        radius = getattr(region, "radius", None)
+        balls.append({
+            "center": None if centre is None else [float(v) for v in centre],
+            "radius": None if radius is None else float(radius),
+            "deadline": json_float(float(deadline)),
+        })
+    return {"replaces_phase": phase_index, "length": float(bridge.length), "sets": balls}
+
+
+def report_dict(
+    problem: Problem, schedule: Schedule, results: Results, dt: float | None = None, plans=None
+) -> dict[str, Any]:
     """The content of ``report.json``.
 
     Parameters
@@ -92,6 +108,8 @@ def report_dict(problem: Problem, schedule: Schedule, results: Results, dt: floa
     results : sequence of (Trajectory, RunReport)
     dt : float, optional
         The control period used (default ``problem.dt``).
+    plans : sequence of BridgedPlan, optional
+        Per run: the bridge chains used (``runs[i].bridges``).
 
     Returns
     -------
@@ -110,6 +128,10 @@ def report_dict(problem: Problem, schedule: Schedule, results: Results, dt: floa
     runs = []
     for i, (traj, rep) in enumerate(results):
         entry = {"index": i, **rep.to_dict(), "wall_time": json_float(traj.wall_time)}
+        if plans is not None:
+            entry["bridges"] = [_bridge_dict(k, bridge) for k, bridge in plans[i].bridges]
+            if plans[i].note:
+                entry["bridging_note"] = plans[i].note
         runs.append(entry)
     return {
         "spec": {
@@ -301,7 +323,7 @@ def _controller_sets(schedule: Schedule) -> dict[str, Set]:
     return out
 
 
-def _plane_figure(problem: Problem, schedule: Schedule, results: Results):
+def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=None):
     from matplotlib.figure import Figure
 
     from .plot import SetStyle, draw_set, draw_trajectories, plane_limits
@@ -326,6 +348,13 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results):
         draw_set(ax, region, lim, SetStyle(colour=colours.get(name, "0.3"), fill=False, linestyle="--"))
     if controller:
         ax.plot([], [], color="0.35", ls="--", lw=1.4, label="used by the controller\n(smooth, tightened)")
+    if plans is not None and any(plan.bridges for plan in plans):
+        from .bridging import draw_bridge
+
+        for plan in plans:
+            for _, bridge in plan.bridges:
+                draw_bridge(ax, bridge, label=None)
+        ax.plot([], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted")
     labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
     draw_trajectories(ax, trajs, labels)
     ax.plot([], [], "o", color="0.3", mfc="white", label="start")
@@ -425,7 +454,9 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     return fig
 
 
-def write_figures(out_dir: str | Path, problem: Problem, schedule: Schedule, results: Results) -> list[Path]:
+def write_figures(
+    out_dir: str | Path, problem: Problem, schedule: Schedule, results: Results, plans=None
+) -> list[Path]:
     """Draw the figures of a run into ``out_dir``.
 
     * ``trajectories.png`` (2-D states only): the exact sets of the formula
@@ -456,7 +487,7 @@ def write_figures(out_dir: str | Path, problem: Problem, schedule: Schedule, res
         return written
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if problem.state_dim == 2:
-            fig = _plane_figure(problem, schedule, results)
+            fig = _plane_figure(problem, schedule, results, plans)
             path = out / "trajectories.png"
             fig.savefig(path, dpi=130)
             written.append(path)

@@ -53,7 +53,9 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import Controller, ControllerOptions
 from .dynamics import ControlAffine, paper_scenario1, single_integrator
 from .expr import ExpressionError, ScalarWithGradient, compile_matrix, compile_scalar_with_gradient, compile_vector, make_symbols
+from .bridging import BridgeError
 from .nonsmooth import Box, Intersection, NormBall, Polytope
+from .planning import BridgedPlan, plan_phases
 from .qp import InputPolytope
 from .schedule import FragmentError, Schedule, UnknownSetError, build_schedule, fragment_tasks
 from .sets import Ball, Complement, Ellipse, Halfspace, Set
@@ -72,6 +74,7 @@ __all__ = [
     "parse_spec",
     "build",
     "run",
+    "plan_runs",
     "packaged_scenarios",
 ]
 
@@ -92,6 +95,7 @@ DEFAULTS: Mapping[str, Any] = MappingProxyType({
     "controller.strict": False,
     "controller.dt": 1e-3,
     "controller.slack_weight": 1000.0,
+    "controller.bridging": "auto",
     "simulation.t_final": "last finite breakpoint of the formula + 1",
     "simulation.x0": "none (give --x0 to stlqp run)",
     "simulation.substeps": 4,
@@ -120,7 +124,7 @@ MAX_REFERENCE_DEPTH = 32
 _TOP_KEYS = ("name", "description", "system", "input_limits", "sets", "spec", "controller", "simulation")
 _SYSTEM_KEYS = ("state", "input", "model", "f", "g")
 _LIMIT_KEYS = ("box", "A", "b")
-_CONTROLLER_KEYS = ("mu", "gains", "formulation", "cbf_gain", "margin", "strict", "dt", "slack_weight")
+_CONTROLLER_KEYS = ("mu", "gains", "formulation", "cbf_gain", "margin", "strict", "dt", "slack_weight", "bridging")
 _SIMULATION_KEYS = ("t_final", "x0", "substeps")
 _KIND_FIELDS: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = MappingProxyType({
     "ball": (("center", "radius"), ()),
@@ -468,6 +472,9 @@ class Problem:
         ``description`` of the spec.
     input_box : tuple of (lower, upper) arrays, or None
         The box when the limits were given as ``box``.
+    bridging : {"auto", "off"}
+        ``controller.bridging``: splice bridge chains into reach phases whose
+        straight way is blocked (:mod:`stlqp.planning`), per initial state.
     """
 
     name: str
@@ -487,6 +494,7 @@ class Problem:
     substeps: int = 4
     description: str = ""
     input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    bridging: str = "auto"
 
     @property
     def state_dim(self) -> int:
@@ -609,7 +617,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     input_limits, input_box = _input_limits(r, data.get("input_limits"), m, input_names)
     sets = _sets(r, r.table(data["sets"], "sets"), state_names)
     formula, formula_text = _formula(r, r.table(data["spec"], "spec"), sets)
-    options, margin, dt = _controller(r, data.get("controller", {}))
+    options, margin, dt, bridging = _controller(r, data.get("controller", {}))
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, sets, n, state_names)
     if dt >= t_final:
         r.fail("controller.dt", f"must be smaller than simulation.t_final = {t_final:g}, got {dt:g}")
@@ -631,6 +639,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         substeps=substeps,
         description=description,
         input_box=input_box,
+        bridging=bridging,
     )
 
 
@@ -943,7 +952,7 @@ def _has_nonsmooth_expression(s: Set) -> bool:
     return False
 
 
-def _controller(r: _Reader, raw: object) -> tuple[ControllerOptions, float, float]:
+def _controller(r: _Reader, raw: object) -> tuple[ControllerOptions, float, float, str]:
     table = r.table(raw, "controller")
     r.keys(table, "controller", _CONTROLLER_KEYS)
     d = DEFAULTS
@@ -955,13 +964,14 @@ def _controller(r: _Reader, raw: object) -> tuple[ControllerOptions, float, floa
     strict = r.boolean(table.get("strict", d["controller.strict"]), "controller.strict")
     dt = r.number(table.get("dt", d["controller.dt"]), "controller.dt", positive=True)
     slack_weight = r.number(table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True)
+    bridging = r.choice(table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "off"))
     try:
         options = ControllerOptions(
             mu=mu, gains=gains, formulation=formulation, cbf_gain=cbf_gain, slack_weight=slack_weight, strict=strict
         )
     except ValueError as exc:  # pragma: no cover - everything is checked above
         r.fail("controller", str(exc))
-    return options, margin, dt
+    return options, margin, dt, bridging
 
 
 def default_t_final(formula: Formula) -> float:
@@ -1071,6 +1081,7 @@ def run(
     progress: Callable[[int, int], None] | None = None,
     *,
     schedule: Schedule | None = None,
+    plans: Sequence[BridgedPlan] | None = None,
 ) -> list[tuple[Trajectory, RunReport]]:
     """Simulate the closed loop from every initial state and verify each run.
 
@@ -1085,6 +1096,8 @@ def run(
         ``progress(done, total)`` after each run.
     schedule : Schedule, optional
         A schedule from :func:`build` (built here when omitted).
+    plans : sequence of BridgedPlan, optional
+        The phases per initial state from :func:`plan_runs` (planned here when omitted).
 
     Returns
     -------
@@ -1110,15 +1123,38 @@ def run(
         raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
     if schedule is None:
         _, schedule = build(problem, initial_states=states)
+    if plans is None:
+        plans = plan_runs(problem, schedule, states)
     out = []
     for i, x0 in enumerate(states):
-        controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+        controller = Controller(problem.system, plans[i].phases, problem.input_limits, problem.options)
         traj = simulate(controller, problem.system, x0, problem.t_final, step, substeps=problem.substeps)
         report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
         out.append((traj, report))
         if progress is not None:
             progress(i + 1, len(states))
     return out
+
+
+def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
+    """The controller phases for each initial state (automatic bridging, :mod:`stlqp.planning`).
+
+    With ``controller.bridging = "off"`` every state gets the schedule's
+    phases. When no chain fits a blocked phase (:class:`~stlqp.bridging.BridgeError`,
+    e.g. a window too short for the detour), the direct schedule is used and
+    the reason is kept in :attr:`~stlqp.planning.BridgedPlan.note` (shown by
+    ``stlqp check`` and in ``report.json``).
+    """
+    plans = []
+    for x0 in x0s:
+        if problem.bridging == "off":
+            plans.append(BridgedPlan(schedule.phases, ()))
+            continue
+        try:
+            plans.append(plan_phases(schedule, x0, problem.input_limits, problem.options))
+        except BridgeError as exc:
+            plans.append(BridgedPlan(schedule.phases, (), note=str(exc)))
+    return tuple(plans)
 
 
 def packaged_scenarios() -> dict[str, Path]:
