@@ -68,6 +68,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     run.add_argument("--no-plot", action="store_true", help="do not draw the figures")
 
+    sweep = sub.add_parser("sweep", help="Monte Carlo over initial states on Dask: satisfaction rate, worst runs")
+    sweep.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+    sweep.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled initial states")
+    sweep.add_argument("--region", metavar="NAME", default=None, help="sample inside this set of the spec")
+    sweep.add_argument("--outside", metavar="NAME", action="append", default=[],
+                       help="reject samples inside this set (repeatable)")
+    sweep.add_argument("--box", metavar="LO,HI,...", default=None,
+                       help="sampling box as lower,upper per state (x_lo,x_hi,y_lo,y_hi,...)")
+    sweep.add_argument("--seed", type=int, default=0, help="sampler seed (default 0); the report depends only on it")
+    sweep.add_argument("--workers", type=int, default=None, metavar="K", help="local Dask workers (default: all cores)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", default=None, help="address of an existing Dask scheduler")
+    sweep.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
+    sweep.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>-sweep)")
+    sweep.add_argument("--json", action="store_true", help="print sweep.json (without the per-sample records) to stdout")
+
     check = sub.add_parser("check", help="translate a spec into phases and print the assumption checks")
     check.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
     check.add_argument("--x0", metavar="X,Y,...", action="append", default=None,
@@ -82,7 +97,7 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
     argv = list(argv)
     while i < len(argv):
         token = argv[i]
-        if token in ("--x0", "--dt") and i + 1 < len(argv) and argv[i + 1].startswith("-") and _NUMBER_LIST.match(argv[i + 1]):
+        if token in ("--x0", "--dt", "--box") and i + 1 < len(argv) and argv[i + 1].startswith("-") and _NUMBER_LIST.match(argv[i + 1]):
             out.append(f"{token}={argv[i + 1]}")
             i += 2
             continue
@@ -261,6 +276,47 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK if report["satisfied"] else EXIT_UNSATISFIED
 
 
+def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | None:
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--box: expected numbers lo,hi per state, got {text!r}") from None
+    if len(values) != 2 * dim or not all(map(math.isfinite, values)):
+        raise ValueError(f"--box: expected {2 * dim} finite numbers (lo,hi for each of {dim} states), got {len(values)}")
+    return values[0::2], values[1::2]
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import json
+
+    from .spec import load_spec
+    from .sweep import run_sweep, terminal_progress, write_outputs
+
+    problem = load_spec(args.spec)
+    if args.samples < 1:
+        raise ValueError(f"--samples must be at least 1, got {args.samples}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    dt = _parse_dt(args.dt, problem) if args.dt is not None else None
+    box = _parse_box(args.box, problem.state_dim)
+    progress = None if args.json else terminal_progress(sys.stderr)
+    report = run_sweep(
+        args.spec, args.samples, region=args.region, outside=args.outside, box=box, seed=args.seed,
+        workers=args.workers, scheduler=args.scheduler, dt=dt, progress=progress,
+    )
+    out_dir = Path(args.out) if args.out is not None else Path("out") / f"{Path(args.spec).stem}-sweep"
+    written = write_outputs(report, out_dir)
+    if args.json:
+        sys.stdout.write(json.dumps(report.to_dict(include_records=False), indent=2) + "\n")
+    else:
+        print(report.summary(args.spec))
+        for path in written:
+            print(f"wrote {path}")
+    return EXIT_OK if report.satisfied == report.samples else EXIT_UNSATISFIED
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (module docstring).
 
@@ -286,6 +342,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args)
         if args.command == "check":
             return _cmd_check(args)
+        if args.command == "sweep":
+            return _cmd_sweep(args)
     except KeyboardInterrupt:
         print("stlqp: interrupted", file=sys.stderr)
         return 130
