@@ -42,3 +42,19 @@ def test_scenario3(tmp_path):
     assert v[("(a) paper construction", "the robot always remains in the safe set S_s")] is True
     for name in ("scenario3_setting.png", "scenario3a_snapshots_1-4.png", "scenario3b_snapshots_5-8.png"):
         assert (tmp_path / name).exists()
+
+
+def test_python_constants_agree_with_the_packaged_specs():
+    import numpy as np
+
+    from stlqp.paper import (
+        SCENARIO1_STARTS, SCENARIO2_STARTS, SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets, scenario_problem,
+    )
+
+    assert scenario_problem("1").x0 == SCENARIO1_STARTS
+    assert scenario_problem("2").x0 == SCENARIO2_STARTS
+    p3 = scenario_problem("3")
+    assert p3.x0 == SCENARIO3_STARTS and p3.formula_text == SCENARIO3_FORMULA
+    X = np.random.default_rng(0).uniform(-2.5, 2.5, (5000, 2))
+    for name, exact in scenario3_sets().items():
+        np.testing.assert_allclose(p3.sets[name].value(X), exact.value(X), atol=1e-12)

@@ -40,7 +40,7 @@ from typing import Callable
 import numpy as np
 
 from .controller import Controller, ControllerOptions, reach_and_stay
-from .dynamics import ControlAffine, paper_scenario1, single_integrator
+from .dynamics import ControlAffine
 from .nonsmooth import Intersection, NormBall
 from .plot import SetStyle, TaskLine, draw_set, draw_trajectories, overview_figure, run_colour, save
 from .qp import InputPolytope
@@ -76,6 +76,20 @@ class ScenarioResult:
 SCENARIO1_STARTS = ((-8.5, 0.1), (8.5, -0.1), (-4.0, 0.6), (3.0, -0.8))
 
 
+def scenario_problem(number: str):
+    """The packaged spec file of scenario ``number`` (``stlqp/scenarios``, = ``examples/``), loaded."""
+    from .spec import load_spec, packaged_scenarios
+
+    return load_spec(packaged_scenarios()[f"scenario{number}"])
+
+
+def _with_options(problem, **changes):
+    """``problem`` with some controller options changed."""
+    import dataclasses
+
+    return dataclasses.replace(problem, options=dataclasses.replace(problem.options, **changes))
+
+
 def _paper_h2(x: np.ndarray) -> np.ndarray:
     """The paper's own ``h2 = x1^2/81 + x2^2/0.81 - 1`` (not distance-scaled)."""
     return x[..., 0] ** 2 / 81.0 + x[..., 1] ** 2 / 0.81 - 1.0
@@ -101,16 +115,21 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
         Simulated horizon (the claim is checked on ``[10, t_final]``).
     """
     out_dir = Path(out_dir)
-    system = paper_scenario1()
-    s1, s2 = Ball([0.0, 0.0], 1.0), Ellipse([0.0, 0.0], [9.0, 0.9])
+    problem = scenario_problem("1")
+    system = problem.system
+    s1, s2 = problem.sets["S1"], problem.sets["S2"]
     deadline = 10.0
     runs: dict[str, list[Trajectory]] = {}
     rows: list[dict] = []
     for formulation in ("sound", "paper"):
-        options = ControllerOptions(mu=5.0, gains="tight" if formulation == "sound" else "paper", formulation=formulation)
+        options = ControllerOptions(
+            mu=problem.options.mu, gains="tight" if formulation == "sound" else "paper", formulation=formulation
+        )
+        # the paper's QP u P1 with the safe-set row: the reach row stays on after T (Corollary 2),
+        # as in the paper; the spec's formula G[0,inf) S2 & G[10,inf) S1 is what it is verified against
         controller = Controller(system, reach_and_stay(s1.tightened(margin), deadline, safe=s2, label="S1"), options=options)
         runs[formulation] = []
-        for x0 in SCENARIO1_STARTS:
+        for x0 in problem.x0:
             traj = simulate(controller, system, x0, t_final, dt)
             runs[formulation].append(traj)
             h1, h2 = s1.value(traj.x), s2.value(traj.x)
@@ -243,6 +262,15 @@ def _run_formula(
     return _Batch(schedule, tuple(trajs), tuple(reports))
 
 
+def _run_spec(problem, dt: float) -> _Batch:
+    """``stlqp.spec.run`` on a problem (what ``stlqp run`` does), as a batch."""
+    from .spec import build, run
+
+    _, schedule = build(problem)
+    results = run(problem, dt=dt, schedule=schedule)
+    return _Batch(schedule, tuple(t for t, _ in results), tuple(r for _, r in results))
+
+
 def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> list[dict]:
     rows = []
     for report in batch.reports:
@@ -253,32 +281,30 @@ def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> 
     return rows
 
 
-SCENARIO2_STARTS = tuple(
-    (round(10.0 + 13.0 * math.cos(a), 3), round(5.0 + 13.0 * math.sin(a), 3))
-    for a in np.deg2rad(np.arange(0, 360, 60))
-) + ((-5.0, -5.0), (25.0, 20.0))
+#: The starts of ``scenarios/scenario2.toml`` (kept here for the benchmarks; a test checks they agree).
+SCENARIO2_STARTS = (
+    (-5.0, -5.0), (0.0, -8.0), (10.0, -12.0), (28.0, 2.0), (24.0, 18.0), (5.0, 22.0), (-8.0, 10.0), (20.0, -10.0),
+)
 
 
-def scenario2(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05) -> ScenarioResult:
-    """Scenario 2: ``F[5,15] S2 & G[5,15] S1`` with ``|u_i| <= 7``, sound and paper QPs."""
+def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
+    """Scenario 2 from ``scenarios/scenario2.toml``: sound and paper QPs (``stlqp.spec.run``)."""
     out_dir = Path(out_dir)
-    system = single_integrator(2)
-    sets = {"S1": Ball([10.0, 5.0], 10.0), "S2": Ball([10.0, 0.0], 5.0)}
-    formula = "F[5,15] S2 & G[5,15] S1"
-    limits = InputPolytope.box([-7.0, -7.0], [7.0, 7.0])
-    batches = {}
-    for formulation, gains in (("sound", "tight"), ("paper", "paper")):
-        options = ControllerOptions(mu=5.0, gains=gains, formulation=formulation)
-        batches[formulation] = _run_formula(
-            system, sets, formula, formula, limits, options, SCENARIO2_STARTS, 16.0, dt, margin
-        )
+    problem = scenario_problem("2")
+    sets = dict(problem.sets)
+    batches = {
+        "sound": _run_spec(problem, dt),
+        "paper": _run_spec(_with_options(problem, formulation="paper", gains="paper"), dt),
+    }
     rows, claims = [], []
     for formulation, batch in batches.items():
-        jumps = []
+        jumps, still_to_go = [], []
         for traj in batch.trajectories:
             before = np.abs(traj.u[(traj.t >= 4.9) & (traj.t < 5.0)]).max(axis=1).mean()
             after = np.abs(traj.u[(traj.t >= 5.0) & (traj.t < 5.1)]).max(axis=1).mean()
             jumps.append(float(after - before))
+            # a run whose way into S1 ended inside S2 already has nothing left to do at t = 5
+            still_to_go.append(bool(sets["S2"].value(traj.x[np.searchsorted(traj.t, 5.0)]) > 0.0))
         rows += _report_rows(formulation, batch)
         for row, jump in zip(rows[-len(jumps):], jumps):
             row["input_jump_at_5s"] = jump
@@ -295,7 +321,10 @@ def scenario2(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05) -> Sc
             Claim("2", "the input satisfies |u_x|, |u_y| <= 7", formulation, biggest <= 7.0 + 1e-9,
                   f"largest |u_i| {biggest:.6f}"),
             Claim("2", "the control input jumps at t = 5 s, when the trajectories reach S1", formulation,
-                  min(abs(j) for j in jumps) > 0.5, f"change of |u|_inf across t = 5 s: {min(jumps):.2f} to {max(jumps):.2f}"),
+                  all(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go),
+                  f"{sum(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go)} of the {sum(still_to_go)} runs "
+                  f"not yet in S2 at t = 5 s jump (change of |u|_inf {min(j for j, go in zip(jumps, still_to_go) if go):.2f}"
+                  f" to {max(jumps):.2f}); {len(jumps) - sum(still_to_go)} already in S2 need no jump"),
         ]
     files = []
     styles = {"S1": (sets["S1"], SetStyle("#4c72b0", label="S1 (reach by 5, hold on [5, 15])")),
@@ -336,7 +365,8 @@ def paper_bridging_sets() -> dict[str, Set]:
 
 
 SCENARIO3_FORMULA = "G[0,8] Ss & F[0,2] C2 & F[2,4] C3 & F[4,6] C4 & F[6,8] C1"
-SCENARIO3_STARTS = ((-1.5, 1.5), (-1.75, 1.5), (-1.5, 1.25))
+#: The starts of ``scenarios/scenario3.toml`` (kept here for the benchmarks; a test checks they agree).
+SCENARIO3_STARTS = ((-1.5, 1.5), (-1.7, 1.6), (-1.35, 1.3))
 
 
 def _paper_construction_formula() -> str:
@@ -349,22 +379,19 @@ def _paper_construction_formula() -> str:
     return " & ".join(parts)
 
 
-def scenario3(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05) -> ScenarioResult:
-    """Scenario 3 twice: (a) the paper's bridging construction verbatim, (b) stlqp from the formula."""
+def scenario3(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
+    """Scenario 3 from ``scenarios/scenario3.toml`` twice: (a) the paper's construction, (b) the formula."""
     out_dir = Path(out_dir)
-    system = single_integrator(2)
-    limits = InputPolytope.box([-7.0, -7.0], [7.0, 7.0])
-    options = ControllerOptions(mu=5.0)
-    exact = scenario3_sets()
+    problem = scenario_problem("3")
+    exact = dict(problem.sets)
     bridging = paper_bridging_sets()
     variants = {
         "(a) paper construction": _run_formula(
-            system, {**exact, **bridging}, _paper_construction_formula(), SCENARIO3_FORMULA, limits, options,
-            SCENARIO3_STARTS, 8.0, dt, margin,
+            problem.system, {**exact, **bridging}, _paper_construction_formula(), problem.formula_text,
+            problem.input_limits, problem.options, problem.x0, problem.t_final, dt, problem.margin,
         ),
-        "(b) stlqp from the formula": _run_formula(
-            system, exact, SCENARIO3_FORMULA, SCENARIO3_FORMULA, limits, options, SCENARIO3_STARTS, 8.0, dt, margin,
-        ),
+        # what `stlqp run scenarios/scenario3.toml` does: the formula itself, automatic bridging
+        "(b) stlqp from the formula": _run_spec(problem, dt),
     }
     rows, claims = [], []
     for name, batch in variants.items():
@@ -473,9 +500,9 @@ def run_scenarios(which: str, out_dir: str | Path) -> list[ScenarioResult]:
 
 def format_claims(results: list[ScenarioResult]) -> str:
     """The table of claims, one line each, marked verified or NOT verified."""
-    lines = [f"{'scenario':<9} {'formulation':<12} {'verdict':<13} claim (measured)"]
+    lines = [f"{'scenario':<9} {'formulation':<27} {'verdict':<13} claim (measured)"]
     for res in results:
         for c in res.claims:
             verdict = "verified" if c.verified else "NOT verified"
-            lines.append(f"{c.scenario:<9} {c.formulation:<12} {verdict:<13} {c.text} ({c.measured})")
+            lines.append(f"{c.scenario:<9} {c.formulation:<27} {verdict:<13} {c.text} ({c.measured})")
     return "\n".join(lines)
