@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.sets import Set, as_vector
+from .sets import Set, as_vector, positive_number
 
 __all__ = [
     "NormBall",
@@ -56,16 +56,6 @@ def _states(x: ArrayLike, dim: int, what: str) -> NDArray[np.float64]:
     if arr.ndim == 0 or arr.shape[-1] != dim:
         raise ValueError(f"{what} is {dim}-dimensional; states must have shape (..., {dim}), got {arr.shape}")
     return arr
-
-
-def _positive_radius(value: float, name: str) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value}")
-    return value
 
 
 def _norm_order(p: object) -> float:
@@ -174,7 +164,7 @@ class NormBall(Set):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", as_vector(self.center, "norm ball center"))
-        object.__setattr__(self, "radius", _positive_radius(self.radius, "norm ball radius"))
+        object.__setattr__(self, "radius", positive_number(self.radius, "norm ball radius"))
         object.__setattr__(self, "p", _norm_order(self.p))
         if self.center.shape[0] == 0:
             raise ValueError("norm ball center must have at least one entry")

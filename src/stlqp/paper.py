@@ -41,6 +41,7 @@ import numpy as np
 
 from .controller import Controller, ControllerOptions, reach_and_stay
 from .dynamics import ControlAffine
+from .jsonsafe import jsonable
 from .nonsmooth import Intersection, NormBall
 from .plot import SetStyle, TaskLine, draw_set, draw_trajectories, overview_figure, run_colour, save
 from .qp import InputPolytope
@@ -168,7 +169,7 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
     files = _scenario1_figures(out_dir, runs, s1, s2, deadline)
     result = ScenarioResult("scenario 1", tuple(claims), tuple(rows), files)
     path = out_dir / "scenario1.json"
-    path.write_text(json.dumps(_jsonable(asdict(result)), indent=2))
+    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
     return ScenarioResult(result.name, result.claims, result.rows, files + (str(path),))
 
 
@@ -338,7 +339,7 @@ def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
         files.append(str(save(fig, out_dir / f"scenario2_{formulation}.png")))
     result = ScenarioResult("scenario 2", tuple(claims), tuple(rows), tuple(files))
     path = out_dir / "scenario2.json"
-    path.write_text(json.dumps(_jsonable(asdict(result)), indent=2))
+    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
     return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
 
 
@@ -413,7 +414,7 @@ def scenario3(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
     files = list(_scenario3_figures(out_dir, exact, bridging, variants, dt))
     result = ScenarioResult("scenario 3", tuple(claims), tuple(rows), tuple(files))
     path = out_dir / "scenario3.json"
-    path.write_text(json.dumps(_jsonable(asdict(result)), indent=2))
+    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
     return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
 
 
@@ -472,18 +473,6 @@ def _scenario3_figures(out_dir: Path, exact, bridging, variants, dt) -> list[str
         ax.set_title(f"Scenario 3 {name}: |u(t)|_inf with the bound 7 (dt = {dt:g} s)")
         files.append(str(save(fig, out_dir / f"scenario3{tag}_input.png")))
     return files
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return "inf" if obj > 0 else "-inf" if obj < 0 else "nan"
-    if isinstance(obj, (np.floating, np.integer)):
-        return _jsonable(obj.item())
-    return obj
 
 
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {"1": scenario1, "2": scenario2, "3": scenario3}

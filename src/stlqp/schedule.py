@@ -144,6 +144,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .controller import ControllerOptions, KeepTask, Phase, ReachTask
 from .fixedtime import gains_for_deadline
+from .jsonsafe import json_float
 from .sets import Ball, Ellipse, Set, Tightened
 from .stl import (
     Always,
@@ -241,16 +242,6 @@ def format_time(value: float) -> str:
     if math.isinf(value):
         return "inf" if value > 0 else "-inf"
     return f"{value:g}"
-
-
-def json_float(value: float) -> float | str | None:
-    """``value`` for JSON: ``+-inf`` as ``"inf"``/``"-inf"``, NaN as ``None``."""
-    value = float(value)
-    if math.isnan(value):
-        return None
-    if math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    return value
 
 
 def _window_text(start: float, end: float) -> str:

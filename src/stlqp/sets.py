@@ -40,6 +40,7 @@ __all__ = [
     "Complement",
     "Tightened",
     "as_vector",
+    "positive_number",
 ]
 
 
@@ -65,9 +66,13 @@ def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArra
     return arr
 
 
-def _positive(value: float, name: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
+def positive_number(value: float, name: str) -> float:
+    """``value`` as a positive finite float, or ``ValueError`` naming ``name``."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
+    if not math.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be a positive finite number, got {value}")
     return value
 
@@ -167,7 +172,7 @@ class Ball(Set):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", as_vector(self.center, "ball center"))
-        object.__setattr__(self, "radius", _positive(self.radius, "ball radius"))
+        object.__setattr__(self, "radius", positive_number(self.radius, "ball radius"))
         object.__setattr__(self, "_center_list", self.center.tolist())
 
     @property

@@ -96,8 +96,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
-from stlqp.sets import Complement, Set, Tightened, as_vector
+from .nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
+from .sets import Complement, Set, Tightened, as_vector, positive_number
 
 __all__ = [
     "DEFAULT_TIGHTNESS",
@@ -114,16 +114,6 @@ __all__ = [
 #: for smaller sets, a smaller one for gentler curvature (the boundary's
 #: curvature at a rounded corner is of order ``k``).
 DEFAULT_TIGHTNESS: float = 50.0
-
-
-def _positive(value: float, name: str) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value}")
-    return value
 
 
 def _finite(value: float, name: str) -> float:
@@ -186,7 +176,7 @@ class SoftMaxAffine(Set):
         object.__setattr__(self, "normals", A / norms[:, None])
         object.__setattr__(self, "offsets", b / norms)
         object.__setattr__(self, "_rows_list", ((A / norms[:, None]).tolist(), (b / norms).tolist()))
-        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "k", positive_number(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
 
     @property
@@ -269,8 +259,8 @@ class SoftL1Ball(Set):
         if center.shape[0] == 0:
             raise ValueError("soft 1-ball center must have at least one entry")
         object.__setattr__(self, "center", center)
-        object.__setattr__(self, "radius", _positive(self.radius, "soft 1-ball radius"))
-        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "radius", positive_number(self.radius, "soft 1-ball radius"))
+        object.__setattr__(self, "k", positive_number(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft 1-ball shift"))
         object.__setattr__(self, "_root_n", math.sqrt(center.shape[0]))
         object.__setattr__(self, "_center_list", center.tolist())
@@ -348,7 +338,7 @@ class SoftMax(Set):
         if len(set(dims)) != 1:
             raise ValueError(f"soft-max parts must have the same dimension, got {dims}")
         object.__setattr__(self, "parts", parts)
-        object.__setattr__(self, "k", _positive(self.k, "soft-max sharpness k"))
+        object.__setattr__(self, "k", positive_number(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
 
     @property
@@ -663,7 +653,7 @@ def smooth_inner(
     """
     if not isinstance(set_, Set):
         raise TypeError(f"smooth_inner needs a Set, got {type(set_).__name__}")
-    k = DEFAULT_TIGHTNESS if tightness is None else _positive(tightness, "tightness")
+    k = DEFAULT_TIGHTNESS if tightness is None else positive_number(tightness, "tightness")
     if isinstance(samples, bool) or int(samples) != samples or samples < 0:
         raise ValueError(f"samples must be a non-negative integer, got {samples!r}")
     if set_.smooth:

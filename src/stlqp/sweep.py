@@ -37,6 +37,8 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from .jsonsafe import jsonable
+
 __all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk"]
 
 #: Samples per Dask task (fixed: it must not depend on the number of workers).
@@ -78,7 +80,7 @@ class SweepReport:
         data = asdict(self)
         if not include_records:
             data.pop("records")
-        return _finite(data)
+        return jsonable(data)
 
     def summary(self, spec_path: str) -> str:
         """Readable text: rate, interval, quantiles, worst runs with replay commands."""
@@ -98,16 +100,6 @@ class SweepReport:
                 f"stlqp run {spec_path} --x0={x0}"
             )
         return "\n".join(lines)
-
-
-def _finite(obj):
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return "inf" if obj > 0 else "-inf" if obj < 0 else "nan"
-    return obj
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
