@@ -351,9 +351,8 @@ class DaqpBackend:
     """daqp, the dual active-set solver (Arnstrom, Bemporad, Axehill 2022); exact.
 
     DESIGN.md, Dependencies: 8-14 us per solve of this size from Python, the
-    fastest exact solver measured here. :meth:`workspace` keeps one daqp
-    ``Model`` per QP structure and only updates ``A`` and ``bupper``, which
-    saves the set-up and warm-starts from the previous active set.
+    fastest exact solver measured here. :meth:`workspace` keeps the fixed
+    data of a QP structure (:class:`DaqpWorkspace`).
     """
 
     name: str = "daqp"
@@ -368,20 +367,30 @@ class DaqpBackend:
 
 
 class DaqpWorkspace:
-    """One daqp ``Model`` for a QP structure; :meth:`solve` updates ``A`` and ``bupper``."""
+    """The fixed data of one QP structure; :meth:`solve` takes the new ``A`` and ``bupper``.
+
+    Every solve is a fresh ``daqp.solve``. daqp's reusable ``Model``
+    (``update`` + ``solve``, warm-started) is about 1 us cheaper, but measured
+    here (daqp 0.11) it can report "optimal" for an infeasible QP whose rows
+    are tiny (``|L_g h|`` near 1e-7, the scenario-1 system near the origin)
+    and return a point that violates the bounds, and its answers depend on
+    what was solved before. A fresh solve is exact and history-free, so a
+    run does not depend on the runs before it and the batch path can equal
+    the single path.
+    """
 
     def __init__(self, H, cost, A, bupper, blower, sense, settings=()) -> None:
-        self._model = daqp.Model()
-        self._model.setup(H, cost, A.copy(), bupper.copy(), blower, sense)
-        if settings:
-            current = dict(self._model.settings)
-            current.update(dict(settings))
-            self._model.settings = current
+        self._H = H
+        self._cost = cost
+        self._blower = blower
+        self._sense = sense
+        self._settings = dict(settings)
         self._n_var = H.shape[0]
 
     def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution:
         start = time.perf_counter()
-        model = self._model
-        model.update(A=A, bupper=bupper)
-        z, _, exitflag, info = model.solve()
+        if self._settings:
+            z, _, exitflag, info = daqp.solve(self._H, self._cost, A, bupper, self._blower, self._sense, **self._settings)
+        else:  # no keyword unpacking on the hot path
+            z, _, exitflag, info = daqp.solve(self._H, self._cost, A, bupper, self._blower, self._sense)
         return _daqp_result(z, exitflag, info, self._n_var, time.perf_counter() - start)
