@@ -227,7 +227,8 @@ def main() -> None:
         _, layout, A, bupper = controller.assemble(t, x)
         A, bupper = A.copy(), bupper.copy()
         H, cost, blower, sense = layout.H, layout.cost, layout.blower, layout.sense
-        times["raw daqp"].append(best_of(lambda: daqp.solve(H, cost, A, bupper, blower, sense)))
+        settings = dict(layout.settings)  # the same solver settings as the step uses
+        times["raw daqp"].append(best_of(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)))
         for name, peer in peers.items():
             times[name].append(best_of(lambda: np.asarray(peer.controller(x, z_des))))
             u_peer[name].append(np.asarray(peer.controller(x, z_des)))

@@ -149,7 +149,8 @@ def main() -> None:
             k, layout, A, bupper = controller.assemble(t, x)
             A, bupper = A.copy(), bupper.copy()
             H, cost, blower, sense = layout.H, layout.cost, layout.blower, layout.sense
-            raw_us.append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense)) * 1e6)
+            settings = dict(layout.settings)  # the same solver settings as the step uses
+            raw_us.append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)) * 1e6)
             if j < args.cvxpy_states:
                 A_par.value = A
                 b_par.value = bupper[layout.n_var:]

@@ -68,6 +68,11 @@ INF = 1e30
 #: daqp settings for a QP whose Hessian is singular (paper formulation):
 #: proximal-point iterations with automatic regularization (daqp docs, eps_prox),
 #: run to a 1e-12 fixed-point tolerance (eta_prox) so that v is exact to ~1e-12.
+#: daqp settings of the sound formulation: a primal tolerance of 1e-9 instead
+#: of daqp's 1e-6, which measured answers up to 1e-7 off the optimum (e.g. a
+#: slack of -1e-7 accepted); the solve time does not change measurably.
+SOUND_SETTINGS = (("primal_tol", 1e-9),)
+
 SINGULAR_HESSIAN_SETTINGS = (("eps_prox", -1.0), ("eta_prox", 1e-12), ("primal_tol", 1e-10))
 
 
@@ -253,7 +258,7 @@ def build_layout(
     bupper = np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b])
     blower = np.concatenate([lower, np.full(n_rows, -INF)])
     sense = np.zeros(n_var + n_rows, dtype=np.int32)
-    settings = SINGULAR_HESSIAN_SETTINGS if formulation == "paper" else ()
+    settings = SINGULAR_HESSIAN_SETTINGS if formulation == "paper" else SOUND_SETTINGS
     return QPLayout(
         formulation, m, n_keep, n_reach, n_var, H, cost, A, bupper, blower, sense,
         slack_cols, gain_cols, lam_cols, settings,

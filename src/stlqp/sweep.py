@@ -42,7 +42,7 @@ from .jsonsafe import jsonable
 __all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk"]
 
 #: Samples per Dask task (fixed: it must not depend on the number of workers).
-CHUNK_SIZE = 20
+CHUNK_SIZE = 50
 
 
 @dataclass(frozen=True)
@@ -161,18 +161,46 @@ def sample_initial_states(
 def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
     """Simulate and verify ``starts`` with the spec's controller (one Dask task).
 
-    Module-level so that Dask can ship it to workers by reference.
+    Starts that need no bridge chain share the schedule's phases and are
+    stepped together with :func:`stlqp.batch.simulate_batch` (equal to the
+    one-at-a-time path to rounding, and about 8x faster); the others, and the
+    paper formulation (singular Hessian, no batch solver), go through
+    :func:`stlqp.spec.run`. Module-level so that Dask can ship it by reference.
     """
-    from .spec import load_spec, run
+    from .batch import simulate_batch
+    from .controller import Controller
+    from .spec import build, load_spec, plan_runs, run
+    from .verify import verify_run
 
     problem = load_spec(spec_path)
+    step = problem.dt if dt is None else float(dt)
+    _, schedule = build(problem)
+    x0s = [tuple(float(v) for v in x) for x in starts]
+    plans = plan_runs(problem, schedule, x0s)
+    shared = [k for k, plan in enumerate(plans) if not plan.bridges]
+    if problem.options.formulation != "sound":
+        shared = []
+    results: dict[int, tuple] = {}
+    if shared:
+        controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+        trajs = simulate_batch(
+            controller, problem.system, np.asarray([x0s[k] for k in shared]), problem.t_final, step,
+            substeps=problem.substeps,
+        )
+        for k, traj in zip(shared, trajs):
+            results[k] = (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
+    rest = [k for k in range(len(x0s)) if k not in results]
+    if rest:
+        done = run(problem, x0s=[x0s[k] for k in rest], dt=step, schedule=schedule, plans=[plans[k] for k in rest])
+        results.update(zip(rest, done))
     out = []
-    for k, (traj, report) in enumerate(run(problem, x0s=[tuple(map(float, x)) for x in starts], dt=dt)):
+    for k in range(len(x0s)):
+        traj, report = results[k]
         stats = traj.qp_stats()
         out.append(
             SweepRecord(
-                first_index + k, tuple(float(v) for v in starts[k]), bool(report.satisfied),
-                float(report.robustness), int(stats.failures), float(stats.max_slack),
+                first_index + k, x0s[k], bool(report.satisfied), float(report.robustness),
+                int(stats.failures), float(stats.max_slack),
             )
         )
     return out
