@@ -38,7 +38,8 @@ def test_sampler_respects_region_and_exclusions():
 
 
 def test_same_seed_same_report_with_one_and_two_workers():
-    kwargs = dict(outside=["S1"], box=([-10.0, -10.0], [30.0, 20.0]), seed=7, dt=0.02)
+    # chunks of 10: several tasks, so that the two workers really share the work
+    kwargs = dict(outside=["S1"], box=([-10.0, -10.0], [30.0, 20.0]), seed=7, dt=0.02, chunk_size=10)
     one = run_sweep(SPEC, 45, workers=1, **kwargs)
     two = run_sweep(SPEC, 45, workers=2, **kwargs)
     assert json.dumps(one.to_dict()) == json.dumps(two.to_dict())

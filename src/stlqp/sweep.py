@@ -42,6 +42,8 @@ from .jsonsafe import jsonable
 __all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk"]
 
 #: Samples per Dask task (fixed: it must not depend on the number of workers).
+#: Measured on scenario 2 (2,000 starts, dt = 1 ms, 2 workers): 50 took 6.0 min;
+#: 250 was slower and used 3 GB per worker (one StepInfo per state and step).
 CHUNK_SIZE = 50
 
 
@@ -219,6 +221,7 @@ def run_sweep(
     dt: float | None = None,
     worst: int = 10,
     progress: Callable[[int, int], None] | None = None,
+    chunk_size: int = CHUNK_SIZE,
 ) -> SweepReport:
     """Sample starts, evaluate them on Dask, and summarise (module docstring).
 
@@ -246,6 +249,10 @@ def run_sweep(
         Number of worst runs to list.
     progress : callable, optional
         ``progress(done, total)`` after each finished chunk.
+    chunk_size : int
+        Samples per Dask task. The report depends on the seed (and on the
+        chunk size only through rounding-level differences between batch
+        sizes), never on the number of workers.
     """
     from .spec import load_spec
 
@@ -263,7 +270,9 @@ def run_sweep(
     sampler = "uniform in " + (f"set {region}" if region else "the box") + (
         f" within box {list(box[0])}..{list(box[1])}" if box and region else (f" {list(box[0])}..{list(box[1])}" if box else "")
     ) + (f", outside {', '.join(outside)}" if outside else "")
-    chunks = [(i, starts[i : i + CHUNK_SIZE]) for i in range(0, samples, CHUNK_SIZE)]
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+    chunks = [(i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size)]
     records = _evaluate_on_dask(str(spec_path), dt, chunks, workers, scheduler, progress)
     records.sort(key=lambda r: r.index)
     rob = np.array([r.robustness for r in records])
