@@ -421,25 +421,20 @@ def _check_interval(obj: object) -> None:
 
 
 @dataclass(frozen=True)
-class Always(Formula):
-    """``G[a,b] child``: ``child`` holds at every time of ``t + [a,b]``.
-
-    Parameters
-    ----------
-    interval : Interval
-    child : Formula
-    """
+class _Temporal(Formula):
+    """A unary temporal operator ``OP[a,b] child`` (``G`` or ``F``); one shape for both."""
 
     interval: Interval
     child: Formula
     _prec = _PREC_UNARY
+    _symbol = "?"
 
     def __post_init__(self) -> None:
         _check_interval(self.interval)
-        _check_formula(self.child, "operand of 'G'")
+        _check_formula(self.child, f"operand of '{self._symbol}'")
 
     def __str__(self) -> str:
-        return f"G{self.interval} {self._wrap(self.child, _PREC_UNARY)}"
+        return f"{self._symbol}{self.interval} {self._wrap(self.child, _PREC_UNARY)}"
 
     def horizon(self) -> float:
         return self.interval.end + self.child.horizon()
@@ -452,7 +447,20 @@ class Always(Formula):
 
 
 @dataclass(frozen=True)
-class Eventually(Formula):
+class Always(_Temporal):
+    """``G[a,b] child``: ``child`` holds at every time of ``t + [a,b]``.
+
+    Parameters
+    ----------
+    interval : Interval
+    child : Formula
+    """
+
+    _symbol = "G"
+
+
+@dataclass(frozen=True)
+class Eventually(_Temporal):
     """``F[a,b] child``: ``child`` holds at some time of ``t + [a,b]``.
 
     Parameters
@@ -461,25 +469,7 @@ class Eventually(Formula):
     child : Formula
     """
 
-    interval: Interval
-    child: Formula
-    _prec = _PREC_UNARY
-
-    def __post_init__(self) -> None:
-        _check_interval(self.interval)
-        _check_formula(self.child, "operand of 'F'")
-
-    def __str__(self) -> str:
-        return f"F{self.interval} {self._wrap(self.child, _PREC_UNARY)}"
-
-    def horizon(self) -> float:
-        return self.interval.end + self.child.horizon()
-
-    def predicates(self) -> frozenset[str]:
-        return self.child.predicates()
-
-    def children(self) -> tuple[Formula, ...]:
-        return (self.child,)
+    _symbol = "F"
 
 
 @dataclass(frozen=True)
