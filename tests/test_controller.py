@@ -156,3 +156,20 @@ def test_scenario1_sound_reaches_and_stays_safe():
         traj = simulate(c, system, x0, 11.0, dt=1e-3)
         assert s2.value(traj.x).max() < 0.0
         assert np.all(s1.value(traj.x[traj.t >= 10.0]) < 0.0)
+
+
+def test_float_model_path_equals_numpy_path():
+    """A model's fg_list (plain floats, the hot path) gives the same rows as its NumPy f and g."""
+    import dataclasses
+
+    system = paper_scenario1()
+    numpy_only = dataclasses.replace(system, fg_list=None)
+    phases = reach_and_stay(Ball([0, 0], 0.95), 10.0, safe=Ellipse([0, 0], [9, 0.9]))
+    fast, slow = Controller(system, phases), Controller(numpy_only, phases)
+    rng = np.random.default_rng(4)
+    for x in rng.uniform([-8.5, -0.85], [8.5, 0.85], (300, 2)):
+        for a, b in zip(fast.rows(0, x), slow.rows(0, x)):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(fast(0.0, x), slow(0.0, x), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="fg_list"):
+        dataclasses.replace(system, fg_list=lambda x: ([0.0, 0.0], [[1.0], [1.0]]))

@@ -25,6 +25,7 @@ in ``A_u v <= b_u`` is returned. The controller never returns NaN.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -340,7 +341,7 @@ class Controller:
         lg : (p + r, m) ``L_g h = dh/dx g(x)``
         """
         h, lf, lg = self._rows(self._plans[k], np.asarray(x, dtype=float))
-        return np.array(h), np.array(lf), lg.copy()
+        return np.array(h), np.array(lf), np.array(lg, dtype=float).reshape(len(h), self.system.input_dim)
 
     def _rows(self, plan: _PhasePlan, x: NDArray[np.float64]) -> tuple[list[float], list[float], NDArray]:
         """:meth:`rows` as the hot path needs it: Python lists for the scalars."""
@@ -351,6 +352,13 @@ class Controller:
             value, grad = s.value_and_gradient_list(xl)
             h.append(value)
             grads.append(grad)
+        fg_list = self.system.fg_list
+        if fg_list is not None and grads:  # L_f h and L_g h in plain floats (few states and inputs)
+            f, g = fg_list(xl)
+            lf = [sum(map(operator.mul, grad, f)) for grad in grads]
+            columns = list(zip(*g))
+            lg = [[sum(map(operator.mul, grad, col)) for col in columns] for grad in grads]
+            return h, lf, lg
         G = np.array(grads) if grads else np.zeros((0, x.shape[0]))  # a phase may have no rows
         linear = self.system.linear
         if linear is None:

@@ -48,6 +48,11 @@ class ControlAffine:
     linear : tuple of ndarray, optional
         ``(A, B)`` when the model is linear, ``f(x) = A x`` and ``g(x) = B``;
         the simulator then integrates it exactly under a held input.
+    fg_list : callable, optional
+        ``fg_list(x) -> (f, g)`` for one state given as a list of floats,
+        returning ``f`` as a list and ``g`` as a list of rows: the same
+        functions in plain float arithmetic, for the controller's hot path
+        (checked against ``f`` and ``g`` at construction).
     """
 
     f: VectorField
@@ -57,6 +62,7 @@ class ControlAffine:
     name: str = "custom"
     vectorized: bool = False
     linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    fg_list: Callable[[list[float]], tuple[list[float], list[list[float]]]] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.f) or not callable(self.g):
@@ -71,6 +77,10 @@ class ControlAffine:
             raise ValueError(f"f(x) must have shape ({n},), got {fx.shape}")
         if gx.shape != (n, m):
             raise ValueError(f"g(x) must have shape ({n}, {m}), got {gx.shape}")
+        if self.fg_list is not None:
+            f_l, g_l = self.fg_list(probe.tolist())
+            if not (np.allclose(np.asarray(f_l, dtype=float), fx) and np.allclose(np.asarray(g_l, dtype=float), gx)):
+                raise ValueError("fg_list does not match f and g")
         if self.linear is not None:
             A, B = (np.asarray(M, dtype=float) for M in self.linear)
             if A.shape != (n, n) or B.shape != (n, m):
@@ -138,4 +148,8 @@ def paper_scenario1() -> ControlAffine:
     def g(x: NDArray[np.float64]) -> NDArray[np.float64]:
         return x[..., :, None].copy()
 
-    return ControlAffine(f, g, 2, 1, name="paper_scenario1", vectorized=True)
+    def fg_list(x: list[float]) -> tuple[list[float], list[list[float]]]:
+        x1, x2 = x
+        return [-x2 + x1 * x1, x1 + x2 * math.tanh(x2)], [[x1], [x2]]
+
+    return ControlAffine(f, g, 2, 1, name="paper_scenario1", vectorized=True, fg_list=fg_list)
