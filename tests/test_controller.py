@@ -173,3 +173,27 @@ def test_float_model_path_equals_numpy_path():
         np.testing.assert_allclose(fast(0.0, x), slow(0.0, x), rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="fg_list"):
         dataclasses.replace(system, fg_list=lambda x: ([0.0, 0.0], [[1.0], [1.0]]))
+
+
+def test_fallback_never_trades_safety_for_progress():
+    """Strict mode, far target: the least-violation input keeps the CBF row (review finding)."""
+    system = single_integrator(2)
+    box = InputPolytope.box([-1, -1], [1, 1])
+    safe = Halfspace([0.2, 1.0], 0.0)
+    phases = [Phase(0.0, 1.0, (KeepTask(safe, "safe"),), (ReachTask(Ball([-10.0, 1.0], 0.5), 1.0, "T"),))]
+    c = Controller(system, phases, box, ControllerOptions(strict=True))
+    u, info = c.step(0.0, np.zeros(2))
+    assert info.status == "fallback" and info.conflicting == ("T",)
+    assert safe.gradient(np.zeros(2)) @ u <= 1e-9  # dh/dt <= -lam h = 0 on the boundary
+    assert info.active.tolist()[0] in (True, False) and info.multipliers.shape == (2,)
+    traj = simulate(c, system, [0.0, 0.0], 0.5, dt=1e-2)
+    assert safe.value(traj.x).max() <= 1e-9
+
+
+def test_nan_inputs_raise():
+    system = single_integrator(2)
+    c = Controller(system, reach_and_stay(Ball([3.0, 0.0], 1.0), 2.0))
+    with pytest.raises(FloatingPointError):
+        c.step(float("nan"), np.zeros(2))
+    with pytest.raises(FloatingPointError):
+        c.step(0.0, np.array([np.nan, 0.0]))

@@ -13,13 +13,20 @@ Failure handling (documented fallback)
 --------------------------------------
 The sound formulation relaxes only reach rows, so a solve fails only when the
 keep rows (CBFs) and the input limits conflict, or in ``strict`` / ``paper``
-mode when a PT-CLF row cannot be met. Then the controller solves the
-*least-violation* problem: every task row gets a nonnegative violation
-variable ``s`` with weight ``1e6 (s + s^2/2)``, inputs stay inside ``A_u v <=
-b_u``. That QP is always feasible (the input polytope is checked nonempty),
-its input is returned, and the rows with positive violation are reported as
-the conflicting ones. Should even that solve fail, the input of least norm
-in ``A_u v <= b_u`` is returned. The controller never returns NaN.
+mode when a PT-CLF row cannot be met. Then the controller solves a
+*least-violation* problem, inputs inside ``A_u v <= b_u``, in two stages:
+first the keep rows stay hard and each reach row gets a nonnegative
+violation variable ``s`` with weight ``1e6 (s + s^2/2)`` (safety is never
+traded for progress); only if that is infeasible (the keep rows themselves
+conflict with the input limits) every task row gets one. The second stage
+is always feasible (the input polytope is checked nonempty). The input is
+returned, the rows with positive violation are reported as the conflicting
+ones, and the multipliers are those of the least-violation solve. In the
+``paper`` formulation the keep rows are left out of the fallback: with a
+free ``lam`` they can always be met, so they are not what failed. Should
+every solve fail, the input of least norm in ``A_u v <= b_u`` is returned.
+The controller never returns NaN; a non-finite state, time, set value or
+Lie derivative raises ``FloatingPointError``.
 """
 
 from __future__ import annotations
@@ -183,7 +190,13 @@ class StepInfo(NamedTuple):
         return self.multipliers != 0.0
 
 
-_IDLE = StepInfo(-1, "optimal", "no phase", np.zeros(0), np.zeros(0), np.zeros(0), (), 0.0)
+def _read_only(array: NDArray) -> NDArray:
+    """``array``, no longer writeable (it is shared by many StepInfo)."""
+    array.flags.writeable = False
+    return array
+
+
+_IDLE = StepInfo(-1, "optimal", "no phase", *(_read_only(np.zeros(0)) for _ in range(3)), (), 0.0)
 
 
 @dataclass(frozen=True)
@@ -288,7 +301,7 @@ class Controller:
         fallback = build_layout("sound", self.input_limits, 0, n_task, slack_weight=FALLBACK_WEIGHT)
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
         sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
-        base_bounds = np.array([g.settling_bound for g in gains])
+        base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
         return _PhasePlan(
             phase, layout, gains, labels, fallback, sets, base_bounds,
             layout.A.copy(), layout.bupper.copy(),
@@ -296,7 +309,7 @@ class Controller:
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
             ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
-            layout.slack_columns.tolist(), np.zeros(len(phase.reach)),
+            layout.slack_columns.tolist(), _read_only(np.zeros(len(phase.reach))),
         )
 
     def _least_norm_input(self) -> NDArray[np.float64]:
@@ -352,17 +365,24 @@ class Controller:
             value, grad = s.value_and_gradient_list(xl)
             h.append(value)
             grads.append(grad)
+        if not math.isfinite(sum(map(sum, grads))):
+            raise FloatingPointError(f"non-finite gradient of a set at x = {xl}")
         fg_list = self.system.fg_list
         if fg_list is not None and grads:  # L_f h and L_g h in plain floats (few states and inputs)
             f, g = fg_list(xl)
             lf = [sum(map(operator.mul, grad, f)) for grad in grads]
             columns = list(zip(*g))
             lg = [[sum(map(operator.mul, grad, col)) for col in columns] for grad in grads]
+            if not math.isfinite(sum(map(sum, lg))):
+                raise FloatingPointError(f"non-finite g(x) at x = {xl}")
             return h, lf, lg
         G = np.array(grads) if grads else np.zeros((0, x.shape[0]))  # a phase may have no rows
         linear = self.system.linear
         if linear is None:
-            return h, (G @ self.system.f(x)).tolist(), G @ self.system.g(x)
+            lg = G @ self.system.g(x)
+            if not np.isfinite(lg).all():
+                raise FloatingPointError(f"non-finite g(x) at x = {xl}")
+            return h, (G @ self.system.f(x)).tolist(), lg
         # linear model f = A x, g = B: no calls of f and g; drift-free skips L_f h
         lg = G if self._identity_input else G @ linear[1]
         if self._drift_free:
@@ -377,6 +397,8 @@ class Controller:
         overwritten by the next call: copy them to keep them.
         """
         x = np.asarray(x, dtype=float)
+        if not math.isfinite(t):
+            raise FloatingPointError(f"non-finite time t = {t}")
         k = self.phase_index(t)
         if k < 0:
             return k, None, None, None
@@ -451,44 +473,57 @@ class Controller:
             return z[:m], StepInfo(
                 k, "optimal", sol.status, slack, plan.base_bounds, sol.multipliers[:n_task], (), sol.solve_time
             )
-        u, conflicting, extra_time = self._fallback(k, A, bupper, layout)
+        u, conflicting, multipliers, extra_time = self._fallback(k, A, bupper, layout)
         return u, StepInfo(
             k, "fallback", sol.status, plan.zero_slack, np.full(layout.n_reach, np.inf),
-            np.ones(n_task), conflicting, sol.solve_time + extra_time,
+            multipliers, conflicting, sol.solve_time + extra_time,
         )
 
     def __call__(self, t: float, x: ArrayLike) -> NDArray[np.float64]:
         """The input ``u = k(t, x)``."""
         return self.step(t, x)[0]
 
-    def _fallback(self, k: int, A_main, b_main, layout: QPLayout) -> tuple[NDArray, tuple[str, ...], float]:
-        """Least-violation input (module docstring); returns (u, conflicting rows, time)."""
+    def _fallback(
+        self, k: int, A_main, b_main, layout: QPLayout
+    ) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
+        """Least-violation input (module docstring).
+
+        Returns ``(u, conflicting rows, multipliers of the task rows, time)``.
+        """
         plan = self._plans[k]
         fb = plan.fallback
         m = layout.input_dim
+        p = layout.n_keep
         n_task = layout.n_task_rows
         nv_main = layout.n_var
         A = fb.A.copy()
         bupper = fb.bupper.copy()
-        # task rows: v part as in the main QP with the main formulation's fixed
-        # gains; in the paper formulation, gains at their lower bounds and lam = 0
-        # (the least-violation input of the paper's rows)
+        # task rows: the v part of the main QP; in the paper formulation the gains
+        # a1, a2 at their lower bounds (where the optimum has them, NOTES item 2)
         A[:n_task, :m] = A_main[:n_task, :m]
         rhs = b_main[nv_main : nv_main + n_task].copy()
         if layout.formulation == "paper":
             for j in range(layout.n_reach):
-                lo1 = layout.blower[layout.gain_columns[j, 0]]
-                lo2 = layout.blower[layout.gain_columns[j, 1]]
-                rhs[layout.n_keep + j] -= lo1 * A_main[layout.n_keep + j, layout.gain_columns[j, 0]]
-                rhs[layout.n_keep + j] -= lo2 * A_main[layout.n_keep + j, layout.gain_columns[j, 1]]
-        A[:n_task, m : m + n_task] = -np.eye(n_task)
+                for col in layout.gain_columns[j]:
+                    rhs[p + j] -= layout.blower[col] * A_main[p + j, col]
+            rhs[:p] = INF  # with lam free, QP u P2 meets every keep row: they cannot conflict
         bupper[fb.n_var : fb.n_var + n_task] = rhs
-        sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense)
-        if not sol.ok:
-            return self._min_norm_input.copy(), plan.labels, sol.solve_time
+        # stage 1: keep rows hard, reach rows relaxed; stage 2 (only if the keep rows
+        # conflict with the input limits): every row relaxed
+        spent = 0.0
+        for relaxed in (range(p, n_task), range(n_task)):
+            A[:n_task, m : m + n_task] = 0.0
+            for i in relaxed:
+                A[i, m + i] = -1.0
+            sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense, fb.settings)
+            spent += sol.solve_time
+            if sol.ok:
+                break
+        else:
+            return self._min_norm_input.copy(), plan.labels, np.ones(n_task), spent
         violation = sol.z[m : m + n_task]
-        conflicting = tuple(lbl for lbl, s in zip(plan.labels, violation) if s > 1e-7)
-        return sol.z[:m].copy(), conflicting, sol.solve_time
+        conflicting = tuple(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7)
+        return sol.z[:m].copy(), conflicting, sol.multipliers[:n_task].copy(), spent
 
 
 def reach_and_stay(

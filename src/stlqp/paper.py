@@ -324,7 +324,7 @@ def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
             Claim("2", "the control input jumps at t = 5 s, when the trajectories reach S1", formulation,
                   all(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go),
                   f"{sum(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go)} of the {sum(still_to_go)} runs "
-                  f"not yet in S2 at t = 5 s jump (change of |u|_inf {min(j for j, go in zip(jumps, still_to_go) if go):.2f}"
+                  f"not yet in S2 at t = 5 s jump (change of |u|_inf {min((j for j, go in zip(jumps, still_to_go) if go), default=0.0):.2f}"
                   f" to {max(jumps):.2f}); {len(jumps) - sum(still_to_go)} already in S2 need no jump"),
         ]
     files = []

@@ -77,7 +77,9 @@ class Trajectory:
 
     def qp_stats(self) -> QPStats:
         """Solver counts, median and largest solve time, largest slack."""
-        times = np.array([s.solve_time for s in self.steps if s.phase >= 0]) * 1e6
+        # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
+        solved = [s for s in self.steps if s.phase >= 0 and s.solver_status != "no task rows"]
+        times = np.array([s.solve_time for s in solved]) * 1e6
         slacks = [float(s.slack.max()) for s in self.steps if s.slack.size]
         conflicts: list[str] = []
         for s in self.steps:

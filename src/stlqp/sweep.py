@@ -67,6 +67,7 @@ class SweepReport:
     samples: int
     seed: int
     sampler: str
+    dt: float | None
     satisfied: int
     rate: float
     rate_low: float
@@ -95,11 +96,12 @@ class SweepReport:
             f"  QP fallbacks: {self.qp_failures} steps in {self.runs_with_failures} runs",
             "  worst runs (replay with the command shown):",
         ]
+        dt = "" if self.dt is None else f" --dt={self.dt!r}"
         for r in self.worst:
-            x0 = ",".join(f"{v:.6g}" for v in r.x0)
+            x0 = ",".join(repr(v) for v in r.x0)  # full precision: the replay is the same run
             lines.append(
                 f"    #{r.index:<5} robustness {r.robustness:+.4f}  satisfied {str(r.satisfied):<5}  "
-                f"stlqp run {spec_path} --x0={x0}"
+                f"stlqp run {spec_path} --x0={x0}{dt}"
             )
         return "\n".join(lines)
 
@@ -284,7 +286,7 @@ def run_sweep(
     }
     order = np.argsort(rob, kind="stable")[:worst]
     return SweepReport(
-        spec=problem.name, samples=samples, seed=seed, sampler=sampler, satisfied=int(satisfied),
+        spec=problem.name, samples=samples, seed=seed, sampler=sampler, dt=dt, satisfied=int(satisfied),
         rate=satisfied / samples, rate_low=low, rate_high=high, robustness_quantiles=quantiles,
         qp_failures=sum(r.qp_failures for r in records),
         runs_with_failures=sum(1 for r in records if r.qp_failures), worst=tuple(records[i] for i in order),
