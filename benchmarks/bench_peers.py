@@ -83,6 +83,7 @@ import daqp  # noqa: E402
 from stlqp.controller import Controller, ControllerOptions  # noqa: E402
 from stlqp.dynamics import single_integrator  # noqa: E402
 from stlqp.paper import SCENARIO2_STARTS  # noqa: E402
+from bench_step import cvxpy_problem, time_call  # noqa: E402  (same folder: one copy of both)
 from stlqp.qp import InputPolytope  # noqa: E402
 from stlqp.schedule import build_schedule  # noqa: E402
 from stlqp.sets import Ball  # noqa: E402
@@ -139,32 +140,6 @@ def cbfpy_controller(controller: Controller, k: int, **settings) -> CLFCBF:
     return CLFCBF.from_config(Scenario2Phase())
 
 
-def cvxpy_problem(controller: Controller, k: int):
-    """stlqp's QP of phase k as a DPP-parametrised CVXPY problem (as in bench_step.py)."""
-    import cvxpy as cp
-
-    layout = controller._plans[k].layout
-    nv = layout.n_var
-    z = cp.Variable(nv)
-    A = cp.Parameter((layout.A.shape[0], nv))
-    b = cp.Parameter(layout.A.shape[0])
-    cons = [A @ z <= b]
-    lo, up = layout.blower[:nv], layout.bupper[:nv]
-    cons += [z[i] >= lo[i] for i in range(nv) if lo[i] > -1e29]
-    cons += [z[i] <= up[i] for i in range(nv) if up[i] < 1e29]
-    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, layout.H) + layout.cost @ z), cons)
-    return prob, z, A, b
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
 def closed_loop_states(controller: Controller, per_start: int) -> np.ndarray:
     """States at the sampling instants in [5, 15) of stlqp runs from the eight starts, ``per_start`` each."""
     system = single_integrator(2)
@@ -219,7 +194,7 @@ def main() -> None:
     u_stlqp, status, reach_mult = [], [], []
     u_peer = {name: [] for name in variants}
     for j, x in enumerate(states):
-        times["stlqp"].append(best_of(lambda: controller.step(t, x)))
+        times["stlqp"].append(time_call(lambda: controller.step(t, x)))
         u, info = controller.step(t, x)
         u_stlqp.append(u.copy())
         status.append(info.status)
@@ -228,14 +203,14 @@ def main() -> None:
         A, bupper = A.copy(), bupper.copy()
         H, cost, blower, sense = layout.H, layout.cost, layout.blower, layout.sense
         settings = dict(layout.settings)  # the same solver settings as the step uses
-        times["raw daqp"].append(best_of(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)))
+        times["raw daqp"].append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)))
         for name, peer in peers.items():
-            times[name].append(best_of(lambda: np.asarray(peer.controller(x, z_des))))
+            times[name].append(time_call(lambda: np.asarray(peer.controller(x, z_des))))
             u_peer[name].append(np.asarray(peer.controller(x, z_des)))
         if cvxpy is not None and j < args.cvxpy_states:
             A_par.value = A
             b_par.value = bupper[layout.n_var:]
-            times["cvxpy"].append(best_of(lambda: prob.solve(), repeats=1))
+            times["cvxpy"].append(time_call(lambda: prob.solve(), repeats=1))
             assert np.abs(zc.value[:2] - u).max() < 1e-4 * max(1.0, np.abs(u).max()), (zc.value[:2], u)
     med = {key: statistics.median(v) * 1e6 for key, v in times.items() if v}
     u_stlqp = np.array(u_stlqp)
