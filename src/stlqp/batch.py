@@ -130,7 +130,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import SLACK_TOLERANCE, Controller, StepInfo
 from .dynamics import ControlAffine
 from .qp import INF, QPLayout
-from .simulate import Trajectory, _zoh_matrices
+from .simulate import Trajectory, _zoh_matrices, control_grid
 
 __all__ = [
     "STATUS_NAMES",
@@ -1407,15 +1407,8 @@ def simulate_batch(
         raise ValueError(f"X0 must have shape (N, {n}), got {X.shape}")
     if not np.all(np.isfinite(X)):
         raise ValueError("X0 must be finite")
-    if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt must be a positive number, got {dt}")
-    if not t_final > t0:
-        raise ValueError(f"t_final ({t_final}) must be after t0 ({t0})")
-    if substeps < 1:
-        raise ValueError("substeps must be >= 1")
+    n_steps, h = control_grid(dt, t0, t_final, substeps)
     N = X.shape[0]
-    n_steps = int(math.ceil((t_final - t0) / dt - 1e-9))
-    h = dt / substeps
     xs = np.empty((n_steps * substeps + 1, N, n))
     us = np.empty((n_steps * substeps + 1, N, m))
     xs[0] = X

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import Controller, StepInfo
 from .dynamics import ControlAffine
 
-__all__ = ["Trajectory", "QPStats", "simulate", "simulate_many"]
+__all__ = ["Trajectory", "QPStats", "control_grid", "simulate", "simulate_many"]
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,20 @@ def _adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, subs
     return sol.y.T
 
 
+def control_grid(dt: float, t0: float, t_final: float, substeps: int) -> tuple[int, float]:
+    """Number of control periods over ``[t0, t_final]`` and the integration step ``dt / substeps``.
+
+    Raises ``ValueError`` for a non-positive ``dt``, an empty horizon or ``substeps < 1``.
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be a positive number, got {dt}")
+    if not t_final > t0:
+        raise ValueError(f"t_final ({t_final}) must be after t0 ({t0})")
+    if substeps < 1:
+        raise ValueError("substeps must be >= 1")
+    return int(math.ceil((t_final - t0) / dt - 1e-9)), dt / substeps
+
+
 def simulate(
     controller: Controller | Callable[[float, NDArray], NDArray],
     system: ControlAffine,
@@ -186,18 +200,11 @@ def simulate(
         raise ValueError(f"x0 has {x.shape[0]} entries, the state has {n}")
     if not np.all(np.isfinite(x)):
         raise ValueError(f"x0 must be finite, got {x.tolist()}")
-    if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt must be a positive number, got {dt}")
-    if not t_final > t0:
-        raise ValueError(f"t_final ({t_final}) must be after t0 ({t0})")
-    if substeps < 1:
-        raise ValueError("substeps must be >= 1")
+    n_steps, h = control_grid(dt, t0, t_final, substeps)
     hold = {"rk4": _rk4_hold, "adaptive": _adaptive_hold}.get(integrator)
     if hold is None:
         raise ValueError(f"integrator must be 'rk4' or 'adaptive', got {integrator!r}")
 
-    n_steps = int(math.ceil((t_final - t0) / dt - 1e-9))
-    h = dt / substeps
     xs = np.empty((n_steps * substeps + 1, n))
     us = np.empty((n_steps * substeps + 1, m))
     xs[0] = x
