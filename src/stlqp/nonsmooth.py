@@ -80,6 +80,20 @@ def _norm_order(p: object) -> float:
     return order
 
 
+def common_bounding_box(parts: Iterable[Set]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """A box containing the intersection of ``parts``: the overlap of their bounded boxes.
+
+    ``None`` when no part is bounded. An empty overlap is returned as the
+    degenerate box at its lower corner.
+    """
+    boxes = [box for box in (part.bounding_box() for part in parts) if box is not None]
+    if not boxes:
+        return None
+    lower = np.max([lo for lo, _ in boxes], axis=0)
+    upper = np.min([hi for _, hi in boxes], axis=0)
+    return lower, np.maximum(upper, lower)
+
+
 def polytope_bounding_box(
     A: ArrayLike, b: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
@@ -476,12 +490,7 @@ class Intersection(Set):
         return value, grad
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        boxes = [box for box in (part.bounding_box() for part in self.parts) if box is not None]
-        if not boxes:
-            return None
-        lower = np.max([lo for lo, _ in boxes], axis=0)
-        upper = np.min([hi for _, hi in boxes], axis=0)
-        return lower, np.maximum(upper, lower)
+        return common_bounding_box(self.parts)
 
     def describe(self) -> str:
         return " and ".join(f"({part.describe()})" for part in self.parts)

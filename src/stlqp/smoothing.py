@@ -96,7 +96,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
+from .nonsmooth import Box, Intersection, NormBall, Polytope, common_bounding_box, polytope_bounding_box
 from .sets import Complement, Set, Tightened, as_vector, positive_number
 
 __all__ = [
@@ -386,12 +386,7 @@ class SoftMax(Set):
         if self.shift > 0.0:  # the parts' sets grow by an unknown amount
             return None
         # {h <= 0} lies in every part's set.
-        boxes = [box for box in (part.bounding_box() for part in self.parts) if box is not None]
-        if not boxes:
-            return None
-        lower = np.max([lo for lo, _ in boxes], axis=0)
-        upper = np.min([hi for _, hi in boxes], axis=0)
-        return lower, np.maximum(upper, lower)
+        return common_bounding_box(self.parts)
 
     def describe(self) -> str:
         inner = ", ".join(part.describe() for part in self.parts)
