@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from .dynamics import ControlAffine
 from .fixedtime import FixedTimeGains, gains_for_deadline
 from .qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, build_layout
+from .rowcode import AssembleFn, compile_assemble
 from .sets import Set
 
 __all__ = [
@@ -205,7 +206,8 @@ class _PhasePlan:
 
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
-    use one per thread).
+    use one per thread); ``A_flat`` is the flat view of ``A_work`` that
+    ``fast_assemble`` (:mod:`stlqp.rowcode`) writes through.
     """
 
     phase: Phase
@@ -221,6 +223,8 @@ class _PhasePlan:
     workspace: object
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
+    A_flat: NDArray[np.float64]
+    fast_assemble: AssembleFn
 
 
 class Controller:
@@ -302,14 +306,21 @@ class Controller:
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
         sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
+        A_work = layout.A.copy()  # C-contiguous, so reshape(-1) is a view
+        A_flat = A_work.reshape(-1)
+        assert np.shares_memory(A_flat, A_work)
+        fast_assemble = compile_assemble(
+            sets, self.system, layout, gains, opt.cbf_gain, self._identity_input, self._drift_free
+        )
         return _PhasePlan(
             phase, layout, gains, labels, fallback, sets, base_bounds,
-            layout.A.copy(), layout.bupper.copy(),
+            A_work, layout.bupper.copy(),
             [0.0] * n_task,
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
             ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(), _read_only(np.zeros(len(phase.reach))),
+            A_flat, fast_assemble,
         )
 
     def _least_norm_input(self) -> NDArray[np.float64]:
@@ -394,8 +405,26 @@ class Controller:
 
         ``layout.H``, ``layout.cost``, ``layout.blower`` and ``layout.sense``
         complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
-        overwritten by the next call: copy them to keep them.
+        overwritten by the next call: copy them to keep them. The rows are
+        written by the phase's generated code (:mod:`stlqp.rowcode`); when a
+        value is not finite, :meth:`assemble_generic` runs to raise the
+        precise error.
         """
+        x = np.asarray(x, dtype=float)
+        if not math.isfinite(t):
+            raise FloatingPointError(f"non-finite time t = {t}")
+        if x.shape != (self.system.state_dim,):
+            raise ValueError(f"state must have shape ({self.system.state_dim},), got {x.shape}")
+        k = self.phase_index(t)
+        if k < 0:
+            return k, None, None, None
+        plan = self._plans[k]
+        if plan.fast_assemble(x.tolist(), x, plan.A_flat, plan.bupper_work):
+            return k, plan.layout, plan.A_work, plan.bupper_work
+        return self.assemble_generic(t, x)
+
+    def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
+        """:meth:`assemble` by loops over the sets (the reference the generated code is tested against)."""
         x = np.asarray(x, dtype=float)
         if not math.isfinite(t):
             raise FloatingPointError(f"non-finite time t = {t}")
@@ -405,7 +434,6 @@ class Controller:
         plan = self._plans[k]
         layout = plan.layout
         p = layout.n_keep
-        # small loops over Python floats: cheaper than NumPy calls on 2-5 rows
         h, lf, lg = self._rows(plan, x)
         if not math.isfinite(sum(h) + sum(lf)):
             raise FloatingPointError(f"non-finite set value or Lie derivative at t = {t}, x = {x.tolist()}")

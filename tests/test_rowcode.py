@@ -1,0 +1,183 @@
+"""The generated row code (stlqp.rowcode) against the controller's generic assembly.
+
+``Controller.assemble`` writes the QP rows with code generated per phase;
+``Controller.assemble_generic`` loops over the sets' own
+``value_and_gradient_list``. Both must give the same ``A`` and ``bupper`` for
+every kind of smooth set, every kind of model and both formulations, in and
+outside the targets; non-finite rows must still raise; and nothing but
+numbers reaches the generated source.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask
+from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.qp import InputPolytope
+from stlqp.sets import Ball, Complement, Ellipse, Halfspace, Set
+from stlqp.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
+from stlqp.spec import ExpressionSet
+
+DIM = 2
+
+
+def _random_set(rng: np.random.Generator, depth: int = 0) -> Set:
+    kind = rng.integers(0, 9 if depth < 2 else 6)
+    c = rng.uniform(-2, 2, DIM)
+    if kind == 0:
+        return Ball(c, rng.uniform(0.3, 3))
+    if kind == 1:
+        return Ellipse(c, rng.uniform(0.3, 3, DIM))
+    if kind == 2:
+        return Halfspace(rng.normal(size=DIM) + 0.1, rng.uniform(-1, 1))
+    if kind == 3:
+        return _soft_polytope(rng)
+    if kind == 4:
+        return SoftL1Ball(c, rng.uniform(0.3, 2), rng.uniform(2, 60), rng.uniform(-0.1, 0.1))
+    if kind == 5:
+        return ExpressionSet(f"sqrt((x - {float(c[0])!r})**2 + (y - {float(c[1])!r})**2) - 1.5", ("x", "y"))
+    if kind == 6:
+        return Complement(_random_set(rng, depth + 1))
+    if kind == 7:
+        return _random_set(rng, depth + 1).tightened(float(rng.uniform(-0.2, 0.2)))
+    parts = tuple(_random_set(rng, depth + 1) for _ in range(int(rng.integers(1, 4))))
+    return SoftMax(parts, rng.uniform(2, 60), rng.uniform(-0.1, 0.1))
+
+
+def _soft_polytope(rng: np.random.Generator) -> SoftMaxAffine:
+    rows = int(rng.integers(1, 6))
+    return SoftMaxAffine(rng.normal(size=(rows, DIM)) + 0.05, rng.uniform(0.2, 2, rows), rng.uniform(2, 60),
+                         rng.uniform(-0.1, 0.1))
+
+
+def _models():
+    A = np.array([[0.0, 1.0], [-0.5, 0.2]])
+    B = np.array([[0.0], [1.0]])
+    B2 = np.array([[1.0, 0.5], [0.0, 2.0]])
+
+    def f_np(x):
+        x = np.asarray(x, dtype=float)
+        return np.array([x[1], -np.sin(x[0])])
+
+    def g_np(x):
+        x = np.asarray(x, dtype=float)
+        return np.array([[0.0], [1.0 + 0.5 * np.cos(x[0])]])
+
+    return {
+        "single integrator": single_integrator(DIM),
+        "linear with drift": ControlAffine(lambda x: A @ x, lambda x: B, 2, 1, linear=(A, B)),
+        "linear, B not I": ControlAffine(lambda x: 0.0 * x, lambda x: B2, 2, 2, linear=(np.zeros((2, 2)), B2)),
+        "fg_list (scenario 1)": paper_scenario1(),
+        "NumPy functions": ControlAffine(f_np, g_np, 2, 1),
+    }
+
+
+MODELS = _models()
+
+
+def _controller(seed: int, model: str, formulation: str, strict: bool) -> Controller:
+    rng = np.random.default_rng(seed)
+    system = MODELS[model]
+    m = system.input_dim
+    keep = tuple(KeepTask(_random_set(rng), f"keep{i}") for i in range(int(rng.integers(0, 3))))
+    reach = tuple(ReachTask(_random_set(rng), float(rng.uniform(1, 9)), f"reach{j}")
+                  for j in range(int(rng.integers(0 if keep else 1, 3))))
+    limits = InputPolytope.box([-5.0] * m, [5.0] * m) if rng.random() < 0.7 else None
+    options = ControllerOptions(formulation=formulation, strict=strict, cbf_gain=float(rng.uniform(0.2, 3)))
+    return Controller(system, [Phase(0.0, 10.0, keep, reach)], limits, options)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    model=st.sampled_from(sorted(MODELS)),
+    formulation=st.sampled_from(["sound", "paper"]),
+    strict=st.booleans(),
+)
+def test_generated_rows_equal_generic_rows(seed, model, formulation, strict):
+    c = _controller(seed, model, formulation, strict)
+    rng = np.random.default_rng(seed + 1)
+    sets = c._plans[0].sets
+    # states far away, near and inside the sets (both branches of the reach rows)
+    states = [rng.uniform(-6, 6, DIM) for _ in range(6)]
+    states += [np.asarray(s.center, dtype=float) + rng.normal(scale=0.3, size=DIM) for s in sets if hasattr(s, "center")]
+    for x in states:
+        k, layout, A_fast, b_fast = c.assemble(0.5, x)
+        A_fast, b_fast = A_fast.copy(), b_fast.copy()
+        A_ref, b_ref = (M.copy() for M in c.assemble_generic(0.5, x)[2:])
+        rows = slice(layout.n_var, layout.n_var + layout.n_task_rows)  # the task rows' bounds
+        np.testing.assert_array_equal(b_fast[: layout.n_var], b_ref[: layout.n_var])  # simple bounds (maybe inf)
+        np.testing.assert_array_equal(b_fast[rows.stop :], b_ref[rows.stop :])  # input rows
+        scale = 1.0 + np.abs(b_ref[rows]).max(initial=0.0) + np.abs(A_ref).max()
+        np.testing.assert_allclose(A_fast, A_ref, rtol=1e-12, atol=1e-12 * scale)
+        np.testing.assert_allclose(b_fast[rows], b_ref[rows], rtol=1e-12, atol=1e-12 * scale)
+        u_fast = c.step(0.5, x)[0]
+        assert np.all(np.isfinite(u_fast))
+
+
+def test_rows_written_into_a_dirty_buffer_are_overwritten():
+    # the slack entry of a reach row is -h outside the target and 0 inside: both
+    # branches must write it, whatever the previous step left in the buffer
+    system = single_integrator(2)
+    phase = Phase(0.0, 10.0, (KeepTask(Ball([0, 0], 5.0), "safe"),), (ReachTask(Ball([2, 0], 0.5), 5.0, "goal"),))
+    c = Controller(system, [phase], InputPolytope.box([-1, -1], [1, 1]))
+    outside, inside = np.array([-2.0, 0.0]), np.array([2.0, 0.1])
+    for x in (outside, inside, outside, inside):
+        fast = [M.copy() for M in c.assemble(0.0, x)[2:]]
+        ref = [M.copy() for M in c.assemble_generic(0.0, x)[2:]]
+        for a, b in zip(fast, ref):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_closed_form_rows_of_a_ball():
+    # single integrator, keep the ball |x| <= 2: row Lg h = x/|x|, bound -lam h
+    system = single_integrator(2)
+    c = Controller(system, [Phase(0.0, 1.0, (KeepTask(Ball([0, 0], 2.0), "safe"),), ())],
+                   options=ControllerOptions(cbf_gain=3.0))
+    k, layout, A, b = c.assemble(0.0, np.array([3.0, 4.0]))
+    np.testing.assert_allclose(A[0, :2], [0.6, 0.8], rtol=1e-15)
+    assert b[layout.n_var] == pytest.approx(-3.0 * 3.0, rel=1e-15)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_non_finite_state_still_raises(bad):
+    c = _controller(3, "single integrator", "sound", False)
+    with pytest.raises(FloatingPointError):
+        c.step(0.0, np.array([bad, 0.0]))
+
+
+def test_non_finite_model_output_raises():
+    def g_bad(x):
+        return np.array([[0.0], [math.inf if x[0] > 1 else 1.0]])
+
+    system = ControlAffine(lambda x: np.zeros(2), g_bad, 2, 1)
+    c = Controller(system, [Phase(0.0, 5.0, (), (ReachTask(Ball([0, 0], 1.0), 4.0, "goal"),))])
+    c.step(0.0, np.array([0.5, 2.0]))
+    with pytest.raises(FloatingPointError, match="non-finite g"):
+        c.step(0.0, np.array([2.0, 2.0]))
+
+
+def test_wrong_state_shape_is_a_clear_error():
+    c = _controller(3, "single integrator", "sound", False)
+    with pytest.raises(ValueError, match=r"state must have shape \(2,\)"):
+        c.step(0.0, np.zeros(3))
+
+
+def test_source_holds_numbers_only():
+    # labels and expression text never reach the generated source; an expression
+    # set is called through its own compiled function
+    system = single_integrator(2)
+    hostile = "__import__('os').system('echo pwned')"
+    expr = ExpressionSet("sqrt(x**2 + y**2) - 1", ("x", "y"))
+    phase = Phase(0.0, 5.0, (KeepTask(Ball([0, 0], 4.0), hostile),), (ReachTask(expr, 4.0, hostile + "'\""),))
+    c = Controller(system, [phase])
+    source = c._plans[0].fast_assemble.source
+    assert "import" not in source and "os" not in source.replace("pos", "")
+    assert "sqrt(x**2" not in source
+    compile(source, "<test>", "exec")  # it is valid Python on its own
