@@ -5,13 +5,13 @@ Problem solved
 At every control instant the controller evaluates ``h`` and ``dh/dx`` of
 every task's set, the Lie derivatives ``L_f h = dh/dx f(x)`` and
 ``L_g h = dh/dx g(x)`` (paper, Section II-A), and writes the CBF and PT-CLF
-rows into the QP (``Controller._assemble_generic``). Written as loops over
+rows into the QP (``Controller.assemble_generic``). Written as loops over
 sets, parts and coordinates in Python, that costs 3-10 us per step on the
 problems here, one to two times the daqp solve itself (measured:
 ``benchmarks/bench_step.py``). This module writes, once per phase, one Python
 function with the loops unrolled and the sets' constants inlined, and
 compiles it; it computes the same formulas as the sets'
-``value_and_gradient_list`` and as ``Controller._assemble_generic``, in
+``value_and_gradient_list`` and as ``Controller.assemble_generic``, in
 nearly the same order (``tests/test_rowcode.py`` compares them on random
 sets, states and models).
 
@@ -49,7 +49,7 @@ from .qp import QPLayout
 from .sets import Ball, Complement, Ellipse, Halfspace, Set, Tightened
 from .smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
 
-__all__ = ["compile_assemble", "assemble_source"]
+__all__ = ["compile_assemble"]
 
 #: The generated function: ``(x list, x array, flat A, bupper) -> rows were finite``.
 AssembleFn = Callable[[list, np.ndarray, np.ndarray, np.ndarray], bool]
@@ -200,7 +200,7 @@ def _emit_model(em: _Emitter, system: ControlAffine, identity_input: bool, drift
     return f, g
 
 
-def assemble_source(
+def compile_assemble(
     sets: Sequence[Set],
     system: ControlAffine,
     layout: QPLayout,
@@ -208,8 +208,8 @@ def assemble_source(
     cbf_gain: float,
     identity_input: bool,
     drift_free: bool,
-) -> tuple[str, dict[str, object]]:
-    """Source text and namespace of the phase's ``assemble`` function (module docstring).
+) -> AssembleFn:
+    """The phase's compiled ``assemble`` function (module docstring); its text is ``fn.source``.
 
     Parameters
     ----------
@@ -288,20 +288,7 @@ def assemble_source(
             em.line(f"b[{nv + i}] = {minus_lf(i)}")
     em.line("return True")
     source = "def assemble(x, xa, A, b):\n" + "\n".join(em.lines) + "\n"
-    return source, em.namespace
-
-
-def compile_assemble(
-    sets: Sequence[Set],
-    system: ControlAffine,
-    layout: QPLayout,
-    gains: Sequence[FixedTimeGains],
-    cbf_gain: float,
-    identity_input: bool,
-    drift_free: bool,
-) -> AssembleFn:
-    """The compiled ``assemble`` function of :func:`assemble_source` (same parameters)."""
-    source, namespace = assemble_source(sets, system, layout, gains, cbf_gain, identity_input, drift_free)
+    namespace = em.namespace
     code = compile(source, "<stlqp.rowcode: phase rows>", "exec")
     exec(code, namespace)  # noqa: S102 - source built from numbers and fixed names only (module docstring)
     fn = namespace["assemble"]
