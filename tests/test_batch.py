@@ -11,15 +11,15 @@ import math
 import daqp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import event, given, settings, strategies as st
 
 from stlqp import batch
-from stlqp.batch import STATUS_NAMES, assemble_batch, simulate_batch, solve_qp_batch, step_batch
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.batch import STATUS_NAMES, BatchSteps, assemble_batch, simulate_batch, solve_qp_batch, step_batch
+from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, StepInfo, reach_and_stay
 from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.qp import INF, InputPolytope
 from stlqp.sets import Ball, Complement, Ellipse, Halfspace
-from stlqp.simulate import simulate
+from stlqp.simulate import simulate, step_stats
 
 TOL = 1e-9
 
@@ -520,6 +520,58 @@ def test_simulate_batch_equals_simulate_on_random_controllers(seed, system_kind)
             one = simulate(lambda t, x, u=traj.u[k * sub]: u, c.system, xk, tk + dt, dt=dt, t0=tk, substeps=sub)
             block = traj.x[k * sub : (k + 1) * sub + 1]
             assert np.abs(block - one.x).max() <= 1e-12 * max(1.0, np.abs(one.x).max())
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), system_kind=st.sampled_from(["si2", "si3", "linear"]))
+def test_compact_step_log_equals_its_step_infos(seed, system_kind):
+    # simulate_batch keeps the diagnostics as per-instant arrays (BatchSteps): every
+    # entry, slice and the array-computed qp_stats must equal what the StepInfo say,
+    # including relaxed and fallback steps and instants after the last phase
+    rng = np.random.default_rng(seed)
+    c = random_controller(rng, system_kind, str(rng.choice(["none", "box", "polytope"])), "sound", False)
+    X0 = rng.normal(scale=2.0, size=(4, c.system.state_dim))
+    t0 = float(c.phases[0].start)
+    t_end = float(c.phases[-1].end) if math.isfinite(c.phases[-1].end) else t0 + 1.0
+    try:
+        trajs = simulate_batch(c, c.system, X0, min(t_end + 0.2, t0 + 2.0), dt=0.05, t0=t0, substeps=2)
+    except FloatingPointError:  # an unstable random plant
+        return
+    for s, traj in enumerate(trajs):
+        steps = traj.steps
+        assert isinstance(steps, BatchSteps)
+        infos = list(steps)
+        assert len(infos) == len(traj.control_times)
+        assert all(isinstance(i, StepInfo) for i in infos)
+        assert all(map(same_info, steps[1:3], infos[1:3])) and len(steps[1:3]) == len(infos[1:3])
+        assert same_info(steps[-1], infos[-1])
+        assert same_info(steps[0], c.step(t0, traj.x[0])[1]) or steps[0].status == "fallback"
+        a, b = traj.qp_stats(), step_stats(infos)
+        assert (a.solves, a.failures, a.relaxed, a.conflicts) == (b.solves, b.failures, b.relaxed, b.conflicts)
+        assert a.median_us == pytest.approx(b.median_us, rel=1e-12)
+        assert a.max_us == pytest.approx(b.max_us, rel=1e-12)
+        assert a.max_slack == b.max_slack
+    relaxed = [t.qp_stats().relaxed for t in trajs]
+    failures = [t.qp_stats().failures for t in trajs]
+    event("relaxed steps" if any(relaxed) else "no relaxed steps")
+    event("fallback steps" if any(failures) else "no fallback steps")
+
+
+def same_info(a: StepInfo, b: StepInfo) -> bool:
+    """Field-wise equality of two StepInfo (arrays compared by value; solve times may differ)."""
+    return (
+        (a.phase, a.status, a.conflicting) == (b.phase, b.status, b.conflicting)
+        and all(np.allclose(x, y, rtol=1e-7, atol=1e-9) for x, y in ((a.slack, b.slack), (a.settling_bounds, b.settling_bounds)))
+        and a.multipliers.shape == b.multipliers.shape
+    )
+
+
+def test_compact_step_log_memory_is_shared():
+    c = scenario2()
+    trajs = simulate_batch(c, c.system, np.array([[-5.0, -5.0], [0.0, -8.0]]), 6.0, dt=0.05)
+    assert trajs[0].steps._infos is trajs[1].steps._infos  # one log for the batch
+    assert trajs[0].steps[0].phase == 0 and trajs[0].steps[-1].phase == 1
 
 
 def test_simulate_batch_checks_its_input():

@@ -122,7 +122,8 @@ import time
 from dataclasses import dataclass
 from functools import partial
 from itertools import repeat
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import NamedTuple, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -130,13 +131,14 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import SLACK_TOLERANCE, Controller, StepInfo
 from .dynamics import ControlAffine
 from .qp import INF, QPLayout
-from .simulate import Trajectory, _zoh_matrices, control_grid
+from .simulate import QPStats, Trajectory, _zoh_matrices, control_grid
 
 __all__ = [
     "STATUS_NAMES",
     "BatchQP",
     "BatchQPSolution",
     "BatchInfo",
+    "BatchSteps",
     "assemble_batch",
     "solve_qp_batch",
     "step_batch",
@@ -1151,6 +1153,86 @@ class BatchInfo:
         return list(map(partial(tuple.__new__, StepInfo), fields))  # StepInfo(*f) without its Python __new__
 
 
+class BatchSteps(Sequence[StepInfo]):
+    """The controller diagnostics of one state of a :func:`simulate_batch` run.
+
+    A read-only sequence of :class:`StepInfo`, one per control instant, like
+    ``Trajectory.steps`` of :func:`stlqp.simulate.simulate`, but kept as the
+    batch's per-instant :class:`BatchInfo` arrays (shared by all states of the
+    batch) and built into a ``StepInfo`` only when an entry is read. One
+    ``StepInfo`` per state and instant cost about 3 GB for 250 starts over
+    16,000 instants (and a third of a sweep's time). :meth:`qp_stats` is
+    computed from the arrays for all states of the batch at once.
+    """
+
+    __slots__ = ("_infos", "_state", "_stats")
+
+    def __init__(self, infos: tuple[BatchInfo, ...], state: int, stats: QPStats) -> None:
+        self._infos = infos
+        self._state = state
+        self._stats = stats
+
+    def __len__(self) -> int:
+        return len(self._infos)
+
+    @overload
+    def __getitem__(self, index: int) -> StepInfo: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> tuple[StepInfo, ...]: ...
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return tuple(info.step_info(self._state) for info in self._infos[index])
+        return self._infos[index].step_info(self._state)
+
+    def qp_stats(self) -> QPStats:
+        """What ``stlqp.simulate.step_stats`` gives on these steps."""
+        return self._stats
+
+
+def _batch_stats(infos: Sequence[BatchInfo], N: int) -> list[QPStats]:
+    """``step_stats`` of every state's steps, from the arrays (same definitions)."""
+    K = len(infos)
+    solved = np.zeros((K, N), dtype=bool)
+    times = np.zeros((K, N))
+    codes = np.zeros((K, N), dtype=np.int8)
+    slack_max = np.full((K, N), -np.inf)
+    has_slack = np.zeros(K, dtype=bool)
+    conflicts: list[list[str]] = [[] for _ in range(N)]
+    for k, info in enumerate(infos):
+        codes[k] = info.status_code
+        times[k] = info.solve_time
+        if info.phase >= 0:
+            solved[k] = True
+            if "no task rows" in info.solver_status:
+                solved[k] = np.array([s != "no task rows" for s in info.solver_status])
+        if info.slack.shape[1]:
+            has_slack[k] = True
+            slack_max[k] = info.slack.max(axis=1)
+        if any(info.conflicting):
+            for s, names in enumerate(info.conflicting):
+                for name in names:
+                    if name not in conflicts[s]:
+                        conflicts[s].append(name)
+    times_us = np.where(solved, times * 1e6, np.nan)
+    n_solved = solved.sum(axis=0)
+    any_solved = n_solved > 0
+    median = np.zeros(N)
+    largest = np.zeros(N)
+    if any_solved.any():
+        median[any_solved] = np.nanmedian(times_us[:, any_solved], axis=0)
+        largest[any_solved] = np.nanmax(times_us[:, any_solved], axis=0)
+    max_slack = slack_max[has_slack].max(axis=0) if has_slack.any() else np.zeros(N)
+    failures = np.count_nonzero(codes == STATUS_NAMES.index("fallback"), axis=0)
+    relaxed = np.count_nonzero(codes == _RELAXED, axis=0)
+    return [
+        QPStats(int(n_solved[s]), int(failures[s]), int(relaxed[s]), float(median[s]), float(largest[s]),
+                float(max_slack[s]), tuple(conflicts[s]))
+        for s in range(N)
+    ]
+
+
 def _settling_with_slack(g, delta: NDArray[np.float64]) -> NDArray[np.float64]:
     """``FixedTimeGains.settling_bound_with_slack`` for an array of ``delta >= 0`` (same formula)."""
     a1, a2, mu = g.a1, g.a2, g.mu
@@ -1392,9 +1474,9 @@ def simulate_batch(
     Returns
     -------
     list of Trajectory
-        One per initial state, with ``steps`` built from the batch
-        diagnostics (``StepInfo`` per control instant) and ``wall_time`` the
-        batch's wall time divided by ``N``.
+        One per initial state, with ``steps`` a :class:`BatchSteps` (the
+        ``StepInfo`` per control instant, read from the batch's arrays) and
+        ``wall_time`` the batch's wall time divided by ``N``.
 
     Raises
     ------
@@ -1450,11 +1532,12 @@ def simulate_batch(
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1)
-    per_state = zip(*(info.step_infos() for info in infos)) if n_steps else iter([()] * N)
+    log = tuple(infos)
+    stats = _batch_stats(log, N)
     return [
         Trajectory(
             t.copy(), np.ascontiguousarray(xs[:, s]), np.ascontiguousarray(us[:, s]), control_times.copy(),
-            tuple(steps), float(dt), wall / max(N, 1),
+            BatchSteps(log, s, stats[s]), float(dt), wall / max(N, 1),
         )
-        for s, steps in enumerate(per_state)
+        for s in range(N)
     ]

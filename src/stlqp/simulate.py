@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import Controller, StepInfo
 from .dynamics import ControlAffine
 
-__all__ = ["Trajectory", "QPStats", "control_grid", "simulate", "simulate_many"]
+__all__ = ["Trajectory", "QPStats", "step_stats", "control_grid", "simulate", "simulate_many"]
 
 
 @dataclass(frozen=True)
@@ -55,8 +55,10 @@ class Trajectory:
         Input held at ``t`` (the last entry repeats the last input).
     control_times : ndarray, shape (K,)
         The sampling instants ``t_k``.
-    steps : tuple of StepInfo
-        Controller diagnostics per sampling instant.
+    steps : sequence of StepInfo
+        Controller diagnostics per sampling instant: a tuple from
+        :func:`simulate`, a compact array-backed sequence
+        (:class:`stlqp.batch.BatchSteps`) from ``simulate_batch``.
     dt : float
         Control period.
     wall_time : float
@@ -67,7 +69,7 @@ class Trajectory:
     x: NDArray[np.float64]
     u: NDArray[np.float64]
     control_times: NDArray[np.float64]
-    steps: tuple[StepInfo, ...]
+    steps: Sequence[StepInfo]
     dt: float
     wall_time: float
 
@@ -76,25 +78,37 @@ class Trajectory:
         return self.x[0]
 
     def qp_stats(self) -> QPStats:
-        """Solver counts, median and largest solve time, largest slack."""
-        # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
-        solved = [s for s in self.steps if s.phase >= 0 and s.solver_status != "no task rows"]
-        times = np.array([s.solve_time for s in solved]) * 1e6
-        slacks = [float(s.slack.max()) for s in self.steps if s.slack.size]
-        conflicts: list[str] = []
-        for s in self.steps:
-            for c in s.conflicting:
-                if c not in conflicts:
-                    conflicts.append(c)
-        return QPStats(
-            solves=int(times.size),
-            failures=sum(1 for s in self.steps if s.status == "fallback"),
-            relaxed=sum(1 for s in self.steps if s.status == "relaxed"),
-            median_us=float(np.median(times)) if times.size else 0.0,
-            max_us=float(times.max()) if times.size else 0.0,
-            max_slack=max(slacks) if slacks else 0.0,
-            conflicts=tuple(conflicts),
-        )
+        """Solver counts, median and largest solve time, largest slack.
+
+        From ``steps.qp_stats()`` when the steps provide it (the compact log of
+        :func:`stlqp.batch.simulate_batch`, computed from its arrays), else
+        from the steps one by one (:func:`step_stats`).
+        """
+        own = getattr(self.steps, "qp_stats", None)
+        return own() if own is not None else step_stats(self.steps)
+
+
+def step_stats(steps: Iterable[StepInfo]) -> QPStats:
+    """:class:`QPStats` of a sequence of controller diagnostics."""
+    steps = list(steps)
+    # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
+    solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]
+    times = np.array([s.solve_time for s in solved]) * 1e6
+    slacks = [float(s.slack.max()) for s in steps if s.slack.size]
+    conflicts: list[str] = []
+    for s in steps:
+        for c in s.conflicting:
+            if c not in conflicts:
+                conflicts.append(c)
+    return QPStats(
+        solves=int(times.size),
+        failures=sum(1 for s in steps if s.status == "fallback"),
+        relaxed=sum(1 for s in steps if s.status == "relaxed"),
+        median_us=float(np.median(times)) if times.size else 0.0,
+        max_us=float(times.max()) if times.size else 0.0,
+        max_slack=max(slacks) if slacks else 0.0,
+        conflicts=tuple(conflicts),
+    )
 
 
 def _rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
