@@ -11,7 +11,7 @@ pytest.importorskip("distributed", reason="dask[distributed] runs the sweeps")
 
 from stlqp.cli import main
 from stlqp.sets import Ball
-from stlqp.sweep import run_sweep, sample_initial_states, wilson_interval
+from stlqp.sweep import CHUNK_LIMITS, CHUNK_MEMORY, default_chunk_size, run_sweep, sample_initial_states, wilson_interval
 
 SPEC = str(Path(__file__).resolve().parents[1] / "examples" / "scenario2.toml")
 
@@ -60,3 +60,13 @@ def test_cli_sweep_writes_report_and_histogram(tmp_path):
     assert (tmp_path / "robustness_hist.png").stat().st_size > 5000
     assert main(["sweep", SPEC, "--samples", "5", "--region", "nowhere"]) == 2
     assert main(["sweep", SPEC, "--samples", "5", "--box", "1,2"]) == 2
+
+
+def test_default_chunk_size_fits_the_memory_budget():
+    # scenario 2 at dt = 1 ms: 16,000 steps, 4 substeps, n = m = 2:
+    # 16 * 4 * 64,001 + 80 * 16,000 bytes = 5,376,064 per start -> 99 starts in 512 MiB
+    assert default_chunk_size(2, 2, 16.0, 1e-3, 4) == CHUNK_MEMORY // (16 * 4 * 64001 + 80 * 16000) == 99
+    assert default_chunk_size(2, 2, 16.0, 0.5, 4) == CHUNK_LIMITS[1]  # short runs: the upper limit
+    assert default_chunk_size(6, 6, 1000.0, 1e-3, 4) == CHUNK_LIMITS[0]  # long runs: the lower limit
+    # independent of anything but the spec and dt (never of the number of workers)
+    assert default_chunk_size(2, 2, 16.0, 1e-3, 4) == default_chunk_size(2, 2, 16.0, 1e-3, 4)

@@ -39,12 +39,17 @@ from numpy.typing import NDArray
 
 from .jsonsafe import jsonable
 
-__all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk"]
+__all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk", "default_chunk_size"]
 
-#: Samples per Dask task (fixed: it must not depend on the number of workers).
-#: Measured on scenario 2 (2,000 starts, dt = 1 ms, 2 workers): 50 took 6.0 min;
-#: 250 was slower and used 3 GB per worker (one StepInfo per state and step).
-CHUNK_SIZE = 50
+#: Memory one Dask task may spend on its runs' arrays (batch states and
+#: inputs, their per-run copies, the compact step log); the default chunk size
+#: is what fits (:func:`default_chunk_size`).
+CHUNK_MEMORY = 512 * 2**20
+
+#: Smallest and largest default chunk size. Measured on scenario 2 (dt = 1 ms,
+#: 16,000 steps per start, one process): 50 starts per batch took 194-221 ms per
+#: start, 100 took 91-102 ms (0.7 GB peak), 200 took 77-104 ms (1.2 GB).
+CHUNK_LIMITS = (10, 200)
 
 
 @dataclass(frozen=True)
@@ -162,6 +167,23 @@ def sample_initial_states(
     raise ValueError(f"only {count} of {samples} samples fell in the region after {max_rounds} rounds")
 
 
+def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float, substeps: int) -> int:
+    """Samples per Dask task: as many as fit in :data:`CHUNK_MEMORY`, within :data:`CHUNK_LIMITS`.
+
+    A start costs ``16 (n + m)`` bytes per integration substep (states and
+    inputs, in the batch's arrays and in its own trajectory) and about 80
+    bytes per control step (the compact step log). The size depends only on
+    the spec and ``dt``, never on the number of workers, so a seed still gives
+    the same report on any cluster.
+    """
+    from .simulate import control_grid
+
+    n_steps, _ = control_grid(dt, 0.0, t_final, substeps)
+    per_start = 16 * (state_dim + input_dim) * (n_steps * substeps + 1) + 80 * n_steps
+    low, high = CHUNK_LIMITS
+    return int(min(max(CHUNK_MEMORY // per_start, low), high))
+
+
 def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
     """Simulate and verify ``starts`` with the spec's controller (one Dask task).
 
@@ -223,7 +245,7 @@ def run_sweep(
     dt: float | None = None,
     worst: int = 10,
     progress: Callable[[int, int], None] | None = None,
-    chunk_size: int = CHUNK_SIZE,
+    chunk_size: int | None = None,
 ) -> SweepReport:
     """Sample starts, evaluate them on Dask, and summarise (module docstring).
 
@@ -251,8 +273,9 @@ def run_sweep(
         Number of worst runs to list.
     progress : callable, optional
         ``progress(done, total)`` after each finished chunk.
-    chunk_size : int
-        Samples per Dask task. The report depends on the seed (and on the
+    chunk_size : int, optional
+        Samples per Dask task (default :func:`default_chunk_size`: 99 for
+        scenario 2 at dt = 1 ms). The report depends on the seed (and on the
         chunk size only through rounding-level differences between batch
         sizes), never on the number of workers.
     """
@@ -272,6 +295,10 @@ def run_sweep(
     sampler = "uniform in " + (f"set {region}" if region else "the box") + (
         f" within box {list(box[0])}..{list(box[1])}" if box and region else (f" {list(box[0])}..{list(box[1])}" if box else "")
     ) + (f", outside {', '.join(outside)}" if outside else "")
+    if chunk_size is None:
+        chunk_size = default_chunk_size(
+            dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
+        )
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
     chunks = [(i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size)]
