@@ -632,6 +632,10 @@ def test_random_expressions_match_numpy_and_complex_step(case, pts):
     v, g = compiled.value_and_gradient(pts)
     np.testing.assert_allclose(v, values, rtol=1e-12, atol=1e-12 * scale.max())
     np.testing.assert_allclose(g, grads, rtol=1e-12, atol=1e-12 * (1 + np.abs(grads).max()))
+    # the plain-math path (ExpressionFunction.floats) gives the same numbers
+    floats = np.array([compiled.both.floats(p.tolist()) for p in pts], dtype=float)
+    np.testing.assert_allclose(floats[:, 0], expected, rtol=1e-9, atol=1e-9 * scale.max())
+    np.testing.assert_allclose(floats[:, 1:], exact, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(exact).max()))
 
 
 @settings(max_examples=40, deadline=None)
@@ -647,3 +651,33 @@ def test_random_jacobian_matches_complex_step(first, second, point):
     np.testing.assert_allclose(jac, exact, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(exact).max()))
     expected = np.array([first[1](*p), second[1](*p)])
     np.testing.assert_allclose(f(p), expected, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(expected).max()))
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize(
+    "text, point",
+    [
+        ("sqrt(x)", [-1.0, 0.0]),  # math: ValueError; NumPy: nan
+        ("log(x)", [0.0, 0.0]),  # math: ValueError; NumPy: -inf
+        ("exp(x)", [1000.0, 0.0]),  # math: OverflowError; NumPy: inf
+        ("1/x", [0.0, 1.0]),  # math: ZeroDivisionError; NumPy: inf
+        ("x**(1/3)", [-8.0, 0.0]),  # Python: a complex number; NumPy: nan
+        ("x**2.5 + y", [-2.0, 1.0]),  # the same with a float exponent
+        ("max(x, y) + abs(x - y)", [1.0, 1.0]),  # ties: Heaviside(0) = 1/2 and sign(0) = 0 in the gradient
+        ("min(x, 2*y) * tanh(x)", [-0.5, 0.3]),
+        ("x*y + 3", [2.0, -1.5]),
+    ],
+)
+def test_float_path_equals_numpy_path_everywhere(text, point):
+    # ExpressionFunction.floats answers with NumPy's values wherever math would differ
+    compiled = compile_scalar_with_gradient(text, NAMES, WHERE)
+    reference = compiled.both(np.array(point))
+    floats = compiled.both.floats(point)
+    assert all(isinstance(v, (int, float)) for v in floats)
+    np.testing.assert_allclose(np.array(floats, dtype=float), reference, rtol=1e-14, atol=0)
+
+
+def test_float_path_with_a_wrong_number_of_values_is_a_clear_error():
+    compiled = compile_scalar_with_gradient("x + y", NAMES, WHERE)
+    with pytest.raises(ValueError, match=r"expected states of shape \(\.\.\., 2\)"):
+        compiled.both.floats([1.0, 2.0, 3.0])

@@ -324,6 +324,12 @@ def test_expression_dynamics_equal_the_builtin_model(tmp_path):
     pts = rng.normal(size=(7, 2))
     np.testing.assert_allclose(expr.system.drift(pts), model.system.drift(pts), rtol=1e-13)
     np.testing.assert_allclose(expr.system.input_matrix(pts), model.system.input_matrix(pts), rtol=1e-13)
+    # the plain-float model the controller's hot path calls (ControlAffine.fg_list)
+    for p in pts:
+        f_l, g_l = expr.system.fg_list(p.tolist())
+        np.testing.assert_allclose(f_l, model.system.drift(p), rtol=1e-13)
+        np.testing.assert_allclose(g_l, model.system.input_matrix(p), rtol=1e-13)
+    assert pickle.loads(pickle.dumps(expr.system.fg_list))(pts[0].tolist())[0] == expr.system.fg_list(pts[0].tolist())[0]
     (ta, ra), = run(expr)
     (tb, rb), = run(model)
     np.testing.assert_allclose(ta.x, tb.x, rtol=1e-9, atol=1e-12)

@@ -59,7 +59,12 @@ A constant that SymPy finds infinite or undefined (``tan(pi/2)``,
 
 The compiled functions (:class:`ExpressionFunction`) take states of shape
 ``(n,)`` or ``(..., n)`` and follow NumPy's rules at run time (``nan`` and a
-``RuntimeWarning`` outside the domain of ``log`` or ``sqrt``).
+``RuntimeWarning`` outside the domain of ``log`` or ``sqrt``). For one state
+given as a list of floats, :meth:`ExpressionFunction.floats` evaluates the
+same expressions with Python's ``math`` (3-10x cheaper than NumPy scalars,
+for the controller's hot path); wherever ``math`` would disagree with NumPy
+(a domain or overflow error, a division by zero, a complex power, a result
+that is not finite) it answers with the NumPy function's values instead.
 """
 
 from __future__ import annotations
@@ -78,6 +83,7 @@ import numpy as np
 import sympy
 from numpy.typing import ArrayLike, NDArray
 from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.pycode import PythonCodePrinter
 
 __all__ = [
     "ExpressionError",
@@ -718,6 +724,31 @@ def _lambdify(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Cal
     return sympy.lambdify(symbols, inert, modules="numpy", printer=printer, dummify=True, cse=True)
 
 
+class _FloatPrinter(PythonCodePrinter):
+    """Plain-``math`` code printer with exact floats (the :meth:`ExpressionFunction.floats` path)."""
+
+    def _print_Float(self, expr: sympy.Float) -> str:
+        return repr(float(expr))
+
+
+def _lambdify_floats(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Callable[..., Any] | None:
+    """``exprs`` as a function of plain floats with the ``math`` module, or ``None`` if it cannot be printed."""
+    memo: dict[sympy.Basic, sympy.Basic] = {}
+    inert = [_inert_minmax(e, memo) for e in exprs]
+    printer = _FloatPrinter(
+        {
+            "fully_qualified_modules": False,
+            "inline": True,
+            "allow_unknown_functions": False,
+            "user_functions": {_INERT_NAMES["Max"]: "max", _INERT_NAMES["Min"]: "min"},
+        }
+    )
+    try:
+        return sympy.lambdify(symbols, inert, modules="math", printer=printer, dummify=True, cse=True)
+    except Exception:  # noqa: BLE001 - a construct the math printer lacks: the NumPy path serves
+        return None
+
+
 @dataclass(frozen=True)
 class ExpressionFunction:
     """A SymPy expression (scalar or array) compiled to a vectorised NumPy function.
@@ -754,6 +785,7 @@ class ExpressionFunction:
     shape: tuple[int, ...] | None = None
     where: str = ""
     _function: Callable[..., Any] = field(init=False, repr=False, compare=False)
+    _float_function: Callable[..., Any] | None = field(init=False, repr=False, compare=False)
     _size: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -778,6 +810,7 @@ class ExpressionFunction:
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "_size", len(entries))
         object.__setattr__(self, "_function", _lambdify(symbols, entries))
+        object.__setattr__(self, "_float_function", _lambdify_floats(symbols, entries))
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.expr, self.symbols, self.shape, self.where))
@@ -825,6 +858,34 @@ class ExpressionFunction:
         for k, value in enumerate(results):
             flat[..., k] = value  # broadcasts constant entries
         return flat.reshape(batch + shape)
+
+
+    def floats(self, x: Sequence[float]) -> list[float]:
+        """The entries (row-major) at one state given as floats, in plain ``math`` arithmetic.
+
+        Entries that are constant may come back as Python ``int``.
+
+        Same values as ``self(x).ravel().tolist()`` to rounding; where
+        ``math`` raises (domain, overflow, division by zero), gives a complex
+        number or a non-finite value, those NumPy values are returned
+        instead, so both paths agree on every input.
+
+        Parameters
+        ----------
+        x : sequence of float
+            One value per symbol.
+        """
+        fn = self._float_function
+        if fn is not None:
+            try:
+                out = fn(*x)  # a list; constant entries may be ints
+                if math.isfinite(math.fsum(out)):  # TypeError for a complex entry
+                    return out
+            except (ArithmeticError, ValueError, TypeError):  # also a wrong number of values
+                pass
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # NumPy's nan/inf, reported by the caller
+            return np.asarray(self(np.asarray(x, dtype=float)), dtype=float).ravel().tolist()
 
 
 class Compiled(NamedTuple):

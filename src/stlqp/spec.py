@@ -52,7 +52,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from .controller import Controller, ControllerOptions
 from .dynamics import ControlAffine, paper_scenario1, single_integrator
-from .expr import ExpressionError, ScalarWithGradient, compile_matrix, compile_scalar_with_gradient, compile_vector, make_symbols
+from .expr import (
+    ExpressionError,
+    ExpressionFunction,
+    ScalarWithGradient,
+    compile_matrix,
+    compile_scalar_with_gradient,
+    compile_vector,
+    make_symbols,
+)
 from .bridging import BridgeError
 from .nonsmooth import Box, Intersection, NormBall, Polytope
 from .planning import BridgedPlan, plan_phases
@@ -422,7 +430,7 @@ class ExpressionSet(Set):
         return self._compiled.value_and_gradient(x)
 
     def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
-        out = self._compiled.both(x).tolist()
+        out = self._compiled.both.floats(x)  # plain math (expr.ExpressionFunction.floats)
         return out[0], out[1:]
 
     def describe(self) -> str:
@@ -708,10 +716,31 @@ def _system(r: _Reader, table: dict) -> tuple[ControlAffine, tuple[str, ...], tu
         if linear is not None and not (np.all(np.isfinite(linear[0])) and np.all(np.isfinite(linear[1]))):
             linear = None
     try:
-        system = ControlAffine(fc.function, gc.function, n, m, name="expression model", vectorized=True, linear=linear)
+        system = ControlAffine(
+            fc.function, gc.function, n, m, name="expression model", vectorized=True, linear=linear,
+            fg_list=None if linear is not None else _ExpressionFG(fc.function, gc.function, m),
+        )
     except (TypeError, ValueError) as exc:
         r.fail("system", str(exc))
     return system, state, inputs
+
+
+@dataclass(frozen=True)
+class _ExpressionFG:
+    """``ControlAffine.fg_list`` of an expression model: ``f`` and ``g`` in plain floats.
+
+    ``ExpressionFunction.floats`` (Python's ``math``, NumPy's values wherever
+    the two would differ); picklable, unlike a closure.
+    """
+
+    f: ExpressionFunction
+    g: ExpressionFunction
+    input_dim: int
+
+    def __call__(self, x: list[float]) -> tuple[list[float], list[list[float]]]:
+        flat = self.g.floats(x)
+        m = self.input_dim
+        return self.f.floats(x), [flat[i : i + m] for i in range(0, len(flat), m)]
 
 
 def _input_names(r: _Reader, table: dict, m: int, state: tuple[str, ...]) -> tuple[str, ...]:
