@@ -1,11 +1,14 @@
 """Sampled-data simulation: hold semantics, integrator accuracy, exact linear steps."""
 
+import math
+
 import numpy as np
 import pytest
 
 from stlqp.controller import Controller, reach_and_stay
 from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.sets import Ball, Ellipse
+from stlqp import simulate as sim
 from stlqp.simulate import simulate
 
 
@@ -83,3 +86,42 @@ def test_batched_rhs_matches_single():
     batch = system.rhs(X, U)
     for i in range(7):
         np.testing.assert_allclose(batch[i], system.f(X[i]) + system.g(X[i]) @ U[i])
+
+
+def _unicycle_with_fg_list() -> ControlAffine:
+    def f(x):
+        return np.zeros(3)
+
+    def g(x):
+        th = np.asarray(x)[2]
+        return np.array([[np.cos(th), -0.2 * np.sin(th)], [np.sin(th), 0.2 * np.cos(th)], [0.0, 1.0]])
+
+    def fg_list(x):
+        c, s = math.cos(x[2]), math.sin(x[2])
+        return [0.0, 0.0, 0.0], [[c, -0.2 * s], [s, 0.2 * c], [0.0, 1.0]]
+
+    return ControlAffine(f, g, 3, 2, fg_list=fg_list)
+
+
+@pytest.mark.parametrize("system", [paper_scenario1(), _unicycle_with_fg_list()], ids=["scenario 1", "unicycle"])
+def test_float_rk4_equals_numpy_rk4(system):
+    # simulate integrates models with fg_list in plain floats: the same RK4 formulas
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        x = rng.normal(size=system.state_dim)
+        u = rng.normal(size=system.input_dim)
+        h = float(rng.uniform(1e-4, 5e-2))
+        a = sim._rk4_hold(system, x, u, h, 4)
+        b = sim._rk4_hold_floats(system, x, u, h, 4)
+        assert b.shape == a.shape == (4, system.state_dim)
+        np.testing.assert_allclose(b, a, rtol=1e-14, atol=1e-15)
+
+
+def test_simulate_uses_the_float_path_and_matches_the_adaptive_integrator():
+    system = _unicycle_with_fg_list()
+    u = np.array([1.0, 0.8])
+    fast = simulate(lambda t, x: u, system, [0.0, 0.0, 0.3], 2.0, dt=0.01)
+    ref = simulate(lambda t, x: u, system, [0.0, 0.0, 0.3], 2.0, dt=0.01, integrator="adaptive")
+    np.testing.assert_allclose(fast.x, ref.x, atol=1e-9)
+    # closed form for constant (v, w) of the look-ahead point: heading th(t) = th0 + w t
+    np.testing.assert_allclose(fast.x[-1, 2], 0.3 + 0.8 * 2.0, rtol=1e-12)

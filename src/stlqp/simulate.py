@@ -7,14 +7,16 @@ The paper's guarantees are for continuous time; a real controller computes
 (NOTES item 4). This module simulates exactly that: the input is held over
 ``[t_k, t_k + dt)`` and the plant ``x' = f(x) + g(x) u_k`` is integrated
 between samples by classical fourth-order Runge-Kutta with ``substeps``
-steps per period (or, for validation, SciPy's adaptive DOP853 with tight
-tolerances). The states at the substeps are kept, so that the verifier sees
+steps per period (in plain floats through ``ControlAffine.fg_list`` when the
+model provides it), or, for validation, SciPy's adaptive DOP853 with tight
+tolerances. The states at the substeps are kept, so that the verifier sees
 excursions between samples.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
@@ -129,6 +131,33 @@ def _rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps:
     return out
 
 
+def _rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    """:func:`_rk4_hold` in plain floats through ``system.fg_list`` (same RK4 formulas).
+
+    For the few-dimensional models that provide ``fg_list`` (the scenario-1
+    system, expression models) one NumPy evaluation of ``f`` and ``g`` costs
+    more than the whole right-hand side in floats.
+    """
+    fg = system.fg_list
+    ul = u.tolist()
+
+    def rhs(y: list[float]) -> list[float]:
+        f, g = fg(y)  # type: ignore[misc]
+        return [fi + sum(map(operator.mul, gi, ul)) for fi, gi in zip(f, g)]
+
+    half, sixth = 0.5 * h, h / 6.0
+    y = x.tolist()
+    out = []
+    for _ in range(substeps):
+        k1 = rhs(y)
+        k2 = rhs([yi + half * ki for yi, ki in zip(y, k1)])
+        k3 = rhs([yi + half * ki for yi, ki in zip(y, k2)])
+        k4 = rhs([yi + h * ki for yi, ki in zip(y, k3)])
+        y = [yi + sixth * (a + 2.0 * b + 2.0 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4)]
+        out.append(y)
+    return np.array(out, dtype=float)
+
+
 def _zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
     """Exact discretisation of ``x' = A x + B u`` over ``h`` with ``u`` held.
 
@@ -218,6 +247,8 @@ def simulate(
     hold = {"rk4": _rk4_hold, "adaptive": _adaptive_hold}.get(integrator)
     if hold is None:
         raise ValueError(f"integrator must be 'rk4' or 'adaptive', got {integrator!r}")
+    if hold is _rk4_hold and system.fg_list is not None:
+        hold = _rk4_hold_floats
 
     xs = np.empty((n_steps * substeps + 1, n))
     us = np.empty((n_steps * substeps + 1, m))
