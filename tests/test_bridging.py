@@ -414,7 +414,7 @@ def test_refusals():
     safe = one_obstacle()
     target = Ball([4, 0], 0.5)
     U = box_inputs(5.0)
-    with pytest.raises(BridgeError, match="only .* inside the safe set"):
+    with pytest.raises(BridgeError, match=r"the start \[0.5, 0.0\] is 1 outside the safe set"):
         plan_bridge(np.array([0.5, 0.0]), target, safe, window=(0, 8), input_limits=U)  # start in the obstacle
     with pytest.raises(BridgeError, match="does not meet the safe region"):
         plan_bridge(np.array([-4.0, 0.0]), Ball([0.0, 0.0], 0.5), safe, window=(0, 8), input_limits=U)

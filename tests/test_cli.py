@@ -233,7 +233,7 @@ def test_check_prints_phases_and_checks(tmp_path, capsys):
     assert main(["check", str(spec)]) == EXIT_OK
     out = capsys.readouterr().out
     assert "phase 1 [0, 2):" in out and "reach  goal by 2" in out and "keep   arena" in out
-    assert "[ok] phase [0, 2): reach 'goal' meets keep 'arena'" in out
+    assert "[ok] phase [0, 2): reach 'goal' (F[0,2] goal) meets keep 'arena' (G[0,2.5] arena)" in out
     assert "[ok] initial state (-1, -0.5) is inside 'arena'" in out
     assert "all " in out and " checks pass" in out
     assert not (tmp_path / "out").exists()  # check simulates nothing, writes nothing
@@ -243,7 +243,7 @@ def test_check_failing_exits_1(tmp_path, capsys):
     spec = write(tmp_path, FAILS_CHECKS, "fails.toml")
     assert main(["check", str(spec)]) == EXIT_UNSATISFIED
     out = capsys.readouterr().out
-    assert "[FAIL] phase [0, 1): reach 'far' does not meet keep 'safe'" in out
+    assert "[FAIL] phase [0, 1): reach 'far' (F[0,1] far) does not meet keep 'safe'" in out
     assert "[FAIL] initial state (3, 0) is outside 'safe'" in out
     assert "checks FAIL" in out
     # --x0 replaces the spec's states: (0, 0) is inside, only the geometry fails
@@ -252,12 +252,23 @@ def test_check_failing_exits_1(tmp_path, capsys):
     assert "initial state (0, 0) is inside 'safe'" in out and "(3, 0)" not in out
 
 
-def test_run_warns_about_failed_checks_but_runs(tmp_path, capsys):
+def test_run_refuses_an_infeasible_schedule_before_simulating(tmp_path, capsys):
+    # ISSUE 3: a chain whose sets do not meet is refused before any simulation, with
+    # one line naming the file, the key, the conjuncts and the gap; --force runs anyway
     spec = write(tmp_path, FAILS_CHECKS, "fails.toml")
-    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot", "--dt", "0.01"])
+    out_dir = tmp_path / "o"
+    code = main(["run", str(spec), "--out", str(out_dir), "--no-plot", "--dt", "0.01"])
+    assert code == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{spec}: spec.formula: cannot be met as translated: phase [0, 1): reach 'far' (F[0,1] far)" in err
+    assert "a gap of" in err and "--force" in err
+    assert not out_dir.exists()  # nothing was simulated
+    code = main(["run", str(spec), "--out", str(out_dir), "--no-plot", "--dt", "0.01", "--force"])
     assert code == EXIT_UNSATISFIED
     err = capsys.readouterr().err
-    assert "warning: assumption check failed" in err and "Traceback" not in err
+    assert "warning:" in err and "spec.formula" in err and "Traceback" not in err
+    assert (out_dir / "report.json").exists()
 
 
 def test_progress_bar_on_a_terminal_only():

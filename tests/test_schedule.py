@@ -248,7 +248,9 @@ def test_non_intersecting_chain_is_refused_with_the_margin():
     with pytest.raises(ScheduleError) as info:
         build_schedule("G[0,5] A & F[0,5] B", sets, OPT, margin=0.2)
     message = str(info.value)
-    assert "phase [0, 5): reach 'B' does not meet keep 'A': they miss by 1.15" in message
+    # the message names the conjuncts and the gap (a distance: twice the depth for two balls)
+    assert ("phase [0, 5): reach 'B' (F[0,5] B) does not meet keep 'A' (G[0,5] A): "
+            "a gap of 2.3 between them (depth -1.15)") in message
     (failed,) = info.value.failed
     assert failed.margin == pytest.approx(expected, abs=1e-12)
     assert not failed.passed
@@ -271,7 +273,7 @@ def test_non_intersecting_chain_is_refused_with_the_margin():
 def test_reach_targets_of_one_phase_must_share_a_point():
     # both rows run together and a reached target is held: disjoint targets cannot both be met
     sets = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "Ss": Ball([2.5, 0.0], 10.0)}
-    with pytest.raises(ScheduleError, match=r"reach targets 'A', 'B' .* have no common point: they miss by"):
+    with pytest.raises(ScheduleError, match=r"reach targets 'A' \(F\[0,5\] A\), 'B' \(F\[0,5\] B\) .* have no common point: no point within"):
         build_schedule("G[0,5] Ss & F[0,5] A & F[0,5] B", sets, OPT)
 
 

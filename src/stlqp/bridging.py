@@ -402,10 +402,9 @@ class Bridge:
                 "consecutive sets might not meet; plan with a larger overlap"
             )
         if self.start_set is None and float(self.sets[0].value(self.start)) > -0.5 * m:
-            raise BridgeError(
-                f"the start is only {-float(self.sets[0].value(self.start)):.3g} inside the first bridge set; "
-                f"margin {m:g} needs {0.5 * m:g}"
-            )
+            depth = -float(self.sets[0].value(self.start))
+            where = f"only {depth:.3g} inside" if depth >= 0 else f"{-depth:.3g} outside"
+            raise BridgeError(f"the start is {where} the first bridge set; margin {m:g} needs {0.5 * m:g}")
         keep = tuple(keep)
         n_last = len(self.sets) - 1
         tightened = [s.tightened(m / 2.0) for s in self.sets]
@@ -982,8 +981,9 @@ def plan_bridge(
         start_point, _ = deep_point(first, first_cloud, overlap, "start set")
     start_depth = float(_depth(safe, start_point))
     if start_set is None and start_depth < clearance + margin:
+        where = f"only {start_depth:.3g} inside" if start_depth >= 0 else f"{-start_depth:.3g} outside"
         raise BridgeError(
-            f"the start {start_point.tolist()} is only {start_depth:.3g} inside the safe set; a first bridge ball "
+            f"the start {start_point.tolist()} is {where} the safe set; a first bridge ball "
             f"must keep clearance {clearance:g} and hold the start {margin:g} deep: {clearance + margin:g} needed"
         )
     goal, _ = deep_point(target_s, target_cloud, overlap, "target")

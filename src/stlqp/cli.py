@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="an initial state (repeatable); replaces simulation.x0 of the spec")
     run.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     run.add_argument("--no-plot", action="store_true", help="do not draw the figures")
+    run.add_argument("--force", action="store_true",
+                     help="simulate even when an assumption check about the formula fails (see stlqp check)")
 
     sweep = sub.add_parser("sweep", help="Monte Carlo over initial states on Dask: satisfaction rate, worst runs")
     sweep.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
@@ -82,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     sweep.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>-sweep)")
     sweep.add_argument("--json", action="store_true", help="print sweep.json (without the per-sample records) to stdout")
+    sweep.add_argument("--force", action="store_true",
+                       help="sweep even when an assumption check about the formula fails (see stlqp check)")
 
     check = sub.add_parser("check", help="translate a spec into phases and print the assumption checks")
     check.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
@@ -171,7 +175,26 @@ class _Progress:
         self.stream.flush()
 
 
-def _describe_problem(problem) -> str:
+def _refuse_infeasible(problem, schedule, force: bool) -> None:
+    """SpecError (exit 2) when a check about the formula and its sets fails, unless ``force``.
+
+    Such a failure (a deadline without time, an empty target, sets that must
+    hold together but do not meet) means no run can meet the schedule, so the
+    command refuses before any simulation; ``--force`` only warns.
+    """
+    from .spec import SpecError
+
+    failed = schedule.infeasible_checks
+    if not failed:
+        return
+    more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+    message = f"{_one_line(failed[0].message)}{more}; see stlqp check, or --force to simulate anyway"
+    if not force:
+        raise SpecError(problem.source, "spec.formula", f"cannot be met as translated: {message}")
+    print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
+
+
+def _describe_problem(problem, n_states: int | None = None) -> str:
     lines = [f"spec: {problem.name} ({problem.source})"]
     lines.append(
         f"system: {problem.system.name}, {problem.state_dim} state(s) ({', '.join(problem.state_names)}), "
@@ -189,7 +212,8 @@ def _describe_problem(problem) -> str:
     for name, s in problem.sets.items():
         lines.append(f"  {name}: {s.describe()}")
     lines.append(f"formula: {problem.formula_text}")
-    lines.append(f"simulation: t_final = {problem.t_final:g}, dt = {problem.dt:g}, {len(problem.x0)} initial state(s)")
+    n_states = len(problem.x0) if n_states is None else n_states
+    lines.append(f"simulation: t_final = {problem.t_final:g}, dt = {problem.dt:g}, {n_states} initial state(s)")
     return "\n".join(lines)
 
 
@@ -215,7 +239,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
     _, schedule = build(problem, initial_states=states)
-    print(_describe_problem(problem))
+    print(_describe_problem(problem, len(states)))
     print(schedule.describe(checks=True))
     if problem.bridging == "auto" and states:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):
@@ -242,8 +266,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     dt = _parse_dt(args.dt, problem)
     out_dir = Path(args.out) if args.out is not None else Path("out") / (Path(args.spec).stem or "spec")
     _, schedule = build(problem, initial_states=states)
+    _refuse_infeasible(problem, schedule, args.force)
     for c in schedule.failed_checks:
-        print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
+        if c.initial_state:  # the run from that state will show it
+            print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
     label = f"running {Path(args.spec).name}"
     label = label if len(label) <= 40 else label[:37] + "..."  # keep the bar on one terminal line
     progress = _Progress(sys.stderr, label, enabled=(not args.json) and sys.stderr.isatty())
@@ -291,10 +317,23 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
-    from .spec import load_spec
+    from .spec import SpecError, build, load_spec
     from .sweep import run_sweep, terminal_progress, write_outputs
 
+    try:
+        import distributed  # noqa: F401 - the sweep's Dask cluster
+    except ImportError:
+        raise ValueError(
+            "stlqp sweep runs on Dask, which is not installed: pip install 'stlqp[cluster]' "
+            "(or .venv/bin/pip install -e '.[cluster]' in a checkout)"
+        ) from None
     problem = load_spec(args.spec)
+    for key, names in (("--region", [args.region] if args.region else []), ("--outside", args.outside)):
+        for name in names:
+            if name not in problem.sets:
+                raise SpecError(problem.source, key, f"unknown set {name!r}; the spec defines: {', '.join(sorted(problem.sets))}")
+    _, schedule = build(problem)
+    _refuse_infeasible(problem, schedule, args.force)
     if args.samples < 1:
         raise ValueError(f"--samples must be at least 1, got {args.samples}")
     if args.workers is not None and args.workers < 1:

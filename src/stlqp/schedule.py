@@ -330,6 +330,10 @@ class Check:
         A sentence for people, with the margin.
     witness : tuple of float, optional
         A point achieving the margin (intersection checks).
+    initial_state : bool
+        The check is about one initial state (``x(0)`` in a set), not about
+        the formula and its sets: when it fails, only runs from that state
+        are affected.
     """
 
     name: str
@@ -337,6 +341,7 @@ class Check:
     margin: float
     message: str
     witness: tuple[float, ...] | None = None
+    initial_state: bool = False
 
     def to_dict(self) -> dict:
         """JSON-safe dictionary."""
@@ -408,6 +413,16 @@ class Schedule:
     def failed_checks(self) -> tuple[Check, ...]:
         """The checks that failed."""
         return tuple(c for c in self.checks if not c.passed)
+
+    @property
+    def infeasible_checks(self) -> tuple[Check, ...]:
+        """The failed checks about the formula and its sets (not about an initial state).
+
+        When one fails, no run can meet the schedule (a deadline without time,
+        an empty target, sets that must hold together but do not meet), so the
+        command line refuses to simulate (``stlqp run --force`` does anyway).
+        """
+        return tuple(c for c in self.failed_checks if not c.initial_state)
 
     @property
     def last_breakpoint(self) -> float:
@@ -881,8 +896,26 @@ def intersection_depth(
 # --------------------------------------------------------------------------
 
 
-def _names(role: str, names: Sequence[str]) -> str:
-    return f"{role} " + ", ".join(f"'{n}'" for n in names)
+def _names(role: str, names: Sequence[str], conjuncts: Mapping[str, str] | None = None) -> str:
+    """``keep 'A' (G[0,5] A), 'B' (...)``: the set names with the conjuncts that put them in the phase."""
+    conjuncts = conjuncts or {}
+    return f"{role} " + ", ".join(f"'{n}'" + (f" ({conjuncts[n]})" if n in conjuncts else "") for n in names)
+
+
+def _phase_conjuncts(phase: Phase, tasks: Sequence[Task]) -> tuple[dict[str, str], dict[str, str]]:
+    """The conjuncts behind the phase's keep and reach rows, by set name (for messages)."""
+
+    def active(window: tuple[float, float] | None) -> bool:
+        return window is not None and window[0] <= phase.start < window[1]
+
+    keep: dict[str, list[str]] = {}
+    reach: dict[str, list[str]] = {}
+    for t in tasks:
+        if active(t.keep_window):
+            keep.setdefault(t.set_name, []).append(t.text)
+        if active(t.reach_window):
+            reach.setdefault(t.set_name, []).append(t.text)
+    return ({k: " & ".join(v) for k, v in keep.items()}, {k: " & ".join(v) for k, v in reach.items()})
 
 
 def _intersection_check(
@@ -892,16 +925,20 @@ def _intersection_check(
         cache[key] = intersection_depth(sets)
     depth, x = cache[key]
     point = tuple(float(v) for v in x)
+    # a negative depth -d: no point is within d of every set; for two sets, a gap of 2 d
+    # between them (the midpoint of a shortest segment is d from both)
+    miss = -depth
+    gap = f"a gap of {2 * miss:.3g} between them" if len(sets) == 2 else f"no point within {miss:.3g} of all"
     if obj:
         if depth > 0:
             msg = f"{label}: {subject} meets {obj}: common depth {depth:.3g}"
         else:
-            msg = f"{label}: {subject} does not meet {obj}: they miss by {-depth:.3g}"
+            msg = f"{label}: {subject} does not meet {obj}: {gap} (depth {depth:.3g})"
     elif plural:
         if depth > 0:
             msg = f"{label}: {subject} have a common point: depth {depth:.3g}"
         else:
-            msg = f"{label}: {subject} have no common point: they miss by {-depth:.3g}"
+            msg = f"{label}: {subject} have no common point: {gap} (depth {depth:.3g})"
     else:
         if depth > 0:
             msg = f"{subject} is nonempty after tightening: depth {depth:.3g}"
@@ -911,8 +948,9 @@ def _intersection_check(
     return Check(name, bool(depth > 0), float(depth), msg, point)
 
 
-def _phase_checks(phase: Phase, cache: dict) -> list[Check]:
+def _phase_checks(phase: Phase, cache: dict, tasks: Sequence[Task] = ()) -> list[Check]:
     label = f"phase {_window_text(phase.start, phase.end)}"
+    keep_of, reach_of = _phase_conjuncts(phase, tasks)
     keep_names = [t.label for t in phase.keep]
     keep_sets = [t.region for t in phase.keep]
     keep_key = tuple(("keep", n) for n in keep_names)
@@ -920,14 +958,17 @@ def _phase_checks(phase: Phase, cache: dict) -> list[Check]:
     for r in phase.reach:
         if keep_sets:
             out.append(_intersection_check(
-                label, f"reach '{r.label}'", _names("keep", keep_names), False,
+                label, _names("reach", [r.label], reach_of), _names("keep", keep_names, keep_of), False,
                 [r.target] + keep_sets, cache, (("reach", r.label),) + keep_key,
             ))
     if len(phase.reach) >= 2:
         reach_names = [t.label for t in phase.reach]
-        subject = _names("reach targets", reach_names) + " (each held once reached)"
+        # the translation holds a reached target until its deadline, so targets reached
+        # in one phase must share a point; the formula itself may still be satisfiable
+        # by visiting them in turn (a limit of the fragment's translation, module docstring)
+        subject = _names("reach targets", reach_names, reach_of) + " (each held once reached, until its deadline)"
         if keep_names:
-            subject += " and " + _names("keep", keep_names)
+            subject += " and " + _names("keep", keep_names, keep_of)
         out.append(_intersection_check(
             label, subject, "", True, [t.target for t in phase.reach] + keep_sets, cache,
             tuple(("reach", n) for n in reach_names) + keep_key,
@@ -968,7 +1009,7 @@ def _checks(
         ))
     # (2) sets that must hold together share a point
     for phase in schedule_phases:
-        checks.extend(_phase_checks(phase, cache))
+        checks.extend(_phase_checks(phase, cache, tasks))
     # (4) initial states in the sets x(0) must be in
     if initial_states is not None:
         names: list[tuple[str, str]] = []
@@ -989,8 +1030,12 @@ def _checks(
                         msg += f"; less than the keep margin {margin / 2:g}, the CBF row pulls it deeper"
                 else:
                     msg = f"initial state {xt} is outside '{name}' by {-m:.3g}, but {text} needs x(0) in {name}"
-                checks.append(Check(f"x0 {xt} in '{name}'", m > 0, m, msg, tuple(float(v) for v in x)))
-    return checks
+                checks.append(Check(f"x0 {xt} in '{name}'", m > 0, m, msg, tuple(float(v) for v in x), True))
+    # one check per statement (several phases can ask the same, e.g. a keep set on its own)
+    unique: dict[str, Check] = {}
+    for c in checks:
+        unique.setdefault(c.message, c)
+    return list(unique.values())
 
 
 # --------------------------------------------------------------------------
