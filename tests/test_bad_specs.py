@@ -9,6 +9,7 @@ run in-process through ``stlqp.cli.main``; a handful run the installed
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -158,6 +159,20 @@ CASES = [
     ("unsafe_state_name", replace('state = ["x", "y"]', 'state = ["__import__", "y"]'), "system.state", True),
     ("huge_exponent", add_set('[sets.E]\nexpr = "9**9**9**9 + x"\n'), "sets.E.expr", True),
     ("unknown_name_expr", add_set('[sets.E]\nexpr = "x + z"\n'), "sets.E.expr", False),
+    # values the method cannot take (found by an adversarial review)
+    ("time_beyond_limit", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e300] A"'), "spec.formula", False),
+    ("start_beyond_limit", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[1e300,inf) B"'), "spec.formula", False),
+    ("time_overflows", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e400] A"'), "spec.formula", False),
+    ("mu_huge", replace("dt = 0.01", "dt = 0.01\nmu = 1e308"), "controller", False),
+    ("dt_tiny", replace("dt = 0.01", "dt = 1e-12"), "controller.dt", False),
+    ("dt_subnormal", replace("dt = 0.01", "dt = 5e-324"), "controller.dt", False),
+    ("t_final_huge", replace("t_final = 2.5", "t_final = 1e9"), "controller.dt", False),
+    ("substeps_huge", replace("t_final = 2.5", "t_final = 2.5\nsubsteps = 1000000000"), "simulation.substeps", False),
+    ("ellipse_subnormal", add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e-320, 1] }\n", "F[0,2] E"),
+     "sets.E.ellipse", False),
+    ("ellipse_huge_ratio", add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e200, 1e-200] }\n", "F[0,2] E"),
+     "sets.E.ellipse", False),
+    ("integer_5000_digits", replace("radius = 0.5", "radius = 1" + "0" * 5000), "file", False),
     # not TOML
     ("not_toml", BASE + "this is not = = toml\n", "line", False),
     ("not_toml_json", '{"system": {"model": "single_integrator"}}\n', "line", False),
@@ -262,7 +277,7 @@ def test_bad_command_line_values(tmp_path, capsys):
 def test_unreadable_files(tmp_path, capsys):
     cases = [
         (tmp_path / "missing.toml", "file: cannot read: No such file or directory"),
-        (tmp_path, "file: cannot read: Is a directory"),
+        (tmp_path, "file: is a directory, not a spec file"),
     ]
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"name = \"\xff\xfe\"\n")
@@ -275,6 +290,71 @@ def test_unreadable_files(tmp_path, capsys):
         captured = capsys.readouterr()
         assert_one_clear_line(code, captured.out, captured.err, str(path), "file")
         assert message in captured.err
+
+
+def test_a_fifo_is_refused_without_blocking(tmp_path, capsys):
+    fifo = tmp_path / "spec.toml"
+    os.mkfifo(fifo)  # opening it for reading would block until a writer comes
+    code = main(["check", str(fifo)])
+    captured = capsys.readouterr()
+    assert_one_clear_line(code, captured.out, captured.err, str(fifo), "file")
+    assert "not a regular file" in captured.err
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path, capsys):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
+    assert main(["check", str(path)]) == EXIT_OK
+
+
+def test_bad_output_folders_are_refused_before_any_work(tmp_path, capsys):
+    path = tmp_path / "base.toml"
+    path.write_text(BASE)
+    regular = tmp_path / "a_file"
+    regular.write_text("")
+    for out in (regular, regular / "sub"):
+        code = main(["run", str(path), "--out", str(out), "--no-plot"])
+        captured = capsys.readouterr()
+        assert_one_clear_line(code, captured.out, captured.err, str(path), "--out")
+
+
+@pytest.mark.parametrize(
+    "args, key",
+    [(["--dt", "1e-12"], "--dt"), (["--dt", "5e-324"], "--dt")],
+)
+def test_too_many_control_steps_on_the_command_line(args, key, tmp_path, capsys):
+    path = tmp_path / "base.toml"
+    path.write_text(BASE)
+    code = main(["run", str(path), "--out", str(tmp_path / "o"), *args])
+    captured = capsys.readouterr()
+    assert_one_clear_line(code, captured.out, captured.err, str(path), key)
+    assert "control steps per run" in captured.err
+
+
+@pytest.mark.parametrize(
+    "name, text",
+    [
+        ("huge normal", add_set("[sets.H]\nhalfspace = { a = [1e200, 1e200], b = 1e200 }\n", "G[0,2] B & F[0,2] A & G[0,2] H")),
+        ("tiny normal", add_set("[sets.H]\nhalfspace = { a = [1e-300, 0], b = 1e-300 }\n", "G[0,2] B & F[0,2] A & G[0,2] H")),
+        ("distance-like expression at its centre", replace("ball = { center = [0, 0], radius = 3 }", 'expr = "sqrt(x**2 + y**2) - 3"')),
+    ],
+)
+def test_badly_scaled_but_valid_sets_work(name, text, tmp_path, capsys):
+    # x + y <= 1 written with huge or tiny numbers is still x + y <= 1 (norms without
+    # overflow); the centre of sqrt(x^2 + y^2) - 3 has a 0/0 gradient, taken as 0
+    path = tmp_path / "ok.toml"
+    path.write_text(text)
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--no-plot"]) == EXIT_OK, name
+    assert capsys.readouterr().err == ""
+
+
+def test_nan_from_the_model_is_one_line_without_numpy_warnings(tmp_path, capsys):
+    text = replace('f = ["0", "0"]', 'f = ["sqrt(-1 - x**2)", "0"]', with_expr_system())
+    path = tmp_path / "nan.toml"
+    path.write_text(text)
+    code = main(["run", str(path), "--out", str(tmp_path / "o"), "--no-plot"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and "non-finite" in err and "RuntimeWarning" not in err
 
 
 SUBPROCESS_CASES = ["unsafe_f", "unsafe_expr_set", "unsafe_lambda", "nan_center", "not_toml", "unknown_set_formula"]

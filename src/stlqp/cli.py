@@ -34,6 +34,7 @@ import os
 import re
 import sys
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Sequence, TextIO
 
@@ -141,7 +142,7 @@ def _parse_x0(texts: Sequence[str] | None, problem) -> tuple[tuple[float, ...], 
 
 
 def _parse_dt(text: str | None, problem) -> float:
-    from .spec import SpecError
+    from .spec import SpecError, simulation_size_problem
 
     if text is None:
         return problem.dt
@@ -153,6 +154,9 @@ def _parse_dt(text: str | None, problem) -> float:
         raise SpecError(problem.source, "--dt", f"must be a positive number, got {text}")
     if not dt < problem.t_final:
         raise SpecError(problem.source, "--dt", f"must be smaller than simulation.t_final = {problem.t_final:g}, got {text}")
+    size = simulation_size_problem(problem.t_final, dt, problem.substeps)
+    if size is not None:
+        raise SpecError(problem.source, "--dt", size)
     return dt
 
 
@@ -192,6 +196,24 @@ def _refuse_infeasible(problem, schedule, force: bool) -> None:
     if not force:
         raise SpecError(problem.source, "spec.formula", f"cannot be met as translated: {message}")
     print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
+
+
+def _output_folder(problem, given: str | None, default: Path) -> Path:
+    """The ``--out`` folder, created before any work, or SpecError naming ``--out``."""
+    from .spec import SpecError
+
+    out = Path(given) if given is not None else default
+    if out.exists() and not out.is_dir():
+        raise SpecError(problem.source, "--out", f"{str(out)!r} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".stlqp-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise SpecError(problem.source, "--out", f"cannot write to {str(out)!r}: {reason}") from None
+    return out
 
 
 def _describe_problem(problem, n_states: int | None = None) -> str:
@@ -264,9 +286,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
     dt = _parse_dt(args.dt, problem)
-    out_dir = Path(args.out) if args.out is not None else Path("out") / (Path(args.spec).stem or "spec")
     _, schedule = build(problem, initial_states=states)
     _refuse_infeasible(problem, schedule, args.force)
+    out_dir = _output_folder(problem, args.out, Path("out") / (Path(args.spec).stem or "spec"))
     for c in schedule.failed_checks:
         if c.initial_state:  # the run from that state will show it
             print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
@@ -340,12 +362,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
     dt = _parse_dt(args.dt, problem) if args.dt is not None else None
     box = _parse_box(args.box, problem.state_dim)
+    out_dir = _output_folder(problem, args.out, Path("out") / f"{Path(args.spec).stem}-sweep")
     progress = None if args.json else terminal_progress(sys.stderr)
     report = run_sweep(
         args.spec, args.samples, region=args.region, outside=args.outside, box=box, seed=args.seed,
         workers=args.workers, scheduler=args.scheduler, dt=dt, progress=progress,
     )
-    out_dir = Path(args.out) if args.out is not None else Path("out") / f"{Path(args.spec).stem}-sweep"
     written = write_outputs(report, out_dir)
     if args.json:
         sys.stdout.write(json.dumps(report.to_dict(include_records=False), indent=2) + "\n")
@@ -374,15 +396,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(_join_negative_values(argv))
     except SystemExit as exc:  # --help (0) or a usage error (2, one line already printed)
         return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    commands = {"paper": _cmd_paper, "run": _cmd_run, "check": _cmd_check, "sweep": _cmd_sweep}
     try:
-        if args.command == "paper":
-            return _cmd_paper(args)
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "check":
-            return _cmd_check(args)
-        if args.command == "sweep":
-            return _cmd_sweep(args)
+        with warnings.catch_warnings():
+            # NumPy's and SciPy's overflow / invalid-value warnings would add lines of
+            # their own; non-finite values are reported by stlqp's checks (one line)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return commands[args.command](args)
     except KeyboardInterrupt:
         print("stlqp: interrupted", file=sys.stderr)
         return 130

@@ -147,8 +147,9 @@ class ControllerOptions:
             raise ValueError(f"cbf_gain must be a positive number, got {self.cbf_gain}")
         if not (math.isfinite(self.slack_weight) and self.slack_weight > 0):
             raise ValueError(f"slack_weight must be a positive number, got {self.slack_weight}")
-        if not (math.isfinite(self.mu) and self.mu > 1):
-            raise ValueError(f"mu must be a number > 1, got {self.mu}")
+        if not (math.isfinite(self.mu) and 1 < self.mu <= 1e6):
+            # gamma = 1 +- 1/mu (paper Theorem 2) must differ from 1 by far more than rounding
+            raise ValueError(f"mu must be a number > 1 and at most 1e6, got {self.mu}")
 
 
 class StepInfo(NamedTuple):
@@ -419,8 +420,11 @@ class Controller:
         if k < 0:
             return k, None, None, None
         plan = self._plans[k]
-        if plan.fast_assemble(x.tolist(), x, plan.A_flat, plan.bupper_work):
-            return k, plan.layout, plan.A_work, plan.bupper_work
+        try:
+            if plan.fast_assemble(x.tolist(), x, plan.A_flat, plan.bupper_work):
+                return k, plan.layout, plan.A_work, plan.bupper_work
+        except OverflowError:  # Python's float ** raises instead of giving inf
+            raise FloatingPointError(_overflow_message(t, x)) from None
         return self.assemble_generic(t, x)
 
     def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
@@ -432,6 +436,15 @@ class Controller:
         if k < 0:
             return k, None, None, None
         plan = self._plans[k]
+        try:
+            return self._assemble_rows(k, plan, t, x)
+        except OverflowError:
+            raise FloatingPointError(_overflow_message(t, x)) from None
+
+    def _assemble_rows(
+        self, k: int, plan: _PhasePlan, t: float, x: NDArray[np.float64]
+    ) -> tuple[int, QPLayout, NDArray, NDArray]:
+        """The rows of :meth:`assemble_generic` (loops over the sets' plain-float methods)."""
         layout = plan.layout
         p = layout.n_keep
         h, lf, lg = self._rows(plan, x)
@@ -552,6 +565,11 @@ class Controller:
         violation = sol.z[m : m + n_task]
         conflicting = tuple(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7)
         return sol.z[:m].copy(), conflicting, sol.multipliers[:n_task].copy(), spent
+
+
+def _overflow_message(t: float, x: NDArray[np.float64]) -> str:
+    return (f"a set value at t = {t}, x = {x.tolist()} is too large for the PT-CLF powers h^(1 +- 1/mu) "
+            "(the state is astronomically far from its target)")
 
 
 def reach_and_stay(

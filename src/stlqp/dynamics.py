@@ -79,7 +79,10 @@ class ControlAffine:
             raise ValueError(f"g(x) must have shape ({n}, {m}), got {gx.shape}")
         if self.fg_list is not None:
             f_l, g_l = self.fg_list(probe.tolist())
-            if not (np.allclose(np.asarray(f_l, dtype=float), fx) and np.allclose(np.asarray(g_l, dtype=float), gx)):
+            same = np.allclose(np.asarray(f_l, dtype=float), fx, equal_nan=True) and np.allclose(
+                np.asarray(g_l, dtype=float), gx, equal_nan=True
+            )
+            if not same:
                 raise ValueError("fg_list does not match f and g")
         if self.linear is not None:
             A, B = (np.asarray(M, dtype=float) for M in self.linear)

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .sets import Set, as_vector, positive_number
+from .sets import Set, as_vector, positive_number, unit_rows
 
 __all__ = [
     "NormBall",
@@ -379,14 +379,14 @@ class Polytope(Set):
         if not np.all(np.isfinite(A)):
             raise ValueError("polytope A must be finite")
         b = as_vector(self.b, "polytope b", A.shape[0])
-        norms = np.linalg.norm(A, axis=1)
-        zero = np.nonzero(norms == 0.0)[0]
+        zero = np.flatnonzero(np.abs(A).max(axis=1) == 0.0)
         if zero.size:
             raise ValueError(f"polytope A must not have a zero row, row {int(zero[0])} is zero")
+        unit_A, unit_b = unit_rows(A, b, "polytope")
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "b", b)
-        object.__setattr__(self, "_unit_A", A / norms[:, None])
-        object.__setattr__(self, "_unit_b", b / norms)
+        object.__setattr__(self, "_unit_A", unit_A)
+        object.__setattr__(self, "_unit_b", unit_b)
 
     @property
     def dim(self) -> int:

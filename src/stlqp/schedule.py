@@ -177,6 +177,11 @@ __all__ = [
     "json_float",
 ]
 
+#: Largest finite time a conjunct may name (s). Beyond it the PT-CLF gains of a
+#: deadline (of order 1/T, paper Theorem 2) and the settling-time bounds under-
+#: or overflow; a mission of 30 years needs no prescribed-time guarantee.
+MAX_TIME = 1e9
+
 #: What every fragment error says the fragment is.
 FRAGMENT_TEXT = "only G[a,b] NAME and F[a,b] NAME over set names are supported, joined by '&'"
 
@@ -190,10 +195,13 @@ class FragmentError(ValueError):
         The text of the offending conjunct.
     """
 
-    def __init__(self, conjunct: str, hint: str = "") -> None:
-        message = f"conjunct '{conjunct}': {FRAGMENT_TEXT}"
-        if hint:
-            message += f" ({hint})"
+    def __init__(self, conjunct: str, hint: str = "", *, problem: str | None = None) -> None:
+        if problem is not None:  # in the fragment, but a value the method cannot take
+            message = f"conjunct '{conjunct}': {problem}"
+        else:
+            message = f"conjunct '{conjunct}': {FRAGMENT_TEXT}"
+            if hint:
+                message += f" ({hint})"
         super().__init__(message)
         self.conjunct = conjunct
 
@@ -587,6 +595,10 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
         kind = "G" if isinstance(c, Always) else "F"
         if kind == "F" and not c.interval.bounded:
             raise FragmentError(text, "F needs a finite deadline: F[a,inf) cannot be prescribed")
+        for bound in (c.interval.start, c.interval.end):
+            if math.isfinite(bound) and abs(bound) > MAX_TIME:
+                raise FragmentError(text, problem=f"time {bound:g} is beyond {MAX_TIME:g} s, where the fixed-time "
+                                    "gains and settling bounds under- or overflow")
         name = c.child.name
         if sets is not None and name not in sets:
             raise UnknownSetError(name, text, list(sets))

@@ -41,6 +41,7 @@ __all__ = [
     "Tightened",
     "as_vector",
     "positive_number",
+    "unit_rows",
 ]
 
 
@@ -64,6 +65,29 @@ def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArra
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
+
+
+def unit_rows(A: ArrayLike, b: ArrayLike, name: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Rows ``a_i . x <= b_i`` rescaled to ``|a_i| = 1`` (same half-spaces), or ``ValueError``.
+
+    The norms are computed after dividing each row by its largest entry, so
+    that rows like ``[1e200, 1e200]`` or ``[1e-300, 0]`` neither overflow nor
+    underflow (``numpy.linalg.norm`` squares the entries first). A zero row,
+    or an offset that is not finite after the rescaling, is an error naming
+    ``name``.
+    """
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    b = np.atleast_1d(np.asarray(b, dtype=float))
+    scale = np.abs(A).max(axis=1)
+    zero = np.flatnonzero(scale == 0.0)
+    if zero.size:
+        raise ValueError(f"{name}: row {int(zero[0])} of a is zero" if A.shape[0] > 1 else f"{name}: a must not be the zero vector")
+    scaled = A / scale[:, None]
+    norms = scale * np.sqrt(np.einsum("ij,ij->i", scaled, scaled))
+    unit_b = (b / scale) / (norms / scale)
+    if not np.all(np.isfinite(unit_b)):
+        raise ValueError(f"{name}: b / |a| is not a finite number (the row is badly scaled)")
+    return scaled / (norms / scale)[:, None], unit_b
 
 
 def positive_number(value: float, name: str) -> float:
@@ -238,6 +262,8 @@ class Ellipse(Set):
         axes = as_vector(self.semi_axes, "ellipse semi_axes", center.shape[0])
         if np.any(axes <= 0):
             raise ValueError(f"ellipse semi_axes must be positive, got {axes.tolist()}")
+        if np.any(axes < 1e-100) or np.any(axes > 1e100):  # 1 / a^2 and a^2 must stay finite and normal
+            raise ValueError(f"ellipse semi_axes must be between 1e-100 and 1e100, got {axes.tolist()}")
         object.__setattr__(self, "center", center)
         object.__setattr__(self, "semi_axes", axes)
         object.__setattr__(self, "_inv_sq", 1.0 / axes**2)
@@ -293,15 +319,13 @@ class Halfspace(Set):
 
     def __post_init__(self) -> None:
         a = as_vector(self.normal, "halfspace a")
-        norm = float(np.linalg.norm(a))
-        if norm == 0.0:
-            raise ValueError("halfspace a must not be the zero vector")
         b = float(self.offset)
         if not np.isfinite(b):
             raise ValueError(f"halfspace b must be finite, got {b}")
-        object.__setattr__(self, "normal", a / norm)
-        object.__setattr__(self, "offset", b / norm)
-        object.__setattr__(self, "_normal_list", (a / norm).tolist())
+        unit_a, unit_b = unit_rows(a[None, :], [b], "halfspace")
+        object.__setattr__(self, "normal", unit_a[0])
+        object.__setattr__(self, "offset", float(unit_b[0]))
+        object.__setattr__(self, "_normal_list", unit_a[0].tolist())
 
     @property
     def dim(self) -> int:

@@ -97,7 +97,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .nonsmooth import Box, Intersection, NormBall, Polytope, common_bounding_box, polytope_bounding_box
-from .sets import Complement, Set, Tightened, as_vector, positive_number
+from .sets import Complement, Set, Tightened, as_vector, positive_number, unit_rows
 
 __all__ = [
     "DEFAULT_TIGHTNESS",
@@ -170,12 +170,12 @@ class SoftMaxAffine(Set):
         if A.ndim != 2 or A.shape[0] == 0 or A.shape[1] == 0 or not np.all(np.isfinite(A)):
             raise ValueError(f"soft-max normals must be a finite non-empty matrix, got shape {A.shape}")
         b = as_vector(self.offsets, "soft-max offsets", A.shape[0])
-        norms = np.linalg.norm(A, axis=1)
-        if np.any(norms == 0.0):
+        if np.any(np.abs(A).max(axis=1) == 0.0):
             raise ValueError("soft-max normals must not have a zero row")
-        object.__setattr__(self, "normals", A / norms[:, None])
-        object.__setattr__(self, "offsets", b / norms)
-        object.__setattr__(self, "_rows_list", ((A / norms[:, None]).tolist(), (b / norms).tolist()))
+        unit_A, unit_b = unit_rows(A, b, "soft-max")
+        object.__setattr__(self, "normals", unit_A)
+        object.__setattr__(self, "offsets", unit_b)
+        object.__setattr__(self, "_rows_list", (unit_A.tolist(), unit_b.tolist()))
         object.__setattr__(self, "k", positive_number(self.k, "soft-max sharpness k"))
         object.__setattr__(self, "shift", _finite(self.shift, "soft-max shift"))
 

@@ -378,6 +378,11 @@ class ExpressionSet(Set):
 
     The set is flagged smooth unless the expression uses ``abs``, ``min`` or
     ``max``; a non-smooth expression set cannot be used by the controller.
+    Where the derivative is ``0/0`` at a point where ``h`` is finite (the
+    centre of ``sqrt(x**2 + y**2) - 1``, a single point where ``h`` is not
+    differentiable), the gradient entry is taken as 0, as
+    :class:`~stlqp.sets.Ball` does at its centre; an infinite derivative is
+    kept (and refused by the controller).
 
     Parameters
     ----------
@@ -424,14 +429,22 @@ class ExpressionSet(Set):
         return self._compiled.value(x)
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
-        return self._compiled.gradient(x)
+        return self.value_and_gradient(x)[1]
 
     def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        return self._compiled.value_and_gradient(x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            value, grad = self._compiled.value_and_gradient(x)
+        undefined = np.isnan(grad) & np.isfinite(value)[..., None]
+        if np.any(undefined):
+            grad = np.where(undefined, 0.0, grad)
+        return value, grad
 
     def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
         out = self._compiled.both.floats(x)  # plain math (expr.ExpressionFunction.floats)
-        return out[0], out[1:]
+        value, grad = out[0], out[1:]
+        if not math.isfinite(math.fsum(grad)) and math.isfinite(value):
+            grad = [0.0 if math.isnan(g) else g for g in grad]
+        return value, grad
 
     def describe(self) -> str:
         return f"expression {self.text} <= 0"
@@ -561,6 +574,10 @@ def load_spec(path: str | Path) -> Problem:
     """
     source = str(path)
     p = Path(path)
+    if p.is_dir():
+        raise SpecError(source, "file", "is a directory, not a spec file")
+    if p.exists() and not p.is_file():  # a FIFO (reading it would block), a device
+        raise SpecError(source, "file", "not a regular file")
     try:
         with p.open("rb") as fh:
             raw = fh.read(MAX_SPEC_BYTES + 1)
@@ -570,7 +587,7 @@ def load_spec(path: str | Path) -> Problem:
     if len(raw) > MAX_SPEC_BYTES:
         raise SpecError(source, "file", f"larger than {MAX_SPEC_BYTES} bytes; a spec file is a few kilobytes")
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a leading byte-order mark is dropped
     except UnicodeDecodeError as exc:
         raise SpecError(source, "file", f"not UTF-8 text (byte {exc.start})") from None
     try:
@@ -586,6 +603,8 @@ def load_spec(path: str | Path) -> Problem:
         raise SpecError(source, where, f"not valid TOML: {message}") from None
     except RecursionError:
         raise SpecError(source, "file", "not valid TOML: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits (Python's int-string limit)
+        raise SpecError(source, "file", f"not valid TOML: {exc}".split("; use sys.")[0]) from None
     default_name = p.stem or source
     return parse_spec(data, source, default_name=default_name)
 
@@ -629,6 +648,9 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, sets, n, state_names)
     if dt >= t_final:
         r.fail("controller.dt", f"must be smaller than simulation.t_final = {t_final:g}, got {dt:g}")
+    size = simulation_size_problem(t_final, dt, substeps)
+    if size is not None:
+        r.fail("simulation.substeps" if substeps > MAX_SUBSTEPS else "controller.dt", size)
     return Problem(
         name=name,
         source=source,
@@ -1001,6 +1023,25 @@ def _controller(r: _Reader, raw: object) -> tuple[ControllerOptions, float, floa
     except ValueError as exc:  # pragma: no cover - everything is checked above
         r.fail("controller", str(exc))
     return options, margin, dt, bridging
+
+
+#: Most control steps (``t_final / dt``) and integration substeps per control
+#: step a spec may ask for in one run. A million steps take 10-30 s per run
+#: here; the limits turn a mistyped ``dt`` or ``t_final`` (``1e-12``, ``1e9``)
+#: into a clear error instead of hours of work or an out-of-memory failure.
+MAX_CONTROL_STEPS = 1_000_000
+MAX_SUBSTEPS = 100
+
+
+def simulation_size_problem(t_final: float, dt: float, substeps: int) -> str | None:
+    """What is wrong with a run of ``t_final / dt`` control steps of ``substeps`` substeps, or ``None``."""
+    if substeps > MAX_SUBSTEPS:
+        return f"at most {MAX_SUBSTEPS} integration steps per control period, got {substeps}"
+    steps = t_final / dt
+    if not steps <= MAX_CONTROL_STEPS:  # also catches an overflow to inf
+        return (f"t_final / dt = {t_final:g} / {dt:g} = {steps:.3g} control steps per run, "
+                f"more than {MAX_CONTROL_STEPS:.0e}; use a larger dt or a shorter t_final")
+    return None
 
 
 def default_t_final(formula: Formula) -> float:

@@ -716,8 +716,11 @@ class _Parser:
     def parse_number(self, what: str) -> tuple[float, _Token]:
         tok = self.tok
         if tok.kind == _NUMBER:
+            value = float(tok.text)
+            if not math.isfinite(value):  # 1e400 overflows: only the word inf means infinity
+                raise self.error(f"the number {tok.text} overflows a float; write inf for an unbounded interval")
             self.advance()
-            return float(tok.text), tok
+            return value, tok
         if self.is_word("inf"):
             self.advance()
             return math.inf, tok
