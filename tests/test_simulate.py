@@ -125,3 +125,23 @@ def test_simulate_uses_the_float_path_and_matches_the_adaptive_integrator():
     np.testing.assert_allclose(fast.x, ref.x, atol=1e-9)
     # closed form for constant (v, w) of the look-ahead point: heading th(t) = th0 + w t
     np.testing.assert_allclose(fast.x[-1, 2], 0.3 + 0.8 * 2.0, rtol=1e-12)
+
+
+def test_the_garbage_collector_is_restored_after_a_run():
+    # simulate turns Python's cyclic collector off during the loop (no pauses inside
+    # the timed solves) and must restore it, also when the run fails
+    import gc
+
+    system = single_integrator(2)
+    assert gc.isenabled()
+    simulate(lambda t, x: np.zeros(2), system, [0.0, 0.0], 0.1, dt=0.01)
+    assert gc.isenabled()
+    with pytest.raises(FloatingPointError):
+        simulate(lambda t, x: np.full(2, np.nan), system, [0.0, 0.0], 0.1, dt=0.01)
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        simulate(lambda t, x: np.zeros(2), system, [0.0, 0.0], 0.1, dt=0.01)
+        assert not gc.isenabled()  # left as the caller had it
+    finally:
+        gc.enable()

@@ -131,7 +131,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import SLACK_TOLERANCE, Controller, StepInfo
 from .dynamics import ControlAffine
 from .qp import INF, QPLayout
-from .simulate import QPStats, Trajectory, _zoh_matrices, control_grid
+from .simulate import QPStats, Trajectory, _no_gc_pauses, _zoh_matrices, control_grid
 
 __all__ = [
     "STATUS_NAMES",
@@ -1433,6 +1433,55 @@ def _step(
 
 
 # --------------------------------------------------------------------------- simulation
+def _batch_loop(
+    controller: Controller,
+    system: ControlAffine,
+    X: NDArray[np.float64],
+    n_steps: int,
+    h: float,
+    substeps: int,
+    control_times: NDArray[np.float64],
+    xs: NDArray[np.float64],
+    us: NDArray[np.float64],
+    infos: list[BatchInfo],
+) -> NDArray[np.float64]:
+    """The closed loop of :func:`simulate_batch`: fills ``xs``, ``us``, ``infos``; returns the last states."""
+    dt = h * substeps
+    if system.linear is not None:
+        phi, gamma = _zoh_matrices(system, h)
+        phiT, gammaT = phi.T, gamma.T
+
+    def rhs(Y: NDArray[np.float64], U: NDArray[np.float64]) -> NDArray[np.float64]:
+        return system.drift(Y) + np.einsum("sij,sj->si", system.input_matrix(Y), U)
+
+    hint: _Hint | None = None
+    prepared: dict[int, _Shared] = {}
+    for k in range(n_steps):
+        tk = control_times[k]
+        U, info, hint = _step(controller, float(tk), X, hint, refresh=k % 16 == 0, prepared=prepared)
+        infos.append(info)
+        if not np.all(np.isfinite(U)):
+            raise FloatingPointError(f"controller returned a non-finite input at t = {tk}")
+        base = 1 + k * substeps
+        if system.linear is not None:
+            drive = U @ gammaT
+            for i in range(substeps):
+                X = X @ phiT + drive
+                xs[base + i] = X
+        else:
+            for i in range(substeps):
+                k1 = rhs(X, U)
+                k2 = rhs(X + 0.5 * h * k1, U)
+                k3 = rhs(X + 0.5 * h * k2, U)
+                k4 = rhs(X + h * k3, U)
+                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                xs[base + i] = X
+        if not np.all(np.isfinite(xs[base : base + substeps])):
+            raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
+        us[k * substeps : (k + 1) * substeps] = U
+    return X
+
+
 def simulate_batch(
     controller: Controller,
     system: ControlAffine,
@@ -1496,39 +1545,9 @@ def simulate_batch(
     xs[0] = X
     control_times = t0 + dt * np.arange(n_steps)
     infos: list[BatchInfo] = []
-    if system.linear is not None:
-        phi, gamma = _zoh_matrices(system, h)
-        phiT, gammaT = phi.T, gamma.T
-
-    def rhs(Y: NDArray[np.float64], U: NDArray[np.float64]) -> NDArray[np.float64]:
-        return system.drift(Y) + np.einsum("sij,sj->si", system.input_matrix(Y), U)
-
     start = time.perf_counter()
-    hint: _Hint | None = None
-    prepared: dict[int, _Shared] = {}
-    for k in range(n_steps):
-        tk = control_times[k]
-        U, info, hint = _step(controller, float(tk), X, hint, refresh=k % 16 == 0, prepared=prepared)
-        infos.append(info)
-        if not np.all(np.isfinite(U)):
-            raise FloatingPointError(f"controller returned a non-finite input at t = {tk}")
-        base = 1 + k * substeps
-        if system.linear is not None:
-            drive = U @ gammaT
-            for i in range(substeps):
-                X = X @ phiT + drive
-                xs[base + i] = X
-        else:
-            for i in range(substeps):
-                k1 = rhs(X, U)
-                k2 = rhs(X + 0.5 * h * k1, U)
-                k3 = rhs(X + 0.5 * h * k2, U)
-                k4 = rhs(X + h * k3, U)
-                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                xs[base + i] = X
-        if not np.all(np.isfinite(xs[base : base + substeps])):
-            raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
-        us[k * substeps : (k + 1) * substeps] = U
+    with _no_gc_pauses():  # as in simulate: no collector passes inside the timed solves
+        X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1)

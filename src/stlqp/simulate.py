@@ -15,9 +15,11 @@ excursions between samples.
 
 from __future__ import annotations
 
+import gc
 import math
 import operator
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
@@ -268,7 +270,39 @@ def simulate(
             return out
 
     start = time.perf_counter()
-    for k in range(n_steps):
+    with _no_gc_pauses():
+        _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info)
+    us[-1] = us[-2] if n_steps else 0.0
+    wall = time.perf_counter() - start
+    t = t0 + h * np.arange(n_steps * substeps + 1)
+    return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
+
+
+@contextmanager
+def _no_gc_pauses():
+    """Python's cyclic garbage collector off for the duration (restored after).
+
+    A closed loop allocates one diagnostics tuple per step; every so many
+    allocations the collector scans all live objects, and with tens of
+    thousands of them alive its full passes took 0.1-0.3 s, landing inside
+    random solver calls (``qp.max_us`` of scenario 2 read 98-270 ms instead of
+    a few ms). The loop creates no reference cycles, so reference counting
+    frees everything; the collector resumes afterwards.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info) -> None:
+    """The sampled-data loop of :func:`simulate`: fills ``xs``, ``us`` and ``steps`` in place."""
+    m = system.input_dim
+    dt = h * substeps
+    for k in range(control_times.shape[0]):
         tk = control_times[k]
         if has_info:
             u, info = controller.step(tk, x)
@@ -283,10 +317,6 @@ def simulate(
         xs[1 + k * substeps : 1 + (k + 1) * substeps] = block
         us[k * substeps : (k + 1) * substeps] = u
         x = block[-1]
-    us[-1] = us[-2] if n_steps else 0.0
-    wall = time.perf_counter() - start
-    t = t0 + h * np.arange(n_steps * substeps + 1)
-    return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
 
 
 def simulate_many(

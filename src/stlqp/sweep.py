@@ -347,9 +347,27 @@ def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> li
             cluster.close()
 
 
+def _histogram_bins(values: NDArray[np.float64]) -> NDArray[np.float64] | int:
+    """Bin edges that show every run, also when all robustness values (nearly) coincide.
+
+    Matplotlib's automatic range for values that agree to 1e-11 (every run of
+    scenario 2 ends at the reach margin 0.05) makes bins narrower than a pixel,
+    so the bars vanish; the range is widened to at least 2 % of the largest
+    magnitude (or 1e-3) around the values, and 0 is kept in view.
+    """
+    if values.size == 0:
+        return 10
+    lo, hi = float(values.min()), float(values.max())
+    width = max(hi - lo, 0.02 * max(abs(lo), abs(hi)), 1e-3)
+    centre = 0.5 * (lo + hi)
+    lo, hi = min(centre - width, 0.0), max(centre + width, 0.0)
+    return np.linspace(lo, hi, min(60, max(10, int(np.sqrt(values.size)))) + 1)
+
+
 def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
     """``sweep.json`` and ``robustness_hist.png`` under ``out_dir``."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -359,13 +377,16 @@ def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
     fig = Figure(figsize=(8, 4.5), layout="constrained")
     ax = fig.subplots()
     finite = rob[np.isfinite(rob)]
-    ax.hist(finite, bins=min(60, max(10, int(np.sqrt(finite.size)))), color="#4c72b0", alpha=0.85)
+    ax.hist(finite, bins=_histogram_bins(finite), color="#4c72b0", alpha=0.85, edgecolor="white", linewidth=0.5)
     ax.axvline(0.0, color="#d62728", ls="--", label="robustness 0 (boundary)")
     ax.set_xlabel("robustness of the formula (exact sets)")
     ax.set_ylabel("runs")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    name = report.spec if len(report.spec) <= 60 else report.spec[:57] + "..."
     ax.set_title(
-        f"{report.spec}: {report.satisfied}/{report.samples} satisfied "
-        f"({100 * report.rate:.1f} %, 95 % CI {100 * report.rate_low:.1f}-{100 * report.rate_high:.1f} %)"
+        f"{name}\n{report.satisfied}/{report.samples} satisfied "
+        f"({100 * report.rate:.1f} %, 95 % CI {100 * report.rate_low:.1f}-{100 * report.rate_high:.1f} %)",
+        fontsize=10,
     )
     ax.legend()
     ax.grid(alpha=0.3)
