@@ -367,7 +367,7 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
     ax.set_ylabel(problem.state_names[1])
     ax.grid(alpha=0.3)
     scale = "" if equal else "  (axes not to scale)"
-    ax.set_title(f"{problem.name}\n{problem.formula_text}{scale}", fontsize=10)
+    ax.set_title(f"{problem.name}\n{_wrapped(problem.formula_text)}{scale}", fontsize=10)
     _legend_outside(ax)
     return fig
 
@@ -452,6 +452,20 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     axes[-1].set_xlim(0.0, t_end)
     fig.suptitle(f"{problem.name}: input and h(x(t)) per task (h <= 0 inside)", fontsize=10)
     return fig
+
+
+def _wrapped(formula: str, width: int = 70) -> str:
+    """The formula broken after ``&`` into lines of at most about ``width`` characters (titles)."""
+    lines, line = [], ""
+    for part in formula.split(" & "):
+        candidate = part if not line else f"{line} & {part}"
+        if line and len(candidate) > width:
+            lines.append(line + " &")
+            line = part
+        else:
+            line = candidate
+    lines.append(line)
+    return "\n".join(lines)
 
 
 def write_figures(
