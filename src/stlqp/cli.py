@@ -252,7 +252,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     for res in results:
         for path in res.files:
             print(f"wrote {path}")
-    return EXIT_OK if all(c.verified for r in results for c in r.claims if c.formulation == "sound") else EXIT_UNSATISFIED
+    return EXIT_OK if all(c.verified for r in results for c in r.claims if c.counts) else EXIT_UNSATISFIED
 
 
 def _cmd_check(args: argparse.Namespace) -> int:

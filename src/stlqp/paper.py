@@ -7,7 +7,20 @@ a few sentences of claims. This module re-runs each scenario, draws the
 figures the paper shows, and checks every claim numerically, marking it
 verified or not, for the paper's QP as written (``formulation = "paper"``)
 and for stlqp's sound default. The details the paper leaves out are chosen
-as recorded in ``docs/method.md`` and ``NOTES.md`` (items 7-9).
+as recorded in ``docs/method.md`` ("Details the paper leaves out").
+
+Verdicts
+--------
+A claim is *verified* when the measured runs have the property and no
+control instant needed stlqp's least-violation fallback (``docs/method.md``,
+"When the QP fails"): where the QP is infeasible the fallback, not the QP
+under test, produced the input, so a property that holds then is marked
+``via fallback`` instead. A claim *counts* (:attr:`Claim.counts`) when it is
+stlqp's own guarantee: the sound formulation of scenarios 1 and 2 and
+stlqp's translation of the formula in scenario 3. ``stlqp paper`` exits 0
+exactly when every counting claim is verified (:func:`deciding_claims`); the
+claims about the paper's QP and the paper's construction document the paper
+and never decide it.
 
 Scenario 2 (Lindemann and Dimarogonas 2019, Example 2): single integrator,
 ``F[5,15] |x - (10,0)| <= 5 & G[5,15] |x - (10,5)| <= 10``, box ``|u_i| <= 7``,
@@ -16,10 +29,12 @@ eight starts outside ``S1`` spread around it.
 Scenario 3 (motion planning): single integrator, box ``|u_i| <= 7`` (the
 paper's ``|u| <= 10`` "as in scenario 2"), ``G[0,8] Ss & F[0,2] C2 & F[2,4] C3
 & F[4,6] C4 & F[6,8] C1`` with ``Ss = {|x|_inf <= 2} & {|x| >= 1}`` (the
-paper's 1-norm square cannot contain the targets, NOTES item 5) and the
-diamonds ``C_i``; three starts in ``C1``. Run twice: (a) the paper's
-construction verbatim (its eight bridging sets and ``Sbar``, ``t_j = 1..8``),
-verified on the exact ``C_i``; (b) stlqp's translation of the formula itself.
+paper's 1-norm square cannot contain the targets, ``docs/method.md``) and the
+diamonds ``C_i``; three starts in ``C1``. Run twice: (a) the paper's sets
+(its eight bridging sets and ``Sbar``, ``t_j = 1..8``) driven by stlqp's
+sound QP (fixed CBF gain, slack on the PT-CLF rows), not by the paper's
+QP u P2, verified on the exact ``C_i``; (b) stlqp's translation of the
+formula itself.
 
 Scenario 1 (Section V, first example): the unstable system
 ``x1' = -x2 + x1^2 + x1 u``, ``x2' = x1 + x2 tanh(x2) + x2 u`` must reach the
@@ -31,8 +46,10 @@ two near the ends of the ellipse.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -43,35 +60,126 @@ from .controller import Controller, ControllerOptions, reach_and_stay
 from .dynamics import ControlAffine
 from .jsonsafe import jsonable
 from .nonsmooth import Intersection, NormBall
-from .plot import SetStyle, TaskLine, draw_set, draw_trajectories, overview_figure, run_colour, save
+from .plot import (
+    InputPanel, SetStyle, TaskLine, draw_set, draw_trajectories, input_figure, overview_figure, run_colour, save,
+)
 from .qp import InputPolytope
 from .schedule import Schedule, build_schedule
 from .sets import Ball, Complement, Ellipse, Set
 from .simulate import Trajectory, simulate
 from .verify import RunReport, verify_run
 
-__all__ = ["Claim", "ScenarioResult", "scenario1", "scenario2", "scenario3", "run_scenarios", "format_claims"]
+__all__ = [
+    "Claim", "ScenarioResult", "scenario1", "scenario2", "scenario3", "run_scenarios", "format_claims",
+    "deciding_claims", "VERDICTS",
+]
+
+#: The verdicts of a claim: the property holds and the QP under test produced every input;
+#: it holds but only because the fallback produced the input where that QP was infeasible; it fails.
+VERDICTS = ("verified", "via fallback", "NOT verified")
+
+#: The paper's stated input bound ``|u| <= 10`` (Section V, scenarios 2 and 3), drawn for comparison.
+PAPER_INPUT_NORM_BOUND = 10.0
 
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper and whether the reproduction confirms it."""
+    """One claim of the paper and whether the reproduction confirms it.
+
+    Attributes
+    ----------
+    scenario : str
+    text : str
+        The claim, as the paper makes it.
+    formulation : str
+        Which controller the runs used (``"sound"``, ``"paper"``, or a scenario 3 variant).
+    verified : bool
+        ``verdict == "verified"``.
+    measured : str
+        What the runs showed.
+    counts : bool
+        This claim is stlqp's own guarantee and decides the exit code of ``stlqp paper``.
+    verdict : str
+        One of :data:`VERDICTS`; derived from ``verified`` when omitted.
+    """
 
     scenario: str
     text: str
     formulation: str
     verified: bool
     measured: str
+    counts: bool
+    verdict: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.verdict:
+            object.__setattr__(self, "verdict", VERDICTS[0] if self.verified else VERDICTS[2])
+        if self.verdict not in VERDICTS or self.verified != (self.verdict == VERDICTS[0]):
+            raise ValueError(f"verdict {self.verdict!r} does not agree with verified={self.verified}")
+
+    @classmethod
+    def judged(
+        cls, scenario: str, text: str, formulation: str, holds: bool, measured: str, counts: bool,
+        fallback: tuple[int, int] = (0, 0),
+    ) -> Claim:
+        """The claim with its verdict: ``holds`` on the runs, ``fallback = (fallback steps, QP steps)``.
+
+        A property that holds while the fallback produced some inputs is ``"via fallback"``
+        (module docstring, "Verdicts"), and ``measured`` says at how many steps.
+        """
+        used, total = fallback
+        if holds and used:
+            share = 100.0 * used / total if total else math.nan
+            measured += (f"; verified only thanks to the fallback (stlqp's least-violation input where the QP "
+                         f"was infeasible) at {used} of {total} steps ({share:.1f} %)")
+            return cls(scenario, text, formulation, False, measured, counts, VERDICTS[1])
+        return cls(scenario, text, formulation, bool(holds), measured, counts)
 
 
 @dataclass(frozen=True)
 class ScenarioResult:
-    """What one scenario produced: claims, the table rows, and the files written."""
+    """What one scenario produced: claims, the table rows, the run parameters, and the files written."""
 
     name: str
     claims: tuple[Claim, ...]
     rows: tuple[dict, ...]
     files: tuple[str, ...] = field(default_factory=tuple)
+    parameters: dict = field(default_factory=dict)
+    versions: dict = field(default_factory=dict)
+
+
+def deciding_claims(results: list[ScenarioResult]) -> list[Claim]:
+    """The claims that decide the exit code of ``stlqp paper``: those with ``counts``."""
+    return [c for r in results for c in r.claims if c.counts]
+
+
+def _fallback_steps(reports) -> tuple[int, int]:
+    """``(steps where the fallback produced the input, steps with a QP)`` over runs (:class:`QPStats`)."""
+    return sum(r.qp.failures for r in reports), sum(r.qp.solves for r in reports)
+
+
+def _options_parameters(options: ControllerOptions) -> dict:
+    """The controller options of a run, for ``scenarioN.json``."""
+    return asdict(options)
+
+
+def _finish(result: ScenarioResult, out_dir: Path, stem: str, parameters: dict) -> ScenarioResult:
+    """``result`` with its parameters and package versions, written to ``out_dir/stem.json``."""
+    from .report import versions
+
+    done = dataclasses.replace(result, parameters=parameters, versions=versions())
+    path = out_dir / f"{stem}.json"
+    path.write_text(json.dumps(jsonable(asdict(done)), indent=2))
+    return dataclasses.replace(done, files=done.files + (str(path),))
+
+
+def _progress(label: str, total: int):
+    """The progress bar ``stlqp run`` draws (``cli._Progress``), on stderr if it is a terminal, shown at 0."""
+    from .cli import _Progress
+
+    bar = _Progress(sys.stderr, label, enabled=sys.stderr.isatty())
+    bar(0, total)
+    return bar
 
 
 SCENARIO1_STARTS = ((-8.5, 0.1), (8.5, -0.1), (-4.0, 0.6), (3.0, -0.8))
@@ -86,8 +194,6 @@ def scenario_problem(number: str):
 
 def _with_options(problem, **changes):
     """``problem`` with some controller options changed."""
-    import dataclasses
-
     return dataclasses.replace(problem, options=dataclasses.replace(problem.options, **changes))
 
 
@@ -97,6 +203,7 @@ def _paper_h2(x: np.ndarray) -> np.ndarray:
 
 
 def _first_time(traj: Trajectory, mask: np.ndarray) -> float:
+    """First sample time of ``traj`` where ``mask`` holds; ``inf`` if never."""
     idx = np.flatnonzero(mask)
     return float(traj.t[idx[0]]) if idx.size else math.inf
 
@@ -114,6 +221,12 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
         Tightening of the target ``S1`` in the controller.
     t_final : float
         Simulated horizon (the claim is checked on ``[10, t_final]``).
+
+    Returns
+    -------
+    ScenarioResult
+        Claims for both formulations (only the sound ones count), one row per run, the run
+        parameters and package versions; ``scenario1.json`` holds all of it.
     """
     out_dir = Path(out_dir)
     problem = scenario_problem("1")
@@ -122,17 +235,22 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
     deadline = 10.0
     runs: dict[str, list[Trajectory]] = {}
     rows: list[dict] = []
-    for formulation in ("sound", "paper"):
-        options = ControllerOptions(
+    options_of = {
+        formulation: ControllerOptions(
             mu=problem.options.mu, gains="tight" if formulation == "sound" else "paper", formulation=formulation
         )
+        for formulation in ("sound", "paper")
+    }
+    for formulation, options in options_of.items():
         # the paper's QP u P1 with the safe-set row: the reach row stays on after T (Corollary 2),
         # as in the paper; the spec's formula G[0,inf) S2 & G[10,inf) S1 is what it is verified against
         controller = Controller(system, reach_and_stay(s1.tightened(margin), deadline, safe=s2, label="S1"), options=options)
         runs[formulation] = []
-        for x0 in problem.x0:
+        bar = _progress(f"scenario 1, {formulation} QP", len(problem.x0))
+        for i, x0 in enumerate(problem.x0):
             traj = simulate(controller, system, x0, t_final, dt)
             runs[formulation].append(traj)
+            bar(i + 1, len(problem.x0))
             h1, h2 = s1.value(traj.x), s2.value(traj.x)
             reach = _first_time(traj, h1 <= 0.0)
             after = traj.t >= min(reach, deadline)
@@ -148,92 +266,129 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
                     "first_exit_S2": _first_time(traj, h2 > 0.0),
                     "max_abs_u": float(np.abs(traj.u).max()),
                     "qp_failures": stats.failures,
+                    "qp_solves": stats.solves,
                     "qp_median_us": stats.median_us,
                 }
             )
-    claims = []
-    for formulation in ("sound", "paper"):
-        mine = [r for r in rows if r["formulation"] == formulation]
-        worst_reach = max(r["reach_time_S1"] for r in mine)
-        worst_stay = max(r["max_h1_after_reach"] for r in mine)
-        worst_h2 = max(r["max_h2"] for r in mine)
-        claims += [
-            Claim("1", "trajectories reach S1 within the prescribed time T = 10 s", formulation,
-                  worst_reach <= deadline, f"latest reach time {worst_reach:.3f} s"),
-            Claim("1", "trajectories stay in S1 after reaching it", formulation,
-                  worst_stay <= 0.0, f"largest h1 after reaching {worst_stay:.2e}"),
-            Claim("1", "trajectories remain in S2 at all times", formulation,
-                  worst_h2 <= 0.0, f"largest h2 {worst_h2:.4f} (distance-like; paper's scale "
-                  f"{max(r['max_h2_paper_scale'] for r in mine):.4f})"),
-        ]
-    files = _scenario1_figures(out_dir, runs, s1, s2, deadline)
-    result = ScenarioResult("scenario 1", tuple(claims), tuple(rows), files)
-    path = out_dir / "scenario1.json"
-    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
-    return ScenarioResult(result.name, result.claims, result.rows, files + (str(path),))
+    claims = [c for formulation in options_of for c in _scenario1_claims(formulation, rows, deadline)]
+    files = _scenario1_figures(out_dir, runs, problem, deadline, dt)
+    parameters = {
+        "dt": dt, "t_final": t_final, "margin": margin, "deadline": deadline, "starts": [list(x) for x in problem.x0],
+        "controllers": {name: _options_parameters(o) for name, o in options_of.items()},
+    }
+    return _finish(ScenarioResult("scenario 1", tuple(claims), tuple(rows), files), out_dir, "scenario1", parameters)
 
 
-def _scenario1_figures(out_dir: Path, runs, s1, s2, deadline) -> tuple[str, ...]:
+def _scenario1_claims(formulation: str, rows: list[dict], deadline: float) -> list[Claim]:
+    """The three claims of scenario 1 (Section V: reach ``S1`` by ``T``, stay, never leave ``S2``) on ``rows``."""
+    mine = [r for r in rows if r["formulation"] == formulation]
+    worst_reach = max(r["reach_time_S1"] for r in mine)
+    worst_stay = max(r["max_h1_after_reach"] for r in mine)
+    worst_h2 = max(r["max_h2"] for r in mine)
+    fallback = (sum(r["qp_failures"] for r in mine), sum(r["qp_solves"] for r in mine))
+    counts = formulation == "sound"
+    return [
+        Claim.judged("1", "trajectories reach S1 within the prescribed time T = 10 s", formulation,
+                     worst_reach <= deadline, f"latest reach time {worst_reach:.3f} s", counts, fallback),
+        Claim.judged("1", "trajectories stay in S1 after reaching it", formulation,
+                     worst_stay <= 0.0, f"largest h1 after reaching {worst_stay:.2e}", counts, fallback),
+        Claim.judged("1", "trajectories remain in S2 at all times", formulation,
+                     worst_h2 <= 0.0, f"largest h2 {worst_h2:.4f} (distance-like; paper's scale "
+                     f"{max(r['max_h2_paper_scale'] for r in mine):.4f})", counts, fallback),
+    ]
+
+
+def _set_palette(problem) -> dict[str, str]:
+    """Set name -> colour, as ``stlqp run`` colours the sets of the same spec (``report.SET_COLOURS``)."""
+    from .report import _set_colours
+
+    return _set_colours(list(problem.used_sets()))
+
+
+def _x0_label(x0) -> str:
+    """``x0 = (a, b)`` for a legend."""
+    return "x0 = (" + ", ".join(f"{v:g}" for v in x0) + ")"
+
+
+def _scenario1_figures(out_dir: Path, runs, problem, deadline, dt) -> tuple[str, ...]:
+    """``scenario1.png`` (the plane, both formulations) and ``scenario1_time.png`` (h1, h2, |u| over time)."""
+    colours = _set_palette(problem)
+    p1 = save(_scenario1_plane(runs, problem.sets, colours, dt), out_dir / "scenario1.png")
+    p2 = save(_scenario1_time(runs, problem.sets, deadline, dt), out_dir / "scenario1_time.png")
+    return (str(p1), str(p2))
+
+
+def _scenario1_plane(runs, sets, colours, dt):
+    """Trajectories of both formulations in the plane, with ``S1``, ``S2`` and the worst exits of ``S2``."""
     from matplotlib.figure import Figure
 
-    from .plot import draw_set, draw_trajectories
-
+    s1, s2 = sets["S1"], sets["S2"]
     limits = (-9.8, 9.8, -1.6, 1.6)
     fig = Figure(figsize=(13, 7.5), layout="constrained")
     axes = fig.subplots(2, 1)
+    titles = {
+        "sound": "stlqp sound QP (fixed CBF gain 1, tight PT-CLF gains): stays in S2",
+        "paper": "paper's QP verbatim (free CBF gain lam: the safety row binds only exactly on the boundary, "
+                 "which the samples miss): leaves S2",
+    }
     for ax, formulation in zip(axes, ("sound", "paper")):
-        draw_set(ax, s2, limits, SetStyle("#4c72b0", label="S2 (stay in, always)"))
-        draw_set(ax, s1, limits, SetStyle("#dd8452", alpha=0.35, label="S1 (reach by T = 10 s, stay)"))
-        draw_trajectories(ax, runs[formulation], [f"x0 = ({tr.x0[0]:g}, {tr.x0[1]:g})" for tr in runs[formulation]])
+        draw_set(ax, s2, limits, SetStyle(colours["S2"], label="S2 (stay in, always)"))
+        draw_set(ax, s1, limits, SetStyle(colours["S1"], alpha=0.2, label="S1 = unit disk (reach by T = 10 s, stay)"))
+        draw_trajectories(ax, runs[formulation], [_x0_label(tr.x0) for tr in runs[formulation]])
         exits = [tr for tr in runs[formulation] if s2.value(tr.x).max() > 0]
         for tr in exits:
-            k = int(np.argmax(s2.value(tr.x)))
-            ax.plot(*tr.x[k], "*", color="k", ms=11)
+            ax.plot(*tr.x[int(np.argmax(s2.value(tr.x)))], "*", color="k", ms=11)
         if exits:
             ax.plot([], [], "*", color="k", ms=11, label="farthest outside S2")
+        ax.plot([], [], "o", color="0.3", mfc="white", label="start")
+        ax.plot([], [], "x", color="0.3", mew=2, label="end")
         ax.set_xlim(limits[:2])
         ax.set_ylim(limits[2:])
         ax.set_xlabel("x1")
         ax.set_ylabel("x2")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-        title = {
-            "sound": "stlqp sound QP (fixed CBF gain 1, tight PT-CLF gains): stays in S2",
-            "paper": "paper's QP u P2 verbatim (free CBF gain lam): leaves S2 (NOTES item 1)",
-        }[formulation]
-        ax.set_title(title)
-    fig.suptitle("Scenario 1: reach S1 by T = 10 s and stay, never leave S2 (dt = 1 ms, ZOH)")
-    p1 = save(fig, out_dir / "scenario1.png")
+        ax.set_title(titles[formulation])
+    fig.suptitle(f"Scenario 1: reach S1 by T = 10 s and stay, never leave S2 (dt = {dt:g} s, input held)\n"
+                 "axes not to scale: x2 is stretched, S1 is the unit disk")
+    return fig
 
-    fig = Figure(figsize=(12, 7.5), layout="constrained")
+
+def _scenario1_time(runs, sets, deadline, dt):
+    """``h1``, ``h2`` and ``|u|`` over a linear time axis, one column per formulation, colours keyed to ``x0``."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MultipleLocator
+
+    s1, s2 = sets["S1"], sets["S2"]
+    fig = Figure(figsize=(12, 8), layout="constrained")
     axes = fig.subplots(3, 2, sharex=True)
     for col, formulation in enumerate(("sound", "paper")):
-        trajs = runs[formulation]
-        for i, tr in enumerate(trajs):
-            axes[0, col].plot(tr.t, s1.value(tr.x), color=run_colour(i), lw=1.2)
+        for i, tr in enumerate(runs[formulation]):
+            axes[0, col].plot(tr.t, s1.value(tr.x), color=run_colour(i), lw=1.2, label=_x0_label(tr.x0))
             axes[1, col].plot(tr.t, s2.value(tr.x), color=run_colour(i), lw=1.2)
             axes[2, col].plot(tr.t, np.abs(tr.u[:, 0]), color=run_colour(i), lw=1.0, drawstyle="steps-post")
-        axes[0, col].axvline(deadline, color="#d62728", ls="--", label="deadline T = 10 s")
-        axes[0, col].set_ylabel("h1 = |x| - 1")
+        axes[0, col].axvline(deadline, color="#d62728", ls="--", label=f"deadline T = {deadline:g} s")
+        axes[0, col].set_ylabel("h1 = |x| - 1 (<= 0: in S1)")
         axes[1, col].set_ylabel("h2 (<= 0 required)")
         axes[2, col].set_ylabel("|u(t)|")
         axes[2, col].set_yscale("log")
+        axes[2, col].set_ylim(bottom=1e-4)
         axes[2, col].set_xlabel("t [s]")
-        axes[0, col].set_title(formulation)
+        axes[2, col].xaxis.set_major_locator(MultipleLocator(1.0))
+        axes[2, col].set_xlim(0.0, max(tr.t[-1] for tr in runs[formulation]))
+        axes[0, col].set_title({"sound": "stlqp sound QP", "paper": "paper's QP verbatim"}[formulation])
         for r in range(3):
             axes[r, col].axhline(0.0, color="k", lw=0.8)
             axes[r, col].grid(alpha=0.3)
-        axes[2, col].set_ylim(bottom=1e-4)
-        axes[0, col].legend(fontsize=8)
-        axes[1, col].set_xscale("symlog", linthresh=1.0)
-    fig.suptitle("Scenario 1 over time (time axis linear to 1 s, then logarithmic)")
-    p2 = save(fig, out_dir / "scenario1_time.png")
-    return (str(p1), str(p2))
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    fig.suptitle(f"Scenario 1 over time (dt = {dt:g} s, input held)")
+    return fig
 
 
 @dataclass(frozen=True)
 class _Batch:
-    """Runs of one controller on one formula: schedule, trajectories, reports."""
+    """Runs of one controller on one formula: the controller's schedule, trajectories, reports."""
 
     schedule: Schedule
     trajectories: tuple[Trajectory, ...]
@@ -251,28 +406,40 @@ def _run_formula(
     t_final: float,
     dt: float,
     margin: float,
+    progress_label: str,
 ) -> _Batch:
-    """Schedule ``control_formula``, simulate each start, verify ``verify_formula`` on exact sets."""
+    """Schedule ``control_formula``, simulate each start, verify ``verify_formula`` on exact sets.
+
+    The reach times in the reports are those of ``verify_formula``'s own reach tasks (its
+    schedule, built only for that: :func:`stlqp.verify.verify_run` reads the reach windows from
+    a schedule), so a target of the verification formula that is never entered shows as ``inf``
+    against its deadline even when the controller drove to other sets.
+    """
     schedule = build_schedule(control_formula, sets, options, margin=margin, check=False, initial_states=starts)
+    tasks = schedule if control_formula == verify_formula else build_schedule(
+        verify_formula, sets, options, margin=margin, check=False)
     controller = Controller(system, schedule.phases, limits, options)
     trajs, reports = [], []
-    for x0 in starts:
+    bar = _progress(progress_label, len(starts))
+    for i, x0 in enumerate(starts):
         traj = simulate(controller, system, x0, t_final, dt)
         trajs.append(traj)
-        reports.append(verify_run(verify_formula, sets, traj, limits, schedule if control_formula == verify_formula else None))
+        reports.append(verify_run(verify_formula, sets, traj, limits, tasks))
+        bar(i + 1, len(starts))
     return _Batch(schedule, tuple(trajs), tuple(reports))
 
 
-def _run_spec(problem, dt: float) -> _Batch:
-    """``stlqp.spec.run`` on a problem (what ``stlqp run`` does), as a batch."""
+def _run_spec(problem, dt: float, progress_label: str) -> _Batch:
+    """``stlqp.spec.run`` on a problem (what ``stlqp run`` does), as a batch, with a progress bar."""
     from .spec import build, run
 
     _, schedule = build(problem)
-    results = run(problem, dt=dt, schedule=schedule)
+    results = run(problem, dt=dt, schedule=schedule, progress=_progress(progress_label, len(problem.x0)))
     return _Batch(schedule, tuple(t for t, _ in results), tuple(r for _, r in results))
 
 
 def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> list[dict]:
+    """One row per run: the formulation and :meth:`RunReport.to_dict`, plus ``extra``."""
     rows = []
     for report in batch.reports:
         row = {"formulation": formulation, **report.to_dict()}
@@ -288,63 +455,175 @@ SCENARIO2_STARTS = (
 )
 
 
+#: The time of the input jump the paper reports for scenario 2 ("the control input jumps at t = 5 sec").
+PAPER_JUMP_TIME = 5.0
+#: Jump test: mean ``max_i |u_i|`` over this many seconds after ``PAPER_JUMP_TIME`` minus the mean
+#: over as many seconds before (a window of samples, so one control step does not decide it) ...
+JUMP_WINDOW = 0.1
+#: ... counts as a jump above this size (1/14 of the box bound 7: the input sits near 0 before).
+JUMP_THRESHOLD = 0.5
+
+
 def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
-    """Scenario 2 from ``scenarios/scenario2.toml``: sound and paper QPs (``stlqp.spec.run``)."""
+    """Scenario 2 from ``scenarios/scenario2.toml``: sound and paper QPs (``stlqp.spec.run``).
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder for ``scenario2_sound.png``, ``scenario2_paper.png`` and ``scenario2.json``.
+    dt : float
+        Control period (input held in between).
+
+    Returns
+    -------
+    ScenarioResult
+        Four claims per formulation (only the sound ones count), one row per run, the run
+        parameters and package versions.
+    """
     out_dir = Path(out_dir)
     problem = scenario_problem("2")
-    sets = dict(problem.sets)
-    batches = {
-        "sound": _run_spec(problem, dt),
-        "paper": _run_spec(_with_options(problem, formulation="paper", gains="paper"), dt),
-    }
+    variants = {"sound": problem, "paper": _with_options(problem, formulation="paper", gains="paper")}
+    batches = {name: _run_spec(p, dt, f"scenario 2, {name} QP") for name, p in variants.items()}
     rows, claims = [], []
     for formulation, batch in batches.items():
-        jumps, still_to_go = [], []
-        for traj in batch.trajectories:
-            before = np.abs(traj.u[(traj.t >= 4.9) & (traj.t < 5.0)]).max(axis=1).mean()
-            after = np.abs(traj.u[(traj.t >= 5.0) & (traj.t < 5.1)]).max(axis=1).mean()
-            jumps.append(float(after - before))
-            # a run whose way into S1 ended inside S2 already has nothing left to do at t = 5
-            still_to_go.append(bool(sets["S2"].value(traj.x[np.searchsorted(traj.t, 5.0)]) > 0.0))
-        rows += _report_rows(formulation, batch)
-        for row, jump in zip(rows[-len(jumps):], jumps):
+        jumps, still_to_go = _input_jumps(batch, problem.sets["S2"])
+        batch_rows = _report_rows(formulation, batch)
+        for row, jump in zip(batch_rows, jumps):
             row["input_jump_at_5s"] = jump
-        reps = batch.reports
-        worst = min(r.robustness for r in reps)
-        late = [k for r in reps for k in r.late]
-        biggest = max(r.max_input for r in reps)
-        failures = sum(r.qp.failures for r in reps)
-        claims += [
-            Claim("2", "trajectories from outside S1 reach S1 by t = 5, stay in S1 on [5, 15] and reach S2 by t = 15",
-                  formulation, all(r.satisfied for r in reps) and not late,
-                  f"{sum(r.satisfied for r in reps)}/{len(reps)} runs satisfy the formula, least robustness "
-                  f"{worst:.3f}, late: {late or 'none'}, QP fallbacks {failures}"),
-            Claim("2", "the input satisfies |u_x|, |u_y| <= 7", formulation, biggest <= 7.0 + 1e-9,
-                  f"largest |u_i| {biggest:.6f}"),
-            Claim("2", "the control input jumps at t = 5 s, when the trajectories reach S1", formulation,
-                  all(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go),
-                  f"{sum(abs(j) > 0.5 for j, go in zip(jumps, still_to_go) if go)} of the {sum(still_to_go)} runs "
-                  f"not yet in S2 at t = 5 s jump (change of |u|_inf {min((j for j, go in zip(jumps, still_to_go) if go), default=0.0):.2f}"
-                  f" to {max(jumps):.2f}); {len(jumps) - sum(still_to_go)} already in S2 need no jump"),
-        ]
-    files = []
-    styles = {"S1": (sets["S1"], SetStyle("#4c72b0", label="S1 (reach by 5, hold on [5, 15])")),
-              "S2": (sets["S2"], SetStyle("#dd8452", alpha=0.3, label="S2 (reach by 15)"))}
+        rows += batch_rows
+        claims += _scenario2_claims(formulation, batch, jumps, still_to_go, _box_bounds(problem)[0])
+    files = _scenario2_figures(out_dir, problem, batches, dt)
+    parameters = {
+        "dt": dt, "t_final": problem.t_final, "margin": problem.margin, "starts": [list(x) for x in problem.x0],
+        "input_box": [list(map(float, b)) for b in problem.input_box],
+        "jump_test": {"time": PAPER_JUMP_TIME, "window": JUMP_WINDOW, "threshold": JUMP_THRESHOLD},
+        "controllers": {name: _options_parameters(p.options) for name, p in variants.items()},
+    }
+    return _finish(ScenarioResult("scenario 2", tuple(claims), tuple(rows), files), out_dir, "scenario2", parameters)
+
+
+def _box_bounds(problem) -> tuple[float, float]:
+    """``(max_i |u_i|, max |u|_2)`` over the input box ``lo <= u <= hi``.
+
+    Both are attained at a corner ``c`` with ``c_i = max(|lo_i|, |hi_i|)`` (a convex function is
+    largest over a polytope at a vertex): ``max_i c_i`` and ``|c|_2`` (``7 sqrt 2`` for ``|u_i| <= 7``).
+    """
+    lo, hi = problem.input_box
+    corner = np.maximum(np.abs(lo), np.abs(hi))
+    return float(corner.max()), float(np.linalg.norm(corner))
+
+
+def _input_jumps(batch: _Batch, s2: Set) -> tuple[list[float], list[bool]]:
+    """Per run: the jump of ``max_i |u_i|`` at ``PAPER_JUMP_TIME``, and whether the run is still outside ``S2`` then.
+
+    The jump is the mean over ``[t, t + JUMP_WINDOW)`` minus the mean over ``[t - JUMP_WINDOW, t)``.
+    A run already in ``S2`` at ``t`` has nothing left to do, so no jump is expected of it.
+    """
+    t0, jumps, still_to_go = PAPER_JUMP_TIME, [], []
+    for traj in batch.trajectories:
+        inf_norm = np.abs(traj.u).max(axis=1)
+        before = inf_norm[(traj.t >= t0 - JUMP_WINDOW) & (traj.t < t0)].mean()
+        after = inf_norm[(traj.t >= t0) & (traj.t < t0 + JUMP_WINDOW)].mean()
+        jumps.append(float(after - before))
+        still_to_go.append(bool(s2.value(traj.x[np.searchsorted(traj.t, t0)]) > 0.0))
+    return jumps, still_to_go
+
+
+def _reach_times(batch: _Batch, set_name: str) -> list[float]:
+    """Per run: the first time in the exact set ``set_name`` (its reach task of the schedule)."""
+    key = next(t.reach_key for t in batch.schedule.reach_tasks() if t.set_name == set_name)
+    return [r.reach_times[key] for r in batch.reports]
+
+
+def _phase_switch(schedule: Schedule, t: float) -> str:
+    """``"phase switch at t = 5 s to 'keep S1, reach S2'"`` for the phase of ``schedule`` starting at ``t``."""
+    phase = next((p for p in schedule.phases if abs(p.start - t) < 1e-9), None)
+    if phase is None:
+        return f"no phase switch at t = {t:g} s"
+    keep = ", ".join(k.label for k in phase.keep) or "nothing"
+    reach = ", ".join(r.label for r in phase.reach) or "nothing"
+    return f"the phase switch at t = {t:g} s (from then on: keep {keep}, reach {reach})"
+
+
+def _scenario2_claims(formulation: str, batch: _Batch, jumps, still_to_go, box: float) -> list[Claim]:
+    """The four claims of scenario 2 (Section V) on one batch of runs."""
+    reps = batch.reports
+    counts = formulation == "sound"
+    fallback = _fallback_steps(reps)
+    late = [k for r in reps for k in r.late]
+    biggest = max(r.max_input for r in reps)
+    moving = [j for j, go in zip(jumps, still_to_go) if go]
+    jumped = [j for j in moving if abs(j) > JUMP_THRESHOLD]
+    reach_s1 = _reach_times(batch, "S1")
+    size = f"jump sizes range from {min(moving):.2f} to {max(moving):.2f} across these runs" if moving else "no run to jump"
+    return [
+        Claim.judged("2", "trajectories from outside S1 reach S1 by t = 5, stay in S1 on [5, 15] and reach S2 by t = 15",
+                     formulation, all(r.satisfied for r in reps) and not late,
+                     f"{sum(r.satisfied for r in reps)}/{len(reps)} runs satisfy the formula, least robustness "
+                     f"{min(r.robustness for r in reps):.3f}, late: {late or 'none'}", counts, fallback),
+        Claim.judged("2", f"the input satisfies |u_x|, |u_y| <= {box:g}", formulation, biggest <= box + 1e-9,
+                     f"largest |u_i| {biggest:.6f}", counts, fallback),
+        Claim.judged("2", f"the control input jumps at t = {PAPER_JUMP_TIME:g} s", formulation,
+                     len(jumped) == len(moving),
+                     f"max_i |u_i| jumps (by more than {JUMP_THRESHOLD:g}) in {len(jumped)} of the {len(moving)} runs "
+                     f"not yet in S2 at t = {PAPER_JUMP_TIME:g} s; {size}; {len(jumps) - len(moving)} run(s) "
+                     f"already in S2 need no jump", counts, fallback),
+        Claim.judged("2", f"(the paper's explanation) the jump at t = {PAPER_JUMP_TIME:g} s happens when the "
+                     "trajectories reach S1", formulation,
+                     all(abs(t - PAPER_JUMP_TIME) <= JUMP_WINDOW for t in reach_s1),
+                     f"the runs reach S1 at {min(reach_s1):.2f}-{max(reach_s1):.2f} s and stay there; the jump comes "
+                     f"from {_phase_switch(batch.schedule, PAPER_JUMP_TIME)}", False, fallback),
+    ]
+
+
+def _switch_times(schedule: Schedule, t_end: float) -> list[float]:
+    """Times in ``(0, t_end)`` where a phase of ``schedule`` starts or ends (the rows of the QP change)."""
+    return sorted({t for p in schedule.phases for t in (p.start, p.end) if 0.0 < t < t_end})
+
+
+def _fallback_times(traj: Trajectory) -> np.ndarray:
+    """The control instants of ``traj`` where the fallback, not the QP, produced the input."""
+    return np.array([t for t, step in zip(traj.control_times, traj.steps) if step.status == "fallback"])
+
+
+def _input_panels(problem, batch: _Batch) -> tuple[InputPanel, InputPanel]:
+    """``|u|_2`` against the box's largest ``|u|_2`` (and the paper's ``|u| <= 10``), ``max_i |u_i|`` against the box.
+
+    Control instants where the fallback produced the input are ticked at the top of the first panel.
+    """
+    inf_bound, two_bound = _box_bounds(problem)
+    paper = ((PAPER_INPUT_NORM_BOUND, f"paper's |u| <= {PAPER_INPUT_NORM_BOUND:g}"),)
+    events = tuple(_fallback_times(traj) for traj in batch.trajectories)
+    return (
+        InputPanel("2", two_bound, paper, f"largest |u|_2 in the box: {inf_bound:g} sqrt(2) = {two_bound:.2f}"
+                   if np.isclose(two_bound, inf_bound * math.sqrt(2.0)) else f"largest |u|_2 in the box: {two_bound:.2f}",
+                   events, "fallback input (QP infeasible)"),
+        InputPanel("inf", inf_bound, bound_label=f"box |u_i| <= {inf_bound:g}"),
+    )
+
+
+def _scenario2_figures(out_dir: Path, problem, batches: dict[str, _Batch], dt: float) -> tuple[str, ...]:
+    """``scenario2_<formulation>.png``: plane, both input norms, ``h`` of ``S1`` and ``S2`` over time."""
+    sets, colours = problem.sets, _set_palette(problem)
+    styles = {"S1": (sets["S1"], SetStyle(colours["S1"], label="S1 (reach by 5, hold on [5, 15])")),
+              "S2": (sets["S2"], SetStyle(colours["S2"], alpha=0.3, label="S2 (reach by 15)"))}
     tasks = [TaskLine("S1", sets["S1"], deadline=5.0, window=(5.0, 15.0)), TaskLine("S2", sets["S2"], deadline=15.0)]
+    files = []
     for formulation, batch in batches.items():
+        used, total = _fallback_steps(batch.reports)
+        name = "stlqp sound QP" if formulation == "sound" else "paper's QP verbatim"
+        note = f"\nQP infeasible, fallback input at {used} of {total} steps = {100.0 * used / total:.1f} %" if used else ""
         fig = overview_figure(
-            f"Scenario 2 ({formulation} QP): F[5,15] S2 & G[5,15] S1, |u_i| <= 7, dt = {dt:g} s",
-            batch.trajectories, styles, tasks, input_bound=7.0, marks=(5.0,), input_norm="inf",
+            f"Scenario 2, {name}: {problem.formula_text}, |u_i| <= {_box_bounds(problem)[0]:g}, dt = {dt:g} s{note}",
+            batch.trajectories, styles, tasks, marks=_switch_times(batch.schedule, problem.t_final),
+            run_labels=[_x0_label(r.x0) for r in batch.reports], input_panels=_input_panels(problem, batch),
         )
         files.append(str(save(fig, out_dir / f"scenario2_{formulation}.png")))
-    result = ScenarioResult("scenario 2", tuple(claims), tuple(rows), tuple(files))
-    path = out_dir / "scenario2.json"
-    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
-    return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
+    return tuple(files)
 
 
 def scenario3_sets() -> dict[str, Set]:
-    """Exact sets of scenario 3 (``Ss`` with the infinity-norm square, NOTES item 5)."""
+    """Exact sets of scenario 3 (``Ss`` with the infinity-norm square, ``docs/method.md``)."""
     centres = {"C1": (-1.5, 1.5), "C2": (1.5, 1.5), "C3": (1.5, -1.5), "C4": (-1.5, -1.5)}
     sets: dict[str, Set] = {
         "Ss": Intersection((NormBall([0.0, 0.0], 2.0, math.inf), Complement(Ball([0.0, 0.0], 1.0)))),
@@ -380,118 +659,243 @@ def _paper_construction_formula() -> str:
     return " & ".join(parts)
 
 
+#: Scenario 3, variant (a): the paper's bridging sets, driven by stlqp's sound QP (not the paper's QP u P2).
+VARIANT_A = "(a) paper's sets, sound QP"
+#: Scenario 3, variant (b): stlqp's translation of the formula itself (what ``stlqp run`` does).
+VARIANT_B = "(b) stlqp from the formula"
+
+
 def scenario3(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
-    """Scenario 3 from ``scenarios/scenario3.toml`` twice: (a) the paper's construction, (b) the formula."""
+    """Scenario 3 from ``scenarios/scenario3.toml`` twice: (a) the paper's sets, (b) the formula.
+
+    Both variants run stlqp's sound QP (the options of the spec: fixed CBF gain, slack on the
+    PT-CLF rows); (a) drives it through the paper's ``Sbar``, ``Sbar_1..Sbar_8``, (b) through
+    stlqp's smooth tightened inner approximations of the ``C_i``. Both are verified on the
+    exact sets against the spec's formula.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder for the figures and ``scenario3.json``.
+    dt : float
+        Control period (input held in between).
+
+    Returns
+    -------
+    ScenarioResult
+        Three claims per variant (only those of (b) count), one row per run, the run parameters
+        and package versions.
+    """
     out_dir = Path(out_dir)
     problem = scenario_problem("3")
     exact = dict(problem.sets)
     bridging = paper_bridging_sets()
+    control_a = _paper_construction_formula()
     variants = {
-        "(a) paper construction": _run_formula(
-            problem.system, {**exact, **bridging}, _paper_construction_formula(), problem.formula_text,
-            problem.input_limits, problem.options, problem.x0, problem.t_final, dt, problem.margin,
+        VARIANT_A: _run_formula(
+            problem.system, {**exact, **bridging}, control_a, problem.formula_text,
+            problem.input_limits, problem.options, problem.x0, problem.t_final, dt, problem.margin, "scenario 3 (a)",
         ),
         # what `stlqp run scenarios/scenario3.toml` does: the formula itself, automatic bridging
-        "(b) stlqp from the formula": _run_spec(problem, dt),
+        VARIANT_B: _run_spec(problem, dt, "scenario 3 (b)"),
     }
     rows, claims = [], []
     for name, batch in variants.items():
         rows += _report_rows(name, batch)
-        reps = batch.reports
-        per_target = {}
-        for conj in reps[0].conjuncts:
-            per_target[conj.text] = min(r.conjuncts[[c.text for c in r.conjuncts].index(conj.text)].robustness for r in reps)
-        safe_text = "G[0,8] Ss"
-        visits = {k: v for k, v in per_target.items() if k != safe_text}
-        claims += [
-            Claim("3", "the robot always remains in the safe set S_s", name, per_target[safe_text] > 0,
-                  f"least robustness of {safe_text}: {per_target[safe_text]:.3f}"),
-            Claim("3", "the robot visits C2, C3, C4 and C1 in their windows", name, all(v > 0 for v in visits.values()),
-                  ", ".join(f"{k}: {v:.3f}" for k, v in visits.items())),
-            Claim("3", "the input constraint is satisfied at all times", name,
-                  max(r.max_input for r in reps) <= 7.0 + 1e-9, f"largest |u_i| {max(r.max_input for r in reps):.6f}"),
-        ]
-    files = list(_scenario3_figures(out_dir, exact, bridging, variants, dt))
-    result = ScenarioResult("scenario 3", tuple(claims), tuple(rows), tuple(files))
-    path = out_dir / "scenario3.json"
-    path.write_text(json.dumps(jsonable(asdict(result)), indent=2))
-    return ScenarioResult(result.name, result.claims, result.rows, result.files + (str(path),))
+        claims += _scenario3_claims(name, batch, _box_bounds(problem)[0])
+    files = _scenario3_figures(out_dir, problem, bridging, variants, dt)
+    parameters = {
+        "dt": dt, "t_final": problem.t_final, "margin": problem.margin, "starts": [list(x) for x in problem.x0],
+        "input_box": [list(map(float, b)) for b in problem.input_box],
+        "verified_formula": problem.formula_text,
+        "controllers": {
+            VARIANT_A: {**_options_parameters(problem.options), "control_formula": control_a},
+            VARIANT_B: {**_options_parameters(problem.options), "control_formula": problem.formula_text},
+        },
+    }
+    return _finish(ScenarioResult("scenario 3", tuple(claims), tuple(rows), files), out_dir, "scenario3", parameters)
 
 
-def _scenario3_figures(out_dir: Path, exact, bridging, variants, dt) -> list[str]:
+def _scenario3_claims(name: str, batch: _Batch, box: float) -> list[Claim]:
+    """The three claims of scenario 3 (Section V: safe, visits in order, input bound) on one variant."""
+    reps = batch.reports
+    per_target = {c.text: min(r.conjuncts[k].robustness for r in reps) for k, c in enumerate(reps[0].conjuncts)}
+    safe_text = "G[0,8] Ss"
+    visits = {k: v for k, v in per_target.items() if k != safe_text}
+    latest = {key: max(r.reach_times[key] for r in reps) for key in reps[0].reach_times}
+    entries = ", ".join(f"{key}: {'never' if math.isinf(t) else f'{t:.2f} s'}" for key, t in latest.items())
+    counts, fallback = name == VARIANT_B, _fallback_steps(reps)
+    return [
+        Claim.judged("3", "the robot always remains in the safe set S_s", name, per_target[safe_text] > 0,
+                     f"least robustness of {safe_text}: {per_target[safe_text]:.3f}", counts, fallback),
+        Claim.judged("3", "the robot visits C2, C3, C4 and C1 in their windows", name,
+                     all(v > 0 for v in visits.values()),
+                     "least robustness " + ", ".join(f"{k}: {v:.3f}" for k, v in visits.items())
+                     + f"; first entry, latest over runs: {entries}", counts, fallback),
+        Claim.judged("3", "the input constraint is satisfied at all times", name,
+                     max(r.max_input for r in reps) <= box + 1e-9,
+                     f"largest |u_i| {max(r.max_input for r in reps):.6f} (box {box:g})", counts, fallback),
+    ]
+
+
+def _scenario3_figures(out_dir: Path, problem, bridging, variants, dt) -> tuple[str, ...]:
+    """The setting, the snapshots at t = 1..8 and the input of each variant."""
+    colours = _set_palette(problem)
+    files = [str(save(_scenario3_setting(problem, bridging, variants[VARIANT_B].schedule, colours),
+                      out_dir / "scenario3_setting.png"))]
+    for name, batch in variants.items():
+        tag = "a" if name == VARIANT_A else "b"
+        for times in ((1, 2, 3, 4), (5, 6, 7, 8)):
+            fig = _scenario3_snapshots(problem, name, batch, times, colours)
+            files.append(str(save(fig, out_dir / f"scenario3{tag}_snapshots_{times[0]}-{times[-1]}.png")))
+        fig = input_figure(
+            f"Scenario 3 {_VARIANT_TITLES[name]}\ninput norms (dt = {dt:g} s; dotted: phase switches)",
+            batch.trajectories, _input_panels(problem, batch), _switch_times(batch.schedule, problem.t_final),
+            [f"run {i}: {_x0_label(r.x0)}" for i, r in enumerate(batch.reports)],
+        )
+        files.append(str(save(fig, out_dir / f"scenario3{tag}_input.png")))
+    return tuple(files)
+
+
+_VARIANT_TITLES = {
+    VARIANT_A: "(a): the paper's sets $\\bar S_1..\\bar S_8$ driven by stlqp's sound QP "
+               "(fixed CBF gain, slack), not the paper's QP u P2",
+    VARIANT_B: "(b): stlqp from the formula (smooth tightened targets inside the exact $C_i$)",
+}
+_LIMITS3 = (-2.6, 2.6, -2.6, 2.6)
+
+
+def _draw_exact3(ax, problem, colours, limits=_LIMITS3, legend: bool = True) -> None:
+    """The exact sets of scenario 3 (filled, solid edge), axes labelled, equal scale."""
+    draw_set(ax, problem.sets["Ss"], limits, SetStyle(colours["Ss"], alpha=0.10, label="$S_s$" if legend else None))
+    for name in ("C1", "C2", "C3", "C4"):
+        draw_set(ax, problem.sets[name], limits,
+                 SetStyle(colours[name], alpha=0.35, label=f"${name[0]}_{name[1]}$" if legend else None))
+    ax.set_xlim(limits[:2])
+    ax.set_ylim(limits[2:])
+    ax.set_aspect("equal")
+    ax.set_xlabel(problem.state_names[0])
+    ax.set_ylabel(problem.state_names[1])
+    ax.grid(alpha=0.3)
+
+
+def _draw_paper_sets(ax, regions: dict[str, Set], label: str | None = None) -> None:
+    """``Sbar_1..Sbar_8`` dashed grey and ``Sbar`` dotted (``regions``: keys ``B1..B8``, ``Sbar_out``)."""
+    for name, region in regions.items():
+        if name == "Sbar_out":
+            draw_set(ax, region, _LIMITS3, SetStyle("#8c564b", fill=False, linestyle=":"))
+        elif name.startswith("B"):
+            draw_set(ax, region, _LIMITS3, SetStyle("0.35", fill=False, linestyle="--"))
+    ax.plot([], [], color="0.35", ls="--", label=label or "$\\bar S_1..\\bar S_8$")
+    ax.plot([], [], color="#8c564b", ls=":", label="$\\bar S$ = {|x| <= 1.5} (keep out)")
+
+
+def _label_paper_sets(ax, bridging: dict[str, Set]) -> None:
+    """Name each ``Sbar_k`` outward of its centre, off the dotted circle ``|x| = 1.5`` and the diamonds."""
+    for k in range(1, 9):
+        centre = np.asarray(bridging[f"B{k}"].center, dtype=float)
+        # ellipses (even k) sit on the circle |x| = 1.5: label 0.3 further out; balls: outside the square's corner
+        pos = centre * (1.0 + (0.3 if k % 2 == 0 else 0.85) / np.linalg.norm(centre))
+        ax.annotate(f"$\\bar S_{k}$", pos, fontsize=9, ha="center", va="center",
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+
+
+def _draw_stlqp_targets(ax, schedule: Schedule, colours, limits=_LIMITS3) -> None:
+    """The smooth tightened sets stlqp's controller used (dashed outlines in each set's colour)."""
+    from .report import _controller_sets
+
+    for name, region in _controller_sets(schedule).items():
+        draw_set(ax, region, limits, SetStyle(colours.get(name, "0.3"), fill=False, linestyle="--"))
+    ax.plot([], [], color="0.3", ls="--", label="used by the controller\n(smooth, tightened)")
+
+
+def _scenario3_setting(problem, bridging, schedule_b: Schedule, colours):
+    """Setting, the paper's construction, stlqp's targets, and a zoom on ``C2`` of the latter."""
     from matplotlib.figure import Figure
 
-    limits = (-2.6, 2.6, -2.6, 2.6)
-    colours = {"C1": "#d62728", "C2": "#2ca02c", "C3": "#9467bd", "C4": "#ff7f0e"}
-    path_colours = ("#000000", "#1f3b99", "#7f4f24")  # dark, distinct from the targets
+    fig = Figure(figsize=(13.5, 10), layout="constrained")
+    (ax1, ax2), (ax3, ax4) = fig.subplots(2, 2)
+    _draw_exact3(ax1, problem, colours)
+    ax1.set_title("problem: stay in $S_s$, visit $C_2, C_3, C_4, C_1$ by t = 2, 4, 6, 8 s", fontsize=10)
+    _draw_exact3(ax2, problem, colours, legend=False)
+    _draw_paper_sets(ax2, bridging)
+    _label_paper_sets(ax2, bridging)
+    ax2.set_title("the paper's construction: $\\bar S_1..\\bar S_8$ (dashed), $\\bar S$ (dotted)", fontsize=10)
+    _draw_exact3(ax3, problem, colours, legend=False)
+    _draw_stlqp_targets(ax3, schedule_b, colours)
+    ax3.set_title("(b) stlqp: exact sets filled, the controller's targets dashed", fontsize=10)
+    zoom = problem.sets["C2"].bounding_box()
+    pad = 0.15
+    lim = (zoom[0][0] - pad, zoom[1][0] + pad, zoom[0][1] - pad, zoom[1][1] + pad)
+    _draw_exact3(ax4, problem, colours, lim, legend=False)
+    _draw_stlqp_targets(ax4, schedule_b, colours, lim)
+    ax4.set_title("(b) zoom on $C_2$: the target is a smooth inner approximation, tightened", fontsize=10)
+    for ax in (ax1, ax2, ax3):
+        ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    fig.suptitle("Scenario 3: setting (outer set read as |x|_inf <= 2, docs/method.md)")
+    return fig
 
-    def setting(ax):
-        draw_set(ax, exact["Ss"], limits, SetStyle("#4c72b0", alpha=0.12, label="S_s"))
-        for name in ("C1", "C2", "C3", "C4"):
-            draw_set(ax, exact[name], limits, SetStyle(colours[name], alpha=0.45, label=name))
-        ax.set_xlim(limits[:2])
-        ax.set_ylim(limits[2:])
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
 
-    files = []
-    fig = Figure(figsize=(12, 5.6), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
-    setting(ax1)
-    ax1.set_title("problem setting: stay in S_s, visit C2, C3, C4, C1 by t = 2, 4, 6, 8")
-    ax1.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
-    setting(ax2)
-    for name, region in bridging.items():
-        style = SetStyle("#555555", fill=False, linestyle="--") if name != "Sbar_out" else SetStyle("#8c564b", fill=False, linestyle=":")
-        draw_set(ax2, region, limits, style)
-    for k, name in enumerate(["B1", "B2", "B3", "B4", "B5", "B6", "B7", "B8"]):
-        region = bridging[name]
-        ax2.annotate(f"Sbar_{k + 1}", region.center, fontsize=8, ha="center")
-    ax2.set_title("paper's construction: Sbar_1..Sbar_8 (dashed), Sbar (dotted)")
-    files.append(str(save(fig, out_dir / "scenario3_setting.png")))
+def _scenario3_snapshots(problem, name: str, batch: _Batch, times, colours):
+    """The runs up to each time in ``times``, over the exact sets and the sets the controller used."""
+    from matplotlib.figure import Figure
 
-    for name, batch in variants.items():
-        tag = "a" if name.startswith("(a)") else "b"
-        for half, times in (("1-4", (1, 2, 3, 4)), ("5-8", (5, 6, 7, 8))):
-            fig = Figure(figsize=(12, 3.6), layout="constrained")
-            axes = fig.subplots(1, 4)
-            for ax, t_snap in zip(axes, times):
-                setting(ax)
-                for i, traj in enumerate(batch.trajectories):
-                    upto = traj.t <= t_snap + 1e-9
-                    colour = path_colours[i % len(path_colours)]
-                    ax.plot(traj.x[upto, 0], traj.x[upto, 1], color=colour, lw=1.2)
-                    ax.plot(*traj.x[upto][-1], "o", color=colour, ms=5)
-                ax.set_title(f"t = {t_snap} s", fontsize=10)
-            fig.suptitle(f"Scenario 3 {name}: snapshots at t = {half} s")
-            files.append(str(save(fig, out_dir / f"scenario3{tag}_snapshots_{half}.png")))
-        fig = Figure(figsize=(12, 3.6), layout="constrained")
-        ax = fig.subplots(1, 1)
-        from .plot import draw_input_norm
+    fig = Figure(figsize=(15, 4.4), layout="constrained")
+    axes = fig.subplots(1, len(times))
+    for ax, t_snap in zip(axes, times):
+        _draw_exact3(ax, problem, colours)
+        if name == VARIANT_A:
+            from .report import _controller_sets
 
-        draw_input_norm(ax, batch.trajectories, 7.0, marks=(2, 4, 6), norm="inf")
-        ax.set_title(f"Scenario 3 {name}: |u(t)|_inf with the bound 7 (dt = {dt:g} s)")
-        files.append(str(save(fig, out_dir / f"scenario3{tag}_input.png")))
-    return files
+            _draw_paper_sets(ax, _controller_sets(batch.schedule), "$\\bar S_i$ used by the controller")
+        else:
+            _draw_stlqp_targets(ax, batch.schedule, colours)
+        for i, (traj, rep) in enumerate(zip(batch.trajectories, batch.reports)):
+            upto = traj.t <= t_snap + 1e-9
+            # the runs nearly coincide: each later run drawn thinner on top, so all stay visible
+            ax.plot(traj.x[upto, 0], traj.x[upto, 1], color=run_colour(i), lw=max(0.8, 2.8 - 0.9 * i),
+                    label=f"run {i}: {_x0_label(rep.x0)}")
+            ax.plot(*traj.x[upto][-1], "o", color=run_colour(i), ms=5)
+        ax.set_title(f"t = {t_snap} s", fontsize=10)
+    axes[0].plot([], [], "o", color="0.3", ms=5, label="position at t")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=8)
+    fig.suptitle(f"Scenario 3 {_VARIANT_TITLES[name]}: snapshots", fontsize=10)
+    return fig
 
 
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {"1": scenario1, "2": scenario2, "3": scenario3}
 
 
 def run_scenarios(which: str, out_dir: str | Path) -> list[ScenarioResult]:
-    """Run scenario ``which`` (``"1"``, ``"2"``, ``"3"`` or ``"all"``) into ``out_dir``."""
+    """Run scenario ``which`` (``"1"``, ``"2"``, ``"3"`` or ``"all"``) into ``out_dir``.
+
+    Besides each scenario's figures and ``scenarioN.json``, writes ``out_dir/claims.md``: the
+    table of :func:`format_claims`; its path is the last entry of the last result's ``files``.
+
+    Returns
+    -------
+    list of ScenarioResult
+    """
     names = sorted(SCENARIOS) if which == "all" else [which]
     unknown = [n for n in names if n not in SCENARIOS]
     if unknown:
         raise ValueError(f"unknown scenario {unknown[0]!r}; available: {', '.join(sorted(SCENARIOS))} or all")
-    return [SCENARIOS[n](Path(out_dir)) for n in names]
+    results = [SCENARIOS[n](Path(out_dir)) for n in names]
+    path = Path(out_dir) / "claims.md"
+    path.write_text(
+        "# Claims of Garg and Panagou (CDC 2019), checked by `stlqp paper`\n\n"
+        "Only the claims marked `counts` (stlqp's own guarantees) decide the exit code.\n\n"
+        f"```text\n{format_claims(results)}\n```\n"
+    )
+    return results[:-1] + [dataclasses.replace(results[-1], files=results[-1].files + (str(path),))]
 
 
 def format_claims(results: list[ScenarioResult]) -> str:
-    """The table of claims, one line each, marked verified or NOT verified."""
-    lines = [f"{'scenario':<9} {'formulation':<27} {'verdict':<13} claim (measured)"]
+    """The table of claims, one line each: its verdict (:data:`VERDICTS`) and whether it counts."""
+    lines = [f"{'scenario':<9} {'formulation':<27} {'counts':<7} {'verdict':<13} claim (measured)"]
     for res in results:
         for c in res.claims:
-            verdict = "verified" if c.verified else "NOT verified"
-            lines.append(f"{c.scenario:<9} {c.formulation:<27} {verdict:<13} {c.text} ({c.measured})")
+            counts = "yes" if c.counts else "no"
+            lines.append(f"{c.scenario:<9} {c.formulation:<27} {counts:<7} {c.verdict:<13} {c.text} ({c.measured})")
     return "\n".join(lines)

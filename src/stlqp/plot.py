@@ -32,8 +32,10 @@ __all__ = [
     "TaskLine",
     "draw_set",
     "draw_trajectories",
+    "InputPanel",
     "draw_input_norm",
     "draw_task_values",
+    "input_figure",
     "overview_figure",
     "save",
 ]
@@ -62,6 +64,34 @@ class TaskLine:
     deadline: float | None = None
     window: tuple[float, float] | None = None  # where the task must hold (shaded)
     colour: str = "#333333"
+
+
+@dataclass(frozen=True)
+class InputPanel:
+    """One input panel: which norm of ``u(t)`` is drawn and against which lines.
+
+    Attributes
+    ----------
+    norm : {"2", "inf"}
+        Euclidean norm ``|u|_2`` or ``max_i |u_i|``.
+    bound : float, optional
+        The bound the controller enforces in this norm (thin dashed line).
+    references : tuple of (float, str)
+        Further levels to compare with, e.g. a bound stated in a paper (thin dash-dotted lines).
+    bound_label : str, optional
+        Legend text of ``bound`` (default ``"bound <value>"``).
+    events : tuple of ndarray
+        Per run, times to mark with ticks at the top of the panel (e.g. control instants where a
+        fallback produced the input); labelled ``events_label``.
+    events_label : str
+    """
+
+    norm: str = "2"
+    bound: float | None = None
+    references: tuple[tuple[float, str], ...] = ()
+    bound_label: str | None = None
+    events: tuple[np.ndarray, ...] = ()
+    events_label: str = ""
 
 
 def run_colour(i: int) -> str:
@@ -93,25 +123,101 @@ def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequ
         ax.plot(traj.x[-1, 0], traj.x[-1, 1], "x", color=c, ms=7, mew=2)
 
 
+def _input_values(u: np.ndarray, norm: str) -> np.ndarray:
+    """``max_i |u_i|`` (``norm="inf"``) or ``|u|_2`` (``norm="2"``) of each row of ``u``."""
+    if norm == "inf":
+        return np.abs(u).max(axis=1)
+    if norm == "2":
+        return np.linalg.norm(u, axis=1)
+    raise ValueError(f"norm must be '2' or 'inf', got {norm!r}")
+
+
 def draw_input_norm(
     ax: Axes,
     trajectories: Sequence[Trajectory],
     bound: float | None = None,
     marks: Iterable[float] = (),
     norm: str = "2",
+    references: Sequence[tuple[float, str]] = (),
+    labels: Sequence[str] | None = None,
+    panel: InputPanel | None = None,
 ) -> None:
-    """``|u(t)|`` per run (Euclidean, or ``norm="inf"``), with the bound and phase switches."""
+    """``|u(t)|`` per run against its bound, with the phase switches marked.
+
+    Parameters
+    ----------
+    ax : Axes
+    trajectories : sequence of Trajectory
+    bound : float, optional
+        Drawn as a thin dashed line above the curves, so that stretches saturated at the bound stay
+        visible; the y-axis leaves 10 % headroom above the highest line.
+    marks : iterable of float
+        Times of phase switches (dotted vertical lines).
+    norm : {"2", "inf"}
+        Euclidean norm ``|u|_2`` or ``max_i |u_i|``.
+    references : sequence of (float, str)
+        Further levels (value, label), thin dash-dotted.
+    labels : sequence of str, optional
+        Legend text per run.
+    panel : InputPanel, optional
+        Overrides ``norm``, ``bound`` and ``references``, and adds its bound label and events.
+    """
+    if panel is not None:
+        norm, bound, references = panel.norm, panel.bound, panel.references
+    top = 0.0
     for i, traj in enumerate(trajectories):
-        values = np.abs(traj.u).max(axis=1) if norm == "inf" else np.linalg.norm(traj.u, axis=1)
-        ax.plot(traj.t, values, color=run_colour(i), lw=1.2, drawstyle="steps-post")
+        values = _input_values(traj.u, norm)
+        top = max(top, float(values.max()))
+        ax.plot(traj.t, values, color=run_colour(i), lw=1.2, drawstyle="steps-post",
+                label=labels[i] if labels is not None else None)
+    name = "$\\max_i |u_i(t)|$" if norm == "inf" else "$\\|u(t)\\|_2$"
     if bound is not None:
-        ax.axhline(bound, color="k", ls="--", lw=1, label=f"bound {bound:g}")
-        ax.legend(loc="upper right", fontsize=8)
-    for t in marks:
-        ax.axvline(t, color="0.5", ls=":", lw=1)
+        text = panel.bound_label if panel is not None and panel.bound_label else f"bound {bound:.4g}"
+        ax.axhline(bound, color="k", ls=(0, (4, 3)), lw=0.8, zorder=5, label=text)
+        top = max(top, bound)
+    for value, label in references:
+        ax.axhline(value, color="0.35", ls="-.", lw=0.8, zorder=5, label=label)
+        top = max(top, value)
+    for k, t in enumerate(marks):
+        ax.axvline(t, color="0.5", ls=":", lw=1, label="phase switch" if k == 0 else None)
+    if top > 0:
+        ax.set_ylim(-0.03 * top, 1.1 * top)
+    if panel is not None and panel.events:
+        _draw_events(ax, panel.events, panel.events_label)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="center right", fontsize=8, framealpha=0.9)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("|u(t)|" + ("$_\\infty$" if norm == "inf" else ""))
+    ax.set_ylabel(name)
     ax.grid(alpha=0.3)
+
+
+def _draw_events(ax: Axes, events: Sequence[np.ndarray], label: str) -> None:
+    """Per run, short ticks at the top of ``ax`` (in the headroom above the bounds) at the times ``events[i]``."""
+    marked = False
+    for i, times in enumerate(events):
+        if len(times):
+            ax.plot(times, np.full(len(times), 0.965 - 0.012 * i), "|", color=run_colour(i), ms=5,
+                    transform=ax.get_xaxis_transform(), label=None if marked else label)
+            marked = True
+
+
+def input_figure(
+    title: str, trajectories: Sequence[Trajectory], panels: Sequence[InputPanel], marks: Iterable[float] = (),
+    labels: Sequence[str] | None = None,
+) -> Figure:
+    """One :func:`draw_input_norm` panel per entry of ``panels``, stacked with a shared time axis.
+
+    ``labels`` (one per run) go into the legend of the first panel.
+    """
+    marks = tuple(marks)
+    fig = Figure(figsize=(12, 1.2 + 2.4 * len(panels)), layout="constrained")
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    for k, (ax, panel) in enumerate(zip(axes, panels)):
+        draw_input_norm(ax, trajectories, marks=marks, labels=labels if k == 0 else None, panel=panel)
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    fig.suptitle(title)
+    return fig
 
 
 def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLine) -> None:
@@ -159,9 +265,15 @@ def overview_figure(
     limits: tuple[float, float, float, float] | None = None,
     run_labels: Sequence[str] | None = None,
     input_norm: str = "2",
+    input_panels: Sequence[InputPanel] | None = None,
 ) -> Figure:
-    """Plane view (2-D states) beside ``|u(t)|`` and one ``h(x(t))`` panel per task."""
-    n_right = 1 + len(tasks)
+    """Plane view (2-D states) beside the input panels and one ``h(x(t))`` panel per task.
+
+    ``input_panels`` (default: one panel of ``input_norm`` against ``input_bound``) are drawn
+    by :func:`draw_input_norm`.
+    """
+    panels = tuple(input_panels) if input_panels is not None else (InputPanel(input_norm, input_bound),)
+    n_right = len(panels) + len(tasks)
     planar = bool(trajectories) and trajectories[0].x.shape[1] == 2
     fig = Figure(figsize=(12, max(4.5, 2.0 * n_right)), layout="constrained")
     grid = fig.add_gridspec(n_right, 2, width_ratios=[1.15, 1.0])
@@ -179,10 +291,17 @@ def overview_figure(
         ax.legend(loc="best", fontsize=8)
         ax.grid(alpha=0.3)
         ax.set_title("trajectories (o start, x end)")
+    marks = tuple(marks)
     ax_u = fig.add_subplot(grid[0, 1])
-    draw_input_norm(ax_u, trajectories, input_bound, marks, input_norm)
+    right = []
+    for k, panel in enumerate(panels):
+        right.append(ax_u if k == 0 else fig.add_subplot(grid[k, 1], sharex=ax_u))
+        draw_input_norm(right[-1], trajectories, marks=marks, panel=panel)
     for k, task in enumerate(tasks):
-        draw_task_values(fig.add_subplot(grid[1 + k, 1], sharex=ax_u), trajectories, task)
+        right.append(fig.add_subplot(grid[len(panels) + k, 1], sharex=ax_u))
+        draw_task_values(right[-1], trajectories, task)
+    for ax in right[:-1]:
+        ax.set_xlabel("")
     fig.suptitle(title)
     return fig
 
