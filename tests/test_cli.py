@@ -316,3 +316,41 @@ def test_installed_entry_point(tmp_path):
     proc = subprocess.run([str(STLQP), "check", str(spec)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "all " in proc.stdout and proc.stderr == ""
+
+
+ENCLOSED_TARGET = """
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+[input_limits]
+box = [[-4, 4], [-4, 4]]
+[sets.arena]
+box = { lower = [-6, -6], upper = [6, 6] }
+[sets.ringout]
+ball = { center = [3, 0], radius = 1.2 }
+[sets.ringin]
+ball = { center = [3, 0], radius = 0.8 }
+[sets.ringhole]
+outside = "ringin"
+[sets.ring]
+all_of = ["ringout", "ringhole"]
+[sets.no_ring]
+outside = "ring"
+[sets.safe]
+all_of = ["arena", "no_ring"]
+[sets.T]
+ball = { center = [3, 0], radius = 0.5 }
+[spec]
+formula = "G[0,10] safe & F[0,10] T"
+[simulation]
+x0 = [[-4, 0]]
+"""
+
+
+def test_check_fails_when_no_bridge_chain_reaches_the_target(tmp_path, capsys):
+    # the target sits inside a closed ring: every check of the formula passes, but no
+    # collision-free way exists from x0, which check must say (exit 1), not hide
+    spec = write(tmp_path, ENCLOSED_TARGET, "ring.toml")
+    assert main(["check", str(spec)]) == EXIT_UNSATISFIED
+    out = capsys.readouterr().out
+    assert "bridging failed for 1 of 1 initial state(s)" in out and "all " in out

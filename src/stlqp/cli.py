@@ -263,16 +263,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
     _, schedule = build(problem, initial_states=states)
     print(_describe_problem(problem, len(states)))
     print(schedule.describe(checks=True))
+    blocked = 0  # starts whose blocked way to a target no bridge chain could clear
     if problem.bridging == "auto" and states:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
+            blocked += bool(plan.note)
     failed = schedule.failed_checks
     total = len(schedule.checks)
+    if blocked:
+        print(f"bridging failed for {blocked} of {len(states)} initial state(s): their runs use the direct "
+              "schedule, whose straight way is blocked")
     if failed:
         print(f"{len(failed)} of {total} checks FAIL")
         return EXIT_UNSATISFIED
     print(f"all {total} checks pass")
-    return EXIT_OK
+    return EXIT_UNSATISFIED if blocked else EXIT_OK
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
