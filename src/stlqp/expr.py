@@ -595,7 +595,13 @@ def _parse(text: object, symbols: dict[str, sympy.Symbol], where: str) -> sympy.
             warnings.simplefilter("ignore")
             tree = ast.parse(stripped, mode="eval")
     except SyntaxError as exc:
-        where_col = f" at column {column + exc.offset}" if exc.offset else ""
+        line = exc.lineno or 1
+        if not exc.offset:
+            where_col = ""
+        elif line == 1 and "\n" not in stripped:
+            where_col = f" at column {column + exc.offset}"
+        else:  # a multi-line string (a TOML \n escape or a triple-quoted value)
+            where_col = f" at line {line}, column {exc.offset} of the expression"
         _fail(where, f"not a valid expression{where_col}: {exc.msg}")
     except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
         _fail(where, f"not a valid expression: {type(exc).__name__}: {_shorten(str(exc), 80)}")
