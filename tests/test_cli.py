@@ -297,6 +297,20 @@ def test_internal_error_exits_3_with_one_line(tmp_path, capsys, monkeypatch):
     assert err == "stlqp: internal error: RuntimeError: boom; second line\n"
 
 
+def test_an_undiagnosed_value_error_is_an_internal_error_not_bad_input(tmp_path, capsys, monkeypatch):
+    # bad input is what stlqp diagnosed (SpecError: FILE: KEY: ...); a ValueError from
+    # somewhere inside is a bug and must not be reported as the user's fault
+    spec = write(tmp_path, SMALL)
+
+    def broken(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(stlqp.spec, "run", broken)
+    monkeypatch.delenv("STLQP_TRACEBACK", raising=False)
+    assert main(["run", str(spec), "--out", str(tmp_path / "o")]) == EXIT_INTERNAL
+    assert capsys.readouterr().err == "stlqp: internal error: ValueError: operands could not be broadcast together\n"
+
+
 def test_usage_errors_exit_2(capsys):
     assert main(["run"]) == EXIT_BAD_INPUT
     assert main(["frobnicate"]) == EXIT_BAD_INPUT
@@ -347,10 +361,19 @@ x0 = [[-4, 0]]
 """
 
 
-def test_check_fails_when_no_bridge_chain_reaches_the_target(tmp_path, capsys):
+def test_check_warns_when_no_bridge_chain_reaches_the_target(tmp_path, capsys):
     # the target sits inside a closed ring: every check of the formula passes, but no
-    # collision-free way exists from x0, which check must say (exit 1), not hide
+    # collision-free way exists from x0, which check must say, not hide
     spec = write(tmp_path, ENCLOSED_TARGET, "ring.toml")
-    assert main(["check", str(spec)]) == EXIT_UNSATISFIED
+    assert main(["check", str(spec)]) == EXIT_OK  # the checks themselves pass
     out = capsys.readouterr().out
-    assert "bridging failed for 1 of 1 initial state(s)" in out and "all " in out
+    assert "warning: bridging failed for 1 of 1 initial state(s)" in out and "all " in out
+
+
+@pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "unicycle", "visit3d", "river", "wall"])
+def test_every_example_passes_check(name, capsys):
+    # bridging that does not apply to a model (scenario 1: one input) is information, not a failure
+    spec = Path(__file__).resolve().parents[1] / "examples" / f"{name}.toml"
+    assert main(["check", str(spec)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "FAIL" not in out

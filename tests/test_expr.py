@@ -666,6 +666,8 @@ def test_random_jacobian_matches_complex_step(first, second, point):
         ("max(x, y) + abs(x - y)", [1.0, 1.0]),  # ties: Heaviside(0) = 1/2 and sign(0) = 0 in the gradient
         ("min(x, 2*y) * tanh(x)", [-0.5, 0.3]),
         ("x*y + 3", [2.0, -1.5]),
+        ("max(-1, 1e300*x**2 - 1e300*y**2)", [1e5, 1e5]),  # inf - inf = nan: Python's max would drop it
+        ("min(x, y) + max(x, -y)", [1.0, 1.0]),
     ],
 )
 def test_float_path_equals_numpy_path_everywhere(text, point):
@@ -674,7 +676,7 @@ def test_float_path_equals_numpy_path_everywhere(text, point):
     reference = compiled.both(np.array(point))
     floats = compiled.both.floats(point)
     assert all(isinstance(v, (int, float)) for v in floats)
-    np.testing.assert_allclose(np.array(floats, dtype=float), reference, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(np.array(floats, dtype=float), reference, rtol=1e-14, atol=0, equal_nan=True)
 
 
 def test_float_path_with_a_wrong_number_of_values_is_a_clear_error():

@@ -181,3 +181,53 @@ def test_source_holds_numbers_only():
     assert "import" not in source and "os" not in source.replace("pos", "")
     assert "sqrt(x**2" not in source
     compile(source, "<test>", "exec")  # it is valid Python on its own
+
+
+def test_a_phase_without_tasks_and_without_input_limits():
+    # F[3,5] A: the phase [0, 3) has no rows at all; with unbounded inputs its row
+    # buffer is empty (a review found an assertion failing on it)
+    system = single_integrator(2)
+    phases = [Phase(0.0, 3.0, (), ()), Phase(3.0, 5.0, (), (ReachTask(Ball([2.0, 0.0], 0.5), 5.0, "A"),))]
+    c = Controller(system, phases)
+    u, info = c.step(1.0, np.array([0.0, 0.0]))
+    assert info.solver_status == "no task rows" and np.all(u == 0.0)
+    u, info = c.step(3.5, np.array([0.0, 0.0]))
+    assert info.status == "optimal" and u[0] > 0
+
+
+@pytest.mark.parametrize("kind", ["3000 facets", "700 keep balls"])
+def test_very_large_phases_compile_and_match(kind):
+    # long sums are written flat (sum((...))), not as a chain the compiler nests
+    rng = np.random.default_rng(1)
+    system = single_integrator(2)
+    if kind == "3000 facets":
+        angles = np.linspace(0.0, 2.0 * np.pi, 3000, endpoint=False)
+        keep = (KeepTask(SoftMaxAffine(np.column_stack([np.cos(angles), np.sin(angles)]), np.full(3000, 5.0), 20.0), "disk"),)
+    else:
+        keep = tuple(KeepTask(Ball(rng.uniform(-0.5, 0.5, 2), 6.0), f"k{i}") for i in range(700))
+    c = Controller(system, [Phase(0.0, 5.0, keep, (ReachTask(Ball([1.0, 0.0], 0.5), 4.0, "goal"),))])
+    assert c._plans[0].fast_assemble is not None
+    x = np.array([0.3, -0.2])
+    fast = [M.copy() for M in c.assemble(0.0, x)[2:]]
+    ref = [M.copy() for M in c.assemble_generic(0.0, x)[2:]]
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_a_deep_copy_of_a_controller_gives_the_same_inputs():
+    import copy
+
+    system = single_integrator(2)
+    phase = Phase(0.0, 10.0, (KeepTask(Ball([0, 0], 5.0), "safe"),), (ReachTask(Ball([3, 0], 0.5), 3.0, "goal"),))
+    c = Controller(system, [phase], InputPolytope.box([-7, -7], [7, 7]))
+    twin = copy.deepcopy(c)
+    for x in (np.array([-2.0, 0.0]), np.array([0.0, 1.0])):
+        np.testing.assert_array_equal(twin.step(0.0, x)[0], c.step(0.0, x)[0])
+
+
+def test_infinite_gradients_of_an_expression_set_raise_floating_point_error():
+    # sqrt(x) - sqrt(y) - 1 at the origin: gradient (inf, -inf), not a 0/0 point
+    expr = ExpressionSet("sqrt(x) - sqrt(y) - 1", ("x", "y"))
+    c = Controller(single_integrator(2), [Phase(0.0, 5.0, (KeepTask(expr, "E"),), ())])
+    with pytest.raises(FloatingPointError):
+        c.step(0.0, np.array([0.0, 0.0]))

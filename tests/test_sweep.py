@@ -70,3 +70,17 @@ def test_default_chunk_size_fits_the_memory_budget():
     assert default_chunk_size(6, 6, 1000.0, 1e-3, 4) == CHUNK_LIMITS[0]  # long runs: the lower limit
     # independent of anything but the spec and dt (never of the number of workers)
     assert default_chunk_size(2, 2, 16.0, 1e-3, 4) == default_chunk_size(2, 2, 16.0, 1e-3, 4)
+
+
+def test_a_diverging_start_is_recorded_and_the_others_still_evaluated():
+    # scenario 1's plant is unstable: from x = (1e5, 1e5) the closed loop leaves the float
+    # range. That start is 'diverged'; the start inside S2 next to it is still verified.
+    from stlqp.spec import packaged_scenarios
+    from stlqp.sweep import evaluate_chunk
+
+    spec = str(packaged_scenarios()["scenario1"])
+    records = evaluate_chunk(spec, 0.01, 10, np.array([[1e5, 1e5], [-4.0, 0.6]]))
+    assert [r.index for r in records] == [10, 11]
+    far, near = records
+    assert far.diverged and not far.satisfied and far.robustness == -math.inf
+    assert not near.diverged and near.satisfied and near.robustness > 0

@@ -1369,6 +1369,7 @@ def _step(
     nv, n_task, r = layout.n_var, layout.n_task_rows, layout.n_reach
     if (
         N == 0
+        or n_task == 0  # nothing to solve: Controller.step's least-norm input, "no task rows"
         or layout.formulation != "sound"
         or np.any(layout.sense)
         or np.any(layout.blower[nv : nv + n_task] > -INF)

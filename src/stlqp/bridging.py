@@ -126,7 +126,7 @@ from .qp import InputPolytope
 from .sets import Ball, Set
 from .smoothing import smooth_inner
 
-__all__ = ["BridgeError", "Bridge", "plan_bridge", "guaranteed_speed", "ball_overlap_depth", "draw_bridge"]
+__all__ = ["BridgeError", "BridgeNotApplicable", "Bridge", "plan_bridge", "guaranteed_speed", "ball_overlap_depth", "draw_bridge"]
 
 #: Slope of the relaxed depth requirement near a shallow start or goal point.
 _RELAX_SLOPE = 0.5
@@ -143,6 +143,10 @@ _EDGE_SAMPLES = 3
 
 class BridgeError(ValueError):
     """No bridge meeting the requirements exists (or none was found); the message says why."""
+
+
+class BridgeNotApplicable(BridgeError):
+    """Bridging does not apply to the model (it plans for a single integrator with a speed bound)."""
 
 
 # --------------------------------------------------------------------- helpers
@@ -173,7 +177,7 @@ def guaranteed_speed(input_limits: InputPolytope) -> float:
         return math.inf
     speed = float(np.min(b / np.linalg.norm(A, axis=1)))
     if not speed > 0.0:
-        raise BridgeError(
+        raise BridgeNotApplicable(
             f"the input polytope does not contain a ball around u = 0 (largest radius {speed:g}): no speed is "
             "available in every direction; pass speed_bound"
         )
@@ -892,7 +896,7 @@ def plan_bridge(
             raise BridgeError(f"speed_bound must be positive, got {speed_bound}")
     elif input_limits is not None:
         if input_limits.input_dim != dim:
-            raise BridgeError(
+            raise BridgeNotApplicable(
                 f"input_limits act on {input_limits.input_dim} inputs; a single integrator in R^{dim} needs "
                 f"{dim} (give speed_bound for other models)"
             )

@@ -38,9 +38,16 @@ import warnings
 from pathlib import Path
 from typing import Sequence, TextIO
 
+from .spec import SpecError
+from .sweep import SweepInputError
+
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_UNSATISFIED", "EXIT_BAD_INPUT", "EXIT_INTERNAL"]
 
 EXIT_OK, EXIT_UNSATISFIED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+class UsageError(ValueError):
+    """A bad command-line value that belongs to no spec key (``--samples 0``, ``--box``): exit 2."""
 
 _NUMBER_LIST = re.compile(r"\s*[-+]?(\d|\.\d|inf|nan)", re.IGNORECASE)
 
@@ -267,17 +274,20 @@ def _cmd_check(args: argparse.Namespace) -> int:
     if problem.bridging == "auto" and states:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
-            blocked += bool(plan.note)
+            blocked += plan.blocked
     failed = schedule.failed_checks
     total = len(schedule.checks)
     if blocked:
-        print(f"bridging failed for {blocked} of {len(states)} initial state(s): their runs use the direct "
-              "schedule, whose straight way is blocked")
+        # a warning, not a failed check: the CBF rows often slide the state around a
+        # convex obstacle without a chain (examples/visit3d.toml); an enclosed target stalls
+        print(f"warning: bridging failed for {blocked} of {len(states)} initial state(s): their runs use the "
+              "direct schedule, whose straight way passes an obstacle (the controller may slide around it, "
+              "or stall against it)")
     if failed:
         print(f"{len(failed)} of {total} checks FAIL")
         return EXIT_UNSATISFIED
     print(f"all {total} checks pass")
-    return EXIT_UNSATISFIED if blocked else EXIT_OK
+    return EXIT_OK
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -335,9 +345,9 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise ValueError(f"--box: expected numbers lo,hi per state, got {text!r}") from None
+        raise UsageError(f"--box: expected numbers lo,hi per state, got {text!r}") from None
     if len(values) != 2 * dim or not all(map(math.isfinite, values)):
-        raise ValueError(f"--box: expected {2 * dim} finite numbers (lo,hi for each of {dim} states), got {len(values)}")
+        raise UsageError(f"--box: expected {2 * dim} finite numbers (lo,hi for each of {dim} states), got {len(values)}")
     return values[0::2], values[1::2]
 
 
@@ -350,7 +360,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         import distributed  # noqa: F401 - the sweep's Dask cluster
     except ImportError:
-        raise ValueError(
+        raise UsageError(
             "stlqp sweep runs on Dask, which is not installed: pip install 'stlqp[cluster]' "
             "(or .venv/bin/pip install -e '.[cluster]' in a checkout)"
         ) from None
@@ -362,9 +372,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     _, schedule = build(problem)
     _refuse_infeasible(problem, schedule, args.force)
     if args.samples < 1:
-        raise ValueError(f"--samples must be at least 1, got {args.samples}")
+        raise UsageError(f"--samples must be at least 1, got {args.samples}")
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
     dt = _parse_dt(args.dt, problem) if args.dt is not None else None
     box = _parse_box(args.box, problem.state_dim)
     out_dir = _output_folder(problem, args.out, Path("out") / f"{Path(args.spec).stem}-sweep")
@@ -411,8 +421,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("stlqp: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
-        # SpecError (a ValueError) already reads "FILE: KEY: what is wrong"
+    except (SpecError, UsageError, SweepInputError, OSError, tomllib.TOMLDecodeError) as exc:
+        # a SpecError already reads "FILE: KEY: what is wrong"; any other ValueError is
+        # not a diagnosed input problem but a bug, reported below as an internal error
         print(f"stlqp: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as exc:  # noqa: BLE001 - the documented last resort, exit 3

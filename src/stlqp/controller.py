@@ -207,8 +207,8 @@ class _PhasePlan:
 
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
-    use one per thread); ``A_flat`` is the flat view of ``A_work`` that
-    ``fast_assemble`` (:mod:`stlqp.rowcode`) writes through.
+    use one per thread); ``fast_assemble`` (:mod:`stlqp.rowcode`, ``None``
+    for a phase too large to compile) writes the task rows into them.
     """
 
     phase: Phase
@@ -224,8 +224,7 @@ class _PhasePlan:
     workspace: object
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
-    A_flat: NDArray[np.float64]
-    fast_assemble: AssembleFn
+    fast_assemble: AssembleFn | None
 
 
 class Controller:
@@ -307,9 +306,7 @@ class Controller:
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
         sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
-        A_work = layout.A.copy()  # C-contiguous, so reshape(-1) is a view
-        A_flat = A_work.reshape(-1)
-        assert np.shares_memory(A_flat, A_work)
+        A_work = layout.A.copy()
         fast_assemble = compile_assemble(
             sets, self.system, layout, gains, opt.cbf_gain, self._identity_input, self._drift_free
         )
@@ -321,7 +318,7 @@ class Controller:
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
             ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(), _read_only(np.zeros(len(phase.reach))),
-            A_flat, fast_assemble,
+            fast_assemble,
         )
 
     def _least_norm_input(self) -> NDArray[np.float64]:
@@ -420,11 +417,12 @@ class Controller:
         if k < 0:
             return k, None, None, None
         plan = self._plans[k]
-        try:
-            if plan.fast_assemble(x.tolist(), x, plan.A_flat, plan.bupper_work):
-                return k, plan.layout, plan.A_work, plan.bupper_work
-        except OverflowError:  # Python's float ** raises instead of giving inf
-            raise FloatingPointError(_overflow_message(t, x)) from None
+        if plan.fast_assemble is not None:
+            try:
+                if plan.fast_assemble(x.tolist(), x, plan.A_work, plan.bupper_work):
+                    return k, plan.layout, plan.A_work, plan.bupper_work
+            except OverflowError:  # Python's float ** and math functions raise instead of giving inf
+                raise FloatingPointError(_overflow_message(t, x)) from None
         return self.assemble_generic(t, x)
 
     def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
@@ -568,8 +566,8 @@ class Controller:
 
 
 def _overflow_message(t: float, x: NDArray[np.float64]) -> str:
-    return (f"a set value at t = {t}, x = {x.tolist()} is too large for the PT-CLF powers h^(1 +- 1/mu) "
-            "(the state is astronomically far from its target)")
+    return (f"a number overflowed while building the QP rows at t = {t}, x = {x.tolist()} (a set value, "
+            "its PT-CLF power h^(1 +- 1/mu) or the model is beyond the float range there)")
 
 
 def reach_and_stay(

@@ -737,20 +737,35 @@ class _FloatPrinter(PythonCodePrinter):
         return repr(float(expr))
 
 
+def _float_maximum(a: float, b: float) -> float:
+    """``numpy.maximum`` for two floats: NaN if either is NaN (Python's ``max`` may drop it)."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+def _float_minimum(a: float, b: float) -> float:
+    """``numpy.minimum`` for two floats: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return a if a <= b else b
+
+
 def _lambdify_floats(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Callable[..., Any] | None:
     """``exprs`` as a function of plain floats with the ``math`` module, or ``None`` if it cannot be printed."""
     memo: dict[sympy.Basic, sympy.Basic] = {}
     inert = [_inert_minmax(e, memo) for e in exprs]
+    helpers = {"_stlqp_float_maximum": _float_maximum, "_stlqp_float_minimum": _float_minimum}
     printer = _FloatPrinter(
         {
             "fully_qualified_modules": False,
             "inline": True,
             "allow_unknown_functions": False,
-            "user_functions": {_INERT_NAMES["Max"]: "max", _INERT_NAMES["Min"]: "min"},
+            "user_functions": {_INERT_NAMES["Max"]: "_stlqp_float_maximum", _INERT_NAMES["Min"]: "_stlqp_float_minimum"},
         }
     )
     try:
-        return sympy.lambdify(symbols, inert, modules="math", printer=printer, dummify=True, cse=True)
+        return sympy.lambdify(symbols, inert, modules=[helpers, "math"], printer=printer, dummify=True, cse=True)
     except Exception:  # noqa: BLE001 - a construct the math printer lacks: the NumPy path serves
         return None
 

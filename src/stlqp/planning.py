@@ -48,10 +48,18 @@ class BridgedPlan:
 
     phases: tuple[Phase, ...]
     bridges: tuple[tuple[int, Bridge], ...]  # (index of the replaced schedule phase, bridge)
-    note: str = ""  # why no bridge was used where one was wanted (planning failed)
+    note: str = ""  # why no bridge was used where one was wanted
+    applicable: bool = True  # False: bridging does not apply to the model (note says why)
+
+    @property
+    def blocked(self) -> bool:
+        """A bridge was needed and applicable, but none was found (the direct schedule is used)."""
+        return bool(self.note) and self.applicable
 
     def describe(self) -> str:
         """The bridges, one block each."""
+        if self.note and not self.applicable:
+            return f"bridging does not apply to this model, the direct schedule is used: {self.note}"
         if self.note:
             return f"bridging failed, the direct schedule is used: {self.note}"
         if not self.bridges:

@@ -29,8 +29,8 @@ The generated function
 ----------------------
 ``assemble(x, xa, A, b) -> bool`` with ``x`` the state as a list of floats,
 ``xa`` the same state as an array (for models given as NumPy functions),
-``A`` the flat (C-order) view of the phase's row buffer and ``b`` its upper
-bounds. It writes the task rows and returns ``True``, or returns ``False``
+``A`` the phase's row buffer (written as ``A[row, column]``, so a copy of the
+controller writes its own buffer) and ``b`` its upper bounds. It writes the task rows and returns ``True``, or returns ``False``
 without a guarantee about the buffers when a value, gradient or Lie
 derivative is not finite, so the caller can rerun the generic path for its
 precise error.
@@ -70,6 +70,7 @@ class _Emitter:
         self.lines: list[str] = []
         self.namespace: dict[str, object] = {
             "sqrt": math.sqrt,
+            "hypot": math.hypot,
             "exp": math.exp,
             "log": math.log,
             "log1p": math.log1p,
@@ -96,8 +97,18 @@ class _Emitter:
         return name
 
 
+#: Longest ``a + b + ...`` chain written as such; longer sums are ``sum((a, b, ...))``.
+#: CPython compiles a chain as nested nodes and runs out of recursion depth at a
+#: few thousand terms (a polytope of 3,000 facets, hundreds of keep sets).
+_CHAIN_TERMS = 64
+
+
 def _sum(terms: Sequence[str]) -> str:
-    return " + ".join(terms) if terms else "0.0"
+    if not terms:
+        return "0.0"
+    if len(terms) <= _CHAIN_TERMS:
+        return " + ".join(terms)
+    return f"sum(({', '.join(terms)},))"
 
 
 def _max(names: Sequence[str]) -> str:
@@ -115,7 +126,7 @@ def _emit_set(em: _Emitter, s: Set, x: Sequence[str]) -> tuple[str, list[str]]:
     n = len(x)
     if kind is Ball:  # h = |x - c| - r (sets.Ball)
         d = [em.let(f"{x[i]} - {_num(c)}", "d") for i, c in enumerate(s.center.tolist())]
-        norm = em.let(f"sqrt({_sum([f'{di} * {di}' for di in d])})", "n")
+        norm = em.let(f"hypot({', '.join(d)})", "n")  # no underflow of tiny distances
         inv = em.let(f"1.0 / {norm} if {norm} > 0.0 else 0.0", "i")
         return em.let(f"{norm} - {_num(s.radius)}", "h"), [em.let(f"{di} * {inv}", "g") for di in d]
     if kind is Ellipse:  # h = a_min (|(x - c)/a| - 1) (sets.Ellipse)
@@ -208,8 +219,11 @@ def compile_assemble(
     cbf_gain: float,
     identity_input: bool,
     drift_free: bool,
-) -> AssembleFn:
+) -> AssembleFn | None:
     """The phase's compiled ``assemble`` function (module docstring); its text is ``fn.source``.
+
+    ``None`` when the source is too large for Python's compiler; the
+    controller then uses its generic loops for that phase.
 
     Parameters
     ----------
@@ -247,7 +261,6 @@ def compile_assemble(
     em.line(f"if not isfinite({_sum(checked)}):")
     em.line("    return False")
     nv = layout.n_var
-    cols = layout.A.shape[1]
     p = layout.n_keep
 
     def minus_lf(i: int) -> str:
@@ -255,7 +268,7 @@ def compile_assemble(
 
     for i in range(len(sets)):
         for c in range(m):
-            em.line(f"A[{i * cols + c}] = {lg[i][c]}")
+            em.line(f"A[{i}, {c}] = {lg[i][c]}")
     lam = _num(cbf_gain)
     if layout.formulation == "sound":
         for i in range(p):  # keep row (CBF, fixed gain): Lf h + Lg h v <= -lam h
@@ -270,26 +283,29 @@ def compile_assemble(
             em.line(f"    b[{nv + i}] = {minus_lf(i)} - {_num(gj.a1)} * {h} ** {_num(gj.gamma1)}"
                     f" - {_num(gj.a2)} * {h} ** {_num(gj.gamma2)}")
             if slack:
-                em.line(f"    A[{i * cols + slack[j]}] = -{h}")
+                em.line(f"    A[{i}, {slack[j]}] = -{h}")
             em.line("else:")
             em.line(f"    b[{nv + i}] = {minus_lf(i)} - {lam} * {h}")
             if slack:
-                em.line(f"    A[{i * cols + slack[j]}] = 0.0")
+                em.line(f"    A[{i}, {slack[j]}] = 0.0")
     else:  # paper QP u P2: Lg v + lam_k h_k <= -Lf ; Lg v + a1 [h]+^g1 + a2 [h]+^g2 <= -Lf
         for i in range(p):
-            em.line(f"A[{i * cols + int(layout.lam_columns[i])}] = {values[i]}")
+            em.line(f"A[{i}, {int(layout.lam_columns[i])}] = {values[i]}")
             em.line(f"b[{nv + i}] = {minus_lf(i)}")
         for j, gj in enumerate(gains):
             i = p + j
             hp = em.let(f"{values[i]} if {values[i]} > 0.0 else 0.0", "hp")
             c1, c2 = (int(c) for c in layout.gain_columns[j])
-            em.line(f"A[{i * cols + c1}] = {hp} ** {_num(gj.gamma1)}")
-            em.line(f"A[{i * cols + c2}] = {hp} ** {_num(gj.gamma2)}")
+            em.line(f"A[{i}, {c1}] = {hp} ** {_num(gj.gamma1)}")
+            em.line(f"A[{i}, {c2}] = {hp} ** {_num(gj.gamma2)}")
             em.line(f"b[{nv + i}] = {minus_lf(i)}")
     em.line("return True")
     source = "def assemble(x, xa, A, b):\n" + "\n".join(em.lines) + "\n"
     namespace = em.namespace
-    code = compile(source, "<stlqp.rowcode: phase rows>", "exec")
+    try:
+        code = compile(source, "<stlqp.rowcode: phase rows>", "exec")
+    except (RecursionError, MemoryError, SyntaxError):  # a phase too large to compile
+        return None
     exec(code, namespace)  # noqa: S102 - source built from numbers and fixed names only (module docstring)
     fn = namespace["assemble"]
     fn.source = source  # type: ignore[attr-defined]  # for inspection and tests

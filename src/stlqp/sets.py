@@ -82,12 +82,12 @@ def unit_rows(A: ArrayLike, b: ArrayLike, name: str) -> tuple[NDArray[np.float64
     zero = np.flatnonzero(scale == 0.0)
     if zero.size:
         raise ValueError(f"{name}: row {int(zero[0])} of a is zero" if A.shape[0] > 1 else f"{name}: a must not be the zero vector")
-    scaled = A / scale[:, None]
-    norms = scale * np.sqrt(np.einsum("ij,ij->i", scaled, scaled))
-    unit_b = (b / scale) / (norms / scale)
+    scaled = A / scale[:, None]  # largest entry +-1
+    r = np.sqrt(np.einsum("ij,ij->i", scaled, scaled))  # in [1, sqrt(n)]: |a| = scale * r, never formed
+    unit_b = (b / scale) / r
     if not np.all(np.isfinite(unit_b)):
         raise ValueError(f"{name}: b / |a| is not a finite number (the row is badly scaled)")
-    return scaled / (norms / scale)[:, None], unit_b
+    return scaled / r[:, None], unit_b
 
 
 def positive_number(value: float, name: str) -> float:

@@ -61,7 +61,7 @@ from .expr import (
     compile_vector,
     make_symbols,
 )
-from .bridging import BridgeError
+from .bridging import BridgeError, BridgeNotApplicable
 from .nonsmooth import Box, Intersection, NormBall, Polytope
 from .planning import BridgedPlan, plan_phases
 from .qp import InputPolytope
@@ -442,7 +442,7 @@ class ExpressionSet(Set):
     def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
         out = self._compiled.both.floats(x)  # plain math (expr.ExpressionFunction.floats)
         value, grad = out[0], out[1:]
-        if not math.isfinite(math.fsum(grad)) and math.isfinite(value):
+        if math.isfinite(value) and not all(map(math.isfinite, grad)):
             grad = [0.0 if math.isnan(g) else g for g in grad]
         return value, grad
 
@@ -1222,6 +1222,8 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
             continue
         try:
             plans.append(plan_phases(schedule, x0, problem.input_limits, problem.options))
+        except BridgeNotApplicable as exc:
+            plans.append(BridgedPlan(schedule.phases, (), note=str(exc), applicable=False))
         except BridgeError as exc:
             plans.append(BridgedPlan(schedule.phases, (), note=str(exc)))
     return tuple(plans)

@@ -30,6 +30,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -39,7 +40,11 @@ from numpy.typing import NDArray
 
 from .jsonsafe import jsonable
 
-__all__ = ["SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk", "default_chunk_size"]
+__all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk", "default_chunk_size"]
+
+class SweepInputError(ValueError):
+    """A bad sampling request (sample count, region, box): the command line's exit 2."""
+
 
 #: Memory one Dask task may spend on its runs' arrays (batch states and
 #: inputs, their per-run copies, the compact step log); the default chunk size
@@ -62,6 +67,7 @@ class SweepRecord:
     robustness: float
     qp_failures: int
     max_slack: float
+    diverged: bool = False  # the state or input became non-finite: not satisfied, robustness -inf
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,7 @@ class SweepReport:
     runs_with_failures: int
     worst: tuple[SweepRecord, ...]
     records: tuple[SweepRecord, ...]
+    diverged: int = 0
 
     def to_dict(self, include_records: bool = True) -> dict:
         """JSON-safe dictionary."""
@@ -99,6 +106,7 @@ class SweepReport:
             f"  samples: {self.sampler}, seed {self.seed}",
             "  robustness: " + ", ".join(f"{k} {v:.4f}" for k, v in q.items()),
             f"  QP fallbacks: {self.qp_failures} steps in {self.runs_with_failures} runs",
+            f"  diverged (non-finite state or input): {self.diverged} runs",
             "  worst runs (replay with the command shown):",
         ]
         dt = "" if self.dt is None else f" --dt={self.dt!r}"
@@ -139,17 +147,17 @@ def sample_initial_states(
     to reach ``samples`` within ``max_rounds`` rounds.
     """
     if samples < 1:
-        raise ValueError(f"--samples must be at least 1, got {samples}")
+        raise SweepInputError(f"--samples must be at least 1, got {samples}")
     if box is None:
         if region is None or region.bounding_box() is None:
-            raise ValueError("give --box LO,HI,... when the region is unbounded or not given")
+            raise SweepInputError("give --box LO,HI,... when the region is unbounded or not given")
         lower, upper = (np.asarray(v, dtype=float)[:dim] for v in region.bounding_box())
     else:
         lower, upper = (np.asarray(v, dtype=float) for v in box)
         if lower.shape != (dim,) or upper.shape != (dim,):
-            raise ValueError(f"--box needs {dim} lower and {dim} upper bounds")
+            raise SweepInputError(f"--box needs {dim} lower and {dim} upper bounds")
         if np.any(lower >= upper):
-            raise ValueError("--box lower bounds must be below the upper bounds")
+            raise SweepInputError("--box lower bounds must be below the upper bounds")
     accepted: list[NDArray] = []
     count = 0
     batch = max(1024, 4 * samples)
@@ -164,7 +172,7 @@ def sample_initial_states(
         count += int(keep.sum())
         if count >= samples:
             return np.concatenate(accepted)[:samples]
-    raise ValueError(f"only {count} of {samples} samples fell in the region after {max_rounds} rounds")
+    raise SweepInputError(f"only {count} of {samples} samples fell in the region after {max_rounds} rounds")
 
 
 def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float, substeps: int) -> int:
@@ -191,8 +199,19 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
     stepped together with :func:`stlqp.batch.simulate_batch` (equal to the
     one-at-a-time path to rounding, and about 8x faster); the others, and the
     paper formulation (singular Hessian, no batch solver), go through
-    :func:`stlqp.spec.run`. Module-level so that Dask can ship it by reference.
+    :func:`stlqp.spec.run`. A start whose state or input becomes non-finite
+    is recorded as ``diverged`` (not satisfied, robustness ``-inf``) and the
+    others are still evaluated (when it was in the batch, the batch's starts
+    are redone one at a time). Module-level so that Dask can ship it by reference.
     """
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        # a diverging start is recorded below; NumPy's warnings would only add noise
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _evaluate(spec_path, dt, first_index, starts)
+
+
+def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
+    """:func:`evaluate_chunk` without the warning filters."""
     from .batch import simulate_batch
     from .controller import Controller
     from .spec import build, load_spec, plan_runs, run
@@ -209,18 +228,24 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
     results: dict[int, tuple] = {}
     if shared:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
-        trajs = simulate_batch(
-            controller, problem.system, np.asarray([x0s[k] for k in shared]), problem.t_final, step,
-            substeps=problem.substeps,
-        )
-        for k, traj in zip(shared, trajs):
-            results[k] = (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
-    rest = [k for k in range(len(x0s)) if k not in results]
-    if rest:
-        done = run(problem, x0s=[x0s[k] for k in rest], dt=step, schedule=schedule, plans=[plans[k] for k in rest])
-        results.update(zip(rest, done))
+        try:
+            trajs = simulate_batch(
+                controller, problem.system, np.asarray([x0s[k] for k in shared]), problem.t_final, step,
+                substeps=problem.substeps,
+            )
+        except FloatingPointError:  # some start diverged: find which, one at a time, below
+            trajs = None
+        if trajs is not None:
+            for k, traj in zip(shared, trajs):
+                results[k] = (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
     out = []
     for k in range(len(x0s)):
+        if k not in results:
+            try:
+                (results[k],) = run(problem, x0s=[x0s[k]], dt=step, schedule=schedule, plans=[plans[k]])
+            except FloatingPointError:
+                out.append(SweepRecord(first_index + k, x0s[k], False, -math.inf, 0, 0.0, diverged=True))
+                continue
         traj, report = results[k]
         stats = traj.qp_stats()
         out.append(
@@ -285,7 +310,7 @@ def run_sweep(
     names = dict(problem.sets)
     for name in ([region] if region else []) + list(outside):
         if name not in names:
-            raise ValueError(f"unknown set {name!r}; the spec defines: {', '.join(sorted(names))}")
+            raise SweepInputError(f"unknown set {name!r}; the spec defines: {', '.join(sorted(names))}")
     rng = np.random.default_rng(seed)
     dim = problem.system.state_dim
     starts = sample_initial_states(
@@ -300,7 +325,7 @@ def run_sweep(
             dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
         )
     if chunk_size < 1:
-        raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+        raise SweepInputError(f"chunk_size must be at least 1, got {chunk_size}")
     chunks = [(i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size)]
     records = _evaluate_on_dask(str(spec_path), dt, chunks, workers, scheduler, progress)
     records.sort(key=lambda r: r.index)
@@ -315,7 +340,7 @@ def run_sweep(
     return SweepReport(
         spec=problem.name, samples=samples, seed=seed, sampler=sampler, dt=dt, satisfied=int(satisfied),
         rate=satisfied / samples, rate_low=low, rate_high=high, robustness_quantiles=quantiles,
-        qp_failures=sum(r.qp_failures for r in records),
+        qp_failures=sum(r.qp_failures for r in records), diverged=sum(r.diverged for r in records),
         runs_with_failures=sum(1 for r in records if r.qp_failures), worst=tuple(records[i] for i in order),
         records=tuple(records),
     )
@@ -352,16 +377,18 @@ def _histogram_bins(values: NDArray[np.float64]) -> NDArray[np.float64] | int:
 
     Matplotlib's automatic range for values that agree to 1e-11 (every run of
     scenario 2 ends at the reach margin 0.05) makes bins narrower than a pixel,
-    so the bars vanish; the range is widened to at least 2 % of the largest
-    magnitude (or 1e-3) around the values, and 0 is kept in view.
+    so the bars vanish; only then is the range widened (by 1 % of the
+    magnitude, at least 5e-4, on each side). The line at 0 keeps 0 in view.
     """
     if values.size == 0:
         return 10
+    bins = min(60, max(10, int(np.sqrt(values.size))))
     lo, hi = float(values.min()), float(values.max())
-    width = max(hi - lo, 0.02 * max(abs(lo), abs(hi)), 1e-3)
-    centre = 0.5 * (lo + hi)
-    lo, hi = min(centre - width, 0.0), max(centre + width, 0.0)
-    return np.linspace(lo, hi, min(60, max(10, int(np.sqrt(values.size)))) + 1)
+    floor = max(1e-6 * max(abs(lo), abs(hi)), 1e-9)
+    if hi - lo > floor:  # a real spread: Matplotlib's range is fine
+        return bins
+    half = max(0.01 * max(abs(lo), abs(hi)), 5e-4)  # all (nearly) equal: one visible bar
+    return np.linspace(lo - half, hi + half, bins + 1)
 
 
 def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
