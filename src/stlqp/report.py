@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .guarantees import reach_guarantees
 from .schedule import Schedule, format_time, json_float
 from .sets import Complement, Set
 from .simulate import Trajectory
@@ -121,13 +122,18 @@ def report_dict(
         ``runs`` (:meth:`RunReport.to_dict` per run: ``x0``, ``satisfied``,
         ``robustness``, ``conjuncts``, ``reach_times``, ``max_input``,
         ``input_violation``, ``qp`` with ``solves``, ``failures``,
-        ``median_us``, ``max_slack``; plus ``index`` and ``wall_time``),
+        ``median_us``, ``max_slack``; plus ``index``, ``wall_time`` and
+        ``guarantees``, :func:`stlqp.guarantees.reach_guarantees` per reach row),
         ``satisfied`` (every run) and ``versions``.
     """
     dt = problem.dt if dt is None else float(dt)
     runs = []
     for i, (traj, rep) in enumerate(results):
         entry = {"index": i, **rep.to_dict(), "wall_time": json_float(traj.wall_time)}
+        phases = plans[i].phases if plans is not None else schedule.phases
+        entry["guarantees"] = [
+            g.to_dict() for g in reach_guarantees(phases, traj.steps, problem.options, traj.control_times, traj.dt)
+        ]
         if plans is not None:
             entry["bridges"] = [_bridge_dict(k, bridge) for k, bridge in plans[i].bridges]
             if plans[i].note:
