@@ -157,8 +157,8 @@ from .stl import (
     Or,
     Predicate,
     Until,
+    as_formula,
     conjuncts,
-    parse,
 )
 
 __all__ = [
@@ -525,14 +525,6 @@ class Schedule:
 # --------------------------------------------------------------------------
 
 
-def _as_formula(formula: Formula | str) -> Formula:
-    if isinstance(formula, str):
-        return parse(formula)
-    if not isinstance(formula, Formula):
-        raise TypeError(f"formula must be a Formula or its text, got {type(formula).__name__}")
-    return formula
-
-
 def _hint(c: Formula) -> str:
     """Why ``c`` is not in the fragment, in a few words."""
     if isinstance(c, (Always, Eventually)):
@@ -585,7 +577,7 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
     UnknownSetError
         For a predicate that is not in ``sets``.
     """
-    f = _as_formula(formula)
+    f = as_formula(formula)
     parts = conjuncts(f)
     checked: list[tuple[str, str, str, Interval]] = []
     for c in parts:

@@ -93,6 +93,7 @@ __all__ = [
     "Until",
     "RESERVED_WORDS",
     "parse",
+    "as_formula",
     "robustness",
     "robustness_signal",
     "conjuncts",
@@ -809,6 +810,15 @@ def parse(text: str) -> Formula:
     if not isinstance(text, str):
         raise TypeError(f"formula text must be a str, got {type(text).__name__}")
     return _Parser(text).parse()
+
+
+def as_formula(formula: Formula | str) -> Formula:
+    """``formula`` itself, or :func:`parse` of its text; ``TypeError`` for anything else."""
+    if isinstance(formula, str):
+        return parse(formula)
+    if not isinstance(formula, Formula):
+        raise TypeError(f"formula must be a Formula or its text, got {type(formula).__name__}")
+    return formula
 
 
 # --------------------------------------------------------------------------

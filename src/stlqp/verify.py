@@ -49,7 +49,7 @@ from .qp import InputPolytope
 from .schedule import Schedule, json_float
 from .sets import Set
 from .simulate import QPStats, Trajectory
-from .stl import Formula, conjuncts, parse, robustness_signal
+from .stl import Formula, as_formula, conjuncts, robustness_signal
 
 __all__ = [
     "ConjunctReport",
@@ -167,14 +167,6 @@ class RunReport:
         }
 
 
-def _as_formula(formula: Formula | str) -> Formula:
-    if isinstance(formula, str):
-        return parse(formula)
-    if not isinstance(formula, Formula):
-        raise TypeError(f"formula must be a Formula or its text, got {type(formula).__name__}")
-    return formula
-
-
 def predicate_signals(
     formula: Formula | str, sets: Mapping[str, Set], states: ArrayLike
 ) -> dict[str, NDArray[np.float64]]:
@@ -196,7 +188,7 @@ def predicate_signals(
     ValueError
         For a predicate without a set, or states of the wrong dimension.
     """
-    f = _as_formula(formula)
+    f = as_formula(formula)
     x = np.asarray(states, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"states must have shape (N, n), got {x.shape}")
@@ -232,7 +224,7 @@ def verify_signal(
         At the first sample time.
     conjuncts : tuple of ConjunctReport
     """
-    f = _as_formula(formula)
+    f = as_formula(formula)
     t = np.asarray(times, dtype=float)
     sig = predicate_signals(f, sets, states)
     rho = float(robustness_signal(f, t, sig)[0])
@@ -286,7 +278,7 @@ def verify_run(
     -------
     RunReport
     """
-    f = _as_formula(formula)
+    f = as_formula(formula)
     t = np.asarray(trajectory.t, dtype=float)
     x = np.asarray(trajectory.x, dtype=float)
     u = np.asarray(trajectory.u, dtype=float)
