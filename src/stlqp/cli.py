@@ -354,8 +354,8 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
-    from .spec import SpecError, build, load_spec
-    from .sweep import run_sweep, terminal_progress, write_outputs
+    from .spec import build, load_spec
+    from .sweep import check_set_names, run_sweep, terminal_progress, write_outputs
 
     try:
         import distributed  # noqa: F401 - the sweep's Dask cluster
@@ -365,10 +365,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             "(or .venv/bin/pip install -e '.[cluster]' in a checkout)"
         ) from None
     problem = load_spec(args.spec)
-    for key, names in (("--region", [args.region] if args.region else []), ("--outside", args.outside)):
-        for name in names:
-            if name not in problem.sets:
-                raise SpecError(problem.source, key, f"unknown set {name!r}; the spec defines: {', '.join(sorted(problem.sets))}")
+    check_set_names(problem, args.region, args.outside)  # before any work
     _, schedule = build(problem)
     _refuse_infeasible(problem, schedule, args.force)
     if args.samples < 1:

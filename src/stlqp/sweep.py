@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from .jsonsafe import jsonable
 
-__all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "evaluate_chunk", "default_chunk_size"]
+__all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "check_set_names", "evaluate_chunk", "default_chunk_size"]
 
 class SweepInputError(ValueError):
     """A bad sampling request (sample count, region, box): the command line's exit 2."""
@@ -257,6 +257,18 @@ def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArra
     return out
 
 
+def check_set_names(problem, region: str | None, outside: Sequence[str]) -> None:
+    """``SpecError`` (``FILE: --region: unknown set ...``) unless every named set is in the spec."""
+    from .spec import SpecError
+
+    for key, names in (("--region", [region] if region else []), ("--outside", list(outside))):
+        for name in names:
+            if name not in problem.sets:
+                raise SpecError(
+                    problem.source, key, f"unknown set {name!r}; the spec defines: {', '.join(sorted(problem.sets))}"
+                )
+
+
 def run_sweep(
     spec_path: str,
     samples: int,
@@ -307,10 +319,8 @@ def run_sweep(
     from .spec import load_spec
 
     problem = load_spec(spec_path)
+    check_set_names(problem, region, outside)
     names = dict(problem.sets)
-    for name in ([region] if region else []) + list(outside):
-        if name not in names:
-            raise SweepInputError(f"unknown set {name!r}; the spec defines: {', '.join(sorted(names))}")
     rng = np.random.default_rng(seed)
     dim = problem.system.state_dim
     starts = sample_initial_states(
