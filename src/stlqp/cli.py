@@ -38,8 +38,7 @@ import warnings
 from pathlib import Path
 from typing import Sequence, TextIO
 
-from .spec import SpecError
-from .sweep import SweepInputError
+from .errors import SpecError, SweepInputError
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_UNSATISFIED", "EXIT_BAD_INPUT", "EXIT_INTERNAL"]
 
@@ -128,8 +127,6 @@ def _one_line(text: object) -> str:
 
 
 def _parse_x0(texts: Sequence[str] | None, problem) -> tuple[tuple[float, ...], ...] | None:
-    from .spec import SpecError
-
     if not texts:
         return None
     states = []
@@ -149,7 +146,7 @@ def _parse_x0(texts: Sequence[str] | None, problem) -> tuple[tuple[float, ...], 
 
 
 def _parse_dt(text: str | None, problem) -> float:
-    from .spec import SpecError, simulation_size_problem
+    from .spec import simulation_size_problem
 
     if text is None:
         return problem.dt
@@ -193,8 +190,6 @@ def _refuse_infeasible(problem, schedule, force: bool) -> None:
     hold together but do not meet) means no run can meet the schedule, so the
     command refuses before any simulation; ``--force`` only warns.
     """
-    from .spec import SpecError
-
     failed = schedule.infeasible_checks
     if not failed:
         return
@@ -207,8 +202,6 @@ def _refuse_infeasible(problem, schedule, force: bool) -> None:
 
 def _output_folder(problem, given: str | None, default: Path) -> Path:
     """The ``--out`` folder, created before any work, or SpecError naming ``--out``."""
-    from .spec import SpecError
-
     out = Path(given) if given is not None else default
     if out.exists() and not out.is_dir():
         raise SpecError(problem.source, "--out", f"{str(out)!r} exists and is not a folder")
@@ -294,7 +287,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .report import format_table, report_dict, report_json, save_trajectories, write_figures
-    from .spec import SpecError, build, load_spec, plan_runs, run
+    from .spec import build, load_spec, plan_runs, run
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0

@@ -52,6 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .controller import Controller, ControllerOptions
 from .dynamics import ControlAffine, paper_scenario1, single_integrator
+from .errors import SpecError
 from .expr import (
     ExpressionError,
     ExpressionFunction,
@@ -148,33 +149,6 @@ _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 # --------------------------------------------------------------------------
 # Errors
 # --------------------------------------------------------------------------
-
-
-class SpecError(ValueError):
-    """A spec file (or dictionary) that cannot be turned into a :class:`Problem`.
-
-    ``str(error)`` is one line, ``FILE: KEY: what is wrong``.
-
-    Parameters
-    ----------
-    file : str
-        The file as given (or the ``source`` of :func:`parse_spec`).
-    key : str
-        Dotted path of the offending value, ``file`` or ``line N``.
-    message : str
-        What is wrong (newlines are folded into ``"; "``).
-
-    Attributes
-    ----------
-    file, key, message : str
-    """
-
-    def __init__(self, file: str, key: str, message: str) -> None:
-        message = "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
-        self.file = str(file)
-        self.key = str(key)
-        self.message = message
-        super().__init__(f"{self.file}: {self.key}: {self.message}")
 
 
 def _join(key: str, sub: str | int) -> str:

@@ -38,13 +38,10 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import SpecError, SweepInputError
 from .jsonsafe import jsonable
 
 __all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "check_set_names", "evaluate_chunk", "default_chunk_size"]
-
-class SweepInputError(ValueError):
-    """A bad sampling request (sample count, region, box): the command line's exit 2."""
-
 
 #: Memory one Dask task may spend on its runs' arrays (batch states and
 #: inputs, their per-run copies, the compact step log); the default chunk size
@@ -259,8 +256,6 @@ def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArra
 
 def check_set_names(problem, region: str | None, outside: Sequence[str]) -> None:
     """``SpecError`` (``FILE: --region: unknown set ...``) unless every named set is in the spec."""
-    from .spec import SpecError
-
     for key, names in (("--region", [region] if region else []), ("--outside", list(outside))):
         for name in names:
             if name not in problem.sets:
