@@ -712,29 +712,34 @@ def _inert_minmax(expr: sympy.Expr, memo: dict[sympy.Basic, sympy.Basic]) -> sym
     return out
 
 
-def _lambdify(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Callable[..., Any]:
-    memo: dict[sympy.Basic, sympy.Basic] = {}
-    inert = [_inert_minmax(e, memo) for e in exprs]
-    user_functions = {
-        _INERT_NAMES["Max"]: "numpy.maximum",
-        _INERT_NAMES["Min"]: "numpy.minimum",
-    }
-    printer = _Printer(
+def _lambdify(
+    symbols: tuple[sympy.Symbol, ...],
+    inert: list[sympy.Basic],
+    printer_class: type,
+    maximum: str,
+    minimum: str,
+    modules: object,
+) -> Callable[..., Any]:
+    """:func:`sympy.lambdify` of expressions already passed through :func:`_inert_minmax`.
+
+    ``maximum`` and ``minimum`` are the names the inert ``Max``/``Min`` print as;
+    ``modules`` is lambdify's namespace (which must provide them).
+    """
+    printer = printer_class(
         {
             "fully_qualified_modules": False,
             "inline": True,
             "allow_unknown_functions": False,
-            "user_functions": user_functions,
+            "user_functions": {_INERT_NAMES["Max"]: maximum, _INERT_NAMES["Min"]: minimum},
         }
     )
-    return sympy.lambdify(symbols, inert, modules="numpy", printer=printer, dummify=True, cse=True)
+    return sympy.lambdify(symbols, inert, modules=modules, printer=printer, dummify=True, cse=True)
 
 
 class _FloatPrinter(PythonCodePrinter):
     """Plain-``math`` code printer with exact floats (the :meth:`ExpressionFunction.floats` path)."""
 
-    def _print_Float(self, expr: sympy.Float) -> str:
-        return repr(float(expr))
+    _print_Float = _Printer._print_Float
 
 
 def _float_maximum(a: float, b: float) -> float:
@@ -751,21 +756,13 @@ def _float_minimum(a: float, b: float) -> float:
     return a if a <= b else b
 
 
-def _lambdify_floats(symbols: tuple[sympy.Symbol, ...], exprs: list[sympy.Expr]) -> Callable[..., Any] | None:
-    """``exprs`` as a function of plain floats with the ``math`` module, or ``None`` if it cannot be printed."""
-    memo: dict[sympy.Basic, sympy.Basic] = {}
-    inert = [_inert_minmax(e, memo) for e in exprs]
+def _lambdify_floats(symbols: tuple[sympy.Symbol, ...], inert: list[sympy.Basic]) -> Callable[..., Any] | None:
+    """``inert`` as a function of plain floats with the ``math`` module, or ``None`` if it cannot be printed."""
     helpers = {"_stlqp_float_maximum": _float_maximum, "_stlqp_float_minimum": _float_minimum}
-    printer = _FloatPrinter(
-        {
-            "fully_qualified_modules": False,
-            "inline": True,
-            "allow_unknown_functions": False,
-            "user_functions": {_INERT_NAMES["Max"]: "_stlqp_float_maximum", _INERT_NAMES["Min"]: "_stlqp_float_minimum"},
-        }
-    )
     try:
-        return sympy.lambdify(symbols, inert, modules=[helpers, "math"], printer=printer, dummify=True, cse=True)
+        return _lambdify(
+            symbols, inert, _FloatPrinter, "_stlqp_float_maximum", "_stlqp_float_minimum", [helpers, "math"]
+        )
     except Exception:  # noqa: BLE001 - a construct the math printer lacks: the NumPy path serves
         return None
 
@@ -830,8 +827,12 @@ class ExpressionFunction:
         object.__setattr__(self, "symbols", symbols)
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "_size", len(entries))
-        object.__setattr__(self, "_function", _lambdify(symbols, entries))
-        object.__setattr__(self, "_float_function", _lambdify_floats(symbols, entries))
+        memo: dict[sympy.Basic, sympy.Basic] = {}
+        inert = [_inert_minmax(e, memo) for e in entries]  # once, for both functions
+        object.__setattr__(
+            self, "_function", _lambdify(symbols, inert, _Printer, "numpy.maximum", "numpy.minimum", "numpy")
+        )
+        object.__setattr__(self, "_float_function", _lambdify_floats(symbols, inert))
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (type(self), (self.expr, self.symbols, self.shape, self.where))
