@@ -405,9 +405,16 @@ class Controller:
         complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
         overwritten by the next call: copy them to keep them. The rows are
         written by the phase's generated code (:mod:`stlqp.rowcode`); when a
-        value is not finite, :meth:`assemble_generic` runs to raise the
-        precise error.
+        value is not finite, the generic loops (:meth:`assemble_generic`) run
+        to raise the precise error.
         """
+        return self._assemble(t, x, fast=True)
+
+    def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
+        """:meth:`assemble` by loops over the sets (the reference the generated code is tested against)."""
+        return self._assemble(t, x, fast=False)
+
+    def _assemble(self, t: float, x: ArrayLike, fast: bool) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
         x = np.asarray(x, dtype=float)
         if not math.isfinite(t):
             raise FloatingPointError(f"non-finite time t = {t}")
@@ -417,24 +424,10 @@ class Controller:
         if k < 0:
             return k, None, None, None
         plan = self._plans[k]
-        if plan.fast_assemble is not None:
-            try:
+        try:  # Python's float ** and math functions raise OverflowError instead of giving inf
+            if fast and plan.fast_assemble is not None:
                 if plan.fast_assemble(x.tolist(), x, plan.A_work, plan.bupper_work):
                     return k, plan.layout, plan.A_work, plan.bupper_work
-            except OverflowError:  # Python's float ** and math functions raise instead of giving inf
-                raise FloatingPointError(_overflow_message(t, x)) from None
-        return self.assemble_generic(t, x)
-
-    def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
-        """:meth:`assemble` by loops over the sets (the reference the generated code is tested against)."""
-        x = np.asarray(x, dtype=float)
-        if not math.isfinite(t):
-            raise FloatingPointError(f"non-finite time t = {t}")
-        k = self.phase_index(t)
-        if k < 0:
-            return k, None, None, None
-        plan = self._plans[k]
-        try:
             return self._assemble_rows(k, plan, t, x)
         except OverflowError:
             raise FloatingPointError(_overflow_message(t, x)) from None
