@@ -1,4 +1,4 @@
-"""Many states at once: ``stlqp.batch`` against the one-at-a-time loop, measured side by side.
+"""Many states at once: ``stlqp.control.batch`` against the one-at-a-time loop, measured side by side.
 
 Two measurements on the scenario-2 QP (single integrator, box ``|u_i| <= 7``;
 phase ``[5, 15)``: keep ``S1 = Ball([10, 5], 10)`` tightened by 0.025, reach
@@ -28,12 +28,14 @@ import time
 
 import numpy as np
 
-from stlqp.batch import simulate_batch, step_batch
-from stlqp.controller import Controller, KeepTask, Phase, ReachTask
-from stlqp.dynamics import single_integrator
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball
-from stlqp.simulate import simulate
+from stlqp.sim.batch import simulate_batch
+from stlqp.control.batch import step_batch
+from stlqp.control.controller import Controller
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.models.dynamics import single_integrator
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball
+from stlqp.sim.simulate import simulate
 
 
 def scenario2() -> tuple[Controller, object]:

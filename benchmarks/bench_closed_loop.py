@@ -32,8 +32,10 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from stlqp.controller import Controller, ControllerOptions, reach_and_stay
-from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import reach_and_stay
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.paper import (
     SCENARIO1_STARTS,
     SCENARIO2_STARTS,
@@ -41,10 +43,10 @@ from stlqp.paper import (
     SCENARIO3_STARTS,
     scenario3_sets,
 )
-from stlqp.qp import InputPolytope
-from stlqp.schedule import build_schedule
-from stlqp.sets import Ball, Ellipse
-from stlqp.simulate import simulate
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import build_schedule
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sim.simulate import simulate
 
 DT = 1e-3
 MARGIN = 0.05

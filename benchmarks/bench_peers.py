@@ -80,14 +80,14 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 import daqp  # noqa: E402
 
-from stlqp.controller import Controller, ControllerOptions  # noqa: E402
-from stlqp.dynamics import single_integrator  # noqa: E402
+from stlqp.control.controller import Controller, ControllerOptions  # noqa: E402
+from stlqp.models.dynamics import single_integrator  # noqa: E402
 from stlqp.paper import SCENARIO2_STARTS  # noqa: E402
 from bench_step import cvxpy_problem, time_call  # noqa: E402  (same folder: one copy of both)
-from stlqp.qp import InputPolytope  # noqa: E402
-from stlqp.schedule import build_schedule  # noqa: E402
-from stlqp.sets import Ball  # noqa: E402
-from stlqp.simulate import simulate  # noqa: E402
+from stlqp.control.qp import InputPolytope  # noqa: E402
+from stlqp.logic.schedule import build_schedule  # noqa: E402
+from stlqp.sets.smooth import Ball  # noqa: E402
+from stlqp.sim.simulate import simulate  # noqa: E402
 
 FORMULA = "F[5,15] S2 & G[5,15] S1"
 U_MAX = 7.0
@@ -109,7 +109,7 @@ def cbfpy_controller(controller: Controller, k: int, **settings) -> CLFCBF:
     """The same phase written as a cbfpy CLF-CBF (module docstring)."""
     phase = controller.phases[k]
     keep, reach = phase.keep[0].region, phase.reach[0].target  # both Balls (tightened)
-    gains = controller._plans[k].gains[0]
+    gains = controller.plan(k).gains[0]
     lam = controller.options.cbf_gain
 
     class Scenario2Phase(CLFCBFConfig):
@@ -257,7 +257,7 @@ def main() -> None:
             d = np.abs(np.array(u_peer[name]) - u_stlqp).max(axis=1)[mask]
             cells.append(f"{d.max():.2e} ({np.median(d):.1e})" if d.size else "-")
         print(f"{gname:<44} {int(mask.sum()):>4} " + " ".join(f"{c:>20}" for c in cells))
-    gains = controller._plans[k].gains[0]
+    gains = controller.plan(k).gains[0]
     lam = controller.options.cbf_gain
     rows = [controller.rows(k, x) for x in states]
 

@@ -36,13 +36,15 @@ from typing import NamedTuple
 import daqp
 import numpy as np
 
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
-from stlqp.dynamics import paper_scenario1, single_integrator
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.models.dynamics import paper_scenario1, single_integrator
 from stlqp.paper import SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets
-from stlqp.qp import InputPolytope
-from stlqp.schedule import build_schedule
-from stlqp.sets import Ball, Ellipse
-from stlqp.simulate import simulate
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import build_schedule
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sim.simulate import simulate
 
 
 class Problem(NamedTuple):
@@ -84,7 +86,7 @@ def problems():
 def cvxpy_problem(controller: Controller, phase_index: int):
     import cvxpy as cp
 
-    plan = controller._plans[phase_index]
+    plan = controller.plan(phase_index)
     layout = plan.layout
     n_rows = layout.A.shape[0]
     z = cp.Variable(layout.n_var)

@@ -1,4 +1,4 @@
-"""stlqp.batch against the one-at-a-time path: assembly, the certified batch solver, steps, closed loops.
+"""stlqp.control.batch against the one-at-a-time path: assembly, the certified batch solver, steps, closed loops.
 
 The reference is always the code the batch path replaces: ``Controller.assemble``
 and ``Controller.step`` state by state (daqp), ``simulate`` run once per
@@ -13,13 +13,20 @@ import numpy as np
 import pytest
 from hypothesis import event, given, settings, strategies as st
 
-from stlqp import batch
-from stlqp.batch import STATUS_NAMES, BatchSteps, assemble_batch, simulate_batch, solve_qp_batch, step_batch
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, StepInfo, reach_and_stay
-from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
-from stlqp.qp import INF, InputPolytope
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace
-from stlqp.simulate import simulate, step_stats
+from stlqp.control import batch, batchqp
+from stlqp.control.batch import STATUS_NAMES, BatchSteps, assemble_batch, step_batch
+from stlqp.control.batchqp import solve_qp_batch
+from stlqp.sim.batch import simulate_batch
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.data.runs import StepInfo
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.control.qp import INF, InputPolytope
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement
+from stlqp.sim.simulate import simulate
+from stlqp.data.runs import step_stats
 
 TOL = 1e-9
 
@@ -182,7 +189,7 @@ def assert_same_as_single(controller, t, X, U, info, check_multipliers=False):
         # the bound is the exact function of the slack (near delta = 2 sqrt(a1 a2) it is very
         # sensitive to it, so it is compared with the single path's more loosely)
         if mine.status == "relaxed":
-            plan = controller._plans[mine.phase]
+            plan = controller.plan(mine.phase)
             expected = [g.settling_bound_with_slack(float(d)) for g, d in zip(plan.gains, mine.slack)]
             np.testing.assert_allclose(mine.settling_bounds, expected, rtol=1e-12)
         assert np.array_equal(np.isinf(mine.settling_bounds), np.isinf(one.settling_bounds))
@@ -271,7 +278,7 @@ def test_large_batches_learn_active_sets_and_still_agree():
     # N >= LEARN_BATCH: a sample's active sets are tried densely for all states first
     c = scenario2()
     rng = np.random.default_rng(3)
-    X = np.array([10.0, 5.0]) + rng.uniform(-10.0, 10.0, size=(batch.LEARN_BATCH + 300, 2))
+    X = np.array([10.0, 5.0]) + rng.uniform(-10.0, 10.0, size=(batchqp.LEARN_BATCH + 300, 2))
     U, info = step_batch(c, 6.0, X)
     assert_same_as_single(c, 6.0, X, U, info)
 
@@ -405,7 +412,7 @@ def test_solver_rejects_every_wrong_active_set():
     rng = np.random.default_rng(5)
     X = np.array([10.0, 5.0]) + rng.uniform(-10.0, 10.0, size=(300, 2))
     k = c.phase_index(6.0)
-    layout = c._plans[k].layout
+    layout = c.plan(k).layout
     rows = batch._task_rows(c, k, 6.0, X)
     Ac, bc = batch._shared_rows(layout)
     q = layout.n_task_rows + Ac.shape[0]
@@ -413,10 +420,10 @@ def test_solver_rejects_every_wrong_active_set():
 
     subsets = [s for size in range(layout.n_var + 1) for s in combinations(range(q), size)]
     order = rng.permutation(len(subsets))
-    res = batch._solve_rows(
+    res = batchqp.solve_rows(
         layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=tuple(subsets[i] for i in order)
     )
-    plain = batch._solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
+    plain = batchqp.solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
     assert res.ok.all() and plain.ok.all()
     np.testing.assert_allclose(res.z, plain.z, rtol=1e-10, atol=1e-10)
     for i, x in enumerate(X):
@@ -429,20 +436,20 @@ def test_solver_certificate_detects_a_perturbed_answer():
     c = scenario2()
     X = np.array([[0.0, -5.0], [-2.0, 6.0], [19.0, 8.0]])  # far from S2: box rows active
     k = c.phase_index(6.0)
-    layout = c._plans[k].layout
+    layout = c.plan(k).layout
     rows = batch._task_rows(c, k, 6.0, X)
     Ac, bc = batch._shared_rows(layout)
-    res = batch._solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
+    res = batchqp.solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
     assert res.ok.all()
-    P = batch._scale(batch._prepare(layout.H, layout.cost, Ac, bc, layout.n_task_rows), rows.A, rows.b)
+    P = batchqp._scale(batchqp.prepare_structure(layout.H, layout.cost, Ac, bc, layout.n_task_rows), rows.A, rows.b)
     for s in range(X.shape[0]):
         W = res.active[:, s : s + 1].copy()
         assert (W >= 0).sum() >= 2
         one = P.rows.take(np.array([s]))
-        good, _, _ = batch._certify(P.shared, W, one)
+        good, _, _ = batchqp._certify(P.shared, W, one)
         assert good.all()
         W[np.flatnonzero(W[:, 0] >= 0)[0], 0] = -1
-        good, _, _ = batch._certify(P.shared, W, one)
+        good, _, _ = batchqp._certify(P.shared, W, one)
         assert not good.any()
 
 

@@ -1,7 +1,7 @@
-"""Tests of stlqp.bridging: geometry of the chain, time split, closed loop, refusals.
+"""Tests of stlqp.plan.bridging: geometry of the chain, time split, closed loop, refusals.
 
 Every geometric property is checked on the EXACT safe set and target
-(``stlqp.nonsmooth``), independently of how the planner computed it:
+(``stlqp.sets.nonsmooth``), independently of how the planner computed it:
 uniform samples inside each ball, dense samples along segments, a brute-force
 maximisation for the overlap formula.
 
@@ -24,7 +24,7 @@ import re
 import numpy as np
 import pytest
 
-from stlqp.bridging import (
+from stlqp.plan.bridging import (
     Bridge,
     BridgeError,
     ball_overlap_depth,
@@ -32,13 +32,18 @@ from stlqp.bridging import (
     guaranteed_speed,
     plan_bridge,
 )
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask
-from stlqp.dynamics import single_integrator
-from stlqp.nonsmooth import Box, Intersection, NormBall
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball, Complement, Set
-from stlqp.simulate import Trajectory, simulate
-from stlqp.smoothing import smooth_inner
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.models.dynamics import single_integrator
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball
+from stlqp.sets.base import Complement
+from stlqp.sets.base import Set
+from stlqp.data.runs import Trajectory
+from stlqp.sim.simulate import simulate
+from stlqp.sets.smoothing import smooth_inner
 
 MARGIN = 0.05
 

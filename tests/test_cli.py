@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import stlqp.spec
+import stlqp.pipeline
 from stlqp import cli
+from stlqp.io.progress import Progress
 from stlqp.cli import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_UNSATISFIED, build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -273,14 +274,14 @@ def test_run_refuses_an_infeasible_schedule_before_simulating(tmp_path, capsys):
 
 def test_progress_bar_on_a_terminal_only():
     stream = io.StringIO()
-    bar = cli._Progress(stream, "running", enabled=True)
+    bar = Progress(stream, "running", enabled=True)
     bar(0, 2)
     bar(1, 2)
     bar(2, 2)
     text = stream.getvalue()
     assert text.count("\r") == 3 and "1/2" in text and text.endswith("2/2\n")
     quiet = io.StringIO()
-    cli._Progress(quiet, "running", enabled=False)(1, 2)
+    Progress(quiet, "running", enabled=False)(1, 2)
     assert quiet.getvalue() == ""
 
 
@@ -290,7 +291,7 @@ def test_internal_error_exits_3_with_one_line(tmp_path, capsys, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("boom\nsecond line")
 
-    monkeypatch.setattr(stlqp.spec, "run", broken)
+    monkeypatch.setattr(stlqp.pipeline, "run", broken)
     monkeypatch.delenv("STLQP_TRACEBACK", raising=False)
     assert main(["run", str(spec), "--out", str(tmp_path / "o")]) == EXIT_INTERNAL
     err = capsys.readouterr().err
@@ -305,7 +306,7 @@ def test_an_undiagnosed_value_error_is_an_internal_error_not_bad_input(tmp_path,
     def broken(*args, **kwargs):
         raise ValueError("operands could not be broadcast together")
 
-    monkeypatch.setattr(stlqp.spec, "run", broken)
+    monkeypatch.setattr(stlqp.pipeline, "run", broken)
     monkeypatch.delenv("STLQP_TRACEBACK", raising=False)
     assert main(["run", str(spec), "--out", str(tmp_path / "o")]) == EXIT_INTERNAL
     assert capsys.readouterr().err == "stlqp: internal error: ValueError: operands could not be broadcast together\n"

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask, reach_and_stay
-from stlqp.dynamics import paper_scenario1, single_integrator
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace
-from stlqp.simulate import simulate
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement
+from stlqp.sim.simulate import simulate
 
 BOX5 = InputPolytope.box([-5, -5], [5, 5])
 
@@ -23,7 +26,7 @@ def test_unconstrained_pt_clf_row_closed_form():
     c = Controller(system, reach_and_stay(target, 4.0))
     x = np.array([3.0, 4.0])
     u, info = c.step(0.0, x)
-    g = c._plans[0].gains[0]
+    g = c.plan(0).gains[0]
     h = 4.0
     rate = g.a1 * h**g.gamma1 + g.a2 * h**g.gamma2
     np.testing.assert_allclose(u, -rate * x / 5.0, rtol=1e-9)

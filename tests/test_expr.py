@@ -1,4 +1,4 @@
-"""Tests of stlqp.expr: safe expression parsing, derivatives and NumPy functions."""
+"""Tests of stlqp.core.expr: safe expression parsing, derivatives and NumPy functions."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import sympy
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-import stlqp.expr as expr_module
-from stlqp.expr import (
+import stlqp.core.expr as expr_module
+from stlqp.core.expr import (
     ExpressionError,
     ExpressionFunction,
     compile_jacobian,

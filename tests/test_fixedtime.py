@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.integrate import solve_ivp
 
-from stlqp.fixedtime import (
+from stlqp.control.fixedtime import (
     exponents,
     gains_for_deadline,
     largest_admissible_slack,

@@ -14,7 +14,7 @@ by construction:
 * every window is at least ``1 + 2 d / 5`` s for a leg of length ``d``, twice
   what the box input needs at full speed.
 
-Each spec is written as TOML, loaded with :func:`stlqp.spec.load_spec`,
+Each spec is written as TOML, loaded with :func:`stlqp.io.spec.load_spec`,
 translated (every assumption check must pass), simulated and verified on the
 exact sets. The properties: every run satisfies the formula with positive
 robustness, every always-conjunct (the arena, the outside of the rock) has
@@ -31,7 +31,8 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from stlqp.spec import build, load_spec, run
+from stlqp.pipeline import build, run
+from stlqp.io.spec import load_spec
 
 SPEED = 5.0  # the box |u_i| <= 5 allows at least this speed in any direction
 

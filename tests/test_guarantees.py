@@ -1,4 +1,4 @@
-"""Per-run prescribed-time guarantees (stlqp.guarantees) against closed forms."""
+"""Per-run prescribed-time guarantees (stlqp.control.guarantees) against closed forms."""
 
 from __future__ import annotations
 
@@ -7,13 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from stlqp.controller import Controller, ControllerOptions, Phase, ReachTask, StepInfo, reach_and_stay
-from stlqp.dynamics import single_integrator
-from stlqp.fixedtime import gains_for_deadline, settling_time_with_slack
-from stlqp.guarantees import reach_guarantees
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball
-from stlqp.simulate import simulate
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import Phase, ReachTask, reach_and_stay
+from stlqp.data.runs import StepInfo
+from stlqp.models.dynamics import single_integrator
+from stlqp.control.fixedtime import gains_for_deadline, settling_time_with_slack
+from stlqp.control.guarantees import reach_guarantees
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball
+from stlqp.sim.simulate import simulate
 
 OPTIONS = ControllerOptions()
 

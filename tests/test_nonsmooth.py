@@ -1,4 +1,4 @@
-"""Tests of stlqp.nonsmooth: exact norm balls, boxes, polytopes, intersections.
+"""Tests of stlqp.sets.nonsmooth: exact norm balls, boxes, polytopes, intersections.
 
 Independent checks:
 
@@ -26,8 +26,9 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
-from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
-from stlqp.sets import Ball, Complement
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
+from stlqp.sets.smooth import Ball
+from stlqp.sets.base import Complement
 
 # --------------------------------------------------------------------------
 # Independent exact signed distance to the boundary of a bounded polytope.

@@ -4,10 +4,19 @@ import json
 
 import pytest
 
-from stlqp import cli, paper
+from stlqp import cli
+from stlqp import paper
 from stlqp.paper import (
-    VARIANT_A, VARIANT_B, Claim, ScenarioResult, deciding_claims, format_claims, run_scenarios,
-    scenario1, scenario2, scenario3,
+    VARIANT_A,
+    VARIANT_B,
+    Claim,
+    ScenarioResult,
+    deciding_claims,
+    format_claims,
+    run_scenarios,
+    scenario1,
+    scenario2,
+    scenario3,
 )
 
 
@@ -164,7 +173,12 @@ def test_python_constants_agree_with_the_packaged_specs():
     import numpy as np
 
     from stlqp.paper import (
-        SCENARIO1_STARTS, SCENARIO2_STARTS, SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets, scenario_problem,
+        SCENARIO1_STARTS,
+        SCENARIO2_STARTS,
+        SCENARIO3_FORMULA,
+        SCENARIO3_STARTS,
+        scenario3_sets,
+        scenario_problem,
     )
 
     assert scenario_problem("1").x0 == SCENARIO1_STARTS

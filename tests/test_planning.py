@@ -2,16 +2,18 @@
 
 import numpy as np
 
-from stlqp.controller import Controller, ControllerOptions
-from stlqp.dynamics import single_integrator
-from stlqp.nonsmooth import Box, Intersection
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.models.dynamics import single_integrator
+from stlqp.sets.nonsmooth import Box, Intersection
 from stlqp.paper import SCENARIO3_FORMULA, scenario3_sets
-from stlqp.planning import plan_phases, segment_clearance
-from stlqp.qp import InputPolytope
-from stlqp.schedule import build_schedule
-from stlqp.sets import Ball, Complement
-from stlqp.simulate import simulate
-from stlqp.verify import verify_run
+from stlqp.plan.planning import plan_phases, segment_clearance
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import build_schedule
+from stlqp.sets.smooth import Ball
+from stlqp.sets.base import Complement
+from stlqp.sim.simulate import simulate
+from stlqp.logic.verify import verify_run
 
 LIMITS = InputPolytope.box([-5, -5], [5, 5])
 

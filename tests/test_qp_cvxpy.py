@@ -2,7 +2,7 @@
 
 For random systems, sets, states, deadlines and input polytopes, the CVXPY
 problem is written directly from the formulas in the module docstring of
-``stlqp.qp`` (using only the sets' values and gradients, which
+``stlqp.control.qp`` (using only the sets' values and gradients, which
 ``test_sets.py`` checks against finite differences); the controller's
 input must agree to 1e-6.
 """
@@ -12,11 +12,13 @@ import pytest
 
 cp = pytest.importorskip("cvxpy", reason="cvxpy is the independent reference formulation")
 
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask
-from stlqp.dynamics import ControlAffine
-from stlqp.fixedtime import gains_for_deadline
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball, Ellipse, Halfspace
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.models.dynamics import ControlAffine
+from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 
 N_INSTANCES = 1000
 

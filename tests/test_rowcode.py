@@ -1,4 +1,4 @@
-"""The generated row code (stlqp.rowcode) against the controller's generic assembly.
+"""The generated row code (stlqp.control.rowcode) against the controller's generic assembly.
 
 ``Controller.assemble`` writes the QP rows with code generated per phase;
 ``Controller.assemble_generic`` loops over the sets' own
@@ -17,12 +17,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stlqp.controller import Controller, ControllerOptions, KeepTask, Phase, ReachTask
-from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
-from stlqp.qp import InputPolytope
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace, Set
-from stlqp.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
-from stlqp.spec import ExpressionSet
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement
+from stlqp.sets.base import Set
+from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
+from stlqp.io.spec import ExpressionSet
 
 DIM = 2
 
@@ -103,7 +107,7 @@ def _controller(seed: int, model: str, formulation: str, strict: bool) -> Contro
 def test_generated_rows_equal_generic_rows(seed, model, formulation, strict):
     c = _controller(seed, model, formulation, strict)
     rng = np.random.default_rng(seed + 1)
-    sets = c._plans[0].sets
+    sets = c.plan(0).sets
     # states far away, near and inside the sets (both branches of the reach rows)
     states = [rng.uniform(-6, 6, DIM) for _ in range(6)]
     states += [np.asarray(s.center, dtype=float) + rng.normal(scale=0.3, size=DIM) for s in sets if hasattr(s, "center")]
@@ -177,7 +181,7 @@ def test_source_holds_numbers_only():
     expr = ExpressionSet("sqrt(x**2 + y**2) - 1", ("x", "y"))
     phase = Phase(0.0, 5.0, (KeepTask(Ball([0, 0], 4.0), hostile),), (ReachTask(expr, 4.0, hostile + "'\""),))
     c = Controller(system, [phase])
-    source = c._plans[0].fast_assemble.source
+    source = c.plan(0).fast_assemble.source
     assert "import" not in source and "os" not in source.replace("pos", "")
     assert "sqrt(x**2" not in source
     compile(source, "<test>", "exec")  # it is valid Python on its own
@@ -206,7 +210,7 @@ def test_very_large_phases_compile_and_match(kind):
     else:
         keep = tuple(KeepTask(Ball(rng.uniform(-0.5, 0.5, 2), 6.0), f"k{i}") for i in range(700))
     c = Controller(system, [Phase(0.0, 5.0, keep, (ReachTask(Ball([1.0, 0.0], 0.5), 4.0, "goal"),))])
-    assert c._plans[0].fast_assemble is not None
+    assert c.plan(0).fast_assemble is not None
     x = np.array([0.3, -0.2])
     fast = [M.copy() for M in c.assemble(0.0, x)[2:]]
     ref = [M.copy() for M in c.assemble_generic(0.0, x)[2:]]

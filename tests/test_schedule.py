@@ -6,10 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from stlqp.controller import Controller, ControllerOptions
-from stlqp.dynamics import single_integrator
-from stlqp.nonsmooth import Intersection, NormBall
-from stlqp.schedule import (
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.models.dynamics import single_integrator
+from stlqp.sets.nonsmooth import Intersection, NormBall
+from stlqp.logic.schedule import (
     FragmentError,
     ScheduleError,
     UnknownSetError,
@@ -18,8 +19,9 @@ from stlqp.schedule import (
     fragment_tasks,
     intersection_depth,
 )
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace, Tightened
-from stlqp.stl import parse
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement, Tightened
+from stlqp.logic.stl import parse
 
 OPT = ControllerOptions()
 
@@ -296,7 +298,7 @@ def test_initial_state_checks():
 
 
 def test_intersection_depth_numeric_matches_closed_forms():
-    from stlqp.schedule import _numeric_depth
+    from stlqp.logic.schedule import _numeric_depth
 
     rng = np.random.default_rng(3)
     for _ in range(6):
@@ -342,8 +344,8 @@ def test_non_smooth_set_without_a_smooth_approximation_is_a_clear_error(monkeypa
     # smoothing unavailable (e.g. a partial install): named in the error, not an ImportError
     import sys
 
-    monkeypatch.setitem(sys.modules, "stlqp.smoothing", None)
-    with pytest.raises(ValueError, match=r"set 'K' .* is not smooth and stlqp.smoothing is not available"):
+    monkeypatch.setitem(sys.modules, "stlqp.sets.smoothing", None)
+    with pytest.raises(ValueError, match=r"set 'K' .* is not smooth and stlqp.sets.smoothing is not available"):
         build_schedule("F[0,1] K", sets, OPT)
     # smooth sets never need it
     build_schedule("F[0,1] B", {"B": Ball([0.0, 0.0], 1.0)}, OPT)

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.optimize import minimize
 
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace, Tightened
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement, Tightened
 
 coords = st.floats(-5, 5, allow_nan=False)
 

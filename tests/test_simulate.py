@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from stlqp.controller import Controller, reach_and_stay
-from stlqp.dynamics import ControlAffine, paper_scenario1, single_integrator
-from stlqp.sets import Ball, Ellipse
-from stlqp import simulate as sim
-from stlqp.simulate import simulate
+from stlqp.control.controller import Controller
+from stlqp.data.phases import reach_and_stay
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sim import integrate as sim
+from stlqp.sim.simulate import simulate
 
 
 def test_input_is_held_between_samples():
@@ -111,8 +112,8 @@ def test_float_rk4_equals_numpy_rk4(system):
         x = rng.normal(size=system.state_dim)
         u = rng.normal(size=system.input_dim)
         h = float(rng.uniform(1e-4, 5e-2))
-        a = sim._rk4_hold(system, x, u, h, 4)
-        b = sim._rk4_hold_floats(system, x, u, h, 4)
+        a = sim.rk4_hold(system, x, u, h, 4)
+        b = sim.rk4_hold_floats(system, x, u, h, 4)
         assert b.shape == a.shape == (4, system.state_dim)
         np.testing.assert_allclose(b, a, rtol=1e-14, atol=1e-15)
 

@@ -1,4 +1,4 @@
-"""Tests of stlqp.smoothing: smooth inner approximations and their guarantees.
+"""Tests of stlqp.sets.smoothing: smooth inner approximations and their guarantees.
 
 What is checked, on random sets of every supported kind (1- and
 infinity-norm balls, boxes, bounded polytopes, intersections, complements of
@@ -31,9 +31,11 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 from scipy.special import logsumexp
 
-from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope
-from stlqp.sets import Ball, Complement, Set, Tightened
-from stlqp.smoothing import (
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
+from stlqp.sets.smooth import Ball
+from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.base import Set
+from stlqp.sets.smoothing import (
     DEFAULT_TIGHTNESS,
     SmoothApproximation,
     SoftL1Ball,
@@ -503,8 +505,9 @@ def test_float_fast_path_matches_numpy_path():
     """value_and_gradient_list (the controller's hot path) equals value_and_gradient."""
     import math as _math
 
-    from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope
-    from stlqp.sets import Ball, Complement
+    from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
+    from stlqp.sets.smooth import Ball
+    from stlqp.sets.base import Complement
 
     rng = np.random.default_rng(5)
     exact_sets = [

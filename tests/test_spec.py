@@ -14,27 +14,28 @@ import numpy as np
 import pytest
 
 from stlqp.cli import main
-from stlqp.controller import Controller, ControllerOptions
-from stlqp.dynamics import paper_scenario1, single_integrator
-from stlqp.nonsmooth import Box, Intersection, NormBall, Polytope
-from stlqp.qp import InputPolytope
-from stlqp.schedule import build_schedule
-from stlqp.sets import Ball, Complement, Ellipse, Halfspace
-from stlqp.simulate import simulate
-from stlqp.spec import (
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import build_schedule
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement
+from stlqp.sim.simulate import simulate
+from stlqp.io.spec import (
     DEFAULTS,
     SET_KINDS,
     ExpressionSet,
-    SpecError,
-    build,
     default_t_final,
     load_spec,
     packaged_scenarios,
     parse_spec,
-    run,
 )
-from stlqp.stl import parse
-from stlqp.verify import verify_run
+from stlqp.pipeline import build, run
+from stlqp.core.errors import SpecError
+from stlqp.logic.stl import parse
+from stlqp.logic.verify import verify_run
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

@@ -1,4 +1,4 @@
-"""Tests of stlqp.stl: formula tree, parser, and robustness semantics.
+"""Tests of stlqp.logic.stl: formula tree, parser, and robustness semantics.
 
 Three independent checks of the semantics:
 
@@ -20,7 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stlqp.stl import (
+from stlqp.logic.stl import (
     RESERVED_WORDS,
     Always,
     And,

@@ -10,8 +10,15 @@ import pytest
 pytest.importorskip("distributed", reason="dask[distributed] runs the sweeps")
 
 from stlqp.cli import main
-from stlqp.sets import Ball
-from stlqp.sweep import CHUNK_LIMITS, CHUNK_MEMORY, default_chunk_size, run_sweep, sample_initial_states, wilson_interval
+from stlqp.sets.smooth import Ball
+from stlqp.sweep import (
+    CHUNK_LIMITS,
+    CHUNK_MEMORY,
+    default_chunk_size,
+    run_sweep,
+    sample_initial_states,
+    wilson_interval,
+)
 
 SPEC = str(Path(__file__).resolve().parents[1] / "examples" / "scenario2.toml")
 
@@ -75,7 +82,7 @@ def test_default_chunk_size_fits_the_memory_budget():
 def test_a_diverging_start_is_recorded_and_the_others_still_evaluated():
     # scenario 1's plant is unstable: from x = (1e5, 1e5) the closed loop leaves the float
     # range. That start is 'diverged'; the start inside S2 next to it is still verified.
-    from stlqp.spec import packaged_scenarios
+    from stlqp.io.spec import packaged_scenarios
     from stlqp.sweep import evaluate_chunk
 
     spec = str(packaged_scenarios()["scenario1"])

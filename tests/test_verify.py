@@ -6,13 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from stlqp.controller import Controller, ControllerOptions
-from stlqp.dynamics import paper_scenario1, single_integrator
-from stlqp.qp import InputPolytope
-from stlqp.schedule import build_schedule
-from stlqp.sets import Ball, Ellipse
-from stlqp.simulate import Trajectory, simulate
-from stlqp.verify import first_entry_time, verify_run, verify_signal
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import build_schedule
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.data.runs import Trajectory
+from stlqp.sim.simulate import simulate
+from stlqp.logic.verify import first_entry_time, verify_run, verify_signal
 
 OPT = ControllerOptions()
 

@@ -38,7 +38,8 @@ import warnings
 from pathlib import Path
 from typing import Sequence, TextIO
 
-from .errors import SpecError, SweepInputError
+from stlqp.core.errors import SpecError, SweepInputError
+from stlqp.io.progress import Progress
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_UNSATISFIED", "EXIT_BAD_INPUT", "EXIT_INTERNAL"]
 
@@ -146,7 +147,7 @@ def _parse_x0(texts: Sequence[str] | None, problem) -> tuple[tuple[float, ...], 
 
 
 def _parse_dt(text: str | None, problem) -> float:
-    from .spec import simulation_size_problem
+    from stlqp.io.spec import simulation_size_problem
 
     if text is None:
         return problem.dt
@@ -162,25 +163,6 @@ def _parse_dt(text: str | None, problem) -> float:
     if size is not None:
         raise SpecError(problem.source, "--dt", size)
     return dt
-
-
-class _Progress:
-    """``\\r``-redrawn progress bar on a terminal stream; silent otherwise."""
-
-    def __init__(self, stream: TextIO, label: str, enabled: bool) -> None:
-        self.stream = stream
-        self.label = label
-        self.enabled = enabled
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        width = 24
-        filled = int(round(width * done / total)) if total else width
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-        if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
 
 
 def _refuse_infeasible(problem, schedule, force: bool) -> None:
@@ -245,7 +227,7 @@ def _describe_problem(problem, n_states: int | None = None) -> str:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from .paper import format_claims, run_scenarios
+    from stlqp.paper import format_claims, run_scenarios
 
     results = run_scenarios(args.which, args.out)
     print(format_claims(results))
@@ -256,7 +238,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from .spec import build, load_spec, plan_runs
+    from stlqp.pipeline import build, plan_runs
+    from stlqp.io.spec import load_spec
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -286,8 +269,9 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .report import format_table, report_dict, report_json, save_trajectories, write_figures
-    from .spec import build, load_spec, plan_runs, run
+    from stlqp.io.report import format_table, report_dict, report_json, save_trajectories, write_figures
+    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.io.spec import load_spec
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -302,7 +286,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"stlqp: warning: assumption check failed: {_one_line(c.message)}", file=sys.stderr)
     label = f"running {Path(args.spec).name}"
     label = label if len(label) <= 40 else label[:37] + "..."  # keep the bar on one terminal line
-    progress = _Progress(sys.stderr, label, enabled=(not args.json) and sys.stderr.isatty())
+    progress = Progress(sys.stderr, label, enabled=(not args.json) and sys.stderr.isatty())
     progress(0, len(states))
     try:
         # a diverging state is reported below (FloatingPointError), not as NumPy warnings
@@ -347,8 +331,9 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
-    from .spec import build, load_spec
-    from .sweep import check_set_names, run_sweep, terminal_progress, write_outputs
+    from stlqp.pipeline import build
+    from stlqp.io.spec import load_spec
+    from stlqp.sweep import check_set_names, run_sweep, terminal_progress, write_outputs
 
     try:
         import distributed  # noqa: F401 - the sweep's Dask cluster

@@ -56,18 +56,31 @@ from typing import Callable
 
 import numpy as np
 
-from .controller import Controller, ControllerOptions, reach_and_stay
-from .dynamics import ControlAffine
-from .jsonsafe import jsonable
-from .nonsmooth import Intersection, NormBall
-from .plot import (
-    InputPanel, SetStyle, TaskLine, draw_set, draw_trajectories, input_figure, overview_figure, run_colour, save,
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import reach_and_stay
+from stlqp.models.dynamics import ControlAffine
+from stlqp.core.jsonsafe import jsonable
+from stlqp.sets.nonsmooth import Intersection, NormBall
+from stlqp.io.plot import (
+    InputPanel,
+    SetStyle,
+    TaskLine,
+    draw_set,
+    draw_trajectories,
+    input_figure,
+    overview_figure,
+    run_colour,
+    save,
 )
-from .qp import InputPolytope
-from .schedule import Schedule, build_schedule
-from .sets import Ball, Complement, Ellipse, Set
-from .simulate import Trajectory, simulate
-from .verify import RunReport, verify_run
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import Schedule, build_schedule
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sets.base import Complement
+from stlqp.sets.base import Set
+from stlqp.data.runs import Trajectory
+from stlqp.sim.simulate import simulate
+from stlqp.logic.verify import RunReport, verify_run
 
 __all__ = [
     "Claim", "ScenarioResult", "scenario1", "scenario2", "scenario3", "run_scenarios", "format_claims",
@@ -165,7 +178,7 @@ def _options_parameters(options: ControllerOptions) -> dict:
 
 def _finish(result: ScenarioResult, out_dir: Path, stem: str, parameters: dict) -> ScenarioResult:
     """``result`` with its parameters and package versions, written to ``out_dir/stem.json``."""
-    from .report import versions
+    from stlqp.io.report import versions
 
     done = dataclasses.replace(result, parameters=parameters, versions=versions())
     path = out_dir / f"{stem}.json"
@@ -174,10 +187,10 @@ def _finish(result: ScenarioResult, out_dir: Path, stem: str, parameters: dict) 
 
 
 def _progress(label: str, total: int):
-    """The progress bar ``stlqp run`` draws (``cli._Progress``), on stderr if it is a terminal, shown at 0."""
-    from .cli import _Progress
+    """The progress bar ``stlqp run`` draws (``io.progress.Progress``), on stderr if it is a terminal, shown at 0."""
+    from stlqp.io.progress import Progress
 
-    bar = _Progress(sys.stderr, label, enabled=sys.stderr.isatty())
+    bar = Progress(sys.stderr, label, enabled=sys.stderr.isatty())
     bar(0, total)
     return bar
 
@@ -187,7 +200,7 @@ SCENARIO1_STARTS = ((-8.5, 0.1), (8.5, -0.1), (-4.0, 0.6), (3.0, -0.8))
 
 def scenario_problem(number: str):
     """The packaged spec file of scenario ``number`` (``stlqp/scenarios``, = ``examples/``), loaded."""
-    from .spec import load_spec, packaged_scenarios
+    from stlqp.io.spec import load_spec, packaged_scenarios
 
     return load_spec(packaged_scenarios()[f"scenario{number}"])
 
@@ -300,9 +313,9 @@ def _scenario1_claims(formulation: str, rows: list[dict], deadline: float) -> li
 
 def _set_palette(problem) -> dict[str, str]:
     """Set name -> colour, as ``stlqp run`` colours the sets of the same spec (``report.SET_COLOURS``)."""
-    from .report import _set_colours
+    from stlqp.io.report import set_colours
 
-    return _set_colours(list(problem.used_sets()))
+    return set_colours(list(problem.used_sets()))
 
 
 def _x0_label(x0) -> str:
@@ -411,7 +424,7 @@ def _run_formula(
     """Schedule ``control_formula``, simulate each start, verify ``verify_formula`` on exact sets.
 
     The reach times in the reports are those of ``verify_formula``'s own reach tasks (its
-    schedule, built only for that: :func:`stlqp.verify.verify_run` reads the reach windows from
+    schedule, built only for that: :func:`stlqp.logic.verify.verify_run` reads the reach windows from
     a schedule), so a target of the verification formula that is never entered shows as ``inf``
     against its deadline even when the controller drove to other sets.
     """
@@ -430,8 +443,8 @@ def _run_formula(
 
 
 def _run_spec(problem, dt: float, progress_label: str) -> _Batch:
-    """``stlqp.spec.run`` on a problem (what ``stlqp run`` does), as a batch, with a progress bar."""
-    from .spec import build, run
+    """``stlqp.pipeline.run`` on a problem (what ``stlqp run`` does), as a batch, with a progress bar."""
+    from stlqp.pipeline import build, run
 
     _, schedule = build(problem)
     results = run(problem, dt=dt, schedule=schedule, progress=_progress(progress_label, len(problem.x0)))
@@ -465,7 +478,7 @@ JUMP_THRESHOLD = 0.5
 
 
 def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
-    """Scenario 2 from ``scenarios/scenario2.toml``: sound and paper QPs (``stlqp.spec.run``).
+    """Scenario 2 from ``scenarios/scenario2.toml``: sound and paper QPs (``stlqp.pipeline.run``).
 
     Parameters
     ----------
@@ -802,9 +815,9 @@ def _label_paper_sets(ax, bridging: dict[str, Set]) -> None:
 
 def _draw_stlqp_targets(ax, schedule: Schedule, colours, limits=_LIMITS3) -> None:
     """The smooth tightened sets stlqp's controller used (dashed outlines in each set's colour)."""
-    from .report import _controller_sets
+    from stlqp.io.report import controller_sets
 
-    for name, region in _controller_sets(schedule).items():
+    for name, region in controller_sets(schedule).items():
         draw_set(ax, region, limits, SetStyle(colours.get(name, "0.3"), fill=False, linestyle="--"))
     ax.plot([], [], color="0.3", ls="--", label="used by the controller\n(smooth, tightened)")
 
@@ -845,9 +858,9 @@ def _scenario3_snapshots(problem, name: str, batch: _Batch, times, colours):
     for ax, t_snap in zip(axes, times):
         _draw_exact3(ax, problem, colours)
         if name == VARIANT_A:
-            from .report import _controller_sets
+            from stlqp.io.report import controller_sets
 
-            _draw_paper_sets(ax, _controller_sets(batch.schedule), "$\\bar S_i$ used by the controller")
+            _draw_paper_sets(ax, controller_sets(batch.schedule), "$\\bar S_i$ used by the controller")
         else:
             _draw_stlqp_targets(ax, batch.schedule, colours)
         for i, (traj, rep) in enumerate(zip(batch.trajectories, batch.reports)):

@@ -38,8 +38,8 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import SpecError, SweepInputError
-from .jsonsafe import jsonable
+from stlqp.core.errors import SpecError, SweepInputError
+from stlqp.core.jsonsafe import jsonable
 
 __all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "check_set_names", "evaluate_chunk", "default_chunk_size"]
 
@@ -181,7 +181,7 @@ def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float
     the spec and ``dt``, never on the number of workers, so a seed still gives
     the same report on any cluster.
     """
-    from .simulate import control_grid
+    from stlqp.sim.simulate import control_grid
 
     n_steps, _ = control_grid(dt, 0.0, t_final, substeps)
     per_start = 16 * (state_dim + input_dim) * (n_steps * substeps + 1) + 80 * n_steps
@@ -193,10 +193,10 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
     """Simulate and verify ``starts`` with the spec's controller (one Dask task).
 
     Starts that need no bridge chain share the schedule's phases and are
-    stepped together with :func:`stlqp.batch.simulate_batch` (equal to the
+    stepped together with :func:`stlqp.sim.batch.simulate_batch` (equal to the
     one-at-a-time path to rounding, and about 8x faster); the others, and the
     paper formulation (singular Hessian, no batch solver), go through
-    :func:`stlqp.spec.run`. A start whose state or input becomes non-finite
+    :func:`stlqp.pipeline.run`. A start whose state or input becomes non-finite
     is recorded as ``diverged`` (not satisfied, robustness ``-inf``) and the
     others are still evaluated (when it was in the batch, the batch's starts
     are redone one at a time). Module-level so that Dask can ship it by reference.
@@ -209,10 +209,11 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
 
 def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
     """:func:`evaluate_chunk` without the warning filters."""
-    from .batch import simulate_batch
-    from .controller import Controller
-    from .spec import build, load_spec, plan_runs, run
-    from .verify import verify_run
+    from stlqp.sim.batch import simulate_batch
+    from stlqp.control.controller import Controller
+    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.io.spec import load_spec
+    from stlqp.logic.verify import verify_run
 
     problem = load_spec(spec_path)
     step = problem.dt if dt is None else float(dt)
@@ -311,7 +312,7 @@ def run_sweep(
         chunk size only through rounding-level differences between batch
         sizes), never on the number of workers.
     """
-    from .spec import load_spec
+    from stlqp.io.spec import load_spec
 
     problem = load_spec(spec_path)
     check_set_names(problem, region, outside)

@@ -10,8 +10,8 @@ table row per run), and leave behind what a script or a later look needs:
 a control engineer expects: the sets with the trajectories (2-D states),
 the input against its bound, and ``h(x(t))`` of every task with its
 deadline. This module builds each of these from a
-:class:`~stlqp.spec.Problem`, its :class:`~stlqp.schedule.Schedule` and the
-``(Trajectory, RunReport)`` pairs of :func:`stlqp.spec.run`; it does no
+:class:`~stlqp.io.spec.Problem`, its :class:`~stlqp.logic.schedule.Schedule` and the
+``(Trajectory, RunReport)`` pairs of :func:`stlqp.pipeline.run`; it does no
 simulation itself. Matplotlib is imported only by :func:`write_figures`.
 """
 
@@ -27,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from .guarantees import reach_guarantees
-from .schedule import Schedule, format_time, json_float
-from .sets import Complement, Set
-from .simulate import Trajectory
-from .spec import Problem
-from .verify import RunReport
+from stlqp.control.guarantees import reach_guarantees
+from stlqp.logic.schedule import Schedule, format_time
+from stlqp.core.jsonsafe import json_float
+from stlqp.sets.base import Complement
+from stlqp.sets.base import Set
+from stlqp.data.runs import Trajectory
+from stlqp.io.spec import Problem
+from stlqp.logic.verify import RunReport
 
 __all__ = [
     "versions",
@@ -46,7 +48,7 @@ __all__ = [
 
 Results = Sequence[tuple[Trajectory, RunReport]]
 
-#: Colours of the sets in the figures (run colours come from :mod:`stlqp.plot`).
+#: Colours of the sets in the figures (run colours come from :mod:`stlqp.io.plot`).
 SET_COLOURS = ("#4c72b0", "#55a868", "#c44e52", "#8172b3", "#ccb974", "#64b5cd", "#937860", "#da8bc3")
 
 
@@ -57,7 +59,7 @@ SET_COLOURS = ("#4c72b0", "#55a868", "#c44e52", "#8172b3", "#ccb974", "#64b5cd",
 
 def versions() -> dict[str, str]:
     """Versions of stlqp, NumPy, SciPy, daqp and Python (``report.json``: ``versions``)."""
-    from . import __version__
+    from stlqp import __version__
 
     out = {"stlqp": __version__}
     for package in ("numpy", "scipy", "daqp"):
@@ -123,7 +125,7 @@ def report_dict(
         ``robustness``, ``conjuncts``, ``reach_times``, ``max_input``,
         ``input_violation``, ``qp`` with ``solves``, ``failures``,
         ``median_us``, ``max_slack``; plus ``index``, ``wall_time`` and
-        ``guarantees``, :func:`stlqp.guarantees.reach_guarantees` per reach row),
+        ``guarantees``, :func:`stlqp.control.guarantees.reach_guarantees` per reach row),
         ``satisfied`` (every run) and ``versions``.
     """
     dt = problem.dt if dt is None else float(dt)
@@ -313,11 +315,11 @@ def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
     return sorted({p.start for p in schedule.phases if 0 < p.start < t_end})
 
 
-def _set_colours(names: Sequence[str]) -> dict[str, str]:
+def set_colours(names: Sequence[str]) -> dict[str, str]:
     return {n: SET_COLOURS[i % len(SET_COLOURS)] for i, n in enumerate(names)}
 
 
-def _controller_sets(schedule: Schedule) -> dict[str, Set]:
+def controller_sets(schedule: Schedule) -> dict[str, Set]:
     """Per set name, the smooth tightened set the controller drove to (reach) or kept."""
     out: dict[str, Set] = {}
     for phase in schedule.phases:
@@ -332,11 +334,11 @@ def _controller_sets(schedule: Schedule) -> dict[str, Set]:
 def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=None):
     from matplotlib.figure import Figure
 
-    from .plot import SetStyle, draw_set, draw_trajectories, plane_limits
+    from stlqp.io.plot import SetStyle, draw_set, draw_trajectories, plane_limits
 
     trajs = [t for t, _ in results]
     used = problem.used_sets()
-    colours = _set_colours(list(used))
+    colours = set_colours(list(used))
     lim = plane_limits(list(used.values()), trajs)
     width, height = lim[1] - lim[0], lim[3] - lim[2]
     ratio = height / width if width > 0 else 1.0
@@ -349,13 +351,13 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
         obstacle = isinstance(region, Complement)
         label = f"{name}: outside the shaded region" if obstacle else name
         draw_set(ax, region, lim, SetStyle(colour=colours[name], alpha=0.16, label=label, invert=obstacle))
-    controller = _controller_sets(schedule)
+    controller = controller_sets(schedule)
     for name, region in controller.items():
         draw_set(ax, region, lim, SetStyle(colour=colours.get(name, "0.3"), fill=False, linestyle="--"))
     if controller:
         ax.plot([], [], color="0.35", ls="--", lw=1.4, label="used by the controller\n(smooth, tightened)")
     if plans is not None and any(plan.bridges for plan in plans):
-        from .bridging import draw_bridge
+        from stlqp.plan.bridging import draw_bridge
 
         for plan in plans:
             for _, bridge in plan.bridges:
@@ -379,7 +381,7 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
 
 
 def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: Sequence[float]) -> None:
-    from .plot import run_colour
+    from stlqp.io.plot import run_colour
 
     region = problem.sets[task.set_name]
     t_end = max(float(tr.t[-1]) for tr in trajs)
@@ -410,7 +412,7 @@ def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: 
 def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     from matplotlib.figure import Figure
 
-    from .plot import run_colour
+    from stlqp.io.plot import run_colour
 
     trajs = [t for t, _ in results]
     n = problem.state_dim

@@ -20,7 +20,7 @@ non-convex obstacles, in any dimension (tested in 2-D and 3-D).
 Construction, and why each property holds
 -----------------------------------------
 Write ``h_s`` for the safe set's function and ``depth(x) = -h_s(x)``.
-``h_s`` is *distance-like* (:mod:`stlqp.sets`: ``|h_s(x)|`` never exceeds the
+``h_s`` is *distance-like* (:mod:`stlqp.sets.smooth`: ``|h_s(x)|`` never exceeds the
 Euclidean distance from ``x`` to the boundary), so ``depth(x) >= d > 0``
 implies that the open ball ``B(x, d)`` misses the complement of ``S_s``.
 
@@ -57,7 +57,7 @@ implies that the open ball ``B(x, d)`` misses the complement of ``S_s``.
    the largest ball inside both) is ``min(r_1, r_2, (r_1 + r_2 - D)/2)``,
    attained on the segment between the centres; a *witness* point of that
    depth is stored. The chain ends with the target itself (its smooth inner
-   approximation, :func:`stlqp.smoothing.smooth_inner`, when it is not smooth)
+   approximation, :func:`stlqp.sets.smoothing.smooth_inner`, when it is not smooth)
    as soon as the current ball overlaps it by ``overlap``. So consecutive sets
    meet with a stated depth: the paper's assumption ``S_i \cap S_{i+1} \neq
    \emptyset`` of Theorem 5, with room for the margins of the controller
@@ -121,10 +121,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .controller import KeepTask, Phase, ReachTask
-from .qp import InputPolytope
-from .sets import Ball, Set
-from .smoothing import smooth_inner
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.control.qp import InputPolytope
+from stlqp.sets.smooth import Ball
+from stlqp.sets.base import Set
+from stlqp.sets.smoothing import smooth_inner
 
 __all__ = ["BridgeError", "BridgeNotApplicable", "Bridge", "plan_bridge", "guaranteed_speed", "ball_overlap_depth", "draw_bridge"]
 
@@ -285,7 +286,7 @@ class Bridge:
     Attributes
     ----------
     sets : tuple of Set
-        ``S_0, ..., S_K``: bridge balls (:class:`stlqp.sets.Ball`) and, last,
+        ``S_0, ..., S_K``: bridge balls (:class:`stlqp.sets.smooth.Ball`) and, last,
         the target (its smooth inner approximation if the target is not
         smooth). ``S_0`` contains the start point (or is the smooth start set).
     deadlines : tuple of float

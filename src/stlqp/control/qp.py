@@ -42,7 +42,6 @@ entries of the bounds being simple bounds on ``z``).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol

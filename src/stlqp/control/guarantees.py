@@ -11,11 +11,11 @@ it went through, what is still guaranteed in continuous time:
 
 * if the row was never relaxed and no fallback step occurred, the gains'
   settling bound ``T`` (at most the time from the phase start to the deadline,
-  :func:`stlqp.fixedtime.gains_for_deadline`) holds from any start: the set is
+  :func:`stlqp.control.fixedtime.gains_for_deadline`) holds from any start: the set is
   reached by ``start + T <= deadline``;
 * if it was relaxed with slacks ``delta_k <= delta_max``, the comparison system
   ``V' <= -a1 V^g1 - a2 V^g2 + delta_max V`` still reaches 0 within
-  ``T(delta_max)`` (Lemma 1 there, :func:`stlqp.fixedtime.settling_time_with_slack`;
+  ``T(delta_max)`` (Lemma 1 there, :func:`stlqp.control.fixedtime.settling_time_with_slack`;
   infinite when ``delta_max >= 2 sqrt(a1 a2)``), so ``start + T(delta_max)`` is
   a bound; so is ``t_last + T(0)`` with ``t_last`` the end of the last relaxed
   step (from then on the row holds unrelaxed, from whatever state). The
@@ -23,7 +23,7 @@ it went through, what is still guaranteed in continuous time:
 * a fallback step voids the bound (the row was not enforced at that step).
 
 These are statements about the continuous-time closed loop under the rows'
-conditions; the sampled-data run is what :mod:`stlqp.verify` measures
+conditions; the sampled-data run is what :mod:`stlqp.logic.verify` measures
 (``reach_times``), and the two are reported side by side.
 """
 
@@ -33,9 +33,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from .controller import ControllerOptions, Phase, StepInfo
-from .fixedtime import gains_for_deadline
-from .schedule import format_time
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import Phase
+from stlqp.data.runs import StepInfo
+from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.logic.schedule import format_time
 
 __all__ = ["ReachGuarantee", "reach_guarantees"]
 
@@ -84,7 +86,7 @@ class ReachGuarantee:
 
     def to_dict(self) -> dict:
         """JSON-safe dictionary (infinities as strings)."""
-        from .jsonsafe import jsonable
+        from stlqp.core.jsonsafe import jsonable
 
         return jsonable({
             "task": self.task, "phase": list(self.phase), "deadline": self.deadline, "steps": self.steps,

@@ -24,8 +24,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .sets import Set
-from .simulate import Trajectory
+from stlqp.sets.base import Set
+from stlqp.data.runs import Trajectory
 
 __all__ = [
     "SetStyle",

@@ -8,10 +8,10 @@ the *exact* sets (DESIGN.md, "Mathematics"). Scenario 3 of Garg and Panagou
 the infinity-norm ball, see ``paper/NOTES.md`` item 5) with the unit disk cut
 out, and the diamond targets ``C_i = {|x - c_i|_1 <= 0.5}``. Their ``h`` has
 kinks, so they are flagged ``smooth = False``; the controller replaces them by
-the smooth inner approximations of :mod:`stlqp.smoothing`, the verifier uses
+the smooth inner approximations of :mod:`stlqp.sets.smoothing`, the verifier uses
 the classes below.
 
-Every ``h`` here is *distance-like* in the sense of :mod:`stlqp.sets`:
+Every ``h`` here is *distance-like* in the sense of :mod:`stlqp.sets.smooth`:
 ``|h(x)|`` never exceeds the Euclidean distance from ``x`` to the boundary.
 What holds, proved in each class docstring:
 
@@ -23,7 +23,7 @@ What holds, proved in each class docstring:
   is, and exact inside when every part is exact inside.
 
 The complement of any of these (an obstacle's outside) is
-:class:`stlqp.sets.Complement`, which forwards the ``smooth`` flag.
+:class:`stlqp.sets.base.Complement`, which forwards the ``smooth`` flag.
 
 ``gradient`` returns a subgradient (the gradient of the active piece, the
 gradient of the distance where that exists) so that code that asks still
@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .sets import Set, as_vector, positive_number, unit_rows
+from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
 __all__ = [
     "NormBall",
@@ -137,7 +137,7 @@ class NormBall(Set):
     inside), so ``|h|`` equals the distance and ``-h`` is an exact margin.
     With ``d = x - center`` and ``r = radius``:
 
-    * ``p = 2``: ``h = |d|_2 - r``. This is :class:`stlqp.sets.Ball`, and like
+    * ``p = 2``: ``h = |d|_2 - r``. This is :class:`stlqp.sets.smooth.Ball`, and like
       it the set is flagged smooth (gradient 0 at the centre).
     * ``p = inf`` (a cube of half-width ``r``): with ``q = |d| - r``
       componentwise, ``h = |max(q, 0)|_2 + min(max_j q_j, 0)``. Inside, the cube

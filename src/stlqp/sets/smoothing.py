@@ -6,8 +6,8 @@ The CLF and CBF rows of the controller need a continuously differentiable
 ``h``; the sets of scenario 3 of Garg and Panagou (CDC 2019) are not smooth:
 the square ``|x|_inf <= 2`` with the unit disk removed, and the diamonds
 ``|x - c_i|_1 <= 0.5`` (``paper/NOTES.md`` items 5 and 6). Given an exact set
-``E = {h_E <= 0}`` (the classes of :mod:`stlqp.nonsmooth`, intersections,
-complements and tightenings of them, and any smooth :class:`stlqp.sets.Set`),
+``E = {h_E <= 0}`` (the classes of :mod:`stlqp.sets.nonsmooth`, intersections,
+complements and tightenings of them, and any smooth :class:`stlqp.sets.base.Set`),
 :func:`smooth_inner` builds a ``C^1`` (indeed ``C^infinity`` where its smooth
 parts are) function ``h~`` with, for every ``x``:
 
@@ -28,7 +28,7 @@ parts are) function ``h~`` with, for every ``x``:
   so ``|h~(x) - h~(y)| <= |x - y|`` (mean value theorem on the segment). For a
   boundary point ``y`` of ``{h~ <= 0}``, ``h~(y) = 0`` by continuity, hence
   ``|h~(x)| <= dist(x, boundary)``: exactly the distance-like property of
-  :mod:`stlqp.sets`, and ``h~(x) <= -m`` implies the ball ``B(x, m)`` lies in
+  :mod:`stlqp.sets.smooth`, and ``h~(x) <= -m`` implies the ball ``B(x, m)`` lies in
   the smooth set, which is what makes :meth:`Set.tightened` sound on it.
 
 Constructions
@@ -96,8 +96,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .nonsmooth import Box, Intersection, NormBall, Polytope, common_bounding_box, polytope_bounding_box
-from .sets import Complement, Set, Tightened, as_vector, positive_number, unit_rows
+from stlqp.sets.nonsmooth import (
+    Box,
+    Intersection,
+    NormBall,
+    Polytope,
+    common_bounding_box,
+    polytope_bounding_box,
+)
+from stlqp.core.kernel import FLOAT_OPS
+from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
 __all__ = [
     "DEFAULT_TIGHTNESS",
@@ -123,17 +132,18 @@ def _finite(value: float, name: str) -> float:
     return value
 
 
-def _lse(z: NDArray[np.float64], k: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Soft maximum along the last axis and its softmax weights (stable)."""
-    zmax = z.max(axis=-1, keepdims=True)
-    e = np.exp(k * (z - zmax))
-    total = e.sum(axis=-1)
-    return zmax[..., 0] + np.log(total) / k, e / total[..., None]
+def soft_maximum(ops, values, gradients, k: float, shift: float):
+    """``(1/k) log sum_j exp(k v_j) - shift`` and its gradient ``sum_j w_j grad_j`` (softmax weights ``w``).
 
-
-def _lse_scalar(values: list[float], k: float) -> float:
-    top = max(values)
-    return top + math.log(sum(math.exp(k * (v - top)) for v in values)) / k
+    Written once with the kernel's operations (:mod:`stlqp.core.kernel`); the
+    largest value is subtracted before the exponentials, so nothing overflows.
+    """
+    top = ops.maximum(values)
+    weights = [ops.exp(k * (v - top)) for v in values]
+    total = ops.total(weights)
+    value = top + ops.log(total) / k - shift
+    n = len(gradients[0])
+    return value, [ops.dot(weights, [g[i] for g in gradients]) / total for i in range(n)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,39 +193,10 @@ class SoftMaxAffine(Set):
     def dim(self) -> int:
         return int(self.normals.shape[1])
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
-        z = np.asarray(x, dtype=float) @ self.normals.T - self.offsets
-        return _lse(z, self.k)[0] - self.shift
-
-    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
-        return self.value_and_gradient(x)[1]
-
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        x = np.asarray(x, dtype=float)
-        if x.ndim == 1:  # one state: fewer array operations (controller hot path)
-            z = self.normals @ x - self.offsets
-            top = float(z.max())
-            e = np.exp(self.k * (z - top))
-            total = float(e.sum())
-            return np.float64(top + math.log(total) / self.k - self.shift), (e @ self.normals) / total
-        z = x @ self.normals.T - self.offsets
-        value, weights = _lse(z, self.k)
-        return value - self.shift, weights @ self.normals
-
-    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
-        # plain floats for one state (controller hot path); same formula as above
+    def formula(self, ops, x):
         rows, offsets = self._rows_list
-        z = [sum(map(operator.mul, a, x)) - b for a, b in zip(rows, offsets)]
-        top = max(z)
-        k = self.k
-        total = 0.0
-        grad = [0.0] * len(x)
-        for v, a in zip(z, rows):
-            w = math.exp(k * (v - top))
-            total += w
-            for i, ai in enumerate(a):
-                grad[i] += w * ai
-        return top + math.log(total) / k - self.shift, [gi / total for gi in grad]
+        z = [ops.dot(a, x) - b for a, b in zip(rows, offsets)]  # signed distances to the facets
+        return soft_maximum(ops, z, rows, self.k, self.shift)
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         # {h <= 0} lies in {max_i (a_i.x - b_i) <= shift}.
@@ -269,30 +250,13 @@ class SoftL1Ball(Set):
     def dim(self) -> int:
         return int(self.center.shape[0])
 
-    def _scaled(self, x: ArrayLike) -> NDArray[np.float64]:
-        return self.k * (np.asarray(x, dtype=float) - self.center) / self._root_n
-
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
-        t = np.abs(self._scaled(x))
-        logcosh2 = t + np.log1p(np.exp(-2.0 * t))  # log(2 cosh t)
-        return logcosh2.sum(axis=-1) / self.k - self.radius / self._root_n - self.shift
-
-    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
-        return np.tanh(self._scaled(x)) / self._root_n
-
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        z = self._scaled(x)
-        t = np.abs(z)
-        logcosh2 = t + np.log1p(np.exp(-2.0 * t))  # log(2 cosh t)
-        value = logcosh2.sum(axis=-1) / self.k - self.radius / self._root_n - self.shift
-        return value, np.tanh(z) / self._root_n
-
-    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
-        # plain floats for one state (controller hot path); same formula as above
+    def formula(self, ops, x):
         k, root_n = self.k, self._root_n
         z = [k * (xi - ci) / root_n for xi, ci in zip(x, self._center_list)]
-        logcosh2 = sum(abs(t) + math.log1p(math.exp(-2.0 * abs(t))) for t in z)
-        return logcosh2 / k - self.radius / root_n - self.shift, [math.tanh(t) / root_n for t in z]
+        a = [ops.abs(zi) for zi in z]
+        log_2cosh = ops.total([ai + ops.log1p(ops.exp(-2.0 * ai)) for ai in a])  # log(2 cosh z), no overflow
+        value = log_2cosh / k - self.radius / root_n - self.shift
+        return value, [ops.tanh(zi) / root_n for zi in z]
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         # {h <= 0} lies in {|x - c|_1 <= r + sqrt(n) shift} (when that is >= 0).
@@ -345,42 +309,9 @@ class SoftMax(Set):
     def dim(self) -> int:
         return self.parts[0].dim
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
-        x = np.asarray(x, dtype=float)
-        z = np.stack([np.asarray(part.value(x), dtype=float) for part in self.parts], axis=-1)
-        return _lse(z, self.k)[0] - self.shift
-
-    def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
-        return self.value_and_gradient(x)[1]
-
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        x = np.asarray(x, dtype=float)
-        pairs = [part.value_and_gradient(x) for part in self.parts]
-        if x.ndim == 1:  # one state: scalar arithmetic (controller hot path)
-            values = [float(v) for v, _ in pairs]
-            top = max(values)
-            weights = [math.exp(self.k * (v - top)) for v in values]
-            total = math.fsum(weights)
-            grad = sum(w * np.asarray(g, dtype=float) for w, (_, g) in zip(weights, pairs)) / total
-            return np.float64(top + math.log(total) / self.k - self.shift), grad
-        z = np.stack([np.asarray(v, dtype=float) for v, _ in pairs], axis=-1)
-        grads = np.stack([np.broadcast_to(np.asarray(g, dtype=float), x.shape) for _, g in pairs], axis=-2)
-        value, weights = _lse(z, self.k)
-        return value - self.shift, np.einsum("...j,...ji->...i", weights, grads)
-
-    def value_and_gradient_list(self, x: list[float]) -> tuple[float, list[float]]:
-        # plain floats for one state (controller hot path); same formula as above
-        pairs = [part.value_and_gradient_list(x) for part in self.parts]
-        top = max(v for v, _ in pairs)
-        k = self.k
-        total = 0.0
-        grad = [0.0] * len(x)
-        for v, g in pairs:
-            w = math.exp(k * (v - top))
-            total += w
-            for i, gi in enumerate(g):
-                grad[i] += w * gi
-        return top + math.log(total) / k - self.shift, [gi / total for gi in grad]
+    def formula(self, ops, x):
+        pairs = [part.formula(ops, x) for part in self.parts]
+        return soft_maximum(ops, [v for v, _ in pairs], [g for _, g in pairs], self.k, self.shift)
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         if self.shift > 0.0:  # the parts' sets grow by an unknown amount
@@ -487,7 +418,7 @@ def _inner(s: Set, k: float) -> _Approx:
         parts = [_inner(part, k) for part in s.parts]
         if len(parts) == 1:
             return parts[0]
-        offset = _lse_scalar([p.offset for p in parts], k)
+        offset = soft_maximum(FLOAT_OPS, [p.offset for p in parts], [[0.0] for _ in parts], k, 0.0)[0]
         slope = max(p.slope for p in parts)
         method = "log-sum-exp of [" + "; ".join(p.method for p in parts) + "]"
         return _Approx(SoftMax(tuple(p.set for p in parts), k), offset, slope, method)
@@ -615,11 +546,11 @@ def smooth_inner(
     Parameters
     ----------
     set_ : Set
-        The exact set: a smooth :class:`~stlqp.sets.Set` (returned as is), a
-        :class:`~stlqp.nonsmooth.NormBall`, :class:`~stlqp.nonsmooth.Box`,
-        :class:`~stlqp.nonsmooth.Polytope`,
-        :class:`~stlqp.nonsmooth.Intersection`,
-        :class:`~stlqp.sets.Complement` or :class:`~stlqp.sets.Tightened`
+        The exact set: a smooth :class:`~stlqp.sets.base.Set` (returned as is), a
+        :class:`~stlqp.sets.nonsmooth.NormBall`, :class:`~stlqp.sets.nonsmooth.Box`,
+        :class:`~stlqp.sets.nonsmooth.Polytope`,
+        :class:`~stlqp.sets.nonsmooth.Intersection`,
+        :class:`~stlqp.sets.base.Complement` or :class:`~stlqp.sets.base.Tightened`
         (margin ``>= 0``) built from these.
     tightness : float, optional
         Soft-max sharpness ``k > 0`` in 1 / state unit; default

@@ -1,4 +1,4 @@
-"""Spec files (TOML) to a :class:`Problem`, and a Problem to a controller and runs.
+"""Spec files (TOML) to a validated :class:`Problem` (:mod:`stlqp.pipeline` builds and runs it).
 
 Problem solved
 --------------
@@ -8,15 +8,15 @@ every key is documented in ``docs/spec-format.md``): the control-affine model
 ``{x | h(x) <= 0}``, an STL formula over the set names, the controller's
 options and the initial states to simulate. This module turns such a file
 into a validated, immutable :class:`Problem` made of the library's own
-objects (:class:`~stlqp.dynamics.ControlAffine`,
-:class:`~stlqp.qp.InputPolytope`, :class:`~stlqp.sets.Set`,
-:class:`~stlqp.stl.Formula`, :class:`~stlqp.controller.ControllerOptions`),
+objects (:class:`~stlqp.models.dynamics.ControlAffine`,
+:class:`~stlqp.control.qp.InputPolytope`, :class:`~stlqp.sets.base.Set`,
+:class:`~stlqp.logic.stl.Formula`, :class:`~stlqp.control.options.ControllerOptions`),
 and offers :func:`build` (the schedule of phases and the controller) and
 :func:`run` (simulate and verify every initial state), which the ``stlqp``
 command uses, so that the command and the Python API give the same numbers.
 
 A spec file is data: it can never run code. Expressions (``f``, ``g`` and
-``expr`` sets) go through :mod:`stlqp.expr`, which parses them with a
+``expr`` sets) go through :mod:`stlqp.core.expr`, which parses them with a
 whitelist and no ``eval``.
 
 Errors
@@ -40,7 +40,7 @@ import difflib
 import math
 import re
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -50,10 +50,10 @@ import numpy as np
 import sympy
 from numpy.typing import ArrayLike, NDArray
 
-from .controller import Controller, ControllerOptions
-from .dynamics import ControlAffine, paper_scenario1, single_integrator
-from .errors import SpecError
-from .expr import (
+from stlqp.control.options import ControllerOptions
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.core.errors import SpecError
+from stlqp.core.expr import (
     ExpressionError,
     ExpressionFunction,
     ScalarWithGradient,
@@ -62,15 +62,13 @@ from .expr import (
     compile_vector,
     make_symbols,
 )
-from .bridging import BridgeError, BridgeNotApplicable
-from .nonsmooth import Box, Intersection, NormBall, Polytope
-from .planning import BridgedPlan, plan_phases
-from .qp import InputPolytope
-from .schedule import FragmentError, Schedule, UnknownSetError, build_schedule, fragment_tasks
-from .sets import Ball, Complement, Ellipse, Halfspace, Set
-from .simulate import Trajectory, simulate
-from .stl import RESERVED_WORDS, Formula, STLSyntaxError, parse
-from .verify import RunReport, verify_run
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import FragmentError, UnknownSetError, fragment_tasks
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement
+from stlqp.sets.base import Set
+from stlqp.logic.stl import RESERVED_WORDS, Formula, STLSyntaxError, parse
 
 __all__ = [
     "DEFAULTS",
@@ -81,9 +79,6 @@ __all__ = [
     "Problem",
     "load_spec",
     "parse_spec",
-    "build",
-    "run",
-    "plan_runs",
     "packaged_scenarios",
 ]
 
@@ -342,7 +337,7 @@ class ExpressionSet(Set):
     """The set ``{x | h(x) <= 0}`` of a spec's ``expr = "..."``.
 
     ``h`` and its gradient are compiled by
-    :func:`stlqp.expr.compile_scalar_with_gradient` (exact symbolic
+    :func:`stlqp.core.expr.compile_scalar_with_gradient` (exact symbolic
     derivative). Unlike the other kinds, **this** ``h`` **is not
     distance-like** in general: ``h = x**2 + y**2 - 1`` is ``3`` at distance
     1 from the unit circle. Margins (``controller.margin``) and the verified
@@ -355,7 +350,7 @@ class ExpressionSet(Set):
     Where the derivative is ``0/0`` at a point where ``h`` is finite (the
     centre of ``sqrt(x**2 + y**2) - 1``, a single point where ``h`` is not
     differentiable), the gradient entry is taken as 0, as
-    :class:`~stlqp.sets.Ball` does at its centre; an infinite derivative is
+    :class:`~stlqp.sets.smooth.Ball` does at its centre; an infinite derivative is
     kept (and refused by the controller).
 
     Parameters
@@ -369,7 +364,7 @@ class ExpressionSet(Set):
 
     Raises
     ------
-    stlqp.expr.ExpressionError
+    stlqp.core.expr.ExpressionError
         For an expression that is refused.
     """
 
@@ -469,7 +464,7 @@ class Problem:
         The box when the limits were given as ``box``.
     bridging : {"auto", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
-        straight way is blocked (:mod:`stlqp.planning`), per initial state.
+        straight way is blocked (:mod:`stlqp.plan.planning`), per initial state.
     """
 
     name: str
@@ -946,7 +941,7 @@ def _formula(r: _Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula,
     except FragmentError as exc:
         r.fail("spec.formula", str(exc))
     # the controller needs a smooth version of every set the formula uses
-    from .smoothing import smooth_inner  # local: only specs with non-smooth sets need it
+    from stlqp.sets.smoothing import smooth_inner  # local: only specs with non-smooth sets need it
 
     seen: list[str] = []
     for task in tasks:
@@ -1022,7 +1017,7 @@ def default_t_final(formula: Formula) -> float:
     """The formula's last finite breakpoint plus :data:`T_FINAL_PAD`.
 
     Breakpoints are 0 and every finite bound of the intervals of the
-    top-level conjuncts (the phase boundaries of :mod:`stlqp.schedule`).
+    top-level conjuncts (the phase boundaries of :mod:`stlqp.logic.schedule`).
 
     Parameters
     ----------
@@ -1072,137 +1067,6 @@ def _simulation(
     return t_final, tuple(x0), substeps
 
 
-# --------------------------------------------------------------------------
-# Build and run
-# --------------------------------------------------------------------------
-
-
-def build(
-    problem: Problem,
-    *,
-    initial_states: Sequence[ArrayLike] | None = None,
-    check: bool = False,
-) -> tuple[Controller, Schedule]:
-    """The schedule of phases and the controller of a problem.
-
-    Parameters
-    ----------
-    problem : Problem
-    initial_states : sequence of array_like, optional
-        Initial states whose membership in the sets ``x(0)`` must be in is
-        checked (default: ``problem.x0``).
-    check : bool, default False
-        Raise :class:`~stlqp.schedule.ScheduleError` when an assumption check
-        fails (by default the checks are only recorded in the schedule).
-
-    Returns
-    -------
-    controller : Controller
-    schedule : Schedule
-
-    Notes
-    -----
-    Exactly ``build_schedule(problem.formula, problem.sets, problem.options,
-    margin=problem.margin, initial_states=...)`` and ``Controller(system,
-    schedule.phases, problem.input_limits, problem.options)``.
-    """
-    states = problem.x0 if initial_states is None else tuple(problem.check_x0(x) for x in initial_states)
-    # the intersection checks search the plane numerically and may visit far
-    # points where an expression overflows; that is harmless there
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        schedule = build_schedule(
-            problem.formula, problem.sets, problem.options, margin=problem.margin, check=check,
-            initial_states=states or None,
-        )
-    controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
-    return controller, schedule
-
-
-def run(
-    problem: Problem,
-    x0s: Sequence[ArrayLike] | None = None,
-    dt: float | None = None,
-    progress: Callable[[int, int], None] | None = None,
-    *,
-    schedule: Schedule | None = None,
-    plans: Sequence[BridgedPlan] | None = None,
-) -> list[tuple[Trajectory, RunReport]]:
-    """Simulate the closed loop from every initial state and verify each run.
-
-    Parameters
-    ----------
-    problem : Problem
-    x0s : sequence of array_like, optional
-        Initial states (default: ``problem.x0``).
-    dt : float, optional
-        Control period (default: ``problem.dt``).
-    progress : callable, optional
-        ``progress(done, total)`` after each run.
-    schedule : Schedule, optional
-        A schedule from :func:`build` (built here when omitted).
-    plans : sequence of BridgedPlan, optional
-        The phases per initial state from :func:`plan_runs` (planned here when omitted).
-
-    Returns
-    -------
-    list of (Trajectory, RunReport)
-        One per initial state, in order. Each run uses a fresh
-        :class:`~stlqp.controller.Controller` built from the schedule, so a
-        run does not depend on the others (it equals ``simulate(Controller(
-        ...), system, x0, t_final, dt, substeps=...)`` followed by
-        ``verify_run(formula, sets, trajectory, input_limits, schedule)``).
-
-    Raises
-    ------
-    SpecError
-        Without initial states, or for one of the wrong length.
-    ValueError
-        For a bad ``dt``.
-    """
-    states = problem.x0 if x0s is None else tuple(problem.check_x0(x, f"x0[{i}]") for i, x in enumerate(x0s))
-    if not states:
-        raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec (or --x0)")
-    step = problem.dt if dt is None else float(dt)
-    if not (math.isfinite(step) and 0 < step < problem.t_final):
-        raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
-    if schedule is None:
-        _, schedule = build(problem, initial_states=states)
-    if plans is None:
-        plans = plan_runs(problem, schedule, states)
-    out = []
-    for i, x0 in enumerate(states):
-        controller = Controller(problem.system, plans[i].phases, problem.input_limits, problem.options)
-        traj = simulate(controller, problem.system, x0, problem.t_final, step, substeps=problem.substeps)
-        report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
-        out.append((traj, report))
-        if progress is not None:
-            progress(i + 1, len(states))
-    return out
-
-
-def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
-    """The controller phases for each initial state (automatic bridging, :mod:`stlqp.planning`).
-
-    With ``controller.bridging = "off"`` every state gets the schedule's
-    phases. When no chain fits a blocked phase (:class:`~stlqp.bridging.BridgeError`,
-    e.g. a window too short for the detour), the direct schedule is used and
-    the reason is kept in :attr:`~stlqp.planning.BridgedPlan.note` (shown by
-    ``stlqp check`` and in ``report.json``).
-    """
-    plans = []
-    for x0 in x0s:
-        if problem.bridging == "off":
-            plans.append(BridgedPlan(schedule.phases, ()))
-            continue
-        try:
-            plans.append(plan_phases(schedule, x0, problem.input_limits, problem.options))
-        except BridgeNotApplicable as exc:
-            plans.append(BridgedPlan(schedule.phases, (), note=str(exc), applicable=False))
-        except BridgeError as exc:
-            plans.append(BridgedPlan(schedule.phases, (), note=str(exc)))
-    return tuple(plans)
-
-
 def packaged_scenarios() -> dict[str, Path]:
     """The spec files shipped in ``stlqp/scenarios`` (the paper's scenarios), by stem.
 
@@ -1210,5 +1074,5 @@ def packaged_scenarios() -> dict[str, Path]:
     -------
     dict str -> Path
     """
-    folder = Path(__file__).resolve().parent / "scenarios"
+    folder = Path(__file__).resolve().parent.parent / "scenarios"
     return {p.stem: p for p in sorted(folder.glob("*.toml"))}

@@ -2,14 +2,14 @@ r"""From an STL formula to timed phases of keep (CBF) and reach (PT-CLF) rows.
 
 Problem solved
 --------------
-The controller (:mod:`stlqp.controller`) works on *phases*: on each window
+The controller (:mod:`stlqp.control.controller`) works on *phases*: on each window
 ``[t_i, t_{i+1})`` it keeps some sets (CBF rows, paper eqs. (S inv),
 (Si inv const)) and drives to others by a deadline (PT-CLF rows, eq.
 (Si+1 FxTS reach)). A mission is written as an STL formula over named sets
 (DESIGN.md, "Spec file"). This module
 
 * checks that the formula lies in the fragment the method handles,
-* translates it into :class:`~stlqp.controller.Phase` objects, with smooth,
+* translates it into :class:`~stlqp.data.phases.Phase` objects, with smooth,
   tightened controller sets,
 * checks, with numeric margins, the assumptions the paper makes in Section IV
   before Problem 2 (``S_i`` meets ``S_{i+1}``, ``S_s`` meets ``S_0``,
@@ -45,7 +45,7 @@ when some ``G`` has an unbounded interval. For a breakpoint ``c > 0`` let
 * ``F[a,b] P``: reach ``P`` by ``b`` in the phases of ``[a, b)`` if ``a < b``,
   in ``[s(b), b)`` if ``a = b > 0``; ``F[0,0] P`` needs ``x(0) in P``. Once
   inside, the reach row of stlqp becomes the CBF ``dh/dt <= -lam h`` on the
-  target (:mod:`stlqp.qp`), which keeps the state there until ``b``.
+  target (:mod:`stlqp.control.qp`), which keeps the state there until ``b``.
 * Merging, per phase: keep rows of the same set are one row; reach rows of
   the same set are one row with the *earliest* deadline (reaching by the
   earlier deadline reaches by the later one, and the row keeps the target
@@ -76,7 +76,7 @@ meets them when it is feasible. Then, phase by phase, in continuous time:
    gives ``x(b) in P`` too: ``G[a,b] P`` holds on the closed interval.
 2. A reach row with deadline ``d`` in ``[B_k, B_{k+1})``, ``B_{k+1} <= d``,
    uses gains for the time ``d - B_k`` (fixed-time rule, Theorem 2 with
-   ``T = d - B_k``; :func:`stlqp.fixedtime.gains_for_deadline`), so the
+   ``T = d - B_k``; :func:`stlqp.control.fixedtime.gains_for_deadline`), so the
    target is reached by ``d`` (if the row is never relaxed) and kept
    afterwards. A reach window that spans several phases restarts with the
    remaining time at every breakpoint, a valid guarantee from any state.
@@ -96,10 +96,10 @@ meets them when it is feasible. Then, phase by phase, in continuous time:
 Margins (DESIGN.md, "Mathematics")
 ----------------------------------
 Controller sets are smooth inner approximations of the exact sets (the set
-itself when ``smooth``; otherwise ``stlqp.smoothing.smooth_inner(set).smooth``,
+itself when ``smooth``; otherwise ``stlqp.sets.smoothing.smooth_inner(set).smooth``,
 whose inclusion ``h~ <= 0 => h_E <= h~`` carries margins over to the exact
 set), then tightened: reach targets by ``margin``, keep sets by
-``margin / 2``. With distance-like ``h`` (:mod:`stlqp.sets`):
+``margin / 2``. With distance-like ``h`` (:mod:`stlqp.sets.smooth`):
 
 * a PT-CLF alone stops *on* the boundary of its target; the target being
   ``margin`` deep, the state arrives at robustness ``>= margin`` in the exact
@@ -109,7 +109,7 @@ set), then tightened: reach targets by ``margin``, keep sets by
   (``margin / 2`` of room for sampled-data effects, NOTES item 4), and the
   verified robustness of the ``G`` is about ``margin / 2 > 0``.
 
-The goal of every :class:`~stlqp.controller.ReachTask` is the exact set.
+The goal of every :class:`~stlqp.data.phases.ReachTask` is the exact set.
 
 Assumption checks
 -----------------
@@ -142,11 +142,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .controller import ControllerOptions, KeepTask, Phase, ReachTask
-from .fixedtime import gains_for_deadline
-from .jsonsafe import json_float
-from .sets import Ball, Ellipse, Set, Tightened
-from .stl import (
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.core.jsonsafe import json_float
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sets.base import Tightened
+from stlqp.sets.base import Set
+from stlqp.logic.stl import (
     Always,
     And,
     Eventually,
@@ -389,7 +392,7 @@ class Schedule:
     phases : tuple of Phase
         Consecutive windows ``[start, end)`` with their keep and reach rows
         (labels are the set names); pass them to
-        :class:`~stlqp.controller.Controller`.
+        :class:`~stlqp.control.controller.Controller`.
     tasks : tuple of Task
         The conjuncts, in formula order.
     checks : tuple of Check
@@ -447,7 +450,7 @@ class Schedule:
 
         For every reach row: the deadline, the time ``T`` from the phase
         start, and the gains ``a1, a2`` and settling-time bound that meet it
-        (:func:`stlqp.fixedtime.gains_for_deadline` with the options' ``mu``
+        (:func:`stlqp.control.fixedtime.gains_for_deadline` with the options' ``mu``
         and gain rule; for the ``paper`` formulation, where ``a1, a2`` are
         decision variables, their lower bounds from (a1 T const),
         (a2 T const)). The settling bound is Parsegov's
@@ -560,7 +563,7 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
     Parameters
     ----------
     formula : Formula or str
-        The formula (text is parsed with :func:`stlqp.stl.parse`).
+        The formula (text is parsed with :func:`stlqp.logic.stl.parse`).
     sets : mapping str -> Set, optional
         When given, every predicate must name one of them.
 
@@ -670,10 +673,10 @@ def _smooth_version(name: str, set_: Set) -> tuple[Set, SmoothedSet | None]:
     if set_.smooth:
         return set_, None
     try:  # lazily: only non-smooth sets need it
-        smoothing = importlib.import_module("stlqp.smoothing")
+        smoothing = importlib.import_module("stlqp.sets.smoothing")
     except ImportError as exc:
         raise ValueError(
-            f"set '{name}' ({set_.describe()}) is not smooth and stlqp.smoothing is not available "
+            f"set '{name}' ({set_.describe()}) is not smooth and stlqp.sets.smoothing is not available "
             f"to build a smooth inner approximation: {exc}"
         ) from None
     try:

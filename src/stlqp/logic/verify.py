@@ -3,16 +3,16 @@
 Problem solved
 --------------
 The controller works with smooth, tightened stand-ins of the sets
-(:mod:`stlqp.schedule`); a claim that the mission is met must be checked on
-what the user asked for. Given a :class:`~stlqp.simulate.Trajectory`, this
+(:mod:`stlqp.logic.schedule`); a claim that the mission is met must be checked on
+what the user asked for. Given a :class:`~stlqp.data.runs.Trajectory`, this
 module computes
 
 * the predicate signals ``rho_P(t_k) = -h_P(x(t_k))`` on the exact sets at
   *every* stored sample, integration substeps included, so that excursions
   between control instants are seen (NOTES item 4);
 * the quantitative STL robustness (Donze and Maler 2010, as implemented by
-  :mod:`stlqp.stl`) of the whole formula and of each top-level conjunct at
-  the first sample time (``t = 0`` for the runs of :func:`stlqp.simulate.simulate`);
+  :mod:`stlqp.logic.stl`) of the whole formula and of each top-level conjunct at
+  the first sample time (``t = 0`` for the runs of :func:`stlqp.sim.simulate.simulate`);
 * the first time each reach task of the schedule is in its exact goal set;
 * the input: largest ``|u_i|`` (infinity norm), largest Euclidean norm, and
   largest violation ``max(0, A u - b)`` of the input polytope;
@@ -28,7 +28,7 @@ is not reported as satisfied.
 Horizon
 -------
 The trajectory ends at its last sample, and windows that reach past it use
-the samples that exist (:mod:`stlqp.stl`). So a formula with an unbounded
+the samples that exist (:mod:`stlqp.logic.stl`). So a formula with an unbounded
 ``G`` (``G[0,inf) S``) is checked over the simulated horizon only;
 :attr:`RunReport.horizon` records up to when, and :attr:`RunReport.complete`
 whether that covers the formula's own horizon (never, for an unbounded
@@ -45,11 +45,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .qp import InputPolytope
-from .schedule import Schedule, json_float
-from .sets import Set
-from .simulate import QPStats, Trajectory
-from .stl import Formula, as_formula, conjuncts, robustness_signal
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import Schedule
+from stlqp.core.jsonsafe import json_float
+from stlqp.sets.base import Set
+from stlqp.data.runs import QPStats, Trajectory
+from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signal
 
 __all__ = [
     "ConjunctReport",

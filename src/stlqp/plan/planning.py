@@ -6,7 +6,7 @@ A CLF-CBF QP drives the state straight at its target and can stall against
 an obstacle in the way: the barrier row of the obstacle and the PT-CLF row of
 the target cancel at a point of the obstacle's boundary (measured in
 ``tests/test_bridging.py``: a start on the axis of a disk obstacle, or any
-start behind a wall). :mod:`stlqp.bridging` plans a chain of overlapping
+start behind a wall). :mod:`stlqp.plan.bridging` plans a chain of overlapping
 balls inside the region to keep, from a start to the target, with a time
 split that each leg can meet under the input limits; this module decides
 *where* a chain is needed and splices its phases into a schedule.
@@ -18,11 +18,11 @@ deepest point of the previous phase's target) and the target's deepest
 point. If the straight segment between them comes closer than ``clearance``
 to the boundary of what the phase keeps (the intersection of its keep sets,
 all distance-like), the phase is replaced by the chain's phases
-(:meth:`stlqp.bridging.Bridge.phases`), which keep the same sets plus the
+(:meth:`stlqp.plan.bridging.Bridge.phases`), which keep the same sets plus the
 bridge ball being crossed and reach the next ball by its deadline; the last
 one reaches the phase's own target by the phase's deadline. Phases with an
 unobstructed segment are left as they are, so problems without obstacles
-get exactly the schedule of :func:`stlqp.schedule.build_schedule`.
+get exactly the schedule of :func:`stlqp.logic.schedule.build_schedule`.
 """
 
 from __future__ import annotations
@@ -32,12 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .bridging import Bridge, plan_bridge
-from .controller import ControllerOptions, Phase
-from .nonsmooth import Intersection
-from .qp import InputPolytope
-from .schedule import Schedule, intersection_depth
-from .sets import Set
+from stlqp.plan.bridging import Bridge, plan_bridge
+from stlqp.control.options import ControllerOptions
+from stlqp.data.phases import Phase
+from stlqp.sets.nonsmooth import Intersection
+from stlqp.control.qp import InputPolytope
+from stlqp.logic.schedule import Schedule, intersection_depth
+from stlqp.sets.base import Set
 
 __all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]
 
@@ -95,7 +96,7 @@ def plan_phases(
     Parameters
     ----------
     schedule : Schedule
-        From :func:`stlqp.schedule.build_schedule`.
+        From :func:`stlqp.logic.schedule.build_schedule`.
     x0 : array_like
         Initial state (the first reach phase starts from it).
     input_limits : InputPolytope, optional

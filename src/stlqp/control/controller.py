@@ -4,7 +4,7 @@ Problem solved
 --------------
 Given the phases of a mission (paper, Problem 2: on ``[t_i, t_{i+1})`` keep
 some sets and reach others by their deadlines), return the input of the QP of
-:mod:`stlqp.qp` for the phase that contains ``t``, and say what happened:
+:mod:`stlqp.control.qp` for the phase that contains ``t``, and say what happened:
 which rows were active, how much slack the PT-CLF rows needed and which
 settling-time bound that slack still allows (Garg, Arabi, Panagou 2022,
 Lemma 1), the solver status and time.
@@ -34,162 +34,24 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass
-from typing import NamedTuple
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from stlqp.models.dynamics import ControlAffine
+from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
+from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, build_layout
+from stlqp.control.rowcode import AssembleFn, compile_assemble
+from stlqp.sets.base import Set
+from stlqp.data.phases import KeepTask, Phase
+from stlqp.data.runs import StepInfo
+from stlqp.control.options import ControllerOptions
 
-from .dynamics import ControlAffine
-from .fixedtime import FixedTimeGains, gains_for_deadline
-from .qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, build_layout
-from .rowcode import AssembleFn, compile_assemble
-from .sets import Set
-
-__all__ = [
-    "KeepTask",
-    "ReachTask",
-    "Phase",
-    "ControllerOptions",
-    "StepInfo",
-    "Controller",
-    "reach_and_stay",
-]
 
 #: Weight of the violation variables of the least-violation fallback.
 FALLBACK_WEIGHT = 1e6
 
+
 #: Slack values below this count as zero (status "optimal", not "relaxed").
 SLACK_TOLERANCE = 1e-9
-
-
-@dataclass(frozen=True)
-class KeepTask:
-    """Stay in ``region`` during the phase (a CBF row, paper eq. (S inv), (Si inv const))."""
-
-    region: Set
-    label: str
-
-
-@dataclass(frozen=True)
-class ReachTask:
-    """Reach ``target`` by ``deadline`` (a PT-CLF row, paper eq. (Si+1 FxTS reach)).
-
-    ``target`` is the set the controller drives to, normally the exact goal
-    tightened by the margin; ``goal`` is the set the user asked for (used by
-    the verifier and the figures).
-    """
-
-    target: Set
-    deadline: float
-    label: str
-    goal: Set | None = None
-
-
-@dataclass(frozen=True)
-class Phase:
-    """Time window ``[start, end)`` with its keep and reach tasks."""
-
-    start: float
-    end: float
-    keep: tuple[KeepTask, ...] = ()
-    reach: tuple[ReachTask, ...] = ()
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.start) and self.end > self.start):
-            raise ValueError(f"phase [{self.start}, {self.end}) is empty or not finite at its start")
-        for task in self.reach:
-            if not task.deadline > self.start:
-                raise ValueError(
-                    f"reach task {task.label!r}: deadline {task.deadline} is not after the phase start {self.start}"
-                )
-        for task in self.keep + self.reach:
-            region = task.region if isinstance(task, KeepTask) else task.target
-            if not region.smooth:
-                raise ValueError(
-                    f"task {task.label!r}: the controller needs a continuously differentiable set; "
-                    "use a smooth inner approximation (stlqp.smoothing)"
-                )
-
-
-@dataclass(frozen=True)
-class ControllerOptions:
-    """Settings of the controller (DESIGN.md, spec ``[controller]``).
-
-    Attributes
-    ----------
-    mu : float
-        Exponents ``gamma = 1 +- 1/mu``.
-    gains : {"tight", "paper"}
-        Gain rule for a deadline (``fixedtime.gains_for_deadline``).
-    formulation : {"sound", "paper"}
-        See :mod:`stlqp.qp`.
-    cbf_gain : float
-        Fixed CBF gain ``lam > 0`` of the sound formulation.
-    slack_weight : float
-        ``w`` in the slack penalty.
-    strict : bool
-        Sound formulation without slack: refuse (fallback, reported) instead of relaxing.
-    """
-
-    mu: float = 5.0
-    gains: str = "tight"
-    formulation: str = "sound"
-    cbf_gain: float = 1.0
-    slack_weight: float = 1e3
-    strict: bool = False
-
-    def __post_init__(self) -> None:
-        if self.formulation not in ("sound", "paper"):
-            raise ValueError(f"formulation must be 'sound' or 'paper', got {self.formulation!r}")
-        if self.gains not in ("tight", "paper"):
-            raise ValueError(f"gains must be 'tight' or 'paper', got {self.gains!r}")
-        if not (math.isfinite(self.cbf_gain) and self.cbf_gain > 0):
-            raise ValueError(f"cbf_gain must be a positive number, got {self.cbf_gain}")
-        if not (math.isfinite(self.slack_weight) and self.slack_weight > 0):
-            raise ValueError(f"slack_weight must be a positive number, got {self.slack_weight}")
-        if not (math.isfinite(self.mu) and 1 < self.mu <= 1e6):
-            # gamma = 1 +- 1/mu (paper Theorem 2) must differ from 1 by far more than rounding
-            raise ValueError(f"mu must be a number > 1 and at most 1e6, got {self.mu}")
-
-
-class StepInfo(NamedTuple):
-    """Diagnostics of one controller evaluation (a NamedTuple: one is built per step).
-
-    Attributes
-    ----------
-    phase : int
-        Index of the phase used (-1 after the last phase: zero-cost input).
-    status : str
-        ``"optimal"``, ``"relaxed"`` (a reach row needed slack), or
-        ``"fallback"`` (the QP failed; least-violation input returned).
-    solver_status : str
-        The backend's status text of the main solve.
-    slack : ndarray
-        ``delta_j`` per reach row (zeros without slack).
-    settling_bounds : ndarray
-        Settling-time bound that the slack still allows, per reach row.
-    multipliers : ndarray
-        Lagrange multiplier per task row (keep rows, then reach rows); a
-        row is active where it is nonzero (:attr:`active`).
-    conflicting : tuple of str
-        Labels of the rows that could not be met (fallback only).
-    solve_time : float
-        Seconds spent in the solver (main solve plus fallback).
-    """
-
-    phase: int
-    status: str
-    solver_status: str
-    slack: NDArray[np.float64]
-    settling_bounds: NDArray[np.float64]
-    multipliers: NDArray[np.float64]
-    conflicting: tuple[str, ...]
-    solve_time: float
-
-    @property
-    def active(self) -> NDArray[np.bool_]:
-        """Per task row: the constraint is active (nonzero multiplier)."""
-        return self.multipliers != 0.0
 
 
 def _read_only(array: NDArray) -> NDArray:
@@ -202,12 +64,12 @@ _IDLE = StepInfo(-1, "optimal", "no phase", *(_read_only(np.zeros(0)) for _ in r
 
 
 @dataclass(frozen=True)
-class _PhasePlan:
+class PhasePlan:
     """Everything about a phase that does not change from step to step.
 
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
-    use one per thread); ``fast_assemble`` (:mod:`stlqp.rowcode`, ``None``
+    use one per thread); ``fast_assemble`` (:mod:`stlqp.control.rowcode`, ``None``
     for a phase too large to compile) writes the task rows into them.
     """
 
@@ -287,8 +149,12 @@ class Controller:
         self._plans = tuple(self._plan(p) for p in phases)
         self._min_norm_input = self._least_norm_input()
 
+    def plan(self, k: int) -> PhasePlan:
+        """What does not change from step to step in phase ``k`` (layout, gains, sets, buffers)."""
+        return self._plans[k]
+
     # ----------------------------------------------------------------- setup
-    def _plan(self, phase: Phase) -> _PhasePlan:
+    def _plan(self, phase: Phase) -> PhasePlan:
         opt = self.options
         gains = tuple(
             gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach
@@ -310,7 +176,7 @@ class Controller:
         fast_assemble = compile_assemble(
             sets, self.system, layout, gains, opt.cbf_gain, self._identity_input, self._drift_free
         )
-        return _PhasePlan(
+        return PhasePlan(
             phase, layout, gains, labels, fallback, sets, base_bounds,
             A_work, layout.bupper.copy(),
             [0.0] * n_task,
@@ -365,7 +231,7 @@ class Controller:
         h, lf, lg = self._rows(self._plans[k], np.asarray(x, dtype=float))
         return np.array(h), np.array(lf), np.array(lg, dtype=float).reshape(len(h), self.system.input_dim)
 
-    def _rows(self, plan: _PhasePlan, x: NDArray[np.float64]) -> tuple[list[float], list[float], NDArray]:
+    def _rows(self, plan: PhasePlan, x: NDArray[np.float64]) -> tuple[list[float], list[float], NDArray]:
         """:meth:`rows` as the hot path needs it: Python lists for the scalars."""
         xl = x.tolist()
         h = []
@@ -404,7 +270,7 @@ class Controller:
         ``layout.H``, ``layout.cost``, ``layout.blower`` and ``layout.sense``
         complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
         overwritten by the next call: copy them to keep them. The rows are
-        written by the phase's generated code (:mod:`stlqp.rowcode`); when a
+        written by the phase's generated code (:mod:`stlqp.control.rowcode`); when a
         value is not finite, the generic loops (:meth:`assemble_generic`) run
         to raise the precise error.
         """
@@ -433,7 +299,7 @@ class Controller:
             raise FloatingPointError(_overflow_message(t, x)) from None
 
     def _assemble_rows(
-        self, k: int, plan: _PhasePlan, t: float, x: NDArray[np.float64]
+        self, k: int, plan: PhasePlan, t: float, x: NDArray[np.float64]
     ) -> tuple[int, QPLayout, NDArray, NDArray]:
         """The rows of :meth:`assemble_generic` (loops over the sets' plain-float methods)."""
         layout = plan.layout
@@ -561,32 +427,3 @@ class Controller:
 def _overflow_message(t: float, x: NDArray[np.float64]) -> str:
     return (f"a number overflowed while building the QP rows at t = {t}, x = {x.tolist()} (a set value, "
             "its PT-CLF power h^(1 +- 1/mu) or the model is beyond the float range there)")
-
-
-def reach_and_stay(
-    target: Set,
-    deadline: float,
-    *,
-    safe: Set | None = None,
-    horizon: float | None = None,
-    label: str = "target",
-) -> list[Phase]:
-    """Phases for the paper's Problem 1 with a safe set (Theorem 3, Corollary 2).
-
-    Reach ``target`` by ``deadline`` and stay (the PT-CLF row keeps the set
-    invariant once reached), never leaving ``safe``.
-
-    Parameters
-    ----------
-    target : Set
-        The set the controller drives to (smooth; tightened by the caller if wanted).
-    deadline : float
-        Prescribed time ``T``.
-    safe : Set, optional
-        Set to stay in at all times (a CBF row).
-    horizon : float, optional
-        End of the phase (default ``inf``: the task holds forever).
-    """
-    keep = (KeepTask(safe, "safe"),) if safe is not None else ()
-    end = math.inf if horizon is None else float(horizon)
-    return [Phase(0.0, end, keep, (ReachTask(target, float(deadline), label),))]

@@ -43,11 +43,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .dynamics import ControlAffine
-from .fixedtime import FixedTimeGains
-from .qp import QPLayout
-from .sets import Ball, Complement, Ellipse, Halfspace, Set, Tightened
-from .smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
+from stlqp.models.dynamics import ControlAffine
+from stlqp.control.fixedtime import FixedTimeGains
+from stlqp.control.qp import QPLayout
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.base import Set
+from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
 
 __all__ = ["compile_assemble"]
 
@@ -303,7 +305,7 @@ def compile_assemble(
     source = "def assemble(x, xa, A, b):\n" + "\n".join(em.lines) + "\n"
     namespace = em.namespace
     try:
-        code = compile(source, "<stlqp.rowcode: phase rows>", "exec")
+        code = compile(source, "<stlqp.control.rowcode: phase rows>", "exec")
     except (RecursionError, MemoryError, SyntaxError):  # a phase too large to compile
         return None
     exec(code, namespace)  # noqa: S102 - source built from numbers and fixed names only (module docstring)

@@ -1,0 +1,134 @@
+"""What a run produces: per-step controller diagnostics, solver statistics, trajectories (plain data).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+import numpy as np
+from numpy.typing import NDArray
+from collections.abc import Iterable, Sequence
+
+
+class StepInfo(NamedTuple):
+    """Diagnostics of one controller evaluation (a NamedTuple: one is built per step).
+
+    Attributes
+    ----------
+    phase : int
+        Index of the phase used (-1 after the last phase: zero-cost input).
+    status : str
+        ``"optimal"``, ``"relaxed"`` (a reach row needed slack), or
+        ``"fallback"`` (the QP failed; least-violation input returned).
+    solver_status : str
+        The backend's status text of the main solve.
+    slack : ndarray
+        ``delta_j`` per reach row (zeros without slack).
+    settling_bounds : ndarray
+        Settling-time bound that the slack still allows, per reach row.
+    multipliers : ndarray
+        Lagrange multiplier per task row (keep rows, then reach rows); a
+        row is active where it is nonzero (:attr:`active`).
+    conflicting : tuple of str
+        Labels of the rows that could not be met (fallback only).
+    solve_time : float
+        Seconds spent in the solver (main solve plus fallback).
+    """
+
+    phase: int
+    status: str
+    solver_status: str
+    slack: NDArray[np.float64]
+    settling_bounds: NDArray[np.float64]
+    multipliers: NDArray[np.float64]
+    conflicting: tuple[str, ...]
+    solve_time: float
+
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        """Per task row: the constraint is active (nonzero multiplier)."""
+        return self.multipliers != 0.0
+
+
+
+@dataclass(frozen=True)
+class QPStats:
+    """Solver statistics of one run (``report.json``: ``qp``)."""
+
+    solves: int
+    failures: int
+    relaxed: int
+    median_us: float
+    max_us: float
+    max_slack: float
+    conflicts: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Times, every substep of every control period.
+    x : ndarray, shape (N, n)
+        States at ``t``.
+    u : ndarray, shape (N, m)
+        Input held at ``t`` (the last entry repeats the last input).
+    control_times : ndarray, shape (K,)
+        The sampling instants ``t_k``.
+    steps : sequence of StepInfo
+        Controller diagnostics per sampling instant: a tuple from
+        :func:`simulate`, a compact array-backed sequence
+        (:class:`stlqp.control.batch.BatchSteps`) from ``simulate_batch``.
+    dt : float
+        Control period.
+    wall_time : float
+        Seconds the simulation took.
+    """
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    control_times: NDArray[np.float64]
+    steps: Sequence[StepInfo]
+    dt: float
+    wall_time: float
+
+    @property
+    def x0(self) -> NDArray[np.float64]:
+        return self.x[0]
+
+    def qp_stats(self) -> QPStats:
+        """Solver counts, median and largest solve time, largest slack.
+
+        From ``steps.qp_stats()`` when the steps provide it (the compact log of
+        :func:`stlqp.sim.batch.simulate_batch`, computed from its arrays), else
+        from the steps one by one (:func:`step_stats`).
+        """
+        own = getattr(self.steps, "qp_stats", None)
+        return own() if own is not None else step_stats(self.steps)
+
+
+def step_stats(steps: Iterable[StepInfo]) -> QPStats:
+    """:class:`QPStats` of a sequence of controller diagnostics."""
+    steps = list(steps)
+    # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
+    solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]
+    times = np.array([s.solve_time for s in solved]) * 1e6
+    slacks = [float(s.slack.max()) for s in steps if s.slack.size]
+    conflicts: list[str] = []
+    for s in steps:
+        for c in s.conflicting:
+            if c not in conflicts:
+                conflicts.append(c)
+    return QPStats(
+        solves=int(times.size),
+        failures=sum(1 for s in steps if s.status == "fallback"),
+        relaxed=sum(1 for s in steps if s.status == "relaxed"),
+        median_us=float(np.median(times)) if times.size else 0.0,
+        max_us=float(times.max()) if times.size else 0.0,
+        max_slack=max(slacks) if slacks else 0.0,
+        conflicts=tuple(conflicts),
+    )

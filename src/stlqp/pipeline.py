@@ -1,0 +1,156 @@
+"""From a :class:`~stlqp.io.spec.Problem` to a controller and verified runs.
+
+:func:`build` translates the formula into phases (:mod:`stlqp.logic.schedule`)
+and builds the controller; :func:`plan_runs` splices bridge chains per
+initial state (:mod:`stlqp.plan.planning`); :func:`run` simulates and verifies
+every initial state. The ``stlqp`` command and the Python API both go through
+these functions, so they give the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from stlqp.control.controller import Controller
+from stlqp.core.errors import SpecError
+from stlqp.data.runs import Trajectory
+from stlqp.io.spec import Problem
+from stlqp.logic.schedule import Schedule, build_schedule
+from stlqp.logic.verify import RunReport, verify_run
+from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
+from stlqp.plan.planning import BridgedPlan, plan_phases
+from stlqp.sim.simulate import simulate
+
+__all__ = ["build", "run", "plan_runs"]
+
+
+
+
+def build(
+    problem: Problem,
+    *,
+    initial_states: Sequence[ArrayLike] | None = None,
+    check: bool = False,
+) -> tuple[Controller, Schedule]:
+    """The schedule of phases and the controller of a problem.
+
+    Parameters
+    ----------
+    problem : Problem
+    initial_states : sequence of array_like, optional
+        Initial states whose membership in the sets ``x(0)`` must be in is
+        checked (default: ``problem.x0``).
+    check : bool, default False
+        Raise :class:`~stlqp.logic.schedule.ScheduleError` when an assumption check
+        fails (by default the checks are only recorded in the schedule).
+
+    Returns
+    -------
+    controller : Controller
+    schedule : Schedule
+
+    Notes
+    -----
+    Exactly ``build_schedule(problem.formula, problem.sets, problem.options,
+    margin=problem.margin, initial_states=...)`` and ``Controller(system,
+    schedule.phases, problem.input_limits, problem.options)``.
+    """
+    states = problem.x0 if initial_states is None else tuple(problem.check_x0(x) for x in initial_states)
+    # the intersection checks search the plane numerically and may visit far
+    # points where an expression overflows; that is harmless there
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        schedule = build_schedule(
+            problem.formula, problem.sets, problem.options, margin=problem.margin, check=check,
+            initial_states=states or None,
+        )
+    controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    return controller, schedule
+
+
+def run(
+    problem: Problem,
+    x0s: Sequence[ArrayLike] | None = None,
+    dt: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    schedule: Schedule | None = None,
+    plans: Sequence[BridgedPlan] | None = None,
+) -> list[tuple[Trajectory, RunReport]]:
+    """Simulate the closed loop from every initial state and verify each run.
+
+    Parameters
+    ----------
+    problem : Problem
+    x0s : sequence of array_like, optional
+        Initial states (default: ``problem.x0``).
+    dt : float, optional
+        Control period (default: ``problem.dt``).
+    progress : callable, optional
+        ``progress(done, total)`` after each run.
+    schedule : Schedule, optional
+        A schedule from :func:`build` (built here when omitted).
+    plans : sequence of BridgedPlan, optional
+        The phases per initial state from :func:`plan_runs` (planned here when omitted).
+
+    Returns
+    -------
+    list of (Trajectory, RunReport)
+        One per initial state, in order. Each run uses a fresh
+        :class:`~stlqp.control.controller.Controller` built from the schedule, so a
+        run does not depend on the others (it equals ``simulate(Controller(
+        ...), system, x0, t_final, dt, substeps=...)`` followed by
+        ``verify_run(formula, sets, trajectory, input_limits, schedule)``).
+
+    Raises
+    ------
+    SpecError
+        Without initial states, or for one of the wrong length.
+    ValueError
+        For a bad ``dt``.
+    """
+    states = problem.x0 if x0s is None else tuple(problem.check_x0(x, f"x0[{i}]") for i, x in enumerate(x0s))
+    if not states:
+        raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec (or --x0)")
+    step = problem.dt if dt is None else float(dt)
+    if not (math.isfinite(step) and 0 < step < problem.t_final):
+        raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
+    if schedule is None:
+        _, schedule = build(problem, initial_states=states)
+    if plans is None:
+        plans = plan_runs(problem, schedule, states)
+    out = []
+    for i, x0 in enumerate(states):
+        controller = Controller(problem.system, plans[i].phases, problem.input_limits, problem.options)
+        traj = simulate(controller, problem.system, x0, problem.t_final, step, substeps=problem.substeps)
+        report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+        out.append((traj, report))
+        if progress is not None:
+            progress(i + 1, len(states))
+    return out
+
+
+def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
+    """The controller phases for each initial state (automatic bridging, :mod:`stlqp.plan.planning`).
+
+    With ``controller.bridging = "off"`` every state gets the schedule's
+    phases. When no chain fits a blocked phase (:class:`~stlqp.plan.bridging.BridgeError`,
+    e.g. a window too short for the detour), the direct schedule is used and
+    the reason is kept in :attr:`~stlqp.plan.planning.BridgedPlan.note` (shown by
+    ``stlqp check`` and in ``report.json``).
+    """
+    plans = []
+    for x0 in x0s:
+        if problem.bridging == "off":
+            plans.append(BridgedPlan(schedule.phases, ()))
+            continue
+        try:
+            plans.append(plan_phases(schedule, x0, problem.input_limits, problem.options))
+        except BridgeNotApplicable as exc:
+            plans.append(BridgedPlan(schedule.phases, (), note=str(exc), applicable=False))
+        except BridgeError as exc:
+            plans.append(BridgedPlan(schedule.phases, (), note=str(exc)))
+    return tuple(plans)
