@@ -1,118 +1,26 @@
-"""Many states at once: vectorised QP assembly, an exact batched QP solver, batched closed loops.
+"""Many states at once: the controller's QPs assembled and solved for a batch of states.
 
-Problem solved
---------------
-Evaluate the feedback law of :class:`stlqp.control.controller.Controller` for ``N``
-states ``x_1..x_N`` at one time ``t`` (so all of them are in the same phase),
-with the same result as ``N`` calls of ``Controller.step(t, x_s)``, but with
-the per-state Python work replaced by NumPy operations over the batch.
-For every state ``s`` the controller's QP (:mod:`stlqp.control.qp`, ``sound``
-formulation) is::
+For ``N`` states at one time ``t`` (so in one phase), :func:`step_batch`
+gives the inputs and diagnostics of ``N`` calls of ``Controller.step(t, x_s)``
+(to rounding), with the per-state Python work replaced by NumPy operations
+over the batch:
 
-    min_z  1/2 z' H z + c' z          z = (v, delta_1..delta_r),  H = diag(1..1, w..w),  c = (0..0, w..w)
-    s.t.   Lf h_k + Lg h_k v <= -lam h_k                                     keep rows
-           Lf h_j + Lg h_j v - delta_j [h_j]+ <= -a1 [h_j]+^g1 - a2 [h_j]+^g2 - lam min(0, h_j)
-                                                                             reach rows
-           A_u v <= b_u,   delta_j >= 0
+* :func:`assemble_batch` builds the task rows of every state with the
+  formulas of :meth:`Controller.assemble` (:class:`BatchQP`);
+* the QPs are solved together by :mod:`stlqp.control.batchqp`, an exact
+  batched solver whose answers each carry a KKT certificate;
+* states without a certificate (infeasible, degenerate or ill-conditioned
+  QPs) are re-solved one at a time by ``Controller.step``, so they get the
+  single path's input and fallback (:attr:`BatchInfo.single`); the ``paper``
+  formulation (singular Hessian) goes through ``Controller.step`` entirely.
 
-that is, ``min 1/2 z'Hz + c'z  s.t.  g_i' z <= b_i, i = 1..q`` with the rows
-``g_i`` and bounds ``b_i`` depending on the state and ``H``, ``c`` not.
+:class:`BatchInfo` keeps the diagnostics as arrays (:class:`BatchSteps`,
+:func:`batch_stats` read them as ``StepInfo`` and ``QPStats``);
+:func:`step_with_hint` passes frequent active sets from one control instant
+to the next, for :func:`stlqp.sim.batch.simulate_batch`.
 
-:func:`assemble_batch` builds ``A`` and ``bupper`` of every state exactly as
-:meth:`Controller.assemble` does for one (set values and gradients of the
-whole batch in one call per set, Lie derivatives by ``einsum`` with
-``system.drift`` and ``system.input_matrix``, the same branches for
-``h > 0`` and ``h <= 0``, the same slack column entries).
-
-:func:`solve_qp_batch` (and :func:`step_batch` through the same code)
-solves the ``N`` QPs exactly. Why its answer is the optimum, not an
-approximation:
-
-* ``H`` is positive definite, so the QP is strictly convex: if it is
-  feasible it has exactly one minimiser ``z*``, and the KKT conditions are
-  necessary and sufficient. Hence any ``z``, row set ``W`` (the *active
-  set*) and multipliers ``lam`` with
-
-  - ``H z + c + sum_{i in W} lam_i g_i = 0`` and ``g_i' z = b_i`` for ``i in W``
-    (one linear solve: the equality-constrained QP on ``W``),
-  - ``g_i' z <= b_i`` for every row (primal feasibility),
-  - ``lam_i >= 0`` for ``i in W`` (dual feasibility; ``lam_i = 0`` off ``W``,
-    so complementarity holds by construction)
-
-  *is* ``z*``: a certificate checked state by state. No tie can arise
-  between two certified candidates: both equal ``z*`` (to the tolerances).
-* Some such ``W`` with linearly independent rows, hence ``|W| <= n_var``,
-  always exists (Caratheodory on the KKT multipliers), so enumerating the
-  subsets of at most ``n_var`` rows (simple bounds included as rows) finds
-  it. That is 64 subsets for the scenario-2 QP (``q = 7`` one-sided rows,
-  ``n_var = 3``), each a linear solve for every state. This module tries
-  the same candidates in a cheaper order, which changes only the speed,
-  never the answer (every answer passes the same certificate):
-
-  1. *Common active sets, densely.* A few active sets are tried for all
-     states at once: those of the previous control instant in
-     :func:`simulate_batch`, or, for a batch of at least ``LEARN_BATCH``
-     states, the most frequent ones of a sample of 64 states solved first.
-     One active set shared by all states is pure array arithmetic (no
-     gathers), which is what makes NumPy fast here.
-  2. *The search.* The states left run the dual active-set method of
-     Goldfarb and Idnani (Math. Programming 27, 1983), vectorised over the
-     batch: start at the unconstrained minimiser (clipped to the simple
-     bounds when ``H`` is diagonal, already a dual feasible KKT point), add
-     the most violated row, drop rows whose multiplier would turn negative
-     (partial steps). It keeps dual feasibility and stops with a primal
-     feasible ``W`` after about ``|W*| + 1`` steps, or proves the QP
-     infeasible (a violated row in the span of ``W`` whose multipliers
-     cannot make room for it).
-* The certificate does not trust the search's arithmetic: ``(z, lam)`` is
-  recomputed from ``W`` in the scaled variables ``y = R z`` (``H = R'R``,
-  cost ``1/2 |y - y0|^2``) as an orthogonal projection, ``N' = QR`` by
-  Gram-Schmidt run twice, ``y = y0 - Q (Q'y0 - R^-T b)``, ``R lam = Q'y0 -
-  R^-T b``; unlike the normal equations it loses accuracy with ``cond(N)``,
-  not ``cond(N)^2``. The conditions are checked with tolerances no looser
-  than daqp's: primal ``g.y - b <= 1e-9 (1 + |b| + |g|_1 |y|_inf)``
-  (``g.y = g'z``; daqp accepts ``1e-6``), dual ``lam >= -1e-12 (1 + max
-  |lam|)`` (daqp: ``1e-12``). Variables on an active simple bound are set
-  to the bound exactly, as daqp does. The active rows must also be well
-  conditioned: each keeps at least ``CONDITION_LIMIT = 1e-4`` of its norm
-  after projection on the others. Worse conditioned QPs are where daqp
-  itself becomes unreliable (measured: with a slack column ``-h``,
-  ``h ~ 5e-5``, in use, daqp reported "infeasible" for a feasible QP and
-  the controller fell back), so they go to the single path, whose answer is
-  the reference.
-
-States without a certificate -- the QP is infeasible (conflicting keep
-rows, ``strict`` mode), degenerate or ill-conditioned so that no candidate
-passes, or the search hit its iteration cap -- are re-solved one at a time by
-the controller's own path, ``Controller.step(t, x)``, so their input and
-diagnostics (including the documented least-violation fallback) are those of
-the single path by construction. :attr:`BatchInfo.single` marks them.
-
-The ``paper`` formulation has a singular Hessian (the free gains ``a`` and
-``lam`` carry no cost), so neither the certificate's uniqueness argument nor
-the linear solves apply; :func:`step_batch` routes it through
-``Controller.step`` state by state (same results, no speed-up).
-
-:func:`simulate_batch` runs the sampled-data loop of
-:func:`stlqp.sim.simulate.simulate` for ``N`` initial conditions together: one
-:func:`step_batch` per control instant, then the exact zero-order-hold step
-for linear models (the same ``Phi``, ``Gamma`` as ``simulate``) or RK4 on the
-whole batch with vectorised ``f`` and ``g``.
-
-Results agree with the one-at-a-time path to rounding (``tests/test_batch.py``
-checks ``1e-9`` relative to ``max(1, |u|)``; typically ``1e-13``): both
-solve the KKT system of the same active set. Closed loops agree to the
-same level per control period; over many periods a sensitive controller
-(multipliers of ``1e3`` and more, fallback steps) amplifies such rounding
-differences as it amplifies any perturbation -- daqp's own answers differ
-at that level depending on its warm start.
-
-Performance (``python benchmarks/bench_batch.py`` measures both paths in one
-run, on the 2-core machine): 10,000 states of the scenario-2 QP in about
-9 ms against about 115 ms one at a time (12-15x); the closed loop of 200
-initial conditions about 8x faster than ``simulate`` run one by one (there
-each batch is small, so NumPy's per-call cost and building one ``StepInfo``
-per state and step weigh more).
+Why the answers are exact, the solver's method and tolerances, and when
+states go to the single path: ``docs/batch-solver.md``.
 """
 
 from __future__ import annotations
@@ -127,8 +35,8 @@ from typing import NamedTuple, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stlqp.control.controller import SLACK_TOLERANCE, Controller
+from stlqp.control.rows import assemble_arrays
 from stlqp.data.runs import StepInfo
-from stlqp.models.dynamics import ControlAffine
 from stlqp.control.qp import INF, QPLayout
 from stlqp.data.runs import QPStats
 from stlqp.control.batchqp import SharedStructure, active_sets, prepare_structure, solve_rows
@@ -189,95 +97,29 @@ def _as_states(controller: Controller, X: ArrayLike) -> NDArray[np.float64]:
     return X
 
 
-class _LieData(NamedTuple):
-    """What the Lie derivatives need at a batch of states, computed once for all rows.
-
-    ``fX`` (N, n) or None (no drift), ``gX`` (N, n, m) or ``B`` (n, m) for a
-    linear model, or None for the identity input matrix.
-    """
-
-    fX: NDArray[np.float64] | None
-    gX: NDArray[np.float64] | None
-    linear_B: bool
-
-
-def _lie_data(system: ControlAffine, X: NDArray[np.float64]) -> _LieData:
-    """``f`` and ``g`` at ``X`` (``system.drift``, ``system.input_matrix``), or the linear model's matrices.
-
-    Linear models use ``(A, B)`` as ``Controller`` does: no calls of ``f`` and
-    ``g``, no drift term when ``A = 0``, ``L_g h = dh/dx`` when ``B = I``.
-    """
-    linear = system.linear
-    if linear is None:
-        return _LieData(system.drift(X), system.input_matrix(X), False)
-    A_lin, B_lin = linear
-    identity = B_lin.shape[0] == B_lin.shape[1] and np.array_equal(B_lin, np.eye(B_lin.shape[0]))
-    return _LieData(X @ A_lin.T if np.any(A_lin) else None, None if identity else B_lin, True)
-
-
-def _lie_row(data: _LieData, grad: NDArray[np.float64]) -> tuple[NDArray | None, NDArray[np.float64]]:
-    """``L_f h`` (N,) (None: zero) and ``L_g h`` (m, N) of one row's gradients ``grad`` (N, n)."""
-    lf = None if data.fX is None else np.einsum("sa,sa->s", grad, data.fX)
-    if data.gX is None:
-        lg = grad.T
-    elif data.linear_B:
-        lg = data.gX.T @ grad.T
-    else:
-        lg = np.einsum("sa,saj->js", grad, data.gX)
-    return lf, lg
+def _stacked(values: list, N: int) -> NDArray[np.float64]:
+    """Kernel values (arrays of shape (N,) or constants) as one array of shape (len(values), N)."""
+    out = np.empty((len(values), N))
+    for i, value in enumerate(values):
+        out[i] = value
+    return out
 
 
 def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64]) -> _TaskRows:
-    """Task rows of phase ``k`` for every state, by the formulas of ``Controller.assemble``."""
+    """Task rows of phase ``k`` for every state: the row kernel on NumPy arrays (:func:`stlqp.control.rows.assemble_arrays`)."""
     plan = controller.plan(k)
-    layout = plan.layout
     N = X.shape[0]
-    p, m, nv = layout.n_keep, layout.input_dim, layout.n_var
-    n_task = layout.n_task_rows
-    h = np.empty((n_task, N))
-    lf = np.zeros((n_task, N))
-    A = np.zeros((n_task, nv, N))
-    data = _lie_data(controller.system, X)
-    for i, region in enumerate(plan.sets):
-        value, gradient = region.value_and_gradient(X)
-        h[i] = value
-        lf_i, A[i, :m] = _lie_row(data, np.asarray(gradient, dtype=float).reshape(N, -1))
-        if lf_i is not None:
-            lf[i] = lf_i
-    if not math.isfinite(float(h.sum() + lf.sum())):
-        bad = ~(np.isfinite(h).all(axis=0) & np.isfinite(lf).all(axis=0))
+    m = plan.layout.input_dim
+    with np.errstate(all="ignore"):  # non-finite values are reported below, naming the first state
+        values, A, b = assemble_arrays(plan.rows, X)
+    h, lf = _stacked(values.h, N), _stacked(values.lf, N)
+    lg = np.stack([_stacked(row, N) for row in values.lg]) if values.lg else np.zeros((0, m, N))
+    if not math.isfinite(float(h.sum() + lf.sum() + lg.sum())):
+        bad = ~(np.isfinite(h).all(axis=0) & np.isfinite(lf).all(axis=0) & np.isfinite(lg).all(axis=(0, 1)))
         first = int(np.flatnonzero(bad)[0])
         raise FloatingPointError(
             f"non-finite set value or Lie derivative at t = {t}, x = {X[first].tolist()} (state {first})"
         )
-    lg = A[:, :m]  # the v columns of the task rows are L_g h (both formulations)
-    b = np.empty((n_task, N))
-    lam = controller.options.cbf_gain
-    if layout.formulation == "sound":
-        # keep rows (CBF, fixed gain): Lf h + Lg h v <= -lam h
-        b[:p] = -lf[:p] - lam * h[:p]
-        slack_cols = plan.slack_list
-        for j, g in enumerate(plan.gains):
-            i = p + j
-            hj = h[i]
-            outside = hj > 0.0
-            hp = np.where(outside, hj, 0.0)
-            # PT-CLF with slack delta [h]+ outside the target, CBF row inside
-            clf = -lf[i] - g.a1 * hp**g.gamma1 - g.a2 * hp**g.gamma2
-            cbf = -lf[i] - lam * hj
-            b[i] = np.where(outside, clf, cbf)
-            if slack_cols:
-                A[i, slack_cols[j]] = np.where(outside, -hj, 0.0)
-    else:
-        # paper QP u P2: Lg v + lam_k h_k <= -Lf ; Lg v + a1 [h]+^g1 + a2 [h]+^g2 <= -Lf
-        for i in range(p):
-            A[i, layout.lam_columns[i]] = h[i]
-        for j, g in enumerate(plan.gains):
-            i = p + j
-            hp = np.maximum(0.0, h[i])
-            A[i, layout.gain_columns[j, 0]] = hp**g.gamma1
-            A[i, layout.gain_columns[j, 1]] = hp**g.gamma2
-        b[:] = -lf
     return _TaskRows(h, lf, lg, A, b)
 
 
@@ -477,17 +319,6 @@ def batch_stats(infos: Sequence[BatchInfo], N: int) -> list[QPStats]:
     ]
 
 
-def _settling_with_slack(g, delta: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``FixedTimeGains.settling_bound_with_slack`` for an array of ``delta >= 0`` (same formula)."""
-    a1, a2, mu = g.a1, g.a2, g.mu
-    disc = 4.0 * a1 * a2 - delta * delta
-    pos = disc > 0.0
-    k1 = np.sqrt(np.where(pos, disc, 1.0)) / (2.0 * a1)
-    k2 = -delta / (2.0 * a1)
-    bound = mu / (a1 * k1) * (math.pi / 2.0 - np.arctan(k2 / k1))
-    return np.where(pos, bound, np.inf)
-
-
 def _single_path(controller: Controller, t: float, X: NDArray[np.float64], k: int, n_task: int, n_reach: int):
     """``Controller.step`` state by state, packed as (U, BatchInfo)."""
     N = X.shape[0]
@@ -616,7 +447,7 @@ def step_with_hint(
     if (
         N == 0
         or n_task == 0  # nothing to solve: Controller.step's least-norm input, "no task rows"
-        or layout.formulation != "sound"
+        or not plan.rows.formulation.strictly_convex  # the paper's QP: singular Hessian
         or np.any(layout.sense)
         or np.any(layout.blower[nv : nv + n_task] > -INF)
     ):
@@ -638,13 +469,13 @@ def step_with_hint(
     code = np.zeros(N, dtype=np.int8)
     bounds = np.repeat(plan.base_bounds[None], N, axis=0)
     if plan.slack_list:
-        slack = res.z[:, m:].copy()  # slack columns are the last ones (qp.build_layout)
+        slack = res.z[:, m:].copy()  # slack columns are the last ones (formulations.sound)
         relaxed = slack.max(axis=1) > SLACK_TOLERANCE
         if relaxed.any():
             code[relaxed] = _RELAXED
             d = np.maximum(slack[relaxed], 0.0)
             slack[relaxed] = d
-            bounds[relaxed] = np.stack([_settling_with_slack(g, d[:, j]) for j, g in enumerate(plan.gains)], axis=1)
+            bounds[relaxed] = np.stack([g.settling_bound_with_slack(d[:, j]) for j, g in enumerate(plan.gains)], axis=1)
     else:
         slack = np.zeros((N, r))
     multipliers = np.zeros((N, n_task))

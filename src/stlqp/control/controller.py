@@ -32,14 +32,15 @@ Lie derivative raises ``FloatingPointError``.
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stlqp.models.dynamics import ControlAffine
 from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
-from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, build_layout
-from stlqp.control.rowcode import AssembleFn, compile_assemble
+from stlqp.control import formulations
+from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, qp_layout
+from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
+from stlqp.core.kernel import FLOAT_OPS
 from stlqp.sets.base import Set
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
@@ -69,7 +70,7 @@ class PhasePlan:
 
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
-    use one per thread); ``fast_assemble`` (:mod:`stlqp.control.rowcode`, ``None``
+    use one per thread); ``fast_assemble`` (:mod:`stlqp.control.rows`, ``None``
     for a phase too large to compile) writes the task rows into them.
     """
 
@@ -82,7 +83,7 @@ class PhasePlan:
     base_bounds: NDArray[np.float64]
     A_work: NDArray[np.float64]
     bupper_work: NDArray[np.float64]
-    zero_rows: list[float]
+    rows: PhaseRows
     workspace: object
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
@@ -142,10 +143,6 @@ class Controller:
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
-        self._drift_free = system.linear is not None and not np.any(system.linear[0])
-        self._identity_input = system.linear is not None and (
-            system.linear[1].shape[0] == system.linear[1].shape[1] and np.array_equal(system.linear[1], np.eye(system.input_dim))
-        )
         self._plans = tuple(self._plan(p) for p in phases)
         self._min_norm_input = self._least_norm_input()
 
@@ -156,35 +153,24 @@ class Controller:
     # ----------------------------------------------------------------- setup
     def _plan(self, phase: Phase) -> PhasePlan:
         opt = self.options
+        formulation = formulations.get(opt.formulation)
         gains = tuple(
             gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach
         )
-        paper_lower = [
-            (2.0 / (g.deadline * (g.gamma1 - 1.0)), 2.0 / (g.deadline * (1.0 - g.gamma2))) for g in gains
-        ]
-        layout = build_layout(
-            opt.formulation, self.input_limits, len(phase.keep), len(phase.reach),
-            strict=opt.strict, slack_weight=opt.slack_weight, paper_gain_lower=paper_lower,
-        )
+        layout = formulation.layout(self.input_limits, len(phase.keep), gains, opt)
         n_task = len(phase.keep) + len(phase.reach)
-        # least-violation fallback: variables (v, s_1..s_n_task), rows: task rows with -s, inputs
-        fallback = build_layout("sound", self.input_limits, 0, n_task, slack_weight=FALLBACK_WEIGHT)
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
         sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
+        rows = PhaseRows(sets, self.system, formulation, layout, gains, opt)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
-        A_work = layout.A.copy()
-        fast_assemble = compile_assemble(
-            sets, self.system, layout, gains, opt.cbf_gain, self._identity_input, self._drift_free
-        )
         return PhasePlan(
-            phase, layout, gains, labels, fallback, sets, base_bounds,
-            A_work, layout.bupper.copy(),
-            [0.0] * n_task,
+            phase, layout, gains, labels, _least_violation_layout(self.input_limits, n_task), sets, base_bounds,
+            layout.A.copy(), layout.bupper.copy(), rows,
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
             ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(), _read_only(np.zeros(len(phase.reach))),
-            fast_assemble,
+            compile_assemble(rows),
         )
 
     def _least_norm_input(self) -> NDArray[np.float64]:
@@ -228,41 +214,10 @@ class Controller:
         lf : (p + r,) ``L_f h = dh/dx f(x)`` (paper, Sec. II-A)
         lg : (p + r, m) ``L_g h = dh/dx g(x)``
         """
-        h, lf, lg = self._rows(self._plans[k], np.asarray(x, dtype=float))
-        return np.array(h), np.array(lf), np.array(lg, dtype=float).reshape(len(h), self.system.input_dim)
-
-    def _rows(self, plan: PhasePlan, x: NDArray[np.float64]) -> tuple[list[float], list[float], NDArray]:
-        """:meth:`rows` as the hot path needs it: Python lists for the scalars."""
-        xl = x.tolist()
-        h = []
-        grads = []
-        for s in plan.sets:
-            value, grad = s.value_and_gradient_list(xl)
-            h.append(value)
-            grads.append(grad)
-        if not math.isfinite(sum(map(sum, grads))):
-            raise FloatingPointError(f"non-finite gradient of a set at x = {xl}")
-        fg_list = self.system.fg_list
-        if fg_list is not None and grads:  # L_f h and L_g h in plain floats (few states and inputs)
-            f, g = fg_list(xl)
-            lf = [sum(map(operator.mul, grad, f)) for grad in grads]
-            columns = list(zip(*g))
-            lg = [[sum(map(operator.mul, grad, col)) for col in columns] for grad in grads]
-            if not math.isfinite(sum(map(sum, lg))):
-                raise FloatingPointError(f"non-finite g(x) at x = {xl}")
-            return h, lf, lg
-        G = np.array(grads) if grads else np.zeros((0, x.shape[0]))  # a phase may have no rows
-        linear = self.system.linear
-        if linear is None:
-            lg = G @ self.system.g(x)
-            if not np.isfinite(lg).all():
-                raise FloatingPointError(f"non-finite g(x) at x = {xl}")
-            return h, (G @ self.system.f(x)).tolist(), lg
-        # linear model f = A x, g = B: no calls of f and g; drift-free skips L_f h
-        lg = G if self._identity_input else G @ linear[1]
-        if self._drift_free:
-            return h, plan.zero_rows, lg
-        return h, (G @ (linear[0] @ x)).tolist(), lg
+        values = task_values(FLOAT_OPS, self._plans[k].rows, np.asarray(x, dtype=float).tolist())
+        m = self.system.input_dim
+        return (np.array(values.h, dtype=float), np.array(values.lf, dtype=float),
+                np.array(values.lg, dtype=float).reshape(len(values.h), m))
 
     def assemble(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
         """The QP at ``(t, x)``: ``(phase, layout, A, bupper)``.
@@ -270,14 +225,14 @@ class Controller:
         ``layout.H``, ``layout.cost``, ``layout.blower`` and ``layout.sense``
         complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
         overwritten by the next call: copy them to keep them. The rows are
-        written by the phase's generated code (:mod:`stlqp.control.rowcode`); when a
+        written by the phase's generated code (:mod:`stlqp.control.rows`); when a
         value is not finite, the generic loops (:meth:`assemble_generic`) run
         to raise the precise error.
         """
         return self._assemble(t, x, fast=True)
 
     def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
-        """:meth:`assemble` by loops over the sets (the reference the generated code is tested against)."""
+        """:meth:`assemble` in plain floats (:func:`stlqp.control.rows.assemble_floats`, the reference of the generated code)."""
         return self._assemble(t, x, fast=False)
 
     def _assemble(self, t: float, x: ArrayLike, fast: bool) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
@@ -291,57 +246,17 @@ class Controller:
             return k, None, None, None
         plan = self._plans[k]
         try:  # Python's float ** and math functions raise OverflowError instead of giving inf
+            state = x.tolist()
             if fast and plan.fast_assemble is not None:
-                if plan.fast_assemble(x.tolist(), x, plan.A_work, plan.bupper_work):
+                if plan.fast_assemble(state, plan.A_work, plan.bupper_work):
                     return k, plan.layout, plan.A_work, plan.bupper_work
-            return self._assemble_rows(k, plan, t, x)
+            try:
+                assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work)
+            except FloatingPointError as exc:
+                raise FloatingPointError(f"{exc} (t = {t})") from None
+            return k, plan.layout, plan.A_work, plan.bupper_work
         except OverflowError:
             raise FloatingPointError(_overflow_message(t, x)) from None
-
-    def _assemble_rows(
-        self, k: int, plan: PhasePlan, t: float, x: NDArray[np.float64]
-    ) -> tuple[int, QPLayout, NDArray, NDArray]:
-        """The rows of :meth:`assemble_generic` (loops over the sets' plain-float methods)."""
-        layout = plan.layout
-        p = layout.n_keep
-        h, lf, lg = self._rows(plan, x)
-        if not math.isfinite(sum(h) + sum(lf)):
-            raise FloatingPointError(f"non-finite set value or Lie derivative at t = {t}, x = {x.tolist()}")
-        A = plan.A_work
-        bupper = plan.bupper_work
-        nv = layout.n_var
-        A[: layout.n_task_rows, : layout.input_dim] = lg
-        lam = self.options.cbf_gain
-        if layout.formulation == "sound":
-            for i in range(p):
-                # keep row (CBF, paper eq. (safety set Sh) with fixed gain): Lf h + Lg h v <= -lam h
-                bupper[nv + i] = -lf[i] - lam * h[i]
-            slack_cols = plan.slack_list
-            for j, g in enumerate(plan.gains):
-                i = p + j
-                hj = h[i]
-                if hj > 0.0:
-                    # PT-CLF (paper eq. (conv const)) with slack delta [h]+ (Garg et al. 2022)
-                    bupper[nv + i] = -lf[i] - g.a1 * hj**g.gamma1 - g.a2 * hj**g.gamma2
-                    if slack_cols:
-                        A[i, slack_cols[j]] = -hj
-                else:
-                    # inside the target: CBF condition keeps it invariant
-                    bupper[nv + i] = -lf[i] - lam * hj
-                    if slack_cols:
-                        A[i, slack_cols[j]] = 0.0
-        else:
-            # paper QP u P2: Lg v + lam_k h_k <= -Lf ; Lg v + a1 [h]+^g1 + a2 [h]+^g2 <= -Lf
-            for i in range(p):
-                A[i, layout.lam_columns[i]] = h[i]
-                bupper[nv + i] = -lf[i]
-            for j, g in enumerate(plan.gains):
-                i = p + j
-                hp = max(0.0, h[i])
-                A[i, layout.gain_columns[j, 0]] = hp**g.gamma1
-                A[i, layout.gain_columns[j, 1]] = hp**g.gamma2
-                bupper[nv + i] = -lf[i]
-        return k, layout, A, bupper
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""
@@ -359,7 +274,7 @@ class Controller:
         if sol.ok:
             z = sol.z
             if plan.slack_list:
-                slack = z[m:]  # slack columns are the last ones (qp.build_layout)
+                slack = z[m:]  # slack columns are the last ones (formulations.sound)
                 if max(slack.tolist()) > SLACK_TOLERANCE:
                     slack = np.maximum(slack, 0.0)
                     bounds = np.array([g.settling_bound_with_slack(float(d)) for g, d in zip(plan.gains, slack)])
@@ -393,19 +308,11 @@ class Controller:
         m = layout.input_dim
         p = layout.n_keep
         n_task = layout.n_task_rows
-        nv_main = layout.n_var
         A = fb.A.copy()
         bupper = fb.bupper.copy()
-        # task rows: the v part of the main QP; in the paper formulation the gains
-        # a1, a2 at their lower bounds (where the optimum has them, NOTES item 2)
+        # task rows: the v part of the main QP, bounds from the formulation
         A[:n_task, :m] = A_main[:n_task, :m]
-        rhs = b_main[nv_main : nv_main + n_task].copy()
-        if layout.formulation == "paper":
-            for j in range(layout.n_reach):
-                for col in layout.gain_columns[j]:
-                    rhs[p + j] -= layout.blower[col] * A_main[p + j, col]
-            rhs[:p] = INF  # with lam free, QP u P2 meets every keep row: they cannot conflict
-        bupper[fb.n_var : fb.n_var + n_task] = rhs
+        bupper[fb.n_var : fb.n_var + n_task] = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
         # stage 1: keep rows hard, reach rows relaxed; stage 2 (only if the keep rows
         # conflict with the input limits): every row relaxed
         spent = 0.0
@@ -422,6 +329,23 @@ class Controller:
         violation = sol.z[m : m + n_task]
         conflicting = tuple(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7)
         return sol.z[:m].copy(), conflicting, sol.multipliers[:n_task].copy(), spent
+
+
+def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayout:
+    """The fallback's QP: variables ``(v, s_1..s_n)``, ``min 1/2 |v|^2 + W sum (s + s^2/2)``, ``s >= 0``.
+
+    Its rows are the task rows' ``v`` parts with ``-s`` (filled in per solve), then the input rows.
+    """
+    m = input_limits.input_dim
+    n_var = m + n_rows
+    H = np.eye(n_var)
+    H[m:, m:] *= FALLBACK_WEIGHT
+    cost = np.zeros(n_var)
+    cost[m:] = FALLBACK_WEIGHT
+    lower = np.full(n_var, -INF)
+    lower[m:] = 0.0
+    return qp_layout("least violation", input_limits, 0, n_rows, H, cost, lower, np.full(n_var, INF),
+                     slack_columns=np.arange(m, n_var, dtype=np.intp))
 
 
 def _overflow_message(t: float, x: NDArray[np.float64]) -> str:

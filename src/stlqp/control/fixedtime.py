@@ -14,7 +14,7 @@ computes the settling-time bounds that justify the choice:
   ``a2 (1-g2) >= 2/T``, i.e. ``a1 = a2 = 2 mu / T``.
 * Parsegov, Polyakov, Shcherbakov (2012) for ``g = 1 +- 1/mu``: with
   ``w = V^(1/mu)``, ``w' <= -(a1 w^2 + a2)/mu``, so
-  ``T <= mu pi / (2 sqrt(a1 a2))`` (NOTES item 3). The ``tight`` rule
+  ``T <= mu pi / (2 sqrt(a1 a2))``, the exact worst case. The ``tight`` rule
   ``a1 = a2 = mu pi / (2 T)`` makes this bound exactly ``T``.
 * With a linear slack term, ``V' <= -a1 V^g1 - a2 V^g2 + delta V`` and
   ``0 <= delta < 2 sqrt(a1 a2)``: ``w' <= -(a1 w^2 - delta w + a2)/mu`` and
@@ -27,6 +27,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
 from typing import Literal
 
 __all__ = [
@@ -93,7 +99,7 @@ class FixedTimeGains:
         """The tightest settling-time bound these gains have (Parsegov 2012)."""
         return settling_time_parsegov(self.a1, self.a2, self.mu)
 
-    def settling_bound_with_slack(self, delta: float) -> float:
+    def settling_bound_with_slack(self, delta: ArrayLike) -> Any:
         """Settling-time bound when the row is relaxed by ``delta V`` (Garg et al. 2022)."""
         return settling_time_with_slack(self.a1, self.a2, self.mu, delta)
 
@@ -154,9 +160,9 @@ def largest_admissible_slack(a1: float, a2: float) -> float:
 
 
 def settling_time_with_slack(
-    a1: float, a2: float, mu: float, delta: float, initial_value: float = math.inf
-) -> float:
-    """Settling-time bound of ``V' <= -a1 V^g1 - a2 V^g2 + delta V``.
+    a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = math.inf
+) -> Any:
+    """Settling-time bound of ``V' <= -a1 V^g1 - a2 V^g2 + delta V``; ``delta`` may be an array.
 
     Garg, Arabi, Panagou (2022), Lemma 1: with ``w = V^(1/mu)`` the time to
     reach 0 from ``w0 = V(0)^(1/mu)`` is
@@ -172,26 +178,38 @@ def settling_time_with_slack(
         Positive gains.
     mu : float
         Exponent parameter.
-    delta : float
+    delta : float or array_like
         Slack coefficient, ``delta >= 0``; the bound is infinite when
         ``delta >= 2 sqrt(a1 a2)``.
     initial_value : float, optional
         ``V(0)``; the default (infinity) gives the bound over all starts.
+
+    Returns
+    -------
+    float for a number ``delta``, else an array of its shape
     """
     mu = _check_mu(mu)
     if a1 <= 0 or a2 <= 0:
         raise ValueError("need a1, a2 > 0")
-    if delta < 0:
-        raise ValueError(f"slack delta must be >= 0, got {delta}")
     if initial_value <= 0.0:
-        return 0.0
+        return 0.0 if np.ndim(delta) == 0 else np.zeros(np.shape(delta))
+    start = None if math.isinf(initial_value) else initial_value ** (1.0 / mu)
+    if np.ndim(delta) == 0:
+        delta = float(delta)
+        if delta < 0:
+            raise ValueError(f"slack delta must be >= 0, got {delta}")
+        return float(_lemma1_bound(FLOAT_OPS, a1, a2, mu, delta, start))
+    delta = np.asarray(delta, dtype=float)
+    if np.any(delta < 0):
+        raise ValueError(f"slack delta must be >= 0, got {delta.min()}")
+    return np.asarray(_lemma1_bound(ARRAY_OPS, a1, a2, mu, delta, start), dtype=float)
+
+
+def _lemma1_bound(ops: Any, a1: float, a2: float, mu: float, delta: Any, start: float | None) -> Any:
+    """The bound of :func:`settling_time_with_slack` with the kernel's ``ops`` (infinite without a real ``k1``)."""
     disc = 4.0 * a1 * a2 - delta * delta
-    if disc <= 0.0:
-        return math.inf
-    k1 = math.sqrt(disc) / (2.0 * a1)
+    finite = disc > 0.0
+    k1 = ops.sqrt(ops.where(finite, disc, 1.0)) / (2.0 * a1)
     k2 = -delta / (2.0 * a1)
-    if math.isinf(initial_value):
-        upper = math.pi / 2.0
-    else:
-        upper = math.atan((initial_value ** (1.0 / mu) + k2) / k1)
-    return mu / (a1 * k1) * (upper - math.atan(k2 / k1))
+    top = math.pi / 2.0 if start is None else ops.atan((start + k2) / k1)
+    return ops.where(finite, mu / (a1 * k1) * (top - ops.atan(k2 / k1)), math.inf)

@@ -1,15 +1,18 @@
-"""Settings of the controller (spec ``[controller]``).
-"""
+"""Settings of the controller: the ``[controller]`` table of a spec file (docs/spec-format.md)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from stlqp.control import formulations
+
+__all__ = ["ControllerOptions"]
+
 
 @dataclass(frozen=True)
 class ControllerOptions:
-    """Settings of the controller (DESIGN.md, spec ``[controller]``).
+    """Settings of the controller (spec ``[controller]``).
 
     Attributes
     ----------
@@ -17,8 +20,8 @@ class ControllerOptions:
         Exponents ``gamma = 1 +- 1/mu``.
     gains : {"tight", "paper"}
         Gain rule for a deadline (``fixedtime.gains_for_deadline``).
-    formulation : {"sound", "paper"}
-        See :mod:`stlqp.control.qp`.
+    formulation : str
+        A name of :mod:`stlqp.control.formulations` (``"sound"``, the default, or ``"paper"``).
     cbf_gain : float
         Fixed CBF gain ``lam > 0`` of the sound formulation.
     slack_weight : float
@@ -35,8 +38,7 @@ class ControllerOptions:
     strict: bool = False
 
     def __post_init__(self) -> None:
-        if self.formulation not in ("sound", "paper"):
-            raise ValueError(f"formulation must be 'sound' or 'paper', got {self.formulation!r}")
+        formulations.get(self.formulation)  # an unknown name is an error, never a silent default
         if self.gains not in ("tight", "paper"):
             raise ValueError(f"gains must be 'tight' or 'paper', got {self.gains!r}")
         if not (math.isfinite(self.cbf_gain) and self.cbf_gain > 0):

@@ -1,43 +1,13 @@
-"""The per-step quadratic program: layout, assembly and solver backends.
+"""The per-step quadratic program's common parts: input polytope, QP layout, solver backends.
 
-Problem solved
---------------
-At every control instant, in phase ``[t_i, t_{i+1})``, the controller solves
-(paper, QP u P2, with the changes of the ``sound`` formulation):
-
-``sound`` (default), decision ``z = (v, delta_1..delta_r)``::
-
-    min  1/2 |v|^2 + w sum_j (delta_j + delta_j^2 / 2)
-    s.t. Lf h_k + Lg h_k v <= -lam h_k                        keep rows (CBF), k = 1..p
-         Lf h_j + Lg h_j v <= delta_j [h_j]+ - a1 [h_j]+^g1 - a2 [h_j]+^g2
-                              - lam min(0, h_j)               reach rows (PT-CLF), j = 1..r
-         A_u v <= b_u,   delta_j >= 0                         input polytope
-
-``[h]+ = max(0, h)`` is taken before the fractional powers (paper, Corollary 2).
-The CBF gain ``lam > 0`` is fixed (NOTES item 1); ``a1, a2`` come from the gain
-rule for the phase's deadline (NOTES item 2, ``fixedtime``); the slack
-``delta_j [h_j]+`` is that of Garg, Arabi, Panagou (Automatica 2022, eq. (9)),
-penalised linearly and quadratically so that ``delta_j = 0`` whenever the
-unrelaxed row is feasible and its multiplier is below ``w``. Safety rows are
-never relaxed. With ``strict`` there is no slack. Inside the target the
-row becomes the CBF condition ``dh/dt <= -lam h`` (``- lam min(0, h)``),
-which keeps the reached set invariant and, unlike the paper's
-``dh/dt <= 0``, does not ask for more than a barrier function needs.
-
-``paper``, decision ``z = (v, a1_j, a2_j, lam_k)``, verbatim QP u P2::
-
-    min  1/2 |v|^2
-    s.t. Lf h_k + Lg h_k v + lam_k h_k <= 0                   (safety set Sh), (Si)
-         Lf h_j + Lg h_j v <= -a1_j [h_j]+^g1 - a2_j [h_j]+^g2   (conv const)
-         A_u v <= b_u                                          (input bound const)
-         2/T <= a1_j (g1 - 1),  2/T <= a2_j (1 - g2)           (a1, a2 T const)
-
-The Hessian is singular in ``a`` and ``lam`` (they carry no cost); daqp
-solves such QPs exactly with its proximal-point iterations (setting
-``eps_prox``), so no artificial weight is added.
-
-The QP is written for daqp (``blower <= A z <= bupper``, with the first
-entries of the bounds being simple bounds on ``z``).
+At every control instant the controller solves, in the phase containing
+``t``, ``min 1/2 z'Hz + c'z  s.t.  blower <= [I; A] z <= bupper`` (daqp's
+convention: the first ``len(z)`` bounds are simple bounds on ``z``) whose
+first ``m`` variables are the input ``v``. The rows and the extra variables
+are those of a formulation (:mod:`stlqp.control.formulations`, one file each);
+this module holds what all share: the admissible inputs ``A_u u <= b_u``
+(paper, Problem 1), the :class:`QPLayout` of a phase, and the daqp backend
+(Arnstrom, Bemporad and Axehill 2022). See ``docs/method.md`` (The per-step QP).
 """
 
 from __future__ import annotations
@@ -58,21 +28,12 @@ __all__ = [
     "QPBackend",
     "QPWorkspace",
     "DaqpBackend",
-    "build_layout",
+    "qp_layout",
 ]
 
 #: What daqp reads as an infinite bound.
 INF = 1e30
 
-#: daqp settings for a QP whose Hessian is singular (paper formulation):
-#: proximal-point iterations with automatic regularization (daqp docs, eps_prox),
-#: run to a 1e-12 fixed-point tolerance (eta_prox) so that v is exact to ~1e-12.
-#: daqp settings of the sound formulation: a primal tolerance of 1e-9 instead
-#: of daqp's 1e-6, which measured answers up to 1e-7 off the optimum (e.g. a
-#: slack of -1e-7 accepted); the solve time does not change measurably.
-SOUND_SETTINGS = (("primal_tol", 1e-9),)
-
-SINGULAR_HESSIAN_SETTINGS = (("eps_prox", -1.0), ("eta_prox", 1e-12), ("primal_tol", 1e-10))
 
 
 @dataclass(frozen=True)
@@ -151,7 +112,7 @@ class QPLayout:
     Attributes
     ----------
     formulation : str
-        ``"sound"`` or ``"paper"``.
+        Name of the formulation that built it (:mod:`stlqp.control.formulations`).
     input_dim : int
         ``m``, the first ``m`` decision variables are ``v``.
     n_keep, n_reach : int
@@ -165,9 +126,9 @@ class QPLayout:
         Templates: input rows and simple bounds filled in; task rows are
         overwritten per step (on copies).
     slack_columns : ndarray of int
-        Column of ``delta_j`` per reach row (sound, not strict), else empty.
+        Column of the slack ``delta_j`` per reach row, if the formulation has one (the last columns).
     gain_columns, lam_columns : ndarray of int
-        Paper formulation: columns of ``(a1_j, a2_j)`` and of ``lam_k``.
+        Columns of free gains ``(a1_j, a2_j)`` per reach row and ``lam_k`` per keep row, if any.
     settings : tuple of (str, float)
         Solver settings this structure needs.
     """
@@ -193,74 +154,54 @@ class QPLayout:
         return self.n_keep + self.n_reach
 
 
-def build_layout(
+def qp_layout(
     formulation: str,
     input_polytope: InputPolytope,
     n_keep: int,
     n_reach: int,
+    H: NDArray[np.float64],
+    cost: NDArray[np.float64],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    settings: tuple[tuple[str, float], ...] = (),
     *,
-    strict: bool = False,
-    slack_weight: float = 1e3,
-    paper_gain_lower: list[tuple[float, float]] | None = None,
+    slack_columns: NDArray[np.intp] | None = None,
+    gain_columns: NDArray[np.intp] | None = None,
+    lam_columns: NDArray[np.intp] | None = None,
 ) -> QPLayout:
-    """Build the QP structure of a phase (see the module docstring).
+    """A :class:`QPLayout` with the task rows zero and the input rows ``A_u v <= b_u`` filled in.
 
     Parameters
     ----------
-    formulation : {"sound", "paper"}
+    formulation : str
+        Name of the formulation that built it.
     input_polytope : InputPolytope
     n_keep, n_reach : int
-        Number of keep (CBF) and reach (PT-CLF) rows.
-    strict : bool
-        Sound formulation without slack variables.
-    slack_weight : float
-        ``w`` in the slack penalty ``w (delta + delta^2/2)``.
-    paper_gain_lower : list of (float, float)
-        Paper formulation: lower bounds ``(2/(T (g1-1)), 2/(T (1-g2)))`` per reach row.
+        Number of keep and reach rows (the task rows, first).
+    H, cost : ndarray
+        Hessian and linear cost over the ``n_var`` decision variables.
+    lower, upper : ndarray
+        Simple bounds on the decision variables.
+    settings : tuple of (str, float)
+        Solver settings this structure needs.
+    slack_columns, gain_columns, lam_columns : ndarray of int, optional
+        See :class:`QPLayout`.
     """
     m = input_polytope.input_dim
+    n_var = H.shape[0]
     n_in = input_polytope.A.shape[0]
-    slack_cols = np.zeros(0, dtype=np.intp)
-    gain_cols = np.zeros((0, 2), dtype=np.intp)
-    lam_cols = np.zeros(0, dtype=np.intp)
-    if formulation == "sound":
-        n_slack = 0 if strict else n_reach
-        n_var = m + n_slack
-        slack_cols = np.arange(m, m + n_slack, dtype=np.intp)
-        H = np.eye(n_var)
-        cost = np.zeros(n_var)
-        H[m:, m:] *= slack_weight
-        cost[m:] = slack_weight
-        lower = np.full(n_var, -INF)
-        upper = np.full(n_var, INF)
-        lower[m:] = 0.0
-    elif formulation == "paper":
-        n_var = m + 2 * n_reach + n_keep
-        gain_cols = (m + np.arange(2 * n_reach, dtype=np.intp)).reshape(n_reach, 2)
-        lam_cols = np.arange(m + 2 * n_reach, n_var, dtype=np.intp)
-        H = np.zeros((n_var, n_var))
-        H[:m, :m] = np.eye(m)
-        cost = np.zeros(n_var)
-        lower = np.full(n_var, -INF)
-        upper = np.full(n_var, INF)
-        if paper_gain_lower is None or len(paper_gain_lower) != n_reach:
-            raise ValueError("paper formulation needs the gain lower bounds of every reach row")
-        for j, (lo1, lo2) in enumerate(paper_gain_lower):
-            lower[gain_cols[j, 0]] = lo1
-            lower[gain_cols[j, 1]] = lo2
-    else:
-        raise ValueError(f"formulation must be 'sound' or 'paper', got {formulation!r}")
-
     n_rows = n_keep + n_reach + n_in
     A = np.zeros((n_rows, n_var))
     A[n_keep + n_reach :, :m] = input_polytope.A
-    bupper = np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b])
-    blower = np.concatenate([lower, np.full(n_rows, -INF)])
-    sense = np.zeros(n_var + n_rows, dtype=np.int32)
-    settings = SINGULAR_HESSIAN_SETTINGS if formulation == "paper" else SOUND_SETTINGS
     return QPLayout(
-        formulation, m, n_keep, n_reach, n_var, H, cost, A, bupper, blower, sense,
-        slack_cols, gain_cols, lam_cols, settings,
+        formulation, m, n_keep, n_reach, n_var, H, cost, A,
+        np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b]),
+        np.concatenate([lower, np.full(n_rows, -INF)]),
+        np.zeros(n_var + n_rows, dtype=np.int32),
+        np.zeros(0, dtype=np.intp) if slack_columns is None else slack_columns,
+        np.zeros((0, 2), dtype=np.intp) if gain_columns is None else gain_columns,
+        np.zeros(0, dtype=np.intp) if lam_columns is None else lam_columns,
+        tuple(settings),
     )
 
 
@@ -354,9 +295,8 @@ def _daqp_result(z, exitflag, info, n_var: int, elapsed: float) -> QPSolution:
 class DaqpBackend:
     """daqp, the dual active-set solver (Arnstrom, Bemporad, Axehill 2022); exact.
 
-    DESIGN.md, Dependencies: 8-14 us per solve of this size from Python, the
-    fastest exact solver measured here. :meth:`workspace` keeps the fixed
-    data of a QP structure (:class:`DaqpWorkspace`).
+    The fastest exact solver measured for QPs of this size (docs/performance.md).
+    :meth:`workspace` keeps the fixed data of a QP structure (:class:`DaqpWorkspace`).
     """
 
     name: str = "daqp"

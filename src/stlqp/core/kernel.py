@@ -68,6 +68,10 @@ class FloatOps:
         return math.tanh(v)
 
     @staticmethod
+    def atan(v: float) -> float:
+        return math.atan(v)
+
+    @staticmethod
     def abs(v: float) -> float:
         return abs(v)
 
@@ -114,6 +118,18 @@ class FloatOps:
         h, grad = region.value_and_gradient_list(list(x))
         return h, list(grad)
 
+    @staticmethod
+    def call_field(
+        floats: Callable[[list[float]], tuple[list[float], list[list[float]]]],
+        drift: Callable[[Any], Any],
+        input_matrix: Callable[[Any], Any],
+        x: Sequence[Any],
+        m: int,
+    ) -> tuple[list[Any], list[list[Any]]]:
+        """``f(x)`` and ``g(x)`` of a model given as functions: ``floats`` for one state, the others for a batch."""
+        f, g = floats(list(x))
+        return list(f), [list(row) for row in g]
+
 
 class ArrayOps(FloatOps):
     """The kernel's functions on NumPy arrays of one batch shape (constants stay floats)."""
@@ -139,6 +155,10 @@ class ArrayOps(FloatOps):
     @staticmethod
     def tanh(v):  # type: ignore[override]
         return np.tanh(v)
+
+    @staticmethod
+    def atan(v):  # type: ignore[override]
+        return np.arctan(v)
 
     @staticmethod
     def abs(v):  # type: ignore[override]
@@ -174,6 +194,14 @@ class ArrayOps(FloatOps):
             v = np.broadcast_to(np.asarray(v, dtype=float), np.broadcast_shapes(np.shape(v), denominator.shape))
             out.append(np.divide(v, denominator, out=np.zeros(v.shape), where=positive))
         return out
+
+    @staticmethod
+    def call_field(floats, drift, input_matrix, x, m):  # type: ignore[override]
+        states = np.stack(np.broadcast_arrays(*x), axis=-1)
+        F = np.asarray(drift(states), dtype=float)
+        G = np.asarray(input_matrix(states), dtype=float)
+        n = len(x)
+        return [F[..., i] for i in range(n)], [[G[..., i, c] for c in range(m)] for i in range(n)]
 
     @staticmethod
     def call_set(region, x):  # type: ignore[override]
@@ -263,7 +291,7 @@ class CodeOps:
         self.lines: list[str] = []
         self.namespace: dict[str, object] = {
             "sqrt": math.sqrt, "hypot": math.hypot, "exp": math.exp, "log": math.log,
-            "log1p": math.log1p, "tanh": math.tanh, "isfinite": math.isfinite, "fabs": math.fabs,
+            "log1p": math.log1p, "tanh": math.tanh, "atan": math.atan, "isfinite": math.isfinite, "fabs": math.fabs,
         }
         self._count = 0
 
@@ -300,7 +328,7 @@ class CodeOps:
         self.namespace[name] = value
         return name
 
-    def _sum_text(self, parts: Sequence[str]) -> str:
+    def sum_text(self, parts: Sequence[str]) -> str:
         if not parts:
             return "0.0"
         if len(parts) <= _CHAIN_TERMS:
@@ -344,6 +372,9 @@ class CodeOps:
     def tanh(self, v: object) -> Any:
         return self._call1("tanh", v)
 
+    def atan(self, v: object) -> Any:
+        return self._call1("atan", v)
+
     def abs(self, v: object) -> Any:
         return self.let(f"abs({self.text(v)})") if isinstance(v, Sym) else abs(float(v))  # type: ignore[arg-type]
 
@@ -361,7 +392,7 @@ class CodeOps:
             return 0.0
         if len(syms) == 1 and isinstance(values[0], Sym):
             return next(v for v in values if not _is_zero(v))
-        return self.let(self._sum_text(syms))
+        return self.let(self.sum_text(syms))
 
     def dot(self, coefficients: Sequence[object], values: Sequence[object]) -> Any:
         terms = []
@@ -376,7 +407,7 @@ class CodeOps:
                 terms.append(f"{self.text(c)} * {self.text(v)}")
         if not terms:
             return 0.0
-        return self.let(self._sum_text(terms))
+        return self.let(self.sum_text(terms))
 
     def where(self, condition: object, if_true: object, if_false: object) -> Any:
         return self.let(f"{self.text(if_true)} if {self.text(condition)} else {self.text(if_false)}")
@@ -395,6 +426,12 @@ class CodeOps:
         result = self.call(region.value_and_gradient_list, "[" + ", ".join(self.text(v) for v in x) + "]")
         gradient = self.item(result, 1)
         return self.item(result, 0), [self.item(gradient, i) for i in range(len(x))]
+
+    def call_field(self, floats, drift, input_matrix, x, m):  # noqa: ANN001 - see FloatOps.call_field
+        result = self.call(floats, "[" + ", ".join(self.text(v) for v in x) + "]")
+        f, g = self.item(result, 0), self.item(result, 1)
+        n = len(x)
+        return [self.item(f, i) for i in range(n)], [[self.item(g, i, c) for c in range(m)] for i in range(n)]
 
     def item(self, container: Sym, *index: int) -> Sym:
         """``container[i][j]...`` of a called object's result."""

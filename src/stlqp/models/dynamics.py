@@ -18,8 +18,8 @@ batched helpers loop.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,6 +63,7 @@ class ControlAffine:
     vectorized: bool = False
     linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     fg_list: Callable[[list[float]], tuple[list[float], list[list[float]]]] | None = None
+    _linear_lists: tuple[list[list[float]], list[list[float]]] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not callable(self.f) or not callable(self.g):
@@ -91,6 +92,42 @@ class ControlAffine:
             if not (np.allclose(A @ probe, fx) and np.allclose(B, gx)):
                 raise ValueError("linear (A, B) does not match f and g")
             object.__setattr__(self, "linear", (A, B))
+        linear = None if self.linear is None else (self.linear[0].tolist(), self.linear[1].tolist())
+        object.__setattr__(self, "_linear_lists", linear)
+
+    @property
+    def drift_free(self) -> bool:
+        """The model is linear with ``f = 0``."""
+        return self.linear is not None and not np.any(self.linear[0])
+
+    @property
+    def identity_input(self) -> bool:
+        """The model is linear with ``g = I``."""
+        return self.linear is not None and self.linear[1].shape[0] == self.input_dim and np.array_equal(
+            self.linear[1], np.eye(self.input_dim)
+        )
+
+    def vector_field(self, ops: Any, x: list[Any]) -> tuple[list[Any] | None, list[list[Any]] | None]:
+        """``f(x)`` and ``g(x)`` with the kernel's operations (:mod:`stlqp.core.kernel`).
+
+        ``None`` for ``f`` when the model is drift-free (``L_f h = 0``) and for
+        ``g`` when it is the identity (``L_g h = dh/dx``). A linear model's
+        matrices enter as constants (inlined by generated code, exact zeros
+        skipped); other models are called through :meth:`field_floats` for
+        one state and :meth:`drift` / :meth:`input_matrix` for a batch.
+        """
+        if self._linear_lists is not None:
+            A, B = self._linear_lists
+            f = None if self.drift_free else [ops.dot(row, x) for row in A]
+            return f, (None if self.identity_input else B)
+        return ops.call_field(self.field_floats, self.drift, self.input_matrix, x, self.input_dim)
+
+    def field_floats(self, x: list[float]) -> tuple[list[float], list[list[float]]]:
+        """``f(x)`` and ``g(x)`` at one state given as a list, as Python lists (``fg_list`` when given)."""
+        if self.fg_list is not None:
+            return self.fg_list(x)
+        state = np.asarray(x, dtype=float)
+        return self.drift(state).tolist(), self.input_matrix(state).tolist()
 
     def drift(self, x: ArrayLike) -> NDArray[np.float64]:
         """``f(x)`` for one state or a batch ``(..., n)``."""

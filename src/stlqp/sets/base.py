@@ -1,4 +1,6 @@
 """The set interface ``S = {x | h(x) <= 0}`` and checks of the numbers that define sets.
+
+``h <= 0`` inside (the paper's sign), ``h`` distance-like: ``docs/method.md``, "Conventions".
 """
 
 from __future__ import annotations
@@ -213,7 +215,7 @@ class Tightened(Set):
     """``{x | h_base(x) + margin <= 0}``: points at least ``margin`` inside ``base``.
 
     Sound because ``|h_base|`` never exceeds the distance to the boundary
-    (module docstring), so ``h_base <= -margin`` implies a distance of at
+    (distance-like ``h``: ``docs/method.md``, "Conventions"), so ``h_base <= -margin`` implies a distance of at
     least ``margin`` from the complement.
     """
 

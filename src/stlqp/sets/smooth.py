@@ -8,8 +8,8 @@ the gradient ``dh/dx(x)`` (for the Lie derivatives ``L_f h = dh/dx f`` and
 the exact set. Both are needed for one state ``x`` of shape ``(n,)`` and for
 a batch of states of shape ``(..., n)``.
 
-Conventions (DESIGN.md, "Mathematics")
---------------------------------------
+Conventions (``docs/method.md``, "Conventions")
+-----------------------------------------------
 * ``h(x) <= 0`` inside, the sign of the paper (Garg and Panagou 2019, Sec. III).
 * ``h`` is scaled to be *distance-like*: ``|h(x)|`` never exceeds the
   Euclidean distance from ``x`` to the boundary of the set, and equals it for

@@ -5,86 +5,26 @@ Problem solved
 The CLF and CBF rows of the controller need a continuously differentiable
 ``h``; the sets of scenario 3 of Garg and Panagou (CDC 2019) are not smooth:
 the square ``|x|_inf <= 2`` with the unit disk removed, and the diamonds
-``|x - c_i|_1 <= 0.5`` (``paper/NOTES.md`` items 5 and 6). Given an exact set
-``E = {h_E <= 0}`` (the classes of :mod:`stlqp.sets.nonsmooth`, intersections,
-complements and tightenings of them, and any smooth :class:`stlqp.sets.base.Set`),
-:func:`smooth_inner` builds a ``C^1`` (indeed ``C^infinity`` where its smooth
-parts are) function ``h~`` with, for every ``x``:
+``|x - c_i|_1 <= 0.5``. Given an exact set ``E = {h_E <= 0}`` (the classes of
+:mod:`stlqp.sets.nonsmooth`, intersections, complements and tightenings of
+them, and any smooth :class:`stlqp.sets.base.Set`), :func:`smooth_inner`
+builds a ``C^1`` function ``h~`` with, for every ``x``:
 
-* **inclusion**: ``h~(x) <= 0  =>  h_E(x) <= h~(x)``. So ``{h~ <= 0}`` lies
-  inside ``E``, and a margin reached in the smooth set (``h~ <= -m``) is a
-  margin in the exact set (``h_E <= -m``): the robustness the verifier
-  measures on ``E`` is at least the one the controller aims for.
-* **gap**: ``h_E(x) <= -gap  =>  h~(x) <= 0`` with the reported ``gap``. When
-  ``h_E`` is the exact distance inside (norm balls, boxes, polytopes and
-  intersections of them), this says every point at least ``gap`` deep in
-  ``E`` is in the smooth set: no point of the smooth boundary is deeper than
-  ``gap`` inside ``E``. (The other one-sided distance, from ``E``'s boundary to
-  the smooth set, can be larger at sharp vertices: the smooth set contains the
-  inner parallel set ``{h_E <= -gap}``, whose vertex lies ``gap / sin(theta/2)``
-  from a polygon vertex of interior angle ``theta``; that is the bound there.)
-* **1-Lipschitz** (so distance-like): ``|grad h~| <= 1`` whenever the smooth
-  sets used as parts are 1-Lipschitz (balls, ellipses, half-spaces are),
-  so ``|h~(x) - h~(y)| <= |x - y|`` (mean value theorem on the segment). For a
-  boundary point ``y`` of ``{h~ <= 0}``, ``h~(y) = 0`` by continuity, hence
-  ``|h~(x)| <= dist(x, boundary)``: exactly the distance-like property of
-  :mod:`stlqp.sets.smooth`, and ``h~(x) <= -m`` implies the ball ``B(x, m)`` lies in
-  the smooth set, which is what makes :meth:`Set.tightened` sound on it.
+* **inclusion**: ``h~(x) <= 0  =>  h_E(x) <= h~(x)``, so a margin reached in
+  the smooth set is a margin in the exact set;
+* **gap**: ``h_E(x) <= -gap  =>  h~(x) <= 0``, with the reported ``gap``;
+* **1-Lipschitz**: ``|grad h~| <= 1`` when the smooth parts are (so ``h~``
+  is distance-like, as in :mod:`stlqp.sets.smooth`).
 
-Constructions
--------------
-*Soft maximum* (log-sum-exp, e.g. Boyd and Vandenberghe, *Convex
-Optimization*, 2004, Sec. 3.1.5; used as a smooth conjunction of barrier
-functions by Lindemann and Dimarogonas, IEEE L-CSS 2019): for pieces
-``h_1..h_N`` and ``k > 0``,
+The tool is the soft maximum of facet distances or parts (log-sum-exp;
+Boyd and Vandenberghe, *Convex Optimization*, 2004, Sec. 3.1.5):
 
-.. math:: \mathrm{LSE}_k(h) = \tfrac1k \log \textstyle\sum_i e^{k h_i},
-          \qquad \max_i h_i \le \mathrm{LSE}_k(h) \le \max_i h_i + \tfrac{\log N}{k},
+.. math:: \max_i h_i \le \mathrm{LSE}_k(h) = \tfrac1k \log \textstyle\sum_i e^{k h_i}
+          \le \max_i h_i + \tfrac{\log N}{k},
 
-computed with the maximum subtracted before ``exp``. Its gradient is
-``sum_i w_i grad h_i`` with softmax weights ``w_i >= 0``, ``sum w_i = 1``,
-so ``|grad LSE| <= max_i |grad h_i|`` (triangle inequality).
-
-* Polytope, box, infinity-norm ball: the pieces are the facet distances
-  ``(a_i.x - b_i)/|a_i|`` (unit normals, so each is 1-Lipschitz and the soft
-  max is too). Inner: ``h~ = LSE_k``; ``h~ <= 0`` gives ``max_i h_i <= 0``,
-  the point is in the polytope, where ``h_E = max_i h_i <= h~``. Gap
-  ``log N / k``.
-* 1-norm ball: the ``2^n`` facets ``s.(x - c) <= r``, ``s in {-1, 1}^n``,
-  with norm ``sqrt n``. Their soft max factorises,
-  ``sum_s exp(k s.z) = prod_j 2 cosh(k z_j)``, so with ``z = (x - c)/sqrt n``
-  ``h~ = (1/k) sum_j log(2 cosh(k z_j)) - r / sqrt n`` costs ``O(n)``, has
-  gradient ``tanh(k z)/sqrt n`` (norm ``<= 1``) and, by
-  ``|t| <= log(2 cosh t) <= |t| + log 2``, gap ``n log 2 / k``.
-* Intersection: ``h~ = LSE_k(h~_j)`` of the parts' inner approximations.
-  ``h~ <= 0`` gives every ``h~_j <= h~ <= 0``, so ``h_{E,j} <= h~_j <= h~`` for
-  all ``j`` and ``h_E = max_j h_{E,j} <= h~``. (With the same ``k``, nesting
-  soft maxima is the soft maximum of all pieces, so nothing is lost.)
-* Complement (an obstacle's outside): the obstacle is approximated from
-  *outside* by ``h_O`` with ``h_O(x) >= 0 => h_O(x) <= h_X(x)``, and
-  ``h~ = -h_O``. For polytope-like obstacles ``h_O = LSE_k - log N / k <=
-  max_i h_i <= h_X`` (the exact ``h_X`` of a box or norm ball is at least the
-  facet maximum outside, and equal inside); for intersections
-  ``h_O = LSE_k(h_{O,j}) - log J / k <= max_j h_{O,j}``; the complement of a
-  complement uses the inner approximation again.
-* Tightened sets ``h_X + m`` (``m >= 0`` for inner, ``m <= 0`` for outer
-  approximations): the approximation of ``X`` tightened by ``m``.
-
-Gap bookkeeping
----------------
-Each approximation carries an *offset* ``g`` and a *slope* ``c >= 1`` with
-``h~ <= g + h_E / c`` wherever ``h_E <= 0`` (inner), respectively
-``h_O >= h_X / c - g`` wherever ``h_X >= 0`` (outer); the reported gap is
-``c g``. Polytope-like pieces: ``c = 1``, ``g = log N / k``, except the
-outer approximation of a box, infinity- or 1-norm ball, whose exact ``h`` is
-the Euclidean distance outside, at most ``sqrt(n)`` times the facet maximum
-(``|max(q,0)|_2 <= sqrt(n) max_j q_j``; for the 1-ball, the point
-``r d / |d|_1`` is in the ball, at distance ``<= |d|_1 - r``), so ``c = sqrt n``.
-Intersections: inner ``g = LSE_k(g_j)``, outer ``g = max_j g_j + log J / k``,
-``c = max_j c_j`` (using ``h_{E,j} / c_j <= h_E / c`` where ``h_E <= 0``).
-Complements swap inner and outer with the same ``(g, c)``. Tightening by
-``m`` adds ``|m| (1 - 1/c)`` to ``g``. The bound is also checked by sampling
-(:attr:`SmoothApproximation.gap_measured`).
+with obstacles approximated from outside. The constructions, the proofs and
+the gap bookkeeping: ``docs/method.md``, "Non-smooth sets and smooth inner
+approximations".
 """
 
 from __future__ import annotations
@@ -360,7 +300,7 @@ class SmoothApproximation:
 
 @dataclass(frozen=True)
 class _Approx:
-    """A smooth approximation with its offset ``g`` and slope ``c`` (module docstring)."""
+    """A smooth approximation with its offset ``g`` and slope ``c`` (``docs/method.md``, "Gap bookkeeping")."""
 
     set: Set
     offset: float
@@ -565,7 +505,7 @@ def smooth_inner(
     SmoothApproximation
         ``smooth`` with ``h~ <= 0 => h_E <= h~`` (inclusion, margins carry
         over), ``h_E <= -gap => h~ <= 0``, and ``|grad h~| <= 1`` when the
-        smooth parts are 1-Lipschitz (module docstring for the proofs).
+        smooth parts are 1-Lipschitz (proofs: ``docs/method.md``, "Non-smooth sets and smooth inner approximations").
 
     Raises
     ------

@@ -10,7 +10,7 @@ from stlqp.control.controller import Controller
 from stlqp.models.dynamics import ControlAffine
 from stlqp.data.runs import Trajectory
 from stlqp.sim.simulate import no_gc_pauses, control_grid
-from stlqp.sim.integrate import zoh_matrices
+from stlqp.sim.integrate import combine_arrays, rk4, zoh_matrices
 from stlqp.control.batch import BatchInfo, BatchSteps, Hint, batch_stats, step_with_hint
 from stlqp.control.batchqp import SharedStructure
 
@@ -51,12 +51,7 @@ def _batch_loop(
                 X = X @ phiT + drive
                 xs[base + i] = X
         else:
-            for i in range(substeps):
-                k1 = rhs(X, U)
-                k2 = rhs(X + 0.5 * h * k1, U)
-                k3 = rhs(X + 0.5 * h * k2, U)
-                k4 = rhs(X + h * k3, U)
-                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            for i, X in enumerate(rk4(lambda Y: rhs(Y, U), X, h, substeps, combine_arrays)):  # noqa: B023
                 xs[base + i] = X
         if not np.all(np.isfinite(xs[base : base + substeps])):
             raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")

@@ -1,57 +1,88 @@
-"""Integration of ``x' = f(x) + g(x) u`` over one control period with ``u`` held.
+"""Integration of ``x' = f(x) + g(x) u`` over one control period with the input ``u`` held.
+
+The sampled-data loop holds ``u_k`` over ``[t_k, t_k + dt)`` (zero-order
+hold) and integrates the plant between samples: by the classical fourth-order
+Runge-Kutta method (:func:`rk4`, written once and run on NumPy arrays, on
+lists of floats and on batches of states), exactly for linear models
+(:func:`zoh_matrices`, Van Loan 1978), or for validation by SciPy's adaptive
+DOP853 (:func:`adaptive_hold`). See ``docs/method.md`` (Sampled-data loop).
 """
 
 from __future__ import annotations
 
 import operator
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
+
 from stlqp.models.dynamics import ControlAffine
 
+__all__ = ["rk4", "combine_arrays", "combine_lists", "rk4_hold", "rk4_hold_floats", "zoh_matrices", "adaptive_hold"]
 
-def rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
-    """States after each of ``substeps`` RK4 steps of length ``h`` with ``u`` held."""
-    f, g = system.f, system.g
-    out = np.empty((substeps, x.shape[0]))
+#: ``combine(x, scale, ks, weights) = x + scale * sum_i weights_i ks_i`` for one representation of vectors.
+Combine = Callable[[Any, float, Sequence[Any], Sequence[float]], Any]
 
-    def rhs(y: NDArray) -> NDArray:
-        return f(y) + g(y) @ u
 
-    for i in range(substeps):
+def rk4(rhs: Callable[[Any], Any], x: Any, h: float, substeps: int, combine: Combine) -> Iterator[Any]:
+    """The states after each of ``substeps`` classical RK4 steps of length ``h`` (Kutta 1901).
+
+    ``k1 = F(x)``, ``k2 = F(x + h/2 k1)``, ``k3 = F(x + h/2 k2)``, ``k4 = F(x + h k3)``,
+    ``x+ = x + h/6 (k1 + 2 k2 + 2 k3 + k4)``; ``combine`` does the vector
+    arithmetic (:func:`combine_arrays` or :func:`combine_lists`), so the same
+    steps serve one state, a batch and plain floats.
+    """
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
         k1 = rhs(x)
-        k2 = rhs(x + 0.5 * h * k1)
-        k3 = rhs(x + 0.5 * h * k2)
-        k4 = rhs(x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        out[i] = x
+        k2 = rhs(combine(x, half, (k1,), (1.0,)))
+        k3 = rhs(combine(x, half, (k2,), (1.0,)))
+        k4 = rhs(combine(x, h, (k3,), (1.0,)))
+        x = combine(x, sixth, (k1, k2, k3, k4), (1.0, 2.0, 2.0, 1.0))
+        yield x
+
+
+def combine_arrays(x: NDArray, scale: float, ks: Sequence[NDArray], weights: Sequence[float]) -> NDArray:
+    """``x + scale * (w_1 k_1 + ...)`` on NumPy arrays (one state or a batch)."""
+    total = ks[0] if weights[0] == 1.0 else weights[0] * ks[0]
+    for w, k in zip(weights[1:], ks[1:]):
+        total = total + (k if w == 1.0 else w * k)
+    return x + scale * total
+
+
+def combine_lists(x: list[float], scale: float, ks: Sequence[list[float]], weights: Sequence[float]) -> list[float]:
+    """``x + scale * (w_1 k_1 + ...)`` on lists of floats (same order of operations as :func:`combine_arrays`)."""
+    out = []
+    for i, xi in enumerate(x):
+        total = ks[0][i] if weights[0] == 1.0 else weights[0] * ks[0][i]
+        for w, k in zip(weights[1:], ks[1:]):
+            total = total + (k[i] if w == 1.0 else w * k[i])
+        out.append(xi + scale * total)
     return out
 
 
-def rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
-    """:func:`rk4_hold` in plain floats through ``system.fg_list`` (same RK4 formulas).
+def rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    """States after each of ``substeps`` RK4 steps of length ``h`` with ``u`` held (NumPy)."""
+    f, g = system.f, system.g
+    states = rk4(lambda y: f(y) + g(y) @ u, x, h, substeps, combine_arrays)
+    return np.array(list(states), dtype=float).reshape(substeps, x.shape[0])
 
-    For the few-dimensional models that provide ``fg_list`` (the scenario-1
-    system, expression models) one NumPy evaluation of ``f`` and ``g`` costs
-    more than the whole right-hand side in floats.
+
+def rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    """:func:`rk4_hold` in plain floats through ``system.fg_list`` (the same steps).
+
+    For few-dimensional models that provide ``fg_list`` one NumPy evaluation
+    of ``f`` and ``g`` costs more than the whole right-hand side in floats.
     """
     fg = system.fg_list
     ul = u.tolist()
 
     def rhs(y: list[float]) -> list[float]:
-        f, g = fg(y)  # type: ignore[misc]
+        f, g = fg(y)  # type: ignore[misc]  # the caller checks fg_list is not None
         return [fi + sum(map(operator.mul, gi, ul)) for fi, gi in zip(f, g)]
 
-    half, sixth = 0.5 * h, h / 6.0
-    y = x.tolist()
-    out = []
-    for _ in range(substeps):
-        k1 = rhs(y)
-        k2 = rhs([yi + half * ki for yi, ki in zip(y, k1)])
-        k3 = rhs([yi + half * ki for yi, ki in zip(y, k2)])
-        k4 = rhs([yi + h * ki for yi, ki in zip(y, k3)])
-        y = [yi + sixth * (a + 2.0 * b + 2.0 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4)]
-        out.append(y)
-    return np.array(out, dtype=float)
+    return np.array(list(rk4(rhs, x.tolist(), h, substeps, combine_lists)), dtype=float)
 
 
 def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
@@ -71,6 +102,7 @@ def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
 
 
 def adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
+    """:func:`rk4_hold` by SciPy's adaptive DOP853 at tight tolerances (for validation)."""
     from scipy.integrate import solve_ivp
 
     dt = h * substeps

@@ -1,11 +1,13 @@
-"""The generated row code (stlqp.control.rowcode) against the controller's generic assembly.
+"""The row kernel (stlqp.control.rows): generated code against plain floats, and closed forms.
 
-``Controller.assemble`` writes the QP rows with code generated per phase;
-``Controller.assemble_generic`` loops over the sets' own
-``value_and_gradient_list``. Both must give the same ``A`` and ``bupper`` for
-every kind of smooth set, every kind of model and both formulations, in and
-outside the targets; non-finite rows must still raise; and nothing but
-numbers reaches the generated source.
+``Controller.assemble`` writes the QP rows with the code generated per phase
+from the row kernel (sets' formulas, Lie derivatives, the formulation's rows,
+run on :class:`stlqp.core.kernel.CodeOps`); ``Controller.assemble_generic``
+runs the same kernel on plain floats. Both must give the same ``A`` and
+``bupper`` for every kind of smooth set, every kind of model and both
+formulations, in and outside the targets; non-finite rows must still raise;
+nothing but numbers reaches the generated source; and the rows equal their
+closed forms.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.base import Complement
 from stlqp.sets.base import Set
 from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
-from stlqp.io.spec import ExpressionSet
+from stlqp.sets.expression import ExpressionSet
 
 DIM = 2
 
