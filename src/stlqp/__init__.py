@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from stlqp.core.version import __version__
 
 #: Public name -> module that defines it.
 _PUBLIC: dict[str, str] = {

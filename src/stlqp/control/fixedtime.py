@@ -191,10 +191,11 @@ def settling_time_with_slack(
     mu = _check_mu(mu)
     if a1 <= 0 or a2 <= 0:
         raise ValueError("need a1, a2 > 0")
+    number = isinstance(delta, (int, float, np.floating))
     if initial_value <= 0.0:
-        return 0.0 if np.ndim(delta) == 0 else np.zeros(np.shape(delta))
+        return 0.0 if number else np.zeros(np.shape(delta))
     start = None if math.isinf(initial_value) else initial_value ** (1.0 / mu)
-    if np.ndim(delta) == 0:
+    if number:
         delta = float(delta)
         if delta < 0:
             raise ValueError(f"slack delta must be >= 0, got {delta}")

@@ -37,7 +37,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.data.phases import Phase
 from stlqp.data.runs import StepInfo
 from stlqp.control.fixedtime import gains_for_deadline
-from stlqp.logic.schedule import format_time
+from stlqp.core.text import format_time
 
 __all__ = ["ReachGuarantee", "reach_guarantees"]
 

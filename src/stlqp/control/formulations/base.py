@@ -115,6 +115,14 @@ class Formulation(ABC):
         Rows that cannot be what conflicted get ``+INF``.
         """
 
+    def gains_text(self, gains: FixedTimeGains) -> str:
+        """How a reach row's PT-CLF gains enter this QP, for ``stlqp check`` (``gains`` from the options' rule)."""
+        return f"a1 = {gains.a1:.4g}, a2 = {gains.a2:.4g}"
+
+    def gain_rule(self, options: ControllerOptions) -> str:
+        """The gain rule of :func:`stlqp.control.fixedtime.gains_for_deadline` whose gains :meth:`gains_text` shows."""
+        return options.gains
+
     def describe(self) -> str:
         """``name: summary``."""
         return f"{self.name}: {self.summary}"

@@ -86,6 +86,12 @@ class Paper(Formulation):
             matrix.append((i, second, positive**g.gamma2))
         return RowEntries(tuple(matrix), tuple(upper))
 
+    def gains_text(self, gains: FixedTimeGains) -> str:
+        return f"a1 >= {gains.a1:.4g}, a2 >= {gains.a2:.4g} (free in QP u P2)"
+
+    def gain_rule(self, options: ControllerOptions) -> str:
+        return "paper"  # the lower bounds (a1, a2 T const) are the paper rule's gains
+
     def fallback_upper(self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout) -> NDArray[np.float64]:
         p, nv = layout.n_keep, layout.n_var
         rhs = bupper[nv : nv + layout.n_task_rows].copy()
