@@ -119,7 +119,7 @@ def main() -> None:
         f"{sim_loop / sim_batch:>7.1f}"
     )
     ratio = eval_loop / eval_batch
-    print(f"target (DESIGN.md): batch >= 10x the states per second of the loop: {'met' if ratio >= 10 else 'NOT met'}")
+    print(f"target (docs/performance.md): batch >= 10x the states per second of the loop: {'met' if ratio >= 10 else 'NOT met'}")
     print(
         f"(best of {args.repeats}; controller: {eval_loop * 1e3:.1f} ms vs {eval_batch * 1e3:.1f} ms, "
         f"{info.n_single} of {args.states} states re-solved singly, largest input difference "

@@ -18,7 +18,7 @@ reported separately; it is not part of the loop.
 Scenario 3 is variant (b) of ``stlqp.paper.scenario3``: ``build_schedule(
 SCENARIO3_FORMULA, scenario3_sets(), ControllerOptions(mu=5), margin=0.05,
 check=False, initial_states=SCENARIO3_STARTS)``, 8 s, 8,000 control steps.
-DESIGN.md asks for it "in well under a second".
+The target is "well under a second" (``docs/performance.md``, "Targets").
 
 Only ratios measured in this one run are meaningful (shared, noisy
 machine). Run: ``python benchmarks/bench_closed_loop.py [--repeats N]``.
@@ -150,7 +150,7 @@ def main() -> None:
         print(f"  {case.name}: {stats.solves} QP solves, {stats.relaxed} relaxed, {stats.failures} fallbacks, "
               f"median solver time {stats.median_us:.1f} us (as recorded by the run)")
     case, n, c, *_ = rows[-1]
-    print(f"DESIGN.md target, scenario 3 at dt = 1e-3 ({n} steps) well under 1 s: {c:.3f} s this run")
+    print(f"target (docs/performance.md), scenario 3 at dt = 1e-3 ({n} steps) well under 1 s: {c:.3f} s this run")
 
 
 if __name__ == "__main__":

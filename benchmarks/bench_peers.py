@@ -1,52 +1,23 @@
 """The scenario-2 CBF-CLF filter in stlqp and in cbfpy (JAX), timed side by side on the same states.
 
-Problem (scenario 2 of the paper, phase ``[5, 15)`` of ``build_schedule("F[5,15]
-S2 & G[5,15] S1", ...)``, sound formulation, ``mu = 5``, tight gains):
-single integrator ``x' = u``, box ``u in [-7, 7]^2``, keep ``S1 = ball((10,5),
-10)`` (tightened by 0.025) as a CBF with gain 1, reach ``S2 = ball((10,0), 5)``
-(tightened by 0.05) by ``t = 15`` as a prescribed-time CLF with the gains
-``a1 = a2 = 0.785`` for ``T = 10``.
+Problem: phase ``[5, 15)`` of scenario 2 (``build_schedule("F[5,15] S2 & G[5,15] S1", ...)``,
+sound formulation, ``mu = 5``, tight gains): single integrator, box ``u in [-7, 7]^2``,
+keep ``S1`` (tightened by 0.025) as a CBF with gain 1, reach ``S2`` (tightened by 0.05) by
+``t = 15`` as a prescribed-time CLF with ``a1 = a2 = 0.785`` (``T = 10``). The cbfpy version
+(``cbfpy.CLFCBFConfig``, ``h >= 0`` safe) uses the same functions and rates; the inputs still
+differ where cbfpy's additive CLF slack, its elastic QP and its interior-point tolerance
+differ from stlqp's exact penalty and exact active-set solve, and the script reports by how
+much (cbfpy's defaults and two diagnostic settings; it does not tune cbfpy to agree).
 
-The cbfpy version (``cbfpy.CLFCBFConfig``, cbfpy's convention ``h >= 0`` safe):
+Timed per state, in this one process, interleaved, best of 3 calls per state, median over
+states (the sampling instants of stlqp closed loops from the paper's eight starts, inside
+``[5, 15)``): ``Controller.step``; ``daqp.solve`` on the matrices ``step`` assembled; cbfpy's
+jitted ``CLFCBF.controller`` called with a NumPy state (first call, trace and compilation,
+reported apart); and, if CVXPY is installed, stlqp's QP as a parametrised CVXPY problem.
 
-* ``h_1(x) = r1' - |x - c1|`` with ``alpha(h) = h`` (the same CBF row);
-* ``V_1(x) = |x - c2| - r2'`` (the same function stlqp uses) with
-  ``gamma(V) = a1 V^1.2 + a2 V^0.8`` for ``V > 0`` and ``gamma(V) = V``
-  inside (stlqp's PT-CLF rate and its inside-the-target CBF row);
-* ``u_min = -7``, ``u_max = 7``; ``f = 0``, ``g = I``.
-
-So the rows are the same functions. What cbfpy cannot express is stlqp's
-relaxation: cbfpy's CLF row is ``LfV + LgV u <= -gamma(V) + delta`` with an
-additive slack penalised by ``p delta^2 / 2`` (``clf_relaxation_penalty``,
-default 100), always present, so the CLF is softened wherever it is active;
-stlqp's reach row is ``... <= delta [h]+ - a1 [h]+^g1 - a2 [h]+^g2`` with an
-exact penalty ``w (delta + delta^2/2)``, ``w = 1000``, so ``delta = 0``
-whenever the unrelaxed row is feasible with multiplier below ``w``. cbfpy also
-solves an elastic QP (every row, the CBF and the box included, is l1-softened
-with penalties 1e4 and 1e5) by an interior-point method (qpax) to
-``solver_tol`` (default 1e-3); stlqp solves its QP exactly (daqp, active
-set) with hard CBF and box rows. The inputs therefore differ, and the script
-reports by how much, for cbfpy's defaults and for two diagnostic settings
-(tight tolerance; tight tolerance and stiff penalties) that show where the
-difference comes from. It does not tune cbfpy to agree.
-
-Timed per state, in this one process, interleaved, best of 3 calls per state,
-median over states (states at the sampling instants of stlqp closed-loop
-runs, dt = 1e-3, from the paper's eight starts, inside the window [5, 15)):
-
-* ``stlqp``: ``Controller.step(t, x)`` (rows, assembly, daqp, diagnostics);
-* ``raw daqp``: ``daqp.solve`` on the matrices ``step`` assembled;
-* ``cbfpy``: the jitted ``CLFCBF.controller(x, z_des)`` called with a NumPy
-  state and its result converted back to NumPy (what a Python control loop
-  does), after warm-up; the first call (tracing + XLA compilation) is timed
-  separately and reported, not included;
-* ``cvxpy``: stlqp's QP as a parametrised CVXPY problem, on the first
-  ``--cvxpy-states`` states, if CVXPY is installed.
-
-cbfpy needs JAX; this script sets cbfpy's recommended CPU settings
-(``JAX_ENABLE_X64=1``, single-threaded Eigen and BLAS) unless they are set.
-Run (from a venv with cbfpy and stlqp, see ``benchmarks/README.md``):
-``python benchmarks/bench_peers.py [--states-per-start N]``.
+cbfpy needs JAX; this script sets cbfpy's recommended CPU settings unless they are set.
+Details, the install commands and the measured figures: ``benchmarks/README.md``.
+Run: ``python benchmarks/bench_peers.py [--states-per-start N]``.
 Only ratios measured in one run are meaningful (shared, noisy machine).
 """
 

@@ -66,7 +66,7 @@ def box_3d_with_ball() -> Set:
 
 
 def scenario3_safe() -> Set:
-    """Paper, scenario 3: the square ``|x|_inf <= 2`` (NOTES item 5) outside the unit disk."""
+    """Paper, scenario 3: the square ``|x|_inf <= 2`` (infinity-norm reading, ``docs/method.md``) outside the unit disk."""
     return Intersection([NormBall([0, 0], 2, "inf"), Complement(Ball([0, 0], 1))])
 
 

@@ -86,7 +86,7 @@ def test_never_nan(x, t, formulation, strict):
 
 
 def test_paper_formulation_cbf_row_is_vacuous_off_the_boundary():
-    # NOTES item 1: with lam free, a keep row with h != 0 never binds
+    # with lam free, a keep row with h != 0 never binds (docs/method.md, "The two formulations", 1)
     system = single_integrator(2)
     keep = KeepTask(Halfspace([1.0, 0.0], 0.0), "x<=0")  # state x = -0.5: h = -0.5
     reach = ReachTask(Ball([5.0, 0.0], 1.0), 4.0, "far")

@@ -1,4 +1,4 @@
-"""Random specs that meet the method's assumptions are satisfied (DESIGN.md, Reliability).
+"""Random specs that meet the method's assumptions are satisfied, and their safe sets never left.
 
 Hypothesis draws whole spec files: a 2-D single integrator with a box input
 ``|u_i| <= 5``, an arena to stay in (a ball or a box, so also a smoothed set),

@@ -192,7 +192,7 @@ def test_scenario1_sound_formulation_satisfies_the_formula():
 
 
 def test_scenario1_paper_formulation_leaves_the_ellipse():
-    # NOTES item 1: with free CBF gains the safety rows are vacuous under sampling
+    # free CBF gains make the safety rows vacuous under sampling (docs/method.md, "The two formulations", 1)
     reports = scenario1_reports("paper")
     s2 = [next(c for c in r.conjuncts if c.text == "G[0,inf) S2") for r in reports]
     assert any(c.robustness < 0 for c in s2), [c.robustness for c in s2]

@@ -1,29 +1,28 @@
-"""The ``stlqp`` command line (DESIGN.md, "Command line (contract)"; ``docs/cli.md``).
+"""The ``stlqp`` command line: ``run``, ``check``, ``sweep`` and ``paper`` (``docs/cli.md``).
 
 Problem solved
 --------------
-Let a user check a spec, run it and reproduce the paper without writing
-Python:
+Let a user check a spec, run it, sweep its initial states and reproduce the
+paper without writing Python:
 
-* ``stlqp run SPEC [--out DIR] [--json] [--x0 X,Y,...]... [--dt DT] [--no-plot]``
-  simulates every initial state, verifies the formula on each run, prints
-  one table row per run and writes ``report.json``, ``trajectories.npz``
-  and figures to ``DIR`` (default ``out/<spec stem>``);
+* ``stlqp run SPEC [--out DIR] [--json] [--x0 X,Y,...]... [--dt DT] [--no-plot] [--force]``
+  simulates every initial state, verifies the formula on each run, prints one
+  table row per run and writes ``report.json``, trajectories and figures;
 * ``stlqp check SPEC [--x0 X,Y,...]...`` translates the formula into phases
-  and prints them with every assumption check and its margin, without
-  simulating;
+  and prints them with every assumption check and its margin
+  (``docs/method.md``, "Spatio-temporal tasks"), without simulating;
+* ``stlqp sweep SPEC --samples N (--region NAME | --box LO,HI,...) [--outside NAME]...
+  [--seed S] [--workers K] [--scheduler ADDRESS] [--dt DT] [--out DIR] [--json] [--force]``
+  simulates and verifies ``N`` sampled initial states on Dask (:mod:`stlqp.sweep`);
 * ``stlqp paper [1|2|3|all] [--out DIR]`` reproduces the paper's scenarios
   (:mod:`stlqp.paper`).
 
 Exit codes
 ----------
-``0`` every run satisfies the formula (``check``: every check passes);
-``1`` some run does not (``check``: some check fails; ``run``: also a run
-whose state diverged); ``2`` bad input (unreadable or invalid spec, bad
-option): one line on stderr naming the file, the key and what is wrong,
-never a traceback; ``3`` an unexpected internal error, reported on one line
-``stlqp: internal error: ...`` (set the environment variable
-``STLQP_TRACEBACK=1`` to see the traceback instead).
+``0`` every run (``sweep``: sample) satisfies the formula (``check``: every check
+passes; ``paper``: every deciding claim is verified); ``1`` not, or a state diverged;
+``2`` bad input: one line ``stlqp: FILE: KEY: what is wrong`` on stderr, no traceback;
+``3`` an internal error, on one line (``STLQP_TRACEBACK=1`` shows the traceback).
 """
 
 from __future__ import annotations

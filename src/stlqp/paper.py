@@ -5,43 +5,24 @@ Problem solved
 Garg and Panagou (CDC 2019), Section V, shows three scenarios as figures and
 a few sentences of claims. This module re-runs each scenario, draws the
 figures the paper shows, and checks every claim numerically, marking it
-verified or not, for the paper's QP as written (``formulation = "paper"``)
-and for stlqp's sound default. The details the paper leaves out are chosen
-as recorded in ``docs/method.md`` ("Details the paper leaves out").
+verified or not, for the paper's QP as written (``formulation = "paper"``,
+QP u P2) and for stlqp's sound default:
 
-Verdicts
---------
-A claim is *verified* when the measured runs have the property and no
-control instant needed stlqp's least-violation fallback (``docs/method.md``,
-"When the QP fails"): where the QP is infeasible the fallback, not the QP
-under test, produced the input, so a property that holds then is marked
-``via fallback`` instead. A claim *counts* (:attr:`Claim.counts`) when it is
-stlqp's own guarantee: the sound formulation of scenarios 1 and 2 and
-stlqp's translation of the formula in scenario 3. ``stlqp paper`` exits 0
-exactly when every counting claim is verified (:func:`deciding_claims`); the
-claims about the paper's QP and the paper's construction document the paper
-and never decide it.
+* scenario 1: the unstable ``x1' = -x2 + x1^2 + x1 u``,
+  ``x2' = x1 + x2 tanh(x2) + x2 u`` reaches the unit disk ``S1`` within
+  ``T = 10`` s and stays, never leaving the ellipse ``S2``; no input bound;
+* scenario 2 (Lindemann and Dimarogonas 2019, Example 2): single integrator,
+  ``F[5,15] S2 & G[5,15] S1`` over two disks, box ``|u_i| <= 7``;
+* scenario 3: single integrator, ``G[0,8] Ss & F[0,2] C2 & F[2,4] C3 &
+  F[4,6] C4 & F[6,8] C1`` in the square minus the unit disk, run (a) on the
+  paper's own bridging sets and (b) on stlqp's translation of the formula.
 
-Scenario 2 (Lindemann and Dimarogonas 2019, Example 2): single integrator,
-``F[5,15] |x - (10,0)| <= 5 & G[5,15] |x - (10,5)| <= 10``, box ``|u_i| <= 7``,
-eight starts outside ``S1`` spread around it.
-
-Scenario 3 (motion planning): single integrator, box ``|u_i| <= 7`` (the
-paper's ``|u| <= 10`` "as in scenario 2"), ``G[0,8] Ss & F[0,2] C2 & F[2,4] C3
-& F[4,6] C4 & F[6,8] C1`` with ``Ss = {|x|_inf <= 2} & {|x| >= 1}`` (the
-paper's 1-norm square cannot contain the targets, ``docs/method.md``) and the
-diamonds ``C_i``; three starts in ``C1``. Run twice: (a) the paper's sets
-(its eight bridging sets and ``Sbar``, ``t_j = 1..8``) driven by stlqp's
-sound QP (fixed CBF gain, slack on the PT-CLF rows), not by the paper's
-QP u P2, verified on the exact ``C_i``; (b) stlqp's translation of the
-formula itself.
-
-Scenario 1 (Section V, first example): the unstable system
-``x1' = -x2 + x1^2 + x1 u``, ``x2' = x1 + x2 tanh(x2) + x2 u`` must reach the
-unit disk ``S1`` within ``T = 10`` s and stay, while never leaving the
-ellipse ``S2 = {x1^2/9^2 + x2^2/0.9^2 <= 1}``. No input bound; ``mu = 5``
-(not given in the paper); four starts inside ``S2`` and outside ``S1``,
-two near the ends of the ellipse.
+A claim is *verified* when the runs have the property and no control
+instant needed the least-violation fallback (else ``via fallback``); it
+*counts* (:attr:`Claim.counts`) when it is stlqp's own guarantee, and
+``stlqp paper`` exits 0 exactly when every counting claim is verified
+(:func:`deciding_claims`). See ``docs/method.md``, "Reproducing the paper"
+and "Details the paper leaves out" (the choices where the paper is silent).
 """
 
 from __future__ import annotations
@@ -138,7 +119,7 @@ class Claim:
         """The claim with its verdict: ``holds`` on the runs, ``fallback = (fallback steps, QP steps)``.
 
         A property that holds while the fallback produced some inputs is ``"via fallback"``
-        (module docstring, "Verdicts"), and ``measured`` says at how many steps.
+        (``docs/method.md``, "Reproducing the paper"), and ``measured`` says at how many steps.
         """
         used, total = fallback
         if holds and used:

@@ -16,12 +16,10 @@ sets) or a box, simulates and verifies every one, and summarises:
 * the worst runs with the ``stlqp run --x0`` command that replays each;
 * QP fallback counts.
 
-Reproducibility: the samples are drawn in the calling process from
-``numpy.random.default_rng(seed)`` and split into chunks of a fixed size
-that does not depend on the number of workers; each chunk is evaluated in
-order by one worker with its own controller, and the results are put back
-in sample order. So a seed gives the same report with 1, 2 or any number
-of workers, on a local cluster or on one at ``scheduler``.
+A seed gives the same report with 1, 2 or any number of workers, on a local
+cluster or on one at ``scheduler``: the samples are drawn in the calling
+process and split into chunks whose size does not depend on the workers
+(``docs/method.md``, "Monte Carlo sweeps"; the command: ``docs/cli.md``).
 """
 
 from __future__ import annotations
@@ -48,9 +46,8 @@ __all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_stat
 #: is what fits (:func:`default_chunk_size`).
 CHUNK_MEMORY = 512 * 2**20
 
-#: Smallest and largest default chunk size. Measured on scenario 2 (dt = 1 ms,
-#: 16,000 steps per start, one process): 50 starts per batch took 194-221 ms per
-#: start, 100 took 91-102 ms (0.7 GB peak), 200 took 77-104 ms (1.2 GB).
+#: Smallest and largest default chunk size: larger batches cost less per start,
+#: up to the memory they need (measurements: docs/performance.md, "Sweeps").
 CHUNK_LIMITS = (10, 200)
 
 
@@ -194,8 +191,8 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
 
     Starts that need no bridge chain share the schedule's phases and are
     stepped together with :func:`stlqp.sim.batch.simulate_batch` (equal to the
-    one-at-a-time path to rounding, and about 8x faster); the others, and the
-    paper formulation (singular Hessian, no batch solver), go through
+    one-at-a-time path to rounding, and faster: ``docs/performance.md``); the
+    others, and the paper formulation (singular Hessian, no batch solver), go through
     :func:`stlqp.pipeline.run`. A start whose state or input becomes non-finite
     is recorded as ``diverged`` (not satisfied, robustness ``-inf``) and the
     others are still evaluated (when it was in the batch, the batch's starts

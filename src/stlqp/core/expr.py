@@ -2,69 +2,25 @@
 
 Problem solved
 --------------
-A spec file (DESIGN.md, "Spec file (contract)") gives the dynamics and some
-sets as strings: ``f = ["-y + x**2", "x + y*tanh(y)"]``, ``g = [["x"], ["y"]]``,
-``expr = "x**2 + y**2 - 1"``. The controller needs these as fast NumPy
-functions of the state, together with their derivatives (the gradient of a
-set's ``h`` for the CBF and PT-CLF rows, the Jacobian of ``f`` for
-linearisations). A spec file is data and must never be able to run code, so
-the text is never given to ``eval``, ``sympy.sympify`` or ``parse_expr``.
-
-How
----
-:func:`parse_expression` parses the text with :func:`ast.parse` (which only
-builds a syntax tree, it executes nothing), walks that tree against a strict
-whitelist and builds the SymPy expression node by node itself:
-
-* numbers: ``int`` and ``float`` literals, finite (``1e999`` is refused);
-  booleans, complex numbers, strings, bytes, ``None`` are refused;
-* names: the declared state/input names and the constants ``pi`` and ``e``;
-* operators: ``+ - * / **`` and unary ``-`` and ``+``;
-* calls of a bare name among ``sin cos tan exp log sqrt tanh abs`` (one
-  argument) and ``min max`` (at least two), positional arguments only.
-
-Everything else (attribute access, subscripts, lambdas, comprehensions,
-strings, f-strings, comparisons, ``and``/``or``, conditional expressions,
-``:=``, ``*args``, keyword arguments, calls of any other name) raises
-:class:`ExpressionError` naming the construct and where it is.
-
-Resource limits, all checked before any SymPy object is built, so that a
-hostile file cannot exhaust time or memory either: at most
-:data:`MAX_LENGTH` characters (checked first, so :func:`ast.parse` never
-sees a huge input; its ``RecursionError``/``MemoryError`` are caught too),
-at most :data:`MAX_NODES` syntax nodes and :data:`MAX_DEPTH` levels of
-nesting (measured without recursion; a left-to-right chain
-``a + b - c + ...`` or ``a * b / c ...`` counts as one level, so that a
-long polynomial is not mistaken for deep nesting), at most
-:data:`MAX_MINMAX_ARGS` arguments of ``min``/``max`` in total (SymPy's
-derivatives of ``Min``/``Max`` grow quadratically with their size).
-A constant exponent must be finite with ``|p| <= MAX_EXPONENT`` (so
-``x**1000`` and ``9**9**9**9`` are refused before anything is computed), and
-a constant that overflows a float (``exp(1000)``, ``10.0**300 * 1e300``) or
-would need more than :data:`MAX_CONSTANT_BITS` bits as an exact fraction is
-refused, as is a division by a constant zero.
-
-Constants and the real line
----------------------------
-Symbols are real (``sympy.Symbol(name, real=True)``), so ``abs`` and ``min``
-/``max`` differentiate to ``sign`` and ``Heaviside`` (value 1/2 at ties).
-SymPy simplifies constant subexpressions exactly (``sin(pi)`` is ``0``).
-It would turn ``log`` of a non-positive constant, ``sqrt`` of a negative
-one or a negative constant to a fractional power into complex numbers;
-instead such a constant takes the value NumPy gives it (``log(0) = -inf``,
-``log(-1) = nan``, ``sqrt(-1) = nan``), which then propagates through the
-expression as it would at run time; this is not an error at parse time.
-A constant that SymPy finds infinite or undefined (``tan(pi/2)``,
-``x/(x - x)``) is refused.
-
-The compiled functions (:class:`ExpressionFunction`) take states of shape
-``(n,)`` or ``(..., n)`` and follow NumPy's rules at run time (``nan`` and a
-``RuntimeWarning`` outside the domain of ``log`` or ``sqrt``). For one state
-given as a list of floats, :meth:`ExpressionFunction.floats` evaluates the
-same expressions with Python's ``math`` (3-10x cheaper than NumPy scalars,
-for the controller's hot path); wherever ``math`` would disagree with NumPy
-(a domain or overflow error, a division by zero, a complex power, a result
-that is not finite) it answers with the NumPy function's values instead.
+A spec file gives the dynamics and some sets as strings (``f = ["-y + x**2",
+"x + y*tanh(y)"]``, ``expr = "x**2 + y**2 - 1"``). The controller needs them
+as fast NumPy functions of the state with their derivatives (the gradient
+of a set's ``h`` for the Lie derivatives ``L_f h = dh/dx f``, ``L_g h = dh/dx g``
+of the CBF and PT-CLF rows). A spec file is data and must never be able to
+run code, so the text never reaches ``eval``, ``sympy.sympify`` or ``parse_expr``:
+:func:`parse_expression` parses it with :func:`ast.parse` (which executes
+nothing), walks that tree against a strict whitelist (numbers, the declared
+names, ``pi``, ``e``, ``+ - * / **``, the functions ``sin cos tan exp log sqrt tanh abs min max``) and builds the
+SymPy expression node by node; anything else raises :class:`ExpressionError`
+naming the construct and where it is. Size, depth, exponent and constant
+limits (:data:`MAX_LENGTH`, :data:`MAX_NODES`, :data:`MAX_DEPTH`,
+:data:`MAX_MINMAX_ARGS`, :data:`MAX_EXPONENT`, :data:`MAX_CONSTANT_BITS`)
+are checked before any SymPy object is built. :class:`ExpressionFunction`
+compiles to NumPy (states ``(n,)`` or ``(..., n)``) and, for one state, to
+plain ``math`` (:meth:`ExpressionFunction.floats`), which answers with
+NumPy's values wherever the two would disagree. The rules in full:
+``docs/method.md``, "Spec-file expressions"; the grammar for users:
+``docs/spec-format.md``.
 """
 
 from __future__ import annotations
@@ -467,7 +423,7 @@ class _Builder:
         if zero_base and p < 0:
             self.fail(node, "division by zero (zero to a negative power)")
         if negative_base and not integer_exponent:
-            # NumPy's value, not SymPy's complex one (module docstring).
+            # NumPy's value, not SymPy's complex one (docs/method.md, "Spec-file expressions").
             return _Term(sympy.S.NaN, math.nan)
         if base.expr.is_Rational and exponent.expr.is_Integer:
             size = max(base.expr.p.bit_length(), base.expr.q.bit_length()) * abs(int(exponent.expr))
@@ -541,8 +497,8 @@ class _Builder:
         else:
             # Unevaluated, as a left fold of two-argument Max/Min: SymPy's
             # simplification and derivative of an n-argument Max/Min compare
-            # every pair of arguments symbolically, which takes seconds for
-            # n = 16; two arguments at a time it takes milliseconds.
+            # every pair of arguments symbolically, a cost quadratic in n;
+            # two arguments at a time it stays small.
             expr = exprs[0]
             for other in exprs[1:]:
                 expr = kind(expr, other, evaluate=False)
@@ -690,7 +646,7 @@ def _inert_minmax(expr: sympy.Expr, memo: dict[sympy.Basic, sympy.Basic]) -> sym
 
     :func:`sympy.lambdify` rebuilds expressions (for common subexpressions
     and dummy arguments), and rebuilding a ``Max`` or ``Min`` re-runs its
-    pairwise symbolic comparisons, which can take seconds. The inert
+    pairwise symbolic comparisons, which is slow. The inert
     functions print as ``numpy.maximum``/``numpy.minimum``.
     """
     if not expr.args:

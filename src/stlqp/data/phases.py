@@ -1,4 +1,7 @@
 """Phases of a mission: time windows with the sets to keep and to reach (plain data).
+
+On ``[t_i, t_{i+1})`` keep sets give CBF rows and reach sets PT-CLF rows with a deadline
+(paper, QP u P2); how a formula becomes phases: ``docs/method.md``, "Spatio-temporal tasks".
 """
 
 from __future__ import annotations

@@ -1,18 +1,16 @@
-"""Reports of a run of a spec: the table, ``report.json``, trajectories and figures.
+"""Reports of a run of a spec: the table, ``report.json`` and the trajectories.
 
 Problem solved
 --------------
-``stlqp run`` (DESIGN.md, "Command line (contract)") must show a person, in
-a terminal, whether every initial condition met the formula and how (one
-table row per run), and leave behind what a script or a later look needs:
-``report.json`` (contract keys ``spec``, ``schedule``, ``runs``,
-``versions``), the sampled trajectories (``trajectories.npz``) and figures
-a control engineer expects: the sets with the trajectories (2-D states),
-the input against its bound, and ``h(x(t))`` of every task with its
-deadline. This module builds each of these from a
-:class:`~stlqp.io.spec.Problem`, its :class:`~stlqp.logic.schedule.Schedule` and the
-``(Trajectory, RunReport)`` pairs of :func:`stlqp.pipeline.run`; it does no
-simulation itself. Matplotlib is imported only by :func:`write_figures`.
+``stlqp run`` (``docs/cli.md``) must show a person, in a terminal, whether
+every initial condition met the formula and how (one table row per run),
+and leave behind what a script or a later look needs: ``report.json``
+(stable keys ``spec``, ``schedule``, ``runs``, ``versions``; ``docs/cli.md``,
+"Output files") and the sampled trajectories (``trajectories.npz``). This
+module builds each of these from a :class:`~stlqp.io.spec.Problem`, its
+:class:`~stlqp.logic.schedule.Schedule` and the ``(Trajectory, RunReport)``
+pairs of :func:`stlqp.pipeline.run`; it does no simulation itself. What the
+robustness and reach times mean: ``docs/method.md``, "Verification".
 """
 
 from __future__ import annotations

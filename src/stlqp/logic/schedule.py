@@ -1,135 +1,30 @@
 r"""From an STL formula to timed phases of keep (CBF) and reach (PT-CLF) rows.
 
-Problem solved
---------------
-The controller (:mod:`stlqp.control.controller`) works on *phases*: on each window
-``[t_i, t_{i+1})`` it keeps some sets (CBF rows, paper eqs. (S inv),
+The controller (:mod:`stlqp.control.controller`) works on *phases*: on each
+window ``[t_i, t_{i+1})`` it keeps some sets (CBF rows, paper eqs. (S inv),
 (Si inv const)) and drives to others by a deadline (PT-CLF rows, eq.
-(Si+1 FxTS reach)). A mission is written as an STL formula over named sets
-(DESIGN.md, "Spec file"). This module
+(Si+1 FxTS reach)). A mission is an STL formula over named sets
+(``docs/spec-format.md``, ``[spec]``). This module
 
-* checks that the formula lies in the fragment the method handles,
-* translates it into :class:`~stlqp.data.phases.Phase` objects, with smooth,
-  tightened controller sets,
-* checks, with numeric margins, the assumptions the paper makes in Section IV
-  before Problem 2 (``S_i`` meets ``S_{i+1}``, ``S_s`` meets ``S_0``,
-  ``t_{i+1} - t_i >= Tbar > 0``), and
-* describes the result for people (:meth:`Schedule.describe`, printed by
-  ``stlqp check``) and for ``report.json`` (:meth:`Schedule.to_dict`).
+* checks that the formula lies in the fragment, a conjunction of
+  ``G[a,b] P`` and ``F[a,b] P`` over set names (else :class:`FragmentError`
+  naming the conjunct);
+* translates it into :class:`~stlqp.data.phases.Phase` objects, one per
+  window between the breakpoints ``{0} U {finite interval ends}``, with
+  smooth controller sets tightened by ``margin`` (reach) and ``margin / 2``
+  (keep); the goal of every :class:`~stlqp.data.phases.ReachTask` is the
+  exact set;
+* checks, with numeric margins, the assumptions the paper makes in Section
+  IV before Problem 2 (``S_i`` meets ``S_{i+1}``, ``S_s`` meets ``S_0``,
+  ``t_{i+1} - t_i >= Tbar > 0``): :func:`build_schedule` raises
+  :class:`ScheduleError` listing every failed check unless ``check=False``;
+* describes the result for ``stlqp check`` (:meth:`Schedule.describe`) and
+  for ``report.json`` (:meth:`Schedule.to_dict`).
 
-Fragment
---------
-A conjunction (``&``, or a single conjunct) of ``G[a,b] P`` and ``F[a,b] P``
-where ``P`` is the name of a set and ``b`` may be ``inf`` for ``G`` (``G[0,inf)
-P`` is an always-safe set ``S_s``). ``F[a,inf) P`` has no deadline, so no
-prescribed-time row can serve it, and is refused too. Anything else --
-nesting (``G F P``), ``|``, ``!``, ``U``, ``true``/``false``, a predicate
-without a temporal operator, a temporal operator over a compound formula --
-raises :class:`FragmentError` naming the conjunct. Open and closed interval
-ends are treated alike by the translation (it enforces the closed version,
-which implies the open one for ``G``); the verifier evaluates the formula as
-written.
-
-Translation rule
-----------------
-Breakpoints ``B = {0} U {every finite interval end}``, sorted. The phases are
-the windows ``[B_k, B_{k+1})``; the last one ends at ``max B``, or at ``inf``
-when some ``G`` has an unbounded interval. For a breakpoint ``c > 0`` let
-``s(c)`` be the largest breakpoint ``< c``. Rows:
-
-* ``G[a,b] P`` with ``a = 0``: keep ``P`` in every phase of ``[0, b)``; it
-  needs ``x(0) in P`` (reported by :func:`check_schedule` when initial states
-  are given, and measured by the verifier).
-* ``G[a,b] P`` with ``a > 0``: reach ``P`` by ``a`` in the phase
-  ``[s(a), a)``; keep ``P`` in the phases of ``[a, b)``.
-* ``F[a,b] P``: reach ``P`` by ``b`` in the phases of ``[a, b)`` if ``a < b``,
-  in ``[s(b), b)`` if ``a = b > 0``; ``F[0,0] P`` needs ``x(0) in P``. Once
-  inside, the reach row of stlqp becomes the CBF ``dh/dt <= -lam h`` on the
-  target (:mod:`stlqp.control.qp`), which keeps the state there until ``b``.
-* Merging, per phase: keep rows of the same set are one row; reach rows of
-  the same set are one row with the *earliest* deadline (reaching by the
-  earlier deadline reaches by the later one, and the row keeps the target
-  afterwards); a set that is kept in a phase gets no reach row in it (see
-  below).
-
-The paper's chain ``G[t0,t1] phi_0 & F[t0,t1] phi_1 & G[t1,t2] phi_1 & F[t1,t2]
-phi_2 & ...`` (Problem 3, the STL form of Problem 2) becomes exactly the
-paper's construction: on ``[t_i, t_{i+1})`` keep ``S_i`` (and ``S_s``) and
-reach ``S_{i+1}`` by ``t_{i+1}`` (the reach row of ``G[t_{i+1}, .] phi_{i+1}``
-coincides with that of ``F[t_i, t_{i+1}] phi_{i+1}`` and is merged).
-Scenario 2, ``F[5,15] S2 & G[5,15] S1``, gives ``[0,5)``: reach ``S1`` by 5;
-``[5,15)``: keep ``S1``, reach ``S2`` by 15.
-
-Why it is sound
----------------
-Within a phase the rows are exactly the conditions of Theorem 4 (eqs. (S
-inv), (Si inv const), (Si+1 FxTS reach)); Theorem 5 says the QP (QP u P2)
-meets them when it is feasible. Then, phase by phase, in continuous time:
-
-1. A keep row on ``P`` in ``[B_k, B_{k+1})`` makes ``P`` forward invariant
-   there (a ZCBF with fixed gain), *provided the state is in* ``P`` at
-   ``B_k``. By construction it is: a keep window ``[a, b)`` of ``G[a,b] P``
-   starts either at 0 (``x(0) in P`` is required) or at ``a > 0``, preceded
-   by a reach row with deadline ``a`` in ``[s(a), a)`` (or by a keep row of
-   ``P`` there, which then replaced the reach row). Because the sets are
-   closed and the trajectory is continuous, being in ``P`` on ``[a, b)``
-   gives ``x(b) in P`` too: ``G[a,b] P`` holds on the closed interval.
-2. A reach row with deadline ``d`` in ``[B_k, B_{k+1})``, ``B_{k+1} <= d``,
-   uses gains for the time ``d - B_k`` (fixed-time rule, Theorem 2 with
-   ``T = d - B_k``; :func:`stlqp.control.fixedtime.gains_for_deadline`), so the
-   target is reached by ``d`` (if the row is never relaxed) and kept
-   afterwards. A reach window that spans several phases restarts with the
-   remaining time at every breakpoint, a valid guarantee from any state.
-3. ``F[a,b] P``: the target is reached at some time ``<= b`` within
-   ``[a, b]`` and kept, so ``P`` holds at a time of ``[a, b]``.
-   If ``P`` is *kept* in a phase of ``[a, b)``, item 1 puts the state in
-   ``P`` at that phase's start, which satisfies ``F[a,b] P`` already; that is
-   why a kept set gets no reach row in the same phase. The same argument
-   covers ``G[a,b] P`` whose reach row would fall in a phase where ``P`` is
-   already kept (``G[0,10] P & G[5,15] P``): the state is in ``P`` at ``a``.
-4. Rows can only be met together if their sets share points: a reach target
-   must meet everything kept in its phase (the paper's ``S_i cap S_{i+1} !=
-   {}`` and ``S_s cap S_0 != {}``), the kept sets must share a point, and --
-   since a reached target stays invariant -- all targets of a phase and its
-   kept sets must share a point. These are the checks below.
-
-Margins (DESIGN.md, "Mathematics")
-----------------------------------
-Controller sets are smooth inner approximations of the exact sets (the set
-itself when ``smooth``; otherwise ``stlqp.sets.smoothing.smooth_inner(set).smooth``,
-whose inclusion ``h~ <= 0 => h_E <= h~`` carries margins over to the exact
-set), then tightened: reach targets by ``margin``, keep sets by
-``margin / 2``. With distance-like ``h`` (:mod:`stlqp.sets.smooth`):
-
-* a PT-CLF alone stops *on* the boundary of its target; the target being
-  ``margin`` deep, the state arrives at robustness ``>= margin`` in the exact
-  set;
-* the state then has to be kept in the same set, whose keep version is only
-  ``margin / 2`` deep, so it starts *strictly inside* what it must keep
-  (``margin / 2`` of room for sampled-data effects, NOTES item 4), and the
-  verified robustness of the ``G`` is about ``margin / 2 > 0``.
-
-The goal of every :class:`~stlqp.data.phases.ReachTask` is the exact set.
-
-Assumption checks
------------------
-Each :class:`Check` has a numeric margin (positive = holds with that much
-room):
-
-1. every reach deadline ``d`` of a task leaves time after its window start
-   ``s``: margin ``d - s`` (the paper's ``Tbar > 0``);
-2. per phase, the *depth of a common point* of the tightened controller sets
-   that must hold together (each target with the kept sets; all targets
-   with the kept sets; the kept sets): ``max_x -max_i h_i(x)``, see
-   :func:`intersection_depth`. Positive: they intersect with that much room;
-   negative: they miss each other, and no point lies within ``|depth|`` of
-   all of them (for two sets with exact distances, half the gap);
-3. every reach target is nonempty after tightening (its depth is positive);
-4. when initial states are given, each lies in every set that ``x(0)`` must
-   be in (margin ``-h(x0)`` on the exact set).
-
-:func:`build_schedule` raises :class:`ScheduleError` listing every failed
-check unless called with ``check=False``.
+Within a phase the rows are the conditions of the paper's Theorem 4, which
+QP u P2 meets when it is feasible (Theorem 5). The translation rule, why it
+is sound, the margins and the checks: ``docs/method.md``, "Spatio-temporal
+tasks" and "Margins".
 """
 
 from __future__ import annotations
@@ -280,7 +175,7 @@ class Task:
         The operator's interval.
     reach_window : (float, float) or None
         ``(start, deadline)``: the conjunct asks for a reach row on
-        ``[start, deadline)`` (before merging, see the module docstring).
+        ``[start, deadline)`` (before merging; ``docs/method.md``, "Spatio-temporal tasks").
     keep_window : (float, float) or None
         ``(start, end)``: keep rows on ``[start, end)``.
     initial : bool
@@ -396,7 +291,7 @@ class Schedule:
     tasks : tuple of Task
         The conjuncts, in formula order.
     checks : tuple of Check
-        Every assumption check (module docstring).
+        Every assumption check (``docs/method.md``, "Spatio-temporal tasks").
     horizon : float
         End of the last phase (``inf`` when some ``G`` is unbounded).
     options : ControllerOptions
@@ -500,7 +395,7 @@ class Schedule:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        """JSON-safe dictionary for ``report.json`` (DESIGN.md contract).
+        """JSON-safe dictionary for ``report.json`` (stable keys: ``docs/cli.md``, "Output files").
 
         ``phases`` holds ``start``, ``end`` (``"inf"`` for an unbounded end),
         ``keep`` (set names) and ``reach`` (list of ``{set, deadline}``).
@@ -570,8 +465,8 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
     Returns
     -------
     tuple of Task
-        One per top-level conjunct, in formula order (module docstring,
-        "Translation rule").
+        One per top-level conjunct, in formula order (translation rule:
+        ``docs/method.md``, "Spatio-temporal tasks").
 
     Raises
     ------
@@ -972,7 +867,7 @@ def _phase_checks(phase: Phase, cache: dict, tasks: Sequence[Task] = ()) -> list
         reach_names = [t.label for t in phase.reach]
         # the translation holds a reached target until its deadline, so targets reached
         # in one phase must share a point; the formula itself may still be satisfiable
-        # by visiting them in turn (a limit of the fragment's translation, module docstring)
+        # by visiting them in turn (a limit of the translation, docs/method.md "Spatio-temporal tasks")
         subject = _names("reach targets", reach_names, reach_of) + " (each held once reached, until its deadline)"
         if keep_names:
             subject += " and " + _names("keep", keep_names, keep_of)

@@ -2,71 +2,27 @@
 
 Problem solved
 --------------
-The mission is an STL formula over named sets (DESIGN.md, "Spec file"), e.g.
-``F[5,15] S2 & G[5,15] S1``. Two stages need it in machine form: the
+The mission is an STL formula over named sets, e.g. ``F[5,15] S2 & G[5,15] S1``
+(``docs/spec-format.md``, ``[spec]``). Two stages need it in machine form: the
 scheduler (which turns the formula into phases of CBF and PT-CLF rows) and
 the verifier, which checks the *original* formula on a simulated trajectory
 with exact quantitative semantics. This module provides
 
 * the formula tree (:class:`Predicate`, :class:`Literal`, :class:`Not`,
   :class:`And`, :class:`Or`, :class:`Always`, :class:`Eventually`,
-  :class:`Until`, with time intervals :class:`Interval`), immutable and
-  hashable;
+  :class:`Until`, intervals :class:`Interval`), immutable and hashable;
 * :func:`parse`, a hand-written tokenizer and recursive-descent parser for
   the text notation (no ``eval``), whose errors name the 1-based character
   position and what was expected;
 * :func:`robustness_signal` and :func:`robustness`, the discrete-time
-  quantitative semantics of Donze and Maler (2010) on sampled signals,
-  computed for all samples at once with vectorised NumPy.
+  quantitative semantics of Donze and Maler (FORMATS 2010) on the sample
+  times ``T``, vectorised with NumPy: a predicate has the signal
+  ``rho_P(t_k) = -h_P(x(t_k))`` and, for instance,
+  ``rho(G_I phi, t) = min_{t' in T, t' in t+I} rho(phi, t')``.
 
-Semantics
----------
-A predicate ``P`` means ``x in S_P``, i.e. ``h_P(x) <= 0`` (Garg and Panagou
-2019, Sec. IV, whose Boolean semantics this extends); its robustness is the
-given sampled signal ``rho_P(t_k) = -h_P(x(t_k))``, positive inside. With
-``T = {t_0 < t_1 < ... < t_{n-1}}`` the sample times and ``t`` in ``T``
-(A. Donze and O. Maler, "Robust satisfaction of temporal logic over
-real-valued signals", FORMATS 2010, restricted to the samples)::
-
-    rho(P, t)            = rho_P(t)
-    rho(!phi, t)         = -rho(phi, t)
-    rho(phi1 & ... , t)  = min_i rho(phi_i, t)
-    rho(phi1 | ... , t)  = max_i rho(phi_i, t)
-    rho(G_I phi, t)      = min_{t' in T, t' in t+I} rho(phi, t')
-    rho(F_I phi, t)      = max_{t' in T, t' in t+I} rho(phi, t')
-    rho(phi U_I psi, t)  = max_{t' in T, t' in t+I}
-                             min(rho(psi, t'), min_{t'' in T, t <= t'' <= t'} rho(phi, t''))
-    rho(true, t) = +inf,  rho(false, t) = -inf
-
-The left operand of ``U`` must hold on the *closed* interval ``[t, t']``
-(the "non-strict" until). ``rho > 0`` implies that the formula holds and
-``rho < 0`` that it fails; ``rho = 0`` is the boundary case (which the
-paper's non-strict ``h <= 0`` counts as satisfied). Intervals are relative to
-the evaluation time, so ``G[a,b] P`` at ``t = 0`` is the paper's
-``G_[a,b] phi``. Conventions at the end of the trajectory:
-
-* The trajectory is treated as **ending at its last sample**: a window
-  ``t + I`` that reaches past ``t_{n-1}`` uses the samples that exist.
-* If **no sample** falls in a window, ``G`` gives ``+inf`` (vacuously true),
-  ``F`` and ``U`` give ``-inf`` (no witness), the neutral elements of min and
-  max.
-* Membership ``t' in t + I`` is decided with a tolerance
-  ``eps = min(1e-9 * max(1, |t|, |t + bound|), spacing / 4)`` (``spacing``
-  the smallest sample spacing), so that ``0.1 + 0.2`` counts as ``0.3``:
-  a closed end includes samples within ``eps`` of it, an open end excludes
-  them.
-
-Algorithms
-----------
-Windows ``[lo_k, hi_k)`` of sample indices are found with ``searchsorted``.
-``G`` and ``F`` use, when the windows are translates of each other (uniform
-sampling), the O(n) sliding min/max of ``scipy.ndimage`` (van Herk /
-Gil-Werman type); when ``I`` is unbounded, a running min/max; otherwise a
-sparse table (O(n log n), any sampling). ``U`` uses a sparse table of the
-pairs ``(B, P)`` with ``B(l, h) = max_{l<=j<h} min(psi_j, min phi[l..j])``,
-``P(l, h) = min phi[l..h-1]``, combined by
-``B(l, h) = max(B(l, m), min(P(l, m), B(m, h)))``, which is exact for
-overlapping halves, so every window is answered from two table entries.
+The semantics in full, the conventions at the end of a trajectory (windows
+past the last sample, empty windows, the time tolerance) and the
+algorithms (sliding min/max, sparse tables): ``docs/method.md``, "Verification".
 """
 
 from __future__ import annotations
@@ -1056,7 +1012,7 @@ def robustness_signal(
     Returns
     -------
     ndarray, shape (n,)
-        Donze-Maler robustness at each sample (module docstring): windows that
+        Donze-Maler robustness at each sample (``docs/method.md``, "Verification"): windows that
         reach past the last sample use the samples that exist; an empty
         window gives ``+inf`` for ``G`` and ``-inf`` for ``F`` and ``U``.
 

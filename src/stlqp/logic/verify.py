@@ -9,7 +9,7 @@ module computes
 
 * the predicate signals ``rho_P(t_k) = -h_P(x(t_k))`` on the exact sets at
   *every* stored sample, integration substeps included, so that excursions
-  between control instants are seen (NOTES item 4);
+  between control instants under the zero-order hold are seen;
 * the quantitative STL robustness (Donze and Maler 2010, as implemented by
   :mod:`stlqp.logic.stl`) of the whole formula and of each top-level conjunct at
   the first sample time (``t = 0`` for the runs of :func:`stlqp.sim.simulate.simulate`);
@@ -18,22 +18,11 @@ module computes
   largest violation ``max(0, A u - b)`` of the input polytope;
 * the solver statistics of the run.
 
-Verdict
--------
-``satisfied`` is ``robustness > 0``, strictly. Robustness exactly 0 means
-the trajectory touches a boundary (the paper's non-strict ``h <= 0`` would
-count it), which is no margin at all: any perturbation could break it, so it
-is not reported as satisfied.
-
-Horizon
--------
-The trajectory ends at its last sample, and windows that reach past it use
-the samples that exist (:mod:`stlqp.logic.stl`). So a formula with an unbounded
-``G`` (``G[0,inf) S``) is checked over the simulated horizon only;
-:attr:`RunReport.horizon` records up to when, and :attr:`RunReport.complete`
-whether that covers the formula's own horizon (never, for an unbounded
-formula). A window that lies entirely after the last sample gives ``-inf`` for
-``F`` (no witness) and ``+inf`` for ``G`` (vacuous).
+``satisfied`` is ``robustness > 0``, strictly: robustness 0 touches a
+boundary, no margin at all. A formula with an unbounded ``G`` is checked
+over the simulated horizon only (:attr:`RunReport.horizon`,
+:attr:`RunReport.complete`). See ``docs/method.md``, "Verification" and
+"Sampled data".
 """
 
 from __future__ import annotations
@@ -94,7 +83,7 @@ class RunReport:
     x0 : tuple of float
         Initial state.
     satisfied : bool
-        ``robustness > 0`` (strictly; module docstring).
+        ``robustness > 0`` (strictly; ``docs/method.md``, "Verification").
     robustness : float
         Robustness of the whole formula at the first sample, on the exact sets.
     conjuncts : tuple of ConjunctReport
@@ -139,7 +128,7 @@ class RunReport:
         return tuple(k for k, t in self.reach_times.items() if not t <= self.deadlines[k] + 1e-9)
 
     def to_dict(self) -> dict:
-        """JSON-safe dictionary (DESIGN.md ``report.json`` contract keys, and more).
+        """JSON-safe dictionary (the stable ``report.json`` keys of ``docs/cli.md``, and more).
 
         ``+-inf`` become ``"inf"`` / ``"-inf"``.
         """

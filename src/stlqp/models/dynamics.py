@@ -12,7 +12,9 @@ scenario 1.
 The functions ``f`` and ``g`` of a :class:`ControlAffine` accept a state of
 shape ``(n,)``. When ``vectorized`` is true they also accept a batch
 ``(..., n)`` and return ``(..., n)`` and ``(..., n, m)``; otherwise the
-batched helpers loop.
+batched helpers loop. Conventions (the input polytope ``A_u u <= b_u``, the
+paper's scenarios): ``docs/method.md``, "Conventions" and "Details the paper
+leaves out".
 """
 
 from __future__ import annotations
@@ -179,7 +181,7 @@ def paper_scenario1() -> ControlAffine:
     """
 
     def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        if x.ndim == 1:  # one state: plain floats are 5x faster than stacking
+        if x.ndim == 1:  # one state: plain floats are much cheaper than stacking
             x1, x2 = float(x[0]), float(x[1])
             return np.array([-x2 + x1 * x1, x1 + x2 * math.tanh(x2)])
         x1, x2 = x[..., 0], x[..., 1]

@@ -3,31 +3,24 @@
 Problem solved
 --------------
 The verifier must evaluate the robustness of the *original* specification on
-the *exact* sets (DESIGN.md, "Mathematics"). Scenario 3 of Garg and Panagou
-(CDC 2019) uses such sets: the square safe region ``|x|_inf <= 2`` (read as
-the infinity-norm ball, see ``paper/NOTES.md`` item 5) with the unit disk cut
-out, and the diamond targets ``C_i = {|x - c_i|_1 <= 0.5}``. Their ``h`` has
-kinks, so they are flagged ``smooth = False``; the controller replaces them by
-the smooth inner approximations of :mod:`stlqp.sets.smoothing`, the verifier uses
-the classes below.
+the *exact* sets. Scenario 3 of Garg and Panagou (CDC 2019) uses such sets:
+the square safe region ``|x|_inf <= 2`` (the infinity-norm reading: the
+paper's 1-norm ball of radius 2 cannot contain the targets) with the unit
+disk cut out, and the diamond targets ``C_i = {|x - c_i|_1 <= 0.5}``. Their
+``h`` has kinks, so they are flagged ``smooth = False``; the controller
+replaces them by the smooth inner approximations of
+:mod:`stlqp.sets.smoothing`, the verifier uses the classes below.
 
-Every ``h`` here is *distance-like* in the sense of :mod:`stlqp.sets.smooth`:
-``|h(x)|`` never exceeds the Euclidean distance from ``x`` to the boundary.
-What holds, proved in each class docstring:
-
-* :class:`NormBall` (``p`` in 1, 2, inf) and :class:`Box`: ``h`` is the exact
-  signed Euclidean distance to the boundary, inside and outside.
-* :class:`Polytope` ``{A x <= b}``: ``h = max_i (a_i.x - b_i)/|a_i|`` is the
-  exact distance inside and a lower bound on it outside.
-* :class:`Intersection`: ``h = max_j h_j`` is distance-like when every part
-  is, and exact inside when every part is exact inside.
-
-The complement of any of these (an obstacle's outside) is
-:class:`stlqp.sets.base.Complement`, which forwards the ``smooth`` flag.
-
-``gradient`` returns a subgradient (the gradient of the active piece, the
-gradient of the distance where that exists) so that code that asks still
-works; these sets are meant for verification, not for CBF/CLF rows.
+Every ``h`` here is distance-like (``|h(x)|`` never exceeds the Euclidean
+distance to the boundary), proved in each class docstring: exact signed
+distance for :class:`NormBall` (``p`` in 1, 2, inf) and :class:`Box`;
+``h = max_i (a_i.x - b_i)/|a_i|``, exact inside and a lower bound outside,
+for :class:`Polytope` ``{A x <= b}``; ``h = max_j h_j`` for
+:class:`Intersection`. Complements are :class:`stlqp.sets.base.Complement`.
+``gradient`` returns a subgradient (that of the active piece), so that code
+that asks still works; these sets are meant for verification, not for
+CBF/CLF rows. See ``docs/method.md``, "Non-smooth sets and smooth inner
+approximations".
 """
 
 from __future__ import annotations
