@@ -5,7 +5,11 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean docs
+
+# MkDocs plugins print banners about MkDocs 2 on every build; these turn them off.
+export NO_MKDOCS_2_WARNING := 1
+export DISABLE_MKDOCS_2_WARNING := true
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,14 +23,23 @@ $(VENV)/.stamp-test: pyproject.toml | $(VENV)/bin/python
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(VENV)/.stamp-core $@
 
+$(VENV)/.stamp-docs: pyproject.toml | $(VENV)/bin/python
+	$(PY) -m pip install --quiet -e '.[docs]'
+	touch $(VENV)/.stamp-core $@
+
 demo: $(VENV)/.stamp-core
 	$(VENV)/bin/stlqp paper all --out $(OUT)
 
+# tests/test_docs.py builds the documentation site with --strict (a dangling link fails).
 test: $(VENV)/.stamp-test
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.stamp-test
 	$(PY) benchmarks/bench_step.py
+
+# The documentation site, into site/ (offline; see mkdocs.yml).
+docs: $(VENV)/.stamp-docs
+	$(VENV)/bin/mkdocs build --strict -d site
 
 clean:
 	rm -rf $(OUT) .pytest_cache
