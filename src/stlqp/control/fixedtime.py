@@ -57,7 +57,7 @@ def _check_mu(mu: float) -> float:
 
 
 def exponents(mu: float) -> tuple[float, float]:
-    """Return ``(gamma1, gamma2) = (1 + 1/mu, 1 - 1/mu)`` (DESIGN.md conventions).
+    """Return ``(gamma1, gamma2) = (1 + 1/mu, 1 - 1/mu)`` (paper, Theorem 2).
 
     Parameters
     ----------
@@ -146,7 +146,7 @@ def settling_time_polyakov(a1: float, a2: float, gamma1: float, gamma2: float) -
 def settling_time_parsegov(a1: float, a2: float, mu: float) -> float:
     """Exact worst-case settling time ``mu pi / (2 sqrt(a1 a2))`` for ``gamma = 1 +- 1/mu``.
 
-    Parsegov, Polyakov, Shcherbakov (2012); NOTES item 3. It is the supremum
+    Parsegov, Polyakov, Shcherbakov (2012). It is the supremum
     over ``V(0)`` of the settling time of ``V' = -a1 V^g1 - a2 V^g2``.
     """
     if a1 <= 0 or a2 <= 0:

@@ -1,16 +1,13 @@
 """Closed-loop simulation with a sampled-data (zero-order hold) controller.
 
-Problem solved
---------------
 The paper's guarantees are for continuous time; a real controller computes
-``u_k = k(t_k, x(t_k))`` every ``dt`` and holds it until the next sample
-(NOTES item 4). This module simulates exactly that: the input is held over
-``[t_k, t_k + dt)`` and the plant ``x' = f(x) + g(x) u_k`` is integrated
-between samples by classical fourth-order Runge-Kutta with ``substeps``
-steps per period (in plain floats through ``ControlAffine.fg_list`` when the
-model provides it), or, for validation, SciPy's adaptive DOP853 with tight
-tolerances. The states at the substeps are kept, so that the verifier sees
-excursions between samples.
+``u_k = k(t_k, x(t_k))`` every ``dt`` and holds it until the next sample.
+This module simulates exactly that: the input is held over ``[t_k, t_k + dt)``
+and the plant ``x' = f(x) + g(x) u_k`` is integrated between samples
+(:mod:`stlqp.sim.integrate`: RK4 with ``substeps`` steps per period, exact
+for linear models, or adaptive DOP853 for validation). The states at the
+substeps are kept, so that the verifier sees excursions between samples.
+See ``docs/method.md`` (Sampled data).
 """
 
 from __future__ import annotations
