@@ -1,32 +1,18 @@
 """The feedback law ``u = k(t, x)``: one QP per control instant, with diagnostics.
 
-Problem solved
---------------
 Given the phases of a mission (paper, Problem 2: on ``[t_i, t_{i+1})`` keep
-some sets and reach others by their deadlines), return the input of the QP of
-:mod:`stlqp.control.qp` for the phase that contains ``t``, and say what happened:
-which rows were active, how much slack the PT-CLF rows needed and which
-settling-time bound that slack still allows (Garg, Arabi, Panagou 2022,
-Lemma 1), the solver status and time.
+some sets and reach others by their deadlines), return the input of the
+phase's QP (its formulation, :mod:`stlqp.control.formulations`; its rows,
+:mod:`stlqp.control.rows`) and say what happened: which rows were active, how
+much slack the PT-CLF rows needed and which settling-time bound that slack
+still allows (Garg, Arabi, Panagou 2022, Lemma 1), the solver status and time.
 
-Failure handling (documented fallback)
---------------------------------------
-The sound formulation relaxes only reach rows, so a solve fails only when the
-keep rows (CBFs) and the input limits conflict, or in ``strict`` / ``paper``
-mode when a PT-CLF row cannot be met. Then the controller solves a
-*least-violation* problem, inputs inside ``A_u v <= b_u``, in two stages:
-first the keep rows stay hard and each reach row gets a nonnegative
-violation variable ``s`` with weight ``1e6 (s + s^2/2)`` (safety is never
-traded for progress); only if that is infeasible (the keep rows themselves
-conflict with the input limits) every task row gets one. The second stage
-is always feasible (the input polytope is checked nonempty). The input is
-returned, the rows with positive violation are reported as the conflicting
-ones, and the multipliers are those of the least-violation solve. In the
-``paper`` formulation the keep rows are left out of the fallback: with a
-free ``lam`` they can always be met, so they are not what failed. Should
-every solve fail, the input of least norm in ``A_u v <= b_u`` is returned.
-The controller never returns NaN; a non-finite state, time, set value or
-Lie derivative raises ``FloatingPointError``.
+When a solve fails the controller returns the input of a least-violation QP
+(keep rows hard and reach rows relaxed first; every row relaxed only if the
+keep rows conflict with the input limits) and names the rows that
+conflicted. It never returns NaN; a non-finite state, time, set value or Lie
+derivative raises ``FloatingPointError``. See ``docs/method.md`` (When the
+QP fails).
 """
 
 from __future__ import annotations

@@ -1,30 +1,15 @@
 """Which prescribed-time guarantees a run actually kept, per reach row.
 
-Problem solved
---------------
 A PT-CLF row of the sound formulation may be relaxed by a slack ``delta``
-(``L_f h + L_g h v <= delta [h]+ - a1 [h]+^g1 - a2 [h]+^g2``; Garg, Arabi and
-Panagou, Automatica 2022, eq. (9)), and a failed QP falls back to the
-least-violation input. The deadline is then no longer guaranteed by the
-gains alone. This module says, for one run and each reach row of each phase
-it went through, what is still guaranteed in continuous time:
-
-* if the row was never relaxed and no fallback step occurred, the gains'
-  settling bound ``T`` (at most the time from the phase start to the deadline,
-  :func:`stlqp.control.fixedtime.gains_for_deadline`) holds from any start: the set is
-  reached by ``start + T <= deadline``;
-* if it was relaxed with slacks ``delta_k <= delta_max``, the comparison system
-  ``V' <= -a1 V^g1 - a2 V^g2 + delta_max V`` still reaches 0 within
-  ``T(delta_max)`` (Lemma 1 there, :func:`stlqp.control.fixedtime.settling_time_with_slack`;
-  infinite when ``delta_max >= 2 sqrt(a1 a2)``), so ``start + T(delta_max)`` is
-  a bound; so is ``t_last + T(0)`` with ``t_last`` the end of the last relaxed
-  step (from then on the row holds unrelaxed, from whatever state). The
-  smaller of the two is reported; it may exceed the deadline;
-* a fallback step voids the bound (the row was not enforced at that step).
-
-These are statements about the continuous-time closed loop under the rows'
-conditions; the sampled-data run is what :mod:`stlqp.logic.verify` measures
-(``reach_times``), and the two are reported side by side.
+(Garg, Arabi and Panagou, Automatica 2022, eq. (9)) and a failed QP falls
+back to the least-violation input; the deadline is then no longer guaranteed
+by the gains alone. For one run and each reach row of each phase it went
+through, this module reports what still holds in continuous time: the gains'
+settling bound if the row was never relaxed; with slacks up to ``delta_max``
+the smaller of ``start + T(delta_max)`` (Lemma 1 there,
+:func:`stlqp.control.fixedtime.settling_time_with_slack`) and ``t_last + T(0)``
+after the last relaxed step; nothing after a fallback step. See
+``docs/method.md`` (Per-run guarantees).
 """
 
 from __future__ import annotations
