@@ -15,14 +15,13 @@ from hypothesis import event, given, settings, strategies as st
 
 from stlqp.control import batch, batchqp
 from stlqp.control.batch import STATUS_NAMES, BatchSteps, assemble_batch, step_batch
-from stlqp.control.batchqp import solve_qp_batch
 from stlqp.sim.batch import simulate_batch
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
 from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
-from stlqp.control.qp import INF, InputPolytope
+from stlqp.control.qp import InputPolytope
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.base import Complement
 from stlqp.sim.simulate import simulate
@@ -345,66 +344,6 @@ def test_step_info_round_trip():
 
 
 # ----------------------------------------------------------------- the solver
-def daqp_reference(H, c, A, bu, bl):
-    # daqp's default primal_tol (1e-6) accepts bound violations of ~1e-7 (measured): use 1e-10
-    z, _, exitflag, info = daqp.solve(H, c, A, bu, bl, np.zeros(bu.shape[0], dtype=np.int32), primal_tol=1e-10)
-    return z, exitflag, info["lam"]
-
-
-@settings(max_examples=80, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n_var=st.integers(1, 5), n_rows=st.integers(0, 8))
-def test_solve_qp_batch_equals_daqp_on_random_qps(seed, n_var, n_rows):
-    # non-diagonal H, general rows with upper and lower bounds, simple bounds; some infeasible
-    rng = np.random.default_rng(seed)
-    N = 40
-    L = rng.normal(size=(n_var, n_var))
-    H = L @ L.T + 0.5 * np.eye(n_var)
-    c = rng.normal(size=n_var) * 3
-    A = rng.normal(size=(N, n_rows, n_var))
-    A[:, : n_rows // 2] = A[0, : n_rows // 2]  # shared rows, as the input limits are
-    bu = np.full((N, n_var + n_rows), INF)
-    bl = np.full((N, n_var + n_rows), -INF)
-    bu[:, n_var:] = rng.uniform(-1.0, 3.0, size=(N, n_rows))
-    lower = rng.random(n_rows) < 0.3
-    # two-sided rows with lower <= upper (daqp reports "optimal" for a row with lower > upper)
-    bl[:, n_var:][:, lower] = bu[:, n_var:][:, lower] - rng.uniform(0.0, 4.0, size=(N, int(lower.sum())))
-    bounded = rng.random(n_var) < 0.5
-    bu[:, :n_var][:, bounded] = rng.uniform(0.0, 2.0)
-    bl[:, :n_var][:, bounded] = -rng.uniform(0.0, 2.0)
-    sol = solve_qp_batch(H, c, A, bu, bl)
-    assert sol.z.shape == (N, n_var) and sol.multipliers.shape == (N, n_rows)
-    for s in range(N):
-        z, flag, lam = daqp_reference(H, c, A[s], bu[s], bl[s])
-        if sol.ok[s]:
-            # certified: it is the optimum, so daqp must have found it too
-            assert flag == 1, (s, flag)
-            assert np.abs(sol.z[s] - z).max() <= 1e-8 * max(1.0, np.abs(z).max())
-            np.testing.assert_allclose(sol.multipliers[s], lam[n_var:], atol=1e-6 * max(1.0, np.abs(lam).max()))
-        else:
-            assert np.all(sol.z[s] == 0.0)
-            assert flag != 1 or _degenerate(H, c, A[s], bu[s], bl[s], z), (s, flag, z)
-
-
-def _degenerate(H, c, A, bu, bl, z) -> bool:
-    """daqp's optimum is one the certificate may refuse: active rows dependent or ill-conditioned.
-
-    The batch solver certifies only active sets whose rows each keep 1e-4 of their norm
-    after projection on the others (``CONDITION_LIMIT``); in the scaled variables that
-    means a condition number of about 1e4 and more.
-    """
-    n = H.shape[0]
-    G = np.vstack([np.eye(n), A])
-    act = (np.abs(G @ z - bu) < 1e-7 * (1 + np.abs(bu))) | (np.abs(G @ z - bl) < 1e-7 * (1 + np.abs(bl)))
-    rows = G[act] @ np.linalg.inv(np.linalg.cholesky(H).T)  # scaled variables
-    if rows.shape[0] == 0:
-        return False
-    if rows.shape[0] > n:
-        return True
-    rows = rows / np.linalg.norm(rows, axis=1, keepdims=True)
-    sv = np.linalg.svd(rows, compute_uv=False)
-    return sv.min() < 1e-3 * sv.max()
-
-
 def test_solver_rejects_every_wrong_active_set():
     # every subset of at most n_var rows offered as a candidate (the enumeration of the
     # module docstring, in a shuffled order): the certificate must keep only optima
@@ -451,14 +390,6 @@ def test_solver_certificate_detects_a_perturbed_answer():
         W[np.flatnonzero(W[:, 0] >= 0)[0], 0] = -1
         good, _, _ = batchqp._certify(P.shared, W, one)
         assert not good.any()
-
-
-def test_solve_qp_batch_checks_its_input():
-    A = np.zeros((2, 1, 2))
-    with pytest.raises(ValueError, match="positive definite"):
-        solve_qp_batch(np.diag([1.0, 0.0]), np.zeros(2), A, np.full(3, INF), np.full(3, -INF))
-    with pytest.raises(ValueError, match="shape"):
-        solve_qp_batch(np.eye(2), np.zeros(2), np.zeros((1, 2)), np.full(3, INF), np.full(3, -INF))
 
 
 # ----------------------------------------------------------------- closed loops

@@ -1,4 +1,27 @@
-"""An exact batched solver for many strictly convex QPs of one structure.
+"""An exact batched solver for ``N`` strictly convex QPs of one structure.
+
+For every state ``s`` the problem is::
+
+    min_z  1/2 z'Hz + c'z    s.t.   g_i' z <= b_i,   i = 1..q
+
+with ``H`` (positive definite) and ``c`` shared by all states, and rows that
+are either shared (input limits, simple bounds) or given per state, batch
+axis last.
+
+The answer does not rest on the search that finds it. For each state an
+active set ``W`` is turned into ``(z, lam)`` by one equality-constrained
+solve and kept only if it passes a KKT certificate: ``g_i'z = b_i`` on
+``W``, every row holds, ``lam >= 0`` on ``W``. ``H`` is positive definite,
+so a certified ``z`` is the unique minimiser. The active sets come from
+candidates tried for all states at once, then from a vectorised
+Goldfarb-Idnani dual active-set search. States without a certificate
+(infeasible, degenerate or ill-conditioned active rows, step cap) come back
+with ``ok`` False, for the caller to solve another way.
+
+Entry points: :func:`solve_qp_batch` (daqp's conventions) and
+:func:`solve_rows` (one-sided rows; :func:`prepare_structure` builds the
+shared part once). Why a certified answer is the optimum, the search, the
+tolerances: ``docs/batch-solver.md``.
 """
 
 from __future__ import annotations
@@ -6,10 +29,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from stlqp.control.qp import INF
 
+from stlqp.control.qp import INF
 
 #: A row ``g.y <= b`` (scaled variables) holds when ``g.y - b <= PRIMAL_TOLERANCE * (1 + |b| + |g|_1 |y|_inf)``.
 PRIMAL_TOLERANCE = 1e-9
@@ -29,9 +53,9 @@ PIVOT_TOLERANCE = 1e-13
 
 
 #: An active set is only certified when each of its rows keeps at least this fraction of its
-#: norm after projection on the others (cond ~ 1 / CONDITION_LIMIT). Worse conditioned QPs (a
-#: slack column -h with h ~ 1e-5 while the slack is used, nearly parallel rows) are solved
-#: by the single path: there daqp's answer (or its "infeasible" and the fallback) is the reference.
+#: norm after projection on the rows before it in the factorisation (shared rows first;
+#: cond ~ 1 / CONDITION_LIMIT). Worse conditioned QPs (a slack column -h with h ~ 1e-5 while
+#: the slack is used, nearly parallel rows) are left uncertified, for the caller's own solver.
 CONDITION_LIMIT = 1e-4
 
 
@@ -47,7 +71,7 @@ class BatchQPSolution(NamedTuple):
         active upper bound, negative on an active lower bound; zero off the
         active set).
     ok : ndarray of bool, shape (N,)
-        The KKT certificate of the module docstring holds: ``z`` is the optimum.
+        The KKT certificate (module docstring, docs/batch-solver.md) holds: ``z`` is the optimum.
     iterations : int
         Active-set steps taken (over the whole batch).
     """
@@ -176,7 +200,7 @@ class _StateRows(NamedTuple):
     cut: NDArray[np.float64]  # (qv, M): b + PRIMAL_TOLERANCE (1 + |b|)
     absrow: NDArray[np.float64]  # (qv, M): PRIMAL_TOLERANCE |g|_1
 
-    def take(self, idx: NDArray[np.intp]) -> "_StateRows":
+    def take(self, idx: NDArray[np.intp]) -> _StateRows:
         """The states ``idx``."""
         return _StateRows(*(np.take(a, idx, axis=-1) for a in self))
 
@@ -207,15 +231,31 @@ def prepare_structure(H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArra
         nz = np.flatnonzero(Ac[ci])
         if nz.size == 1 and abs(Ac[ci, nz[0]]) == 1.0 and np.isfinite(bc[ci]):
             coordinate.append((qv + ci, int(nz[0]), float(Ac[ci, nz[0]])))
-    # start: y0, and with a diagonal H its clipping to the simple bounds (coordinate
-    # rows): a KKT point of that active set with multipliers >= 0, as Goldfarb-Idnani needs
-    K = nv
+    start = _start(y0, -c / hd if diagonal else None, hd, coordinate, table, btab)
+    sparse = tuple(tuple((int(a), float(row[a])) for a in np.flatnonzero(row)) for row in Gc)
+    bc = np.asarray(bc, dtype=float)
+    cut = tuple((bc + PRIMAL_TOLERANCE * (1.0 + np.abs(bc))).tolist())
+    absrow = tuple((PRIMAL_TOLERANCE * np.abs(Gc).sum(axis=1)).tolist())
+    return SharedStructure(
+        Rinv, np.diag(Rinv).copy() if diagonal else None, y0, Gc, bc, table, btab,
+        tuple(coordinate), start, sparse, qv, cut, absrow,
+    )
+
+
+def _start(y0, z0, hd, coordinate, table, btab) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """The search's first active set ``(y, slots, rows, lam, Gram)``, shared by all states.
+
+    ``y0`` (the unconstrained minimiser), and with a diagonal ``H`` (``z0 =
+    -c / diag(H)``, else None) its clipping to the simple bounds (the
+    ``coordinate`` rows it violates): a KKT point of that active set with
+    multipliers ``>= 0``, as Goldfarb-Idnani needs.
+    """
+    K = nv = y0.shape[0]
     y_s = y0.copy()
     slot_s = np.full(K, -1, dtype=np.intp)
     Ns_s = np.zeros((K, nv))
     lam_s = np.zeros(K)
-    if diagonal:
-        z0 = -c / hd
+    if z0 is not None:
         for row, i, sign in coordinate:
             if sign * z0[i] > btab[row] and slot_s[i] < 0:
                 bound = sign * btab[row]
@@ -224,14 +264,7 @@ def prepare_structure(H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArra
                 lam_s[i] = hd[i] * abs(z0[i] - bound)
                 y_s[i] = bound * math.sqrt(hd[i])
     S_s = Ns_s @ Ns_s.T + np.diag((slot_s < 0).astype(float))
-    sparse = tuple(tuple((int(a), float(row[a])) for a in np.flatnonzero(row)) for row in Gc)
-    bc = np.asarray(bc, dtype=float)
-    cut = tuple((bc + PRIMAL_TOLERANCE * (1.0 + np.abs(bc))).tolist())
-    absrow = tuple((PRIMAL_TOLERANCE * np.abs(Gc).sum(axis=1)).tolist())
-    return SharedStructure(
-        Rinv, np.diag(Rinv).copy() if diagonal else None, y0, Gc, bc, table, btab,
-        tuple(coordinate), (y_s, slot_s, Ns_s, lam_s, S_s), sparse, qv, cut, absrow,
-    )
+    return y_s, slot_s, Ns_s, lam_s, S_s
 
 
 def _scale(shared: SharedStructure, Av: NDArray[np.float64], bv: NDArray[np.float64]) -> _ScaledRows:
@@ -246,9 +279,8 @@ def _scale(shared: SharedStructure, Av: NDArray[np.float64], bv: NDArray[np.floa
     return _ScaledRows(shared, _StateRows(Gv, bv, cut, absrow))
 
 
-def _rows_of(P: SharedStructure, rows: NDArray[np.intp], S: _StateRows) -> tuple[NDArray, NDArray]:
-    """Row ``rows[s]`` of each state ``s`` of ``S``: ``(nv, M)`` and its bound ``(M,)``."""
-    Gs, bs = S.G, S.b
+def _rows_of(P: SharedStructure, rows: NDArray[np.intp], Gs: NDArray, bs: NDArray) -> tuple[NDArray, NDArray]:
+    """Row ``rows[s]`` of each state ``s`` (state rows ``Gs`` (qv, nv, M), ``bs`` (qv, M)): ``(nv, M)`` and its bound ``(M,)``."""
     nv = P.nv
     g = np.empty((nv, rows.shape[0]))
     for a in range(nv):
@@ -323,30 +355,44 @@ def _project(ns: list, bb: list, y0: NDArray[np.float64], M: int):
     """
     K, nv = len(ns), len(y0)
     order = sorted(range(K), key=lambda k: not isinstance(ns[k], tuple))  # shared rows first
+    Q, R, ok = _factor(ns, order, nv, M)
+    y, lam = _solve_factored(Q, R, order, bb, y0, M)
+    return y, lam, ok
+
+
+def _dot(u: list, v: list):
+    """``u . v`` of two factor rows, skipping the components that are the float ``0.0``."""
+    s = 0.0
+    for ua, va in zip(u, v):
+        if not (isinstance(ua, float) and ua == 0.0) and not (isinstance(va, float) and va == 0.0):
+            s = s + ua * va
+    return s
+
+
+def _factor(ns: list, order: list[int], nv: int, M: int) -> tuple[list[list], list[list], NDArray[np.bool_]]:
+    """``N' = Q R`` of the rows ``ns`` taken in ``order``, by Gram-Schmidt run twice; :func:`_project`'s ``well_posed``.
+
+    ``Q`` has one row per factor row: ``nv`` components, floats (shared
+    rows) or ``(M,)`` arrays; a dependent or zero row gets a zero ``Q`` row
+    and ``R[j][j] = 1``.
+    """
+    K = len(ns)
     ok = np.ones(M, dtype=bool)
-    Q: list[list] = []  # per factor row: nv components, floats (shared part) or (M,) arrays
+    Q: list[list] = []
     R = [[0.0] * K for _ in range(K)]
     tiny = CONDITION_LIMIT * CONDITION_LIMIT
-
-    def dot(u: list, v: list):
-        s = 0.0
-        for ua, va in zip(u, v):
-            if not (isinstance(ua, float) and ua == 0.0) and not (isinstance(va, float) and va == 0.0):
-                s = s + ua * va
-        return s
-
     for j, k in enumerate(order):
         row = ns[k]
         v = [float(c) for c in row] if isinstance(row, tuple) else [row[a] for a in range(nv)]
-        norm0 = dot(v, v)
+        norm0 = _dot(v, v)
         for _ in range(2):
             for i in range(j):
-                r = dot(Q[i], v)
+                r = _dot(Q[i], v)
                 if isinstance(r, float) and r == 0.0:
                     continue
                 R[i][j] = R[i][j] + r
                 v = [va if (isinstance(qa, float) and qa == 0.0) else va - r * qa for va, qa in zip(v, Q[i])]
-        rr = dot(v, v)
+        rr = _dot(v, v)
         if isinstance(rr, float):  # a shared row, independent of the other shared ones or not
             if norm0 > 0.0 and rr <= tiny * norm0:
                 ok[:] = False
@@ -361,13 +407,19 @@ def _project(ns: list, bb: list, y0: NDArray[np.float64], M: int):
             scale = np.where(good, 1.0 / rjj, 0.0)
             Q.append([c * scale for c in v])
         R[j][j] = rjj
+    return Q, R, ok
+
+
+def _solve_factored(Q: list[list], R: list[list], order: list[int], bb: list, y0: NDArray[np.float64], M: int):
+    """``y = y0 - Q d`` and ``R lam = d`` with ``d = Q'y0 - R^-T b``: ``(y (nv, M), lam (K, M))`` in row order."""
+    K, nv = len(order), len(y0)
     w: list = []  # R' w = b (in factor order)
     for j, k in enumerate(order):
         s = bb[k]
         for i in range(j):
             s = s - R[i][j] * w[i]
         w.append(s / R[j][j])
-    d = [dot(Q[j], [float(c) for c in y0]) - w[j] for j in range(K)]  # Q'y0 - w
+    d = [_dot(Q[j], [float(c) for c in y0]) - w[j] for j in range(K)]  # Q'y0 - w
     y = np.empty((nv, M))
     for a in range(nv):
         c = float(y0[a])
@@ -382,7 +434,7 @@ def _project(ns: list, bb: list, y0: NDArray[np.float64], M: int):
         for i in range(j + 1, K):
             s = s - R[j][i] * lam[order[i]]
         lam[order[j]] = s / R[j][j]
-    return y, lam, ok
+    return y, lam
 
 
 def _certify(P: SharedStructure, W: NDArray[np.intp], S: _StateRows):
@@ -393,7 +445,7 @@ def _certify(P: SharedStructure, W: NDArray[np.intp], S: _StateRows):
     Nw = np.empty((K, nv, M))
     bw = np.empty((K, M))
     for k in range(K):
-        Nw[k], bw[k] = _rows_of(P, np.where(empty[k], P.q, W[k]), S)  # empty: the zero row
+        Nw[k], bw[k] = _rows_of(P, np.where(empty[k], P.q, W[k]), S.G, S.b)  # empty: the zero row
     y, lw, independent = _project([Nw[k] for k in range(K)], [bw[k] for k in range(K)], P.y0, M)
     lw[empty] = 0.0
     return _finish(P, W, y, lw, independent, S)
@@ -415,6 +467,46 @@ def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: _StateRows):
     return good, z, lw, W
 
 
+@dataclass(eq=False)
+class _Search:
+    """The states of a running :func:`_search`, one column each (batch axis last).
+
+    Finished columns stay (``alive`` False) until :meth:`compact` takes them out.
+    """
+
+    run: NDArray[np.intp]  # (M,) each column's index among the states searched
+    G: NDArray[np.float64]  # (qv, nv, M) state rows
+    b: NDArray[np.float64]  # (qv, M) their bounds
+    cut: NDArray[np.float64]  # (qv, M) b + PRIMAL_TOLERANCE (1 + |b|)
+    y: NDArray[np.float64]  # (nv, M) current point, scaled variables
+    slot: NDArray[np.intp]  # (K, M) active row per slot, -1 for an empty slot
+    Ns: NDArray[np.float64]  # (K, nv, M) the active rows (zero in empty slots)
+    lam: NDArray[np.float64]  # (K, M) their multipliers
+    S: NDArray[np.float64]  # (K, K, M) Gram matrix of the active rows (1 on the diagonal of empty slots)
+    alive: NDArray[np.bool_]  # (M,) still searching
+    p: NDArray[np.intp]  # (M,) row being added, -1: choose one
+    t_add: NDArray[np.float64]  # (M,) its multiplier so far
+
+    @classmethod
+    def start(cls, P: SharedStructure, rows: _StateRows) -> _Search:
+        """Every state at the shared first active set ``P.start``."""
+        M = rows.b.shape[1]
+        y_s, slot_s, Ns_s, lam_s, S_s = P.start
+        return cls(
+            np.arange(M), rows.G, rows.b, rows.cut,
+            np.repeat(y_s[:, None], M, axis=1), np.repeat(slot_s[:, None], M, axis=1),
+            np.repeat(Ns_s[:, :, None], M, axis=2), np.repeat(lam_s[:, None], M, axis=1),
+            np.repeat(S_s[:, :, None], M, axis=2),
+            np.ones(M, dtype=bool), np.full(M, -1, dtype=np.intp), np.zeros(M),
+        )
+
+    def compact(self) -> None:
+        """Take the finished columns out of every array."""
+        keep = np.flatnonzero(self.alive)
+        for name in ("run", "G", "b", "cut", "y", "slot", "Ns", "lam", "S", "p", "t_add", "alive"):
+            setattr(self, name, np.take(getattr(self, name), keep, axis=-1))
+
+
 def _search(P: SharedStructure, rows: _StateRows, max_iter: int) -> tuple[NDArray[np.bool_], NDArray[np.intp], int]:
     """Goldfarb-Idnani dual active-set search over a batch of states (their ``rows``).
 
@@ -426,132 +518,183 @@ def _search(P: SharedStructure, rows: _StateRows, max_iter: int) -> tuple[NDArra
     arrays once they are many.
     """
     M0 = rows.b.shape[1]
-    nv, qv, q, K = P.nv, P.qv, P.q, P.nv
-    qc = q - qv
-    thr_c = P.cut  # a row holds when g.y <= b + PRIMAL_TOLERANCE (1 + |b|): never looser than the certificate
-    y_s, slot_s, Ns_s, lam_s, S_s = P.start
-    y = np.repeat(y_s[:, None], M0, axis=1)
-    slot = np.repeat(slot_s[:, None], M0, axis=1)
-    Ns = np.repeat(Ns_s[:, :, None], M0, axis=2)
-    lam = np.repeat(lam_s[:, None], M0, axis=1)
-    S = np.repeat(S_s[:, :, None], M0, axis=2)
-    run = np.arange(M0)
-    alive = np.ones(M0, dtype=bool)
-    p = np.full(M0, -1, dtype=np.intp)  # row being added (-1: choose one)
-    t_add = np.zeros(M0)  # its multiplier so far
+    s = _Search.start(P, rows)
     found = np.zeros(M0, dtype=bool)
-    W_out = np.full((K, M0), -1, dtype=np.intp)
+    W_out = np.full((P.nv, M0), -1, dtype=np.intp)
     steps = 0
-    Gr, br, tr = rows.G, rows.b, rows.cut
     for _ in range(max_iter):
-        n_alive = int(np.count_nonzero(alive))
+        n_alive = int(np.count_nonzero(s.alive))
         if n_alive == 0:
             break
-        if n_alive < 0.6 * run.size:
-            keep = np.flatnonzero(alive)
-            run = run[keep]
-            Gr, br, tr = (np.take(a, keep, axis=-1) for a in (Gr, br, tr))
-            y, slot, Ns, lam, S = (np.take(a, keep, axis=-1) for a in (y, slot, Ns, lam, S))
-            p, t_add, alive = p[keep], t_add[keep], alive[keep]
-        M = run.size
-        need = alive & (p < 0)
-        if need.any():
-            excess = np.empty((q, M))
-            for i in range(qv):
-                e = -tr[i]
-                for a in range(nv):
-                    e = e + Gr[i, a] * y[a]
-                excess[i] = e
-            for ci in range(qc):
-                excess[qv + ci] = P.shared_dot(ci, y) - thr_c[ci]
-            done = need & (excess.max(axis=0) <= 0.0) if q else need
-            if done.any():
-                w = np.flatnonzero(done)
-                found[run[w]] = True
-                for k in range(K):
-                    W_out[k][run[w]] = slot[k][w]
-                alive &= ~done
-                if not alive.any():
-                    break
-            start = np.flatnonzero(need & ~done)
-            if start.size:
-                p[start] = excess[:, start].argmax(axis=0)  # the most violated row
-                t_add[start] = 0.0
+        if n_alive < 0.6 * s.run.size:
+            s.compact()
+        _settle_or_choose(P, s, found, W_out)
+        if not s.alive.any():
+            break
         steps += 1
-        pc = np.where(alive, p, q)  # finished states: the zero row
-        gp, bp = _rows_of(P, pc, _StateRows(Gr, br, tr, tr))
-        empty = slot < 0
-        # direction: lam_W decreases by r per unit of the new multiplier, y moves by dy
-        rhs = np.empty((K, M))
-        for k in range(K):
-            v = Ns[k, 0] * gp[0]
-            for a in range(1, nv):
-                v = v + Ns[k, a] * gp[a]
-            rhs[k] = v
-        rvec, ok = _spd_solve(S, rhs, M)
-        dy = -gp
-        for k in range(K):
-            dy += Ns[k] * rvec[k]
-        gg = gp[0] * gp[0]
-        gy = gp[0] * y[0]
-        for a in range(1, nv):
-            gg = gg + gp[a] * gp[a]
-            gy = gy + gp[a] * y[a]
-        kappa = gg - (rhs * rvec).sum(axis=0)  # |projection of the new row|^2
-        sp = np.maximum(gy - bp, 0.0)
-        has_free = empty[0].copy()
-        for k in range(1, K):
-            has_free |= empty[k]
-        independent = (kappa > DEPENDENCE_TOLERANCE * gg) & has_free
-        t_full = np.where(independent, sp / np.where(independent, kappa, 1.0), np.inf)
-        t_part = np.full(M, np.inf)
-        j_part = np.zeros(M, dtype=np.intp)
-        for k in range(K):
-            blocks = ~empty[k] & (rvec[k] > 0.0)
-            if blocks.any():
-                ratio = np.where(blocks, lam[k] / np.where(blocks, rvec[k], 1.0), np.inf)
-                j_part = np.where(ratio < t_part, k, j_part)
-                t_part = np.minimum(t_part, ratio)
-        stuck = alive & (~ok | (np.isinf(t_full) & np.isinf(t_part)))
-        go = alive & ~stuck
-        full = go & (t_full <= t_part)
-        partial = go & ~full
-        tau = np.where(full, t_full, np.where(partial, t_part, 0.0))
-        y += dy * tau
-        lam -= rvec * tau
-        np.maximum(lam, 0.0, out=lam)
-        t_add += tau
-        if partial.any():  # the blocking row leaves the active set
-            for k in range(K):
-                w = np.flatnonzero(partial & (j_part == k))
-                if not w.size:
-                    continue
-                slot[k][w] = -1
-                lam[k][w] = 0.0
-                for a in range(nv):
-                    Ns[k, a][w] = 0.0
-                for l in range(K):
-                    S[k, l][w] = 0.0
-                    S[l, k][w] = 0.0
-                S[k, k][w] = 1.0
-        if full.any():  # the new row joins it; its Gram entries are the rhs just used
-            fk = _first(empty)
-            for k in range(K):
-                w = np.flatnonzero(full & (fk == k))
-                if not w.size:
-                    continue
-                slot[k][w] = p[w]
-                lam[k][w] = t_add[w]
-                for a in range(nv):
-                    Ns[k, a][w] = gp[a][w]
-                for l in range(K):
-                    v = rhs[l][w]
-                    S[k, l][w] = v
-                    S[l, k][w] = v
-                S[k, k][w] = gg[w]
-            p[full] = -1
-        alive &= ~stuck
+        _step(P, s)
     return found, W_out, steps
+
+
+def _excess(P: SharedStructure, s: _Search) -> NDArray[np.float64]:
+    """``g.y - cut`` of every row at the current points (q, M): positive where a row is violated.
+
+    ``cut = b + PRIMAL_TOLERANCE (1 + |b|)``: never looser than the certificate.
+    """
+    nv, qv = P.nv, P.qv
+    excess = np.empty((P.q, s.y.shape[1]))
+    for i in range(qv):
+        e = -s.cut[i]
+        for a in range(nv):
+            e = e + s.G[i, a] * s.y[a]
+        excess[i] = e
+    for ci, cut in enumerate(P.cut):
+        excess[qv + ci] = P.shared_dot(ci, s.y) - cut
+    return excess
+
+
+def _settle_or_choose(P: SharedStructure, s: _Search, found: NDArray[np.bool_], W_out: NDArray[np.intp]) -> None:
+    """For the states with no row being added: finish those where every row holds, else pick the most violated row.
+
+    Finished states get ``found`` and their active set in ``W_out`` (both
+    indexed like the batch searched) and stop being ``alive``.
+    """
+    need = s.alive & (s.p < 0)
+    if not need.any():
+        return
+    excess = _excess(P, s)
+    done = need & (excess.max(axis=0) <= 0.0) if P.q else need
+    if done.any():
+        w = np.flatnonzero(done)
+        found[s.run[w]] = True
+        for k in range(W_out.shape[0]):
+            W_out[k][s.run[w]] = s.slot[k][w]
+        s.alive &= ~done
+    start = np.flatnonzero(need & ~done)
+    if start.size:
+        s.p[start] = excess[:, start].argmax(axis=0)
+        s.t_add[start] = 0.0
+
+
+def _step(P: SharedStructure, s: _Search) -> None:
+    """One step towards adding row ``p`` in every running state: a full step (it joins), a partial one, or stuck.
+
+    The new row's multiplier grows by ``tau``; the active multipliers move
+    by ``-r tau`` and ``y`` by ``dy tau``. A full step makes the new row
+    hold with equality; a partial step stops where an active multiplier
+    reaches zero, and that row leaves. A state with neither (a dependent
+    row no multiplier blocks: infeasible) or with a singular Gram matrix
+    stops searching, not found.
+    """
+    pc = np.where(s.alive, s.p, P.q)  # finished states: the zero row
+    gp, bp = _rows_of(P, pc, s.G, s.b)
+    empty = s.slot < 0
+    rhs, rvec, ok, dy = _direction(s, gp)
+    gg, t_full, t_part, j_part = _step_lengths(s, gp, bp, rhs, rvec, empty)
+    stuck = s.alive & (~ok | (np.isinf(t_full) & np.isinf(t_part)))
+    go = s.alive & ~stuck
+    full = go & (t_full <= t_part)
+    partial = go & ~full
+    tau = np.where(full, t_full, np.where(partial, t_part, 0.0))
+    s.y += dy * tau
+    s.lam -= rvec * tau
+    np.maximum(s.lam, 0.0, out=s.lam)
+    s.t_add += tau
+    if partial.any():
+        _drop_blocking(s, partial, j_part)
+    if full.any():
+        _add_row(s, full, empty, gp, rhs, gg)
+    s.alive &= ~stuck
+
+
+def _direction(s: _Search, gp: NDArray[np.float64]):
+    """``(rhs, r, ok, dy)`` for the new rows ``gp`` (nv, M): ``rhs = N_W g``, ``S r = rhs``, ``dy = N_W' r - g``.
+
+    ``ok`` is False where the Gram matrix ``S`` is singular to working precision.
+    """
+    K, nv, M = s.Ns.shape
+    rhs = np.empty((K, M))
+    for k in range(K):
+        v = s.Ns[k, 0] * gp[0]
+        for a in range(1, nv):
+            v = v + s.Ns[k, a] * gp[a]
+        rhs[k] = v
+    rvec, ok = _spd_solve(s.S, rhs, M)
+    dy = -gp
+    for k in range(K):
+        dy += s.Ns[k] * rvec[k]
+    return rhs, rvec, ok, dy
+
+
+def _step_lengths(s: _Search, gp, bp, rhs, rvec, empty):
+    """``(|g|^2, t_full, t_part, j_part)`` of the step along :func:`_direction`.
+
+    ``t_full`` makes the new row hold with equality (``inf`` when it depends
+    on the active rows or no slot is free); ``t_part`` is where the first
+    active multiplier, in slot ``j_part``, reaches zero (``inf``: none decreases).
+    """
+    K, nv, M = s.Ns.shape
+    gg = gp[0] * gp[0]
+    gy = gp[0] * s.y[0]
+    for a in range(1, nv):
+        gg = gg + gp[a] * gp[a]
+        gy = gy + gp[a] * s.y[a]
+    kappa = gg - (rhs * rvec).sum(axis=0)  # |projection of the new row|^2
+    sp = np.maximum(gy - bp, 0.0)
+    has_free = empty[0].copy()
+    for k in range(1, K):
+        has_free |= empty[k]
+    independent = (kappa > DEPENDENCE_TOLERANCE * gg) & has_free
+    t_full = np.where(independent, sp / np.where(independent, kappa, 1.0), np.inf)
+    t_part = np.full(M, np.inf)
+    j_part = np.zeros(M, dtype=np.intp)
+    for k in range(K):
+        blocks = ~empty[k] & (rvec[k] > 0.0)
+        if blocks.any():
+            ratio = np.where(blocks, s.lam[k] / np.where(blocks, rvec[k], 1.0), np.inf)
+            j_part = np.where(ratio < t_part, k, j_part)
+            t_part = np.minimum(t_part, ratio)
+    return gg, t_full, t_part, j_part
+
+
+def _drop_blocking(s: _Search, partial: NDArray[np.bool_], j_part: NDArray[np.intp]) -> None:
+    """The row in slot ``j_part`` leaves the active set of each state ``partial``."""
+    K, nv = s.Ns.shape[:2]
+    for k in range(K):
+        w = np.flatnonzero(partial & (j_part == k))
+        if not w.size:
+            continue
+        s.slot[k][w] = -1
+        s.lam[k][w] = 0.0
+        for a in range(nv):
+            s.Ns[k, a][w] = 0.0
+        for l in range(K):
+            s.S[k, l][w] = 0.0
+            s.S[l, k][w] = 0.0
+        s.S[k, k][w] = 1.0
+
+
+def _add_row(s: _Search, full, empty, gp, rhs, gg) -> None:
+    """Row ``p`` joins the active set of each state ``full``, in its first ``empty`` slot.
+
+    Its Gram entries are ``rhs`` and ``gg``, just computed for the step.
+    """
+    K, nv = s.Ns.shape[:2]
+    fk = _first(empty)
+    for k in range(K):
+        w = np.flatnonzero(full & (fk == k))
+        if not w.size:
+            continue
+        s.slot[k][w] = s.p[w]
+        s.lam[k][w] = s.t_add[w]
+        for a in range(nv):
+            s.Ns[k, a][w] = gp[a][w]
+        for l in range(K):
+            v = rhs[l][w]
+            s.S[k, l][w] = v
+            s.S[l, k][w] = v
+        s.S[k, k][w] = gg[w]
+    s.p[full] = -1
 
 
 #: Batches at least this large first learn their common active sets from a sample.
@@ -575,7 +718,7 @@ def active_sets(W: NDArray[np.intp], ok: NDArray[np.bool_], limit: int = _CANDID
     key = sets[0].astype(np.int64)
     for k in range(1, sets.shape[0]):
         key = key * base + sets[k]
-    keys, first, counts = np.unique(key, return_index=True, return_counts=True)
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
     threshold = max(1, int(0.02 * cols.size))
     order = np.argsort(-counts, kind="stable")[:limit]
     return tuple(
@@ -610,64 +753,88 @@ def solve_rows(
     (:func:`_search`), whose active sets are then certified.
     """
     qv, nv, N = Av.shape
-    K = nv
     if shared is None:
         shared = prepare_structure(H, c, Ac, bc, qv)
     P = _scale(shared, Av, bv)
     if max_iter is None:
         max_iter = 3 * (shared.q + nv) + 10
-    z_out = np.zeros((nv, N))
-    lam_out = np.zeros((K, N))
-    active = np.full((K, N), -1, dtype=np.intp)
-    ok_out = np.zeros(N, dtype=bool)
+    out = _Answers(nv, N)
     steps = 0
-
-    def record(idx, good, z, lw, W) -> None:
-        sel = np.flatnonzero(good)
-        w = idx[sel]
-        ok_out[w] = True
-        for a in range(nv):
-            z_out[a][w] = z[a][sel]
-        for k in range(K):
-            lam_out[k][w] = lw[k][sel]
-            active[k][w] = W[k][sel]
-
     todo = np.arange(N)
-    cands = tuple(
-        rows for rows in candidates
-        if len(rows) <= K and len(set(rows)) == len(rows) and all(0 <= r < shared.q for r in rows)
-    )
+    cands = _usable(candidates, nv, shared.q)
     if not cands and N >= LEARN_BATCH:
-        sample = np.linspace(0, N - 1, _SAMPLE).astype(np.intp)
-        Rs = P.rows.take(sample)
-        found, W, steps = _search(shared, Rs, max_iter)
-        good = np.zeros(sample.size, dtype=bool)
-        if found.any():
-            f = np.flatnonzero(found)
-            g, z, lw = _certify(shared, W[:, f], Rs.take(f))
-            good[f] = g
-            record(sample[f], g, z, lw, W[:, f])
-        cands = active_sets(W, good)
-        todo = np.setdiff1d(todo, sample[good], assume_unique=True)
+        cands, settled, steps = _learn(shared, P.rows, max_iter, out)
+        todo = np.setdiff1d(todo, settled, assume_unique=True)
     Rt = P.rows.take(todo) if todo.size < N else P.rows
-    for rows in cands:
-        if todo.size == 0:
-            break
-        good, z, lw, W = _certify_fixed(shared, rows, Rt)
-        if good.any():
-            record(todo, good, z, lw, W)
-            rest = np.flatnonzero(~good)
-            todo = todo[rest]
-            Rt = Rt.take(rest)
+    todo, Rt = _try_candidates(shared, cands, todo, Rt, out)
     searched = int(todo.size)
     if todo.size:
-        found, W, n = _search(shared, Rt, max_iter)
-        steps += n
-        if found.any():
-            f = np.flatnonzero(found)
-            g, z, lw = _certify(shared, W[:, f], Rt.take(f))
-            record(todo[f], g, z, lw, W[:, f])
-    return _Certified(z_out.T, active, lam_out, ok_out, steps, searched)
+        steps += _search_and_certify(shared, Rt, todo, max_iter, out)[2]
+    return _Certified(out.z.T, out.active, out.lam, out.ok, steps, searched)
+
+
+class _Answers:
+    """The certified answers of :func:`solve_rows`, collected stage by stage (batch axis last)."""
+
+    def __init__(self, nv: int, N: int) -> None:
+        K = nv
+        self.z = np.zeros((nv, N))
+        self.lam = np.zeros((K, N))
+        self.active = np.full((K, N), -1, dtype=np.intp)
+        self.ok = np.zeros(N, dtype=bool)
+
+    def record(self, idx, good, z, lw, W) -> None:
+        """Store the states ``idx[good]`` (columns ``good`` of ``z``, ``lw``, ``W``)."""
+        sel = np.flatnonzero(good)
+        w = idx[sel]
+        self.ok[w] = True
+        for a in range(self.z.shape[0]):
+            self.z[a][w] = z[a][sel]
+        for k in range(self.lam.shape[0]):
+            self.lam[k][w] = lw[k][sel]
+            self.active[k][w] = W[k][sel]
+
+
+def _usable(candidates: tuple[tuple[int, ...], ...], K: int, q: int) -> tuple[tuple[int, ...], ...]:
+    """The candidate active sets that can be one: at most ``K`` distinct rows among ``0..q-1``."""
+    return tuple(
+        rows for rows in candidates
+        if len(rows) <= K and len(set(rows)) == len(rows) and all(0 <= r < q for r in rows)
+    )
+
+
+def _search_and_certify(shared: SharedStructure, rows: _StateRows, idx: NDArray[np.intp], max_iter: int, out: _Answers):
+    """Search the states ``idx`` (their ``rows``), certify what it found and record it: ``(good, W, steps)``."""
+    found, W, steps = _search(shared, rows, max_iter)
+    good = np.zeros(idx.size, dtype=bool)
+    if found.any():
+        f = np.flatnonzero(found)
+        g, z, lw = _certify(shared, W[:, f], rows.take(f))
+        good[f] = g
+        out.record(idx[f], g, z, lw, W[:, f])
+    return good, W, steps
+
+
+def _learn(shared: SharedStructure, rows: _StateRows, max_iter: int, out: _Answers):
+    """Solve a sample of ``_SAMPLE`` states: ``(its frequent active sets, the states settled, steps)``."""
+    N = rows.b.shape[1]
+    sample = np.linspace(0, N - 1, _SAMPLE).astype(np.intp)
+    good, W, steps = _search_and_certify(shared, rows.take(sample), sample, max_iter, out)
+    return active_sets(W, good), sample[good], steps
+
+
+def _try_candidates(shared: SharedStructure, cands, todo: NDArray[np.intp], rows: _StateRows, out: _Answers):
+    """Each active set of ``cands`` for all states ``todo`` at once; returns the states left and their rows."""
+    for W in cands:
+        if todo.size == 0:
+            break
+        good, z, lw, Wk = _certify_fixed(shared, W, rows)
+        if good.any():
+            out.record(todo, good, z, lw, Wk)
+            rest = np.flatnonzero(~good)
+            todo = todo[rest]
+            rows = rows.take(rest)
+    return todo, rows
 
 
 def solve_qp_batch(
@@ -683,9 +850,9 @@ def solve_qp_batch(
 
     Each problem is ``min 1/2 z'Hz + c'z  s.t.  blower <= [I; A_s] z <= bupper_s``
     (daqp's convention: the first ``n_var`` bounds are simple bounds on ``z``),
-    with ``H`` and ``c`` shared. See the module docstring for the method and
-    why a certified answer is the exact optimum. Rows (and bounds) that are
-    the same in every state are handled as shared data.
+    with ``H`` and ``c`` shared. ``docs/batch-solver.md`` describes the method
+    and why a certified answer is the exact optimum. Rows (and bounds) that
+    are the same in every state are handled as shared data.
 
     Parameters
     ----------
@@ -710,12 +877,25 @@ def solve_qp_batch(
     ValueError
         If ``H`` is not symmetric positive definite or shapes disagree.
     """
+    H, c, A = _checked(H, cost, A)
+    N, n_rows, nv = A.shape
+    bu = np.broadcast_to(np.asarray(bupper, dtype=float), (N, nv + n_rows))
+    bl = np.broadcast_to(np.asarray(blower, dtype=float), (N, nv + n_rows))
+    if N == 0:
+        return BatchQPSolution(np.zeros((0, nv)), np.zeros((0, n_rows)), np.zeros(0, dtype=bool), 0)
+    Av, bv, Ac, bc, kinds = _one_sided_rows(A, bu, bl)
+    res = solve_rows(H, c, Av, bv, Ac, bc, max_iter=max_iter)
+    return BatchQPSolution(res.z, _general_multipliers(res, kinds, n_rows), res.ok, res.iterations)
+
+
+def _checked(H: ArrayLike, cost: ArrayLike, A: ArrayLike):
+    """``H``, ``c``, ``A`` of :func:`solve_qp_batch` as float arrays, checked (ValueError)."""
     H = np.asarray(H, dtype=float)
     c = np.asarray(cost, dtype=float).reshape(-1)
     A = np.asarray(A, dtype=float)
     if A.ndim != 3:
         raise ValueError(f"A must have shape (N, n_rows, n_var), got {A.shape}")
-    N, n_rows, nv = A.shape
+    nv = A.shape[2]
     if H.shape != (nv, nv) or c.shape != (nv,):
         raise ValueError(f"H must be ({nv}, {nv}) and cost ({nv},), got {H.shape} and {c.shape}")
     if not np.allclose(H, H.T, rtol=0.0, atol=1e-14 * max(1.0, float(np.abs(H).max()))):
@@ -724,11 +904,18 @@ def solve_qp_batch(
         np.linalg.cholesky(H)
     except np.linalg.LinAlgError:
         raise ValueError("H must be positive definite (use the single-state path otherwise)") from None
-    bu = np.broadcast_to(np.asarray(bupper, dtype=float), (N, nv + n_rows))
-    bl = np.broadcast_to(np.asarray(blower, dtype=float), (N, nv + n_rows))
-    if N == 0:
-        return BatchQPSolution(np.zeros((0, nv)), np.zeros((0, n_rows)), np.zeros(0, dtype=bool), 0)
-    # one-sided rows g z <= b: general rows (upper, then negated lower), then simple bounds
+    return H, c, A
+
+
+def _one_sided_rows(A: NDArray[np.float64], bu: NDArray[np.float64], bl: NDArray[np.float64]):
+    """daqp's two-sided rows as one-sided rows ``g z <= b`` for :func:`solve_rows`: ``(Av, bv, Ac, bc, kinds)``.
+
+    General rows (upper, then negated lower), then simple bounds; rows with
+    infinite bounds only are dropped; rows the same in every state are shared
+    (``Ac``, ``bc``), after the others (``Av``, ``bv``). ``kinds[i]`` is
+    ``(general row j or -1 for a simple bound, sign)`` of one-sided row ``i``.
+    """
+    N, n_rows, nv = A.shape
     G_all = [A[:, j] for j in range(n_rows)] + [-A[:, j] for j in range(n_rows)]
     b_all = [bu[:, nv + j] for j in range(n_rows)] + [-bl[:, nv + j] for j in range(n_rows)]
     kinds = [(j, 1.0) for j in range(n_rows)] + [(j, -1.0) for j in range(n_rows)]
@@ -754,13 +941,18 @@ def solve_qp_batch(
     bv = np.stack(var_b, axis=0) if var_b else np.zeros((0, N))
     Ac = np.array(sh_G).reshape(-1, nv)
     bc = np.array(sh_b, dtype=float).reshape(-1)
-    res = solve_rows(H, c, Av, bv, Ac, bc, max_iter=max_iter)
-    row_j = np.array([j for j, _ in var_kind + sh_kind] + [-1], dtype=np.intp)
-    row_sign = np.array([sign for _, sign in var_kind + sh_kind] + [0.0])
+    return Av, bv, Ac, bc, var_kind + sh_kind
+
+
+def _general_multipliers(res: _Certified, kinds: list[tuple[int, float]], n_rows: int) -> NDArray[np.float64]:
+    """The multipliers of daqp's general rows (N, n_rows) from the active one-sided rows of ``res``."""
+    N = res.z.shape[0]
+    row_j = np.array([j for j, _ in kinds] + [-1], dtype=np.intp)
+    row_sign = np.array([sign for _, sign in kinds] + [0.0])
     multipliers = np.zeros((N, n_rows))
     states = np.arange(N)
     for k in range(res.active.shape[0]):
         j = row_j[res.active[k]]  # empty slots (-1) map to the sentinel -1
         on = j >= 0
         np.add.at(multipliers, (states[on], j[on]), row_sign[res.active[k, on]] * res.lam[k, on])
-    return BatchQPSolution(res.z, multipliers, res.ok, res.iterations)
+    return multipliers
