@@ -1,4 +1,4 @@
-"""stlqp.control.batch against the one-at-a-time path: assembly, the certified batch solver, steps, closed loops.
+"""stlqp.control.batch and stlqp.sim.batch against the one-at-a-time path: assembly, steps, closed loops.
 
 The reference is always the code the batch path replaces: ``Controller.assemble``
 and ``Controller.step`` state by state (daqp), ``simulate`` run once per
@@ -346,7 +346,7 @@ def test_step_info_round_trip():
 # ----------------------------------------------------------------- the solver
 def test_solver_rejects_every_wrong_active_set():
     # every subset of at most n_var rows offered as a candidate (the enumeration of the
-    # module docstring, in a shuffled order): the certificate must keep only optima
+    # docs/batch-solver.md, in a shuffled order): the certificate must keep only optima
     c = scenario2()
     rng = np.random.default_rng(5)
     X = np.array([10.0, 5.0]) + rng.uniform(-10.0, 10.0, size=(300, 2))

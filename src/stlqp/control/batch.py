@@ -373,11 +373,11 @@ def step_batch(controller: Controller, t: float, X: ArrayLike) -> tuple[NDArray[
 
     The same as ``[controller.step(t, x) for x in X]`` (to rounding, about
     ``1e-13``), computed with the batched assembly and the certified batch
-    solver of the module docstring. States the batch solver does not
+    solver (:mod:`stlqp.control.batchqp`, docs/batch-solver.md). States the batch solver does not
     certify (infeasible QPs, degenerate ones, active rows conditioned worse
     than ``1 / CONDITION_LIMIT``) are re-solved with ``controller.step``, in
     order, so they get exactly the single path's input and fallback
-    (``info.single``). The ``paper`` formulation (singular Hessian) goes
+    (``info.single``). A formulation that is not strictly convex (the paper's) goes
     through ``controller.step`` for every state.
 
     Parameters
