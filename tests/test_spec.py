@@ -22,11 +22,11 @@ from stlqp.control.qp import InputPolytope
 from stlqp.logic.schedule import build_schedule
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.base import Complement
+from stlqp.sets.expression import ExpressionSet
 from stlqp.sim.simulate import simulate
 from stlqp.io.spec import (
     DEFAULTS,
     SET_KINDS,
-    ExpressionSet,
     default_t_final,
     load_spec,
     packaged_scenarios,

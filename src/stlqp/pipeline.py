@@ -28,8 +28,6 @@ from stlqp.sim.simulate import simulate
 __all__ = ["build", "run", "plan_runs"]
 
 
-
-
 def build(
     problem: Problem,
     *,
@@ -112,12 +110,7 @@ def run(
     ValueError
         For a bad ``dt``.
     """
-    states = problem.x0 if x0s is None else tuple(problem.check_x0(x, f"x0[{i}]") for i, x in enumerate(x0s))
-    if not states:
-        raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec (or --x0)")
-    step = problem.dt if dt is None else float(dt)
-    if not (math.isfinite(step) and 0 < step < problem.t_final):
-        raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
+    states, step = _states_and_step(problem, x0s, dt)
     if schedule is None:
         _, schedule = build(problem, initial_states=states)
     if plans is None:
@@ -133,6 +126,19 @@ def run(
     return out
 
 
+def _states_and_step(
+    problem: Problem, x0s: Sequence[ArrayLike] | None, dt: float | None
+) -> tuple[tuple[tuple[float, ...], ...], float]:
+    """The checked initial states and control period of :func:`run`."""
+    states = problem.x0 if x0s is None else tuple(problem.check_x0(x, f"x0[{i}]") for i, x in enumerate(x0s))
+    if not states:
+        raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec (or --x0)")
+    step = problem.dt if dt is None else float(dt)
+    if not (math.isfinite(step) and 0 < step < problem.t_final):
+        raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
+    return states, step
+
+
 def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
     """The controller phases for each initial state (automatic bridging, :mod:`stlqp.plan.planning`).
 
@@ -141,6 +147,19 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
     e.g. a window too short for the detour), the direct schedule is used and
     the reason is kept in :attr:`~stlqp.plan.planning.BridgedPlan.note` (shown by
     ``stlqp check`` and in ``report.json``).
+
+    Parameters
+    ----------
+    problem : Problem
+    schedule : Schedule
+        The schedule from :func:`build`.
+    x0s : sequence of array_like
+        The initial states.
+
+    Returns
+    -------
+    tuple of BridgedPlan
+        One per initial state, in order.
     """
     plans = []
     for x0 in x0s:
