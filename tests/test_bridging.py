@@ -28,10 +28,10 @@ from stlqp.plan.bridging import (
     Bridge,
     BridgeError,
     ball_overlap_depth,
-    draw_bridge,
     guaranteed_speed,
     plan_bridge,
 )
+from stlqp.io.figures.bridges import draw_bridge
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
 from stlqp.data.phases import KeepTask, Phase, ReachTask

@@ -3,26 +3,25 @@
 Problem solved
 --------------
 A CLF-CBF QP drives the state straight at its target and can stall against
-an obstacle in the way: the barrier row of the obstacle and the PT-CLF row of
-the target cancel at a point of the obstacle's boundary (measured in
-``tests/test_bridging.py``: a start on the axis of a disk obstacle, or any
-start behind a wall). :mod:`stlqp.plan.bridging` plans a chain of overlapping
-balls inside the region to keep, from a start to the target, with a time
-split that each leg can meet under the input limits; this module decides
-*where* a chain is needed and splices its phases into a schedule.
+an obstacle in the way: the obstacle's barrier row and the target's PT-CLF
+row cancel on the obstacle's boundary (shown in ``tests/test_bridging.py``:
+a start on the axis of a disk obstacle, or behind a wall).
+:mod:`stlqp.plan.bridging` plans a chain of balls around the obstacle; this
+module decides *where* a chain is needed and splices its phases into a schedule.
 
-Rule. For every phase ``[t_i, t_{i+1})`` with exactly one reach row whose
-deadline is the phase end (the paper's chain, Theorem 5), take the start
-point (``x0`` for the first phase that reaches anything, otherwise the
-deepest point of the previous phase's target) and the target's deepest
-point. If the straight segment between them comes closer than ``clearance``
-to the boundary of what the phase keeps (the intersection of its keep sets,
-all distance-like), the phase is replaced by the chain's phases
-(:meth:`stlqp.plan.bridging.Bridge.phases`), which keep the same sets plus the
-bridge ball being crossed and reach the next ball by its deadline; the last
-one reaches the phase's own target by the phase's deadline. Phases with an
-unobstructed segment are left as they are, so problems without obstacles
-get exactly the schedule of :func:`stlqp.logic.schedule.build_schedule`.
+Key idea
+--------
+A phase with one reach row due at the phase end (the chain of Garg and
+Panagou, CDC 2019, Theorem 5) is *blocked* when the straight segment from its
+start point (``x0``, or the deepest point of the previous target) to the
+deepest point of its target comes closer than ``clearance`` to the boundary
+of what the phase keeps. A blocked phase is replaced by the chain's phases
+(:meth:`stlqp.plan.bridging.Bridge.phases`), the last one reaching the
+phase's own target by its deadline; every other phase is left as it is, so a
+problem without obstacles gets exactly the schedule of
+:func:`stlqp.logic.schedule.build_schedule`.
+
+The rule in full: ``docs/bridging.md`` (Where a chain is needed); see docs/method.md (Bridging).
 """
 
 from __future__ import annotations
@@ -32,13 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.plan.bridging import Bridge, plan_bridge
 from stlqp.control.options import ControllerOptions
-from stlqp.data.phases import Phase
-from stlqp.sets.nonsmooth import Intersection
 from stlqp.control.qp import InputPolytope
+from stlqp.data.phases import Phase, ReachTask
 from stlqp.logic.schedule import Schedule, intersection_depth
+from stlqp.plan.bridging import Bridge, plan_bridge
 from stlqp.sets.base import Set
+from stlqp.sets.nonsmooth import Intersection
 
 __all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]
 
@@ -69,18 +68,55 @@ class BridgedPlan:
 
 
 def segment_clearance(region: Set, start: ArrayLike, end: ArrayLike, samples: int = 200) -> float:
-    """Smallest depth ``-h`` of ``region`` along the segment from ``start`` to ``end``."""
+    """Smallest depth ``-h`` of ``region`` along the segment from ``start`` to ``end``.
+
+    Parameters
+    ----------
+    region : Set
+        The region (distance-like ``h``: the depth bounds the distance to its
+        boundary, docs/method.md, Conventions).
+    start, end : array_like, shape (n,)
+        The segment's ends.
+    samples : int, default 200
+        Equally spaced points checked, both ends included.
+
+    Returns
+    -------
+    float
+        ``min_s -h(start + s (end - start))`` over the samples; negative when
+        the segment leaves the region.
+    """
     start, end = np.asarray(start, float), np.asarray(end, float)
     s = np.linspace(0.0, 1.0, samples)[:, None]
     return float(-region.value(start + s * (end - start)).max())
 
 
 def _deepest_point(region: Set) -> NDArray[np.float64]:
+    """The region's centre when it lies inside, else the deepest point :func:`intersection_depth` finds."""
     centre = getattr(region, "center", None)
     if centre is not None and float(region.value(np.asarray(centre, float))) < 0:
         return np.asarray(centre, float)
     _, witness = intersection_depth([region])
     return np.asarray(witness, float)
+
+
+def _bridgeable(phase: Phase) -> bool:
+    """One reach row due at the phase end and something to keep: a link of the paper's chain (Theorem 5)."""
+    return len(phase.reach) == 1 and bool(phase.keep) and phase.reach[0].deadline == phase.end
+
+
+def _kept_region(phase: Phase) -> Set:
+    """What the phase keeps: its keep set, or the intersection of its keep sets."""
+    return phase.keep[0].region if len(phase.keep) == 1 else Intersection(tuple(t.region for t in phase.keep))
+
+
+def _bridge_target(task: ReachTask) -> Set:
+    """The set the chain ends in: the exact goal when it is smooth, else the task's smooth target.
+
+    :meth:`stlqp.plan.bridging.Bridge.phases` tightens the chain's last set by
+    the margin itself, so the exact goal is preferred to the already tightened target.
+    """
+    return task.goal if task.goal is not None and task.goal.smooth else task.target
 
 
 def plan_phases(
@@ -91,7 +127,7 @@ def plan_phases(
     *,
     clearance: float = 0.1,
 ) -> BridgedPlan:
-    """The schedule's phases with blocked reach phases replaced by bridge chains (module docstring).
+    """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
     Parameters
     ----------
@@ -105,18 +141,28 @@ def plan_phases(
         The CBF gain enters the leg times.
     clearance : float
         Least depth the straight way must keep in the kept region to count as clear.
+
+    Returns
+    -------
+    BridgedPlan
+        The phases, and the bridges with the index of the schedule phase each replaces.
+
+    Raises
+    ------
+    BridgeError
+        When a blocked phase admits no chain (from :func:`stlqp.plan.bridging.plan_bridge`).
     """
     phases: list[Phase] = []
     bridges: list[tuple[int, Bridge]] = []
     position = np.asarray(x0, dtype=float)
     for k, phase in enumerate(schedule.phases):
-        if len(phase.reach) != 1 or not phase.keep or phase.reach[0].deadline != phase.end:
+        if not _bridgeable(phase):
             phases.append(phase)
             for task in phase.reach:
                 position = _deepest_point(task.target)
             continue
         task = phase.reach[0]
-        keep_region = phase.keep[0].region if len(phase.keep) == 1 else Intersection(tuple(t.region for t in phase.keep))
+        keep_region = _kept_region(phase)
         goal = _deepest_point(task.target)
         inside_already = float(task.target.value(position)) <= 0.0
         if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
@@ -124,9 +170,8 @@ def plan_phases(
             position = goal
             continue
         bridge = plan_bridge(
-            position, task.goal if task.goal is not None and task.goal.smooth else task.target, keep_region,
-            window=(phase.start, phase.end), input_limits=input_limits, clearance=clearance,
-            margin=schedule.margin, cbf_gain=options.cbf_gain,
+            position, _bridge_target(task), keep_region, window=(phase.start, phase.end), input_limits=input_limits,
+            clearance=clearance, margin=schedule.margin, cbf_gain=options.cbf_gain,
         )
         phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
         bridges.append((k, bridge))
