@@ -268,7 +268,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from stlqp.io.report import format_table, report_dict, report_json, save_trajectories, write_figures
+    from stlqp.io.report import format_table, report_dict, report_json, save_trajectories
     from stlqp.pipeline import build, plan_runs, run
     from stlqp.io.spec import load_spec
 
@@ -304,6 +304,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     written[0].write_text(text, encoding="utf-8")
     written.append(save_trajectories(out_dir / "trajectories.npz", problem, results))
     if not args.no_plot:
+        from stlqp.io.figures.runs import write_figures  # Matplotlib only when drawing
+
         written.extend(write_figures(out_dir, problem, schedule, results, plans))
     if args.json:
         sys.stdout.write(text)

@@ -375,53 +375,20 @@ def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> li
             cluster.close()
 
 
-def _histogram_bins(values: NDArray[np.float64]) -> NDArray[np.float64] | int:
-    """Bin edges that show every run, also when all robustness values (nearly) coincide.
-
-    Matplotlib's automatic range for values that agree to 1e-11 (every run of
-    scenario 2 ends at the reach margin 0.05) makes bins narrower than a pixel,
-    so the bars vanish; only then is the range widened (by 1 % of the
-    magnitude, at least 5e-4, on each side). The line at 0 keeps 0 in view.
-    """
-    if values.size == 0:
-        return 10
-    bins = min(60, max(10, int(np.sqrt(values.size))))
-    lo, hi = float(values.min()), float(values.max())
-    floor = max(1e-6 * max(abs(lo), abs(hi)), 1e-9)
-    if hi - lo > floor:  # a real spread: Matplotlib's range is fine
-        return bins
-    half = max(0.01 * max(abs(lo), abs(hi)), 5e-4)  # all (nearly) equal: one visible bar
-    return np.linspace(lo - half, hi + half, bins + 1)
-
-
 def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
-    """``sweep.json`` and ``robustness_hist.png`` under ``out_dir``."""
-    from matplotlib.figure import Figure
-    from matplotlib.ticker import MaxNLocator
+    """``sweep.json`` and ``robustness_hist.png`` (:mod:`stlqp.io.figures.sweep`) under ``out_dir``."""
+    from stlqp.io.figures.common import save
+    from stlqp.io.figures.sweep import robustness_histogram
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "sweep.json"
     path.write_text(json.dumps(report.to_dict(), indent=2))
-    rob = np.array([r.robustness for r in report.records])
-    fig = Figure(figsize=(8, 4.5), layout="constrained")
-    ax = fig.subplots()
-    finite = rob[np.isfinite(rob)]
-    ax.hist(finite, bins=_histogram_bins(finite), color="#4c72b0", alpha=0.85, edgecolor="white", linewidth=0.5)
-    ax.axvline(0.0, color="#d62728", ls="--", label="robustness 0 (boundary)")
-    ax.set_xlabel("robustness of the formula (exact sets)")
-    ax.set_ylabel("runs")
-    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-    name = report.spec if len(report.spec) <= 60 else report.spec[:57] + "..."
-    ax.set_title(
-        f"{name}\n{report.satisfied}/{report.samples} satisfied "
-        f"({100 * report.rate:.1f} %, 95 % CI {100 * report.rate_low:.1f}-{100 * report.rate_high:.1f} %)",
-        fontsize=10,
+    fig = robustness_histogram(
+        [r.robustness for r in report.records], report.spec, report.satisfied, report.samples,
+        (report.rate, report.rate_low, report.rate_high),
     )
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig_path = out_dir / "robustness_hist.png"
-    fig.savefig(fig_path, dpi=130)
+    fig_path = save(fig, out_dir / "robustness_hist.png", dpi=130)
     return [str(path), str(fig_path)]
 
 

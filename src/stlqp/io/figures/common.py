@@ -1,12 +1,11 @@
-"""Figures: sets and trajectories in the plane, ``|u(t)|``, and ``h(x(t))`` per task.
+"""Shared drawing: set styles and colours, sets, trajectories, ``|u(t)|``, ``h(x(t))`` per task.
 
-Problem solved
---------------
 A control engineer checks a result by looking at it: where the trajectories
 go relative to the sets, whether the input stays inside its bound, and
 whether each task's ``h`` crosses zero before its deadline. These functions
 draw exactly that with Matplotlib's object-oriented API (``Figure``, no
-``pyplot``, so no global state and no display needed).
+``pyplot``, so no global state and no display needed); the figures of
+``stlqp run``, ``stlqp paper`` and ``stlqp sweep`` are built from them.
 
 Sets are drawn from their ``h`` on a grid (the zero level set), so every
 kind of set, smooth or not, is drawn the same way; exact sets are drawn as
@@ -18,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -27,19 +26,29 @@ from matplotlib.figure import Figure
 from stlqp.sets.base import Set
 from stlqp.data.runs import Trajectory
 
+if TYPE_CHECKING:
+    from stlqp.logic.schedule import Schedule
+
 __all__ = [
+    "SET_COLOURS",
     "SetStyle",
     "TaskLine",
+    "InputPanel",
+    "run_colour",
+    "set_colours",
+    "controller_sets",
     "draw_set",
     "draw_trajectories",
-    "InputPanel",
     "draw_input_norm",
     "draw_task_values",
     "input_figure",
+    "plane_limits",
     "overview_figure",
     "save",
 ]
 
+#: Colours of the sets, given out in the order the sets are named (:func:`set_colours`).
+SET_COLOURS = ("#4c72b0", "#55a868", "#c44e52", "#8172b3", "#ccb974", "#64b5cd", "#937860", "#da8bc3")
 _RUN_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
 
 
@@ -95,12 +104,76 @@ class InputPanel:
 
 
 def run_colour(i: int) -> str:
-    """Colour of run ``i`` (cycled)."""
+    """Colour of run ``i``.
+
+    Parameters
+    ----------
+    i : int
+        Index of the run (the colours repeat after eight runs).
+
+    Returns
+    -------
+    str
+        A Matplotlib colour.
+    """
     return _RUN_COLOURS[i % len(_RUN_COLOURS)]
 
 
+def set_colours(names: Sequence[str]) -> dict[str, str]:
+    """Set name -> colour, from :data:`SET_COLOURS` in the order of ``names`` (repeating).
+
+    ``stlqp run`` and ``stlqp paper`` both colour the sets of a spec this way, in the order of
+    ``Problem.used_sets()``, so one set has one colour in every figure of that spec.
+
+    Parameters
+    ----------
+    names : sequence of str
+
+    Returns
+    -------
+    dict of str to str
+    """
+    return {n: SET_COLOURS[i % len(SET_COLOURS)] for i, n in enumerate(names)}
+
+
+def controller_sets(schedule: Schedule) -> dict[str, Set]:
+    """Per set name, the smooth tightened set the controller drove to (reach) or kept.
+
+    Parameters
+    ----------
+    schedule : Schedule
+
+    Returns
+    -------
+    dict of str to Set
+        The first reach target of each label over the phases, then the first kept region of
+        each label not yet named.
+    """
+    out: dict[str, Set] = {}
+    for phase in schedule.phases:
+        for task in phase.reach:
+            out.setdefault(task.label, task.target)
+    for phase in schedule.phases:
+        for task in phase.keep:
+            out.setdefault(task.label, task.region)
+    return out
+
+
 def draw_set(ax: Axes, region: Set, limits: tuple[float, float, float, float], style: SetStyle, resolution: int = 400) -> None:
-    """Draw ``{h <= 0}`` of a 2-D set within ``limits = (xmin, xmax, ymin, ymax)``."""
+    """Draw ``{h <= 0}`` of a 2-D set as the zero level of ``h`` on a grid.
+
+    Parameters
+    ----------
+    ax : Axes
+    region : Set
+        A set of ``R^2``.
+    limits : (float, float, float, float)
+        The window ``(xmin, xmax, ymin, ymax)`` of the grid.
+    style : SetStyle
+        Colour, fill and line style; its label goes into the legend when the set is visible.
+    resolution : int
+        Grid points per axis.
+    """
     xs = np.linspace(limits[0], limits[1], resolution)
     ys = np.linspace(limits[2], limits[3], resolution)
     X, Y = np.meshgrid(xs, ys)
@@ -114,7 +187,16 @@ def draw_set(ax: Axes, region: Set, limits: tuple[float, float, float, float], s
 
 
 def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequence[str] | None = None) -> None:
-    """Planar trajectories (first two states), start marked o and end marked x."""
+    """Planar trajectories (first two states), start marked ``o`` and end marked ``x``.
+
+    Parameters
+    ----------
+    ax : Axes
+    trajectories : sequence of Trajectory
+        Run ``i`` is drawn in :func:`run_colour` ``(i)``.
+    labels : sequence of str, optional
+        Legend text per run.
+    """
     for i, traj in enumerate(trajectories):
         c = run_colour(i)
         label = labels[i] if labels is not None else None
@@ -207,7 +289,19 @@ def input_figure(
 ) -> Figure:
     """One :func:`draw_input_norm` panel per entry of ``panels``, stacked with a shared time axis.
 
-    ``labels`` (one per run) go into the legend of the first panel.
+    Parameters
+    ----------
+    title : str
+    trajectories : sequence of Trajectory
+    panels : sequence of InputPanel
+    marks : iterable of float
+        Times of phase switches (dotted vertical lines in every panel).
+    labels : sequence of str, optional
+        Legend text per run, in the legend of the first panel.
+
+    Returns
+    -------
+    Figure
     """
     marks = tuple(marks)
     fig = Figure(figsize=(12, 1.2 + 2.4 * len(panels)), layout="constrained")
@@ -221,7 +315,14 @@ def input_figure(
 
 
 def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLine) -> None:
-    """``h(x(t))`` of one task for every run; zero line, deadline, and the hold window shaded."""
+    """``h(x(t))`` of one task for every run; zero line, deadline, and the hold window shaded.
+
+    Parameters
+    ----------
+    ax : Axes
+    trajectories : sequence of Trajectory
+    task : TaskLine
+    """
     for i, traj in enumerate(trajectories):
         ax.plot(traj.t, task.region.value(traj.x), color=run_colour(i), lw=1.2)
     ax.axhline(0.0, color="k", lw=0.8)
@@ -238,7 +339,21 @@ def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLin
 
 
 def plane_limits(sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08) -> tuple[float, float, float, float]:
-    """A window containing the bounded sets and the trajectories."""
+    """A window containing the bounded sets and the trajectories (first two coordinates).
+
+    Parameters
+    ----------
+    sets : iterable of Set
+        Sets without a bounding box (e.g. complements) are left out.
+    trajectories : sequence of Trajectory
+    pad : float
+        Margin on each side, as a fraction of the width (height) of the window.
+
+    Returns
+    -------
+    (float, float, float, float)
+        ``(xmin, xmax, ymin, ymax)``.
+    """
     lows, highs = [], []
     for s in sets:
         box = s.bounding_box()
@@ -269,8 +384,31 @@ def overview_figure(
 ) -> Figure:
     """Plane view (2-D states) beside the input panels and one ``h(x(t))`` panel per task.
 
-    ``input_panels`` (default: one panel of ``input_norm`` against ``input_bound``) are drawn
-    by :func:`draw_input_norm`.
+    Parameters
+    ----------
+    title : str
+    trajectories : sequence of Trajectory
+    sets : mapping of str to (Set, SetStyle)
+        The sets of the plane view; a style without a label is labelled with the key.
+    tasks : sequence of TaskLine
+        One :func:`draw_task_values` panel each.
+    input_bound : float, optional
+        Bound of the default input panel.
+    marks : iterable of float
+        Times of phase switches.
+    limits : (float, float, float, float), optional
+        Window of the plane view (default :func:`plane_limits`).
+    run_labels : sequence of str, optional
+        Legend text per run (plane view).
+    input_norm : {"2", "inf"}
+        Norm of the default input panel.
+    input_panels : sequence of InputPanel, optional
+        The input panels, drawn by :func:`draw_input_norm`; default one panel of
+        ``input_norm`` against ``input_bound``.
+
+    Returns
+    -------
+    Figure
     """
     panels = tuple(input_panels) if input_panels is not None else (InputPanel(input_norm, input_bound),)
     n_right = len(panels) + len(tasks)
@@ -307,7 +445,20 @@ def overview_figure(
 
 
 def save(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
-    """Write ``fig`` to ``path`` (PNG by extension), creating the folder."""
+    """Write ``fig`` to ``path``, creating the folder.
+
+    Parameters
+    ----------
+    fig : Figure
+    path : str or Path
+        The format follows the extension (``.png``).
+    dpi : int
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)

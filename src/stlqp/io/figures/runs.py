@@ -1,0 +1,258 @@
+"""The figures of ``stlqp run``: ``trajectories.png`` (2-D states) and ``signals.png``.
+
+A control engineer expects to see the sets with the trajectories, the input
+against its bound, and ``h(x(t))`` of every task with its window and
+deadline. :func:`write_figures` draws these from a
+:class:`~stlqp.io.spec.Problem`, its :class:`~stlqp.logic.schedule.Schedule`,
+the ``(Trajectory, RunReport)`` pairs of :func:`stlqp.pipeline.run` and,
+optionally, the bridge chains of each run; the table, ``report.json`` and
+``trajectories.npz`` are written by :mod:`stlqp.io.report`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from stlqp.data.runs import Trajectory
+from stlqp.io.figures.bridges import draw_bridge
+from stlqp.io.figures.common import (
+    SetStyle,
+    controller_sets,
+    draw_set,
+    draw_trajectories,
+    plane_limits,
+    run_colour,
+    set_colours,
+)
+from stlqp.io.spec import Problem
+from stlqp.core.text import format_time
+from stlqp.logic.schedule import Schedule
+from stlqp.logic.verify import RunReport
+from stlqp.sets.base import Complement
+
+__all__ = ["write_figures", "input_bound_view"]
+
+Results = Sequence[tuple[Trajectory, RunReport]]
+
+
+def input_bound_view(problem: Problem) -> tuple[str, float | None, Any]:
+    """How the input panel shows the input limits: ``(label, bound, values)``.
+
+    * a box ``|u_i| <= c`` with the same ``c`` for every input: the largest
+      ``|u_i(t)|`` against ``c``;
+    * other limits ``A u <= b`` with every ``b_k > 0``: the load
+      ``max_k (A u)_k / b_k`` against 1 (admissible while ``<= 1``);
+    * no limits (or some ``b_k <= 0``): the Euclidean norm ``|u(t)|``, no bound.
+
+    Returns
+    -------
+    label : str
+    bound : float or None
+    values : callable
+        Maps an input array ``(N, m)`` to the plotted values ``(N,)``.
+    """
+    box = problem.input_box
+    if box is not None:
+        lo, hi = box
+        c = float(hi[0])
+        if np.allclose(hi, c) and np.allclose(lo, -c) and c > 0:
+            return "max$_i$ |u$_i$(t)|", c, lambda u: np.abs(u).max(axis=1)
+    A, b = problem.input_limits.A, problem.input_limits.b
+    if A.shape[0] and np.all(b > 0):
+        return "input load max$_k$ (A u)$_k$ / b$_k$", 1.0, lambda u: (u @ A.T / b).max(axis=1)
+    return "|u(t)|", None, lambda u: np.linalg.norm(u, axis=1)
+
+
+def _legend_outside(ax, **kwargs) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0, **kwargs)
+
+
+def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
+    return sorted({p.start for p in schedule.phases if 0 < p.start < t_end})
+
+
+def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=None):
+    trajs = [t for t, _ in results]
+    used = problem.used_sets()
+    colours = set_colours(list(used))
+    lim = plane_limits(list(used.values()), trajs)
+    width, height = lim[1] - lim[0], lim[3] - lim[2]
+    ratio = height / width if width > 0 else 1.0
+    equal = 0.2 <= ratio <= 5.0
+    fig_w = 9.5
+    fig_h = min(9.0, max(4.0, 6.2 * ratio)) if equal else 5.5
+    fig = Figure(figsize=(fig_w, fig_h), layout="constrained")
+    ax = fig.add_subplot()
+    for name, region in used.items():
+        obstacle = isinstance(region, Complement)
+        label = f"{name}: outside the shaded region" if obstacle else name
+        draw_set(ax, region, lim, SetStyle(colour=colours[name], alpha=0.16, label=label, invert=obstacle))
+    controller = controller_sets(schedule)
+    for name, region in controller.items():
+        draw_set(ax, region, lim, SetStyle(colour=colours.get(name, "0.3"), fill=False, linestyle="--"))
+    if controller:
+        ax.plot([], [], color="0.35", ls="--", lw=1.4, label="used by the controller\n(smooth, tightened)")
+    if plans is not None and any(plan.bridges for plan in plans):
+        for plan in plans:
+            for _, bridge in plan.bridges:
+                draw_bridge(ax, bridge, label=None)
+        ax.plot([], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted")
+    labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
+    draw_trajectories(ax, trajs, labels)
+    ax.plot([], [], "o", color="0.3", mfc="white", label="start")
+    ax.plot([], [], "x", color="0.3", mew=2, label="end")
+    ax.set_xlim(lim[0], lim[1])
+    ax.set_ylim(lim[2], lim[3])
+    if equal:
+        ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(problem.state_names[0])
+    ax.set_ylabel(problem.state_names[1])
+    ax.grid(alpha=0.3)
+    scale = "" if equal else "  (axes not to scale)"
+    ax.set_title(f"{problem.name}\n{_wrapped(problem.formula_text)}{scale}", fontsize=10)
+    _legend_outside(ax)
+    return fig
+
+
+def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: Sequence[float]) -> None:
+    region = problem.sets[task.set_name]
+    t_end = max(float(tr.t[-1]) for tr in trajs)
+    for i, tr in enumerate(trajs):
+        ax.plot(tr.t, np.asarray(region.value(tr.x), dtype=float), color=run_colour(i), lw=1.2)
+    ax.axhline(0.0, color="k", lw=0.8)
+    a, b = task.interval.start, task.interval.end
+    shown_end = min(b, t_end)
+    if task.kind == "G":
+        if shown_end > a:
+            ax.axvspan(a, shown_end, color="#2ca02c", alpha=0.10, label="must hold (h <= 0)")
+        elif a == shown_end:
+            ax.axvline(a, color="#2ca02c", lw=2.0, alpha=0.5, label="must hold (h <= 0)")
+        if a > 0:
+            ax.axvline(a, color="#d62728", ls="--", lw=1.2, label=f"in by {format_time(a)} s")
+    else:
+        if shown_end > a:
+            ax.axvspan(a, shown_end, color="#1f77b4", alpha=0.08, label="h <= 0 at some time here")
+        ax.axvline(b, color="#d62728", ls="--", lw=1.2, label=f"deadline {format_time(b)} s")
+    for t in marks:
+        ax.axvline(t, color="0.6", ls=":", lw=0.9)
+    ax.set_ylabel(f"h {task.set_name}(x)")
+    ax.set_title(task.text, fontsize=9, loc="left")
+    ax.grid(alpha=0.3)
+    _legend_outside(ax)
+
+
+def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
+    trajs = [t for t, _ in results]
+    n = problem.state_dim
+    state_panels = 0 if n == 2 else (n if n <= 4 else 1)
+    tasks = list(schedule.tasks)
+    n_panels = state_panels + 1 + len(tasks)
+    fig = Figure(figsize=(10.0, 1.9 * n_panels + 1.0), layout="constrained")
+    axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False)[:, 0]
+    t_end = max(float(tr.t[-1]) for tr in trajs)
+    marks = _phase_marks(schedule, t_end)
+    k = 0
+    if state_panels:
+        for j in range(state_panels):
+            ax = axes[k]
+            k += 1
+            per_component = n <= 4
+            for i, tr in enumerate(trajs):
+                if per_component:
+                    ax.plot(tr.t, tr.x[:, j], color=run_colour(i), lw=1.2)
+                else:  # many states: all in one panel, one line style per state
+                    for jj in range(n):
+                        ax.plot(tr.t, tr.x[:, jj], color=run_colour(i), lw=1.1, ls=("-", "--", ":", "-.")[jj % 4])
+            ax.set_ylabel(problem.state_names[j] if per_component else "x(t)")
+            ax.grid(alpha=0.3)
+            for t in marks:
+                ax.axvline(t, color="0.6", ls=":", lw=0.9)
+    ax_u = axes[k]
+    k += 1
+    label, bound, values = input_bound_view(problem)
+    for i, (tr, rep) in enumerate(results):
+        ax_u.plot(tr.t, values(tr.u), color=run_colour(i), lw=1.1, drawstyle="steps-post",
+                  label=f"run {i}")
+    if bound is not None:
+        ax_u.axhline(bound, color="k", ls="--", lw=1.0, label=f"bound {bound:g}")
+    for t in marks:
+        ax_u.axvline(t, color="0.6", ls=":", lw=0.9)
+    ax_u.set_ylabel(label)
+    ax_u.set_title("input (dotted: phase switches)", fontsize=9, loc="left")
+    ax_u.grid(alpha=0.3)
+    _legend_outside(ax_u)
+    for task in tasks:
+        _task_panel(axes[k], problem, trajs, task, marks)
+        k += 1
+    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlim(0.0, t_end)
+    fig.suptitle(f"{problem.name}: input and h(x(t)) per task (h <= 0 inside)", fontsize=10)
+    return fig
+
+
+def _wrapped(formula: str, width: int = 70) -> str:
+    """The formula broken after ``&`` into lines of at most about ``width`` characters (titles)."""
+    lines, line = [], ""
+    for part in formula.split(" & "):
+        candidate = part if not line else f"{line} & {part}"
+        if line and len(candidate) > width:
+            lines.append(line + " &")
+            line = part
+        else:
+            line = candidate
+    lines.append(line)
+    return "\n".join(lines)
+
+
+def write_figures(
+    out_dir: str | Path, problem: Problem, schedule: Schedule, results: Results, plans=None
+) -> list[Path]:
+    """Draw the figures of a run into ``out_dir``.
+
+    * ``trajectories.png`` (2-D states only): the exact sets of the formula
+      (filled, solid edge; the outside of an obstacle is shown by filling
+      the obstacle), the smooth tightened sets the controller used (dashed),
+      the trajectories with start ``o`` and end ``x``;
+    * ``signals.png``: the states over time (other than 2-D states), the
+      input against its bound (:func:`input_bound_view`), and ``h(x(t))`` on
+      the exact set of every task with its window shaded and its deadline
+      marked.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    problem : Problem
+    schedule : Schedule
+    results : sequence of (Trajectory, RunReport)
+    plans : sequence of BridgedPlan, optional
+        Per run, the bridge chains spliced into its schedule (:func:`stlqp.pipeline.plan_runs`),
+        drawn in ``trajectories.png``.
+
+    Returns
+    -------
+    list of Path
+        The files written (none without results).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if not results:
+        return written
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if problem.state_dim == 2:
+            fig = _plane_figure(problem, schedule, results, plans)
+            path = out / "trajectories.png"
+            fig.savefig(path, dpi=130)
+            written.append(path)
+        fig = _signals_figure(problem, schedule, results)
+        path = out / "signals.png"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    return written
