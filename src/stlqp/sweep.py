@@ -206,6 +206,7 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
 
 def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
     """:func:`evaluate_chunk` without the warning filters."""
+    from stlqp.control import formulations
     from stlqp.sim.batch import simulate_batch
     from stlqp.control.controller import Controller
     from stlqp.pipeline import build, plan_runs, run
@@ -218,8 +219,8 @@ def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArra
     x0s = [tuple(float(v) for v in x) for x in starts]
     plans = plan_runs(problem, schedule, x0s)
     shared = [k for k, plan in enumerate(plans) if not plan.bridges]
-    if problem.options.formulation != "sound":
-        shared = []
+    if not formulations.get(problem.options.formulation).strictly_convex:
+        shared = []  # no exact batched solver for a singular Hessian: one state at a time
     results: dict[int, tuple] = {}
     if shared:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)

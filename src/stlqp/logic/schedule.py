@@ -39,6 +39,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.options import ControllerOptions
 from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.control import formulations
+from stlqp.core.text import format_time
 from stlqp.control.fixedtime import gains_for_deadline
 from stlqp.core.jsonsafe import json_float
 from stlqp.sets.smooth import Ball, Ellipse
@@ -141,13 +143,6 @@ class ScheduleError(ValueError):
         )
         self.failed = tuple(failed)
         self.schedule = schedule
-
-
-def format_time(value: float) -> str:
-    """Short text of a time: ``5``, ``2.5``, ``inf``."""
-    if math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    return f"{value:g}"
 
 
 def _window_text(start: float, end: float) -> str:
@@ -377,13 +372,9 @@ class Schedule:
                 lines.append("    reach  (nothing)")
             for t in phase.reach:
                 T = t.deadline - phase.start
-                if opt.formulation == "paper":
-                    # QP u P2: a1, a2 are decision variables bounded below by (a1 T const), (a2 T const)
-                    g = gains_for_deadline(T, opt.mu, "paper")
-                    gains = f"a1 >= {g.a1:.4g}, a2 >= {g.a2:.4g} (free in QP u P2)"
-                else:
-                    g = gains_for_deadline(T, opt.mu, opt.gains)  # type: ignore[arg-type]
-                    gains = f"a1 = {g.a1:.4g}, a2 = {g.a2:.4g}"
+                formulation = formulations.get(opt.formulation)
+                g = gains_for_deadline(T, opt.mu, formulation.gain_rule(opt))  # type: ignore[arg-type]
+                gains = formulation.gains_text(g)
                 lines.append(
                     f"    reach  {t.label} by {format_time(t.deadline)} (T = {T:g}: "
                     f"{gains}, settling bound {g.settling_bound:.4g})"
