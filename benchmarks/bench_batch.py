@@ -28,13 +28,13 @@ import time
 
 import numpy as np
 
-from stlqp.sim.batch import simulate_batch
 from stlqp.control.batch import step_batch
 from stlqp.control.controller import Controller
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.models.dynamics import single_integrator
-from stlqp.control.qp import InputPolytope
 from stlqp.sets.smooth import Ball
+from stlqp.sim.batch import simulate_batch
 from stlqp.sim.simulate import simulate
 
 
@@ -119,7 +119,9 @@ def main() -> None:
         f"{sim_loop / sim_batch:>7.1f}"
     )
     ratio = eval_loop / eval_batch
-    print(f"target (docs/performance.md): batch >= 10x the states per second of the loop: {'met' if ratio >= 10 else 'NOT met'}")
+    print(
+        f"target (docs/performance.md): batch >= 10x the states per second of the loop: {'met' if ratio >= 10 else 'NOT met'}"
+    )
     print(
         f"(best of {args.repeats}; controller: {eval_loop * 1e3:.1f} ms vs {eval_batch * 1e3:.1f} ms, "
         f"{info.n_single} of {args.states} states re-solved singly, largest input difference "

@@ -28,13 +28,16 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import reach_and_stay
+from stlqp.logic.schedule import build_schedule
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.paper import (
     SCENARIO1_STARTS,
@@ -43,8 +46,6 @@ from stlqp.paper import (
     SCENARIO3_STARTS,
     scenario3_sets,
 )
-from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import build_schedule
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sim.simulate import simulate
 
@@ -71,27 +72,56 @@ def cases() -> list[Case]:
     s1, s2 = Ball([0.0, 0.0], 1.0), Ellipse([0.0, 0.0], [9.0, 0.9])
     controller = Controller(system, reach_and_stay(s1.tightened(MARGIN), 10.0, safe=s2, label="S1"), options=options)
     # u = 0 lets this unstable plant diverge (t ~ 3.9 s); u = -5 keeps it bounded: same RK4 work
-    out.append(Case("scenario 1 (nonlinear, RK4 x4)", controller, system, SCENARIO1_STARTS[0], 12.0,
-                    np.array([-5.0]), time.perf_counter() - start))
+    out.append(
+        Case(
+            "scenario 1 (nonlinear, RK4 x4)",
+            controller,
+            system,
+            SCENARIO1_STARTS[0],
+            12.0,
+            np.array([-5.0]),
+            time.perf_counter() - start,
+        )
+    )
     # scenario 2 (paper.scenario2, sound): F[5,15] S2 & G[5,15] S1, |u_i| <= 7
     start = time.perf_counter()
     system = single_integrator(2)
     sets = {"S1": Ball([10.0, 5.0], 10.0), "S2": Ball([10.0, 0.0], 5.0)}
     limits = InputPolytope.box([-7.0, -7.0], [7.0, 7.0])
     options = ControllerOptions(mu=5.0, gains="tight", formulation="sound")
-    schedule = build_schedule("F[5,15] S2 & G[5,15] S1", sets, options, margin=MARGIN, check=False,
-                              initial_states=SCENARIO2_STARTS)
+    schedule = build_schedule(
+        "F[5,15] S2 & G[5,15] S1", sets, options, margin=MARGIN, check=False, initial_states=SCENARIO2_STARTS
+    )
     controller = Controller(system, schedule.phases, limits, options)
-    out.append(Case("scenario 2 (balls, box, exact ZOH)", controller, system, SCENARIO2_STARTS[0], 16.0,
-                    np.zeros(2), time.perf_counter() - start))
+    out.append(
+        Case(
+            "scenario 2 (balls, box, exact ZOH)",
+            controller,
+            system,
+            SCENARIO2_STARTS[0],
+            16.0,
+            np.zeros(2),
+            time.perf_counter() - start,
+        )
+    )
     # scenario 3 (paper.scenario3 variant (b): stlqp from the formula)
     start = time.perf_counter()
     options = ControllerOptions(mu=5.0)
-    schedule = build_schedule(SCENARIO3_FORMULA, scenario3_sets(), options, margin=MARGIN, check=False,
-                              initial_states=SCENARIO3_STARTS)
+    schedule = build_schedule(
+        SCENARIO3_FORMULA, scenario3_sets(), options, margin=MARGIN, check=False, initial_states=SCENARIO3_STARTS
+    )
     controller = Controller(system, schedule.phases, limits, options)
-    out.append(Case("scenario 3 (b) (smoothed sets, box, ZOH)", controller, system, SCENARIO3_STARTS[0], 8.0,
-                    np.zeros(2), time.perf_counter() - start))
+    out.append(
+        Case(
+            "scenario 3 (b) (smoothed sets, box, ZOH)",
+            controller,
+            system,
+            SCENARIO3_STARTS[0],
+            8.0,
+            np.zeros(2),
+            time.perf_counter() - start,
+        )
+    )
     return out
 
 
@@ -136,19 +166,29 @@ def main() -> None:
         rows.append((case, n, min(closed), min(base), min(steps_only), stats))
 
     print(f"closed loops at dt = {DT:g} s, best of {args.repeats} (one run each; setup excluded)")
-    head = (f"{'scenario':<42} {'steps':>6} {'closed':>8} {'steps/s':>8} {'baseline':>9} {'steps/s':>9} "
-            f"{'closed/base':>11} {'steps only':>10} {'us/step':>8} {'ctrl share':>10} {'setup':>7}")
+    head = (
+        f"{'scenario':<42} {'steps':>6} {'closed':>8} {'steps/s':>8} {'baseline':>9} {'steps/s':>9} "
+        f"{'closed/base':>11} {'steps only':>10} {'us/step':>8} {'ctrl share':>10} {'setup':>7}"
+    )
     print(head)
-    for case, n, c, b, s, stats in rows:
-        print(f"{case.name:<42} {n:>6} {c:>7.3f}s {n / c:>8.0f} {b:>8.3f}s {n / b:>9.0f} "
-              f"{c / b:>11.2f} {s:>9.3f}s {s / n * 1e6:>8.1f} {(c - b) / c:>10.0%} {case.setup_s:>6.2f}s")
-    print("closed: simulate() with the stlqp controller; baseline: the same loop with a constant input "
-          "(u = -5 for scenario 1, whose plant diverges under u = 0; u = 0 otherwise);")
-    print("steps only: Controller.step replayed on the closed-loop states without integration; "
-          "ctrl share = (closed - baseline) / closed; setup = build_schedule + Controller, once.")
-    for case, n, c, b, s, stats in rows:
-        print(f"  {case.name}: {stats.solves} QP solves, {stats.relaxed} relaxed, {stats.failures} fallbacks, "
-              f"median solver time {stats.median_us:.1f} us (as recorded by the run)")
+    for case, n, c, b, s, _stats in rows:
+        print(
+            f"{case.name:<42} {n:>6} {c:>7.3f}s {n / c:>8.0f} {b:>8.3f}s {n / b:>9.0f} "
+            f"{c / b:>11.2f} {s:>9.3f}s {s / n * 1e6:>8.1f} {(c - b) / c:>10.0%} {case.setup_s:>6.2f}s"
+        )
+    print(
+        "closed: simulate() with the stlqp controller; baseline: the same loop with a constant input "
+        "(u = -5 for scenario 1, whose plant diverges under u = 0; u = 0 otherwise);"
+    )
+    print(
+        "steps only: Controller.step replayed on the closed-loop states without integration; "
+        "ctrl share = (closed - baseline) / closed; setup = build_schedule + Controller, once."
+    )
+    for case, _n, _c, _b, _s, stats in rows:
+        print(
+            f"  {case.name}: {stats.solves} QP solves, {stats.relaxed} relaxed, {stats.failures} fallbacks, "
+            f"median solver time {stats.median_us:.1f} us (as recorded by the run)"
+        )
     case, n, c, *_ = rows[-1]
     print(f"target (docs/performance.md), scenario 3 at dt = 1e-3 ({n} steps) well under 1 s: {c:.3f} s this run")
 

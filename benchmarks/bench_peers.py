@@ -44,19 +44,21 @@ try:
     import jax.numpy as jnp  # noqa: E402
     from cbfpy import CLFCBF, CLFCBFConfig  # noqa: E402
 except ImportError as exc:  # pragma: no cover - depends on the environment
-    print(f"bench_peers: cbfpy is not importable ({exc}); install it with `pip install cbfpy` "
-          "(pulls JAX, ~600 MB), e.g. in a separate venv with `pip install -e .` for stlqp; "
-          "see benchmarks/README.md. Skipping.")
+    print(
+        f"bench_peers: cbfpy is not importable ({exc}); install it with `pip install cbfpy` "
+        "(pulls JAX, ~600 MB), e.g. in a separate venv with `pip install -e .` for stlqp; "
+        "see benchmarks/README.md. Skipping."
+    )
     sys.exit(0)
 
 import daqp  # noqa: E402
 
-from stlqp.control.controller import Controller, ControllerOptions  # noqa: E402
-from stlqp.models.dynamics import single_integrator  # noqa: E402
-from stlqp.paper import SCENARIO2_STARTS  # noqa: E402
 from bench_step import cvxpy_problem, time_call  # noqa: E402  (same folder: one copy of both)
+from stlqp.control.controller import Controller, ControllerOptions  # noqa: E402
 from stlqp.control.qp import InputPolytope  # noqa: E402
 from stlqp.logic.schedule import build_schedule  # noqa: E402
+from stlqp.models.dynamics import single_integrator  # noqa: E402
+from stlqp.paper import SCENARIO2_STARTS  # noqa: E402
 from stlqp.sets.smooth import Ball  # noqa: E402
 from stlqp.sim.simulate import simulate  # noqa: E402
 
@@ -70,8 +72,9 @@ def stlqp_controller() -> tuple[Controller, int]:
     sets = {"S1": Ball([10.0, 5.0], 10.0), "S2": Ball([10.0, 0.0], 5.0)}
     options = ControllerOptions(mu=5.0, gains="tight", formulation="sound")
     schedule = build_schedule(FORMULA, sets, options, margin=0.05, check=False, initial_states=SCENARIO2_STARTS)
-    controller = Controller(single_integrator(2), schedule.phases,
-                            InputPolytope.box([-U_MAX, -U_MAX], [U_MAX, U_MAX]), options)
+    controller = Controller(
+        single_integrator(2), schedule.phases, InputPolytope.box([-U_MAX, -U_MAX], [U_MAX, U_MAX]), options
+    )
     k = next(i for i, p in enumerate(controller.phases) if p.start == 5.0 and p.end == 15.0)
     return controller, k
 
@@ -137,10 +140,15 @@ def main() -> None:
     variants = {  # name -> (description, CLFCBFConfig settings)
         "cbfpy 1": ("cbfpy defaults: solver_tol 1e-3, penalties CLF 1e2 / CBF 1e4 / box 1e5", {}),
         "cbfpy 2": ("diagnostic: solver_tol 1e-8, default penalties", {"solver_tol": 1e-8}),
-        "cbfpy 3": ("diagnostic: solver_tol 1e-8, penalties CLF 1e6 / CBF 1e8 / box 1e9", {
-            "solver_tol": 1e-8, "clf_relaxation_penalty": 1e6,
-            "cbf_relaxation_penalty": 1e8, "control_relaxation_penalty": 1e9,
-        }),
+        "cbfpy 3": (
+            "diagnostic: solver_tol 1e-8, penalties CLF 1e6 / CBF 1e8 / box 1e9",
+            {
+                "solver_tol": 1e-8,
+                "clf_relaxation_penalty": 1e6,
+                "cbf_relaxation_penalty": 1e8,
+                "control_relaxation_penalty": 1e9,
+            },
+        ),
     }
     peers, setup_s, compile_s = {}, {}, {}
     z_des = np.zeros(2)
@@ -180,7 +188,7 @@ def main() -> None:
             u_peer[name].append(np.asarray(peer.controller(x, z_des)))
         if cvxpy is not None and j < args.cvxpy_states:
             A_par.value = A
-            b_par.value = bupper[layout.n_var:]
+            b_par.value = bupper[layout.n_var :]
             times["cvxpy"].append(time_call(lambda: prob.solve(), repeats=1))
             assert np.abs(zc.value[:2] - u).max() < 1e-4 * max(1.0, np.abs(u).max()), (zc.value[:2], u)
     med = {key: statistics.median(v) * 1e6 for key, v in times.items() if v}
@@ -189,28 +197,42 @@ def main() -> None:
 
     from importlib.metadata import version
 
-    print(f"scenario 2, phase [5, 15): keep S1 (CBF), reach S2 (PT-CLF), box |u_i| <= {U_MAX:g}, "
-          f"single integrator; {len(states)} states from stlqp closed loops (8 starts, dt = {DT:g})")
-    print(f"cbfpy {version('cbfpy')}, jax {jax.__version__} (x64 {jax.config.read('jax_enable_x64')}, "
-          f"{jax.devices()[0].platform}), daqp {version('daqp')}, "
-          f"cvxpy {cvxpy.__version__ if cvxpy else 'not installed'}")
+    print(
+        f"scenario 2, phase [5, 15): keep S1 (CBF), reach S2 (PT-CLF), box |u_i| <= {U_MAX:g}, "
+        f"single integrator; {len(states)} states from stlqp closed loops (8 starts, dt = {DT:g})"
+    )
+    print(
+        f"cbfpy {version('cbfpy')}, jax {jax.__version__} (x64 {jax.config.read('jax_enable_x64')}, "
+        f"{jax.devices()[0].platform}), daqp {version('daqp')}, "
+        f"cvxpy {cvxpy.__version__ if cvxpy else 'not installed'}"
+    )
     for name, (desc, _) in variants.items():
-        print(f"  {name}: {desc}; setup {setup_s[name]:.2f} s, first call (trace + XLA compile) "
-              f"{compile_s[name]:.2f} s (excluded below)")
+        print(
+            f"  {name}: {desc}; setup {setup_s[name]:.2f} s, first call (trace + XLA compile) "
+            f"{compile_s[name]:.2f} s (excluded below)"
+        )
     print()
     print(f"{'controller evaluation per state (median of best-of-3)':<58} {'median':>9} {'/ stlqp':>8}")
     print(f"{'stlqp Controller.step':<58} {med['stlqp']:>7.1f}us {1.0:>8.2f}")
-    print(f"{'raw daqp.solve of the same QP (assembly excluded)':<58} {med['raw daqp']:>7.1f}us "
-          f"{med['raw daqp'] / med['stlqp']:>8.2f}")
+    print(
+        f"{'raw daqp.solve of the same QP (assembly excluded)':<58} {med['raw daqp']:>7.1f}us "
+        f"{med['raw daqp'] / med['stlqp']:>8.2f}"
+    )
     for name in variants:
-        print(f"{name + ' jitted controller (NumPy in, NumPy out)':<58} {med[name]:>7.1f}us "
-              f"{med[name] / med['stlqp']:>8.1f}")
+        print(
+            f"{name + ' jitted controller (NumPy in, NumPy out)':<58} {med[name]:>7.1f}us "
+            f"{med[name] / med['stlqp']:>8.1f}"
+        )
     if "cvxpy" in med:
-        print(f"{'cvxpy (DPP, default solver), first %d states' % len(times['cvxpy']):<58} "
-              f"{med['cvxpy']:>7.0f}us {med['cvxpy'] / med['stlqp']:>8.0f}")
-    print(f"ratios: cbfpy (defaults) / stlqp step = {med['cbfpy 1'] / med['stlqp']:.1f}, "
-          f"stlqp step / raw daqp = {med['stlqp'] / med['raw daqp']:.2f}"
-          + (f", cvxpy / stlqp step = {med['cvxpy'] / med['stlqp']:.0f}" if "cvxpy" in med else ""))
+        print(
+            f"{'cvxpy (DPP, default solver), first ' + str(len(times['cvxpy'])) + ' states':<58} "
+            f"{med['cvxpy']:>7.0f}us {med['cvxpy'] / med['stlqp']:>8.0f}"
+        )
+    print(
+        f"ratios: cbfpy (defaults) / stlqp step = {med['cbfpy 1'] / med['stlqp']:.1f}, "
+        f"stlqp step / raw daqp = {med['stlqp'] / med['raw daqp']:.2f}"
+        + (f", cvxpy / stlqp step = {med['cvxpy'] / med['stlqp']:.0f}" if "cvxpy" in med else "")
+    )
 
     print()
     moving = np.abs(u_stlqp).max(axis=1) > 1e-3
@@ -246,26 +268,36 @@ def main() -> None:
     for name, u in (("stlqp", u_stlqp), *((name, np.array(u_peer[name])) for name in variants)):
         over = float(np.abs(u).max()) - U_MAX
         keep_v, reach_v = violations(u)
-        print(f"  {name:<7}: largest |u_i| {np.abs(u).max():.6f}"
-              + (f" (box exceeded by {over:.1e})" if over > 1e-9 else "")
-              + f"; largest violation of the CBF (keep) row {keep_v:.1e}, of the unrelaxed CLF row where it "
-              f"is feasible {reach_v:.2e}")
+        print(
+            f"  {name:<7}: largest |u_i| {np.abs(u).max():.6f}"
+            + (f" (box exceeded by {over:.1e})" if over > 1e-9 else "")
+            + f"; largest violation of the CBF (keep) row {keep_v:.1e}, of the unrelaxed CLF row where it "
+            f"is feasible {reach_v:.2e}"
+        )
     d = np.abs(np.array(u_peer["cbfpy 1"]) - u_stlqp).max(axis=1)
     j = int(np.argmax(d))
-    print(f"largest difference (cbfpy 1): x = {np.round(states[j], 3).tolist()}, u_stlqp = "
-          f"{np.round(u_stlqp[j], 3).tolist()} (reach-row multiplier {reach_mult[j]:.1f}, no slack), "
-          f"u_cbfpy = {np.round(u_peer['cbfpy 1'][j], 3).tolist()}")
+    print(
+        f"largest difference (cbfpy 1): x = {np.round(states[j], 3).tolist()}, u_stlqp = "
+        f"{np.round(u_stlqp[j], 3).tolist()} (reach-row multiplier {reach_mult[j]:.1f}, no slack), "
+        f"u_cbfpy = {np.round(u_peer['cbfpy 1'][j], 3).tolist()}"
+    )
     print("why they differ (same h, V and rates):")
-    print("  (1) cbfpy's CLF slack is additive, LfV + LgV u <= -gamma(V) + delta, and costs p delta^2 / 2 "
-          "(p = 100): wherever the CLF row is active, cbfpy trades some of it for a smaller |u|. stlqp's reach "
-          "slack costs w (delta + delta^2 / 2), w = 1000, an exact penalty: delta = 0 while the row is feasible "
-          "with multiplier < w. At the state above the box saturates u_y and meeting the CLF row costs stlqp "
-          "a large u_x; cbfpy pays with slack instead (its CLF is not enforced there).")
-    print("  (2) qpax is an interior-point method stopped at solver_tol (1e-3 by default): at rest on the "
-          "target boundary stlqp's active-set input is exactly 0, cbfpy's is of order 1e-2.")
+    print(
+        "  (1) cbfpy's CLF slack is additive, LfV + LgV u <= -gamma(V) + delta, and costs p delta^2 / 2 "
+        "(p = 100): wherever the CLF row is active, cbfpy trades some of it for a smaller |u|. stlqp's reach "
+        "slack costs w (delta + delta^2 / 2), w = 1000, an exact penalty: delta = 0 while the row is feasible "
+        "with multiplier < w. At the state above the box saturates u_y and meeting the CLF row costs stlqp "
+        "a large u_x; cbfpy pays with slack instead (its CLF is not enforced there)."
+    )
+    print(
+        "  (2) qpax is an interior-point method stopped at solver_tol (1e-3 by default): at rest on the "
+        "target boundary stlqp's active-set input is exactly 0, cbfpy's is of order 1e-2."
+    )
     print("  (3) cbfpy's CBF and box rows are l1-soft (elastic QP); their violations are listed above.")
-    print("  cbfpy 2 removes (2); cbfpy 3 also makes the slack nearly prohibitive, which leaves the "
-          "interior-point residual. Neither is cbfpy's default and neither is tuned to match.")
+    print(
+        "  cbfpy 2 removes (2); cbfpy 3 also makes the slack nearly prohibitive, which leaves the "
+        "interior-point residual. Neither is cbfpy's default and neither is tuned to match."
+    )
 
 
 if __name__ == "__main__":

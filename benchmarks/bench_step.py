@@ -38,11 +38,11 @@ import numpy as np
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.logic.schedule import build_schedule
 from stlqp.models.dynamics import paper_scenario1, single_integrator
 from stlqp.paper import SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets
-from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import build_schedule
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sim.simulate import simulate
 
@@ -72,15 +72,15 @@ def problems():
         Phase(5.0, 15.0, (KeepTask(S1.tightened(0.025), "S1"),), (ReachTask(S2.tightened(0.05), 15.0, "S2"),)),
     ]
     c2 = Controller(s2, phases, InputPolytope.box([-7, -7], [7, 7]))
-    yield Problem("scenario 2 (box |u_i| <= 7, keep + reach + slack)", c2, s2, (-5.0, -5.0), 15.0, 1e-2, 1,
-                  (0.0, 15.0))
+    yield Problem("scenario 2 (box |u_i| <= 7, keep + reach + slack)", c2, s2, (-5.0, -5.0), 15.0, 1e-2, 1, (0.0, 15.0))
     # scenario 3, phase [2, 4): keep the smooth inner approximation of Ss, reach C3 (smoothed, tightened)
     options = ControllerOptions()
     schedule = build_schedule(SCENARIO3_FORMULA, scenario3_sets(), options)
     c3 = Controller(s2, schedule.phases, InputPolytope.box([-7, -7], [7, 7]), options)
     k3 = next(i for i, p in enumerate(c3.phases) if p.start == 2.0 and p.end == 4.0)
-    yield Problem("scenario 3 (phase [2,4): smooth Ss + C3, box)", c3, s2, SCENARIO3_STARTS[0], 4.0, 1e-3, k3,
-                  (2.0, 4.0))
+    yield Problem(
+        "scenario 3 (phase [2,4): smooth Ss + C3, box)", c3, s2, SCENARIO3_STARTS[0], 4.0, 1e-3, k3, (2.0, 4.0)
+    )
 
 
 def cvxpy_problem(controller: Controller, phase_index: int):
@@ -155,7 +155,7 @@ def main() -> None:
             raw_us.append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)) * 1e6)
             if j < args.cvxpy_states:
                 A_par.value = A
-                b_par.value = bupper[layout.n_var:]
+                b_par.value = bupper[layout.n_var :]
                 cvx_us.append(time_call(lambda: prob.solve(), repeats=1) * 1e6)
                 u_ref = z.value[: layout.input_dim]
                 u = controller.step(t, x)[0]
@@ -164,8 +164,10 @@ def main() -> None:
         print(f"{name:<52} {s:>9.1f}us {r:>7.1f}us {c:>7.0f}us  {s / r:>9.2f} {c / s:>10.0f}")
     from importlib.metadata import version
 
-    print(f"(medians of the best of 3 per state; cvxpy {version('cvxpy')} "
-          f"with its default solver, daqp {version('daqp')}, numpy {np.__version__})")
+    print(
+        f"(medians of the best of 3 per state; cvxpy {version('cvxpy')} "
+        f"with its default solver, daqp {version('daqp')}, numpy {np.__version__})"
+    )
     if args.profile and profile_input is not None:
         profile_steps(*profile_input)
 

@@ -90,7 +90,7 @@ def test_imports_go_down_or_sideways(module):
     if module == "stlqp":  # the public face loads its names lazily
         return
     own = _layer(module)
-    for target, names, line in _imports(MODULES[module]):
+    for target, _names, line in _imports(MODULES[module]):
         layer = _layer(target)
         assert layer is not None and layer <= own, (
             f"{MODULES[module]}:{line}: {module} (layer {own}) imports {target} (layer {layer})"
@@ -105,15 +105,18 @@ def test_no_private_name_is_imported_from_another_module(module):
 
 
 def test_the_module_graph_has_no_cycle():
-    graph = {m: {t for target, names, _ in _imports(p) for t in _resolve(target, names) if t in MODULES and t != m}
-             for m, p in MODULES.items() if m != "stlqp"}
+    graph = {
+        m: {t for target, names, _ in _imports(p) for t in _resolve(target, names) if t in MODULES and t != m}
+        for m, p in MODULES.items()
+        if m != "stlqp"
+    }
     state: dict[str, int] = {}  # 1 visiting, 2 done
 
     def visit(m: str, path: list[str]) -> None:
         state[m] = 1
         for n in sorted(graph.get(m, ())):
             if state.get(n) == 1:
-                cycle = path[path.index(n):] + [n] if n in path else [m, n]
+                cycle = path[path.index(n) :] + [n] if n in path else [m, n]
                 raise AssertionError("import cycle: " + " -> ".join(cycle))
             if n not in state:
                 visit(n, path + [n])

@@ -84,26 +84,51 @@ PWN = "__import__('os').system('touch PWNED')"
 CASES = [
     # missing keys
     ("missing_system", drop("system"), "system", False),
-    ("missing_sets", "\n".join(l for l in BASE.splitlines() if not l.startswith(("[sets", "ball"))) + "\n", "sets", False),
+    (
+        "missing_sets",
+        "\n".join(l for l in BASE.splitlines() if not l.startswith(("[sets", "ball"))) + "\n",
+        "sets",
+        False,
+    ),
     ("missing_spec", drop("spec"), "spec", False),
     ("missing_formula", replace('formula = "G[0,2] B & F[0,2] A"', ""), "spec.formula", False),
     ("missing_state", replace('state = ["x", "y"]', ""), "system.state", False),
-    ("missing_radius", replace("ball = { center = [1, 0], radius = 0.5 }", "ball = { center = [1, 0] }"), "sets.A.ball.radius", False),
+    (
+        "missing_radius",
+        replace("ball = { center = [1, 0], radius = 0.5 }", "ball = { center = [1, 0] }"),
+        "sets.A.ball.radius",
+        False,
+    ),
     ("missing_g", replace('g = [["1", "0"], ["0", "1"]]', "", with_expr_system()), "system.g", False),
     ("missing_kind", replace("ball = { center = [1, 0], radius = 0.5 }", ""), "sets.A", False),
     # unknown keys (typos)
     ("typo_top", replace("[controller]", "[controler]"), "controler", False),
-    ("typo_option", replace("dt = 0.01", "dt = 0.01\ngain = \"tight\""), "controller.gain", False),
+    ("typo_option", replace("dt = 0.01", 'dt = 0.01\ngain = "tight"'), "controller.gain", False),
     ("typo_field", replace("center = [1, 0]", "centre = [1, 0]"), "sets.A.ball.centre", False),
-    ("typo_kind", replace("ball = { center = [1, 0], radius = 0.5 }", "circle = { center = [1, 0], radius = 0.5 }"), "sets.A.circle", False),
-    ("two_kinds", replace("ball = { center = [1, 0], radius = 0.5 }", "ball = { center = [1, 0], radius = 0.5 }\nexpr = \"x\""), "sets.A", False),
+    (
+        "typo_kind",
+        replace("ball = { center = [1, 0], radius = 0.5 }", "circle = { center = [1, 0], radius = 0.5 }"),
+        "sets.A.circle",
+        False,
+    ),
+    (
+        "two_kinds",
+        replace("ball = { center = [1, 0], radius = 0.5 }", 'ball = { center = [1, 0], radius = 0.5 }\nexpr = "x"'),
+        "sets.A",
+        False,
+    ),
     # wrong types
     ("radius_string", replace("radius = 0.5", 'radius = "one"'), "sets.A.ball.radius", False),
     ("radius_bool", replace("radius = 0.5", "radius = true"), "sets.A.ball.radius", False),
     ("mu_string", replace("dt = 0.01", 'dt = 0.01\nmu = "5"'), "controller.mu", False),
     ("strict_string", replace("dt = 0.01", 'dt = 0.01\nstrict = "yes"'), "controller.strict", False),
     ("state_not_list", replace('state = ["x", "y"]', 'state = "x, y"'), "system.state", False),
-    ("system_not_table", replace('[system]\nmodel = "single_integrator"\nstate = ["x", "y"]\n', 'system = 3\n'), "system", False),
+    (
+        "system_not_table",
+        replace('[system]\nmodel = "single_integrator"\nstate = ["x", "y"]\n', "system = 3\n"),
+        "system",
+        False,
+    ),
     ("x0_flat", replace("x0 = [[0, 0]]", "x0 = [0, 0]"), "simulation.x0", False),
     # bad values and options
     ("negative_radius", replace("radius = 0.5", "radius = -1"), "sets.A.ball.radius", False),
@@ -114,34 +139,89 @@ CASES = [
     ("unknown_model", replace('model = "single_integrator"', 'model = "double_integrator"'), "system.model", False),
     ("model_and_f", replace('state = ["x", "y"]', 'state = ["x", "y"]\nf = ["0", "0"]'), "system.f", False),
     ("norm_p3", add_set("[sets.N]\nnorm_ball = { center = [0, 0], radius = 1, p = 3 }\n"), "sets.N.norm_ball.p", False),
-    ("ellipse_axis", add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1, -2] }\n"), "sets.E.ellipse.semi_axes[1]", False),
+    (
+        "ellipse_axis",
+        add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1, -2] }\n"),
+        "sets.E.ellipse.semi_axes[1]",
+        False,
+    ),
     ("box_reversed", replace("box = [[-2, 2], [-2, 2]]", "box = [[2, -2], [-2, 2]]"), "input_limits.box[0]", False),
     ("halfspace_zero", add_set("[sets.H]\nhalfspace = { a = [0, 0], b = 1 }\n"), "sets.H.halfspace.a", False),
     ("reserved_name", add_set("[sets.G]\nball = { center = [0, 0], radius = 1 }\n"), "sets.G", False),
-    ("empty_polytope", replace("box = [[-2, 2], [-2, 2]]", "A = [[1, 0], [-1, 0]]\nb = [-1, -1]"), "input_limits", False),
-    ("limits_box_and_A", replace("box = [[-2, 2], [-2, 2]]", "box = [[-2, 2], [-2, 2]]\nA = [[1, 0]]\nb = [1]"), "input_limits.box", False),
+    (
+        "empty_polytope",
+        replace("box = [[-2, 2], [-2, 2]]", "A = [[1, 0], [-1, 0]]\nb = [-1, -1]"),
+        "input_limits",
+        False,
+    ),
+    (
+        "limits_box_and_A",
+        replace("box = [[-2, 2], [-2, 2]]", "box = [[-2, 2], [-2, 2]]\nA = [[1, 0]]\nb = [1]"),
+        "input_limits.box",
+        False,
+    ),
     # dimension mismatches
     ("center_length", replace("center = [1, 0]", "center = [1, 0, 0]"), "sets.A.ball.center", False),
-    ("g_rows", replace('g = [["1", "0"], ["0", "1"]]', 'g = [["1", "0"], ["0", "1"], ["1", "1"]]', with_expr_system()), "system.g", False),
-    ("g_ragged", replace('g = [["1", "0"], ["0", "1"]]', 'g = [["1", "0"], ["0"]]', with_expr_system()), "system.g", False),
+    (
+        "g_rows",
+        replace('g = [["1", "0"], ["0", "1"]]', 'g = [["1", "0"], ["0", "1"], ["1", "1"]]', with_expr_system()),
+        "system.g",
+        False,
+    ),
+    (
+        "g_ragged",
+        replace('g = [["1", "0"], ["0", "1"]]', 'g = [["1", "0"], ["0"]]', with_expr_system()),
+        "system.g",
+        False,
+    ),
     ("f_length", replace('f = ["0", "0"]', 'f = ["0"]', with_expr_system()), "system.f", False),
     ("box_length", replace("box = [[-2, 2], [-2, 2]]", "box = [[-2, 2], [-2, 2], [-1, 1]]"), "input_limits.box", False),
-    ("box_vs_g_inputs", replace("box = [[-2, 2], [-2, 2]]", "box = [[-2, 2]]", with_expr_system()), "input_limits.box", False),
+    (
+        "box_vs_g_inputs",
+        replace("box = [[-2, 2], [-2, 2]]", "box = [[-2, 2]]", with_expr_system()),
+        "input_limits.box",
+        False,
+    ),
     ("x0_length", replace("x0 = [[0, 0]]", "x0 = [[0, 0, 0]]"), "simulation.x0[0]", False),
-    ("polytope_b_length", add_set("[sets.P]\npolytope = { A = [[1, 0], [0, 1]], b = [1] }\n"), "sets.P.polytope.b", False),
+    (
+        "polytope_b_length",
+        add_set("[sets.P]\npolytope = { A = [[1, 0], [0, 1]], b = [1] }\n"),
+        "sets.P.polytope.b",
+        False,
+    ),
     # NaN and inf
     ("nan_center", replace("center = [1, 0]", "center = [1, nan]"), "sets.A.ball.center[1]", False),
     ("inf_t_final", replace("t_final = 2.5", "t_final = inf"), "simulation.t_final", False),
-    ("minus_inf_box", replace("box = [[-2, 2], [-2, 2]]", "box = [[-inf, 2], [-2, 2]]"), "input_limits.box[0][0]", False),
+    (
+        "minus_inf_box",
+        replace("box = [[-2, 2], [-2, 2]]", "box = [[-inf, 2], [-2, 2]]"),
+        "input_limits.box[0][0]",
+        False,
+    ),
     ("nan_x0", replace("x0 = [[0, 0]]", "x0 = [[nan, 0]]"), "simulation.x0[0][0]", False),
     ("nan_mu", replace("dt = 0.01", "dt = 0.01\nmu = nan"), "controller.mu", False),
     # formulas
     ("empty_formula", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = ""'), "spec.formula", False),
     ("blank_formula", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "   "'), "spec.formula", False),
-    ("nested_formula", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[0,2] F[0,1] A"'), "spec.formula", False),
-    ("disjunction", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,2] A | F[0,2] B"'), "spec.formula", False),
+    (
+        "nested_formula",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[0,2] F[0,1] A"'),
+        "spec.formula",
+        False,
+    ),
+    (
+        "disjunction",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,2] A | F[0,2] B"'),
+        "spec.formula",
+        False,
+    ),
     ("until", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "B U[0,2] A"'), "spec.formula", False),
-    ("eventually_unbounded", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,inf) A"'), "spec.formula", False),
+    (
+        "eventually_unbounded",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,inf) A"'),
+        "spec.formula",
+        False,
+    ),
     ("syntax_error", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,2 A"'), "spec.formula", False),
     ("formula_not_string", replace('formula = "G[0,2] B & F[0,2] A"', "formula = 3"), "spec.formula", False),
     ("unknown_set_formula", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,2] C"'), "spec.formula", False),
@@ -151,32 +231,64 @@ CASES = [
     ("nonsmooth_expr_used", add_set('[sets.E]\nexpr = "abs(x) + abs(y) - 1"\n', "F[0,2] E"), "sets.E", False),
     # unsafe expressions (hostile: would create PWNED)
     ("unsafe_f", replace('f = ["0", "0"]', f'f = ["{PWN}", "0"]', with_expr_system()), "system.f[0]", True),
-    ("unsafe_g", replace('g = [["1", "0"], ["0", "1"]]', 'g = [["exec(\'open(\\"PWNED\\", \\"w\\")\')", "0"], ["0", "1"]]', with_expr_system()), "system.g[0][0]", True),
+    (
+        "unsafe_g",
+        replace(
+            'g = [["1", "0"], ["0", "1"]]',
+            'g = [["exec(\'open(\\"PWNED\\", \\"w\\")\')", "0"], ["0", "1"]]',
+            with_expr_system(),
+        ),
+        "system.g[0][0]",
+        True,
+    ),
     ("unsafe_expr_set", add_set(f'[sets.E]\nexpr = "{PWN}"\n'), "sets.E.expr", True),
     ("unsafe_open", add_set("[sets.E]\nexpr = \"open('PWNED', 'w')\"\n"), "sets.E.expr", True),
-    ("unsafe_dunder", add_set("[sets.E]\nexpr = \"().__class__.__bases__[0].__subclasses__()\"\n"), "sets.E.expr", True),
-    ("unsafe_lambda", add_set("[sets.E]\nexpr = \"(lambda: __import__('os').system('touch PWNED'))()\"\n"), "sets.E.expr", True),
+    ("unsafe_dunder", add_set('[sets.E]\nexpr = "().__class__.__bases__[0].__subclasses__()"\n'), "sets.E.expr", True),
+    (
+        "unsafe_lambda",
+        add_set("[sets.E]\nexpr = \"(lambda: __import__('os').system('touch PWNED'))()\"\n"),
+        "sets.E.expr",
+        True,
+    ),
     ("unsafe_state_name", replace('state = ["x", "y"]', 'state = ["__import__", "y"]'), "system.state", True),
     ("huge_exponent", add_set('[sets.E]\nexpr = "9**9**9**9 + x"\n'), "sets.E.expr", True),
     ("unknown_name_expr", add_set('[sets.E]\nexpr = "x + z"\n'), "sets.E.expr", False),
     # values the method cannot take (found by an adversarial review)
-    ("time_beyond_limit", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e300] A"'), "spec.formula", False),
-    ("start_beyond_limit", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[1e300,inf) B"'), "spec.formula", False),
+    (
+        "time_beyond_limit",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e300] A"'),
+        "spec.formula",
+        False,
+    ),
+    (
+        "start_beyond_limit",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[1e300,inf) B"'),
+        "spec.formula",
+        False,
+    ),
     ("time_overflows", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e400] A"'), "spec.formula", False),
     ("mu_huge", replace("dt = 0.01", "dt = 0.01\nmu = 1e308"), "controller", False),
     ("dt_tiny", replace("dt = 0.01", "dt = 1e-12"), "controller.dt", False),
     ("dt_subnormal", replace("dt = 0.01", "dt = 5e-324"), "controller.dt", False),
     ("t_final_huge", replace("t_final = 2.5", "t_final = 1e9"), "controller.dt", False),
     ("substeps_huge", replace("t_final = 2.5", "t_final = 2.5\nsubsteps = 1000000000"), "simulation.substeps", False),
-    ("ellipse_subnormal", add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e-320, 1] }\n", "F[0,2] E"),
-     "sets.E.ellipse", False),
-    ("ellipse_huge_ratio", add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e200, 1e-200] }\n", "F[0,2] E"),
-     "sets.E.ellipse", False),
+    (
+        "ellipse_subnormal",
+        add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e-320, 1] }\n", "F[0,2] E"),
+        "sets.E.ellipse",
+        False,
+    ),
+    (
+        "ellipse_huge_ratio",
+        add_set("[sets.E]\nellipse = { center = [0, 0], semi_axes = [1e200, 1e-200] }\n", "F[0,2] E"),
+        "sets.E.ellipse",
+        False,
+    ),
     ("integer_5000_digits", replace("radius = 0.5", "radius = 1" + "0" * 5000), "file", False),
     # not TOML
     ("not_toml", BASE + "this is not = = toml\n", "line", False),
     ("not_toml_json", '{"system": {"model": "single_integrator"}}\n', "line", False),
-    ("duplicate_table", BASE + "[system]\nmodel = \"single_integrator\"\n", "line", False),
+    ("duplicate_table", BASE + '[system]\nmodel = "single_integrator"\n', "line", False),
 ]
 
 
@@ -280,7 +392,7 @@ def test_unreadable_files(tmp_path, capsys):
         (tmp_path, "file: is a directory, not a spec file"),
     ]
     binary = tmp_path / "binary.toml"
-    binary.write_bytes(b"name = \"\xff\xfe\"\n")
+    binary.write_bytes(b'name = "\xff\xfe"\n')
     cases.append((binary, "file: not UTF-8 text"))
     huge = tmp_path / "huge.toml"
     huge.write_text("# " + "x" * 1_000_001 + "\n")
@@ -334,9 +446,18 @@ def test_too_many_control_steps_on_the_command_line(args, key, tmp_path, capsys)
 @pytest.mark.parametrize(
     "name, text",
     [
-        ("huge normal", add_set("[sets.H]\nhalfspace = { a = [1e200, 1e200], b = 1e200 }\n", "G[0,2] B & F[0,2] A & G[0,2] H")),
-        ("tiny normal", add_set("[sets.H]\nhalfspace = { a = [1e-300, 0], b = 1e-300 }\n", "G[0,2] B & F[0,2] A & G[0,2] H")),
-        ("distance-like expression at its centre", replace("ball = { center = [0, 0], radius = 3 }", 'expr = "sqrt(x**2 + y**2) - 3"')),
+        (
+            "huge normal",
+            add_set("[sets.H]\nhalfspace = { a = [1e200, 1e200], b = 1e200 }\n", "G[0,2] B & F[0,2] A & G[0,2] H"),
+        ),
+        (
+            "tiny normal",
+            add_set("[sets.H]\nhalfspace = { a = [1e-300, 0], b = 1e-300 }\n", "G[0,2] B & F[0,2] A & G[0,2] H"),
+        ),
+        (
+            "distance-like expression at its centre",
+            replace("ball = { center = [0, 0], radius = 3 }", 'expr = "sqrt(x**2 + y**2) - 3"'),
+        ),
     ],
 )
 def test_badly_scaled_but_valid_sets_work(name, text, tmp_path, capsys):

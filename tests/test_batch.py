@@ -11,21 +11,21 @@ import math
 import daqp
 import numpy as np
 import pytest
-from hypothesis import event, given, settings, strategies as st
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
 from stlqp.control import batch, batchqp
 from stlqp.control.batch import STATUS_NAMES, BatchSteps, assemble_batch, step_batch
-from stlqp.sim.batch import simulate_batch
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
-from stlqp.data.runs import StepInfo
-from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.control.qp import InputPolytope
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
+from stlqp.data.runs import StepInfo, step_stats
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.sets.base import Complement
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sim.batch import simulate_batch
 from stlqp.sim.simulate import simulate
-from stlqp.data.runs import step_stats
 
 TOL = 1e-9
 
@@ -115,12 +115,13 @@ def random_states(rng, controller, count):
     X = rng.normal(scale=3.0, size=(count, n))
     # set centres too: a ball's gradient is 0 there (a zero row in the QP)
     centres = [
-        s.center for p in controller.phases for s in (
-            [t.region for t in p.keep] + [t.target for t in p.reach]
-        ) if hasattr(s, "center")
+        s.center
+        for p in controller.phases
+        for s in ([t.region for t in p.keep] + [t.target for t in p.reach])
+        if hasattr(s, "center")
     ]
     if centres:
-        X[: len(centres)] = np.array(centres)[: count]
+        X[: len(centres)] = np.array(centres)[:count]
     return X
 
 
@@ -286,9 +287,7 @@ def test_infeasible_states_get_the_single_paths_fallback():
     # x <= -1 and x >= 1 conflict: every state falls back (least-violation input), singly
     system = single_integrator(2)
     box = InputPolytope.box([-5, -5], [5, 5])
-    phase = Phase(
-        0.0, 10.0, (KeepTask(Halfspace([1, 0], -1), "left"), KeepTask(Halfspace([-1, 0], -1), "right")), ()
-    )
+    phase = Phase(0.0, 10.0, (KeepTask(Halfspace([1, 0], -1), "left"), KeepTask(Halfspace([-1, 0], -1), "right")), ())
     c = Controller(system, [phase], box)
     X = np.random.default_rng(0).uniform(-0.5, 0.5, size=(25, 2))
     U, info = step_batch(c, 1.0, X)
@@ -315,8 +314,10 @@ def test_mixed_feasible_and_infeasible_states():
 def test_paper_formulation_goes_through_the_single_path():
     system = single_integrator(2)
     c = Controller(
-        system, reach_and_stay(Ball([3, 3], 1.0), 5.0, safe=Ball([0, 0], 8.0)),
-        InputPolytope.box([-5, -5], [5, 5]), ControllerOptions(formulation="paper"),
+        system,
+        reach_and_stay(Ball([3, 3], 1.0), 5.0, safe=Ball([0, 0], 8.0)),
+        InputPolytope.box([-5, -5], [5, 5]),
+        ControllerOptions(formulation="paper"),
     )
     X = np.random.default_rng(1).uniform(-4, 4, size=(20, 2))
     U, info = step_batch(c, 0.5, X)
@@ -359,9 +360,7 @@ def test_solver_rejects_every_wrong_active_set():
 
     subsets = [s for size in range(layout.n_var + 1) for s in combinations(range(q), size)]
     order = rng.permutation(len(subsets))
-    res = batchqp.solve_rows(
-        layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=tuple(subsets[i] for i in order)
-    )
+    res = batchqp.solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=tuple(subsets[i] for i in order))
     plain = batchqp.solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
     assert res.ok.all() and plain.ok.all()
     np.testing.assert_allclose(res.z, plain.z, rtol=1e-10, atol=1e-10)
@@ -476,7 +475,7 @@ def test_compact_step_log_equals_its_step_infos(seed, system_kind):
         trajs = simulate_batch(c, c.system, X0, min(t_end + 0.2, t0 + 2.0), dt=0.05, t0=t0, substeps=2)
     except FloatingPointError:  # an unstable random plant
         return
-    for s, traj in enumerate(trajs):
+    for _s, traj in enumerate(trajs):
         steps = traj.steps
         assert isinstance(steps, BatchSteps)
         infos = list(steps)
@@ -500,7 +499,10 @@ def same_info(a: StepInfo, b: StepInfo) -> bool:
     """Field-wise equality of two StepInfo (arrays compared by value; solve times may differ)."""
     return (
         (a.phase, a.status, a.conflicting) == (b.phase, b.status, b.conflicting)
-        and all(np.allclose(x, y, rtol=1e-7, atol=1e-9) for x, y in ((a.slack, b.slack), (a.settling_bounds, b.settling_bounds)))
+        and all(
+            np.allclose(x, y, rtol=1e-7, atol=1e-9)
+            for x, y in ((a.slack, b.slack), (a.settling_bounds, b.settling_bounds))
+        )
         and a.multipliers.shape == b.multipliers.shape
     )
 

@@ -24,6 +24,13 @@ import re
 import numpy as np
 import pytest
 
+from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.data.runs import Trajectory
+from stlqp.io.figures.bridges import draw_bridge
+from stlqp.models.dynamics import single_integrator
 from stlqp.plan.bridging import (
     Bridge,
     BridgeError,
@@ -31,19 +38,11 @@ from stlqp.plan.bridging import (
     guaranteed_speed,
     plan_bridge,
 )
-from stlqp.io.figures.bridges import draw_bridge
-from stlqp.control.controller import Controller
-from stlqp.control.options import ControllerOptions
-from stlqp.data.phases import KeepTask, Phase, ReachTask
-from stlqp.models.dynamics import single_integrator
+from stlqp.sets.base import Complement, Set
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall
-from stlqp.control.qp import InputPolytope
 from stlqp.sets.smooth import Ball
-from stlqp.sets.base import Complement
-from stlqp.sets.base import Set
-from stlqp.data.runs import Trajectory
-from stlqp.sim.simulate import simulate
 from stlqp.sets.smoothing import smooth_inner
+from stlqp.sim.simulate import simulate
 
 MARGIN = 0.05
 
@@ -93,8 +92,16 @@ def plan_case(name: str) -> tuple[Bridge, Set]:
     safe_fn, start, target, window, bound, gain = CASES[name]
     safe = safe_fn()
     start = start if isinstance(start, Set) else np.array(start, dtype=float)
-    bridge = plan_bridge(start, target, safe, window=window, input_limits=box_inputs(bound, safe.dim),
-                         speed_bound=None, cbf_gain=gain, margin=MARGIN)
+    bridge = plan_bridge(
+        start,
+        target,
+        safe,
+        window=window,
+        input_limits=box_inputs(bound, safe.dim),
+        speed_bound=None,
+        cbf_gain=gain,
+        margin=MARGIN,
+    )
     return bridge, safe
 
 
@@ -130,8 +137,9 @@ def test_every_bridge_ball_lies_in_the_exact_safe_set_with_clearance(plans, name
     balls = bridge_balls(bridge)
     assert balls
     for ball in balls:
-        pts = np.concatenate([uniform_in_ball(rng, ball.center, ball.radius, 4000),
-                              on_sphere(rng, ball.center, ball.radius, 2000)])
+        pts = np.concatenate(
+            [uniform_in_ball(rng, ball.center, ball.radius, 4000), on_sphere(rng, ball.center, ball.radius, 2000)]
+        )
         h = safe.value(pts)
         assert np.all(h <= 0.0), f"{ball.describe()} leaves the safe set (h = {h.max():.3g})"
         # these safe sets have h equal to the exact distance inside: the clearance holds exactly
@@ -229,8 +237,9 @@ def test_window_too_short_is_refused_with_the_shortfall():
 def test_scenario3_leg_needs_a_larger_cbf_gain_than_one_in_two_seconds():
     """With the sound default CBF gain 1, crossing the corridor from C_1 to C_2 takes longer than 2 s."""
     with pytest.raises(BridgeError, match="too short"):
-        plan_bridge(np.array([-1.5, 1.5]), C2, scenario3_safe(), window=(0.0, 2.0), input_limits=box_inputs(7.0),
-                    cbf_gain=1.0)
+        plan_bridge(
+            np.array([-1.5, 1.5]), C2, scenario3_safe(), window=(0.0, 2.0), input_limits=box_inputs(7.0), cbf_gain=1.0
+        )
 
 
 def test_guaranteed_speed():
@@ -242,8 +251,10 @@ def test_guaranteed_speed():
     from scipy.optimize import linprog
 
     angles = np.linspace(0.0, 2.0 * math.pi, 73)  # every 5 degrees, 45 included
-    worst = min(-linprog(-np.array([math.cos(a), math.sin(a)]), A_ub=diag.A, b_ub=diag.b,
-                         bounds=[(None, None)] * 2).fun for a in angles)
+    worst = min(
+        -linprog(-np.array([math.cos(a), math.sin(a)]), A_ub=diag.A, b_ub=diag.b, bounds=[(None, None)] * 2).fun
+        for a in angles
+    )
     assert worst >= 1.0 / math.sqrt(2.0) - 1e-9 and worst == pytest.approx(1.0 / math.sqrt(2.0), rel=1e-2)
     assert guaranteed_speed(InputPolytope.unbounded(2)) == math.inf
     with pytest.raises(BridgeError, match="ball around u = 0"):
@@ -268,15 +279,22 @@ def closed_loop(bridge: Bridge, safe: Set, bound: float, x0, cbf_gain: float = 1
     dim = safe.dim
     keep = (KeepTask(smooth_inner(safe).smooth.tightened(MARGIN / 2), "safe"),)
     system = single_integrator(dim)
-    controller = Controller(system, bridge.phases(keep=keep), box_inputs(bound, dim),
-                            ControllerOptions(cbf_gain=cbf_gain))
+    controller = Controller(
+        system, bridge.phases(keep=keep), box_inputs(bound, dim), ControllerOptions(cbf_gain=cbf_gain)
+    )
     return simulate(controller, system, np.asarray(x0, dtype=float), bridge.deadlines[-1], 1e-3)
 
 
 def direct_run(safe: Set, target: Ball, x0, t_final: float = 8.0) -> Trajectory:
     system = single_integrator(2)
-    phases = [Phase(0.0, t_final, (KeepTask(smooth_inner(safe).smooth.tightened(MARGIN / 2), "safe"),),
-                    (ReachTask(target.tightened(MARGIN), t_final, "target", target),))]
+    phases = [
+        Phase(
+            0.0,
+            t_final,
+            (KeepTask(smooth_inner(safe).smooth.tightened(MARGIN / 2), "safe"),),
+            (ReachTask(target.tightened(MARGIN), t_final, "target", target),),
+        )
+    ]
     return simulate(Controller(system, phases, box_inputs(5.0)), system, np.asarray(x0, float), t_final, 1e-3)
 
 
@@ -303,8 +321,11 @@ def test_ball_obstacle_closed_loop_direct_stalls_on_axis_bridge_reaches(plans):
     assert np.linalg.norm(direct.x[-1]) == pytest.approx(1.5, abs=0.1) and direct.x[-1][0] < 0.0
     # with the bridge: from the brief's start and from the axis
     for x0 in ((-4.0, 0.2), (-4.0, 0.0)):
-        b = bridge if x0 == (-4.0, 0.2) else plan_bridge(np.array(x0), target, safe, window=(0.0, 8.0),
-                                                         input_limits=box_inputs(5.0))
+        b = (
+            bridge
+            if x0 == (-4.0, 0.2)
+            else plan_bridge(np.array(x0), target, safe, window=(0.0, 8.0), input_limits=box_inputs(5.0))
+        )
         reach = assert_bridged_run_meets_the_chain(b, safe, target, closed_loop(b, safe, 5.0, x0))
         assert reach < 8.0
 

@@ -13,9 +13,8 @@ import numpy as np
 import pytest
 
 import stlqp.pipeline
-from stlqp import cli
-from stlqp.io.progress import Progress
 from stlqp.cli import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_UNSATISFIED, build_parser, main
+from stlqp.io.progress import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
 STLQP = Path(sys.executable).with_name("stlqp")
@@ -173,8 +172,21 @@ def test_json_prints_the_report_and_nothing_else(tmp_path, capsys):
 
 def test_x0_options_replace_the_spec_states(tmp_path, capsys):
     spec = write(tmp_path, SMALL)
-    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot",
-                 "--x0", "-1.5,0.25", "--x0=0.5, -0.5", "--x0", "1 1"])
+    code = main(
+        [
+            "run",
+            str(spec),
+            "--out",
+            str(tmp_path / "o"),
+            "--json",
+            "--no-plot",
+            "--x0",
+            "-1.5,0.25",
+            "--x0=0.5, -0.5",
+            "--x0",
+            "1 1",
+        ]
+    )
     assert code == EXIT_OK
     runs = json.loads(capsys.readouterr().out)["runs"]
     assert [r["x0"] for r in runs] == [[-1.5, 0.25], [0.5, -0.5], [1.0, 1.0]]

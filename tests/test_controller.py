@@ -1,18 +1,17 @@
 """The controller: statuses, slack, fallback, no NaN, and closed-loop guarantees."""
 
-import math
-
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
 from stlqp.models.dynamics import paper_scenario1, single_integrator
-from stlqp.control.qp import InputPolytope
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.base import Complement
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sim.simulate import simulate
 
 BOX5 = InputPolytope.box([-5, -5], [5, 5])
@@ -75,7 +74,9 @@ def test_conflicting_keep_rows_fall_back_and_name_the_conflict():
 def test_never_nan(x, t, formulation, strict):
     system = single_integrator(2)
     phases = [
-        Phase(0.0, 5.0, (KeepTask(Complement(Ball([0, 0], 1.0)), "obstacle"),), (ReachTask(Ball([3, 3], 1), 5.0, "A"),)),
+        Phase(
+            0.0, 5.0, (KeepTask(Complement(Ball([0, 0], 1.0)), "obstacle"),), (ReachTask(Ball([3, 3], 1), 5.0, "A"),)
+        ),
         Phase(5.0, 10.0, (KeepTask(Ball([3, 3], 1), "A"),), (ReachTask(Ball([0, 0], 0.5), 10.0, "centre"),)),
     ]
     c = Controller(system, phases, BOX5, ControllerOptions(formulation=formulation, strict=strict))

@@ -29,10 +29,7 @@ def api_pages() -> dict[str, Path]:
         parts = path.relative_to(ROOT / "src").with_suffix("").parts
         if "__pycache__" in parts or parts[-1] == "__main__":
             continue
-        if not all(
-            (ROOT / "src").joinpath(*parts[:d], "__init__.py").is_file()
-            for d in range(1, len(parts))
-        ):
+        if not all((ROOT / "src").joinpath(*parts[:d], "__init__.py").is_file() for d in range(1, len(parts))):
             continue  # not in a package: no page (docs/gen_ref_pages.py)
         if parts[-1] == "__init__":
             parts = parts[:-1]
@@ -69,16 +66,10 @@ def test_docs_build_strict(tmp_path: Path) -> None:
         text=True,
         timeout=900,
     )
-    assert proc.returncode == 0, (
-        "mkdocs build --strict failed:\n" + proc.stdout + proc.stderr
-    )
+    assert proc.returncode == 0, "mkdocs build --strict failed:\n" + proc.stdout + proc.stderr
 
     assert (site / "index.html").is_file()
     # One page per module (modules present both before and after the build).
     after = api_pages()
-    missing = [
-        name
-        for name, page in before.items()
-        if name in after and not (site / "reference" / page).is_file()
-    ]
+    missing = [name for name, page in before.items() if name in after and not (site / "reference" / page).is_file()]
     assert not missing, f"modules without an API page: {missing}"

@@ -31,8 +31,8 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from stlqp.pipeline import build, run
 from stlqp.io.spec import load_spec
+from stlqp.pipeline import build, run
 
 SPEED = 5.0  # the box |u_i| <= 5 allows at least this speed in any direction
 
@@ -91,15 +91,20 @@ def _spec_text(seed: int, n_targets: int, arena_kind: str, with_rock: bool) -> t
         "[input_limits]",
         "box = [[-5, 5], [-5, 5]]",
         "[sets.arena]",
-        "ball = { center = [0, 0], radius = 10 }" if arena_kind == "ball"
+        "ball = { center = [0, 0], radius = 10 }"
+        if arena_kind == "ball"
         else "box = { lower = [-10, -10], upper = [10, 10] }",
     ]
     for i, (c, r) in enumerate(chain, start=1):
         lines += [f"[sets.A{i}]", f"ball = {{ center = [{float(c[0])!r}, {float(c[1])!r}], radius = {r!r} }}"]
     if rock is not None:
         (c, r) = rock
-        lines += ["[sets.rock]", f"ball = {{ center = [{float(c[0])!r}, {float(c[1])!r}], radius = {r!r} }}",
-                  "[sets.free]", 'outside = "rock"']
+        lines += [
+            "[sets.rock]",
+            f"ball = {{ center = [{float(c[0])!r}, {float(c[1])!r}], radius = {r!r} }}",
+            "[sets.free]",
+            'outside = "rock"',
+        ]
         conjuncts.insert(1, "G[0,inf) free")
     lines += [
         "[spec]",

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from stlqp.control.controller import Controller
+from stlqp.control.fixedtime import gains_for_deadline, settling_time_with_slack
+from stlqp.control.guarantees import reach_guarantees
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase, ReachTask, reach_and_stay
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import single_integrator
-from stlqp.control.fixedtime import gains_for_deadline, settling_time_with_slack
-from stlqp.control.guarantees import reach_guarantees
-from stlqp.control.qp import InputPolytope
 from stlqp.sets.smooth import Ball
 from stlqp.sim.simulate import simulate
 

@@ -21,14 +21,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
+from stlqp.sets.base import Complement
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope, polytope_bounding_box
 from stlqp.sets.smooth import Ball
-from stlqp.sets.base import Complement
 
 # --------------------------------------------------------------------------
 # Independent exact signed distance to the boundary of a bounded polytope.
@@ -304,8 +304,14 @@ def test_scenario3_safe_set_distance_by_boundary_sampling():
     safe = Intersection([NormBall([0.0, 0.0], 2.0, "inf"), Complement(Ball([0.0, 0.0], 1.0))])
     spacing = 5e-4
     t = np.linspace(-2.0, 2.0, int(4.0 / spacing) + 1)
-    edges = np.vstack([np.c_[t, np.full_like(t, 2.0)], np.c_[t, np.full_like(t, -2.0)],
-                       np.c_[np.full_like(t, 2.0), t], np.c_[np.full_like(t, -2.0), t]])
+    edges = np.vstack(
+        [
+            np.c_[t, np.full_like(t, 2.0)],
+            np.c_[t, np.full_like(t, -2.0)],
+            np.c_[np.full_like(t, 2.0), t],
+            np.c_[np.full_like(t, -2.0), t],
+        ]
+    )
     angle = np.arange(0.0, 2 * np.pi, spacing)
     boundary = np.vstack([edges, np.c_[np.cos(angle), np.sin(angle)]])
     rng = np.random.default_rng(7)

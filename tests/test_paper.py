@@ -4,8 +4,7 @@ import json
 
 import pytest
 
-from stlqp import cli
-from stlqp import paper
+from stlqp import cli, paper
 from stlqp.paper import (
     VARIANT_A,
     VARIANT_B,
@@ -88,8 +87,12 @@ def test_scenario3(results, out):
     assert v[(VARIANT_A, "the robot visits C2, C3, C4 and C1 in their windows")] is False
     assert v[(VARIANT_A, "the robot always remains in the safe set S_s")] is True
     assert "sound QP" in VARIANT_A
-    for name in ("scenario3_setting.png", "scenario3a_snapshots_1-4.png", "scenario3b_snapshots_5-8.png",
-                 "scenario3a_input.png"):
+    for name in (
+        "scenario3_setting.png",
+        "scenario3a_snapshots_1-4.png",
+        "scenario3b_snapshots_5-8.png",
+        "scenario3a_input.png",
+    ):
         assert (out / name).exists()
 
 
@@ -137,8 +140,9 @@ def test_exit_code_depends_on_exactly_the_counting_claims(monkeypatch, tmp_path,
 
     failing_paper = [claim(False, False), claim(False, False, "via fallback")]
     assert _exit_code(monkeypatch, tmp_path, [_fake(claim(True, True), *failing_paper)]) == cli.EXIT_OK
-    assert _exit_code(monkeypatch, tmp_path, [_fake(claim(True, True)), _fake(claim(True, False))]) \
-        == cli.EXIT_UNSATISFIED
+    assert (
+        _exit_code(monkeypatch, tmp_path, [_fake(claim(True, True)), _fake(claim(True, False))]) == cli.EXIT_UNSATISFIED
+    )
     assert _exit_code(monkeypatch, tmp_path, [_fake(claim(True, False, "via fallback"))]) == cli.EXIT_UNSATISFIED
     assert "via fallback" in capsys.readouterr().out
 

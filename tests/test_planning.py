@@ -1,19 +1,17 @@
 """Automatic bridging: blocked reach phases get a chain, clear ones are left alone."""
 
-import numpy as np
-
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.models.dynamics import single_integrator
-from stlqp.sets.nonsmooth import Box, Intersection
-from stlqp.paper import SCENARIO3_FORMULA, scenario3_sets
-from stlqp.plan.planning import plan_phases, segment_clearance
 from stlqp.control.qp import InputPolytope
 from stlqp.logic.schedule import build_schedule
-from stlqp.sets.smooth import Ball
-from stlqp.sets.base import Complement
-from stlqp.sim.simulate import simulate
 from stlqp.logic.verify import verify_run
+from stlqp.models.dynamics import single_integrator
+from stlqp.paper import SCENARIO3_FORMULA, scenario3_sets
+from stlqp.plan.planning import plan_phases, segment_clearance
+from stlqp.sets.base import Complement
+from stlqp.sets.nonsmooth import Box, Intersection
+from stlqp.sets.smooth import Ball
+from stlqp.sim.simulate import simulate
 
 LIMITS = InputPolytope.box([-5, -5], [5, 5])
 
@@ -78,5 +76,5 @@ def test_spec_with_a_wall_is_bridged_end_to_end(tmp_path):
     assert [b["replaces_phase"] for b in run["bridges"]] == [0, 1]
     assert all(len(b["sets"]) >= 3 for b in run["bridges"])
     off = tmp_path / "off.toml"
-    off.write_text(spec.read_text().replace("cbf_gain = 3.0", "cbf_gain = 3.0\nbridging = \"off\""))
+    off.write_text(spec.read_text().replace("cbf_gain = 3.0", 'cbf_gain = 3.0\nbridging = "off"'))
     assert main(["run", str(off), "--out", str(tmp_path / "off"), "--dt", "0.01", "--no-plot", "--x0", "-4,0"]) == 1

@@ -13,11 +13,11 @@ import pytest
 cp = pytest.importorskip("cvxpy", reason="cvxpy is the independent reference formulation")
 
 from stlqp.control.controller import Controller
+from stlqp.control.fixedtime import gains_for_deadline
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.models.dynamics import ControlAffine
-from stlqp.control.fixedtime import gains_for_deadline
-from stlqp.control.qp import InputPolytope
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 
 N_INSTANCES = 1000
@@ -52,9 +52,7 @@ def random_instance(rng, formulation):
     r = int(rng.integers(1, 3))
     keep = tuple(KeepTask(random_set(rng, n), f"keep{i}") for i in range(p))
     start = rng.uniform(0, 5)
-    reach = tuple(
-        ReachTask(random_set(rng, n), start + rng.uniform(0.5, 10.0), f"reach{j}") for j in range(r)
-    )
+    reach = tuple(ReachTask(random_set(rng, n), start + rng.uniform(0.5, 10.0), f"reach{j}") for j in range(r))
     phase = Phase(start, start + 20.0, keep, reach)
     if rng.random() < 0.2:
         limits = InputPolytope.unbounded(m)

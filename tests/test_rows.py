@@ -21,14 +21,13 @@ from hypothesis import strategies as st
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
-from stlqp.control.qp import InputPolytope
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
-from stlqp.sets.base import Complement
-from stlqp.sets.base import Set
-from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
+from stlqp.sets.base import Complement, Set
 from stlqp.sets.expression import ExpressionSet
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
 
 DIM = 2
 
@@ -58,8 +57,9 @@ def _random_set(rng: np.random.Generator, depth: int = 0) -> Set:
 
 def _soft_polytope(rng: np.random.Generator) -> SoftMaxAffine:
     rows = int(rng.integers(1, 6))
-    return SoftMaxAffine(rng.normal(size=(rows, DIM)) + 0.05, rng.uniform(0.2, 2, rows), rng.uniform(2, 60),
-                         rng.uniform(-0.1, 0.1))
+    return SoftMaxAffine(
+        rng.normal(size=(rows, DIM)) + 0.05, rng.uniform(0.2, 2, rows), rng.uniform(2, 60), rng.uniform(-0.1, 0.1)
+    )
 
 
 def _models():
@@ -92,8 +92,10 @@ def _controller(seed: int, model: str, formulation: str, strict: bool) -> Contro
     system = MODELS[model]
     m = system.input_dim
     keep = tuple(KeepTask(_random_set(rng), f"keep{i}") for i in range(int(rng.integers(0, 3))))
-    reach = tuple(ReachTask(_random_set(rng), float(rng.uniform(1, 9)), f"reach{j}")
-                  for j in range(int(rng.integers(0 if keep else 1, 3))))
+    reach = tuple(
+        ReachTask(_random_set(rng), float(rng.uniform(1, 9)), f"reach{j}")
+        for j in range(int(rng.integers(0 if keep else 1, 3)))
+    )
     limits = InputPolytope.box([-5.0] * m, [5.0] * m) if rng.random() < 0.7 else None
     options = ControllerOptions(formulation=formulation, strict=strict, cbf_gain=float(rng.uniform(0.2, 3)))
     return Controller(system, [Phase(0.0, 10.0, keep, reach)], limits, options)
@@ -112,7 +114,9 @@ def test_generated_rows_equal_generic_rows(seed, model, formulation, strict):
     sets = c.plan(0).sets
     # states far away, near and inside the sets (both branches of the reach rows)
     states = [rng.uniform(-6, 6, DIM) for _ in range(6)]
-    states += [np.asarray(s.center, dtype=float) + rng.normal(scale=0.3, size=DIM) for s in sets if hasattr(s, "center")]
+    states += [
+        np.asarray(s.center, dtype=float) + rng.normal(scale=0.3, size=DIM) for s in sets if hasattr(s, "center")
+    ]
     for x in states:
         k, layout, A_fast, b_fast = c.assemble(0.5, x)
         A_fast, b_fast = A_fast.copy(), b_fast.copy()
@@ -144,8 +148,9 @@ def test_rows_written_into_a_dirty_buffer_are_overwritten():
 def test_closed_form_rows_of_a_ball():
     # single integrator, keep the ball |x| <= 2: row Lg h = x/|x|, bound -lam h
     system = single_integrator(2)
-    c = Controller(system, [Phase(0.0, 1.0, (KeepTask(Ball([0, 0], 2.0), "safe"),), ())],
-                   options=ControllerOptions(cbf_gain=3.0))
+    c = Controller(
+        system, [Phase(0.0, 1.0, (KeepTask(Ball([0, 0], 2.0), "safe"),), ())], options=ControllerOptions(cbf_gain=3.0)
+    )
     k, layout, A, b = c.assemble(0.0, np.array([3.0, 4.0]))
     np.testing.assert_allclose(A[0, :2], [0.6, 0.8], rtol=1e-15)
     assert b[layout.n_var] == pytest.approx(-3.0 * 3.0, rel=1e-15)
@@ -208,7 +213,11 @@ def test_very_large_phases_compile_and_match(kind):
     system = single_integrator(2)
     if kind == "3000 facets":
         angles = np.linspace(0.0, 2.0 * np.pi, 3000, endpoint=False)
-        keep = (KeepTask(SoftMaxAffine(np.column_stack([np.cos(angles), np.sin(angles)]), np.full(3000, 5.0), 20.0), "disk"),)
+        keep = (
+            KeepTask(
+                SoftMaxAffine(np.column_stack([np.cos(angles), np.sin(angles)]), np.full(3000, 5.0), 20.0), "disk"
+            ),
+        )
     else:
         keep = tuple(KeepTask(Ball(rng.uniform(-0.5, 0.5, 2), 6.0), f"k{i}") for i in range(700))
     c = Controller(system, [Phase(0.0, 5.0, keep, (ReachTask(Ball([1.0, 0.0], 0.5), 4.0, "goal"),))])

@@ -8,8 +8,6 @@ import pytest
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.models.dynamics import single_integrator
-from stlqp.sets.nonsmooth import Intersection, NormBall
 from stlqp.logic.schedule import (
     FragmentError,
     ScheduleError,
@@ -19,9 +17,11 @@ from stlqp.logic.schedule import (
     fragment_tasks,
     intersection_depth,
 )
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
-from stlqp.sets.base import Complement, Tightened
 from stlqp.logic.stl import parse
+from stlqp.models.dynamics import single_integrator
+from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.nonsmooth import Intersection, NormBall
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 
 OPT = ControllerOptions()
 
@@ -29,8 +29,7 @@ OPT = ControllerOptions()
 def rows(schedule):
     """(start, end, keep names, [(reach name, deadline)]) per phase."""
     return [
-        (p.start, p.end, [k.label for k in p.keep], [(r.label, r.deadline) for r in p.reach])
-        for p in schedule.phases
+        (p.start, p.end, [k.label for k in p.keep], [(r.label, r.deadline) for r in p.reach]) for p in schedule.phases
     ]
 
 
@@ -46,9 +45,7 @@ def test_paper_chain_is_the_papers_construction():
         "S2": Ball([6.0, 0.0], 2.0),
         "S3": Ball([9.0, 0.0], 2.0),
     }
-    formula = (
-        "G[0,9] Ss & G[0,2] S0 & F[0,2] S1 & G[2,5] S1 & F[2,5] S2 & G[5,9] S2 & F[5,9] S3"
-    )
+    formula = "G[0,9] Ss & G[0,2] S0 & F[0,2] S1 & G[2,5] S1 & F[2,5] S2 & G[5,9] S2 & F[5,9] S3"
     s = build_schedule(formula, sets, OPT, initial_states=[[0.0, 0.0]])
     assert rows(s) == [
         (0.0, 2.0, ["Ss", "S0"], [("S1", 2.0)]),
@@ -130,14 +127,19 @@ def test_merging_rules():
     sets = {"A": A, "B": B}
     # kept throughout: the F is implied by the keep row, no reach row
     assert rows(build_schedule("G[0,10] A & F[2,8] A", sets, OPT)) == [
-        (0.0, 2.0, ["A"], []), (2.0, 8.0, ["A"], []), (8.0, 10.0, ["A"], []),
+        (0.0, 2.0, ["A"], []),
+        (2.0, 8.0, ["A"], []),
+        (8.0, 10.0, ["A"], []),
     ]
     # two reach rows of one set in one phase: the earlier deadline; then kept
     assert rows(build_schedule("F[0,10] A & G[5,15] A", sets, OPT)) == [
-        (0.0, 5.0, [], [("A", 5.0)]), (5.0, 10.0, ["A"], []), (10.0, 15.0, ["A"], []),
+        (0.0, 5.0, [], [("A", 5.0)]),
+        (5.0, 10.0, ["A"], []),
+        (10.0, 15.0, ["A"], []),
     ]
     assert rows(build_schedule("F[0,10] A & F[0,5] A", sets, OPT)) == [
-        (0.0, 5.0, [], [("A", 5.0)]), (5.0, 10.0, [], [("A", 10.0)]),
+        (0.0, 5.0, [], [("A", 5.0)]),
+        (5.0, 10.0, [], [("A", 10.0)]),
     ]
     # duplicates are merged
     assert rows(build_schedule("F[0,4] B & F[0,4] B & G[0,4] A & G[0,4] A", sets, OPT)) == [
@@ -145,7 +147,9 @@ def test_merging_rules():
     ]
     # a G whose reach phase already keeps the set: the state is in it at a
     assert rows(build_schedule("G[0,10] A & G[5,15] A", sets, OPT)) == [
-        (0.0, 5.0, ["A"], []), (5.0, 10.0, ["A"], []), (10.0, 15.0, ["A"], []),
+        (0.0, 5.0, ["A"], []),
+        (5.0, 10.0, ["A"], []),
+        (10.0, 15.0, ["A"], []),
     ]
 
 
@@ -161,7 +165,9 @@ def test_deadlines_and_reach_windows():
     assert tasks["G[0,10] Ss"].initial and tasks["G[0,10] Ss"].reach_window is None
     deadline_checks = {c.name: c.margin for c in s.checks if c.name.startswith("deadline")}
     assert deadline_checks == {
-        "deadline 'A by 7'": 4.0, "deadline 'B by 4'": 1.0, "deadline 'B by 2'": 2.0,
+        "deadline 'A by 7'": 4.0,
+        "deadline 'B by 4'": 1.0,
+        "deadline 'B by 2'": 2.0,
     }
     assert rows(s) == [
         (0.0, 2.0, ["Ss"], [("B", 2.0)]),
@@ -251,8 +257,9 @@ def test_non_intersecting_chain_is_refused_with_the_margin():
         build_schedule("G[0,5] A & F[0,5] B", sets, OPT, margin=0.2)
     message = str(info.value)
     # the message names the conjuncts and the gap (a distance: twice the depth for two balls)
-    assert ("phase [0, 5): reach 'B' (F[0,5] B) does not meet keep 'A' (G[0,5] A): "
-            "a gap of 2.3 between them (depth -1.15)") in message
+    assert (
+        "phase [0, 5): reach 'B' (F[0,5] B) does not meet keep 'A' (G[0,5] A): a gap of 2.3 between them (depth -1.15)"
+    ) in message
     (failed,) = info.value.failed
     assert failed.margin == pytest.approx(expected, abs=1e-12)
     assert not failed.passed
@@ -275,7 +282,10 @@ def test_non_intersecting_chain_is_refused_with_the_margin():
 def test_reach_targets_of_one_phase_must_share_a_point():
     # both rows run together and a reached target is held: disjoint targets cannot both be met
     sets = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "Ss": Ball([2.5, 0.0], 10.0)}
-    with pytest.raises(ScheduleError, match=r"reach targets 'A' \(F\[0,5\] A\), 'B' \(F\[0,5\] B\) .* have no common point: no point within"):
+    with pytest.raises(
+        ScheduleError,
+        match=r"reach targets 'A' \(F\[0,5\] A\), 'B' \(F\[0,5\] B\) .* have no common point: no point within",
+    ):
         build_schedule("G[0,5] Ss & F[0,5] A & F[0,5] B", sets, OPT)
 
 

@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 
 coords = st.floats(-5, 5, allow_nan=False)
 

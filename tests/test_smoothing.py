@@ -31,10 +31,9 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 from scipy.special import logsumexp
 
+from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
 from stlqp.sets.smooth import Ball
-from stlqp.sets.base import Complement, Tightened
-from stlqp.sets.base import Set
 from stlqp.sets.smoothing import (
     DEFAULT_TIGHTNESS,
     SmoothApproximation,
@@ -229,8 +228,10 @@ def test_gap_bounds_closed_form():
         (Complement(Box([0.0, 0.0], [1.0, 1.0])), math.sqrt(2) * math.log(4) / k),
         (Complement(NormBall([0.0, 0.0, 0.0], 1.0, 1)), math.sqrt(3) * 3 * math.log(2) / k),
         (Tightened(NormBall([0.0, 0.0], 2.0, "inf"), 0.1), math.log(4) / k),
-        (Tightened(Complement(Box([0.0, 0.0], [1.0, 1.0])), 0.1), math.sqrt(2) * math.log(4) / k
-         + 0.1 * (math.sqrt(2) - 1)),
+        (
+            Tightened(Complement(Box([0.0, 0.0], [1.0, 1.0])), 0.1),
+            math.sqrt(2) * math.log(4) / k + 0.1 * (math.sqrt(2) - 1),
+        ),
     ]
     for exact, bound in cases:
         approx = smooth_inner(exact, k)
@@ -505,9 +506,9 @@ def test_float_fast_path_matches_numpy_path():
     """value_and_gradient_list (the controller's hot path) equals value_and_gradient."""
     import math as _math
 
+    from stlqp.sets.base import Complement
     from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
     from stlqp.sets.smooth import Ball
-    from stlqp.sets.base import Complement
 
     rng = np.random.default_rng(5)
     exact_sets = [

@@ -16,14 +16,8 @@ import pytest
 from stlqp.cli import main
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.models.dynamics import paper_scenario1, single_integrator
-from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
 from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import build_schedule
-from stlqp.sets.smooth import Ball, Ellipse, Halfspace
-from stlqp.sets.base import Complement
-from stlqp.sets.expression import ExpressionSet
-from stlqp.sim.simulate import simulate
+from stlqp.core.errors import SpecError
 from stlqp.io.spec import (
     DEFAULTS,
     SET_KINDS,
@@ -32,10 +26,16 @@ from stlqp.io.spec import (
     packaged_scenarios,
     parse_spec,
 )
-from stlqp.pipeline import build, run
-from stlqp.core.errors import SpecError
+from stlqp.logic.schedule import build_schedule
 from stlqp.logic.stl import parse
 from stlqp.logic.verify import verify_run
+from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.pipeline import build, run
+from stlqp.sets.base import Complement
+from stlqp.sets.expression import ExpressionSet
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -127,7 +127,21 @@ def all_kinds(tmp_path_factory):
 
 def test_every_kind_of_set_is_the_right_object(all_kinds):
     s = all_kinds.sets
-    assert list(s) == ["ball", "ell", "l1", "linf", "l2", "l2default", "bx", "half", "poly", "ex", "exabs", "out", "both"]
+    assert list(s) == [
+        "ball",
+        "ell",
+        "l1",
+        "linf",
+        "l2",
+        "l2default",
+        "bx",
+        "half",
+        "poly",
+        "ex",
+        "exabs",
+        "out",
+        "both",
+    ]
     assert s["ball"] == Ball([1, 2], 0.5)
     assert s["ell"] == Ellipse([0, 1], [2, 0.5])
     assert isinstance(s["l1"], NormBall) and s["l1"].p == 1.0 and s["l1"].radius == 0.5
@@ -186,11 +200,14 @@ def test_expression_set_values_gradients_and_fast_path():
 
 
 def test_input_limits_polytope_and_unbounded(tmp_path):
-    p = minimal(tmp_path, extra="""
+    p = minimal(
+        tmp_path,
+        extra="""
         [input_limits]
         A = [[1, 1], [-1, 0], [0, -1]]
         b = [2, 1, 1]
-    """)
+    """,
+    )
     np.testing.assert_array_equal(p.input_limits.A, [[1, 1], [-1, 0], [0, -1]])
     np.testing.assert_array_equal(p.input_limits.b, [2, 1, 1])
     assert p.input_box is None
@@ -237,7 +254,10 @@ def test_default_t_final_is_last_finite_breakpoint_plus_one(formula, t_final):
 
 
 def test_one_input_is_named_u(tmp_path):
-    p = load_spec(write(tmp_path, """
+    p = load_spec(
+        write(
+            tmp_path,
+            """
         [system]
         model = "paper_scenario1"
         state = ["x1", "x2"]
@@ -245,7 +265,9 @@ def test_one_input_is_named_u(tmp_path):
         ball = { center = [0, 0], radius = 1 }
         [spec]
         formula = "F[0,1] S1"
-    """))
+    """,
+        )
+    )
     assert p.input_names == ("u",) and p.input_dim == 1
 
 
@@ -271,7 +293,10 @@ def test_models_are_the_library_models(tmp_path):
     ref = single_integrator(2)
     np.testing.assert_array_equal(p.system.input_matrix(x), ref.input_matrix(x))
     assert p.system.linear is not None
-    q = load_spec(write(tmp_path, """
+    q = load_spec(
+        write(
+            tmp_path,
+            """
         [system]
         model = "paper_scenario1"
         state = ["a", "b"]
@@ -280,11 +305,17 @@ def test_models_are_the_library_models(tmp_path):
         ball = { center = [0, 0], radius = 1 }
         [spec]
         formula = "F[0,1] S1"
-    """, "p1.toml"))
+    """,
+            "p1.toml",
+        )
+    )
     ref = paper_scenario1()
     np.testing.assert_allclose(q.system.drift(x), ref.drift(x))
     np.testing.assert_allclose(q.system.input_matrix(x), ref.input_matrix(x))
-    three = load_spec(write(tmp_path, """
+    three = load_spec(
+        write(
+            tmp_path,
+            """
         [system]
         model = "single_integrator"
         state = ["x", "y", "z"]
@@ -292,7 +323,10 @@ def test_models_are_the_library_models(tmp_path):
         ball = { center = [0, 0, 1], radius = 1 }
         [spec]
         formula = "F[0,1] S1"
-    """, "three.toml"))
+    """,
+            "three.toml",
+        )
+    )
     assert three.state_dim == 3 and three.input_names == ("u1", "u2", "u3")
 
 
@@ -318,8 +352,15 @@ x0 = [[-4.0, 0.6]]
 
 def test_expression_dynamics_equal_the_builtin_model(tmp_path):
     expr = load_spec(write(tmp_path, SCENARIO1_EXPR, "expr.toml"))
-    model = load_spec(write(tmp_path, SCENARIO1_EXPR.replace(
-        'f = ["-x2 + x1**2", "x1 + x2*tanh(x2)"]\ng = [["x1"], ["x2"]]', 'model = "paper_scenario1"'), "model.toml"))
+    model = load_spec(
+        write(
+            tmp_path,
+            SCENARIO1_EXPR.replace(
+                'f = ["-x2 + x1**2", "x1 + x2*tanh(x2)"]\ng = [["x1"], ["x2"]]', 'model = "paper_scenario1"'
+            ),
+            "model.toml",
+        )
+    )
     assert expr.system.linear is None and expr.system.vectorized
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(7, 2))
@@ -330,9 +371,11 @@ def test_expression_dynamics_equal_the_builtin_model(tmp_path):
         f_l, g_l = expr.system.fg_list(p.tolist())
         np.testing.assert_allclose(f_l, model.system.drift(p), rtol=1e-13)
         np.testing.assert_allclose(g_l, model.system.input_matrix(p), rtol=1e-13)
-    assert pickle.loads(pickle.dumps(expr.system.fg_list))(pts[0].tolist())[0] == expr.system.fg_list(pts[0].tolist())[0]
-    (ta, ra), = run(expr)
-    (tb, rb), = run(model)
+    assert (
+        pickle.loads(pickle.dumps(expr.system.fg_list))(pts[0].tolist())[0] == expr.system.fg_list(pts[0].tolist())[0]
+    )
+    ((ta, ra),) = run(expr)
+    ((tb, rb),) = run(model)
     np.testing.assert_allclose(ta.x, tb.x, rtol=1e-9, atol=1e-12)
     assert ra.robustness == pytest.approx(rb.robustness, rel=1e-9)
     assert ra.satisfied
@@ -360,10 +403,15 @@ def test_linear_expression_model_is_detected_and_equals_single_integrator(tmp_pa
     A, B = expr.system.linear
     np.testing.assert_array_equal(A, np.zeros((2, 2)))
     np.testing.assert_array_equal(B, np.eye(2))
-    model = load_spec(write(tmp_path, text.replace('f = ["0", "0"]', 'model = "single_integrator"').replace(
-        'g = [["1", "0"], ["0", "1"]]', ""), "m.toml"))
-    (ta, ra), = run(expr)
-    (tb, rb), = run(model)
+    model = load_spec(
+        write(
+            tmp_path,
+            text.replace('f = ["0", "0"]', 'model = "single_integrator"').replace('g = [["1", "0"], ["0", "1"]]', ""),
+            "m.toml",
+        )
+    )
+    ((ta, ra),) = run(expr)
+    ((tb, rb),) = run(model)
     np.testing.assert_array_equal(ta.x, tb.x)
     assert ra.satisfied and ra.robustness == rb.robustness
     # an affine drift is not linear: simulated by RK4 instead
@@ -378,23 +426,31 @@ def test_linear_expression_model_is_detected_and_equals_single_integrator(tmp_pa
 
 
 def test_references_resolve_in_any_order_and_cycles_are_refused(tmp_path):
-    p = minimal(tmp_path, formula="G[0,1] C", extra="""
+    p = minimal(
+        tmp_path,
+        formula="G[0,1] C",
+        extra="""
         [sets.C]
         all_of = ["B", "D"]
         [sets.D]
         outside = "A"
         [sets.B]
         ball = { center = [0, 0], radius = 3 }
-    """)
+    """,
+    )
     assert isinstance(p.sets["C"], Intersection)
     assert p.sets["C"].parts[1].inner is p.sets["A"]
     with pytest.raises(SpecError, match=r"sets\.Q\.outside: reference cycle P -> Q -> P"):
-        minimal(tmp_path, formula="F[0,1] A", extra="""
+        minimal(
+            tmp_path,
+            formula="F[0,1] A",
+            extra="""
             [sets.P]
             all_of = ["A", "Q"]
             [sets.Q]
             outside = "P"
-        """)
+        """,
+        )
     with pytest.raises(SpecError, match=r"sets\.P\.outside: reference cycle P -> P"):
         minimal(tmp_path, extra='[sets.P]\noutside = "P"\n')
     deep = "".join(f'[sets.R{i}]\noutside = "R{i + 1}"\n' for i in range(40)) + '[sets.R40]\noutside = "A"\n'
@@ -413,9 +469,15 @@ def test_spec_error_is_one_line_file_key_message(tmp_path):
     multi = SpecError("f.toml", "k", "first\nsecond")
     assert str(multi) == "f.toml: k: first; second"
     with pytest.raises(SpecError, match=r"^<dict>: controller\.mu: must be a number > 1, got 1$"):
-        parse_spec({**{"system": {"model": "single_integrator", "state": ["x"]}},
-                    "sets": {"A": {"ball": {"center": [0], "radius": 1}}},
-                    "spec": {"formula": "F[0,1] A"}, "controller": {"mu": 1}}, "<dict>")
+        parse_spec(
+            {
+                **{"system": {"model": "single_integrator", "state": ["x"]}},
+                "sets": {"A": {"ball": {"center": [0], "radius": 1}}},
+                "spec": {"formula": "F[0,1] A"},
+                "controller": {"mu": 1},
+            },
+            "<dict>",
+        )
 
 
 # --------------------------------------------------------------------------
@@ -459,7 +521,7 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
     assert schedule.passed, schedule.failed_checks
     results = run(problem, dt=1e-2, schedule=schedule)
     assert len(results) == len(problem.x0) >= 3
-    for traj, rep in results:
+    for _traj, rep in results:
         assert rep.satisfied, (path.stem, rep.x0, rep.conjuncts)
         assert rep.input_violation <= 1e-9
         assert rep.qp.failures == 0
@@ -505,8 +567,9 @@ def test_cli_numbers_equal_python_api(tmp_path, capsys):
     report = json.loads(out)
     # the Python API, by hand: schedule, controller, simulation and verification
     problem = load_spec(path)
-    schedule = build_schedule(problem.formula, problem.sets, problem.options, margin=problem.margin,
-                              initial_states=problem.x0)
+    schedule = build_schedule(
+        problem.formula, problem.sets, problem.options, margin=problem.margin, initial_states=problem.x0
+    )
     assert [p["start"] for p in report["schedule"]["phases"]] == [p.start for p in schedule.phases]
     npz = np.load(tmp_path / "out" / "trajectories.npz")
     for i, x0 in enumerate(problem.x0):
@@ -526,13 +589,13 @@ def test_cli_numbers_equal_python_api(tmp_path, capsys):
         np.testing.assert_array_equal(npz[f"run{i}_u"], traj.u)
         np.testing.assert_array_equal(npz[f"run{i}_t"], traj.t)
     # and spec.run is that same computation
-    for (traj, rep), cli in zip(run(problem), report["runs"]):
+    for (_traj, rep), cli in zip(run(problem), report["runs"]):
         assert rep.robustness == cli["robustness"]
 
 
 def test_run_overrides_and_errors(tmp_path):
     problem = load_spec(write(tmp_path, SMALL, "small.toml"))
-    (traj, rep), = run(problem, x0s=[(0.5, -1.0)], dt=0.02)
+    ((traj, rep),) = run(problem, x0s=[(0.5, -1.0)], dt=0.02)
     assert rep.x0 == (0.5, -1.0) and traj.dt == 0.02 and rep.qp.solves == 125
     with pytest.raises(SpecError, match=r"x0\[0\]: has 3 entries, the state has 2"):
         run(problem, x0s=[(0.0, 0.0, 0.0)])

@@ -122,13 +122,9 @@ def test_inexact_float_times_use_tolerance() -> None:
     t = np.arange(8) * 0.1
     x = np.array([9.0, 8, 7, 1, 6, 2, 5, 4])
     f = parse("F[0.3,0.5] x")
-    np.testing.assert_array_equal(
-        robustness_signal(f, t, {"x": x}), [6, 6, 5, 5, 4, -INF, -INF, -INF]
-    )
+    np.testing.assert_array_equal(robustness_signal(f, t, {"x": x}), [6, 6, 5, 5, 4, -INF, -INF, -INF])
     g = parse("G(0.3,0.5) x")  # only the sample t + 0.4
-    np.testing.assert_array_equal(
-        robustness_signal(g, t, {"x": x}), [6, 2, 5, 4, INF, INF, INF, INF]
-    )
+    np.testing.assert_array_equal(robustness_signal(g, t, {"x": x}), [6, 2, 5, 4, INF, INF, INF, INF])
     assert robustness(f, t, {"x": x}, t=0.30000000000000004) == 5.0
     assert robustness(f, t, {"x": x}, t=0.3) == 5.0
 
@@ -136,12 +132,8 @@ def test_inexact_float_times_use_tolerance() -> None:
 def test_nonuniform_times() -> None:
     t = np.array([0.0, 0.5, 2.0, 2.25, 4.0])
     x = np.array([1.0, -1.0, 3.0, 2.0, -5.0])
-    np.testing.assert_array_equal(
-        robustness_signal(parse("F[1,2] x"), t, {"x": x}), [3, 3, -5, -5, -INF]
-    )
-    np.testing.assert_array_equal(
-        robustness_signal(parse("G[0,2] x"), t, {"x": x}), [-1, -1, -5, -5, -5]
-    )
+    np.testing.assert_array_equal(robustness_signal(parse("F[1,2] x"), t, {"x": x}), [3, 3, -5, -5, -INF])
+    np.testing.assert_array_equal(robustness_signal(parse("G[0,2] x"), t, {"x": x}), [-1, -1, -5, -5, -5])
 
 
 def test_robustness_rejects_non_sample_time() -> None:
@@ -198,9 +190,7 @@ def test_horizon_predicates_conjuncts() -> None:
 
 def test_design_examples_parse() -> None:
     f = parse("F[5,15] S2 & G[5,15] S1")
-    assert f == And(
-        Eventually(Interval(5, 15), Predicate("S2")), Always(Interval(5, 15), Predicate("S1"))
-    )
+    assert f == And(Eventually(Interval(5, 15), Predicate("S2")), Always(Interval(5, 15), Predicate("S1")))
     g = parse("G[0,inf) safe & F[5,15] S2")
     assert g == And(
         Always(Interval(0, INF, right_open=True), Predicate("safe")),
@@ -215,9 +205,7 @@ def test_precedence_and_aliases() -> None:
     assert parse("a | b & c") == Or(A, And(B, C))
     assert parse("a U[0,1] b & c") == And(Until(Interval(0, 1), A, B), C)
     assert parse("G[0,1] a U[0,2] b") == Until(Interval(0, 2), Always(Interval(0, 1), A), B)
-    assert parse("a U[0,1] b U[0,2] c") == Until(
-        Interval(0, 1), A, Until(Interval(0, 2), B, C)
-    )
+    assert parse("a U[0,1] b U[0,2] c") == Until(Interval(0, 1), A, Until(Interval(0, 2), B, C))
     assert parse("(a & b) & c") == And(And(A, B), C)
     assert parse("a & b & c") == And(A, B, C)
     assert parse("G[0,inf] a") == parse("G[0,inf) a")
@@ -250,9 +238,7 @@ def test_constructor_validation() -> None:
 # (b) parser round trip
 # --------------------------------------------------------------------------
 
-names = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,6}", fullmatch=True).filter(
-    lambda s: s not in RESERVED_WORDS
-)
+names = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,6}", fullmatch=True).filter(lambda s: s not in RESERVED_WORDS)
 times_st = st.one_of(
     st.integers(0, 20).map(float),
     st.floats(0, 1e6, allow_nan=False, allow_infinity=False),
@@ -396,9 +382,7 @@ def reference(f: Formula, t: np.ndarray, sig: dict[str, np.ndarray]) -> list[flo
 
 
 quarter = st.integers(0, 12).map(lambda q: q / 4)  # exact binary fractions
-values = st.one_of(
-    st.integers(-3, 3).map(float), st.floats(-10, 10, allow_nan=False, allow_infinity=False)
-)
+values = st.one_of(st.integers(-3, 3).map(float), st.floats(-10, 10, allow_nan=False, allow_infinity=False))
 
 
 @st.composite
@@ -452,9 +436,7 @@ def test_sliding_filter_matches_sparse_table(xs: list, s: int, w: int, use_min: 
     op, fill = (np.minimum, INF) if use_min else (np.maximum, -INF)
     fast = _windowed(x, lo, hi, use_min)
     table = _table_query(_sparse_table(x, op, fill, max(w, 1)), op, fill, lo, hi)
-    direct = [
-        (min if use_min else max)(x[lo_k:hi_k], default=fill) for lo_k, hi_k in zip(lo, hi)
-    ]
+    direct = [(min if use_min else max)(x[lo_k:hi_k], default=fill) for lo_k, hi_k in zip(lo, hi)]
     np.testing.assert_array_equal(fast, direct)
     np.testing.assert_array_equal(table, direct)
 
@@ -499,7 +481,6 @@ def test_sliding_filter_matches_sparse_table(xs: list, s: int, w: int, use_min: 
 def _rtamt() -> types.ModuleType:
     """rtamt is installed in CI (extra "test"); this is only a guard."""
     return pytest.importorskip("rtamt", reason="rtamt is the independent reference monitor")
-
 
 
 def _discrete(iv: Interval) -> tuple[int, int | None]:

@@ -59,8 +59,24 @@ def test_same_seed_same_report_with_one_and_two_workers():
 
 
 def test_cli_sweep_writes_report_and_histogram(tmp_path):
-    code = main(["sweep", SPEC, "--samples", "20", "--outside", "S1", "--box", "-10,30,-10,20",
-                 "--workers", "2", "--dt", "0.02", "--out", str(tmp_path)])
+    code = main(
+        [
+            "sweep",
+            SPEC,
+            "--samples",
+            "20",
+            "--outside",
+            "S1",
+            "--box",
+            "-10,30,-10,20",
+            "--workers",
+            "2",
+            "--dt",
+            "0.02",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert code == (0 if data["satisfied"] == 20 else 1)
     assert {"rate", "rate_low", "rate_high", "worst", "qp_failures", "robustness_quantiles"} <= set(data)

@@ -8,13 +8,13 @@ import pytest
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.models.dynamics import paper_scenario1, single_integrator
 from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import build_schedule
-from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.data.runs import Trajectory
-from stlqp.sim.simulate import simulate
+from stlqp.logic.schedule import build_schedule
 from stlqp.logic.verify import first_entry_time, verify_run, verify_signal
+from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sim.simulate import simulate
 
 OPT = ControllerOptions()
 
@@ -91,8 +91,12 @@ def test_integration_substeps_are_seen():
     assert traj.t.shape[0] == 401
     rho, _ = verify_signal("F[0,10] B", {"B": Ball([0.0, 0.0], 2.0)}, traj.t, traj.x)
     assert rho == pytest.approx(1.0, abs=1e-9)
-    r = verify_run("F[0,10] B", {"B": Ball([0.0, 0.0], 2.0)}, traj,
-                   schedule=build_schedule("F[0,10] B", {"B": Ball([0.0, 0.0], 2.0)}, OPT))
+    r = verify_run(
+        "F[0,10] B",
+        {"B": Ball([0.0, 0.0], 2.0)},
+        traj,
+        schedule=build_schedule("F[0,10] B", {"B": Ball([0.0, 0.0], 2.0)}, OPT),
+    )
     # entry at 5 - sqrt(3) = 3.268, first sample after it on the 0.025 grid: 3.275
     assert r.reach_times["B by 10"] == pytest.approx(3.275, abs=1e-9)
     assert r.qp.solves == 0  # a plain callable has no solver statistics

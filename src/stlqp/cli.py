@@ -34,8 +34,8 @@ import re
 import sys
 import tomllib
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence, TextIO
 
 from stlqp.core.errors import SpecError, SweepInputError
 from stlqp.io.progress import Progress
@@ -47,6 +47,7 @@ EXIT_OK, EXIT_UNSATISFIED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
 class UsageError(ValueError):
     """A bad command-line value that belongs to no spec key (``--samples 0``, ``--box``): exit 2."""
+
 
 _NUMBER_LIST = re.compile(r"\s*[-+]?(\d|\.\d|inf|nan)", re.IGNORECASE)
 
@@ -70,34 +71,57 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
     run.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>)")
     run.add_argument("--json", action="store_true", help="print report.json to stdout instead of the table")
-    run.add_argument("--x0", metavar="X,Y,...", action="append", default=None,
-                     help="an initial state (repeatable); replaces simulation.x0 of the spec")
+    run.add_argument(
+        "--x0",
+        metavar="X,Y,...",
+        action="append",
+        default=None,
+        help="an initial state (repeatable); replaces simulation.x0 of the spec",
+    )
     run.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     run.add_argument("--no-plot", action="store_true", help="do not draw the figures")
-    run.add_argument("--force", action="store_true",
-                     help="simulate even when an assumption check about the formula fails (see stlqp check)")
+    run.add_argument(
+        "--force",
+        action="store_true",
+        help="simulate even when an assumption check about the formula fails (see stlqp check)",
+    )
 
     sweep = sub.add_parser("sweep", help="Monte Carlo over initial states on Dask: satisfaction rate, worst runs")
     sweep.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
     sweep.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled initial states")
     sweep.add_argument("--region", metavar="NAME", default=None, help="sample inside this set of the spec")
-    sweep.add_argument("--outside", metavar="NAME", action="append", default=[],
-                       help="reject samples inside this set (repeatable)")
-    sweep.add_argument("--box", metavar="LO,HI,...", default=None,
-                       help="sampling box as lower,upper per state (x_lo,x_hi,y_lo,y_hi,...)")
+    sweep.add_argument(
+        "--outside", metavar="NAME", action="append", default=[], help="reject samples inside this set (repeatable)"
+    )
+    sweep.add_argument(
+        "--box",
+        metavar="LO,HI,...",
+        default=None,
+        help="sampling box as lower,upper per state (x_lo,x_hi,y_lo,y_hi,...)",
+    )
     sweep.add_argument("--seed", type=int, default=0, help="sampler seed (default 0); the report depends only on it")
     sweep.add_argument("--workers", type=int, default=None, metavar="K", help="local Dask workers (default: all cores)")
     sweep.add_argument("--scheduler", metavar="ADDRESS", default=None, help="address of an existing Dask scheduler")
     sweep.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     sweep.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>-sweep)")
-    sweep.add_argument("--json", action="store_true", help="print sweep.json (without the per-sample records) to stdout")
-    sweep.add_argument("--force", action="store_true",
-                       help="sweep even when an assumption check about the formula fails (see stlqp check)")
+    sweep.add_argument(
+        "--json", action="store_true", help="print sweep.json (without the per-sample records) to stdout"
+    )
+    sweep.add_argument(
+        "--force",
+        action="store_true",
+        help="sweep even when an assumption check about the formula fails (see stlqp check)",
+    )
 
     check = sub.add_parser("check", help="translate a spec into phases and print the assumption checks")
     check.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
-    check.add_argument("--x0", metavar="X,Y,...", action="append", default=None,
-                       help="an initial state to check (repeatable); replaces simulation.x0 of the spec")
+    check.add_argument(
+        "--x0",
+        metavar="X,Y,...",
+        action="append",
+        default=None,
+        help="an initial state to check (repeatable); replaces simulation.x0 of the spec",
+    )
     return parser
 
 
@@ -108,7 +132,12 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
     argv = list(argv)
     while i < len(argv):
         token = argv[i]
-        if token in ("--x0", "--dt", "--box") and i + 1 < len(argv) and argv[i + 1].startswith("-") and _NUMBER_LIST.match(argv[i + 1]):
+        if (
+            token in ("--x0", "--dt", "--box")
+            and i + 1 < len(argv)
+            and argv[i + 1].startswith("-")
+            and _NUMBER_LIST.match(argv[i + 1])
+        ):
             out.append(f"{token}={argv[i + 1]}")
             i += 2
             continue
@@ -157,7 +186,9 @@ def _parse_dt(text: str | None, problem) -> float:
     if not (math.isfinite(dt) and dt > 0):
         raise SpecError(problem.source, "--dt", f"must be a positive number, got {text}")
     if not dt < problem.t_final:
-        raise SpecError(problem.source, "--dt", f"must be smaller than simulation.t_final = {problem.t_final:g}, got {text}")
+        raise SpecError(
+            problem.source, "--dt", f"must be smaller than simulation.t_final = {problem.t_final:g}, got {text}"
+        )
     size = simulation_size_problem(problem.t_final, dt, problem.substeps)
     if size is not None:
         raise SpecError(problem.source, "--dt", size)
@@ -237,8 +268,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from stlqp.pipeline import build, plan_runs
     from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -255,9 +286,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
     if blocked:
         # a warning, not a failed check: the CBF rows often slide the state around a
         # convex obstacle without a chain (examples/visit3d.toml); an enclosed target stalls
-        print(f"warning: bridging failed for {blocked} of {len(states)} initial state(s): their runs use the "
-              "direct schedule, whose straight way passes an obstacle (the controller may slide around it, "
-              "or stall against it)")
+        print(
+            f"warning: bridging failed for {blocked} of {len(states)} initial state(s): their runs use the "
+            "direct schedule, whose straight way passes an obstacle (the controller may slide around it, "
+            "or stall against it)"
+        )
     if failed:
         print(f"{len(failed)} of {total} checks FAIL")
         return EXIT_UNSATISFIED
@@ -269,8 +302,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from stlqp.io.report import format_table, report_dict, report_json, save_trajectories
-    from stlqp.pipeline import build, plan_runs, run
     from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs, run
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -325,15 +358,17 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
     except ValueError:
         raise UsageError(f"--box: expected numbers lo,hi per state, got {text!r}") from None
     if len(values) != 2 * dim or not all(map(math.isfinite, values)):
-        raise UsageError(f"--box: expected {2 * dim} finite numbers (lo,hi for each of {dim} states), got {len(values)}")
+        raise UsageError(
+            f"--box: expected {2 * dim} finite numbers (lo,hi for each of {dim} states), got {len(values)}"
+        )
     return values[0::2], values[1::2]
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import json
 
-    from stlqp.pipeline import build
     from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build
     from stlqp.sweep import check_set_names, run_sweep, terminal_progress, write_outputs
 
     try:
@@ -356,8 +391,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out_dir = _output_folder(problem, args.out, Path("out") / f"{Path(args.spec).stem}-sweep")
     progress = None if args.json else terminal_progress(sys.stderr)
     report = run_sweep(
-        args.spec, args.samples, region=args.region, outside=args.outside, box=box, seed=args.seed,
-        workers=args.workers, scheduler=args.scheduler, dt=dt, progress=progress,
+        args.spec,
+        args.samples,
+        region=args.region,
+        outside=args.outside,
+        box=box,
+        seed=args.seed,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        dt=dt,
+        progress=progress,
     )
     written = write_outputs(report, out_dir)
     if args.json:

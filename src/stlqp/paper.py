@@ -31,31 +31,37 @@ import dataclasses
 import json
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
-from stlqp.data.phases import reach_and_stay
-from stlqp.models.dynamics import ControlAffine
-from stlqp.core.jsonsafe import jsonable
-from stlqp.sets.nonsmooth import Intersection, NormBall
-from stlqp.io.figures.paper import scenario1_figures, scenario2_figures, scenario3_figures
 from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import Schedule, build_schedule
-from stlqp.sets.smooth import Ball, Ellipse
-from stlqp.sets.base import Complement
-from stlqp.sets.base import Set
+from stlqp.core.jsonsafe import jsonable
+from stlqp.data.phases import reach_and_stay
 from stlqp.data.runs import Trajectory
-from stlqp.sim.simulate import simulate
+from stlqp.io.figures.paper import scenario1_figures, scenario2_figures, scenario3_figures
+from stlqp.logic.schedule import Schedule, build_schedule
 from stlqp.logic.verify import RunReport, verify_run
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sets.base import Complement, Set
+from stlqp.sets.nonsmooth import Intersection, NormBall
+from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sim.simulate import simulate
 
 __all__ = [
-    "Claim", "ScenarioResult", "scenario1", "scenario2", "scenario3", "run_scenarios", "format_claims",
-    "deciding_claims", "VERDICTS",
+    "Claim",
+    "ScenarioResult",
+    "scenario1",
+    "scenario2",
+    "scenario3",
+    "run_scenarios",
+    "format_claims",
+    "deciding_claims",
+    "VERDICTS",
 ]
 
 #: The verdicts of a claim: the property holds and the QP under test produced every input;
@@ -100,7 +106,13 @@ class Claim:
 
     @classmethod
     def judged(
-        cls, scenario: str, text: str, formulation: str, holds: bool, measured: str, counts: bool,
+        cls,
+        scenario: str,
+        text: str,
+        formulation: str,
+        holds: bool,
+        measured: str,
+        counts: bool,
         fallback: tuple[int, int] = (0, 0),
     ) -> Claim:
         """The claim with its verdict: ``holds`` on the runs, ``fallback = (fallback steps, QP steps)``.
@@ -111,8 +123,10 @@ class Claim:
         used, total = fallback
         if holds and used:
             share = 100.0 * used / total if total else math.nan
-            measured += (f"; verified only thanks to the fallback (stlqp's least-violation input where the QP "
-                         f"was infeasible) at {used} of {total} steps ({share:.1f} %)")
+            measured += (
+                f"; verified only thanks to the fallback (stlqp's least-violation input where the QP "
+                f"was infeasible) at {used} of {total} steps ({share:.1f} %)"
+            )
             return cls(scenario, text, formulation, False, measured, counts, VERDICTS[1])
         return cls(scenario, text, formulation, bool(holds), measured, counts)
 
@@ -225,7 +239,9 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
     for formulation, options in options_of.items():
         # the paper's QP u P1 with the safe-set row: the reach row stays on after T (Corollary 2),
         # as in the paper; the spec's formula G[0,inf) S2 & G[10,inf) S1 is what it is verified against
-        controller = Controller(system, reach_and_stay(s1.tightened(margin), deadline, safe=s2, label="S1"), options=options)
+        controller = Controller(
+            system, reach_and_stay(s1.tightened(margin), deadline, safe=s2, label="S1"), options=options
+        )
         runs[formulation] = []
         bar = _progress(f"scenario 1, {formulation} QP", len(problem.x0))
         for i, x0 in enumerate(problem.x0):
@@ -254,7 +270,11 @@ def scenario1(out_dir: str | Path, dt: float = 1e-3, margin: float = 0.05, t_fin
     claims = [c for formulation in options_of for c in _scenario1_claims(formulation, rows, deadline)]
     files = scenario1_figures(out_dir, runs, problem, deadline, dt)
     parameters = {
-        "dt": dt, "t_final": t_final, "margin": margin, "deadline": deadline, "starts": [list(x) for x in problem.x0],
+        "dt": dt,
+        "t_final": t_final,
+        "margin": margin,
+        "deadline": deadline,
+        "starts": [list(x) for x in problem.x0],
         "controllers": {name: _options_parameters(o) for name, o in options_of.items()},
     }
     return _finish(ScenarioResult("scenario 1", tuple(claims), tuple(rows), files), out_dir, "scenario1", parameters)
@@ -269,13 +289,34 @@ def _scenario1_claims(formulation: str, rows: list[dict], deadline: float) -> li
     fallback = (sum(r["qp_failures"] for r in mine), sum(r["qp_solves"] for r in mine))
     counts = formulation == "sound"
     return [
-        Claim.judged("1", "trajectories reach S1 within the prescribed time T = 10 s", formulation,
-                     worst_reach <= deadline, f"latest reach time {worst_reach:.3f} s", counts, fallback),
-        Claim.judged("1", "trajectories stay in S1 after reaching it", formulation,
-                     worst_stay <= 0.0, f"largest h1 after reaching {worst_stay:.2e}", counts, fallback),
-        Claim.judged("1", "trajectories remain in S2 at all times", formulation,
-                     worst_h2 <= 0.0, f"largest h2 {worst_h2:.4f} (distance-like; paper's scale "
-                     f"{max(r['max_h2_paper_scale'] for r in mine):.4f})", counts, fallback),
+        Claim.judged(
+            "1",
+            "trajectories reach S1 within the prescribed time T = 10 s",
+            formulation,
+            worst_reach <= deadline,
+            f"latest reach time {worst_reach:.3f} s",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "1",
+            "trajectories stay in S1 after reaching it",
+            formulation,
+            worst_stay <= 0.0,
+            f"largest h1 after reaching {worst_stay:.2e}",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "1",
+            "trajectories remain in S2 at all times",
+            formulation,
+            worst_h2 <= 0.0,
+            f"largest h2 {worst_h2:.4f} (distance-like; paper's scale "
+            f"{max(r['max_h2_paper_scale'] for r in mine):.4f})",
+            counts,
+            fallback,
+        ),
     ]
 
 
@@ -309,8 +350,11 @@ def _run_formula(
     against its deadline even when the controller drove to other sets.
     """
     schedule = build_schedule(control_formula, sets, options, margin=margin, check=False, initial_states=starts)
-    tasks = schedule if control_formula == verify_formula else build_schedule(
-        verify_formula, sets, options, margin=margin, check=False)
+    tasks = (
+        schedule
+        if control_formula == verify_formula
+        else build_schedule(verify_formula, sets, options, margin=margin, check=False)
+    )
     controller = Controller(system, schedule.phases, limits, options)
     trajs, reports = [], []
     bar = _progress(progress_label, len(starts))
@@ -344,7 +388,14 @@ def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> 
 
 #: The starts of ``scenarios/scenario2.toml`` (kept here for the benchmarks; a test checks they agree).
 SCENARIO2_STARTS = (
-    (-5.0, -5.0), (0.0, -8.0), (10.0, -12.0), (28.0, 2.0), (24.0, 18.0), (5.0, 22.0), (-8.0, 10.0), (20.0, -10.0),
+    (-5.0, -5.0),
+    (0.0, -8.0),
+    (10.0, -12.0),
+    (28.0, 2.0),
+    (24.0, 18.0),
+    (5.0, 22.0),
+    (-8.0, 10.0),
+    (20.0, -10.0),
 )
 
 
@@ -387,7 +438,10 @@ def scenario2(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
         claims += _scenario2_claims(formulation, batch, jumps, still_to_go, _box_bounds(problem)[0])
     files = scenario2_figures(out_dir, problem, batches, dt, _box_bounds(problem))
     parameters = {
-        "dt": dt, "t_final": problem.t_final, "margin": problem.margin, "starts": [list(x) for x in problem.x0],
+        "dt": dt,
+        "t_final": problem.t_final,
+        "margin": problem.margin,
+        "starts": [list(x) for x in problem.x0],
         "input_box": [list(map(float, b)) for b in problem.input_box],
         "jump_test": {"time": PAPER_JUMP_TIME, "window": JUMP_WINDOW, "threshold": JUMP_THRESHOLD},
         "controllers": {name: _options_parameters(p.options) for name, p in variants.items()},
@@ -448,24 +502,52 @@ def _scenario2_claims(formulation: str, batch: _Batch, jumps, still_to_go, box: 
     moving = [j for j, go in zip(jumps, still_to_go) if go]
     jumped = [j for j in moving if abs(j) > JUMP_THRESHOLD]
     reach_s1 = _reach_times(batch, "S1")
-    size = f"jump sizes range from {min(moving):.2f} to {max(moving):.2f} across these runs" if moving else "no run to jump"
+    size = (
+        f"jump sizes range from {min(moving):.2f} to {max(moving):.2f} across these runs"
+        if moving
+        else "no run to jump"
+    )
     return [
-        Claim.judged("2", "trajectories from outside S1 reach S1 by t = 5, stay in S1 on [5, 15] and reach S2 by t = 15",
-                     formulation, all(r.satisfied for r in reps) and not late,
-                     f"{sum(r.satisfied for r in reps)}/{len(reps)} runs satisfy the formula, least robustness "
-                     f"{min(r.robustness for r in reps):.3f}, late: {late or 'none'}", counts, fallback),
-        Claim.judged("2", f"the input satisfies |u_x|, |u_y| <= {box:g}", formulation, biggest <= box + 1e-9,
-                     f"largest |u_i| {biggest:.6f}", counts, fallback),
-        Claim.judged("2", f"the control input jumps at t = {PAPER_JUMP_TIME:g} s", formulation,
-                     len(jumped) == len(moving),
-                     f"max_i |u_i| jumps (by more than {JUMP_THRESHOLD:g}) in {len(jumped)} of the {len(moving)} runs "
-                     f"not yet in S2 at t = {PAPER_JUMP_TIME:g} s; {size}; {len(jumps) - len(moving)} run(s) "
-                     f"already in S2 need no jump", counts, fallback),
-        Claim.judged("2", f"(the paper's explanation) the jump at t = {PAPER_JUMP_TIME:g} s happens when the "
-                     "trajectories reach S1", formulation,
-                     all(abs(t - PAPER_JUMP_TIME) <= JUMP_WINDOW for t in reach_s1),
-                     f"the runs reach S1 at {min(reach_s1):.2f}-{max(reach_s1):.2f} s and stay there; the jump comes "
-                     f"from {_phase_switch(batch.schedule, PAPER_JUMP_TIME)}", False, fallback),
+        Claim.judged(
+            "2",
+            "trajectories from outside S1 reach S1 by t = 5, stay in S1 on [5, 15] and reach S2 by t = 15",
+            formulation,
+            all(r.satisfied for r in reps) and not late,
+            f"{sum(r.satisfied for r in reps)}/{len(reps)} runs satisfy the formula, least robustness "
+            f"{min(r.robustness for r in reps):.3f}, late: {late or 'none'}",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "2",
+            f"the input satisfies |u_x|, |u_y| <= {box:g}",
+            formulation,
+            biggest <= box + 1e-9,
+            f"largest |u_i| {biggest:.6f}",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "2",
+            f"the control input jumps at t = {PAPER_JUMP_TIME:g} s",
+            formulation,
+            len(jumped) == len(moving),
+            f"max_i |u_i| jumps (by more than {JUMP_THRESHOLD:g}) in {len(jumped)} of the {len(moving)} runs "
+            f"not yet in S2 at t = {PAPER_JUMP_TIME:g} s; {size}; {len(jumps) - len(moving)} run(s) "
+            f"already in S2 need no jump",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "2",
+            f"(the paper's explanation) the jump at t = {PAPER_JUMP_TIME:g} s happens when the trajectories reach S1",
+            formulation,
+            all(abs(t - PAPER_JUMP_TIME) <= JUMP_WINDOW for t in reach_s1),
+            f"the runs reach S1 at {min(reach_s1):.2f}-{max(reach_s1):.2f} s and stay there; the jump comes "
+            f"from {_phase_switch(batch.schedule, PAPER_JUMP_TIME)}",
+            False,
+            fallback,
+        ),
     ]
 
 
@@ -484,10 +566,14 @@ def paper_bridging_sets() -> dict[str, Set]:
     p1, p2 = (1.2, 0.5), (0.5, 1.2)
     return {
         "Sbar_out": Complement(Ball([0.0, 0.0], 1.5)),
-        "B1": Ball([-1.5, 1.5], 1.0), "B2": Ellipse([0.0, 1.5], p1),
-        "B3": Ball([1.5, 1.5], 1.0), "B4": Ellipse([1.5, 0.0], p2),
-        "B5": Ball([1.5, -1.5], 1.0), "B6": Ellipse([0.0, -1.5], p1),
-        "B7": Ball([-1.5, -1.5], 1.0), "B8": Ellipse([-1.5, 0.0], p2),
+        "B1": Ball([-1.5, 1.5], 1.0),
+        "B2": Ellipse([0.0, 1.5], p1),
+        "B3": Ball([1.5, 1.5], 1.0),
+        "B4": Ellipse([1.5, 0.0], p2),
+        "B5": Ball([1.5, -1.5], 1.0),
+        "B6": Ellipse([0.0, -1.5], p1),
+        "B7": Ball([-1.5, -1.5], 1.0),
+        "B8": Ellipse([-1.5, 0.0], p2),
     }
 
 
@@ -540,8 +626,17 @@ def scenario3(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
     control_a = _paper_construction_formula()
     variants = {
         VARIANT_A: _run_formula(
-            problem.system, {**exact, **bridging}, control_a, problem.formula_text,
-            problem.input_limits, problem.options, problem.x0, problem.t_final, dt, problem.margin, "scenario 3 (a)",
+            problem.system,
+            {**exact, **bridging},
+            control_a,
+            problem.formula_text,
+            problem.input_limits,
+            problem.options,
+            problem.x0,
+            problem.t_final,
+            dt,
+            problem.margin,
+            "scenario 3 (a)",
         ),
         # what `stlqp run scenarios/scenario3.toml` does: the formula itself, automatic bridging
         VARIANT_B: _run_spec(problem, dt, "scenario 3 (b)"),
@@ -554,7 +649,10 @@ def scenario3(out_dir: str | Path, dt: float = 1e-3) -> ScenarioResult:
         out_dir, problem, bridging, {"a": variants[VARIANT_A], "b": variants[VARIANT_B]}, dt, _box_bounds(problem)
     )
     parameters = {
-        "dt": dt, "t_final": problem.t_final, "margin": problem.margin, "starts": [list(x) for x in problem.x0],
+        "dt": dt,
+        "t_final": problem.t_final,
+        "margin": problem.margin,
+        "starts": [list(x) for x in problem.x0],
         "input_box": [list(map(float, b)) for b in problem.input_box],
         "verified_formula": problem.formula_text,
         "controllers": {
@@ -575,15 +673,35 @@ def _scenario3_claims(name: str, batch: _Batch, box: float) -> list[Claim]:
     entries = ", ".join(f"{key}: {'never' if math.isinf(t) else f'{t:.2f} s'}" for key, t in latest.items())
     counts, fallback = name == VARIANT_B, _fallback_steps(reps)
     return [
-        Claim.judged("3", "the robot always remains in the safe set S_s", name, per_target[safe_text] > 0,
-                     f"least robustness of {safe_text}: {per_target[safe_text]:.3f}", counts, fallback),
-        Claim.judged("3", "the robot visits C2, C3, C4 and C1 in their windows", name,
-                     all(v > 0 for v in visits.values()),
-                     "least robustness " + ", ".join(f"{k}: {v:.3f}" for k, v in visits.items())
-                     + f"; first entry, latest over runs: {entries}", counts, fallback),
-        Claim.judged("3", "the input constraint is satisfied at all times", name,
-                     max(r.max_input for r in reps) <= box + 1e-9,
-                     f"largest |u_i| {max(r.max_input for r in reps):.6f} (box {box:g})", counts, fallback),
+        Claim.judged(
+            "3",
+            "the robot always remains in the safe set S_s",
+            name,
+            per_target[safe_text] > 0,
+            f"least robustness of {safe_text}: {per_target[safe_text]:.3f}",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "3",
+            "the robot visits C2, C3, C4 and C1 in their windows",
+            name,
+            all(v > 0 for v in visits.values()),
+            "least robustness "
+            + ", ".join(f"{k}: {v:.3f}" for k, v in visits.items())
+            + f"; first entry, latest over runs: {entries}",
+            counts,
+            fallback,
+        ),
+        Claim.judged(
+            "3",
+            "the input constraint is satisfied at all times",
+            name,
+            max(r.max_input for r in reps) <= box + 1e-9,
+            f"largest |u_i| {max(r.max_input for r in reps):.6f} (box {box:g})",
+            counts,
+            fallback,
+        ),
     ]
 
 

@@ -62,7 +62,11 @@ def build(
     # points where an expression overflows; that is harmless there
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         schedule = build_schedule(
-            problem.formula, problem.sets, problem.options, margin=problem.margin, check=check,
+            problem.formula,
+            problem.sets,
+            problem.options,
+            margin=problem.margin,
+            check=check,
             initial_states=states or None,
         )
     controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)

@@ -29,9 +29,9 @@ import math
 import os
 import sys
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +39,17 @@ from numpy.typing import NDArray
 from stlqp.core.errors import SpecError, SweepInputError
 from stlqp.core.jsonsafe import jsonable
 
-__all__ = ["SweepInputError", "SweepRecord", "SweepReport", "sample_initial_states", "wilson_interval", "run_sweep", "check_set_names", "evaluate_chunk", "default_chunk_size"]
+__all__ = [
+    "SweepInputError",
+    "SweepRecord",
+    "SweepReport",
+    "sample_initial_states",
+    "wilson_interval",
+    "run_sweep",
+    "check_set_names",
+    "evaluate_chunk",
+    "default_chunk_size",
+]
 
 #: Memory one Dask task may spend on its runs' arrays (batch states and
 #: inputs, their per-run copies, the compact step log); the default chunk size
@@ -186,7 +196,9 @@ def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float
     return int(min(max(CHUNK_MEMORY // per_start, low), high))
 
 
-def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
+def evaluate_chunk(
+    spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]
+) -> list[SweepRecord]:
     """Simulate and verify ``starts`` with the spec's controller (one Dask task).
 
     Starts that need no bridge chain share the schedule's phases and are
@@ -207,11 +219,11 @@ def evaluate_chunk(spec_path: str, dt: float | None, first_index: int, starts: N
 def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
     """:func:`evaluate_chunk` without the warning filters."""
     from stlqp.control import formulations
-    from stlqp.sim.batch import simulate_batch
     from stlqp.control.controller import Controller
-    from stlqp.pipeline import build, plan_runs, run
     from stlqp.io.spec import load_spec
     from stlqp.logic.verify import verify_run
+    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.sim.batch import simulate_batch
 
     problem = load_spec(spec_path)
     step = problem.dt if dt is None else float(dt)
@@ -226,7 +238,11 @@ def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArra
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
         try:
             trajs = simulate_batch(
-                controller, problem.system, np.asarray([x0s[k] for k in shared]), problem.t_final, step,
+                controller,
+                problem.system,
+                np.asarray([x0s[k] for k in shared]),
+                problem.t_final,
+                step,
                 substeps=problem.substeps,
             )
         except FloatingPointError:  # some start diverged: find which, one at a time, below
@@ -246,8 +262,12 @@ def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArra
         stats = traj.qp_stats()
         out.append(
             SweepRecord(
-                first_index + k, x0s[k], bool(report.satisfied), float(report.robustness),
-                int(stats.failures), float(stats.max_slack),
+                first_index + k,
+                x0s[k],
+                bool(report.satisfied),
+                float(report.robustness),
+                int(stats.failures),
+                float(stats.max_slack),
             )
         )
     return out
@@ -318,12 +338,23 @@ def run_sweep(
     rng = np.random.default_rng(seed)
     dim = problem.system.state_dim
     starts = sample_initial_states(
-        samples, rng, dim=dim, region=names[region] if region else None,
-        outside=[names[n] for n in outside], box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
+        samples,
+        rng,
+        dim=dim,
+        region=names[region] if region else None,
+        outside=[names[n] for n in outside],
+        box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
     )
-    sampler = "uniform in " + (f"set {region}" if region else "the box") + (
-        f" within box {list(box[0])}..{list(box[1])}" if box and region else (f" {list(box[0])}..{list(box[1])}" if box else "")
-    ) + (f", outside {', '.join(outside)}" if outside else "")
+    sampler = (
+        "uniform in "
+        + (f"set {region}" if region else "the box")
+        + (
+            f" within box {list(box[0])}..{list(box[1])}"
+            if box and region
+            else (f" {list(box[0])}..{list(box[1])}" if box else "")
+        )
+        + (f", outside {', '.join(outside)}" if outside else "")
+    )
     if chunk_size is None:
         chunk_size = default_chunk_size(
             dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
@@ -337,15 +368,28 @@ def run_sweep(
     satisfied = sum(r.satisfied for r in records)
     low, high = wilson_interval(satisfied, samples)
     quantiles = {
-        "min": float(rob.min()), "p01": float(np.quantile(rob, 0.01)), "p10": float(np.quantile(rob, 0.10)),
-        "median": float(np.median(rob)), "max": float(rob.max()),
+        "min": float(rob.min()),
+        "p01": float(np.quantile(rob, 0.01)),
+        "p10": float(np.quantile(rob, 0.10)),
+        "median": float(np.median(rob)),
+        "max": float(rob.max()),
     }
     order = np.argsort(rob, kind="stable")[:worst]
     return SweepReport(
-        spec=problem.name, samples=samples, seed=seed, sampler=sampler, dt=dt, satisfied=int(satisfied),
-        rate=satisfied / samples, rate_low=low, rate_high=high, robustness_quantiles=quantiles,
-        qp_failures=sum(r.qp_failures for r in records), diverged=sum(r.diverged for r in records),
-        runs_with_failures=sum(1 for r in records if r.qp_failures), worst=tuple(records[i] for i in order),
+        spec=problem.name,
+        samples=samples,
+        seed=seed,
+        sampler=sampler,
+        dt=dt,
+        satisfied=int(satisfied),
+        rate=satisfied / samples,
+        rate_low=low,
+        rate_high=high,
+        robustness_quantiles=quantiles,
+        qp_failures=sum(r.qp_failures for r in records),
+        diverged=sum(r.diverged for r in records),
+        runs_with_failures=sum(1 for r in records if r.qp_failures),
+        worst=tuple(records[i] for i in order),
         records=tuple(records),
     )
 
@@ -386,7 +430,10 @@ def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
     path = out_dir / "sweep.json"
     path.write_text(json.dumps(report.to_dict(), indent=2))
     fig = robustness_histogram(
-        [r.robustness for r in report.records], report.spec, report.satisfied, report.samples,
+        [r.robustness for r in report.records],
+        report.spec,
+        report.satisfied,
+        report.samples,
         (report.rate, report.rate_low, report.rate_high),
     )
     fig_path = save(fig, out_dir / "robustness_hist.png", dpi=130)

@@ -27,20 +27,20 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from itertools import repeat
-from collections.abc import Sequence
 from typing import NamedTuple, overload
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from stlqp.control.controller import SLACK_TOLERANCE, Controller
-from stlqp.control.rows import assemble_arrays
-from stlqp.data.runs import StepInfo
-from stlqp.control.qp import INF, QPLayout
-from stlqp.data.runs import QPStats
-from stlqp.control.batchqp import SharedStructure, active_sets, prepare_structure, solve_rows
 
+from stlqp.control.batchqp import SharedStructure, active_sets, prepare_structure, solve_rows
+from stlqp.control.controller import SLACK_TOLERANCE, Controller
+from stlqp.control.qp import INF, QPLayout
+from stlqp.control.rows import assemble_arrays
+from stlqp.data.runs import QPStats, StepInfo
 
 #: ``BatchInfo.status_code`` values, as the strings of ``StepInfo.status``.
 STATUS_NAMES: tuple[str, str, str] = ("optimal", "relaxed", "fallback")
@@ -225,16 +225,28 @@ class BatchInfo:
     def step_info(self, i: int) -> StepInfo:
         """The :class:`StepInfo` of state ``i`` (what ``Controller.step`` reports)."""
         return StepInfo(
-            self.phase, STATUS_NAMES[int(self.status_code[i])], self.solver_status[i], self.slack[i],
-            self.settling_bounds[i], self.multipliers[i], self.conflicting[i], float(self.solve_time[i]),
+            self.phase,
+            STATUS_NAMES[int(self.status_code[i])],
+            self.solver_status[i],
+            self.slack[i],
+            self.settling_bounds[i],
+            self.multipliers[i],
+            self.conflicting[i],
+            float(self.solve_time[i]),
         )
 
     def step_infos(self) -> list[StepInfo]:
         """:meth:`step_info` of every state."""
         names = [STATUS_NAMES[c] for c in self.status_code.tolist()]
         fields = zip(
-            repeat(self.phase), names, self.solver_status, self.slack, self.settling_bounds, self.multipliers,
-            self.conflicting, self.solve_time.tolist(),
+            repeat(self.phase),
+            names,
+            self.solver_status,
+            self.slack,
+            self.settling_bounds,
+            self.multipliers,
+            self.conflicting,
+            self.solve_time.tolist(),
         )
         return list(map(partial(tuple.__new__, StepInfo), fields))  # StepInfo(*f) without its Python __new__
 
@@ -313,8 +325,15 @@ def batch_stats(infos: Sequence[BatchInfo], N: int) -> list[QPStats]:
     failures = np.count_nonzero(codes == STATUS_NAMES.index("fallback"), axis=0)
     relaxed = np.count_nonzero(codes == _RELAXED, axis=0)
     return [
-        QPStats(int(n_solved[s]), int(failures[s]), int(relaxed[s]), float(median[s]), float(largest[s]),
-                float(max_slack[s]), tuple(conflicts[s]))
+        QPStats(
+            int(n_solved[s]),
+            int(failures[s]),
+            int(relaxed[s]),
+            float(median[s]),
+            float(largest[s]),
+            float(max_slack[s]),
+            tuple(conflicts[s]),
+        )
         for s in range(N)
     ]
 
@@ -339,8 +358,14 @@ def _pack(k: int, infos: list[StepInfo], n_task: int, n_reach: int, single: NDAr
     bounds = np.array([i.settling_bounds for i in infos], dtype=float).reshape(N, n_reach)
     mult = np.array([i.multipliers for i in infos], dtype=float).reshape(N, n_task)
     return BatchInfo(
-        k, code, tuple(i.solver_status for i in infos), slack, bounds, mult,
-        tuple(i.conflicting for i in infos), np.array([i.solve_time for i in infos], dtype=float).reshape(N),
+        k,
+        code,
+        tuple(i.solver_status for i in infos),
+        slack,
+        bounds,
+        mult,
+        tuple(i.conflicting for i in infos),
+        np.array([i.solve_time for i in infos], dtype=float).reshape(N),
         single,
     )
 
@@ -437,8 +462,15 @@ def step_with_hint(
     if k < 0:
         u = controller.step(t, X[0])[0] if N else np.zeros(m)
         idle = BatchInfo(
-            -1, np.zeros(N, dtype=np.int8), ("no phase",) * N, np.zeros((N, 0)), np.zeros((N, 0)),
-            np.zeros((N, 0)), ((),) * N, np.zeros(N), np.zeros(N, dtype=bool),
+            -1,
+            np.zeros(N, dtype=np.int8),
+            ("no phase",) * N,
+            np.zeros((N, 0)),
+            np.zeros((N, 0)),
+            np.zeros((N, 0)),
+            ((),) * N,
+            np.zeros(N),
+            np.zeros(N, dtype=bool),
         )
         return np.repeat(np.asarray(u, dtype=float)[None], N, axis=0), idle, None
     plan = controller.plan(k)

@@ -213,7 +213,9 @@ class _ScaledRows:
     rows: _StateRows
 
 
-def prepare_structure(H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArray[np.float64], bc: NDArray[np.float64], qv: int) -> SharedStructure:
+def prepare_structure(
+    H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArray[np.float64], bc: NDArray[np.float64], qv: int
+) -> SharedStructure:
     """:class:`SharedStructure` of ``min 1/2 z'Hz + c'z`` with shared rows ``Ac z <= bc`` after ``qv`` state rows."""
     nv = H.shape[0]
     qc = Ac.shape[0]
@@ -237,8 +239,19 @@ def prepare_structure(H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArra
     cut = tuple((bc + PRIMAL_TOLERANCE * (1.0 + np.abs(bc))).tolist())
     absrow = tuple((PRIMAL_TOLERANCE * np.abs(Gc).sum(axis=1)).tolist())
     return SharedStructure(
-        Rinv, np.diag(Rinv).copy() if diagonal else None, y0, Gc, bc, table, btab,
-        tuple(coordinate), start, sparse, qv, cut, absrow,
+        Rinv,
+        np.diag(Rinv).copy() if diagonal else None,
+        y0,
+        Gc,
+        bc,
+        table,
+        btab,
+        tuple(coordinate),
+        start,
+        sparse,
+        qv,
+        cut,
+        absrow,
     )
 
 
@@ -493,11 +506,18 @@ class _Search:
         M = rows.b.shape[1]
         y_s, slot_s, Ns_s, lam_s, S_s = P.start
         return cls(
-            np.arange(M), rows.G, rows.b, rows.cut,
-            np.repeat(y_s[:, None], M, axis=1), np.repeat(slot_s[:, None], M, axis=1),
-            np.repeat(Ns_s[:, :, None], M, axis=2), np.repeat(lam_s[:, None], M, axis=1),
+            np.arange(M),
+            rows.G,
+            rows.b,
+            rows.cut,
+            np.repeat(y_s[:, None], M, axis=1),
+            np.repeat(slot_s[:, None], M, axis=1),
+            np.repeat(Ns_s[:, :, None], M, axis=2),
+            np.repeat(lam_s[:, None], M, axis=1),
             np.repeat(S_s[:, :, None], M, axis=2),
-            np.ones(M, dtype=bool), np.full(M, -1, dtype=np.intp), np.zeros(M),
+            np.ones(M, dtype=bool),
+            np.full(M, -1, dtype=np.intp),
+            np.zeros(M),
         )
 
     def compact(self) -> None:
@@ -798,8 +818,7 @@ class _Answers:
 def _usable(candidates: tuple[tuple[int, ...], ...], K: int, q: int) -> tuple[tuple[int, ...], ...]:
     """The candidate active sets that can be one: at most ``K`` distinct rows among ``0..q-1``."""
     return tuple(
-        rows for rows in candidates
-        if len(rows) <= K and len(set(rows)) == len(rows) and all(0 <= r < q for r in rows)
+        rows for rows in candidates if len(rows) <= K and len(set(rows)) == len(rows) and all(0 <= r < q for r in rows)
     )
 
 

@@ -19,19 +19,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from stlqp.models.dynamics import ControlAffine
-from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
+
 from stlqp.control import formulations
+from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
+from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, qp_layout
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
 from stlqp.core.kernel import FLOAT_OPS
-from stlqp.sets.base import Set
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
-from stlqp.control.options import ControllerOptions
-
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sets.base import Set
 
 #: Weight of the violation variables of the least-violation fallback.
 FALLBACK_WEIGHT = 1e6
@@ -140,9 +141,7 @@ class Controller:
     def _plan(self, phase: Phase) -> PhasePlan:
         opt = self.options
         formulation = formulations.get(opt.formulation)
-        gains = tuple(
-            gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach
-        )
+        gains = tuple(gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach)
         layout = formulation.layout(self.input_limits, len(phase.keep), gains, opt)
         n_task = len(phase.keep) + len(phase.reach)
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
@@ -150,12 +149,23 @@ class Controller:
         rows = PhaseRows(sets, self.system, formulation, layout, gains, opt)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
         return PhasePlan(
-            phase, layout, gains, labels, _least_violation_layout(self.input_limits, n_task), sets, base_bounds,
-            layout.A.copy(), layout.bupper.copy(), rows,
+            phase,
+            layout,
+            gains,
+            labels,
+            _least_violation_layout(self.input_limits, n_task),
+            sets,
+            base_bounds,
+            layout.A.copy(),
+            layout.bupper.copy(),
+            rows,
             self.backend.workspace(
                 layout.H, layout.cost, layout.A, layout.bupper, layout.blower, layout.sense, layout.settings
-            ) if n_task else None,  # a phase without tasks needs no QP: least-norm input
-            layout.slack_columns.tolist(), _read_only(np.zeros(len(phase.reach))),
+            )
+            if n_task
+            else None,  # a phase without tasks needs no QP: least-norm input
+            layout.slack_columns.tolist(),
+            _read_only(np.zeros(len(phase.reach))),
             compile_assemble(rows),
         )
 
@@ -166,8 +176,12 @@ class Controller:
             return np.zeros(m)
         n_in = P.A.shape[0]
         sol = self.backend.solve(
-            np.eye(m), np.zeros(m), P.A, np.concatenate([np.full(m, INF), P.b]),
-            np.full(m + n_in, -INF), np.zeros(m + n_in, dtype=np.int32),
+            np.eye(m),
+            np.zeros(m),
+            P.A,
+            np.concatenate([np.full(m, INF), P.b]),
+            np.full(m + n_in, -INF),
+            np.zeros(m + n_in, dtype=np.int32),
         )
         if not sol.ok:
             raise ValueError("input_limits: could not find an admissible input (is A u <= b empty?)")
@@ -202,8 +216,11 @@ class Controller:
         """
         values = task_values(FLOAT_OPS, self._plans[k].rows, np.asarray(x, dtype=float).tolist())
         m = self.system.input_dim
-        return (np.array(values.h, dtype=float), np.array(values.lf, dtype=float),
-                np.array(values.lg, dtype=float).reshape(len(values.h), m))
+        return (
+            np.array(values.h, dtype=float),
+            np.array(values.lf, dtype=float),
+            np.array(values.lg, dtype=float).reshape(len(values.h), m),
+        )
 
     def assemble(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
         """The QP at ``(t, x)``: ``(phase, layout, A, bupper)``.
@@ -221,7 +238,9 @@ class Controller:
         """:meth:`assemble` in plain floats (:func:`stlqp.control.rows.assemble_floats`, the reference of the generated code)."""
         return self._assemble(t, x, fast=False)
 
-    def _assemble(self, t: float, x: ArrayLike, fast: bool) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
+    def _assemble(
+        self, t: float, x: ArrayLike, fast: bool
+    ) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
         x = np.asarray(x, dtype=float)
         if not math.isfinite(t):
             raise FloatingPointError(f"non-finite time t = {t}")
@@ -274,17 +293,21 @@ class Controller:
             )
         u, conflicting, multipliers, extra_time = self._fallback(k, A, bupper, layout)
         return u, StepInfo(
-            k, "fallback", sol.status, plan.zero_slack, np.full(layout.n_reach, np.inf),
-            multipliers, conflicting, sol.solve_time + extra_time,
+            k,
+            "fallback",
+            sol.status,
+            plan.zero_slack,
+            np.full(layout.n_reach, np.inf),
+            multipliers,
+            conflicting,
+            sol.solve_time + extra_time,
         )
 
     def __call__(self, t: float, x: ArrayLike) -> NDArray[np.float64]:
         """The input ``u = k(t, x)``."""
         return self.step(t, x)[0]
 
-    def _fallback(
-        self, k: int, A_main, b_main, layout: QPLayout
-    ) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
+    def _fallback(self, k: int, A_main, b_main, layout: QPLayout) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
         """Least-violation input (module docstring).
 
         Returns ``(u, conflicting rows, multipliers of the task rows, time)``.
@@ -330,10 +353,21 @@ def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayou
     cost[m:] = FALLBACK_WEIGHT
     lower = np.full(n_var, -INF)
     lower[m:] = 0.0
-    return qp_layout("least violation", input_limits, 0, n_rows, H, cost, lower, np.full(n_var, INF),
-                     slack_columns=np.arange(m, n_var, dtype=np.intp))
+    return qp_layout(
+        "least violation",
+        input_limits,
+        0,
+        n_rows,
+        H,
+        cost,
+        lower,
+        np.full(n_var, INF),
+        slack_columns=np.arange(m, n_var, dtype=np.intp),
+    )
 
 
 def _overflow_message(t: float, x: NDArray[np.float64]) -> str:
-    return (f"a number overflowed while building the QP rows at t = {t}, x = {x.tolist()} (a set value, "
-            "its PT-CLF power h^(1 +- 1/mu) or the model is beyond the float range there)")
+    return (
+        f"a number overflowed while building the QP rows at t = {t}, x = {x.tolist()} (a set value, "
+        "its PT-CLF power h^(1 +- 1/mu) or the model is beyond the float range there)"
+    )

@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
-from typing import Literal
 
 __all__ = [
     "GainRule",
@@ -159,9 +158,7 @@ def largest_admissible_slack(a1: float, a2: float) -> float:
     return 2.0 * math.sqrt(a1 * a2)
 
 
-def settling_time_with_slack(
-    a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = math.inf
-) -> Any:
+def settling_time_with_slack(a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = math.inf) -> Any:
     """Settling-time bound of ``V' <= -a1 V^g1 - a2 V^g2 + delta V``; ``delta`` may be an array.
 
     Garg, Arabi, Panagou (2022), Lemma 1: with ``w = V^(1/mu)`` the time to

@@ -18,11 +18,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from stlqp.control.fixedtime import gains_for_deadline
 from stlqp.control.options import ControllerOptions
+from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
 from stlqp.data.runs import StepInfo
-from stlqp.control.fixedtime import gains_for_deadline
-from stlqp.core.text import format_time
 
 __all__ = ["ReachGuarantee", "reach_guarantees"]
 
@@ -73,14 +73,21 @@ class ReachGuarantee:
         """JSON-safe dictionary (infinities as strings)."""
         from stlqp.core.jsonsafe import jsonable
 
-        return jsonable({
-            "task": self.task, "phase": list(self.phase), "deadline": self.deadline, "steps": self.steps,
-            "relaxed_steps": self.relaxed_steps, "fallback_steps": self.fallback_steps,
-            "max_slack": self.max_slack, "bound": self.bound,
-            "last_relaxed": None if math.isnan(self.last_relaxed) else self.last_relaxed,
-            "guaranteed_by": self.guaranteed_by,
-            "holds": self.holds,
-        })
+        return jsonable(
+            {
+                "task": self.task,
+                "phase": list(self.phase),
+                "deadline": self.deadline,
+                "steps": self.steps,
+                "relaxed_steps": self.relaxed_steps,
+                "fallback_steps": self.fallback_steps,
+                "max_slack": self.max_slack,
+                "bound": self.bound,
+                "last_relaxed": None if math.isnan(self.last_relaxed) else self.last_relaxed,
+                "guaranteed_by": self.guaranteed_by,
+                "holds": self.holds,
+            }
+        )
 
 
 def reach_guarantees(
@@ -124,9 +131,19 @@ def reach_guarantees(
                 last = float(times[relaxed[-1]]) + float(dt)
                 if not fallback:  # unrelaxed from then on: T(0) from any state
                     guaranteed_by = min(guaranteed_by, last + gains.settling_bound_with_slack(0.0))
-            out.append(ReachGuarantee(
-                f"{task.label} by {format_time(task.deadline)}", (phase.start, phase.end), task.deadline,
-                len(infos), len(relaxed), fallback, max_slack, bound, last, guaranteed_by,
-                bool(guaranteed_by <= task.deadline * (1.0 + 1e-12)),
-            ))
+            out.append(
+                ReachGuarantee(
+                    f"{task.label} by {format_time(task.deadline)}",
+                    (phase.start, phase.end),
+                    task.deadline,
+                    len(infos),
+                    len(relaxed),
+                    fallback,
+                    max_slack,
+                    bound,
+                    last,
+                    guaranteed_by,
+                    bool(guaranteed_by <= task.deadline * (1.0 + 1e-12)),
+                )
+            )
     return tuple(out)

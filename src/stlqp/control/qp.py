@@ -35,7 +35,6 @@ __all__ = [
 INF = 1e30
 
 
-
 @dataclass(frozen=True)
 class InputPolytope:
     """Admissible inputs ``U = {u | A u <= b}`` (paper, Problem 1).
@@ -65,7 +64,7 @@ class InputPolytope:
         return int(self.A.shape[1])
 
     @classmethod
-    def box(cls, lower: ArrayLike, upper: ArrayLike) -> "InputPolytope":
+    def box(cls, lower: ArrayLike, upper: ArrayLike) -> InputPolytope:
         """``lower <= u <= upper`` as ``A u <= b``."""
         lower = np.asarray(lower, dtype=float).reshape(-1)
         upper = np.asarray(upper, dtype=float).reshape(-1)
@@ -78,7 +77,7 @@ class InputPolytope:
         return cls(np.vstack([eye, -eye]), np.concatenate([upper, -lower]))
 
     @classmethod
-    def unbounded(cls, input_dim: int) -> "InputPolytope":
+    def unbounded(cls, input_dim: int) -> InputPolytope:
         """No input limit."""
         return cls(np.zeros((0, int(input_dim))), np.zeros(0))
 
@@ -194,7 +193,14 @@ def qp_layout(
     A = np.zeros((n_rows, n_var))
     A[n_keep + n_reach :, :m] = input_polytope.A
     return QPLayout(
-        formulation, m, n_keep, n_reach, n_var, H, cost, A,
+        formulation,
+        m,
+        n_keep,
+        n_reach,
+        n_var,
+        H,
+        cost,
+        A,
         np.concatenate([upper, np.zeros(n_keep + n_reach), input_polytope.b]),
         np.concatenate([lower, np.full(n_rows, -INF)]),
         np.zeros(n_var + n_rows, dtype=np.int32),
@@ -306,7 +312,7 @@ class DaqpBackend:
         z, _, exitflag, info = daqp.solve(H, cost, A, bupper, blower, sense, **dict(settings))
         return _daqp_result(z, exitflag, info, H.shape[0], time.perf_counter() - start)
 
-    def workspace(self, H, cost, A, bupper, blower, sense, settings=()) -> "DaqpWorkspace":
+    def workspace(self, H, cost, A, bupper, blower, sense, settings=()) -> DaqpWorkspace:
         return DaqpWorkspace(H, cost, A, bupper, blower, sense, settings)
 
 
@@ -334,7 +340,9 @@ class DaqpWorkspace:
     def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution:
         start = time.perf_counter()
         if self._settings:
-            z, _, exitflag, info = daqp.solve(self._H, self._cost, A, bupper, self._blower, self._sense, **self._settings)
+            z, _, exitflag, info = daqp.solve(
+                self._H, self._cost, A, bupper, self._blower, self._sense, **self._settings
+            )
         else:  # no keyword unpacking on the hot path
             z, _, exitflag, info = daqp.solve(self._H, self._cost, A, bupper, self._blower, self._sense)
         return _daqp_result(z, exitflag, info, self._n_var, time.perf_counter() - start)

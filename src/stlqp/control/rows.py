@@ -35,7 +35,15 @@ from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 
-__all__ = ["PhaseRows", "TaskValues", "task_rows", "assemble_floats", "assemble_arrays", "compile_assemble", "AssembleFn"]
+__all__ = [
+    "PhaseRows",
+    "TaskValues",
+    "task_rows",
+    "assemble_floats",
+    "assemble_arrays",
+    "compile_assemble",
+    "AssembleFn",
+]
 
 #: The generated function: ``(x as a list, A, bupper) -> the rows were finite``.
 AssembleFn = Callable[[list, np.ndarray, np.ndarray], bool]
@@ -125,7 +133,9 @@ def assemble_floats(phase: PhaseRows, x: list[float], A: NDArray[np.float64], bu
         bupper[nv + i] = value
 
 
-def assemble_arrays(phase: PhaseRows, X: NDArray[np.float64]) -> tuple[TaskValues, NDArray[np.float64], NDArray[np.float64]]:
+def assemble_arrays(
+    phase: PhaseRows, X: NDArray[np.float64]
+) -> tuple[TaskValues, NDArray[np.float64], NDArray[np.float64]]:
     """The task rows of every state of ``X`` (shape ``(N, n)``), batch axis last.
 
     Returns

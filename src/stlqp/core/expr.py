@@ -85,43 +85,47 @@ CONSTANTS = frozenset({"pi", "e"})
 _VARIADIC = frozenset({"min", "max"})
 
 # Read-only tables (no mutable module state).
-_OPERATOR_SYMBOLS: MappingProxyType[type, str] = MappingProxyType({
-    ast.FloorDiv: "//",
-    ast.Mod: "%",
-    ast.MatMult: "@",
-    ast.BitAnd: "&",
-    ast.BitOr: "|",
-    ast.BitXor: "^",
-    ast.LShift: "<<",
-    ast.RShift: ">>",
-    ast.Invert: "~",
-    ast.Not: "not",
-})
+_OPERATOR_SYMBOLS: MappingProxyType[type, str] = MappingProxyType(
+    {
+        ast.FloorDiv: "//",
+        ast.Mod: "%",
+        ast.MatMult: "@",
+        ast.BitAnd: "&",
+        ast.BitOr: "|",
+        ast.BitXor: "^",
+        ast.LShift: "<<",
+        ast.RShift: ">>",
+        ast.Invert: "~",
+        ast.Not: "not",
+    }
+)
 
-_REFUSED_NODES: MappingProxyType[type, str] = MappingProxyType({
-    ast.Attribute: "attribute access ('.') is not allowed",
-    ast.Subscript: "subscripts ('[...]') are not allowed",
-    ast.Slice: "slices are not allowed",
-    ast.Lambda: "lambda expressions are not allowed",
-    ast.ListComp: "list comprehensions are not allowed",
-    ast.SetComp: "set comprehensions are not allowed",
-    ast.DictComp: "dict comprehensions are not allowed",
-    ast.GeneratorExp: "generator expressions are not allowed",
-    ast.List: "lists ('[...]') are not allowed",
-    ast.Tuple: "tuples (',') are not allowed",
-    ast.Set: "sets ('{...}') are not allowed",
-    ast.Dict: "dicts ('{...}') are not allowed",
-    ast.JoinedStr: "f-strings are not allowed",
-    ast.FormattedValue: "f-strings are not allowed",
-    ast.Starred: "starred expressions ('*') are not allowed",
-    ast.IfExp: "conditional expressions ('... if ... else ...') are not allowed",
-    ast.BoolOp: "boolean operators ('and', 'or') are not allowed",
-    ast.Compare: "comparisons are not allowed",
-    ast.NamedExpr: "assignment expressions (':=') are not allowed",
-    ast.Await: "'await' is not allowed",
-    ast.Yield: "'yield' is not allowed",
-    ast.YieldFrom: "'yield from' is not allowed",
-})
+_REFUSED_NODES: MappingProxyType[type, str] = MappingProxyType(
+    {
+        ast.Attribute: "attribute access ('.') is not allowed",
+        ast.Subscript: "subscripts ('[...]') are not allowed",
+        ast.Slice: "slices are not allowed",
+        ast.Lambda: "lambda expressions are not allowed",
+        ast.ListComp: "list comprehensions are not allowed",
+        ast.SetComp: "set comprehensions are not allowed",
+        ast.DictComp: "dict comprehensions are not allowed",
+        ast.GeneratorExp: "generator expressions are not allowed",
+        ast.List: "lists ('[...]') are not allowed",
+        ast.Tuple: "tuples (',') are not allowed",
+        ast.Set: "sets ('{...}') are not allowed",
+        ast.Dict: "dicts ('{...}') are not allowed",
+        ast.JoinedStr: "f-strings are not allowed",
+        ast.FormattedValue: "f-strings are not allowed",
+        ast.Starred: "starred expressions ('*') are not allowed",
+        ast.IfExp: "conditional expressions ('... if ... else ...') are not allowed",
+        ast.BoolOp: "boolean operators ('and', 'or') are not allowed",
+        ast.Compare: "comparisons are not allowed",
+        ast.NamedExpr: "assignment expressions (':=') are not allowed",
+        ast.Await: "'await' is not allowed",
+        ast.Yield: "'yield' is not allowed",
+        ast.YieldFrom: "'yield from' is not allowed",
+    }
+)
 
 # Syntax-tree nodes that are tokens of their parent, not counted as nodes.
 _TOKEN_NODES = (ast.expr_context, ast.operator, ast.unaryop, ast.boolop, ast.cmpop)
@@ -221,10 +225,7 @@ def _measure(tree: ast.AST) -> tuple[int, int]:
             if isinstance(child, _TOKEN_NODES):
                 continue
             same_chain = (
-                family is not None
-                and isinstance(node, ast.BinOp)
-                and child is node.left
-                and _family(child) == family
+                family is not None and isinstance(node, ast.BinOp) and child is node.left and _family(child) == family
             )
             stack.append((child, depth if same_chain else depth + 1))
     return count, deepest
@@ -837,7 +838,6 @@ class ExpressionFunction:
             flat[..., k] = value  # broadcasts constant entries
         return flat.reshape(batch + shape)
 
-
     def floats(self, x: Sequence[float]) -> list[float]:
         """The entries (row-major) at one state given as floats, in plain ``math`` arithmetic.
 
@@ -932,7 +932,9 @@ def _sequence(value: object, what: str, where: str) -> Sequence[Any]:
     return value
 
 
-def _parse_vector(exprs: Sequence[str], names: Sequence[str], where: str) -> tuple[sympy.ImmutableMatrix, tuple[sympy.Symbol, ...]]:
+def _parse_vector(
+    exprs: Sequence[str], names: Sequence[str], where: str
+) -> tuple[sympy.ImmutableMatrix, tuple[sympy.Symbol, ...]]:
     symbols = make_symbols(names, where=where)
     table = {s.name: s for s in symbols}
     items = _sequence(exprs, "the expressions", where)

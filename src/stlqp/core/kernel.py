@@ -290,8 +290,15 @@ class CodeOps:
         self.arguments = tuple(arguments)
         self.lines: list[str] = []
         self.namespace: dict[str, object] = {
-            "sqrt": math.sqrt, "hypot": math.hypot, "exp": math.exp, "log": math.log,
-            "log1p": math.log1p, "tanh": math.tanh, "atan": math.atan, "isfinite": math.isfinite, "fabs": math.fabs,
+            "sqrt": math.sqrt,
+            "hypot": math.hypot,
+            "exp": math.exp,
+            "log": math.log,
+            "log1p": math.log1p,
+            "tanh": math.tanh,
+            "atan": math.atan,
+            "isfinite": math.isfinite,
+            "fabs": math.fabs,
         }
         self._count = 0
 

@@ -1,13 +1,13 @@
-"""What a run produces: per-step controller diagnostics, solver statistics, trajectories (plain data).
-"""
+"""What a run produces: per-step controller diagnostics, solver statistics, trajectories (plain data)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import NDArray
-from collections.abc import Iterable, Sequence
 
 
 class StepInfo(NamedTuple):
@@ -48,7 +48,6 @@ class StepInfo(NamedTuple):
     def active(self) -> NDArray[np.bool_]:
         """Per task row: the constraint is active (nonzero multiplier)."""
         return self.multipliers != 0.0
-
 
 
 @dataclass(frozen=True)

@@ -24,4 +24,3 @@ class Progress:
         if done >= total:
             self.stream.write("\n")
         self.stream.flush()
-

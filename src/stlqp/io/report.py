@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from stlqp.control.guarantees import reach_guarantees
-from stlqp.logic.schedule import Schedule
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
+from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 
 __all__ = [
@@ -82,11 +82,13 @@ def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
     for region, deadline in zip(bridge.sets, bridge.deadlines):
         centre = getattr(region, "center", None)
         radius = getattr(region, "radius", None)
-        balls.append({
-            "center": None if centre is None else [float(v) for v in centre],
-            "radius": None if radius is None else float(radius),
-            "deadline": json_float(float(deadline)),
-        })
+        balls.append(
+            {
+                "center": None if centre is None else [float(v) for v in centre],
+                "radius": None if radius is None else float(radius),
+                "deadline": json_float(float(deadline)),
+            }
+        )
     return {"replaces_phase": phase_index, "length": float(bridge.length), "sets": balls}
 
 
@@ -192,7 +194,7 @@ def format_table(problem: Problem, results: Results) -> str:
     keys.sort(key=lambda k: deadlines[k])  # stable: formula order among equal deadlines
     header = ["run", "x0", "satisfied", "robustness", *[f"reach {k}" for k in keys], "max|u_i|", "QP fail", "median us"]
     rows = []
-    for i, (traj, rep) in enumerate(results):
+    for i, (_traj, rep) in enumerate(results):
         x0 = "(" + ", ".join(f"{v:g}" for v in rep.x0) + ")"
         reach = []
         for k in keys:
@@ -202,15 +204,25 @@ def format_table(problem: Problem, results: Results) -> str:
             else:
                 late = not t <= rep.deadlines[k] + 1e-9
                 reach.append(_num(t) + ("!" if late else ""))
-        rows.append([
-            str(i), x0, "yes" if rep.satisfied else "NO", _num(rep.robustness), *reach,
-            _num(rep.max_input), str(rep.qp.failures), f"{rep.qp.median_us:.1f}",
-        ])
+        rows.append(
+            [
+                str(i),
+                x0,
+                "yes" if rep.satisfied else "NO",
+                _num(rep.robustness),
+                *reach,
+                _num(rep.max_input),
+                str(rep.qp.failures),
+                f"{rep.qp.median_us:.1f}",
+            ]
+        )
     widths = [max(len(r[j]) for r in [header] + rows) for j in range(len(header))]
     left = {1}  # x0 left-aligned
 
     def line(cells: list[str]) -> str:
-        return "  ".join(c.ljust(w) if j in left else c.rjust(w) for j, (c, w) in enumerate(zip(cells, widths))).rstrip()
+        return "  ".join(
+            c.ljust(w) if j in left else c.rjust(w) for j, (c, w) in enumerate(zip(cells, widths))
+        ).rstrip()
 
     out = [line(header), line(["-" * w for w in widths])]
     out.extend(line(r) for r in rows)

@@ -174,7 +174,8 @@ class Problem:
         arr = np.asarray(x0, dtype=float).reshape(-1)
         if arr.shape[0] != self.state_dim:
             raise SpecError(
-                self.source, key,
+                self.source,
+                key,
                 f"has {counted(arr.shape[0], 'entry')}, the state has {self.state_dim} ({', '.join(self.state_names)})",
             )
         if not np.all(np.isfinite(arr)):
@@ -241,7 +242,9 @@ def _toml(raw: bytes, source: str) -> dict[str, Any]:
         found = re.search(r"\(at line (\d+), column (\d+)\)", message)
         if found:
             plain = message[: found.start()].strip()
-            raise SpecError(source, f"line {found.group(1)}", f"not valid TOML: {plain} (column {found.group(2)})") from None
+            raise SpecError(
+                source, f"line {found.group(1)}", f"not valid TOML: {plain} (column {found.group(2)})"
+            ) from None
         found = re.search(r"\(at end of document\)", message)
         where = "end of file" if found else "file"
         raise SpecError(source, where, f"not valid TOML: {message}") from None
@@ -288,10 +291,24 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
     return Problem(
-        name=name, source=source, system=system, state_names=state_names, input_names=input_names,
-        input_limits=input_limits, sets=MappingProxyType(sets), formula=formula, formula_text=formula_text,
-        options=options, margin=margin, dt=dt, t_final=t_final, x0=x0, substeps=substeps,
-        description=description, input_box=input_box, bridging=bridging,
+        name=name,
+        source=source,
+        system=system,
+        state_names=state_names,
+        input_names=input_names,
+        input_limits=input_limits,
+        sets=MappingProxyType(sets),
+        formula=formula,
+        formula_text=formula_text,
+        options=options,
+        margin=margin,
+        dt=dt,
+        t_final=t_final,
+        x0=x0,
+        substeps=substeps,
+        description=description,
+        input_box=input_box,
+        bridging=bridging,
     )
 
 
@@ -308,7 +325,7 @@ def _system(r: Reader, table: dict) -> tuple[ControlAffine, tuple[str, ...], tup
     if has_model and has_fg:
         r.fail("system.f" if "f" in table else "system.g", "give either model or f and g, not both")
     if not has_model and not has_fg:
-        r.fail("system", "give model = \"single_integrator\" or \"paper_scenario1\", or the expressions f and g")
+        r.fail("system", 'give model = "single_integrator" or "paper_scenario1", or the expressions f and g')
     if not has_model:
         return _expression_system(r, table, state)
     system = _ready_model(r, table["model"], state)
@@ -383,9 +400,7 @@ def _input_names(r: Reader, table: dict, m: int, state: tuple[str, ...]) -> tupl
 _Box = tuple[NDArray[np.float64], NDArray[np.float64]]
 
 
-def _input_limits(
-    r: Reader, raw: object, m: int, input_names: tuple[str, ...]
-) -> tuple[InputPolytope, _Box | None]:
+def _input_limits(r: Reader, raw: object, m: int, input_names: tuple[str, ...]) -> tuple[InputPolytope, _Box | None]:
     if raw is None:
         return InputPolytope.unbounded(m), None
     table = r.table(raw, "input_limits")
@@ -405,7 +420,10 @@ def _input_limits(
 def _input_box(r: Reader, raw: object, m: int, input_names: tuple[str, ...]) -> tuple[InputPolytope, _Box]:
     rows = r.matrix(raw, "input_limits.box", 2, "a [lower, upper] pair per input")
     if rows.shape[0] != m:
-        r.fail("input_limits.box", f"has {counted(rows.shape[0], '[lower, upper] pair')}, the system has {counted(m, 'input')} ({', '.join(input_names)})")
+        r.fail(
+            "input_limits.box",
+            f"has {counted(rows.shape[0], '[lower, upper] pair')}, the system has {counted(m, 'input')} ({', '.join(input_names)})",
+        )
     for i, (lo, hi) in enumerate(rows):
         if lo > hi:
             r.fail(f"input_limits.box[{i}]", f"lower {lo:g} exceeds upper {hi:g}")
@@ -472,21 +490,30 @@ def _check_smooth(r: Reader, tasks: Sequence[Task], sets: Mapping[str, Set]) -> 
             smooth_inner(s)
         except (TypeError, ValueError) as exc:
             if has_nonsmooth_expression(s):
-                r.fail(f"sets.{name}", "the controller cannot use this set: an expr set that uses abs, min or max "
-                       "is not continuously differentiable and has no known smooth approximation")
+                r.fail(
+                    f"sets.{name}",
+                    "the controller cannot use this set: an expr set that uses abs, min or max "
+                    "is not continuously differentiable and has no known smooth approximation",
+                )
             r.fail(f"sets.{name}", f"the controller cannot use this set: {exc}")
+
+
 def _controller(r: Reader, raw: object) -> tuple[ControllerOptions, float, float, str]:
     table = r.table(raw, "controller")
     r.keys(table, "controller", _CONTROLLER_KEYS)
     d = DEFAULTS
     mu = r.number(table.get("mu", d["controller.mu"]), "controller.mu", above=1.0)
     gains = r.choice(table.get("gains", d["controller.gains"]), "controller.gains", ("tight", "paper"))
-    formulation = r.choice(table.get("formulation", d["controller.formulation"]), "controller.formulation", formulations.names())
+    formulation = r.choice(
+        table.get("formulation", d["controller.formulation"]), "controller.formulation", formulations.names()
+    )
     cbf_gain = r.number(table.get("cbf_gain", d["controller.cbf_gain"]), "controller.cbf_gain", positive=True)
     margin = r.number(table.get("margin", d["controller.margin"]), "controller.margin", nonnegative=True)
     strict = r.boolean(table.get("strict", d["controller.strict"]), "controller.strict")
     dt = r.number(table.get("dt", d["controller.dt"]), "controller.dt", positive=True)
-    slack_weight = r.number(table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True)
+    slack_weight = r.number(
+        table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True
+    )
     bridging = r.choice(table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "off"))
     try:
         options = ControllerOptions(
@@ -520,8 +547,10 @@ def simulation_size_problem(t_final: float, dt: float, substeps: int) -> str | N
         return f"at most {MAX_SUBSTEPS} integration steps per control period, got {substeps}"
     steps = t_final / dt
     if not steps <= MAX_CONTROL_STEPS:  # also catches an overflow to inf
-        return (f"t_final / dt = {t_final:g} / {dt:g} = {steps:.3g} control steps per run, "
-                f"more than {MAX_CONTROL_STEPS:.0e}; use a larger dt or a shorter t_final")
+        return (
+            f"t_final / dt = {t_final:g} / {dt:g} = {steps:.3g} control steps per run, "
+            f"more than {MAX_CONTROL_STEPS:.0e}; use a larger dt or a shorter t_final"
+        )
     return None
 
 

@@ -20,36 +20,48 @@ __all__ = ["DEFAULTS", "MODELS", "SET_KINDS", "T_FINAL_PAD"]
 #: Every default of the spec format, by dotted key. ``simulation.t_final``
 #: has no fixed value: it is the formula's last finite breakpoint (the
 #: largest finite interval bound, or 0) plus :data:`T_FINAL_PAD` seconds.
-DEFAULTS: Mapping[str, Any] = MappingProxyType({
-    "name": "the file name without its extension",
-    "description": "",
-    "system.input": "u for one input, else u1, u2, ... (one per input)",
-    "input_limits": "none (unbounded inputs)",
-    "sets.NAME.norm_ball.p": 2,
-    "controller.mu": 5.0,
-    "controller.gains": "tight",
-    "controller.formulation": "sound",
-    "controller.cbf_gain": 1.0,
-    "controller.margin": 0.05,
-    "controller.strict": False,
-    "controller.dt": 1e-3,
-    "controller.slack_weight": 1000.0,
-    "controller.bridging": "auto",
-    "simulation.t_final": "last finite breakpoint of the formula + 1",
-    "simulation.x0": "none (give --x0 to stlqp run)",
-    "simulation.substeps": 4,
-})
+DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "name": "the file name without its extension",
+        "description": "",
+        "system.input": "u for one input, else u1, u2, ... (one per input)",
+        "input_limits": "none (unbounded inputs)",
+        "sets.NAME.norm_ball.p": 2,
+        "controller.mu": 5.0,
+        "controller.gains": "tight",
+        "controller.formulation": "sound",
+        "controller.cbf_gain": 1.0,
+        "controller.margin": 0.05,
+        "controller.strict": False,
+        "controller.dt": 1e-3,
+        "controller.slack_weight": 1000.0,
+        "controller.bridging": "auto",
+        "simulation.t_final": "last finite breakpoint of the formula + 1",
+        "simulation.x0": "none (give --x0 to stlqp run)",
+        "simulation.substeps": 4,
+    }
+)
 
 #: Seconds simulated after the formula's last finite breakpoint by default.
 T_FINAL_PAD = 1.0
 
 #: Ready models for ``system.model``: name -> what it is.
-MODELS: Mapping[str, str] = MappingProxyType({
-    "single_integrator": "x' = u, any dimension (inputs: one per state)",
-    "paper_scenario1": "x1' = -x2 + x1^2 + x1 u, x2' = x1 + x2 tanh(x2) + x2 u (2 states, 1 input)",
-})
+MODELS: Mapping[str, str] = MappingProxyType(
+    {
+        "single_integrator": "x' = u, any dimension (inputs: one per state)",
+        "paper_scenario1": "x1' = -x2 + x1^2 + x1 u, x2' = x1 + x2 tanh(x2) + x2 u (2 states, 1 input)",
+    }
+)
 
 #: The kinds of set a ``[sets.NAME]`` table may give (exactly one per set).
 SET_KINDS: tuple[str, ...] = (
-    "ball", "ellipse", "norm_ball", "box", "halfspace", "polytope", "expr", "outside", "all_of",
+    "ball",
+    "ellipse",
+    "norm_ball",
+    "box",
+    "halfspace",
+    "polytope",
+    "expr",
+    "outside",
+    "all_of",
 )

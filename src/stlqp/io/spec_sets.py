@@ -37,14 +37,16 @@ __all__ = ["MAX_REFERENCE_DEPTH", "has_nonsmooth_expression", "read_sets"]
 MAX_REFERENCE_DEPTH = 32
 
 #: Required and optional fields of each primitive kind given as a table.
-_KIND_FIELDS: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = MappingProxyType({
-    "ball": (("center", "radius"), ()),
-    "ellipse": (("center", "semi_axes"), ()),
-    "norm_ball": (("center", "radius"), ("p",)),
-    "box": (("lower", "upper"), ()),
-    "halfspace": (("a", "b"), ()),
-    "polytope": (("A", "b"), ()),
-})
+_KIND_FIELDS: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = MappingProxyType(
+    {
+        "ball": (("center", "radius"), ()),
+        "ellipse": (("center", "semi_axes"), ()),
+        "norm_ball": (("center", "radius"), ("p",)),
+        "box": (("lower", "upper"), ()),
+        "halfspace": (("a", "b"), ()),
+        "polytope": (("A", "b"), ()),
+    }
+)
 _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _REFERENCES = ("outside", "all_of")
 
@@ -129,7 +131,7 @@ def _resolve(
         if ref not in kinds:
             r.fail(ref_key, f"unknown set '{ref}'" + suggest(ref, [k for k in kinds if k != name], "known sets"))
         if ref == name or ref in chain:
-            cycle = " -> ".join(chain[chain.index(ref):] + (name, ref)) if ref in chain else f"{name} -> {name}"
+            cycle = " -> ".join(chain[chain.index(ref) :] + (name, ref)) if ref in chain else f"{name} -> {name}"
             r.fail(ref_key, f"reference cycle {cycle}")
         parts.append(_resolve(r, ref, chain + (name,), kinds, built))
     result: Set = Complement(parts[0]) if kind == "outside" else Intersection(tuple(parts))
@@ -192,12 +194,12 @@ def _norm_ball(r: Reader, key: str, table: dict, n: int, dim_text: str) -> Set:
     p = table.get("p", DEFAULTS["sets.NAME.norm_ball.p"])
     if isinstance(p, str):
         if p not in ("inf",):
-            r.fail(f"{key}.p", f"must be 1, 2 or \"inf\", got {show(p)}")
+            r.fail(f"{key}.p", f'must be 1, 2 or "inf", got {show(p)}')
         order = math.inf
     else:
         order = r.number(p, f"{key}.p")
         if order not in (1.0, 2.0):
-            r.fail(f"{key}.p", f"must be 1, 2 or \"inf\", got {show(p)}")
+            r.fail(f"{key}.p", f'must be 1, 2 or "inf", got {show(p)}')
     if order == 2.0:
         return Ball(center, radius)  # the same set; Ball has the controller's fast path
     return NormBall(center, radius, order)
@@ -229,11 +231,13 @@ def _polytope(r: Reader, key: str, table: dict, n: int, dim_text: str) -> Set:
     return Polytope(A, b)
 
 
-_PRIMITIVES: Mapping[str, Callable[[Reader, str, dict, int, str], Set]] = MappingProxyType({
-    "ball": _ball,
-    "ellipse": _ellipse,
-    "norm_ball": _norm_ball,
-    "box": _box,
-    "halfspace": _halfspace,
-    "polytope": _polytope,
-})
+_PRIMITIVES: Mapping[str, Callable[[Reader, str, dict, int, str], Set]] = MappingProxyType(
+    {
+        "ball": _ball,
+        "ellipse": _ellipse,
+        "norm_ball": _norm_ball,
+        "box": _box,
+        "halfspace": _halfspace,
+        "polytope": _polytope,
+    }
+)

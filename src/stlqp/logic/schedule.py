@@ -37,15 +37,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.control.options import ControllerOptions
-from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.control import formulations
-from stlqp.core.text import format_time
 from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.control.options import ControllerOptions
 from stlqp.core.jsonsafe import json_float
-from stlqp.sets.smooth import Ball, Ellipse
-from stlqp.sets.base import Tightened
-from stlqp.sets.base import Set
+from stlqp.core.text import format_time
+from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.stl import (
     Always,
     And,
@@ -60,6 +57,8 @@ from stlqp.logic.stl import (
     as_formula,
     conjuncts,
 )
+from stlqp.sets.base import Set, Tightened
+from stlqp.sets.smooth import Ball, Ellipse
 
 __all__ = [
     "FragmentError",
@@ -135,7 +134,7 @@ class ScheduleError(ValueError):
         The schedule that was built (for inspection).
     """
 
-    def __init__(self, failed: Sequence["Check"], schedule: "Schedule") -> None:
+    def __init__(self, failed: Sequence[Check], schedule: Schedule) -> None:
         lines = "\n".join(f"  - {c.message}" for c in failed)
         super().__init__(
             f"{len(failed)} assumption check(s) of the schedule failed "
@@ -478,8 +477,11 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
             raise FragmentError(text, "F needs a finite deadline: F[a,inf) cannot be prescribed")
         for bound in (c.interval.start, c.interval.end):
             if math.isfinite(bound) and abs(bound) > MAX_TIME:
-                raise FragmentError(text, problem=f"time {bound:g} is beyond {MAX_TIME:g} s, where the fixed-time "
-                                    "gains and settling bounds under- or overflow")
+                raise FragmentError(
+                    text,
+                    problem=f"time {bound:g} is beyond {MAX_TIME:g} s, where the fixed-time "
+                    "gains and settling bounds under- or overflow",
+                )
         name = c.child.name
         if sets is not None and name not in sets:
             raise UnknownSetError(name, text, list(sets))
@@ -710,9 +712,13 @@ def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float
             continue
         try:
             res = minimize(
-                obj, z0, jac=obj_jac, method="SLSQP",
+                obj,
+                z0,
+                jac=obj_jac,
+                method="SLSQP",
                 constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
-                bounds=bounds + [(None, None)], options={"maxiter": 200, "ftol": 1e-12},
+                bounds=bounds + [(None, None)],
+                options={"maxiter": 200, "ftol": 1e-12},
             )
             x = np.asarray(res.x[:-1], dtype=float)
         except (ValueError, FloatingPointError):  # pragma: no cover - defensive
@@ -724,7 +730,9 @@ def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float
     step = 0.05 * span
     simplex = np.vstack([best_x] + [best_x + step[i] * np.eye(dim)[i] for i in range(dim)])
     res = minimize(
-        fmax, best_x, method="Nelder-Mead",
+        fmax,
+        best_x,
+        method="Nelder-Mead",
         options={"initial_simplex": simplex, "xatol": 1e-10, "fatol": 1e-13, "maxiter": 400 * (dim + 1)},
     )
     x = np.asarray(res.x, dtype=float)
@@ -734,9 +742,7 @@ def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float
     return -best, np.asarray(best_x, dtype=float)
 
 
-def intersection_depth(
-    sets: Sequence[Set], *, seed: int = 0, n_random: int = 8
-) -> tuple[float, NDArray[np.float64]]:
+def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8) -> tuple[float, NDArray[np.float64]]:
     """Depth of the deepest common point, ``max_x -max_i h_i(x)``, and that point.
 
     Positive: the sets intersect, and the returned point is at least that
@@ -850,10 +856,17 @@ def _phase_checks(phase: Phase, cache: dict, tasks: Sequence[Task] = ()) -> list
     out = []
     for r in phase.reach:
         if keep_sets:
-            out.append(_intersection_check(
-                label, _names("reach", [r.label], reach_of), _names("keep", keep_names, keep_of), False,
-                [r.target] + keep_sets, cache, (("reach", r.label),) + keep_key,
-            ))
+            out.append(
+                _intersection_check(
+                    label,
+                    _names("reach", [r.label], reach_of),
+                    _names("keep", keep_names, keep_of),
+                    False,
+                    [r.target] + keep_sets,
+                    cache,
+                    (("reach", r.label),) + keep_key,
+                )
+            )
     if len(phase.reach) >= 2:
         reach_names = [t.label for t in phase.reach]
         # the translation holds a reached target until its deadline, so targets reached
@@ -862,14 +875,29 @@ def _phase_checks(phase: Phase, cache: dict, tasks: Sequence[Task] = ()) -> list
         subject = _names("reach targets", reach_names, reach_of) + " (each held once reached, until its deadline)"
         if keep_names:
             subject += " and " + _names("keep", keep_names, keep_of)
-        out.append(_intersection_check(
-            label, subject, "", True, [t.target for t in phase.reach] + keep_sets, cache,
-            tuple(("reach", n) for n in reach_names) + keep_key,
-        ))
+        out.append(
+            _intersection_check(
+                label,
+                subject,
+                "",
+                True,
+                [t.target for t in phase.reach] + keep_sets,
+                cache,
+                tuple(("reach", n) for n in reach_names) + keep_key,
+            )
+        )
     if keep_sets and (len(keep_sets) >= 2 or not phase.reach):
-        out.append(_intersection_check(
-            label, _names("keep", keep_names), "", len(keep_sets) >= 2, keep_sets, cache, keep_key,
-        ))
+        out.append(
+            _intersection_check(
+                label,
+                _names("keep", keep_names),
+                "",
+                len(keep_sets) >= 2,
+                keep_sets,
+                cache,
+                keep_key,
+            )
+        )
     return out
 
 
@@ -889,17 +917,28 @@ def _checks(
             continue
         s, d = t.reach_window
         T = d - s
-        checks.append(Check(
-            f"deadline '{t.reach_key}'", T > 0, T,
-            f"deadline '{t.reach_key}' ({t.text}): {T:g} s from the window start {format_time(s)}"
-            + ("" if T > 0 else ": no time to reach it"),
-        ))
+        checks.append(
+            Check(
+                f"deadline '{t.reach_key}'",
+                T > 0,
+                T,
+                f"deadline '{t.reach_key}' ({t.text}): {T:g} s from the window start {format_time(s)}"
+                + ("" if T > 0 else ": no time to reach it"),
+            )
+        )
     # (3) reach targets nonempty after tightening
     for name, target in targets.items():
-        checks.append(_intersection_check(
-            f"target '{name}'", f"reach target '{name}' (tightened by {margin:g})", "", False,
-            [target], cache, (("reach", name),),
-        ))
+        checks.append(
+            _intersection_check(
+                f"target '{name}'",
+                f"reach target '{name}' (tightened by {margin:g})",
+                "",
+                False,
+                [target],
+                cache,
+                (("reach", name),),
+            )
+        )
     # (2) sets that must hold together share a point
     for phase in schedule_phases:
         checks.extend(_phase_checks(phase, cache, tasks))
@@ -995,8 +1034,7 @@ def build_schedule(
     dims = {name: sets[name].dim for name in used}
     if len(set(dims.values())) > 1:
         raise ValueError(
-            "the sets of the formula have different dimensions: "
-            + ", ".join(f"{n} in R^{d}" for n, d in dims.items())
+            "the sets of the formula have different dimensions: " + ", ".join(f"{n} in R^{d}" for n, d in dims.items())
         )
 
     smooth: dict[str, Set] = {}
@@ -1015,15 +1053,16 @@ def build_schedule(
         keep, reach = _rows(tasks, start)
         for n, _ in reach:
             targets.setdefault(n, reach_sets[n])
-        phases.append(Phase(
-            start, end,
-            tuple(KeepTask(keep_sets[n], n) for n in keep),
-            tuple(ReachTask(reach_sets[n], d, n, goal=sets[n]) for n, d in reach),
-        ))
+        phases.append(
+            Phase(
+                start,
+                end,
+                tuple(KeepTask(keep_sets[n], n) for n in keep),
+                tuple(ReachTask(reach_sets[n], d, n, goal=sets[n]) for n, d in reach),
+            )
+        )
     checks = _checks(phases, tasks, targets, sets, margin, initial_states)
-    schedule = Schedule(
-        tuple(phases), tasks, tuple(checks), phases[-1].end, options, margin, tuple(smoothed)
-    )
+    schedule = Schedule(tuple(phases), tasks, tuple(checks), phases[-1].end, options, margin, tuple(smoothed))
     if check and not schedule.passed:
         raise ScheduleError(schedule.failed_checks, schedule)
     return schedule
@@ -1042,6 +1081,4 @@ def check_schedule(
     Same parameters as :func:`build_schedule`; returns its ``checks``.
     Fragment and unknown-set errors are still raised.
     """
-    return build_schedule(
-        formula, sets, options, margin=margin, check=False, initial_states=initial_states
-    ).checks
+    return build_schedule(formula, sets, options, margin=margin, check=False, initial_states=initial_states).checks

@@ -56,9 +56,7 @@ __all__ = [
 ]
 
 #: Words that cannot be predicate names.
-RESERVED_WORDS: frozenset[str] = frozenset(
-    {"G", "F", "U", "not", "and", "or", "true", "false", "inf"}
-)
+RESERVED_WORDS: frozenset[str] = frozenset({"G", "F", "U", "not", "and", "or", "true", "false", "inf"})
 
 # Binding strength used by ``__str__`` to decide on parentheses.
 _PREC_OR, _PREC_AND, _PREC_UNTIL, _PREC_UNARY, _PREC_ATOM = 1, 2, 3, 4, 5
@@ -126,9 +124,7 @@ class Interval:
         try:
             start, end = float(self.start), float(self.end)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"interval bounds must be numbers, got {self.start!r}, {self.end!r}"
-            ) from None
+            raise ValueError(f"interval bounds must be numbers, got {self.start!r}, {self.end!r}") from None
         if math.isnan(start) or math.isnan(end):
             raise ValueError("interval bounds must not be NaN")
         if not math.isfinite(start):
@@ -136,10 +132,7 @@ class Interval:
         if start < 0:
             raise ValueError(f"interval start must be >= 0, got {_format_number(start)}")
         if end < start:
-            raise ValueError(
-                f"interval start {_format_number(start)} is greater than "
-                f"end {_format_number(end)}"
-            )
+            raise ValueError(f"interval start {_format_number(start)} is greater than end {_format_number(end)}")
         right_open = bool(self.right_open) or math.isinf(end)
         if start == end and (self.left_open or right_open):
             raise ValueError(f"interval {self._text(start, end, self.left_open, right_open)} is empty")
@@ -242,9 +235,7 @@ class Predicate(Formula):
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _is_identifier(self.name):
-            raise ValueError(
-                f"predicate name must be an identifier [A-Za-z_][A-Za-z0-9_]*, got {self.name!r}"
-            )
+            raise ValueError(f"predicate name must be an identifier [A-Za-z_][A-Za-z0-9_]*, got {self.name!r}")
         if self.name in RESERVED_WORDS:
             raise ValueError(f"predicate name {self.name!r} is a reserved word")
 
@@ -451,10 +442,7 @@ class Until(Formula):
 
     def __str__(self) -> str:
         # Until is right-associative: the left operand must bind tighter.
-        return (
-            f"{self._wrap(self.left, _PREC_UNARY)} U{self.interval} "
-            f"{self._wrap(self.right, _PREC_UNTIL)}"
-        )
+        return f"{self._wrap(self.left, _PREC_UNARY)} U{self.interval} {self._wrap(self.right, _PREC_UNTIL)}"
 
     def horizon(self) -> float:
         return self.interval.end + max(self.left.horizon(), self.right.horizon())
@@ -512,8 +500,7 @@ def _describe(tok: _Token) -> str:
 def _tokenize(text: str) -> list[_Token]:
     tokens: list[_Token] = []
     i, n = 0, len(text)
-    single = {"[": _LBRACK, "]": _RBRACK, "(": _LPAREN, ")": _RPAREN, ",": _COMMA,
-              "!": _NOT, "~": _NOT}
+    single = {"[": _LBRACK, "]": _RBRACK, "(": _LPAREN, ")": _RPAREN, ",": _COMMA, "!": _NOT, "~": _NOT}
     while i < n:
         c = text[i]
         if c.isspace():
@@ -538,8 +525,7 @@ def _tokenize(text: str) -> list[_Token]:
         starts_number = c.isdigit() or (
             c in ".+-"
             and i + 1 < n
-            and (text[i + 1].isdigit() or (c != "." and text[i + 1] == "." and i + 2 < n
-                                           and text[i + 2].isdigit()))
+            and (text[i + 1].isdigit() or (c != "." and text[i + 1] == "." and i + 2 < n and text[i + 2].isdigit()))
         )
         if starts_number:
             j = i + 1 if c in "+-" else i
@@ -653,9 +639,7 @@ class _Parser:
                 raise self.error("expected a formula inside parentheses")
             f = self.parse_or()
             if self.tok.kind != _RPAREN:
-                raise self.error(
-                    f"unbalanced parentheses: expected ')' to close '(' at position {tok.pos}"
-                )
+                raise self.error(f"unbalanced parentheses: expected ')' to close '(' at position {tok.pos}")
             self.advance()
             return f
         if tok.kind == _IDENT:
@@ -690,9 +674,7 @@ class _Parser:
         self.advance()
         start, start_tok = self.parse_number("start")
         if math.isinf(start) or math.isnan(start):
-            raise STLSyntaxError(
-                f"interval start must be finite, found '{start_tok.text}'", start_tok.pos, self.text
-            )
+            raise STLSyntaxError(f"interval start must be finite, found '{start_tok.text}'", start_tok.pos, self.text)
         if start < 0:
             raise STLSyntaxError(
                 f"interval start must be >= 0 (time cannot be negative), found '{start_tok.text}'",
@@ -872,9 +854,7 @@ def _until(
     for j in range(1, levels):
         half = 1 << (j - 1)
         m = n - (1 << j) + 1
-        btab[j, :m] = np.maximum(
-            btab[j - 1, :m], np.minimum(ptab[j - 1, :m], btab[j - 1, half : half + m])
-        )
+        btab[j, :m] = np.maximum(btab[j - 1, :m], np.minimum(ptab[j - 1, :m], btab[j - 1, half : half + m]))
     l, h, kk = lo[nonempty], hi[nonempty], k[nonempty]
     j = _floor_log2(h - l)
     mid = h - (1 << j)
@@ -893,9 +873,7 @@ def _cap(times: NDArray[np.float64]) -> float:
     return 0.25 * float(np.min(np.diff(times))) if times.shape[0] > 1 else math.inf
 
 
-def _windows(
-    times: NDArray[np.float64], interval: Interval
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _windows(times: NDArray[np.float64], interval: Interval) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Index windows ``[lo_k, hi_k)`` of the samples ``t_j`` in ``t_k + interval``.
 
     An end ``c`` of the interval is compared with tolerance
@@ -926,7 +904,6 @@ def _windows(
     return lo, hi
 
 
-
 def _check_inputs(
     formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike]
 ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
@@ -948,9 +925,7 @@ def _check_inputs(
     for name in needed:
         s = np.asarray(signals[name], dtype=float)
         if s.shape != t.shape:
-            raise ValueError(
-                f"signal {name!r} has shape {s.shape}, expected {t.shape} (one value per sample time)"
-            )
+            raise ValueError(f"signal {name!r} has shape {s.shape}, expected {t.shape} (one value per sample time)")
         if np.any(np.isnan(s)):
             raise ValueError(f"signal {name!r} contains NaN")
         out[name] = s
@@ -993,9 +968,7 @@ def _evaluate(
     return r
 
 
-def robustness_signal(
-    formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike]
-) -> NDArray[np.float64]:
+def robustness_signal(formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike]) -> NDArray[np.float64]:
     """Robustness ``rho(formula, t_k)`` at every sample time ``t_k``.
 
     Parameters
@@ -1026,9 +999,7 @@ def robustness_signal(
     return np.array(r, dtype=float, copy=True)
 
 
-def robustness(
-    formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike], t: float = 0.0
-) -> float:
+def robustness(formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike], t: float = 0.0) -> float:
     """Robustness ``rho(formula, t)`` at the sample time ``t``.
 
     Parameters
@@ -1063,4 +1034,3 @@ def robustness(
             "the semantics is defined on the samples only"
         )
     return float(r[k])
-

@@ -35,11 +35,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.qp import InputPolytope
-from stlqp.logic.schedule import Schedule
 from stlqp.core.jsonsafe import json_float
-from stlqp.sets.base import Set
 from stlqp.data.runs import QPStats, Trajectory
+from stlqp.logic.schedule import Schedule
 from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signal
+from stlqp.sets.base import Set
 
 __all__ = [
     "ConjunctReport",
@@ -225,9 +225,7 @@ def verify_signal(
     return rho, tuple(parts)
 
 
-def first_entry_time(
-    set_: Set, times: ArrayLike, states: ArrayLike, after: float = -math.inf
-) -> float:
+def first_entry_time(set_: Set, times: ArrayLike, states: ArrayLike, after: float = -math.inf) -> float:
     """First sample time ``t_k >= after`` with ``h(x(t_k)) <= 0``; ``inf`` if none.
 
     ``after`` is compared with a relative tolerance of ``1e-9``.
@@ -305,6 +303,16 @@ def verify_run(
     fh = f.horizon()
     complete = math.isfinite(fh) and span >= fh - 1e-9 * max(1.0, fh)
     return RunReport(
-        tuple(float(v) for v in x[0]), rho > 0, rho, parts, reach_times,
-        max_input, max_norm, violation, trajectory.qp_stats(), deadlines, float(t[-1]), complete,
+        tuple(float(v) for v in x[0]),
+        rho > 0,
+        rho,
+        parts,
+        reach_times,
+        max_input,
+        max_norm,
+        violation,
+        trajectory.qp_stats(),
+        deadlines,
+        float(t[-1]),
+        complete,
     )

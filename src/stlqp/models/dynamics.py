@@ -20,8 +20,9 @@ leaves out".
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -105,8 +106,10 @@ class ControlAffine:
     @property
     def identity_input(self) -> bool:
         """The model is linear with ``g = I``."""
-        return self.linear is not None and self.linear[1].shape[0] == self.input_dim and np.array_equal(
-            self.linear[1], np.eye(self.input_dim)
+        return (
+            self.linear is not None
+            and self.linear[1].shape[0] == self.input_dim
+            and np.array_equal(self.linear[1], np.eye(self.input_dim))
         )
 
     def vector_field(self, ops: Any, x: list[Any]) -> tuple[list[Any] | None, list[list[Any]] | None]:
@@ -169,7 +172,12 @@ def single_integrator(dim: int = 2) -> ControlAffine:
         return np.broadcast_to(eye, x.shape[:-1] + (dim, dim))
 
     return ControlAffine(
-        f, g, dim, dim, name=f"single_integrator({dim})", vectorized=True,
+        f,
+        g,
+        dim,
+        dim,
+        name=f"single_integrator({dim})",
+        vectorized=True,
         linear=(np.zeros((dim, dim)), eye.copy()),
     )
 

@@ -169,7 +169,13 @@ def expression_model(
     linear = _linear_part(fc.expr, gc.expr, make_symbols(state))
     try:
         return ControlAffine(
-            fc.function, gc.function, n, m, name="expression model", vectorized=True, linear=linear,
+            fc.function,
+            gc.function,
+            n,
+            m,
+            name="expression model",
+            vectorized=True,
+            linear=linear,
             fg_list=None if linear is not None else _ExpressionFG(fc.function, gc.function, m),
         )
     except (TypeError, ValueError) as exc:

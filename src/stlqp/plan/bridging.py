@@ -295,8 +295,10 @@ class Bridge:
             reach = ReachTask(
                 self.sets[k].tightened(m), self.deadlines[k], label, goal=self.target if last else self.sets[k]
             )
-            held = KeepTask(tightened[k - 1], f"{label_prefix}{k - 1}" if k > 1 or self.start_set is None
-                            else f"{label_prefix}-start")
+            held = KeepTask(
+                tightened[k - 1],
+                f"{label_prefix}{k - 1}" if k > 1 or self.start_set is None else f"{label_prefix}-start",
+            )
             phases.append(Phase(self.deadlines[k - 1], self.deadlines[k], keep + (held,), (reach,)))
         return phases
 
@@ -325,8 +327,10 @@ class Bridge:
             if k == 0:
                 when = f"held at t = {d:g} (start {np.round(self.start, 4).tolist()})"
             else:
-                when = (f"reach by {d:.4f} (leg {self.leg_lengths[k - 1]:.3f} long, at least "
-                        f"{self.leg_times[k - 1]:.3f} s; overlap {self.overlaps[k - 1]:.3f})")
+                when = (
+                    f"reach by {d:.4f} (leg {self.leg_lengths[k - 1]:.3f} long, at least "
+                    f"{self.leg_times[k - 1]:.3f} s; overlap {self.overlaps[k - 1]:.3f})"
+                )
             lines.append(f"  S_{k}: {what}; {when}")
         return "\n".join(lines)
 
@@ -662,24 +666,55 @@ def _deadlines(times: Sequence[float], legs: Sequence[float], window: tuple[floa
 
 
 def _assemble(
-    best: _Candidate, req: _Request, speed: float, cbf_gain: float | None, min_clearance: float,
-    start: NDArray[np.float64], start_set: Set | None, target: Set, safe: Set,
+    best: _Candidate,
+    req: _Request,
+    speed: float,
+    cbf_gain: float | None,
+    min_clearance: float,
+    start: NDArray[np.float64],
+    start_set: Set | None,
+    target: Set,
+    safe: Set,
 ) -> Bridge:
     """The :class:`Bridge` of the chosen chain, its window split by :func:`_deadlines`."""
     return Bridge(
-        sets=best.sets, deadlines=_deadlines(best.times, best.legs, req.window), path=best.path,
-        length=_path_length(best.path), min_overlap=float(min(best.chain.overlaps)), min_clearance=min_clearance,
-        overlaps=best.chain.overlaps, witnesses=best.chain.witnesses, leg_lengths=best.legs, leg_times=best.times,
-        speed=speed, cbf_gain=cbf_gain, start=start, start_set=start_set, target=target, safe=safe,
-        clearance=req.clearance, margin=req.margin, window=req.window,
+        sets=best.sets,
+        deadlines=_deadlines(best.times, best.legs, req.window),
+        path=best.path,
+        length=_path_length(best.path),
+        min_overlap=float(min(best.chain.overlaps)),
+        min_clearance=min_clearance,
+        overlaps=best.chain.overlaps,
+        witnesses=best.chain.witnesses,
+        leg_lengths=best.legs,
+        leg_times=best.times,
+        speed=speed,
+        cbf_gain=cbf_gain,
+        start=start,
+        start_set=start_set,
+        target=target,
+        safe=safe,
+        clearance=req.clearance,
+        margin=req.margin,
+        window=req.window,
     )
 
 
 def plan_bridge(
-    start: Set | ArrayLike, target: Set, safe: Set, *, window: tuple[float, float],
-    input_limits: InputPolytope | None = None, speed_bound: float | None = None, clearance: float = 0.1,
-    max_sets: int = 64, margin: float = 0.05, overlap: float | None = None,
-    bounds: tuple[ArrayLike, ArrayLike] | None = None, resolution: int | None = None, cbf_gain: float | None = 1.0,
+    start: Set | ArrayLike,
+    target: Set,
+    safe: Set,
+    *,
+    window: tuple[float, float],
+    input_limits: InputPolytope | None = None,
+    speed_bound: float | None = None,
+    clearance: float = 0.1,
+    max_sets: int = 64,
+    margin: float = 0.05,
+    overlap: float | None = None,
+    bounds: tuple[ArrayLike, ArrayLike] | None = None,
+    resolution: int | None = None,
+    cbf_gain: float | None = 1.0,
 ) -> Bridge:
     """Plan bridging sets from ``start`` to ``target`` inside ``safe`` over ``window``.
 

@@ -36,8 +36,16 @@ from stlqp.plan.gridsearch import grid_points, safe_depth
 from stlqp.sets.base import Set
 from stlqp.sets.smooth import Ball
 
-__all__ = ["Chain", "ChainSpec", "SampledSet", "ball_overlap_depth", "build_chain", "leg_times", "sample_cloud",
-           "sphere_points"]
+__all__ = [
+    "Chain",
+    "ChainSpec",
+    "SampledSet",
+    "ball_overlap_depth",
+    "build_chain",
+    "leg_times",
+    "sample_cloud",
+    "sphere_points",
+]
 
 
 def ball_overlap_depth(c1: ArrayLike, r1: float, c2: ArrayLike, r2: float) -> tuple[float, NDArray[np.float64]]:
@@ -240,9 +248,9 @@ class _Candidates:
     """Sampled path points as candidate ball centres (``docs/bridging.md``, step 2)."""
 
     centres: NDArray[np.float64]
-    radius: NDArray[np.float64]   # depth of the centre less the clearance
-    usable: NDArray[np.bool_]     # radius at least the overlap
-    score: NDArray[np.float64]    # arc length plus radius: how far along the path a ball reaches
+    radius: NDArray[np.float64]  # depth of the centre less the clearance
+    usable: NDArray[np.bool_]  # radius at least the overlap
+    score: NDArray[np.float64]  # arc length plus radius: how far along the path a ball reaches
 
 
 def _resample(path: NDArray[np.float64], step: float) -> tuple[NDArray, NDArray]:
@@ -276,8 +284,10 @@ def _first_ball(spec: ChainSpec, cand: _Candidates) -> tuple[int, tuple[float, N
         contains = np.linalg.norm(q - spec.start, axis=1) <= radius - spec.margin
         ok = np.nonzero(cand.usable & contains)[0]
         if ok.size == 0:
-            return (f"no ball of radius >= overlap {spec.overlap:g} around the path contains the start "
-                    f"{spec.start.tolist()} at depth {spec.margin:g}")
+            return (
+                f"no ball of radius >= overlap {spec.overlap:g} around the path contains the start "
+                f"{spec.start.tolist()} at depth {spec.margin:g}"
+            )
         return int(ok[np.argmax(cand.score[ok])]), None
     found = [(j, *spec.first.overlap(q[j], radius[j])) for j in np.nonzero(cand.usable)[0]]
     found = [f for f in found if f[1] >= spec.overlap]
@@ -303,8 +313,10 @@ def _next_ball(spec: ChainSpec, cand: _Candidates, cur: int, ball: Ball) -> int 
     depth = np.minimum(np.minimum(r, cand.radius[later]), 0.5 * (r + cand.radius[later] - dist))
     good = later[depth >= spec.overlap]
     if good.size == 0:
-        return (f"the path is too narrow after {np.round(c, 3).tolist()}: no later ball overlaps "
-                f"by {spec.overlap:g} (clearance {spec.clearance:g})")
+        return (
+            f"the path is too narrow after {np.round(c, 3).tolist()}: no later ball overlaps "
+            f"by {spec.overlap:g} (clearance {spec.clearance:g})"
+        )
     return int(good[np.argmax(cand.score[good])])
 
 

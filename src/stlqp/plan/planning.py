@@ -170,8 +170,14 @@ def plan_phases(
             position = goal
             continue
         bridge = plan_bridge(
-            position, _bridge_target(task), keep_region, window=(phase.start, phase.end), input_limits=input_limits,
-            clearance=clearance, margin=schedule.margin, cbf_gain=options.cbf_gain,
+            position,
+            _bridge_target(task),
+            keep_region,
+            window=(phase.start, phase.end),
+            input_limits=input_limits,
+            clearance=clearance,
+            margin=schedule.margin,
+            cbf_gain=options.cbf_gain,
         )
         phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
         bridges.append((k, bridge))

@@ -5,16 +5,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
-import dataclasses
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
-from dataclasses import dataclass
 
 
 def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArray[np.float64]:
@@ -53,7 +54,9 @@ def unit_rows(A: ArrayLike, b: ArrayLike, name: str) -> tuple[NDArray[np.float64
     scale = np.abs(A).max(axis=1)
     zero = np.flatnonzero(scale == 0.0)
     if zero.size:
-        raise ValueError(f"{name}: row {int(zero[0])} of a is zero" if A.shape[0] > 1 else f"{name}: a must not be the zero vector")
+        raise ValueError(
+            f"{name}: row {int(zero[0])} of a is zero" if A.shape[0] > 1 else f"{name}: a must not be the zero vector"
+        )
     scaled = A / scale[:, None]  # largest entry +-1
     r = np.sqrt(np.einsum("ij,ij->i", scaled, scaled))  # in [1, sqrt(n)]: |a| = scale * r, never formed
     unit_b = (b / scale) / r
@@ -144,11 +147,11 @@ class Set(ABC):
         """Boolean mask of the states with ``h(x) <= 0``."""
         return self.value(x) <= 0.0
 
-    def complement(self) -> "Set":
+    def complement(self) -> Set:
         """The closure of the complement, ``{x | -h(x) <= 0}``."""
         return Complement(self)
 
-    def tightened(self, margin: float) -> "Set":
+    def tightened(self, margin: float) -> Set:
         """The inner set ``{x | h(x) + margin <= 0}`` (at least ``margin`` inside)."""
         return Tightened(self, float(margin))
 

@@ -87,9 +87,7 @@ def common_bounding_box(parts: Iterable[Set]) -> tuple[NDArray[np.float64], NDAr
     return lower, np.maximum(upper, lower)
 
 
-def polytope_bounding_box(
-    A: ArrayLike, b: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+def polytope_bounding_box(A: ArrayLike, b: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """Smallest box containing ``{x | A x <= b}``, by ``2 n`` linear programs.
 
     Parameters
@@ -294,7 +292,9 @@ class Box(Set):
         bad = np.nonzero(lower > upper)[0]
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"box lower must not exceed upper: coordinate {i} has lower {lower[i]:g} > upper {upper[i]:g}")
+            raise ValueError(
+                f"box lower must not exceed upper: coordinate {i} has lower {lower[i]:g} > upper {upper[i]:g}"
+            )
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
         object.__setattr__(self, "_center", 0.5 * (lower + upper))

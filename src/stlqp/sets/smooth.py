@@ -23,11 +23,11 @@ one class that implements :meth:`Set.value` and :meth:`Set.gradient`.
 
 from __future__ import annotations
 
-import math
-import operator
 from dataclasses import dataclass, field
+
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
+
 from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
 
@@ -147,4 +147,3 @@ class Halfspace(Set):
 
     def describe(self) -> str:
         return f"halfspace {self.normal.tolist()} . x <= {self.offset:g}"
-

@@ -30,12 +30,13 @@ approximations".
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
+from stlqp.core.kernel import FLOAT_OPS
+from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
 from stlqp.sets.nonsmooth import (
     Box,
     Intersection,
@@ -44,9 +45,6 @@ from stlqp.sets.nonsmooth import (
     common_bounding_box,
     polytope_bounding_box,
 )
-from stlqp.core.kernel import FLOAT_OPS
-from stlqp.sets.base import Complement, Tightened
-from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
 __all__ = [
     "DEFAULT_TIGHTNESS",
@@ -316,7 +314,9 @@ def _negate(s: Set) -> Set:
     return s.inner if isinstance(s, Complement) else Complement(s)
 
 
-def _box_rows(center: NDArray[np.float64], half: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _box_rows(
+    center: NDArray[np.float64], half: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     n = center.shape[0]
     eye = np.eye(n)
     return np.vstack([eye, -eye]), np.concatenate([center + half, half - center])
@@ -352,8 +352,12 @@ def _inner(s: Set, k: float) -> _Approx:
         return _Approx(SoftMaxAffine(A, b, k), math.log(n_rows) / k, 1.0, f"log-sum-exp of {n_rows} facets")
     if isinstance(s, NormBall) and s.p == 1.0:
         n = s.dim
-        return _Approx(SoftL1Ball(s.center, s.radius, k), n * math.log(2.0) / k, 1.0,
-                       f"log-sum-exp of the 2^{n} facets of a 1-ball (product of cosh)")
+        return _Approx(
+            SoftL1Ball(s.center, s.radius, k),
+            n * math.log(2.0) / k,
+            1.0,
+            f"log-sum-exp of the 2^{n} facets of a 1-ball (product of cosh)",
+        )
     if isinstance(s, Intersection):
         parts = [_inner(part, k) for part in s.parts]
         if len(parts) == 1:
@@ -364,8 +368,9 @@ def _inner(s: Set, k: float) -> _Approx:
         return _Approx(SoftMax(tuple(p.set for p in parts), k), offset, slope, method)
     if isinstance(s, Complement):
         outer = _outer(s.inner, k)
-        return _Approx(_negate(outer.set), outer.offset, outer.slope,
-                       f"outside of an outer approximation ({outer.method})")
+        return _Approx(
+            _negate(outer.set), outer.offset, outer.slope, f"outside of an outer approximation ({outer.method})"
+        )
     if isinstance(s, Tightened):
         if s.margin < 0.0:
             raise ValueError(
@@ -374,8 +379,7 @@ def _inner(s: Set, k: float) -> _Approx:
             )
         base = _inner(s.base, k)
         offset = base.offset + s.margin * (1.0 - 1.0 / base.slope)
-        return _Approx(Tightened(base.set, s.margin), offset, base.slope,
-                       f"({base.method}) tightened by {s.margin:g}")
+        return _Approx(Tightened(base.set, s.margin), offset, base.slope, f"({base.method}) tightened by {s.margin:g}")
     raise _unsupported(s)
 
 
@@ -389,13 +393,18 @@ def _outer(s: Set, k: float) -> _Approx:
         n_rows = A.shape[0]
         offset = math.log(n_rows) / k
         slope = math.sqrt(s.dim) if euclidean_outside else 1.0
-        return _Approx(SoftMaxAffine(A, b, k, shift=offset), offset, slope,
-                       f"log-sum-exp of {n_rows} facets minus log({n_rows})/k")
+        return _Approx(
+            SoftMaxAffine(A, b, k, shift=offset), offset, slope, f"log-sum-exp of {n_rows} facets minus log({n_rows})/k"
+        )
     if isinstance(s, NormBall) and s.p == 1.0:
         n = s.dim
         offset = n * math.log(2.0) / k
-        return _Approx(SoftL1Ball(s.center, s.radius, k, shift=offset), offset, math.sqrt(n),
-                       f"log-sum-exp of the 2^{n} facets of a 1-ball minus {n} log(2)/k")
+        return _Approx(
+            SoftL1Ball(s.center, s.radius, k, shift=offset),
+            offset,
+            math.sqrt(n),
+            f"log-sum-exp of the 2^{n} facets of a 1-ball minus {n} log(2)/k",
+        )
     if isinstance(s, Intersection):
         parts = [_outer(part, k) for part in s.parts]
         if len(parts) == 1:
@@ -407,8 +416,9 @@ def _outer(s: Set, k: float) -> _Approx:
         return _Approx(SoftMax(tuple(p.set for p in parts), k, shift=shift), offset, slope, method)
     if isinstance(s, Complement):
         inner = _inner(s.inner, k)
-        return _Approx(_negate(inner.set), inner.offset, inner.slope,
-                       f"outside of an inner approximation ({inner.method})")
+        return _Approx(
+            _negate(inner.set), inner.offset, inner.slope, f"outside of an inner approximation ({inner.method})"
+        )
     if isinstance(s, Tightened):
         if s.margin > 0.0:
             raise ValueError(
@@ -417,8 +427,7 @@ def _outer(s: Set, k: float) -> _Approx:
             )
         base = _outer(s.base, k)
         offset = base.offset - s.margin * (1.0 - 1.0 / base.slope)
-        return _Approx(Tightened(base.set, s.margin), offset, base.slope,
-                       f"({base.method}) tightened by {s.margin:g}")
+        return _Approx(Tightened(base.set, s.margin), offset, base.slope, f"({base.method}) tightened by {s.margin:g}")
     raise _unsupported(s)
 
 

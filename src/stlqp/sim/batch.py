@@ -1,18 +1,19 @@
-"""Closed loops of many initial states at once.
-"""
+"""Closed loops of many initial states at once."""
 
 from __future__ import annotations
 
 import time
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from stlqp.control.controller import Controller
-from stlqp.models.dynamics import ControlAffine
-from stlqp.data.runs import Trajectory
-from stlqp.sim.simulate import no_gc_pauses, control_grid
-from stlqp.sim.integrate import combine_arrays, rk4, zoh_matrices
+
 from stlqp.control.batch import BatchInfo, BatchSteps, Hint, batch_stats, step_with_hint
 from stlqp.control.batchqp import SharedStructure
+from stlqp.control.controller import Controller
+from stlqp.data.runs import Trajectory
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sim.integrate import combine_arrays, rk4, zoh_matrices
+from stlqp.sim.simulate import control_grid, no_gc_pauses
 
 
 def _batch_loop(
@@ -51,8 +52,14 @@ def _batch_loop(
                 X = X @ phiT + drive
                 xs[base + i] = X
         else:
-            for i, X in enumerate(rk4(lambda Y: rhs(Y, U), X, h, substeps, combine_arrays)):  # noqa: B023
-                xs[base + i] = X
+            held = U  # the input held over the period
+
+            def field(Y: NDArray[np.float64], held: NDArray[np.float64] = held) -> NDArray[np.float64]:
+                return rhs(Y, held)
+
+            for i, state in enumerate(rk4(field, X, h, substeps, combine_arrays)):
+                xs[base + i] = state
+            X = xs[base + substeps - 1]
         if not np.all(np.isfinite(xs[base : base + substeps])):
             raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
         us[k * substeps : (k + 1) * substeps] = U
@@ -132,8 +139,13 @@ def simulate_batch(
     stats = batch_stats(log, N)
     return [
         Trajectory(
-            t.copy(), np.ascontiguousarray(xs[:, s]), np.ascontiguousarray(us[:, s]), control_times.copy(),
-            BatchSteps(log, s, stats[s]), float(dt), wall / max(N, 1),
+            t.copy(),
+            np.ascontiguousarray(xs[:, s]),
+            np.ascontiguousarray(us[:, s]),
+            control_times.copy(),
+            BatchSteps(log, s, stats[s]),
+            float(dt),
+            wall / max(N, 1),
         )
         for s in range(N)
     ]

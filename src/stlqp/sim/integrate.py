@@ -107,7 +107,12 @@ def adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, subst
 
     dt = h * substeps
     sol = solve_ivp(
-        lambda t, y: system.f(y) + system.g(y) @ u, (0.0, dt), x, method="DOP853",
-        t_eval=np.linspace(h, dt, substeps), rtol=1e-11, atol=1e-12,
+        lambda t, y: system.f(y) + system.g(y) @ u,
+        (0.0, dt),
+        x,
+        method="DOP853",
+        t_eval=np.linspace(h, dt, substeps),
+        rtol=1e-11,
+        atol=1e-12,
     )
     return sol.y.T

@@ -15,14 +15,15 @@ from __future__ import annotations
 import gc
 import math
 import time
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from typing import Callable, Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from stlqp.control.controller import Controller
-from stlqp.data.runs import StepInfo
+from stlqp.data.runs import StepInfo, Trajectory
 from stlqp.models.dynamics import ControlAffine
-from stlqp.data.runs import Trajectory
 from stlqp.sim.integrate import adaptive_hold, rk4_hold, rk4_hold_floats, zoh_matrices
 
 

@@ -9,8 +9,8 @@ formulation: write its file and add its class to ``_ALL`` below
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Mapping
 
 from stlqp.control.formulations.base import Formulation, RowEntries
 from stlqp.control.formulations.paper import Paper

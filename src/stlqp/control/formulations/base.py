@@ -106,7 +106,9 @@ class Formulation(ABC):
         """
 
     @abstractmethod
-    def fallback_upper(self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout) -> NDArray[np.float64]:
+    def fallback_upper(
+        self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout
+    ) -> NDArray[np.float64]:
         """Upper bounds on ``L_g h v`` of the task rows for the least-violation fallback.
 
         The fallback (:class:`stlqp.control.controller.Controller`) keeps the

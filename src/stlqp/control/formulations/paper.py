@@ -59,8 +59,17 @@ class Paper(Formulation):
             lower[gain_columns[j, 0]] = 2.0 / (g.deadline * (g.gamma1 - 1.0))
             lower[gain_columns[j, 1]] = 2.0 / (g.deadline * (1.0 - g.gamma2))
         return qp_layout(
-            self.name, input_limits, n_keep, n_reach, H, np.zeros(n_var), lower, np.full(n_var, INF), SETTINGS,
-            gain_columns=gain_columns, lam_columns=np.arange(m + 2 * n_reach, n_var, dtype=np.intp),
+            self.name,
+            input_limits,
+            n_keep,
+            n_reach,
+            H,
+            np.zeros(n_var),
+            lower,
+            np.full(n_var, INF),
+            SETTINGS,
+            gain_columns=gain_columns,
+            lam_columns=np.arange(m + 2 * n_reach, n_var, dtype=np.intp),
         )
 
     def rows(
@@ -92,7 +101,9 @@ class Paper(Formulation):
     def gain_rule(self, options: ControllerOptions) -> str:
         return "paper"  # the lower bounds (a1, a2 T const) are the paper rule's gains
 
-    def fallback_upper(self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout) -> NDArray[np.float64]:
+    def fallback_upper(
+        self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout
+    ) -> NDArray[np.float64]:
         p, nv = layout.n_keep, layout.n_var
         rhs = bupper[nv : nv + layout.n_task_rows].copy()
         for j in range(layout.n_reach):  # the gains a1, a2 at their lower bounds, where the optimum has them

@@ -60,7 +60,15 @@ class Sound(Formulation):
         lower = np.full(n_var, -INF)
         lower[m:] = 0.0  # delta >= 0
         return qp_layout(
-            self.name, input_limits, n_keep, n_reach, H, cost, lower, np.full(n_var, INF), SETTINGS,
+            self.name,
+            input_limits,
+            n_keep,
+            n_reach,
+            H,
+            cost,
+            lower,
+            np.full(n_var, INF),
+            SETTINGS,
             slack_columns=np.arange(m, m + n_slack, dtype=np.intp),
         )
 
@@ -89,6 +97,8 @@ class Sound(Formulation):
                 matrix.append((i, slack[j], -positive))
         return RowEntries(tuple(matrix), tuple(upper))
 
-    def fallback_upper(self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout) -> NDArray[np.float64]:
+    def fallback_upper(
+        self, A: NDArray[np.float64], bupper: NDArray[np.float64], layout: QPLayout
+    ) -> NDArray[np.float64]:
         # the slack columns are dropped: the rows' bounds are those of the unrelaxed conditions
         return bupper[layout.n_var : layout.n_var + layout.n_task_rows].copy()

@@ -56,7 +56,8 @@ def draw_bridge(ax: Axes, bridge: Bridge, *, color: str = "tab:purple", label: s
     (line,) = ax.plot(bridge.path[:, 0], bridge.path[:, 1], linestyle=":", color=color, linewidth=1.5, label=label)
     artists.append(line)
     if bridge.witnesses.size:
-        (dots,) = ax.plot(bridge.witnesses[:, 0], bridge.witnesses[:, 1], linestyle="none", marker=".",
-                          color=color, markersize=4)
+        (dots,) = ax.plot(
+            bridge.witnesses[:, 0], bridge.witnesses[:, 1], linestyle="none", marker=".", color=color, markersize=4
+        )
         artists.append(dots)
     return artists

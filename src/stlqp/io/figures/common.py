@@ -15,16 +15,17 @@ dashed outlines.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from stlqp.sets.base import Set
 from stlqp.data.runs import Trajectory
+from stlqp.sets.base import Set
 
 if TYPE_CHECKING:
     from stlqp.logic.schedule import Schedule
@@ -159,7 +160,9 @@ def controller_sets(schedule: Schedule) -> dict[str, Set]:
     return out
 
 
-def draw_set(ax: Axes, region: Set, limits: tuple[float, float, float, float], style: SetStyle, resolution: int = 400) -> None:
+def draw_set(
+    ax: Axes, region: Set, limits: tuple[float, float, float, float], style: SetStyle, resolution: int = 400
+) -> None:
     """Draw ``{h <= 0}`` of a 2-D set as the zero level of ``h`` on a grid.
 
     Parameters
@@ -250,8 +253,14 @@ def draw_input_norm(
     for i, traj in enumerate(trajectories):
         values = _input_values(traj.u, norm)
         top = max(top, float(values.max()))
-        ax.plot(traj.t, values, color=run_colour(i), lw=1.2, drawstyle="steps-post",
-                label=labels[i] if labels is not None else None)
+        ax.plot(
+            traj.t,
+            values,
+            color=run_colour(i),
+            lw=1.2,
+            drawstyle="steps-post",
+            label=labels[i] if labels is not None else None,
+        )
     name = "$\\max_i |u_i(t)|$" if norm == "inf" else "$\\|u(t)\\|_2$"
     if bound is not None:
         text = panel.bound_label if panel is not None and panel.bound_label else f"bound {bound:.4g}"
@@ -278,13 +287,23 @@ def _draw_events(ax: Axes, events: Sequence[np.ndarray], label: str) -> None:
     marked = False
     for i, times in enumerate(events):
         if len(times):
-            ax.plot(times, np.full(len(times), 0.965 - 0.012 * i), "|", color=run_colour(i), ms=5,
-                    transform=ax.get_xaxis_transform(), label=None if marked else label)
+            ax.plot(
+                times,
+                np.full(len(times), 0.965 - 0.012 * i),
+                "|",
+                color=run_colour(i),
+                ms=5,
+                transform=ax.get_xaxis_transform(),
+                label=None if marked else label,
+            )
             marked = True
 
 
 def input_figure(
-    title: str, trajectories: Sequence[Trajectory], panels: Sequence[InputPanel], marks: Iterable[float] = (),
+    title: str,
+    trajectories: Sequence[Trajectory],
+    panels: Sequence[InputPanel],
+    marks: Iterable[float] = (),
     labels: Sequence[str] | None = None,
 ) -> Figure:
     """One :func:`draw_input_norm` panel per entry of ``panels``, stacked with a shared time axis.
@@ -338,7 +357,9 @@ def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLin
         ax.legend(loc="upper right", fontsize=8)
 
 
-def plane_limits(sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08) -> tuple[float, float, float, float]:
+def plane_limits(
+    sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08
+) -> tuple[float, float, float, float]:
     """A window containing the bounded sets and the trajectories (first two coordinates).
 
     Parameters

@@ -14,8 +14,9 @@ controller); this module does no simulation and does not import it.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Protocol, Sequence
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -50,7 +51,7 @@ PAPER_INPUT_NORM_BOUND = 10.0
 #: Titles of variant (a), the paper's sets driven by stlqp's sound QP, and (b), stlqp from the formula.
 _VARIANT_TITLES = {
     "a": "(a): the paper's sets $\\bar S_1..\\bar S_8$ driven by stlqp's sound QP "
-         "(fixed CBF gain, slack), not the paper's QP u P2",
+    "(fixed CBF gain, slack), not the paper's QP u P2",
     "b": "(b): stlqp from the formula (smooth tightened targets inside the exact $C_i$)",
 }
 #: Window ``(xmin, xmax, ymin, ymax)`` of the scenario 3 plane views.
@@ -117,7 +118,7 @@ def _scenario1_plane(runs, sets, colours, dt):
     titles = {
         "sound": "stlqp sound QP (fixed CBF gain 1, tight PT-CLF gains): stays in S2",
         "paper": "paper's QP verbatim (free CBF gain lam: the safety row binds only exactly on the boundary, "
-                 "which the samples miss): leaves S2",
+        "which the samples miss): leaves S2",
     }
     for ax, formulation in zip(axes, ("sound", "paper")):
         draw_set(ax, s2, limits, SetStyle(colours["S2"], label="S2 (stay in, always)"))
@@ -137,8 +138,10 @@ def _scenario1_plane(runs, sets, colours, dt):
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
         ax.set_title(titles[formulation])
-    fig.suptitle(f"Scenario 1: reach S1 by T = 10 s and stay, never leave S2 (dt = {dt:g} s, input held)\n"
-                 "axes not to scale: x2 is stretched, S1 is the unit disk")
+    fig.suptitle(
+        f"Scenario 1: reach S1 by T = 10 s and stay, never leave S2 (dt = {dt:g} s, input held)\n"
+        "axes not to scale: x2 is stretched, S1 is the unit disk"
+    )
     return fig
 
 
@@ -191,9 +194,16 @@ def _input_panels(batch: Batch, box: tuple[float, float]) -> tuple[InputPanel, I
     paper = ((PAPER_INPUT_NORM_BOUND, f"paper's |u| <= {PAPER_INPUT_NORM_BOUND:g}"),)
     events = tuple(_fallback_times(traj) for traj in batch.trajectories)
     return (
-        InputPanel("2", two_bound, paper, f"largest |u|_2 in the box: {inf_bound:g} sqrt(2) = {two_bound:.2f}"
-                   if np.isclose(two_bound, inf_bound * math.sqrt(2.0)) else f"largest |u|_2 in the box: {two_bound:.2f}",
-                   events, "fallback input (QP infeasible)"),
+        InputPanel(
+            "2",
+            two_bound,
+            paper,
+            f"largest |u|_2 in the box: {inf_bound:g} sqrt(2) = {two_bound:.2f}"
+            if np.isclose(two_bound, inf_bound * math.sqrt(2.0))
+            else f"largest |u|_2 in the box: {two_bound:.2f}",
+            events,
+            "fallback input (QP infeasible)",
+        ),
         InputPanel("inf", inf_bound, bound_label=f"box |u_i| <= {inf_bound:g}"),
     )
 
@@ -221,26 +231,38 @@ def scenario2_figures(
         The files written.
     """
     sets, colours = problem.sets, _set_palette(problem)
-    styles = {"S1": (sets["S1"], SetStyle(colours["S1"], label="S1 (reach by 5, hold on [5, 15])")),
-              "S2": (sets["S2"], SetStyle(colours["S2"], alpha=0.3, label="S2 (reach by 15)"))}
+    styles = {
+        "S1": (sets["S1"], SetStyle(colours["S1"], label="S1 (reach by 5, hold on [5, 15])")),
+        "S2": (sets["S2"], SetStyle(colours["S2"], alpha=0.3, label="S2 (reach by 15)")),
+    }
     tasks = [TaskLine("S1", sets["S1"], deadline=5.0, window=(5.0, 15.0)), TaskLine("S2", sets["S2"], deadline=15.0)]
     files = []
     for formulation, batch in batches.items():
         used = sum(r.qp.failures for r in batch.reports)  # steps where the fallback produced the input
         total = sum(r.qp.solves for r in batch.reports)
         name = "stlqp sound QP" if formulation == "sound" else "paper's QP verbatim"
-        note = f"\nQP infeasible, fallback input at {used} of {total} steps = {100.0 * used / total:.1f} %" if used else ""
+        note = (
+            f"\nQP infeasible, fallback input at {used} of {total} steps = {100.0 * used / total:.1f} %" if used else ""
+        )
         fig = overview_figure(
             f"Scenario 2, {name}: {problem.formula_text}, |u_i| <= {box[0]:g}, dt = {dt:g} s{note}",
-            batch.trajectories, styles, tasks, marks=_switch_times(batch.schedule, problem.t_final),
-            run_labels=[_x0_label(r.x0) for r in batch.reports], input_panels=_input_panels(batch, box),
+            batch.trajectories,
+            styles,
+            tasks,
+            marks=_switch_times(batch.schedule, problem.t_final),
+            run_labels=[_x0_label(r.x0) for r in batch.reports],
+            input_panels=_input_panels(batch, box),
         )
         files.append(str(save(fig, out_dir / f"scenario2_{formulation}.png")))
     return tuple(files)
 
 
 def scenario3_figures(
-    out_dir: Path, problem: Problem, bridging: Mapping[str, Set], variants: Mapping[str, Batch], dt: float,
+    out_dir: Path,
+    problem: Problem,
+    bridging: Mapping[str, Set],
+    variants: Mapping[str, Batch],
+    dt: float,
     box: tuple[float, float],
 ) -> tuple[str, ...]:
     """The setting, the snapshots at t = 1..8 and the input of each variant.
@@ -267,15 +289,23 @@ def scenario3_figures(
         ``scenario3<tag>_snapshots_5-8.png`` and ``scenario3<tag>_input.png``.
     """
     colours = _set_palette(problem)
-    files = [str(save(_scenario3_setting(problem, bridging, variants["b"].schedule, colours),
-                      out_dir / "scenario3_setting.png"))]
+    files = [
+        str(
+            save(
+                _scenario3_setting(problem, bridging, variants["b"].schedule, colours),
+                out_dir / "scenario3_setting.png",
+            )
+        )
+    ]
     for tag, batch in variants.items():
         for times in ((1, 2, 3, 4), (5, 6, 7, 8)):
             fig = _scenario3_snapshots(problem, tag, batch, times, colours)
             files.append(str(save(fig, out_dir / f"scenario3{tag}_snapshots_{times[0]}-{times[-1]}.png")))
         fig = input_figure(
             f"Scenario 3 {_VARIANT_TITLES[tag]}\ninput norms (dt = {dt:g} s; dotted: phase switches)",
-            batch.trajectories, _input_panels(batch, box), _switch_times(batch.schedule, problem.t_final),
+            batch.trajectories,
+            _input_panels(batch, box),
+            _switch_times(batch.schedule, problem.t_final),
             [f"run {i}: {_x0_label(r.x0)}" for i, r in enumerate(batch.reports)],
         )
         files.append(str(save(fig, out_dir / f"scenario3{tag}_input.png")))
@@ -286,8 +316,12 @@ def _draw_exact3(ax, problem, colours, limits=_LIMITS3, legend: bool = True) -> 
     """The exact sets of scenario 3 (filled, solid edge), axes labelled, equal scale."""
     draw_set(ax, problem.sets["Ss"], limits, SetStyle(colours["Ss"], alpha=0.10, label="$S_s$" if legend else None))
     for name in ("C1", "C2", "C3", "C4"):
-        draw_set(ax, problem.sets[name], limits,
-                 SetStyle(colours[name], alpha=0.35, label=f"${name[0]}_{name[1]}$" if legend else None))
+        draw_set(
+            ax,
+            problem.sets[name],
+            limits,
+            SetStyle(colours[name], alpha=0.35, label=f"${name[0]}_{name[1]}$" if legend else None),
+        )
     ax.set_xlim(limits[:2])
     ax.set_ylim(limits[2:])
     ax.set_aspect("equal")
@@ -313,8 +347,14 @@ def _label_paper_sets(ax, bridging: dict[str, Set]) -> None:
         centre = np.asarray(bridging[f"B{k}"].center, dtype=float)
         # ellipses (even k) sit on the circle |x| = 1.5: label 0.3 further out; balls: outside the square's corner
         pos = centre * (1.0 + (0.3 if k % 2 == 0 else 0.85) / np.linalg.norm(centre))
-        ax.annotate(f"$\\bar S_{k}$", pos, fontsize=9, ha="center", va="center",
-                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+        ax.annotate(
+            f"$\\bar S_{k}$",
+            pos,
+            fontsize=9,
+            ha="center",
+            va="center",
+            bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8),
+        )
 
 
 def _draw_stlqp_targets(ax, schedule: Schedule, colours, limits=_LIMITS3) -> None:
@@ -362,8 +402,13 @@ def _scenario3_snapshots(problem, tag: str, batch: Batch, times, colours):
         for i, (traj, rep) in enumerate(zip(batch.trajectories, batch.reports)):
             upto = traj.t <= t_snap + 1e-9
             # the runs nearly coincide: each later run drawn thinner on top, so all stay visible
-            ax.plot(traj.x[upto, 0], traj.x[upto, 1], color=run_colour(i), lw=max(0.8, 2.8 - 0.9 * i),
-                    label=f"run {i}: {_x0_label(rep.x0)}")
+            ax.plot(
+                traj.x[upto, 0],
+                traj.x[upto, 1],
+                color=run_colour(i),
+                lw=max(0.8, 2.8 - 0.9 * i),
+                label=f"run {i}: {_x0_label(rep.x0)}",
+            )
             ax.plot(*traj.x[upto][-1], "o", color=run_colour(i), ms=5)
         ax.set_title(f"t = {t_snap} s", fontsize=10)
     axes[0].plot([], [], "o", color="0.3", ms=5, label="position at t")

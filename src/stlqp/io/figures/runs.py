@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from stlqp.core.text import format_time
 from stlqp.data.runs import Trajectory
 from stlqp.io.figures.bridges import draw_bridge
 from stlqp.io.figures.common import (
@@ -30,7 +31,6 @@ from stlqp.io.figures.common import (
     set_colours,
 )
 from stlqp.io.spec import Problem
-from stlqp.core.text import format_time
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 from stlqp.sets.base import Complement
@@ -71,7 +71,9 @@ def input_bound_view(problem: Problem) -> tuple[str, float | None, Any]:
 def _legend_outside(ax, **kwargs) -> None:
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0, **kwargs)
+        ax.legend(
+            handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0, **kwargs
+        )
 
 
 def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
@@ -103,7 +105,9 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
         for plan in plans:
             for _, bridge in plan.bridges:
                 draw_bridge(ax, bridge, label=None)
-        ax.plot([], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted")
+        ax.plot(
+            [], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted"
+        )
     labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
     draw_trajectories(ax, trajs, labels)
     ax.plot([], [], "o", color="0.3", mfc="white", label="start")
@@ -177,9 +181,8 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     ax_u = axes[k]
     k += 1
     label, bound, values = input_bound_view(problem)
-    for i, (tr, rep) in enumerate(results):
-        ax_u.plot(tr.t, values(tr.u), color=run_colour(i), lw=1.1, drawstyle="steps-post",
-                  label=f"run {i}")
+    for i, (tr, _rep) in enumerate(results):
+        ax_u.plot(tr.t, values(tr.u), color=run_colour(i), lw=1.1, drawstyle="steps-post", label=f"run {i}")
     if bound is not None:
         ax_u.axhline(bound, color="k", ls="--", lw=1.0, label=f"bound {bound:g}")
     for t in marks:

@@ -67,8 +67,7 @@ def robustness_histogram(
     name = spec if len(spec) <= 60 else spec[:57] + "..."
     value, low, high = rate
     ax.set_title(
-        f"{name}\n{satisfied}/{samples} satisfied "
-        f"({100 * value:.1f} %, 95 % CI {100 * low:.1f}-{100 * high:.1f} %)",
+        f"{name}\n{satisfied}/{samples} satisfied ({100 * value:.1f} %, 95 % CI {100 * low:.1f}-{100 * high:.1f} %)",
         fontsize=10,
     )
     ax.legend()
