@@ -13,9 +13,9 @@ paper without writing Python:
   (``docs/method.md``, "Spatio-temporal tasks"), without simulating;
 * ``stlqp sweep SPEC --samples N (--region NAME | --box LO,HI,...) [--outside NAME]...
   [--seed S] [--workers K] [--scheduler ADDRESS] [--dt DT] [--out DIR] [--json] [--force]``
-  simulates and verifies ``N`` sampled initial states on Dask (:mod:`stlqp.sweep`);
+  simulates and verifies ``N`` sampled initial states on Dask ([`stlqp.sweep`][stlqp.sweep]);
 * ``stlqp paper [1|2|3|all] [--out DIR]`` reproduces the paper's scenarios
-  (:mod:`stlqp.paper`).
+  ([`stlqp.paper`][stlqp.paper]).
 
 Exit codes
 ----------
@@ -36,6 +36,7 @@ import tomllib
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from stlqp.core.errors import SpecError, SweepInputError
 from stlqp.io.progress import Progress
@@ -55,7 +56,7 @@ _NUMBER_LIST = re.compile(r"\s*[-+]?(\d|\.\d|inf|nan)", re.IGNORECASE)
 class _Parser(argparse.ArgumentParser):
     """argparse with the project's exit code 2 and a one-line message."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"stlqp: {message}\n")
 
 

@@ -19,9 +19,9 @@ QP u P2) and for stlqp's sound default:
 
 A claim is *verified* when the runs have the property and no control
 instant needed the least-violation fallback (else ``via fallback``); it
-*counts* (:attr:`Claim.counts`) when it is stlqp's own guarantee, and
+*counts* (`Claim.counts`) when it is stlqp's own guarantee, and
 ``stlqp paper`` exits 0 exactly when every counting claim is verified
-(:func:`deciding_claims`). See ``docs/method.md``, "Reproducing the paper"
+([`deciding_claims`][stlqp.paper.deciding_claims]). See ``docs/method.md``, "Reproducing the paper"
 and "Details the paper leaves out" (the choices where the paper is silent).
 """
 
@@ -87,7 +87,7 @@ class Claim:
     counts : bool
         This claim is stlqp's own guarantee and decides the exit code of ``stlqp paper``.
     verdict : str
-        One of :data:`VERDICTS`; derived from ``verified`` when omitted.
+        One of `VERDICTS`; derived from ``verified`` when omitted.
     """
 
     scenario: str
@@ -149,7 +149,8 @@ def deciding_claims(results: list[ScenarioResult]) -> list[Claim]:
 
 
 def _fallback_steps(reports) -> tuple[int, int]:
-    """``(steps where the fallback produced the input, steps with a QP)`` over runs (:class:`QPStats`)."""
+    """``(steps where the fallback produced the input, steps with a QP)`` over runs
+    ([`QPStats`][stlqp.data.runs.QPStats])."""
     return sum(r.qp.failures for r in reports), sum(r.qp.solves for r in reports)
 
 
@@ -345,8 +346,8 @@ def _run_formula(
     """Schedule ``control_formula``, simulate each start, verify ``verify_formula`` on exact sets.
 
     The reach times in the reports are those of ``verify_formula``'s own reach tasks (its
-    schedule, built only for that: :func:`stlqp.logic.verify.verify_run` reads the reach windows from
-    a schedule), so a target of the verification formula that is never entered shows as ``inf``
+    schedule, built only for that: [`stlqp.logic.verify.verify_run`][stlqp.logic.verify.verify_run] reads the reach
+    windows from a schedule), so a target of the verification formula that is never entered shows as ``inf``
     against its deadline even when the controller drove to other sets.
     """
     schedule = build_schedule(control_formula, sets, options, margin=margin, check=False, initial_states=starts)
@@ -376,7 +377,8 @@ def _run_spec(problem, dt: float, progress_label: str) -> _Batch:
 
 
 def _report_rows(formulation: str, batch: _Batch, extra: dict | None = None) -> list[dict]:
-    """One row per run: the formulation and :meth:`RunReport.to_dict`, plus ``extra``."""
+    """One row per run: the formulation and [`RunReport.to_dict`][stlqp.logic.verify.RunReport.to_dict], plus
+    ``extra``."""
     rows = []
     for report in batch.reports:
         row = {"formulation": formulation, **report.to_dict()}
@@ -479,6 +481,8 @@ def _input_jumps(batch: _Batch, s2: Set) -> tuple[list[float], list[bool]]:
 def _reach_times(batch: _Batch, set_name: str) -> list[float]:
     """Per run: the first time in the exact set ``set_name`` (its reach task of the schedule)."""
     key = next(t.reach_key for t in batch.schedule.reach_tasks() if t.set_name == set_name)
+    if key is None:  # reach_tasks() yields only tasks with a reach window, hence a key
+        raise ValueError(f"no reach task on {set_name}")
     return [r.reach_times[key] for r in batch.reports]
 
 
@@ -712,7 +716,7 @@ def run_scenarios(which: str, out_dir: str | Path) -> list[ScenarioResult]:
     """Run scenario ``which`` (``"1"``, ``"2"``, ``"3"`` or ``"all"``) into ``out_dir``.
 
     Besides each scenario's figures and ``scenarioN.json``, writes ``out_dir/claims.md``: the
-    table of :func:`format_claims`; its path is the last entry of the last result's ``files``.
+    table of [`format_claims`][stlqp.paper.format_claims]; its path is the last entry of the last result's ``files``.
 
     Returns
     -------
@@ -733,7 +737,7 @@ def run_scenarios(which: str, out_dir: str | Path) -> list[ScenarioResult]:
 
 
 def format_claims(results: list[ScenarioResult]) -> str:
-    """The table of claims, one line each: its verdict (:data:`VERDICTS`) and whether it counts."""
+    """The table of claims, one line each: its verdict (`VERDICTS`) and whether it counts."""
     lines = [f"{'scenario':<9} {'formulation':<27} {'counts':<7} {'verdict':<13} claim (measured)"]
     for res in results:
         for c in res.claims:

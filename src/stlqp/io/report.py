@@ -7,9 +7,9 @@ every initial condition met the formula and how (one table row per run),
 and leave behind what a script or a later look needs: ``report.json``
 (stable keys ``spec``, ``schedule``, ``runs``, ``versions``; ``docs/cli.md``,
 "Output files") and the sampled trajectories (``trajectories.npz``). This
-module builds each of these from a :class:`~stlqp.io.spec.Problem`, its
-:class:`~stlqp.logic.schedule.Schedule` and the ``(Trajectory, RunReport)``
-pairs of :func:`stlqp.pipeline.run`; it does no simulation itself. What the
+module builds each of these from a [`Problem`][stlqp.io.spec.Problem], its
+[`Schedule`][stlqp.logic.schedule.Schedule] and the ``(Trajectory, RunReport)``
+pairs of [`stlqp.pipeline.run`][stlqp.pipeline.run]; it does no simulation itself. What the
 robustness and reach times mean: ``docs/method.md``, "Verification".
 """
 
@@ -112,14 +112,14 @@ def report_dict(
     dict
         JSON-safe (infinities as ``"inf"``): ``spec`` (``name``, ``formula``,
         ``source``, ``description``, ``state``, ``input``, ``t_final``,
-        ``controller``), ``schedule`` (:meth:`Schedule.to_dict`: ``phases``
+        ``controller``), ``schedule`` ([`Schedule.to_dict`][stlqp.logic.schedule.Schedule.to_dict]: ``phases``
         with ``start``, ``end``, ``keep``, ``reach``; ``tasks``, ``checks``),
-        ``runs`` (:meth:`RunReport.to_dict` per run: ``x0``, ``satisfied``,
+        ``runs`` ([`RunReport.to_dict`][stlqp.logic.verify.RunReport.to_dict] per run: ``x0``, ``satisfied``,
         ``robustness``, ``conjuncts``, ``reach_times``, ``max_input``,
         ``input_violation``, ``qp`` with ``solves``, ``failures``,
         ``median_us``, ``max_slack``; plus ``index``, ``wall_time`` and
-        ``guarantees``, :func:`stlqp.control.guarantees.reach_guarantees` per reach row),
-        ``satisfied`` (every run) and ``versions``.
+        ``guarantees``, [`stlqp.control.guarantees.reach_guarantees`][stlqp.control.guarantees.reach_guarantees] per
+        reach row), ``satisfied`` (every run) and ``versions``.
     """
     dt = problem.dt if dt is None else float(dt)
     runs = []
@@ -271,5 +271,5 @@ def save_trajectories(path: str | Path, problem: Problem, results: Results) -> P
         arrays[f"run{i}_x"] = traj.x
         arrays[f"run{i}_u"] = traj.u
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **arrays)
+    np.savez_compressed(path, allow_pickle=True, **arrays)  # the default, named: no key of arrays can stand for it
     return path

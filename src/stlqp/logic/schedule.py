@@ -1,25 +1,25 @@
 r"""From an STL formula to timed phases of keep (CBF) and reach (PT-CLF) rows.
 
-The controller (:mod:`stlqp.control.controller`) works on *phases*: on each
+The controller ([`stlqp.control.controller`][stlqp.control.controller]) works on *phases*: on each
 window ``[t_i, t_{i+1})`` it keeps some sets (CBF rows, paper eqs. (S inv),
 (Si inv const)) and drives to others by a deadline (PT-CLF rows, eq.
 (Si+1 FxTS reach)). A mission is an STL formula over named sets
 (``docs/spec-format.md``, ``[spec]``). This module
 
 * checks that the formula lies in the fragment, a conjunction of
-  ``G[a,b] P`` and ``F[a,b] P`` over set names (else :class:`FragmentError`
+  ``G[a,b] P`` and ``F[a,b] P`` over set names (else [`FragmentError`][stlqp.logic.schedule.FragmentError]
   naming the conjunct);
-* translates it into :class:`~stlqp.data.phases.Phase` objects, one per
+* translates it into [`Phase`][stlqp.data.phases.Phase] objects, one per
   window between the breakpoints ``{0} U {finite interval ends}``, with
   smooth controller sets tightened by ``margin`` (reach) and ``margin / 2``
-  (keep); the goal of every :class:`~stlqp.data.phases.ReachTask` is the
+  (keep); the goal of every [`ReachTask`][stlqp.data.phases.ReachTask] is the
   exact set;
 * checks, with numeric margins, the assumptions the paper makes in Section
   IV before Problem 2 (``S_i`` meets ``S_{i+1}``, ``S_s`` meets ``S_0``,
-  ``t_{i+1} - t_i >= Tbar > 0``): :func:`build_schedule` raises
-  :class:`ScheduleError` listing every failed check unless ``check=False``;
-* describes the result for ``stlqp check`` (:meth:`Schedule.describe`) and
-  for ``report.json`` (:meth:`Schedule.to_dict`).
+  ``t_{i+1} - t_i >= Tbar > 0``): [`build_schedule`][stlqp.logic.schedule.build_schedule] raises
+  [`ScheduleError`][stlqp.logic.schedule.ScheduleError] listing every failed check unless ``check=False``;
+* describes the result for ``stlqp check`` ([`Schedule.describe`][stlqp.logic.schedule.Schedule.describe]) and
+  for ``report.json`` ([`Schedule.to_dict`][stlqp.logic.schedule.Schedule.to_dict]).
 
 Within a phase the rows are the conditions of the paper's Theorem 4, which
 QP u P2 meets when it is feasible (Theorem 5). The translation rule, why it
@@ -281,7 +281,7 @@ class Schedule:
     phases : tuple of Phase
         Consecutive windows ``[start, end)`` with their keep and reach rows
         (labels are the set names); pass them to
-        :class:`~stlqp.control.controller.Controller`.
+        [`Controller`][stlqp.control.controller.Controller].
     tasks : tuple of Task
         The conjuncts, in formula order.
     checks : tuple of Check
@@ -289,7 +289,7 @@ class Schedule:
     horizon : float
         End of the last phase (``inf`` when some ``G`` is unbounded).
     options : ControllerOptions
-        The options the gains in :meth:`describe` are computed with.
+        The options the gains in [`describe`][stlqp.logic.schedule.Schedule.describe] are computed with.
     margin : float
         Tightening margin (reach targets by ``margin``, keep sets by half).
     smoothed : tuple of SmoothedSet
@@ -339,8 +339,8 @@ class Schedule:
 
         For every reach row: the deadline, the time ``T`` from the phase
         start, and the gains ``a1, a2`` and settling-time bound that meet it
-        (:func:`stlqp.control.fixedtime.gains_for_deadline` with the options' ``mu``
-        and gain rule; for the ``paper`` formulation, where ``a1, a2`` are
+        ([`stlqp.control.fixedtime.gains_for_deadline`][stlqp.control.fixedtime.gains_for_deadline] with the options'
+        ``mu`` and gain rule; for the ``paper`` formulation, where ``a1, a2`` are
         decision variables, their lower bounds from (a1 T const),
         (a2 T const)). The settling bound is Parsegov's
         (``FixedTimeGains.settling_bound``).
@@ -372,6 +372,7 @@ class Schedule:
             for t in phase.reach:
                 T = t.deadline - phase.start
                 formulation = formulations.get(opt.formulation)
+                # gain_rule() is annotated str (control/formulations), but returns a GainRule (checked in the options)
                 g = gains_for_deadline(T, opt.mu, formulation.gain_rule(opt))  # type: ignore[arg-type]
                 gains = formulation.gains_text(g)
                 lines.append(
@@ -448,7 +449,7 @@ def fragment_tasks(formula: Formula | str, sets: Mapping[str, Set] | None = None
     Parameters
     ----------
     formula : Formula or str
-        The formula (text is parsed with :func:`stlqp.logic.stl.parse`).
+        The formula (text is parsed with [`stlqp.logic.stl.parse`][stlqp.logic.stl.parse]).
     sets : mapping str -> Set, optional
         When given, every predicate must name one of them.
 
@@ -546,8 +547,9 @@ def _rows(tasks: Sequence[Task], start: float) -> tuple[list[str], list[tuple[st
             keep.append(t.set_name)
     reach: dict[str, float] = {}
     for t in tasks:
-        if _covers(t.reach_window, start) and t.set_name not in keep:
-            d = t.reach_window[1]  # type: ignore[index]
+        w = t.reach_window
+        if w is not None and _covers(w, start) and t.set_name not in keep:
+            d = w[1]
             reach[t.set_name] = min(d, reach.get(t.set_name, math.inf))
     return keep, list(reach.items())
 
@@ -994,12 +996,12 @@ def build_schedule(
         The exact sets by name (smooth or not; non-smooth ones are replaced
         by smooth inner approximations in the controller).
     options : ControllerOptions, optional
-        Controller options (``mu`` and gain rule for :meth:`Schedule.describe`).
+        Controller options (``mu`` and gain rule for [`Schedule.describe`][stlqp.logic.schedule.Schedule.describe]).
     margin : float, default 0.05
         Reach targets are tightened by ``margin``, keep sets by ``margin / 2``
         (state units).
     check : bool, default True
-        Raise :class:`ScheduleError` when a check fails.
+        Raise [`ScheduleError`][stlqp.logic.schedule.ScheduleError] when a check fails.
     initial_states : sequence of array_like, optional
         Initial states to check against the sets ``x(0)`` must be in.
 
@@ -1078,7 +1080,7 @@ def check_schedule(
 ) -> tuple[Check, ...]:
     """All assumption checks of ``formula`` on ``sets``, without raising on failures.
 
-    Same parameters as :func:`build_schedule`; returns its ``checks``.
+    Same parameters as [`build_schedule`][stlqp.logic.schedule.build_schedule]; returns its ``checks``.
     Fragment and unknown-set errors are still raised.
     """
     return build_schedule(formula, sets, options, margin=margin, check=False, initial_states=initial_states).checks

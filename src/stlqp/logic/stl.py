@@ -8,14 +8,15 @@ scheduler (which turns the formula into phases of CBF and PT-CLF rows) and
 the verifier, which checks the *original* formula on a simulated trajectory
 with exact quantitative semantics. This module provides
 
-* the formula tree (:class:`Predicate`, :class:`Literal`, :class:`Not`,
-  :class:`And`, :class:`Or`, :class:`Always`, :class:`Eventually`,
-  :class:`Until`, intervals :class:`Interval`), immutable and hashable;
-* :func:`parse`, a hand-written tokenizer and recursive-descent parser for
+* the formula tree ([`Predicate`][stlqp.logic.stl.Predicate], [`Literal`][stlqp.logic.stl.Literal],
+  [`Not`][stlqp.logic.stl.Not], [`And`][stlqp.logic.stl.And], [`Or`][stlqp.logic.stl.Or],
+  [`Always`][stlqp.logic.stl.Always], [`Eventually`][stlqp.logic.stl.Eventually], [`Until`][stlqp.logic.stl.Until],
+  intervals [`Interval`][stlqp.logic.stl.Interval]), immutable and hashable;
+* [`parse`][stlqp.logic.stl.parse], a hand-written tokenizer and recursive-descent parser for
   the text notation (no ``eval``), whose errors name the 1-based character
   position and what was expected;
-* :func:`robustness_signal` and :func:`robustness`, the discrete-time
-  quantitative semantics of Donze and Maler (FORMATS 2010) on the sample
+* [`robustness_signal`][stlqp.logic.stl.robustness_signal] and [`robustness`][stlqp.logic.stl.robustness], the
+  discrete-time quantitative semantics of Donze and Maler (FORMATS 2010) on the sample
   times ``T``, vectorised with NumPy: a predicate has the signal
   ``rho_P(t_k) = -h_P(x(t_k))`` and, for instance,
   ``rho(G_I phi, t) = min_{t' in T, t' in t+I} rho(phi, t')``.
@@ -63,7 +64,7 @@ _PREC_OR, _PREC_AND, _PREC_UNTIL, _PREC_UNARY, _PREC_ATOM = 1, 2, 3, 4, 5
 
 
 class STLSyntaxError(ValueError):
-    """A formula text that does not follow the grammar of :func:`parse`.
+    """A formula text that does not follow the grammar of [`parse`][stlqp.logic.stl.parse].
 
     Attributes
     ----------
@@ -164,8 +165,8 @@ class Formula:
     """Base class of STL formula nodes.
 
     Formulas are immutable and hashable and compare structurally. The
-    operators ``&``, ``|`` and ``~`` build :class:`And`, :class:`Or` and
-    :class:`Not`.
+    operators ``&``, ``|`` and ``~`` build [`And`][stlqp.logic.stl.And], [`Or`][stlqp.logic.stl.Or] and
+    [`Not`][stlqp.logic.stl.Not].
     """
 
     __slots__ = ()
@@ -227,7 +228,7 @@ class Predicate(Formula):
     Parameters
     ----------
     name : str
-        Identifier ``[A-Za-z_][A-Za-z0-9_]*``, not one of :data:`RESERVED_WORDS`.
+        Identifier ``[A-Za-z_][A-Za-z0-9_]*``, not one of `RESERVED_WORDS`.
     """
 
     name: str
@@ -557,7 +558,7 @@ def _tokenize(text: str) -> list[_Token]:
 
 
 class _Parser:
-    """Recursive descent over the grammar documented in :func:`parse`."""
+    """Recursive descent over the grammar documented in [`parse`][stlqp.logic.stl.parse]."""
 
     def __init__(self, text: str) -> None:
         self.text = text
@@ -708,7 +709,7 @@ class _Parser:
 
 
 def parse(text: str) -> Formula:
-    """Parse STL text into a :class:`Formula`.
+    """Parse STL text into a [`Formula`][stlqp.logic.stl.Formula].
 
     Grammar (loosest binding first; ``I`` is an interval)::
 
@@ -725,9 +726,9 @@ def parse(text: str) -> Formula:
     ``G F U not and or true false inf``. Numbers are integers or decimals with
     an optional exponent. An interval needs ``0 <= start <= end``, a finite
     start and must not be empty; ``[a,inf]`` is read as ``[a,inf)``.
-    ``a & b & c`` gives one :class:`And` of three operands; parentheses are
-    kept as written, so ``(a & b) & c`` is an :class:`And` inside an
-    :class:`And`. ``G[0,1] a U[0,2] b`` reads ``(G[0,1] a) U[0,2] b``.
+    ``a & b & c`` gives one [`And`][stlqp.logic.stl.And] of three operands; parentheses are
+    kept as written, so ``(a & b) & c`` is an [`And`][stlqp.logic.stl.And] inside an
+    [`And`][stlqp.logic.stl.And]. ``G[0,1] a U[0,2] b`` reads ``(G[0,1] a) U[0,2] b``.
 
     Parameters
     ----------
@@ -751,7 +752,7 @@ def parse(text: str) -> Formula:
 
 
 def as_formula(formula: Formula | str) -> Formula:
-    """``formula`` itself, or :func:`parse` of its text; ``TypeError`` for anything else."""
+    """``formula`` itself, or [`parse`][stlqp.logic.stl.parse] of its text; ``TypeError`` for anything else."""
     if isinstance(formula, str):
         return parse(formula)
     if not isinstance(formula, Formula):
@@ -856,12 +857,12 @@ def _until(
         m = n - (1 << j) + 1
         btab[j, :m] = np.maximum(btab[j - 1, :m], np.minimum(ptab[j - 1, :m], btab[j - 1, half : half + m]))
     l, h, kk = lo[nonempty], hi[nonempty], k[nonempty]
-    j = _floor_log2(h - l)
-    mid = h - (1 << j)
+    lev = _floor_log2(h - l)  # j of the comment below, one per window
+    mid = h - (1 << lev)
     # B(l, h) from two overlapping halves [l, l + 2^j) and [mid, h).
     b = np.maximum(
-        btab[j, l],
-        np.minimum(_table_query(ptab, np.minimum, math.inf, l, mid), btab[j, mid]),
+        btab[lev, l],
+        np.minimum(_table_query(ptab, np.minimum, math.inf, l, mid), btab[lev, mid]),
     )
     # phi must also hold on [k, lo_k) before the window opens.
     out[nonempty] = np.minimum(_table_query(ptab, np.minimum, math.inf, kk, l), b)
@@ -974,7 +975,7 @@ def robustness_signal(formula: Formula, times: ArrayLike, signals: Mapping[str, 
     Parameters
     ----------
     formula : Formula
-        The formula (see :func:`parse`).
+        The formula (see [`parse`][stlqp.logic.stl.parse]).
     times : array_like, shape (n,)
         Strictly increasing, finite sample times. Uniform spacing is not
         required (it only enables the O(n) sliding filters).
@@ -1008,7 +1009,7 @@ def robustness(formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLi
     times : array_like, shape (n,)
         Strictly increasing sample times.
     signals : mapping str -> array_like of shape (n,)
-        Predicate robustness signals, as for :func:`robustness_signal`.
+        Predicate robustness signals, as for [`robustness_signal`][stlqp.logic.stl.robustness_signal].
     t : float, optional
         Evaluation time; must be one of ``times`` (within the time
         tolerance). Default ``0.0``.
@@ -1022,7 +1023,7 @@ def robustness(formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLi
     Raises
     ------
     ValueError
-        If ``t`` is not a sample time, or as :func:`robustness_signal`.
+        If ``t`` is not a sample time, or as [`robustness_signal`][stlqp.logic.stl.robustness_signal].
     """
     r = robustness_signal(formula, times, signals)
     tt = np.asarray(times, dtype=float)

@@ -3,16 +3,16 @@
 Problem solved
 --------------
 The controller works with smooth, tightened stand-ins of the sets
-(:mod:`stlqp.logic.schedule`); a claim that the mission is met must be checked on
-what the user asked for. Given a :class:`~stlqp.data.runs.Trajectory`, this
+([`stlqp.logic.schedule`][stlqp.logic.schedule]); a claim that the mission is met must be checked on
+what the user asked for. Given a [`Trajectory`][stlqp.data.runs.Trajectory], this
 module computes
 
 * the predicate signals ``rho_P(t_k) = -h_P(x(t_k))`` on the exact sets at
   *every* stored sample, integration substeps included, so that excursions
   between control instants under the zero-order hold are seen;
 * the quantitative STL robustness (Donze and Maler 2010, as implemented by
-  :mod:`stlqp.logic.stl`) of the whole formula and of each top-level conjunct at
-  the first sample time (``t = 0`` for the runs of :func:`stlqp.sim.simulate.simulate`);
+  [`stlqp.logic.stl`][stlqp.logic.stl]) of the whole formula and of each top-level conjunct at
+  the first sample time (``t = 0`` for the runs of [`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate]);
 * the first time each reach task of the schedule is in its exact goal set;
 * the input: largest ``|u_i|`` (infinity norm), largest Euclidean norm, and
   largest violation ``max(0, A u - b)`` of the input polytope;
@@ -20,8 +20,8 @@ module computes
 
 ``satisfied`` is ``robustness > 0``, strictly: robustness 0 touches a
 boundary, no margin at all. A formula with an unbounded ``G`` is checked
-over the simulated horizon only (:attr:`RunReport.horizon`,
-:attr:`RunReport.complete`). See ``docs/method.md``, "Verification" and
+over the simulated horizon only (`RunReport.horizon`,
+`RunReport.complete`). See ``docs/method.md``, "Verification" and
 "Sampled data".
 """
 
@@ -279,8 +279,10 @@ def verify_run(
     names: dict[str, str] = {}
     if schedule is not None:
         for task in schedule.reach_tasks():
-            key = task.reach_key
-            s, d = task.reach_window  # type: ignore[misc]
+            key, window = task.reach_key, task.reach_window
+            if key is None or window is None:  # reach_tasks() yields only tasks with a reach window
+                continue
+            s, d = window
             starts[key] = max(s, starts.get(key, -math.inf))
             deadlines[key] = d
             names[key] = task.set_name

@@ -9,15 +9,15 @@ meets the safe set ``S_s`` (the paper checks both by hand). With an obstacle
 between the state and the target the QP stalls even when the sets intersect:
 the obstacle's CBF row and the target's PT-CLF row cancel on the obstacle's
 boundary (shown in ``tests/test_bridging.py``). The paper builds the bridging
-sets of scenario 3 by hand (Section V); :func:`plan_bridge` builds them for
+sets of scenario 3 by hand (Section V); [`plan_bridge`][stlqp.plan.bridging.plan_bridge] builds them for
 any safe region with a distance-like ``h``, in any dimension.
 
 Key idea
 --------
-A grid path keeping a required depth in ``S_s`` (:mod:`stlqp.plan.gridsearch`)
+A grid path keeping a required depth in ``S_s`` ([`stlqp.plan.gridsearch`][stlqp.plan.gridsearch])
 is covered by balls of radius ``-h_s(c) - clearance``, which therefore lie in
 ``S_s``, consecutive sets meeting with a certified depth and the last being
-the target (:mod:`stlqp.plan.chain`); no deadlock can occur between two of
+the target ([`stlqp.plan.chain`][stlqp.plan.chain]); no deadlock can occur between two of
 them. The window is split in proportion to a time bound each leg meets under
 the input limits and the CBF row of the ball held.
 
@@ -130,7 +130,7 @@ class Bridge:
     Attributes
     ----------
     sets : tuple of Set
-        ``S_0, ..., S_K``: bridge balls (:class:`stlqp.sets.smooth.Ball`) and, last,
+        ``S_0, ..., S_K``: bridge balls ([`stlqp.sets.smooth.Ball`][stlqp.sets.smooth.Ball]) and, last,
         the target (its smooth inner approximation if the target is not
         smooth). ``S_0`` contains the start point (or is the smooth start set).
     deadlines : tuple of float
@@ -142,7 +142,7 @@ class Bridge:
         Length of ``path``.
     min_overlap : float
         Smallest depth of ``S_{k-1} \\cap S_k`` over the chain (certified by
-        :attr:`witnesses`).
+        `witnesses`).
     min_clearance : float
         Smallest ``-h_safe`` found on sampled surface points of the bridge
         balls (the target excluded); at least ``clearance`` when ``h_safe``
@@ -169,7 +169,7 @@ class Bridge:
     safe : Set
         The safe region the bridge was planned in.
     clearance, margin : float
-        The values used (``margin``: the default of :meth:`phases`).
+        The values used (``margin``: the default of [`phases`][stlqp.plan.bridging.Bridge.phases]).
     window : tuple of float
         ``(t0, t1)``.
     """
@@ -221,7 +221,7 @@ class Bridge:
             Sets to keep throughout (smooth; e.g. the smooth safe region tightened by ``margin / 2``).
         margin : float, optional
             Default: the ``margin`` the bridge was planned with. Must be below
-            :attr:`min_overlap` so that every witness stays strictly inside both
+            `min_overlap` so that every witness stays strictly inside both
             tightened sets.
         label_prefix : str
             Labels are ``f"{label_prefix}{k}"`` for ``S_k`` (the last: ``f"{label_prefix}-target"``).
@@ -253,7 +253,7 @@ class Bridge:
         return tuple(phases)
 
     def _checked_margin(self, margin: float | None) -> float:
-        """The margin to use; it must be positive, below :attr:`min_overlap`, and a start point ``margin / 2`` deep."""
+        """The margin to use; it must be positive, below `min_overlap`, and a start point ``margin / 2`` deep."""
         m = self.margin if margin is None else float(margin)
         if not (math.isfinite(m) and m > 0.0):
             raise BridgeError(f"margin must be a positive number, got {m}")
@@ -338,7 +338,7 @@ class Bridge:
 # ---------------------------------------------------------------- the planner
 @dataclass(frozen=True)
 class _Request:
-    """The checked arguments of :func:`plan_bridge` that every step uses."""
+    """The checked arguments of [`plan_bridge`][stlqp.plan.bridging.plan_bridge] that every step uses."""
 
     dim: int
     window: tuple[float, float]
@@ -388,7 +388,8 @@ def _checked_window(window) -> tuple[float, float]:
 
 
 def _checked_request(target, safe, window, clearance, margin, overlap, cbf_gain, max_sets) -> _Request:
-    """Check the arguments of :func:`plan_bridge` that do not concern the start, speed or grid, in that order."""
+    """Check the arguments of [`plan_bridge`][stlqp.plan.bridging.plan_bridge] that do not concern the start, speed or
+    grid, in that order."""
     if not isinstance(safe, Set) or not isinstance(target, Set):
         raise TypeError("plan_bridge: target and safe must be Set instances")
     dim = safe.dim
@@ -440,7 +441,7 @@ def _start(start: Set | ArrayLike, dim: int) -> tuple[Set | None, NDArray[np.flo
 
 def _padded_box(start_point, start_set: Set | None, target: Set) -> tuple[NDArray, NDArray]:
     """Box around the start and the target, padded by ``max(1, half its largest side)``."""
-    pts = [start_point] if start_point is not None else []
+    corners: list[NDArray] = [start_point] if start_point is not None else []
     for s in (start_set, target):
         if s is None:
             continue
@@ -450,8 +451,8 @@ def _padded_box(start_point, start_set: Set | None, target: Set) -> tuple[NDArra
             if c is None:
                 raise BridgeError(f"cannot bound the search for {s.describe()}; pass bounds")
             b = (c, c)
-        pts.extend([np.asarray(b[0], dtype=float), np.asarray(b[1], dtype=float)])
-    pts = np.array(pts)
+        corners.extend([np.asarray(b[0], dtype=float), np.asarray(b[1], dtype=float)])
+    pts = np.array(corners)
     lower, upper = pts.min(axis=0), pts.max(axis=0)
     pad = max(1.0, 0.5 * float(np.max(upper - lower)))
     return lower - pad, upper + pad
@@ -460,7 +461,7 @@ def _padded_box(start_point, start_set: Set | None, target: Set) -> tuple[NDArra
 def _search_box(
     bounds, safe: Set, start_point, start_set: Set | None, target: Set, dim: int
 ) -> tuple[NDArray, NDArray]:
-    """``bounds``, else the bounding box of ``safe``, else :func:`_padded_box`; checked."""
+    """``bounds``, else the bounding box of ``safe``, else `_padded_box`; checked."""
     if bounds is not None:
         lower = np.asarray(bounds[0], dtype=float).reshape(-1)
         upper = np.asarray(bounds[1], dtype=float).reshape(-1)
@@ -546,6 +547,8 @@ def _path_ends(
 ) -> tuple[NDArray, float, NDArray, float]:
     """``(start, start_depth, goal, goal_depth)``: the path's ends and their depths in the safe set; checked."""
     if start_point is None:
+        if first is None:  # _start gives a start point or a start set, never neither
+            raise ValueError("a bridge needs a start point or a start set")
         start_point, _ = _deep_point(first, req.overlap, "start set", safe, nodes, req.clearance)
     start_depth = float(safe_depth(safe, start_point))
     if first is None and start_depth < req.clearance + req.margin:
@@ -676,7 +679,7 @@ def _assemble(
     target: Set,
     safe: Set,
 ) -> Bridge:
-    """The :class:`Bridge` of the chosen chain, its window split by :func:`_deadlines`."""
+    """The [`Bridge`][stlqp.plan.bridging.Bridge] of the chosen chain, its window split by `_deadlines`."""
     return Bridge(
         sets=best.sets,
         deadlines=_deadlines(best.times, best.legs, req.window),
@@ -730,7 +733,7 @@ def plan_bridge(
     window : (float, float)
         ``(t0, t1)``: the chain starts at ``t0`` and reaches the target by ``t1``.
     input_limits : InputPolytope, optional
-        Inputs of a single integrator; give the speed (:func:`guaranteed_speed`).
+        Inputs of a single integrator; give the speed ([`guaranteed_speed`][stlqp.plan.bridging.guaranteed_speed]).
     speed_bound : float, optional
         Speed available in every direction (overrides ``input_limits``).
         Neither given: no time constraint, the window is split by leg length.

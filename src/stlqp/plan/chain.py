@@ -14,7 +14,7 @@ A ball centred at ``c`` with radius ``-h_safe(c) - clearance`` lies in the
 safe set because ``h_safe`` is distance-like (docs/method.md, Conventions).
 The next ball is the one reaching farthest along the path among those whose
 lens with the current ball is at least ``overlap`` deep
-(:func:`ball_overlap_depth`). A leg's time is the integral of ``ds / speed``
+([`ball_overlap_depth`][stlqp.plan.chain.ball_overlap_depth]). A leg's time is the integral of ``ds / speed``
 along straight lines to its witness, the speed bounded by the input and by
 the CBF row of the ball being held.
 
@@ -157,7 +157,8 @@ class SampledSet:
     region : Set
         The smooth set.
     cloud : (ndarray, ndarray) or None
-        ``(points, depth)`` from :func:`sample_cloud`; ``None`` for a :class:`Ball`.
+        ``(points, depth)`` from [`sample_cloud`][stlqp.plan.chain.sample_cloud]; ``None`` for a
+        [`Ball`][stlqp.sets.smooth.Ball].
     """
 
     region: Set
@@ -174,7 +175,7 @@ class SampledSet:
         Returns
         -------
         depth : float
-            Exact for a ball (:func:`ball_overlap_depth`); otherwise the best
+            Exact for a ball ([`ball_overlap_depth`][stlqp.plan.chain.ball_overlap_depth]); otherwise the best
             over the cloud, lowered to what the exact ``h`` of ``region`` gives
             at the witness.
         witness : ndarray, shape (n,)
@@ -182,6 +183,8 @@ class SampledSet:
         s = self.region
         if isinstance(s, Ball):
             return ball_overlap_depth(centre, radius, s.center, s.radius)
+        if self.cloud is None:  # only a Ball goes unsampled
+            raise ValueError(f"{s.describe()} is not a ball and has no samples")
         pts, depth = self.cloud
         both = np.minimum(depth, radius - np.linalg.norm(pts - centre, axis=1))
         best = int(np.argmax(both))
@@ -289,7 +292,7 @@ def _first_ball(spec: ChainSpec, cand: _Candidates) -> tuple[int, tuple[float, N
                 f"{spec.start.tolist()} at depth {spec.margin:g}"
             )
         return int(ok[np.argmax(cand.score[ok])]), None
-    found = [(j, *spec.first.overlap(q[j], radius[j])) for j in np.nonzero(cand.usable)[0]]
+    found = [(int(j), *spec.first.overlap(q[j], radius[j])) for j in np.nonzero(cand.usable)[0]]
     found = [f for f in found if f[1] >= spec.overlap]
     if not found:
         return f"no ball along the path overlaps the start set by {spec.overlap:g}"
@@ -302,7 +305,8 @@ def _first_ball(spec: ChainSpec, cand: _Candidates) -> tuple[int, tuple[float, N
 def _next_ball(spec: ChainSpec, cand: _Candidates, cur: int, ball: Ball) -> int | str:
     """Index of the later candidate reaching farthest among those overlapping ``ball`` by ``overlap``.
 
-    The lens depth is ``min(r_1, r_2, (r_1 + r_2 - D)/2)`` (:func:`ball_overlap_depth`).
+    The lens depth is ``min(r_1, r_2, (r_1 + r_2 - D)/2)``
+    ([`ball_overlap_depth`][stlqp.plan.chain.ball_overlap_depth]).
     """
     later = np.arange(cur + 1, cand.centres.shape[0])
     later = later[cand.usable[later]]
@@ -403,14 +407,19 @@ def _leg_starts(
     """
     m = spec.margin
     prev = sets[k - 1]
-    if k == 1 and spec.first is None:
-        return spec.start[None, :]
+    first = spec.first
     if k == 1:
+        if first is None:
+            return spec.start[None, :]
         if isinstance(prev, Ball):
             return np.concatenate([prev.center[None, :], prev.center + (prev.radius - m / 2) * directions])
-        pts, depth = spec.first.cloud
+        if first.cloud is None:  # only a Ball goes unsampled
+            raise ValueError(f"the start set {prev.describe()} is not a ball and has no samples")
+        pts, depth = first.cloud
         deep = pts[depth >= m / 2]
         return deep[:: max(1, deep.shape[0] // 256)] if deep.shape[0] else spec.start[None, :]
+    if not isinstance(prev, Ball):  # S_1 ... S_{K-1} are the chain's balls
+        raise TypeError(f"set {k - 1} of a chain must be a Ball, got {prev.describe()}")
     cap = prev.center + (prev.radius - m) * directions
     inside = np.asarray(sets[k - 2].value(cap), dtype=float) + m / 2 <= 0.0
     return np.concatenate([witnesses[k - 2][None, :], cap[inside]])

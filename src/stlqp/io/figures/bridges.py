@@ -1,8 +1,8 @@
 """Bridge chains on an existing Axes: the balls dashed, the path dotted, the witnesses as dots.
 
-A bridge (:class:`~stlqp.plan.bridging.Bridge`) is a chain of overlapping
+A bridge ([`Bridge`][stlqp.plan.bridging.Bridge]) is a chain of overlapping
 balls that leads a reach phase around an obstacle; ``trajectories.png`` of
-``stlqp run`` draws every chain of every run with :func:`draw_bridge`.
+``stlqp run`` draws every chain of every run with [`draw_bridge`][stlqp.io.figures.bridges.draw_bridge].
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from stlqp.sets.smooth import Ball
 
 if TYPE_CHECKING:
+    from matplotlib.artist import Artist
     from matplotlib.axes import Axes
 
     from stlqp.plan.bridging import Bridge
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
 __all__ = ["draw_bridge"]
 
 
-def draw_bridge(ax: Axes, bridge: Bridge, *, color: str = "tab:purple", label: str | None = "bridge") -> list:
+def draw_bridge(ax: Axes, bridge: Bridge, *, color: str = "tab:purple", label: str | None = "bridge") -> list[Artist]:
     """Draw a 2-D bridge on a Matplotlib Axes: balls dashed, path dotted, witnesses as dots.
 
     Parameters
@@ -47,7 +48,7 @@ def draw_bridge(ax: Axes, bridge: Bridge, *, color: str = "tab:purple", label: s
 
     if bridge.start.shape[0] != 2:
         raise ValueError(f"draw_bridge draws 2-D bridges; this one is {bridge.start.shape[0]}-D")
-    artists = []
+    artists: list[Artist] = []
     for s in bridge.sets:
         if isinstance(s, Ball):
             patch = Circle(tuple(s.center), s.radius, fill=False, linestyle="--", linewidth=0.9, edgecolor=color)

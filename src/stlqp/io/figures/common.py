@@ -48,7 +48,8 @@ __all__ = [
     "save",
 ]
 
-#: Colours of the sets, given out in the order the sets are named (:func:`set_colours`).
+#: Colours of the sets, given out in the order the sets are named
+#: ([`set_colours`][stlqp.io.figures.common.set_colours]).
 SET_COLOURS = ("#4c72b0", "#55a868", "#c44e52", "#8172b3", "#ccb974", "#64b5cd", "#937860", "#da8bc3")
 _RUN_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
 
@@ -121,7 +122,7 @@ def run_colour(i: int) -> str:
 
 
 def set_colours(names: Sequence[str]) -> dict[str, str]:
-    """Set name -> colour, from :data:`SET_COLOURS` in the order of ``names`` (repeating).
+    """Set name -> colour, from `SET_COLOURS` in the order of ``names`` (repeating).
 
     ``stlqp run`` and ``stlqp paper`` both colour the sets of a spec this way, in the order of
     ``Problem.used_sets()``, so one set has one colour in every figure of that spec.
@@ -155,8 +156,8 @@ def controller_sets(schedule: Schedule) -> dict[str, Set]:
         for task in phase.reach:
             out.setdefault(task.label, task.target)
     for phase in schedule.phases:
-        for task in phase.keep:
-            out.setdefault(task.label, task.region)
+        for kept in phase.keep:
+            out.setdefault(kept.label, kept.region)
     return out
 
 
@@ -196,7 +197,7 @@ def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequ
     ----------
     ax : Axes
     trajectories : sequence of Trajectory
-        Run ``i`` is drawn in :func:`run_colour` ``(i)``.
+        Run ``i`` is drawn in [`run_colour`][stlqp.io.figures.common.run_colour] ``(i)``.
     labels : sequence of str, optional
         Legend text per run.
     """
@@ -306,7 +307,8 @@ def input_figure(
     marks: Iterable[float] = (),
     labels: Sequence[str] | None = None,
 ) -> Figure:
-    """One :func:`draw_input_norm` panel per entry of ``panels``, stacked with a shared time axis.
+    """One [`draw_input_norm`][stlqp.io.figures.common.draw_input_norm] panel per entry of ``panels``, stacked with a
+    shared time axis.
 
     Parameters
     ----------
@@ -412,19 +414,19 @@ def overview_figure(
     sets : mapping of str to (Set, SetStyle)
         The sets of the plane view; a style without a label is labelled with the key.
     tasks : sequence of TaskLine
-        One :func:`draw_task_values` panel each.
+        One [`draw_task_values`][stlqp.io.figures.common.draw_task_values] panel each.
     input_bound : float, optional
         Bound of the default input panel.
     marks : iterable of float
         Times of phase switches.
     limits : (float, float, float, float), optional
-        Window of the plane view (default :func:`plane_limits`).
+        Window of the plane view (default [`plane_limits`][stlqp.io.figures.common.plane_limits]).
     run_labels : sequence of str, optional
         Legend text per run (plane view).
     input_norm : {"2", "inf"}
         Norm of the default input panel.
     input_panels : sequence of InputPanel, optional
-        The input panels, drawn by :func:`draw_input_norm`; default one panel of
+        The input panels, drawn by [`draw_input_norm`][stlqp.io.figures.common.draw_input_norm]; default one panel of
         ``input_norm`` against ``input_bound``.
 
     Returns

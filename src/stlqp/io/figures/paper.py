@@ -6,8 +6,8 @@
   (stlqp from the formula), ``scenario3<tag>_snapshots_1-4.png``, ``..._5-8.png`` and
   ``scenario3<tag>_input.png``.
 
-Sets are coloured as ``stlqp run`` colours the same spec (:func:`set_colours`).
-:mod:`stlqp.paper` runs the scenarios and passes the runs in (a :class:`Batch` per
+Sets are coloured as ``stlqp run`` colours the same spec ([`set_colours`][stlqp.io.figures.common.set_colours]).
+[`stlqp.paper`][stlqp.paper] runs the scenarios and passes the runs in (a [`Batch`][stlqp.io.figures.paper.Batch] per
 controller); this module does no simulation and does not import it.
 """
 
@@ -37,6 +37,7 @@ from stlqp.io.figures.common import (
     set_colours,
 )
 from stlqp.sets.base import Set
+from stlqp.sets.smooth import Ball, Ellipse
 
 if TYPE_CHECKING:
     from stlqp.io.spec import Problem
@@ -72,7 +73,8 @@ class Batch(Protocol):
 
 
 def _set_palette(problem: Problem) -> dict[str, str]:
-    """Set name -> colour, as ``stlqp run`` colours the sets of the same spec (:func:`set_colours`)."""
+    """Set name -> colour, as ``stlqp run`` colours the sets of the same spec
+    ([`set_colours`][stlqp.io.figures.common.set_colours])."""
     return set_colours(list(problem.used_sets()))
 
 
@@ -341,10 +343,13 @@ def _draw_paper_sets(ax, regions: dict[str, Set], label: str | None = None) -> N
     ax.plot([], [], color="#8c564b", ls=":", label="$\\bar S$ = {|x| <= 1.5} (keep out)")
 
 
-def _label_paper_sets(ax, bridging: dict[str, Set]) -> None:
+def _label_paper_sets(ax, bridging: Mapping[str, Set]) -> None:
     """Name each ``Sbar_k`` outward of its centre, off the dotted circle ``|x| = 1.5`` and the diamonds."""
     for k in range(1, 9):
-        centre = np.asarray(bridging[f"B{k}"].center, dtype=float)
+        region = bridging[f"B{k}"]
+        if not isinstance(region, (Ball, Ellipse)):  # the paper's Sbar_k are balls and ellipses
+            raise TypeError(f"B{k} must be a Ball or an Ellipse, got {region.describe()}")
+        centre = np.asarray(region.center, dtype=float)
         # ellipses (even k) sit on the circle |x| = 1.5: label 0.3 further out; balls: outside the square's corner
         pos = centre * (1.0 + (0.3 if k % 2 == 0 else 0.85) / np.linalg.norm(centre))
         ax.annotate(

@@ -2,11 +2,11 @@
 
 A control engineer expects to see the sets with the trajectories, the input
 against its bound, and ``h(x(t))`` of every task with its window and
-deadline. :func:`write_figures` draws these from a
-:class:`~stlqp.io.spec.Problem`, its :class:`~stlqp.logic.schedule.Schedule`,
-the ``(Trajectory, RunReport)`` pairs of :func:`stlqp.pipeline.run` and,
+deadline. [`write_figures`][stlqp.io.figures.runs.write_figures] draws these from a
+[`Problem`][stlqp.io.spec.Problem], its [`Schedule`][stlqp.logic.schedule.Schedule],
+the ``(Trajectory, RunReport)`` pairs of [`stlqp.pipeline.run`][stlqp.pipeline.run] and,
 optionally, the bridge chains of each run; the table, ``report.json`` and
-``trajectories.npz`` are written by :mod:`stlqp.io.report`.
+``trajectories.npz`` are written by [`stlqp.io.report`][stlqp.io.report].
 """
 
 from __future__ import annotations
@@ -224,7 +224,7 @@ def write_figures(
       the obstacle), the smooth tightened sets the controller used (dashed),
       the trajectories with start ``o`` and end ``x``;
     * ``signals.png``: the states over time (other than 2-D states), the
-      input against its bound (:func:`input_bound_view`), and ``h(x(t))`` on
+      input against its bound ([`input_bound_view`][stlqp.io.figures.runs.input_bound_view]), and ``h(x(t))`` on
       the exact set of every task with its window shaded and its deadline
       marked.
 
@@ -235,7 +235,7 @@ def write_figures(
     schedule : Schedule
     results : sequence of (Trajectory, RunReport)
     plans : sequence of BridgedPlan, optional
-        Per run, the bridge chains spliced into its schedule (:func:`stlqp.pipeline.plan_runs`),
+        Per run, the bridge chains spliced into its schedule ([`stlqp.pipeline.plan_runs`][stlqp.pipeline.plan_runs]),
         drawn in ``trajectories.png``.
 
     Returns
@@ -245,7 +245,7 @@ def write_figures(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
+    written: list[Path] = []
     if not results:
         return written
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):

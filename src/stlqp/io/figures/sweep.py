@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["robustness_histogram"]
 
 
-def _histogram_bins(values: NDArray[np.float64]) -> NDArray[np.float64] | int:
+def _histogram_bins(values: NDArray[np.float64]) -> list[float] | int:
     """Bin edges that show every run, also when all robustness values (nearly) coincide.
 
     Matplotlib's automatic range for values that agree to 1e-11 (every run of
@@ -32,7 +32,7 @@ def _histogram_bins(values: NDArray[np.float64]) -> NDArray[np.float64] | int:
     if hi - lo > floor:  # a real spread: Matplotlib's range is fine
         return bins
     half = max(0.01 * max(abs(lo), abs(hi)), 5e-4)  # all (nearly) equal: one visible bar
-    return np.linspace(lo - half, hi + half, bins + 1)
+    return np.linspace(lo - half, hi + half, bins + 1).tolist()  # a Sequence[float], as Axes.hist is typed
 
 
 def robustness_histogram(
