@@ -1,8 +1,8 @@
-"""From a :class:`~stlqp.io.spec.Problem` to a controller and verified runs.
+"""From a [`Problem`][stlqp.io.spec.Problem] to a controller and verified runs.
 
-:func:`build` translates the formula into phases (:mod:`stlqp.logic.schedule`)
-and builds the controller; :func:`plan_runs` splices bridge chains per
-initial state (:mod:`stlqp.plan.planning`); :func:`run` simulates and verifies
+[`build`][stlqp.pipeline.build] translates the formula into phases ([`stlqp.logic.schedule`][stlqp.logic.schedule])
+and builds the controller; [`plan_runs`][stlqp.pipeline.plan_runs] splices bridge chains per
+initial state ([`stlqp.plan.planning`][stlqp.plan.planning]); [`run`][stlqp.pipeline.run] simulates and verifies
 every initial state. The ``stlqp`` command and the Python API both go through
 these functions, so they give the same numbers.
 """
@@ -43,7 +43,7 @@ def build(
         Initial states whose membership in the sets ``x(0)`` must be in is
         checked (default: ``problem.x0``).
     check : bool, default False
-        Raise :class:`~stlqp.logic.schedule.ScheduleError` when an assumption check
+        Raise [`ScheduleError`][stlqp.logic.schedule.ScheduleError] when an assumption check
         fails (by default the checks are only recorded in the schedule).
 
     Returns
@@ -94,15 +94,15 @@ def run(
     progress : callable, optional
         ``progress(done, total)`` after each run.
     schedule : Schedule, optional
-        A schedule from :func:`build` (built here when omitted).
+        A schedule from [`build`][stlqp.pipeline.build] (built here when omitted).
     plans : sequence of BridgedPlan, optional
-        The phases per initial state from :func:`plan_runs` (planned here when omitted).
+        The phases per initial state from [`plan_runs`][stlqp.pipeline.plan_runs] (planned here when omitted).
 
     Returns
     -------
     list of (Trajectory, RunReport)
         One per initial state, in order. Each run uses a fresh
-        :class:`~stlqp.control.controller.Controller` built from the schedule, so a
+        [`Controller`][stlqp.control.controller.Controller] built from the schedule, so a
         run does not depend on the others (it equals ``simulate(Controller(
         ...), system, x0, t_final, dt, substeps=...)`` followed by
         ``verify_run(formula, sets, trajectory, input_limits, schedule)``).
@@ -133,7 +133,7 @@ def run(
 def _states_and_step(
     problem: Problem, x0s: Sequence[ArrayLike] | None, dt: float | None
 ) -> tuple[tuple[tuple[float, ...], ...], float]:
-    """The checked initial states and control period of :func:`run`."""
+    """The checked initial states and control period of [`run`][stlqp.pipeline.run]."""
     states = problem.x0 if x0s is None else tuple(problem.check_x0(x, f"x0[{i}]") for i, x in enumerate(x0s))
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec (or --x0)")
@@ -144,19 +144,19 @@ def _states_and_step(
 
 
 def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
-    """The controller phases for each initial state (automatic bridging, :mod:`stlqp.plan.planning`).
+    """The controller phases for each initial state (automatic bridging, [`stlqp.plan.planning`][stlqp.plan.planning]).
 
     With ``controller.bridging = "off"`` every state gets the schedule's
-    phases. When no chain fits a blocked phase (:class:`~stlqp.plan.bridging.BridgeError`,
+    phases. When no chain fits a blocked phase ([`BridgeError`][stlqp.plan.bridging.BridgeError],
     e.g. a window too short for the detour), the direct schedule is used and
-    the reason is kept in :attr:`~stlqp.plan.planning.BridgedPlan.note` (shown by
+    the reason is kept in `note` (shown by
     ``stlqp check`` and in ``report.json``).
 
     Parameters
     ----------
     problem : Problem
     schedule : Schedule
-        The schedule from :func:`build`.
+        The schedule from [`build`][stlqp.pipeline.build].
     x0s : sequence of array_like
         The initial states.
 

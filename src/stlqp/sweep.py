@@ -53,7 +53,7 @@ __all__ = [
 
 #: Memory one Dask task may spend on its runs' arrays (batch states and
 #: inputs, their per-run copies, the compact step log); the default chunk size
-#: is what fits (:func:`default_chunk_size`).
+#: is what fits ([`default_chunk_size`][stlqp.sweep.default_chunk_size]).
 CHUNK_MEMORY = 512 * 2**20
 
 #: Smallest and largest default chunk size: larger batches cost less per start,
@@ -180,7 +180,7 @@ def sample_initial_states(
 
 
 def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float, substeps: int) -> int:
-    """Samples per Dask task: as many as fit in :data:`CHUNK_MEMORY`, within :data:`CHUNK_LIMITS`.
+    """Samples per Dask task: as many as fit in `CHUNK_MEMORY`, within `CHUNK_LIMITS`.
 
     A start costs ``16 (n + m)`` bytes per integration substep (states and
     inputs, in the batch's arrays and in its own trajectory) and about 80
@@ -202,10 +202,10 @@ def evaluate_chunk(
     """Simulate and verify ``starts`` with the spec's controller (one Dask task).
 
     Starts that need no bridge chain share the schedule's phases and are
-    stepped together with :func:`stlqp.sim.batch.simulate_batch` (equal to the
+    stepped together with [`stlqp.sim.batch.simulate_batch`][stlqp.sim.batch.simulate_batch] (equal to the
     one-at-a-time path to rounding, and faster: ``docs/performance.md``); the
     others, and the paper formulation (singular Hessian, no batch solver), go through
-    :func:`stlqp.pipeline.run`. A start whose state or input becomes non-finite
+    [`stlqp.pipeline.run`][stlqp.pipeline.run]. A start whose state or input becomes non-finite
     is recorded as ``diverged`` (not satisfied, robustness ``-inf``) and the
     others are still evaluated (when it was in the batch, the batch's starts
     are redone one at a time). Module-level so that Dask can ship it by reference.
@@ -217,7 +217,7 @@ def evaluate_chunk(
 
 
 def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
-    """:func:`evaluate_chunk` without the warning filters."""
+    """[`evaluate_chunk`][stlqp.sweep.evaluate_chunk] without the warning filters."""
     from stlqp.control import formulations
     from stlqp.control.controller import Controller
     from stlqp.io.spec import load_spec
@@ -325,7 +325,7 @@ def run_sweep(
     progress : callable, optional
         ``progress(done, total)`` after each finished chunk.
     chunk_size : int, optional
-        Samples per Dask task (default :func:`default_chunk_size`: 99 for
+        Samples per Dask task (default [`default_chunk_size`][stlqp.sweep.default_chunk_size]: 99 for
         scenario 2 at dt = 1 ms). The report depends on the seed (and on the
         chunk size only through rounding-level differences between batch
         sizes), never on the number of workers.
@@ -421,7 +421,8 @@ def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> li
 
 
 def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
-    """``sweep.json`` and ``robustness_hist.png`` (:mod:`stlqp.io.figures.sweep`) under ``out_dir``."""
+    """``sweep.json`` and ``robustness_hist.png`` ([`stlqp.io.figures.sweep`][stlqp.io.figures.sweep]) under
+    ``out_dir``."""
     from stlqp.io.figures.common import save
     from stlqp.io.figures.sweep import robustness_histogram
 

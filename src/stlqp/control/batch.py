@@ -1,23 +1,24 @@
 """Many states at once: the controller's QPs assembled and solved for a batch of states.
 
-For ``N`` states at one time ``t`` (so in one phase), :func:`step_batch`
+For ``N`` states at one time ``t`` (so in one phase), [`step_batch`][stlqp.control.batch.step_batch]
 gives the inputs and diagnostics of ``N`` calls of ``Controller.step(t, x_s)``
 (to rounding), with the per-state Python work replaced by NumPy operations
 over the batch:
 
-* :func:`assemble_batch` builds the task rows of every state with the
-  formulas of :meth:`Controller.assemble` (:class:`BatchQP`);
-* the QPs are solved together by :mod:`stlqp.control.batchqp`, an exact
+* [`assemble_batch`][stlqp.control.batch.assemble_batch] builds the task rows of every state with the
+  formulas of [`Controller.assemble`][stlqp.control.controller.Controller.assemble]
+  ([`BatchQP`][stlqp.control.batch.BatchQP]);
+* the QPs are solved together by [`stlqp.control.batchqp`][stlqp.control.batchqp], an exact
   batched solver whose answers each carry a KKT certificate;
 * states without a certificate (infeasible, degenerate or ill-conditioned
   QPs) are re-solved one at a time by ``Controller.step``, so they get the
-  single path's input and fallback (:attr:`BatchInfo.single`); the ``paper``
+  single path's input and fallback (`BatchInfo.single`); the ``paper``
   formulation (singular Hessian) goes through ``Controller.step`` entirely.
 
-:class:`BatchInfo` keeps the diagnostics as arrays (:class:`BatchSteps`,
-:func:`batch_stats` read them as ``StepInfo`` and ``QPStats``);
-:func:`step_with_hint` passes frequent active sets from one control instant
-to the next, for :func:`stlqp.sim.batch.simulate_batch`.
+[`BatchInfo`][stlqp.control.batch.BatchInfo] keeps the diagnostics as arrays
+([`BatchSteps`][stlqp.control.batch.BatchSteps], [`batch_stats`][stlqp.control.batch.batch_stats] read them as
+``StepInfo`` and ``QPStats``); [`step_with_hint`][stlqp.control.batch.step_with_hint] passes frequent active sets from
+one control instant to the next, for [`stlqp.sim.batch.simulate_batch`][stlqp.sim.batch.simulate_batch].
 
 Why the answers are exact, the solver's method and tolerances, and when
 states go to the single path: ``docs/batch-solver.md``.
@@ -106,7 +107,7 @@ def _stacked(values: list, N: int) -> NDArray[np.float64]:
 
 
 def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64]) -> _TaskRows:
-    """Task rows of phase ``k`` for every state: the row kernel on NumPy arrays (:func:`stlqp.control.rows.assemble_arrays`)."""
+    """Task rows of phase ``k`` for every state: the row kernel on NumPy arrays ([`stlqp.control.rows.assemble_arrays`][stlqp.control.rows.assemble_arrays])."""
     plan = controller.plan(k)
     N = X.shape[0]
     m = plan.layout.input_dim
@@ -126,7 +127,7 @@ def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64])
 def assemble_batch(controller: Controller, t: float, X: ArrayLike) -> BatchQP:
     """The QPs of ``controller`` at time ``t`` for every state of ``X``.
 
-    Row for row the same numbers as :meth:`Controller.assemble` (both
+    Row for row the same numbers as [`Controller.assemble`][stlqp.control.controller.Controller.assemble] (both
     formulations, the ``h > 0`` PT-CLF branch with its slack column entry
     ``-h`` and the ``h <= 0`` CBF branch, ``[h]+`` taken before the
     fractional powers), built with NumPy over the batch.
@@ -166,14 +167,15 @@ def assemble_batch(controller: Controller, t: float, X: ArrayLike) -> BatchQP:
 
 @dataclass(frozen=True)
 class BatchInfo:
-    """Diagnostics of :func:`step_batch`, one entry per state (cf. :class:`StepInfo`).
+    """Diagnostics of [`step_batch`][stlqp.control.batch.step_batch], one entry per state (cf.
+    [`StepInfo`][stlqp.data.runs.StepInfo]).
 
     Attributes
     ----------
     phase : int
         Phase index shared by all states (-1 after the last phase).
     status_code : ndarray of int8, shape (N,)
-        Index into :data:`STATUS_NAMES`: 0 optimal, 1 relaxed, 2 fallback.
+        Index into `STATUS_NAMES`: 0 optimal, 1 relaxed, 2 fallback.
     solver_status : tuple of str
         Status text of the main solve per state (``"optimal"`` when the batch
         solver certified it, else the single path's backend status).
@@ -211,7 +213,7 @@ class BatchInfo:
 
     @property
     def phases(self) -> NDArray[np.intp]:
-        """:attr:`phase` per state (the same for all: the states share the time)."""
+        """`phase` per state (the same for all: the states share the time)."""
         return np.full(self.status_code.shape[0], self.phase, dtype=np.intp)
 
     @property
@@ -223,7 +225,7 @@ class BatchInfo:
         return int(self.status_code.shape[0])
 
     def step_info(self, i: int) -> StepInfo:
-        """The :class:`StepInfo` of state ``i`` (what ``Controller.step`` reports)."""
+        """The [`StepInfo`][stlqp.data.runs.StepInfo] of state ``i`` (what ``Controller.step`` reports)."""
         return StepInfo(
             self.phase,
             STATUS_NAMES[int(self.status_code[i])],
@@ -236,7 +238,7 @@ class BatchInfo:
         )
 
     def step_infos(self) -> list[StepInfo]:
-        """:meth:`step_info` of every state."""
+        """[`step_info`][stlqp.control.batch.BatchInfo.step_info] of every state."""
         names = [STATUS_NAMES[c] for c in self.status_code.tolist()]
         fields = zip(
             repeat(self.phase),
@@ -252,14 +254,14 @@ class BatchInfo:
 
 
 class BatchSteps(Sequence[StepInfo]):
-    """The controller diagnostics of one state of a :func:`simulate_batch` run.
+    """The controller diagnostics of one state of a [`simulate_batch`][stlqp.sim.batch.simulate_batch] run.
 
-    A read-only sequence of :class:`StepInfo`, one per control instant, like
-    ``Trajectory.steps`` of :func:`stlqp.sim.simulate.simulate`, but kept as the
-    batch's per-instant :class:`BatchInfo` arrays (shared by all states of the
+    A read-only sequence of [`StepInfo`][stlqp.data.runs.StepInfo], one per control instant, like
+    ``Trajectory.steps`` of [`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate], but kept as the
+    batch's per-instant [`BatchInfo`][stlqp.control.batch.BatchInfo] arrays (shared by all states of the
     batch) and built into a ``StepInfo`` only when an entry is read. One
     ``StepInfo`` per state and instant cost about 3 GB for 250 starts over
-    16,000 instants (and a third of a sweep's time). :meth:`qp_stats` is
+    16,000 instants (and a third of a sweep's time). [`qp_stats`][stlqp.control.batch.BatchSteps.qp_stats] is
     computed from the arrays for all states of the batch at once.
     """
 
@@ -398,7 +400,7 @@ def step_batch(controller: Controller, t: float, X: ArrayLike) -> tuple[NDArray[
 
     The same as ``[controller.step(t, x) for x in X]`` (to rounding, about
     ``1e-13``), computed with the batched assembly and the certified batch
-    solver (:mod:`stlqp.control.batchqp`, docs/batch-solver.md). States the batch solver does not
+    solver ([`stlqp.control.batchqp`][stlqp.control.batchqp], docs/batch-solver.md). States the batch solver does not
     certify (infeasible QPs, degenerate ones, active rows conditioned worse
     than ``1 / CONDITION_LIMIT``) are re-solved with ``controller.step``, in
     order, so they get exactly the single path's input and fallback
@@ -418,7 +420,7 @@ def step_batch(controller: Controller, t: float, X: ArrayLike) -> tuple[NDArray[
     U : ndarray, shape (N, m)
         Inputs.
     info : BatchInfo
-        Per-state diagnostics; ``info.step_info(i)`` is state ``i``'s :class:`StepInfo`.
+        Per-state diagnostics; ``info.step_info(i)`` is state ``i``'s [`StepInfo`][stlqp.data.runs.StepInfo].
 
     Raises
     ------
@@ -447,7 +449,7 @@ def step_with_hint(
     refresh: bool = True,
     prepared: dict[int, SharedStructure] | None = None,
 ) -> tuple[NDArray[np.float64], BatchInfo, Hint | None]:
-    """:func:`step_batch`, trying the active sets of ``hint`` first.
+    """[`step_batch`][stlqp.control.batch.step_batch], trying the active sets of ``hint`` first.
 
     Also returns the hint for a next step from states close to these (the
     most frequent active sets among up to ``_HINT_SAMPLE`` of the states), or

@@ -18,10 +18,10 @@ Goldfarb-Idnani dual active-set search. States without a certificate
 (infeasible, degenerate or ill-conditioned active rows, step cap) come back
 with ``ok`` False, for the caller to solve another way.
 
-Entry points: :func:`solve_qp_batch` (daqp's conventions) and
-:func:`solve_rows` (one-sided rows; :func:`prepare_structure` builds the
-shared part once). Why a certified answer is the optimum, the search, the
-tolerances: ``docs/batch-solver.md``.
+Entry points: [`solve_qp_batch`][stlqp.control.batchqp.solve_qp_batch] (daqp's conventions) and
+[`solve_rows`][stlqp.control.batchqp.solve_rows] (one-sided rows;
+[`prepare_structure`][stlqp.control.batchqp.prepare_structure] builds the shared part once). Why a certified answer is
+the optimum, the search, the tolerances: ``docs/batch-solver.md``.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ CONDITION_LIMIT = 1e-4
 
 
 class BatchQPSolution(NamedTuple):
-    """Result of :func:`solve_qp_batch`.
+    """Result of [`solve_qp_batch`][stlqp.control.batchqp.solve_qp_batch].
 
     Attributes
     ----------
@@ -83,7 +83,8 @@ class BatchQPSolution(NamedTuple):
 
 
 class _Certified(NamedTuple):
-    """Output of :func:`solve_rows`: optimum, active rows and their multipliers per state."""
+    """Output of [`solve_rows`][stlqp.control.batchqp.solve_rows]: optimum, active rows and their multipliers per
+    state."""
 
     z: NDArray[np.float64]  # (N, n_var), zeros where not ok
     active: NDArray[np.intp]  # (K, N) row indices, -1 for empty slots
@@ -216,7 +217,8 @@ class _ScaledRows:
 def prepare_structure(
     H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArray[np.float64], bc: NDArray[np.float64], qv: int
 ) -> SharedStructure:
-    """:class:`SharedStructure` of ``min 1/2 z'Hz + c'z`` with shared rows ``Ac z <= bc`` after ``qv`` state rows."""
+    """[`SharedStructure`][stlqp.control.batchqp.SharedStructure] of ``min 1/2 z'Hz + c'z`` with shared rows
+    ``Ac z <= bc`` after ``qv`` state rows."""
     nv = H.shape[0]
     qc = Ac.shape[0]
     hd = np.diag(H).copy()
@@ -383,7 +385,7 @@ def _dot(u: list, v: list):
 
 
 def _factor(ns: list, order: list[int], nv: int, M: int) -> tuple[list[list], list[list], NDArray[np.bool_]]:
-    """``N' = Q R`` of the rows ``ns`` taken in ``order``, by Gram-Schmidt run twice; :func:`_project`'s ``well_posed``.
+    """``N' = Q R`` of the rows ``ns`` taken in ``order``, by Gram-Schmidt run twice; `_project`'s ``well_posed``.
 
     ``Q`` has one row per factor row: ``nv`` components, floats (shared
     rows) or ``(M,)`` arrays; a dependent or zero row gets a zero ``Q`` row
@@ -465,7 +467,7 @@ def _certify(P: SharedStructure, W: NDArray[np.intp], S: _StateRows):
 
 
 def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: _StateRows):
-    """:func:`_certify` with the same active set ``rows`` for every state (dense: no gathers)."""
+    """`_certify` with the same active set ``rows`` for every state (dense: no gathers)."""
     M = S.b.shape[1]
     qv, K = P.qv, P.nv
     ns = [S.G[r] if r < qv else tuple(P.table[:, r].tolist()) for r in rows]  # (nv, M) or shared
@@ -482,9 +484,9 @@ def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: _StateRows):
 
 @dataclass(eq=False)
 class _Search:
-    """The states of a running :func:`_search`, one column each (batch axis last).
+    """The states of a running `_search`, one column each (batch axis last).
 
-    Finished columns stay (``alive`` False) until :meth:`compact` takes them out.
+    Finished columns stay (``alive`` False) until `compact` takes them out.
     """
 
     run: NDArray[np.intp]  # (M,) each column's index among the states searched
@@ -647,7 +649,7 @@ def _direction(s: _Search, gp: NDArray[np.float64]):
 
 
 def _step_lengths(s: _Search, gp, bp, rhs, rvec, empty):
-    """``(|g|^2, t_full, t_part, j_part)`` of the step along :func:`_direction`.
+    """``(|g|^2, t_full, t_part, j_part)`` of the step along `_direction`.
 
     ``t_full`` makes the new row hold with equality (``inf`` when it depends
     on the active rows or no slot is free); ``t_part`` is where the first
@@ -770,7 +772,7 @@ def solve_rows(
     states at once (dense arithmetic, no gathers); without candidates, a
     large batch first solves a sample and takes its most frequent active sets
     as candidates; the states left run the Goldfarb-Idnani search
-    (:func:`_search`), whose active sets are then certified.
+    (`_search`), whose active sets are then certified.
     """
     qv, nv, N = Av.shape
     if shared is None:
@@ -794,7 +796,8 @@ def solve_rows(
 
 
 class _Answers:
-    """The certified answers of :func:`solve_rows`, collected stage by stage (batch axis last)."""
+    """The certified answers of [`solve_rows`][stlqp.control.batchqp.solve_rows], collected stage by stage (batch axis
+    last)."""
 
     def __init__(self, nv: int, N: int) -> None:
         K = nv
@@ -908,7 +911,8 @@ def solve_qp_batch(
 
 
 def _checked(H: ArrayLike, cost: ArrayLike, A: ArrayLike):
-    """``H``, ``c``, ``A`` of :func:`solve_qp_batch` as float arrays, checked (ValueError)."""
+    """``H``, ``c``, ``A`` of [`solve_qp_batch`][stlqp.control.batchqp.solve_qp_batch] as float arrays, checked
+    (ValueError)."""
     H = np.asarray(H, dtype=float)
     c = np.asarray(cost, dtype=float).reshape(-1)
     A = np.asarray(A, dtype=float)
@@ -927,7 +931,8 @@ def _checked(H: ArrayLike, cost: ArrayLike, A: ArrayLike):
 
 
 def _one_sided_rows(A: NDArray[np.float64], bu: NDArray[np.float64], bl: NDArray[np.float64]):
-    """daqp's two-sided rows as one-sided rows ``g z <= b`` for :func:`solve_rows`: ``(Av, bv, Ac, bc, kinds)``.
+    """daqp's two-sided rows as one-sided rows ``g z <= b`` for [`solve_rows`][stlqp.control.batchqp.solve_rows]:
+    ``(Av, bv, Ac, bc, kinds)``.
 
     General rows (upper, then negated lower), then simple bounds; rows with
     infinite bounds only are dropped; rows the same in every state are shared

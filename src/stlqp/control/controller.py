@@ -2,8 +2,8 @@
 
 Given the phases of a mission (paper, Problem 2: on ``[t_i, t_{i+1})`` keep
 some sets and reach others by their deadlines), return the input of the
-phase's QP (its formulation, :mod:`stlqp.control.formulations`; its rows,
-:mod:`stlqp.control.rows`) and say what happened: which rows were active, how
+phase's QP (its formulation, [`stlqp.control.formulations`][stlqp.control.formulations]; its rows,
+[`stlqp.control.rows`][stlqp.control.rows]) and say what happened: which rows were active, how
 much slack the PT-CLF rows needed and which settling-time bound that slack
 still allows (Garg, Arabi, Panagou 2022, Lemma 1), the solver status and time.
 
@@ -57,7 +57,7 @@ class PhasePlan:
 
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
-    use one per thread); ``fast_assemble`` (:mod:`stlqp.control.rows`, ``None``
+    use one per thread); ``fast_assemble`` ([`stlqp.control.rows`][stlqp.control.rows], ``None``
     for a phase too large to compile) writes the task rows into them.
     """
 
@@ -228,14 +228,14 @@ class Controller:
         ``layout.H``, ``layout.cost``, ``layout.blower`` and ``layout.sense``
         complete it. ``A`` and ``bupper`` are the phase's scratch buffers,
         overwritten by the next call: copy them to keep them. The rows are
-        written by the phase's generated code (:mod:`stlqp.control.rows`); when a
-        value is not finite, the generic loops (:meth:`assemble_generic`) run
-        to raise the precise error.
+        written by the phase's generated code ([`stlqp.control.rows`][stlqp.control.rows]); when a
+        value is not finite, the generic loops
+        ([`assemble_generic`][stlqp.control.controller.Controller.assemble_generic]) run to raise the precise error.
         """
         return self._assemble(t, x, fast=True)
 
     def assemble_generic(self, t: float, x: ArrayLike) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
-        """:meth:`assemble` in plain floats (:func:`stlqp.control.rows.assemble_floats`, the reference of the generated code)."""
+        """[`assemble`][stlqp.control.controller.Controller.assemble] in plain floats ([`stlqp.control.rows.assemble_floats`][stlqp.control.rows.assemble_floats], the reference of the generated code)."""
         return self._assemble(t, x, fast=False)
 
     def _assemble(

@@ -204,7 +204,8 @@ def settling_time_with_slack(a1: float, a2: float, mu: float, delta: ArrayLike, 
 
 
 def _lemma1_bound(ops: Any, a1: float, a2: float, mu: float, delta: Any, start: float | None) -> Any:
-    """The bound of :func:`settling_time_with_slack` with the kernel's ``ops`` (infinite without a real ``k1``)."""
+    """The bound of [`settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack] with the kernel's
+    ``ops`` (infinite without a real ``k1``)."""
     disc = 4.0 * a1 * a2 - delta * delta
     finite = disc > 0.0
     k1 = ops.sqrt(ops.where(finite, disc, 1.0)) / (2.0 * a1)

@@ -7,8 +7,8 @@ by the gains alone. For one run and each reach row of each phase it went
 through, this module reports what still holds in continuous time: the gains'
 settling bound if the row was never relaxed; with slacks up to ``delta_max``
 the smaller of ``start + T(delta_max)`` (Lemma 1 there,
-:func:`stlqp.control.fixedtime.settling_time_with_slack`) and ``t_last + T(0)``
-after the last relaxed step; nothing after a fallback step. See
+[`stlqp.control.fixedtime.settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack]) and
+``t_last + T(0)`` after the last relaxed step; nothing after a fallback step. See
 ``docs/method.md`` (Per-run guarantees).
 """
 
@@ -97,7 +97,8 @@ def reach_guarantees(
     times: Sequence[float] | None = None,
     dt: float | None = None,
 ) -> tuple[ReachGuarantee, ...]:
-    """The :class:`ReachGuarantee` of every reach row of every phase the run visited.
+    """The [`ReachGuarantee`][stlqp.control.guarantees.ReachGuarantee] of every reach row of every phase the run
+    visited.
 
     Parameters
     ----------

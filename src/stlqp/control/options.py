@@ -21,7 +21,7 @@ class ControllerOptions:
     gains : {"tight", "paper"}
         Gain rule for a deadline (``fixedtime.gains_for_deadline``).
     formulation : str
-        A name of :mod:`stlqp.control.formulations` (``"sound"``, the default, or ``"paper"``).
+        A name of [`stlqp.control.formulations`][stlqp.control.formulations] (``"sound"``, the default, or ``"paper"``).
     cbf_gain : float
         Fixed CBF gain ``lam > 0`` of the sound formulation.
     slack_weight : float

@@ -4,9 +4,9 @@ At every control instant the controller solves, in the phase containing
 ``t``, ``min 1/2 z'Hz + c'z  s.t.  blower <= [I; A] z <= bupper`` (daqp's
 convention: the first ``len(z)`` bounds are simple bounds on ``z``) whose
 first ``m`` variables are the input ``v``. The rows and the extra variables
-are those of a formulation (:mod:`stlqp.control.formulations`, one file each);
+are those of a formulation ([`stlqp.control.formulations`][stlqp.control.formulations], one file each);
 this module holds what all share: the admissible inputs ``A_u u <= b_u``
-(paper, Problem 1), the :class:`QPLayout` of a phase, and the daqp backend
+(paper, Problem 1), the [`QPLayout`][stlqp.control.qp.QPLayout] of a phase, and the daqp backend
 (Arnstrom, Bemporad and Axehill 2022). See ``docs/method.md`` (The per-step QP).
 """
 
@@ -111,7 +111,7 @@ class QPLayout:
     Attributes
     ----------
     formulation : str
-        Name of the formulation that built it (:mod:`stlqp.control.formulations`).
+        Name of the formulation that built it ([`stlqp.control.formulations`][stlqp.control.formulations]).
     input_dim : int
         ``m``, the first ``m`` decision variables are ``v``.
     n_keep, n_reach : int
@@ -168,7 +168,7 @@ def qp_layout(
     gain_columns: NDArray[np.intp] | None = None,
     lam_columns: NDArray[np.intp] | None = None,
 ) -> QPLayout:
-    """A :class:`QPLayout` with the task rows zero and the input rows ``A_u v <= b_u`` filled in.
+    """A [`QPLayout`][stlqp.control.qp.QPLayout] with the task rows zero and the input rows ``A_u v <= b_u`` filled in.
 
     Parameters
     ----------
@@ -184,7 +184,7 @@ def qp_layout(
     settings : tuple of (str, float)
         Solver settings this structure needs.
     slack_columns, gain_columns, lam_columns : ndarray of int, optional
-        See :class:`QPLayout`.
+        See [`QPLayout`][stlqp.control.qp.QPLayout].
     """
     m = input_polytope.input_dim
     n_var = H.shape[0]
@@ -302,7 +302,7 @@ class DaqpBackend:
     """daqp, the dual active-set solver (Arnstrom, Bemporad, Axehill 2022); exact.
 
     The fastest exact solver measured for QPs of this size (docs/performance.md).
-    :meth:`workspace` keeps the fixed data of a QP structure (:class:`DaqpWorkspace`).
+    `workspace` keeps the fixed data of a QP structure ([`DaqpWorkspace`][stlqp.control.qp.DaqpWorkspace]).
     """
 
     name: str = "daqp"
@@ -317,7 +317,7 @@ class DaqpBackend:
 
 
 class DaqpWorkspace:
-    """The fixed data of one QP structure; :meth:`solve` takes the new ``A`` and ``bupper``.
+    """The fixed data of one QP structure; `solve` takes the new ``A`` and ``bupper``.
 
     Every solve is a fresh ``daqp.solve``. daqp's reusable ``Model``
     (``update`` + ``solve``, warm-started) is about 1 us cheaper, but measured

@@ -2,15 +2,15 @@
 
 At a state ``x`` each task row needs its set's ``h`` and ``dh/dx``, the Lie
 derivatives ``L_f h = dh/dx f(x)`` and ``L_g h = dh/dx g(x)`` (paper,
-Section II-A) and then the formulation's rows. :func:`task_rows` computes
-all of it with the operations of :mod:`stlqp.core.kernel`, from the sets'
-and the model's own formulas and the formulation's :meth:`rows`. From that
+Section II-A) and then the formulation's rows. [`task_rows`][stlqp.control.rows.task_rows] computes
+all of it with the operations of [`stlqp.core.kernel`][stlqp.core.kernel], from the sets'
+and the model's own formulas and the formulation's [`rows`][stlqp.control.formulations.base.Formulation.rows]. From that
 one definition come
 
-* :func:`assemble_floats`: one state in plain floats (the reference; it names
+* [`assemble_floats`][stlqp.control.rows.assemble_floats]: one state in plain floats (the reference; it names
   what is not finite);
-* :func:`assemble_arrays`: a batch of states in NumPy;
-* :func:`compile_assemble`: the controller's hot path, one generated
+* [`assemble_arrays`][stlqp.control.rows.assemble_arrays]: a batch of states in NumPy;
+* [`compile_assemble`][stlqp.control.rows.compile_assemble]: the controller's hot path, one generated
   straight-line function per phase.
 
 ``tests/test_rows.py`` checks that the three agree. See ``docs/architecture.md``
@@ -165,7 +165,7 @@ def compile_assemble(phase: PhaseRows) -> AssembleFn | None:
     The function writes the task rows at the state ``x`` (a list of floats)
     into the row buffer ``A`` and the upper bounds ``b`` and returns ``True``,
     or returns ``False`` (buffers unspecified) when a value, gradient or Lie
-    derivative is not finite, so that the caller reruns :func:`assemble_floats`
+    derivative is not finite, so that the caller reruns [`assemble_floats`][stlqp.control.rows.assemble_floats]
     for the precise error. ``None`` when the phase is too large for Python's compiler.
     """
     n = phase.system.state_dim

@@ -6,7 +6,7 @@ Problem solved
 what is wrong``, exit 2) from a bug (exit 3) without importing the heavy
 modules (SymPy, SciPy, Matplotlib) at start-up, so that ``stlqp --help`` and
 a bad option answer at once. The classes live here and are re-exported by
-:mod:`stlqp.io.spec` and :mod:`stlqp.sweep`, where they are raised.
+[`stlqp.io.spec`][stlqp.io.spec] and [`stlqp.sweep`][stlqp.sweep], where they are raised.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ __all__ = ["SpecError", "SweepInputError"]
 
 
 class SpecError(ValueError):
-    """A spec file (or dictionary) that cannot be turned into a :class:`~stlqp.io.spec.Problem`.
+    """A spec file (or dictionary) that cannot be turned into a [`Problem`][stlqp.io.spec.Problem].
 
     ``str(error)`` is one line, ``FILE: KEY: what is wrong``.
 
     Parameters
     ----------
     file : str
-        The file as given (or the ``source`` of :func:`stlqp.io.spec.parse_spec`).
+        The file as given (or the ``source`` of [`stlqp.io.spec.parse_spec`][stlqp.io.spec.parse_spec]).
     key : str
         Dotted path of the offending value, ``file`` or ``line N``.
     message : str

@@ -30,7 +30,7 @@ def json_float(value: float) -> float | str | None:
 
 
 def jsonable(obj: Any) -> Any:
-    """``obj`` with every float made JSON-safe (:func:`json_float`), recursively.
+    """``obj`` with every float made JSON-safe ([`json_float`][stlqp.core.jsonsafe.json_float]), recursively.
 
     Dicts, lists and tuples are walked; NumPy scalars and arrays become
     Python numbers and lists.

@@ -5,16 +5,16 @@ formulation's QP rows) is written once, as a Python function of its inputs
 and an *ops* object, using Python's arithmetic operators and the few
 functions below. The same function then runs on
 
-* :data:`FLOAT_OPS`: one state as Python floats (the reference, cheap for the
+* `FLOAT_OPS`: one state as Python floats (the reference, cheap for the
   few-dimensional states here);
-* :data:`ARRAY_OPS`: NumPy arrays of one batch shape (many states at once);
-* a :class:`CodeOps`: symbols whose operations *write* lines of Python, so
+* `ARRAY_OPS`: NumPy arrays of one batch shape (many states at once);
+* a [`CodeOps`][stlqp.core.kernel.CodeOps]: symbols whose operations *write* lines of Python, so
   that one run of the formula produces one straight-line function with every
-  constant inlined (the controller's hot path), compiled by :meth:`CodeOps.compile`.
+  constant inlined (the controller's hot path), compiled by [`CodeOps.compile`][stlqp.core.kernel.CodeOps.compile].
 
 Only numbers (``repr`` of finite floats) and names chosen here enter the
 generated source; objects a formula cannot inline (a user's own set, a model
-given as functions) are called through :meth:`CodeOps.call`. See
+given as functions) are called through [`CodeOps.call`][stlqp.core.kernel.CodeOps.call]. See
 ``docs/architecture.md`` ("One row kernel").
 """
 
@@ -276,7 +276,7 @@ class Sym:
 
 
 class CodeOps:
-    """The kernel's functions on :class:`Sym`: each operation appends a line to one function.
+    """The kernel's functions on [`Sym`][stlqp.core.kernel.Sym]: each operation appends a line to one function.
 
     Parameters
     ----------

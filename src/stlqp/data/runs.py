@@ -28,7 +28,7 @@ class StepInfo(NamedTuple):
         Settling-time bound that the slack still allows, per reach row.
     multipliers : ndarray
         Lagrange multiplier per task row (keep rows, then reach rows); a
-        row is active where it is nonzero (:attr:`active`).
+        row is active where it is nonzero ([`active`][stlqp.data.runs.StepInfo.active]).
     conflicting : tuple of str
         Labels of the rows that could not be met (fallback only).
     solve_time : float
@@ -79,8 +79,8 @@ class Trajectory:
         The sampling instants ``t_k``.
     steps : sequence of StepInfo
         Controller diagnostics per sampling instant: a tuple from
-        :func:`simulate`, a compact array-backed sequence
-        (:class:`stlqp.control.batch.BatchSteps`) from ``simulate_batch``.
+        [`simulate`][stlqp.sim.simulate.simulate], a compact array-backed sequence
+        ([`stlqp.control.batch.BatchSteps`][stlqp.control.batch.BatchSteps]) from ``simulate_batch``.
     dt : float
         Control period.
     wall_time : float
@@ -103,15 +103,15 @@ class Trajectory:
         """Solver counts, median and largest solve time, largest slack.
 
         From ``steps.qp_stats()`` when the steps provide it (the compact log of
-        :func:`stlqp.sim.batch.simulate_batch`, computed from its arrays), else
-        from the steps one by one (:func:`step_stats`).
+        [`stlqp.sim.batch.simulate_batch`][stlqp.sim.batch.simulate_batch], computed from its arrays), else
+        from the steps one by one ([`step_stats`][stlqp.data.runs.step_stats]).
         """
         own = getattr(self.steps, "qp_stats", None)
         return own() if own is not None else step_stats(self.steps)
 
 
 def step_stats(steps: Iterable[StepInfo]) -> QPStats:
-    """:class:`QPStats` of a sequence of controller diagnostics."""
+    """[`QPStats`][stlqp.data.runs.QPStats] of a sequence of controller diagnostics."""
     steps = list(steps)
     # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
     solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]

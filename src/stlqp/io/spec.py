@@ -1,4 +1,5 @@
-"""Spec files (TOML) to a validated :class:`Problem`; :mod:`stlqp.pipeline` builds and runs it.
+"""Spec files (TOML) to a validated [`Problem`][stlqp.io.spec.Problem]; [`stlqp.pipeline`][stlqp.pipeline] builds and
+runs it.
 
 Problem solved
 --------------
@@ -6,22 +7,22 @@ A user describes a mission in a TOML file (every key is documented in the
 spec format, docs/spec-format.md): the control-affine model
 ``x' = f(x) + g(x) u``, the input polytope ``A_u u <= b_u``, named sets
 ``{x | h(x) <= 0}``, an STL formula over the set names, the controller's
-options and the initial states to simulate. :func:`load_spec` and
-:func:`parse_spec` turn such a file into an immutable :class:`Problem` made
+options and the initial states to simulate. [`load_spec`][stlqp.io.spec.load_spec] and
+[`parse_spec`][stlqp.io.spec.parse_spec] turn such a file into an immutable [`Problem`][stlqp.io.spec.Problem] made
 of the library's own objects; they only read and check, they build no
 controller.
 
 Key points
 ----------
 * A spec file is data: it can never run code. Expressions (``f``, ``g``,
-  ``expr`` sets) go through :mod:`stlqp.core.expr`, a whitelist parser.
-* Everything wrong raises :class:`SpecError` (a ``ValueError``) whose text is
+  ``expr`` sets) go through [`stlqp.core.expr`][stlqp.core.expr], a whitelist parser.
+* Everything wrong raises [`SpecError`][stlqp.core.errors.SpecError] (a ``ValueError``) whose text is
   one line ``FILE: KEY: what is wrong``, ``KEY`` being the dotted path of the
   offending value (``file`` for an unreadable file, ``line N`` for bad TOML);
   unknown keys are refused with the closest known key suggested.
-* Every default lives in :data:`DEFAULTS` (:mod:`stlqp.io.spec_format`).
-* The value checks are in :mod:`stlqp.io.spec_reader`, the ``[sets]``
-  section in :mod:`stlqp.io.spec_sets`.
+* Every default lives in `DEFAULTS` ([`stlqp.io.spec_format`][stlqp.io.spec_format]).
+* The value checks are in [`stlqp.io.spec_reader`][stlqp.io.spec_reader], the ``[sets]``
+  section in [`stlqp.io.spec_sets`][stlqp.io.spec_sets].
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ class Problem:
     name : str
         ``name`` of the spec (default: the file stem).
     source : str
-        The file it was read from (as given), or the ``source`` of :func:`parse_spec`.
+        The file it was read from (as given), or the ``source`` of [`parse_spec`][stlqp.io.spec.parse_spec].
     system : ControlAffine
         The model.
     state_names, input_names : tuple of str
@@ -130,7 +131,7 @@ class Problem:
         The box when the limits were given as ``box``.
     bridging : {"auto", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
-        straight way is blocked (:mod:`stlqp.plan.planning`), per initial state.
+        straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
     """
 
     name: str
@@ -170,7 +171,7 @@ class Problem:
         return out
 
     def check_x0(self, x0: ArrayLike, key: str = "x0") -> tuple[float, ...]:
-        """``x0`` as a tuple of floats, or :class:`SpecError` (wrong length, not finite)."""
+        """``x0`` as a tuple of floats, or [`SpecError`][stlqp.core.errors.SpecError] (wrong length, not finite)."""
         arr = np.asarray(x0, dtype=float).reshape(-1)
         if arr.shape[0] != self.state_dim:
             raise SpecError(
@@ -255,14 +256,14 @@ def _toml(raw: bytes, source: str) -> dict[str, Any]:
 
 
 def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name: str | None = None) -> Problem:
-    """Validate a spec given as a dictionary (what :func:`tomllib.loads` returns).
+    """Validate a spec given as a dictionary (what `tomllib.loads` returns).
 
     Parameters
     ----------
     data : mapping
         The spec's tables and values.
     source : str, default "<spec>"
-        Name used as ``FILE`` in error messages and as :attr:`Problem.source`.
+        Name used as ``FILE`` in error messages and as `Problem.source`.
     default_name : str, optional
         ``name`` when the spec gives none (default: ``source``).
 
@@ -273,7 +274,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     Raises
     ------
     SpecError
-        As :func:`load_spec`.
+        As [`load_spec`][stlqp.io.spec.load_spec].
     """
     r = Reader(source)
     data = dict(r.table(data, ""))
@@ -539,8 +540,8 @@ def simulation_size_problem(t_final: float, dt: float, substeps: int) -> str | N
     Returns
     -------
     str or None
-        The message (more than :data:`MAX_SUBSTEPS` substeps or
-        :data:`MAX_CONTROL_STEPS` control steps), or ``None`` for a run of
+        The message (more than `MAX_SUBSTEPS` substeps or
+        `MAX_CONTROL_STEPS` control steps), or ``None`` for a run of
         acceptable size.
     """
     if substeps > MAX_SUBSTEPS:
@@ -563,10 +564,10 @@ def _check_run_size(r: Reader, dt: float, t_final: float, substeps: int) -> None
 
 
 def default_t_final(formula: Formula) -> float:
-    """The formula's last finite breakpoint plus :data:`T_FINAL_PAD`.
+    """The formula's last finite breakpoint plus `T_FINAL_PAD`.
 
     Breakpoints are 0 and every finite bound of the intervals of the
-    top-level conjuncts (the phase boundaries of :mod:`stlqp.logic.schedule`).
+    top-level conjuncts (the phase boundaries of [`stlqp.logic.schedule`][stlqp.logic.schedule]).
 
     Parameters
     ----------

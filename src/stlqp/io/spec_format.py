@@ -4,9 +4,9 @@ Problem solved
 --------------
 The spec format (docs/spec-format.md) lists every default, the ready models
 of ``system.model`` and the kinds of ``[sets.NAME]``; the reader
-(:mod:`stlqp.io.spec`, :mod:`stlqp.io.spec_sets`) and the command line need
+([`stlqp.io.spec`][stlqp.io.spec], [`stlqp.io.spec_sets`][stlqp.io.spec_sets]) and the command line need
 the same lists. They live here once, with no dependency on the rest of the
-reader, and :mod:`stlqp.io.spec` re-exports them.
+reader, and [`stlqp.io.spec`][stlqp.io.spec] re-exports them.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ __all__ = ["DEFAULTS", "MODELS", "SET_KINDS", "T_FINAL_PAD"]
 
 #: Every default of the spec format, by dotted key. ``simulation.t_final``
 #: has no fixed value: it is the formula's last finite breakpoint (the
-#: largest finite interval bound, or 0) plus :data:`T_FINAL_PAD` seconds.
+#: largest finite interval bound, or 0) plus `T_FINAL_PAD` seconds.
 DEFAULTS: Mapping[str, Any] = MappingProxyType(
     {
         "name": "the file name without its extension",

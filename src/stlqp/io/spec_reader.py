@@ -5,8 +5,8 @@ Problem solved
 Every table of a spec file (docs/spec-format.md, "Errors") is checked with
 the same few questions: is it a table, are its keys known, is this a
 string, a finite number, a list of numbers of the right length, a matrix,
-a list of declarable names? :class:`Reader` answers them and raises
-:class:`~stlqp.core.errors.SpecError` naming the file and the dotted key of
+a list of declarable names? [`Reader`][stlqp.io.spec_reader.Reader] answers them and raises
+[`SpecError`][stlqp.core.errors.SpecError] naming the file and the dotted key of
 the offending value (``[i]`` for list entries), with the closest known key
 suggested for a typo. The helpers build those keys and texts.
 """
@@ -88,7 +88,7 @@ def first_nonfinite(value: object, key: str) -> tuple[str, float] | None:
 
 
 class Reader:
-    """Validation helpers that raise :class:`SpecError` naming the file and key.
+    """Validation helpers that raise [`SpecError`][stlqp.core.errors.SpecError] naming the file and key.
 
     Parameters
     ----------
@@ -104,7 +104,7 @@ class Reader:
         raise SpecError(self.source, key or "(top level)", message)
 
     def expression_error(self, exc: ExpressionError, key: str) -> NoReturn:
-        """Raise the :class:`SpecError` of an expression refused under the prefix ``key``."""
+        """Raise the [`SpecError`][stlqp.core.errors.SpecError] of an expression refused under the prefix ``key``."""
         text = str(exc)
         # ExpressionError texts start with the ``where`` prefix given by us.
         if text.startswith(key):
@@ -215,7 +215,8 @@ class Reader:
         return np.array(rows, dtype=float)
 
     def names(self, value: object, key: str) -> tuple[str, ...]:
-        """A non-empty list of names that expressions may use (:func:`stlqp.core.expr.make_symbols`)."""
+        """A non-empty list of names that expressions may use
+        ([`stlqp.core.expr.make_symbols`][stlqp.core.expr.make_symbols])."""
         if not isinstance(value, list):
             self.fail(key, f"must be a list of names (strings), got {kind_name(value)}")
         if not value:

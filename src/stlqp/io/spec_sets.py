@@ -2,14 +2,14 @@
 
 Problem solved
 --------------
-Each ``[sets.NAME]`` table gives exactly one kind (:data:`SET_KINDS`, the
+Each ``[sets.NAME]`` table gives exactly one kind (`SET_KINDS`, the
 spec format, docs/spec-format.md): a primitive (``ball``, ``ellipse``,
 ``norm_ball``, ``box``, ``halfspace``, ``polytope``, ``expr``) or a
 reference to other sets (``outside = "NAME"``, ``all_of = [...]``).
-:func:`read_sets` checks the names and fields, builds the primitives, then
+[`read_sets`][stlqp.io.spec_sets.read_sets] checks the names and fields, builds the primitives, then
 resolves the references in any order, refusing unknown names, cycles and
-chains deeper than :data:`MAX_REFERENCE_DEPTH`. Errors are
-:class:`~stlqp.core.errors.SpecError` lines naming the key.
+chains deeper than `MAX_REFERENCE_DEPTH`. Errors are
+[`SpecError`][stlqp.core.errors.SpecError] lines naming the key.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ clear error, and offers the ready models the paper uses: a single integrator
 of any dimension (scenarios 2 and 3) and the unstable nonlinear system of
 scenario 1.
 
-The functions ``f`` and ``g`` of a :class:`ControlAffine` accept a state of
+The functions ``f`` and ``g`` of a [`ControlAffine`][stlqp.models.dynamics.ControlAffine] accept a state of
 shape ``(n,)``. When ``vectorized`` is true they also accept a batch
 ``(..., n)`` and return ``(..., n)`` and ``(..., n, m)``; otherwise the
 batched helpers loop. Conventions (the input polytope ``A_u u <= b_u``, the
@@ -113,13 +113,14 @@ class ControlAffine:
         )
 
     def vector_field(self, ops: Any, x: list[Any]) -> tuple[list[Any] | None, list[list[Any]] | None]:
-        """``f(x)`` and ``g(x)`` with the kernel's operations (:mod:`stlqp.core.kernel`).
+        """``f(x)`` and ``g(x)`` with the kernel's operations ([`stlqp.core.kernel`][stlqp.core.kernel]).
 
         ``None`` for ``f`` when the model is drift-free (``L_f h = 0``) and for
         ``g`` when it is the identity (``L_g h = dh/dx``). A linear model's
         matrices enter as constants (inlined by generated code, exact zeros
-        skipped); other models are called through :meth:`field_floats` for
-        one state and :meth:`drift` / :meth:`input_matrix` for a batch.
+        skipped); other models are called through [`field_floats`][stlqp.models.dynamics.ControlAffine.field_floats] for
+        one state and [`drift`][stlqp.models.dynamics.ControlAffine.drift] /
+        [`input_matrix`][stlqp.models.dynamics.ControlAffine.input_matrix] for a batch.
         """
         if self._linear_lists is not None:
             A, B = self._linear_lists

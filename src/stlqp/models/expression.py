@@ -4,9 +4,9 @@ Problem solved
 --------------
 A spec file may give its model as expressions, ``f = ["-y", "x"]`` and
 ``g = [["1"], ["0"]]`` (the ``[system]`` table of the spec format,
-docs/spec-format.md). :func:`expression_model` compiles them with
-:mod:`stlqp.core.expr` (a whitelist parser, never ``eval``) into a
-:class:`~stlqp.models.dynamics.ControlAffine`.
+docs/spec-format.md). [`expression_model`][stlqp.models.expression.expression_model] compiles them with
+[`stlqp.core.expr`][stlqp.core.expr] (a whitelist parser, never ``eval``) into a
+[`ControlAffine`][stlqp.models.dynamics.ControlAffine].
 
 Key points
 ----------
@@ -15,7 +15,7 @@ Key points
 * A model with ``f(x) = A x`` and a constant ``g = B`` is recognised
   symbolically and carries ``linear = (A, B)``, which the simulator
   integrates exactly under a held input.
-* Every error is an :class:`ExpressionModelError` that names the offending
+* Every error is an [`ExpressionModelError`][stlqp.models.expression.ExpressionModelError] that names the offending
   entry (``system.f[0]``, ``system.g[1][0]``) or the model as a whole.
 """
 
@@ -78,7 +78,8 @@ def _refused(exc: ExpressionError, key: str) -> ExpressionModelError:
 
 
 def _compiled(compile_: Callable[..., Compiled], texts: Any, state: tuple[str, ...], key: str) -> Compiled:
-    """``compile_(texts, state, key)``, an :class:`ExpressionModelError` for an expression refused."""
+    """``compile_(texts, state, key)``, an [`ExpressionModelError`][stlqp.models.expression.ExpressionModelError] for an
+    expression refused."""
     try:
         return compile_(texts, state, key)
     except ExpressionError as exc:
@@ -153,10 +154,10 @@ def expression_model(
     Raises
     ------
     ExpressionModelError
-        For an expression refused by :mod:`stlqp.core.expr` (key
+        For an expression refused by [`stlqp.core.expr`][stlqp.core.expr] (key
         ``WHERE.f[i]`` or ``WHERE.g[i][j]``), a ``g`` without one column per
         input (key ``WHERE.g``), or compiled functions that do not make a
-        valid :class:`~stlqp.models.dynamics.ControlAffine` (key ``WHERE``).
+        valid [`ControlAffine`][stlqp.models.dynamics.ControlAffine] (key ``WHERE``).
     """
     state = tuple(state_names)
     f_key, g_key = _dotted(where, "f"), _dotted(where, "g")

@@ -2,7 +2,7 @@ r"""Collision-free grid paths that keep a required depth in a safe set (step 1 o
 
 Problem solved
 --------------
-:func:`stlqp.plan.bridging.plan_bridge` needs a polyline from a start point
+[`stlqp.plan.bridging.plan_bridge`][stlqp.plan.bridging.plan_bridge] needs a polyline from a start point
 to a goal point along which the depth ``-h_safe`` of the safe set stays at
 least a required value ``D``, and the largest ``D`` for which one exists
 (the *bottleneck* depth).
@@ -232,7 +232,7 @@ class SearchGrid:
         safe : Set
             The safe region.
         nodes, node_depth, spacing, shape
-            The grid (:func:`grid_points`) and ``-h_safe`` at its nodes.
+            The grid ([`grid_points`][stlqp.plan.gridsearch.grid_points]) and ``-h_safe`` at its nodes.
         ends : (ndarray, float, ndarray, float)
             ``(start, start_depth, goal, goal_depth)``.
         clearance : float
@@ -359,7 +359,7 @@ class SearchGrid:
         Parameters
         ----------
         required : float
-            The depth ``D`` (relaxed near the ends, :meth:`threshold`).
+            The depth ``D`` (relaxed near the ends, [`threshold`][stlqp.plan.gridsearch.SearchGrid.threshold]).
 
         Returns
         -------

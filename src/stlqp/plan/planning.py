@@ -6,7 +6,7 @@ A CLF-CBF QP drives the state straight at its target and can stall against
 an obstacle in the way: the obstacle's barrier row and the target's PT-CLF
 row cancel on the obstacle's boundary (shown in ``tests/test_bridging.py``:
 a start on the axis of a disk obstacle, or behind a wall).
-:mod:`stlqp.plan.bridging` plans a chain of balls around the obstacle; this
+[`stlqp.plan.bridging`][stlqp.plan.bridging] plans a chain of balls around the obstacle; this
 module decides *where* a chain is needed and splices its phases into a schedule.
 
 Key idea
@@ -16,10 +16,10 @@ Panagou, CDC 2019, Theorem 5) is *blocked* when the straight segment from its
 start point (``x0``, or the deepest point of the previous target) to the
 deepest point of its target comes closer than ``clearance`` to the boundary
 of what the phase keeps. A blocked phase is replaced by the chain's phases
-(:meth:`stlqp.plan.bridging.Bridge.phases`), the last one reaching the
+([`stlqp.plan.bridging.Bridge.phases`][stlqp.plan.bridging.Bridge.phases]), the last one reaching the
 phase's own target by its deadline; every other phase is left as it is, so a
 problem without obstacles gets exactly the schedule of
-:func:`stlqp.logic.schedule.build_schedule`.
+[`stlqp.logic.schedule.build_schedule`][stlqp.logic.schedule.build_schedule].
 
 The rule in full: ``docs/bridging.md`` (Where a chain is needed); see docs/method.md (Bridging).
 """
@@ -92,7 +92,8 @@ def segment_clearance(region: Set, start: ArrayLike, end: ArrayLike, samples: in
 
 
 def _deepest_point(region: Set) -> NDArray[np.float64]:
-    """The region's centre when it lies inside, else the deepest point :func:`intersection_depth` finds."""
+    """The region's centre when it lies inside, else the deepest point
+    [`intersection_depth`][stlqp.logic.schedule.intersection_depth] finds."""
     centre = getattr(region, "center", None)
     if centre is not None and float(region.value(np.asarray(centre, float))) < 0:
         return np.asarray(centre, float)
@@ -113,7 +114,7 @@ def _kept_region(phase: Phase) -> Set:
 def _bridge_target(task: ReachTask) -> Set:
     """The set the chain ends in: the exact goal when it is smooth, else the task's smooth target.
 
-    :meth:`stlqp.plan.bridging.Bridge.phases` tightens the chain's last set by
+    [`stlqp.plan.bridging.Bridge.phases`][stlqp.plan.bridging.Bridge.phases] tightens the chain's last set by
     the margin itself, so the exact goal is preferred to the already tightened target.
     """
     return task.goal if task.goal is not None and task.goal.smooth else task.target
@@ -132,7 +133,7 @@ def plan_phases(
     Parameters
     ----------
     schedule : Schedule
-        From :func:`stlqp.logic.schedule.build_schedule`.
+        From [`stlqp.logic.schedule.build_schedule`][stlqp.logic.schedule.build_schedule].
     x0 : array_like
         Initial state (the first reach phase starts from it).
     input_limits : InputPolytope, optional
@@ -150,7 +151,8 @@ def plan_phases(
     Raises
     ------
     BridgeError
-        When a blocked phase admits no chain (from :func:`stlqp.plan.bridging.plan_bridge`).
+        When a blocked phase admits no chain (from
+        [`stlqp.plan.bridging.plan_bridge`][stlqp.plan.bridging.plan_bridge]).
     """
     phases: list[Phase] = []
     bridges: list[tuple[int, Bridge]] = []

@@ -4,7 +4,7 @@ Problem solved
 --------------
 A spec file may describe a set by its function, ``expr = "x**2 + y**2 - 1"``
 (the ``expr`` kind of the spec format, docs/spec-format.md).
-:class:`ExpressionSet` compiles the text with :mod:`stlqp.core.expr` (a
+[`ExpressionSet`][stlqp.sets.expression.ExpressionSet] compiles the text with [`stlqp.core.expr`][stlqp.core.expr] (a
 whitelist parser, never ``eval``) into ``h`` and its exact symbolic gradient.
 
 Key points
@@ -37,7 +37,7 @@ class ExpressionSet(Set):
     """The set ``{x | h(x) <= 0}`` of a spec's ``expr = "..."``.
 
     ``h`` and its gradient are compiled by
-    :func:`stlqp.core.expr.compile_scalar_with_gradient` (exact symbolic
+    [`stlqp.core.expr.compile_scalar_with_gradient`][stlqp.core.expr.compile_scalar_with_gradient] (exact symbolic
     derivative). Unlike the other kinds, **this** ``h`` **is not
     distance-like** in general: ``h = x**2 + y**2 - 1`` is ``3`` at distance
     1 from the unit circle. Margins (``controller.margin``) and the verified
@@ -50,7 +50,7 @@ class ExpressionSet(Set):
     Where the derivative is ``0/0`` at a point where ``h`` is finite (the
     centre of ``sqrt(x**2 + y**2) - 1``, a single point where ``h`` is not
     differentiable), the gradient entry is taken as 0, as
-    :class:`~stlqp.sets.smooth.Ball` does at its centre; an infinite derivative is
+    [`Ball`][stlqp.sets.smooth.Ball] does at its centre; an infinite derivative is
     kept (and refused by the controller).
 
     Parameters

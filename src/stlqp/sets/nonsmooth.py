@@ -9,16 +9,16 @@ paper's 1-norm ball of radius 2 cannot contain the targets) with the unit
 disk cut out, and the diamond targets ``C_i = {|x - c_i|_1 <= 0.5}``. Their
 ``h`` has kinks, so they are flagged ``smooth = False``; the controller
 replaces them by the smooth inner approximations of
-:mod:`stlqp.sets.smoothing`, the verifier uses the classes below.
+[`stlqp.sets.smoothing`][stlqp.sets.smoothing], the verifier uses the classes below.
 
 Every ``h`` here is distance-like (``|h(x)|`` never exceeds the Euclidean
 distance to the boundary), proved in each class docstring: exact signed
-distance for :class:`NormBall` (``p`` in 1, 2, inf) and :class:`Box`;
+distance for [`NormBall`][stlqp.sets.nonsmooth.NormBall] (``p`` in 1, 2, inf) and [`Box`][stlqp.sets.nonsmooth.Box];
 ``h = max_i (a_i.x - b_i)/|a_i|``, exact inside and a lower bound outside,
-for :class:`Polytope` ``{A x <= b}``; ``h = max_j h_j`` for
-:class:`Intersection`. Complements are :class:`stlqp.sets.base.Complement`.
-``gradient`` returns a subgradient (that of the active piece), so that code
-that asks still works; these sets are meant for verification, not for
+for [`Polytope`][stlqp.sets.nonsmooth.Polytope] ``{A x <= b}``; ``h = max_j h_j`` for
+[`Intersection`][stlqp.sets.nonsmooth.Intersection]. Complements are
+[`stlqp.sets.base.Complement`][stlqp.sets.base.Complement]. ``gradient`` returns a subgradient (that of the active
+piece), so that code that asks still works; these sets are meant for verification, not for
 CBF/CLF rows. See ``docs/method.md``, "Non-smooth sets and smooth inner
 approximations".
 """
@@ -128,18 +128,18 @@ class NormBall(Set):
     inside), so ``|h|`` equals the distance and ``-h`` is an exact margin.
     With ``d = x - center`` and ``r = radius``:
 
-    * ``p = 2``: ``h = |d|_2 - r``. This is :class:`stlqp.sets.smooth.Ball`, and like
+    * ``p = 2``: ``h = |d|_2 - r``. This is [`stlqp.sets.smooth.Ball`][stlqp.sets.smooth.Ball], and like
       it the set is flagged smooth (gradient 0 at the centre).
     * ``p = inf`` (a cube of half-width ``r``): with ``q = |d| - r``
       componentwise, ``h = |max(q, 0)|_2 + min(max_j q_j, 0)``. Inside, the cube
       is the polytope ``{+-d_j <= r}`` with unit normals, where
-      :class:`Polytope` proves ``-max_j q_j`` is the exact distance to the
+      [`Polytope`][stlqp.sets.nonsmooth.Polytope] proves ``-max_j q_j`` is the exact distance to the
       boundary. Outside, the nearest point of a box is the coordinatewise clip
       (the squared distance separates over coordinates), at distance
       ``|max(q, 0)|_2``.
     * ``p = 1`` (a cross-polytope): inside, ``h = (|d|_1 - r)/sqrt(n)``. The
       1-ball is the polytope ``{s.d <= r, s in {-1, 1}^n}`` whose rows have
-      norm ``sqrt(n)``, so by :class:`Polytope` this is the exact distance
+      norm ``sqrt(n)``, so by [`Polytope`][stlqp.sets.nonsmooth.Polytope] this is the exact distance
       inside, ``max_s (s.d - r)/sqrt(n)``. Outside, ``h = |d - P(d)|_2`` with
       ``P`` the Euclidean projection onto the 1-ball, computed exactly by the
       sort-and-threshold algorithm of Held, Wolfe and Crowder (1974) and
@@ -262,10 +262,10 @@ class Box(Set):
 
     With ``c = (lower + upper)/2``, ``r = (upper - lower)/2``, ``d = x - c`` and
     ``q = |d| - r``: ``h = |max(q, 0)|_2 + min(max_j q_j, 0)``. Proof as for the
-    infinity-norm :class:`NormBall` (which is the box with equal half-widths):
+    infinity-norm [`NormBall`][stlqp.sets.nonsmooth.NormBall] (which is the box with equal half-widths):
     inside, the box is the polytope ``{+-(x_j - c_j) <= r_j}`` with unit
     normals, where ``-max_j q_j`` is the exact distance to the boundary
-    (:class:`Polytope`); outside, the nearest point is ``clip(x, lower,
+    ([`Polytope`][stlqp.sets.nonsmooth.Polytope]); outside, the nearest point is ``clip(x, lower,
     upper)``, at distance ``|max(q, 0)|_2``.
 
     ``lower == upper`` in some coordinates is allowed (a flat box, no
@@ -353,7 +353,7 @@ class Polytope(Set):
 
     Notes
     -----
-    Emptiness and boundedness are not checked (:meth:`bounding_box` returns
+    Emptiness and boundedness are not checked (`bounding_box` returns
     ``None`` for both). The subgradient is the unit normal of the most
     violated (or least slack) row.
     """

@@ -14,11 +14,11 @@ Conventions (``docs/method.md``, "Conventions")
 * ``h`` is scaled to be *distance-like*: ``|h(x)|`` never exceeds the
   Euclidean distance from ``x`` to the boundary of the set, and equals it for
   balls and half-spaces. Hence ``h(x) <= -m`` guarantees that ``x`` lies at
-  least ``m`` inside, which is what makes :meth:`Set.tightened` sound, and the
+  least ``m`` inside, which is what makes [`Set.tightened`][stlqp.sets.base.Set.tightened] sound, and the
   robustness ``-h`` reported by the verifier is a guaranteed margin.
 
 Every concrete set is a frozen dataclass; adding a kind of set means adding
-one class that implements :meth:`Set.value` and :meth:`Set.gradient`.
+one class that implements [`Set.value`][stlqp.sets.base.Set.value] and [`Set.gradient`][stlqp.sets.base.Set.gradient].
 """
 
 from __future__ import annotations

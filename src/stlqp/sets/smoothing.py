@@ -6,15 +6,15 @@ The CLF and CBF rows of the controller need a continuously differentiable
 ``h``; the sets of scenario 3 of Garg and Panagou (CDC 2019) are not smooth:
 the square ``|x|_inf <= 2`` with the unit disk removed, and the diamonds
 ``|x - c_i|_1 <= 0.5``. Given an exact set ``E = {h_E <= 0}`` (the classes of
-:mod:`stlqp.sets.nonsmooth`, intersections, complements and tightenings of
-them, and any smooth :class:`stlqp.sets.base.Set`), :func:`smooth_inner`
+[`stlqp.sets.nonsmooth`][stlqp.sets.nonsmooth], intersections, complements and tightenings of
+them, and any smooth [`stlqp.sets.base.Set`][stlqp.sets.base.Set]), [`smooth_inner`][stlqp.sets.smoothing.smooth_inner]
 builds a ``C^1`` function ``h~`` with, for every ``x``:
 
 * **inclusion**: ``h~(x) <= 0  =>  h_E(x) <= h~(x)``, so a margin reached in
   the smooth set is a margin in the exact set;
 * **gap**: ``h_E(x) <= -gap  =>  h~(x) <= 0``, with the reported ``gap``;
 * **1-Lipschitz**: ``|grad h~| <= 1`` when the smooth parts are (so ``h~``
-  is distance-like, as in :mod:`stlqp.sets.smooth`).
+  is distance-like, as in [`stlqp.sets.smooth`][stlqp.sets.smooth]).
 
 The tool is the soft maximum of facet distances or parts (log-sum-exp;
 Boyd and Vandenberghe, *Convex Optimization*, 2004, Sec. 3.1.5):
@@ -73,7 +73,7 @@ def _finite(value: float, name: str) -> float:
 def soft_maximum(ops, values, gradients, k: float, shift: float):
     """``(1/k) log sum_j exp(k v_j) - shift`` and its gradient ``sum_j w_j grad_j`` (softmax weights ``w``).
 
-    Written once with the kernel's operations (:mod:`stlqp.core.kernel`); the
+    Written once with the kernel's operations ([`stlqp.core.kernel`][stlqp.core.kernel]); the
     largest value is subtracted before the exponentials, so nothing overflows.
     """
     top = ops.maximum(values)
@@ -495,15 +495,15 @@ def smooth_inner(
     Parameters
     ----------
     set_ : Set
-        The exact set: a smooth :class:`~stlqp.sets.base.Set` (returned as is), a
-        :class:`~stlqp.sets.nonsmooth.NormBall`, :class:`~stlqp.sets.nonsmooth.Box`,
-        :class:`~stlqp.sets.nonsmooth.Polytope`,
-        :class:`~stlqp.sets.nonsmooth.Intersection`,
-        :class:`~stlqp.sets.base.Complement` or :class:`~stlqp.sets.base.Tightened`
+        The exact set: a smooth [`Set`][stlqp.sets.base.Set] (returned as is), a
+        [`NormBall`][stlqp.sets.nonsmooth.NormBall], [`Box`][stlqp.sets.nonsmooth.Box],
+        [`Polytope`][stlqp.sets.nonsmooth.Polytope],
+        [`Intersection`][stlqp.sets.nonsmooth.Intersection],
+        [`Complement`][stlqp.sets.base.Complement] or [`Tightened`][stlqp.sets.base.Tightened]
         (margin ``>= 0``) built from these.
     tightness : float, optional
         Soft-max sharpness ``k > 0`` in 1 / state unit; default
-        :data:`DEFAULT_TIGHTNESS`. The gap bound scales as ``1/k``.
+        `DEFAULT_TIGHTNESS`. The gap bound scales as ``1/k``.
     samples : int, default 10000
         Number of random states used to measure the gap (0: skip).
     seed : int, default 0

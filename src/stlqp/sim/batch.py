@@ -28,7 +28,8 @@ def _batch_loop(
     us: NDArray[np.float64],
     infos: list[BatchInfo],
 ) -> NDArray[np.float64]:
-    """The closed loop of :func:`simulate_batch`: fills ``xs``, ``us``, ``infos``; returns the last states."""
+    """The closed loop of [`simulate_batch`][stlqp.sim.batch.simulate_batch]: fills ``xs``, ``us``, ``infos``; returns
+    the last states."""
     dt = h * substeps
     if system.linear is not None:
         phi, gamma = zoh_matrices(system, h)
@@ -76,15 +77,15 @@ def simulate_batch(
     substeps: int = 4,
     t0: float = 0.0,
 ) -> list[Trajectory]:
-    """:func:`stlqp.sim.simulate.simulate` from every row of ``X0``, all stepped together.
+    """[`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate] from every row of ``X0``, all stepped together.
 
-    One :func:`step_batch` per control instant, the input held over the
+    One [`step_batch`][stlqp.control.batch.step_batch] per control instant, the input held over the
     period, the plant integrated by RK4 with ``substeps`` steps (vectorised
     ``f`` and ``g`` over the batch) or, for linear models, exactly with the
     zero-order-hold matrices ``simulate`` uses. Each control instant first
     tries the active sets most common at the previous one (states move
     little in a period), which only changes the speed: every answer is
-    certified as in :func:`step_batch`. The trajectories equal those of
+    certified as in [`step_batch`][stlqp.control.batch.step_batch]. The trajectories equal those of
     ``simulate`` run one by one, to rounding (see the module docstring on
     sensitive controllers).
 
@@ -107,7 +108,7 @@ def simulate_batch(
     Returns
     -------
     list of Trajectory
-        One per initial state, with ``steps`` a :class:`BatchSteps` (the
+        One per initial state, with ``steps`` a [`BatchSteps`][stlqp.control.batch.BatchSteps] (the
         ``StepInfo`` per control instant, read from the batch's arrays) and
         ``wall_time`` the batch's wall time divided by ``N``.
 

@@ -2,10 +2,10 @@
 
 The sampled-data loop holds ``u_k`` over ``[t_k, t_k + dt)`` (zero-order
 hold) and integrates the plant between samples: by the classical fourth-order
-Runge-Kutta method (:func:`rk4`, written once and run on NumPy arrays, on
+Runge-Kutta method ([`rk4`][stlqp.sim.integrate.rk4], written once and run on NumPy arrays, on
 lists of floats and on batches of states), exactly for linear models
-(:func:`zoh_matrices`, Van Loan 1978), or for validation by SciPy's adaptive
-DOP853 (:func:`adaptive_hold`). See ``docs/method.md`` (Sampled-data loop).
+([`zoh_matrices`][stlqp.sim.integrate.zoh_matrices], Van Loan 1978), or for validation by SciPy's adaptive
+DOP853 ([`adaptive_hold`][stlqp.sim.integrate.adaptive_hold]). See ``docs/method.md`` (Sampled-data loop).
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ def rk4(rhs: Callable[[Any], Any], x: Any, h: float, substeps: int, combine: Com
 
     ``k1 = F(x)``, ``k2 = F(x + h/2 k1)``, ``k3 = F(x + h/2 k2)``, ``k4 = F(x + h k3)``,
     ``x+ = x + h/6 (k1 + 2 k2 + 2 k3 + k4)``; ``combine`` does the vector
-    arithmetic (:func:`combine_arrays` or :func:`combine_lists`), so the same
-    steps serve one state, a batch and plain floats.
+    arithmetic ([`combine_arrays`][stlqp.sim.integrate.combine_arrays] or
+    [`combine_lists`][stlqp.sim.integrate.combine_lists]), so the same steps serve one state, a batch and plain floats.
     """
     half, sixth = 0.5 * h, h / 6.0
     for _ in range(substeps):
@@ -52,7 +52,8 @@ def combine_arrays(x: NDArray, scale: float, ks: Sequence[NDArray], weights: Seq
 
 
 def combine_lists(x: list[float], scale: float, ks: Sequence[list[float]], weights: Sequence[float]) -> list[float]:
-    """``x + scale * (w_1 k_1 + ...)`` on lists of floats (same order of operations as :func:`combine_arrays`)."""
+    """``x + scale * (w_1 k_1 + ...)`` on lists of floats (same order of operations as
+    [`combine_arrays`][stlqp.sim.integrate.combine_arrays])."""
     out = []
     for i, xi in enumerate(x):
         total = ks[0][i] if weights[0] == 1.0 else weights[0] * ks[0][i]
@@ -70,7 +71,7 @@ def rk4_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: 
 
 
 def rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
-    """:func:`rk4_hold` in plain floats through ``system.fg_list`` (the same steps).
+    """[`rk4_hold`][stlqp.sim.integrate.rk4_hold] in plain floats through ``system.fg_list`` (the same steps).
 
     For few-dimensional models that provide ``fg_list`` one NumPy evaluation
     of ``f`` and ``g`` costs more than the whole right-hand side in floats.
@@ -102,7 +103,7 @@ def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
 
 
 def adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
-    """:func:`rk4_hold` by SciPy's adaptive DOP853 at tight tolerances (for validation)."""
+    """[`rk4_hold`][stlqp.sim.integrate.rk4_hold] by SciPy's adaptive DOP853 at tight tolerances (for validation)."""
     from scipy.integrate import solve_ivp
 
     dt = h * substeps

@@ -4,7 +4,7 @@ The paper's guarantees are for continuous time; a real controller computes
 ``u_k = k(t_k, x(t_k))`` every ``dt`` and holds it until the next sample.
 This module simulates exactly that: the input is held over ``[t_k, t_k + dt)``
 and the plant ``x' = f(x) + g(x) u_k`` is integrated between samples
-(:mod:`stlqp.sim.integrate`: RK4 with ``substeps`` steps per period, exact
+([`stlqp.sim.integrate`][stlqp.sim.integrate]: RK4 with ``substeps`` steps per period, exact
 for linear models, or adaptive DOP853 for validation). The states at the
 substeps are kept, so that the verifier sees excursions between samples.
 See ``docs/method.md`` (Sampled data).
@@ -139,7 +139,8 @@ def no_gc_pauses():
 
 
 def _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info) -> None:
-    """The sampled-data loop of :func:`simulate`: fills ``xs``, ``us`` and ``steps`` in place."""
+    """The sampled-data loop of [`simulate`][stlqp.sim.simulate.simulate]: fills ``xs``, ``us`` and ``steps`` in
+    place."""
     m = system.input_dim
     dt = h * substeps
     for k in range(control_times.shape[0]):
@@ -169,7 +170,8 @@ def simulate_many(
     progress: Callable[[int, int], None] | None = None,
     **kwargs,
 ) -> list[Trajectory]:
-    """:func:`simulate` from each initial state in turn; ``progress(done, total)`` after each."""
+    """[`simulate`][stlqp.sim.simulate.simulate] from each initial state in turn; ``progress(done, total)`` after
+    each."""
     out = []
     total = len(initial_states)
     for i, x0 in enumerate(initial_states):

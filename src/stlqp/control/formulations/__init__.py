@@ -1,7 +1,7 @@
 """The QP formulations, by name: ``sound`` (the default) and ``paper`` (the paper's QP verbatim).
 
-Each formulation is one file implementing :class:`~stlqp.control.formulations.base.Formulation`;
-:func:`get` looks one up by its name and refuses an unknown name. Adding a
+Each formulation is one file implementing [`Formulation`][stlqp.control.formulations.base.Formulation];
+[`get`][stlqp.control.formulations.get] looks one up by its name and refuses an unknown name. Adding a
 formulation: write its file and add its class to ``_ALL`` below
 (``docs/architecture.md``, Adding a formulation).
 """

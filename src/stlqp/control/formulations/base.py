@@ -3,9 +3,9 @@
 A formulation turns, at one state, the values ``h``, ``L_f h`` and ``L_g h``
 of a phase's task rows (keep rows, then reach rows) into the constraint rows
 of a quadratic program over a decision vector whose first ``m`` entries are
-the input ``v``. It owns the QP's structure (:meth:`Formulation.layout`) and
-writes its rows once, with the operations of :mod:`stlqp.core.kernel`
-(:meth:`Formulation.rows`), so that the same definition serves one state,
+the input ``v``. It owns the QP's structure ([`Formulation.layout`][stlqp.control.formulations.base.Formulation.layout])
+and writes its rows once, with the operations of [`stlqp.core.kernel`][stlqp.core.kernel]
+([`Formulation.rows`][stlqp.control.formulations.base.Formulation.rows]), so that the same definition serves one state,
 a batch of states and the controller's generated code. See
 ``docs/method.md`` (The per-step QP) and ``docs/architecture.md`` (Adding a
 formulation).
@@ -48,14 +48,15 @@ class RowEntries:
 
 
 class Formulation(ABC):
-    """One way of writing the per-step QP of a phase (a registry entry of :mod:`stlqp.control.formulations`)."""
+    """One way of writing the per-step QP of a phase (a registry entry of
+    [`stlqp.control.formulations`][stlqp.control.formulations])."""
 
     #: Registry name (``controller.formulation`` in spec files).
     name: ClassVar[str]
     #: One line for ``stlqp check``, reports and docs.
     summary: ClassVar[str]
     #: The QP is strictly convex (positive definite Hessian), so the exact batched
-    #: solver of :mod:`stlqp.control.batchqp` applies; otherwise batches go state by state.
+    #: solver of [`stlqp.control.batchqp`][stlqp.control.batchqp] applies; otherwise batches go state by state.
     strictly_convex: ClassVar[bool]
 
     @abstractmethod
@@ -94,13 +95,13 @@ class Formulation(ABC):
         Parameters
         ----------
         ops : FloatOps, ArrayOps or CodeOps
-            :mod:`stlqp.core.kernel`.
+            [`stlqp.core.kernel`][stlqp.core.kernel].
         h, lf : sequence
             ``h`` and ``L_f h`` per task row (keep rows, then reach rows).
         lg : sequence of sequence
             ``L_g h`` per task row, one entry per input.
         layout : QPLayout
-            From :meth:`layout`.
+            From [`layout`][stlqp.control.formulations.base.Formulation.layout].
         gains : sequence of FixedTimeGains
         options : ControllerOptions
         """
@@ -111,7 +112,7 @@ class Formulation(ABC):
     ) -> NDArray[np.float64]:
         """Upper bounds on ``L_g h v`` of the task rows for the least-violation fallback.
 
-        The fallback (:class:`stlqp.control.controller.Controller`) keeps the
+        The fallback ([`stlqp.control.controller.Controller`][stlqp.control.controller.Controller]) keeps the
         ``v`` columns of the main QP's task rows and asks ``A[:, :m] v <= rhs``;
         this returns ``rhs`` from the main QP ``(A, bupper)`` at the state.
         Rows that cannot be what conflicted get ``+INF``.
@@ -122,7 +123,8 @@ class Formulation(ABC):
         return f"a1 = {gains.a1:.4g}, a2 = {gains.a2:.4g}"
 
     def gain_rule(self, options: ControllerOptions) -> str:
-        """The gain rule of :func:`stlqp.control.fixedtime.gains_for_deadline` whose gains :meth:`gains_text` shows."""
+        """The gain rule of [`stlqp.control.fixedtime.gains_for_deadline`][stlqp.control.fixedtime.gains_for_deadline]
+        whose gains [`gains_text`][stlqp.control.formulations.base.Formulation.gains_text] shows."""
         return options.gains
 
     def describe(self) -> str:
