@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -94,7 +94,9 @@ class _Certified(NamedTuple):
     searched: int  # states that needed the active-set search (not settled by a candidate)
 
 
-def _spd_solve(S, rhs, M: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def _spd_solve(
+    S: NDArray[np.float64], rhs: NDArray[np.float64], M: int
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Solve ``S x = rhs`` for a batch of small symmetric positive definite matrices.
 
     ``S[i][j]`` (``j <= i`` used) and ``rhs[i]`` are arrays of shape ``(M,)``
@@ -106,8 +108,8 @@ def _spd_solve(S, rhs, M: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """
     K = len(rhs)
     ok = np.ones(M, dtype=bool)
-    L = [[None] * K for _ in range(K)]
-    D = []
+    L: list[list[Any]] = [[None] * K for _ in range(K)]  # (M,) arrays below the diagonal, set before they are read
+    D: list[NDArray[np.float64]] = []
     for j in range(K):
         d = S[j][j]
         for k in range(j):
@@ -122,7 +124,7 @@ def _spd_solve(S, rhs, M: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
             for k in range(j):
                 s = s - L[i][k] * L[j][k] * D[k]
             L[i][j] = s / d
-    y = []
+    y: list[NDArray[np.float64]] = []
     for i in range(K):
         v = rhs[i]
         for k in range(i):
@@ -394,7 +396,7 @@ def _factor(ns: list, order: list[int], nv: int, M: int) -> tuple[list[list], li
     K = len(ns)
     ok = np.ones(M, dtype=bool)
     Q: list[list] = []
-    R = [[0.0] * K for _ in range(K)]
+    R: list[list[float | NDArray[np.float64]]] = [[0.0] * K for _ in range(K)]
     tiny = CONDITION_LIMIT * CONDITION_LIMIT
     for j, k in enumerate(order):
         row = ns[k]
@@ -408,6 +410,7 @@ def _factor(ns: list, order: list[int], nv: int, M: int) -> tuple[list[list], li
                 R[i][j] = R[i][j] + r
                 v = [va if (isinstance(qa, float) and qa == 0.0) else va - r * qa for va, qa in zip(v, Q[i])]
         rr = _dot(v, v)
+        rjj: float | NDArray[np.float64]
         if isinstance(rr, float):  # a shared row, independent of the other shared ones or not
             if norm0 > 0.0 and rr <= tiny * norm0:
                 ok[:] = False
@@ -910,7 +913,9 @@ def solve_qp_batch(
     return BatchQPSolution(res.z, _general_multipliers(res, kinds, n_rows), res.ok, res.iterations)
 
 
-def _checked(H: ArrayLike, cost: ArrayLike, A: ArrayLike):
+def _checked(
+    H: ArrayLike, cost: ArrayLike, A: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """``H``, ``c``, ``A`` of [`solve_qp_batch`][stlqp.control.batchqp.solve_qp_batch] as float arrays, checked
     (ValueError)."""
     H = np.asarray(H, dtype=float)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.control import formulations
 from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
 from stlqp.control.options import ControllerOptions
-from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, qp_layout
+from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
@@ -48,7 +49,9 @@ def _read_only(array: NDArray) -> NDArray:
     return array
 
 
-_IDLE = StepInfo(-1, "optimal", "no phase", *(_read_only(np.zeros(0)) for _ in range(3)), (), 0.0)
+_IDLE = StepInfo(
+    -1, "optimal", "no phase", _read_only(np.zeros(0)), _read_only(np.zeros(0)), _read_only(np.zeros(0)), (), 0.0
+)
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class PhasePlan:
     A_work: NDArray[np.float64]
     bupper_work: NDArray[np.float64]
     rows: PhaseRows
-    workspace: object
+    workspace: QPWorkspace | None
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
     fast_assemble: AssembleFn | None
@@ -141,7 +144,7 @@ class Controller:
     def _plan(self, phase: Phase) -> PhasePlan:
         opt = self.options
         formulation = formulations.get(opt.formulation)
-        gains = tuple(gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gains) for task in phase.reach)
+        gains = tuple(gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gain_rule) for task in phase.reach)
         layout = formulation.layout(self.input_limits, len(phase.keep), gains, opt)
         n_task = len(phase.keep) + len(phase.reach)
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
@@ -265,7 +268,10 @@ class Controller:
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""
-        k, layout, A, bupper = self.assemble(t, x)
+        # layout, A and bupper are None only for k < 0, returned at once (a cast: no test per step)
+        k, layout, A, bupper = cast(
+            "tuple[int, QPLayout, NDArray[np.float64], NDArray[np.float64]]", self.assemble(t, x)
+        )
         if k < 0:
             return self._min_norm_input.copy(), _IDLE
         plan = self._plans[k]

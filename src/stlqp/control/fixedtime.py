@@ -27,12 +27,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, overload
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, Ops
 
 __all__ = [
     "GainRule",
@@ -91,14 +91,20 @@ class FixedTimeGains:
     gamma2: float
     mu: float
     deadline: float
-    rule: str
+    rule: GainRule
 
     @property
     def settling_bound(self) -> float:
         """The tightest settling-time bound these gains have (Parsegov 2012)."""
         return settling_time_parsegov(self.a1, self.a2, self.mu)
 
-    def settling_bound_with_slack(self, delta: ArrayLike) -> Any:
+    @overload
+    def settling_bound_with_slack(self, delta: float | np.floating[Any]) -> float: ...
+
+    @overload
+    def settling_bound_with_slack(self, delta: ArrayLike) -> NDArray[np.float64]: ...
+
+    def settling_bound_with_slack(self, delta: ArrayLike) -> float | NDArray[np.float64]:
         """Settling-time bound when the row is relaxed by ``delta V`` (Garg et al. 2022)."""
         return settling_time_with_slack(self.a1, self.a2, self.mu, delta)
 
@@ -158,7 +164,21 @@ def largest_admissible_slack(a1: float, a2: float) -> float:
     return 2.0 * math.sqrt(a1 * a2)
 
 
-def settling_time_with_slack(a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = math.inf) -> Any:
+@overload
+def settling_time_with_slack(
+    a1: float, a2: float, mu: float, delta: float | np.floating[Any], initial_value: float = ...
+) -> float: ...
+
+
+@overload
+def settling_time_with_slack(
+    a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = ...
+) -> NDArray[np.float64]: ...
+
+
+def settling_time_with_slack(
+    a1: float, a2: float, mu: float, delta: ArrayLike, initial_value: float = math.inf
+) -> float | NDArray[np.float64]:
     """Settling-time bound of ``V' <= -a1 V^g1 - a2 V^g2 + delta V``; ``delta`` may be an array.
 
     Garg, Arabi, Panagou (2022), Lemma 1: with ``w = V^(1/mu)`` the time to
@@ -192,7 +212,7 @@ def settling_time_with_slack(a1: float, a2: float, mu: float, delta: ArrayLike, 
     if initial_value <= 0.0:
         return 0.0 if number else np.zeros(np.shape(delta))
     start = None if math.isinf(initial_value) else initial_value ** (1.0 / mu)
-    if number:
+    if isinstance(delta, (int, float, np.floating)):  # `number`, spelt out for the type checker
         delta = float(delta)
         if delta < 0:
             raise ValueError(f"slack delta must be >= 0, got {delta}")
@@ -203,7 +223,7 @@ def settling_time_with_slack(a1: float, a2: float, mu: float, delta: ArrayLike, 
     return np.asarray(_lemma1_bound(ARRAY_OPS, a1, a2, mu, delta, start), dtype=float)
 
 
-def _lemma1_bound(ops: Any, a1: float, a2: float, mu: float, delta: Any, start: float | None) -> Any:
+def _lemma1_bound(ops: Ops, a1: float, a2: float, mu: float, delta: Any, start: float | None) -> Any:
     """The bound of [`settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack] with the kernel's
     ``ops`` (infinite without a real ``k1``)."""
     disc = 4.0 * a1 * a2 - delta * delta

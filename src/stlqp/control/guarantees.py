@@ -18,6 +18,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from stlqp.control.fixedtime import gains_for_deadline
 from stlqp.control.options import ControllerOptions
 from stlqp.core.text import format_time
@@ -94,7 +97,7 @@ def reach_guarantees(
     phases: Sequence[Phase],
     steps: Sequence[StepInfo],
     options: ControllerOptions,
-    times: Sequence[float] | None = None,
+    times: Sequence[float] | NDArray[np.float64] | None = None,
     dt: float | None = None,
 ) -> tuple[ReachGuarantee, ...]:
     """The [`ReachGuarantee`][stlqp.control.guarantees.ReachGuarantee] of every reach row of every phase the run
@@ -122,7 +125,7 @@ def reach_guarantees(
         infos = [steps[n] for n in indices]
         fallback = sum(1 for i in infos if i.status == "fallback")
         for j, task in enumerate(phase.reach):
-            gains = gains_for_deadline(task.deadline - phase.start, options.mu, options.gains)
+            gains = gains_for_deadline(task.deadline - phase.start, options.mu, options.gain_rule)
             relaxed = [n for n, i in zip(indices, infos) if i.status == "relaxed" and i.slack[j] > 0.0]
             max_slack = max([0.0] + [float(steps[n].slack[j]) for n in relaxed])
             bound = math.inf if fallback else gains.settling_bound_with_slack(max_slack)

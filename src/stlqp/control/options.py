@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 from stlqp.control import formulations
+from stlqp.control.fixedtime import GainRule
 
 __all__ = ["ControllerOptions"]
 
@@ -48,3 +50,8 @@ class ControllerOptions:
         if not (math.isfinite(self.mu) and 1 < self.mu <= 1e6):
             # gamma = 1 +- 1/mu (paper Theorem 2) must differ from 1 by far more than rounding
             raise ValueError(f"mu must be a number > 1 and at most 1e6, got {self.mu}")
+
+    @property
+    def gain_rule(self) -> GainRule:
+        """``gains`` as the `GainRule` it is (checked in ``__post_init__``)."""
+        return cast(GainRule, self.gains)

@@ -31,7 +31,7 @@ from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
-from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps, Ops
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 
@@ -86,7 +86,7 @@ class TaskValues:
     g: list[list[Any]] | None
 
 
-def task_values(ops: Any, phase: PhaseRows, x: list[Any]) -> TaskValues:
+def task_values(ops: Ops, phase: PhaseRows, x: list[Any]) -> TaskValues:
     """``h``, ``dh/dx`` of every task set and the Lie derivatives at ``x`` (paper, Sec. II-A)."""
     pairs = [s.formula(ops, x) for s in phase.sets]
     h = [value for value, _ in pairs]
@@ -101,7 +101,7 @@ def task_values(ops: Any, phase: PhaseRows, x: list[Any]) -> TaskValues:
     return TaskValues(h, gradients, lf, lg, f, g)
 
 
-def task_rows(ops: Any, phase: PhaseRows, values: TaskValues) -> RowEntries:
+def task_rows(ops: Ops, phase: PhaseRows, values: TaskValues) -> RowEntries:
     """The formulation's task rows from the kernel's values."""
     return phase.formulation.rows(ops, values.h, values.lf, values.lg, phase.layout, phase.gains, phase.options)
 

@@ -33,7 +33,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, NamedTuple, NoReturn
+from typing import Any, NamedTuple, NoReturn, cast
 
 import numpy as np
 import sympy
@@ -391,9 +391,10 @@ class _Builder:
             else:
                 exprs.append(term.expr)
         value: float | None = None
-        if all(v is not None for v in values):
-            value = values[0]
-            for (op, _), v in zip(chain[1:], values[1:]):
+        known = [v for v in values if v is not None]
+        if len(known) == len(values):
+            value = known[0]
+            for (op, _), v in zip(chain[1:], known[1:]):
                 if isinstance(op, ast.Add):
                     value += v
                 elif isinstance(op, ast.Sub):
@@ -475,12 +476,13 @@ class _Builder:
         v = arg.value
         if fname == "log" and v is not None and not v > 0.0:
             # log(0) = -inf, log(negative or nan) = nan, as NumPy gives.
-            value = -math.inf if v == 0.0 else math.nan
-            return _Term(sympy.S.NegativeInfinity if v == 0.0 else sympy.S.NaN, value)
+            if v == 0.0:
+                return _Term(sympy.S.NegativeInfinity, -math.inf)
+            return _Term(sympy.S.NaN, math.nan)
         if fname == "sqrt" and v is not None and not v >= 0.0:
             return _Term(sympy.S.NaN, math.nan)
         builder, numeric = _unary_functions()[fname]
-        value = None
+        value: float | None = None
         if v is not None:
             try:
                 value = numeric(v)
@@ -504,12 +506,13 @@ class _Builder:
             for other in exprs[1:]:
                 expr = kind(expr, other, evaluate=False)
         values = [a.value for a in args]
+        known = [v for v in values if v is not None]
         value = None
-        if all(v is not None for v in values):
-            if any(math.isnan(v) for v in values):  # type: ignore[arg-type]
+        if len(known) == len(values):
+            if any(math.isnan(v) for v in known):
                 value = math.nan  # NumPy's maximum/minimum propagate nan
             else:
-                value = (max if fname == "max" else min)(values)  # type: ignore[type-var]
+                value = (max if fname == "max" else min)(known)
         return _Term(expr, value)
 
 
@@ -800,7 +803,7 @@ class ExpressionFunction:
         """The argument names, in order."""
         return tuple(s.name for s in self.symbols)
 
-    def __call__(self, x: ArrayLike) -> NDArray[np.float64]:
+    def __call__(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         """Evaluate at states ``x`` of shape ``(n,)`` or ``(..., n)``.
 
         Parameters
@@ -906,7 +909,7 @@ class ScalarWithGradient(NamedTuple):
     gradient: ExpressionFunction
     both: ExpressionFunction
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         """Both ``h(x)`` and ``dh/dx(x)`` in one call.
 
         Parameters
@@ -919,7 +922,7 @@ class ScalarWithGradient(NamedTuple):
         tuple of numpy.ndarray
             Shapes ``(...)`` and ``(..., n)`` (views into one array).
         """
-        out = self.both(x)
+        out = cast("NDArray[np.float64]", self.both(x))  # [h, dh/dx]: an array even for one state
         if out.ndim == 1:
             return out[0], out[1:]
         return out[..., 0], out[..., 1:]

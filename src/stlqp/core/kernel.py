@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["FloatOps", "ArrayOps", "CodeOps", "Sym", "FLOAT_OPS", "ARRAY_OPS", "literal"]
+__all__ = ["Ops", "FloatOps", "ArrayOps", "CodeOps", "Sym", "FLOAT_OPS", "ARRAY_OPS", "ArrayValue", "literal"]
 
 #: Longest ``a + b + ...`` chain written as such in generated code; longer sums become
 #: ``sum((a, b, ...))``: CPython compiles a chain as nested nodes and runs out of recursion
@@ -40,6 +41,59 @@ def _is_zero(value: object) -> bool:
 
 def _is_one(value: object) -> bool:
     return isinstance(value, (int, float)) and value == 1.0
+
+
+#: A value of an `ArrayOps` evaluation: an array of the batch shape, or a float (constants stay floats).
+ArrayValue = float | NDArray[np.float64]
+
+
+class Ops(Protocol):
+    """The functions a formula calls on its ``ops``, shared by `FloatOps`, `ArrayOps` and `CodeOps`.
+
+    The values are floats, arrays or `Sym` depending on the implementation
+    (hence ``Any`` here); each implementation types its own.
+    """
+
+    name: str
+
+    def sqrt(self, v: Any) -> Any: ...
+
+    def exp(self, v: Any) -> Any: ...
+
+    def log(self, v: Any) -> Any: ...
+
+    def log1p(self, v: Any) -> Any: ...
+
+    def tanh(self, v: Any) -> Any: ...
+
+    def atan(self, v: Any) -> Any: ...
+
+    def abs(self, v: Any) -> Any: ...
+
+    def hypot(self, values: Sequence[Any]) -> Any: ...
+
+    def maximum(self, values: Sequence[Any]) -> Any: ...
+
+    def total(self, values: Sequence[Any]) -> Any: ...
+
+    def dot(self, coefficients: Sequence[Any], values: Sequence[Any]) -> Any: ...
+
+    def where(self, condition: Any, if_true: Any, if_false: Any) -> Any: ...
+
+    def divide_or_zero(self, values: Sequence[Any], denominator: Any) -> list[Any]: ...
+
+    def call(self, fn: Callable[..., Any], *args: Any) -> Any: ...
+
+    def call_set(self, region: Any, x: Sequence[Any]) -> tuple[Any, list[Any]]: ...
+
+    def call_field(
+        self,
+        floats: Callable[[list[float]], tuple[list[float], list[list[float]]]],
+        drift: Callable[[Any], Any],
+        input_matrix: Callable[[Any], Any],
+        x: Sequence[Any],
+        m: int,
+    ) -> tuple[list[Any], list[list[Any]]]: ...
 
 
 class FloatOps:
@@ -131,41 +185,41 @@ class FloatOps:
         return list(f), [list(row) for row in g]
 
 
-class ArrayOps(FloatOps):
+class ArrayOps:
     """The kernel's functions on NumPy arrays of one batch shape (constants stay floats)."""
 
     name = "array"
 
     @staticmethod
-    def sqrt(v):  # type: ignore[override]
+    def sqrt(v: ArrayValue) -> ArrayValue:
         return np.sqrt(v)
 
     @staticmethod
-    def exp(v):  # type: ignore[override]
+    def exp(v: ArrayValue) -> ArrayValue:
         return np.exp(v)
 
     @staticmethod
-    def log(v):  # type: ignore[override]
+    def log(v: ArrayValue) -> ArrayValue:
         return np.log(v)
 
     @staticmethod
-    def log1p(v):  # type: ignore[override]
+    def log1p(v: ArrayValue) -> ArrayValue:
         return np.log1p(v)
 
     @staticmethod
-    def tanh(v):  # type: ignore[override]
+    def tanh(v: ArrayValue) -> ArrayValue:
         return np.tanh(v)
 
     @staticmethod
-    def atan(v):  # type: ignore[override]
+    def atan(v: ArrayValue) -> ArrayValue:
         return np.arctan(v)
 
     @staticmethod
-    def abs(v):  # type: ignore[override]
+    def abs(v: ArrayValue) -> ArrayValue:
         return np.abs(v)
 
     @staticmethod
-    def hypot(values):  # type: ignore[override]
+    def hypot(values: Sequence[ArrayValue]) -> ArrayValue:
         if len(values) == 1:
             return np.abs(values[0])
         out = np.hypot(values[0], values[1])
@@ -174,29 +228,43 @@ class ArrayOps(FloatOps):
         return out
 
     @staticmethod
-    def maximum(values):  # type: ignore[override]
+    def maximum(values: Sequence[ArrayValue]) -> ArrayValue:
         return values[0] if len(values) == 1 else np.maximum.reduce(np.broadcast_arrays(*values))
 
     @staticmethod
-    def total(values):  # type: ignore[override]
+    def total(values: Sequence[ArrayValue]) -> ArrayValue:
         return sum(values, 0.0)
 
     @staticmethod
-    def where(condition, if_true, if_false):  # type: ignore[override]
+    def dot(coefficients: Sequence[ArrayValue], values: Sequence[ArrayValue]) -> ArrayValue:
+        return FloatOps.dot(coefficients, values)
+
+    @staticmethod
+    def where(condition: ArrayLike, if_true: ArrayLike, if_false: ArrayLike) -> NDArray[np.float64]:
         return np.where(condition, if_true, if_false)
 
     @staticmethod
-    def divide_or_zero(values, denominator):  # type: ignore[override]
+    def divide_or_zero(values: Sequence[ArrayValue], denominator: ArrayValue) -> list[NDArray[np.float64]]:
         denominator = np.asarray(denominator, dtype=float)
         positive = denominator > 0.0
-        out = []
+        out: list[NDArray[np.float64]] = []
         for v in values:
             v = np.broadcast_to(np.asarray(v, dtype=float), np.broadcast_shapes(np.shape(v), denominator.shape))
             out.append(np.divide(v, denominator, out=np.zeros(v.shape), where=positive))
         return out
 
     @staticmethod
-    def call_field(floats, drift, input_matrix, x, m):  # type: ignore[override]
+    def call(fn: Callable[..., Any], *args: Any) -> Any:
+        return fn(*args)
+
+    @staticmethod
+    def call_field(
+        floats: Callable[[list[float]], tuple[list[float], list[list[float]]]],
+        drift: Callable[[NDArray[np.float64]], ArrayLike],
+        input_matrix: Callable[[NDArray[np.float64]], ArrayLike],
+        x: Sequence[ArrayValue],
+        m: int,
+    ) -> tuple[list[NDArray[np.float64]], list[list[NDArray[np.float64]]]]:
         states = np.stack(np.broadcast_arrays(*x), axis=-1)
         F = np.asarray(drift(states), dtype=float)
         G = np.asarray(input_matrix(states), dtype=float)
@@ -204,7 +272,7 @@ class ArrayOps(FloatOps):
         return [F[..., i] for i in range(n)], [[G[..., i, c] for c in range(m)] for i in range(n)]
 
     @staticmethod
-    def call_set(region, x):  # type: ignore[override]
+    def call_set(region: Any, x: Sequence[ArrayValue]) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
         """``h`` and ``dh/dx`` of a set without a formula, through its NumPy method."""
         states = np.stack(np.broadcast_arrays(*x), axis=-1)
         h, grad = region.value_and_gradient(states)
@@ -265,10 +333,10 @@ class Sym:
     def __neg__(self) -> Sym:
         return self.ops.let(f"-{self.code}")
 
-    def __gt__(self, other: object) -> Sym:  # type: ignore[override]
+    def __gt__(self, other: object) -> Sym:
         return self._binary(">", other)
 
-    def __lt__(self, other: object) -> Sym:  # type: ignore[override]
+    def __lt__(self, other: object) -> Sym:
         return self._binary("<", other)
 
     def __bool__(self) -> bool:
@@ -352,38 +420,38 @@ class CodeOps:
             code = compile(source, filename, "exec")
         except (RecursionError, MemoryError, SyntaxError):
             return None
-        namespace = dict(self.namespace)
+        namespace: dict[str, Any] = dict(self.namespace)  # exec binds the function in it
         exec(code, namespace)  # noqa: S102 - numbers and fixed names only (module docstring)
         fn = namespace[name]
-        fn.source = source  # type: ignore[attr-defined]  # for inspection and tests
-        return fn  # type: ignore[return-value]
+        fn.source = source  # for inspection and tests
+        return fn
 
     # ------------------------------------------------------------ functions
-    def _call1(self, fn: str, v: object) -> Any:
+    def _call1(self, fn: str, v: Sym | float) -> Sym | float:
         if not isinstance(v, Sym):
-            return getattr(FloatOps, fn)(float(v))  # type: ignore[arg-type]
+            return getattr(FloatOps, fn)(float(v))
         return self.let(f"{fn}({v.code})")
 
-    def sqrt(self, v: object) -> Any:
+    def sqrt(self, v: Sym | float) -> Sym | float:
         return self._call1("sqrt", v)
 
-    def exp(self, v: object) -> Any:
+    def exp(self, v: Sym | float) -> Sym | float:
         return self._call1("exp", v)
 
-    def log(self, v: object) -> Any:
+    def log(self, v: Sym | float) -> Sym | float:
         return self._call1("log", v)
 
-    def log1p(self, v: object) -> Any:
+    def log1p(self, v: Sym | float) -> Sym | float:
         return self._call1("log1p", v)
 
-    def tanh(self, v: object) -> Any:
+    def tanh(self, v: Sym | float) -> Sym | float:
         return self._call1("tanh", v)
 
-    def atan(self, v: object) -> Any:
+    def atan(self, v: Sym | float) -> Sym | float:
         return self._call1("atan", v)
 
-    def abs(self, v: object) -> Any:
-        return self.let(f"abs({self.text(v)})") if isinstance(v, Sym) else abs(float(v))  # type: ignore[arg-type]
+    def abs(self, v: Sym | float) -> Sym | float:
+        return self.let(f"abs({self.text(v)})") if isinstance(v, Sym) else abs(float(v))
 
     def hypot(self, values: Sequence[object]) -> Any:
         return self.let(f"hypot({', '.join(self.text(v) for v in values)})")

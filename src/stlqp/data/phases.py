@@ -47,10 +47,10 @@ class Phase:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.start) and self.end > self.start):
             raise ValueError(f"phase [{self.start}, {self.end}) is empty or not finite at its start")
-        for task in self.reach:
-            if not task.deadline > self.start:
+        for reach in self.reach:
+            if not reach.deadline > self.start:
                 raise ValueError(
-                    f"reach task {task.label!r}: deadline {task.deadline} is not after the phase start {self.start}"
+                    f"reach task {reach.label!r}: deadline {reach.deadline} is not after the phase start {self.start}"
                 )
         for task in self.keep + self.reach:
             region = task.region if isinstance(task, KeepTask) else task.target

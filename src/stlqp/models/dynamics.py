@@ -27,9 +27,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.core.kernel import Ops
+
 __all__ = ["ControlAffine", "single_integrator", "paper_scenario1"]
 
+#: ``f`` or ``g`` of a model: a state (or a batch) to an array.
 VectorField = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+#: ``fg_list`` of a model: one state as a list to ``f`` as a list and ``g`` as a list of rows.
+FieldLists = Callable[[list[float]], tuple[list[float], list[list[float]]]]
 
 
 @dataclass(frozen=True)
@@ -65,7 +70,7 @@ class ControlAffine:
     name: str = "custom"
     vectorized: bool = False
     linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-    fg_list: Callable[[list[float]], tuple[list[float], list[list[float]]]] | None = None
+    fg_list: FieldLists | None = None
     _linear_lists: tuple[list[list[float]], list[list[float]]] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -112,7 +117,7 @@ class ControlAffine:
             and np.array_equal(self.linear[1], np.eye(self.input_dim))
         )
 
-    def vector_field(self, ops: Any, x: list[Any]) -> tuple[list[Any] | None, list[list[Any]] | None]:
+    def vector_field(self, ops: Ops, x: list[Any]) -> tuple[list[Any] | None, list[list[Any]] | None]:
         """``f(x)`` and ``g(x)`` with the kernel's operations ([`stlqp.core.kernel`][stlqp.core.kernel]).
 
         ``None`` for ``f`` when the model is drift-free (``L_f h = 0``) and for
@@ -193,8 +198,8 @@ def paper_scenario1() -> ControlAffine:
         if x.ndim == 1:  # one state: plain floats are much cheaper than stacking
             x1, x2 = float(x[0]), float(x[1])
             return np.array([-x2 + x1 * x1, x1 + x2 * math.tanh(x2)])
-        x1, x2 = x[..., 0], x[..., 1]
-        return np.stack([-x2 + x1 * x1, x1 + x2 * np.tanh(x2)], axis=-1)
+        X1, X2 = x[..., 0], x[..., 1]
+        return np.stack([-X2 + X1 * X1, X1 + X2 * np.tanh(X2)], axis=-1)
 
     def g(x: NDArray[np.float64]) -> NDArray[np.float64]:
         return x[..., :, None].copy()

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import sympy
@@ -37,7 +37,7 @@ from stlqp.core.expr import (
     compile_vector,
     make_symbols,
 )
-from stlqp.models.dynamics import ControlAffine
+from stlqp.models.dynamics import ControlAffine, VectorField
 
 __all__ = ["ExpressionModelError", "expression_model"]
 
@@ -170,8 +170,8 @@ def expression_model(
     linear = _linear_part(fc.expr, gc.expr, make_symbols(state))
     try:
         return ControlAffine(
-            fc.function,
-            gc.function,
+            cast(VectorField, fc.function),  # a vector and a matrix expression: arrays, never a scalar
+            cast(VectorField, gc.function),
             n,
             m,
             name="expression model",

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, Ops
 
 
 def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArray[np.float64]:
@@ -96,7 +96,7 @@ class Set(ABC):
     #   every evaluation below (one state, a batch, the controller's generated code) derives from it;
     # * ``value_and_gradient(x)`` (or ``value`` and ``gradient``) in NumPy, for batches: such a set
     #   is called as an opaque object by the generated code (exact non-smooth sets, expression sets).
-    def formula(self, ops: Any, x: Sequence[Any]) -> tuple[Any, list[Any]]:
+    def formula(self, ops: Ops, x: Sequence[Any]) -> tuple[Any, list[Any]]:
         """``h`` and ``dh/dx`` of the coordinates ``x`` with the kernel's operations ``ops``.
 
         The default calls the set's own NumPy or float methods as an opaque function.
@@ -106,7 +106,7 @@ class Set(ABC):
     def _has_formula(self) -> bool:
         return type(self).formula is not Set.formula
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         """``h(x)`` for states ``x`` of shape ``(..., dim)``; shape ``(...)``."""
         if not self._has_formula() and type(self).value_and_gradient is Set.value_and_gradient:
             raise NotImplementedError(f"{type(self).__name__} defines neither formula nor value")
@@ -118,7 +118,7 @@ class Set(ABC):
             raise NotImplementedError(f"{type(self).__name__} defines neither formula nor gradient")
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         """Both ``h(x)`` and ``dh/dx(x)`` for states of shape ``(..., dim)``."""
         if not self._has_formula():
             if type(self).value is Set.value or type(self).gradient is Set.gradient:
@@ -143,7 +143,7 @@ class Set(ABC):
         h, grad = self.formula(FLOAT_OPS, x)
         return float(h), [float(v) for v in grad]
 
-    def contains(self, x: ArrayLike) -> NDArray[np.bool_]:
+    def contains(self, x: ArrayLike) -> NDArray[np.bool_] | np.bool_:
         """Boolean mask of the states with ``h(x) <= 0``."""
         return self.value(x) <= 0.0
 
@@ -168,7 +168,7 @@ class Set(ABC):
     # are declared with ``eq=False`` so that these are used.
     def _identity(self) -> tuple:
         parts = []
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]  # every concrete Set is a dataclass, the ABC is not
             if not f.compare:
                 continue
             value = getattr(self, f.name)
@@ -182,7 +182,7 @@ class Set(ABC):
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return self._identity() == other._identity()  # type: ignore[attr-defined]
+        return self._identity() == other._identity()
 
     def __hash__(self) -> int:
         return hash(self._identity())
@@ -195,7 +195,7 @@ class Complement(Set):
     inner: Set
 
     @property
-    def smooth(self) -> bool:  # type: ignore[override]
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the inner set; a class attribute elsewhere
         return self.inner.smooth
 
     @property
@@ -226,7 +226,7 @@ class Tightened(Set):
     margin: float
 
     @property
-    def smooth(self) -> bool:  # type: ignore[override]
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set; a class attribute elsewhere
         return self.base.smooth
 
     @property

@@ -82,7 +82,7 @@ class ExpressionSet(Set):
         object.__setattr__(self, "_smooth", not compiled.expr.has(sympy.Abs, sympy.Min, sympy.Max))
 
     @property
-    def smooth(self) -> bool:  # type: ignore[override]
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the expression; a class attribute elsewhere
         return self._smooth
 
     @property
@@ -94,13 +94,13 @@ class ExpressionSet(Set):
         """The SymPy expression of ``h``."""
         return self._compiled.expr
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         return self._compiled.value(x)
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         with np.errstate(invalid="ignore", divide="ignore"):
             value, grad = self._compiled.value_and_gradient(x)
         undefined = np.isnan(grad) & np.isfinite(value)[..., None]

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,7 +66,7 @@ def _norm_order(p: object) -> float:
         except ValueError:
             raise ValueError(message) from None
     try:
-        order = float(p)  # type: ignore[arg-type]
+        order = float(p)  # type: ignore[arg-type]  # any object: float() raising is the check
     except (TypeError, ValueError):
         raise ValueError(message) from None
     if order not in (1.0, 2.0, math.inf):
@@ -167,6 +168,10 @@ class NormBall(Set):
     radius: float
     p: float = 2.0
 
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, center: ArrayLike, radius: float, p: float | str = 2.0) -> None: ...
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", as_vector(self.center, "norm ball center"))
         object.__setattr__(self, "radius", positive_number(self.radius, "norm ball radius"))
@@ -175,20 +180,20 @@ class NormBall(Set):
             raise ValueError("norm ball center must have at least one entry")
 
     @property
-    def smooth(self) -> bool:  # type: ignore[override]
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from p; a class attribute elsewhere
         return self.p == 2.0
 
     @property
     def dim(self) -> int:
         return int(self.center.shape[0])
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         return self.value_and_gradient(x)[0]
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         d = _states(x, self.dim, "this norm ball") - self.center
         if self.p == 2.0:
             norm = np.sqrt(np.einsum("...i,...i->...", d, d))
@@ -284,6 +289,10 @@ class Box(Set):
 
     smooth = False
 
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, lower: ArrayLike, upper: ArrayLike) -> None: ...
+
     def __post_init__(self) -> None:
         lower = as_vector(self.lower, "box lower")
         upper = as_vector(self.upper, "box upper", lower.shape[0])
@@ -304,13 +313,13 @@ class Box(Set):
     def dim(self) -> int:
         return int(self.lower.shape[0])
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         return self.value_and_gradient(x)[0]
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         d = _states(x, self.dim, "this box") - self._center
         return _box_signed_distance(d, self._half)
 
@@ -365,6 +374,10 @@ class Polytope(Set):
 
     smooth = False
 
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, A: ArrayLike, b: ArrayLike) -> None: ...
+
     def __post_init__(self) -> None:
         A = np.asarray(self.A, dtype=float)
         if A.ndim != 2 or A.shape[0] == 0 or A.shape[1] == 0:
@@ -394,13 +407,13 @@ class Polytope(Set):
         """Signed distances to the facet hyperplanes, shape ``(..., N)``."""
         return _states(x, self.dim, "this polytope") @ self._unit_A.T - self._unit_b
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         return self.pieces(x).max(axis=-1)
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         z = self.pieces(x)
         active = np.argmax(z, axis=-1)
         return np.take_along_axis(z, active[..., None], axis=-1)[..., 0], self._unit_A[active]
@@ -464,7 +477,7 @@ class Intersection(Set):
     def dim(self) -> int:
         return self.parts[0].dim
 
-    def value(self, x: ArrayLike) -> NDArray[np.float64]:
+    def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         x = _states(x, self.dim, "this intersection")
         values = np.stack([np.asarray(part.value(x), dtype=float) for part in self.parts], axis=-1)
         return values.max(axis=-1)
@@ -472,7 +485,7 @@ class Intersection(Set):
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         return self.value_and_gradient(x)[1]
 
-    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
         x = _states(x, self.dim, "this intersection")
         pairs = [part.value_and_gradient(x) for part in self.parts]
         values = np.stack([np.asarray(v, dtype=float) for v, _ in pairs], axis=-1)

@@ -24,9 +24,10 @@ one class that implements [`Set.value`][stlqp.sets.base.Set.value] and [`Set.gra
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
@@ -41,6 +42,10 @@ class Ball(Set):
     center: NDArray[np.float64]
     radius: float
     _center_list: list[float] = field(init=False, repr=False, compare=False)
+
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, center: ArrayLike, radius: float) -> None: ...
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", as_vector(self.center, "ball center"))
@@ -87,6 +92,10 @@ class Ellipse(Set):
     _center_list: list[float] = field(init=False, repr=False, compare=False)
     _inv_sq_list: list[float] = field(init=False, repr=False, compare=False)
 
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, center: ArrayLike, semi_axes: ArrayLike) -> None: ...
+
     def __post_init__(self) -> None:
         center = as_vector(self.center, "ellipse center")
         axes = as_vector(self.semi_axes, "ellipse semi_axes", center.shape[0])
@@ -127,6 +136,10 @@ class Halfspace(Set):
     normal: NDArray[np.float64]
     offset: float
     _normal_list: list[float] = field(init=False, repr=False, compare=False)
+
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, normal: ArrayLike, offset: float) -> None: ...
 
     def __post_init__(self) -> None:
         a = as_vector(self.normal, "halfspace a")

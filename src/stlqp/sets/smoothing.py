@@ -31,9 +31,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
@@ -113,6 +114,10 @@ class SoftMaxAffine(Set):
     shift: float = 0.0
     _rows_list: tuple = field(init=False, repr=False, compare=False)
 
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, normals: ArrayLike, offsets: ArrayLike, k: float, shift: float = 0.0) -> None: ...
+
     def __post_init__(self) -> None:
         A = np.asarray(self.normals, dtype=float)
         if A.ndim != 2 or A.shape[0] == 0 or A.shape[1] == 0 or not np.all(np.isfinite(A)):
@@ -172,6 +177,10 @@ class SoftL1Ball(Set):
     shift: float = 0.0
     _root_n: float = field(init=False, repr=False, compare=False)
     _center_list: list = field(init=False, repr=False, compare=False)
+
+    if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
+
+        def __init__(self, center: ArrayLike, radius: float, k: float, shift: float = 0.0) -> None: ...
 
     def __post_init__(self) -> None:
         center = as_vector(self.center, "soft 1-ball center")

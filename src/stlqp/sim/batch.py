@@ -128,14 +128,14 @@ def simulate_batch(
     xs = np.empty((n_steps * substeps + 1, N, n))
     us = np.empty((n_steps * substeps + 1, N, m))
     xs[0] = X
-    control_times = t0 + dt * np.arange(n_steps)
+    control_times = t0 + dt * np.arange(n_steps, dtype=float)
     infos: list[BatchInfo] = []
     start = time.perf_counter()
     with no_gc_pauses():  # as in simulate: no collector passes inside the timed solves
         X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
-    t = t0 + h * np.arange(n_steps * substeps + 1)
+    t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)
     log = tuple(infos)
     stats = batch_stats(log, N)
     return [

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.models.dynamics import ControlAffine
+from stlqp.models.dynamics import ControlAffine, FieldLists
 
 __all__ = ["rk4", "combine_arrays", "combine_lists", "rk4_hold", "rk4_hold_floats", "zoh_matrices", "adaptive_hold"]
 
@@ -76,11 +76,11 @@ def rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, sub
     For few-dimensional models that provide ``fg_list`` one NumPy evaluation
     of ``f`` and ``g`` costs more than the whole right-hand side in floats.
     """
-    fg = system.fg_list
+    fg = cast(FieldLists, system.fg_list)  # not None: the caller checks (simulate); no test per period
     ul = u.tolist()
 
     def rhs(y: list[float]) -> list[float]:
-        f, g = fg(y)  # type: ignore[misc]  # the caller checks fg_list is not None
+        f, g = fg(y)
         return [fi + sum(map(operator.mul, gi, ul)) for fi, gi in zip(f, g)]
 
     return np.array(list(rk4(rhs, x.tolist(), h, substeps, combine_lists)), dtype=float)
@@ -93,7 +93,9 @@ def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
     """
     from scipy.linalg import expm
 
-    A, B = system.linear  # type: ignore[misc]
+    if system.linear is None:
+        raise ValueError(f"zoh_matrices needs a linear model, got {system.name!r}")
+    A, B = system.linear
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A

@@ -95,7 +95,7 @@ def simulate(
     xs = np.empty((n_steps * substeps + 1, n))
     us = np.empty((n_steps * substeps + 1, m))
     xs[0] = x
-    control_times = t0 + dt * np.arange(n_steps)
+    control_times = t0 + dt * np.arange(n_steps, dtype=float)
     steps: list[StepInfo] = []
     has_info = isinstance(controller, Controller)
     if system.linear is not None:
@@ -114,7 +114,7 @@ def simulate(
         _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
-    t = t0 + h * np.arange(n_steps * substeps + 1)
+    t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)
     return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
 
 

@@ -21,8 +21,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.control.fixedtime import FixedTimeGains
+from stlqp.control.fixedtime import FixedTimeGains, GainRule
 from stlqp.control.qp import InputPolytope, QPLayout
+from stlqp.core.kernel import Ops
 
 if TYPE_CHECKING:  # options import this registry to check their formulation name
     from stlqp.control.options import ControllerOptions
@@ -82,7 +83,7 @@ class Formulation(ABC):
     @abstractmethod
     def rows(
         self,
-        ops: Any,
+        ops: Ops,
         h: Sequence[Any],
         lf: Sequence[Any],
         lg: Sequence[Sequence[Any]],
@@ -122,10 +123,10 @@ class Formulation(ABC):
         """How a reach row's PT-CLF gains enter this QP, for ``stlqp check`` (``gains`` from the options' rule)."""
         return f"a1 = {gains.a1:.4g}, a2 = {gains.a2:.4g}"
 
-    def gain_rule(self, options: ControllerOptions) -> str:
+    def gain_rule(self, options: ControllerOptions) -> GainRule:
         """The gain rule of [`stlqp.control.fixedtime.gains_for_deadline`][stlqp.control.fixedtime.gains_for_deadline]
         whose gains [`gains_text`][stlqp.control.formulations.base.Formulation.gains_text] shows."""
-        return options.gains
+        return options.gain_rule
 
     def describe(self) -> str:
         """``name: summary``."""

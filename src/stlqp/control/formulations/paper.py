@@ -23,9 +23,10 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.control.fixedtime import FixedTimeGains
+from stlqp.control.fixedtime import FixedTimeGains, GainRule
 from stlqp.control.formulations.base import Formulation, RowEntries
 from stlqp.control.qp import INF, InputPolytope, QPLayout, qp_layout
+from stlqp.core.kernel import Ops
 
 if TYPE_CHECKING:  # options import this registry to check their formulation name
     from stlqp.control.options import ControllerOptions
@@ -74,7 +75,7 @@ class Paper(Formulation):
 
     def rows(
         self,
-        ops: Any,
+        ops: Ops,
         h: Sequence[Any],
         lf: Sequence[Any],
         lg: Sequence[Sequence[Any]],
@@ -98,7 +99,7 @@ class Paper(Formulation):
     def gains_text(self, gains: FixedTimeGains) -> str:
         return f"a1 >= {gains.a1:.4g}, a2 >= {gains.a2:.4g} (free in QP u P2)"
 
-    def gain_rule(self, options: ControllerOptions) -> str:
+    def gain_rule(self, options: ControllerOptions) -> GainRule:
         return "paper"  # the lower bounds (a1, a2 T const) are the paper rule's gains
 
     def fallback_upper(

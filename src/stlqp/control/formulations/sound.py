@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations.base import Formulation, RowEntries
 from stlqp.control.qp import INF, InputPolytope, QPLayout, qp_layout
+from stlqp.core.kernel import Ops
 
 if TYPE_CHECKING:  # options import this registry to check their formulation name
     from stlqp.control.options import ControllerOptions
@@ -74,7 +75,7 @@ class Sound(Formulation):
 
     def rows(
         self,
-        ops: Any,
+        ops: Ops,
         h: Sequence[Any],
         lf: Sequence[Any],
         lg: Sequence[Sequence[Any]],
