@@ -30,8 +30,12 @@ $(VENV)/.stamp-docs: pyproject.toml | $(VENV)/bin/python
 demo: $(VENV)/.stamp-core
 	$(VENV)/bin/stlqp paper all --out $(OUT)
 
-# tests/test_docs.py builds the documentation site with --strict (a dangling link fails).
+# Lint (ruff: rules and formatting), types (mypy), then the tests; tests/test_docs.py
+# builds the documentation site with --strict (a dangling link fails).
 test: $(VENV)/.stamp-test
+	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.stamp-test
@@ -42,4 +46,4 @@ docs: $(VENV)/.stamp-docs
 	$(VENV)/bin/mkdocs build --strict -d site
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache site

@@ -372,8 +372,7 @@ class Schedule:
             for t in phase.reach:
                 T = t.deadline - phase.start
                 formulation = formulations.get(opt.formulation)
-                # gain_rule() is annotated str (control/formulations), but returns a GainRule (checked in the options)
-                g = gains_for_deadline(T, opt.mu, formulation.gain_rule(opt))  # type: ignore[arg-type]
+                g = gains_for_deadline(T, opt.mu, formulation.gain_rule(opt))
                 gains = formulation.gains_text(g)
                 lines.append(
                     f"    reach  {t.label} by {format_time(t.deadline)} (T = {T:g}: "
