@@ -54,11 +54,19 @@ def combine_arrays(x: NDArray, scale: float, ks: Sequence[NDArray], weights: Seq
 def combine_lists(x: list[float], scale: float, ks: Sequence[list[float]], weights: Sequence[float]) -> list[float]:
     """``x + scale * (w_1 k_1 + ...)`` on lists of floats (same order of operations as
     [`combine_arrays`][stlqp.sim.integrate.combine_arrays])."""
+    # ``w * k`` with ``w = 1`` is exactly ``k``, so these equal the array version bit for bit;
+    # the one- and four-term cases (every RK4 stage) are unrolled for speed
+    if len(ks) == 1:
+        (k,), (w,) = ks, weights
+        return [xi + scale * (w * ki) for xi, ki in zip(x, k)]
+    if len(ks) == 4:
+        w1, w2, w3, w4 = weights
+        return [xi + scale * (w1 * a + w2 * b + w3 * c + w4 * d) for xi, a, b, c, d in zip(x, *ks)]
     out = []
     for i, xi in enumerate(x):
-        total = ks[0][i] if weights[0] == 1.0 else weights[0] * ks[0][i]
+        total = weights[0] * ks[0][i]
         for w, k in zip(weights[1:], ks[1:]):
-            total = total + (k[i] if w == 1.0 else w * k[i])
+            total = total + w * k[i]
         out.append(xi + scale * total)
     return out
 
