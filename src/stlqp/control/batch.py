@@ -37,8 +37,8 @@ from typing import NamedTuple, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.control.batchqp import SharedStructure, active_sets, prepare_structure, solve_rows
-from stlqp.control.controller import SLACK_TOLERANCE, Controller
+from stlqp.control.batchqp import Certified, SharedStructure, active_sets, prepare_structure, solve_rows
+from stlqp.control.controller import SLACK_TOLERANCE, Controller, PhasePlan
 from stlqp.control.qp import INF, QPLayout
 from stlqp.control.rows import assemble_arrays
 from stlqp.data.runs import QPStats, StepInfo
@@ -459,46 +459,86 @@ def step_with_hint(
     between calls.
     """
     N = X.shape[0]
-    m = controller.system.input_dim
     k = controller.phase_index(t)
     if k < 0:
-        u = controller.step(t, X[0])[0] if N else np.zeros(m)
-        idle = BatchInfo(
-            -1,
-            np.zeros(N, dtype=np.int8),
-            ("no phase",) * N,
-            np.zeros((N, 0)),
-            np.zeros((N, 0)),
-            np.zeros((N, 0)),
-            ((),) * N,
-            np.zeros(N),
-            np.zeros(N, dtype=bool),
-        )
-        return np.repeat(np.asarray(u, dtype=float)[None], N, axis=0), idle, None
+        return _idle(controller, t, X)
     plan = controller.plan(k)
     layout = plan.layout
-    nv, n_task, r = layout.n_var, layout.n_task_rows, layout.n_reach
-    if (
-        N == 0
-        or n_task == 0  # nothing to solve: Controller.step's least-norm input, "no task rows"
-        or not plan.rows.formulation.strictly_convex  # the paper's QP: singular Hessian
-        or np.any(layout.sense)
-        or np.any(layout.blower[nv : nv + n_task] > -INF)
-    ):
-        U, info = _single_path(controller, t, X, k, n_task, r)
+    if N == 0 or not _batch_solvable(plan):
+        U, info = _single_path(controller, t, X, k, layout.n_task_rows, layout.n_reach)
         return U, info, None
     rows = _task_rows(controller, k, t, X)
     start = time.perf_counter()
-    shared = prepared.get(k) if prepared is not None else None
+    candidates = hint[1] if hint is not None and hint[0] == k else ()
+    res = _solve_phase(plan, k, rows, candidates, prepared)
+    elapsed = time.perf_counter() - start
+    U, info = _batch_info(controller, plan, k, res, elapsed)
+    next_hint = None
+    if want_hint and candidates and not refresh and res.searched == 0:
+        next_hint = hint
+    elif want_hint:
+        sample = np.unique(np.linspace(0, N - 1, min(N, _HINT_SAMPLE)).astype(np.intp))
+        next_hint = (k, active_sets(res.active[:, sample], res.ok[sample]))
+    if info.single.any():
+        info = _resolve_singly(controller, t, X, U, info)
+    return U, info, next_hint
+
+
+def _idle(controller: Controller, t: float, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], BatchInfo, None]:
+    """After the last phase: ``Controller.step``'s input for every state, no QP."""
+    N = X.shape[0]
+    u = controller.step(t, X[0])[0] if N else np.zeros(controller.system.input_dim)
+    idle = BatchInfo(
+        -1,
+        np.zeros(N, dtype=np.int8),
+        ("no phase",) * N,
+        np.zeros((N, 0)),
+        np.zeros((N, 0)),
+        np.zeros((N, 0)),
+        ((),) * N,
+        np.zeros(N),
+        np.zeros(N, dtype=bool),
+    )
+    return np.repeat(np.asarray(u, dtype=float)[None], N, axis=0), idle, None
+
+
+def _batch_solvable(plan: PhasePlan) -> bool:
+    """The phase's QP is one the exact batched solver handles (else: state by state)."""
+    layout = plan.layout
+    nv, n_task = layout.n_var, layout.n_task_rows
+    return (
+        n_task > 0  # nothing to solve: Controller.step's least-norm input, "no task rows"
+        and plan.rows.formulation.strictly_convex  # the paper's QP has a singular Hessian
+        and not np.any(layout.sense)
+        and not np.any(layout.blower[nv : nv + n_task] > -INF)
+    )
+
+
+def _solve_phase(
+    plan: PhasePlan,
+    k: int,
+    rows: _TaskRows,
+    candidates: tuple[tuple[int, ...], ...],
+    prepared: dict[int, SharedStructure] | None,
+) -> Certified:
+    """The batched solve of phase ``k``'s QPs, with the phase's prepared structure (cached in ``prepared``)."""
+    layout = plan.layout
     Ac, bc = _shared_rows(layout)
+    shared = prepared.get(k) if prepared is not None else None
     if shared is None:
-        shared = prepare_structure(layout.H, layout.cost, Ac, bc, n_task)
+        shared = prepare_structure(layout.H, layout.cost, Ac, bc, layout.n_task_rows)
         if prepared is not None:
             prepared[k] = shared
-    candidates = hint[1] if hint is not None and hint[0] == k else ()
-    res = solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=candidates, shared=shared)
-    elapsed = time.perf_counter() - start
-    ok = res.ok
+    return solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=candidates, shared=shared)
+
+
+def _batch_info(
+    controller: Controller, plan: PhasePlan, k: int, res: Certified, elapsed: float
+) -> tuple[NDArray[np.float64], BatchInfo]:
+    """Inputs and diagnostics from the batched solve (the states it did not certify marked ``single``)."""
+    m = controller.system.input_dim
+    n_task, r = plan.layout.n_task_rows, plan.layout.n_reach
+    N = res.z.shape[0]
     U = res.z[:, :m].copy()
     code = np.zeros(N, dtype=np.int8)
     bounds = np.repeat(plan.base_bounds[None], N, axis=0)
@@ -517,20 +557,20 @@ def step_with_hint(
         on = (res.active[kk] >= 0) & (res.active[kk] < n_task)  # task rows are rows 0..n_task-1
         if on.any():
             multipliers[np.flatnonzero(on), res.active[kk, on]] = res.lam[kk, on]
-    solve_time = np.full(N, elapsed / max(int(np.count_nonzero(ok)), 1))
-    single = ~ok
-    next_hint = None
-    if want_hint and candidates and not refresh and res.searched == 0:
-        next_hint = hint
-    elif want_hint:
-        sample = np.unique(np.linspace(0, N - 1, min(N, _HINT_SAMPLE)).astype(np.intp))
-        next_hint = (k, active_sets(res.active[:, sample], ok[sample]))
-    if not single.any():
-        info = BatchInfo(k, code, ("optimal",) * N, slack, bounds, multipliers, ((),) * N, solve_time, single)
-        return U, info, next_hint
-    solver_status = ["optimal"] * N
-    conflicting: list[tuple[str, ...]] = [()] * N
-    for s in np.flatnonzero(single).tolist():
+    solve_time = np.full(N, elapsed / max(int(np.count_nonzero(res.ok)), 1))
+    info = BatchInfo(k, code, ("optimal",) * N, slack, bounds, multipliers, ((),) * N, solve_time, ~res.ok)
+    return U, info
+
+
+def _resolve_singly(
+    controller: Controller, t: float, X: NDArray[np.float64], U: NDArray[np.float64], info: BatchInfo
+) -> BatchInfo:
+    """The states marked ``single`` re-solved by ``Controller.step`` (their input written into ``U``)."""
+    code, slack, bounds = info.status_code, info.slack, info.settling_bounds
+    multipliers, solve_time = info.multipliers, info.solve_time
+    solver_status = list(info.solver_status)
+    conflicting = list(info.conflicting)
+    for s in np.flatnonzero(info.single).tolist():
         u, one = controller.step(t, X[s])
         U[s] = u
         code[s] = STATUS_NAMES.index(one.status)
@@ -540,5 +580,6 @@ def step_with_hint(
         multipliers[s] = one.multipliers
         conflicting[s] = one.conflicting
         solve_time[s] = one.solve_time
-    info = BatchInfo(k, code, tuple(solver_status), slack, bounds, multipliers, tuple(conflicting), solve_time, single)
-    return U, info, next_hint
+    return BatchInfo(
+        info.phase, code, tuple(solver_status), slack, bounds, multipliers, tuple(conflicting), solve_time, info.single
+    )

@@ -82,7 +82,7 @@ class BatchQPSolution(NamedTuple):
     iterations: int
 
 
-class _Certified(NamedTuple):
+class Certified(NamedTuple):
     """Output of [`solve_rows`][stlqp.control.batchqp.solve_rows]: optimum, active rows and their multipliers per
     state."""
 
@@ -762,7 +762,7 @@ def solve_rows(
     candidates: tuple[tuple[int, ...], ...] = (),
     max_iter: int | None = None,
     shared: SharedStructure | None = None,
-) -> _Certified:
+) -> Certified:
     """``min 1/2 z'Hz + c'z  s.t.  Av_s z <= bv_s,  Ac z <= bc`` for every state ``s``, certified.
 
     Rows ``0..qv-1`` depend on the state, stored batch axis last (``Av``
@@ -795,7 +795,7 @@ def solve_rows(
     searched = int(todo.size)
     if todo.size:
         steps += _search_and_certify(shared, Rt, todo, max_iter, out)[2]
-    return _Certified(out.z.T, out.active, out.lam, out.ok, steps, searched)
+    return Certified(out.z.T, out.active, out.lam, out.ok, steps, searched)
 
 
 class _Answers:
@@ -973,7 +973,7 @@ def _one_sided_rows(A: NDArray[np.float64], bu: NDArray[np.float64], bl: NDArray
     return Av, bv, Ac, bc, var_kind + sh_kind
 
 
-def _general_multipliers(res: _Certified, kinds: list[tuple[int, float]], n_rows: int) -> NDArray[np.float64]:
+def _general_multipliers(res: Certified, kinds: list[tuple[int, float]], n_rows: int) -> NDArray[np.float64]:
     """The multipliers of daqp's general rows (N, n_rows) from the active one-sided rows of ``res``."""
     N = res.z.shape[0]
     row_j = np.array([j for j, _ in kinds] + [-1], dtype=np.intp)
