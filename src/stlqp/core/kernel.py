@@ -43,6 +43,10 @@ def _is_one(value: object) -> bool:
     return isinstance(value, (int, float)) and value == 1.0
 
 
+def _is_minus_one(value: object) -> bool:
+    return isinstance(value, (int, float)) and value == -1.0
+
+
 #: A value of an `ArrayOps` evaluation: an array of the batch shape, or a float (constants stay floats).
 ArrayValue = float | NDArray[np.float64]
 
@@ -313,6 +317,8 @@ class Sym:
         return self if _is_zero(other) else self._binary("-", other)
 
     def __rsub__(self, other: object) -> Sym:
+        if _is_zero(other) and math.copysign(1.0, float(other)) < 0:  # type: ignore[arg-type]  # a number
+            return -self  # -0.0 - v is exactly -v
         return self._binary("-", other, True)
 
     def __mul__(self, other: object) -> Sym:
@@ -470,19 +476,28 @@ class CodeOps:
         return self.let(self.sum_text(syms))
 
     def dot(self, coefficients: Sequence[object], values: Sequence[object]) -> Any:
-        terms = []
+        terms: list[tuple[bool, str]] = []  # (subtracted, text); constant +-1 factors written as a sign
+        single: object = None
         for c, v in zip(coefficients, values):
             if _is_zero(c) or _is_zero(v):
                 continue
-            if _is_one(c):
-                terms.append(self.text(v))
-            elif _is_one(v):
-                terms.append(self.text(c))
+            single = v if _is_one(c) else c if _is_one(v) else None
+            if _is_one(c) or _is_one(v):
+                terms.append((False, self.text(v if _is_one(c) else c)))
+            elif _is_minus_one(c) or _is_minus_one(v):
+                terms.append((True, self.text(v if _is_minus_one(c) else c)))
             else:
-                terms.append(f"{self.text(c)} * {self.text(v)}")
+                terms.append((False, f"{self.text(c)} * {self.text(v)}"))
         if not terms:
             return 0.0
-        return self.let(self.sum_text(terms))
+        if len(terms) == 1 and not terms[0][0] and isinstance(single, Sym):
+            return single  # 1 * v: the symbol itself
+        if any(minus for minus, _ in terms) and len(terms) <= _CHAIN_TERMS:
+            first_minus, first = terms[0]
+            text = ("-" if first_minus else "") + first
+            text += "".join(f" {'-' if minus else '+'} {term}" for minus, term in terms[1:])
+            return self.let(text)
+        return self.let(self.sum_text([f"-{term}" if minus else term for minus, term in terms]))
 
     def where(self, condition: object, if_true: object, if_false: object) -> Any:
         return self.let(f"{self.text(if_true)} if {self.text(condition)} else {self.text(if_false)}")

@@ -199,7 +199,8 @@ class SoftL1Ball(Set):
 
     def formula(self, ops, x):
         k, root_n = self.k, self._root_n
-        z = [k * (xi - ci) / root_n for xi, ci in zip(x, self._center_list)]
+        scale = k / root_n
+        z = [(xi - ci) * scale for xi, ci in zip(x, self._center_list)]
         a = [ops.abs(zi) for zi in z]
         log_2cosh = ops.total([ai + ops.log1p(ops.exp(-2.0 * ai)) for ai in a])  # log(2 cosh z), no overflow
         value = log_2cosh / k - self.radius / root_n - self.shift
