@@ -64,12 +64,31 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of all subcommands."""
     parser = _Parser(prog="stlqp", description="Controllers from spatio-temporal specifications (CLF-CBF QPs).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    paper = sub.add_parser("paper", help="reproduce the paper's scenarios and print the table of its claims")
+    _add_paper_arguments(
+        sub.add_parser("paper", help="reproduce the paper's scenarios and print the table of its claims")
+    )
+    _add_run_arguments(sub.add_parser("run", help="simulate every initial state of a spec, verify, report"))
+    _add_sweep_arguments(
+        sub.add_parser("sweep", help="Monte Carlo over initial states on Dask: satisfaction rate, worst runs")
+    )
+    _add_check_arguments(sub.add_parser("check", help="translate a spec into phases and print the assumption checks"))
+    return parser
+
+
+def _add_paper_arguments(paper: argparse.ArgumentParser) -> None:
+    """The arguments of ``stlqp paper``."""
     paper.add_argument("which", nargs="?", default="all", choices=["1", "2", "3", "all"])
     paper.add_argument("--out", default="out", help="output folder (default: out)")
 
-    run = sub.add_parser("run", help="simulate every initial state of a spec, verify, report")
-    run.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+
+def _add_spec_argument(parser: argparse.ArgumentParser) -> None:
+    """The positional ``SPEC`` of ``run``, ``sweep`` and ``check``."""
+    parser.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+
+
+def _add_run_arguments(run: argparse.ArgumentParser) -> None:
+    """The arguments of ``stlqp run``."""
+    _add_spec_argument(run)
     run.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>)")
     run.add_argument("--json", action="store_true", help="print report.json to stdout instead of the table")
     run.add_argument(
@@ -87,8 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulate even when an assumption check about the formula fails (see stlqp check)",
     )
 
-    sweep = sub.add_parser("sweep", help="Monte Carlo over initial states on Dask: satisfaction rate, worst runs")
-    sweep.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+
+def _add_sweep_arguments(sweep: argparse.ArgumentParser) -> None:
+    """The arguments of ``stlqp sweep``."""
+    _add_spec_argument(sweep)
     sweep.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled initial states")
     sweep.add_argument("--region", metavar="NAME", default=None, help="sample inside this set of the spec")
     sweep.add_argument(
@@ -114,8 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="sweep even when an assumption check about the formula fails (see stlqp check)",
     )
 
-    check = sub.add_parser("check", help="translate a spec into phases and print the assumption checks")
-    check.add_argument("spec", metavar="SPEC", help="the spec file (TOML, see docs/spec-format.md)")
+
+def _add_check_arguments(check: argparse.ArgumentParser) -> None:
+    """The arguments of ``stlqp check``."""
+    _add_spec_argument(check)
     check.add_argument(
         "--x0",
         metavar="X,Y,...",
@@ -123,7 +146,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="an initial state to check (repeatable); replaces simulation.x0 of the spec",
     )
-    return parser
 
 
 def _join_negative_values(argv: Sequence[str]) -> list[str]:
@@ -269,6 +291,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from stlqp.control.reldeg import relative_degrees
     from stlqp.io.spec import load_spec
     from stlqp.pipeline import build, plan_runs
 
@@ -277,6 +300,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
     _, schedule = build(problem, initial_states=states)
     print(_describe_problem(problem, len(states)))
     print(schedule.describe(checks=True))
+    for label, degree in relative_degrees(schedule.phases, problem.system):
+        print(f"  relative degree of {label}: {degree.describe(problem.input_names)}")
     blocked = 0  # starts whose blocked way to a target no bridge chain could clear
     if problem.bridging == "auto" and states:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from stlqp.control.controller import Controller
+from stlqp.control.reldeg import RelativeDegreeError
 from stlqp.core.errors import SpecError
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
@@ -69,7 +70,10 @@ def build(
             check=check,
             initial_states=states or None,
         )
-    controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    try:
+        controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    except RelativeDegreeError as exc:
+        raise SpecError(problem.source, "spec.formula", str(exc)) from None
     return controller, schedule
 
 

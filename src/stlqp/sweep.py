@@ -283,6 +283,117 @@ def check_set_names(problem, region: str | None, outside: Sequence[str]) -> None
                 )
 
 
+def _sampler_text(
+    region: str | None, outside: Sequence[str], box: tuple[Sequence[float], Sequence[float]] | None
+) -> str:
+    """``uniform in set S0 within box [..]..[..], outside O1, O2``: how the starts were drawn."""
+    return (
+        "uniform in "
+        + (f"set {region}" if region else "the box")
+        + (
+            f" within box {list(box[0])}..{list(box[1])}"
+            if box and region
+            else (f" {list(box[0])}..{list(box[1])}" if box else "")
+        )
+        + (f", outside {', '.join(outside)}" if outside else "")
+    )
+
+
+def _robustness_quantiles(rob: NDArray[np.float64]) -> dict[str, float]:
+    """``min``, ``p01``, ``p10``, ``median`` and ``max`` of the robustness values."""
+    return {
+        "min": float(rob.min()),
+        "p01": float(np.quantile(rob, 0.01)),
+        "p10": float(np.quantile(rob, 0.10)),
+        "median": float(np.median(rob)),
+        "max": float(rob.max()),
+    }
+
+
+@dataclass(frozen=True)
+class _SweepSetup:
+    """What a sweep evaluates, before any run: the spec's name, the starts and how they were drawn, the chunks.
+
+    Attributes
+    ----------
+    spec : str
+        The spec's name.
+    sampler : str
+        How the starts were drawn (``SweepReport.sampler``).
+    chunks : tuple of (int, ndarray)
+        ``(index of the first start, starts)`` of every Dask task, in sample order.
+    """
+
+    spec: str
+    sampler: str
+    chunks: tuple[tuple[int, NDArray[np.float64]], ...]
+
+
+def _setup_sweep(
+    spec_path: str,
+    samples: int,
+    region: str | None,
+    outside: Sequence[str],
+    box: tuple[Sequence[float], Sequence[float]] | None,
+    seed: int,
+    dt: float | None,
+    chunk_size: int | None,
+) -> _SweepSetup:
+    """Load the spec, check the set names, draw the starts and cut them into chunks ([`run_sweep`][stlqp.sweep.run_sweep])."""
+    from stlqp.io.spec import load_spec
+
+    problem = load_spec(spec_path)
+    check_set_names(problem, region, outside)
+    names = dict(problem.sets)
+    rng = np.random.default_rng(seed)
+    dim = problem.system.state_dim
+    starts = sample_initial_states(
+        samples,
+        rng,
+        dim=dim,
+        region=names[region] if region else None,
+        outside=[names[n] for n in outside],
+        box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
+    )
+    sampler = _sampler_text(region, outside, box)
+    if chunk_size is None:
+        chunk_size = default_chunk_size(
+            dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
+        )
+    if chunk_size < 1:
+        raise SweepInputError(f"chunk_size must be at least 1, got {chunk_size}")
+    chunks = tuple((i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size))
+    return _SweepSetup(problem.name, sampler, chunks)
+
+
+def _summarise(
+    setup: _SweepSetup, records: list[SweepRecord], samples: int, seed: int, dt: float | None, worst: int
+) -> SweepReport:
+    """The report of the evaluated ``records`` (in any order: sorted by index here)."""
+    records = sorted(records, key=lambda r: r.index)
+    rob = np.array([r.robustness for r in records])
+    satisfied = sum(r.satisfied for r in records)
+    low, high = wilson_interval(satisfied, samples)
+    order = np.argsort(rob, kind="stable")[:worst]
+    return SweepReport(
+        spec=setup.spec,
+        samples=samples,
+        seed=seed,
+        sampler=setup.sampler,
+        dt=dt,
+        satisfied=int(satisfied),
+        rate=satisfied / samples,
+        rate_low=low,
+        rate_high=high,
+        robustness_quantiles=_robustness_quantiles(rob),
+        qp_failures=sum(r.qp_failures for r in records),
+        diverged=sum(r.diverged for r in records),
+        runs_with_failures=sum(1 for r in records if r.qp_failures),
+        worst=tuple(records[i] for i in order),
+        records=tuple(records),
+    )
+
+
 def run_sweep(
     spec_path: str,
     samples: int,
@@ -330,68 +441,9 @@ def run_sweep(
         chunk size only through rounding-level differences between batch
         sizes), never on the number of workers.
     """
-    from stlqp.io.spec import load_spec
-
-    problem = load_spec(spec_path)
-    check_set_names(problem, region, outside)
-    names = dict(problem.sets)
-    rng = np.random.default_rng(seed)
-    dim = problem.system.state_dim
-    starts = sample_initial_states(
-        samples,
-        rng,
-        dim=dim,
-        region=names[region] if region else None,
-        outside=[names[n] for n in outside],
-        box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
-    )
-    sampler = (
-        "uniform in "
-        + (f"set {region}" if region else "the box")
-        + (
-            f" within box {list(box[0])}..{list(box[1])}"
-            if box and region
-            else (f" {list(box[0])}..{list(box[1])}" if box else "")
-        )
-        + (f", outside {', '.join(outside)}" if outside else "")
-    )
-    if chunk_size is None:
-        chunk_size = default_chunk_size(
-            dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
-        )
-    if chunk_size < 1:
-        raise SweepInputError(f"chunk_size must be at least 1, got {chunk_size}")
-    chunks = [(i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size)]
-    records = _evaluate_on_dask(str(spec_path), dt, chunks, workers, scheduler, progress)
-    records.sort(key=lambda r: r.index)
-    rob = np.array([r.robustness for r in records])
-    satisfied = sum(r.satisfied for r in records)
-    low, high = wilson_interval(satisfied, samples)
-    quantiles = {
-        "min": float(rob.min()),
-        "p01": float(np.quantile(rob, 0.01)),
-        "p10": float(np.quantile(rob, 0.10)),
-        "median": float(np.median(rob)),
-        "max": float(rob.max()),
-    }
-    order = np.argsort(rob, kind="stable")[:worst]
-    return SweepReport(
-        spec=problem.name,
-        samples=samples,
-        seed=seed,
-        sampler=sampler,
-        dt=dt,
-        satisfied=int(satisfied),
-        rate=satisfied / samples,
-        rate_low=low,
-        rate_high=high,
-        robustness_quantiles=quantiles,
-        qp_failures=sum(r.qp_failures for r in records),
-        diverged=sum(r.diverged for r in records),
-        runs_with_failures=sum(1 for r in records if r.qp_failures),
-        worst=tuple(records[i] for i in order),
-        records=tuple(records),
-    )
+    setup = _setup_sweep(spec_path, samples, region, outside, box, seed, dt, chunk_size)
+    records = _evaluate_on_dask(str(spec_path), dt, setup.chunks, workers, scheduler, progress)
+    return _summarise(setup, records, samples, seed, dt, worst)
 
 
 def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> list[SweepRecord]:

@@ -28,6 +28,7 @@ from stlqp.control import formulations
 from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
+from stlqp.control.reldeg import check_rows
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
@@ -130,6 +131,12 @@ class Controller:
                     raise ValueError(
                         f"task {task.label!r}: set has dimension {region.dim}, the state has {system.state_dim}"
                     )
+        for phase in phases:  # a row whose set never sees an input is refused, never dropped silently
+            check_rows(
+                [task.label for task in phase.keep + phase.reach],
+                [task.region for task in phase.keep] + [task.target for task in phase.reach],
+                system,
+            )
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0

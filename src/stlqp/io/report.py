@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from stlqp.control.guarantees import reach_guarantees
+from stlqp.control.reldeg import relative_degrees
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
@@ -146,6 +147,15 @@ def report_dict(
             "controller": _options_dict(problem, dt),
         },
         "schedule": schedule.to_dict(),
+        "relative_degrees": [
+            {
+                "task": label,
+                "degree": d.degree,
+                "inputs": [problem.input_names[c] for c in d.inputs],
+                "method": d.method,
+            }
+            for label, d in relative_degrees(schedule.phases, problem.system)
+        ],
         "runs": runs,
         "satisfied": all(rep.satisfied for _, rep in results),
         "versions": versions(),

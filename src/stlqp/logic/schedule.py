@@ -638,6 +638,93 @@ def _two_balls(p1, p2) -> tuple[float, NDArray[np.float64]]:
     return float(depth), x
 
 
+@dataclass(frozen=True)
+class _Epigraph:
+    """``min t`` s.t. ``h_i(x) <= t`` over ``z = (x, t)``: the depth problem for SLSQP.
+
+    Attributes
+    ----------
+    sets : tuple of Set
+        The sets ``S_i`` (all of one dimension).
+    """
+
+    sets: tuple[Set, ...]
+
+    @property
+    def dim(self) -> int:
+        """Dimension of ``x``."""
+        return self.sets[0].dim
+
+    def max_h(self, x: NDArray[np.float64]) -> float:
+        """``max_i h_i(x)``, ``inf`` when not finite (the function the depth is minus the minimum of)."""
+        v = max(float(s.value(x)) for s in self.sets)
+        return v if math.isfinite(v) else math.inf
+
+    def objective(self, z: NDArray[np.float64]) -> float:
+        """``t``."""
+        return z[-1]
+
+    def objective_jac(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient of ``t`` in ``z``."""
+        g = np.zeros(self.dim + 1)
+        g[-1] = 1.0
+        return g
+
+    def constraint(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``t - h_i(x)`` for every set (``>= 0`` when feasible)."""
+        x = z[:-1]
+        return z[-1] - np.array([float(s.value(x)) for s in self.sets])
+
+    def constraint_jac(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Jacobian of ``constraint`` in ``z``."""
+        x = z[:-1]
+        dim = self.dim
+        J = np.empty((len(self.sets), dim + 1))
+        for i, s in enumerate(self.sets):
+            J[i, :dim] = -np.asarray(s.gradient(x), dtype=float)
+        J[:, dim] = 1.0
+        return J
+
+
+@dataclass(frozen=True)
+class _SearchBox:
+    """Where the numerical search samples starts (``[lo, hi]``) and may move (``span`` beyond it).
+
+    Attributes
+    ----------
+    lo, hi : ndarray, shape (n,)
+        The union of the sets' bounding boxes, or a box of half-width 10 around
+        the mean of their centres when none has one.
+    span : ndarray, shape (n,)
+        ``max(hi - lo, 1)``: the search bounds are ``[lo - span, hi + span]``.
+    """
+
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    span: NDArray[np.float64]
+
+    @property
+    def bounds(self) -> list[tuple[float, float]]:
+        """The search bounds per coordinate, ``[lo - span, hi + span]``."""
+        return [(float(a), float(b)) for a, b in zip(self.lo - self.span, self.hi + self.span)]
+
+    def clip(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``x`` moved into the search bounds."""
+        return np.clip(x, self.lo - self.span, self.hi + self.span)
+
+
+@dataclass(frozen=True)
+class _Best:
+    """The lowest ``max_i h_i`` found so far and where."""
+
+    value: float
+    x: NDArray[np.float64]
+
+    def improved(self, value: float, x: NDArray[np.float64]) -> _Best:
+        """This, or ``(value, x)`` when ``value`` is strictly lower."""
+        return _Best(value, x) if value < self.value else self
+
+
 def _center_of(s: Set) -> NDArray[np.float64] | None:
     base = s
     while isinstance(base, Tightened):
@@ -649,15 +736,13 @@ def _center_of(s: Set) -> NDArray[np.float64] | None:
     return c if c.shape == (s.dim,) else None
 
 
-def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
-    from scipy.optimize import minimize
+def _start_points(sets: Sequence[Set], seed: int, n_random: int) -> tuple[list[NDArray[np.float64]], _SearchBox]:
+    """The starts of the search and its box.
 
+    The starts are, in this order: every set's centre and bounding-box centre
+    (set by set), ``n_random`` seeded uniform points of the box, the box centre.
+    """
     dim = sets[0].dim
-
-    def fmax(x: NDArray[np.float64]) -> float:
-        v = max(float(s.value(x)) for s in sets)
-        return v if math.isfinite(v) else math.inf
-
     starts: list[NDArray[np.float64]] = []
     lows, highs = [], []
     for s in sets:
@@ -675,72 +760,72 @@ def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float
     else:
         centre = np.mean(starts, axis=0) if starts else np.zeros(dim)
         lo, hi = centre - 10.0, centre + 10.0
-    span = np.maximum(hi - lo, 1.0)
-    bounds = [(float(a), float(b)) for a, b in zip(lo - span, hi + span)]
+    box = _SearchBox(lo, hi, np.maximum(hi - lo, 1.0))
     rng = np.random.default_rng(seed)
     starts.extend(rng.uniform(lo, hi, size=(n_random, dim)))
     starts.append(0.5 * (lo + hi))
+    return starts, box
 
-    def con(z):
-        x = z[:-1]
-        return z[-1] - np.array([float(s.value(x)) for s in sets])
 
-    def con_jac(z):
-        x = z[:-1]
-        J = np.empty((len(sets), dim + 1))
-        for i, s in enumerate(sets):
-            J[i, :dim] = -np.asarray(s.gradient(x), dtype=float)
-        J[:, dim] = 1.0
-        return J
+def _slsqp_from(problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox) -> NDArray[np.float64] | None:
+    """The ``x`` SLSQP reaches on the epigraph problem from ``z0``, or None when it raises."""
+    from scipy.optimize import minimize
 
-    def obj(z):
-        return z[-1]
+    try:
+        res = minimize(
+            problem.objective,
+            z0,
+            jac=problem.objective_jac,
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": problem.constraint, "jac": problem.constraint_jac}],
+            bounds=box.bounds + [(None, None)],
+            options={"maxiter": 200, "ftol": 1e-12},
+        )
+        return np.asarray(res.x[:-1], dtype=float)
+    except (ValueError, FloatingPointError):  # pragma: no cover - defensive
+        return None
 
-    def obj_jac(z):
-        g = np.zeros(dim + 1)
-        g[-1] = 1.0
-        return g
 
-    best_x = starts[0]
-    best = fmax(best_x)
+def _slsqp_search(problem: _Epigraph, starts: Sequence[NDArray[np.float64]], box: _SearchBox) -> _Best:
+    """The best of the first start and of SLSQP from the better half (at least 4) of the starts."""
+    fmax = problem.max_h
+    best = _Best(fmax(starts[0]), starts[0])
     scored = sorted(starts, key=fmax)
     for x0 in scored[: max(4, len(scored) // 2)]:
-        x0 = np.clip(x0, lo - span, hi + span)
-        if fmax(x0) < best:
-            best, best_x = fmax(x0), x0
-        z0 = np.append(x0, fmax(x0))
-        if not math.isfinite(z0[-1]):
+        x0 = box.clip(x0)
+        v0 = fmax(x0)
+        best = best.improved(v0, x0)
+        if not math.isfinite(v0):
             continue
-        try:
-            res = minimize(
-                obj,
-                z0,
-                jac=obj_jac,
-                method="SLSQP",
-                constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
-                bounds=bounds + [(None, None)],
-                options={"maxiter": 200, "ftol": 1e-12},
-            )
-            x = np.asarray(res.x[:-1], dtype=float)
-        except (ValueError, FloatingPointError):  # pragma: no cover - defensive
-            continue
-        v = fmax(x)
-        if v < best:
-            best, best_x = v, x
-    # Nelder-Mead polish: robust at kinks of max_i h_i (and of h at a ball centre)
-    step = 0.05 * span
-    simplex = np.vstack([best_x] + [best_x + step[i] * np.eye(dim)[i] for i in range(dim)])
+        x = _slsqp_from(problem, np.append(x0, v0), box)
+        if x is not None:
+            best = best.improved(fmax(x), x)
+    return best
+
+
+def _nelder_mead_polish(problem: _Epigraph, best: _Best, box: _SearchBox) -> _Best:
+    """Nelder-Mead on ``max_i h_i`` from ``best``: robust at its kinks (and at the kink of h at a ball centre)."""
+    from scipy.optimize import minimize
+
+    dim = problem.dim
+    step = 0.05 * box.span
+    simplex = np.vstack([best.x] + [best.x + step[i] * np.eye(dim)[i] for i in range(dim)])
     res = minimize(
-        fmax,
-        best_x,
+        problem.max_h,
+        best.x,
         method="Nelder-Mead",
         options={"initial_simplex": simplex, "xatol": 1e-10, "fatol": 1e-13, "maxiter": 400 * (dim + 1)},
     )
     x = np.asarray(res.x, dtype=float)
-    v = fmax(x)
-    if v < best:
-        best, best_x = v, x
-    return -best, np.asarray(best_x, dtype=float)
+    return best.improved(problem.max_h(x), x)
+
+
+def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+    """``max_x -max_i h_i(x)`` and a point attaining it, numerically (``intersection_depth``)."""
+    problem = _Epigraph(tuple(sets))
+    starts, box = _start_points(sets, seed, n_random)
+    best = _nelder_mead_polish(problem, _slsqp_search(problem, starts, box), box)
+    return -best.value, np.asarray(best.x, dtype=float)
 
 
 def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8) -> tuple[float, NDArray[np.float64]]:
@@ -902,17 +987,9 @@ def _phase_checks(phase: Phase, cache: dict, tasks: Sequence[Task] = ()) -> list
     return out
 
 
-def _checks(
-    schedule_phases: Sequence[Phase],
-    tasks: Sequence[Task],
-    targets: Mapping[str, Set],
-    exact: Mapping[str, Set],
-    margin: float,
-    initial_states: Sequence[ArrayLike] | None,
-) -> list[Check]:
+def _deadline_checks(tasks: Sequence[Task]) -> list[Check]:
+    """Check (1): every deadline leaves time after its window start (``Tbar > 0``)."""
     checks: list[Check] = []
-    cache: dict = {}
-    # (1) deadlines leave time after the window start (Tbar > 0)
     for t in tasks:
         if t.reach_window is None:
             continue
@@ -927,43 +1004,77 @@ def _checks(
                 + ("" if T > 0 else ": no time to reach it"),
             )
         )
-    # (3) reach targets nonempty after tightening
-    for name, target in targets.items():
-        checks.append(
-            _intersection_check(
-                f"target '{name}'",
-                f"reach target '{name}' (tightened by {margin:g})",
-                "",
-                False,
-                [target],
-                cache,
-                (("reach", name),),
-            )
+    return checks
+
+
+def _target_checks(targets: Mapping[str, Set], margin: float, cache: dict) -> list[Check]:
+    """Check (3): every reach target is nonempty after tightening."""
+    return [
+        _intersection_check(
+            f"target '{name}'",
+            f"reach target '{name}' (tightened by {margin:g})",
+            "",
+            False,
+            [target],
+            cache,
+            (("reach", name),),
         )
+        for name, target in targets.items()
+    ]
+
+
+def _initial_sets(tasks: Sequence[Task]) -> list[tuple[str, str]]:
+    """``(set name, conjunct)`` of every set ``x(0)`` must be in, first conjunct per set, in formula order."""
+    names: list[tuple[str, str]] = []
+    for t in tasks:
+        if t.initial and t.set_name not in [n for n, _ in names]:
+            names.append((t.set_name, t.text))
+    return names
+
+
+def _initial_state_check(x: NDArray[np.float64], name: str, text: str, set_: Set, margin: float) -> Check:
+    """Whether the initial state ``x`` is in ``set_`` (named ``name``, needed by conjunct ``text``)."""
+    xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
+    if x.shape[0] != set_.dim:
+        raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{set_.dim}")
+    m = -float(set_.value(x))
+    if m > 0:
+        msg = f"initial state {xt} is inside '{name}' by {m:.3g} ({text} needs x(0) in {name})"
+        if m < margin / 2:
+            msg += f"; less than the keep margin {margin / 2:g}, the CBF row pulls it deeper"
+    else:
+        msg = f"initial state {xt} is outside '{name}' by {-m:.3g}, but {text} needs x(0) in {name}"
+    return Check(f"x0 {xt} in '{name}'", m > 0, m, msg, tuple(float(v) for v in x), True)
+
+
+def _initial_state_checks(
+    tasks: Sequence[Task], exact: Mapping[str, Set], margin: float, initial_states: Sequence[ArrayLike]
+) -> list[Check]:
+    """Check (4): every initial state is in every (exact) set ``x(0)`` must be in."""
+    names = _initial_sets(tasks)
+    checks: list[Check] = []
+    for x0 in initial_states:
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        checks.extend(_initial_state_check(x, name, text, exact[name], margin) for name, text in names)
+    return checks
+
+
+def _checks(
+    schedule_phases: Sequence[Phase],
+    tasks: Sequence[Task],
+    targets: Mapping[str, Set],
+    exact: Mapping[str, Set],
+    margin: float,
+    initial_states: Sequence[ArrayLike] | None,
+) -> list[Check]:
+    """Every assumption check, one per message: deadlines (1), targets (3), phases (2), initial states (4)."""
+    cache: dict = {}
+    checks = _deadline_checks(tasks) + _target_checks(targets, margin, cache)
     # (2) sets that must hold together share a point
     for phase in schedule_phases:
         checks.extend(_phase_checks(phase, cache, tasks))
-    # (4) initial states in the sets x(0) must be in
     if initial_states is not None:
-        names: list[tuple[str, str]] = []
-        for t in tasks:
-            if t.initial and t.set_name not in [n for n, _ in names]:
-                names.append((t.set_name, t.text))
-        for x0 in initial_states:
-            x = np.asarray(x0, dtype=float).reshape(-1)
-            xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
-            for name, text in names:
-                set_ = exact[name]
-                if x.shape[0] != set_.dim:
-                    raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{set_.dim}")
-                m = -float(set_.value(x))
-                if m > 0:
-                    msg = f"initial state {xt} is inside '{name}' by {m:.3g} ({text} needs x(0) in {name})"
-                    if m < margin / 2:
-                        msg += f"; less than the keep margin {margin / 2:g}, the CBF row pulls it deeper"
-                else:
-                    msg = f"initial state {xt} is outside '{name}' by {-m:.3g}, but {text} needs x(0) in {name}"
-                checks.append(Check(f"x0 {xt} in '{name}'", m > 0, m, msg, tuple(float(v) for v in x), True))
+        checks.extend(_initial_state_checks(tasks, exact, margin, initial_states))
     # one check per statement (several phases can ask the same, e.g. a keep set on its own)
     unique: dict[str, Check] = {}
     for c in checks:

@@ -498,62 +498,84 @@ def _describe(tok: _Token) -> str:
     return "end of input" if tok.kind == _EOF else f"'{tok.text}'"
 
 
+#: The tokens of one character, by character.
+_SINGLE = {"[": _LBRACK, "]": _RBRACK, "(": _LPAREN, ")": _RPAREN, ",": _COMMA, "!": _NOT, "~": _NOT}
+
+
+def _digits_end(text: str, j: int) -> int:
+    """The end of the run of digits that starts at ``text[j]`` (``j`` when there is none)."""
+    while j < len(text) and text[j].isdigit():
+        j += 1
+    return j
+
+
+def _ident_end(text: str, i: int) -> int:
+    """The end of the identifier (ASCII letters, digits, ``_``) whose first character is ``text[i]``."""
+    j = i + 1
+    while j < len(text) and text[j].isascii() and (text[j].isalnum() or text[j] == "_"):
+        j += 1
+    return j
+
+
+def _starts_number(text: str, i: int) -> bool:
+    """A number starts at ``text[i]``: a digit, or a sign or ``.`` before a digit, or a sign before ``.`` and a digit."""
+    c, n = text[i], len(text)
+    return c.isdigit() or (
+        c in ".+-"
+        and i + 1 < n
+        and (text[i + 1].isdigit() or (c != "." and text[i + 1] == "." and i + 2 < n and text[i + 2].isdigit()))
+    )
+
+
+def _number_end(text: str, i: int) -> int:
+    """The end of the number that starts at ``text[i]``: ``[+-]digits[.digits][(e|E)[+-]digits]``.
+
+    An ``e`` not followed by digits (after an optional sign) is not part of the number.
+    """
+    n = len(text)
+    j = _digits_end(text, i + 1 if text[i] in "+-" else i)
+    if j < n and text[j] == ".":
+        j = _digits_end(text, j + 1)
+    if j < n and text[j] in "eE":
+        k = j + 1
+        if k < n and text[k] in "+-":
+            k += 1
+        if k < n and text[k].isdigit():
+            j = _digits_end(text, k)
+    return j
+
+
+def _token_at(text: str, i: int) -> _Token:
+    """The token whose first character is ``text[i]`` (not a space)."""
+    c = text[i]
+    if c in _SINGLE:
+        return _Token(_SINGLE[c], c, i + 1)
+    if c in "&|":
+        j = i + 2 if text[i : i + 2] == c + c else i + 1  # '&&' and '||' accepted
+        return _Token(_AND if c == "&" else _OR, text[i:j], i + 1)
+    if c.isascii() and (c.isalpha() or c == "_"):
+        return _Token(_IDENT, text[i : _ident_end(text, i)], i + 1)
+    if _starts_number(text, i):
+        return _Token(_NUMBER, text[i : _number_end(text, i)], i + 1)
+    raise STLSyntaxError(
+        f"unexpected character {c!r}; expected a predicate name, '!', 'G[', 'F[', "
+        "'U[', '&', '|', parentheses or an interval",
+        i + 1,
+        text,
+    )
+
+
 def _tokenize(text: str) -> list[_Token]:
     tokens: list[_Token] = []
-    i, n = 0, len(text)
-    single = {"[": _LBRACK, "]": _RBRACK, "(": _LPAREN, ")": _RPAREN, ",": _COMMA, "!": _NOT, "~": _NOT}
-    while i < n:
-        c = text[i]
-        if c.isspace():
+    i = 0
+    while i < len(text):
+        if text[i].isspace():
             i += 1
             continue
-        if c in single:
-            tokens.append(_Token(single[c], c, i + 1))
-            i += 1
-            continue
-        if c in "&|":
-            j = i + 2 if text[i : i + 2] == c + c else i + 1  # '&&' and '||' accepted
-            tokens.append(_Token(_AND if c == "&" else _OR, text[i:j], i + 1))
-            i = j
-            continue
-        if c.isascii() and (c.isalpha() or c == "_"):
-            j = i + 1
-            while j < n and text[j].isascii() and (text[j].isalnum() or text[j] == "_"):
-                j += 1
-            tokens.append(_Token(_IDENT, text[i:j], i + 1))
-            i = j
-            continue
-        starts_number = c.isdigit() or (
-            c in ".+-"
-            and i + 1 < n
-            and (text[i + 1].isdigit() or (c != "." and text[i + 1] == "." and i + 2 < n and text[i + 2].isdigit()))
-        )
-        if starts_number:
-            j = i + 1 if c in "+-" else i
-            while j < n and text[j].isdigit():
-                j += 1
-            if j < n and text[j] == ".":
-                j += 1
-                while j < n and text[j].isdigit():
-                    j += 1
-            if j < n and text[j] in "eE":
-                k = j + 1
-                if k < n and text[k] in "+-":
-                    k += 1
-                if k < n and text[k].isdigit():
-                    while k < n and text[k].isdigit():
-                        k += 1
-                    j = k
-            tokens.append(_Token(_NUMBER, text[i:j], i + 1))
-            i = j
-            continue
-        raise STLSyntaxError(
-            f"unexpected character {c!r}; expected a predicate name, '!', 'G[', 'F[', "
-            "'U[', '&', '|', parentheses or an interval",
-            i + 1,
-            text,
-        )
-    tokens.append(_Token(_EOF, "", n + 1))
+        token = _token_at(text, i)
+        tokens.append(token)
+        i += len(token.text)  # never empty
+    tokens.append(_Token(_EOF, "", len(text) + 1))
     return tokens
 
 

@@ -61,6 +61,10 @@ class ControlAffine:
         returning ``f`` as a list and ``g`` as a list of rows: the same
         functions in plain float arithmetic, for the controller's hot path
         (checked against ``f`` and ``g`` at construction).
+    symbolic : tuple, optional
+        ``(symbols, f, g)``: the state's SymPy symbols and ``f``, ``g`` as SymPy
+        matrices, when the model is known symbolically (expression models);
+        used for exact relative degrees ([`stlqp.control.reldeg`][stlqp.control.reldeg]).
     """
 
     f: VectorField
@@ -71,6 +75,7 @@ class ControlAffine:
     vectorized: bool = False
     linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     fg_list: FieldLists | None = None
+    symbolic: tuple[Any, Any, Any] | None = field(default=None, repr=False, compare=False)
     _linear_lists: tuple[list[list[float]], list[list[float]]] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -178,6 +178,7 @@ def expression_model(
             vectorized=True,
             linear=linear,
             fg_list=None if linear is not None else _ExpressionFG(fc.function, gc.function, m),
+            symbolic=(make_symbols(state), fc.expr, gc.expr),
         )
     except (TypeError, ValueError) as exc:
         raise ExpressionModelError(where, str(exc)) from exc

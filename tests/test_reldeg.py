@@ -1,0 +1,157 @@
+"""Relative degree of task sets (stlqp.control.reldeg): closed forms, symbolic against sampled, refusals.
+
+The relative degree of ``h`` for ``x' = f + g u`` is the smallest ``r`` with
+``L_g L_f^(r-1) h != 0``: 1 for any set of a single integrator, 2 for a
+position set of a double integrator, 1 for a velocity set; a unicycle's
+axle position sees its speed at order 1 but not its turn rate (mixed).
+A row whose set does not have relative degree 1 must be refused with a clear
+error, never dropped silently (before this check a double integrator got
+``u = 0`` for the whole run and nothing said why).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import stlqp as sq
+from stlqp.cli import EXIT_BAD_INPUT, main
+from stlqp.control.reldeg import RelativeDegreeError, relative_degree, sample_states
+from stlqp.control.reldeg import sampled_relative_degree as sampled_degree
+from stlqp.models.dynamics import paper_scenario1
+from stlqp.models.expression import expression_model
+from stlqp.sets.expression import ExpressionSet
+
+STATE4 = ("px", "py", "vx", "vy")
+
+
+def double_integrator():
+    return expression_model(
+        STATE4, ("ax", "ay"), ["vx", "vy", "0", "0"], [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]]
+    )
+
+
+def unicycle_at_the_axle():
+    return expression_model(
+        ("px", "py", "th"), ("v", "w"), ["0", "0", "0"], [["cos(th)", "0"], ["sin(th)", "0"], ["0", "1"]]
+    )
+
+
+def both(region, system):
+    """The symbolic answer and the sampled one (they must agree)."""
+    exact = relative_degree(region, system)
+    sampled = sampled_degree(region, system, sample_states(region, system.state_dim))
+    return exact, sampled
+
+
+@pytest.mark.parametrize(
+    ("region", "degree"),
+    [
+        (sq.Ball([1.0, 2.0], 0.5), 1),
+        (sq.Complement(sq.Ball([1.0, 2.0], 0.5)).tightened(0.1), 1),
+        (sq.Halfspace([1.0, -2.0], 0.3), 1),
+        (sq.Ellipse([0.0, 0.0], [1.0, 3.0]), 1),
+    ],
+)
+def test_every_set_of_a_single_integrator_has_relative_degree_one(region, degree):
+    exact, sampled = both(region, sq.single_integrator(2))
+    assert exact.method == "symbolic" and exact.degree == degree and exact.inputs == (0, 1)
+    assert sampled.degree == degree
+
+
+def test_position_set_of_a_double_integrator_has_relative_degree_two():
+    goal = ExpressionSet("sqrt((px - 4)**2 + py**2) - 0.5", STATE4)
+    exact, sampled = both(goal, double_integrator())
+    assert (exact.degree, exact.method) == (2, "symbolic")
+    assert (sampled.degree, sampled.method) == (2, "sampled")
+
+
+def test_velocity_set_of_a_double_integrator_has_relative_degree_one():
+    speed = ExpressionSet("sqrt(vx**2 + vy**2) - 2", STATE4)
+    exact, sampled = both(speed, double_integrator())
+    assert exact.degree == sampled.degree == 1 and exact.inputs == (0, 1)
+
+
+def test_a_ball_in_the_whole_state_of_a_double_integrator_sees_the_inputs_through_the_velocities():
+    exact, sampled = both(sq.Ball([0.0, 0.0, 0.0, 0.0], 1.0), double_integrator())
+    assert exact.degree == sampled.degree == 1
+
+
+def test_the_axle_of_a_unicycle_sees_only_its_speed_at_order_one():
+    goal = ExpressionSet("sqrt((px - 3)**2 + (py - 1)**2) - 0.4", ("px", "py", "th"))
+    exact, sampled = both(goal, unicycle_at_the_axle())
+    assert exact.degree == sampled.degree == 1
+    assert exact.inputs == sampled.inputs == (0,)  # v only: w appears at order 2 (mixed relative degree)
+    assert "inputs v only" in exact.describe(("v", "w"))
+
+
+def test_a_python_model_is_sampled():
+    result = relative_degree(sq.Ball([0.0, 0.0], 0.5), paper_scenario1())
+    assert (result.degree, result.method) == (1, "sampled")
+
+
+def test_a_set_no_input_reaches():
+    # h depends on a state that no input or drift moves: L_g h = 0 and L_f h = 0
+    frozen = expression_model(("x", "y"), ("u",), ["0", "0"], [["1"], ["0"]])
+    region = ExpressionSet("y - 1", ("x", "y"))
+    exact, sampled = both(region, frozen)
+    assert exact.degree is None and sampled.degree is None
+
+
+def test_the_controller_refuses_a_row_of_relative_degree_two():
+    goal = ExpressionSet("sqrt((px - 4)**2 + py**2) - 0.5", STATE4)
+    phases = sq.reach_and_stay(goal, deadline=5.0, label="F[0,5] goal")
+    with pytest.raises(RelativeDegreeError, match=r"task 'F\[0,5\] goal': its set has relative degree 2"):
+        sq.Controller(double_integrator(), phases, sq.InputPolytope.box([-2, -2], [2, 2]))
+
+
+DOUBLE_INTEGRATOR_SPEC = """
+name = "double integrator reach-avoid"
+[system]
+state = ["px", "py", "vx", "vy"]
+input = ["ax", "ay"]
+f = ["vx", "vy", "0", "0"]
+g = [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]]
+[input_limits]
+box = [[-2, 2], [-2, 2]]
+[sets.goal]
+expr = "sqrt((px - 4)**2 + py**2) - 0.5"
+[sets.rock]
+expr = "sqrt((px - 2)**2 + (py - 0.2)**2) - 0.6"
+[sets.free]
+outside = "rock"
+[spec]
+formula = "G[0,inf) free & F[0,6] goal"
+[simulation]
+x0 = [[0, 0, 0, 0]]
+"""
+
+
+@pytest.mark.parametrize("command", ["check", "run"])
+def test_the_command_line_refuses_it_in_one_line_before_simulating(tmp_path, capsys, command):
+    spec = tmp_path / "di.toml"
+    spec.write_text(DOUBLE_INTEGRATOR_SPEC)
+    args = [command, str(spec)] + (["--no-plot", "--out", str(tmp_path / "out")] if command == "run" else [])
+    assert main(args) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{spec}: spec.formula: task 'free': its set has relative degree 2" in err
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+def test_check_and_report_show_the_relative_degree_of_every_task(tmp_path, capsys):
+    assert main(["check", "examples/unicycle.toml"]) == 0
+    out = capsys.readouterr().out
+    assert "relative degree of goal1: relative degree 1 (symbolic)" in out
+    assert main(["run", "examples/scenario2.toml", "--no-plot", "--out", str(tmp_path), "--x0", "-5,-5"]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    degrees = {d["task"]: d for d in report["relative_degrees"]}
+    assert degrees and all(d["degree"] == 1 and d["method"] == "symbolic" for d in degrees.values())
+    assert all(d["inputs"] == report["spec"]["input"] for d in degrees.values())
+
+
+def test_sample_states_cover_the_bounding_box():
+    X = sample_states(sq.Ball([10.0, -3.0], 1.0), 2, count=200)
+    assert np.all(np.abs(X - [10.0, -3.0]) <= 2.5 + 1e-12) and X.std(axis=0).min() > 0.5
