@@ -320,8 +320,8 @@ class DaqpWorkspace:
     """The fixed data of one QP structure; `solve` takes the new ``A`` and ``bupper``.
 
     Every solve is a fresh ``daqp.solve``. daqp's reusable ``Model``
-    (``update`` + ``solve``, warm-started) is about 1 us cheaper, but measured
-    here (daqp 0.11) it can report "optimal" for an infeasible QP whose rows
+    (``update`` + ``solve``, warm-started) is slightly cheaper
+    (docs/performance.md), but with daqp 0.11 it can report "optimal" for an infeasible QP whose rows
     are tiny (``|L_g h|`` near 1e-7, the scenario-1 system near the origin)
     and return a point that violates the bounds, and its answers depend on
     what was solved before. A fresh solve is exact and history-free, so a
