@@ -133,8 +133,8 @@ def relative_degree(region: Set, system: ControlAffine, states: ArrayLike | None
     if model is not None:
         try:
             degree, inputs = lie_relative_degree(region, *model, max_order=MAX_ORDER)
-        except NotSymbolic:
-            pass
+        except (NotSymbolic, RecursionError, ArithmeticError, TypeError, ValueError):
+            pass  # no symbolic form, or one SymPy cannot decide: sampled below
         else:
             return RelativeDegree(degree, inputs, "symbolic")
     X = sample_states(region, system.state_dim) if states is None else np.atleast_2d(np.asarray(states, dtype=float))

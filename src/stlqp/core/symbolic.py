@@ -56,7 +56,9 @@ class SympyOps:
         return self.sp.sqrt(sum((v**2 for v in values), self.sp.Integer(0)))
 
     def maximum(self, values: Sequence[Any]) -> Any:
-        return self.sp.Max(*values)
+        # SymPy's Max differentiates into Heaviside terms whose zero tests do not finish
+        # (a soft maximum's shift); such sets are tested on sampled states instead
+        raise NotSymbolic("a maximum has no tractable symbolic derivative")
 
     def total(self, values: Sequence[Any]) -> Any:
         return sum(values, self.sp.Integer(0))
@@ -118,22 +120,57 @@ def lie_relative_degree(
 
     h, _ = region.formula(SympyOps(), list(symbols))
     x = sympy.Matrix(symbols)
+    points = _probe_points(len(symbols))
     current = h
     for order in range(1, max_order + 1):
         gradient = sympy.Matrix([current]).jacobian(x)
         lg = gradient * g
-        inputs = tuple(c for c in range(g.shape[1]) if not _is_zero(lg[0, c]))
+        inputs = tuple(c for c in range(g.shape[1]) if not _is_zero(lg[0, c], symbols, points))
         if inputs:
             return order, inputs
         current = (gradient * f)[0, 0]
-        if _is_zero(current):
+        if _is_zero(current, symbols, points):
             return None, ()
     return None, ()
 
 
-def _is_zero(expression: Any) -> bool:
+#: Largest expression (in SymPy operations) that ``sympy.simplify`` is asked to prove zero;
+#: a larger one that vanishes at every probe point is taken as zero without a proof.
+SIMPLIFY_LIMIT = 400
+
+
+def _probe_points(n: int, count: int = 12) -> list[list[float]]:
+    """Fixed pseudo-random states (no state is special, unlike 0 or 1) where expressions are evaluated."""
+    import numpy as np
+
+    rng = np.random.default_rng(20261217)
+    return rng.uniform(-3.7, 4.1, size=(count, n)).tolist()
+
+
+def _is_zero(expression: Any, symbols: Sequence[Any], points: Sequence[Sequence[float]]) -> bool:
+    """``expression`` is identically zero: exact when it is, or when SymPy proves it.
+
+    A non-zero value at any probe point proves it is not (the common case,
+    found without symbolic work); otherwise ``sympy.simplify`` decides when
+    the expression is small enough, and vanishing at every probe point counts
+    as zero when it is not.
+    """
     import sympy
 
     if expression == 0:
+        return True
+    try:
+        fn = sympy.lambdify(list(symbols), expression, modules=["math", "mpmath", "sympy"])
+    except (TypeError, ValueError, SyntaxError):  # pragma: no cover - every kernel function lambdifies
+        fn = None
+    if fn is not None:
+        for point in points:
+            try:
+                value = complex(fn(*point))
+            except (ArithmeticError, ValueError, TypeError):
+                continue
+            if abs(value) > 1e-9:
+                return False
+    if sympy.count_ops(expression) > SIMPLIFY_LIMIT:
         return True
     return bool(sympy.simplify(expression) == 0)
