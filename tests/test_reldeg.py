@@ -155,3 +155,31 @@ def test_check_and_report_show_the_relative_degree_of_every_task(tmp_path, capsy
 def test_sample_states_cover_the_bounding_box():
     X = sample_states(sq.Ball([10.0, -3.0], 1.0), 2, count=200)
     assert np.all(np.abs(X - [10.0, -3.0]) <= 2.5 + 1e-12) and X.std(axis=0).min() > 0.5
+
+
+def test_a_set_far_from_where_it_is_sampled_is_not_refused():
+    # a reviewer's case: Gaussian bumps around x = -10..-12 (no bounding box, so the samples
+    # lie near the origin, where h is flat to 1e-40): undecided, never a refusal, and no
+    # symbolic zero test that does not finish
+    text = (
+        "exp(-((x + 10)**2 + y**2)) * (1 + sin(x)**2) + exp(-((x + 11)**2 + (y - 1)**2) / (8/7)) "
+        "* (1 + sin(2*x)**2) - 0.5"
+    )
+    region = ExpressionSet(text, ("x", "y"))
+    result = relative_degree(region, sq.single_integrator(2))
+    assert result.degree == 1 or not result.conclusive
+    sq.Controller(sq.single_integrator(2), sq.reach_and_stay(sq.Complement(region), 5.0), None)
+
+
+def test_a_huge_ball_is_not_refused():
+    # |h| ~ 1e300 at the samples: L_g h is compared with the size of its own terms, not with h
+    ball = sq.Ball([1e300, 0.0], 1e300)
+    result = sampled_degree(ball, sq.single_integrator(2), sample_states(ball, 2))
+    assert result.degree == 1
+    sq.Controller(sq.single_integrator(2), sq.reach_and_stay(ball, 5.0), None)
+
+
+def test_a_model_without_inputs_on_the_set_is_refused():
+    frozen = expression_model(("x",), ("u",), ["-x"], [["0*x"]])
+    with pytest.raises(RelativeDegreeError, match="no input reaches its set"):
+        sq.Controller(frozen, sq.reach_and_stay(sq.Ball([3.0], 0.5), 5.0), None)

@@ -39,7 +39,7 @@ __all__ = [
 #: Highest order searched; a set whose ``h`` no input reaches within it is reported as "none found".
 MAX_ORDER = 4
 
-#: ``|L_g L_f^(r-1) h|`` below this (relative to ``1 + |L_f^(r-1) h|``) counts as zero on a sample.
+#: ``|L_g h|`` below this fraction of ``sum_i |dh/dx_i g_ic|`` (the size of its terms) counts as zero on a sample.
 TOLERANCE = 1e-9
 
 
@@ -57,14 +57,20 @@ class RelativeDegree:
         reaches its axle position only at order 2).
     method : str
         ``"symbolic"`` (exact, SymPy) or ``"sampled"`` (``L_g h`` on sampled states).
+    conclusive : bool
+        False when no input was seen but ``dh/dx`` itself vanished at every
+        sampled state (the samples do not see the set): nothing is refused then.
     """
 
     degree: int | None
     inputs: tuple[int, ...]
     method: str
+    conclusive: bool = True
 
     def describe(self, input_names: Sequence[str] | None = None) -> str:
         """``relative degree 1 (symbolic)``, with the inputs when only some appear."""
+        if not self.conclusive:
+            return "undecided: h is flat at every sampled state (sampled)"
         if self.degree is None:
             return f"no input appears in the first {MAX_ORDER} time derivatives of h ({self.method})"
         text = f"relative degree {self.degree} ({self.method})"
@@ -132,7 +138,8 @@ def relative_degree(region: Set, system: ControlAffine, states: ArrayLike | None
     model = symbolic_model(system)
     if model is not None:
         try:
-            degree, inputs = lie_relative_degree(region, *model, max_order=MAX_ORDER)
+            probes = sample_states(region, system.state_dim, count=12, seed=1).tolist()
+            degree, inputs = lie_relative_degree(region, *model, max_order=MAX_ORDER, points=probes)
         except (NotSymbolic, RecursionError, ArithmeticError, TypeError, ValueError):
             pass  # no symbolic form, or one SymPy cannot decide: sampled below
         else:
@@ -155,14 +162,19 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
     m = system.input_dim
     seen1: set[int] = set()
     seen2: set[int] = set()
+    steep = False  # dh/dx is not negligible at some sample: a zero L_g h there is evidence
     with np.errstate(all="ignore"):
         for x in X.tolist():
             try:
                 h, lf, lg = _lie(region, system, x)
+                grad = region.value_and_gradient_list(x)[1]
             except (ArithmeticError, ValueError):
                 continue
-            scale = 1.0 + abs(h)
-            seen1.update(c for c in range(m) if math.isfinite(lg[c]) and abs(lg[c]) > TOLERANCE * scale)
+            steep = steep or max((abs(v) for v in grad if math.isfinite(v)), default=0.0) > 1e-6
+            # zero relative to the size of the terms of dh/dx g (exact zeros where h ignores the driven states)
+            _, g = system.field_floats(x)
+            size = [math.fsum(abs(grad[i] * g[i][c]) for i in range(len(x))) for c in range(m)]
+            seen1.update(c for c in range(m) if math.isfinite(lg[c]) and abs(lg[c]) > TOLERANCE * size[c])
             if seen1:
                 continue
             grad_lf = _central_gradient(lambda y: _lie(region, system, y)[1], x)
@@ -175,7 +187,7 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
         return RelativeDegree(1, tuple(sorted(seen1)), "sampled")
     if seen2:
         return RelativeDegree(2, tuple(sorted(seen2)), "sampled")
-    return RelativeDegree(None, (), "sampled")
+    return RelativeDegree(None, (), "sampled", conclusive=steep)
 
 
 def _central_gradient(fn: Any, x: list[float]) -> list[float]:
@@ -212,5 +224,5 @@ def check_rows(labels: Sequence[str], sets: Sequence[Set], system: ControlAffine
     """
     for label, region in zip(labels, sets):
         result = sampled_relative_degree(region, system, sample_states(region, system.state_dim, count=16))
-        if result.degree != 1:
+        if result.degree != 1 and result.conclusive:
             raise RelativeDegreeError(label, result)

@@ -110,7 +110,13 @@ def symbolic_model(system: Any) -> tuple[tuple[Any, ...], Any, Any] | None:
 
 
 def lie_relative_degree(
-    region: Any, symbols: Sequence[Any], f: Any, g: Any, *, max_order: int
+    region: Any,
+    symbols: Sequence[Any],
+    f: Any,
+    g: Any,
+    *,
+    max_order: int,
+    points: Sequence[Sequence[float]] | None = None,
 ) -> tuple[int | None, tuple[int, ...]]:
     """The relative degree of ``region`` (its ``formula`` on ``symbols``) for ``x' = f + g u``, and the inputs at that order.
 
@@ -120,7 +126,7 @@ def lie_relative_degree(
 
     h, _ = region.formula(SympyOps(), list(symbols))
     x = sympy.Matrix(symbols)
-    points = _probe_points(len(symbols))
+    points = _probe_points(len(symbols)) if points is None else points
     current = h
     for order in range(1, max_order + 1):
         gradient = sympy.Matrix([current]).jacobian(x)
@@ -134,11 +140,6 @@ def lie_relative_degree(
     return None, ()
 
 
-#: Largest expression (in SymPy operations) that ``sympy.simplify`` is asked to prove zero;
-#: a larger one that vanishes at every probe point is taken as zero without a proof.
-SIMPLIFY_LIMIT = 400
-
-
 def _probe_points(n: int, count: int = 12) -> list[list[float]]:
     """Fixed pseudo-random states (no state is special, unlike 0 or 1) where expressions are evaluated."""
     import numpy as np
@@ -148,12 +149,12 @@ def _probe_points(n: int, count: int = 12) -> list[list[float]]:
 
 
 def _is_zero(expression: Any, symbols: Sequence[Any], points: Sequence[Sequence[float]]) -> bool:
-    """``expression`` is identically zero: exact when it is, or when SymPy proves it.
+    """``expression`` is identically zero.
 
-    A non-zero value at any probe point proves it is not (the common case,
-    found without symbolic work); otherwise ``sympy.simplify`` decides when
-    the expression is small enough, and vanishing at every probe point counts
-    as zero when it is not.
+    Zero by construction (SymPy's automatic simplification: a derivative by a
+    state the expression does not contain) is zero; a non-zero value at any
+    probe point proves it is not (the common case). Anything else is left
+    undecided ([`NotSymbolic`][stlqp.core.symbolic.NotSymbolic]: the caller samples instead).
     """
     import sympy
 
@@ -171,6 +172,6 @@ def _is_zero(expression: Any, symbols: Sequence[Any], points: Sequence[Sequence[
                 continue
             if abs(value) > 1e-9:
                 return False
-    if sympy.count_ops(expression) > SIMPLIFY_LIMIT:
-        return True
-    return bool(sympy.simplify(expression) == 0)
+    # vanishes at every probe state without being zero by construction: undecided (sympy.simplify
+    # can take minutes on such expressions), so the caller samples instead
+    raise NotSymbolic("vanishes at every probe state but is not zero by construction")

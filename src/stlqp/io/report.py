@@ -153,6 +153,7 @@ def report_dict(
                 "degree": d.degree,
                 "inputs": [problem.input_names[c] for c in d.inputs],
                 "method": d.method,
+                "conclusive": d.conclusive,
             }
             for label, d in relative_degrees(schedule.phases, problem.system)
         ],
