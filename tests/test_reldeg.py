@@ -183,3 +183,11 @@ def test_a_model_without_inputs_on_the_set_is_refused():
     frozen = expression_model(("x",), ("u",), ["-x"], [["0*x"]])
     with pytest.raises(RelativeDegreeError, match="no input reaches its set"):
         sq.Controller(frozen, sq.reach_and_stay(sq.Ball([3.0], 0.5), 5.0), None)
+
+
+def test_a_flat_position_set_of_a_double_integrator_is_still_refused():
+    # a reviewer's case: the keep-out bump sits far from the samples (dh/dx ~ 0 there), but every
+    # term dh/dx_i g_ic is exactly zero (g drives only the velocities): refused, not "undecided"
+    away = ExpressionSet("exp(-(px - 30)**2) - 0.5", STATE4)
+    with pytest.raises(RelativeDegreeError):
+        sq.Controller(double_integrator(), sq.reach_and_stay(sq.Complement(away), 5.0), None)

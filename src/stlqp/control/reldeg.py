@@ -163,6 +163,7 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
     seen1: set[int] = set()
     seen2: set[int] = set()
     steep = False  # dh/dx is not negligible at some sample: a zero L_g h there is evidence
+    touched = False  # some term dh/dx_i g_ic is non-zero: g acts on a state h depends on
     with np.errstate(all="ignore"):
         for x in X.tolist():
             try:
@@ -175,6 +176,7 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
             _, g = system.field_floats(x)
             size = [math.fsum(abs(grad[i] * g[i][c]) for i in range(len(x))) for c in range(m)]
             seen1.update(c for c in range(m) if math.isfinite(lg[c]) and abs(lg[c]) > TOLERANCE * size[c])
+            touched = touched or any(s != 0.0 for s in size)
             if seen1:
                 continue
             grad_lf = _central_gradient(lambda y: _lie(region, system, y)[1], x)
@@ -187,7 +189,8 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
         return RelativeDegree(1, tuple(sorted(seen1)), "sampled")
     if seen2:
         return RelativeDegree(2, tuple(sorted(seen2)), "sampled")
-    return RelativeDegree(None, (), "sampled", conclusive=steep)
+    # every term dh/dx_i g_ic exactly zero everywhere: the inputs never act on what h depends on
+    return RelativeDegree(None, (), "sampled", conclusive=steep or not touched)
 
 
 def _central_gradient(fn: Any, x: list[float]) -> list[float]:
