@@ -7,7 +7,7 @@ first ``m`` variables are the input ``v``. The rows and the extra variables
 are those of a formulation ([`stlqp.control.formulations`][stlqp.control.formulations], one file each);
 this module holds what all share: the admissible inputs ``A_u u <= b_u``
 (paper, Problem 1), the [`QPLayout`][stlqp.control.qp.QPLayout] of a phase, and the daqp backend
-(Arnstrom, Bemporad and Axehill 2022). See ``docs/method.md`` (The per-step QP).
+(Arnstrom, Bemporad and Axehill 2022). See ``docs/method.md`` (The two formulations).
 """
 
 from __future__ import annotations

@@ -79,8 +79,9 @@ def positive_number(value: float, name: str) -> float:
 class Set(ABC):
     """A closed set ``{x | h(x) <= 0}`` in ``R^dim``.
 
-    Subclasses implement [`value`][stlqp.sets.base.Set.value] and [`gradient`][stlqp.sets.base.Set.gradient] for states
-    of shape ``(..., dim)``; both must accept a single state ``(dim,)``.
+    Subclasses implement [`formula`][stlqp.sets.base.Set.formula] once (every evaluation derives from it,
+    docs/architecture.md), or, for a set only NumPy can evaluate, ``value_and_gradient`` for states of
+    shape ``(..., dim)``, which must accept a single state ``(dim,)``.
     """
 
     #: True when ``h`` is continuously differentiable (usable in a CLF/CBF row).

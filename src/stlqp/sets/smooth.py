@@ -18,7 +18,7 @@ Conventions (``docs/method.md``, "Conventions")
   robustness ``-h`` reported by the verifier is a guaranteed margin.
 
 Every concrete set is a frozen dataclass; adding a kind of set means adding
-one class that implements [`Set.value`][stlqp.sets.base.Set.value] and [`Set.gradient`][stlqp.sets.base.Set.gradient].
+one class that implements [`Set.formula`][stlqp.sets.base.Set.formula] (docs/architecture.md).
 """
 
 from __future__ import annotations

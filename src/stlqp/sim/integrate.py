@@ -5,7 +5,7 @@ hold) and integrates the plant between samples: by the classical fourth-order
 Runge-Kutta method ([`rk4`][stlqp.sim.integrate.rk4], written once and run on NumPy arrays, on
 lists of floats and on batches of states), exactly for linear models
 ([`zoh_matrices`][stlqp.sim.integrate.zoh_matrices], Van Loan 1978), or for validation by SciPy's adaptive
-DOP853 ([`adaptive_hold`][stlqp.sim.integrate.adaptive_hold]). See ``docs/method.md`` (Sampled-data loop).
+DOP853 ([`adaptive_hold`][stlqp.sim.integrate.adaptive_hold]). See ``docs/method.md`` (Sampled data).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ the input ``v``. It owns the QP's structure ([`Formulation.layout`][stlqp.contro
 and writes its rows once, with the operations of [`stlqp.core.kernel`][stlqp.core.kernel]
 ([`Formulation.rows`][stlqp.control.formulations.base.Formulation.rows]), so that the same definition serves one state,
 a batch of states and the controller's generated code. See
-``docs/method.md`` (The per-step QP) and ``docs/architecture.md`` (Adding a
+``docs/method.md`` (The two formulations) and ``docs/architecture.md`` (Adding a
 formulation).
 """
 

@@ -12,7 +12,7 @@ The Hessian is singular in ``a`` and ``lam`` (they carry no cost); daqp
 solves such QPs exactly with its proximal-point iterations, so no artificial
 weight is added. With ``lam_k`` free, a keep row can always be met at a
 sampling instant, which is why the state can leave the safe set between
-samples: reproduced, not recommended. See ``docs/method.md`` (Sound versus paper).
+samples: reproduced, not recommended. See ``docs/method.md`` (The two formulations).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ with ``[h]+`` taken before the fractional powers (Corollary 2); the slack
 ``delta_j [h_j]+`` is that of Garg, Arabi and Panagou (Automatica 2022,
 eq. (9)). A free CBF gain (the paper's ``lam_k`` as a decision variable) lets
 the state leave the safe set between samples; the fixed gain does not. With
-``strict`` there is no slack. See ``docs/method.md`` (Sound versus paper).
+``strict`` there is no slack. See ``docs/method.md`` (The two formulations).
 """
 
 from __future__ import annotations
