@@ -33,14 +33,12 @@ from stlqp.logic.stl import (
     Predicate,
     STLSyntaxError,
     Until,
-    _sparse_table,
-    _table_query,
-    _windowed,
     conjuncts,
     parse,
     robustness,
     robustness_signal,
 )
+from stlqp.logic.stl_semantics import _sparse_table, _table_query, _windowed
 
 A, B, C = Predicate("a"), Predicate("b"), Predicate("c")
 
@@ -588,3 +586,27 @@ def test_rtamt_until_convention_differs() -> None:
     assert out[0][1] == -1.0  # min(b1, a0): a1 = -2 is not required
     assert robustness(parse("a U[1,2] b"), T5, S5) == -2.0
     assert rtamt_signal(parse("a U[1,2] b"), S5, 5)[0] == -2.0  # with the translation
+
+
+# --------------------------------------------------------------------------
+# the public face: stlqp.logic.stl offers what stl_formula, stl_parse and stl_semantics define
+# --------------------------------------------------------------------------
+
+#: Every public name stlqp.logic.stl defined before it was split into three modules.
+STL_NAMES = (
+    "Always And Eventually Formula Interval Literal Not Or Predicate RESERVED_WORDS STLSyntaxError Until "
+    "as_formula conjuncts parse robustness robustness_signal"
+).split()
+
+
+def test_the_old_module_path_offers_every_name_of_the_split_modules():
+    import stlqp.logic.stl as facade
+    import stlqp.logic.stl_formula as formula_module
+    import stlqp.logic.stl_parse as parse_module
+    import stlqp.logic.stl_semantics as semantics_module
+
+    assert sorted(facade.__all__) == sorted(STL_NAMES)
+    homes = (formula_module, parse_module, semantics_module)
+    for name in STL_NAMES:
+        (home,) = [m for m in homes if name in m.__all__]
+        assert getattr(facade, name) is getattr(home, name), name
