@@ -308,7 +308,7 @@ def test_initial_state_checks():
 
 
 def test_intersection_depth_numeric_matches_closed_forms():
-    from stlqp.logic.schedule import _numeric_depth
+    from stlqp.logic.depth import _numeric_depth
 
     rng = np.random.default_rng(3)
     for _ in range(6):
@@ -359,3 +359,23 @@ def test_non_smooth_set_without_a_smooth_approximation_is_a_clear_error(monkeypa
         build_schedule("F[0,1] K", sets, OPT)
     # smooth sets never need it
     build_schedule("F[0,1] B", {"B": Ball([0.0, 0.0], 1.0)}, OPT)
+
+
+#: Every public name stlqp.logic.schedule defined before fragment, checks and depth were split off.
+SCHEDULE_NAMES = (
+    "Check FRAGMENT_TEXT FragmentError MAX_TIME Schedule ScheduleError SmoothedSet Task UnknownSetError "
+    "build_schedule check_schedule fragment_tasks intersection_depth"
+).split()
+
+
+def test_the_old_module_path_offers_every_name_of_the_split_modules():
+    import stlqp.logic.checks as checks_module
+    import stlqp.logic.depth as depth_module
+    import stlqp.logic.fragment as fragment_module
+    import stlqp.logic.schedule as schedule_module
+
+    for name in SCHEDULE_NAMES:
+        value = getattr(schedule_module, name)
+        homes = [m for m in (fragment_module, checks_module, depth_module) if name in m.__all__]
+        assert len(homes) <= 1, name
+        assert all(getattr(m, name) is value for m in homes), name

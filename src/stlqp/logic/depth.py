@@ -1,0 +1,316 @@
+"""How deep the deepest common point of some sets lies.
+
+Problem solved
+--------------
+The assumption checks of a schedule ([`stlqp.logic.checks`][stlqp.logic.checks]) ask whether
+sets that must hold together share a point (paper, Section IV before
+Problem 2: ``S_i`` meets ``S_{i+1}``), and the bridge planner
+([`stlqp.plan.planning`][stlqp.plan.planning]) needs such a point.
+[`intersection_depth`][stlqp.logic.depth.intersection_depth] answers with the depth
+``max_x -max_i h_i(x)`` and a point attaining it: positive when the sets
+intersect (the point is that deep in each), negative when they do not (no
+point is within ``|depth|`` of all of them, as ``h_i(y) <= dist(y, S_i)``).
+
+It is exact for one ball or ellipse and for two balls,
+``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``, and numerical otherwise: SLSQP on
+the epigraph form ``min t s.t. h_i(x) <= t`` from several starts, then a
+Nelder-Mead polish of ``max_i h_i``. Its use in the checks: ``docs/method.md``,
+"Spatio-temporal tasks" (assumption checks, item 2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stlqp.sets.base import Set, Tightened
+from stlqp.sets.smooth import Ball, Ellipse
+
+__all__ = ["intersection_depth"]
+
+
+def _ball_params(s: Set) -> tuple[NDArray[np.float64], float] | None:
+    """``(c, r)`` with ``h = |x - c| - r`` (``r`` may be <= 0), else None."""
+    if isinstance(s, Ball):
+        return s.center, float(s.radius)
+    if isinstance(s, Tightened):
+        inner = _ball_params(s.base)
+        if inner is not None:
+            return inner[0], inner[1] - float(s.margin)
+    return None
+
+
+def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
+    """Depth ``max_x -h(x)`` of one ball or ellipse (tightened or not)."""
+    shift = 0.0
+    base = s
+    while isinstance(base, Tightened):
+        shift += float(base.margin)
+        base = base.base
+    if isinstance(base, Ball):
+        return float(base.radius) - shift, base.center.copy()
+    if isinstance(base, Ellipse):
+        return float(base.semi_axes.min()) - shift, base.center.copy()
+    return None
+
+
+def _two_balls(p1, p2) -> tuple[float, NDArray[np.float64]]:
+    """``max_x min(r1 - |x - c1|, r2 - |x - c2|) = min((r1 + r2 - d)/2, r1, r2)``.
+
+    For any ``x``, ``|x - c1| + |x - c2| >= d`` gives the first bound; ``x`` on
+    the segment at ``s = (d + r1 - r2)/2`` from ``c1`` attains it when
+    ``d >= |r1 - r2|``; otherwise the smaller ball's centre gives its radius.
+    """
+    (c1, r1), (c2, r2) = p1, p2
+    delta = c2 - c1
+    d = float(np.linalg.norm(delta))
+    depth = min(0.5 * (r1 + r2 - d), r1, r2)
+    if d >= abs(r1 - r2) and d > 0.0:
+        x = c1 + (0.5 * (d + r1 - r2) / d) * delta
+    elif r1 >= r2:
+        x = c2.copy()
+    else:
+        x = c1.copy()
+    return float(depth), x
+
+
+@dataclass(frozen=True)
+class _Epigraph:
+    """``min t`` s.t. ``h_i(x) <= t`` over ``z = (x, t)``: the depth problem for SLSQP.
+
+    Attributes
+    ----------
+    sets : tuple of Set
+        The sets ``S_i`` (all of one dimension).
+    """
+
+    sets: tuple[Set, ...]
+
+    @property
+    def dim(self) -> int:
+        """Dimension of ``x``."""
+        return self.sets[0].dim
+
+    def max_h(self, x: NDArray[np.float64]) -> float:
+        """``max_i h_i(x)``, ``inf`` when not finite (the function the depth is minus the minimum of)."""
+        v = max(float(s.value(x)) for s in self.sets)
+        return v if math.isfinite(v) else math.inf
+
+    def objective(self, z: NDArray[np.float64]) -> float:
+        """``t``."""
+        return z[-1]
+
+    def objective_jac(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient of ``t`` in ``z``."""
+        g = np.zeros(self.dim + 1)
+        g[-1] = 1.0
+        return g
+
+    def constraint(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``t - h_i(x)`` for every set (``>= 0`` when feasible)."""
+        x = z[:-1]
+        return z[-1] - np.array([float(s.value(x)) for s in self.sets])
+
+    def constraint_jac(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Jacobian of ``constraint`` in ``z``."""
+        x = z[:-1]
+        dim = self.dim
+        J = np.empty((len(self.sets), dim + 1))
+        for i, s in enumerate(self.sets):
+            J[i, :dim] = -np.asarray(s.gradient(x), dtype=float)
+        J[:, dim] = 1.0
+        return J
+
+
+@dataclass(frozen=True)
+class _SearchBox:
+    """Where the numerical search samples starts (``[lo, hi]``) and may move (``span`` beyond it).
+
+    Attributes
+    ----------
+    lo, hi : ndarray, shape (n,)
+        The union of the sets' bounding boxes, or a box of half-width 10 around
+        the mean of their centres when none has one.
+    span : ndarray, shape (n,)
+        ``max(hi - lo, 1)``: the search bounds are ``[lo - span, hi + span]``.
+    """
+
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    span: NDArray[np.float64]
+
+    @property
+    def bounds(self) -> list[tuple[float, float]]:
+        """The search bounds per coordinate, ``[lo - span, hi + span]``."""
+        return [(float(a), float(b)) for a, b in zip(self.lo - self.span, self.hi + self.span)]
+
+    def clip(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``x`` moved into the search bounds."""
+        return np.clip(x, self.lo - self.span, self.hi + self.span)
+
+
+@dataclass(frozen=True)
+class _Best:
+    """The lowest ``max_i h_i`` found so far and where."""
+
+    value: float
+    x: NDArray[np.float64]
+
+    def improved(self, value: float, x: NDArray[np.float64]) -> _Best:
+        """This, or ``(value, x)`` when ``value`` is strictly lower."""
+        return _Best(value, x) if value < self.value else self
+
+
+def _center_of(s: Set) -> NDArray[np.float64] | None:
+    base = s
+    while isinstance(base, Tightened):
+        base = base.base
+    c = getattr(base, "center", None)
+    if c is None:
+        return None
+    c = np.asarray(c, dtype=float)
+    return c if c.shape == (s.dim,) else None
+
+
+def _start_points(sets: Sequence[Set], seed: int, n_random: int) -> tuple[list[NDArray[np.float64]], _SearchBox]:
+    """The starts of the search and its box.
+
+    The starts are, in this order: every set's centre and bounding-box centre
+    (set by set), ``n_random`` seeded uniform points of the box, the box centre.
+    """
+    dim = sets[0].dim
+    starts: list[NDArray[np.float64]] = []
+    lows, highs = [], []
+    for s in sets:
+        c = _center_of(s)
+        if c is not None:
+            starts.append(c)
+        bb = s.bounding_box()
+        if bb is not None:
+            lo, hi = (np.asarray(v, dtype=float) for v in bb)
+            lows.append(lo)
+            highs.append(hi)
+            starts.append(0.5 * (lo + hi))
+    if lows:
+        lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
+    else:
+        centre = np.mean(starts, axis=0) if starts else np.zeros(dim)
+        lo, hi = centre - 10.0, centre + 10.0
+    box = _SearchBox(lo, hi, np.maximum(hi - lo, 1.0))
+    rng = np.random.default_rng(seed)
+    starts.extend(rng.uniform(lo, hi, size=(n_random, dim)))
+    starts.append(0.5 * (lo + hi))
+    return starts, box
+
+
+def _slsqp_from(problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox) -> NDArray[np.float64] | None:
+    """The ``x`` SLSQP reaches on the epigraph problem from ``z0``, or None when it raises."""
+    from scipy.optimize import minimize
+
+    try:
+        res = minimize(
+            problem.objective,
+            z0,
+            jac=problem.objective_jac,
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": problem.constraint, "jac": problem.constraint_jac}],
+            bounds=box.bounds + [(None, None)],
+            options={"maxiter": 200, "ftol": 1e-12},
+        )
+        return np.asarray(res.x[:-1], dtype=float)
+    except (ValueError, FloatingPointError):  # pragma: no cover - defensive
+        return None
+
+
+def _slsqp_search(problem: _Epigraph, starts: Sequence[NDArray[np.float64]], box: _SearchBox) -> _Best:
+    """The best of the first start and of SLSQP from the better half (at least 4) of the starts."""
+    fmax = problem.max_h
+    best = _Best(fmax(starts[0]), starts[0])
+    scored = sorted(starts, key=fmax)
+    for x0 in scored[: max(4, len(scored) // 2)]:
+        x0 = box.clip(x0)
+        v0 = fmax(x0)
+        best = best.improved(v0, x0)
+        if not math.isfinite(v0):
+            continue
+        x = _slsqp_from(problem, np.append(x0, v0), box)
+        if x is not None:
+            best = best.improved(fmax(x), x)
+    return best
+
+
+def _nelder_mead_polish(problem: _Epigraph, best: _Best, box: _SearchBox) -> _Best:
+    """Nelder-Mead on ``max_i h_i`` from ``best``: robust at its kinks (and at the kink of h at a ball centre)."""
+    from scipy.optimize import minimize
+
+    dim = problem.dim
+    step = 0.05 * box.span
+    simplex = np.vstack([best.x] + [best.x + step[i] * np.eye(dim)[i] for i in range(dim)])
+    res = minimize(
+        problem.max_h,
+        best.x,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "xatol": 1e-10, "fatol": 1e-13, "maxiter": 400 * (dim + 1)},
+    )
+    x = np.asarray(res.x, dtype=float)
+    return best.improved(problem.max_h(x), x)
+
+
+def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+    """``max_x -max_i h_i(x)`` and a point attaining it, numerically (``intersection_depth``)."""
+    problem = _Epigraph(tuple(sets))
+    starts, box = _start_points(sets, seed, n_random)
+    best = _nelder_mead_polish(problem, _slsqp_search(problem, starts, box), box)
+    return -best.value, np.asarray(best.x, dtype=float)
+
+
+def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8) -> tuple[float, NDArray[np.float64]]:
+    """Depth of the deepest common point, ``max_x -max_i h_i(x)``, and that point.
+
+    Positive: the sets intersect, and the returned point is at least that
+    deep in each (in ``h``, a lower bound on the distance to each boundary
+    for distance-like ``h``). Negative: no common point; no point is within
+    ``|depth|`` of all sets (``h_i(y) <= dist(y, S_i)`` outside).
+
+    Exact for one ball or ellipse and for two balls (tightened or not):
+    ``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``. Otherwise numerical: SLSQP on
+    the epigraph form ``min t s.t. h_i(x) <= t`` from the sets' centres and
+    bounding-box centres and ``n_random`` seeded random points of the union
+    of their bounding boxes, then a Nelder-Mead polish of ``max_i h_i``.
+    The point found is a witness, so a positive numerical depth is certain
+    (``max_i h_i`` is evaluated there); a negative one could in principle be
+    an optimiser miss.
+
+    Parameters
+    ----------
+    sets : sequence of Set
+        At least one set, all of one dimension.
+    seed : int, default 0
+        Seed of the random starts (the result is deterministic).
+    n_random : int, default 8
+        Number of random starts.
+
+    Returns
+    -------
+    depth : float
+    point : ndarray, shape (n,)
+    """
+    sets = list(sets)
+    if not sets:
+        raise ValueError("intersection_depth needs at least one set")
+    dims = {s.dim for s in sets}
+    if len(dims) != 1:
+        raise ValueError(f"sets of different dimensions: {sorted(dims)}")
+    if len(sets) == 1:
+        closed = _single_closed(sets[0])
+        if closed is not None:
+            return closed
+    if len(sets) == 2:
+        p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
+        if p1 is not None and p2 is not None:
+            return _two_balls(p1, p2)
+    return _numeric_depth(sets, seed, n_random)
