@@ -15,6 +15,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import stlqp.core.expr as expr_module
+import stlqp.core.expr_parse as expr_parse_module
 from stlqp.core.expr import (
     ExpressionError,
     ExpressionFunction,
@@ -101,7 +102,7 @@ def test_depth_limit_boundary():
 
 
 def test_node_limit(monkeypatch):
-    monkeypatch.setattr(expr_module, "MAX_NODES", 10)
+    monkeypatch.setattr(expr_parse_module, "MAX_NODES", 10)  # the parser reads its own limits
     parse_expression("x + y", NAMES)
     assert "too large" in _refused("+".join(["x"] * 11))
 
@@ -683,3 +684,19 @@ def test_float_path_with_a_wrong_number_of_values_is_a_clear_error():
     compiled = compile_scalar_with_gradient("x + y", NAMES, WHERE)
     with pytest.raises(ValueError, match=r"expected states of shape \(\.\.\., 2\)"):
         compiled.both.floats([1.0, 2.0, 3.0])
+
+
+#: Every public name stlqp.core.expr defined before the parser moved to stlqp.core.expr_parse.
+EXPR_NAMES = (
+    "CONSTANTS Compiled ExpressionError ExpressionFunction FUNCTIONS MAX_CONSTANT_BITS MAX_DEPTH MAX_EXPONENT "
+    "MAX_LENGTH MAX_MINMAX_ARGS MAX_NODES ScalarWithGradient compile_jacobian compile_matrix "
+    "compile_scalar_with_gradient compile_vector make_symbols parse_expression"
+).split()
+
+
+def test_the_old_module_path_offers_every_name_of_the_parser():
+    assert sorted(expr_module.__all__) == sorted(EXPR_NAMES)
+    for name in EXPR_NAMES:
+        value = getattr(expr_module, name)
+        if name in expr_parse_module.__all__:
+            assert value is getattr(expr_parse_module, name), name
