@@ -67,6 +67,10 @@ def test_bad_arguments():
         simulate(k, system, [0.0, 0.0], 1.0, dt=0.0)
     with pytest.raises(ValueError, match="integrator"):
         simulate(k, system, [0.0, 0.0], 1.0, integrator="euler")
+    with pytest.raises(ValueError, match="t_final must be finite, got inf"):
+        simulate(k, system, [0.0, 0.0], math.inf)  # was an OverflowError from the number of steps
+    with pytest.raises(ValueError, match="t_final must be finite, got nan"):
+        simulate(k, system, [0.0, 0.0], math.nan)
     with pytest.raises(FloatingPointError, match="non-finite"):
         simulate(lambda t, x: np.array([np.nan, 0.0]), system, [0.0, 0.0], 1.0)
 

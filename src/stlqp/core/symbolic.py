@@ -1,6 +1,6 @@
 """The row kernel's set formulas on SymPy expressions, and exact relative degrees.
 
-A set's ``formula(ops, x)`` (:mod:`stlqp.core.kernel`) run with
+A set's ``formula(ops, x)`` ([`stlqp.core.kernel`][stlqp.core.kernel]) run with
 [`SympyOps`][stlqp.core.symbolic.SympyOps] on the state's symbols gives ``h`` as a SymPy expression;
 with the model's ``f`` and ``g`` as SymPy matrices, the Lie derivatives
 ``L_f h = dh/dx f`` and ``L_g h = dh/dx g`` are exact, and so is the relative

@@ -30,10 +30,13 @@ from stlqp.sim.integrate import adaptive_hold, rk4_hold, rk4_hold_floats, zoh_ma
 def control_grid(dt: float, t0: float, t_final: float, substeps: int) -> tuple[int, float]:
     """Number of control periods over ``[t0, t_final]`` and the integration step ``dt / substeps``.
 
-    Raises ``ValueError`` for a non-positive ``dt``, an empty horizon or ``substeps < 1``.
+    Raises ``ValueError`` for a non-positive ``dt``, a ``t_final`` that is not finite, an empty
+    horizon or ``substeps < 1``.
     """
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt must be a positive number, got {dt}")
+    if not math.isfinite(t_final):
+        raise ValueError(f"t_final must be finite, got {t_final}")
     if not t_final > t0:
         raise ValueError(f"t_final ({t_final}) must be after t0 ({t0})")
     if substeps < 1:
@@ -64,7 +67,7 @@ def simulate(
     x0 : array_like, shape (n,)
         Initial state.
     t_final : float
-        End time.
+        End time, finite and after ``t0``.
     dt : float
         Control period; the input is held constant over each period.
     substeps : int
@@ -124,10 +127,10 @@ def no_gc_pauses():
 
     A closed loop allocates one diagnostics tuple per step; every so many
     allocations the collector scans all live objects, and with tens of
-    thousands of them alive its full passes took 0.1-0.3 s, landing inside
-    random solver calls (``qp.max_us`` of scenario 2 read 98-270 ms instead of
-    a few ms). The loop creates no reference cycles, so reference counting
-    frees everything; the collector resumes afterwards.
+    thousands of them alive its full passes are long and land inside random
+    solver calls, which then look slow (``qp.max_us``). The loop creates no
+    reference cycles, so reference counting frees everything; the collector
+    resumes afterwards.
     """
     enabled = gc.isenabled()
     gc.disable()
