@@ -18,6 +18,7 @@ import pytest
 
 import stlqp as sq
 from stlqp.cli import EXIT_BAD_INPUT, main
+from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError, relative_degree, sample_states
 from stlqp.control.reldeg import sampled_relative_degree as sampled_degree
 from stlqp.models.dynamics import paper_scenario1
@@ -100,10 +101,27 @@ def test_a_set_no_input_reaches():
     assert exact.degree is None and sampled.degree is None
 
 
-def test_the_controller_refuses_a_row_of_relative_degree_two():
+def test_the_controller_writes_high_order_rows_for_relative_degree_two():
+    # before issue 10 these rows were refused (and before that dropped: u = 0); now a keep row of
+    # relative degree 2 gets a high-order CBF row and a reach row a predicted set of relative degree 1
+    from stlqp.control.highorder import PredictedSet
+    from stlqp.sets.composed import OnCoordinates
+
+    goal = OnCoordinates(sq.Ball([4.0, 0.0], 0.5), (0, 1), 4)
+    rock = OnCoordinates(sq.Ball([2.0, 0.2], 0.6), (0, 1), 4).complement()
+    phases = [sq.Phase(0.0, 6.0, keep=(sq.KeepTask(rock, "free"),), reach=(sq.ReachTask(goal, 6.0, "goal"),))]
+    controller = sq.Controller(double_integrator(), phases, sq.InputPolytope.box([-2, -2], [2, 2]))
+    plan = controller.plan(0)
+    assert plan.rows.orders == (2, 1)
+    assert isinstance(plan.sets[1], PredictedSet) and plan.sets[0] is rock
+    u, info = controller.step(0.0, np.array([0.0, 0.0, 0.0, 0.0]))
+    assert np.linalg.norm(u) > 0.1 and info.status in ("optimal", "relaxed")
+
+
+def test_a_non_convex_reach_target_of_relative_degree_two_is_refused():
     goal = ExpressionSet("sqrt((px - 4)**2 + py**2) - 0.5", STATE4)
     phases = sq.reach_and_stay(goal, deadline=5.0, label="F[0,5] goal")
-    with pytest.raises(RelativeDegreeError, match=r"task 'F\[0,5\] goal': its set has relative degree 2"):
+    with pytest.raises(HighOrderError, match=r"task 'F\[0,5\] goal': a reach target of relative degree 2 must"):
         sq.Controller(double_integrator(), phases, sq.InputPolytope.box([-2, -2], [2, 2]))
 
 
@@ -130,14 +148,14 @@ x0 = [[0, 0, 0, 0]]
 
 
 @pytest.mark.parametrize("command", ["check", "run"])
-def test_the_command_line_refuses_it_in_one_line_before_simulating(tmp_path, capsys, command):
+def test_the_command_line_refuses_a_non_convex_high_order_target_in_one_line(tmp_path, capsys, command):
     spec = tmp_path / "di.toml"
     spec.write_text(DOUBLE_INTEGRATOR_SPEC)
     args = [command, str(spec)] + (["--no-plot", "--out", str(tmp_path / "out")] if command == "run" else [])
     assert main(args) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-    assert f"{spec}: spec.formula: task 'free': its set has relative degree 2" in err
+    assert f"{spec}: spec.formula: task 'goal': a reach target of relative degree 2 must have a convex h" in err
     assert not (tmp_path / "out" / "report.json").exists()
 
 

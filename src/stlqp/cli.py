@@ -297,18 +297,28 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
-    _, schedule = build(problem, initial_states=states)
+    controller, schedule = build(problem, initial_states=states)
     print(_describe_problem(problem, len(states)))
-    print(schedule.describe(checks=True))
+    rows = controller.row_descriptions()
+    print(schedule.describe(checks=True, high_order=rows))
+    outside = 0  # starts outside the high-order safe set of a keep row of relative degree 2
+    for x0 in states:
+        for start in controller.high_order_starts(x0):
+            outside += not start.inside
+            mark = "ok" if start.inside else "FAIL"
+            print(
+                f"  [{mark}] initial state ({', '.join(f'{v:g}' for v in x0)}) in the high-order safe set of {start.describe()}"
+            )
     for label, degree in relative_degrees(schedule.phases, problem.system):
-        print(f"  relative degree of {label}: {degree.describe(problem.input_names)}")
+        how = f": {rows[label]}" if label in rows else ""
+        print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")
     blocked = 0  # starts whose blocked way to a target no bridge chain could clear
     if problem.bridging == "auto" and states:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked
-    failed = schedule.failed_checks
-    total = len(schedule.checks)
+    failed = len(schedule.failed_checks) + outside
+    total = len(schedule.checks) + sum(len(controller.high_order_starts(x0)) for x0 in states)
     if blocked:
         # a warning, not a failed check: the CBF rows often slide the state around a
         # convex obstacle without a chain (examples/visit3d.toml); an enclosed target stalls
@@ -318,7 +328,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
             "or stall against it)"
         )
     if failed:
-        print(f"{len(failed)} of {total} checks FAIL")
+        print(f"{failed} of {total} checks FAIL")
         return EXIT_UNSATISFIED
     print(f"all {total} checks pass")
     return EXIT_OK
@@ -336,7 +346,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
     dt = _parse_dt(args.dt, problem)
-    _, schedule = build(problem, initial_states=states)
+    _, schedule = build(problem, initial_states=states, refuse_starts=not args.force)
     _refuse_infeasible(problem, schedule, args.force)
     out_dir = _output_folder(problem, args.out, Path("out") / (Path(args.spec).stem or "spec"))
     for c in schedule.failed_checks:

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from stlqp.control.controller import Controller
+from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError
 from stlqp.core.errors import SpecError
 from stlqp.data.runs import Trajectory
@@ -34,6 +35,7 @@ def build(
     *,
     initial_states: Sequence[ArrayLike] | None = None,
     check: bool = False,
+    refuse_starts: bool = False,
 ) -> tuple[Controller, Schedule]:
     """The schedule of phases and the controller of a problem.
 
@@ -46,6 +48,10 @@ def build(
     check : bool, default False
         Raise [`ScheduleError`][stlqp.logic.schedule.ScheduleError] when an assumption check
         fails (by default the checks are only recorded in the schedule).
+    refuse_starts : bool, default False
+        Raise [`SpecError`][stlqp.core.errors.SpecError] (key ``simulation.x0``) for an initial state
+        outside the high-order safe set of a keep row of relative degree 2
+        ([`Controller.high_order_starts`][stlqp.control.controller.Controller.high_order_starts]), with the gain that fixes it.
 
     Returns
     -------
@@ -72,8 +78,18 @@ def build(
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
-    except RelativeDegreeError as exc:
+    except (RelativeDegreeError, HighOrderError) as exc:
         raise SpecError(problem.source, "spec.formula", str(exc)) from None
+    if refuse_starts:
+        for x0 in states:
+            for start in controller.high_order_starts(x0):
+                if not start.inside:
+                    raise SpecError(
+                        problem.source,
+                        "simulation.x0",
+                        f"x0 = ({', '.join(f'{v:g}' for v in x0)}) is outside the high-order safe set of "
+                        + start.describe(),
+                    )
     return controller, schedule
 
 
@@ -120,7 +136,7 @@ def run(
     """
     states, step = _states_and_step(problem, x0s, dt)
     if schedule is None:
-        _, schedule = build(problem, initial_states=states)
+        _, schedule = build(problem, initial_states=states, refuse_starts=True)
     if plans is None:
         plans = plan_runs(problem, schedule, states)
     out = []

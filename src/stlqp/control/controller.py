@@ -25,16 +25,25 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
-from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
+from stlqp.control.fixedtime import FixedTimeGains
+from stlqp.control.highorder import (
+    HighOrderError,
+    HighOrderGains,
+    PredictedSet,
+    first_gain_for_starts,
+    prediction_margin,
+    reach_gains,
+)
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
-from stlqp.control.reldeg import check_rows
-from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
+from stlqp.control.reldeg import check_rows, sample_states
+from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, lie_values, task_values
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
+from stlqp.sets.composed import LookAhead
 
 #: Weight of the violation variables of the least-violation fallback.
 FALLBACK_WEIGHT = 1e6
@@ -79,6 +88,43 @@ class PhasePlan:
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
     fast_assemble: AssembleFn | None
+
+
+@dataclass(frozen=True)
+class StartInHighOrderSet:
+    """A start against the high-order safe set of one keep row of relative degree 2.
+
+    Attributes
+    ----------
+    label : str
+    h, rate : float
+        ``h`` and ``L_f h`` at the start.
+    first_gain : float
+        The ``lam1`` used.
+    needed : float or None
+        The least ``lam1`` (with a factor 1.25) that puts the start inside, ``None`` when none does.
+    """
+
+    label: str
+    h: float
+    rate: float
+    first_gain: float
+    needed: float | None
+
+    @property
+    def inside(self) -> bool:
+        """``h <= 0`` and ``psi1 = L_f h + lam1 h <= 0``."""
+        return self.h <= 0.0 and self.rate + self.first_gain * self.h <= 0.0
+
+    def describe(self) -> str:
+        """One line for ``stlqp check`` and errors."""
+        psi = self.rate + self.first_gain * self.h
+        text = f"'{self.label}': dh/dt + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
+        if self.inside:
+            return text + " <= 0"
+        if self.needed is None:
+            return text + " > 0 and no gain helps (the start is on or outside the boundary, moving out)"
+        return text + f" > 0: set controller.hocbf_gain = {self.needed:.3g} or more"
 
 
 class Controller:
@@ -131,16 +177,12 @@ class Controller:
                     raise ValueError(
                         f"task {task.label!r}: set has dimension {region.dim}, the state has {system.state_dim}"
                     )
-        for phase in phases:  # a row whose set never sees an input is refused, never dropped silently
-            check_rows(
-                [task.label for task in phase.keep + phase.reach],
-                [task.region for task in phase.keep] + [task.target for task in phase.reach],
-                system,
-            )
+        # relative degree per row: 1, 2 (high-order rows), or refused, never dropped silently
+        rows = tuple(self._phase_sets(phase) for phase in phases)
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
-        self._plans = tuple(self._plan(p) for p in phases)
+        self._plans = tuple(self._plan(p, sets, o) for p, (sets, o) in zip(phases, rows))
         self._min_norm_input = self._least_norm_input()
 
     def plan(self, k: int) -> PhasePlan:
@@ -148,15 +190,72 @@ class Controller:
         return self._plans[k]
 
     # ----------------------------------------------------------------- setup
-    def _plan(self, phase: Phase) -> PhasePlan:
+    def _phase_sets(self, phase: Phase) -> tuple[tuple[Set, ...], tuple[int, ...]]:
+        """The sets of the phase's rows and their relative degrees (1 or 2).
+
+        A reach target of relative degree 2 is replaced by its predicted set
+        ([`PredictedSet`][stlqp.control.highorder.PredictedSet]), of relative
+        degree 1; a keep set of relative degree 2 keeps its set and order 2
+        ([`stlqp.control.highorder`][stlqp.control.highorder]).
+        """
+        labels = [task.label for task in phase.keep + phase.reach]
+        sets = [task.region for task in phase.keep] + [task.target for task in phase.reach]
+        point = self.options.look_ahead
+        if point is not None:  # rows on the look-ahead point, sets tightened by its distance (sound: distance-like h)
+            for i, (label, region) in enumerate(zip(labels, sets)):
+                if not region.distance_like:
+                    raise HighOrderError(
+                        label,
+                        f"a look-ahead point needs a distance-like set, got {region.describe()} (an expr set's "
+                        "h is not known to be one: write it as a ball, box, polytope or half-space)",
+                    )
+                sets[i] = LookAhead(region, point.position, point.heading, point.distance)
+        orders = list(check_rows(labels, sets, self.system))
+        for i in range(len(phase.keep), len(sets)):
+            if orders[i] == 2:
+                sets[i] = self._predicted(labels[i], sets[i])
+                orders[i] = check_rows([labels[i]], [sets[i]], self.system)[0]
+                if orders[i] != 1:
+                    raise HighOrderError(
+                        labels[i],
+                        f"its predicted set has relative degree {orders[i]}, not 1: the reach rows of "
+                        "relative degree 2 need the input to move the predicted state",
+                    )
+        return tuple(sets), tuple(orders)
+
+    def _predicted(self, label: str, target: Set) -> PredictedSet:
+        """The predicted set of a reach target of relative degree 2 (``tau = 1 / lam1``)."""
+        if not target.convex:
+            raise HighOrderError(
+                label,
+                "a reach target of relative degree 2 must have a convex h (a ball, box, polytope, ellipse or "
+                f"half-space, also on some coordinates: docs/spec-format.md, 'on'), got {target.describe()}",
+            )
+        margin = self.options.prediction_margin
+        if margin is None:
+            margin = prediction_margin(target, sample_states(target, self.system.state_dim, count=512, seed=4))
+        if margin is None:
+            raise HighOrderError(
+                label,
+                "no sampled state lies inside its target, so the prediction margin cannot be chosen; "
+                "set controller.prediction_margin",
+            )
+        return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
+
+    def _plan(self, phase: Phase, sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:
         opt = self.options
         formulation = formulations.get(opt.formulation)
-        gains = tuple(gains_for_deadline(task.deadline - phase.start, opt.mu, opt.gain_rule) for task in phase.reach)
+        p = len(phase.keep)
+        second = [isinstance(s, PredictedSet) for s in sets[p:]]
+        gains = tuple(
+            reach_gains(t.deadline - phase.start, 2 if predicted else 1, opt)
+            for t, predicted in zip(phase.reach, second)
+        )
         layout = formulation.layout(self.input_limits, len(phase.keep), gains, opt)
         n_task = len(phase.keep) + len(phase.reach)
         labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
-        sets = tuple(t.region for t in phase.keep) + tuple(t.target for t in phase.reach)
-        rows = PhaseRows(sets, self.system, formulation, layout, gains, opt)
+        high_order = tuple(HighOrderGains(opt.first_gain) if order == 2 else None for order in orders)
+        rows = PhaseRows(sets, self.system, formulation, layout, gains, opt, orders, high_order)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
         return PhasePlan(
             phase,
@@ -178,6 +277,48 @@ class Controller:
             _read_only(np.zeros(len(phase.reach))),
             compile_assemble(rows),
         )
+
+    def row_descriptions(self) -> dict[str, str]:
+        """Per task label, how its rows of relative degree 2 are written (empty for degree 1)."""
+        opt = self.options
+        out: dict[str, str] = {}
+        for plan in self._plans:
+            for i, (label, region) in enumerate(zip(plan.labels, plan.sets)):
+                if i < plan.layout.n_keep and plan.rows.order(i) == 2:
+                    out.setdefault(
+                        label,
+                        f"high-order CBF row on psi1 = dh/dt + {opt.first_gain:g} h, gain {opt.cbf_gain:g}",
+                    )
+                elif isinstance(region, PredictedSet):
+                    out.setdefault(
+                        label,
+                        f"PT-CLF row on the state predicted {region.horizon:g} s ahead, tightened by "
+                        f"{region.margin:.3g}; then h <= 0 within {region.horizon:g} ln(1 + h / {region.margin:.3g})",
+                    )
+        return out
+
+    def high_order_starts(self, x0: ArrayLike) -> tuple[StartInHighOrderSet, ...]:
+        """Whether ``x0`` lies in the high-order safe set of each keep row of relative degree 2 at ``t = 0``.
+
+        The high-order CBF keeps ``{h <= 0} & {psi1 = L_f h + lam1 h <= 0}``
+        invariant only from a start inside it (Xiao and Belta 2019, Thm. 4;
+        [`stlqp.control.highorder`][stlqp.control.highorder]).
+        """
+        k = self.phase_index(0.0)
+        if k < 0:
+            return ()
+        plan = self._plans[k]
+        x = np.asarray(x0, dtype=float).tolist()
+        out = []
+        for i, order in enumerate(plan.rows.orders[: plan.layout.n_keep]):
+            if order != 2:
+                continue
+            values = lie_values(FLOAT_OPS, [plan.sets[i]], self.system, x, [1])
+            h, rate = float(values.h[0]), float(values.lf[0])
+            lam1 = self.options.first_gain
+            needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
+            out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed))
+        return tuple(out)
 
     def _least_norm_input(self) -> NDArray[np.float64]:
         m = self.system.input_dim
@@ -272,6 +413,10 @@ class Controller:
             return k, plan.layout, plan.A_work, plan.bupper_work
         except OverflowError:
             raise FloatingPointError(_overflow_message(t, x)) from None
+        except (ValueError, ZeroDivisionError) as exc:  # a math domain error of a model or a set formula
+            raise FloatingPointError(
+                f"non-finite rows at t = {t}, x = {x.tolist()}: the model or a set is not defined there ({exc})"
+            ) from None
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""

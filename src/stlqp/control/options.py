@@ -9,7 +9,36 @@ from typing import cast
 from stlqp.control import formulations
 from stlqp.control.fixedtime import GainRule
 
-__all__ = ["ControllerOptions"]
+__all__ = ["ControllerOptions", "LookAheadPoint"]
+
+
+@dataclass(frozen=True)
+class LookAheadPoint:
+    """Rows on the point ``distance`` ahead of a vehicle's axle ([`stlqp.sets.composed.LookAhead`][stlqp.sets.composed.LookAhead]).
+
+    Attributes
+    ----------
+    distance : float
+        ``d > 0``; every set is tightened by it.
+    position : tuple of int
+        The state coordinates of the axle position ``(px, py)``.
+    heading : int
+        The state coordinate of the heading angle.
+    """
+
+    distance: float
+    position: tuple[int, int]
+    heading: int
+
+    def __post_init__(self) -> None:
+        if isinstance(self.distance, bool) or not isinstance(self.distance, (int, float)):
+            raise ValueError(f"look-ahead distance must be a number, got {self.distance!r}")
+        if not (math.isfinite(self.distance) and self.distance > 0):
+            raise ValueError(f"look-ahead distance must be a positive number, got {self.distance}")
+        if len(self.position) != 2 or len({*self.position, self.heading}) != 3:
+            raise ValueError(
+                f"look-ahead position {list(self.position)} and heading {self.heading} must be three distinct coordinates"
+            )
 
 
 @dataclass(frozen=True)
@@ -30,6 +59,18 @@ class ControllerOptions:
         ``w`` in the slack penalty.
     strict : bool
         Sound formulation without slack: refuse (fallback, reported) instead of relaxing.
+    hocbf_gain : float or None
+        ``lam1`` of the rows of relative degree 2 (``psi1 = L_f h + lam1 h``; the
+        prediction horizon of their reach rows is ``1 / lam1``,
+        [`stlqp.control.highorder`][stlqp.control.highorder]); ``None``: ``cbf_gain``, raised by
+        [`stlqp.pipeline.build`][stlqp.pipeline.build] until every start lies in the high-order safe set.
+    prediction_margin : float or None
+        ``m`` of the predicted sets of reach rows of relative degree 2; ``None``: half the depth of the target.
+    approach_share : float
+        Share of a relative-degree-2 reach window given to the PT-CLF row on the predicted set (the
+        rest is for the tail ``tau ln(1 + h / m)``).
+    look_ahead : LookAheadPoint or None
+        Write every row on the look-ahead point of a vehicle (a mixed relative degree: a unicycle's axle).
     """
 
     mu: float = 5.0
@@ -38,9 +79,27 @@ class ControllerOptions:
     cbf_gain: float = 1.0
     slack_weight: float = 1e3
     strict: bool = False
+    hocbf_gain: float | None = None
+    prediction_margin: float | None = None
+    approach_share: float = 0.5
+    look_ahead: LookAheadPoint | None = None
 
     def __post_init__(self) -> None:
         formulations.get(self.formulation)  # an unknown name is an error, never a silent default
+        if not isinstance(self.strict, bool):
+            raise ValueError(f"strict must be true or false, got {self.strict!r}")
+        for name in ("mu", "cbf_gain", "slack_weight", "approach_share", "hocbf_gain", "prediction_margin"):
+            value = getattr(self, name)
+            if value is None and name in ("hocbf_gain", "prediction_margin"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+        for name in ("hocbf_gain", "prediction_margin"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+        if not (math.isfinite(self.approach_share) and 0 < self.approach_share < 1):
+            raise ValueError(f"approach_share must be a number between 0 and 1 (exclusive), got {self.approach_share}")
         if self.gains not in ("tight", "paper"):
             raise ValueError(f"gains must be 'tight' or 'paper', got {self.gains!r}")
         if not (math.isfinite(self.cbf_gain) and self.cbf_gain > 0):
@@ -55,3 +114,8 @@ class ControllerOptions:
     def gain_rule(self) -> GainRule:
         """``gains`` as the `GainRule` it is (checked in ``__post_init__``)."""
         return cast(GainRule, self.gains)
+
+    @property
+    def first_gain(self) -> float:
+        """``lam1`` of the rows of relative degree 2: ``hocbf_gain``, else ``cbf_gain``."""
+        return self.cbf_gain if self.hocbf_gain is None else self.hocbf_gain

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.core.dual import DualOps, tangent_of, value_of
+from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import Phase
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
@@ -60,12 +62,16 @@ class RelativeDegree:
     conclusive : bool
         False when no input was seen but ``dh/dx`` itself vanished at every
         sampled state (the samples do not see the set): nothing is refused then.
+    mixed : tuple of int
+        Inputs absent at order ``r`` that act at order ``r + 1`` through another
+        input's term ([`mixed_inputs`][stlqp.control.reldeg.mixed_inputs]): a *mixed* relative degree.
     """
 
     degree: int | None
     inputs: tuple[int, ...]
     method: str
     conclusive: bool = True
+    mixed: tuple[int, ...] = ()
 
     def describe(self, input_names: Sequence[str] | None = None) -> str:
         """``relative degree 1 (symbolic)``, with the inputs when only some appear."""
@@ -76,6 +82,9 @@ class RelativeDegree:
         text = f"relative degree {self.degree} ({self.method})"
         if input_names is not None and len(self.inputs) < len(input_names):
             text += ", inputs " + ", ".join(input_names[i] for i in self.inputs) + " only"
+        if self.mixed:
+            names = [input_names[i] if input_names is not None else f"u[{i}]" for i in self.mixed]
+            text += f"; {', '.join(names)} at order {self.degree + 1} only (mixed)"
         return text
 
 
@@ -89,19 +98,28 @@ class RelativeDegreeError(ValueError):
     result : RelativeDegree
     """
 
-    def __init__(self, label: str, result: RelativeDegree) -> None:
-        what = (
-            f"its set has relative degree {result.degree}"
-            if result.degree is not None
-            else f"no input reaches its set within {MAX_ORDER} derivatives"
-        )
+    def __init__(self, label: str, result: RelativeDegree, input_names: Sequence[str] | None = None) -> None:
         how = "symbolically" if result.method == "symbolic" else "on sampled states"
-        super().__init__(
-            f"task {label!r}: {what} with respect to the model (found {how}): L_g h = 0, so dh/dt does not "
-            "depend on the input and its CBF/PT-CLF row cannot act; write the set on a point the inputs move "
-            "directly (a look-ahead point, or the velocity of a double integrator) - high-order rows are not "
-            "supported yet"
-        )
+        searched = MAX_ORDER if result.method == "symbolic" else 2
+        if result.degree is None:
+            text = (
+                f"task {label!r}: no input reaches its set within {searched} derivatives of h (found {how}), "
+                "so no CBF/PT-CLF row on it can act; write the set on states the inputs move"
+            )
+        elif result.degree > 2:
+            text = (
+                f"task {label!r}: its set has relative degree {result.degree} (found {how}); stlqp's rows handle "
+                "relative degree 1 and 2: write the set on a state of lower order (a velocity, a look-ahead point)"
+            )
+        else:
+            names = [input_names[i] if input_names is not None else f"u[{i}]" for i in result.mixed]
+            text = (
+                f"task {label!r}: input {', '.join(names)} reaches its set only at order {result.degree + 1}, "
+                f"through another input (mixed relative degree, found {how}), so its rows would never use it; "
+                'control a look-ahead point: controller.look_ahead = {distance = 0.2, position = ["px", "py"], '
+                'heading = "th"} with your state names (docs/method.md, Mixed relative degree)'
+            )
+        super().__init__(text)
         self.label = label
         self.result = result
 
@@ -113,7 +131,7 @@ def sample_states(region: Set, n: int, count: int = 64, seed: int = 0, around: A
     a set of relative degree 1 (a ball's centre) are not what is sampled.
     """
     rng = np.random.default_rng(seed)
-    box = region.bounding_box()
+    box = region.sampling_box()
     if box is not None and np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])):
         lower, upper = (np.asarray(b, dtype=float) for b in box)
         half = 0.75 * (upper - lower) + 1.0
@@ -143,65 +161,100 @@ def relative_degree(region: Set, system: ControlAffine, states: ArrayLike | None
         except (NotSymbolic, RecursionError, ArithmeticError, TypeError, ValueError):
             pass  # no symbolic form, or one SymPy cannot decide: sampled below
         else:
-            return RelativeDegree(degree, inputs, "symbolic")
+            mixed: tuple[int, ...] = ()
+            if degree is not None and len(inputs) < system.input_dim:
+                X = sample_states(region, system.state_dim, count=16, seed=2)
+                mixed = mixed_inputs(region, system, X, inputs)
+            return RelativeDegree(degree, inputs, "symbolic", mixed=mixed)
     X = sample_states(region, system.state_dim) if states is None else np.atleast_2d(np.asarray(states, dtype=float))
     return sampled_relative_degree(region, system, X)
 
 
-def _lie(region: Set, system: ControlAffine, x: list[float]) -> tuple[float, float, list[float]]:
-    """``h``, ``L_f h`` and ``L_g h`` at one state, with the row kernel's formulas."""
-    h, grad = region.value_and_gradient_list(x)
-    f, g = system.field_floats(x)
-    lf = math.fsum(a * b for a, b in zip(grad, f))
-    lg = [math.fsum(grad[i] * g[i][c] for i in range(len(x))) for c in range(system.input_dim)]
-    return h, lf, lg
+def _lie(region: Set, system: ControlAffine, x: list[float], order: int) -> Any:
+    """The row kernel's values of ``region`` at one state, to ``order`` ([`lie_values`][stlqp.control.rows.lie_values])."""
+    from stlqp.control.rows import lie_values
+
+    return lie_values(FLOAT_OPS, [region], system, x, [order])
 
 
 def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> RelativeDegree:
-    """The relative degree found on the states ``X``: order 1 from ``L_g h``; order 2 from ``L_g L_f h`` by central differences of ``L_f h``."""
+    """The relative degree found on the states ``X``: order 1 from ``L_g h``, order 2 from ``L_g L_f h``.
+
+    An input counts as present at a sample when its entry is larger than
+    ``TOLERANCE`` times the size of the entry's terms.
+    Inputs absent at order 1 but present at order 2 are recorded as ``mixed``.
+    """
     m = system.input_dim
     seen1: set[int] = set()
     seen2: set[int] = set()
     steep = False  # dh/dx is not negligible at some sample: a zero L_g h there is evidence
     touched = False  # some term dh/dx_i g_ic is non-zero: g acts on a state h depends on
+    evaluated = []  # the samples where the kernel's values exist
     with np.errstate(all="ignore"):
         for x in X.tolist():
             try:
-                h, lf, lg = _lie(region, system, x)
-                grad = region.value_and_gradient_list(x)[1]
+                values = _lie(region, system, x, 1)
             except (ArithmeticError, ValueError):
                 continue
+            evaluated.append(x)
+            grad, lg = values.gradients[0], values.lg[0]
+            g = values.g if values.g is not None else np.eye(len(x)).tolist()
             steep = steep or max((abs(v) for v in grad if math.isfinite(v)), default=0.0) > 1e-6
             # zero relative to the size of the terms of dh/dx g (exact zeros where h ignores the driven states)
-            _, g = system.field_floats(x)
             size = [math.fsum(abs(grad[i] * g[i][c]) for i in range(len(x))) for c in range(m)]
             seen1.update(c for c in range(m) if math.isfinite(lg[c]) and abs(lg[c]) > TOLERANCE * size[c])
             touched = touched or any(s != 0.0 for s in size)
-            if seen1:
+        if seen1:
+            return RelativeDegree(
+                1, tuple(sorted(seen1)), "sampled", mixed=mixed_inputs(region, system, X, sorted(seen1))
+            )
+        for x in evaluated:
+            try:
+                values = _lie(region, system, x, 2)
+            except (ArithmeticError, ValueError):
                 continue
-            grad_lf = _central_gradient(lambda y: _lie(region, system, y)[1], x)
-            _, g = system.field_floats(x)
-            for c in range(m):
-                value = math.fsum(grad_lf[i] * g[i][c] for i in range(len(x)))
-                if math.isfinite(value) and abs(value) > 1e-6 * (1.0 + abs(lf)):
-                    seen2.add(c)
-    if seen1:
-        return RelativeDegree(1, tuple(sorted(seen1)), "sampled")
+            lglf = values.lglf[0]
+            scale = 1.0 + abs(values.lf[0])
+            seen2.update(c for c in range(m) if math.isfinite(lglf[c]) and abs(lglf[c]) > 1e-6 * scale)
     if seen2:
         return RelativeDegree(2, tuple(sorted(seen2)), "sampled")
     # every term dh/dx_i g_ic exactly zero everywhere: the inputs never act on what h depends on
-    return RelativeDegree(None, (), "sampled", conclusive=steep or not touched)
+    return RelativeDegree(None, (), "sampled", conclusive=bool(evaluated) and (steep or not touched))
 
 
-def _central_gradient(fn: Any, x: list[float]) -> list[float]:
-    out = []
-    for i in range(len(x)):
-        step = 1e-5 * (1.0 + abs(x[i]))
-        up, down = list(x), list(x)
-        up[i] += step
-        down[i] -= step
-        out.append((fn(up) - fn(down)) / (2.0 * step))
-    return out
+def mixed_inputs(region: Set, system: ControlAffine, X: NDArray, present: Sequence[int]) -> tuple[int, ...]:
+    """Inputs absent from ``L_g h`` that act through the Lie derivative of another input's term.
+
+    An input ``c`` with ``L_{g_c} h = 0`` but ``L_{g_c} L_{g_j} h != 0`` for an
+    input ``j`` that does appear (a unicycle's turn rate ``w``, which turns the
+    heading along which its speed ``v`` moves the axle) reaches ``h`` only at
+    second order: the rows on ``h`` never use it. Sampled at the states ``X``
+    with dual numbers ([`stlqp.core.dual`][stlqp.core.dual]).
+    """
+    n, m = system.state_dim, system.input_dim
+    absent = [c for c in range(m) if c not in present]
+    found: set[int] = set()
+    if not absent:
+        return ()
+    dual = DualOps(FLOAT_OPS, n)
+    with np.errstate(all="ignore"):
+        for x in X[:16].tolist():
+            try:
+                xd = dual.variables(x)
+                gradient = region.formula(dual, xd)[1]
+                _, gd = system.vector_field(dual, xd)
+            except (ArithmeticError, ValueError, TypeError):
+                continue
+            if gd is None:
+                return ()
+            g = [[value_of(v) for v in row] for row in gd]
+            for j in present:
+                slope = tangent_of(dual.dot(gradient, [row[j] for row in gd]), n)  # d(L_{g_j} h)/dx
+                for c in absent:
+                    term = math.fsum(slope[i] * g[i][c] for i in range(n))
+                    if math.isfinite(term) and abs(term) > 1e-6:
+                        found.add(c)
+    return tuple(sorted(found))
 
 
 def relative_degrees(phases: Sequence[Phase], system: ControlAffine) -> tuple[tuple[str, RelativeDegree], ...]:
@@ -219,13 +272,24 @@ def relative_degrees(phases: Sequence[Phase], system: ControlAffine) -> tuple[tu
     return tuple(seen.items())
 
 
-def check_rows(labels: Sequence[str], sets: Sequence[Set], system: ControlAffine) -> None:
-    """Raise [`RelativeDegreeError`][stlqp.control.reldeg.RelativeDegreeError] for the first row whose set has relative degree other than 1.
+def check_rows(
+    labels: Sequence[str], sets: Sequence[Set], system: ControlAffine, input_names: Sequence[str] | None = None
+) -> tuple[int, ...]:
+    """The relative degree (1 or 2) of each row's set; [`RelativeDegreeError`][stlqp.control.reldeg.RelativeDegreeError] for a row no rows can serve.
 
-    Sampled (cheap, every controller runs it); an exact answer is
+    Refused: no input within two derivatives, or a mixed relative degree
+    ([`mixed_inputs`][stlqp.control.reldeg.mixed_inputs]). A set whose samples
+    are all flat (undecided) is taken as degree 1. Sampled (cheap, every
+    controller runs it); an exact answer is
     [`relative_degree`][stlqp.control.reldeg.relative_degree] (``stlqp check``).
     """
+    orders = []
     for label, region in zip(labels, sets):
         result = sampled_relative_degree(region, system, sample_states(region, system.state_dim, count=16))
-        if result.degree != 1 and result.conclusive:
-            raise RelativeDegreeError(label, result)
+        if not result.conclusive:
+            orders.append(1)
+            continue
+        if result.degree is None or result.degree > 2 or result.mixed:
+            raise RelativeDegreeError(label, result, input_names)
+        orders.append(result.degree)
+    return tuple(orders)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,8 +29,10 @@ from numpy.typing import NDArray
 
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
+from stlqp.control.highorder import HighOrderGains, composite
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
+from stlqp.core.dual import DualOps, tangent_of, value_of
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps, Ops
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
@@ -38,6 +40,9 @@ from stlqp.sets.base import Set
 __all__ = [
     "PhaseRows",
     "TaskValues",
+    "task_values",
+    "lie_values",
+    "row_values",
     "task_rows",
     "assemble_floats",
     "assemble_arrays",
@@ -64,6 +69,10 @@ class PhaseRows:
     gains : tuple of FixedTimeGains
         One per reach row.
     options : ControllerOptions
+    orders : tuple of int
+        Relative degree (1 or 2) per task row; empty: all 1.
+    high_order : tuple of HighOrderGains or None
+        Per task row, the gains of a row of relative degree 2 ([`stlqp.control.highorder`][stlqp.control.highorder]).
     """
 
     sets: tuple[Set, ...]
@@ -72,11 +81,21 @@ class PhaseRows:
     layout: QPLayout
     gains: tuple[FixedTimeGains, ...]
     options: ControllerOptions
+    orders: tuple[int, ...] = ()
+    high_order: tuple[HighOrderGains | None, ...] = ()
+
+    def order(self, i: int) -> int:
+        """Relative degree of task row ``i``."""
+        return self.orders[i] if self.orders else 1
 
 
 @dataclass(frozen=True)
 class TaskValues:
-    """The kernel's values at a state: per task row ``h``, ``dh/dx``, ``L_f h``, ``L_g h``; the model's ``f``, ``g``."""
+    """The kernel's values at a state: per task row ``h``, ``dh/dx``, ``L_f h``, ``L_g h``; the model's ``f``, ``g``.
+
+    For rows of relative degree 2 also ``L_f^2 h`` (``lf2``) and ``L_g L_f h``
+    (``lglf``); ``None`` for the other rows.
+    """
 
     h: list[Any]
     gradients: list[list[Any]]
@@ -84,26 +103,107 @@ class TaskValues:
     lg: list[list[Any]]
     f: list[Any] | None
     g: list[list[Any]] | None
+    lf2: list[Any] = field(default_factory=list)
+    lglf: list[list[Any] | None] = field(default_factory=list)
+
+    def checked(self) -> list[Any]:
+        """Every value whose finiteness the rows need: ``h``, ``dh/dx``, ``g``, the Lie derivatives."""
+        out = list(self.h) + list(self.lf) + [v for grad in self.gradients for v in grad]
+        out += [v for row in self.lg for v in row]
+        if self.g is not None:
+            out += [v for row in self.g for v in row]
+        out += [v for v in self.lf2 if v is not None] + [v for row in self.lglf if row is not None for v in row]
+        return out
+
+
+def _lie(ops: Ops, gradient: Sequence[Any], f: Sequence[Any] | None, g: Sequence[Sequence[Any]] | None, m: int):
+    """``L_f h = dh/dx f`` and ``L_g h = dh/dx g`` column by column (``g = None``: the identity)."""
+    lf = 0.0 if f is None else ops.dot(gradient, f)
+    if g is None:
+        return lf, list(gradient)
+    return lf, [ops.dot(gradient, [row[c] for row in g]) for c in range(m)]
 
 
 def task_values(ops: Ops, phase: PhaseRows, x: list[Any]) -> TaskValues:
-    """``h``, ``dh/dx`` of every task set and the Lie derivatives at ``x`` (paper, Sec. II-A)."""
-    pairs = [s.formula(ops, x) for s in phase.sets]
-    h = [value for value, _ in pairs]
-    gradients = [list(gradient) for _, gradient in pairs]
-    m = phase.system.input_dim
-    f, g = phase.system.vector_field(ops, x)
-    lf = [0.0 if f is None else ops.dot(gradient, f) for gradient in gradients]  # L_f h = dh/dx f
-    if g is None:  # g = I: L_g h = dh/dx
-        lg = [list(gradient) for gradient in gradients]
-    else:  # L_g h = dh/dx g, column by column
-        lg = [[ops.dot(gradient, [row[c] for row in g]) for c in range(m)] for gradient in gradients]
-    return TaskValues(h, gradients, lf, lg, f, g)
+    """``h``, ``dh/dx`` of every task set and the Lie derivatives at ``x`` (paper, Sec. II-A).
+
+    [`lie_values`][stlqp.control.rows.lie_values] of the phase's sets.
+    """
+    return lie_values(ops, phase.sets, phase.system, x, [phase.order(i) for i in range(len(phase.sets))])
+
+
+def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any], orders: Sequence[int]) -> TaskValues:
+    """``h``, ``dh/dx`` and the Lie derivatives of ``sets`` at ``x``, to order 2 where ``orders`` asks.
+
+    Sets of order 2 run their and the model's formulas on dual numbers
+    ([`stlqp.core.dual`][stlqp.core.dual]): ``d(L_f h)/dx`` gives
+    ``L_f^2 h = d(L_f h)/dx f`` and ``L_g L_f h = d(L_f h)/dx g`` (Isidori 1995, Sec. 4.1).
+    """
+    m = system.input_dim
+    second = [order == 2 for order in orders]
+    if not any(second):
+        f, g = system.vector_field(ops, x)
+        pairs = [s.formula(ops, x) for s in sets]
+        lies = [_lie(ops, gradient, f, g, m) for _, gradient in pairs]
+        return TaskValues(
+            [h for h, _ in pairs], [list(gr) for _, gr in pairs], [a for a, _ in lies], [b for _, b in lies], f, g
+        )
+    dual = DualOps(ops, len(x))
+    xd = dual.variables(x)
+    fd, gd = system.vector_field(dual, xd)
+    f = None if fd is None else [value_of(v) for v in fd]
+    g = None if gd is None else [[value_of(v) for v in row] for row in gd]
+    h: list[Any] = []
+    gradients: list[list[Any]] = []
+    lf: list[Any] = []
+    lg: list[list[Any]] = []
+    lf2: list[Any] = []
+    lglf: list[list[Any] | None] = []
+    for region, is_second in zip(sets, second):
+        if not is_second:
+            value, gradient = region.formula(ops, x)
+            a, b = _lie(ops, gradient, f, g, m)
+            h.append(value)
+            gradients.append(list(gradient))
+            lf.append(a)
+            lg.append(b)
+            lf2.append(None)
+            lglf.append(None)
+            continue
+        value, gradient = region.formula(dual, xd)
+        rate = 0.0 if fd is None else dual.dot(gradient, fd)  # L_f h as a dual number
+        slope = tangent_of(rate, len(x))  # d(L_f h)/dx
+        gradient_values = [value_of(v) for v in gradient]
+        a, b = _lie(ops, gradient_values, f, g, m)
+        h.append(value_of(value))
+        gradients.append(gradient_values)
+        lf.append(a)
+        lg.append(b)
+        lf2.append(0.0 if f is None else ops.dot(slope, f))
+        lglf.append(_lie(ops, slope, None, g, m)[1])
+    return TaskValues(h, gradients, lf, lg, f, g, lf2, lglf)
+
+
+def row_values(ops: Ops, phase: PhaseRows, values: TaskValues) -> tuple[list[Any], list[Any], list[list[Any]]]:
+    """``(h, L_f h, L_g h)`` as the formulation sees them: composite functions for rows of relative degree 2.
+
+    See [`stlqp.control.highorder.composite`][stlqp.control.highorder.composite].
+    """
+    if not values.lf2:
+        return values.h, values.lf, values.lg
+    h, lf, lg = list(values.h), list(values.lf), [list(row) for row in values.lg]
+    for i, gains in enumerate(phase.high_order):
+        lglf = values.lglf[i]
+        if gains is None or lglf is None:
+            continue
+        h[i], lf[i], lg[i] = composite(h[i], lf[i], lg[i], values.lf2[i], lglf, gains)
+    return h, lf, lg
 
 
 def task_rows(ops: Ops, phase: PhaseRows, values: TaskValues) -> RowEntries:
     """The formulation's task rows from the kernel's values."""
-    return phase.formulation.rows(ops, values.h, values.lf, values.lg, phase.layout, phase.gains, phase.options)
+    h, lf, lg = row_values(ops, phase, values)
+    return phase.formulation.rows(ops, h, lf, lg, phase.layout, phase.gains, phase.options)
 
 
 def _finite(values: Sequence[Any]) -> bool:
@@ -123,7 +223,7 @@ def assemble_floats(phase: PhaseRows, x: list[float], A: NDArray[np.float64], bu
         raise FloatingPointError(f"non-finite gradient of a set at x = {x}")
     if values.g is not None and not _finite([v for row in values.g for v in row]):
         raise FloatingPointError(f"non-finite g(x) at x = {x}")
-    if not _finite(values.h + values.lf + [v for row in values.lg for v in row]):
+    if not _finite(values.checked()):
         raise FloatingPointError(f"non-finite set value or Lie derivative at x = {x}")
     entries = task_rows(FLOAT_OPS, phase, values)
     nv = phase.layout.n_var
@@ -173,8 +273,7 @@ def compile_assemble(phase: PhaseRows) -> AssembleFn | None:
     names = [f"x{i}" for i in range(n)]
     ops.line(f"{', '.join(names)}, = x")
     values = task_values(ops, phase, [ops.symbol(name) for name in names])
-    checked = values.h + values.lf + [v for g in values.gradients for v in g] + [v for row in values.lg for v in row]
-    symbols = [ops.text(v) for v in checked if not isinstance(v, (int, float))]
+    symbols = [ops.text(v) for v in values.checked() if not isinstance(v, (int, float))]
     if symbols:
         ops.line(f"if not isfinite({ops.sum_text(symbols)}):")
         ops.line("    return False")

@@ -59,6 +59,8 @@ class Ops(Protocol):
     """
 
     name: str
+    #: Models with a symbolic form are evaluated through it ([`stlqp.core.dual.DualOps`][stlqp.core.dual.DualOps] only).
+    inline_symbolic: bool
 
     def sqrt(self, v: Any) -> Any: ...
 
@@ -71,6 +73,10 @@ class Ops(Protocol):
     def tanh(self, v: Any) -> Any: ...
 
     def atan(self, v: Any) -> Any: ...
+
+    def sin(self, v: Any) -> Any: ...
+
+    def cos(self, v: Any) -> Any: ...
 
     def abs(self, v: Any) -> Any: ...
 
@@ -104,6 +110,7 @@ class FloatOps:
     """The kernel's functions on Python floats (one state)."""
 
     name = "float"
+    inline_symbolic = False
 
     @staticmethod
     def sqrt(v: float) -> float:
@@ -128,6 +135,14 @@ class FloatOps:
     @staticmethod
     def atan(v: float) -> float:
         return math.atan(v)
+
+    @staticmethod
+    def sin(v: float) -> float:
+        return math.sin(v)
+
+    @staticmethod
+    def cos(v: float) -> float:
+        return math.cos(v)
 
     @staticmethod
     def abs(v: float) -> float:
@@ -193,6 +208,7 @@ class ArrayOps:
     """The kernel's functions on NumPy arrays of one batch shape (constants stay floats)."""
 
     name = "array"
+    inline_symbolic = False
 
     @staticmethod
     def sqrt(v: ArrayValue) -> ArrayValue:
@@ -217,6 +233,14 @@ class ArrayOps:
     @staticmethod
     def atan(v: ArrayValue) -> ArrayValue:
         return np.arctan(v)
+
+    @staticmethod
+    def sin(v: ArrayValue) -> ArrayValue:
+        return np.sin(v)
+
+    @staticmethod
+    def cos(v: ArrayValue) -> ArrayValue:
+        return np.cos(v)
 
     @staticmethod
     def abs(v: ArrayValue) -> ArrayValue:
@@ -359,6 +383,7 @@ class CodeOps:
     """
 
     name = "code"
+    inline_symbolic = False
 
     def __init__(self, arguments: Sequence[str]) -> None:
         self.arguments = tuple(arguments)
@@ -371,6 +396,8 @@ class CodeOps:
             "log1p": math.log1p,
             "tanh": math.tanh,
             "atan": math.atan,
+            "sin": math.sin,
+            "cos": math.cos,
             "isfinite": math.isfinite,
             "fabs": math.fabs,
         }
@@ -455,6 +482,12 @@ class CodeOps:
 
     def atan(self, v: Sym | float) -> Sym | float:
         return self._call1("atan", v)
+
+    def sin(self, v: Sym | float) -> Sym | float:
+        return self._call1("sin", v)
+
+    def cos(self, v: Sym | float) -> Sym | float:
+        return self._call1("cos", v)
 
     def abs(self, v: Sym | float) -> Sym | float:
         return self.let(f"abs({self.text(v)})") if isinstance(v, Sym) else abs(float(v))

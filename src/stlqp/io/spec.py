@@ -41,11 +41,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
-from stlqp.control.options import ControllerOptions
+from stlqp.control.options import ControllerOptions, LookAheadPoint
 from stlqp.control.qp import InputPolytope
 from stlqp.core.errors import SpecError
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
-from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show
+from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
 from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
 from stlqp.logic.schedule import FragmentError, Task, UnknownSetError, fragment_tasks
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
@@ -82,7 +82,21 @@ MAX_SUBSTEPS = 100
 _TOP_KEYS = ("name", "description", "system", "input_limits", "sets", "spec", "controller", "simulation")
 _SYSTEM_KEYS = ("state", "input", "model", "f", "g")
 _LIMIT_KEYS = ("box", "A", "b")
-_CONTROLLER_KEYS = ("mu", "gains", "formulation", "cbf_gain", "margin", "strict", "dt", "slack_weight", "bridging")
+_CONTROLLER_KEYS = (
+    "mu",
+    "gains",
+    "formulation",
+    "cbf_gain",
+    "margin",
+    "strict",
+    "dt",
+    "slack_weight",
+    "bridging",
+    "hocbf_gain",
+    "prediction_margin",
+    "approach_share",
+    "look_ahead",
+)
 _SIMULATION_KEYS = ("t_final", "x0", "substeps")
 
 
@@ -288,7 +302,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     input_limits, input_box = _input_limits(r, data.get("input_limits"), system.input_dim, input_names)
     sets = read_sets(r, r.table(data["sets"], "sets"), state_names)
     formula, formula_text = _formula(r, r.table(data["spec"], "spec"), sets)
-    options, margin, dt, bridging = _controller(r, data.get("controller", {}))
+    options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names)
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
     return Problem(
@@ -499,7 +513,7 @@ def _check_smooth(r: Reader, tasks: Sequence[Task], sets: Mapping[str, Set]) -> 
             r.fail(f"sets.{name}", f"the controller cannot use this set: {exc}")
 
 
-def _controller(r: Reader, raw: object) -> tuple[ControllerOptions, float, float, str]:
+def _controller(r: Reader, raw: object, state: tuple[str, ...]) -> tuple[ControllerOptions, float, float, str]:
     table = r.table(raw, "controller")
     r.keys(table, "controller", _CONTROLLER_KEYS)
     d = DEFAULTS
@@ -516,13 +530,56 @@ def _controller(r: Reader, raw: object) -> tuple[ControllerOptions, float, float
         table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True
     )
     bridging = r.choice(table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "off"))
+    optional = {
+        name: r.number(table[name], f"controller.{name}", positive=True)
+        for name in ("hocbf_gain", "prediction_margin")
+        if name in table
+    }
+    share = r.number(
+        table.get("approach_share", d["controller.approach_share"]), "controller.approach_share", positive=True
+    )
+    if not share < 1.0:
+        r.fail("controller.approach_share", f"must be a number between 0 and 1, got {show(share)}")
+    look_ahead = _look_ahead(r, table["look_ahead"], state) if "look_ahead" in table else None
     try:
         options = ControllerOptions(
-            mu=mu, gains=gains, formulation=formulation, cbf_gain=cbf_gain, slack_weight=slack_weight, strict=strict
+            mu=mu,
+            gains=gains,
+            formulation=formulation,
+            cbf_gain=cbf_gain,
+            slack_weight=slack_weight,
+            strict=strict,
+            approach_share=share,
+            look_ahead=look_ahead,
+            **optional,
         )
     except ValueError as exc:  # pragma: no cover - everything is checked above
         r.fail("controller", str(exc))
     return options, margin, dt, bridging
+
+
+def _look_ahead(r: Reader, raw: object, state: tuple[str, ...]) -> LookAheadPoint:
+    """``controller.look_ahead = {distance, position = [x, y], heading}`` with state names."""
+    key = "controller.look_ahead"
+    table = r.table(raw, key)
+    r.keys(table, key, ("distance", "position", "heading"), ("distance", "position", "heading"))
+    distance = r.number(table["distance"], f"{key}.distance", positive=True)
+    position = r.names(table["position"], f"{key}.position")
+    if len(position) != 2:
+        r.fail(f"{key}.position", f"must name the two position coordinates, got {len(position)}")
+    heading = r.string(table["heading"], f"{key}.heading")
+    coordinates = []
+    for name, where in (
+        (position[0], f"{key}.position[0]"),
+        (position[1], f"{key}.position[1]"),
+        (heading, f"{key}.heading"),
+    ):
+        if name not in state:
+            r.fail(where, f"unknown state name '{name}'" + suggest(name, state, "state names"))
+        coordinates.append(state.index(name))
+    if len(set(coordinates)) != 3:
+        r.fail(key, "position and heading must be three different state names")
+    return LookAheadPoint(distance, (coordinates[0], coordinates[1]), coordinates[2])
 
 
 def simulation_size_problem(t_final: float, dt: float, substeps: int) -> str | None:

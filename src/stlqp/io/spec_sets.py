@@ -27,6 +27,7 @@ from stlqp.io.spec_format import DEFAULTS, SET_KINDS
 from stlqp.io.spec_reader import Reader, join_key, show, suggest
 from stlqp.logic.stl import RESERVED_WORDS
 from stlqp.sets.base import Complement, Set
+from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.expression import ExpressionSet
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
@@ -77,9 +78,31 @@ def read_sets(r: Reader, table: dict, state: tuple[str, ...]) -> dict[str, Set]:
     kinds = {name: _kind_of(r, name, body, state) for name, body in table.items()}
     built: dict[str, Set] = {}
     for name, (kind, value) in kinds.items():
+        on = _coordinates(r, name, table[name], kind, state)
         if kind not in _REFERENCES:
-            built[name] = _primitive(r, f"sets.{name}.{kind}", kind, value, state)
+            if on is None:
+                built[name] = _primitive(r, f"sets.{name}.{kind}", kind, value, state)
+            else:  # a set of some coordinates: the cylinder over them
+                names = tuple(state[i] for i in on)
+                inner = _primitive(r, f"sets.{name}.{kind}", kind, value, names)
+                built[name] = OnCoordinates(inner, on, len(state), names)
     return {name: _resolve(r, name, (), kinds, built) for name in kinds}
+
+
+def _coordinates(r: Reader, name: str, body: dict, kind: str, state: tuple[str, ...]) -> tuple[int, ...] | None:
+    """The state coordinates of ``on = [...]`` in ``[sets.NAME]``, or ``None`` (the whole state)."""
+    if "on" not in body:
+        return None
+    key = f"sets.{name}.on"
+    if kind in _REFERENCES:
+        r.fail(key, f"an '{kind}' set takes the coordinates of the sets it names; give 'on' to those")
+    names = r.names(body["on"], key)
+    for i, entry in enumerate(names):
+        if entry not in state:
+            r.fail(join_key(key, i), f"unknown state name '{entry}'" + suggest(entry, state, "state names"))
+    if len(set(names)) != len(names):
+        r.fail(key, "names a coordinate twice")
+    return tuple(state.index(entry) for entry in names)
 
 
 def _kind_of(r: Reader, name: str, body: object, state: tuple[str, ...]) -> tuple[str, object]:
@@ -94,8 +117,8 @@ def _kind_of(r: Reader, name: str, body: object, state: tuple[str, ...]) -> tupl
     body = r.table(body, key)
     present = [k for k in body if k in SET_KINDS]
     for k in body:
-        if k not in SET_KINDS:
-            r.fail(join_key(key, k), "unknown key" + suggest(k, SET_KINDS))
+        if k not in SET_KINDS and k != "on":
+            r.fail(join_key(key, k), "unknown key" + suggest(k, (*SET_KINDS, "on")))
     if not present:
         r.fail(key, "missing the kind of set: give one of " + ", ".join(SET_KINDS))
     if len(present) > 1:

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import importlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from numpy.typing import ArrayLike
 
 from stlqp.control import formulations
-from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.control.highorder import reach_gains
 from stlqp.control.options import ControllerOptions
 from stlqp.core.jsonsafe import json_float
 from stlqp.core.text import format_time
@@ -166,7 +166,7 @@ class Schedule:
         """The tasks with a reach window."""
         return tuple(t for t in self.tasks if t.reach_window is not None)
 
-    def describe(self, checks: bool = True) -> str:
+    def describe(self, checks: bool = True, high_order: Collection[str] = ()) -> str:
         """Readable multi-line text of the phases (and checks).
 
         For every reach row: the deadline, the time ``T`` from the phase
@@ -175,7 +175,9 @@ class Schedule:
         ``mu`` and gain rule; for the ``paper`` formulation, where ``a1, a2`` are
         decision variables, their lower bounds from (a1 T const),
         (a2 T const)). The settling bound is Parsegov's
-        (``FixedTimeGains.settling_bound``).
+        (``FixedTimeGains.settling_bound``). A reach row of relative degree 2
+        (its label in ``high_order``) gets gains for the approach share of its
+        window ([`stlqp.control.highorder.reach_gains`][stlqp.control.highorder.reach_gains]).
 
         Parameters
         ----------
@@ -204,10 +206,12 @@ class Schedule:
             for t in phase.reach:
                 T = t.deadline - phase.start
                 formulation = formulations.get(opt.formulation)
-                g = gains_for_deadline(T, opt.mu, formulation.gain_rule(opt))
+                order = 2 if t.label in high_order else 1
+                g = reach_gains(T, order, opt)
                 gains = formulation.gains_text(g)
+                window = f"T = {T:g}" if order == 1 else f"relative degree 2: {g.deadline:g} of T = {T:g}"
                 lines.append(
-                    f"    reach  {t.label} by {format_time(t.deadline)} (T = {T:g}: "
+                    f"    reach  {t.label} by {format_time(t.deadline)} ({window}: "
                     f"{gains}, settling bound {g.settling_bound:.4g})"
                 )
         if checks:

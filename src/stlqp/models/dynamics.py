@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import Ops
+from stlqp.core.sympy_kernel import Unsupported, evaluate
 
 __all__ = ["ControlAffine", "single_integrator", "paper_scenario1"]
 
@@ -136,7 +137,22 @@ class ControlAffine:
             A, B = self._linear_lists
             f = None if self.drift_free else [ops.dot(row, x) for row in A]
             return f, (None if self.identity_input else B)
+        if self.symbolic is not None and ops.inline_symbolic:
+            try:
+                return self._symbolic_field(ops, x)
+            except Unsupported:
+                pass  # through the model's functions below
         return ops.call_field(self.field_floats, self.drift, self.input_matrix, x, self.input_dim)
+
+    def _symbolic_field(self, ops: Ops, x: list[Any]) -> tuple[list[Any], list[list[Any]]]:
+        """``f(x)`` and ``g(x)`` from the symbolic form, evaluated with ``ops`` ([`stlqp.core.sympy_kernel`][stlqp.core.sympy_kernel])."""
+        assert self.symbolic is not None
+        symbols, F, G = self.symbolic
+        values = dict(zip(symbols, x))
+        memo: dict[Any, Any] = {}
+        f = [evaluate(F[i], values, ops, memo) for i in range(self.state_dim)]
+        g = [[evaluate(G[i, c], values, ops, memo) for c in range(self.input_dim)] for i in range(self.state_dim)]
+        return f, g
 
     def field_floats(self, x: list[float]) -> tuple[list[float], list[list[float]]]:
         """``f(x)`` and ``g(x)`` at one state given as a list, as Python lists (``fg_list`` when given)."""

@@ -86,6 +86,12 @@ class Set(ABC):
 
     #: True when ``h`` is continuously differentiable (usable in a CLF/CBF row).
     smooth: bool = True
+    #: True when ``|h(x)|`` never exceeds the distance from ``x`` to the boundary (docs/method.md,
+    #: Conventions): margins and look-ahead tightenings are then distances. A set that is not says so.
+    distance_like: bool = True
+    #: True when ``h`` is a convex function (the reach rows of relative degree 2 need it,
+    #: ``stlqp.control.highorder``); False unless a kind says so.
+    convex: bool = False
 
     @property
     @abstractmethod
@@ -160,6 +166,10 @@ class Set(ABC):
         """A box ``(lower, upper)`` containing the set, or ``None`` if unbounded."""
         return None
 
+    def sampling_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """A finite box around the set to draw test states from (``bounding_box`` unless a kind knows better)."""
+        return self.bounding_box()
+
     def describe(self) -> str:
         """One-line human description."""
         return repr(self)
@@ -200,6 +210,10 @@ class Complement(Set):
         return self.inner.smooth
 
     @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # from the inner set
+        return self.inner.distance_like
+
+    @property
     def dim(self) -> int:
         return self.inner.dim
 
@@ -209,6 +223,9 @@ class Complement(Set):
 
     def complement(self) -> Set:
         return self.inner
+
+    def sampling_box(self):
+        return self.inner.sampling_box()  # states near the boundary: around the inner set
 
     def describe(self) -> str:
         return f"outside of ({self.inner.describe()})"
@@ -231,6 +248,14 @@ class Tightened(Set):
         return self.base.smooth
 
     @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # from the base set
+        return self.base.distance_like
+
+    @property
+    def convex(self) -> bool:  # type: ignore[override]  # h + margin is convex when h is
+        return self.base.convex
+
+    @property
     def dim(self) -> int:
         return self.base.dim
 
@@ -240,6 +265,9 @@ class Tightened(Set):
 
     def bounding_box(self):
         return self.base.bounding_box()
+
+    def sampling_box(self):
+        return self.base.sampling_box()
 
     def describe(self) -> str:
         return f"({self.base.describe()}) tightened by {self.margin:g}"

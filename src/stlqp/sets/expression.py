@@ -68,6 +68,9 @@ class ExpressionSet(Set):
         For an expression that is refused.
     """
 
+    #: ``h`` is the user's expression: not distance-like in general (class docstring).
+    distance_like = False
+
     text: str
     names: tuple[str, ...]
     where: str = field(default="", compare=False)

@@ -39,6 +39,8 @@ class Ball(Set):
     The gradient at the centre, where ``h`` is not differentiable, is taken as 0.
     """
 
+    convex = True  # a norm (of an affine map) minus a constant, or affine
+
     center: NDArray[np.float64]
     radius: float
     _center_list: list[float] = field(init=False, repr=False, compare=False)
@@ -84,6 +86,8 @@ class Ellipse(Set):
     ``|h|`` is a lower bound on the distance to the boundary, with equality for
     a circle.
     """
+
+    convex = True  # a norm (of an affine map) minus a constant, or affine
 
     center: NDArray[np.float64]
     semi_axes: NDArray[np.float64]
@@ -132,6 +136,8 @@ class Ellipse(Set):
 @dataclass(frozen=True, eq=False)
 class Halfspace(Set):
     """Half-space ``a . x <= b``; ``h = (a . x - b) / |a|`` (signed distance)."""
+
+    convex = True  # a norm (of an affine map) minus a constant, or affine
 
     normal: NDArray[np.float64]
     offset: float

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
+from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import (
     Box,
     Intersection,
@@ -108,6 +109,8 @@ class SoftMaxAffine(Set):
         Constant subtracted from the soft maximum.
     """
 
+    convex = True  # log-sum-exp of affine functions
+
     normals: NDArray[np.float64]
     offsets: NDArray[np.float64]
     k: float
@@ -170,6 +173,8 @@ class SoftL1Ball(Set):
         Sharpness, positive.
     shift : float, default 0
     """
+
+    convex = True  # log-sum-exp of affine functions
 
     center: NDArray[np.float64]
     radius: float
@@ -236,6 +241,10 @@ class SoftMax(Set):
     parts: tuple[Set, ...]
     k: float
     shift: float = 0.0
+
+    @property
+    def convex(self) -> bool:  # type: ignore[override]  # log-sum-exp of convex functions is convex
+        return all(part.convex for part in self.parts)
 
     def __post_init__(self) -> None:
         parts = tuple(self.parts)
@@ -347,14 +356,21 @@ def _polyhedral_rows(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64], 
 def _unsupported(s: Set) -> TypeError:
     return TypeError(
         f"no smooth approximation is known for {s.describe()} ({type(s).__name__}); supported: smooth sets, "
-        "NormBall, Box, Polytope, Intersection, Complement and Tightened of these"
+        "NormBall, Box, Polytope, Intersection, Complement, Tightened and OnCoordinates of these"
     )
+
+
+def _on_coordinates(s: OnCoordinates, part: _Approx) -> _Approx:
+    """The approximation of a cylinder: that of its inner set, on the same coordinates (same ``h`` values)."""
+    return _Approx(OnCoordinates(part.set, s.coordinates, s.state_dim, s.names), part.offset, part.slope, part.method)
 
 
 def _inner(s: Set, k: float) -> _Approx:
     """Smooth ``h~`` with ``h~ <= 0 => h_E <= h~`` and ``h~ <= g + h_E/c`` where ``h_E <= 0``."""
     if s.smooth:
         return _Approx(s, 0.0, 1.0, f"smooth, used as is: {s.describe()}")
+    if isinstance(s, OnCoordinates):
+        return _on_coordinates(s, _inner(s.inner, k))
     rows = _polyhedral_rows(s)
     if rows is not None:
         A, b, _ = rows
@@ -397,6 +413,8 @@ def _outer(s: Set, k: float) -> _Approx:
     """Smooth ``h_O`` with ``h_O >= 0 => h_O <= h_X`` and ``h_O >= h_X/c - g`` where ``h_X >= 0``."""
     if s.smooth:
         return _Approx(s, 0.0, 1.0, f"smooth, used as is: {s.describe()}")
+    if isinstance(s, OnCoordinates):
+        return _on_coordinates(s, _outer(s.inner, k))
     rows = _polyhedral_rows(s)
     if rows is not None:
         A, b, euclidean_outside = rows
@@ -446,6 +464,8 @@ def _sampling_box(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64]] | N
     box = s.bounding_box()
     if box is not None:
         return box
+    if isinstance(s, OnCoordinates):
+        return s.sampling_box()
     if isinstance(s, Complement):
         return _sampling_box(s.inner)
     if isinstance(s, Tightened):

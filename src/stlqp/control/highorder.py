@@ -1,0 +1,215 @@
+"""Rows for sets of relative degree 2: a high-order CBF to keep, a predicted set to reach.
+
+When ``L_g h = 0`` and ``L_g L_f h != 0`` (relative degree 2: a position set
+of a double integrator; [`stlqp.control.reldeg`][stlqp.control.reldeg]), a row on
+``h`` never sees the input. With ``tau = 1 / lam1`` (``docs/method.md``,
+Relative degree 2):
+
+* **keep**: the row is the formulation's CBF row on
+  ``psi1 = L_f h + lam1 h`` with its gain ``lam2`` (``cbf_gain``): the
+  exponential CBF of Nguyen and Sreenath (ACC 2016, poles ``-lam1, -lam2``),
+  a high-order CBF of Xiao and Belta (CDC 2019, Def. 3, linear class-K
+  functions)::
+
+      L_f^2 h + L_g L_f h v + (lam1 + lam2) L_f h + lam1 lam2 h <= 0,
+
+  which keeps ``{h <= 0} & {psi1 <= 0}`` invariant (their Thm. 4); a start
+  must lie in it ([`first_gain_for_starts`][stlqp.control.highorder.first_gain_for_starts]).
+* **reach**: the target ``{h <= 0}`` (``h`` convex) is replaced by the
+  predicted set ``{h(x + tau f(x)) + m <= 0}``
+  ([`PredictedSet`][stlqp.control.highorder.PredictedSet]), of relative degree
+  1, on which the formulation writes its usual PT-CLF row. By convexity
+  ``h(x) + tau L_f h(x) <= h(x + tau f(x))``, so once the predicted set is
+  reached (and kept, as a reach row keeps its set) ``psi1 <= -m / tau``:
+  ``h + m`` decays at least as ``e^(-t/tau)`` and ``h <= 0`` within
+  ``tau ln(1 + h(t1) / m)`` more ([`tail_time`][stlqp.control.highorder.tail_time]);
+  the state is then in the high-order safe set of a keep row on the target.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stlqp.control import formulations
+from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
+from stlqp.control.options import ControllerOptions
+from stlqp.core.dual import DualOps
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sets.base import Set, positive_number
+
+__all__ = [
+    "HighOrderError",
+    "HighOrderGains",
+    "PredictedSet",
+    "composite",
+    "reach_gains",
+    "tail_time",
+    "prediction_margin",
+    "first_gain_for_starts",
+]
+
+
+class HighOrderError(ValueError):
+    """A row of relative degree 2 that stlqp cannot write (a non-convex reach target, an empty predicted set).
+
+    Attributes
+    ----------
+    label : str
+        The task's label.
+    """
+
+    def __init__(self, label: str, message: str) -> None:
+        super().__init__(f"task {label!r}: {message}")
+        self.label = label
+
+
+@dataclass(frozen=True)
+class HighOrderGains:
+    """Gains of a keep row of relative degree 2.
+
+    Attributes
+    ----------
+    first_gain : float
+        ``lam1`` in ``psi1 = L_f h + lam1 h``.
+    """
+
+    first_gain: float
+
+
+def composite(
+    h: Any, lf: Any, lg: Sequence[Any], lf2: Any, lglf: Sequence[Any], gains: HighOrderGains
+) -> tuple[Any, Any, list[Any]]:
+    """``(psi1, L_f psi1, L_g psi1)`` of a keep row of relative degree 2 (module docstring).
+
+    ``lf2 = L_f^2 h`` and ``lglf = L_g L_f h``; the ``L_g h`` terms are kept
+    (zero for a relative degree of exactly 2) so that ``L_g psi1`` is exact.
+    """
+    lam1 = gains.first_gain
+    return lf + lam1 * h, lf2 + lam1 * lf, [a + lam1 * b for a, b in zip(lglf, lg)]
+
+
+@dataclass(frozen=True, eq=False)
+class PredictedSet(Set):
+    """``{x | h_base(x + tau f(x)) + margin <= 0}``: the target seen from the state predicted ``tau`` ahead.
+
+    The gradient is ``(I + tau J_f)' dh/dx (x + tau f(x))``, with the model's
+    Jacobian ``J_f`` from dual numbers ([`stlqp.core.dual`][stlqp.core.dual]).
+    Reaching it implies reaching the base set when ``h_base`` is convex
+    (module docstring).
+
+    Parameters
+    ----------
+    base : Set
+        The reach target (convex ``h``).
+    system : ControlAffine
+    horizon : float
+        ``tau > 0``.
+    margin : float
+        ``m > 0``.
+    """
+
+    base: Set
+    system: ControlAffine = field(repr=False)
+    horizon: float
+    margin: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "horizon", positive_number(self.horizon, "prediction horizon"))
+        object.__setattr__(self, "margin", positive_number(self.margin, "prediction margin"))
+        if self.base.dim != self.system.state_dim:
+            raise ValueError(f"the set has dimension {self.base.dim}, the state has {self.system.state_dim}")
+
+    @property
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set; a class attribute elsewhere
+        return self.base.smooth
+
+    @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # h is taken at another point
+        return False
+
+    @property
+    def dim(self) -> int:
+        return self.base.dim
+
+    def formula(self, ops, x):
+        n, tau = len(x), self.horizon
+        dual = DualOps(ops, n)
+        fd, _ = self.system.vector_field(dual, dual.variables(x))
+        if fd is None:  # no drift: the prediction is the state itself
+            h, gradient = self.base.formula(ops, x)
+            return h + self.margin, gradient
+        f = [dual.value(v) for v in fd]
+        jacobian = [dual.tangent(v) for v in fd]  # J_f[i][j] = d f_i / d x_j
+        h, gy = self.base.formula(ops, [xi + tau * fi for xi, fi in zip(x, f)])
+        gradient = [gy[j] + tau * ops.dot([row[j] for row in jacobian], gy) for j in range(n)]
+        return h + self.margin, gradient
+
+    def bounding_box(self):
+        return None
+
+    def sampling_box(self):
+        return self.base.sampling_box()
+
+    def describe(self) -> str:
+        return f"({self.base.describe()}) at the state predicted {self.horizon:g} s ahead, tightened by {self.margin:g}"
+
+
+def reach_gains(window: float, order: int, options: ControllerOptions) -> FixedTimeGains:
+    """The PT-CLF gains of a reach row with ``window`` from the phase start to its deadline.
+
+    Relative degree 1: gains for the whole window (paper, Theorem 5). Relative
+    degree 2: for the share ``options.approach_share`` of it, the rest being
+    for the tail ([`tail_time`][stlqp.control.highorder.tail_time]). The gain
+    rule is the formulation's
+    ([`Formulation.gain_rule`][stlqp.control.formulations.base.Formulation.gain_rule]).
+    """
+    rule = formulations.get(options.formulation).gain_rule(options)
+    time = window if order == 1 else options.approach_share * window
+    return gains_for_deadline(time, options.mu, rule)
+
+
+def tail_time(h: float, target: PredictedSet) -> float:
+    """Time for ``h`` to fall from ``h`` to 0 once the predicted set is kept: ``tau ln(1 + h / m)``.
+
+    From ``psi1 = h' + h / tau <= -m / tau``: ``(h + m)(t) <= (h + m)(t1) e^(-(t - t1)/tau)``.
+    """
+    return target.horizon * math.log1p(h / target.margin) if h > 0.0 else 0.0
+
+
+def prediction_margin(target: Set, states: NDArray[np.float64], share: float = 0.5) -> float | None:
+    """``m`` for a predicted set: ``share`` of the largest depth ``-h`` of ``target`` at ``states``.
+
+    For a distance-like ``h`` the largest ``-h`` over samples inside is a lower
+    bound on the target's depth, so ``{h + m <= 0}`` is not empty. ``None``
+    when no sample is inside.
+    """
+    with np.errstate(all="ignore"):
+        values = np.asarray(target.value(states), dtype=float)
+    inside = values[np.isfinite(values) & (values < 0.0)]
+    return share * float(-inside.min()) if inside.size else None
+
+
+def first_gain_for_starts(
+    h: NDArray[np.float64], lf: NDArray[np.float64], default: float, factor: float = 1.25
+) -> float | None:
+    """The smallest ``lam1 >= default`` with every start in ``{psi1 = L_f h + lam1 h <= 0}``.
+
+    ``h`` and ``L_f h`` of one keep set at the starts (all with ``h <= 0``). A
+    start with ``L_f h > 0`` needs ``lam1 >= L_f h / (-h)``; the needed gain is
+    raised by ``factor`` to keep the start strictly inside. ``None`` when a
+    start on the boundary (``h = 0``) moves outward: no gain puts it inside.
+    """
+    need = default
+    for value, rate in zip(np.asarray(h, dtype=float).tolist(), np.asarray(lf, dtype=float).tolist()):
+        if rate <= 0.0:
+            continue
+        if value >= 0.0:
+            return None
+        need = max(need, factor * rate / -value)
+    return need
