@@ -78,7 +78,10 @@ def build(
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
-    except (RelativeDegreeError, HighOrderError) as exc:
+    except RelativeDegreeError as exc:  # again, with the input names of the spec
+        named = RelativeDegreeError(exc.label, exc.result, problem.input_names)
+        raise SpecError(problem.source, "spec.formula", str(named)) from None
+    except HighOrderError as exc:
         raise SpecError(problem.source, "spec.formula", str(exc)) from None
     if refuse_starts:
         for x0 in states:

@@ -44,6 +44,7 @@ from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 from stlqp.sets.composed import LookAhead
+from stlqp.sets.smoothing import polytope_facets
 
 #: Weight of the violation variables of the least-violation fallback.
 FALLBACK_WEIGHT = 1e6
@@ -112,13 +113,18 @@ class StartInHighOrderSet:
     needed: float | None
 
     @property
+    def psi(self) -> float:
+        """``psi1 = L_f h + lam1 h`` at the start."""
+        return self.rate + self.first_gain * self.h
+
+    @property
     def inside(self) -> bool:
-        """``h <= 0`` and ``psi1 = L_f h + lam1 h <= 0``."""
-        return self.h <= 0.0 and self.rate + self.first_gain * self.h <= 0.0
+        """``h <= 0`` and ``psi1 <= 0``."""
+        return self.h <= 0.0 and self.psi <= 0.0
 
     def describe(self) -> str:
         """One line for ``stlqp check`` and errors."""
-        psi = self.rate + self.first_gain * self.h
+        psi = self.psi
         text = f"'{self.label}': dh/dt + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
         if self.inside:
             return text + " <= 0"
@@ -182,7 +188,7 @@ class Controller:
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
-        self._plans = tuple(self._plan(p, sets, o) for p, (sets, o) in zip(phases, rows))
+        self._plans = tuple(self._plan(p, *r) for p, r in zip(phases, rows))
         self._min_norm_input = self._least_norm_input()
 
     def plan(self, k: int) -> PhasePlan:
@@ -190,13 +196,14 @@ class Controller:
         return self._plans[k]
 
     # ----------------------------------------------------------------- setup
-    def _phase_sets(self, phase: Phase) -> tuple[tuple[Set, ...], tuple[int, ...]]:
-        """The sets of the phase's rows and their relative degrees (1 or 2).
+    def _phase_sets(self, phase: Phase) -> tuple[tuple[str, ...], tuple[Set, ...], tuple[int, ...]]:
+        """The labels, sets and relative degrees (1 or 2) of the phase's task rows.
 
         A reach target of relative degree 2 is replaced by its predicted set
         ([`PredictedSet`][stlqp.control.highorder.PredictedSet]), of relative
         degree 1; a keep set of relative degree 2 keeps its set and order 2
-        ([`stlqp.control.highorder`][stlqp.control.highorder]).
+        ([`stlqp.control.highorder`][stlqp.control.highorder]), one row per facet when it is the smooth
+        approximation of a box or polytope ([`polytope_facets`][stlqp.sets.smoothing.polytope_facets]).
         """
         labels = [task.label for task in phase.keep + phase.reach]
         sets = [task.region for task in phase.keep] + [task.target for task in phase.reach]
@@ -211,7 +218,8 @@ class Controller:
                     )
                 sets[i] = LookAhead(region, point.position, point.heading, point.distance)
         orders = list(check_rows(labels, sets, self.system))
-        for i in range(len(phase.keep), len(sets)):
+        n_keep = len(phase.keep)
+        for i in range(n_keep, len(sets)):
             if orders[i] == 2:
                 sets[i] = self._predicted(labels[i], sets[i])
                 orders[i] = check_rows([labels[i]], [sets[i]], self.system)[0]
@@ -221,7 +229,16 @@ class Controller:
                         f"its predicted set has relative degree {orders[i]}, not 1: the reach rows of "
                         "relative degree 2 need the input to move the predicted state",
                     )
-        return tuple(sets), tuple(orders)
+        rows: list[tuple[str, Set, int]] = []
+        for i in range(n_keep):
+            facets = polytope_facets(sets[i]) if orders[i] == 2 else None
+            if facets is None:
+                rows.append((labels[i], sets[i], orders[i]))
+                continue
+            facet_orders = check_rows([labels[i]] * len(facets), facets, self.system)
+            rows.extend((labels[i], f, order) for f, order in zip(facets, facet_orders))
+        rows.extend(zip(labels[n_keep:], sets[n_keep:], orders[n_keep:]))
+        return tuple(r[0] for r in rows), tuple(r[1] for r in rows), tuple(r[2] for r in rows)
 
     def _predicted(self, label: str, target: Set) -> PredictedSet:
         """The predicted set of a reach target of relative degree 2 (``tau = 1 / lam1``)."""
@@ -242,18 +259,18 @@ class Controller:
             )
         return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
 
-    def _plan(self, phase: Phase, sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:
+    def _plan(self, phase: Phase, labels: tuple[str, ...], sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:
         opt = self.options
         formulation = formulations.get(opt.formulation)
-        p = len(phase.keep)
-        second = [isinstance(s, PredictedSet) for s in sets[p:]]
+        n_reach = len(phase.reach)
+        n_keep = len(sets) - n_reach
+        second = [isinstance(s, PredictedSet) for s in sets[n_keep:]]
         gains = tuple(
             reach_gains(t.deadline - phase.start, 2 if predicted else 1, opt)
             for t, predicted in zip(phase.reach, second)
         )
-        layout = formulation.layout(self.input_limits, len(phase.keep), gains, opt)
-        n_task = len(phase.keep) + len(phase.reach)
-        labels = tuple(t.label for t in phase.keep) + tuple(t.label for t in phase.reach)
+        layout = formulation.layout(self.input_limits, n_keep, gains, opt)
+        n_task = len(sets)
         high_order = tuple(HighOrderGains(opt.first_gain) if order == 2 else None for order in orders)
         rows = PhaseRows(sets, self.system, formulation, layout, gains, opt, orders, high_order)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
@@ -318,7 +335,12 @@ class Controller:
             lam1 = self.options.first_gain
             needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
             out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed))
-        return tuple(out)
+        worst: dict[str, StartInHighOrderSet] = {}  # per task, its worst row (a polytope has one per facet)
+        for start in out:
+            known = worst.get(start.label)
+            if known is None or start.psi > known.psi:
+                worst[start.label] = start
+        return tuple(worst.values())
 
     def _least_norm_input(self) -> NDArray[np.float64]:
         m = self.system.input_dim
@@ -492,9 +514,9 @@ class Controller:
             if sol.ok:
                 break
         else:
-            return self._min_norm_input.copy(), plan.labels, np.ones(n_task), spent
+            return self._min_norm_input.copy(), tuple(dict.fromkeys(plan.labels)), np.ones(n_task), spent
         violation = sol.z[m : m + n_task]
-        conflicting = tuple(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7)
+        conflicting = tuple(dict.fromkeys(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7))
         return sol.z[:m].copy(), conflicting, sol.multipliers[:n_task].copy(), spent
 
 

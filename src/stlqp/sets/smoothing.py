@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
 from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.smooth import Halfspace
 from stlqp.sets.nonsmooth import (
     Box,
     Intersection,
@@ -49,6 +50,7 @@ from stlqp.sets.nonsmooth import (
 )
 
 __all__ = [
+    "polytope_facets",
     "DEFAULT_TIGHTNESS",
     "SmoothApproximation",
     "SoftMaxAffine",
@@ -107,6 +109,11 @@ class SoftMaxAffine(Set):
         Sharpness, positive.
     shift : float, default 0
         Constant subtracted from the soft maximum.
+    of_polytope : bool, default False
+        The set stands for the polytope ``{A x <= b}`` (it is its smooth inner
+        approximation, [`smooth_inner`][stlqp.sets.smoothing.smooth_inner]): a keep row of relative
+        degree 2 may then keep the polytope facet by facet
+        ([`polytope_facets`][stlqp.sets.smoothing.polytope_facets]).
     """
 
     convex = True  # log-sum-exp of affine functions
@@ -115,11 +122,14 @@ class SoftMaxAffine(Set):
     offsets: NDArray[np.float64]
     k: float
     shift: float = 0.0
+    of_polytope: bool = field(default=False, compare=False)
     _rows_list: tuple = field(init=False, repr=False, compare=False)
 
     if TYPE_CHECKING:  # array_like parameters; __post_init__ stores them as float arrays
 
-        def __init__(self, normals: ArrayLike, offsets: ArrayLike, k: float, shift: float = 0.0) -> None: ...
+        def __init__(
+            self, normals: ArrayLike, offsets: ArrayLike, k: float, shift: float = 0.0, of_polytope: bool = False
+        ) -> None: ...
 
     def __post_init__(self) -> None:
         A = np.asarray(self.normals, dtype=float)
@@ -375,7 +385,9 @@ def _inner(s: Set, k: float) -> _Approx:
     if rows is not None:
         A, b, _ = rows
         n_rows = A.shape[0]
-        return _Approx(SoftMaxAffine(A, b, k), math.log(n_rows) / k, 1.0, f"log-sum-exp of {n_rows} facets")
+        return _Approx(
+            SoftMaxAffine(A, b, k, of_polytope=True), math.log(n_rows) / k, 1.0, f"log-sum-exp of {n_rows} facets"
+        )
     if isinstance(s, NormBall) and s.p == 1.0:
         n = s.dim
         return _Approx(
@@ -457,6 +469,29 @@ def _outer(s: Set, k: float) -> _Approx:
         offset = base.offset - s.margin * (1.0 - 1.0 / base.slope)
         return _Approx(Tightened(base.set, s.margin), offset, base.slope, f"({base.method}) tightened by {s.margin:g}")
     raise _unsupported(s)
+
+
+def polytope_facets(s: Set) -> tuple[Set, ...] | None:
+    """The half-spaces whose intersection the smooth inner approximation ``s`` of a polytope stands for.
+
+    For ``s`` a [`SoftMaxAffine`][stlqp.sets.smoothing.SoftMaxAffine] made by
+    [`smooth_inner`][stlqp.sets.smoothing.smooth_inner] from a box or a polytope
+    (``of_polytope``, no shift), possibly on some coordinates and tightened:
+    one [`Halfspace`][stlqp.sets.smooth.Halfspace] per facet, wrapped the same
+    way. Their intersection contains ``{h_s <= 0}`` (``max <= soft max``) and
+    is the exact polytope, tightened as ``s`` is. A high-order CBF row per
+    facet has no curvature, where the soft maximum's is ``k / 4`` where two facets meet.
+    ``None`` for any other set.
+    """
+    if isinstance(s, Tightened):
+        inner = polytope_facets(s.base)
+        return None if inner is None else tuple(Tightened(f, s.margin) for f in inner)
+    if isinstance(s, OnCoordinates):
+        inner = polytope_facets(s.inner)
+        return None if inner is None else tuple(OnCoordinates(f, s.coordinates, s.state_dim, s.names) for f in inner)
+    if isinstance(s, SoftMaxAffine) and s.of_polytope and s.shift == 0.0:
+        return tuple(Halfspace(a, b) for a, b in zip(s.normals, s.offsets))
+    return None
 
 
 def _sampling_box(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
