@@ -39,7 +39,6 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
 from stlqp.sets.composed import OnCoordinates
-from stlqp.sets.smooth import Halfspace
 from stlqp.sets.nonsmooth import (
     Box,
     Intersection,
@@ -48,6 +47,7 @@ from stlqp.sets.nonsmooth import (
     common_bounding_box,
     polytope_bounding_box,
 )
+from stlqp.sets.smooth import Halfspace
 
 __all__ = [
     "polytope_facets",
