@@ -309,6 +309,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
             print(
                 f"  [{mark}] initial state ({', '.join(f'{v:g}' for v in x0)}) in the high-order safe set of {start.describe()}"
             )
+    for sample in controller.holdability():
+        print(f"  [{'ok' if not sample.unheld else 'warn'}] {sample.describe()}")
     for label, degree in relative_degrees(schedule.phases, problem.system):
         how = f": {rows[label]}" if label in rows else ""
         print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")

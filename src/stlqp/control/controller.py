@@ -23,6 +23,7 @@ from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linprog
 
 from stlqp.control import formulations
 from stlqp.control.fixedtime import FixedTimeGains
@@ -30,6 +31,7 @@ from stlqp.control.highorder import (
     HighOrderError,
     HighOrderGains,
     PredictedSet,
+    composite,
     first_gain_for_starts,
     prediction_margin,
     reach_gains,
@@ -131,6 +133,40 @@ class StartInHighOrderSet:
         if self.needed is None:
             return text + " > 0 and no gain helps (the start is on or outside the boundary, moving out)"
         return text + f" > 0: set controller.hocbf_gain = {self.needed:.3g} or more"
+
+
+@dataclass(frozen=True)
+class HoldSample:
+    """Sampled states of a keep task's high-order safe set that no admissible input holds.
+
+    Attributes
+    ----------
+    label : str
+    inside : int
+        Sampled states inside ``{h <= 0} & {psi1 <= 0}``.
+    unheld : int
+        Of those, the states where no input within the limits satisfies the task's rows.
+    example : tuple of float or None
+        One such state (the one closest to the boundary ``psi1 = 0``).
+    """
+
+    label: str
+    inside: int
+    unheld: int
+    example: tuple[float, ...] | None
+
+    def describe(self) -> str:
+        """One line for ``stlqp check``."""
+        if not self.inside:
+            return f"'{self.label}': no sampled state fell in its high-order safe set (not tested)"
+        text = (
+            f"'{self.label}': at {self.unheld} of {self.inside} sampled states of its high-order safe set "
+            "no admissible input keeps it"
+        )
+        if self.example is not None:
+            text += " (e.g. x = (" + ", ".join(f"{v:.3g}" for v in self.example) + ")): a run through such states "
+            text += "needs the fallback; smaller gains or a speed limit help"
+        return text
 
 
 class Controller:
@@ -295,6 +331,14 @@ class Controller:
             compile_assemble(rows),
         )
 
+    def predicted_sets(self) -> tuple[tuple[PredictedSet | None, ...], ...]:
+        """Per phase and reach row, the predicted set of a row of relative degree 2 (``None`` for degree 1)."""
+        out = []
+        for plan in self._plans:
+            reach = plan.sets[plan.layout.n_keep :]
+            out.append(tuple(s if isinstance(s, PredictedSet) else None for s in reach))
+        return tuple(out)
+
     def row_descriptions(self) -> dict[str, str]:
         """Per task label, how its rows of relative degree 2 are written (empty for degree 1)."""
         opt = self.options
@@ -313,6 +357,57 @@ class Controller:
                         f"{region.margin:.3g}; then h <= 0 within {region.horizon:g} ln(1 + h / {region.margin:.3g})",
                     )
         return out
+
+    def holdability(self, count: int = 400, seed: int = 5) -> tuple[HoldSample, ...]:
+        """Per keep task of relative degree 2: how many sampled states of its high-order safe set no
+        admissible input holds.
+
+        States are drawn around each set ([`sample_states`][stlqp.control.reldeg.sample_states]); at
+        those in ``{h <= 0} & {psi1 <= 0}`` the row ``L_g psi1 v <= -L_f psi1 - lam2 psi1`` is held
+        by some ``v`` with ``A_u v <= b_u`` iff ``min_v L_g psi1 v`` over the input polytope (a linear
+        program) is at most the right side. A state where it is not is where a run would need the
+        fallback (docs/method.md, Relative degree 2).
+        """
+        seen: dict[str, HoldSample] = {}
+        P = self.input_limits
+        for plan in self._plans:
+            for i in range(plan.layout.n_keep):
+                if plan.rows.order(i) != 2 or plan.labels[i] in seen:
+                    continue
+                seen[plan.labels[i]] = self._hold_sample(plan, i, P, count, seed)
+        return tuple(seen.values())
+
+    def _hold_sample(self, plan: PhasePlan, i: int, P: InputPolytope, count: int, seed: int) -> HoldSample:
+        label = plan.labels[i]
+        facets = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
+        sets = [plan.sets[j] for j in facets]
+        inside = 0
+        unheld: list[tuple[float, list[float]]] = []
+        for x in sample_states(sets[0], self.system.state_dim, count=count, seed=seed).tolist():
+            values = lie_values(FLOAT_OPS, sets, self.system, x, [2] * len(sets))
+            gains = HighOrderGains(self.options.first_gain)
+            rows = [
+                composite(values.h[k], values.lf[k], values.lg[k], values.lf2[k], values.lglf[k] or [], gains)
+                for k in range(len(sets))
+            ]
+            if any(not (h_k <= 0.0 and psi <= 0.0) for h_k, (psi, _, _) in zip(values.h, rows)):
+                continue
+            inside += 1
+            need = [-lf - self.options.cbf_gain * psi for psi, lf, _ in rows]
+            A = np.array([lg for _, _, lg in rows], dtype=float)
+            if P.A.shape[0] == 0:
+                continue  # unbounded inputs: any row with L_g psi1 != 0 is held
+            result = linprog(
+                np.zeros(self.system.input_dim),
+                A_ub=np.vstack([A, P.A]),
+                b_ub=np.concatenate([need, P.b]),
+                bounds=(None, None),
+                method="highs",
+            )
+            if result.status != 0:
+                unheld.append((max(psi for psi, _, _ in rows), x))
+        example = max(unheld)[1] if unheld else None
+        return HoldSample(label, inside, len(unheld), None if example is None else tuple(example))
 
     def high_order_starts(self, x0: ArrayLike) -> tuple[StartInHighOrderSet, ...]:
         """Whether ``x0`` lies in the high-order safe set of each keep row of relative degree 2 at ``t = 0``.

@@ -8,7 +8,10 @@ through, this module reports what still holds in continuous time: the gains'
 settling bound if the row was never relaxed; with slacks up to ``delta_max``
 the smaller of ``start + T(delta_max)`` (Lemma 1 there,
 [`stlqp.control.fixedtime.settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack]) and
-``t_last + T(0)`` after the last relaxed step; nothing after a fallback step. See
+``t_last + T(0)`` after the last relaxed step; nothing after a fallback step.
+A reach row of relative degree 2 guarantees its predicted set by then
+([`stlqp.control.highorder`][stlqp.control.highorder]) and the target itself a tail
+``tau ln(1 + h / m)`` later, with ``h`` the run's value at that time. See
 ``docs/method.md`` (Per-run guarantees).
 """
 
@@ -21,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.control.fixedtime import gains_for_deadline
+from stlqp.control.highorder import PredictedSet, reach_gains, tail_time
 from stlqp.control.options import ControllerOptions
 from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
@@ -55,9 +58,12 @@ class ReachGuarantee:
     last_relaxed : float
         End of the last relaxed step (``nan`` when never relaxed or no times given).
     guaranteed_by : float
-        ``min(start + bound, last_relaxed + T(0))`` (module docstring).
+        ``min(start + bound, last_relaxed + T(0))`` (module docstring), plus ``tail``.
     holds : bool
         ``guaranteed_by <= deadline``: the deadline is still guaranteed.
+    tail : float
+        For a row of relative degree 2: ``tau ln(1 + h / m)`` from the time its
+        predicted set is guaranteed (``inf`` when that is after the run); 0 otherwise.
     """
 
     task: str
@@ -71,6 +77,7 @@ class ReachGuarantee:
     last_relaxed: float
     guaranteed_by: float
     holds: bool
+    tail: float = 0.0
 
     def to_dict(self) -> dict:
         """JSON-safe dictionary (infinities as strings)."""
@@ -89,6 +96,7 @@ class ReachGuarantee:
                 "last_relaxed": None if math.isnan(self.last_relaxed) else self.last_relaxed,
                 "guaranteed_by": self.guaranteed_by,
                 "holds": self.holds,
+                "tail": self.tail,
             }
         )
 
@@ -99,6 +107,9 @@ def reach_guarantees(
     options: ControllerOptions,
     times: Sequence[float] | NDArray[np.float64] | None = None,
     dt: float | None = None,
+    *,
+    predicted: Sequence[Sequence[PredictedSet | None]] | None = None,
+    states: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[ReachGuarantee, ...]:
     """The [`ReachGuarantee`][stlqp.control.guarantees.ReachGuarantee] of every reach row of every phase the run
     visited.
@@ -114,6 +125,11 @@ def reach_guarantees(
     times, dt : optional
         The control instants of ``steps`` and the period
         (``Trajectory.control_times``, ``Trajectory.dt``), for ``last_relaxed``.
+    predicted : sequence of sequence of PredictedSet or None, optional
+        Per phase and reach row, the predicted set of a row of relative degree 2
+        ([`Controller.predicted_sets`][stlqp.control.controller.Controller.predicted_sets]).
+    states : (t, x), optional
+        The run's dense times and states (``Trajectory.t``, ``Trajectory.x``), for the tail.
     """
     per_phase: dict[int, list[int]] = {}
     for n, info in enumerate(steps):
@@ -125,7 +141,8 @@ def reach_guarantees(
         infos = [steps[n] for n in indices]
         fallback = sum(1 for i in infos if i.status == "fallback")
         for j, task in enumerate(phase.reach):
-            gains = gains_for_deadline(task.deadline - phase.start, options.mu, options.gain_rule)
+            target = predicted[k][j] if predicted is not None else None
+            gains = reach_gains(task.deadline - phase.start, 1 if target is None else 2, options)
             relaxed = [n for n, i in zip(indices, infos) if i.status == "relaxed" and i.slack[j] > 0.0]
             max_slack = max([0.0] + [float(steps[n].slack[j]) for n in relaxed])
             bound = math.inf if fallback else gains.settling_bound_with_slack(max_slack)
@@ -135,6 +152,8 @@ def reach_guarantees(
                 last = float(times[relaxed[-1]]) + float(dt)
                 if not fallback:  # unrelaxed from then on: T(0) from any state
                     guaranteed_by = min(guaranteed_by, last + gains.settling_bound_with_slack(0.0))
+            tail = 0.0 if target is None else _tail(target, guaranteed_by, states)
+            guaranteed_by += tail
             out.append(
                 ReachGuarantee(
                     f"{task.label} by {format_time(task.deadline)}",
@@ -148,6 +167,18 @@ def reach_guarantees(
                     last,
                     guaranteed_by,
                     bool(guaranteed_by <= task.deadline * (1.0 + 1e-12)),
+                    tail,
                 )
             )
     return tuple(out)
+
+
+def _tail(target: PredictedSet, at: float, states: tuple[NDArray[np.float64], NDArray[np.float64]] | None) -> float:
+    """``tau ln(1 + h / m)`` with the target's ``h`` in the run at time ``at`` (``inf`` when not known)."""
+    if states is None or not math.isfinite(at):
+        return math.inf
+    t, x = states
+    if at > t[-1]:
+        return math.inf
+    state = x[min(int(np.searchsorted(t, at)), len(t) - 1)]
+    return tail_time(float(target.base.value(state)), target)

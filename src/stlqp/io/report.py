@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from stlqp.control.controller import Controller
 from stlqp.control.guarantees import reach_guarantees
 from stlqp.control.reldeg import relative_degrees
 from stlqp.core.jsonsafe import json_float
@@ -124,12 +125,23 @@ def report_dict(
     """
     dt = problem.dt if dt is None else float(dt)
     runs = []
+    controllers: dict[int, Controller] = {}  # per distinct phases: which reach rows have relative degree 2
     for i, (traj, rep) in enumerate(results):
         entry = {"index": i, **rep.to_dict(), "wall_time": json_float(traj.wall_time)}
         phases = plans[i].phases if plans is not None else schedule.phases
-        entry["guarantees"] = [
-            g.to_dict() for g in reach_guarantees(phases, traj.steps, problem.options, traj.control_times, traj.dt)
-        ]
+        if id(phases) not in controllers:
+            controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
+        controller = controllers[id(phases)]
+        guarantees = reach_guarantees(
+            controller.phases,
+            traj.steps,
+            problem.options,
+            traj.control_times,
+            traj.dt,
+            predicted=controller.predicted_sets(),
+            states=(traj.t, traj.x),
+        )
+        entry["guarantees"] = [g.to_dict() for g in guarantees]
         if plans is not None:
             entry["bridges"] = [_bridge_dict(k, bridge) for k, bridge in plans[i].bridges]
             if plans[i].note:

@@ -25,7 +25,9 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from stlqp.data.runs import Trajectory
-from stlqp.sets.base import Set
+from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.nonsmooth import Intersection
 
 if TYPE_CHECKING:
     from stlqp.logic.schedule import Schedule
@@ -42,6 +44,8 @@ __all__ = [
     "draw_trajectories",
     "draw_input_norm",
     "draw_task_values",
+    "plane_coordinates",
+    "planar_view",
     "input_figure",
     "plane_limits",
     "overview_figure",
@@ -190,8 +194,13 @@ def draw_set(
         ax.plot([], [], color=style.colour, linestyle=style.linestyle, label=style.label)
 
 
-def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequence[str] | None = None) -> None:
-    """Planar trajectories (first two states), start marked ``o`` and end marked ``x``.
+def draw_trajectories(
+    ax: Axes,
+    trajectories: Sequence[Trajectory],
+    labels: Sequence[str] | None = None,
+    plane: tuple[int, int] = (0, 1),
+) -> None:
+    """Planar trajectories (the state coordinates ``plane``), start marked ``o`` and end marked ``x``.
 
     Parameters
     ----------
@@ -200,13 +209,16 @@ def draw_trajectories(ax: Axes, trajectories: Sequence[Trajectory], labels: Sequ
         Run ``i`` is drawn in [`run_colour`][stlqp.io.figures.common.run_colour] ``(i)``.
     labels : sequence of str, optional
         Legend text per run.
+    plane : (int, int)
+        The state coordinates drawn.
     """
+    a, b = plane
     for i, traj in enumerate(trajectories):
         c = run_colour(i)
         label = labels[i] if labels is not None else None
-        ax.plot(traj.x[:, 0], traj.x[:, 1], color=c, lw=1.5, label=label)
-        ax.plot(traj.x[0, 0], traj.x[0, 1], "o", color=c, ms=6, mfc="white", mew=1.5)
-        ax.plot(traj.x[-1, 0], traj.x[-1, 1], "x", color=c, ms=7, mew=2)
+        ax.plot(traj.x[:, a], traj.x[:, b], color=c, lw=1.5, label=label)
+        ax.plot(traj.x[0, a], traj.x[0, b], "o", color=c, ms=6, mfc="white", mew=1.5)
+        ax.plot(traj.x[-1, a], traj.x[-1, b], "x", color=c, ms=7, mew=2)
 
 
 def _input_values(u: np.ndarray, norm: str) -> np.ndarray:
@@ -359,10 +371,59 @@ def draw_task_values(ax: Axes, trajectories: Sequence[Trajectory], task: TaskLin
         ax.legend(loc="upper right", fontsize=8)
 
 
+def plane_coordinates(sets: Iterable[Set], state_dim: int) -> tuple[int, int] | None:
+    """The two state coordinates of the spatial figure: ``(0, 1)`` for a 2-D state, else the first two
+    coordinates named by the sets given on some coordinates (``on = [...]``), ``None`` if fewer."""
+    if state_dim == 2:
+        return (0, 1)
+    found: list[int] = []
+    for s in sets:
+        for c in _coordinates_of(s):
+            if c not in found:
+                found.append(c)
+    return (found[0], found[1]) if len(found) >= 2 else None
+
+
+def _coordinates_of(s: Set) -> tuple[int, ...]:
+    if isinstance(s, OnCoordinates):
+        return s.coordinates
+    if isinstance(s, (Complement, Tightened)):
+        return _coordinates_of(s.inner if isinstance(s, Complement) else s.base)
+    if isinstance(s, Intersection):
+        return tuple(c for part in s.parts for c in _coordinates_of(part))
+    return ()
+
+
+def planar_view(s: Set, plane: tuple[int, int], state_dim: int) -> Set | None:
+    """``s`` as a set of the plane of the coordinates ``plane``, or ``None`` when it depends on others.
+
+    A set on some of the plane's coordinates is drawn over the whole plane
+    (a band for one coordinate); sets of the whole state are drawn only for a 2-D state.
+    """
+    if state_dim == 2 and plane == (0, 1):
+        return s
+    if isinstance(s, OnCoordinates):
+        if not set(s.coordinates) <= set(plane):
+            return None
+        if s.coordinates == plane:
+            return s.inner
+        return OnCoordinates(s.inner, tuple(plane.index(c) for c in s.coordinates), 2)
+    if isinstance(s, Complement):
+        inner = planar_view(s.inner, plane, state_dim)
+        return None if inner is None else Complement(inner)
+    if isinstance(s, Tightened):
+        base = planar_view(s.base, plane, state_dim)
+        return None if base is None else Tightened(base, s.margin)
+    if isinstance(s, Intersection):
+        parts = [planar_view(part, plane, state_dim) for part in s.parts]
+        return None if any(p is None for p in parts) else Intersection(tuple(p for p in parts if p is not None))
+    return None
+
+
 def plane_limits(
-    sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08
+    sets: Iterable[Set], trajectories: Sequence[Trajectory], pad: float = 0.08, plane: tuple[int, int] = (0, 1)
 ) -> tuple[float, float, float, float]:
-    """A window containing the bounded sets and the trajectories (first two coordinates).
+    """A window containing the bounded sets (of the plane) and the trajectories (coordinates ``plane``).
 
     Parameters
     ----------
@@ -384,8 +445,8 @@ def plane_limits(
             lows.append(box[0][:2])
             highs.append(box[1][:2])
     for traj in trajectories:
-        lows.append(traj.x[:, :2].min(axis=0))
-        highs.append(traj.x[:, :2].max(axis=0))
+        lows.append(traj.x[:, list(plane)].min(axis=0))
+        highs.append(traj.x[:, list(plane)].max(axis=0))
     lo = np.min(lows, axis=0)
     hi = np.max(highs, axis=0)
     span = np.maximum(hi - lo, 1e-6)

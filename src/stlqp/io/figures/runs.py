@@ -1,4 +1,4 @@
-"""The figures of ``stlqp run``: ``trajectories.png`` (2-D states) and ``signals.png``.
+"""The figures of ``stlqp run``: ``trajectories.png`` (a plane of the state) and ``signals.png``.
 
 A control engineer expects to see the sets with the trajectories, the input
 against its bound, and ``h(x(t))`` of every task with its window and
@@ -26,6 +26,8 @@ from stlqp.io.figures.common import (
     controller_sets,
     draw_set,
     draw_trajectories,
+    planar_view,
+    plane_coordinates,
     plane_limits,
     run_colour,
     set_colours,
@@ -80,11 +82,12 @@ def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
     return sorted({p.start for p in schedule.phases if 0 < p.start < t_end})
 
 
-def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=None):
+def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plane: tuple[int, int], plans=None):
     trajs = [t for t, _ in results]
-    used = problem.used_sets()
-    colours = set_colours(list(used))
-    lim = plane_limits(list(used.values()), trajs)
+    n = problem.state_dim
+    used = {name: v for name, v in ((k, planar_view(s, plane, n)) for k, s in problem.used_sets().items()) if v}
+    colours = set_colours(list(problem.used_sets()))
+    lim = plane_limits(list(used.values()), trajs, plane=plane)
     width, height = lim[1] - lim[0], lim[3] - lim[2]
     ratio = height / width if width > 0 else 1.0
     equal = 0.2 <= ratio <= 5.0
@@ -96,12 +99,12 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
         obstacle = isinstance(region, Complement)
         label = f"{name}: outside the shaded region" if obstacle else name
         draw_set(ax, region, lim, SetStyle(colour=colours[name], alpha=0.16, label=label, invert=obstacle))
-    controller = controller_sets(schedule)
+    controller = {k: v for k, v in ((k, planar_view(s, plane, n)) for k, s in controller_sets(schedule).items()) if v}
     for name, region in controller.items():
         draw_set(ax, region, lim, SetStyle(colour=colours.get(name, "0.3"), fill=False, linestyle="--"))
     if controller:
         ax.plot([], [], color="0.35", ls="--", lw=1.4, label="used by the controller\n(smooth, tightened)")
-    if plans is not None and any(plan.bridges for plan in plans):
+    if plans is not None and any(plan.bridges for plan in plans) and n == 2:
         for plan in plans:
             for _, bridge in plan.bridges:
                 draw_bridge(ax, bridge, label=None)
@@ -109,18 +112,20 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plans=
             [], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted"
         )
     labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
-    draw_trajectories(ax, trajs, labels)
+    draw_trajectories(ax, trajs, labels, plane=plane)
     ax.plot([], [], "o", color="0.3", mfc="white", label="start")
     ax.plot([], [], "x", color="0.3", mew=2, label="end")
     ax.set_xlim(lim[0], lim[1])
     ax.set_ylim(lim[2], lim[3])
     if equal:
         ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel(problem.state_names[0])
-    ax.set_ylabel(problem.state_names[1])
+    ax.set_xlabel(problem.state_names[plane[0]])
+    ax.set_ylabel(problem.state_names[plane[1]])
     ax.grid(alpha=0.3)
     scale = "" if equal else "  (axes not to scale)"
-    ax.set_title(f"{problem.name}\n{_wrapped(problem.formula_text)}{scale}", fontsize=10)
+    hidden = sorted(set(problem.used_sets()) - set(used))
+    note = f"\nnot drawn (sets of other coordinates): {', '.join(hidden)}" if hidden else ""
+    ax.set_title(f"{problem.name}\n{_wrapped(problem.formula_text)}{scale}{note}", fontsize=10)
     _legend_outside(ax)
     return fig
 
@@ -219,7 +224,8 @@ def write_figures(
 ) -> list[Path]:
     """Draw the figures of a run into ``out_dir``.
 
-    * ``trajectories.png`` (2-D states only): the exact sets of the formula
+    * ``trajectories.png`` (2-D states, or the first two coordinates the sets are given on with
+      ``on = [...]``, e.g. the positions of a double integrator): the exact sets of the formula
       (filled, solid edge; the outside of an obstacle is shown by filling
       the obstacle), the smooth tightened sets the controller used (dashed),
       the trajectories with start ``o`` and end ``x``;
@@ -249,8 +255,9 @@ def write_figures(
     if not results:
         return written
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if problem.state_dim == 2:
-            fig = _plane_figure(problem, schedule, results, plans)
+        plane = plane_coordinates(problem.used_sets().values(), problem.state_dim)
+        if plane is not None:
+            fig = _plane_figure(problem, schedule, results, plane, plans)
             path = out / "trajectories.png"
             fig.savefig(path, dpi=130)
             written.append(path)
