@@ -75,6 +75,16 @@ def _options_dict(problem: Problem, dt: float) -> dict[str, Any]:
         "strict": o.strict,
         "dt": dt,
         "slack_weight": o.slack_weight,
+        "hocbf_gain": o.first_gain,
+        "prediction_margin": o.prediction_margin,
+        "approach_share": o.approach_share,
+        "look_ahead": None
+        if o.look_ahead is None
+        else {
+            "distance": o.look_ahead.distance,
+            "position": [problem.state_names[i] for i in o.look_ahead.position],
+            "heading": problem.state_names[o.look_ahead.heading],
+        },
     }
 
 
@@ -126,6 +136,10 @@ def report_dict(
     dt = problem.dt if dt is None else float(dt)
     runs = []
     controllers: dict[int, Controller] = {}  # per distinct phases: which reach rows have relative degree 2
+    controllers[id(schedule.phases)] = Controller(
+        problem.system, schedule.phases, problem.input_limits, problem.options
+    )
+    rows = controllers[id(schedule.phases)].row_descriptions()
     for i, (traj, rep) in enumerate(results):
         entry = {"index": i, **rep.to_dict(), "wall_time": json_float(traj.wall_time)}
         phases = plans[i].phases if plans is not None else schedule.phases
@@ -166,6 +180,8 @@ def report_dict(
                 "inputs": [problem.input_names[c] for c in d.inputs],
                 "method": d.method,
                 "conclusive": d.conclusive,
+                "mixed": [problem.input_names[c] for c in d.mixed],
+                "rows": rows.get(label, "CBF / PT-CLF rows on h (paper)"),
             }
             for label, d in relative_degrees(schedule.phases, problem.system)
         ],
