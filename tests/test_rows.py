@@ -246,3 +246,127 @@ def test_infinite_gradients_of_an_expression_set_raise_floating_point_error():
     c = Controller(single_integrator(2), [Phase(0.0, 5.0, (KeepTask(expr, "E"),), ())])
     with pytest.raises(FloatingPointError):
         c.step(0.0, np.array([0.0, 0.0]))
+
+
+# --------------------------------------------------------------------------
+# rows of relative degree 2: high-order keep rows and predicted reach targets
+# --------------------------------------------------------------------------
+
+
+def _high_order_models():
+    from stlqp.models.expression import expression_model
+
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    B = np.zeros((4, 2))
+    B[2, 0] = B[3, 1] = 1.0
+    return {
+        "double integrator (linear)": ControlAffine(lambda x: A @ x, lambda x: B, 4, 2, linear=(A, B)),
+        "double integrator (expression)": expression_model(
+            ("px", "py", "vx", "vy"),
+            ("ax", "ay"),
+            ["vx", "vy", "0", "0"],
+            [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]],
+        ),
+        "unicycle with speed": expression_model(
+            ("px", "py", "th", "v"),
+            ("a", "w"),
+            ["v*cos(th)", "v*sin(th)", "0", "-0.1*v"],
+            [["0", "0"], ["0", "0"], ["0", "1"], ["1", "0"]],
+        ),
+        "nonlinear, both positions of order 2": expression_model(
+            ("px", "py", "vx", "q"),
+            ("ux", "uq"),
+            ["vx", "sin(q)", "-0.3*vx + 0.5*sin(q)", "0"],
+            [["0", "0"], ["0", "0"], ["1 + 0.3*cos(q)", "0"], ["0", "1"]],
+        ),
+    }
+
+
+HIGH_ORDER_MODELS = _high_order_models()
+
+
+def _high_order_controller(seed: int, model: str) -> Controller:
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.nonsmooth import Box
+    from stlqp.sets.smoothing import smooth_inner
+
+    rng = np.random.default_rng(seed)
+    system = HIGH_ORDER_MODELS[model]
+
+    def on(inner):
+        return OnCoordinates(inner, (0, 1), 4)
+
+    keep_kinds = [
+        lambda: on(Ball(rng.uniform(-2, 2, 2), rng.uniform(0.3, 1))).complement(),
+        lambda: on(Halfspace(rng.normal(size=2) + 0.1, rng.uniform(2, 4))),
+        lambda: on(smooth_inner(Box([-4, -4], [4, 4]), 10.0, samples=0).smooth),  # kept facet by facet
+        lambda: on(Ellipse(rng.uniform(-2, 2, 2), rng.uniform(0.3, 1, 2))).complement().tightened(0.05),
+    ]
+    reach_kinds = [
+        lambda: on(Ball(rng.uniform(-2, 2, 2), rng.uniform(0.3, 1.5))),
+        lambda: on(Ellipse(rng.uniform(-2, 2, 2), rng.uniform(0.3, 1.5, 2))),
+        lambda: on(_soft_polytope_2d(rng)),
+    ]
+    keep = tuple(
+        KeepTask(keep_kinds[int(rng.integers(len(keep_kinds)))](), f"keep{i}") for i in range(int(rng.integers(1, 3)))
+    )
+    reach = tuple(
+        ReachTask(reach_kinds[int(rng.integers(len(reach_kinds)))](), float(rng.uniform(2, 9)), f"reach{j}")
+        for j in range(int(rng.integers(0, 3)))
+    )
+    options = ControllerOptions(
+        formulation=str(rng.choice(["sound", "paper"])),
+        cbf_gain=float(rng.uniform(0.3, 3)),
+        hocbf_gain=float(rng.uniform(0.3, 3)),
+        prediction_margin=float(rng.uniform(0.01, 0.2)),
+    )
+    return Controller(system, [Phase(0.0, 10.0, keep, reach)], InputPolytope.box([-5, -5], [5, 5]), options)
+
+
+def _soft_polytope_2d(rng: np.random.Generator) -> SoftMaxAffine:
+    # a bounded polygon around the origin: unit normals spread around the circle
+    angles = np.sort(rng.uniform(0, 2 * np.pi, 2)) + np.array([0, 2 * np.pi / 3])
+    angles = np.concatenate([angles, [angles[0] + np.pi, angles[1] + np.pi]])
+    normals = np.column_stack([np.cos(angles), np.sin(angles)])
+    return SoftMaxAffine(normals, rng.uniform(0.5, 1.5, 4) + normals @ rng.uniform(-1, 1, 2), rng.uniform(2, 30))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), model=st.sampled_from(sorted(HIGH_ORDER_MODELS)))
+def test_the_three_evaluators_agree_on_rows_of_relative_degree_two(seed, model):
+    from stlqp.control.highorder import PredictedSet
+    from stlqp.control.rows import assemble_arrays, assemble_floats, compile_assemble, task_values
+    from stlqp.core.kernel import FLOAT_OPS
+
+    controller = _high_order_controller(seed, model)
+    plan = controller.plan(0)
+    rows, layout = plan.rows, plan.layout
+    n_keep, n_task = layout.n_keep, layout.n_task_rows
+    assert all(order == 2 for order in rows.orders[:n_keep])  # position sets: high-order CBF rows
+    assert all(isinstance(s, PredictedSet) for s in plan.sets[n_keep:])  # and predicted targets
+    rng = np.random.default_rng(seed + 1)
+    X = np.column_stack([rng.uniform(-4, 4, (12, 2)), rng.uniform(-2, 2, (12, 2))])
+    values, A_batch, b_batch = assemble_arrays(rows, X)
+    fast = compile_assemble(rows)
+    assert fast is not None
+    nv = layout.n_var
+    for k, x in enumerate(X):
+        A_ref, b_ref = layout.A.copy(), layout.bupper.copy()
+        assemble_floats(rows, x.tolist(), A_ref, b_ref)
+        A_code, b_code = np.full_like(layout.A, np.nan), layout.bupper.copy()
+        A_code[n_task:] = layout.A[n_task:]
+        assert fast(x.tolist(), A_code, b_code)
+        scale = 1.0 + np.abs(A_ref[:n_task]).max() + np.abs(b_ref[nv : nv + n_task]).max()
+        np.testing.assert_allclose(
+            np.nan_to_num(A_code[:n_task], nan=0.0), A_ref[:n_task], rtol=1e-12, atol=1e-12 * scale
+        )
+        np.testing.assert_allclose(b_code[nv : nv + n_task], b_ref[nv : nv + n_task], rtol=1e-12, atol=1e-12 * scale)
+        np.testing.assert_allclose(A_batch[:, :, k], A_ref[:n_task], rtol=1e-11, atol=1e-11 * scale)
+        np.testing.assert_allclose(b_batch[:, k], b_ref[nv : nv + n_task], rtol=1e-11, atol=1e-11 * scale)
+        ref = task_values(FLOAT_OPS, rows, x.tolist())  # second-order values of the batch, state by state
+        for i in range(n_keep):
+            assert np.asarray(values.lf2[i] * np.ones(len(X)))[k] == pytest.approx(ref.lf2[i], rel=1e-11, abs=1e-11)
+            np.testing.assert_allclose(
+                [np.asarray(v * np.ones(len(X)))[k] for v in values.lglf[i]], ref.lglf[i], rtol=1e-11, atol=1e-11
+            )
