@@ -259,9 +259,9 @@ class BatchSteps(Sequence[StepInfo]):
     A read-only sequence of [`StepInfo`][stlqp.data.runs.StepInfo], one per control instant, like
     ``Trajectory.steps`` of [`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate], but kept as the
     batch's per-instant [`BatchInfo`][stlqp.control.batch.BatchInfo] arrays (shared by all states of the
-    batch) and built into a ``StepInfo`` only when an entry is read. One
-    ``StepInfo`` per state and instant cost about 3 GB for 250 starts over
-    16,000 instants (and a third of a sweep's time). [`qp_stats`][stlqp.control.batch.BatchSteps.qp_stats] is
+    batch) and built into a ``StepInfo`` only when an entry is read: one
+    ``StepInfo`` object per state and instant would hold gigabytes for a
+    sweep of long runs. [`qp_stats`][stlqp.control.batch.BatchSteps.qp_stats] is
     computed from the arrays for all states of the batch at once.
     """
 

@@ -18,6 +18,7 @@ QP fails).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -106,6 +107,9 @@ class StartInHighOrderSet:
         The ``lam1`` used.
     needed : float or None
         The least ``lam1`` (with a factor 1.25) that puts the start inside, ``None`` when none does.
+    brakes : bool
+        With ``needed``, some admissible input satisfies the row at the start (else the start is in the
+        set with that gain but the inputs cannot brake in time).
     """
 
     label: str
@@ -113,6 +117,7 @@ class StartInHighOrderSet:
     rate: float
     first_gain: float
     needed: float | None
+    brakes: bool = True
 
     @property
     def psi(self) -> float:
@@ -132,6 +137,11 @@ class StartInHighOrderSet:
             return text + " <= 0"
         if self.needed is None:
             return text + " > 0 and no gain helps (the start is on or outside the boundary, moving out)"
+        if not self.brakes:
+            return text + (
+                f" > 0, and with the gain {self.needed:.3g} that would put it inside no admissible input keeps "
+                "the set: the start moves out too fast to brake in time"
+            )
         return text + f" > 0: set controller.hocbf_gain = {self.needed:.3g} or more"
 
 
@@ -394,20 +404,26 @@ class Controller:
                 continue
             inside += 1
             need = [-lf - self.options.cbf_gain * psi for psi, lf, _ in rows]
-            A = np.array([lg for _, _, lg in rows], dtype=float)
-            if P.A.shape[0] == 0:
-                continue  # unbounded inputs: any row with L_g psi1 != 0 is held
-            result = linprog(
-                np.zeros(self.system.input_dim),
-                A_ub=np.vstack([A, P.A]),
-                b_ub=np.concatenate([need, P.b]),
-                bounds=(None, None),
-                method="highs",
-            )
-            if result.status != 0:
+            if not self._admissible([lg for _, _, lg in rows], need):
                 unheld.append((max(psi for psi, _, _ in rows), x))
         example = max(unheld)[1] if unheld else None
         return HoldSample(label, inside, len(unheld), None if example is None else tuple(example))
+
+    def _admissible(self, rows: Sequence[Sequence[float]], upper: Sequence[float]) -> bool:
+        """Some input within the limits satisfies ``rows v <= upper`` (a linear program; True for unbounded inputs
+        unless a row has no input and a negative bound)."""
+        A = np.array(rows, dtype=float).reshape(len(rows), self.system.input_dim)
+        P = self.input_limits
+        if P.A.shape[0] == 0:
+            return all(np.any(row != 0.0) or b >= 0.0 for row, b in zip(A, upper))
+        result = linprog(
+            np.zeros(self.system.input_dim),
+            A_ub=np.vstack([A, P.A]),
+            b_ub=np.concatenate([np.asarray(upper, dtype=float), P.b]),
+            bounds=(None, None),
+            method="highs",
+        )
+        return bool(result.status == 0)
 
     def high_order_starts(self, x0: ArrayLike) -> tuple[StartInHighOrderSet, ...]:
         """Whether ``x0`` lies in the high-order safe set of each keep row of relative degree 2 at ``t = 0``.
@@ -425,11 +441,17 @@ class Controller:
         for i, order in enumerate(plan.rows.orders[: plan.layout.n_keep]):
             if order != 2:
                 continue
-            values = lie_values(FLOAT_OPS, [plan.sets[i]], self.system, x, [1])
+            values = lie_values(FLOAT_OPS, [plan.sets[i]], self.system, x, [2])
             h, rate = float(values.h[0]), float(values.lf[0])
             lam1 = self.options.first_gain
             needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
-            out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed))
+            brakes = True
+            if needed is not None and needed > lam1:  # can the inputs hold the row with that gain at x0?
+                psi, lf_psi, lg_psi = composite(
+                    h, rate, values.lg[0], values.lf2[0], values.lglf[0] or [], HighOrderGains(needed)
+                )
+                brakes = self._admissible([lg_psi], [-lf_psi - self.options.cbf_gain * psi])
+            out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes))
         worst: dict[str, StartInHighOrderSet] = {}  # per task, its worst row (a polytope has one per facet)
         for start in out:
             known = worst.get(start.label)
@@ -542,9 +564,11 @@ class Controller:
             "tuple[int, QPLayout, NDArray[np.float64], NDArray[np.float64]]", self.assemble(t, x)
         )
         if k < 0:
+            _finite_state(x)
             return self._min_norm_input.copy(), _IDLE
         plan = self._plans[k]
         if plan.workspace is None:  # nothing to keep or reach in this phase
+            _finite_state(x)
             return self._min_norm_input.copy(), StepInfo(
                 k, "optimal", "no task rows", plan.zero_slack, plan.base_bounds, np.zeros(0), (), 0.0
             )
@@ -557,7 +581,7 @@ class Controller:
                 slack = z[m:]  # slack columns are the last ones (formulations.sound)
                 if max(slack.tolist()) > SLACK_TOLERANCE:
                     slack = np.maximum(slack, 0.0)
-                    bounds = np.array([g.settling_bound_with_slack(float(d)) for g, d in zip(plan.gains, slack)])
+                    bounds = np.array([g.slack_bound(d) for g, d in zip(plan.gains, slack.tolist())])
                     return z[:m], StepInfo(
                         k, "relaxed", sol.status, slack, bounds, sol.multipliers[:n_task], (), sol.solve_time
                     )
@@ -639,6 +663,13 @@ def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayou
         np.full(n_var, INF),
         slack_columns=np.arange(m, n_var, dtype=np.intp),
     )
+
+
+def _finite_state(x: ArrayLike) -> None:
+    """Raise ``FloatingPointError`` for a non-finite state (where no row would have caught it)."""
+    state = np.asarray(x, dtype=float)
+    if not np.all(np.isfinite(state)):
+        raise FloatingPointError(f"non-finite state x = {state.tolist()}")
 
 
 def _overflow_message(t: float, x: NDArray[np.float64]) -> str:

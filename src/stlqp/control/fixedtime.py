@@ -108,6 +108,11 @@ class FixedTimeGains:
         """Settling-time bound when the row is relaxed by ``delta V`` (Garg et al. 2022)."""
         return settling_time_with_slack(self.a1, self.a2, self.mu, delta)
 
+    def slack_bound(self, delta: float) -> float:
+        """[`settling_bound_with_slack`][stlqp.control.fixedtime.FixedTimeGains.settling_bound_with_slack]
+        for one float ``delta >= 0``, without the argument checks (the controller's hot path)."""
+        return float(_lemma1_bound(FLOAT_OPS, self.a1, self.a2, self.mu, delta, None))
+
 
 def gains_for_deadline(deadline: float, mu: float, rule: GainRule = "tight") -> FixedTimeGains:
     """Gains ``(a1, a2)`` that bring ``V`` to 0 within ``deadline`` from any start.

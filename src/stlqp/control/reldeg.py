@@ -52,7 +52,7 @@ class RelativeDegree:
     Attributes
     ----------
     degree : int or None
-        ``r``, or ``None`` when no input appears up to :data:`MAX_ORDER` derivatives.
+        ``r``, or ``None`` when no input appears up to ``MAX_ORDER`` derivatives (2 when sampled).
     inputs : tuple of int
         The inputs that appear at order ``r`` (all of them for a well-defined
         relative degree; fewer for a *mixed* one, e.g. a unicycle's turn rate
