@@ -148,3 +148,106 @@ def test_assembled_qp_matches_cvxpy(formulation):
     assert compared >= N_INSTANCES * 0.5
     assert reference_failures <= N_INSTANCES * 0.01, f"CVXPY failed on {reference_failures} instances"
     assert worst <= 1e-6, f"largest relative difference in u: {worst:.2e}"
+
+
+# --------------------------------------------------------------------------
+# relative degree 2: a high-order keep row and a predicted-set reach row, written from closed forms
+# --------------------------------------------------------------------------
+
+N_HIGH_ORDER = 150
+
+
+def high_order_instance(rng):
+    from stlqp.sets.composed import OnCoordinates
+
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    B = np.zeros((4, 2))
+    B[2, 0] = B[3, 1] = 1.0
+    system = ControlAffine(lambda x: A @ x, lambda x: B, 4, 2, linear=(A, B))
+    rock = (rng.uniform(-2, 2, 2), rng.uniform(0.3, 1.5))
+    goal = (rng.uniform(-2, 2, 2), rng.uniform(0.3, 1.5))
+    start = rng.uniform(0, 3)
+    deadline = start + rng.uniform(1, 8)
+    phase = Phase(
+        start,
+        start + 20.0,
+        (KeepTask(OnCoordinates(Ball(*rock), (0, 1), 4).complement(), "free"),),
+        (ReachTask(OnCoordinates(Ball(*goal), (0, 1), 4), deadline, "goal"),),
+    )
+    bound = rng.uniform(0.5, 10.0, 2)
+    limits = InputPolytope.box(-bound, bound) if rng.random() < 0.8 else InputPolytope.unbounded(2)
+    options = ControllerOptions(
+        mu=float(rng.uniform(2, 8)),
+        gains=str(rng.choice(["tight", "paper"])),
+        cbf_gain=float(rng.uniform(0.2, 5.0)),
+        hocbf_gain=float(rng.uniform(0.2, 5.0)),
+        prediction_margin=float(rng.uniform(0.01, 0.3)),
+        approach_share=float(rng.uniform(0.2, 0.8)),
+    )
+    x = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)])
+    return system, phase, limits, options, x, rock, goal
+
+
+def cvxpy_high_order(phase, limits, options, x, rock, goal):
+    """The QP from the closed forms of docs/method.md (Relative degree 2) for a double integrator."""
+    p, vel = x[:2], x[2:]
+    lam1, lam2, tau, m = options.first_gain, options.cbf_gain, 1.0 / options.first_gain, options.prediction_margin
+    v = cp.Variable(2)
+    # keep out of the disc: h = r - |p - c|, L_f h = -n.v, L_f^2 h = -(|v|^2 - (n.v)^2)/d, L_g L_f h = -n
+    c, r = rock
+    d = np.linalg.norm(p - c)
+    n = (p - c) / d
+    h, lf, lf2, lglf = r - d, -n @ vel, -(vel @ vel - (n @ vel) ** 2) / d, -n
+    cons = [lf2 + lglf @ v + lam1 * lf <= -lam2 * (lf + lam1 * h)]
+    # reach the disc's prediction: hp = |p + tau v - c_g| - r_g + m, L_f hp = n_y.v, L_g hp = tau n_y
+    cg, rg = goal
+    y = p + tau * vel
+    ny = (y - cg) / np.linalg.norm(y - cg)
+    hp, lfp, lgp = np.linalg.norm(y - cg) - rg + m, ny @ vel, tau * ny
+    gains = gains_for_deadline(
+        options.approach_share * (phase.reach[0].deadline - phase.start), options.mu, options.gains
+    )
+    delta = cp.Variable(nonneg=True)
+    cost = 0.5 * cp.sum_squares(v) + options.slack_weight * (delta + 0.5 * cp.square(delta))
+    hpos = max(hp, 0.0)
+    decay = gains.a1 * hpos**gains.gamma1 + gains.a2 * hpos**gains.gamma2 + lam2 * min(hp, 0.0)
+    cons.append(lfp + lgp @ v <= delta * hpos - decay)
+    if limits.A.shape[0]:
+        cons.append(limits.A @ v <= limits.b)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11, max_iter=500)
+    except cp.error.SolverError:
+        return "failed"
+    if prob.status in ("infeasible", "infeasible_inaccurate"):
+        return None
+    assert prob.status == "optimal", prob.status
+    return v.value
+
+
+def test_high_order_rows_match_cvxpy_on_their_closed_forms():
+    rng = np.random.default_rng(10)
+    worst = 0.0
+    compared = infeasible = failures = 0
+    for _ in range(N_HIGH_ORDER):
+        system, phase, limits, options, x, rock, goal = high_order_instance(rng)
+        if np.linalg.norm(x[:2] - rock[0]) < 1e-3:
+            continue
+        controller = Controller(system, [phase], limits, options)
+        assert controller.plan(0).rows.orders == (2, 1)
+        u, info = controller.step(phase.start + 0.1, x)
+        ref = cvxpy_high_order(phase, limits, options, x, rock, goal)
+        if isinstance(ref, str):
+            failures += 1
+            continue
+        if ref is None:
+            infeasible += 1
+            assert info.status == "fallback", "daqp found a solution CVXPY calls infeasible"
+            continue
+        assert info.status != "fallback", f"daqp failed ({info.solver_status}) where CVXPY solved"
+        worst = max(worst, float(np.abs(u - ref).max()) / max(1.0, float(np.abs(ref).max())))
+        compared += 1
+    assert compared >= N_HIGH_ORDER * 0.5, (compared, infeasible)
+    assert failures <= N_HIGH_ORDER * 0.01
+    assert worst <= 1e-6, f"largest relative difference in u: {worst:.2e}"
