@@ -11,16 +11,22 @@ times:
   data are Parameters, so CVXPY compiles once), solved per state.
 
 Problems: scenario 1 (nonlinear, unbounded input), scenario 2 (phase
-``[5, 15)``: keep ``S1``, reach ``S2``, box ``|u_i| <= 7``) and scenario 3
+``[5, 15)``: keep ``S1``, reach ``S2``, box ``|u_i| <= 7``), scenario 3
 (phase ``[2, 4)`` of ``build_schedule(SCENARIO3_FORMULA, scenario3_sets(),
 ControllerOptions())``: keep the smooth inner approximation of ``Ss``, reach
-the smoothed ``C3``, box ``|u_i| <= 7``, single integrator). Scenarios 1 and
-2 evaluate states from the whole run on the last phase's QP; scenario 3
-evaluates the states of its phase window ``[2, 4)`` (the run from ``C1``
-through ``C2`` to ``C3``) on that phase's QP.
+the smoothed ``C3``, box ``|u_i| <= 7``, single integrator) and a planar
+double integrator (state ``(px, py, vx, vy)``, input the acceleration, box
+``|a_i| <= 2``; relative degree 2: keep the outside of the disc
+``OBSTACLE`` as a high-order CBF row on ``psi1 = dh/dt + lam1 h``, reach the
+disc ``GOAL`` by ``t = 12`` as a PT-CLF row on its predicted set
+``h(x + f(x)/lam1) + m``; ``lam1 = lam2 = 1``). Scenarios 1 and 2 and the
+double integrator evaluate states from the whole run on the last phase's
+QP; scenario 3 evaluates the states of its phase window ``[2, 4)`` (the run
+from ``C1`` through ``C2`` to ``C3``) on that phase's QP.
 
-``--profile`` additionally runs ``cProfile`` over the scenario-3 steps and
-prints where the time goes.
+``--profile`` additionally runs ``cProfile`` over the scenario-3 and the
+double-integrator steps and prints where the time goes (and the generated
+row code of the double integrator's phase).
 
 Only ratios measured in this one run are meaningful (shared, noisy
 machine). Run: ``python benchmarks/bench_step.py [--states N] [--profile]``.
@@ -41,10 +47,20 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
 from stlqp.logic.schedule import build_schedule
-from stlqp.models.dynamics import paper_scenario1, single_integrator
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.paper import SCENARIO3_FORMULA, SCENARIO3_STARTS, scenario3_sets
+from stlqp.sets.base import Complement
+from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sim.simulate import simulate
+
+#: The double-integrator problem (also used by ``bench_peers.py``): a disc to avoid and a disc to reach, on (px, py).
+OBSTACLE = Ball([2.0, 2.2], 0.8)
+GOAL = Ball([4.0, 4.0], 0.6)
+DI_START = (0.0, 0.0, 0.0, 0.0)
+DI_DEADLINE = 12.0
+DI_U_MAX = 2.0
+DI_NAME = "double integrator (HOCBF keep + predicted reach, box)"
 
 
 class Problem(NamedTuple):
@@ -59,6 +75,33 @@ class Problem(NamedTuple):
     dt: float
     phase: int
     window: tuple[float, float]
+
+
+def double_integrator() -> ControlAffine:
+    """Planar double integrator ``p' = v``, ``v' = a``: state ``(px, py, vx, vy)``, input ``(ax, ay)`` (linear)."""
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    B = np.zeros((4, 2))
+    B[2, 0] = B[3, 1] = 1.0
+
+    def f(x):
+        return x @ A.T
+
+    def g(x):
+        return B if x.ndim == 1 else np.broadcast_to(B, x.shape[:-1] + (4, 2))
+
+    return ControlAffine(f, g, 4, 2, name="double_integrator(2)", vectorized=True, linear=(A, B))
+
+
+def di_controller(keep_only: bool = False, options: ControllerOptions | None = None) -> Controller:
+    """The double integrator's controller: one phase ``[0, 20)``, keep the outside of ``OBSTACLE`` (a high-order
+    CBF row) and, unless ``keep_only``, reach ``GOAL`` by ``DI_DEADLINE`` (a PT-CLF row on the predicted set)."""
+    free = Complement(OnCoordinates(OBSTACLE, (0, 1), 4))
+    goal = OnCoordinates(GOAL, (0, 1), 4)
+    reach = () if keep_only else (ReachTask(goal, DI_DEADLINE, "goal"),)
+    phases = [Phase(0.0, 20.0, (KeepTask(free, "free"),), reach)]
+    box = InputPolytope.box([-DI_U_MAX, -DI_U_MAX], [DI_U_MAX, DI_U_MAX])
+    return Controller(double_integrator(), phases, box, options or ControllerOptions())
 
 
 def problems():
@@ -81,6 +124,8 @@ def problems():
     yield Problem(
         "scenario 3 (phase [2,4): smooth Ss + C3, box)", c3, s2, SCENARIO3_STARTS[0], 4.0, 1e-3, k3, (2.0, 4.0)
     )
+    c4 = di_controller()
+    yield Problem(DI_NAME, c4, c4.system, DI_START, 8.0, 1e-2, 0, (0.0, 8.0))
 
 
 def cvxpy_problem(controller: Controller, phase_index: int):
@@ -113,7 +158,7 @@ def time_call(fn, repeats: int = 3) -> float:
     return best
 
 
-def profile_steps(controller: Controller, t: float, states: np.ndarray, rounds: int = 20) -> None:
+def profile_steps(name: str, controller: Controller, t: float, states: np.ndarray, rounds: int = 20) -> None:
     """cProfile of ``controller.step(t, x)`` over ``states`` (``rounds`` passes), top functions by own time."""
     import cProfile
     import pstats
@@ -124,7 +169,7 @@ def profile_steps(controller: Controller, t: float, states: np.ndarray, rounds: 
         for x in states:
             controller.step(t, x)
     prof.disable()
-    print(f"\ncProfile of Controller.step on the scenario-3 states ({rounds} x {len(states)} calls), by own time:")
+    print(f"\ncProfile of Controller.step on the {name} states ({rounds} x {len(states)} calls), by own time:")
     pstats.Stats(prof).strip_dirs().sort_stats("tottime").print_stats(18)
 
 
@@ -132,10 +177,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=400, help="states per problem (default 400)")
     parser.add_argument("--cvxpy-states", type=int, default=60, help="states solved with CVXPY (slow)")
-    parser.add_argument("--profile", action="store_true", help="cProfile the scenario-3 step afterwards")
+    parser.add_argument(
+        "--profile", action="store_true", help="cProfile the scenario-3 and double-integrator steps afterwards"
+    )
     args = parser.parse_args()
-    print(f"{'problem':<52} {'stlqp step':>11} {'raw daqp':>9} {'cvxpy':>9}  {'step/daqp':>9} {'cvxpy/step':>10}")
-    profile_input = None
+    print(f"{'problem':<54} {'stlqp step':>11} {'raw daqp':>9} {'cvxpy':>9}  {'step/daqp':>9} {'cvxpy/step':>10}")
+    profile_input = []
     for name, controller, system, x0, t_final, dt, k_phase, (w0, w1) in problems():
         traj = simulate(controller, system, x0, t_final, dt=dt)
         inside = np.flatnonzero((traj.t >= w0) & (traj.t < w1))
@@ -144,8 +191,8 @@ def main() -> None:
         step_us, raw_us, cvx_us = [], [], []
         prob, z, A_par, b_par = cvxpy_problem(controller, k_phase)
         t = controller.phases[k_phase].start  # every state on phase k_phase's QP
-        if name.startswith("scenario 3"):
-            profile_input = (controller, t, states)
+        if name.startswith("scenario 3") or name == DI_NAME:
+            profile_input.append((name.split(" (")[0], controller, t, states))
         for j, x in enumerate(states):
             step_us.append(time_call(lambda: controller.step(t, x)) * 1e6)
             k, layout, A, bupper = controller.assemble(t, x)
@@ -161,15 +208,20 @@ def main() -> None:
                 u = controller.step(t, x)[0]
                 assert np.abs(u - u_ref).max() < 1e-4 * max(1.0, np.abs(u).max()), (u, u_ref)
         s, r, c = (statistics.median(v) for v in (step_us, raw_us, cvx_us))
-        print(f"{name:<52} {s:>9.1f}us {r:>7.1f}us {c:>7.0f}us  {s / r:>9.2f} {c / s:>10.0f}")
+        print(f"{name:<54} {s:>9.1f}us {r:>7.1f}us {c:>7.0f}us  {s / r:>9.2f} {c / s:>10.0f}")
     from importlib.metadata import version
 
     print(
         f"(medians of the best of 3 per state; cvxpy {version('cvxpy')} "
         f"with its default solver, daqp {version('daqp')}, numpy {np.__version__})"
     )
-    if args.profile and profile_input is not None:
-        profile_steps(*profile_input)
+    if args.profile:
+        for item in profile_input:
+            profile_steps(*item)
+        di = profile_input[-1][1]
+        source = di.plan(0).fast_assemble.source
+        print(f"generated row code of the double integrator's phase ({len(source.splitlines())} lines):")
+        print(source)
 
 
 if __name__ == "__main__":
