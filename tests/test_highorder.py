@@ -22,7 +22,6 @@ failed without the high-order machinery.
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,7 @@ from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
 from stlqp.io.spec import load_spec
 from stlqp.models.dynamics import ControlAffine
 from stlqp.models.expression import expression_model
-from stlqp.pipeline import build, run
+from stlqp.pipeline import build
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
@@ -505,32 +504,6 @@ def test_a_far_target_is_sampled_around_itself_and_a_non_convex_one_is_refused()
 # --------------------------------------------------------------------------
 # the examples: satisfied now, impossible before
 # --------------------------------------------------------------------------
-
-NEW_EXAMPLES = ["reach_avoid_di", "speed_limit_di", "quadrotor_di", "unicycle_axle", "pendulum_arm"]
-ALWAYS = re.compile(r"G\[([^,\]]+),\s*([^\])]+)[\])]\s*(\w+)")
-
-
-def keep_windows(formula_text: str):
-    """``(start, end, set name)`` of each ``G[a,b] name`` conjunct."""
-    return [(float(a), float(b), name) for a, b, name in ALWAYS.findall(formula_text)]
-
-
-@pytest.mark.parametrize("stem", NEW_EXAMPLES)
-def test_each_new_example_is_satisfied_between_samples_within_its_limits(stem):
-    # tests/test_spec.py runs every example at dt = 0.01 for `satisfied`; here the extra checks on the same runs:
-    # robustness, the keep sets on the dense trajectory (between samples), the inputs against the limits
-    problem = load_spec(EXAMPLES / f"{stem}.toml")
-    _, schedule = build(problem)
-    windows = keep_windows(problem.formula_text)
-    assert windows
-    for traj, report in run(problem, dt=0.01, schedule=schedule):
-        assert report.satisfied and report.robustness > 0, (stem, report.x0)
-        assert np.all(problem.input_limits.contains(traj.u, tol=1e-9))
-        assert len(traj.t) > len(traj.control_times)  # substeps: states between the samples
-        for start, end, name in windows:
-            during = (traj.t >= start) & (traj.t <= end)
-            h = problem.sets[name].value(traj.x[during])
-            assert h.max() <= 0.0, (stem, report.x0, name, float(h.max()))
 
 
 def test_the_axle_example_without_look_ahead_is_refused_as_mixed(tmp_path, capsys):

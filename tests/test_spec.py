@@ -521,11 +521,20 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
     assert schedule.passed, schedule.failed_checks
     results = run(problem, dt=1e-2, schedule=schedule)
     assert len(results) == len(problem.x0) >= 3
-    for _traj, rep in results:
-        assert rep.satisfied, (path.stem, rep.x0, rep.conjuncts)
+    windows = [(float(a), float(b), name) for a, b, name in ALWAYS.findall(problem.formula_text)]
+    for traj, rep in results:
+        assert rep.satisfied and rep.robustness > 0, (path.stem, rep.x0, rep.conjuncts)
         assert rep.input_violation <= 1e-9
         assert rep.qp.failures == 0
         assert not rep.late
+        assert len(traj.t) > len(traj.control_times)  # substeps: states between the samples
+        for start, end, name in windows:  # every set to keep, on the dense trajectory (between samples)
+            during = (traj.t >= start) & (traj.t <= end)
+            assert problem.sets[name].value(traj.x[during]).max() <= 0.0, (path.stem, rep.x0, name)
+
+
+#: ``G[a,b] NAME`` conjuncts of a formula: (a, b, NAME).
+ALWAYS = re.compile(r"G\[([^,\]]+),\s*([^\])]+)[\])]\s*(\w+)")
 
 
 # --------------------------------------------------------------------------

@@ -32,7 +32,7 @@ from typing import Any, Literal, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, Ops
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps, Ops
 
 __all__ = [
     "GainRule",
@@ -108,10 +108,27 @@ class FixedTimeGains:
         """Settling-time bound when the row is relaxed by ``delta V`` (Garg et al. 2022)."""
         return settling_time_with_slack(self.a1, self.a2, self.mu, delta)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the compiled [`slack_bound`][stlqp.control.fixedtime.FixedTimeGains.slack_bound] (rebuilt on use)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_slack_bound"}
+
     def slack_bound(self, delta: float) -> float:
         """[`settling_bound_with_slack`][stlqp.control.fixedtime.FixedTimeGains.settling_bound_with_slack]
-        for one float ``delta >= 0``, without the argument checks (the controller's hot path)."""
-        return float(_lemma1_bound(FLOAT_OPS, self.a1, self.a2, self.mu, delta, None))
+        for one float ``delta >= 0``, without the argument checks (the controller's hot path).
+
+        The same formula as generated straight-line code with these gains inlined
+        ([`stlqp.core.kernel.CodeOps`][stlqp.core.kernel.CodeOps]), compiled on first use.
+        """
+        fn = self.__dict__.get("_slack_bound")
+        if fn is None:
+            ops = CodeOps(("delta",))
+            bound = _lemma1_bound(ops, self.a1, self.a2, self.mu, ops.symbol("delta"), None)
+            ops.line(f"return {ops.text(bound)}")
+            fn = ops.compile("slack_bound", "<stlqp.control.fixedtime: slack bound>")
+            if fn is None:  # pragma: no cover - a few lines always compile
+                return float(_lemma1_bound(FLOAT_OPS, self.a1, self.a2, self.mu, delta, None))
+            object.__setattr__(self, "_slack_bound", fn)
+        return float(fn(delta))
 
 
 def gains_for_deadline(deadline: float, mu: float, rule: GainRule = "tight") -> FixedTimeGains:

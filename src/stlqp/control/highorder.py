@@ -212,4 +212,4 @@ def first_gain_for_starts(
         if value >= 0.0:
             return None
         need = max(need, factor * rate / -value)
-    return need
+    return need if math.isfinite(need) else None  # h so close to 0 that no finite gain is enough

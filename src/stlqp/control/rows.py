@@ -174,7 +174,8 @@ def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any
         rate = 0.0 if fd is None else dual.dot(gradient, fd)  # L_f h as a dual number
         slope = tangent_of(rate, len(x))  # d(L_f h)/dx
         gradient_values = [value_of(v) for v in gradient]
-        a, b = _lie(ops, gradient_values, f, g, m)
+        b = _lie(ops, gradient_values, None, g, m)[1]
+        a = value_of(rate)  # L_f h: the value part of the dual number, not computed twice
         h.append(value_of(value))
         gradients.append(gradient_values)
         lf.append(a)

@@ -400,8 +400,10 @@ class CodeOps:
             "cos": math.cos,
             "isfinite": math.isfinite,
             "fabs": math.fabs,
+            "inf": math.inf,
         }
         self._count = 0
+        self._written: dict[str, Sym] = {}
 
     # ------------------------------------------------------------ program text
     def text(self, value: object) -> str:
@@ -411,15 +413,28 @@ class CodeOps:
         if isinstance(value, (bool, np.bool_)):
             return repr(bool(value))
         if isinstance(value, (int, float, np.floating, np.integer)):
+            if math.isinf(value):  # a fixed name, like the functions below
+                return "inf" if value > 0 else "(-inf)"
             return literal(float(value))
         raise TypeError(f"cannot write {type(value).__name__} into generated code")
 
     def let(self, expression: str) -> Sym:
-        """Assign ``expression`` to a fresh local; its symbol."""
+        """Assign ``expression`` to a fresh local; its symbol (the earlier one for an expression written before).
+
+        The generated code is straight-line and every operation is pure, so an
+        expression already assigned has the same value: it is written once
+        (common subexpressions, e.g. a ball's unit normal in its gradient and in
+        the derivative of its norm).
+        """
+        known = self._written.get(expression)
+        if known is not None:
+            return known
         self._count += 1
         name = f"t{self._count}"
         self.lines.append(f"    {name} = {expression}")
-        return Sym(name, self)
+        sym = Sym(name, self)
+        self._written[expression] = sym
+        return sym
 
     def symbol(self, code: str) -> Sym:
         """A symbol for source text that needs no assignment (a parameter, an unpacked name)."""
@@ -501,6 +516,8 @@ class CodeOps:
         return self.let(f"max({', '.join(self.text(v) for v in values)})")
 
     def total(self, values: Sequence[object]) -> Any:
+        if not any(isinstance(v, Sym) for v in values):  # constants only: their sum, as a number
+            return float(sum(float(v) for v in values))  # type: ignore[arg-type]  # numbers
         syms = [self.text(v) for v in values if not _is_zero(v)]
         if not syms:
             return 0.0
