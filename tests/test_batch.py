@@ -426,6 +426,23 @@ def test_simulate_batch_equals_simulate_on_the_nonlinear_plant():
         assert_same_trajectory(traj, simulate(c, system, x0, 0.5, dt=1e-2, substeps=3))
 
 
+@pytest.mark.parametrize("stem", ["speed_limit_di", "pendulum_arm", "unicycle_axle"])
+def test_simulate_batch_equals_simulate_with_rows_of_relative_degree_two(stem):
+    # high-order CBF rows, predicted-set reach rows, facets of a smoothed box, a look-ahead point: the batch
+    # path (its exact batched solver) gives the single path's trajectories and diagnostics
+    from pathlib import Path
+
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build
+
+    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / f"{stem}.toml")
+    controller, _ = build(problem)
+    X0 = np.array(problem.x0[:3])
+    trajs = simulate_batch(controller, problem.system, X0, 2.0, dt=0.02)
+    for x0, traj in zip(X0, trajs):
+        assert_same_trajectory(traj, simulate(controller, problem.system, x0, 2.0, dt=0.02))
+
+
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # unstable random plants overflow in simulate
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), system_kind=st.sampled_from(["si2", "si3", "scenario1", "linear"]))
