@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -517,7 +517,7 @@ class CodeOps:
 
     def total(self, values: Sequence[object]) -> Any:
         if not any(isinstance(v, Sym) for v in values):  # constants only: their sum, as a number
-            return float(sum(float(v) for v in values))  # type: ignore[arg-type]  # numbers
+            return sum((float(cast(float, v)) for v in values), 0.0)
         syms = [self.text(v) for v in values if not _is_zero(v)]
         if not syms:
             return 0.0
