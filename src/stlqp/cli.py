@@ -301,16 +301,19 @@ def _cmd_check(args: argparse.Namespace) -> int:
     print(_describe_problem(problem, len(states)))
     rows = controller.row_descriptions()
     print(schedule.describe(checks=True, high_order=rows))
-    outside = 0  # starts outside the high-order safe set of a keep row of relative degree 2
+    outside = 0  # starts outside the high-order safe set of a keep row of relative degree 2, or not held there
+    high_order = 0
     for x0 in states:
         for start in controller.high_order_starts(x0):
-            outside += not start.inside
-            mark = "ok" if start.inside else "FAIL"
+            high_order += 1
+            outside += not start.holds
+            mark = "ok" if start.holds else "FAIL"
             print(
                 f"  [{mark}] initial state ({', '.join(f'{v:g}' for v in x0)}) in the high-order safe set of {start.describe()}"
             )
     for sample in controller.holdability():
-        print(f"  [{'ok' if not sample.unheld else 'warn'}] {sample.describe()}")
+        mark = "skip" if not sample.inside else "warn" if sample.unheld else "ok"
+        print(f"  [{mark}] {sample.describe()}")
     for label, degree in relative_degrees(schedule.phases, problem.system):
         how = f": {rows[label]}" if label in rows else ""
         print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")
@@ -320,7 +323,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked
     failed = len(schedule.failed_checks) + outside
-    total = len(schedule.checks) + sum(len(controller.high_order_starts(x0)) for x0 in states)
+    total = len(schedule.checks) + high_order
     if blocked:
         # a warning, not a failed check: the CBF rows often slide the state around a
         # convex obstacle without a chain (examples/visit3d.toml); an enclosed target stalls

@@ -86,12 +86,11 @@ def build(
     if refuse_starts:
         for x0 in states:
             for start in controller.high_order_starts(x0):
-                if not start.inside:
+                if not start.holds:
                     raise SpecError(
                         problem.source,
                         "simulation.x0",
-                        f"x0 = ({', '.join(f'{v:g}' for v in x0)}) is outside the high-order safe set of "
-                        + start.describe(),
+                        f"x0 = ({', '.join(f'{v:g}' for v in x0)}): high-order safe set of " + start.describe(),
                     )
     return controller, schedule
 

@@ -108,8 +108,8 @@ class StartInHighOrderSet:
     needed : float or None
         The least ``lam1`` (with a factor 1.25) that puts the start inside, ``None`` when none does.
     brakes : bool
-        With ``needed``, some admissible input satisfies the row at the start (else the start is in the
-        set with that gain but the inputs cannot brake in time).
+        Some admissible input satisfies the row at the start (with ``needed`` when the start needs a larger
+        gain); else the inputs cannot brake in time from it.
     """
 
     label: str
@@ -129,12 +129,22 @@ class StartInHighOrderSet:
         """``h <= 0`` and ``psi1 <= 0``."""
         return self.h <= 0.0 and self.psi <= 0.0
 
+    @property
+    def holds(self) -> bool:
+        """Inside, and an admissible input keeps the row at the start (the check passes)."""
+        return self.inside and self.brakes
+
     def describe(self) -> str:
         """One line for ``stlqp check`` and errors."""
         psi = self.psi
         text = f"'{self.label}': dh/dt + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
-        if self.inside:
+        if self.inside and self.brakes:
             return text + " <= 0"
+        if self.inside:
+            return text + (
+                " <= 0, but no admissible input keeps the set from this start: it moves toward the boundary "
+                "too fast to brake in time (a lower start speed, or larger input limits)"
+            )
         if self.needed is None:
             return text + " > 0 and no gain helps (the start is on or outside the boundary, moving out)"
         if not self.brakes:
@@ -294,14 +304,25 @@ class Controller:
                 "a reach target of relative degree 2 must have a convex h (a ball, box, polytope, ellipse or "
                 f"half-space, also on some coordinates: docs/spec-format.md, 'on'), got {target.describe()}",
             )
+        samples = sample_states(target, self.system.state_dim, count=512, seed=4)
+        deepest = prediction_margin(target, samples, share=1.0)  # the largest depth found, a lower bound
         margin = self.options.prediction_margin
         if margin is None:
-            margin = prediction_margin(target, sample_states(target, self.system.state_dim, count=512, seed=4))
-        if margin is None:
+            if deepest is None:
+                raise HighOrderError(
+                    label,
+                    "no sampled state lies inside its target, so the prediction margin cannot be chosen; "
+                    "set controller.prediction_margin",
+                )
+            margin = 0.5 * deepest
+        elif deepest is None or margin >= deepest:
+            found = (
+                "no sampled state is inside it" if deepest is None else f"its largest sampled depth is {deepest:.3g}"
+            )
             raise HighOrderError(
                 label,
-                "no sampled state lies inside its target, so the prediction margin cannot be chosen; "
-                "set controller.prediction_margin",
+                f"controller.prediction_margin = {margin:g} leaves no state of its target that deep ({found}): "
+                "the predicted set would be empty; choose a smaller margin",
             )
         return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
 
@@ -403,24 +424,40 @@ class Controller:
             if any(not (h_k <= 0.0 and psi <= 0.0) for h_k, (psi, _, _) in zip(values.h, rows)):
                 continue
             inside += 1
-            need = [-lf - self.options.cbf_gain * psi for psi, lf, _ in rows]
-            if not self._admissible([lg for _, _, lg in rows], need):
+            if not self._admissible([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]):
                 unheld.append((max(psi for psi, _, _ in rows), x))
         example = max(unheld)[1] if unheld else None
         return HoldSample(label, inside, len(unheld), None if example is None else tuple(example))
 
-    def _admissible(self, rows: Sequence[Sequence[float]], upper: Sequence[float]) -> bool:
-        """Some input within the limits satisfies ``rows v <= upper`` (a linear program; True for unbounded inputs
-        unless a row has no input and a negative bound)."""
-        A = np.array(rows, dtype=float).reshape(len(rows), self.system.input_dim)
-        P = self.input_limits
-        if P.A.shape[0] == 0:
-            return all(np.any(row != 0.0) or b >= 0.0 for row, b in zip(A, upper))
+    def _admissible(self, h: Sequence[float], lf: Sequence[float], lg: Sequence[Sequence[float]]) -> bool:
+        """Some decision of the formulation's QP satisfies its keep rows for ``(h, L_f h, L_g h)``
+        (composites for rows of relative degree 2) and the input limits: a linear program.
+
+        The rows are the formulation's own ([`Formulation.rows`][stlqp.control.formulations.base.Formulation.rows]),
+        written into its layout for ``len(h)`` keep rows and no reach row.
+        """
+        values = [*h, *lf, *(v for row in lg for v in row)]
+        if not all(math.isfinite(v) for v in values):
+            return False
+        formulation = formulations.get(self.options.formulation)
+        layout = formulation.layout(self.input_limits, len(h), (), self.options)
+        entries = formulation.rows(FLOAT_OPS, h, lf, lg, layout, (), self.options)
+        A, upper = layout.A.copy(), layout.bupper.copy()
+        for i, c, value in entries.matrix:
+            A[i, c] = value
+        for i, value in entries.upper:
+            upper[layout.n_var + i] = value
+        nv = layout.n_var
+        rows_upper, rows_lower = upper[nv:], layout.blower[nv:]
+        finite_up, finite_low = rows_upper < INF, rows_lower > -INF
+        bounds = [
+            (None if lo <= -INF else lo, None if hi >= INF else hi) for lo, hi in zip(layout.blower[:nv], upper[:nv])
+        ]
         result = linprog(
-            np.zeros(self.system.input_dim),
-            A_ub=np.vstack([A, P.A]),
-            b_ub=np.concatenate([np.asarray(upper, dtype=float), P.b]),
-            bounds=(None, None),
+            np.zeros(nv),
+            A_ub=np.vstack([A[finite_up], -A[finite_low]]),
+            b_ub=np.concatenate([rows_upper[finite_up], -rows_lower[finite_low]]),
+            bounds=bounds,
             method="highs",
         )
         return bool(result.status == 0)
@@ -445,12 +482,12 @@ class Controller:
             h, rate = float(values.h[0]), float(values.lf[0])
             lam1 = self.options.first_gain
             needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
-            brakes = True
-            if needed is not None and needed > lam1:  # can the inputs hold the row with that gain at x0?
-                psi, lf_psi, lg_psi = composite(
-                    h, rate, values.lg[0], values.lf2[0], values.lglf[0] or [], HighOrderGains(needed)
-                )
-                brakes = self._admissible([lg_psi], [-lf_psi - self.options.cbf_gain * psi])
+            # can the inputs hold the row at x0 (with the gain that puts x0 inside)?
+            gain = lam1 if needed is None else max(needed, lam1)
+            psi, lf_psi, lg_psi = composite(
+                h, rate, values.lg[0], values.lf2[0], values.lglf[0] or [], HighOrderGains(gain)
+            )
+            brakes = self._admissible([psi], [lf_psi], [lg_psi])
             out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes))
         worst: dict[str, StartInHighOrderSet] = {}  # per task, its worst row (a polytope has one per facet)
         for start in out:

@@ -62,8 +62,8 @@ class ControllerOptions:
     hocbf_gain : float or None
         ``lam1`` of the rows of relative degree 2 (``psi1 = L_f h + lam1 h``; the
         prediction horizon of their reach rows is ``1 / lam1``,
-        [`stlqp.control.highorder`][stlqp.control.highorder]); ``None``: ``cbf_gain``, raised by
-        [`stlqp.pipeline.build`][stlqp.pipeline.build] until every start lies in the high-order safe set.
+        [`stlqp.control.highorder`][stlqp.control.highorder]); ``None``: ``cbf_gain``. A start outside the
+        high-order safe set is refused by [`stlqp.pipeline.build`][stlqp.pipeline.build] with the gain that fixes it.
     prediction_margin : float or None
         ``m`` of the predicted sets of reach rows of relative degree 2; ``None``: half the depth of the target.
     approach_share : float
@@ -98,8 +98,13 @@ class ControllerOptions:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value}")
-        if not (math.isfinite(self.approach_share) and 0 < self.approach_share < 1):
-            raise ValueError(f"approach_share must be a number between 0 and 1 (exclusive), got {self.approach_share}")
+        if not (math.isfinite(self.approach_share) and 0.01 <= self.approach_share <= 0.99):
+            raise ValueError(f"approach_share must be a number between 0.01 and 0.99, got {self.approach_share}")
+        if self.hocbf_gain is not None and not 1e-6 <= self.hocbf_gain <= 1e6:
+            # lam1 sets the prediction horizon 1 / lam1 of reach rows: a horizon of 1e6 s or 1 us is a typo
+            raise ValueError(f"hocbf_gain must be between 1e-6 and 1e6, got {self.hocbf_gain}")
+        if self.prediction_margin is not None and not self.prediction_margin <= 1e100:
+            raise ValueError(f"prediction_margin must be at most 1e100, got {self.prediction_margin}")
         if self.gains not in ("tight", "paper"):
             raise ValueError(f"gains must be 'tight' or 'paper', got {self.gains!r}")
         if not (math.isfinite(self.cbf_gain) and self.cbf_gain > 0):

@@ -3,14 +3,16 @@
 A CBF or PT-CLF row constrains ``dh/dt = L_f h + L_g h u``; it can act only
 where ``L_g h != 0``. The relative degree of ``h`` is the smallest ``r`` with
 ``L_g L_f^(r-1) h != 0`` (Isidori, *Nonlinear Control Systems*, 1995,
-Sec. 4.1). The rows of stlqp need ``r = 1``; a position set of a double
-integrator has ``r = 2`` and its rows never see an input. This module finds
-``r`` symbolically (SymPy) when both the set and the model have a symbolic
-form (built-in smooth sets, expression sets, linear and expression models),
-and otherwise numerically on sampled states, and
-[`Controller`][stlqp.control.controller.Controller] refuses rows with
-``r != 1`` instead of dropping them silently. See ``docs/method.md``
-(Relative degree).
+Sec. 4.1). A row on ``h`` acts only when ``r = 1``; a position set of a
+double integrator has ``r = 2`` and gets the rows of
+[`stlqp.control.highorder`][stlqp.control.highorder]. This module finds ``r``
+symbolically (SymPy) when both the set and the model have a symbolic form
+(built-in smooth sets, expression sets, linear and expression models), and
+otherwise numerically on sampled states, and the inputs that act only at
+second order through another input (a *mixed* relative degree);
+[`Controller`][stlqp.control.controller.Controller] refuses a row of no
+relative degree up to 2, or of a mixed one, instead of dropping it silently.
+See ``docs/method.md`` (Relative degree).
 """
 
 from __future__ import annotations

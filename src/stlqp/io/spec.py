@@ -535,11 +535,15 @@ def _controller(r: Reader, raw: object, state: tuple[str, ...]) -> tuple[Control
         for name in ("hocbf_gain", "prediction_margin")
         if name in table
     }
+    if not 1e-6 <= optional.get("hocbf_gain", 1.0) <= 1e6:
+        r.fail("controller.hocbf_gain", f"must be between 1e-6 and 1e6, got {show(optional['hocbf_gain'])}")
+    if not optional.get("prediction_margin", 1.0) <= 1e100:
+        r.fail("controller.prediction_margin", f"must be at most 1e100, got {show(optional['prediction_margin'])}")
     share = r.number(
         table.get("approach_share", d["controller.approach_share"]), "controller.approach_share", positive=True
     )
-    if not share < 1.0:
-        r.fail("controller.approach_share", f"must be a number between 0 and 1, got {show(share)}")
+    if not 0.01 <= share <= 0.99:
+        r.fail("controller.approach_share", f"must be a number between 0.01 and 0.99, got {show(share)}")
     look_ahead = _look_ahead(r, table["look_ahead"], state) if "look_ahead" in table else None
     try:
         options = ControllerOptions(

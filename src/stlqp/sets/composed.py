@@ -140,6 +140,10 @@ class LookAhead(Set):
         return self.base.smooth
 
     @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # |dh/dx| reaches sqrt(1 + d^2): h is taken at y(x)
+        return False
+
+    @property
     def dim(self) -> int:
         return self.base.dim
 
