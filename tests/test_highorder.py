@@ -545,3 +545,76 @@ def test_rows_written_on_h_directly_would_not_see_the_input(stem):
     if stem != "speed_limit_di":  # there the speed limit is a velocity set (relative degree 1)
         labels = {t.label for phase in schedule.phases for t in phase.keep + phase.reach}
         assert high_order == labels  # every row was blind
+
+
+FAST_TOWARD_A_DISC = """
+name = "DI toward a disc"
+[system]
+state = ["px", "py", "vx", "vy"]
+input = ["ax", "ay"]
+f = ["vx", "vy", "0", "0"]
+g = [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]]
+[input_limits]
+box = [[-2, 2], [-2, 2]]
+[sets.goal]
+ball = { center = [5, 0.3], radius = 0.5 }
+on = ["px", "py"]
+[sets.disc]
+ball = { center = [2.5, 0], radius = 0.8 }
+on = ["px", "py"]
+[sets.free]
+outside = "disc"
+[spec]
+formula = "G[0,inf) free & F[0,8] goal"
+[controller]
+dt = 0.01
+hocbf_gain = 2
+[simulation]
+t_final = 8.0
+x0 = [[0, 0.1, 3.0, 0]]
+"""
+
+
+def test_a_start_inside_the_high_order_set_that_cannot_brake_fails_check_and_is_refused(tmp_path, capsys):
+    # 1.68 from the disc at 3 toward it with |a_i| <= 2: stopping takes 2.25, so the start is in
+    # {psi1 <= 0} for lam1 = 2 but no admissible input satisfies the row there (the run entered the disc
+    # before this check existed)
+    path = tmp_path / "fast.toml"
+    path.write_text(FAST_TOWARD_A_DISC)
+    assert main(["check", str(path)]) == 1
+    out = capsys.readouterr().out
+    line = next(line for line in out.splitlines() if "high-order safe set of 'free'" in line)
+    assert "[FAIL]" in line and "<= 0, but no admissible input keeps the set" in line and "brake" in line
+    assert main(["run", str(path), "--no-plot", "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
+    (err,) = capsys.readouterr().err.splitlines()
+    assert err.startswith(f"stlqp: {path}: simulation.x0: x0 = (0, 0.1, 3, 0)") and "brake in time" in err
+    # slower, the same start is held, and the run stays out of the disc
+    slow = path.with_name("slow.toml")
+    slow.write_text(FAST_TOWARD_A_DISC.replace("[[0, 0.1, 3.0, 0]]", "[[0, 0.1, 1.0, 0]]"))
+    assert main(["run", str(slow), "--no-plot", "--out", str(tmp_path / "o2")]) == 0
+
+
+def test_an_empty_predicted_set_is_refused(tmp_path, capsys):
+    path = tmp_path / "deep.toml"
+    path.write_text(FAST_TOWARD_A_DISC.replace("hocbf_gain = 2", "prediction_margin = 5").replace("3.0, 0]]", "0, 0]]"))
+    assert main(["check", str(path)]) == EXIT_BAD_INPUT
+    (err,) = capsys.readouterr().err.splitlines()
+    assert "spec.formula: task 'goal': controller.prediction_margin = 5 leaves no state of its target that deep" in err
+
+
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("hocbf_gain", "1e308", "must be between 1e-6 and 1e6"),
+        ("hocbf_gain", "1e-308", "must be between 1e-6 and 1e6"),
+        ("approach_share", "1e-300", "between 0.01 and 0.99"),
+        ("approach_share", "1", "between 0.01 and 0.99"),
+        ("prediction_margin", "1e200", "at most 1e100"),
+    ],
+)
+def test_extreme_high_order_settings_are_one_clear_line(tmp_path, capsys, key, value, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(FAST_TOWARD_A_DISC.replace("hocbf_gain = 2", f"{key} = {value}"))
+    assert main(["check", str(path)]) == EXIT_BAD_INPUT
+    (err,) = capsys.readouterr().err.splitlines()
+    assert err.startswith(f"stlqp: {path}: controller.{key}: ") and message in err, err
