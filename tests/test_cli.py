@@ -217,7 +217,10 @@ def test_default_output_folder_is_out_slash_stem(tmp_path, monkeypatch, capsys):
 
 def test_unsatisfied_run_exits_1(tmp_path, capsys):
     spec = write(tmp_path, UNREACHABLE, "far.toml")
-    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot"]) == EXIT_UNSATISFIED
+    # refused without --force: the reach-time bound shows the deadline cannot be met (tests/test_feasibility.py)
+    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot"]) == EXIT_BAD_INPUT
+    capsys.readouterr()
+    assert main(["run", str(spec), "--out", str(tmp_path / "o"), "--no-plot", "--force"]) == EXIT_UNSATISFIED
     out = capsys.readouterr().out
     assert " NO " in out and "0/1 runs satisfy" in out
     assert "inf!" in out  # the goal is never reached: reach time inf, after its deadline
@@ -228,7 +231,10 @@ def test_unsatisfied_run_exits_1(tmp_path, capsys):
 
 def test_mixed_runs_exit_1(tmp_path, capsys):
     spec = write(tmp_path, SMALL)
-    code = main(["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot", "--x0", "0,0", "--x0", "40,40"])
+    args = ["run", str(spec), "--out", str(tmp_path / "o"), "--json", "--no-plot", "--x0", "0,0", "--x0", "40,40"]
+    assert main(args) == EXIT_BAD_INPUT  # (40, 40) is too far for the deadline at the input limits
+    capsys.readouterr()
+    code = main([*args, "--force"])
     assert code == EXIT_UNSATISFIED
     runs = json.loads(capsys.readouterr().out)["runs"]
     assert [r["satisfied"] for r in runs] == [True, False]

@@ -235,6 +235,31 @@ def _refuse_infeasible(problem, schedule, force: bool) -> None:
     print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
 
 
+def _refuse_late(problem, checks, force: bool) -> None:
+    """SpecError (exit 2) for a reach task no admissible input can meet from a start, unless ``force``."""
+    late = [c for c in checks if not c.passed]
+    if not late:
+        return
+    more = f" (and {len(late) - 1} more)" if len(late) > 1 else ""
+    message = f"{late[0].describe()}{more}; see stlqp check, or --force to simulate anyway"
+    if not force:
+        raise SpecError(problem.source, "simulation.x0", message)
+    print(f"stlqp: warning: {problem.source}: simulation.x0: {message}", file=sys.stderr)
+
+
+def _refuse_unheld(problem, controller, force: bool) -> None:
+    """SpecError (exit 2) for a keep set of relative degree 1 that no admissible input holds at some sampled
+    state inside it (its drift needs more than the limits), unless ``force``."""
+    unheld = [s for s in controller.holdability() if s.order == 1 and not s.passed]
+    if not unheld:
+        return
+    more = f" (and {len(unheld) - 1} more)" if len(unheld) > 1 else ""
+    message = f"{unheld[0].describe()}{more}; see stlqp check, or --force to simulate anyway"
+    if not force:
+        raise SpecError(problem.source, "spec.formula", message)
+    print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
+
+
 def _output_folder(problem, given: str | None, default: Path) -> Path:
     """The ``--out`` folder, created before any work, or SpecError naming ``--out``."""
     out = Path(given) if given is not None else default
@@ -293,7 +318,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from stlqp.control.reldeg import relative_degrees
     from stlqp.io.spec import load_spec
-    from stlqp.pipeline import build, plan_runs
+    from stlqp.pipeline import build, plan_runs, reach_time_checks
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
@@ -311,8 +336,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
             print(
                 f"  [{mark}] initial state ({', '.join(f'{v:g}' for v in x0)}) in the high-order safe set of {start.describe()}"
             )
+    late = 0  # reach tasks no admissible input can meet from a start (certified bound)
+    timed = reach_time_checks(problem, schedule, states)
+    for c in timed:
+        late += not c.passed
+        print(f"  [{'ok' if c.passed else 'FAIL'}] {c.describe()}")
+    unheld = held = 0  # keep sets of relative degree 1 (tested, and with a state no admissible input holds)
     for sample in controller.holdability():
-        mark = "skip" if not sample.inside else "warn" if sample.unheld else "ok"
+        if not sample.inside:
+            mark = "skip"
+        elif sample.passed:
+            mark = "ok"
+        else:
+            mark = "FAIL" if sample.order == 1 else "warn"
+        held += sample.order == 1 and sample.inside > 0
+        unheld += mark == "FAIL"
         print(f"  [{mark}] {sample.describe()}")
     for label, degree in relative_degrees(schedule.phases, problem.system):
         how = f": {rows[label]}" if label in rows else ""
@@ -322,8 +360,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
         for x0, plan in zip(states, plan_runs(problem, schedule, states)):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked
-    failed = len(schedule.failed_checks) + outside
-    total = len(schedule.checks) + high_order
+    failed = len(schedule.failed_checks) + outside + late + unheld
+    total = len(schedule.checks) + high_order + len(timed) + held
     if blocked:
         # a warning, not a failed check: the CBF rows often slide the state around a
         # convex obstacle without a chain (examples/visit3d.toml); an enclosed target stalls
@@ -344,15 +382,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from stlqp.io.report import format_table, report_dict, report_json, save_trajectories
     from stlqp.io.spec import load_spec
-    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.pipeline import build, plan_runs, reach_time_checks, run
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
     dt = _parse_dt(args.dt, problem)
-    _, schedule = build(problem, initial_states=states, refuse_starts=not args.force)
+    controller, schedule = build(problem, initial_states=states, refuse_starts=not args.force)
     _refuse_infeasible(problem, schedule, args.force)
+    _refuse_late(problem, reach_time_checks(problem, schedule, states), args.force)
+    _refuse_unheld(problem, controller, args.force)
     out_dir = _output_folder(problem, args.out, Path("out") / (Path(args.spec).stem or "spec"))
     for c in schedule.failed_checks:
         if c.initial_state:  # the run from that state will show it
@@ -421,8 +461,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         ) from None
     problem = load_spec(args.spec)
     check_set_names(problem, args.region, args.outside)  # before any work
-    _, schedule = build(problem)
+    controller, schedule = build(problem)
     _refuse_infeasible(problem, schedule, args.force)
+    _refuse_unheld(problem, controller, args.force)
     if args.samples < 1:
         raise UsageError(f"--samples must be at least 1, got {args.samples}")
     if args.workers is not None and args.workers < 1:

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from stlqp.control.controller import Controller
+from stlqp.control.feasibility import ReachTimeBound, reach_time_bound
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError
 from stlqp.core.errors import SpecError
+from stlqp.core.text import format_time
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
 from stlqp.logic.schedule import Schedule, build_schedule
@@ -27,7 +30,45 @@ from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
 from stlqp.sim.simulate import simulate
 
-__all__ = ["build", "run", "plan_runs"]
+__all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "reach_time_checks"]
+
+
+@dataclass(frozen=True)
+class ReachTimeCheck:
+    """One reach task against the certified lower bound on its reach time from one start.
+
+    Attributes
+    ----------
+    x0 : tuple of float
+    label : str
+        ``"goal by 15"``.
+    goal : str
+        The set's label.
+    deadline : float
+        The time from ``t = 0`` the task allows.
+    bound : ReachTimeBound
+        [`stlqp.control.feasibility.reach_time_bound`][stlqp.control.feasibility.reach_time_bound].
+    """
+
+    x0: tuple[float, ...]
+    label: str
+    goal: str
+    deadline: float
+    bound: ReachTimeBound
+
+    @property
+    def passed(self) -> bool:
+        """The bound leaves time before the deadline."""
+        return self.bound.time <= self.deadline
+
+    def describe(self) -> str:
+        """One line for ``stlqp check`` and errors."""
+        start = ", ".join(f"{v:g}" for v in self.x0)
+        verdict = "leaves" if self.passed else "but the window has"
+        return (
+            f"reach '{self.label}' from x0 = ({start}): {self.bound.describe(self.goal)}, "
+            f"{verdict} {format_time(self.deadline)} s"
+        )
 
 
 def build(
@@ -163,6 +204,31 @@ def _states_and_step(
     if not (math.isfinite(step) and 0 < step < problem.t_final):
         raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
     return states, step
+
+
+def reach_time_checks(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[ReachTimeCheck, ...]:
+    """Every reach task of ``schedule`` against its certified reach-time bound from each start.
+
+    A bound from ``x0`` holds for any path, so it applies to every reach task,
+    whatever phase it is in, with the time from ``t = 0`` to its deadline.
+    Tasks whose model or set gives no bound are left out
+    ([`reach_time_bound`][stlqp.control.feasibility.reach_time_bound]).
+    """
+    out = []
+    for x0 in x0s:
+        start = tuple(float(v) for v in np.asarray(x0, dtype=float).reshape(-1))
+        seen: set[tuple[str, float]] = set()
+        for phase in schedule.phases:
+            for task in phase.reach:
+                if (task.label, task.deadline) in seen or not math.isfinite(task.deadline):
+                    continue
+                seen.add((task.label, task.deadline))
+                goal = task.goal if task.goal is not None else task.target
+                bound = reach_time_bound(goal, problem.system, problem.input_limits, start)
+                if bound is not None:
+                    label = f"{task.label} by {format_time(task.deadline)}"
+                    out.append(ReachTimeCheck(start, label, task.label, task.deadline, bound))
+    return tuple(out)
 
 
 def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:

@@ -157,7 +157,7 @@ class StartInHighOrderSet:
 
 @dataclass(frozen=True)
 class HoldSample:
-    """Sampled states of a keep task's high-order safe set that no admissible input holds.
+    """Sampled states of a keep task's (high-order) safe set that no admissible input holds.
 
     Attributes
     ----------
@@ -168,25 +168,38 @@ class HoldSample:
         Of those, the states where no input within the limits satisfies the task's rows.
     example : tuple of float or None
         One such state (the one closest to the boundary ``psi1 = 0``).
+    order : int
+        The relative degree of the task's rows (1: the safe set is the set itself).
     """
 
     label: str
     inside: int
     unheld: int
     example: tuple[float, ...] | None
+    order: int = 2
 
     def describe(self) -> str:
         """One line for ``stlqp check``."""
+        where = "of its high-order safe set" if self.order == 2 else "inside it"
         if not self.inside:
-            return f"'{self.label}': no sampled state fell in its high-order safe set (not tested)"
-        text = (
-            f"'{self.label}': at {self.unheld} of {self.inside} sampled states of its high-order safe set "
-            "no admissible input keeps it"
-        )
+            return f"'{self.label}': no sampled state fell {where} (not tested)"
+        if not self.unheld:
+            return f"'{self.label}': an admissible input keeps it at each of {self.inside} sampled states {where}"
+        text = f"'{self.label}': at {self.unheld} of {self.inside} sampled states {where} no admissible input keeps it"
         if self.example is not None:
-            text += " (e.g. x = (" + ", ".join(f"{v:.3g}" for v in self.example) + ")): a run through such states "
-            text += "needs the fallback; smaller gains or a speed limit help"
-        return text
+            text += " (e.g. x = (" + ", ".join(f"{v:.3g}" for v in self.example) + "))"
+        if self.order == 2:
+            return text + ": a run through such states needs the fallback; smaller gains or a speed limit help"
+        return (
+            text
+            + ": there the drift needs more input than the limits allow (a smaller cbf_gain helps only near the boundary)"
+        )
+
+    @property
+    def passed(self) -> bool:
+        """No sampled state is left unheld (rows of relative degree 2 only warn: their safe set is larger than
+        what bounded inputs can hold, docs/method.md)."""
+        return not self.unheld
 
 
 class Controller:
@@ -390,44 +403,48 @@ class Controller:
         return out
 
     def holdability(self, count: int = 400, seed: int = 5) -> tuple[HoldSample, ...]:
-        """Per keep task of relative degree 2: how many sampled states of its high-order safe set no
-        admissible input holds.
+        """Per keep task: how many sampled states of its (high-order) safe set no admissible input holds.
 
-        States are drawn around each set ([`sample_states`][stlqp.control.reldeg.sample_states]); at
-        those in ``{h <= 0} & {psi1 <= 0}`` the row ``L_g psi1 v <= -L_f psi1 - lam2 psi1`` is held
-        by some ``v`` with ``A_u v <= b_u`` iff ``min_v L_g psi1 v`` over the input polytope (a linear
-        program) is at most the right side. A state where it is not is where a run would need the
-        fallback (docs/method.md, Relative degree 2).
+        States are drawn around each set ([`sample_states`][stlqp.control.reldeg.sample_states]). At
+        those inside the set (relative degree 1: ``h <= 0``; 2: also ``psi1 <= 0``) the task's rows
+        (the CBF row ``L_f h + L_g h v <= -lam h``, or the high-order one on ``psi1``) are held by some
+        admissible ``v`` iff a linear program over the formulation's QP (its keep rows and the input
+        limits) is feasible. A state where they are not
+        is where a run would need the fallback: a drift the input limits cannot hold against, or an
+        approach too fast to brake (docs/method.md, When the QP fails, Relative degree 2).
         """
         seen: dict[str, HoldSample] = {}
-        P = self.input_limits
         for plan in self._plans:
             for i in range(plan.layout.n_keep):
-                if plan.rows.order(i) != 2 or plan.labels[i] in seen:
-                    continue
-                seen[plan.labels[i]] = self._hold_sample(plan, i, P, count, seed)
+                if plan.labels[i] not in seen:
+                    seen[plan.labels[i]] = self._hold_sample(plan, i, count, seed)
         return tuple(seen.values())
 
-    def _hold_sample(self, plan: PhasePlan, i: int, P: InputPolytope, count: int, seed: int) -> HoldSample:
+    def _hold_sample(self, plan: PhasePlan, i: int, count: int, seed: int) -> HoldSample:
         label = plan.labels[i]
-        facets = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
-        sets = [plan.sets[j] for j in facets]
+        rows_of = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
+        sets = [plan.sets[j] for j in rows_of]
+        orders = [plan.rows.order(j) for j in rows_of]
+        gains = HighOrderGains(self.options.first_gain)
         inside = 0
         unheld: list[tuple[float, list[float]]] = []
         for x in sample_states(sets[0], self.system.state_dim, count=count, seed=seed).tolist():
-            values = lie_values(FLOAT_OPS, sets, self.system, x, [2] * len(sets))
-            gains = HighOrderGains(self.options.first_gain)
+            values = lie_values(FLOAT_OPS, sets, self.system, x, orders)
             rows = [
                 composite(values.h[k], values.lf[k], values.lg[k], values.lf2[k], values.lglf[k] or [], gains)
+                if orders[k] == 2
+                else (values.h[k], values.lf[k], values.lg[k])
                 for k in range(len(sets))
             ]
+            if not all(math.isfinite(v) for v in values.checked()):
+                continue  # the model or a set is undefined there: the run reports it where it happens
             if any(not (h_k <= 0.0 and psi <= 0.0) for h_k, (psi, _, _) in zip(values.h, rows)):
                 continue
             inside += 1
             if not self._admissible([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]):
                 unheld.append((max(psi for psi, _, _ in rows), x))
         example = max(unheld)[1] if unheld else None
-        return HoldSample(label, inside, len(unheld), None if example is None else tuple(example))
+        return HoldSample(label, inside, len(unheld), None if example is None else tuple(example), max(orders))
 
     def _admissible(self, h: Sequence[float], lf: Sequence[float], lg: Sequence[Sequence[float]]) -> bool:
         """Some decision of the formulation's QP satisfies its keep rows for ``(h, L_f h, L_g h)``
@@ -479,6 +496,8 @@ class Controller:
             if order != 2:
                 continue
             values = lie_values(FLOAT_OPS, [plan.sets[i]], self.system, x, [2])
+            if not all(math.isfinite(v) for v in values.checked()):
+                continue  # undefined at the start: the run reports it at t = 0
             h, rate = float(values.h[0]), float(values.lf[0])
             lam1 = self.options.first_gain
             needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
