@@ -470,12 +470,15 @@ def test_badly_scaled_but_valid_sets_work(name, text, tmp_path, capsys):
 
 
 def test_nan_from_the_model_is_one_line_without_numpy_warnings(tmp_path, capsys):
+    # undefined at the initial state: refused before any simulation (it used to diverge at t = 0, exit 1)
     text = replace('f = ["0", "0"]', 'f = ["sqrt(-1 - x**2)", "0"]', with_expr_system())
     path = tmp_path / "nan.toml"
     path.write_text(text)
-    code = main(["run", str(path), "--out", str(tmp_path / "o"), "--no-plot"])
-    err = capsys.readouterr().err
-    assert code == 1 and err.count("\n") == 1 and "non-finite" in err and "RuntimeWarning" not in err
+    for command in (["check", str(path)], ["run", str(path), "--out", str(tmp_path / "o"), "--no-plot"]):
+        code = main(command)
+        err = capsys.readouterr().err
+        assert code == EXIT_BAD_INPUT and err.count("\n") == 1 and "RuntimeWarning" not in err, err
+        assert err.startswith(f"stlqp: {path}: system.f: is not finite at the initial state x0 = "), err
 
 
 SUBPROCESS_CASES = ["unsafe_f", "unsafe_expr_set", "unsafe_lambda", "nan_center", "not_toml", "unknown_set_formula"]

@@ -247,6 +247,16 @@ def _refuse_late(problem, checks, force: bool) -> None:
     print(f"stlqp: warning: {problem.source}: simulation.x0: {message}", file=sys.stderr)
 
 
+def _refuse_undefined(problem, states) -> None:
+    """SpecError (exit 2) when the model or a used set is not finite at an initial state (a run would diverge
+    at ``t = 0``)."""
+    from stlqp.io.sanity import undefined_at_starts
+
+    found = undefined_at_starts(problem, states)
+    if found is not None:
+        raise SpecError(problem.source, *found)
+
+
 def _refuse_unheld(problem, controller, force: bool) -> None:
     """SpecError (exit 2) for a keep set of relative degree 1 that no admissible input holds at some sampled
     state inside it (its drift needs more than the limits), unless ``force``."""
@@ -317,13 +327,17 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from stlqp.control.reldeg import relative_degrees
+    from stlqp.io.sanity import sanity_warnings
     from stlqp.io.spec import load_spec
     from stlqp.pipeline import build, plan_runs, reach_time_checks
 
     problem = load_spec(args.spec)
     states = _parse_x0(args.x0, problem) or problem.x0
+    _refuse_undefined(problem, states)
     controller, schedule = build(problem, initial_states=states)
     print(_describe_problem(problem, len(states)))
+    for warning in sanity_warnings(problem, schedule):
+        print(f"warning: {warning}")
     rows = controller.row_descriptions()
     print(schedule.describe(checks=True, high_order=rows))
     outside = 0  # starts outside the high-order safe set of a keep row of relative degree 2, or not held there
@@ -381,6 +395,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from stlqp.io.report import format_table, report_dict, report_json, save_trajectories
+    from stlqp.io.sanity import sanity_warnings
     from stlqp.io.spec import load_spec
     from stlqp.pipeline import build, plan_runs, reach_time_checks, run
 
@@ -389,7 +404,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
     dt = _parse_dt(args.dt, problem)
+    _refuse_undefined(problem, states)
     controller, schedule = build(problem, initial_states=states, refuse_starts=not args.force)
+    for warning in sanity_warnings(problem, schedule, dt):
+        print(f"stlqp: warning: {problem.source}: {warning}", file=sys.stderr)
     _refuse_infeasible(problem, schedule, args.force)
     _refuse_late(problem, reach_time_checks(problem, schedule, states), args.force)
     _refuse_unheld(problem, controller, args.force)
