@@ -162,7 +162,12 @@ def assert_matches_cvxpy(H, c, A, bu, bl, sol, s):
     assert abs(f - f_ref) <= 10 * tol * max(1.0, abs(f_ref)), (s, f, f_ref)
     assert np.abs(sol.z[s] - z).max() <= 1e5 * tol * max(1.0, np.abs(z).max()), (s, sol.z[s], z)
     lam_scale = max(1.0, float(np.abs(lam).max(initial=0.0)))
-    np.testing.assert_allclose(sol.multipliers[s], lam, atol=1e5 * tol * lam_scale)
+    if not np.allclose(sol.multipliers[s], lam, rtol=0.0, atol=1e5 * tol * lam_scale):
+        # Clarabel's multipliers of weakly active rows (|lam| ~ 1e-5) can be further off than that (seed
+        # 164 of the test below): then they must equal the exact active-set answer of daqp
+        _, flag, exact = daqp_reference(H, c, A[s], bu[s], bl[s])
+        assert flag == 1, (s, flag)
+        np.testing.assert_allclose(sol.multipliers[s], exact[H.shape[0] :], atol=1e-6 * lam_scale)
 
 
 @settings(max_examples=25, deadline=None)

@@ -47,8 +47,14 @@ def test_relaxed_rows_get_the_slack_bound_of_lemma_1():
     expected = settling_time_with_slack(gains.a1, gains.a2, OPTIONS.mu, 0.5)
     assert g.max_slack == 0.5 and g.relaxed_steps == 2 and g.bound == pytest.approx(expected, rel=1e-12)
     assert g.last_relaxed == pytest.approx(0.2)
-    # the smaller of start + T(0.5) and t_last + T(0) = 0.2 + 5
-    assert g.guaranteed_by == pytest.approx(min(expected, 5.2)) and not g.holds
+    # the smaller of start + T(0.5) and t_last + T(0) = 0.2 + 5 is after the phase end 5, where the row
+    # stops: nothing is guaranteed (it used to report 5.2)
+    assert min(expected, 5.2) > phases[0].end
+    assert g.guaranteed_by == math.inf and not g.holds
+    short = [Phase(0.0, 6.0, (), (ReachTask(Ball([0, 0], 1.0), 5.0, "A"),))]  # the row runs until 6
+    (g6,) = reach_guarantees(short, steps, OPTIONS, times, dt)
+    gains6 = gains_for_deadline(5.0, OPTIONS.mu, OPTIONS.gains)
+    assert g6.guaranteed_by == pytest.approx(min(settling_time_with_slack(gains6.a1, gains6.a2, OPTIONS.mu, 0.5), 5.2))
 
 
 def test_a_fallback_step_voids_the_bound():
@@ -66,5 +72,6 @@ def test_under_input_limits_the_report_says_the_deadline_was_not_guaranteed():
     run = simulate(c, system, [0.0, 0.0], 3.5, dt=1e-2)
     (g,) = reach_guarantees(phases, run.steps, OPTIONS, run.control_times, run.dt)
     assert g.relaxed_steps > 0 and g.max_slack > 0
-    assert g.guaranteed_by == pytest.approx(min(g.bound, g.last_relaxed + 3.0))
+    claimed = min(g.bound, g.last_relaxed + 3.0)
+    assert g.guaranteed_by == (pytest.approx(claimed) if claimed <= phases[0].end else math.inf)
     assert g.to_dict()["holds"] == g.holds

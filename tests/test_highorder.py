@@ -600,6 +600,7 @@ def test_an_empty_predicted_set_is_refused(tmp_path, capsys):
     assert main(["check", str(path)]) == EXIT_BAD_INPUT
     (err,) = capsys.readouterr().err.splitlines()
     assert "spec.formula: task 'goal': controller.prediction_margin = 5 leaves no state of its target that deep" in err
+    assert "(its depth is at most 0.45)" in err  # the goal's radius 0.5, tightened by the margin 0.05
 
 
 @pytest.mark.parametrize(

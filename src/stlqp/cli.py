@@ -444,6 +444,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"{problem.name}: {problem.formula_text} ({problem.source}, dt = {dt:g}, t_final = {problem.t_final:g})")
         print(format_table(problem, results))
+        for i, entry in enumerate(report["runs"]):
+            if not entry["satisfied"]:
+                print(f"  run {i}: {entry['diagnosis']['text']}")
         for path in written:
             print(f"wrote {path}")
     return EXIT_OK if report["satisfied"] else EXIT_UNSATISFIED

@@ -33,6 +33,7 @@ from stlqp.control.highorder import (
     HighOrderGains,
     PredictedSet,
     composite,
+    depth_upper_bound,
     first_gain_for_starts,
     prediction_margin,
     reach_gains,
@@ -328,15 +329,14 @@ class Controller:
                     "set controller.prediction_margin",
                 )
             margin = 0.5 * deepest
-        elif deepest is None or margin >= deepest:
-            found = (
-                "no sampled state is inside it" if deepest is None else f"its largest sampled depth is {deepest:.3g}"
-            )
-            raise HighOrderError(
-                label,
-                f"controller.prediction_margin = {margin:g} leaves no state of its target that deep ({found}): "
-                "the predicted set would be empty; choose a smaller margin",
-            )
+        else:
+            most = depth_upper_bound(target)
+            if most is not None and margin >= most:
+                raise HighOrderError(
+                    label,
+                    f"controller.prediction_margin = {margin:g} leaves no state of its target that deep (its depth "
+                    f"is at most {most:.3g}): the predicted set would be empty; choose a smaller margin",
+                )
         return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
 
     def _plan(self, phase: Phase, labels: tuple[str, ...], sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:

@@ -8,7 +8,9 @@ through, this module reports what still holds in continuous time: the gains'
 settling bound if the row was never relaxed; with slacks up to ``delta_max``
 the smaller of ``start + T(delta_max)`` (Lemma 1 there,
 [`stlqp.control.fixedtime.settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack]) and
-``t_last + T(0)`` after the last relaxed step; nothing after a fallback step.
+``t_last + T(0)`` after the last relaxed step; nothing after a fallback step,
+and nothing beyond the end of the row's phase (a row relaxed until its phase
+ends never made the progress a bound would claim).
 A reach row of relative degree 2 guarantees its predicted set by then
 ([`stlqp.control.highorder`][stlqp.control.highorder]) and the target itself a tail
 ``tau ln(1 + h / m)`` later, with ``h`` the run's value at that time. See
@@ -58,7 +60,8 @@ class ReachGuarantee:
     last_relaxed : float
         End of the last relaxed step (``nan`` when never relaxed or no times given).
     guaranteed_by : float
-        ``min(start + bound, last_relaxed + T(0))`` (module docstring), plus ``tail``.
+        ``min(start + bound, last_relaxed + T(0))`` (module docstring), plus ``tail``; ``inf`` when that is
+        after the phase end.
     holds : bool
         ``guaranteed_by <= deadline``: the deadline is still guaranteed.
     tail : float
@@ -152,6 +155,8 @@ def reach_guarantees(
                 last = float(times[relaxed[-1]]) + float(dt)
                 if not fallback:  # unrelaxed from then on: T(0) from any state
                     guaranteed_by = min(guaranteed_by, last + gains.settling_bound_with_slack(0.0))
+            if guaranteed_by > phase.end:  # the row ends with its phase: nothing holds after that
+                guaranteed_by = math.inf
             tail = 0.0 if target is None else _tail(target, guaranteed_by, states)
             guaranteed_by += tail
             out.append(

@@ -41,7 +41,8 @@ from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
 from stlqp.control.options import ControllerOptions
 from stlqp.core.dual import DualOps
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Set, positive_number
+from stlqp.sets.base import Set, Tightened, positive_number
+from stlqp.sets.composed import OnCoordinates
 
 __all__ = [
     "HighOrderError",
@@ -52,6 +53,7 @@ __all__ = [
     "tail_time",
     "prediction_margin",
     "first_gain_for_starts",
+    "depth_upper_bound",
 ]
 
 
@@ -193,6 +195,24 @@ def prediction_margin(target: Set, states: NDArray[np.float64], share: float = 0
         values = np.asarray(target.value(states), dtype=float)
     inside = values[np.isfinite(values) & (values < 0.0)]
     return share * float(-inside.min()) if inside.size else None
+
+
+def depth_upper_bound(target: Set) -> float | None:
+    """An upper bound on the depth ``max -h`` of a distance-like set: half the smallest side of its box.
+
+    Through a tightening (the depth falls by the margin) and a set on some
+    coordinates (its inner set's box); ``None`` without a finite box.
+    """
+    if isinstance(target, Tightened):
+        base = depth_upper_bound(target.base)
+        return None if base is None else base - target.margin
+    if isinstance(target, OnCoordinates):
+        return depth_upper_bound(target.inner)
+    box = target.bounding_box()
+    if box is None:
+        return None
+    sides = np.asarray(box[1], dtype=float) - np.asarray(box[0], dtype=float)
+    return float(0.5 * sides.min()) if np.all(np.isfinite(sides)) else None
 
 
 def first_gain_for_starts(

@@ -31,6 +31,7 @@ from stlqp.control.reldeg import relative_degrees
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
+from stlqp.logic.diagnosis import diagnose
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 
@@ -131,7 +132,8 @@ def report_dict(
         ``input_violation``, ``qp`` with ``solves``, ``failures``,
         ``median_us``, ``max_slack``; plus ``index``, ``wall_time`` and
         ``guarantees``, [`stlqp.control.guarantees.reach_guarantees`][stlqp.control.guarantees.reach_guarantees] per
-        reach row), ``satisfied`` (every run) and ``versions``.
+        reach row, and ``diagnosis``, [`stlqp.logic.diagnosis.diagnose`][stlqp.logic.diagnosis.diagnose]), ``satisfied``
+        (every run) and ``versions``.
     """
     dt = problem.dt if dt is None else float(dt)
     runs = []
@@ -156,6 +158,8 @@ def report_dict(
             states=(traj.t, traj.x),
         )
         entry["guarantees"] = [g.to_dict() for g in guarantees]
+        labels = [controller.plan(k).labels for k in range(len(controller.phases))]
+        entry["diagnosis"] = diagnose(traj, rep, labels).to_dict()
         if plans is not None:
             entry["bridges"] = [_bridge_dict(k, bridge) for k, bridge in plans[i].bridges]
             if plans[i].note:

@@ -1,0 +1,169 @@
+"""Why a run failed, in one line: what it missed and what the controller did meanwhile.
+
+``satisfied: NO`` and a negative robustness say that a run failed, not why.
+[`diagnose`][stlqp.logic.diagnosis.diagnose] reads a run's trajectory and step
+diagnostics ([`stlqp.data.runs`][stlqp.data.runs]) and its verification
+([`stlqp.logic.verify.RunReport`][stlqp.logic.verify.RunReport]) and reports the
+conjuncts it missed, each reach task late or never reached, how often a reach
+row was relaxed, from when the QP fell back to the least-violation input and
+which rows conflicted, and a *stall*: the state almost at rest (slower than
+a tenth of its own top speed so far, for half a second) while a reach row is
+pending and a barrier row is active, the deadlock of a CLF-CBF QP against
+an obstacle (the barrier slows the approach exponentially, so the speed
+falls through any fixed threshold late).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from stlqp.core.jsonsafe import jsonable
+from stlqp.data.runs import Trajectory
+from stlqp.logic.verify import RunReport
+
+__all__ = ["Diagnosis", "diagnose"]
+
+#: A state moving slower than this share of its top speed so far counts as almost at rest.
+STALL_SHARE = 0.1
+
+#: ... and always below this speed (state units per second).
+STALL_SPEED = 1e-3
+
+#: At rest for at least this long (seconds) with a reach row pending and a barrier row active: a stall.
+STALL_TIME = 0.5
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """What a run missed and what the controller did (module docstring).
+
+    Attributes
+    ----------
+    missed : tuple of str
+        The conjuncts not satisfied.
+    late : tuple of (str, float, float)
+        ``(task, deadline, reach time)`` of each reach task met after its deadline or never (``inf``).
+    relaxed_share : float
+        Share of the control steps with a relaxed reach row.
+    fallback_from : float or None
+        Time of the first fallback step.
+    fallback_steps : int
+    conflicts : tuple of str
+        Rows the fallback named.
+    stalled_from : float or None
+        Start of the first stall.
+    stalled_against : tuple of str
+        The barrier rows active during it (when the row labels are known).
+    """
+
+    missed: tuple[str, ...]
+    late: tuple[tuple[str, float, float], ...]
+    relaxed_share: float
+    fallback_from: float | None
+    fallback_steps: int
+    conflicts: tuple[str, ...]
+    stalled_from: float | None
+    stalled_against: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        """One line: ``missed F[0,15] goal (never reached); stalled from t = 4.1 against 'free'; ...``."""
+        parts = []
+        if self.missed:
+            parts.append("missed " + ", ".join(self.missed))
+        for task, deadline, reached in self.late:
+            if math.isinf(reached):
+                parts.append(f"'{task}' never reached")
+            else:
+                parts.append(f"'{task}' reached {reached - deadline:.3g} s late")
+        if self.stalled_from is not None:
+            against = f" against {', '.join(repr(a) for a in self.stalled_against)}" if self.stalled_against else ""
+            parts.append(f"stalled from t = {self.stalled_from:.3g}{against} (almost at rest, a reach row pending)")
+        if self.relaxed_share > 0:
+            parts.append(f"a reach row relaxed at {self.relaxed_share:.0%} of the steps")
+        if self.fallback_from is not None:
+            named = f" ({', '.join(self.conflicts)} in conflict)" if self.conflicts else ""
+            parts.append(f"fallback from t = {self.fallback_from:.3g} at {self.fallback_steps} steps{named}")
+        return "; ".join(parts) if parts else "nothing unusual"
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary for ``report.json`` (``runs[i].diagnosis``)."""
+        return jsonable(
+            {
+                "missed": list(self.missed),
+                "late": [{"task": t, "deadline": d, "reached": r} for t, d, r in self.late],
+                "relaxed_share": self.relaxed_share,
+                "fallback_from": self.fallback_from,
+                "fallback_steps": self.fallback_steps,
+                "conflicts": list(self.conflicts),
+                "stalled_from": self.stalled_from,
+                "stalled_against": list(self.stalled_against),
+                "text": self.describe(),
+            }
+        )
+
+
+def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[float | None, tuple[str, ...]]:
+    """The first stall of a run (module docstring) and the barrier rows active in it."""
+    times = np.asarray(traj.control_times, dtype=float)
+    if times.size < 2:
+        return None, ()
+    states = traj.x[np.minimum(np.searchsorted(traj.t, times), len(traj.t) - 1)]
+    speed = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
+    top = np.maximum.accumulate(speed)
+    start = None
+    for k, info in enumerate(traj.steps[: len(speed)]):
+        pending = info.phase >= 0 and info.slack.size > 0  # the phase has reach rows
+        n_keep = len(info.multipliers) - info.slack.size
+        barrier = bool(np.any(np.asarray(info.multipliers[:n_keep]) > 1e-9))
+        slow = speed[k] < max(STALL_SHARE * top[k], STALL_SPEED)
+        if slow and pending and barrier:
+            start = times[k] if start is None else start
+            if times[k] - start >= STALL_TIME:
+                active = np.flatnonzero(np.asarray(info.multipliers[:n_keep]) > 1e-9)
+                names: tuple[str, ...] = ()
+                if labels is not None and 0 <= info.phase < len(labels):
+                    names = tuple(dict.fromkeys(labels[info.phase][int(i)] for i in active))
+                return float(start), names
+        else:
+            start = None
+    return None, ()
+
+
+def diagnose(traj: Trajectory, report: RunReport, labels: Sequence[Sequence[str]] | None = None) -> Diagnosis:
+    """The [`Diagnosis`][stlqp.logic.diagnosis.Diagnosis] of one run.
+
+    Parameters
+    ----------
+    traj : Trajectory
+    report : RunReport
+        Its verification.
+    labels : sequence of sequence of str, optional
+        Per controller phase, the task label of each row
+        ([`Controller.plan`][stlqp.control.controller.Controller.plan]``(k).labels``), to name the barrier a stall is against.
+    """
+    steps = list(traj.steps)
+    missed = tuple(c.text for c in report.conjuncts if not c.satisfied)
+    late = tuple(
+        (task, report.deadlines[task], float(t))
+        for task, t in report.reach_times.items()
+        if not t <= report.deadlines[task] + 1e-9
+    )
+    relaxed = sum(1 for s in steps if s.status == "relaxed")
+    fallback = [k for k, s in enumerate(steps) if s.status == "fallback"]
+    conflicts = tuple(dict.fromkeys(c for s in steps for c in s.conflicting))
+    times = traj.control_times
+    stalled_from, against = _stall(traj, labels)
+    return Diagnosis(
+        missed,
+        late,
+        relaxed / len(steps) if steps else 0.0,
+        float(times[fallback[0]]) if fallback else None,
+        len(fallback),
+        conflicts,
+        stalled_from,
+        against,
+    )
