@@ -15,6 +15,9 @@ import pytest
 import stlqp.pipeline
 from stlqp.cli import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_UNSATISFIED, build_parser, main
 from stlqp.io.progress import Progress
+from stlqp.io.spec import load_spec
+from stlqp.pipeline import build
+from stlqp.pipeline import run as run_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 STLQP = Path(sys.executable).with_name("stlqp")
@@ -206,6 +209,37 @@ def test_three_states_draw_the_time_figure_only(tmp_path, capsys):
     assert main(["run", str(spec), "--out", str(out)]) == EXIT_OK
     assert {p.name for p in out.iterdir()} == {"report.json", "trajectories.npz", "signals.png"}
     assert (out / "signals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("fmt, magic", [("svg", b"<?xml"), ("pdf", b"%PDF")])
+def test_figures_in_another_format(tmp_path, capsys, fmt, magic):
+    spec = write(tmp_path, SMALL)
+    out = tmp_path / fmt
+    assert main(["run", str(spec), "--out", str(out), "--format", fmt]) == EXIT_OK
+    assert {p.name for p in out.iterdir()} == {
+        "report.json",
+        "trajectories.npz",
+        f"trajectories.{fmt}",
+        f"signals.{fmt}",
+    }
+    assert (out / f"signals.{fmt}").read_bytes()[: len(magic)] == magic
+
+
+def test_the_signal_figure_has_each_input_against_its_limits_and_the_verdict(tmp_path):
+    from stlqp.io.figures.runs import _signals_figure
+
+    spec = write(tmp_path, SMALL)
+    problem = load_spec(spec)
+    _, schedule = build(problem)
+    results = run_problem(problem, dt=0.05, schedule=schedule)
+    fig = _signals_figure(problem, schedule, results)
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert [name in labels for name in problem.input_names] == [True] * problem.input_dim
+    ax = fig.axes[labels.index(problem.input_names[0])]
+    limits = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
+    lo, hi = problem.input_box
+    assert limits == [float(lo[0]), float(hi[0])]
+    assert f"satisfied {len(results)} of {len(results)}" in fig._suptitle.get_text()
 
 
 def test_default_output_folder_is_out_slash_stem(tmp_path, monkeypatch, capsys):

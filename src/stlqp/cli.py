@@ -5,7 +5,7 @@ Problem solved
 Let a user check a spec, run it, sweep its initial states and reproduce the
 paper without writing Python:
 
-* ``stlqp run SPEC [--out DIR] [--json] [--x0 X,Y,...]... [--dt DT] [--no-plot] [--force]``
+* ``stlqp run SPEC [--out DIR] [--json] [--x0 X,Y,...]... [--dt DT] [--no-plot] [--format F] [--force]``
   simulates every initial state, verifies the formula on each run, prints one
   table row per run and writes ``report.json``, trajectories and figures;
 * ``stlqp check SPEC [--x0 X,Y,...]...`` translates the formula into phases
@@ -100,6 +100,9 @@ def _add_run_arguments(run: argparse.ArgumentParser) -> None:
     )
     run.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
     run.add_argument("--no-plot", action="store_true", help="do not draw the figures")
+    run.add_argument(
+        "--format", choices=("png", "pdf", "svg"), default="png", help="file format of the figures (default png)"
+    )
     run.add_argument(
         "--force",
         action="store_true",
@@ -438,7 +441,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.no_plot:
         from stlqp.io.figures.runs import write_figures  # Matplotlib only when drawing
 
-        written.extend(write_figures(out_dir, problem, schedule, results, plans))
+        written.extend(write_figures(out_dir, problem, schedule, results, plans, fmt=args.format))
     if args.json:
         sys.stdout.write(text)
     else:

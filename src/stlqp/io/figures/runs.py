@@ -37,7 +37,7 @@ from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 from stlqp.sets.base import Complement
 
-__all__ = ["write_figures", "input_bound_view"]
+__all__ = ["write_figures", "input_bound_view", "verdict"]
 
 Results = Sequence[tuple[Trajectory, RunReport]]
 
@@ -68,6 +68,13 @@ def input_bound_view(problem: Problem) -> tuple[str, float | None, Any]:
     if A.shape[0] and np.all(b > 0):
         return "input load max$_k$ (A u)$_k$ / b$_k$", 1.0, lambda u: (u @ A.T / b).max(axis=1)
     return "|u(t)|", None, lambda u: np.linalg.norm(u, axis=1)
+
+
+def verdict(results: Results) -> str:
+    """``satisfied 3 of 4, least robustness 0.05``: what every figure of a run says about it."""
+    n_ok = sum(1 for _, rep in results if rep.satisfied)
+    least = min(rep.robustness for _, rep in results)
+    return f"satisfied {n_ok} of {len(results)}, least robustness {least:.3g}"
 
 
 def _legend_outside(ax, **kwargs) -> None:
@@ -125,7 +132,7 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plane:
     scale = "" if equal else "  (axes not to scale)"
     hidden = sorted(set(problem.used_sets()) - set(used))
     note = f"\nnot drawn (sets of other coordinates): {', '.join(hidden)}" if hidden else ""
-    ax.set_title(f"{problem.name}\n{_wrapped(problem.formula_text)}{scale}{note}", fontsize=10)
+    ax.set_title(f"{problem.name}: {verdict(results)}\n{_wrapped(problem.formula_text)}{scale}{note}", fontsize=10)
     _legend_outside(ax)
     return fig
 
@@ -157,12 +164,45 @@ def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: 
     _legend_outside(ax)
 
 
+def _input_panel(ax, problem: Problem, results: Results, j: int, marks: Sequence[float], per_input: bool) -> None:
+    """Panel ``j`` of the inputs: ``u_j(t)`` against its box limits, else the load of the polytope (or the
+    aggregated view of [`input_bound_view`][stlqp.io.figures.runs.input_bound_view] for many inputs)."""
+    if per_input and j < problem.input_dim:
+        for i, (tr, _rep) in enumerate(results):
+            ax.plot(tr.t, tr.u[:, j], color=run_colour(i), lw=1.1, drawstyle="steps-post", label=f"run {i}")
+        if problem.input_box is not None:
+            lo, hi = (float(v[j]) for v in problem.input_box)
+            ax.axhline(hi, color="k", ls="--", lw=1.0, label="limits")
+            ax.axhline(lo, color="k", ls="--", lw=1.0)
+        ax.set_ylabel(problem.input_names[j])
+        title = "inputs (dotted: phase switches)" if j == 0 else None
+    else:
+        label, bound, values = input_bound_view(problem)
+        for i, (tr, _rep) in enumerate(results):
+            ax.plot(tr.t, values(tr.u), color=run_colour(i), lw=1.1, drawstyle="steps-post", label=f"run {i}")
+        if bound is not None:
+            ax.axhline(bound, color="k", ls="--", lw=1.0, label=f"bound {bound:g}")
+        ax.set_ylabel(label)
+        title = "input limits (dotted: phase switches)"
+    for t in marks:
+        ax.axvline(t, color="0.6", ls=":", lw=0.9)
+    if title:
+        ax.set_title(title, fontsize=9, loc="left")
+    ax.grid(alpha=0.3)
+    if j == 0 or not per_input:
+        _legend_outside(ax)
+
+
 def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     trajs = [t for t, _ in results]
     n = problem.state_dim
     state_panels = 0 if n == 2 else (n if n <= 4 else 1)
     tasks = list(schedule.tasks)
-    n_panels = state_panels + 1 + len(tasks)
+    m = problem.input_dim
+    per_input = m <= 4  # each u_i(t) against its limits; many inputs: one panel of the aggregated view
+    box = problem.input_box is not None
+    input_panels = (m + (0 if box or problem.input_limits.A.shape[0] == 0 else 1)) if per_input else 1
+    n_panels = state_panels + input_panels + len(tasks)
     fig = Figure(figsize=(10.0, 1.9 * n_panels + 1.0), layout="constrained")
     axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False)[:, 0]
     t_end = max(float(tr.t[-1]) for tr in trajs)
@@ -183,25 +223,15 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
             ax.grid(alpha=0.3)
             for t in marks:
                 ax.axvline(t, color="0.6", ls=":", lw=0.9)
-    ax_u = axes[k]
-    k += 1
-    label, bound, values = input_bound_view(problem)
-    for i, (tr, _rep) in enumerate(results):
-        ax_u.plot(tr.t, values(tr.u), color=run_colour(i), lw=1.1, drawstyle="steps-post", label=f"run {i}")
-    if bound is not None:
-        ax_u.axhline(bound, color="k", ls="--", lw=1.0, label=f"bound {bound:g}")
-    for t in marks:
-        ax_u.axvline(t, color="0.6", ls=":", lw=0.9)
-    ax_u.set_ylabel(label)
-    ax_u.set_title("input (dotted: phase switches)", fontsize=9, loc="left")
-    ax_u.grid(alpha=0.3)
-    _legend_outside(ax_u)
+    for j in range(input_panels):
+        _input_panel(axes[k], problem, results, j, marks, per_input)
+        k += 1
     for task in tasks:
         _task_panel(axes[k], problem, trajs, task, marks)
         k += 1
     axes[-1].set_xlabel("t [s]")
     axes[-1].set_xlim(0.0, t_end)
-    fig.suptitle(f"{problem.name}: input and h(x(t)) per task (h <= 0 inside)", fontsize=10)
+    fig.suptitle(f"{problem.name}: inputs and h(x(t)) per task (h <= 0 inside)\n{verdict(results)}", fontsize=10)
     return fig
 
 
@@ -220,7 +250,7 @@ def _wrapped(formula: str, width: int = 70) -> str:
 
 
 def write_figures(
-    out_dir: str | Path, problem: Problem, schedule: Schedule, results: Results, plans=None
+    out_dir: str | Path, problem: Problem, schedule: Schedule, results: Results, plans=None, *, fmt: str = "png"
 ) -> list[Path]:
     """Draw the figures of a run into ``out_dir``.
 
@@ -229,8 +259,9 @@ def write_figures(
       (filled, solid edge; the outside of an obstacle is shown by filling
       the obstacle), the smooth tightened sets the controller used (dashed),
       the trajectories with start ``o`` and end ``x``;
-    * ``signals.png``: the states over time (other than 2-D states), the
-      input against its bound ([`input_bound_view`][stlqp.io.figures.runs.input_bound_view]), and ``h(x(t))`` on
+    * ``signals.png``: the states over time (other than 2-D states), each
+      input ``u_i(t)`` against its box limits (and the load of a polytope of
+      limits, [`input_bound_view`][stlqp.io.figures.runs.input_bound_view]), and ``h(x(t))`` on
       the exact set of every task with its window shaded and its deadline
       marked.
 
@@ -243,6 +274,8 @@ def write_figures(
     plans : sequence of BridgedPlan, optional
         Per run, the bridge chains spliced into its schedule ([`stlqp.pipeline.plan_runs`][stlqp.pipeline.plan_runs]),
         drawn in ``trajectories.png``.
+    fmt : {"png", "pdf", "svg"}
+        The file format (``stlqp run --format``).
 
     Returns
     -------
@@ -258,11 +291,11 @@ def write_figures(
         plane = plane_coordinates(problem.used_sets().values(), problem.state_dim)
         if plane is not None:
             fig = _plane_figure(problem, schedule, results, plane, plans)
-            path = out / "trajectories.png"
+            path = out / f"trajectories.{fmt}"
             fig.savefig(path, dpi=130)
             written.append(path)
         fig = _signals_figure(problem, schedule, results)
-        path = out / "signals.png"
+        path = out / f"signals.{fmt}"
         fig.savefig(path, dpi=110)
         written.append(path)
     return written
