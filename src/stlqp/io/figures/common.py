@@ -54,8 +54,11 @@ __all__ = [
 
 #: Colours of the sets, given out in the order the sets are named
 #: ([`set_colours`][stlqp.io.figures.common.set_colours]).
-SET_COLOURS = ("#4c72b0", "#55a868", "#c44e52", "#8172b3", "#ccb974", "#64b5cd", "#937860", "#da8bc3")
+#: Colours of the sets (ColorBrewer Set2: muted, apart from the saturated run colours below).
+SET_COLOURS = ("#66c2a5", "#8da0cb", "#fc8d62", "#e78ac3", "#a6d854", "#ffd92f", "#e5c494", "#b3b3b3")
 _RUN_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
+#: Line styles of runs 0-7, 8-15, ... (the colours repeat after eight runs).
+_RUN_STYLES = ("-", "--", "-.", ":")
 
 
 @dataclass(frozen=True)
@@ -199,6 +202,7 @@ def draw_trajectories(
     trajectories: Sequence[Trajectory],
     labels: Sequence[str] | None = None,
     plane: tuple[int, int] = (0, 1),
+    marks: Sequence[float] = (),
 ) -> None:
     """Planar trajectories (the state coordinates ``plane``), start marked ``o`` and end marked ``x``.
 
@@ -211,14 +215,21 @@ def draw_trajectories(
         Legend text per run.
     plane : (int, int)
         The state coordinates drawn.
+    marks : sequence of float
+        Times at which each run's position is marked with a small diamond (the phase switches of a
+        spatio-temporal mission: where each run was at each deadline).
     """
     a, b = plane
     for i, traj in enumerate(trajectories):
         c = run_colour(i)
         label = labels[i] if labels is not None else None
-        ax.plot(traj.x[:, a], traj.x[:, b], color=c, lw=1.5, label=label)
+        style = _RUN_STYLES[(i // len(_RUN_COLOURS)) % len(_RUN_STYLES)]  # after the colours repeat
+        ax.plot(traj.x[:, a], traj.x[:, b], color=c, lw=1.5, ls=style, label=label)
         ax.plot(traj.x[0, a], traj.x[0, b], "o", color=c, ms=6, mfc="white", mew=1.5)
         ax.plot(traj.x[-1, a], traj.x[-1, b], "x", color=c, ms=7, mew=2)
+        for t in marks:  # where the run is at each marked time
+            k = min(int(np.searchsorted(traj.t, t)), len(traj.t) - 1)
+            ax.plot(traj.x[k, a], traj.x[k, b], "D", color=c, ms=4.5, mec="k", mew=0.6)
 
 
 def _input_values(u: np.ndarray, norm: str) -> np.ndarray:

@@ -119,9 +119,14 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plane:
             [], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted"
         )
     labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
-    draw_trajectories(ax, trajs, labels, plane=plane)
+    t_end = max(float(tr.t[-1]) for tr in trajs)
+    marks = _phase_marks(schedule, t_end)
+    draw_trajectories(ax, trajs, labels, plane=plane, marks=marks)
     ax.plot([], [], "o", color="0.3", mfc="white", label="start")
     ax.plot([], [], "x", color="0.3", mew=2, label="end")
+    if marks:
+        times = ", ".join(format_time(t) for t in marks)
+        ax.plot([], [], "D", color="0.3", ms=4.5, mec="k", mew=0.6, label=f"at t = {times}\n(phase switches)")
     ax.set_xlim(lim[0], lim[1])
     ax.set_ylim(lim[2], lim[3])
     if equal:
