@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from stlqp.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSATISFIED, main
@@ -90,6 +90,9 @@ def test_no_closed_loop_beats_the_bound(start, goal, speed):
     near = Ball(goal, 0.51)  # the PT-CLF row drives h to 0: first within 0.01 of the target
     bound = reach_time_bound(near, system, limits, start)
     assert bound is not None
+    # the bound uses the box's corner speed; along an axis a run is up to sqrt(2) slower: keep the
+    # instances a run can finish by the deadline 8
+    assume(1.5 * math.sqrt(2) * bound.time < 8.0)
     tr = simulate(Controller(system, reach_and_stay(target, 8.0), limits), system, start, 9.0, 0.02)
     inside = np.flatnonzero(near.value(tr.x) <= 0.0)
     assert inside.size, "reached"
