@@ -228,26 +228,24 @@ def _refuse_infeasible(problem, schedule, force: bool) -> None:
     hold together but do not meet) means no run can meet the schedule, so the
     command refuses before any simulation; ``--force`` only warns.
     """
-    failed = schedule.infeasible_checks
-    if not failed:
+    failed = [_one_line(c.message) for c in schedule.infeasible_checks]
+    _refuse(problem, "spec.formula", failed, force, prefix="cannot be met as translated: ")
+
+
+def _refuse(problem, key: str, failures: list[str], force: bool, prefix: str = "") -> None:
+    """SpecError (exit 2) naming the first of ``failures`` (and how many more), or a warning with ``force``."""
+    if not failures:
         return
-    more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
-    message = f"{_one_line(failed[0].message)}{more}; see stlqp check, or --force to simulate anyway"
+    more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+    message = f"{failures[0]}{more}; see stlqp check, or --force to simulate anyway"
     if not force:
-        raise SpecError(problem.source, "spec.formula", f"cannot be met as translated: {message}")
-    print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
+        raise SpecError(problem.source, key, f"{prefix}{message}")
+    print(f"stlqp: warning: {problem.source}: {key}: {message}", file=sys.stderr)
 
 
 def _refuse_late(problem, checks, force: bool) -> None:
     """SpecError (exit 2) for a reach task no admissible input can meet from a start, unless ``force``."""
-    late = [c for c in checks if not c.passed]
-    if not late:
-        return
-    more = f" (and {len(late) - 1} more)" if len(late) > 1 else ""
-    message = f"{late[0].describe()}{more}; see stlqp check, or --force to simulate anyway"
-    if not force:
-        raise SpecError(problem.source, "simulation.x0", message)
-    print(f"stlqp: warning: {problem.source}: simulation.x0: {message}", file=sys.stderr)
+    _refuse(problem, "simulation.x0", [c.describe() for c in checks if not c.passed], force)
 
 
 def _refuse_undefined(problem, states) -> None:
@@ -263,14 +261,8 @@ def _refuse_undefined(problem, states) -> None:
 def _refuse_unheld(problem, controller, force: bool) -> None:
     """SpecError (exit 2) for a keep set of relative degree 1 that no admissible input holds at some sampled
     state inside it (its drift needs more than the limits), unless ``force``."""
-    unheld = [s for s in controller.holdability() if s.order == 1 and not s.passed]
-    if not unheld:
-        return
-    more = f" (and {len(unheld) - 1} more)" if len(unheld) > 1 else ""
-    message = f"{unheld[0].describe()}{more}; see stlqp check, or --force to simulate anyway"
-    if not force:
-        raise SpecError(problem.source, "spec.formula", message)
-    print(f"stlqp: warning: {problem.source}: spec.formula: {message}", file=sys.stderr)
+    unheld = [s.describe() for s in controller.holdability() if s.order == 1 and not s.passed]
+    _refuse(problem, "spec.formula", unheld, force)
 
 
 def _output_folder(problem, given: str | None, default: Path) -> Path:
