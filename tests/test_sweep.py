@@ -107,3 +107,21 @@ def test_a_diverging_start_is_recorded_and_the_others_still_evaluated():
     far, near = records
     assert far.diverged and not far.satisfied and far.robustness == -math.inf
     assert not near.diverged and near.satisfied and near.robustness > 0
+
+
+def test_the_sweep_figure_maps_the_starts_by_robustness():
+    # beside the histogram, the sampled starts on two coordinates, satisfied (o) and not (x), coloured by robustness
+    from stlqp.io.figures.sweep import robustness_histogram
+
+    starts = np.array([[0.0, 0.0, 1.0], [1.0, 2.0, 0.0], [2.0, -1.0, 0.5]])
+    fig = robustness_histogram(
+        [0.05, -1.0, float("-inf")], "s", 1, 3, (1 / 3, 0.06, 0.79), starts, (0, 2), ("x", "y", "z")
+    )
+    hist, where, _colorbar = fig.axes
+    assert (where.get_xlabel(), where.get_ylabel()) == ("x", "z")
+    labels = [t.get_text() for t in where.get_legend().get_texts()]
+    assert labels == ["satisfied", "not satisfied", "diverged"]
+    offsets = [c.get_offsets().tolist() for c in where.collections]
+    assert offsets == [[[0.0, 1.0]], [[1.0, 0.0]], [[2.0, 0.5]]]
+    only = robustness_histogram([0.05, 0.05], "s", 2, 2, (1.0, 0.3, 1.0))  # no starts: the histogram alone
+    assert len(only.axes) == 1

@@ -500,7 +500,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         dt=dt,
         progress=progress,
     )
-    written = write_outputs(report, out_dir)
+    from stlqp.io.figures.common import plane_coordinates
+
+    plane = plane_coordinates(problem.used_sets().values(), problem.state_dim) or (0, 1)
+    written = write_outputs(report, out_dir, plane, problem.state_names)
     if args.json:
         sys.stdout.write(json.dumps(report.to_dict(include_records=False), indent=2) + "\n")
     else:

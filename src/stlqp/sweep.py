@@ -472,9 +472,11 @@ def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> li
             cluster.close()
 
 
-def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
+def write_outputs(
+    report: SweepReport, out_dir: str | Path, plane: tuple[int, int] = (0, 1), names: tuple[str, ...] = ()
+) -> list[str]:
     """``sweep.json`` and ``robustness_hist.png`` ([`stlqp.io.figures.sweep`][stlqp.io.figures.sweep]) under
-    ``out_dir``."""
+    ``out_dir``; the map of the starts on the state coordinates ``plane`` (named by ``names``)."""
     from stlqp.io.figures.common import save
     from stlqp.io.figures.sweep import robustness_histogram
 
@@ -488,6 +490,9 @@ def write_outputs(report: SweepReport, out_dir: str | Path) -> list[str]:
         report.satisfied,
         report.samples,
         (report.rate, report.rate_low, report.rate_high),
+        starts=[r.x0 for r in report.records] if report.records else None,
+        plane=plane,
+        names=names,
     )
     fig_path = save(fig, out_dir / "robustness_hist.png", dpi=130)
     return [str(path), str(fig_path)]

@@ -1,9 +1,11 @@
-"""``robustness_hist.png`` of ``stlqp sweep``: the robustness of every sampled start.
+"""``robustness_hist.png`` of ``stlqp sweep``: the robustness of every sampled start, and where they are.
 
-One bar chart of the robustness of the formula (on the exact sets) over the
+A bar chart of the robustness of the formula (on the exact sets) over the
 runs of a sweep, with the line at 0 (satisfied to its right) and the
-satisfaction rate with its 95 % interval in the title. ``stlqp.sweep`` passes
-the numbers in.
+satisfaction rate with its 95 % interval in the title; beside it, when the
+starts are given, a map of the sampled starts on two state coordinates
+coloured by their robustness (a region-of-satisfaction map: where the
+formula holds, where it fails). ``stlqp.sweep`` passes the numbers in.
 """
 
 from __future__ import annotations
@@ -36,7 +38,14 @@ def _histogram_bins(values: NDArray[np.float64]) -> list[float] | int:
 
 
 def robustness_histogram(
-    robustness: ArrayLike, spec: str, satisfied: int, samples: int, rate: tuple[float, float, float]
+    robustness: ArrayLike,
+    spec: str,
+    satisfied: int,
+    samples: int,
+    rate: tuple[float, float, float],
+    starts: ArrayLike | None = None,
+    plane: tuple[int, int] = (0, 1),
+    names: tuple[str, ...] = (),
 ) -> Figure:
     """Histogram of the robustness of every run of a sweep.
 
@@ -50,14 +59,25 @@ def robustness_histogram(
         Runs that satisfy the formula, and all runs.
     rate : (float, float, float)
         The satisfaction rate and the low and high ends of its 95 % interval.
+    starts : array_like, shape (samples, n), optional
+        The sampled initial states: drawn on the coordinates ``plane`` (``x`` against the
+        robustness for a 1-D state), coloured by robustness, satisfied ``o``, failed ``x``.
+    plane : (int, int)
+    names : tuple of str
+        The state names (axis labels).
 
     Returns
     -------
     Figure
     """
     rob = np.asarray(robustness, dtype=float)
-    fig = Figure(figsize=(8, 4.5), layout="constrained")
-    ax = fig.subplots()
+    X = None if starts is None else np.atleast_2d(np.asarray(starts, dtype=float))
+    fig = Figure(figsize=(14, 5) if X is not None else (8, 4.5), layout="constrained")
+    if X is not None:
+        ax, ax_map = fig.subplots(1, 2, width_ratios=(1.0, 1.1))
+        _start_map(ax_map, X, rob, plane, names)
+    else:
+        ax = fig.subplots()
     finite = rob[np.isfinite(rob)]
     ax.hist(finite, bins=_histogram_bins(finite), color="#4c72b0", alpha=0.85, edgecolor="white", linewidth=0.5)
     ax.axvline(0.0, color="#d62728", ls="--", label="robustness 0 (boundary)")
@@ -73,3 +93,38 @@ def robustness_histogram(
     ax.legend()
     ax.grid(alpha=0.3)
     return fig
+
+
+def _start_map(ax, X: NDArray[np.float64], rob: NDArray[np.float64], plane: tuple[int, int], names) -> None:
+    """The sampled starts coloured by robustness (diverging around 0), satisfied ``o``, failed ``x``."""
+    from matplotlib.colors import TwoSlopeNorm
+
+    finite = np.isfinite(rob)
+    shown = np.where(finite, rob, np.nan)
+    low = float(np.nanmin(shown)) if np.any(finite) else -1.0
+    high = float(np.nanmax(shown)) if np.any(finite) else 1.0
+    # red below 0 and green above it, each side over its own range (a margin of 0.05 is as green as it gets)
+    norm = TwoSlopeNorm(vcenter=0.0, vmin=min(low, -1e-9), vmax=max(high, 1e-9))
+    a, b = plane if X.shape[1] >= 2 else (0, 0)
+    xs = X[:, a]
+    ys = X[:, b] if X.shape[1] >= 2 else shown
+    ok = shown > 0.0
+    points = None
+    for mask, marker, label in ((ok, "o", "satisfied"), (~ok & finite, "x", "not satisfied")):
+        if np.any(mask):
+            points = ax.scatter(
+                xs[mask], ys[mask], c=shown[mask], cmap="RdYlGn", norm=norm, marker=marker, s=22, label=label
+            )
+    if np.any(~finite):
+        ax.scatter(xs[~finite], ys[~finite], color="k", marker="x", s=22, label="diverged")
+    if points is not None:
+        ax.figure.colorbar(points, ax=ax, label="robustness")
+    ax.set_xlabel(_name(names, a))
+    ax.set_ylabel(_name(names, b) if X.shape[1] >= 2 else "robustness")
+    ax.set_title("sampled starts, coloured by robustness", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def _name(names, i: int) -> str:
+    return names[i] if i < len(names) else f"x[{i}]"
