@@ -102,6 +102,15 @@ def _phase_conjuncts(phase: Phase, tasks: Sequence[Task]) -> tuple[dict[str, str
     return ({k: " & ".join(v) for k, v in keep.items()}, {k: " & ".join(v) for k, v in reach.items()})
 
 
+#: A depth beyond this is reported as unbounded (the search ran out to huge points of an unbounded set).
+UNBOUNDED_DEPTH = 1e12
+
+
+def _depth_text(depth: float) -> str:
+    """``0.422``, or ``unbounded`` for a set the search found arbitrarily deep points of (an obstacle's outside)."""
+    return "unbounded" if depth > UNBOUNDED_DEPTH else f"{depth:.3g}"
+
+
 def _intersection_check(
     label: str, subject: str, obj: str, plural: bool, sets: Sequence[Set], cache: dict, key
 ) -> Check:
@@ -115,17 +124,17 @@ def _intersection_check(
     gap = f"a gap of {2 * miss:.3g} between them" if len(sets) == 2 else f"no point within {miss:.3g} of all"
     if obj:
         if depth > 0:
-            msg = f"{label}: {subject} meets {obj}: common depth {depth:.3g}"
+            msg = f"{label}: {subject} meets {obj}: common depth {_depth_text(depth)}"
         else:
             msg = f"{label}: {subject} does not meet {obj}: {gap} (depth {depth:.3g})"
     elif plural:
         if depth > 0:
-            msg = f"{label}: {subject} have a common point: depth {depth:.3g}"
+            msg = f"{label}: {subject} have a common point: depth {_depth_text(depth)}"
         else:
             msg = f"{label}: {subject} have no common point: {gap} (depth {depth:.3g})"
     else:
         if depth > 0:
-            msg = f"{subject} is nonempty after tightening: depth {depth:.3g}"
+            msg = f"{subject} is nonempty after tightening: depth {_depth_text(depth)}"
         else:
             msg = f"{subject} is empty after tightening: its depth is {depth:.3g}"
     name = f"{label}: {subject}" + (f" with {obj}" if obj else "")
