@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
 from stlqp.control import formulations
+from stlqp.control.feasibility import polytope_vertices
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.highorder import (
     HighOrderError,
@@ -259,6 +260,8 @@ class Controller:
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
         self._plans = tuple(self._plan(p, *r) for p, r in zip(phases, rows))
+        self._vertices: tuple[NDArray[np.float64] | None] | None = None  # of the input polytope, on first use
+        self._keep_layouts: dict[int, QPLayout] = {}  # the formulation's QP for n keep rows (admissibility tests)
         self._min_norm_input = self._least_norm_input()
 
     def plan(self, k: int) -> PhasePlan:
@@ -457,7 +460,9 @@ class Controller:
         if not all(math.isfinite(v) for v in values):
             return False
         formulation = formulations.get(self.options.formulation)
-        layout = formulation.layout(self.input_limits, len(h), (), self.options)
+        layout = self._keep_layouts.get(len(h))
+        if layout is None:
+            layout = self._keep_layouts[len(h)] = formulation.layout(self.input_limits, len(h), (), self.options)
         entries = formulation.rows(FLOAT_OPS, h, lf, lg, layout, (), self.options)
         A, upper = layout.A.copy(), layout.bupper.copy()
         for i, c, value in entries.matrix:
@@ -466,6 +471,12 @@ class Controller:
             upper[layout.n_var + i] = value
         nv = layout.n_var
         rows_upper, rows_lower = upper[nv:], layout.blower[nv:]
+        if self._vertices is None:
+            self._vertices = (polytope_vertices(self.input_limits),)
+        vertices = self._vertices[0]
+        if len(h) == 1 and nv == self.system.input_dim and vertices is not None:
+            # one row a.v <= b over a bounded polytope (the decision is the input): min over its vertices
+            return bool(float((vertices @ A[0, :nv]).min()) <= rows_upper[0])
         finite_up, finite_low = rows_upper < INF, rows_lower > -INF
         bounds = [
             (None if lo <= -INF else lo, None if hi >= INF else hi) for lo, hi in zip(layout.blower[:nv], upper[:nv])

@@ -267,10 +267,9 @@ def relative_degrees(phases: Sequence[Phase], system: ControlAffine) -> tuple[tu
     """
     seen: dict[str, RelativeDegree] = {}
     for phase in phases:
-        for task in phase.keep:
-            seen.setdefault(task.label, relative_degree(task.region, system))
-        for reach in phase.reach:
-            seen.setdefault(reach.label, relative_degree(reach.target, system))
+        for label, region in [(t.label, t.region) for t in phase.keep] + [(t.label, t.target) for t in phase.reach]:
+            if label not in seen:  # once per task (setdefault would compute it again for every phase)
+                seen[label] = relative_degree(region, system)
     return tuple(seen.items())
 
 
