@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,7 +43,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, lie_values, task_values
-from stlqp.core.kernel import FLOAT_OPS
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
@@ -429,25 +429,58 @@ class Controller:
         sets = [plan.sets[j] for j in rows_of]
         orders = [plan.rows.order(j) for j in rows_of]
         gains = HighOrderGains(self.options.first_gain)
-        inside = 0
-        unheld: list[tuple[float, list[float]]] = []
-        for x in sample_states(sets[0], self.system.state_dim, count=count, seed=seed).tolist():
-            values = lie_values(FLOAT_OPS, sets, self.system, x, orders)
+        X = sample_states(sets[0], self.system.state_dim, count=count, seed=seed)
+        with np.errstate(all="ignore"):  # all samples at once, with the kernel's array evaluator
+            values = lie_values(ARRAY_OPS, sets, self.system, [X[:, c] for c in range(X.shape[1])], orders)
             rows = [
                 composite(values.h[k], values.lf[k], values.lg[k], values.lf2[k], values.lglf[k] or [], gains)
                 if orders[k] == 2
                 else (values.h[k], values.lf[k], values.lg[k])
                 for k in range(len(sets))
             ]
-            if not all(math.isfinite(v) for v in values.checked()):
-                continue  # the model or a set is undefined there: the run reports it where it happens
-            if any(not (h_k <= 0.0 and psi <= 0.0) for h_k, (psi, _, _) in zip(values.h, rows)):
-                continue
-            inside += 1
-            if not self._admissible([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]):
-                unheld.append((max(psi for psi, _, _ in rows), x))
-        example = max(unheld)[1] if unheld else None
-        return HoldSample(label, inside, len(unheld), None if example is None else tuple(example), max(orders))
+            n = X.shape[0]
+            finite = np.logical_and.reduce([np.broadcast_to(np.isfinite(v), (n,)) for v in values.checked()])
+            inside = finite & np.logical_and.reduce(
+                [np.broadcast_to((h_k <= 0.0) & (psi <= 0.0), (n,)) for h_k, (psi, _, _) in zip(values.h, rows)]
+            )
+        held = self._admissible_batch(rows, inside)
+        unheld = np.flatnonzero(inside & ~held)
+        example = None
+        if unheld.size:  # the one closest to the boundary psi1 = 0
+            psi_max = np.max([np.broadcast_to(psi, (n,)) for psi, _, _ in rows], axis=0)
+            example = tuple(X[unheld[np.argmax(psi_max[unheld])]].tolist())
+        return HoldSample(label, int(inside.sum()), int(unheld.size), example, max(orders))
+
+    def _admissible_batch(self, rows: Sequence[tuple[Any, Any, Sequence[Any]]], inside: NDArray[np.bool_]) -> NDArray:
+        """The admissibility test of ``_admissible`` at every sample of ``inside``:
+        vectorised (a minimum over the input polytope's vertices) for one row, else one LP per sample."""
+        n = inside.shape[0]
+        out = np.ones(n, dtype=bool)
+        index = np.flatnonzero(inside)
+        if not index.size:
+            return out
+        if self._vertices is None:
+            self._vertices = (polytope_vertices(self.input_limits),)
+        vertices = self._vertices[0]
+        formulation = formulations.get(self.options.formulation)
+        layout = self._keep_layouts.get(len(rows))
+        if layout is None:
+            layout = self._keep_layouts[len(rows)] = formulation.layout(self.input_limits, len(rows), (), self.options)
+        m = self.system.input_dim
+        if len(rows) == 1 and layout.n_var == m and vertices is not None:
+            psi, lf, lg = rows[0]
+            entries = formulation.rows(ARRAY_OPS, [psi], [lf], [lg], layout, (), self.options)
+            a = np.zeros((m, n))
+            for _, c, value in entries.matrix:
+                a[c] = np.broadcast_to(value, (n,))
+            upper = np.broadcast_to(dict(entries.upper)[0], (n,))
+            out[index] = (vertices @ a[:, index]).min(axis=0) <= upper[index]
+            return out
+        for s in index.tolist():  # several rows (a polytope's facets) or extra decision variables: an LP each
+            per = [tuple(float(np.broadcast_to(v, (n,))[s]) for v in (psi, lf)) for psi, lf, _ in rows]
+            lgs = [[float(np.broadcast_to(v, (n,))[s]) for v in lg] for _, _, lg in rows]
+            out[s] = self._admissible([p[0] for p in per], [p[1] for p in per], lgs)
+        return out
 
     def _admissible(self, h: Sequence[float], lf: Sequence[float], lg: Sequence[Sequence[float]]) -> bool:
         """Some decision of the formulation's QP satisfies its keep rows for ``(h, L_f h, L_g h)``
