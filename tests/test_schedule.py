@@ -207,14 +207,11 @@ def test_describe_mentions_phases_and_gains():
         ("G[0,5] A & G[0,5] F[0,1] A", "G[0,5] F[0,1] A"),
         ("F[0,5] G[0,1] A", "F[0,5] G[0,1] A"),
         ("!G[0,5] A & F[0,2] B", "!G[0,5] A"),
-        ("G[0,5] !A", "G[0,5] !A"),
         ("F[0,2] B & A U[0,5] B", "A U[0,5] B"),
-        ("true & F[0,2] B", "true"),
         ("G[0,5] A & A", "A"),
+        ("G[0,5] !(A & B)", "G[0,5] !(A & B)"),
         ("G[0,5] A | F[0,5] B", "G[0,5] A | F[0,5] B"),
-        ("G[0,5] (A & B)", "G[0,5] (A & B)"),
         ("F[0,inf) A", "F[0,inf) A"),
-        ("G[0,5] true", "G[0,5] true"),
     ],
 )
 def test_fragment_errors_name_the_conjunct(formula, offending):
@@ -229,6 +226,22 @@ def test_fragment_errors_name_the_conjunct(formula, offending):
     # the same from a parsed formula
     with pytest.raises(FragmentError):
         build_schedule(parse(formula), sets, OPT)
+
+
+@pytest.mark.parametrize(
+    "formula, tasks",
+    [
+        ("G[0,5] !A", ["G[0,5] not_A"]),
+        ("true & F[0,2] B", ["F[0,2] B"]),
+        ("G[0,5] (A & B)", ["G[0,5] A", "G[0,5] B"]),
+        ("F[0,5] (A & B)", ["F[0,5] A_and_B"]),
+    ],
+)
+def test_what_the_rewrites_bring_into_the_fragment(formula, tasks):
+    # refused before (stlqp.logic.rewrite; tests/test_rewrite.py)
+    sets = {"A": Ball([0, 0], 1), "B": Ball([0.5, 0], 2)}
+    schedule = build_schedule(formula, sets, OPT)
+    assert [t.text for t in schedule.tasks] == tasks
 
 
 def test_unknown_set_names_the_predicate_and_the_known_sets():

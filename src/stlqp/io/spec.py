@@ -47,6 +47,7 @@ from stlqp.core.errors import SpecError
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
 from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
 from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
+from stlqp.logic.rewrite import rewrite
 from stlqp.logic.schedule import FragmentError, Task, UnknownSetError, fragment_tasks
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
@@ -301,7 +302,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     system, state_names, input_names = _system(r, r.table(data["system"], "system"))
     input_limits, input_box = _input_limits(r, data.get("input_limits"), system.input_dim, input_names)
     sets = read_sets(r, r.table(data["sets"], "sets"), state_names)
-    formula, formula_text = _formula(r, r.table(data["spec"], "spec"), sets)
+    formula, formula_text, sets = _formula(r, r.table(data["spec"], "spec"), sets)
     options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names)
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
@@ -466,7 +467,7 @@ def _input_rows(r: Reader, raw_A: object, raw_b: object, m: int, input_names: tu
 # --------------------------------------------------------------------------
 
 
-def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, str]:
+def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, str, dict[str, Set]]:
     r.keys(table, "spec", ("formula",), ("formula",))
     text = r.string(table["formula"], "spec.formula")
     try:
@@ -477,6 +478,7 @@ def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, 
         r.fail("spec.formula", "nested too deeply")
     except (TypeError, ValueError) as exc:
         r.fail("spec.formula", str(exc))
+    formula, sets = rewrite(formula, sets)  # exact: G over &, F over a conjunction of sets, !P, true
     try:
         tasks = fragment_tasks(formula, sets)
     except UnknownSetError as exc:
@@ -485,7 +487,7 @@ def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, 
     except FragmentError as exc:
         r.fail("spec.formula", str(exc))
     _check_smooth(r, tasks, sets)
-    return formula, text
+    return formula, text, sets
 
 
 def _check_smooth(r: Reader, tasks: Sequence[Task], sets: Mapping[str, Set]) -> None:

@@ -62,7 +62,10 @@ MAX_TIME = 1e9
 
 
 #: What every fragment error says the fragment is.
-FRAGMENT_TEXT = "only G[a,b] NAME and F[a,b] NAME over set names are supported, joined by '&'"
+FRAGMENT_TEXT = (
+    "only G[a,b] NAME and F[a,b] NAME over set names are supported, joined by '&' "
+    "(also G over '&', F over '&' of sets, !NAME and true)"
+)
 
 
 class FragmentError(ValueError):
@@ -171,11 +174,11 @@ def _hint(c: Formula) -> str:
         if isinstance(child, (Always, Eventually, Until)):
             return f"nested temporal operators: {op} over another temporal formula"
         if isinstance(child, And):
-            return f"{op} over a conjunction: write one {op} per set"
+            return f"{op} over a conjunction of formulas that are not sets or negated sets"
         if isinstance(child, Or):
             return "disjunction '|' inside a task"
         if isinstance(child, Not):
-            return "negation '!' inside a task: use the complement set (outside = NAME)"
+            return "negation '!' of a compound formula inside a task (a negated set, !NAME, is taken)"
         if isinstance(child, Literal):
             return f"{op} over the constant '{child}'"
         return f"{op} over a compound formula"

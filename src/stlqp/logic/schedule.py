@@ -45,7 +45,9 @@ from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import FRAGMENT_TEXT as FRAGMENT_TEXT
 from stlqp.logic.fragment import MAX_TIME as MAX_TIME
 from stlqp.logic.fragment import FragmentError, Task, UnknownSetError, fragment_tasks, interval_breakpoints
+from stlqp.logic.rewrite import rewrite
 from stlqp.logic.stl_formula import Formula
+from stlqp.logic.stl_parse import as_formula
 from stlqp.sets.base import Set, Tightened
 
 __all__ = [
@@ -350,6 +352,8 @@ def build_schedule(
         raise ValueError(f"margin must be a finite number >= 0, got {margin}")
     if not isinstance(sets, Mapping):
         raise TypeError(f"sets must be a mapping name -> Set, got {type(sets).__name__}")
+    # exact rewrites first (G over &, F over a conjunction of sets, !P, true: stlqp.logic.rewrite)
+    formula, sets = rewrite(as_formula(formula), sets)
     tasks = fragment_tasks(formula, sets)
     used = []
     for t in tasks:

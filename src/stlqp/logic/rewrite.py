@@ -1,0 +1,96 @@
+"""Exact rewrites that bring more formulas into the synthesis fragment: G over a conjunction, F over a
+conjunction of predicates, negated predicates, ``true``.
+
+The controller takes a conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME``
+([`stlqp.logic.fragment`][stlqp.logic.fragment]). [`rewrite`][stlqp.logic.rewrite.rewrite] turns
+
+* ``G[a,b] (phi & psi)`` into ``G[a,b] phi & G[a,b] psi`` (``G`` distributes over ``&``);
+* ``F[a,b] (P1 & P2 & ...)`` over predicates (or negated predicates) into ``F[a,b]`` of one new
+  set, the intersection ``P1_and_P2``: at some time in ``[a, b]`` all hold iff the state is in
+  the intersection then;
+* ``!P`` under ``G`` or ``F`` into the new set ``not_P``, the closure of the complement of ``P``;
+* ``true`` (alone, or as a part of a conjunction) into nothing.
+
+Every rule keeps the robustness exactly (min over time of mins is the min of mins;
+``min(rho_A, rho_B) = -max(h_A, h_B)``, the intersection's ``h``; ``rho(!P) = h_P``, the
+complement's ``-h``), so verifying the rewritten formula is verifying the original, and a
+schedule for it satisfies the original (``docs/method.md``, Rewrites). ``false`` is left as it
+is (refused by the fragment: nothing satisfies it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Literal, Not, Predicate, conjuncts
+from stlqp.sets.base import Complement, Set
+from stlqp.sets.nonsmooth import Intersection
+
+__all__ = ["rewrite"]
+
+
+def rewrite(formula: Formula, sets: Mapping[str, Set]) -> tuple[Formula, dict[str, Set]]:
+    """The rewritten formula and the sets with the new ones (module docstring).
+
+    Names of new sets: ``not_P`` for the outside of ``P``, ``A_and_B`` for an
+    intersection (with a suffix ``_2``, ``_3``, ... when the spec already has
+    that name for another set). A formula the rules do not change is returned as it is.
+    """
+    out_sets = dict(sets)
+    parts: list[Formula] = []
+    for part in conjuncts(formula):
+        parts.extend(_conjunct(part, out_sets))
+    if not parts:
+        return Literal(True), out_sets
+    if len(parts) == len(conjuncts(formula)) and all(a is b for a, b in zip(parts, conjuncts(formula))):
+        return formula, out_sets
+    return (parts[0] if len(parts) == 1 else And(*parts)), out_sets
+
+
+def _conjunct(part: Formula, sets: dict[str, Set]) -> list[Formula]:
+    """One top-level conjunct as fragment conjuncts (itself when no rule applies)."""
+    if isinstance(part, Literal) and part.value:
+        return []
+    if isinstance(part, Always):
+        children = [c for c in conjuncts(part.child) if not (isinstance(c, Literal) and c.value)]
+        if not children:
+            return []
+        if len(children) == 1 and children[0] is part.child:
+            named = _named(part.child, sets)
+            return [part if named is part.child else Always(part.interval, named)]
+        out: list[Formula] = []
+        for child in children:
+            out.extend(_conjunct(Always(part.interval, child), sets))
+        return out
+    if isinstance(part, Eventually):
+        children = [c for c in conjuncts(part.child) if not (isinstance(c, Literal) and c.value)]
+        if not children:
+            return []
+        names = [_named(c, sets) for c in children]
+        if not all(isinstance(n, Predicate) for n in names):
+            return [part]  # not predicates: the fragment says why
+        if len(names) == 1:
+            return [part if names[0] is part.child else Eventually(part.interval, names[0])]
+        preds = [n for n in names if isinstance(n, Predicate)]
+        if any(p.name not in sets for p in preds):
+            return [part]  # an unknown name: the fragment says which
+        name = _fresh("_and_".join(p.name for p in preds), Intersection(tuple(sets[p.name] for p in preds)), sets)
+        return [Eventually(part.interval, Predicate(name))]
+    return [part]
+
+
+def _named(f: Formula, sets: dict[str, Set]) -> Formula:
+    """A predicate, or a negated known predicate as the predicate of its outside; anything else as it is."""
+    if isinstance(f, Not) and isinstance(f.child, Predicate) and f.child.name in sets:
+        return Predicate(_fresh(f"not_{f.child.name}", Complement(sets[f.child.name]), sets))
+    return f
+
+
+def _fresh(base: str, region: Set, sets: dict[str, Set]) -> str:
+    """A name for ``region``: ``base``, unless the spec uses it for another set (then ``base_2``, ...)."""
+    name, k = base, 1
+    while name in sets and sets[name] != region:
+        k += 1
+        name = f"{base}_{k}"
+    sets[name] = region
+    return name
