@@ -379,7 +379,7 @@ def test_solver_certificate_detects_a_perturbed_answer():
     Ac, bc = batch._shared_rows(layout)
     res = batchqp.solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc)
     assert res.ok.all()
-    P = batchqp._scale(batchqp.prepare_structure(layout.H, layout.cost, Ac, bc, layout.n_task_rows), rows.A, rows.b)
+    P = batchqp.scale_rows(batchqp.prepare_structure(layout.H, layout.cost, Ac, bc, layout.n_task_rows), rows.A, rows.b)
     for s in range(X.shape[0]):
         W = res.active[:, s : s + 1].copy()
         assert (W >= 0).sum() >= 2

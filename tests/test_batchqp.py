@@ -413,7 +413,7 @@ def certified_batch(seed, N=40, n_var=3, n_rows=5):
     args = one_sided(H, c, A, bu, bl)
     res = solve_rows(*args)
     shared = prepare_structure(args[0], args[1], args[4], args[5], args[2].shape[0])
-    return args, res, batchqp._scale(shared, args[2], args[3])
+    return args, res, batchqp.scale_rows(shared, args[2], args[3])
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -441,7 +441,7 @@ def test_certificate_rejects_a_wrong_active_set(seed):
         for r in range(P.shared.q):
             if free.size == 0 or r in W[:, 0]:
                 continue
-            g, b = batchqp._rows_of(P.shared, np.array([r]), one.G, one.b)
+            g, b = batchqp.rows_of(P.shared, np.array([r]), one.G, one.b)
             slack = b[0] - g[:, 0] @ (np.linalg.cholesky(args[0]).T @ res.z[s])
             if np.isfinite(slack) and slack > 1e-6 * (1 + abs(b[0])):
                 Wa = W.copy()

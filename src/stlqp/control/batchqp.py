@@ -18,45 +18,38 @@ Goldfarb-Idnani dual active-set search. States without a certificate
 (infeasible, degenerate or ill-conditioned active rows, step cap) come back
 with ``ok`` False, for the caller to solve another way.
 
+This module holds the certificate, the candidate active sets and the
+entry points; the shared structure in scaled variables is
+[`stlqp.control.batchqp_structure`][stlqp.control.batchqp_structure], the search
+[`stlqp.control.batchqp_search`][stlqp.control.batchqp_search].
 Entry points: [`solve_qp_batch`][stlqp.control.batchqp.solve_qp_batch] (daqp's conventions) and
 [`solve_rows`][stlqp.control.batchqp.solve_rows] (one-sided rows;
-[`prepare_structure`][stlqp.control.batchqp.prepare_structure] builds the shared part once). Why a certified answer is
+[`prepare_structure`][stlqp.control.batchqp_structure.prepare_structure] builds the shared part once). Why a certified answer is
 the optimum, the search, the tolerances: ``docs/batch-solver.md``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.control.batchqp_search import active_set_search
+from stlqp.control.batchqp_structure import CONDITION_LIMIT as CONDITION_LIMIT
+from stlqp.control.batchqp_structure import DEPENDENCE_TOLERANCE as DEPENDENCE_TOLERANCE
+from stlqp.control.batchqp_structure import DUAL_TOLERANCE as DUAL_TOLERANCE
+from stlqp.control.batchqp_structure import PIVOT_TOLERANCE as PIVOT_TOLERANCE
+from stlqp.control.batchqp_structure import PRIMAL_TOLERANCE as PRIMAL_TOLERANCE
+from stlqp.control.batchqp_structure import (
+    SharedStructure,
+    StateRows,
+    prepare_structure,
+    rows_of,
+    scale_rows,
+)
 from stlqp.control.qp import INF
-
-#: A row ``g.y <= b`` (scaled variables) holds when ``g.y - b <= PRIMAL_TOLERANCE * (1 + |b| + |g|_1 |y|_inf)``.
-PRIMAL_TOLERANCE = 1e-9
-
-
-#: A multiplier is dual feasible when ``lam >= -DUAL_TOLERANCE * (1 + max |lam|)``.
-DUAL_TOLERANCE = 1e-12
-
-
-#: The search adds a row to its active set only when the row's squared norm after projection on
-#: the active rows exceeds this fraction of its squared norm (else: dependent on them).
-DEPENDENCE_TOLERANCE = 1e-10
-
-
-#: Smallest relative pivot of the search's Gram matrix of active rows (else: singular, not certified).
-PIVOT_TOLERANCE = 1e-13
-
-
-#: An active set is only certified when each of its rows keeps at least this fraction of its
-#: norm after projection on the rows before it in the factorisation (shared rows first;
-#: cond ~ 1 / CONDITION_LIMIT). Worse conditioned QPs (a slack column -h with h ~ 1e-5 while
-#: the slack is used, nearly parallel rows) are left uncertified, for the caller's own solver.
-CONDITION_LIMIT = 1e-4
 
 
 class BatchQPSolution(NamedTuple):
@@ -94,225 +87,7 @@ class Certified(NamedTuple):
     searched: int  # states that needed the active-set search (not settled by a candidate)
 
 
-def _spd_solve(
-    S: NDArray[np.float64], rhs: NDArray[np.float64], M: int
-) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Solve ``S x = rhs`` for a batch of small symmetric positive definite matrices.
-
-    ``S[i][j]`` (``j <= i`` used) and ``rhs[i]`` are arrays of shape ``(M,)``
-    (or broadcastable to it): one matrix per column. LDL' without pivoting,
-    looping over the few rows in Python and over the batch in NumPy on
-    contiguous rows. Returns the solution ``(K, M)`` and the mask of matrices
-    whose pivots all exceed ``PIVOT_TOLERANCE`` times their diagonal entry;
-    the others are singular to working precision, their solution meaningless.
-    """
-    K = len(rhs)
-    ok = np.ones(M, dtype=bool)
-    L: list[list[Any]] = [[None] * K for _ in range(K)]  # (M,) arrays below the diagonal, set before they are read
-    D: list[NDArray[np.float64]] = []
-    for j in range(K):
-        d = S[j][j]
-        for k in range(j):
-            d = d - L[j][k] * L[j][k] * D[k]
-        good = d > PIVOT_TOLERANCE * S[j][j]  # S[j][j] = |n_j|^2 >= 0
-        if not np.all(good):
-            ok &= good
-            d = np.where(good, d, 1.0)
-        D.append(d)
-        for i in range(j + 1, K):
-            s = S[i][j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * D[k]
-            L[i][j] = s / d
-    y: list[NDArray[np.float64]] = []
-    for i in range(K):
-        v = rhs[i]
-        for k in range(i):
-            v = v - L[i][k] * y[k]
-        y.append(v)
-    x = np.empty((K, M))
-    for i in reversed(range(K)):
-        v = y[i] / D[i]
-        for k in range(i + 1, K):
-            v = v - L[k][i] * x[k]
-        x[i] = v
-    return x, ok
-
-
-def _first(mask: NDArray[np.bool_]) -> NDArray[np.intp]:
-    """Index of the first True along axis 0 of a small ``(K, M)`` mask (``K`` if none)."""
-    K = mask.shape[0]
-    out = np.full(mask.shape[1], K, dtype=np.intp)
-    for k in reversed(range(K)):
-        out = np.where(mask[k], k, out)
-    return out
-
-
-@dataclass(frozen=True)
-class SharedStructure:
-    """The state-independent part of a batch of QPs, in the scaled variables ``y = R z`` (``H = R'R``).
-
-    The cost is ``1/2 |y - y0|^2``. Rows ``0..qv-1`` depend on the state;
-    rows ``qv..q-1`` are shared: ``Gc`` (qc, n_var), ``bc`` (qc,). ``table``
-    and ``btab`` hold the shared rows by row index (zeros for the others,
-    and for the index ``q``, used for empty slots); ``sparse`` lists the
-    nonzeros ``(a, g_a)`` of each shared row; ``coordinate`` lists shared
-    rows ``+-e_i . z <= b`` (simple bounds) as ``(row, i, sign)``; ``start``
-    is the first active set of the search ``(y, slots, rows, lam, Gram)``.
-    """
-
-    Rinv: NDArray[np.float64]
-    rdiag: NDArray[np.float64] | None  # diagonal of Rinv when H is diagonal
-    y0: NDArray[np.float64]
-    Gc: NDArray[np.float64]
-    bc: NDArray[np.float64]
-    table: NDArray[np.float64]
-    btab: NDArray[np.float64]
-    coordinate: tuple[tuple[int, int, float], ...]
-    start: tuple[NDArray, NDArray, NDArray, NDArray, NDArray]
-    sparse: tuple[tuple[tuple[int, float], ...], ...]
-    qv: int
-    cut: tuple[float, ...]  # per shared row: b + PRIMAL_TOLERANCE (1 + |b|)
-    absrow: tuple[float, ...]  # per shared row: PRIMAL_TOLERANCE |g|_1
-
-    @property
-    def q(self) -> int:
-        return int(self.btab.shape[0]) - 1
-
-    @property
-    def nv(self) -> int:
-        return int(self.y0.shape[0])
-
-    def shared_dot(self, ci: int, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``g . y`` for shared row ``ci`` (counted among the shared rows) and ``y`` (nv, M)."""
-        terms = self.sparse[ci]
-        if not terms:
-            return np.zeros(y.shape[1])
-        a, g = terms[0]
-        v = g * y[a]
-        for a, g in terms[1:]:
-            v = v + g * y[a]
-        return v
-
-
-class _StateRows(NamedTuple):
-    """The state rows of a batch in the scaled variables, batch axis last."""
-
-    G: NDArray[np.float64]  # (qv, nv, M)
-    b: NDArray[np.float64]  # (qv, M)
-    cut: NDArray[np.float64]  # (qv, M): b + PRIMAL_TOLERANCE (1 + |b|)
-    absrow: NDArray[np.float64]  # (qv, M): PRIMAL_TOLERANCE |g|_1
-
-    def take(self, idx: NDArray[np.intp]) -> _StateRows:
-        """The states ``idx``."""
-        return _StateRows(*(np.take(a, idx, axis=-1) for a in self))
-
-
-@dataclass(frozen=True)
-class _ScaledRows:
-    """A batch of QPs: the shared part and the state rows ``rows`` (all states)."""
-
-    shared: SharedStructure
-    rows: _StateRows
-
-
-def prepare_structure(
-    H: NDArray[np.float64], c: NDArray[np.float64], Ac: NDArray[np.float64], bc: NDArray[np.float64], qv: int
-) -> SharedStructure:
-    """[`SharedStructure`][stlqp.control.batchqp.SharedStructure] of ``min 1/2 z'Hz + c'z`` with shared rows
-    ``Ac z <= bc`` after ``qv`` state rows."""
-    nv = H.shape[0]
-    qc = Ac.shape[0]
-    hd = np.diag(H).copy()
-    diagonal = not np.any(H - np.diag(hd))
-    Rinv = np.diag(1.0 / np.sqrt(hd)) if diagonal else np.linalg.inv(np.linalg.cholesky(H).T)
-    Gc = Ac @ Rinv
-    y0 = -(Rinv.T @ c)
-    table = np.zeros((nv, qv + qc + 1))  # the last column: a zero row (empty slots)
-    table[:, qv : qv + qc] = Gc.T
-    btab = np.zeros(qv + qc + 1)
-    btab[qv : qv + qc] = bc
-    coordinate = []
-    for ci in range(qc):
-        nz = np.flatnonzero(Ac[ci])
-        if nz.size == 1 and abs(Ac[ci, nz[0]]) == 1.0 and np.isfinite(bc[ci]):
-            coordinate.append((qv + ci, int(nz[0]), float(Ac[ci, nz[0]])))
-    start = _start(y0, -c / hd if diagonal else None, hd, coordinate, table, btab)
-    sparse = tuple(tuple((int(a), float(row[a])) for a in np.flatnonzero(row)) for row in Gc)
-    bc = np.asarray(bc, dtype=float)
-    cut = tuple((bc + PRIMAL_TOLERANCE * (1.0 + np.abs(bc))).tolist())
-    absrow = tuple((PRIMAL_TOLERANCE * np.abs(Gc).sum(axis=1)).tolist())
-    return SharedStructure(
-        Rinv,
-        np.diag(Rinv).copy() if diagonal else None,
-        y0,
-        Gc,
-        bc,
-        table,
-        btab,
-        tuple(coordinate),
-        start,
-        sparse,
-        qv,
-        cut,
-        absrow,
-    )
-
-
-def _start(y0, z0, hd, coordinate, table, btab) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
-    """The search's first active set ``(y, slots, rows, lam, Gram)``, shared by all states.
-
-    ``y0`` (the unconstrained minimiser), and with a diagonal ``H`` (``z0 =
-    -c / diag(H)``, else None) its clipping to the simple bounds (the
-    ``coordinate`` rows it violates): a KKT point of that active set with
-    multipliers ``>= 0``, as Goldfarb-Idnani needs.
-    """
-    K = nv = y0.shape[0]
-    y_s = y0.copy()
-    slot_s = np.full(K, -1, dtype=np.intp)
-    Ns_s = np.zeros((K, nv))
-    lam_s = np.zeros(K)
-    if z0 is not None:
-        for row, i, sign in coordinate:
-            if sign * z0[i] > btab[row] and slot_s[i] < 0:
-                bound = sign * btab[row]
-                slot_s[i] = row
-                Ns_s[i] = table[:, row]
-                lam_s[i] = hd[i] * abs(z0[i] - bound)
-                y_s[i] = bound * math.sqrt(hd[i])
-    S_s = Ns_s @ Ns_s.T + np.diag((slot_s < 0).astype(float))
-    return y_s, slot_s, Ns_s, lam_s, S_s
-
-
-def _scale(shared: SharedStructure, Av: NDArray[np.float64], bv: NDArray[np.float64]) -> _ScaledRows:
-    """The state rows ``Av`` (qv, n_var, N) in the scaled variables, with the shared part."""
-    if shared.rdiag is not None:
-        Gv = Av * shared.rdiag[None, :, None]
-    else:
-        Gv = np.ascontiguousarray(np.einsum("qjm,ji->qim", Av, shared.Rinv))
-    cut = bv + PRIMAL_TOLERANCE * (1.0 + np.abs(bv))
-    absrow = np.abs(Gv).sum(axis=1)
-    absrow *= PRIMAL_TOLERANCE
-    return _ScaledRows(shared, _StateRows(Gv, bv, cut, absrow))
-
-
-def _rows_of(P: SharedStructure, rows: NDArray[np.intp], Gs: NDArray, bs: NDArray) -> tuple[NDArray, NDArray]:
-    """Row ``rows[s]`` of each state ``s`` (state rows ``Gs`` (qv, nv, M), ``bs`` (qv, M)): ``(nv, M)`` and its bound ``(M,)``."""
-    nv = P.nv
-    g = np.empty((nv, rows.shape[0]))
-    for a in range(nv):
-        g[a] = P.table[a][rows]
-    bb = P.btab[rows]
-    for i in range(P.qv):
-        w = np.flatnonzero(rows == i)
-        if w.size:
-            for a in range(nv):
-                g[a][w] = Gs[i, a][w]
-            bb[w] = bs[i][w]
-    return g, bb
-
-
-def _primal_ok(P: SharedStructure, S: _StateRows, y: NDArray) -> NDArray[np.bool_]:
+def _primal_ok(P: SharedStructure, S: StateRows, y: NDArray) -> NDArray[np.bool_]:
     """Every row holds at ``y``: ``g.y - b <= PRIMAL_TOLERANCE (1 + |b| + |g|_1 |y|_inf)``."""
     ymax = np.abs(y).max(axis=0)
     ok = np.ones(y.shape[1], dtype=bool)
@@ -331,7 +106,7 @@ def _primal_ok(P: SharedStructure, S: _StateRows, y: NDArray) -> NDArray[np.bool
     return ok
 
 
-def _finish(P: SharedStructure, W, y: NDArray, lw: NDArray, pivots_ok, S: _StateRows):
+def _finish(P: SharedStructure, W, y: NDArray, lw: NDArray, pivots_ok, S: StateRows):
     """Certificate checks and ``z`` for the active sets ``W``: ``(good, z, lam)``.
 
     ``W`` is ``(K, M)`` per state, or one tuple of rows shared by all states.
@@ -455,7 +230,7 @@ def _solve_factored(Q: list[list], R: list[list], order: list[int], bb: list, y0
     return y, lam
 
 
-def _certify(P: SharedStructure, W: NDArray[np.intp], S: _StateRows):
+def _certify(P: SharedStructure, W: NDArray[np.intp], S: StateRows):
     """(y, lam) recomputed from each state's active set ``W`` (K, M; -1 empty), certificate checked."""
     K, M = W.shape
     nv = P.nv
@@ -463,13 +238,13 @@ def _certify(P: SharedStructure, W: NDArray[np.intp], S: _StateRows):
     Nw = np.empty((K, nv, M))
     bw = np.empty((K, M))
     for k in range(K):
-        Nw[k], bw[k] = _rows_of(P, np.where(empty[k], P.q, W[k]), S.G, S.b)  # empty: the zero row
+        Nw[k], bw[k] = rows_of(P, np.where(empty[k], P.q, W[k]), S.G, S.b)  # empty: the zero row
     y, lw, independent = _project([Nw[k] for k in range(K)], [bw[k] for k in range(K)], P.y0, M)
     lw[empty] = 0.0
     return _finish(P, W, y, lw, independent, S)
 
 
-def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: _StateRows):
+def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: StateRows):
     """`_certify` with the same active set ``rows`` for every state (dense: no gathers)."""
     M = S.b.shape[1]
     qv, K = P.qv, P.nv
@@ -483,243 +258,6 @@ def _certify_fixed(P: SharedStructure, rows: tuple[int, ...], S: _StateRows):
     W = np.full((K, M), -1, dtype=np.intp)
     W[:k] = np.array(rows, dtype=np.intp)[:, None]
     return good, z, lw, W
-
-
-@dataclass(eq=False)
-class _Search:
-    """The states of a running `_search`, one column each (batch axis last).
-
-    Finished columns stay (``alive`` False) until `compact` takes them out.
-    """
-
-    run: NDArray[np.intp]  # (M,) each column's index among the states searched
-    G: NDArray[np.float64]  # (qv, nv, M) state rows
-    b: NDArray[np.float64]  # (qv, M) their bounds
-    cut: NDArray[np.float64]  # (qv, M) b + PRIMAL_TOLERANCE (1 + |b|)
-    y: NDArray[np.float64]  # (nv, M) current point, scaled variables
-    slot: NDArray[np.intp]  # (K, M) active row per slot, -1 for an empty slot
-    Ns: NDArray[np.float64]  # (K, nv, M) the active rows (zero in empty slots)
-    lam: NDArray[np.float64]  # (K, M) their multipliers
-    S: NDArray[np.float64]  # (K, K, M) Gram matrix of the active rows (1 on the diagonal of empty slots)
-    alive: NDArray[np.bool_]  # (M,) still searching
-    p: NDArray[np.intp]  # (M,) row being added, -1: choose one
-    t_add: NDArray[np.float64]  # (M,) its multiplier so far
-
-    @classmethod
-    def start(cls, P: SharedStructure, rows: _StateRows) -> _Search:
-        """Every state at the shared first active set ``P.start``."""
-        M = rows.b.shape[1]
-        y_s, slot_s, Ns_s, lam_s, S_s = P.start
-        return cls(
-            np.arange(M),
-            rows.G,
-            rows.b,
-            rows.cut,
-            np.repeat(y_s[:, None], M, axis=1),
-            np.repeat(slot_s[:, None], M, axis=1),
-            np.repeat(Ns_s[:, :, None], M, axis=2),
-            np.repeat(lam_s[:, None], M, axis=1),
-            np.repeat(S_s[:, :, None], M, axis=2),
-            np.ones(M, dtype=bool),
-            np.full(M, -1, dtype=np.intp),
-            np.zeros(M),
-        )
-
-    def compact(self) -> None:
-        """Take the finished columns out of every array."""
-        keep = np.flatnonzero(self.alive)
-        for name in ("run", "G", "b", "cut", "y", "slot", "Ns", "lam", "S", "p", "t_add", "alive"):
-            setattr(self, name, np.take(getattr(self, name), keep, axis=-1))
-
-
-def _search(P: SharedStructure, rows: _StateRows, max_iter: int) -> tuple[NDArray[np.bool_], NDArray[np.intp], int]:
-    """Goldfarb-Idnani dual active-set search over a batch of states (their ``rows``).
-
-    Returns ``found`` (M,) -- a primal feasible, dual feasible active set was
-    reached -- the active sets ``W`` (K, M) and the number of steps. Not found:
-    the QP is infeasible (a violated row in the span of the active rows that
-    no multiplier can make room for), the active set became singular, or the
-    step cap was hit. Finished states are masked and taken out of the
-    arrays once they are many.
-    """
-    M0 = rows.b.shape[1]
-    s = _Search.start(P, rows)
-    found = np.zeros(M0, dtype=bool)
-    W_out = np.full((P.nv, M0), -1, dtype=np.intp)
-    steps = 0
-    for _ in range(max_iter):
-        n_alive = int(np.count_nonzero(s.alive))
-        if n_alive == 0:
-            break
-        if n_alive < 0.6 * s.run.size:
-            s.compact()
-        _settle_or_choose(P, s, found, W_out)
-        if not s.alive.any():
-            break
-        steps += 1
-        _step(P, s)
-    return found, W_out, steps
-
-
-def _excess(P: SharedStructure, s: _Search) -> NDArray[np.float64]:
-    """``g.y - cut`` of every row at the current points (q, M): positive where a row is violated.
-
-    ``cut = b + PRIMAL_TOLERANCE (1 + |b|)``: never looser than the certificate.
-    """
-    nv, qv = P.nv, P.qv
-    excess = np.empty((P.q, s.y.shape[1]))
-    for i in range(qv):
-        e = -s.cut[i]
-        for a in range(nv):
-            e = e + s.G[i, a] * s.y[a]
-        excess[i] = e
-    for ci, cut in enumerate(P.cut):
-        excess[qv + ci] = P.shared_dot(ci, s.y) - cut
-    return excess
-
-
-def _settle_or_choose(P: SharedStructure, s: _Search, found: NDArray[np.bool_], W_out: NDArray[np.intp]) -> None:
-    """For the states with no row being added: finish those where every row holds, else pick the most violated row.
-
-    Finished states get ``found`` and their active set in ``W_out`` (both
-    indexed like the batch searched) and stop being ``alive``.
-    """
-    need = s.alive & (s.p < 0)
-    if not need.any():
-        return
-    excess = _excess(P, s)
-    done = need & (excess.max(axis=0) <= 0.0) if P.q else need
-    if done.any():
-        w = np.flatnonzero(done)
-        found[s.run[w]] = True
-        for k in range(W_out.shape[0]):
-            W_out[k][s.run[w]] = s.slot[k][w]
-        s.alive &= ~done
-    start = np.flatnonzero(need & ~done)
-    if start.size:
-        s.p[start] = excess[:, start].argmax(axis=0)
-        s.t_add[start] = 0.0
-
-
-def _step(P: SharedStructure, s: _Search) -> None:
-    """One step towards adding row ``p`` in every running state: a full step (it joins), a partial one, or stuck.
-
-    The new row's multiplier grows by ``tau``; the active multipliers move
-    by ``-r tau`` and ``y`` by ``dy tau``. A full step makes the new row
-    hold with equality; a partial step stops where an active multiplier
-    reaches zero, and that row leaves. A state with neither (a dependent
-    row no multiplier blocks: infeasible) or with a singular Gram matrix
-    stops searching, not found.
-    """
-    pc = np.where(s.alive, s.p, P.q)  # finished states: the zero row
-    gp, bp = _rows_of(P, pc, s.G, s.b)
-    empty = s.slot < 0
-    rhs, rvec, ok, dy = _direction(s, gp)
-    gg, t_full, t_part, j_part = _step_lengths(s, gp, bp, rhs, rvec, empty)
-    stuck = s.alive & (~ok | (np.isinf(t_full) & np.isinf(t_part)))
-    go = s.alive & ~stuck
-    full = go & (t_full <= t_part)
-    partial = go & ~full
-    tau = np.where(full, t_full, np.where(partial, t_part, 0.0))
-    s.y += dy * tau
-    s.lam -= rvec * tau
-    np.maximum(s.lam, 0.0, out=s.lam)
-    s.t_add += tau
-    if partial.any():
-        _drop_blocking(s, partial, j_part)
-    if full.any():
-        _add_row(s, full, empty, gp, rhs, gg)
-    s.alive &= ~stuck
-
-
-def _direction(s: _Search, gp: NDArray[np.float64]):
-    """``(rhs, r, ok, dy)`` for the new rows ``gp`` (nv, M): ``rhs = N_W g``, ``S r = rhs``, ``dy = N_W' r - g``.
-
-    ``ok`` is False where the Gram matrix ``S`` is singular to working precision.
-    """
-    K, nv, M = s.Ns.shape
-    rhs = np.empty((K, M))
-    for k in range(K):
-        v = s.Ns[k, 0] * gp[0]
-        for a in range(1, nv):
-            v = v + s.Ns[k, a] * gp[a]
-        rhs[k] = v
-    rvec, ok = _spd_solve(s.S, rhs, M)
-    dy = -gp
-    for k in range(K):
-        dy += s.Ns[k] * rvec[k]
-    return rhs, rvec, ok, dy
-
-
-def _step_lengths(s: _Search, gp, bp, rhs, rvec, empty):
-    """``(|g|^2, t_full, t_part, j_part)`` of the step along `_direction`.
-
-    ``t_full`` makes the new row hold with equality (``inf`` when it depends
-    on the active rows or no slot is free); ``t_part`` is where the first
-    active multiplier, in slot ``j_part``, reaches zero (``inf``: none decreases).
-    """
-    K, nv, M = s.Ns.shape
-    gg = gp[0] * gp[0]
-    gy = gp[0] * s.y[0]
-    for a in range(1, nv):
-        gg = gg + gp[a] * gp[a]
-        gy = gy + gp[a] * s.y[a]
-    kappa = gg - (rhs * rvec).sum(axis=0)  # |projection of the new row|^2
-    sp = np.maximum(gy - bp, 0.0)
-    has_free = empty[0].copy()
-    for k in range(1, K):
-        has_free |= empty[k]
-    independent = (kappa > DEPENDENCE_TOLERANCE * gg) & has_free
-    t_full = np.where(independent, sp / np.where(independent, kappa, 1.0), np.inf)
-    t_part = np.full(M, np.inf)
-    j_part = np.zeros(M, dtype=np.intp)
-    for k in range(K):
-        blocks = ~empty[k] & (rvec[k] > 0.0)
-        if blocks.any():
-            ratio = np.where(blocks, s.lam[k] / np.where(blocks, rvec[k], 1.0), np.inf)
-            j_part = np.where(ratio < t_part, k, j_part)
-            t_part = np.minimum(t_part, ratio)
-    return gg, t_full, t_part, j_part
-
-
-def _drop_blocking(s: _Search, partial: NDArray[np.bool_], j_part: NDArray[np.intp]) -> None:
-    """The row in slot ``j_part`` leaves the active set of each state ``partial``."""
-    K, nv = s.Ns.shape[:2]
-    for k in range(K):
-        w = np.flatnonzero(partial & (j_part == k))
-        if not w.size:
-            continue
-        s.slot[k][w] = -1
-        s.lam[k][w] = 0.0
-        for a in range(nv):
-            s.Ns[k, a][w] = 0.0
-        for l in range(K):
-            s.S[k, l][w] = 0.0
-            s.S[l, k][w] = 0.0
-        s.S[k, k][w] = 1.0
-
-
-def _add_row(s: _Search, full, empty, gp, rhs, gg) -> None:
-    """Row ``p`` joins the active set of each state ``full``, in its first ``empty`` slot.
-
-    Its Gram entries are ``rhs`` and ``gg``, just computed for the step.
-    """
-    K, nv = s.Ns.shape[:2]
-    fk = _first(empty)
-    for k in range(K):
-        w = np.flatnonzero(full & (fk == k))
-        if not w.size:
-            continue
-        s.slot[k][w] = s.p[w]
-        s.lam[k][w] = s.t_add[w]
-        for a in range(nv):
-            s.Ns[k, a][w] = gp[a][w]
-        for l in range(K):
-            v = rhs[l][w]
-            s.S[k, l][w] = v
-            s.S[l, k][w] = v
-        s.S[k, k][w] = gg[w]
-    s.p[full] = -1
 
 
 #: Batches at least this large first learn their common active sets from a sample.
@@ -775,12 +313,12 @@ def solve_rows(
     states at once (dense arithmetic, no gathers); without candidates, a
     large batch first solves a sample and takes its most frequent active sets
     as candidates; the states left run the Goldfarb-Idnani search
-    (`_search`), whose active sets are then certified.
+    (`active_set_search`), whose active sets are then certified.
     """
     qv, nv, N = Av.shape
     if shared is None:
         shared = prepare_structure(H, c, Ac, bc, qv)
-    P = _scale(shared, Av, bv)
+    P = scale_rows(shared, Av, bv)
     if max_iter is None:
         max_iter = 3 * (shared.q + nv) + 10
     out = _Answers(nv, N)
@@ -828,9 +366,9 @@ def _usable(candidates: tuple[tuple[int, ...], ...], K: int, q: int) -> tuple[tu
     )
 
 
-def _search_and_certify(shared: SharedStructure, rows: _StateRows, idx: NDArray[np.intp], max_iter: int, out: _Answers):
+def _search_and_certify(shared: SharedStructure, rows: StateRows, idx: NDArray[np.intp], max_iter: int, out: _Answers):
     """Search the states ``idx`` (their ``rows``), certify what it found and record it: ``(good, W, steps)``."""
-    found, W, steps = _search(shared, rows, max_iter)
+    found, W, steps = active_set_search(shared, rows, max_iter)
     good = np.zeros(idx.size, dtype=bool)
     if found.any():
         f = np.flatnonzero(found)
@@ -840,7 +378,7 @@ def _search_and_certify(shared: SharedStructure, rows: _StateRows, idx: NDArray[
     return good, W, steps
 
 
-def _learn(shared: SharedStructure, rows: _StateRows, max_iter: int, out: _Answers):
+def _learn(shared: SharedStructure, rows: StateRows, max_iter: int, out: _Answers):
     """Solve a sample of ``_SAMPLE`` states: ``(its frequent active sets, the states settled, steps)``."""
     N = rows.b.shape[1]
     sample = np.linspace(0, N - 1, _SAMPLE).astype(np.intp)
@@ -848,7 +386,7 @@ def _learn(shared: SharedStructure, rows: _StateRows, max_iter: int, out: _Answe
     return active_sets(W, good), sample[good], steps
 
 
-def _try_candidates(shared: SharedStructure, cands, todo: NDArray[np.intp], rows: _StateRows, out: _Answers):
+def _try_candidates(shared: SharedStructure, cands, todo: NDArray[np.intp], rows: StateRows, out: _Answers):
     """Each active set of ``cands`` for all states ``todo`` at once; returns the states left and their rows."""
     for W in cands:
         if todo.size == 0:
