@@ -1,7 +1,7 @@
 """Know before you run: certified reach-time bounds under the input limits, and holdability of keep sets.
 
 Checks `stlqp.control.feasibility` against closed forms and against closed-loop runs (no controller
-can beat a certified bound), `Controller.holdability` on a drift the inputs cannot hold, and what
+can beat a certified bound), `stlqp.control.feasibility.holdability` on a drift the inputs cannot hold, and what
 `stlqp check`, `run` and `sweep` say about both (the missions that passed `check` before).
 """
 
@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from stlqp.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSATISFIED, main
 from stlqp.control.controller import Controller
-from stlqp.control.feasibility import polytope_vertices, reach_time_bound
+from stlqp.control.feasibility import holdability, polytope_vertices, reach_time_bound
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import reach_and_stay
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
@@ -157,7 +157,7 @@ def test_a_keep_set_the_drift_sweeps_away_fails_check_and_is_refused(tmp_path, c
     controller = Controller(
         system, [Phase(0.0, 3.0, (KeepTask(Ball([0, 0], 1.0), "dock"),))], InputPolytope.box([-1, -1], [1, 1])
     )
-    (sample,) = controller.holdability()
+    (sample,) = holdability(controller)
     assert sample.order == 1 and sample.inside > 0 and 0 < sample.unheld < sample.inside and not sample.passed
     assert sample.example is not None and sample.example[0] > 0  # where the current pushes out
     path = tmp_path / "drift.toml"

@@ -31,6 +31,7 @@ from hypothesis import strategies as st
 
 from stlqp.cli import EXIT_BAD_INPUT, main
 from stlqp.control.controller import Controller
+from stlqp.control.feasibility import high_order_starts
 from stlqp.control.highorder import (
     HighOrderError,
     PredictedSet,
@@ -424,7 +425,7 @@ def test_the_high_order_cbf_keeps_a_double_integrator_out_of_a_disc(angle, dista
     options = ControllerOptions(hocbf_gain=lam1, cbf_gain=2.0)
     phase = Phase(0.0, 8.0, (KeepTask(kept, "free"),), (ReachTask(goal, 6.0, "goal"),))
     controller = Controller(system, [phase], InputPolytope.box([-A_MAX, -A_MAX], [A_MAX, A_MAX]), options)
-    (start,) = controller.high_order_starts(x0)
+    (start,) = high_order_starts(controller, x0)
     assert start.inside
     tr = simulate(controller, system, x0, 6.0, 0.01)
     h = free.value(tr.x)  # the exact set on the dense trajectory: substeps between the samples
@@ -479,17 +480,17 @@ def test_high_order_starts_flag_a_fast_approach_and_the_suggested_gain_fixes_it(
     x0 = np.array([0.0, 0.0, 3.0, 0.0])  # 1.2 from the disc, at 3 toward it
     phase = [Phase(0.0, 5.0, (KeepTask(free, "free"),), ())]
     controller = Controller(system, phase, None, ControllerOptions(cbf_gain=1.0))
-    (start,) = controller.high_order_starts(x0)
+    (start,) = high_order_starts(controller, x0)
     assert (start.h, start.rate) == (pytest.approx(-1.2), pytest.approx(3.0))
     assert not start.inside and start.psi == pytest.approx(3.0 - 1.2)
     assert start.needed == pytest.approx(1.25 * 3.0 / 1.2)
     assert f"set controller.hocbf_gain = {start.needed:.3g} or more" in start.describe()
     fixed = Controller(system, phase, None, ControllerOptions(cbf_gain=1.0, hocbf_gain=start.needed))
-    (again,) = fixed.high_order_starts(x0)
+    (again,) = high_order_starts(fixed, x0)
     assert again.inside and again.psi < 0
     assert again.rate + start.needed * again.h == pytest.approx(3.0 - 1.25 * 3.0, rel=1e-12)
     # on the boundary, moving out of the safe set: no gain helps
-    (edge,) = controller.high_order_starts(np.array([1.2, 0.0, 1.0, 0.0]))
+    (edge,) = high_order_starts(controller, np.array([1.2, 0.0, 1.0, 0.0]))
     assert edge.needed is None and "no gain helps" in edge.describe()
 
 

@@ -261,7 +261,9 @@ def _refuse_undefined(problem, states) -> None:
 def _refuse_unheld(problem, controller, force: bool) -> None:
     """SpecError (exit 2) for a keep set of relative degree 1 that no admissible input holds at some sampled
     state inside it (its drift needs more than the limits), unless ``force``."""
-    unheld = [s.describe() for s in controller.holdability() if s.order == 1 and not s.passed]
+    from stlqp.control.feasibility import holdability
+
+    unheld = [s.describe() for s in holdability(controller) if s.order == 1 and not s.passed]
     _refuse(problem, "spec.formula", unheld, force)
 
 
@@ -321,6 +323,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from stlqp.control.feasibility import high_order_starts, holdability
     from stlqp.control.reldeg import relative_degrees
     from stlqp.io.sanity import sanity_warnings
     from stlqp.io.spec import load_spec
@@ -338,7 +341,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     outside = 0  # starts outside the high-order safe set of a keep row of relative degree 2, or not held there
     high_order = 0
     for x0 in states:
-        for start in controller.high_order_starts(x0):
+        for start in high_order_starts(controller, x0):
             high_order += 1
             outside += not start.holds
             mark = "ok" if start.holds else "FAIL"
@@ -351,7 +354,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         late += not c.passed
         print(f"  [{'ok' if c.passed else 'FAIL'}] {c.describe()}")
     unheld = held = 0  # keep sets of relative degree 1 (tested, and with a state no admissible input holds)
-    for sample in controller.holdability():
+    for sample in holdability(controller):
         if not sample.inside:
             mark = "skip"
         elif sample.passed:

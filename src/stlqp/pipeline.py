@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from stlqp.control.controller import Controller
-from stlqp.control.feasibility import ReachTimeBound, reach_time_bound
+from stlqp.control.feasibility import ReachTimeBound, high_order_starts, reach_time_bound
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError
 from stlqp.core.errors import SpecError
@@ -92,7 +92,7 @@ def build(
     refuse_starts : bool, default False
         Raise [`SpecError`][stlqp.core.errors.SpecError] (key ``simulation.x0``) for an initial state
         outside the high-order safe set of a keep row of relative degree 2
-        ([`Controller.high_order_starts`][stlqp.control.controller.Controller.high_order_starts]), with the gain that fixes it.
+        ([`high_order_starts`][stlqp.control.feasibility.high_order_starts]), with the gain that fixes it.
 
     Returns
     -------
@@ -126,7 +126,7 @@ def build(
         raise SpecError(problem.source, "spec.formula", str(exc)) from None
     if refuse_starts:
         for x0 in states:
-            for start in controller.high_order_starts(x0):
+            for start in high_order_starts(controller, x0):
                 if not start.holds:
                     raise SpecError(
                         problem.source,

@@ -18,32 +18,27 @@ QP fails).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
 
 from stlqp.control import formulations
-from stlqp.control.feasibility import polytope_vertices
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.highorder import (
     HighOrderError,
     HighOrderGains,
     PredictedSet,
-    composite,
     depth_upper_bound,
-    first_gain_for_starts,
     prediction_margin,
     reach_gains,
 )
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
-from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, lie_values, task_values
-from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
+from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
+from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
@@ -94,114 +89,6 @@ class PhasePlan:
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
     fast_assemble: AssembleFn | None
-
-
-@dataclass(frozen=True)
-class StartInHighOrderSet:
-    """A start against the high-order safe set of one keep row of relative degree 2.
-
-    Attributes
-    ----------
-    label : str
-    h, rate : float
-        ``h`` and ``L_f h`` at the start.
-    first_gain : float
-        The ``lam1`` used.
-    needed : float or None
-        The least ``lam1`` (with a factor 1.25) that puts the start inside, ``None`` when none does.
-    brakes : bool
-        Some admissible input satisfies the row at the start (with ``needed`` when the start needs a larger
-        gain); else the inputs cannot brake in time from it.
-    """
-
-    label: str
-    h: float
-    rate: float
-    first_gain: float
-    needed: float | None
-    brakes: bool = True
-
-    @property
-    def psi(self) -> float:
-        """``psi1 = L_f h + lam1 h`` at the start."""
-        return self.rate + self.first_gain * self.h
-
-    @property
-    def inside(self) -> bool:
-        """``h <= 0`` and ``psi1 <= 0``."""
-        return self.h <= 0.0 and self.psi <= 0.0
-
-    @property
-    def holds(self) -> bool:
-        """Inside, and an admissible input keeps the row at the start (the check passes)."""
-        return self.inside and self.brakes
-
-    def describe(self) -> str:
-        """One line for ``stlqp check`` and errors."""
-        psi = self.psi
-        text = f"'{self.label}': dh/dt + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
-        if self.inside and self.brakes:
-            return text + " <= 0"
-        if self.inside:
-            return text + (
-                " <= 0, but no admissible input keeps the set from this start: it moves toward the boundary "
-                "too fast to brake in time (a lower start speed, or larger input limits)"
-            )
-        if self.needed is None:
-            return text + " > 0 and no gain helps (the start is on or outside the boundary, moving out)"
-        if not self.brakes:
-            return text + (
-                f" > 0, and with the gain {self.needed:.3g} that would put it inside no admissible input keeps "
-                "the set: the start moves out too fast to brake in time"
-            )
-        return text + f" > 0: set controller.hocbf_gain = {self.needed:.3g} or more"
-
-
-@dataclass(frozen=True)
-class HoldSample:
-    """Sampled states of a keep task's (high-order) safe set that no admissible input holds.
-
-    Attributes
-    ----------
-    label : str
-    inside : int
-        Sampled states inside ``{h <= 0} & {psi1 <= 0}``.
-    unheld : int
-        Of those, the states where no input within the limits satisfies the task's rows.
-    example : tuple of float or None
-        One such state (the one closest to the boundary ``psi1 = 0``).
-    order : int
-        The relative degree of the task's rows (1: the safe set is the set itself).
-    """
-
-    label: str
-    inside: int
-    unheld: int
-    example: tuple[float, ...] | None
-    order: int = 2
-
-    def describe(self) -> str:
-        """One line for ``stlqp check``."""
-        where = "of its high-order safe set" if self.order == 2 else "inside it"
-        if not self.inside:
-            return f"'{self.label}': no sampled state fell {where} (not tested)"
-        if not self.unheld:
-            return f"'{self.label}': an admissible input keeps it at each of {self.inside} sampled states {where}"
-        text = f"'{self.label}': at {self.unheld} of {self.inside} sampled states {where} no admissible input keeps it"
-        if self.example is not None:
-            text += " (e.g. x = (" + ", ".join(f"{v:.3g}" for v in self.example) + "))"
-        if self.order == 2:
-            return text + ": a run through such states needs the fallback; smaller gains or a speed limit help"
-        return (
-            text
-            + ": there the drift needs more input than the limits allow (a smaller cbf_gain helps only near the boundary)"
-        )
-
-    @property
-    def passed(self) -> bool:
-        """No sampled state is left unheld (rows of relative degree 2 only warn: their safe set is larger than
-        what bounded inputs can hold, docs/method.md)."""
-        return not self.unheld
 
 
 class Controller:
@@ -260,8 +147,6 @@ class Controller:
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
         self._plans = tuple(self._plan(p, *r) for p, r in zip(phases, rows))
-        self._vertices: tuple[NDArray[np.float64] | None] | None = None  # of the input polytope, on first use
-        self._keep_layouts: dict[int, QPLayout] = {}  # the formulation's QP for n keep rows (admissibility tests)
         self._min_norm_input = self._least_norm_input()
 
     def plan(self, k: int) -> PhasePlan:
@@ -404,160 +289,6 @@ class Controller:
                         f"{region.margin:.3g}; then h <= 0 within {region.horizon:g} ln(1 + h / {region.margin:.3g})",
                     )
         return out
-
-    def holdability(self, count: int = 400, seed: int = 5) -> tuple[HoldSample, ...]:
-        """Per keep task: how many sampled states of its (high-order) safe set no admissible input holds.
-
-        States are drawn around each set ([`sample_states`][stlqp.control.reldeg.sample_states]). At
-        those inside the set (relative degree 1: ``h <= 0``; 2: also ``psi1 <= 0``) the task's rows
-        (the CBF row ``L_f h + L_g h v <= -lam h``, or the high-order one on ``psi1``) are held by some
-        admissible ``v`` iff a linear program over the formulation's QP (its keep rows and the input
-        limits) is feasible. A state where they are not
-        is where a run would need the fallback: a drift the input limits cannot hold against, or an
-        approach too fast to brake (docs/method.md, When the QP fails, Relative degree 2).
-        """
-        seen: dict[str, HoldSample] = {}
-        for plan in self._plans:
-            for i in range(plan.layout.n_keep):
-                if plan.labels[i] not in seen:
-                    seen[plan.labels[i]] = self._hold_sample(plan, i, count, seed)
-        return tuple(seen.values())
-
-    def _hold_sample(self, plan: PhasePlan, i: int, count: int, seed: int) -> HoldSample:
-        label = plan.labels[i]
-        rows_of = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
-        sets = [plan.sets[j] for j in rows_of]
-        orders = [plan.rows.order(j) for j in rows_of]
-        gains = HighOrderGains(self.options.first_gain)
-        X = sample_states(sets[0], self.system.state_dim, count=count, seed=seed)
-        with np.errstate(all="ignore"):  # all samples at once, with the kernel's array evaluator
-            values = lie_values(ARRAY_OPS, sets, self.system, [X[:, c] for c in range(X.shape[1])], orders)
-            rows = [
-                composite(values.h[k], values.lf[k], values.lg[k], values.lf2[k], values.lglf[k] or [], gains)
-                if orders[k] == 2
-                else (values.h[k], values.lf[k], values.lg[k])
-                for k in range(len(sets))
-            ]
-            n = X.shape[0]
-            finite = np.logical_and.reduce([np.broadcast_to(np.isfinite(v), (n,)) for v in values.checked()])
-            inside = finite & np.logical_and.reduce(
-                [np.broadcast_to((h_k <= 0.0) & (psi <= 0.0), (n,)) for h_k, (psi, _, _) in zip(values.h, rows)]
-            )
-        held = self._admissible_batch(rows, inside)
-        unheld = np.flatnonzero(inside & ~held)
-        example = None
-        if unheld.size:  # the one closest to the boundary psi1 = 0
-            psi_max = np.max([np.broadcast_to(psi, (n,)) for psi, _, _ in rows], axis=0)
-            example = tuple(X[unheld[np.argmax(psi_max[unheld])]].tolist())
-        return HoldSample(label, int(inside.sum()), int(unheld.size), example, max(orders))
-
-    def _admissible_batch(self, rows: Sequence[tuple[Any, Any, Sequence[Any]]], inside: NDArray[np.bool_]) -> NDArray:
-        """The admissibility test of ``_admissible`` at every sample of ``inside``:
-        vectorised (a minimum over the input polytope's vertices) for one row, else one LP per sample."""
-        n = inside.shape[0]
-        out = np.ones(n, dtype=bool)
-        index = np.flatnonzero(inside)
-        if not index.size:
-            return out
-        if self._vertices is None:
-            self._vertices = (polytope_vertices(self.input_limits),)
-        vertices = self._vertices[0]
-        formulation = formulations.get(self.options.formulation)
-        layout = self._keep_layouts.get(len(rows))
-        if layout is None:
-            layout = self._keep_layouts[len(rows)] = formulation.layout(self.input_limits, len(rows), (), self.options)
-        m = self.system.input_dim
-        if len(rows) == 1 and layout.n_var == m and vertices is not None:
-            psi, lf, lg = rows[0]
-            entries = formulation.rows(ARRAY_OPS, [psi], [lf], [lg], layout, (), self.options)
-            a = np.zeros((m, n))
-            for _, c, value in entries.matrix:
-                a[c] = np.broadcast_to(value, (n,))
-            upper = np.broadcast_to(dict(entries.upper)[0], (n,))
-            out[index] = (vertices @ a[:, index]).min(axis=0) <= upper[index]
-            return out
-        for s in index.tolist():  # several rows (a polytope's facets) or extra decision variables: an LP each
-            per = [tuple(float(np.broadcast_to(v, (n,))[s]) for v in (psi, lf)) for psi, lf, _ in rows]
-            lgs = [[float(np.broadcast_to(v, (n,))[s]) for v in lg] for _, _, lg in rows]
-            out[s] = self._admissible([p[0] for p in per], [p[1] for p in per], lgs)
-        return out
-
-    def _admissible(self, h: Sequence[float], lf: Sequence[float], lg: Sequence[Sequence[float]]) -> bool:
-        """Some decision of the formulation's QP satisfies its keep rows for ``(h, L_f h, L_g h)``
-        (composites for rows of relative degree 2) and the input limits: a linear program.
-
-        The rows are the formulation's own ([`Formulation.rows`][stlqp.control.formulations.base.Formulation.rows]),
-        written into its layout for ``len(h)`` keep rows and no reach row.
-        """
-        values = [*h, *lf, *(v for row in lg for v in row)]
-        if not all(math.isfinite(v) for v in values):
-            return False
-        formulation = formulations.get(self.options.formulation)
-        layout = self._keep_layouts.get(len(h))
-        if layout is None:
-            layout = self._keep_layouts[len(h)] = formulation.layout(self.input_limits, len(h), (), self.options)
-        entries = formulation.rows(FLOAT_OPS, h, lf, lg, layout, (), self.options)
-        A, upper = layout.A.copy(), layout.bupper.copy()
-        for i, c, value in entries.matrix:
-            A[i, c] = value
-        for i, value in entries.upper:
-            upper[layout.n_var + i] = value
-        nv = layout.n_var
-        rows_upper, rows_lower = upper[nv:], layout.blower[nv:]
-        if self._vertices is None:
-            self._vertices = (polytope_vertices(self.input_limits),)
-        vertices = self._vertices[0]
-        if len(h) == 1 and nv == self.system.input_dim and vertices is not None:
-            # one row a.v <= b over a bounded polytope (the decision is the input): min over its vertices
-            return bool(float((vertices @ A[0, :nv]).min()) <= rows_upper[0])
-        finite_up, finite_low = rows_upper < INF, rows_lower > -INF
-        bounds = [
-            (None if lo <= -INF else lo, None if hi >= INF else hi) for lo, hi in zip(layout.blower[:nv], upper[:nv])
-        ]
-        result = linprog(
-            np.zeros(nv),
-            A_ub=np.vstack([A[finite_up], -A[finite_low]]),
-            b_ub=np.concatenate([rows_upper[finite_up], -rows_lower[finite_low]]),
-            bounds=bounds,
-            method="highs",
-        )
-        return bool(result.status == 0)
-
-    def high_order_starts(self, x0: ArrayLike) -> tuple[StartInHighOrderSet, ...]:
-        """Whether ``x0`` lies in the high-order safe set of each keep row of relative degree 2 at ``t = 0``.
-
-        The high-order CBF keeps ``{h <= 0} & {psi1 = L_f h + lam1 h <= 0}``
-        invariant only from a start inside it (Xiao and Belta 2019, Thm. 4;
-        [`stlqp.control.highorder`][stlqp.control.highorder]).
-        """
-        k = self.phase_index(0.0)
-        if k < 0:
-            return ()
-        plan = self._plans[k]
-        x = np.asarray(x0, dtype=float).tolist()
-        out = []
-        for i, order in enumerate(plan.rows.orders[: plan.layout.n_keep]):
-            if order != 2:
-                continue
-            values = lie_values(FLOAT_OPS, [plan.sets[i]], self.system, x, [2])
-            if not all(math.isfinite(v) for v in values.checked()):
-                continue  # undefined at the start: the run reports it at t = 0
-            h, rate = float(values.h[0]), float(values.lf[0])
-            lam1 = self.options.first_gain
-            needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
-            # can the inputs hold the row at x0 (with the gain that puts x0 inside)?
-            gain = lam1 if needed is None else max(needed, lam1)
-            psi, lf_psi, lg_psi = composite(
-                h, rate, values.lg[0], values.lf2[0], values.lglf[0] or [], HighOrderGains(gain)
-            )
-            brakes = self._admissible([psi], [lf_psi], [lg_psi])
-            out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes))
-        worst: dict[str, StartInHighOrderSet] = {}  # per task, its worst row (a polytope has one per facet)
-        for start in out:
-            known = worst.get(start.label)
-            if known is None or start.psi > known.psi:
-                worst[start.label] = start
-        return tuple(worst.values())
 
     def _least_norm_input(self) -> NDArray[np.float64]:
         m = self.system.input_dim
