@@ -4,13 +4,18 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlqp.control.controller import Controller
+from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import reach_and_stay
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sim import integrate as sim
-from stlqp.sim.simulate import simulate
+from stlqp.sim.runs import batch_applies, simulate_runs
+from stlqp.sim.simulate import hold_matrix, simulate
 
 
 def test_input_is_held_between_samples():
@@ -150,3 +155,99 @@ def test_the_garbage_collector_is_restored_after_a_run():
         assert not gc.isenabled()  # left as the caller had it
     finally:
         gc.enable()
+
+
+@given(
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    substeps=st.integers(1, 6),
+    h=st.floats(1e-4, 0.3),
+    seed=st.integers(0, 2**32 - 1),
+)
+@settings(max_examples=40, deadline=None)
+def test_one_product_per_period_equals_substep_by_substep(n, m, substeps, h, seed):
+    # the linear hold is one product M [x; u]; block i must be Phi^i x + sum_{j<i} Phi^j Gamma u
+    rng = np.random.default_rng(seed)
+    A, B = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    system = ControlAffine(lambda x: A @ x, lambda x: B, n, m, linear=(A, B))
+    x, u = rng.normal(size=n), rng.normal(size=m)
+    phi, gamma = sim.zoh_matrices(system, h)
+    M = hold_matrix(system, h, substeps)
+    blocks = (M @ np.concatenate([x, u])).reshape(substeps, n)
+    state = x
+    for i in range(substeps):
+        state = phi @ state + gamma @ u
+        np.testing.assert_allclose(blocks[i], state, rtol=1e-12, atol=1e-12)
+
+
+def test_a_linear_run_is_the_closed_form_of_its_held_inputs():
+    # double integrator, u = -1 held on [0, 0.5), +1 after: x(1) = -0.25, v(1) = 0 (closed form)
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    system = ControlAffine(lambda x: A @ x, lambda x: B, 2, 1, linear=(A, B))
+    traj = simulate(lambda t, x: np.array([-1.0 if t < 0.5 - 1e-12 else 1.0]), system, [0.0, 0.0], 1.0, 0.05)
+    assert traj.x[-1] == pytest.approx([-0.25, 0.0], abs=1e-12)
+    assert traj.u.shape == (traj.t.shape[0], 1) and np.all(traj.u[: traj.t.shape[0] // 2] == -1.0)
+
+
+@pytest.mark.parametrize("linear", [True, False], ids=["linear", "rk4"])
+def test_divergence_is_named_for_the_period_it_happens_in(linear):
+    A, B = np.eye(1) * 800.0, np.eye(1)  # e^(800 t) overflows within t = 1
+    system = (
+        ControlAffine(lambda x: A @ x, lambda x: B, 1, 1, linear=(A, B))
+        if linear
+        else ControlAffine(lambda x: 800.0 * x**2, lambda x: B, 1, 1)
+    )
+    with np.errstate(over="ignore", invalid="ignore"), pytest.raises(FloatingPointError, match="diverged between t = "):
+        simulate(lambda t, x: np.zeros(1), system, [1.0], 2.0, dt=0.01)
+    with pytest.raises(FloatingPointError, match="non-finite input at t = 0.3"):
+        simulate(lambda t, x: np.array([np.inf if t > 0.29 else 0.0]), single_integrator(1), [0.0], 1.0, dt=0.1)
+
+
+def _scenario2_like(options=None):
+    system = single_integrator(2)
+    limits = InputPolytope.box([-7, -7], [7, 7])
+    phases = reach_and_stay(Ball([10, 5], 3.0), 4.0, label="S1")
+    return system, limits, phases
+
+
+@pytest.mark.parametrize("formulation", ["sound", "paper"])
+def test_runs_on_the_batch_path_equal_the_runs_one_by_one(formulation):
+    system, limits, phases = _scenario2_like()
+    options = ControllerOptions(formulation=formulation, gains="tight" if formulation == "sound" else "paper")
+    rng = np.random.default_rng(3)
+    starts = [tuple(v) for v in rng.uniform(-8, 8, size=(6, 2))]
+    progress = []
+    batched = simulate_runs(
+        system,
+        [phases] * 6,
+        starts,
+        5.0,
+        0.01,
+        input_limits=limits,
+        options=options,
+        batch_min_states=2,
+        progress=lambda done, total: progress.append((done, total)),
+    )
+    single = simulate_runs(system, [phases] * 6, starts, 5.0, 0.01, input_limits=limits, options=options)
+    assert batch_applies(Controller(system, phases, limits, options)) == (formulation == "sound")
+    for a, b in zip(batched, single):
+        np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+        assert len(a.steps) == len(b.steps) == 500
+        assert [s.status for s in a.steps] == [s.status for s in b.steps]
+    done = [d for d, _ in progress]
+    assert done == sorted(done) and done[-1] == 6 and {t for _, t in progress} == {6}
+
+
+def test_runs_with_other_phases_get_their_own_controller():
+    # the runs are grouped by their phases: a run toward another target is not stepped with the others
+    system, limits, phases = _scenario2_like()
+    other = reach_and_stay(Ball([-10, 0], 2.0), 4.0, label="S3")
+    starts = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (0.0, 1.0)]
+    plans = [phases, other, phases, phases]
+    runs = simulate_runs(system, plans, starts, 5.0, 0.01, input_limits=limits, batch_min_states=3)
+    assert np.linalg.norm(runs[1].x[-1] - [-10, 0]) < 2.0
+    for i in (0, 2, 3):
+        assert np.linalg.norm(runs[i].x[-1] - [10, 5]) < 3.0
+    with pytest.raises(ValueError, match="3 phase sequences for 4 initial states"):
+        simulate_runs(system, plans[:3], starts, 5.0, 0.01)

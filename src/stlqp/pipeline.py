@@ -28,7 +28,7 @@ from stlqp.logic.schedule import Schedule, build_schedule
 from stlqp.logic.verify import RunReport, verify_run
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
-from stlqp.sim.simulate import simulate
+from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
 __all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "reach_time_checks"]
 
@@ -144,6 +144,7 @@ def run(
     *,
     schedule: Schedule | None = None,
     plans: Sequence[BridgedPlan] | None = None,
+    batch: bool = True,
 ) -> list[tuple[Trajectory, RunReport]]:
     """Simulate the closed loop from every initial state and verify each run.
 
@@ -155,20 +156,25 @@ def run(
     dt : float, optional
         Control period (default: ``problem.dt``).
     progress : callable, optional
-        ``progress(done, total)`` after each run.
+        ``progress(done, total)`` in runs, after each run (during a batch, in
+        proportion to its control instants).
     schedule : Schedule, optional
         A schedule from [`build`][stlqp.pipeline.build] (built here when omitted).
     plans : sequence of BridgedPlan, optional
         The phases per initial state from [`plan_runs`][stlqp.pipeline.plan_runs] (planned here when omitted).
+    batch : bool, default True
+        Step the runs that share their phases together on the batch path when
+        there are enough of them ([`stlqp.sim.runs.simulate_runs`][stlqp.sim.runs.simulate_runs]); False: one
+        by one. The trajectories agree to rounding either way.
 
     Returns
     -------
     list of (Trajectory, RunReport)
-        One per initial state, in order. Each run uses a fresh
-        [`Controller`][stlqp.control.controller.Controller] built from the schedule, so a
-        run does not depend on the others (it equals ``simulate(Controller(
-        ...), system, x0, t_final, dt, substeps=...)`` followed by
-        ``verify_run(formula, sets, trajectory, input_limits, schedule)``).
+        One per initial state, in order. A run does not depend on the others:
+        it equals ``simulate(Controller(system, plan.phases, ...), system, x0,
+        t_final, dt, substeps=...)`` followed by ``verify_run(formula, sets,
+        trajectory, input_limits, schedule)`` (to rounding when it was stepped
+        in a batch).
 
     Raises
     ------
@@ -182,14 +188,21 @@ def run(
         _, schedule = build(problem, initial_states=states, refuse_starts=True)
     if plans is None:
         plans = plan_runs(problem, schedule, states)
+    trajectories = simulate_runs(
+        problem.system,
+        [plan.phases for plan in plans],
+        states,
+        problem.t_final,
+        step,
+        input_limits=problem.input_limits,
+        options=problem.options,
+        substeps=problem.substeps,
+        batch_min_states=BATCH_MIN_STATES if batch else len(states) + 1,
+        progress=progress,
+    )
     out = []
-    for i, x0 in enumerate(states):
-        controller = Controller(problem.system, plans[i].phases, problem.input_limits, problem.options)
-        traj = simulate(controller, problem.system, x0, problem.t_final, step, substeps=problem.substeps)
-        report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
-        out.append((traj, report))
-        if progress is not None:
-            progress(i + 1, len(states))
+    for traj in trajectories:
+        out.append((traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)))
     return out
 
 

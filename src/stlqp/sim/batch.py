@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,6 +29,7 @@ def _batch_loop(
     xs: NDArray[np.float64],
     us: NDArray[np.float64],
     infos: list[BatchInfo],
+    progress: Callable[[int, int], None] | None = None,
 ) -> NDArray[np.float64]:
     """The closed loop of [`simulate_batch`][stlqp.sim.batch.simulate_batch]: fills ``xs``, ``us``, ``infos``; returns
     the last states."""
@@ -38,14 +41,13 @@ def _batch_loop(
     def rhs(Y: NDArray[np.float64], U: NDArray[np.float64]) -> NDArray[np.float64]:
         return system.drift(Y) + np.einsum("sij,sj->si", system.input_matrix(Y), U)
 
+    every = max(1, n_steps // 100)  # progress about every 1 % of the control instants
     hint: Hint | None = None
     prepared: dict[int, SharedStructure] = {}
     for k in range(n_steps):
         tk = control_times[k]
         U, info, hint = step_with_hint(controller, float(tk), X, hint, refresh=k % 16 == 0, prepared=prepared)
         infos.append(info)
-        if not np.all(np.isfinite(U)):
-            raise FloatingPointError(f"controller returned a non-finite input at t = {tk}")
         base = 1 + k * substeps
         if system.linear is not None:
             drive = U @ gammaT
@@ -61,9 +63,15 @@ def _batch_loop(
             for i, state in enumerate(rk4(field, X, h, substeps, combine_arrays)):
                 xs[base + i] = state
             X = xs[base + substeps - 1]
-        if not np.all(np.isfinite(xs[base : base + substeps])):
+        if not math.isfinite(xs[base : base + substeps].sum()):  # one reduction; a non-finite input spreads into it
+            if not np.all(np.isfinite(U)):
+                raise FloatingPointError(f"controller returned a non-finite input at t = {tk}")
             raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
         us[k * substeps : (k + 1) * substeps] = U
+        if progress is not None and (k + 1) % every == 0:
+            progress(k + 1, n_steps)
+    if progress is not None:
+        progress(n_steps, n_steps)
     return X
 
 
@@ -76,6 +84,7 @@ def simulate_batch(
     *,
     substeps: int = 4,
     t0: float = 0.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[Trajectory]:
     """[`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate] from every row of ``X0``, all stepped together.
 
@@ -104,6 +113,9 @@ def simulate_batch(
         Integration steps per period.
     t0 : float
         Start time.
+    progress : callable, optional
+        ``progress(k, n_steps)`` after about every hundredth of the ``n_steps``
+        control instants, and at the end.
 
     Returns
     -------
@@ -132,7 +144,7 @@ def simulate_batch(
     infos: list[BatchInfo] = []
     start = time.perf_counter()
     with no_gc_pauses():  # as in simulate: no collector passes inside the timed solves
-        X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos)
+        X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos, progress)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)

@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
+from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -96,29 +97,90 @@ def simulate(
         hold = rk4_hold_floats
 
     xs = np.empty((n_steps * substeps + 1, n))
-    us = np.empty((n_steps * substeps + 1, m))
+    held = np.empty((n_steps, m))  # u_k per period, spread over the substeps after the loop
     xs[0] = x
     control_times = t0 + dt * np.arange(n_steps, dtype=float)
     steps: list[StepInfo] = []
-    has_info = isinstance(controller, Controller)
+    law: Callable[[float, NDArray], tuple[NDArray, StepInfo | None]]
+    log: Callable[[Any], None]
+    if isinstance(controller, Controller):
+        law, log = controller.step, steps.append
+    else:
+        law, log = _plain_law(controller, m), _ignore
     if system.linear is not None:
-        phi, gamma = zoh_matrices(system, h)
-
-        def hold(system, x, u, h, substeps):  # noqa: ARG001 - same signature as the others
-            out = np.empty((substeps, n))
-            drive = gamma @ u
-            for i in range(substeps):
-                x = phi @ x + drive
-                out[i] = x
-            return out
-
+        loop = _linear_loop(hold_matrix(system, h, substeps))
+    else:
+        loop = _integrated_loop(hold, system, h, substeps)
     start = time.perf_counter()
     with no_gc_pauses():
-        _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info)
+        loop(law, log, xs, held, control_times.tolist(), dt)
+    us = np.empty((n_steps * substeps + 1, m))
+    us[:-1] = np.repeat(held, substeps, axis=0)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)
     return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
+
+
+def hold_matrix(system: ControlAffine, h: float, substeps: int) -> NDArray[np.float64]:
+    """``M`` with ``(x(t_k + i h))_{i=1..substeps} = M [x(t_k); u_k]`` for a linear model, exactly.
+
+    With ``Phi, Gamma`` the zero-order-hold matrices over ``h`` (Van Loan 1978,
+    [`zoh_matrices`][stlqp.sim.integrate.zoh_matrices]), ``x_i = Phi^i x_0 + (sum_{j<i} Phi^j) Gamma u``;
+    block row ``i`` of ``M`` is ``[Phi^i, sum_{j<i} Phi^j Gamma]``, so a whole
+    period is one matrix-vector product.
+    """
+    phi, gamma = zoh_matrices(system, h)
+    n, m = gamma.shape
+    M = np.empty((substeps * n, n + m))
+    power, drive = np.eye(n), np.zeros((n, m))
+    for i in range(substeps):
+        drive = phi @ drive + gamma
+        power = phi @ power
+        M[i * n : (i + 1) * n, :n] = power
+        M[i * n : (i + 1) * n, n:] = drive
+    return M
+
+
+def _ignore(_info: Any) -> None:
+    """The diagnostics sink of a plain feedback law (it gives none)."""
+
+
+def _plain_law(law: Callable[[float, NDArray], NDArray], m: int) -> Callable[[float, NDArray], tuple[NDArray, None]]:
+    """A plain ``u = k(t, x)`` as the ``(u, info)`` of ``Controller.step``."""
+
+    def step(t: float, x: NDArray) -> tuple[NDArray, None]:
+        return np.asarray(law(t, x), dtype=float).reshape(m), None
+
+    return step
+
+
+#: ``loop(law, log, xs, held, times, dt)``: the closed loop, filling ``xs`` and ``held`` in place.
+Loop = Callable[[Callable, Callable, NDArray, NDArray, list, float], None]
+
+
+def _linear_loop(M: NDArray[np.float64]) -> Loop:
+    """The sampled-data loop for a linear model: each period one product ``M [x; u]`` written into ``xs``."""
+
+    def loop(law, log, xs, held, times, dt) -> None:
+        n = xs.shape[1]
+        block = M.shape[0]
+        flat = xs[1:].reshape(len(times), block)  # a view: period k's substeps are row k
+        xu = np.empty(M.shape[1])
+        x = xs[0]
+        for k, tk in enumerate(times):
+            u, info = law(tk, x)
+            log(info)
+            xu[:n] = x
+            xu[n:] = u
+            row = flat[k]
+            np.dot(M, xu, out=row)
+            if not math.isfinite(row.sum()):  # one reduction: a non-finite u or state propagates into it
+                _diverged(tk, dt, u)
+            held[k] = u
+            x = row[block - n :]
+
+    return loop
 
 
 @contextmanager
@@ -141,26 +203,30 @@ def no_gc_pauses():
             gc.enable()
 
 
-def _closed_loop(controller, system, x, hold, h, substeps, control_times, xs, us, steps, has_info) -> None:
-    """The sampled-data loop of [`simulate`][stlqp.sim.simulate.simulate]: fills ``xs``, ``us`` and ``steps`` in
-    place."""
-    m = system.input_dim
-    dt = h * substeps
-    for k in range(control_times.shape[0]):
-        tk = control_times[k]
-        if has_info:
-            u, info = controller.step(tk, x)
-            steps.append(info)
-        else:
-            u = np.asarray(controller(tk, x), dtype=float).reshape(m)
-        if not np.all(np.isfinite(u)):
-            raise FloatingPointError(f"controller returned a non-finite input at t = {tk}: {u}")
-        block = hold(system, x, u, h, substeps)
-        if not np.all(np.isfinite(block)):
-            raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
-        xs[1 + k * substeps : 1 + (k + 1) * substeps] = block
-        us[k * substeps : (k + 1) * substeps] = u
-        x = block[-1]
+def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int) -> Loop:
+    """The sampled-data loop for any model: ``hold`` (RK4 or DOP853) integrates each period."""
+
+    def loop(law, log, xs, held, times, dt) -> None:
+        x = xs[0]
+        for k, tk in enumerate(times):
+            u, info = law(tk, x)
+            log(info)
+            block = hold(system, x, u, h, substeps)
+            if not math.isfinite(block.sum()):
+                _diverged(tk, dt, u)
+            base = 1 + k * substeps
+            xs[base : base + substeps] = block
+            held[k] = u
+            x = xs[base + substeps - 1]
+
+    return loop
+
+
+def _diverged(tk: float, dt: float, u: NDArray) -> NoReturn:
+    """The ``FloatingPointError`` of a period whose states are not all finite: the input's fault, or the state's."""
+    if not np.all(np.isfinite(u)):
+        raise FloatingPointError(f"controller returned a non-finite input at t = {tk}: {u}")
+    raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
 
 
 def simulate_many(
