@@ -42,7 +42,7 @@ def unicycle_at_the_axle():
 
 def both(region, system):
     """The symbolic answer and the sampled one (they must agree)."""
-    exact = relative_degree(region, system)
+    exact = relative_degree(region, system, witness=False)
     sampled = sampled_degree(region, system, sample_states(region, system.state_dim))
     return exact, sampled
 
@@ -60,6 +60,9 @@ def test_every_set_of_a_single_integrator_has_relative_degree_one(region, degree
     exact, sampled = both(region, sq.single_integrator(2))
     assert exact.method == "symbolic" and exact.degree == degree and exact.inputs == (0, 1)
     assert sampled.degree == degree
+    # the witness (each input visibly in L_g h at a sampled state) proves the same answer without SymPy
+    witnessed = relative_degree(region, sq.single_integrator(2))
+    assert witnessed.method == "witnessed" and (witnessed.degree, witnessed.inputs, witnessed.mixed) == (1, (0, 1), ())
 
 
 def test_position_set_of_a_double_integrator_has_relative_degree_two():
@@ -89,8 +92,10 @@ def test_the_axle_of_a_unicycle_sees_only_its_speed_at_order_one():
 
 
 def test_a_python_model_is_sampled():
-    result = relative_degree(sq.Ball([0.0, 0.0], 0.5), paper_scenario1())
+    result = relative_degree(sq.Ball([0.0, 0.0], 0.5), paper_scenario1(), witness=False)
     assert (result.degree, result.method) == (1, "sampled")
+    # no symbolic form is needed for the witness
+    assert relative_degree(sq.Ball([0.0, 0.0], 0.5), paper_scenario1()).method == "witnessed"
 
 
 def test_a_set_no_input_reaches():
@@ -162,11 +167,12 @@ def test_the_command_line_refuses_a_non_convex_high_order_target_in_one_line(tmp
 def test_check_and_report_show_the_relative_degree_of_every_task(tmp_path, capsys):
     assert main(["check", "examples/unicycle.toml"]) == 0
     out = capsys.readouterr().out
-    assert "relative degree of goal1: relative degree 1 (symbolic)" in out
+    assert "relative degree of goal1: relative degree 1 (witnessed)" in out
     assert main(["run", "examples/scenario2.toml", "--no-plot", "--out", str(tmp_path), "--x0", "-5,-5"]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     degrees = {d["task"]: d for d in report["relative_degrees"]}
-    assert degrees and all(d["degree"] == 1 and d["method"] == "symbolic" for d in degrees.values())
+    # balls of a single integrator: each input visibly in L_g h at a sampled state, exact without SymPy
+    assert degrees and all(d["degree"] == 1 and d["method"] == "witnessed" for d in degrees.values())
     assert all(d["inputs"] == report["spec"]["input"] for d in degrees.values())
 
 

@@ -6,9 +6,11 @@ where ``L_g h != 0``. The relative degree of ``h`` is the smallest ``r`` with
 Sec. 4.1). A row on ``h`` acts only when ``r = 1``; a position set of a
 double integrator has ``r = 2`` and gets the rows of
 [`stlqp.control.highorder`][stlqp.control.highorder]. This module finds ``r``
-symbolically (SymPy) when both the set and the model have a symbolic form
-(built-in smooth sets, expression sets, linear and expression models), and
-otherwise numerically on sampled states, and the inputs that act only at
+from sampled states evaluated at once on arrays when each input visibly acts
+there (``r = 1``, proved by that witness), else symbolically (SymPy) when
+both the set and the model have a symbolic form (built-in smooth sets,
+expression sets, linear and expression models), and otherwise numerically
+on sampled states, and the inputs that act only at
 second order through another input (a *mixed* relative degree);
 [`Controller`][stlqp.control.controller.Controller] refuses a row of no
 relative degree up to 2, or of a mixed one, instead of dropping it silently.
@@ -17,7 +19,6 @@ See ``docs/method.md`` (Relative degree).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.dual import DualOps, tangent_of, value_of
-from stlqp.core.kernel import FLOAT_OPS
+from stlqp.core.kernel import ARRAY_OPS
 from stlqp.data.phases import Phase
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
@@ -35,6 +36,9 @@ __all__ = [
     "RelativeDegree",
     "RelativeDegreeError",
     "relative_degree",
+    "witnessed_relative_degree",
+    "sampled_relative_degree",
+    "mixed_inputs",
     "sample_states",
     "check_rows",
     "relative_degrees",
@@ -60,7 +64,10 @@ class RelativeDegree:
         relative degree; fewer for a *mixed* one, e.g. a unicycle's turn rate
         reaches its axle position only at order 2).
     method : str
-        ``"symbolic"`` (exact, SymPy) or ``"sampled"`` (``L_g h`` on sampled states).
+        ``"symbolic"`` (exact, SymPy), ``"witnessed"`` (exact: relative degree 1 with every input,
+        shown by sampled states where each ``L_{g_c} h`` is clearly non-zero,
+        [`witnessed_relative_degree`][stlqp.control.reldeg.witnessed_relative_degree]) or
+        ``"sampled"`` (``L_g h`` on sampled states).
     conclusive : bool
         False when no input was seen but ``dh/dx`` itself vanished at every
         sampled state (the samples do not see the set): nothing is refused then.
@@ -146,20 +153,27 @@ def sample_states(region: Set, n: int, count: int = 64, seed: int = 0, around: A
     return rng.normal(scale=3.0, size=(count, n))
 
 
-def relative_degree(region: Set, system: ControlAffine, states: ArrayLike | None = None) -> RelativeDegree:
+def relative_degree(
+    region: Set, system: ControlAffine, states: ArrayLike | None = None, *, witness: bool = True
+) -> RelativeDegree:
     """The relative degree of ``region``'s ``h`` with respect to ``system`` (module docstring).
 
-    Symbolic when the set and the model have symbolic forms
-    ([`stlqp.core.symbolic`][stlqp.core.symbolic]); otherwise sampled at
+    First on sampled states at once: when each input visibly acts on ``h``
+    there, relative degree 1 is proved ("witnessed"). Otherwise symbolic when the set and the model
+    have symbolic forms ([`stlqp.core.symbolic`][stlqp.core.symbolic]); otherwise sampled at
     ``states`` (default: [`sample_states`][stlqp.control.reldeg.sample_states]).
+    ``witness=False`` skips the first test (the symbolic answer, for comparison).
     """
     from stlqp.core.symbolic import NotSymbolic, lie_relative_degree, symbolic_model
 
+    probes = sample_states(region, system.state_dim, count=12, seed=1)
+    witnessed = witnessed_relative_degree(region, system, probes) if witness else None
+    if witnessed is not None:  # every input seen at order 1: exact, no SymPy needed
+        return witnessed
     model = symbolic_model(system)
     if model is not None:
         try:
-            probes = sample_states(region, system.state_dim, count=12, seed=1).tolist()
-            degree, inputs = lie_relative_degree(region, *model, max_order=MAX_ORDER, points=probes)
+            degree, inputs = lie_relative_degree(region, *model, max_order=MAX_ORDER, points=probes.tolist())
         except (NotSymbolic, RecursionError, ArithmeticError, TypeError, ValueError):
             pass  # no symbolic form, or one SymPy cannot decide: sampled below
         else:
@@ -172,56 +186,142 @@ def relative_degree(region: Set, system: ControlAffine, states: ArrayLike | None
     return sampled_relative_degree(region, system, X)
 
 
-def _lie(region: Set, system: ControlAffine, x: list[float], order: int) -> Any:
-    """The row kernel's values of ``region`` at one state, to ``order`` ([`lie_values`][stlqp.control.rows.lie_values])."""
+def _columns(values: Sequence[Any], count: int) -> NDArray[np.float64]:
+    """The kernel's values of a batch (arrays or constant floats) as one array of shape ``(count, len(values))``."""
+    if not values:
+        return np.zeros((count, 0))
+    return np.stack([np.broadcast_to(np.asarray(v, dtype=float), (count,)) for v in values], axis=-1)
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """The row kernel's values of one set at sampled states, on arrays (one row per state).
+
+    Attributes
+    ----------
+    states : ndarray, shape (N, n)
+        The states where every value below is finite (the others are dropped).
+    lf, lg : ndarray, shape (N,) and (N, m)
+        ``L_f h`` and ``L_g h``.
+    size : ndarray, shape (N, m)
+        ``sum_i |dh/dx_i g_ic|``, the size of the terms of ``L_g h``.
+    steep : bool
+        ``dh/dx`` is larger than 1e-6 at some state (a zero ``L_g h`` there is evidence).
+    touched : bool
+        Some term ``dh/dx_i g_ic`` is non-zero at some state.
+    lglf : ndarray, shape (N, m), optional
+        ``L_g L_f h`` (only when asked for order 2).
+    """
+
+    states: NDArray[np.float64]
+    lf: NDArray[np.float64]
+    lg: NDArray[np.float64]
+    size: NDArray[np.float64]
+    steep: bool
+    touched: bool
+    lglf: NDArray[np.float64] | None = None
+
+
+def _samples(region: Set, system: ControlAffine, X: NDArray, order: int) -> _Samples:
+    """[`lie_values`][stlqp.control.rows.lie_values] of ``region`` at all the states ``X`` at once (``ARRAY_OPS``).
+
+    A batch the kernel cannot evaluate (a user's function raising on some
+    state) is evaluated state by state, dropping the states that raise.
+    """
     from stlqp.control.rows import lie_values
 
-    return lie_values(FLOAT_OPS, [region], system, x, [order])
+    count, n = X.shape
+    m = system.input_dim
+    try:
+        with np.errstate(all="ignore"):
+            values = lie_values(ARRAY_OPS, [region], system, [X[:, i] for i in range(n)], [order])
+    except (ArithmeticError, ValueError, TypeError):
+        if count == 1:
+            return _Samples(X[:0], np.zeros(0), np.zeros((0, m)), np.zeros((0, m)), False, False)
+        parts = [_samples(region, system, X[k : k + 1], order) for k in range(count)]
+        return _Samples(
+            np.concatenate([p.states for p in parts]),
+            np.concatenate([p.lf for p in parts]),
+            np.concatenate([p.lg for p in parts]),
+            np.concatenate([p.size for p in parts]),
+            any(p.steep for p in parts),
+            any(p.touched for p in parts),
+            None if order < 2 else np.concatenate([p.lglf for p in parts if p.lglf is not None]),
+        )
+    h = _columns([values.h[0]], count)[:, 0]
+    grad = _columns(values.gradients[0], count)
+    lf = _columns([values.lf[0]], count)[:, 0]
+    lg = _columns(values.lg[0], count)
+    if values.g is None:
+        G = np.broadcast_to(np.eye(n), (count, n, n))
+    else:
+        G = np.stack([_columns(row, count) for row in values.g], axis=1)  # (count, n, m)
+    lglf = None if order < 2 else _columns(values.lglf[0] or [0.0] * m, count)
+    with np.errstate(all="ignore"):
+        terms = np.abs(grad[:, :, None] * G)  # |dh/dx_i g_ic|
+        size = terms.sum(axis=1)
+        finite = np.isfinite(h) & np.isfinite(grad).all(axis=1) & np.isfinite(G).all(axis=(1, 2))
+        if lglf is not None:
+            finite &= np.isfinite(lf)
+    steep = bool(np.any(np.abs(np.where(np.isfinite(grad), grad, 0.0)).max(axis=1, initial=0.0) > 1e-6))
+    return _Samples(
+        X[finite],
+        lf[finite],
+        lg[finite],
+        size[finite],
+        steep,
+        bool(np.any(size[finite] != 0.0)),
+        None if lglf is None else lglf[finite],
+    )
+
+
+def _present(entries: NDArray[np.float64], size: NDArray[np.float64], tolerance: float) -> set[int]:
+    """The inputs ``c`` with ``|entries[:, c]| > tolerance * size[:, c]`` at some state (finite entries only)."""
+    with np.errstate(invalid="ignore"):
+        seen = np.isfinite(entries) & (np.abs(entries) > tolerance * size)
+    return {int(c) for c in np.flatnonzero(seen.any(axis=0))}
 
 
 def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> RelativeDegree:
     """The relative degree found on the states ``X``: order 1 from ``L_g h``, order 2 from ``L_g L_f h``.
 
     An input counts as present at a sample when its entry is larger than
-    ``TOLERANCE`` times the size of the entry's terms.
+    ``TOLERANCE`` times the size of the entry's terms. All states are
+    evaluated at once on arrays (the kernel's ``ARRAY_OPS``); states where a
+    value is not finite are left out.
     Inputs absent at order 1 but present at order 2 are recorded as ``mixed``.
     """
-    m = system.input_dim
-    seen1: set[int] = set()
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    first = _samples(region, system, X, 1)
+    seen1 = _present(first.lg, first.size, TOLERANCE)
+    if seen1:
+        return RelativeDegree(1, tuple(sorted(seen1)), "sampled", mixed=mixed_inputs(region, system, X, sorted(seen1)))
     seen2: set[int] = set()
-    steep = False  # dh/dx is not negligible at some sample: a zero L_g h there is evidence
-    touched = False  # some term dh/dx_i g_ic is non-zero: g acts on a state h depends on
-    evaluated = []  # the samples where the kernel's values exist
-    with np.errstate(all="ignore"):
-        for x in X.tolist():
-            try:
-                values = _lie(region, system, x, 1)
-            except (ArithmeticError, ValueError):
-                continue
-            evaluated.append(x)
-            grad, lg = values.gradients[0], values.lg[0]
-            g = values.g if values.g is not None else np.eye(len(x)).tolist()
-            steep = steep or max((abs(v) for v in grad if math.isfinite(v)), default=0.0) > 1e-6
-            # zero relative to the size of the terms of dh/dx g (exact zeros where h ignores the driven states)
-            size = [math.fsum(abs(grad[i] * g[i][c]) for i in range(len(x))) for c in range(m)]
-            seen1.update(c for c in range(m) if math.isfinite(lg[c]) and abs(lg[c]) > TOLERANCE * size[c])
-            touched = touched or any(s != 0.0 for s in size)
-        if seen1:
-            return RelativeDegree(
-                1, tuple(sorted(seen1)), "sampled", mixed=mixed_inputs(region, system, X, sorted(seen1))
-            )
-        for x in evaluated:
-            try:
-                values = _lie(region, system, x, 2)
-            except (ArithmeticError, ValueError):
-                continue
-            lglf = values.lglf[0]
-            scale = 1.0 + abs(values.lf[0])
-            seen2.update(c for c in range(m) if math.isfinite(lglf[c]) and abs(lglf[c]) > 1e-6 * scale)
+    if first.states.shape[0]:
+        second = _samples(region, system, first.states, 2)
+        if second.lglf is not None:
+            scale = 1.0 + np.abs(second.lf)[:, None]
+            seen2 = _present(second.lglf, np.broadcast_to(scale, second.lglf.shape), 1e-6)
     if seen2:
         return RelativeDegree(2, tuple(sorted(seen2)), "sampled")
     # every term dh/dx_i g_ic exactly zero everywhere: the inputs never act on what h depends on
-    return RelativeDegree(None, (), "sampled", conclusive=bool(evaluated) and (steep or not touched))
+    evaluated = first.states.shape[0] > 0
+    return RelativeDegree(None, (), "sampled", conclusive=evaluated and (first.steep or not first.touched))
+
+
+def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> RelativeDegree | None:
+    """Relative degree 1 with every input, when a sampled state shows each input in ``L_g h``, else ``None``.
+
+    A state where ``|L_{g_c} h|`` exceeds ``1e-6`` times the size of its
+    terms proves ``L_{g_c} h`` is not identically zero (the same evidence the
+    symbolic test takes, a non-zero value at a probe state): with every input
+    seen, the relative degree is 1 with all inputs and nothing is mixed, the
+    answer SymPy would give, found without it.
+    """
+    first = _samples(region, system, np.atleast_2d(np.asarray(X, dtype=float)), 1)
+    if len(_present(first.lg, first.size, 1e-6)) < system.input_dim:
+        return None
+    return RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
 
 
 def mixed_inputs(region: Set, system: ControlAffine, X: NDArray, present: Sequence[int]) -> tuple[int, ...]:
@@ -230,32 +330,34 @@ def mixed_inputs(region: Set, system: ControlAffine, X: NDArray, present: Sequen
     An input ``c`` with ``L_{g_c} h = 0`` but ``L_{g_c} L_{g_j} h != 0`` for an
     input ``j`` that does appear (a unicycle's turn rate ``w``, which turns the
     heading along which its speed ``v`` moves the axle) reaches ``h`` only at
-    second order: the rows on ``h`` never use it. Sampled at the states ``X``
-    with dual numbers ([`stlqp.core.dual`][stlqp.core.dual]).
+    second order: the rows on ``h`` never use it. Sampled at the first 16
+    states of ``X`` at once, with dual numbers over arrays ([`stlqp.core.dual`][stlqp.core.dual]).
     """
     n, m = system.state_dim, system.input_dim
     absent = [c for c in range(m) if c not in present]
-    found: set[int] = set()
     if not absent:
         return ()
-    dual = DualOps(FLOAT_OPS, n)
+    X = np.atleast_2d(np.asarray(X, dtype=float))[:16]
+    count = X.shape[0]
+    dual = DualOps(ARRAY_OPS, n)
     with np.errstate(all="ignore"):
-        for x in X[:16].tolist():
-            try:
-                xd = dual.variables(x)
-                gradient = region.formula(dual, xd)[1]
-                _, gd = system.vector_field(dual, xd)
-            except (ArithmeticError, ValueError, TypeError):
-                continue
-            if gd is None:
+        try:
+            xd = dual.variables([X[:, i] for i in range(n)])
+            gradient = region.formula(dual, xd)[1]
+            _, gd = system.vector_field(dual, xd)
+        except (ArithmeticError, ValueError, TypeError):  # some state raises: each on its own, those that do not
+            if count == 1:
                 return ()
-            g = [[value_of(v) for v in row] for row in gd]
-            for j in present:
-                slope = tangent_of(dual.dot(gradient, [row[j] for row in gd]), n)  # d(L_{g_j} h)/dx
-                for c in absent:
-                    term = math.fsum(slope[i] * g[i][c] for i in range(n))
-                    if math.isfinite(term) and abs(term) > 1e-6:
-                        found.add(c)
+            return tuple(sorted({c for k in range(count) for c in mixed_inputs(region, system, X[k : k + 1], present)}))
+        if gd is None:
+            return ()
+        G = np.stack([_columns([value_of(v) for v in row], count) for row in gd], axis=1)  # (count, n, m)
+        found: set[int] = set()
+        for j in present:
+            slope = _columns(tangent_of(dual.dot(gradient, [row[j] for row in gd]), n), count)  # d(L_{g_j} h)/dx
+            terms = np.einsum("ki,kic->kc", slope, G[:, :, absent])
+            hit = np.isfinite(terms) & (np.abs(terms) > 1e-6)
+            found.update(absent[int(c)] for c in np.flatnonzero(hit.any(axis=0)))
     return tuple(sorted(found))
 
 

@@ -240,12 +240,10 @@ def _initial_sets(tasks: Sequence[Task]) -> list[tuple[str, str]]:
     return names
 
 
-def _initial_state_check(x: NDArray[np.float64], name: str, text: str, set_: Set, margin: float) -> Check:
-    """Whether the initial state ``x`` is in ``set_`` (named ``name``, needed by conjunct ``text``)."""
+def _initial_state_check(x: NDArray[np.float64], name: str, text: str, h: float, margin: float) -> Check:
+    """Whether the initial state ``x`` is in the set ``name`` (needed by conjunct ``text``), given its ``h(x)``."""
     xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
-    if x.shape[0] != set_.dim:
-        raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{set_.dim}")
-    m = -float(set_.value(x))
+    m = -float(h)
     if m > 0:
         msg = f"initial state {xt} is inside '{name}' by {m:.3g} ({text} needs x(0) in {name})"
         if m < margin / 2:
@@ -258,13 +256,26 @@ def _initial_state_check(x: NDArray[np.float64], name: str, text: str, set_: Set
 def _initial_state_checks(
     tasks: Sequence[Task], exact: Mapping[str, Set], margin: float, initial_states: Sequence[ArrayLike]
 ) -> list[Check]:
-    """Check (4): every initial state is in every (exact) set ``x(0)`` must be in."""
+    """Check (4): every initial state is in every (exact) set ``x(0)`` must be in.
+
+    Each set is evaluated once, on all the initial states together (its batch path).
+    """
     names = _initial_sets(tasks)
-    checks: list[Check] = []
-    for x0 in initial_states:
-        x = np.asarray(x0, dtype=float).reshape(-1)
-        checks.extend(_initial_state_check(x, name, text, exact[name], margin) for name, text in names)
-    return checks
+    states = [np.asarray(x0, dtype=float).reshape(-1) for x0 in initial_states]
+    if not states or not names:
+        return []
+    for x in states:
+        for name, _ in names:
+            if x.shape[0] != exact[name].dim:
+                xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
+                raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{exact[name].dim}")
+    X = np.stack(states)
+    h = {name: np.asarray(exact[name].value(X), dtype=float).reshape(len(states)) for name, _ in names}
+    return [
+        _initial_state_check(x, name, text, float(h[name][k]), margin)
+        for k, x in enumerate(states)
+        for name, text in names
+    ]
 
 
 def assumption_checks(

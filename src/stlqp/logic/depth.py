@@ -14,7 +14,9 @@ point is within ``|depth|`` of all of them, as ``h_i(y) <= dist(y, S_i)``).
 It is exact for one ball or ellipse and for two balls,
 ``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``, and numerical otherwise: SLSQP on
 the epigraph form ``min t s.t. h_i(x) <= t`` from several starts, then a
-Nelder-Mead polish of ``max_i h_i``. Its use in the checks: ``docs/method.md``,
+Nelder-Mead polish of ``max_i h_i``; for many sets (a field of obstacles)
+on a working set of those that bind, grown from the sets violated at the
+point found (constraint generation). Its use in the checks: ``docs/method.md``,
 "Spatio-temporal tasks" (assumption checks, item 2).
 """
 
@@ -30,7 +32,7 @@ from numpy.typing import NDArray
 from stlqp.sets.base import Set, Tightened
 from stlqp.sets.smooth import Ball, Ellipse
 
-__all__ = ["intersection_depth"]
+__all__ = ["intersection_depth", "values_at"]
 
 
 def _ball_params(s: Set) -> tuple[NDArray[np.float64], float] | None:
@@ -260,12 +262,74 @@ def _nelder_mead_polish(problem: _Epigraph, best: _Best, box: _SearchBox) -> _Be
     return best.improved(problem.max_h(x), x)
 
 
+def _plain_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+    """``max_x -max_i h_i(x)`` of a few sets: the closed forms where they apply, else the numerical search."""
+    if len(sets) == 1:
+        closed = _single_closed(sets[0])
+        if closed is not None:
+            return closed
+    if len(sets) == 2:
+        p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
+        if p1 is not None and p2 is not None:
+            return _two_balls(p1, p2)
+    return _numeric_depth(sets, seed, n_random)
+
+
 def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
     """``max_x -max_i h_i(x)`` and a point attaining it, numerically (``intersection_depth``)."""
     problem = _Epigraph(tuple(sets))
     starts, box = _start_points(sets, seed, n_random)
     best = _nelder_mead_polish(problem, _slsqp_search(problem, starts, box), box)
     return -best.value, np.asarray(best.x, dtype=float)
+
+
+def values_at(sets: Sequence[Set], points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``h_i(x_k)`` of every set at every point, shape ``(len(sets), len(points))``; ``inf`` where not finite.
+
+    Each set is evaluated once, on all the points at once (its batch path).
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    with np.errstate(all="ignore"):
+        out = np.array([np.asarray(s.value(points), dtype=float).reshape(points.shape[0]) for s in sets])
+    return np.where(np.isfinite(out), out, np.inf)
+
+
+#: Up to this many sets the search runs on all of them; beyond, on a working set grown from the violated ones.
+DIRECT_SETS = 8
+
+#: Sets added to the working set per round (the most violated at the point found).
+ADDED_PER_ROUND = 8
+
+
+def _working_set_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+    """The depth of many sets by constraint generation (Kelley 1960; Blankenship and Falk 1976).
+
+    The search runs on a working set: the bounded sets and the set that binds
+    at each start; every set is then evaluated at the point found, the most
+    violated ones (``h_i(x)`` above the working set's ``max``) join, and the
+    search runs again, until none is violated or all sets are in. The depth
+    returned is ``-max_i h_i`` over *all* sets at the best point found, so a
+    positive answer is certain, as for the direct search; far from the point
+    a set that never binds costs one evaluation per round.
+    """
+    _, box = _start_points(sets, seed, n_random)
+    starts, _ = _start_points([s for s in sets if s.bounding_box() is not None] or list(sets), seed, n_random)
+    first = values_at(sets, np.asarray([box.clip(x) for x in starts]))
+    working = {i for i, s in enumerate(sets) if s.bounding_box() is not None}
+    working.update(int(i) for i in np.argmax(first, axis=0))
+    best_value, best_x = math.inf, np.asarray(starts[0], dtype=float)
+    while True:
+        chosen = sorted(working)
+        _, x = _plain_depth([sets[i] for i in chosen], seed, n_random)
+        h = values_at(sets, x[None, :])[:, 0]
+        worst = float(h.max())
+        if worst < best_value:
+            best_value, best_x = worst, x
+        inside = float(h[chosen].max())
+        violated = [int(i) for i in np.argsort(-h) if int(i) not in working and h[i] > inside][:ADDED_PER_ROUND]
+        if not violated:
+            return -best_value, best_x
+        working.update(violated)
 
 
 def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8) -> tuple[float, NDArray[np.float64]]:
@@ -283,7 +347,10 @@ def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8)
     of their bounding boxes, then a Nelder-Mead polish of ``max_i h_i``.
     The point found is a witness, so a positive numerical depth is certain
     (``max_i h_i`` is evaluated there); a negative one could in principle be
-    an optimiser miss.
+    an optimiser miss. Beyond ``DIRECT_SETS`` sets (a field of obstacles)
+    the search runs on a working set of the sets that bind, grown until no
+    other set is violated at the point found; the depth is still evaluated
+    over every set there.
 
     Parameters
     ----------
@@ -305,12 +372,6 @@ def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8)
     dims = {s.dim for s in sets}
     if len(dims) != 1:
         raise ValueError(f"sets of different dimensions: {sorted(dims)}")
-    if len(sets) == 1:
-        closed = _single_closed(sets[0])
-        if closed is not None:
-            return closed
-    if len(sets) == 2:
-        p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
-        if p1 is not None and p2 is not None:
-            return _two_balls(p1, p2)
-    return _numeric_depth(sets, seed, n_random)
+    if len(sets) <= DIRECT_SETS:
+        return _plain_depth(sets, seed, n_random)
+    return _working_set_depth(sets, seed, n_random)

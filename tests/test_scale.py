@@ -1,0 +1,69 @@
+"""Checks that scale with the mission (issue 16, item 2): many sets evaluated on arrays, not point by point.
+
+The depth of many sets is found on a working set grown from the violated
+sets (constraint generation); its answer must be what the direct search on
+all sets finds, and its witness must be exactly that deep in every set. The
+relative degree's witness (each input visibly in ``L_g h`` at a sampled
+state) must give the symbolic answer wherever it answers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import stlqp as sq
+from stlqp.control.reldeg import relative_degree
+from stlqp.logic.depth import DIRECT_SETS, _numeric_depth, intersection_depth, values_at
+
+
+def _field(seed: int, count: int, spread: float = 6.0):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-spread, spread, size=(count, 2))
+    radii = rng.uniform(0.3, 1.2, size=count)
+    return [sq.Complement(sq.Ball(c, r)) for c, r in zip(centres, radii)]
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), count=st.integers(DIRECT_SETS + 1, 40))
+def test_the_working_set_finds_the_depth_of_the_direct_search(seed, count):
+    rng = np.random.default_rng(seed + 1)
+    goal = sq.Ball(rng.uniform(-4, 4, size=2), float(rng.uniform(0.8, 2.5)))
+    sets = [goal] + _field(seed, count)
+    depth, x = intersection_depth(sets)
+    # the witness: exactly that deep in every set (evaluated over all of them, not the working set)
+    assert depth == pytest.approx(-float(values_at(sets, x[None, :]).max()), abs=1e-12)
+    direct, _ = _numeric_depth(sets, seed=0, n_random=8)
+    assert depth >= direct - 1e-6  # never worse than the search over all sets at once
+
+
+def test_a_field_of_a_thousand_obstacles_with_a_clear_goal():
+    sets = [sq.Ball([105.0, 0.0], 2.0).tightened(0.05)] + _field(0, 1000, spread=100.0)
+    far = [s for s in sets[1:] if np.linalg.norm(s.inner.center - [105.0, 0.0]) > 4.0]
+    depth, x = intersection_depth([sets[0]] + far)
+    assert depth == pytest.approx(1.95) and np.allclose(x, [105.0, 0.0])
+
+
+def test_values_at_evaluates_every_set_at_every_point():
+    sets = _field(3, 5)
+    points = np.random.default_rng(0).normal(size=(7, 2))
+    expected = np.array([[float(s.value(p)) for p in points] for s in sets])
+    np.testing.assert_allclose(values_at(sets, points), expected, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    "region",
+    [
+        sq.Ball([1.0, 2.0], 0.5),
+        sq.Complement(sq.Ball([-3.0, 2.0], 0.5)).tightened(0.1),
+        sq.Halfspace([1.0, -2.0], 0.3),
+        sq.Ellipse([0.0, 0.0], [1.0, 3.0]),
+    ],
+)
+def test_the_witness_gives_the_symbolic_answer(region):
+    system = sq.single_integrator(2)
+    witnessed, exact = relative_degree(region, system), relative_degree(region, system, witness=False)
+    assert witnessed.method == "witnessed" and exact.method == "symbolic"
+    assert (witnessed.degree, witnessed.inputs, witnessed.mixed) == (exact.degree, exact.inputs, exact.mixed)
