@@ -324,17 +324,40 @@ def test_run_refuses_an_infeasible_schedule_before_simulating(tmp_path, capsys):
     assert (out_dir / "report.json").exists()
 
 
+class _Terminal(io.StringIO):
+    """A text stream that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
 def test_progress_bar_on_a_terminal_only():
-    stream = io.StringIO()
-    bar = Progress(stream, "running", enabled=True)
-    bar(0, 2)
-    bar(1, 2)
-    bar(2, 2)
+    # a tqdm bar on a terminal, redrawn in place, its line ended when the work is done
+    stream = _Terminal()
+    bar = Progress(stream, "running", delay=0.0)
+    assert bar.enabled
+    for done in range(3):
+        bar(done, 2)
     text = stream.getvalue()
-    assert text.count("\r") == 3 and "1/2" in text and text.endswith("2/2\n")
+    last = text.split("\r")[-1]
+    assert text.startswith("\rrunning:") and "0/2" in text and "2/2" in last and "100%" in last
+    assert text.endswith("\n") and text.count("\n") == 1  # one line, ended once
+    # not a terminal (a file, a pipe, CI): nothing at all, whatever the work
     quiet = io.StringIO()
-    Progress(quiet, "running", enabled=False)(1, 2)
+    silent = Progress(quiet, "running", delay=0.0)
+    assert not silent.enabled
+    for done in range(3):
+        silent(done, 2)
     assert quiet.getvalue() == ""
+
+
+def test_short_work_shows_no_bar():
+    # the bar appears only after SHOW_AFTER_SECONDS: a quick command prints nothing extra
+    stream = _Terminal()
+    bar = Progress(stream, "running")
+    for done in range(11):
+        bar(done, 10)
+    assert stream.getvalue() == ""
 
 
 def test_internal_error_exits_3_with_one_line(tmp_path, capsys, monkeypatch):

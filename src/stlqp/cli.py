@@ -423,10 +423,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             plans = plan_runs(problem, schedule, states)
             results = run(problem, states, dt, progress, schedule=schedule, plans=plans)
     except FloatingPointError as exc:
-        if progress.enabled:
-            sys.stderr.write("\n")
+        progress.close()
         print(f"stlqp: {problem.source}: the closed loop diverged: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNSATISFIED
+    finally:
+        progress.close()
     report = report_dict(problem, schedule, results, dt, plans)
     text = report_json(report)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -434,6 +435,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     written[0].write_text(text, encoding="utf-8")
     written.append(save_trajectories(out_dir / "trajectories.npz", problem, results))
     if not args.no_plot:
+        if progress.enabled:  # the figures take a few seconds: say what is going on
+            print(f"drawing the figures into {out_dir} ...", file=sys.stderr, flush=True)
         from stlqp.io.figures.runs import write_figures  # Matplotlib only when drawing
 
         written.extend(write_figures(out_dir, problem, schedule, results, plans, fmt=args.format))
