@@ -29,6 +29,11 @@ LAYERS: dict[str, int] = {
     "pipeline": 7,
     "paper": 8,
     "sweep": 8,
+    "sweep_params": 8,
+    "sweep_chunk": 8,
+    "sweep_store": 8,
+    "sweep_dask": 8,
+    "sweep_report": 8,
     "cli": 9,
 }
 

@@ -99,10 +99,10 @@ def test_a_diverging_start_is_recorded_and_the_others_still_evaluated():
     # scenario 1's plant is unstable: from x = (1e5, 1e5) the closed loop leaves the float
     # range. That start is 'diverged'; the start inside S2 next to it is still verified.
     from stlqp.io.spec import packaged_scenarios
-    from stlqp.sweep import evaluate_chunk
+    from stlqp.sweep_chunk import ChunkJob, SpecContent, evaluate_chunk
 
-    spec = str(packaged_scenarios()["scenario1"])
-    records = evaluate_chunk(spec, 0.01, 10, np.array([[1e5, 1e5], [-4.0, 0.6]]))
+    spec = SpecContent.read(packaged_scenarios()["scenario1"])
+    records = evaluate_chunk(ChunkJob(0, spec, 0.01, 0, 10, np.array([[1e5, 1e5], [-4.0, 0.6]])))
     assert [r.index for r in records] == [10, 11]
     far, near = records
     assert far.diverged and not far.satisfied and far.robustness == -math.inf

@@ -113,7 +113,13 @@ def _add_run_arguments(run: argparse.ArgumentParser) -> None:
 def _add_sweep_arguments(sweep: argparse.ArgumentParser) -> None:
     """The arguments of ``stlqp sweep``."""
     _add_spec_argument(sweep)
-    sweep.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled initial states")
+    sweep.add_argument(
+        "--samples",
+        type=int,
+        default=None,
+        metavar="N",
+        help="number of sampled initial states (per parameter point; default with --param: the spec's x0)",
+    )
     sweep.add_argument("--region", metavar="NAME", default=None, help="sample inside this set of the spec")
     sweep.add_argument(
         "--outside", metavar="NAME", action="append", default=[], help="reject samples inside this set (repeatable)"
@@ -124,11 +130,35 @@ def _add_sweep_arguments(sweep: argparse.ArgumentParser) -> None:
         default=None,
         help="sampling box as lower,upper per state (x_lo,x_hi,y_lo,y_hi,...)",
     )
+    sweep.add_argument(
+        "--param",
+        metavar="KEY=RANGE",
+        action="append",
+        default=[],
+        help="sweep a number of the spec: KEY=LO:HI:N (N values), KEY=V1,V2,... or KEY=LO:HI (with --param-random); "
+        "KEY as in the file (controller.margin, sets.S2.ball.radius, input_limits.box[0][1]) or spec.formula.time[K] "
+        "(the K-th time bound of the formula); repeatable: a grid",
+    )
+    sweep.add_argument(
+        "--param-random",
+        type=int,
+        default=None,
+        metavar="M",
+        help="draw M random parameter points from the --param ranges (seeded) instead of the grid",
+    )
     sweep.add_argument("--seed", type=int, default=0, help="sampler seed (default 0); the report depends only on it")
     sweep.add_argument("--workers", type=int, default=None, metavar="K", help="local Dask workers (default: all cores)")
     sweep.add_argument("--scheduler", metavar="ADDRESS", default=None, help="address of an existing Dask scheduler")
     sweep.add_argument("--dt", metavar="DT", default=None, help="control period; replaces controller.dt of the spec")
+    sweep.add_argument(
+        "--chunk-size", type=int, default=None, metavar="C", help="starts per Dask task (default: what fits in 512 MiB)"
+    )
     sweep.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<spec stem>-sweep)")
+    sweep.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the chunks an interrupted sweep left in --out (same settings) and compute only the others",
+    )
     sweep.add_argument(
         "--json", action="store_true", help="print sweep.json (without the per-sample records) to stdout"
     )
@@ -454,6 +484,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | None:
+    """``--box x_lo,x_hi,y_lo,y_hi,...`` as (lower, upper), or None."""
     if text is None:
         return None
     try:
@@ -468,11 +499,13 @@ def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | 
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``stlqp sweep``: check, sweep on Dask, write ``sweep.json`` and the figures (``docs/sweeps.md``)."""
     import json
 
+    from stlqp.io.progress import Progress
     from stlqp.io.spec import load_spec
     from stlqp.pipeline import build
-    from stlqp.sweep import check_set_names, run_sweep, terminal_progress, write_outputs
+    from stlqp.sweep import SweepInterrupted, check_set_names, run_sweep, write_outputs
 
     try:
         import distributed  # noqa: F401 - the sweep's Dask cluster
@@ -486,26 +519,42 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     controller, schedule = build(problem)
     _refuse_infeasible(problem, schedule, args.force)
     _refuse_unheld(problem, controller, args.force)
-    if args.samples < 1:
-        raise UsageError(f"--samples must be at least 1, got {args.samples}")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.samples is None and not args.param:
+        raise UsageError("give --samples N (with --region or --box), or --param to sweep the spec's own starts")
+    for flag, value in (("--samples", args.samples), ("--workers", args.workers), ("--chunk-size", args.chunk_size)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} must be at least 1, got {value}")
+    if args.param_random is not None and not args.param:
+        raise UsageError("--param-random draws points from the --param ranges: give at least one --param")
     dt = _parse_dt(args.dt, problem) if args.dt is not None else None
     box = _parse_box(args.box, problem.state_dim)
     out_dir = _output_folder(problem, args.out, Path("out") / f"{Path(args.spec).stem}-sweep")
-    progress = None if args.json else terminal_progress(sys.stderr)
-    report = run_sweep(
-        args.spec,
-        args.samples,
-        region=args.region,
-        outside=args.outside,
-        box=box,
-        seed=args.seed,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        dt=dt,
-        progress=progress,
-    )
+    progress = Progress(sys.stderr, "sweep: chunks", enabled=sys.stderr.isatty() and not args.json)
+    try:
+        report = run_sweep(
+            args.spec,
+            args.samples,
+            region=args.region,
+            outside=args.outside,
+            box=box,
+            seed=args.seed,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            dt=dt,
+            progress=progress,
+            chunk_size=args.chunk_size,
+            params=args.param,
+            param_random=args.param_random,
+            out=out_dir,
+            resume=args.resume,
+        )
+    except SweepInterrupted as stop:
+        print(
+            f"stlqp: sweep interrupted: {stop.kept} of {stop.total} chunks kept in {stop.records_path}; "
+            "the same command with --resume computes the rest",
+            file=sys.stderr,
+        )
+        return 130
     from stlqp.io.figures.common import plane_coordinates
 
     plane = plane_coordinates(problem.used_sets().values(), problem.state_dim) or (0, 1)

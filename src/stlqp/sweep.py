@@ -1,54 +1,63 @@
-"""Monte Carlo sweeps over initial conditions, on Dask.
+"""Sweeps: Monte Carlo over initial states, and over the spec's numbers, on Dask.
 
 Problem solved
 --------------
 A prescribed-time guarantee is a claim about *every* start. A user wants to
 know from what fraction of starts the closed loop actually satisfies the
 formula (sampled data, input limits and slack included), how the robustness
-is distributed, and which starts are worst, so they can be replayed. This
-module samples initial conditions from a named set (optionally minus other
-sets) or a box, simulates and verifies every one, and summarises:
-
-* the satisfaction rate with a 95 % Wilson score interval
-  (Wilson 1927; Agresti and Coull 1998, eq. (4)):
-  ``(p + z^2/2n +- z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``, ``z = 1.96``;
-* the robustness histogram (figure);
-* the worst runs with the ``stlqp run --x0`` command that replays each;
-* QP fallback counts.
+is distributed, which starts are worst (to replay them), and how all this
+changes with the mission's and the controller's numbers (a deadline, a set's
+radius, the input bound, ``dt``, ``margin``, ``mu``). This module samples
+initial conditions from a named set (optionally minus other sets) or a box,
+or takes the spec's own, at every point of a parameter grid or random draw
+([`stlqp.sweep_params`][stlqp.sweep_params]), cuts them into chunks that carry
+the spec as content ([`stlqp.sweep_chunk`][stlqp.sweep_chunk]), evaluates them
+on a local or remote Dask cluster ([`stlqp.sweep_dask`][stlqp.sweep_dask]),
+appends each chunk's records to a file in the output folder as it arrives so
+that ``resume`` computes only what is missing
+([`stlqp.sweep_store`][stlqp.sweep_store]), and summarises
+([`stlqp.sweep_report`][stlqp.sweep_report]: the satisfaction rate with its
+95 % Wilson score interval, Wilson 1927; Agresti and Coull 1998, eq. (4)).
 
 A seed gives the same report with 1, 2 or any number of workers, on a local
-cluster or on one at ``scheduler``: the samples are drawn in the calling
-process and split into chunks whose size does not depend on the workers
-(``docs/method.md``, "Monte Carlo sweeps"; the command: ``docs/cli.md``).
+cluster or on one at ``scheduler``, interrupted and resumed or not: the
+samples are drawn in the calling process and split into chunks whose size
+does not depend on the workers (``docs/sweeps.md``; ``docs/method.md``,
+"Monte Carlo sweeps").
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import math
-import os
-import sys
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stlqp.core.errors import SpecError, SweepInputError
-from stlqp.core.jsonsafe import jsonable
+from stlqp.core.version import __version__
+from stlqp.sweep_chunk import ChunkJob, SpecContent, SweepRecord, evaluate_chunk
+from stlqp.sweep_params import ParameterRange, apply_parameters, parameter_points, parse_parameter, point_label
+from stlqp.sweep_report import PointSummary, SweepReport, summarise, wilson_interval
+from stlqp.sweep_store import SweepStore
 
 __all__ = [
     "SweepInputError",
+    "SweepInterrupted",
     "SweepRecord",
     "SweepReport",
+    "PointSummary",
     "sample_initial_states",
     "wilson_interval",
     "run_sweep",
     "check_set_names",
     "evaluate_chunk",
     "default_chunk_size",
+    "write_outputs",
 ]
 
 #: Memory one Dask task may spend on its runs' arrays (batch states and
@@ -61,77 +70,22 @@ CHUNK_MEMORY = 512 * 2**20
 CHUNK_LIMITS = (10, 200)
 
 
-@dataclass(frozen=True)
-class SweepRecord:
-    """The verdict on one sampled start."""
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: what was kept, and where.
 
-    index: int
-    x0: tuple[float, ...]
-    satisfied: bool
-    robustness: float
-    qp_failures: int
-    max_slack: float
-    diverged: bool = False  # the state or input became non-finite: not satisfied, robustness -inf
+    Attributes
+    ----------
+    kept, total : int
+        Chunks whose records are in the records file, and all chunks.
+    records_path : Path or None
+        The records file (None when the sweep had no output folder).
+    """
 
-
-@dataclass(frozen=True)
-class SweepReport:
-    """Summary of a sweep (``sweep.json``)."""
-
-    spec: str
-    samples: int
-    seed: int
-    sampler: str
-    dt: float | None
-    satisfied: int
-    rate: float
-    rate_low: float
-    rate_high: float
-    robustness_quantiles: dict[str, float]
-    qp_failures: int
-    runs_with_failures: int
-    worst: tuple[SweepRecord, ...]
-    records: tuple[SweepRecord, ...]
-    diverged: int = 0
-
-    def to_dict(self, include_records: bool = True) -> dict:
-        """JSON-safe dictionary."""
-        data = asdict(self)
-        if not include_records:
-            data.pop("records")
-        return jsonable(data)
-
-    def summary(self, spec_path: str) -> str:
-        """Readable text: rate, interval, quantiles, worst runs with replay commands."""
-        q = self.robustness_quantiles
-        lines = [
-            f"{self.spec}: {self.satisfied}/{self.samples} sampled starts satisfy the formula "
-            f"({100 * self.rate:.1f} %, 95 % interval {100 * self.rate_low:.1f}-{100 * self.rate_high:.1f} %)",
-            f"  samples: {self.sampler}, seed {self.seed}",
-            "  robustness: " + ", ".join(f"{k} {v:.4f}" for k, v in q.items()),
-            f"  QP fallbacks: {self.qp_failures} steps in {self.runs_with_failures} runs",
-            f"  diverged (non-finite state or input): {self.diverged} runs",
-            "  worst runs (replay with the command shown):",
-        ]
-        dt = "" if self.dt is None else f" --dt={self.dt!r}"
-        for r in self.worst:
-            x0 = ",".join(repr(v) for v in r.x0)  # full precision: the replay is the same run
-            lines.append(
-                f"    #{r.index:<5} robustness {r.robustness:+.4f}  satisfied {str(r.satisfied):<5}  "
-                f"stlqp run {spec_path} --x0={x0}{dt}"
-            )
-        return "\n".join(lines)
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion (module docstring)."""
-    if n <= 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    def __init__(self, kept: int, total: int, records_path: Path | None) -> None:
+        self.kept = kept
+        self.total = total
+        self.records_path = records_path
+        super().__init__(f"{kept} of {total} chunks kept")
 
 
 def sample_initial_states(
@@ -196,83 +150,6 @@ def default_chunk_size(state_dim: int, input_dim: int, t_final: float, dt: float
     return int(min(max(CHUNK_MEMORY // per_start, low), high))
 
 
-def evaluate_chunk(
-    spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]
-) -> list[SweepRecord]:
-    """Simulate and verify ``starts`` with the spec's controller (one Dask task).
-
-    Starts that need no bridge chain share the schedule's phases and are
-    stepped together with [`stlqp.sim.batch.simulate_batch`][stlqp.sim.batch.simulate_batch] (equal to the
-    one-at-a-time path to rounding, and faster: ``docs/performance.md``); the
-    others, and the paper formulation (singular Hessian, no batch solver), go through
-    [`stlqp.pipeline.run`][stlqp.pipeline.run]. A start whose state or input becomes non-finite
-    is recorded as ``diverged`` (not satisfied, robustness ``-inf``) and the
-    others are still evaluated (when it was in the batch, the batch's starts
-    are redone one at a time). Module-level so that Dask can ship it by reference.
-    """
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
-        # a diverging start is recorded below; NumPy's warnings would only add noise
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return _evaluate(spec_path, dt, first_index, starts)
-
-
-def _evaluate(spec_path: str, dt: float | None, first_index: int, starts: NDArray[np.float64]) -> list[SweepRecord]:
-    """[`evaluate_chunk`][stlqp.sweep.evaluate_chunk] without the warning filters."""
-    from stlqp.control import formulations
-    from stlqp.control.controller import Controller
-    from stlqp.io.spec import load_spec
-    from stlqp.logic.verify import verify_run
-    from stlqp.pipeline import build, plan_runs, run
-    from stlqp.sim.batch import simulate_batch
-
-    problem = load_spec(spec_path)
-    step = problem.dt if dt is None else float(dt)
-    _, schedule = build(problem)
-    x0s = [tuple(float(v) for v in x) for x in starts]
-    plans = plan_runs(problem, schedule, x0s)
-    shared = [k for k, plan in enumerate(plans) if not plan.bridges]
-    if not formulations.get(problem.options.formulation).strictly_convex:
-        shared = []  # no exact batched solver for a singular Hessian: one state at a time
-    results: dict[int, tuple] = {}
-    if shared:
-        controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
-        try:
-            trajs = simulate_batch(
-                controller,
-                problem.system,
-                np.asarray([x0s[k] for k in shared]),
-                problem.t_final,
-                step,
-                substeps=problem.substeps,
-            )
-        except FloatingPointError:  # some start diverged: find which, one at a time, below
-            trajs = None
-        if trajs is not None:
-            for k, traj in zip(shared, trajs):
-                results[k] = (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
-    out = []
-    for k in range(len(x0s)):
-        if k not in results:
-            try:
-                (results[k],) = run(problem, x0s=[x0s[k]], dt=step, schedule=schedule, plans=[plans[k]])
-            except FloatingPointError:
-                out.append(SweepRecord(first_index + k, x0s[k], False, -math.inf, 0, 0.0, diverged=True))
-                continue
-        traj, report = results[k]
-        stats = traj.qp_stats()
-        out.append(
-            SweepRecord(
-                first_index + k,
-                x0s[k],
-                bool(report.satisfied),
-                float(report.robustness),
-                int(stats.failures),
-                float(stats.max_slack),
-            )
-        )
-    return out
-
-
 def check_set_names(problem, region: str | None, outside: Sequence[str]) -> None:
     """``SpecError`` (``FILE: --region: unknown set ...``) unless every named set is in the spec."""
     for key, names in (("--region", [region] if region else []), ("--outside", list(outside))):
@@ -284,9 +161,14 @@ def check_set_names(problem, region: str | None, outside: Sequence[str]) -> None
 
 
 def _sampler_text(
-    region: str | None, outside: Sequence[str], box: tuple[Sequence[float], Sequence[float]] | None
+    samples: int | None,
+    region: str | None,
+    outside: Sequence[str],
+    box: tuple[Sequence[float], Sequence[float]] | None,
 ) -> str:
     """``uniform in set S0 within box [..]..[..], outside O1, O2``: how the starts were drawn."""
+    if samples is None:
+        return "the spec's simulation.x0"
     return (
         "uniform in "
         + (f"set {region}" if region else "the box")
@@ -299,20 +181,9 @@ def _sampler_text(
     )
 
 
-def _robustness_quantiles(rob: NDArray[np.float64]) -> dict[str, float]:
-    """``min``, ``p01``, ``p10``, ``median`` and ``max`` of the robustness values."""
-    return {
-        "min": float(rob.min()),
-        "p01": float(np.quantile(rob, 0.01)),
-        "p10": float(np.quantile(rob, 0.10)),
-        "median": float(np.median(rob)),
-        "max": float(rob.max()),
-    }
-
-
 @dataclass(frozen=True)
 class _SweepSetup:
-    """What a sweep evaluates, before any run: the spec's name, the starts and how they were drawn, the chunks.
+    """What a sweep evaluates, before any run.
 
     Attributes
     ----------
@@ -320,83 +191,107 @@ class _SweepSetup:
         The spec's name.
     sampler : str
         How the starts were drawn (``SweepReport.sampler``).
-    chunks : tuple of (int, ndarray)
-        ``(index of the first start, starts)`` of every Dask task, in sample order.
+    ranges : tuple of ParameterRange
+        The ``--param`` ranges.
+    points : tuple of dict
+        The parameter values at each point (one empty point without ``--param``).
+    jobs : tuple of ChunkJob
+        Every Dask task, by point and sample order.
+    manifest : dict
+        What identifies the sweep in its output folder (``sweep-manifest.json``).
     """
 
     spec: str
     sampler: str
-    chunks: tuple[tuple[int, NDArray[np.float64]], ...]
+    ranges: tuple[ParameterRange, ...]
+    points: tuple[dict[str, float | int], ...]
+    jobs: tuple[ChunkJob, ...]
+    manifest: dict[str, Any]
+
+
+def _point_spec(content: SpecContent, values: dict[str, float | int]):
+    """The spec at one parameter point and its problem; the spec reader's refusal names the ``--param``."""
+    if not values:
+        return content, content.problem()
+    spec = SpecContent(content.source, apply_parameters(content.data, values), content.name)
+    try:
+        return spec, spec.problem()
+    except SpecError as exc:
+        raise SpecError(exc.file, f"{exc.key} (with --param {point_label(values)})", exc.message) from None
+
+
+def _starts(problem, samples, region, outside, box, seed) -> NDArray[np.float64]:
+    """The starts of one point: drawn with ``default_rng(seed)`` (the same draws at every point), or the spec's."""
+    if samples is None:
+        if not problem.x0:
+            raise SweepInputError("the spec has no simulation.x0: give --samples N with --region or --box")
+        return np.asarray(problem.x0, dtype=float)
+    names = dict(problem.sets)
+    return sample_initial_states(
+        samples,
+        np.random.default_rng(seed),
+        dim=problem.system.state_dim,
+        region=names[region] if region else None,
+        outside=[names[n] for n in outside],
+        box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
+    )
 
 
 def _setup_sweep(
-    spec_path: str,
-    samples: int,
+    spec_path: str | Path,
+    samples: int | None,
     region: str | None,
     outside: Sequence[str],
     box: tuple[Sequence[float], Sequence[float]] | None,
     seed: int,
     dt: float | None,
     chunk_size: int | None,
+    params: Sequence[str | ParameterRange],
+    param_random: int | None,
 ) -> _SweepSetup:
-    """Load the spec, check the set names, draw the starts and cut them into chunks ([`run_sweep`][stlqp.sweep.run_sweep])."""
-    from stlqp.io.spec import load_spec
-
-    problem = load_spec(spec_path)
-    check_set_names(problem, region, outside)
-    names = dict(problem.sets)
-    rng = np.random.default_rng(seed)
-    dim = problem.system.state_dim
-    starts = sample_initial_states(
-        samples,
-        rng,
-        dim=dim,
-        region=names[region] if region else None,
-        outside=[names[n] for n in outside],
-        box=(np.asarray(box[0]), np.asarray(box[1])) if box else None,
-    )
-    sampler = _sampler_text(region, outside, box)
-    if chunk_size is None:
-        chunk_size = default_chunk_size(
-            dim, problem.system.input_dim, problem.t_final, problem.dt if dt is None else float(dt), problem.substeps
-        )
-    if chunk_size < 1:
+    """Read the spec, check the names, expand the parameters, draw the starts, cut the chunks."""
+    content = SpecContent.read(spec_path)
+    base = content.problem()
+    check_set_names(base, region, outside)
+    if chunk_size is not None and chunk_size < 1:
         raise SweepInputError(f"chunk_size must be at least 1, got {chunk_size}")
-    chunks = tuple((i, starts[i : i + chunk_size]) for i in range(0, samples, chunk_size))
-    return _SweepSetup(problem.name, sampler, chunks)
-
-
-def _summarise(
-    setup: _SweepSetup, records: list[SweepRecord], samples: int, seed: int, dt: float | None, worst: int
-) -> SweepReport:
-    """The report of the evaluated ``records`` (in any order: sorted by index here)."""
-    records = sorted(records, key=lambda r: r.index)
-    rob = np.array([r.robustness for r in records])
-    satisfied = sum(r.satisfied for r in records)
-    low, high = wilson_interval(satisfied, samples)
-    order = np.argsort(rob, kind="stable")[:worst]
-    return SweepReport(
-        spec=setup.spec,
-        samples=samples,
-        seed=seed,
-        sampler=setup.sampler,
-        dt=dt,
-        satisfied=int(satisfied),
-        rate=satisfied / samples,
-        rate_low=low,
-        rate_high=high,
-        robustness_quantiles=_robustness_quantiles(rob),
-        qp_failures=sum(r.qp_failures for r in records),
-        diverged=sum(r.diverged for r in records),
-        runs_with_failures=sum(1 for r in records if r.qp_failures),
-        worst=tuple(records[i] for i in order),
-        records=tuple(records),
-    )
+    ranges = tuple(parse_parameter(p) if isinstance(p, str) else p for p in params)
+    if dt is not None and any(r.key == "controller.dt" for r in ranges):
+        raise SweepInputError("give the control period either with --dt or with --param controller.dt, not both")
+    points = parameter_points(ranges, param_random, seed) if ranges else ({},)
+    jobs: list[ChunkJob] = []
+    for point, values in enumerate(points):
+        spec, problem = _point_spec(content, values)
+        starts = _starts(problem, samples, region, outside, box, seed)
+        step = problem.dt if dt is None else float(dt)
+        size = chunk_size or default_chunk_size(
+            problem.system.state_dim, problem.system.input_dim, problem.t_final, step, problem.substeps
+        )
+        for first in range(0, len(starts), size):
+            jobs.append(ChunkJob(len(jobs), spec, dt, point, first, starts[first : first + size]))
+    canonical = json.dumps(content.data, sort_keys=True, default=str).encode()
+    manifest = {
+        "format": 1,
+        "stlqp": __version__,
+        "spec_content_sha256": hashlib.sha256(canonical).hexdigest(),
+        "samples": samples,
+        "region": region,
+        "outside": list(outside),
+        "box": [list(map(float, box[0])), list(map(float, box[1]))] if box else None,
+        "seed": seed,
+        "dt": dt,
+        "chunk_size": chunk_size,
+        "parameters": [asdict(r) for r in ranges],
+        "param_random": param_random,
+        "chunks": [[job.point, job.first_index, len(job.starts)] for job in jobs],
+    }
+    sampler = _sampler_text(samples, region, outside, box)
+    return _SweepSetup(base.name, sampler, ranges, tuple(points), tuple(jobs), manifest)
 
 
 def run_sweep(
-    spec_path: str,
-    samples: int,
+    spec_path: str | Path,
+    samples: int | None = None,
     *,
     region: str | None = None,
     outside: Sequence[str] = (),
@@ -408,15 +303,20 @@ def run_sweep(
     worst: int = 10,
     progress: Callable[[int, int], None] | None = None,
     chunk_size: int | None = None,
+    params: Sequence[str | ParameterRange] = (),
+    param_random: int | None = None,
+    out: str | Path | None = None,
+    resume: bool = False,
 ) -> SweepReport:
-    """Sample starts, evaluate them on Dask, and summarise (module docstring).
+    """Sample starts (at every parameter point), evaluate them on Dask, and summarise (module docstring).
 
     Parameters
     ----------
-    spec_path : str
-        Spec file (TOML).
-    samples : int
-        Number of initial conditions.
+    spec_path : str or Path
+        Spec file (TOML), read here: the workers receive its content.
+    samples : int, optional
+        Number of initial conditions drawn per parameter point (default:
+        the spec's ``simulation.x0``).
     region : str, optional
         Name of a set of the spec to sample from.
     outside : sequence of str
@@ -424,61 +324,94 @@ def run_sweep(
     box : (lower, upper), optional
         Sampling box (needed when the region is unbounded or absent).
     seed : int
-        Seed of the sampler; the report depends only on it (and the spec).
+        Seed of the sampler (and of random parameter points); the report depends only on it (and the spec).
     workers : int, optional
         Local cluster size (default: all cores). Ignored with ``scheduler``.
     scheduler : str, optional
-        Address of an existing Dask scheduler.
+        Address of an existing Dask scheduler (``tcp://host:port``).
     dt : float, optional
         Control period (default: the spec's).
     worst : int
         Number of worst runs to list.
     progress : callable, optional
-        ``progress(done, total)`` after each finished chunk.
+        ``progress(done, total)`` in chunks, after each finished chunk (and at
+        the start of a resumed sweep).
     chunk_size : int, optional
         Samples per Dask task (default [`default_chunk_size`][stlqp.sweep.default_chunk_size]: 99 for
         scenario 2 at dt = 1 ms). The report depends on the seed (and on the
         chunk size only through rounding-level differences between batch
         sizes), never on the number of workers.
+    params : sequence of str or ParameterRange
+        ``KEY=LO:HI:N``, ``KEY=V1,V2,...`` or ``KEY=LO:HI`` (`stlqp.sweep_params`).
+    param_random : int, optional
+        Draw this many random parameter points instead of the grid.
+    out : str or Path, optional
+        Folder of the records file and its manifest (`stlqp.sweep_store`);
+        without it nothing is written.
+    resume : bool
+        Keep the complete chunks of the interrupted sweep in ``out`` and compute only the others.
+
+    Raises
+    ------
+    SweepInterrupted
+        Ctrl-C; the chunks already back are in ``out``.
     """
-    setup = _setup_sweep(spec_path, samples, region, outside, box, seed, dt, chunk_size)
-    records = _evaluate_on_dask(str(spec_path), dt, setup.chunks, workers, scheduler, progress)
-    return _summarise(setup, records, samples, seed, dt, worst)
-
-
-def _evaluate_on_dask(spec_path, dt, chunks, workers, scheduler, progress) -> list[SweepRecord]:
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
+    setup = _setup_sweep(spec_path, samples, region, outside, box, seed, dt, chunk_size, params, param_random)
+    store = SweepStore(Path(out)) if out is not None else None
+    kept: dict[int, list[SweepRecord]] = {}
+    if store is None:
+        if resume:
+            raise SweepInputError("--resume needs the output folder of the interrupted sweep (--out)")
+    elif resume:
+        kept = store.resume(setup.manifest, {job.chunk: len(job.starts) for job in setup.jobs})
     else:
-        n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
+        store.start(setup.manifest)
+    records = [r for chunk in kept.values() for r in chunk]
+    counts = {"done": len(kept), "stored": len(kept)}
+    total = len(setup.jobs)
+    if progress is not None and kept:
+        progress(counts["done"], total)
+
+    def on_chunk(job: ChunkJob, chunk_records: list[SweepRecord], evaluated: bool) -> None:
+        records.extend(chunk_records)
+        if store is not None and evaluated:  # a chunk that failed as a whole is computed again by --resume
+            store.append(job.chunk, chunk_records, setup.points[job.point])
+            counts["stored"] += 1
+        counts["done"] += 1
+        if progress is not None:
+            progress(counts["done"], total)
+
+    from stlqp.sweep_dask import run_chunks
+
+    todo = [job for job in setup.jobs if job.chunk not in kept]
     try:
-        futures = [client.submit(evaluate_chunk, spec_path, dt, first, block, pure=False) for first, block in chunks]
-        records: list[SweepRecord] = []
-        done = 0
-        for future in as_completed(futures):
-            records.extend(future.result())
-            done += 1
-            if progress is not None:
-                progress(done, len(futures))
-        return records
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        run_chunks(todo, on_chunk, workers=workers, scheduler=scheduler)
+    except KeyboardInterrupt:
+        raise SweepInterrupted(counts["stored"], total, store.records_path if store else None) from None
+    return summarise(
+        records,
+        spec=setup.spec,
+        sampler=setup.sampler,
+        seed=seed,
+        dt=dt,
+        worst=worst,
+        parameters=[asdict(r) for r in setup.ranges],
+        points=setup.points if setup.ranges else (),
+        parameter_draws=param_random if setup.ranges else None,
+    )
 
 
 def write_outputs(
     report: SweepReport, out_dir: str | Path, plane: tuple[int, int] = (0, 1), names: tuple[str, ...] = ()
 ) -> list[str]:
-    """``sweep.json`` and ``robustness_hist.png`` ([`stlqp.io.figures.sweep`][stlqp.io.figures.sweep]) under
-    ``out_dir``; the map of the starts on the state coordinates ``plane`` (named by ``names``)."""
+    """``sweep.json``, ``robustness_hist.png`` and, for a parameter sweep, ``parameters.png`` under ``out_dir``.
+
+    The map of the starts is drawn on the state coordinates ``plane`` (named
+    by ``names``); ``parameters.png`` shows the satisfaction rate and the
+    least robustness per parameter value ([`stlqp.io.figures.sweep`][stlqp.io.figures.sweep]).
+    """
     from stlqp.io.figures.common import save
-    from stlqp.io.figures.sweep import robustness_histogram
+    from stlqp.io.figures.sweep import parameter_figure, robustness_histogram
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -494,21 +427,16 @@ def write_outputs(
         plane=plane,
         names=names,
     )
-    fig_path = save(fig, out_dir / "robustness_hist.png", dpi=130)
-    return [str(path), str(fig_path)]
-
-
-def terminal_progress(stream=sys.stderr) -> Callable[[int, int], None] | None:
-    """A ``progress(done, total)`` that redraws one line, or None when not a terminal."""
-    if not stream.isatty():
-        return None
-
-    def show(done: int, total: int) -> None:
-        width = 30
-        filled = int(width * done / total)
-        stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} chunks")
-        if done == total:
-            stream.write("\n")
-        stream.flush()
-
-    return show
+    written = [str(path), str(save(fig, out_dir / "robustness_hist.png", dpi=130))]
+    if report.points:
+        keys = [p["key"] for p in report.parameters]
+        fig = parameter_figure(
+            report.spec,
+            keys,
+            [[p.values[k] for k in keys] for p in report.points],
+            [(p.rate, p.rate_low, p.rate_high) for p in report.points],
+            [p.least_robustness for p in report.points],
+            grid=report.parameter_draws is None,
+        )
+        written.append(str(save(fig, out_dir / "parameters.png", dpi=130)))
+    return written
