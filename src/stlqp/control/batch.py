@@ -10,6 +10,11 @@ over the batch:
   ([`BatchQP`][stlqp.control.batch.BatchQP]);
 * the QPs are solved together by [`stlqp.control.batchqp`][stlqp.control.batchqp], an exact
   batched solver whose answers each carry a KKT certificate;
+* a reference input ``v_ref`` (objective ``deep``, a nominal policy) is a
+  shift ``v = w + v_ref`` of the input: the cost becomes ``1/2 |w|^2`` (the
+  structure the batched solver shares between states) and the rows
+  ``a.v <= b`` become ``a.w <= b - a.v_ref``, the input rows among them; the
+  keep rows carry the inter-sample margin when the controller has one;
 * states without a certificate (infeasible, degenerate or ill-conditioned
   QPs) are re-solved one at a time by ``Controller.step``, so they get the
   single path's input and fallback (`BatchInfo.single`); the ``paper``
@@ -39,8 +44,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.batchqp import Certified, SharedStructure, active_sets, prepare_structure, solve_rows
 from stlqp.control.controller import SLACK_TOLERANCE, Controller, PhasePlan
+from stlqp.control.objective import deep_reference_batch, nominal_batch
 from stlqp.control.qp import INF, QPLayout
-from stlqp.control.rows import assemble_arrays
+from stlqp.control.rows import assemble_arrays, row_values
+from stlqp.core.kernel import ARRAY_OPS
 from stlqp.data.runs import QPStats, StepInfo
 
 #: ``BatchInfo.status_code`` values, as the strings of ``StepInfo.status``.
@@ -88,6 +95,7 @@ class _TaskRows(NamedTuple):
     lg: NDArray[np.float64]  # (n_task, m, N) L_g h
     A: NDArray[np.float64]  # (n_task, n_var, N)
     b: NDArray[np.float64]  # (n_task, N)
+    row_h: NDArray[np.float64] | None = None  # (n_task, N) h as the formulation sees it (psi1 for degree 2)
 
 
 def _as_states(controller: Controller, X: ArrayLike) -> NDArray[np.float64]:
@@ -121,7 +129,14 @@ def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64])
         raise FloatingPointError(
             f"non-finite set value or Lie derivative at t = {t}, x = {X[first].tolist()} (state {first})"
         )
-    return _TaskRows(h, lf, lg, A, b)
+    if plan.row_h is None:  # neither the objective nor an inter-sample margin needs the rows' h
+        return _TaskRows(h, lf, lg, A, b)
+    with np.errstate(all="ignore"):
+        row_h = _stacked(row_values(ARRAY_OPS, plan.rows, values)[0], N)
+    if plan.intersample is not None:  # Controller._tighten, for every state
+        p = plan.layout.n_keep
+        b[:p] -= plan.intersample.margins(X, row_h[:p].T).T
+    return _TaskRows(h, lf, lg, A, b, row_h)
 
 
 def assemble_batch(controller: Controller, t: float, X: ArrayLike) -> BatchQP:
@@ -470,9 +485,12 @@ def step_with_hint(
     rows = _task_rows(controller, k, t, X)
     start = time.perf_counter()
     candidates = hint[1] if hint is not None and hint[0] == k else ()
-    res = _solve_phase(plan, k, rows, candidates, prepared)
+    reference = _reference_batch(controller, plan, t, X, rows)
+    res = _solve_phase(plan, k, rows, candidates, prepared, reference)
     elapsed = time.perf_counter() - start
     U, info = _batch_info(controller, plan, k, res, elapsed)
+    if reference is not None:
+        U += reference
     next_hint = None
     if want_hint and candidates and not refresh and res.searched == 0:
         next_hint = hint
@@ -514,22 +532,83 @@ def _batch_solvable(plan: PhasePlan) -> bool:
     )
 
 
+def _reference_batch(
+    controller: Controller, plan: PhasePlan, t: float, X: NDArray[np.float64], rows: _TaskRows
+) -> NDArray[np.float64] | None:
+    """``v_ref`` of every state ``(N, m)`` (``Controller.reference``), ``None`` for the least-norm objective."""
+    if plan.cost_work is None:
+        return None
+    layout = plan.layout
+    m, N = layout.input_dim, X.shape[0]
+    options = controller.options
+    if options.objective == "deep":
+        assert rows.row_h is not None
+        ref = deep_reference_batch(
+            rows.row_h.T, rows.A[:, :m, :].transpose(2, 0, 1), layout.n_keep, options.deep_gain, options.deep_spread
+        )
+    else:
+        ref = np.zeros((N, m))
+    if controller.nominal is not None:
+        ref = ref + nominal_batch(controller.nominal, t, X, m)
+    return ref
+
+
 def _solve_phase(
     plan: PhasePlan,
     k: int,
     rows: _TaskRows,
     candidates: tuple[tuple[int, ...], ...],
     prepared: dict[int, SharedStructure] | None,
+    reference: NDArray[np.float64] | None = None,
 ) -> Certified:
-    """The batched solve of phase ``k``'s QPs, with the phase's prepared structure (cached in ``prepared``)."""
+    """The batched solve of phase ``k``'s QPs, with the phase's prepared structure (cached in ``prepared``).
+
+    With a ``reference`` ``(N, m)`` the QP is solved in ``w = v - v_ref`` (module docstring): the
+    input rows become state rows after the task rows, the prepared structure is cached under ``~k``.
+    """
     layout = plan.layout
-    Ac, bc = _shared_rows(layout)
-    shared = prepared.get(k) if prepared is not None else None
+    if reference is None:
+        Ac, bc = _shared_rows(layout)
+        Av, bv, key = rows.A, rows.b, k
+    else:
+        Av, bv, Ac, bc = _shifted_rows(layout, rows, reference)
+        key = ~k  # another structure than the unshifted one (input rows per state)
+    shared = prepared.get(key) if prepared is not None else None
     if shared is None:
-        shared = prepare_structure(layout.H, layout.cost, Ac, bc, layout.n_task_rows)
+        shared = prepare_structure(layout.H, layout.cost, Ac, bc, Av.shape[0])
         if prepared is not None:
-            prepared[k] = shared
-    return solve_rows(layout.H, layout.cost, rows.A, rows.b, Ac, bc, candidates=candidates, shared=shared)
+            prepared[key] = shared
+    return solve_rows(layout.H, layout.cost, Av, bv, Ac, bc, candidates=candidates, shared=shared)
+
+
+def _shifted_rows(
+    layout: QPLayout, rows: _TaskRows, reference: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The rows in ``w = v - v_ref``: ``(Av, bv)`` task rows then input rows per state, ``(Ac, bc)`` the simple bounds.
+
+    ``a.v <= b`` is ``a.w <= b - a.v_ref``; the simple bounds (slack ``delta >= 0``) do not involve ``v``.
+    """
+    nv, n_task, m = layout.n_var, layout.n_task_rows, layout.input_dim
+    N = reference.shape[0]
+    inputs = [j for j in range(n_task, layout.A.shape[0]) if layout.bupper[nv + j] < INF]
+    if any(layout.blower[nv + j] > -INF for j in range(n_task, layout.A.shape[0])) or any(
+        layout.bupper[i] < INF or layout.blower[i] > -INF for i in range(m)
+    ):
+        raise ValueError("a reference input needs one-sided input rows and no simple bounds on v")
+    A_in = layout.A[inputs]  # (n_in, n_var)
+    Av = np.concatenate([rows.A, np.repeat(A_in[:, :, None], N, axis=2)], axis=0)
+    b_in = layout.bupper[nv + np.array(inputs, dtype=np.intp)][:, None] + np.zeros((1, N))
+    bv = np.concatenate([rows.b, b_in], axis=0) - np.einsum("qcs,sc->qs", Av[:, :m, :], reference)
+    eye = np.eye(nv)
+    G, b = [], []
+    for i in range(m, nv):
+        if layout.bupper[i] < INF:
+            G.append(eye[i])
+            b.append(float(layout.bupper[i]))
+        if layout.blower[i] > -INF:
+            G.append(-eye[i])
+            b.append(-float(layout.blower[i]))
+    return Av, bv, np.array(G, dtype=float).reshape(-1, nv), np.array(b, dtype=float)
 
 
 def _batch_info(

@@ -13,6 +13,11 @@ keep rows conflict with the input limits) and names the rows that
 conflicted. It never returns NaN; a non-finite state, time, set value or Lie
 derivative raises ``FloatingPointError``. See ``docs/method.md`` (When the
 QP fails).
+
+The cost is ``1/2 |v - v_ref|^2`` with ``v_ref`` a nominal policy's input and,
+for ``objective = "deep"``, a descent of the held rows' soft maximum
+([`stlqp.control.objective`][stlqp.control.objective]); with ``sample_period`` the keep rows carry the
+inter-sample margin ([`stlqp.control.intersample`][stlqp.control.intersample]).
 """
 
 from __future__ import annotations
@@ -34,7 +39,9 @@ from stlqp.control.highorder import (
     prediction_margin,
     reach_gains,
 )
-from stlqp.control.options import ControllerOptions
+from stlqp.control.intersample import IntersampleMargin
+from stlqp.control.objective import ExpressionPolicy, deep_reference, nominal_input
+from stlqp.control.options import ControllerOptions, NominalPolicy
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
@@ -72,7 +79,11 @@ class PhasePlan:
     ``A_work`` and ``bupper_work`` are scratch buffers the controller writes
     the task rows into at every step (so a Controller is not thread-safe;
     use one per thread); ``fast_assemble`` ([`stlqp.control.rows`][stlqp.control.rows], ``None``
-    for a phase too large to compile) writes the task rows into them.
+    for a phase too large to compile) writes the task rows into them. ``row_h``
+    (each row's ``h``, written with the rows when the objective or the
+    inter-sample margin needs it) and ``cost_work`` (the linear cost with the
+    reference input, ``None`` for the least-norm objective) are scratch buffers
+    too; ``intersample`` holds the keep rows' inter-sample margins.
     """
 
     phase: Phase
@@ -89,6 +100,9 @@ class PhasePlan:
     slack_list: list[int]
     zero_slack: NDArray[np.float64]
     fast_assemble: AssembleFn | None
+    row_h: NDArray[np.float64] | None = None
+    cost_work: NDArray[np.float64] | None = None
+    intersample: IntersampleMargin | None = None
 
 
 class Controller:
@@ -105,6 +119,10 @@ class Controller:
     options : ControllerOptions, optional
     backend : QPBackend, optional
         Defaults to daqp.
+    nominal : callable, optional
+        A nominal policy ``u_nom(t, x)`` returning ``m`` numbers: the QP minimises
+        ``1/2 |v - u_nom(t, x)|^2`` under the same rows (a safety filter). Defaults to
+        ``options.nominal``.
 
     Notes
     -----
@@ -119,9 +137,22 @@ class Controller:
         input_limits: InputPolytope | None = None,
         options: ControllerOptions | None = None,
         backend: QPBackend | None = None,
+        nominal: NominalPolicy | None = None,
     ) -> None:
         self.system = system
         self.options = options or ControllerOptions()
+        self.nominal = nominal if nominal is not None else self.options.nominal
+        if self.nominal is not None:
+            if not callable(self.nominal):
+                raise ValueError(f"nominal must be a callable u_nom(t, x), got {self.nominal!r}")
+            if self.options.formulation == "paper":
+                raise ValueError(
+                    "a nominal policy needs formulation = 'sound' (the paper formulation is QP u P2 as written)"
+                )
+            if isinstance(self.nominal, ExpressionPolicy) and len(self.nominal.expressions) != system.input_dim:
+                raise ValueError(
+                    f"{self.nominal.where}: {len(self.nominal.expressions)} expressions for {system.input_dim} inputs"
+                )
         self.input_limits = input_limits or InputPolytope.unbounded(system.input_dim)
         if self.input_limits.input_dim != system.input_dim:
             raise ValueError(
@@ -242,6 +273,23 @@ class Controller:
         high_order = tuple(HighOrderGains(opt.first_gain) if order == 2 else None for order in orders)
         rows = PhaseRows(sets, self.system, formulation, layout, gains, opt, orders, high_order)
         base_bounds = _read_only(np.array([g.settling_bound for g in gains]))  # shared by the phase's StepInfo
+        intersample = None
+        if opt.sample_period is not None and n_keep:
+            intersample = IntersampleMargin.build(
+                opt.sample_period,
+                labels[:n_keep],
+                sets[:n_keep],
+                orders[:n_keep],
+                self.system,
+                self.input_limits,
+                opt.cbf_gain,
+            )
+        reference = n_task > 0 and (opt.objective == "deep" or self.nominal is not None)
+        if reference:
+            m = layout.input_dim
+            if not (np.array_equal(layout.H[:m, :m], np.eye(m)) and not np.any(layout.H[:m, m:])):
+                raise ValueError(f"formulation {formulation.name!r}: a reference input needs the cost 1/2 |v|^2 on v")
+        with_values = reference or intersample is not None
         return PhasePlan(
             phase,
             layout,
@@ -260,7 +308,10 @@ class Controller:
             else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(),
             _read_only(np.zeros(len(phase.reach))),
-            compile_assemble(rows),
+            compile_assemble(rows, with_values=with_values),
+            np.zeros(n_task) if with_values else None,
+            layout.cost.copy() if reference else None,
+            intersample,
         )
 
     def predicted_sets(self) -> tuple[tuple[PredictedSet | None, ...], ...]:
@@ -374,12 +425,21 @@ class Controller:
         try:  # Python's float ** and math functions raise OverflowError instead of giving inf
             state = x.tolist()
             if fast and plan.fast_assemble is not None:
-                if plan.fast_assemble(state, plan.A_work, plan.bupper_work):
+                done = (
+                    plan.fast_assemble(state, plan.A_work, plan.bupper_work)
+                    if plan.row_h is None
+                    else plan.fast_assemble(state, plan.A_work, plan.bupper_work, plan.row_h)
+                )
+                if done:
+                    if plan.intersample is not None:
+                        self._tighten(plan, x)
                     return k, plan.layout, plan.A_work, plan.bupper_work
             try:
-                assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work)
+                assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work, plan.row_h)
             except FloatingPointError as exc:
                 raise FloatingPointError(f"{exc} (t = {t})") from None
+            if plan.intersample is not None:
+                self._tighten(plan, x)
             return k, plan.layout, plan.A_work, plan.bupper_work
         except OverflowError:
             raise FloatingPointError(_overflow_message(t, x)) from None
@@ -387,6 +447,66 @@ class Controller:
             raise FloatingPointError(
                 f"non-finite rows at t = {t}, x = {x.tolist()}: the model or a set is not defined there ({exc})"
             ) from None
+
+    @staticmethod
+    def _tighten(plan: PhasePlan, x: NDArray[np.float64]) -> None:
+        """Subtract the inter-sample margins from the keep rows' upper bounds (module docstring)."""
+        margin = cast(IntersampleMargin, plan.intersample)
+        p = plan.layout.n_keep
+        assert plan.row_h is not None
+        nu = margin.margins(x, plan.row_h[:p])
+        nv = plan.layout.n_var
+        plan.bupper_work[nv : nv + p] -= nu
+
+    def reference(self, t: float, x: ArrayLike, k: int | None = None) -> NDArray[np.float64] | None:
+        """The reference input ``v_ref`` of the cost ``1/2 |v - v_ref|^2`` at ``(t, x)``; ``None``: least norm.
+
+        The nominal policy's input plus, for ``objective = "deep"``, the descent of the held rows'
+        soft maximum ([`stlqp.control.objective`][stlqp.control.objective]). Uses the rows of the last
+        [`assemble`][stlqp.control.controller.Controller.assemble] at this state (call it first).
+        """
+        k = self.phase_index(t) if k is None else k
+        if k < 0:
+            return None
+        plan = self._plans[k]
+        if plan.cost_work is None:
+            return None
+        return np.array(self._reference(plan, t, np.asarray(x, dtype=float)))
+
+    def _reference(self, plan: PhasePlan, t: float, x: NDArray[np.float64]) -> list[float]:
+        layout = plan.layout
+        m = layout.input_dim
+        if self.options.objective == "deep":
+            assert plan.row_h is not None
+            n_task = layout.n_task_rows
+            ref = deep_reference(
+                plan.row_h.tolist(),
+                plan.A_work[:n_task, :m].tolist(),
+                layout.n_keep,
+                self.options.deep_gain,
+                self.options.deep_spread,
+            )
+        else:
+            ref = [0.0] * m
+        if self.nominal is not None:
+            u_nom = nominal_input(self.nominal, t, x, m)
+            ref = [a + b for a, b in zip(ref, u_nom)]
+        return ref
+
+    def qp_cost(self, t: float, x: ArrayLike) -> NDArray[np.float64] | None:
+        """The linear cost of the QP at ``(t, x)`` (``layout.cost`` with ``-v_ref`` on ``v``); ``None`` after the last phase.
+
+        Calls [`assemble`][stlqp.control.controller.Controller.assemble] (which overwrites its buffers).
+        """
+        k, layout, _, _ = self.assemble(t, x)
+        if layout is None:
+            return None
+        plan = self._plans[k]
+        if plan.cost_work is None:
+            return layout.cost.copy()
+        cost = layout.cost.copy()
+        cost[: layout.input_dim] = [-v for v in self._reference(plan, t, np.asarray(x, dtype=float))]
+        return cost
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""
@@ -404,7 +524,10 @@ class Controller:
                 k, "optimal", "no task rows", plan.zero_slack, plan.base_bounds, np.zeros(0), (), 0.0
             )
         m = layout.input_dim
-        sol = plan.workspace.solve(A, bupper)
+        cost = plan.cost_work
+        if cost is not None:  # 1/2 |v|^2 - v_ref.v = 1/2 |v - v_ref|^2 + constant
+            cost[:m] = [-v for v in self._reference(plan, t, np.asarray(x, dtype=float))]
+        sol = plan.workspace.solve(A, bupper, cost)
         n_task = layout.n_task_rows
         if sol.ok:
             z = sol.z

@@ -4,12 +4,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import cast
+from typing import Protocol, cast, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
 from stlqp.control.fixedtime import GainRule
 
-__all__ = ["ControllerOptions", "LookAheadPoint"]
+__all__ = ["ControllerOptions", "LookAheadPoint", "OBJECTIVES", "NominalPolicy"]
+
+#: The QP's objectives (``controller.objective``): ``margin`` the least-norm input (the paper's cost), ``deep``
+#: the least-norm deviation from a descent of the held sets' soft maximum (docs/method.md, "Robustness beyond the
+#: margin").
+OBJECTIVES = ("margin", "deep")
+
+
+@runtime_checkable
+class NominalPolicy(Protocol):
+    """A nominal input ``u_nom(t, x)`` the QP filters (``min |u - u_nom|^2`` under the same rows)."""
+
+    def __call__(self, t: float, x: NDArray[np.float64]) -> ArrayLike: ...
 
 
 @dataclass(frozen=True)
@@ -71,6 +86,20 @@ class ControllerOptions:
         rest is for the tail ``tau ln(1 + h / m)``).
     look_ahead : LookAheadPoint or None
         Write every row on the look-ahead point of a vehicle (a mixed relative degree: a unicycle's axle).
+    objective : {"margin", "deep"}
+        ``margin``: ``min 1/2 |v|^2`` (the state parks at the tightened boundaries); ``deep``:
+        ``min 1/2 |v - v_deep|^2`` with ``v_deep`` a descent of the soft maximum of the held rows
+        ([`stlqp.control.objective`][stlqp.control.objective]), the rows unchanged.
+    deep_gain : float
+        ``c`` of ``v_deep = -c sum_j w_j L_g h_j`` (1/s for a single integrator).
+    deep_spread : float
+        ``s`` of the soft-maximum weights ``w_j ~ exp((h_j - max h) / s)`` (state units).
+    nominal : NominalPolicy or None
+        A nominal input ``u_nom(t, x)`` (spec ``controller.nominal``): the QP minimises
+        ``1/2 |v - u_nom - v_deep|^2`` (``v_deep = 0`` for ``margin``).
+    sample_period : float or None
+        Tighten every keep row by the inter-sample margin for a control period of this length
+        ([`stlqp.control.intersample`][stlqp.control.intersample]); ``None``: no margin.
     """
 
     mu: float = 5.0
@@ -83,9 +112,15 @@ class ControllerOptions:
     prediction_margin: float | None = None
     approach_share: float = 0.5
     look_ahead: LookAheadPoint | None = None
+    objective: str = "margin"
+    deep_gain: float = 2.0
+    deep_spread: float = 0.1
+    nominal: NominalPolicy | None = None
+    sample_period: float | None = None
 
     def __post_init__(self) -> None:
         formulations.get(self.formulation)  # an unknown name is an error, never a silent default
+        self._check_objective()
         if not isinstance(self.strict, bool):
             raise ValueError(f"strict must be true or false, got {self.strict!r}")
         for name in ("mu", "cbf_gain", "slack_weight", "approach_share", "hocbf_gain", "prediction_margin"):
@@ -114,6 +149,33 @@ class ControllerOptions:
         if not (math.isfinite(self.mu) and 1 < self.mu <= 1e6):
             # gamma = 1 +- 1/mu (paper Theorem 2) must differ from 1 by far more than rounding
             raise ValueError(f"mu must be a number > 1 and at most 1e6, got {self.mu}")
+
+    def _check_objective(self) -> None:
+        """The objective, its settings, the nominal policy and the sample period (ValueError)."""
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        for name in ("deep_gain", "deep_spread"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if self.nominal is not None and not callable(self.nominal):
+            raise ValueError(f"nominal must be a callable u_nom(t, x), got {self.nominal!r}")
+        period = self.sample_period
+        if period is not None and (
+            isinstance(period, bool)
+            or not isinstance(period, (int, float))
+            or not (math.isfinite(period) and period > 0)
+        ):
+            raise ValueError(f"sample_period must be a positive number, got {period!r}")
+        if self.formulation == "paper" and (self.objective != "margin" or self.nominal is not None or period):
+            raise ValueError(
+                "the paper formulation is QP u P2 as written (cost 1/2 |v|^2, free CBF gains): objective = 'deep', "
+                "a nominal policy and the inter-sample margin need formulation = 'sound'"
+            )
 
     @property
     def gain_rule(self) -> GainRule:

@@ -239,9 +239,11 @@ class QPSolution(NamedTuple):
 
 
 class QPWorkspace(Protocol):
-    """A QP of fixed structure, re-solved with new ``A`` and ``bupper``."""
+    """A QP of fixed structure, re-solved with new ``A`` and ``bupper`` (and, optionally, a new linear cost)."""
 
-    def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution: ...
+    def solve(
+        self, A: NDArray[np.float64], bupper: NDArray[np.float64], cost: NDArray[np.float64] | None = None
+    ) -> QPSolution: ...
 
 
 class QPBackend(Protocol):
@@ -337,12 +339,14 @@ class DaqpWorkspace:
         self._settings = dict(settings)
         self._n_var = H.shape[0]
 
-    def solve(self, A: NDArray[np.float64], bupper: NDArray[np.float64]) -> QPSolution:
+    def solve(
+        self, A: NDArray[np.float64], bupper: NDArray[np.float64], cost: NDArray[np.float64] | None = None
+    ) -> QPSolution:
+        """Solve with the rows ``A``, ``bupper`` and the linear cost ``cost`` (``None``: the structure's own)."""
         start = time.perf_counter()
+        c = self._cost if cost is None else cost
         if self._settings:
-            z, _, exitflag, info = daqp.solve(
-                self._H, self._cost, A, bupper, self._blower, self._sense, **self._settings
-            )
+            z, _, exitflag, info = daqp.solve(self._H, c, A, bupper, self._blower, self._sense, **self._settings)
         else:  # no keyword unpacking on the hot path
-            z, _, exitflag, info = daqp.solve(self._H, self._cost, A, bupper, self._blower, self._sense)
+            z, _, exitflag, info = daqp.solve(self._H, c, A, bupper, self._blower, self._sense)
         return _daqp_result(z, exitflag, info, self._n_var, time.perf_counter() - start)

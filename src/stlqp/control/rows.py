@@ -50,8 +50,9 @@ __all__ = [
     "AssembleFn",
 ]
 
-#: The generated function: ``(x as a list, A, bupper) -> the rows were finite``.
-AssembleFn = Callable[[list, np.ndarray, np.ndarray], bool]
+#: The generated function: ``(x as a list, A, bupper) -> the rows were finite``; compiled ``with_values``, it
+#: takes a fourth buffer for the rows' ``h`` as the formulation sees them ([`row_values`][stlqp.control.rows.row_values]).
+AssembleFn = Callable[..., bool]
 
 
 @dataclass(frozen=True)
@@ -211,8 +212,17 @@ def _finite(values: Sequence[Any]) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def assemble_floats(phase: PhaseRows, x: list[float], A: NDArray[np.float64], bupper: NDArray[np.float64]) -> None:
+def assemble_floats(
+    phase: PhaseRows,
+    x: list[float],
+    A: NDArray[np.float64],
+    bupper: NDArray[np.float64],
+    row_h: NDArray[np.float64] | None = None,
+) -> None:
     """Write the task rows at one state ``x`` (a list of floats) into ``A`` and ``bupper``.
+
+    With ``row_h``, also each row's ``h`` as the formulation sees it (``psi1`` for a high-order
+    CBF row, [`row_values`][stlqp.control.rows.row_values]).
 
     Raises
     ------
@@ -226,12 +236,15 @@ def assemble_floats(phase: PhaseRows, x: list[float], A: NDArray[np.float64], bu
         raise FloatingPointError(f"non-finite g(x) at x = {x}")
     if not _finite(values.checked()):
         raise FloatingPointError(f"non-finite set value or Lie derivative at x = {x}")
-    entries = task_rows(FLOAT_OPS, phase, values)
+    h, lf, lg = row_values(FLOAT_OPS, phase, values)
+    entries = phase.formulation.rows(FLOAT_OPS, h, lf, lg, phase.layout, phase.gains, phase.options)
     nv = phase.layout.n_var
     for i, c, value in entries.matrix:
         A[i, c] = value
     for i, value in entries.upper:
         bupper[nv + i] = value
+    if row_h is not None:
+        row_h[:] = h
 
 
 def assemble_arrays(
@@ -260,8 +273,11 @@ def assemble_arrays(
     return values, A, b
 
 
-def compile_assemble(phase: PhaseRows) -> AssembleFn | None:
+def compile_assemble(phase: PhaseRows, with_values: bool = False) -> AssembleFn | None:
     """The phase's generated ``assemble(x, A, b) -> bool`` (its text is ``fn.source``).
+
+    ``with_values``: ``assemble(x, A, b, row_h)``, which also writes each row's ``h`` as the
+    formulation sees it into ``row_h`` (for the objective and the inter-sample margin).
 
     The function writes the task rows at the state ``x`` (a list of floats)
     into the row buffer ``A`` and the upper bounds ``b`` and returns ``True``,
@@ -270,7 +286,7 @@ def compile_assemble(phase: PhaseRows) -> AssembleFn | None:
     for the precise error. ``None`` when the phase is too large for Python's compiler.
     """
     n = phase.system.state_dim
-    ops = CodeOps(("x", "A", "b"))
+    ops = CodeOps(("x", "A", "b", "row_h") if with_values else ("x", "A", "b"))
     names = [f"x{i}" for i in range(n)]
     ops.line(f"{', '.join(names)}, = x")
     values = task_values(ops, phase, [ops.symbol(name) for name in names])
@@ -278,11 +294,15 @@ def compile_assemble(phase: PhaseRows) -> AssembleFn | None:
     if symbols:
         ops.line(f"if not isfinite({ops.sum_text(symbols)}):")
         ops.line("    return False")
-    entries = task_rows(ops, phase, values)
+    h, lf, lg = row_values(ops, phase, values)
+    entries = phase.formulation.rows(ops, h, lf, lg, phase.layout, phase.gains, phase.options)
     nv = phase.layout.n_var
     for i, c, value in entries.matrix:
         ops.line(f"A[{i}, {c}] = {ops.text(value)}")
     for i, value in entries.upper:
         ops.line(f"b[{nv + i}] = {ops.text(value)}")
+    if with_values:
+        for i, value in enumerate(h):
+            ops.line(f"row_h[{i}] = {ops.text(value)}")
     ops.line("return True")
     return ops.compile("assemble", "<stlqp.control.rows: phase rows>")
