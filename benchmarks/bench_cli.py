@@ -1,0 +1,200 @@
+"""The command line end to end: ``stlqp run`` against its bare controller steps, ``stlqp check`` against an import.
+
+Two targets of issue 14 (``docs/performance.md``, "The command line"):
+
+* ``stlqp run SPEC --no-plot`` (a fresh process: imports, spec, checks,
+  bridging, simulation, verification, diagnosis, ``report.json``,
+  ``trajectories.npz``) against the **bare controller steps of the same
+  runs**: ``Controller.step(t_k, x_k)`` replayed, in this process, on the
+  control instants of the trajectories the command wrote, one fresh
+  controller per run with that run's phases, nothing else (no integration,
+  no diagnostics kept). Target: at most 2x.
+* ``stlqp check SPEC`` on every example (a fresh process each) against
+  ``python -c "import stlqp"`` (a fresh process). Target: at most 2x.
+
+It also splits ``run`` into its parts in this process (imports, spec and
+checks, simulation, verification, report, files), so that the ratio can be
+read, and times the two simulation paths on more starts (``--batch-states``):
+one by one (``simulate``) and together (``simulate_batch``), which is where
+``stlqp.sim.runs.BATCH_MIN_STATES`` comes from.
+
+Every time is the median of ``--repeats`` interleaved measurements (shared,
+noisy machine: only the ratios of one run mean anything). Run:
+``python benchmarks/bench_cli.py [--spec examples/scenario2.toml] [--repeats 3] [--batch-states 8,32,64]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+STLQP = [sys.executable, "-m", "stlqp.cli"]
+
+
+def wall(command: list[str]) -> float:
+    """Wall time of a fresh process (its exit code 0 or 1: both are answers)."""
+    start = time.perf_counter()
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
+    elapsed = time.perf_counter() - start
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
+    return elapsed
+
+
+def bare_steps(spec: str, out_dir: Path) -> float:
+    """``Controller.step`` replayed on the control instants of the runs ``stlqp run`` wrote into ``out_dir``."""
+    from stlqp.control.controller import Controller
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs
+
+    problem = load_spec(ROOT / spec)
+    _, schedule = build(problem)
+    plans = plan_runs(problem, schedule, problem.x0)
+    data = np.load(out_dir / "trajectories.npz")
+    total = 0.0
+    for i, plan in enumerate(plans):
+        t, states = data[f"run{i}_t"], data[f"run{i}_x"]
+        controller = Controller(problem.system, plan.phases, problem.input_limits, problem.options)
+        times = problem.dt * np.arange(int(np.ceil(problem.t_final / problem.dt - 1e-9)))
+        samples = states[:: problem.substeps][: len(times)]  # the states at the control instants
+        assert np.allclose(t[:: problem.substeps][: len(times)], times)
+        start = time.perf_counter()
+        for tk, xk in zip(times.tolist(), samples):
+            controller.step(tk, xk)
+        total += time.perf_counter() - start
+    return total
+
+
+def run_parts(spec: str) -> dict[str, float]:
+    """``stlqp run``'s work split into parts, in this process (imports already done)."""
+    from stlqp.io.report import report_dict, save_trajectories
+    from stlqp.io.spec import load_spec
+    from stlqp.logic.verify import verify_run
+    from stlqp.pipeline import build, plan_runs, reach_time_checks
+    from stlqp.sim.runs import simulate_runs
+
+    parts: dict[str, float] = {}
+    start = time.perf_counter()
+    problem = load_spec(ROOT / spec)
+    controller, schedule = build(problem, refuse_starts=True)
+    reach_time_checks(problem, schedule, problem.x0)
+    plans = plan_runs(problem, schedule, problem.x0)
+    parts["spec, checks, bridging"] = time.perf_counter() - start
+    start = time.perf_counter()
+    trajectories = simulate_runs(
+        problem.system,
+        [p.phases for p in plans],
+        problem.x0,
+        problem.t_final,
+        problem.dt,
+        input_limits=problem.input_limits,
+        options=problem.options,
+        substeps=problem.substeps,
+    )
+    parts["simulation"] = time.perf_counter() - start
+    start = time.perf_counter()
+    results = [
+        (tr, verify_run(problem.formula, problem.sets, tr, problem.input_limits, schedule)) for tr in trajectories
+    ]
+    parts["verification"] = time.perf_counter() - start
+    start = time.perf_counter()
+    report_dict(problem, schedule, results, problem.dt, plans)
+    parts["report (with diagnosis)"] = time.perf_counter() - start
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        save_trajectories(Path(folder) / "trajectories.npz", problem, results)
+        parts["trajectories.npz"] = time.perf_counter() - start
+    return parts
+
+
+def import_time(modules: str) -> float:
+    return wall([sys.executable, "-c", f"import {modules}"])
+
+
+def batch_crossover(spec: str, sizes: list[int], t_final: float) -> list[tuple[int, float, float]]:
+    """``(N, one by one, together)`` seconds for ``N`` starts near the spec's, over ``t_final``."""
+    from stlqp.control.controller import Controller
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build
+    from stlqp.sim.batch import simulate_batch
+    from stlqp.sim.simulate import simulate
+
+    problem = load_spec(ROOT / spec)
+    _, schedule = build(problem)
+    rng = np.random.default_rng(0)
+    base = np.array(problem.x0)
+    out = []
+    for n in sizes:
+        X = base[rng.integers(0, len(base), n)] + rng.normal(0.0, 0.05, (n, base.shape[1]))
+
+        def fresh() -> Controller:
+            return Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+
+        start = time.perf_counter()
+        for x in X:
+            simulate(fresh(), problem.system, x, t_final, problem.dt, substeps=problem.substeps)
+        single = time.perf_counter() - start
+        start = time.perf_counter()
+        simulate_batch(fresh(), problem.system, X, t_final, problem.dt, substeps=problem.substeps)
+        together = time.perf_counter() - start
+        out.append((n, single, together))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spec", default="examples/scenario2.toml")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batch-states", default="8,32,64", help="comma-separated N for the batch crossover")
+    parser.add_argument("--batch-t-final", type=float, default=2.0)
+    parser.add_argument("--no-check", action="store_true", help="skip the check timings")
+    args = parser.parse_args()
+
+    print(f"stlqp run {args.spec} --no-plot against its bare controller steps (median of {args.repeats})")
+    runs, steps = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder)
+        for _ in range(args.repeats):
+            runs.append(wall([*STLQP, "run", args.spec, "--no-plot", "--out", str(out)]))
+            steps.append(bare_steps(args.spec, out))
+    run_s, steps_s = statistics.median(runs), statistics.median(steps)
+    print(f"  stlqp run end to end   {run_s:7.3f} s")
+    print(f"  bare controller steps  {steps_s:7.3f} s")
+    print(f"  ratio run / steps      {run_s / steps_s:7.2f}   (target <= 2)")
+    imports = statistics.median(
+        import_time("stlqp.io.spec, stlqp.pipeline, stlqp.io.report") for _ in range(args.repeats)
+    )
+    print(f"  of which: imports of spec, pipeline, report in a fresh process {imports:.3f} s")
+    for name, seconds in run_parts(args.spec).items():
+        print(f"  of which: {name:<26} {seconds:7.3f} s")
+
+    if not args.no_check:
+        print(f'\nstlqp check EXAMPLE against python -c "import stlqp" (median of {args.repeats})')
+        bare = statistics.median(import_time("stlqp") for _ in range(args.repeats))
+        heavy = statistics.median(import_time("stlqp.io.spec, stlqp.pipeline") for _ in range(args.repeats))
+        print(f"  import stlqp                          {bare:7.3f} s")
+        print(f"  import stlqp.io.spec, stlqp.pipeline  {heavy:7.3f} s  ({heavy / bare:.1f}x import stlqp)")
+        for spec in sorted((ROOT / "examples").glob("*.toml")):
+            rel = str(spec.relative_to(ROOT))
+            seconds = statistics.median(wall([*STLQP, "check", rel]) for _ in range(args.repeats))
+            print(f"  {rel:<32} {seconds:7.3f} s  {seconds / bare:6.1f}x import stlqp  {seconds / heavy:5.2f}x imports")
+
+    sizes = [int(v) for v in args.batch_states.split(",") if v]
+    if sizes:
+        print(f"\nsimulation paths on {args.spec}, t_final = {args.batch_t_final:g}: one by one vs together")
+        for n, single, together in batch_crossover(args.spec, sizes, args.batch_t_final):
+            print(
+                f"  N = {n:4d}: one by one {single:7.3f} s, together {together:7.3f} s, speed-up {single / together:5.2f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
