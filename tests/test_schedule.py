@@ -201,31 +201,38 @@ def test_describe_mentions_phases_and_gains():
 
 
 @pytest.mark.parametrize(
-    "formula, offending",
+    "formula, offending, says",
     [
-        ("F[0,5] (A | B)", "F[0,5] (A | B)"),
-        ("G[0,5] A & G[0,5] F[0,1] A", "G[0,5] F[0,1] A"),
-        ("F[0,5] G[0,1] A", "F[0,5] G[0,1] A"),
-        ("!G[0,5] A & F[0,2] B", "!G[0,5] A"),
-        ("F[0,2] B & A U[0,5] B", "A U[0,5] B"),
-        ("G[0,5] A & A", "A"),
-        ("G[0,5] !(A & B)", "G[0,5] !(A & B)"),
-        ("G[0,5] A | F[0,5] B", "G[0,5] A | F[0,5] B"),
-        ("F[0,inf) A", "F[0,inf) A"),
+        ("F[0,inf) A", "F[0,inf) A", "has no deadline"),
+        ("G[0,5] A & G[0,inf) F[0,1] A", "G[0,inf) F[0,1] A", "unbounded window"),
+        ("G[0,5] F[0,inf) A", "G[0,5] F[0,inf) A", "no deadline"),
+        ("G[0,5] (A U[0,1] B)", "G[0,5] (A U[0,1] B)", "G over until"),
+        ("F[0,2] B & !(A U[0,5] B)", "!(A U[0,5] B)", "negated until"),
+        ("(G[0,1] A) U[0,5] B", "G[0,1] A U[0,5] B", "temporal left side"),
+        ("G[0,1000] F[0,1] A", "G[0,1000] F[0,1] A", "1000 visits"),
+        ("A U[0,inf) B", "A U[0,inf) B", "no deadline"),
+        ("G[0,5] A & false", "G[0,5] A & false", "the formula is false"),
     ],
 )
-def test_fragment_errors_name_the_conjunct(formula, offending):
+def test_planner_refusals_name_the_construct(formula, offending, says):
     sets = {"A": Ball([0, 0], 1), "B": Ball([0, 0], 2)}
     with pytest.raises(FragmentError) as info:
         build_schedule(formula, sets, OPT)
     message = str(info.value)
-    assert f"conjunct '{offending}'" in message
-    assert "only G[a,b] NAME and F[a,b] NAME over set names are supported, joined by '&'" in message
+    assert f"conjunct '{offending}'" in message, message
+    assert says in message, message
     assert info.value.conjunct == offending
     assert isinstance(info.value, ValueError)
-    # the same from a parsed formula
     with pytest.raises(FragmentError):
         build_schedule(parse(formula), sets, OPT)
+
+
+def test_fragment_tasks_still_refuse_what_the_planner_rewrites():
+    # the fragment itself is unchanged: the planner sits in front of it
+    for formula in ("F[0,5] (A | B)", "A U[0,5] B", "G[0,5] F[0,1] A", "G[0,5] A & A"):
+        with pytest.raises(FragmentError) as info:
+            fragment_tasks(formula)
+        assert "only G[a,b] NAME and F[a,b] NAME" in str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -293,13 +300,29 @@ def test_non_intersecting_chain_is_refused_with_the_margin():
 
 
 def test_reach_targets_of_one_phase_must_share_a_point():
-    # both rows run together and a reached target is held: disjoint targets cannot both be met
+    # both rows run together and a reached target is held: disjoint targets cannot both be met;
+    # at one instant the planner cannot order them either
     sets = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "Ss": Ball([2.5, 0.0], 10.0)}
     with pytest.raises(
         ScheduleError,
-        match=r"reach targets 'A' \(F\[0,5\] A\), 'B' \(F\[0,5\] B\) .* have no common point: no point within",
+        match=r"reach targets 'A' \(F\[5,5\] A\), 'B' \(F\[5,5\] B\) .* have no common point: no point within",
     ):
-        build_schedule("G[0,5] Ss & F[0,5] A & F[0,5] B", sets, OPT)
+        build_schedule("G[0,5] Ss & F[5,5] A & F[5,5] B", sets, OPT)
+
+
+def test_disjoint_visits_in_one_window_are_ordered():
+    sets = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "Ss": Ball([2.5, 0.0], 10.0)}
+    s = build_schedule("G[0,5] Ss & F[0,5] A & F[0,5] B", sets, OPT, initial_states=[[-2.0, 0.0]])
+    assert s.passed and s.plan is not None
+    as_written = s.plan.candidates[0]
+    assert as_written.formula == "G[0,5] Ss & F[0,5] A & F[0,5] B" and as_written.failed == 1
+    # from (-2, 0): A is 1 away, then B 4 further: A first, the window split 1 : 4
+    assert s.plan.kept.formula == "G[0,5] Ss & F[0,1] A & F[1,5] B"
+    assert s.plan.kept.steps == ("visits in one window ordered: A by 1, then B by 5",)
+    for phase in s.phases:  # never both reach rows at once
+        assert len(phase.reach) <= 1
+    assert s.to_dict()["plan"]["formula"] == s.plan.kept.formula
+    assert "planned: 'G[0,5] Ss & F[0,5] A & F[0,5] B'" in s.describe()
 
 
 def test_empty_target_after_tightening_is_reported():

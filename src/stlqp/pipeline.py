@@ -30,7 +30,7 @@ from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
 from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
-__all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "reach_time_checks"]
+__all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,7 @@ def build(
             margin=problem.margin,
             check=check,
             initial_states=states or None,
+            prefer=lambda candidate: least_reach_slack(problem, candidate, states),
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
@@ -217,6 +218,17 @@ def _states_and_step(
     if not (math.isfinite(step) and 0 < step < problem.t_final):
         raise ValueError(f"dt must be a positive number smaller than t_final = {problem.t_final:g}, got {dt}")
     return states, step
+
+
+def least_reach_slack(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> float:
+    """The least ``deadline - bound`` over [`reach_time_checks`][stlqp.pipeline.reach_time_checks] (``inf`` if none).
+
+    The planner's preference among candidate schedules with the same checks
+    ([`stlqp.logic.schedule.build_schedule`][stlqp.logic.schedule.build_schedule], ``prefer``):
+    negative when some reach is certainly late.
+    """
+    slacks = [c.deadline - c.bound.time for c in reach_time_checks(problem, schedule, x0s)]
+    return min(slacks) if slacks else math.inf
 
 
 def reach_time_checks(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[ReachTimeCheck, ...]:

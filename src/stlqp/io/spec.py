@@ -47,8 +47,9 @@ from stlqp.core.errors import SpecError
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
 from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
 from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
+from stlqp.logic.planner import planned_sets
 from stlqp.logic.rewrite import rewrite
-from stlqp.logic.schedule import FragmentError, Task, UnknownSetError, fragment_tasks
+from stlqp.logic.schedule import FragmentError, UnknownSetError
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.models.expression import ExpressionModelError, expression_model
@@ -180,10 +181,8 @@ class Problem:
 
     def used_sets(self) -> dict[str, Set]:
         """The sets the formula names, in order of first use."""
-        out: dict[str, Set] = {}
-        for task in fragment_tasks(self.formula, self.sets):
-            out.setdefault(task.set_name, self.sets[task.set_name])
-        return out
+        _, used = planned_sets(self.formula, self.sets)
+        return {name: self.sets[name] for name in used}
 
     def check_x0(self, x0: ArrayLike, key: str = "x0") -> tuple[float, ...]:
         """``x0`` as a tuple of floats, or [`SpecError`][stlqp.core.errors.SpecError] (wrong length, not finite)."""
@@ -480,26 +479,23 @@ def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, 
         r.fail("spec.formula", str(exc))
     formula, sets = rewrite(formula, sets)  # exact: G over &, F over a conjunction of sets, !P, true
     try:
-        tasks = fragment_tasks(formula, sets)
+        # the planner's candidates (the formula itself when it is in the fragment), and the sets
+        # their rewrites create (A_and_B, not_P), so that reports and figures can name them
+        sets, used = planned_sets(formula, sets)
     except UnknownSetError as exc:
         close = difflib.get_close_matches(exc.name, list(sets), n=1, cutoff=0.6)
         r.fail("spec.formula", str(exc) + (f"; did you mean '{close[0]}'?" if close else ""))
     except FragmentError as exc:
         r.fail("spec.formula", str(exc))
-    _check_smooth(r, tasks, sets)
+    _check_smooth(r, used, sets)
     return formula, text, sets
 
 
-def _check_smooth(r: Reader, tasks: Sequence[Task], sets: Mapping[str, Set]) -> None:
+def _check_smooth(r: Reader, used: Sequence[str], sets: Mapping[str, Set]) -> None:
     """The controller needs a smooth version of every set the formula uses."""
     from stlqp.sets.smoothing import smooth_inner  # local: only specs with non-smooth sets need it
 
-    seen: list[str] = []
-    for task in tasks:
-        name = task.set_name
-        if name in seen:
-            continue
-        seen.append(name)
+    for name in used:
         s = sets[name]
         if s.smooth:
             continue

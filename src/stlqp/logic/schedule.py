@@ -27,9 +27,10 @@ tasks" and "Margins".
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from numpy.typing import ArrayLike
@@ -45,9 +46,11 @@ from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import FRAGMENT_TEXT as FRAGMENT_TEXT
 from stlqp.logic.fragment import MAX_TIME as MAX_TIME
 from stlqp.logic.fragment import FragmentError, Task, UnknownSetError, fragment_tasks, interval_breakpoints
+from stlqp.logic.planner import PlannedCandidate, PlanReport, plan
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.stl_formula import Formula
 from stlqp.logic.stl_parse import as_formula
+from stlqp.logic.visits import order_visits
 from stlqp.sets.base import Set, Tightened
 
 __all__ = [
@@ -63,8 +66,15 @@ __all__ = [
     "intersection_depth",
     "fragment_tasks",
     "format_time",
+    "MAX_EVALUATED",
+    "PlanReport",
     "json_float",
 ]
+
+
+#: Most candidate schedules [`build_schedule`][stlqp.logic.schedule.build_schedule] builds and checks
+#: for one formula (each costs the assumption checks).
+MAX_EVALUATED = 8
 
 
 class ScheduleError(ValueError):
@@ -80,9 +90,12 @@ class ScheduleError(ValueError):
 
     def __init__(self, failed: Sequence[Check], schedule: Schedule) -> None:
         lines = "\n".join(f"  - {c.message}" for c in failed)
+        tried = ""
+        if schedule.plan is not None and len(schedule.plan.candidates) > 1:
+            tried = f"; the planner tried {len(schedule.plan.candidates)} candidate schedules, this is the best"
         super().__init__(
             f"{len(failed)} assumption check(s) of the schedule failed "
-            f"(paper Sec. IV: consecutive sets must intersect, deadlines must leave time):\n{lines}"
+            f"(paper Sec. IV: consecutive sets must intersect, deadlines must leave time){tried}:\n{lines}"
         )
         self.failed = tuple(failed)
         self.schedule = schedule
@@ -128,6 +141,9 @@ class Schedule:
         Tightening margin (reach targets by ``margin``, keep sets by half).
     smoothed : tuple of SmoothedSet
         Sets the controller uses a smooth inner approximation of.
+    plan : PlanReport or None
+        How the planner turned the formula into this schedule (``None`` when the formula was
+        translated as written).
     """
 
     phases: tuple[Phase, ...]
@@ -137,6 +153,7 @@ class Schedule:
     options: ControllerOptions = field(default_factory=ControllerOptions)
     margin: float = 0.05
     smoothed: tuple[SmoothedSet, ...] = ()
+    plan: PlanReport | None = None
 
     @property
     def passed(self) -> bool:
@@ -197,6 +214,8 @@ class Schedule:
             f"keep sets by {self.margin / 2:g}); mu = {opt.mu:g}, gain rule '{opt.gains}', "
             f"formulation '{opt.formulation}'"
         ]
+        if self.plan is not None:
+            lines.extend(self.plan.describe())
         for s in self.smoothed:
             lines.append(f"  set '{s.name}': smooth inner approximation ({s.method}), gap <= {s.gap:.3g}")
         for i, phase in enumerate(self.phases, 1):
@@ -243,6 +262,7 @@ class Schedule:
             "tasks": [t.to_dict() for t in self.tasks],
             "checks": [c.to_dict() for c in self.checks],
             "smoothed": [{"set": s.name, "method": s.method, "gap": s.gap} for s in self.smoothed],
+            "plan": None if self.plan is None else self.plan.to_dict(),
         }
 
 
@@ -312,13 +332,24 @@ def build_schedule(
     margin: float = 0.05,
     check: bool = True,
     initial_states: Sequence[ArrayLike] | None = None,
+    prefer: Callable[[Schedule], float] | None = None,
 ) -> Schedule:
     """Translate ``formula`` into phases for the controller and check the assumptions.
+
+    A formula in the fragment (a conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME``, after the
+    exact rewrites of [`stlqp.logic.rewrite`][stlqp.logic.rewrite]) is translated as it is. When its
+    checks fail, or when the formula is beyond the fragment (``|``, ``U``, patrols, reach and
+    stay, ...), the planner ([`stlqp.logic.planner`][stlqp.logic.planner],
+    [`stlqp.logic.visits`][stlqp.logic.visits]) gives candidate formulas in the fragment that
+    imply it; up to ``MAX_EVALUATED`` of them are built and checked, and the best one is kept
+    (fewest failed checks about the formula, then fewest failed checks in all, then the largest
+    ``prefer`` score, then the order of the formula). The choice is in
+    [`Schedule.plan`][stlqp.logic.schedule.Schedule].
 
     Parameters
     ----------
     formula : Formula or str
-        A conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME`` (module docstring).
+        The mission (module docstring).
     sets : mapping str -> Set
         The exact sets by name (smooth or not; non-smooth ones are replaced
         by smooth inner approximations in the controller).
@@ -330,7 +361,11 @@ def build_schedule(
     check : bool, default True
         Raise [`ScheduleError`][stlqp.logic.schedule.ScheduleError] when a check fails.
     initial_states : sequence of array_like, optional
-        Initial states to check against the sets ``x(0)`` must be in.
+        Initial states to check against the sets ``x(0)`` must be in (and to estimate the
+        first leg of ordered visits from).
+    prefer : callable Schedule -> float, optional
+        A score of a candidate schedule, larger is better (the command line passes the least
+        slack of the input-aware reach-time bounds), used to rank candidates with the same checks.
 
     Returns
     -------
@@ -339,9 +374,9 @@ def build_schedule(
     Raises
     ------
     FragmentError, UnknownSetError
-        For a formula outside the fragment or a predicate that names no set.
+        For a formula the planner cannot take or a predicate that names no set.
     ScheduleError
-        When ``check`` and some assumption check fails (all failures listed).
+        When ``check`` and some assumption check of the chosen candidate fails (all listed).
     ValueError
         For a bad margin, sets of different dimensions, or a non-smooth set
         without a smooth inner approximation.
@@ -352,8 +387,57 @@ def build_schedule(
         raise ValueError(f"margin must be a finite number >= 0, got {margin}")
     if not isinstance(sets, Mapping):
         raise TypeError(f"sets must be a mapping name -> Set, got {type(sets).__name__}")
+    original = as_formula(formula)
+    candidates = plan(original, sets)
+    tried: list[tuple[Formula, tuple[str, ...], Schedule]] = []
+    skipped = 0
+    for cand in candidates:
+        if len(tried) >= MAX_EVALUATED:
+            skipped += 1
+            continue
+        schedule, fragment, fragment_sets = _build_candidate(cand.formula, sets, options, margin, initial_states)
+        tried.append((cand.formula, cand.steps, schedule))
+        if schedule.passed and len(candidates) == 1:
+            break
+        if not schedule.passed:
+            for ordered in order_visits(fragment, fragment_sets, initial_states=initial_states, margin=margin):
+                if len(tried) >= MAX_EVALUATED:
+                    skipped += 1
+                    continue
+                built, _, _ = _build_candidate(ordered.formula, fragment_sets, options, margin, initial_states)
+                tried.append((ordered.formula, cand.steps + ordered.steps, built))
+    scores = [(prefer(s) if prefer is not None and (len(tried) > 1) else 0.0) for _, _, s in tried]
+    best = min(
+        range(len(tried)),
+        key=lambda k: (len(tried[k][2].infeasible_checks), len(tried[k][2].failed_checks), -scores[k], k),
+    )
+    formula_best, steps_best, schedule = tried[best]
+    if len(tried) > 1 or steps_best:
+        report = PlanReport(
+            str(original),
+            best,
+            tuple(
+                PlannedCandidate(str(f), steps, len(s.failed_checks), float(scores[k]) if prefer else None)
+                for k, (f, steps, s) in enumerate(tried)
+            ),
+            skipped,
+        )
+        schedule = dataclasses.replace(schedule, plan=report)
+    if check and not schedule.passed:
+        raise ScheduleError(schedule.failed_checks, schedule)
+    return schedule
+
+
+def _build_candidate(
+    formula: Formula,
+    sets: Mapping[str, Set],
+    options: ControllerOptions,
+    margin: float,
+    initial_states: Sequence[ArrayLike] | None,
+) -> tuple[Schedule, Formula, dict[str, Set]]:
+    """The schedule of one fragment formula (unchecked), with the rewritten formula and sets."""
     # exact rewrites first (G over &, F over a conjunction of sets, !P, true: stlqp.logic.rewrite)
-    formula, sets = rewrite(as_formula(formula), sets)
+    formula, sets = rewrite(formula, sets)
     tasks = fragment_tasks(formula, sets)
     used = []
     for t in tasks:
@@ -394,9 +478,7 @@ def build_schedule(
         )
     checks = assumption_checks(phases, tasks, targets, sets, margin, initial_states)
     schedule = Schedule(tuple(phases), tasks, tuple(checks), phases[-1].end, options, margin, tuple(smoothed))
-    if check and not schedule.passed:
-        raise ScheduleError(schedule.failed_checks, schedule)
-    return schedule
+    return schedule, formula, sets
 
 
 def check_schedule(

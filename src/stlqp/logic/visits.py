@@ -1,0 +1,350 @@
+r"""Order visits that a fragment formula asks for at the same time in sets that do not meet.
+
+Problem solved
+--------------
+``F[0,5] A & F[0,5] B`` translates into two reach rows that both run on ``[0, 5)``
+(``docs/method.md``, "Spatio-temporal tasks"): the state must end in ``A`` and ``B`` at
+once, which fails when they are disjoint, although visiting one and then the other
+satisfies the formula. The same happens when a visit overlaps a hold ``G[c,d] C`` in a
+set disjoint from the visited one. [`order_visits`][stlqp.logic.visits.order_visits]
+gives each such visit its own instant: ``F[a_i,b_i] P_i`` becomes ``F[s_{i-1}, s_i] P_i``
+with ``a_i <= s_i <= b_i`` and the instants in the chosen order, outside the holds of
+disjoint sets. ``F[s_{i-1}, s_i] P_i`` implies ``F[a_i, b_i] P_i`` because
+``[s_{i-1}, s_i]`` lies in ``[a_i, b_i]``, so every ordered formula implies the original.
+
+The instants split the time by estimated leg lengths: with ``l_i`` the distance from the
+previous event (an initial state, a visited set, a held set) to ``P_i`` (``h_{P_i}``
+where ``-h`` is a distance, else the distance to the set's deepest point), the instants
+maximise the least ratio ``(s_i - s_{i-1}) / l_i``: a bisection over the ratio ``r``
+with the earliest placement ``s_i = max(a_i, s_{i-1} + r l_i)``, feasible when every
+``s_i <= b_i`` and every hold is reached in time. The estimate only chooses the split;
+the schedule's checks and the run decide whether it works. Up to ``MAX_PERMUTED`` visits
+are tried in every order; more in the order of their deadlines.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from stlqp.core.text import format_time
+from stlqp.logic.depth import intersection_depth
+from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
+from stlqp.sets.base import Set
+
+__all__ = ["MAX_PERMUTED", "OrderedVisits", "order_visits"]
+
+#: Most visits of one group tried in every order (``5! = 120`` orders).
+MAX_PERMUTED = 5
+
+
+@dataclass(frozen=True)
+class OrderedVisits:
+    """A fragment formula with some visits given their own instants.
+
+    Attributes
+    ----------
+    formula : Formula
+        The ordered formula (implies the one it came from).
+    steps : tuple of str
+        One line per ordered group: the order and the instants.
+    ratio : float
+        The least time per unit of estimated distance over the ordered legs (larger is
+        easier; ``inf`` when every leg has length zero).
+    """
+
+    formula: Formula
+    steps: tuple[str, ...]
+    ratio: float
+
+
+@dataclass(frozen=True)
+class _Event:
+    index: int  # position in the conjunct list
+    name: str
+    start: float
+    end: float
+    movable: bool  # a visit with a window (F[a,b], a < b), or a fixed hold (G, or F at an instant)
+
+
+class _Legs:
+    """Estimated distances between initial states, sets and sets."""
+
+    def __init__(self, sets: Mapping[str, Set], starts: NDArray[np.float64] | None) -> None:
+        self.sets = sets
+        self.starts = starts
+        self._centres: dict[str, NDArray[np.float64] | None] = {}
+
+    def centre(self, name: str) -> NDArray[np.float64] | None:
+        if name not in self._centres:
+            try:
+                depth, point = intersection_depth([self.sets[name]])
+                self._centres[name] = np.asarray(point, dtype=float) if math.isfinite(depth) else None
+            except (ValueError, TypeError, ArithmeticError):
+                self._centres[name] = None
+        return self._centres[name]
+
+    def to_set(self, points: NDArray[np.float64], name: str) -> float:
+        """The largest estimated distance from ``points`` (rows) to the set ``name``."""
+        target = self.sets[name]
+        with np.errstate(all="ignore"):
+            if target.distance_like:
+                values = np.asarray(target.value(points), dtype=float).reshape(-1)
+                d = float(np.max(np.maximum(values, 0.0)))
+            else:
+                c = self.centre(name)
+                if c is None:
+                    return 0.0
+                inside = np.asarray(target.value(points), dtype=float).reshape(-1) <= 0.0
+                dist = np.linalg.norm(points - c, axis=1)
+                d = float(np.max(np.where(inside, 0.0, dist)))
+        return d if math.isfinite(d) else 0.0
+
+    def between(self, source: str | None, name: str) -> float | None:
+        """From the previous event (``None``: the initial states) to ``name``; ``None`` if unknown."""
+        if source is None:
+            if self.starts is None:
+                return None
+            return self.to_set(self.starts, name)
+        c = self.centre(source)
+        if c is None:
+            return 0.0
+        return self.to_set(c.reshape(1, -1), name)
+
+
+def _place(
+    order: Sequence[_Event], holds: Sequence[_Event], legs: dict[tuple[str | None, str], float], t0: float, r: float
+) -> list[tuple[_Event, float, float]] | None:
+    """Earliest instants at ratio ``r``: ``(event, previous end, instant)`` per visit, or ``None``."""
+    now, here = t0, None
+    pending = sorted(holds, key=lambda h: h.start)
+    out: list[tuple[_Event, float, float]] = []
+    k = 0
+    for v in order:
+        while True:
+            earliest = max(v.start, now + r * legs[(here, v.name)])
+            if k < len(pending):
+                h = pending[k]
+                fits = earliest <= v.end and earliest + r * legs[(v.name, h.name)] <= h.start
+                if not fits:
+                    if now + r * legs[(here, h.name)] > h.start + 1e-12:
+                        return None
+                    now, here = max(now, h.end), h.name
+                    k += 1
+                    continue
+            break
+        if earliest > v.end + 1e-12:
+            return None
+        out.append((v, now, min(earliest, v.end)))
+        now, here = min(earliest, v.end), v.name
+    for h in pending[k:]:
+        if now + r * legs[(here, h.name)] > h.start + 1e-12:
+            return None
+        now, here = max(now, h.end), h.name
+    return out
+
+
+def _best_ratio(order, holds, legs, t0: float) -> float:
+    if _place(order, holds, legs, t0, 0.0) is None:
+        return -math.inf
+    hi = 1.0
+    while _place(order, holds, legs, t0, hi) is not None:
+        hi *= 4.0
+        if hi > 1e12:
+            return math.inf
+    lo = 0.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _place(order, holds, legs, t0, mid) is not None:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _overlap(a: _Event, b: _Event) -> bool:
+    """The windows share an open interval, or one is an instant inside the other."""
+    lo, hi = max(a.start, b.start), min(a.end, b.end)
+    return hi > lo or (hi == lo and (a.start == a.end or b.start == b.end))
+
+
+def _nice(value: float, low: float, high: float, tolerance: float) -> float:
+    """``value`` rounded to the fewest decimals that keep it in ``[low, high]`` and within ``tolerance``."""
+    for digits in (0, 1, 2, 3, 4, 6):
+        r = round(value, digits)
+        if low - 1e-12 <= r <= high + 1e-12 and abs(r - value) <= tolerance:
+            return r
+    return value
+
+
+def order_visits(
+    formula: Formula,
+    sets: Mapping[str, Set],
+    *,
+    initial_states: Sequence[ArrayLike] | None = None,
+    margin: float = 0.05,
+    orders: int = 3,
+) -> tuple[OrderedVisits, ...]:
+    """Orderings of the visits of ``formula`` that conflict in time and space (module docstring).
+
+    Parameters
+    ----------
+    formula : Formula
+        A conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME`` (the fragment, after
+        [`stlqp.logic.rewrite.rewrite`][stlqp.logic.rewrite.rewrite]).
+    sets : mapping str -> Set
+        The exact sets by name.
+    initial_states : sequence of array_like, optional
+        Initial states (the first leg starts there; without them it gets the mean leg).
+    margin : float, default 0.05
+        Two sets whose intersection is not deeper than this count as disjoint.
+    orders : int, default 3
+        Most orderings returned, best ratio first.
+
+    Returns
+    -------
+    tuple of OrderedVisits
+        Empty when no visits conflict (or no ordering fits the windows).
+    """
+    parts = conjuncts(formula)
+    events: list[_Event] = []
+    for i, c in enumerate(parts):
+        if isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate) and math.isfinite(c.interval.end):
+            movable = isinstance(c, Eventually) and c.interval.end > c.interval.start
+            events.append(_Event(i, c.child.name, c.interval.start, c.interval.end, movable))
+    visits = [e for e in events if e.movable]
+    conflicts = _conflicts(events, sets, margin)
+    groups = _components(conflicts)
+    if not groups or not visits:
+        return ()
+    starts = None
+    if initial_states is not None and len(initial_states):
+        starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in initial_states])
+    legs_of = _Legs(sets, starts)
+
+    per_group: list[list[tuple[float, dict[int, tuple[float, float]], str]]] = []
+    for group in groups:
+        members = [events[k] for k in sorted(group)]
+        group_visits = [e for e in members if e.movable]
+        holds = [e for e in members if not e.movable]
+        if not group_visits:
+            continue
+        per_group.append(_orderings(group_visits, holds, legs_of, orders))
+    if not per_group or any(not g for g in per_group):
+        return ()
+    out: list[OrderedVisits] = []
+    for combo in itertools.islice(itertools.product(*per_group), orders):
+        new_parts = list(parts)
+        steps: list[str] = []
+        ratio = math.inf
+        for r, windows, text in combo:
+            ratio = min(ratio, r)
+            steps.append(text)
+            for index, (lo, hi) in windows.items():
+                new_parts[index] = Eventually(Interval(lo, hi), parts[index].child)  # type: ignore[attr-defined]
+        formula_out = new_parts[0] if len(new_parts) == 1 else And(*new_parts)
+        out.append(OrderedVisits(formula_out, tuple(steps), ratio))
+    return tuple(out)
+
+
+def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], margin: float) -> dict[int, set[int]]:
+    """Pairs of events (at least one a visit) whose windows overlap and whose sets do not meet."""
+    disjoint_cache: dict[frozenset[str], bool] = {}
+
+    def disjoint(a: str, b: str) -> bool:
+        key = frozenset((a, b))
+        if a == b:
+            return False
+        if key not in disjoint_cache:
+            try:
+                depth, _ = intersection_depth([sets[a], sets[b]])
+                disjoint_cache[key] = not depth > margin
+            except (ValueError, TypeError, ArithmeticError):
+                disjoint_cache[key] = False
+        return disjoint_cache[key]
+
+    conflicts: dict[int, set[int]] = {k: set() for k in range(len(events))}
+    for i, j in itertools.combinations(range(len(events)), 2):
+        a, b = events[i], events[j]
+        if (a.movable or b.movable) and _overlap(a, b) and disjoint(a.name, b.name):
+            conflicts[i].add(j)
+            conflicts[j].add(i)
+    return conflicts
+
+
+def _components(conflicts: dict[int, set[int]]) -> list[set[int]]:
+    seen: set[int] = set()
+    out: list[set[int]] = []
+    for k, nb in conflicts.items():
+        if k in seen or not nb:
+            continue
+        stack, comp = [k], set()
+        while stack:
+            i = stack.pop()
+            if i in comp:
+                continue
+            comp.add(i)
+            stack.extend(conflicts[i] - comp)
+        seen |= comp
+        out.append(comp)
+    return out
+
+
+def _orderings(
+    visits: Sequence[_Event], holds: Sequence[_Event], legs_of: _Legs, keep: int
+) -> list[tuple[float, dict[int, tuple[float, float]], str]]:
+    names = {e.name for e in visits} | {e.name for e in holds}
+    legs: dict[tuple[str | None, str], float] = {}
+    known: list[float] = []
+    for a in names:
+        for b in names:
+            d = 0.0 if a == b else legs_of.between(a, b)
+            legs[(a, b)] = 0.0 if d is None else d
+            if a != b and d:
+                known.append(d)
+    fallback = float(np.mean(known)) if known else 1.0
+    for b in names:
+        d = legs_of.between(None, b)
+        legs[(None, b)] = fallback if d is None else d
+    t0 = min(e.start for e in list(visits) + list(holds))
+    if len(visits) <= MAX_PERMUTED:
+        candidates = [list(p) for p in itertools.permutations(visits)]
+    else:
+        candidates = [sorted(visits, key=lambda e: (e.end, e.start))]
+    scored = []
+    for order in candidates:
+        r = _best_ratio(order, holds, legs, t0)
+        if r > 0.0 or (r == 0.0 and all(legs[k] == 0.0 for k in legs)):
+            scored.append((r, order))
+    scored.sort(key=lambda item: -item[0])
+    out = []
+    for r, order in scored[:keep]:
+        placed = _place(order, holds, legs, t0, 0.0 if math.isinf(r) else r)
+        if placed is None:  # pragma: no cover - r was feasible
+            continue
+        windows: dict[int, tuple[float, float]] = {}
+        shown = []
+        span = max(e.end for e in visits) - t0
+        last_raw, last_rounded = -math.inf, -math.inf
+        for event, previous_end, instant in placed:
+            start = last_rounded if previous_end == last_raw else previous_end
+            s = _nice(instant, max(event.start, start), event.end, 0.01 * span)
+            windows[event.index] = (max(event.start, min(start, s)), s)
+            last_raw, last_rounded = instant, s
+            shown.append(f"{event.name} by {format_time(s)}")
+        kept = [
+            f"{h.name} at {format_time(h.start)}"
+            if h.start == h.end
+            else f"{h.name} on [{format_time(h.start)},{format_time(h.end)}]"
+            for h in holds
+        ]
+        text = "visits in one window ordered: " + ", then ".join(shown)
+        if kept:
+            text += f" (around {', '.join(kept)})"
+        out.append((r, windows, text))
+    return out
