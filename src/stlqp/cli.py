@@ -108,6 +108,13 @@ def _add_run_arguments(run: argparse.ArgumentParser) -> None:
         action="store_true",
         help="simulate even when an assumption check about the formula fails (see stlqp check)",
     )
+    run.add_argument(
+        "--mujoco",
+        metavar="MODEL.xml",
+        default=None,
+        help="close the loop on this MuJoCo model (joints and actuators named as the spec's state and inputs) "
+        "and compare with the spec's model (needs stlqp[mujoco]; docs/mujoco.md)",
+    )
 
 
 def _add_sweep_arguments(sweep: argparse.ArgumentParser) -> None:
@@ -432,6 +439,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not states:
         raise SpecError(problem.source, "simulation.x0", "no initial states: give simulation.x0 in the spec or --x0")
     dt = _parse_dt(args.dt, problem)
+    plant = _load_plant(args.mujoco, problem, dt) if args.mujoco is not None else None
     _refuse_undefined(problem, states)
     controller, schedule = build(problem, initial_states=states, refuse_starts=not args.force)
     for warning in sanity_warnings(problem, schedule, dt):
@@ -452,13 +460,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             plans = plan_runs(problem, schedule, states)
             results = run(problem, states, dt, progress, schedule=schedule, plans=plans)
+            if plant is not None:
+                model_results = results
+                results = _run_on_plant(problem, plant, states, dt, schedule, plans, args.json)
     except FloatingPointError as exc:
-        progress.close()
         print(f"stlqp: {problem.source}: the closed loop diverged: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNSATISFIED
     finally:
         progress.close()
     report = report_dict(problem, schedule, results, dt, plans)
+    if plant is not None:
+        from stlqp.sim.mujoco_plant import plant_gaps
+
+        gaps = plant_gaps(results, model_results)
+        report["plant"] = {
+            "kind": "mujoco",
+            "model": plant.source,
+            "timestep": plant.timestep,
+            "runs": [gap.to_dict() for gap in gaps],
+        }
     text = report_json(report)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "report.json"]
@@ -474,13 +494,61 @@ def _cmd_run(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         print(f"{problem.name}: {problem.formula_text} ({problem.source}, dt = {dt:g}, t_final = {problem.t_final:g})")
+        if plant is not None:
+            print(f"on {plant.describe()}; the controller's model is the spec's")
         print(format_table(problem, results))
         for i, entry in enumerate(report["runs"]):
             if not entry["satisfied"]:
                 print(f"  run {i}: {entry['diagnosis']['text']}")
+        if plant is not None:
+            print("robustness on MuJoCo against the spec's model, same start, same controller:")
+            for i, gap in enumerate(report["plant"]["runs"]):
+                print(
+                    f"  run {i}: {gap['robustness']:.4g} on MuJoCo, {gap['model_robustness']:.4g} on the model "
+                    f"(gap {gap['robustness_gap']:+.3g}); states at most {gap['max_state_gap']:.3g} apart"
+                )
         for path in written:
             print(f"wrote {path}")
     return EXIT_OK if report["satisfied"] else EXIT_UNSATISFIED
+
+
+def _load_plant(path: str, problem, dt: float):
+    """The MuJoCo plant of ``--mujoco`` (SpecError naming the file, or UsageError without the package)."""
+    try:
+        from stlqp.sim.mujoco_plant import load_plant
+    except ImportError as exc:  # pragma: no cover - the module itself imports no MuJoCo
+        raise UsageError(str(exc)) from None
+    if not Path(path).is_file():
+        raise SpecError(path, "--mujoco", "no such file")
+    try:
+        plant = load_plant(path, problem.state_names, problem.input_names)
+    except ImportError as exc:
+        raise UsageError(f"--mujoco: {exc}") from None
+    periods = dt / plant.timestep
+    if abs(periods - round(periods)) > 1e-9 * max(periods, 1.0) or round(periods) < 1:
+        raise SpecError(
+            path, "option.timestep", f"{plant.timestep:g} s does not divide the control period dt = {dt:g} s"
+        )
+    return plant
+
+
+def _run_on_plant(problem, plant, states, dt: float, schedule, plans, quiet: bool):
+    """Every start on the MuJoCo plant, each with a fresh controller of its phases, verified on MuJoCo's run."""
+    from stlqp.control.controller import Controller
+    from stlqp.logic.verify import verify_run
+    from stlqp.sim.mujoco_plant import simulate_mujoco
+
+    progress = Progress(sys.stderr, "running on MuJoCo", enabled=(not quiet) and sys.stderr.isatty())
+    out = []
+    try:
+        for i, (x0, plan) in enumerate(zip(states, plans)):
+            controller = Controller(problem.system, plan.phases, problem.input_limits, problem.options)
+            traj = simulate_mujoco(controller, plant, x0, problem.t_final, dt)
+            out.append((traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)))
+            progress(i + 1, len(states))
+    finally:
+        progress.close()
+    return out
 
 
 def _parse_box(text: str | None, dim: int) -> tuple[list[float], list[float]] | None:
@@ -529,7 +597,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     dt = _parse_dt(args.dt, problem) if args.dt is not None else None
     box = _parse_box(args.box, problem.state_dim)
     out_dir = _output_folder(problem, args.out, Path("out") / f"{Path(args.spec).stem}-sweep")
-    progress = Progress(sys.stderr, "sweep: chunks", enabled=sys.stderr.isatty() and not args.json)
+    progress = Progress(sys.stderr, "sweep", enabled=False if args.json else None, unit="chunk")
     try:
         report = run_sweep(
             args.spec,
@@ -549,6 +617,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             resume=args.resume,
         )
     except SweepInterrupted as stop:
+        progress.close()
         print(
             f"stlqp: sweep interrupted: {stop.kept} of {stop.total} chunks kept in {stop.records_path}; "
             "the same command with --resume computes the rest",

@@ -359,27 +359,27 @@ def run_sweep(
     setup = _setup_sweep(spec_path, samples, region, outside, box, seed, dt, chunk_size, params, param_random)
     store = SweepStore(Path(out)) if out is not None else None
     kept: dict[int, list[SweepRecord]] = {}
+    sizes = {job.chunk: len(job.starts) for job in setup.jobs}
     if store is None:
         if resume:
             raise SweepInputError("--resume needs the output folder of the interrupted sweep (--out)")
     elif resume:
-        kept = store.resume(setup.manifest, {job.chunk: len(job.starts) for job in setup.jobs})
+        kept = store.resume(setup.manifest, sizes)
     else:
         store.start(setup.manifest)
     records = [r for chunk in kept.values() for r in chunk]
-    counts = {"done": len(kept), "stored": len(kept)}
+    done = [len(kept)]
     total = len(setup.jobs)
     if progress is not None and kept:
-        progress(counts["done"], total)
+        progress(done[0], total)
 
     def on_chunk(job: ChunkJob, chunk_records: list[SweepRecord], evaluated: bool) -> None:
         records.extend(chunk_records)
         if store is not None and evaluated:  # a chunk that failed as a whole is computed again by --resume
             store.append(job.chunk, chunk_records, setup.points[job.point])
-            counts["stored"] += 1
-        counts["done"] += 1
+        done[0] += 1
         if progress is not None:
-            progress(counts["done"], total)
+            progress(done[0], total)
 
     from stlqp.sweep_dask import run_chunks
 
@@ -387,7 +387,9 @@ def run_sweep(
     try:
         run_chunks(todo, on_chunk, workers=workers, scheduler=scheduler)
     except KeyboardInterrupt:
-        raise SweepInterrupted(counts["stored"], total, store.records_path if store else None) from None
+        # counted from the file: Ctrl-C may come at any line, also between a chunk's write and its count
+        kept_now = store.kept(sizes) if store is not None else 0
+        raise SweepInterrupted(kept_now, total, store.records_path if store else None) from None
     return summarise(
         records,
         spec=setup.spec,

@@ -19,6 +19,7 @@ process group) stops the sweep once, from the client (``docs/sweeps.md``).
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
@@ -69,6 +70,11 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=None,
+                # no dashboard; the scheduler's HTTP server (always started) on a free loopback port, so
+                # that another cluster on the default port 8787 costs no warning
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                # the workers' warnings (a task cancelled by Ctrl-C, a retried task) are not the user's news
+                silence_logs=logging.ERROR,
             )
         client = Client(cluster)
     try:

@@ -130,6 +130,10 @@ class SweepStore:
         self._replace(self.records_path, "".join(line + "\n" for lines in kept.values() for line, _ in lines))
         return {chunk: [record for _, record in lines] for chunk, lines in kept.items()}
 
+    def kept(self, chunk_sizes: Mapping[int, int]) -> int:
+        """Number of chunks whose records are all in the file (after an interruption)."""
+        return len(self._complete_chunks(chunk_sizes))
+
     def append(self, chunk: int, records: Iterable[SweepRecord], columns: Mapping[str, float | int]) -> None:
         """Append the records of ``chunk`` (one write, flushed to disk)."""
         text = "".join(record_line(chunk, r, columns) + "\n" for r in records)
