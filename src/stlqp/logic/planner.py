@@ -526,7 +526,7 @@ class PlanReport:
     candidates : tuple of PlannedCandidate
         Every candidate evaluated, in the order tried.
     not_evaluated : int
-        Candidates left out because ``MAX_EVALUATED`` were evaluated already.
+        Candidates whose checks were not run (one passed before them, or ``MAX_EVALUATED`` were checked).
     """
 
     original: str
@@ -549,7 +549,7 @@ class PlanReport:
             failed = sum(1 for c in others if c.failed)
             lines.append(
                 f"  {len(self.candidates)} candidate(s) evaluated ({failed} of the others fail checks)"
-                + (f", {self.not_evaluated} more not evaluated" if self.not_evaluated else "")
+                + (f", {self.not_evaluated} more not checked" if self.not_evaluated else "")
             )
         return lines
 

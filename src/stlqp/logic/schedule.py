@@ -389,36 +389,48 @@ def build_schedule(
         raise TypeError(f"sets must be a mapping name -> Set, got {type(sets).__name__}")
     original = as_formula(formula)
     candidates = plan(original, sets)
-    tried: list[tuple[Formula, tuple[str, ...], Schedule]] = []
-    skipped = 0
+    # every candidate's phases first (cheap), scored; then the checks (the costly part) in the
+    # order of the score, until one passes; a failed one adds its orderings of visits
+    queue: list[_Pending] = []
     for cand in candidates:
-        if len(tried) >= MAX_EVALUATED:
-            skipped += 1
-            continue
-        schedule, fragment, fragment_sets = _build_candidate(cand.formula, sets, options, margin, initial_states)
-        tried.append((cand.formula, cand.steps, schedule))
-        if schedule.passed and len(candidates) == 1:
+        queue.append(_pending(cand.formula, cand.steps, sets, options, margin, initial_states, prefer, len(queue)))
+    tried: list[_Pending] = []
+    while queue and len(tried) < MAX_EVALUATED:
+        queue.sort(key=lambda p: (-p.score, p.order))
+        item = queue.pop(0)
+        checks = assumption_checks(
+            item.schedule.phases, item.schedule.tasks, item.targets, item.sets, margin, initial_states
+        )
+        item = dataclasses.replace(item, schedule=dataclasses.replace(item.schedule, checks=tuple(checks)))
+        tried.append(item)
+        if item.schedule.passed:
             break
-        if not schedule.passed:
-            for ordered in order_visits(fragment, fragment_sets, initial_states=initial_states, margin=margin):
-                if len(tried) >= MAX_EVALUATED:
-                    skipped += 1
-                    continue
-                built, _, _ = _build_candidate(ordered.formula, fragment_sets, options, margin, initial_states)
-                tried.append((ordered.formula, cand.steps + ordered.steps, built))
-    scores = [(prefer(s) if prefer is not None and (len(tried) > 1) else 0.0) for _, _, s in tried]
+        for ordered in order_visits(item.fragment, item.sets, initial_states=initial_states, margin=margin):
+            steps = item.steps + ordered.steps
+            queue.append(
+                _pending(
+                    ordered.formula, steps, item.sets, options, margin, initial_states, prefer, len(tried) + len(queue)
+                )
+            )
+    skipped = len(queue)
+    scores = [p.score for p in tried]
     best = min(
         range(len(tried)),
-        key=lambda k: (len(tried[k][2].infeasible_checks), len(tried[k][2].failed_checks), -scores[k], k),
+        key=lambda k: (
+            len(tried[k].schedule.infeasible_checks),
+            len(tried[k].schedule.failed_checks),
+            -scores[k],
+            tried[k].order,
+        ),
     )
-    formula_best, steps_best, schedule = tried[best]
-    if len(tried) > 1 or steps_best:
+    steps_best, schedule = tried[best].steps, tried[best].schedule
+    if len(tried) > 1 or steps_best or skipped:
         report = PlanReport(
             str(original),
             best,
             tuple(
-                PlannedCandidate(str(f), steps, len(s.failed_checks), float(scores[k]) if prefer else None)
-                for k, (f, steps, s) in enumerate(tried)
+                PlannedCandidate(str(p.formula), p.steps, len(p.schedule.failed_checks), p.score if prefer else None)
+                for p in tried
             ),
             skipped,
         )
@@ -428,14 +440,42 @@ def build_schedule(
     return schedule
 
 
+@dataclass(frozen=True)
+class _Pending:
+    """A candidate with its phases built; ``schedule.checks`` are filled in when it is evaluated."""
+
+    formula: Formula
+    steps: tuple[str, ...]
+    schedule: Schedule
+    fragment: Formula
+    sets: dict[str, Set]
+    targets: dict[str, Set]
+    score: float
+    order: int
+
+
+def _pending(
+    formula: Formula,
+    steps: tuple[str, ...],
+    sets: Mapping[str, Set],
+    options: ControllerOptions,
+    margin: float,
+    initial_states: Sequence[ArrayLike] | None,
+    prefer: Callable[[Schedule], float] | None,
+    order: int,
+) -> _Pending:
+    schedule, fragment, fragment_sets, targets = _build_candidate(formula, sets, options, margin)
+    score = 0.0 if prefer is None else float(prefer(schedule))
+    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order)
+
+
 def _build_candidate(
     formula: Formula,
     sets: Mapping[str, Set],
     options: ControllerOptions,
     margin: float,
-    initial_states: Sequence[ArrayLike] | None,
-) -> tuple[Schedule, Formula, dict[str, Set]]:
-    """The schedule of one fragment formula (unchecked), with the rewritten formula and sets."""
+) -> tuple[Schedule, Formula, dict[str, Set], dict[str, Set]]:
+    """The phases of one fragment formula (no checks yet), the rewritten formula and sets, the targets."""
     # exact rewrites first (G over &, F over a conjunction of sets, !P, true: stlqp.logic.rewrite)
     formula, sets = rewrite(formula, sets)
     tasks = fragment_tasks(formula, sets)
@@ -476,9 +516,8 @@ def _build_candidate(
                 tuple(ReachTask(reach_sets[n], d, n, goal=sets[n]) for n, d in reach),
             )
         )
-    checks = assumption_checks(phases, tasks, targets, sets, margin, initial_states)
-    schedule = Schedule(tuple(phases), tasks, tuple(checks), phases[-1].end, options, margin, tuple(smoothed))
-    return schedule, formula, sets
+    schedule = Schedule(tuple(phases), tasks, (), phases[-1].end, options, margin, tuple(smoothed))
+    return schedule, formula, sets, targets
 
 
 def check_schedule(
