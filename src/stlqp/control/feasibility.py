@@ -46,6 +46,8 @@ __all__ = [
     "ReachTimeBound",
     "reach_time_bound",
     "polytope_vertices",
+    "box_bounds",
+    "box_minimum",
     "StartInHighOrderSet",
     "HoldSample",
     "KeepRowsQP",
@@ -93,16 +95,64 @@ class ReachTimeBound:
         return f"x0 is {self.distance:.3g} from '{label}'; {how} that takes at least {self.time:.3g} s"
 
 
-def polytope_vertices(limits: InputPolytope) -> NDArray[np.float64] | None:
-    """The vertices of ``{u | A u <= b}`` (``None`` when unbounded or without limits).
+#: Beyond this many candidate vertices (``m``-subsets of the rows) a polytope's vertices are not enumerated.
+MAX_VERTEX_CANDIDATES = 50_000
 
-    Every vertex is a solution of ``m`` active rows; the candidates are all
-    ``m``-subsets of the rows (the polytopes here have few rows), kept when
-    they satisfy every row.
-    """
+
+def box_bounds(limits: InputPolytope) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """``(lower, upper)`` when ``{u | A u <= b}`` is a bounded box (each row bounds one input), else ``None``."""
     A, b = limits.A, limits.b
     m = limits.input_dim
-    if A.shape[0] < m + 1:
+    lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
+    for row, bound in zip(A, b):
+        nonzero = np.flatnonzero(row)
+        if nonzero.size != 1:
+            return None
+        i = int(nonzero[0])
+        if row[i] > 0:
+            upper[i] = min(upper[i], bound / row[i])
+        else:
+            lower[i] = max(lower[i], bound / row[i])
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        return None
+    return lower, upper
+
+
+def box_minimum(box: tuple[NDArray[np.float64], NDArray[np.float64]], a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``min over u in the box of a . u = sum_i min(a_i lower_i, a_i upper_i)`` (the support function of a box)
+    for ``a`` of shape ``(m,)`` or ``(m, N)``."""
+    lower, upper = box
+    shape = (-1,) + (1,) * (np.ndim(a) - 1)
+    return np.minimum(a * lower.reshape(shape), a * upper.reshape(shape)).sum(axis=0)
+
+
+def _box_vertices(lower: NDArray[np.float64], upper: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The ``2^m`` corners of a box."""
+    grids = np.meshgrid(*[[lo, hi] for lo, hi in zip(lower, upper)], indexing="ij")
+    return np.unique(np.stack([g.ravel() for g in grids], axis=-1), axis=0)
+
+
+def polytope_vertices(limits: InputPolytope, columns: Sequence[int] | None = None) -> NDArray[np.float64] | None:
+    """The vertices of ``{u | A u <= b}`` (``None`` when unbounded, without limits, or too many to list).
+
+    Every vertex is a solution of ``m`` active rows; the candidates are all
+    ``m``-subsets of the rows (at most `MAX_VERTEX_CANDIDATES`), kept when
+    they satisfy every row. A box's are its corners; with ``columns``, only
+    those inputs vary (the others at their lower bound): what a function of
+    those inputs alone needs (a team's robot, whose goal sees its own inputs).
+    """
+    box = box_bounds(limits)
+    if box is not None:
+        lower, upper = box[0].copy(), box[1].copy()
+        if columns is not None:
+            fixed = np.setdiff1d(np.arange(limits.input_dim), np.asarray(columns, dtype=int))
+            upper[fixed] = lower[fixed]
+        if int(np.count_nonzero(upper > lower)) > 16:
+            return None
+        return _box_vertices(lower, upper)
+    A, b = limits.A, limits.b
+    m = limits.input_dim
+    if A.shape[0] < m + 1 or math.comb(A.shape[0], m) > MAX_VERTEX_CANDIDATES:
         return None
     points = []
     for rows in itertools.combinations(range(A.shape[0]), m):
@@ -149,7 +199,9 @@ def reach_time_bound(goal: Set, system: ControlAffine, limits: InputPolytope, x0
     SA, SB = A[p], B[p]
     if h0 <= 0.0:
         return ReachTimeBound(0.0, 0.0, 1, 0.0, 0.0)
-    vertices = polytope_vertices(limits)
+    # |S B u| and |S A B u| depend only on the inputs with a non-zero column there
+    acting = np.flatnonzero(np.any(SB != 0.0, axis=0) | np.any(SA @ B != 0.0, axis=0))
+    vertices = polytope_vertices(limits, acting.tolist())
     if vertices is None:
         return None
     if not np.any(SA):  # p' = S B u
@@ -284,19 +336,32 @@ class KeepRowsQP:
     options : ControllerOptions
     input_limits : InputPolytope
     vertices : ndarray or None
-        Of the input polytope (``None`` when unbounded).
+        Of the input polytope (``None`` when unbounded, a box, or too many to list).
     layouts : dict of int to QPLayout
+    box : (ndarray, ndarray) or None
+        The input box, whose support function is a closed form ([`box_minimum`][stlqp.control.feasibility.box_minimum]).
     """
 
     options: ControllerOptions
     input_limits: InputPolytope
     vertices: NDArray[np.float64] | None
     layouts: dict[int, QPLayout] = field(default_factory=dict, compare=False)
+    box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     @classmethod
     def of(cls, controller: Controller) -> KeepRowsQP:
         """The tests for ``controller``'s formulation and input limits."""
-        return cls(controller.options, controller.input_limits, polytope_vertices(controller.input_limits))
+        limits = controller.input_limits
+        box = box_bounds(limits)
+        return cls(controller.options, limits, None if box is not None else polytope_vertices(limits), box=box)
+
+    def _minimum(self, a: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """``min over u in U of a . u`` (columns of ``a``), or ``None`` when neither a box nor listed vertices."""
+        if self.box is not None:
+            return box_minimum(self.box, a)
+        if self.vertices is not None:
+            return (self.vertices @ a).min(axis=0)
+        return None
 
     def layout(self, n_keep: int) -> QPLayout:
         """The formulation's layout for ``n_keep`` keep rows and no reach row."""
@@ -325,10 +390,10 @@ class KeepRowsQP:
             upper[layout.n_var + i] = value
         nv = layout.n_var
         rows_upper, rows_lower = upper[nv:], layout.blower[nv:]
-        vertices = self.vertices
-        if len(h) == 1 and nv == self.input_limits.input_dim and vertices is not None:
-            # one row a.v <= b over a bounded polytope (the decision is the input): min over its vertices
-            return bool(float((vertices @ A[0, :nv]).min()) <= rows_upper[0])
+        lowest = self._minimum(A[0, :nv]) if len(h) == 1 and nv == self.input_limits.input_dim else None
+        if lowest is not None:
+            # one row a.v <= b over a bounded polytope (the decision is the input): its support function
+            return bool(float(lowest) <= rows_upper[0])
         finite_up, finite_low = rows_upper < INF, rows_lower > -INF
         bounds = [
             (None if lo <= -INF else lo, None if hi >= INF else hi) for lo, hi in zip(layout.blower[:nv], upper[:nv])
@@ -350,18 +415,19 @@ class KeepRowsQP:
         index = np.flatnonzero(inside)
         if not index.size:
             return out
-        vertices = self.vertices
         formulation = formulations.get(self.options.formulation)
         layout = self.layout(len(rows))
         m = self.input_limits.input_dim
-        if len(rows) == 1 and layout.n_var == m and vertices is not None:
+        if len(rows) == 1 and layout.n_var == m and (self.box is not None or self.vertices is not None):
             psi, lf, lg = rows[0]
             entries = formulation.rows(ARRAY_OPS, [psi], [lf], [lg], layout, (), self.options)
             a = np.zeros((m, n))
             for _, c, value in entries.matrix:
                 a[c] = np.broadcast_to(value, (n,))
             upper = np.broadcast_to(dict(entries.upper)[0], (n,))
-            out[index] = (vertices @ a[:, index]).min(axis=0) <= upper[index]
+            lowest = self._minimum(a[:, index])
+            assert lowest is not None
+            out[index] = lowest <= upper[index]
             return out
         for s in index.tolist():  # several rows (a polytope's facets) or extra decision variables: an LP each
             per = [tuple(float(np.broadcast_to(v, (n,))[s]) for v in (psi, lf)) for psi, lf, _ in rows]

@@ -41,10 +41,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
-from stlqp.control.options import ControllerOptions, LookAheadPoint
+from stlqp.control.objective import ExpressionPolicy
+from stlqp.control.options import OBJECTIVES, ControllerOptions, LookAheadPoint
 from stlqp.control.qp import InputPolytope
 from stlqp.core.errors import SpecError
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
+from stlqp.io.spec_plot import PlotView, read_plot
 from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
 from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
 from stlqp.logic.planner import planned_sets
@@ -81,7 +83,7 @@ MAX_SPEC_BYTES = 1_000_000
 MAX_CONTROL_STEPS = 1_000_000
 MAX_SUBSTEPS = 100
 
-_TOP_KEYS = ("name", "description", "system", "input_limits", "sets", "spec", "controller", "simulation")
+_TOP_KEYS = ("name", "description", "system", "input_limits", "sets", "spec", "controller", "simulation", "team", "plot")
 _SYSTEM_KEYS = ("state", "input", "model", "f", "g")
 _LIMIT_KEYS = ("box", "A", "b")
 _CONTROLLER_KEYS = (
@@ -98,6 +100,11 @@ _CONTROLLER_KEYS = (
     "prediction_margin",
     "approach_share",
     "look_ahead",
+    "objective",
+    "deep_gain",
+    "deep_spread",
+    "nominal",
+    "intersample",
 )
 _SIMULATION_KEYS = ("t_final", "x0", "substeps")
 
@@ -148,6 +155,8 @@ class Problem:
     bridging : {"auto", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
+    plot : PlotView or None
+        ``[plot]``: the position coordinates of each robot in the figures (``None``: chosen from the sets).
     """
 
     name: str
@@ -168,6 +177,7 @@ class Problem:
     description: str = ""
     input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     bridging: str = "auto"
+    plot: PlotView | None = None
 
     @property
     def state_dim(self) -> int:
@@ -295,14 +305,20 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     bad = first_nonfinite(data, "")
     if bad is not None:
         r.fail(bad[0], f"must be a finite number, got {bad[1]} (nan and inf are not allowed)")
+    team_sets: dict[str, Set] = {}
+    if "team" in data:  # N copies of one robot and their pairwise separation (stlqp.io.spec_team)
+        from stlqp.io.spec_team import expand_team
+
+        data, team_sets = expand_team(r, data)
     r.keys(data, "", _TOP_KEYS, ("system", "sets", "spec"))
     name = r.string(data["name"], "name") if "name" in data else (default_name or source)
     description = r.string(data["description"], "description", nonempty=False) if "description" in data else ""
     system, state_names, input_names = _system(r, r.table(data["system"], "system"))
     input_limits, input_box = _input_limits(r, data.get("input_limits"), system.input_dim, input_names)
-    sets = read_sets(r, r.table(data["sets"], "sets"), state_names)
+    sets = read_sets(r, r.table(data["sets"], "sets"), state_names) | team_sets
+    plot = read_plot(r, data.get("plot"), state_names)
     formula, formula_text, sets = _formula(r, r.table(data["spec"], "spec"), sets)
-    options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names)
+    options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names, len(input_names))
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
     return Problem(
@@ -324,6 +340,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         description=description,
         input_box=input_box,
         bridging=bridging,
+        plot=plot,
     )
 
 
@@ -511,7 +528,9 @@ def _check_smooth(r: Reader, used: Sequence[str], sets: Mapping[str, Set]) -> No
             r.fail(f"sets.{name}", f"the controller cannot use this set: {exc}")
 
 
-def _controller(r: Reader, raw: object, state: tuple[str, ...]) -> tuple[ControllerOptions, float, float, str]:
+def _controller(
+    r: Reader, raw: object, state: tuple[str, ...], n_inputs: int
+) -> tuple[ControllerOptions, float, float, str]:
     table = r.table(raw, "controller")
     r.keys(table, "controller", _CONTROLLER_KEYS)
     d = DEFAULTS
@@ -543,6 +562,7 @@ def _controller(r: Reader, raw: object, state: tuple[str, ...]) -> tuple[Control
     if not 0.01 <= share <= 0.99:
         r.fail("controller.approach_share", f"must be a number between 0.01 and 0.99, got {show(share)}")
     look_ahead = _look_ahead(r, table["look_ahead"], state) if "look_ahead" in table else None
+    objective = _objective(r, table, state, n_inputs, dt)
     try:
         options = ControllerOptions(
             mu=mu,
@@ -553,11 +573,46 @@ def _controller(r: Reader, raw: object, state: tuple[str, ...]) -> tuple[Control
             strict=strict,
             approach_share=share,
             look_ahead=look_ahead,
+            objective=objective["objective"],
+            deep_gain=objective["deep_gain"],
+            deep_spread=objective["deep_spread"],
+            nominal=objective["nominal"],
+            sample_period=objective["sample_period"],
             **optional,
         )
-    except ValueError as exc:  # pragma: no cover - everything is checked above
+    except ValueError as exc:  # the paper formulation with objective / nominal / intersample
         r.fail("controller", str(exc))
     return options, margin, dt, bridging
+
+
+def _objective(r: Reader, table: dict, state: tuple[str, ...], n_inputs: int, dt: float) -> dict:
+    """``controller.objective``, ``deep_gain``, ``deep_spread``, ``nominal`` (expressions of ``t`` and the state,
+    one per input) and ``intersample`` (``true``: the inter-sample margin for the period ``controller.dt``)."""
+    default = ControllerOptions()
+    objective = r.choice(table.get("objective", default.objective), "controller.objective", OBJECTIVES)
+    gain = r.number(table.get("deep_gain", default.deep_gain), "controller.deep_gain", positive=True)
+    spread = r.number(table.get("deep_spread", default.deep_spread), "controller.deep_spread", positive=True)
+    nominal = None
+    if "nominal" in table:
+        texts = table["nominal"]
+        if not isinstance(texts, list) or not all(isinstance(t, str) for t in texts):
+            r.fail("controller.nominal", f"must be a list of expressions (one per input), got {show(texts)}")
+        if len(texts) != n_inputs:
+            r.fail("controller.nominal", f"has {len(texts)} expressions for {n_inputs} inputs")
+        if "t" in state:
+            r.fail("controller.nominal", "the name 't' is the time in these expressions; rename the state 't'")
+        try:
+            nominal = ExpressionPolicy(tuple(texts), state)
+        except ValueError as exc:  # ExpressionError: names the entry
+            r.fail("controller.nominal", str(exc))
+    intersample = r.boolean(table.get("intersample", False), "controller.intersample")
+    return {
+        "objective": objective,
+        "deep_gain": gain,
+        "deep_spread": spread,
+        "nominal": nominal,
+        "sample_period": dt if intersample else None,
+    }
 
 
 def _look_ahead(r: Reader, raw: object, state: tuple[str, ...]) -> LookAheadPoint:

@@ -28,7 +28,7 @@ over the simulated horizon only (`RunReport.horizon`,
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +48,7 @@ __all__ = [
     "verify_signal",
     "first_entry_time",
     "verify_run",
+    "closest_approach",
 ]
 
 
@@ -223,6 +224,52 @@ def verify_signal(
         r = float(robustness_signal(c, t, {n: sig[n] for n in c.predicates()})[0])
         parts.append(ConjunctReport(str(c), r, r > 0))
     return rho, tuple(parts)
+
+
+def closest_approach(
+    times: ArrayLike,
+    states: ArrayLike,
+    first: Sequence[int],
+    second: Sequence[int],
+    relative_acceleration: float = 0.0,
+) -> float:
+    """A lower bound on ``min_t |p_1(t) - p_2(t)|`` over the whole run, between the samples too.
+
+    On each interval between stored samples the difference ``D = p_1 - p_2``
+    is compared with the chord ``D_k + s (D_{k+1} - D_k)``, whose distance
+    to the origin is a closed form (``s = clip(-D_k . V / |V|^2, 0, 1)`` with
+    ``V = D_{k+1} - D_k``). A motion with ``|D''| <= a`` strays at most
+    ``a h^2 / 8`` from its chord over an interval of length ``h`` (the
+    interpolation error of a linear interpolant, e.g. Atkinson, *An
+    Introduction to Numerical Analysis*, 1989, Theorem 3.2), so the bound is
+    exact for piecewise-linear motion (``a = 0``: single integrators under a
+    held input, every substep stored) and conservative by that much otherwise.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+    states : array_like, shape (N, n)
+    first, second : sequence of int
+        The state coordinates of the two positions.
+    relative_acceleration : float, default 0
+        A bound ``a`` on ``|p_1'' - p_2''|`` (0: piecewise linear motion).
+
+    Returns
+    -------
+    float
+    """
+    t = np.asarray(times, dtype=float)
+    x = np.asarray(states, dtype=float)
+    D = x[:, list(first)] - x[:, list(second)]
+    if D.shape[0] == 1:
+        return float(np.linalg.norm(D[0]))
+    start, V = D[:-1], np.diff(D, axis=0)
+    length2 = np.einsum("ij,ij->i", V, V)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(length2 > 0.0, -np.einsum("ij,ij->i", start, V) / length2, 0.0)
+    closest = start + np.clip(s, 0.0, 1.0)[:, None] * V
+    h = np.diff(t)
+    return float((np.linalg.norm(closest, axis=1) - relative_acceleration * h * h / 8.0).min())
 
 
 def first_entry_time(set_: Set, times: ArrayLike, states: ArrayLike, after: float = -math.inf) -> float:
