@@ -533,8 +533,8 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
             assert problem.sets[name].value(traj.x[during]).max() <= 0.0, (path.stem, rep.x0, name)
 
 
-#: ``G[a,b] NAME`` conjuncts of a formula: (a, b, NAME).
-ALWAYS = re.compile(r"G\[([^,\]]+),\s*([^\])]+)[\])]\s*(\w+)")
+#: ``G[a,b] NAME`` conjuncts of a formula: (a, b, NAME) (not ``G[a,b] F[c,d] NAME``, a patrol).
+ALWAYS = re.compile(r"G\[([^,\]]+),\s*([^\])]+)[\])]\s*(\w+)\b(?!\[)")
 
 
 # --------------------------------------------------------------------------
