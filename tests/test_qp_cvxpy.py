@@ -73,13 +73,16 @@ def random_instance(rng, formulation):
     return system, phase, limits, options, x
 
 
-def cvxpy_reference(system, phase, limits, options, x):
-    """(QP u P2) written out in CVXPY; returns v or None when infeasible."""
+def cvxpy_reference(system, phase, limits, options, x, reference=None):
+    """(QP u P2) written out in CVXPY; returns v or None when infeasible.
+
+    With ``reference``, the cost is ``1/2 |v - reference|^2`` (docs/method.md, Robustness beyond the margin).
+    """
     m = system.input_dim
     fx, gx = system.f(x), system.g(x)
     v = cp.Variable(m)
     cons = []
-    cost = 0.5 * cp.sum_squares(v)
+    cost = 0.5 * cp.sum_squares(v if reference is None else v - reference)
     lam = options.cbf_gain
     for task in phase.keep:
         h, dh = task.region.value(x), task.region.gradient(x)
@@ -147,6 +150,67 @@ def test_assembled_qp_matches_cvxpy(formulation):
         compared += 1
     assert compared >= N_INSTANCES * 0.5
     assert reference_failures <= N_INSTANCES * 0.01, f"CVXPY failed on {reference_failures} instances"
+    assert worst <= 1e-6, f"largest relative difference in u: {worst:.2e}"
+
+
+# --------------------------------------------------------------------------
+# the reference input: objective "deep" and a nominal policy, from closed forms
+# --------------------------------------------------------------------------
+
+N_REFERENCE = 300
+
+
+def deep_closed_form(system, phase, options, x):
+    """``-c sum_j w_j L_g h_j`` over the keep rows and the reached targets, written from the definition."""
+    gx = system.g(x)
+    rows = [(t.region.value(x), t.region.gradient(x) @ gx) for t in phase.keep]
+    rows += [(t.target.value(x), t.target.gradient(x) @ gx) for t in phase.reach if t.target.value(x) <= 1e-6]
+    if not rows:
+        return np.zeros(system.input_dim)
+    h = np.array([r[0] for r in rows])
+    w = np.exp((h - h.max()) / options.deep_spread)
+    w /= w.sum()
+    return -options.deep_gain * sum(wi * r[1] for wi, r in zip(w, rows))
+
+
+@pytest.mark.parametrize("objective", ["margin", "deep"])
+def test_the_reference_input_matches_cvxpy(objective):
+    """min 1/2 |v - u_nom - v_deep|^2 under the same rows: the controller against CVXPY on random instances."""
+    rng = np.random.default_rng(13 if objective == "deep" else 14)
+    worst = 0.0
+    compared = failures = 0
+    for _ in range(N_REFERENCE):
+        system, phase, limits, options, x = random_instance(rng, "sound")
+        options = ControllerOptions(
+            mu=options.mu,
+            gains=options.gains,
+            cbf_gain=options.cbf_gain,
+            objective=objective,
+            deep_gain=float(rng.uniform(0.1, 5.0)),
+            deep_spread=float(rng.uniform(0.02, 1.0)),
+        )
+        K, k0 = rng.normal(size=(system.input_dim, system.state_dim)), rng.normal(size=system.input_dim)
+        controller = Controller(system, [phase], limits, options, nominal=lambda t, y, K=K, k0=k0: K @ y + k0 * t)
+        t = phase.start + 0.1
+        u, info = controller.step(t, x)
+        assert np.all(np.isfinite(u))
+        reference = K @ x + k0 * t
+        if objective == "deep":
+            reference = reference + deep_closed_form(system, phase, options, x)
+        try:
+            ref = cvxpy_reference(system, phase, limits, options, x, reference)
+        except AssertionError:  # CVXPY stopped at its iteration limit
+            ref = "failed"
+        if isinstance(ref, str):
+            failures += 1
+            continue
+        if ref is None:
+            continue
+        assert info.status != "fallback", f"daqp failed ({info.solver_status}) where CVXPY solved"
+        worst = max(worst, float(np.abs(u - ref).max()) / max(1.0, float(np.abs(ref).max())))
+        compared += 1
+    assert compared >= N_REFERENCE * 0.5
+    assert failures <= N_REFERENCE * 0.01, f"CVXPY failed on {failures} instances"
     assert worst <= 1e-6, f"largest relative difference in u: {worst:.2e}"
 
 

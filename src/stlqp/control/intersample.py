@@ -7,18 +7,18 @@ Panagou, "Control barrier functions in sampled-data systems", IEEE L-CSS 6
 (2022) 367-372 (a margin from Lipschitz bounds of the row over what the state
 can reach in one period), every keep row is tightened to
 
-    L_f h + L_g h v <= -lam h - nu,    nu = L_phi M T / 2,
+    L_f h + L_g h v <= -lam h - nu,    nu = [(K M + G |A|) M T / 2 + G w_max + h_k / T - lam h_k]+,
 
-where, over the ball ``B(x_k, R)``, ``R = M T``, that the state cannot leave
-within ``T``: ``M`` bounds ``|f(x) + g(x) u|`` for every admissible ``u`` and
-``L_phi = K M + G |A|`` bounds the Lipschitz constant of
-``phi(x) = dh/dx (f + g u)`` (``K`` a bound on the Hessian of ``h``, ``G`` on its
-gradient, ``|A|`` the Lipschitz constant of ``f`` for a linear model
-``f = A x``, ``g = B``). Then ``h(x(t)) <= (1 - lam t) h(x_k) <= 0`` on the
-whole period (``lam T <= 1``); a sample deeper than ``G R`` needs no margin
-(``nu = 0``). The argument in full: ``docs/method.md``, "Certified safety
-between samples". A disturbance bound ``w_max`` enters ``M`` and adds
-``G w_max`` to ``nu`` (``disturbance`` below; not yet offered in spec files).
+for a linear model ``x' = A x + B u (+ w)``: over the ball ``B(x_k, R)``,
+``R = M T``, that the state cannot leave within ``T``, ``M`` bounds
+``|A x + B u + w|`` for every admissible ``u``; ``G`` bounds ``|dh/dx|`` and
+``K`` the quadratic remainder ``h(x_k + d) - h(x_k) - dh/dx(x_k) . d <= K |d|^2 / 2``
+(0 for an obstacle's outside, which is concave). Then
+``h(x(t)) <= h_k + phi_k t + (K M + G |A|) M t^2 / 2 <= 0`` on the whole period,
+``phi_k`` the row's ``L_f h + L_g h u`` at the sample; a sample deeper than
+``G R`` needs no margin (``nu = 0``). The argument in full: ``docs/method.md``, "Certified safety
+between samples". ``w_max`` bounds an additive disturbance ``|w| <= w_max``
+(``disturbance`` below, 0 here; not yet offered in spec files).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
 
-__all__ = ["IntersampleError", "IntersampleMargin", "hessian_bound", "gradient_bound", "input_speed"]
+__all__ = ["IntersampleError", "IntersampleMargin", "curvature_bounds", "gradient_bound", "input_speed"]
 
 
 #: The margin where no bound exists at a state (its ball reaches a point where ``h`` is not twice
@@ -75,51 +75,60 @@ def _inner(region: Complement | Tightened | OnCoordinates) -> Set:
     return region.inner
 
 
-def hessian_bound(
+def curvature_bounds(
     region: Set, x: NDArray[np.float64], radius: float | NDArray[np.float64]
-) -> NDArray[np.float64] | None:
-    """A bound ``K >= |d^2h/dx^2|`` (spectral norm) on the ball ``B(x, radius)``; ``None`` for an unknown kind.
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """Bounds ``(lo, up)``, ``lo <= 0 <= up``, on the quadratic remainder of ``h`` at ``x`` within ``radius``.
 
-    ``x`` has shape ``(n,)`` or ``(N, n)`` (then one bound per state); ``inf`` where the ball reaches a
-    point where ``h`` is not twice differentiable (a ball's centre). The bounds:
+    For every ``|d| <= radius``:
+    ``lo |d|^2 / 2 <= h(x + d) - h(x) - dh/dx(x) . d <= up |d|^2 / 2``. ``x`` has shape ``(n,)`` or
+    ``(N, n)`` (one pair per state); ``inf`` where no bound holds (a ball's centre, where ``h`` is not
+    differentiable). ``None`` for a kind without bounds here. The bounds:
 
-    * ball ``|x - c| - r``: Hessian ``(I - n n') / |x - c|``, so ``1 / (|x - c| - radius)``;
-    * ellipse ``a_min |D (x - c)| - a_min``, ``D = diag(1/a)``: ``a_min |D|^2 / |y| = 1 / (a_min |y|)``
-      with ``|y| >= |D (x - c)| - radius / a_min``;
-    * half-space: 0;
-    * soft maximum of unit-normal facets ``(1/k) log sum exp(k z_i)``: ``k (sum w_i a_i a_i' - abar abar')``,
-      positive semidefinite with trace at most ``k``: ``k``; the soft 1-ball: ``diag(k/n sech^2)``, ``k/n``;
-    * soft maximum of parts: ``sum_j w_j H_j + k (sum_j w_j g_j g_j' - gbar gbar')``, so
-      ``max_j K_j + k max_j G_j^2``;
-    * complement, tightening, a set on some coordinates: those of the set inside (a coordinate
-      projection maps the ball into a ball of the same radius).
+    * ball ``|y| - r``, ``y = x - c``: convex, so ``lo = 0``; ``sqrt(a^2 + b) <= a + b / (2a)`` gives
+      ``|y + d| <= |y| + y.d/|y| + |d|^2 / (2 |y|)``: ``up = 1 / |y|`` (at ``x``, for every ``d``);
+    * ellipse ``a_min (|D y| - 1)``, ``D = diag(1/a)``: the same with ``D y``, ``up = 1 / (a_min |D y|)``;
+    * half-space: ``(0, 0)``;
+    * soft maximum of unit-normal facets: convex with Hessian ``k (sum w_i a_i a_i' - abar abar') <= k I``:
+      ``(0, k)``; the soft 1-ball, Hessian ``diag(k/n sech^2)``: ``(0, k/n)``;
+    * soft maximum ``LSE_k(h_j)`` of parts with bounds ``(lo_j, up_j)`` and ``|grad h_j| <= G``: LSE is
+      increasing and convex in the ``h_j``, with ``delta' Hess delta <= k max_j delta_j^2``, so
+      ``lo = min_j lo_j`` and ``up = max_j up_j + k (G + max_j up_j radius / 2)^2``;
+    * complement: ``(-up, -lo)`` of the set inside (an obstacle's outside is concave: ``up = 0``);
+      tightening: unchanged; a set on some coordinates: those of the set inside (``|d_p| <= |d|``).
     """
     x = np.asarray(x, dtype=float)
+    shape = x.shape[:-1]
+    zero = np.zeros(shape)
     if isinstance(region, Ball):
-        d = np.linalg.norm(x - region.center, axis=-1) - radius
-        return np.where(d > 0.0, 1.0 / np.maximum(d, 1e-300), np.inf)
+        y = np.linalg.norm(x - region.center, axis=-1)
+        return zero, np.where(y > 0.0, 1.0 / np.maximum(y, 1e-300), np.inf)
     if isinstance(region, Ellipse):
         scale = float(region.semi_axes.min())
-        y = np.linalg.norm((x - region.center) / region.semi_axes, axis=-1) * scale - radius
-        return np.where(y > 0.0, 1.0 / np.maximum(y, 1e-300), np.inf)
-    shape = x.shape[:-1]
+        y = np.linalg.norm((x - region.center) / region.semi_axes, axis=-1) * scale
+        return zero, np.where(y > 0.0, 1.0 / np.maximum(y, 1e-300), np.inf)
     if isinstance(region, Halfspace):
-        return np.zeros(shape)
+        return zero, zero
     if isinstance(region, SoftMaxAffine):
-        return np.full(shape, region.k)
+        return zero, np.full(shape, region.k)
     if isinstance(region, SoftL1Ball):
-        return np.full(shape, region.k / region.dim)
-    if isinstance(region, (Complement, Tightened)):
-        return hessian_bound(_inner(region), x, radius)
+        return zero, np.full(shape, region.k / region.dim)
+    if isinstance(region, Complement):
+        inner = curvature_bounds(region.inner, x, radius)
+        return None if inner is None else (-inner[1], -inner[0])
+    if isinstance(region, Tightened):
+        return curvature_bounds(region.base, x, radius)
     if isinstance(region, OnCoordinates):
-        return hessian_bound(region.inner, x[..., list(region.coordinates)], radius)
+        return curvature_bounds(region.inner, x[..., list(region.coordinates)], radius)
     if isinstance(region, SoftMax):
-        gradients = [gradient_bound(p) for p in region.parts]
-        hessians = [hessian_bound(p, x, radius) for p in region.parts]
-        if any(g is None for g in gradients) or any(k is None for k in hessians):
+        G = gradient_bound(region)
+        parts = [curvature_bounds(p, x, radius) for p in region.parts]
+        if G is None or any(b is None for b in parts):
             return None
-        top = np.max(np.stack([np.asarray(k, dtype=float) * np.ones(shape) for k in hessians if k is not None]), axis=0)
-        return top + region.k * max(g for g in gradients if g is not None) ** 2
+        lows = np.stack([np.broadcast_to(b[0], shape) for b in parts if b is not None])
+        ups = np.stack([np.broadcast_to(b[1], shape) for b in parts if b is not None])
+        top = ups.max(axis=0)
+        return np.minimum(lows.min(axis=0), 0.0), top + region.k * (G + top * radius / 2.0) ** 2
     return None
 
 
@@ -167,6 +176,8 @@ class IntersampleMargin:
         ``|A|_2``, the Lipschitz constant of ``f``.
     speed : float
         A bound on ``max_{u in U} |B u|`` ([`input_speed`][stlqp.control.intersample.input_speed]).
+    cbf_gain : float
+        ``lam`` of the CBF rows.
     disturbance : float
         ``w_max`` of an additive disturbance ``|w| <= w_max`` (0: none).
     """
@@ -178,6 +189,7 @@ class IntersampleMargin:
     drift: NDArray[np.float64]
     drift_norm: float
     speed: float
+    cbf_gain: float
     disturbance: float = 0.0
 
     @classmethod
@@ -197,45 +209,40 @@ class IntersampleMargin:
         Raises
         ------
         IntersampleError
-            For a nonlinear model, unbounded inputs, ``cbf_gain * period > 1``,
-            ``|A| period >= 1``, a row of relative degree 2, or a set with no
-            certified curvature bound; the message names the row.
+            For a nonlinear model, unbounded inputs, ``|A| period >= 1``, a row
+            of relative degree 2, or a set with no certified curvature bound;
+            the message names the row.
         """
         if system.linear is None:
             raise IntersampleError(
-                f"controller.sample_period: the inter-sample margin needs a linear model (x' = A x + B u) for its "
+                f"the inter-sample margin needs a linear model (x' = A x + B u) for its "
                 f"Lipschitz bounds, got {system.name}"
-            )
-        if cbf_gain * period > 1.0:
-            raise IntersampleError(
-                f"controller.sample_period: cbf_gain * sample_period = {cbf_gain * period:g} must be at most 1 "
-                "(the decay 1 - lam t of h between samples must stay positive)"
             )
         A = system.linear[0]
         drift_norm = float(np.linalg.norm(A, 2))
         if drift_norm * period >= 1.0:
             raise IntersampleError(
-                f"controller.sample_period: |A| * sample_period = {drift_norm * period:g} must be below 1 "
+                f"the inter-sample margin needs |A| * dt < 1, got {drift_norm * period:g} must be below 1 "
                 "(the bound on the distance travelled in one period)"
             )
         speed = input_speed(system, limits)
         if not math.isfinite(speed):
             raise IntersampleError(
-                "controller.sample_period: the inter-sample margin needs bounded inputs (input_limits), "
+                "the inter-sample margin needs bounded inputs (input_limits), "
                 "the inputs here can move the state arbitrarily fast"
             )
         bounds = []
         for label, region, order in zip(labels, regions, orders):
             if order != 1:
                 raise IntersampleError(
-                    f"controller.sample_period: keep row {label!r} has relative degree {order}; the inter-sample "
+                    f"keep row {label!r} has relative degree {order}; the inter-sample "
                     "margin is certified for rows of relative degree 1 only"
                 )
             g = gradient_bound(region)
-            probe = hessian_bound(region, np.zeros(region.dim), 0.0)
+            probe = curvature_bounds(region, np.zeros(region.dim), 0.0)
             if g is None or probe is None:
                 raise IntersampleError(
-                    f"controller.sample_period: keep row {label!r}: no certified gradient and curvature bound for "
+                    f"keep row {label!r}: no certified gradient and curvature bound for "
                     f"{region.describe()} (balls, ellipses, half-spaces, their complements and smoothed polytopes "
                     "have one)"
                 )
@@ -248,6 +255,7 @@ class IntersampleMargin:
             np.asarray(A, dtype=float),
             drift_norm,
             speed,
+            float(cbf_gain),
             float(disturbance),
         )
 
@@ -275,9 +283,12 @@ class IntersampleMargin:
             near = h[..., j] > -G * R  # deeper than G R: h cannot reach 0 within the period
             if not np.any(near):
                 continue
-            K = hessian_bound(region, x, R)
-            assert K is not None  # checked in build
-            lipschitz = K * M + G * self.drift_norm
-            nu = 0.5 * lipschitz * M * self.period + G * self.disturbance
+            bounds = curvature_bounds(region, x, R)
+            assert bounds is not None  # checked in build
+            growth = (np.maximum(bounds[1], 0.0) * M + G * self.drift_norm) * M  # the t^2/2 coefficient
+            T, hj = self.period, h[..., j]
+            # h(t) <= h_k + (phi_k + G w) t + growth t^2/2 <= 0 on (0, T] with phi_k <= -lam h_k - nu: the bound
+            # nu >= growth t/2 + G w + h_k/t - lam h_k increases with t (h_k <= 0), so t = T is the worst
+            nu = np.maximum(0.5 * growth * T + G * self.disturbance + hj / T - self.cbf_gain * hj, 0.0)
             out[..., j] = np.where(near, np.minimum(nu, UNCERTIFIED), 0.0)
         return out

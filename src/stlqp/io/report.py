@@ -86,7 +86,22 @@ def _options_dict(problem: Problem, dt: float) -> dict[str, Any]:
             "position": [problem.state_names[i] for i in o.look_ahead.position],
             "heading": problem.state_names[o.look_ahead.heading],
         },
+        "objective": o.objective,
+        "deep_gain": o.deep_gain,
+        "deep_spread": o.deep_spread,
+        "nominal": _nominal_text(o.nominal),
+        "intersample_period": o.sample_period,
     }
+
+
+def _nominal_text(policy: object) -> list[str] | str | None:
+    """The nominal policy for ``report.json``: its expressions, or the name of a Python callable."""
+    if policy is None:
+        return None
+    expressions = getattr(policy, "expressions", None)
+    if expressions is not None:
+        return list(expressions)
+    return f"python callable {getattr(policy, '__qualname__', type(policy).__name__)}"
 
 
 def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
