@@ -46,7 +46,7 @@ def test_sampler_respects_region_and_exclusions():
 
 def test_same_seed_same_report_with_one_and_two_workers():
     # chunks of 10: several tasks, so that the two workers really share the work
-    kwargs = dict(outside=["S1"], box=([-10.0, -10.0], [30.0, 20.0]), seed=7, dt=0.02, chunk_size=10)
+    kwargs = dict(outside=["S1"], box=([-10.0, -10.0], [30.0, 20.0]), seed=7, dt=0.05, chunk_size=10)
     one = run_sweep(SPEC, 45, workers=1, **kwargs)
     two = run_sweep(SPEC, 45, workers=2, **kwargs)
     assert json.dumps(one.to_dict()) == json.dumps(two.to_dict())
@@ -54,8 +54,13 @@ def test_same_seed_same_report_with_one_and_two_workers():
     assert [r.index for r in one.records] == list(range(45))
     assert all(Ball([10.0, 5.0], 10.0).value(np.array(r.x0)) > 0 for r in one.records)
     assert one.rate == one.satisfied / 45
-    other = run_sweep(SPEC, 45, workers=2, **{**kwargs, "seed": 8})
-    assert [r.x0 for r in other.records] != [r.x0 for r in one.records]
+    # the starts are the seed's draws (another seed, other starts), made before the work is split
+    box = (np.array([-10.0, -10.0]), np.array([30.0, 20.0]))
+    s1 = Ball([10.0, 5.0], 10.0)
+    drawn = sample_initial_states(45, np.random.default_rng(7), dim=2, outside=[s1], box=box)
+    assert [r.x0 for r in one.records] == [tuple(x) for x in drawn.tolist()]
+    other = sample_initial_states(45, np.random.default_rng(8), dim=2, outside=[s1], box=box)
+    assert not np.array_equal(other, drawn)
 
 
 def test_cli_sweep_writes_report_and_histogram(tmp_path):
@@ -125,3 +130,74 @@ def test_the_sweep_figure_maps_the_starts_by_robustness():
     assert offsets == [[[0.0, 1.0]], [[1.0, 0.0]], [[2.0, 0.5]]]
     only = robustness_histogram([0.05, 0.05], "s", 2, 2, (1.0, 0.3, 1.0))  # no starts: the histogram alone
     assert len(only.axes) == 1
+
+
+def test_a_start_whose_evaluation_raises_is_recorded_failed_and_the_chunk_goes_on(monkeypatch):
+    # the batch raises, so every start is redone alone; the one whose run raises is 'failed' with its
+    # message, the others are evaluated as without the failure (the one-at-a-time path, equal to rounding)
+    import stlqp.pipeline
+    import stlqp.sim.batch
+    from stlqp.sweep_chunk import ChunkJob, SpecContent, evaluate_chunk
+
+    spec = SpecContent.read(SPEC)
+    starts = np.array([[-5.0, -5.0], [0.0, -8.0], [28.0, 2.0]])
+    expected = evaluate_chunk(ChunkJob(0, spec, 0.1, 2, 0, starts))
+    real_run = stlqp.pipeline.run
+
+    def run(problem, x0s, **kwargs):
+        if list(x0s[0]) == [0.0, -8.0]:
+            raise RuntimeError("the solver library crashed\non two lines")
+        return real_run(problem, x0s=x0s, **kwargs)
+
+    def batch(*args, **kwargs):
+        raise MemoryError("no room for the batch")
+
+    monkeypatch.setattr(stlqp.pipeline, "run", run)
+    monkeypatch.setattr(stlqp.sim.batch, "simulate_batch", batch)
+    records = evaluate_chunk(ChunkJob(0, spec, 0.1, 2, 0, starts))
+    assert [r.index for r in records] == [0, 1, 2] and all(r.point == 2 for r in records)
+    failed = records[1]
+    assert failed.failed and not failed.satisfied and failed.robustness == -math.inf
+    assert failed.error == "RuntimeError: the solver library crashed on two lines"
+    for got, want in zip([records[0], records[2]], [expected[0], expected[2]]):
+        assert not got.failed and got.satisfied == want.satisfied
+        assert got.robustness == pytest.approx(want.robustness, abs=1e-9)
+
+
+def test_a_parameter_sweep_reports_each_value_and_reaches_the_controller(tmp_path):
+    # scenario 2 ends every run at the tightened reach target: the least robustness is the margin itself
+    out = tmp_path / "margins"
+    args = ["sweep", SPEC, "--samples", "4", "--outside", "S1", "--box", "-10,30,-10,20", "--dt", "0.1"]
+    code = main([*args, "--param", "controller.margin=0.03,0.12", "--workers", "1", "--out", str(out)])
+    data = json.loads((out / "sweep.json").read_text())
+    assert code == 0 and data["samples"] == 8 and data["satisfied"] == 8
+    assert [p["key"] for p in data["parameters"]] == ["controller.margin"]
+    assert [p["values"] for p in data["points"]] == [{"controller.margin": 0.03}, {"controller.margin": 0.12}]
+    for point, margin in zip(data["points"], (0.03, 0.12)):
+        assert point["samples"] == 4 and point["rate"] == 1.0
+        assert point["least_robustness"] == pytest.approx(margin, abs=1e-4)
+    # the same starts at every point (common random numbers), point 1 equal to a spec file written by hand
+    by_point = [[r for r in data["records"] if r["point"] == k] for k in (0, 1)]
+    assert [r["x0"] for r in by_point[0]] == [r["x0"] for r in by_point[1]]
+    hand = tmp_path / "margin.toml"
+    hand.write_text(Path(SPEC).read_text().replace("[controller]\n", "[controller]\nmargin = 0.12\n"))
+    from stlqp.sweep_chunk import ChunkJob, SpecContent, evaluate_chunk
+
+    alone = evaluate_chunk(ChunkJob(0, SpecContent.read(hand), 0.1, 0, 0, np.array([r["x0"] for r in by_point[1]])))
+    assert [r.robustness for r in alone] == [r["robustness"] for r in by_point[1]]
+    assert (out / "parameters.png").stat().st_size > 5000
+    lines = (out / "sweep-records.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["controller.margin"] for line in lines) == [0.03] * 4 + [0.12] * 4
+
+
+def test_a_parameter_value_the_spec_refuses_is_one_line_before_any_work(capsys):
+    code = main(["sweep", SPEC, "--param", "controller.margin=0.05,-1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err
+    assert err.startswith(f"stlqp: {SPEC}: controller.margin (with --param controller.margin=-1.0): ")
+    assert main(["sweep", SPEC, "--param", "controller.dt=0.05,0.1", "--dt", "0.1"]) == 2
+    assert "either with --dt or with --param controller.dt" in capsys.readouterr().err
+    assert main(["sweep", SPEC, "--box", "-10,30,-10,20"]) == 2  # neither --samples nor --param
+    assert "give --samples N" in capsys.readouterr().err
+    assert main(["sweep", SPEC, "--samples", "3", "--box", "-10,30,-10,20", "--param-random", "3"]) == 2
+    assert "--param-random draws points from the --param ranges" in capsys.readouterr().err

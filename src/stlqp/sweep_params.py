@@ -70,7 +70,7 @@ class ParameterRange:
     listed : bool
         The values were listed: random draws pick among them.
     integer : bool
-        Every value is an integer (written into the spec as one).
+        Every value of a grid or list is an integer (written into the spec as one).
     """
 
     key: str
@@ -126,9 +126,9 @@ def parse_parameter(text: str) -> ParameterRange:
         low, high = _number(parts[0], where), _number(parts[1], where)
         if not low < high:
             raise SweepInputError(f"{where}: the range's LO must be below its HI")
+        if len(parts) == 2:  # random draws: real numbers (list the values to draw integers)
+            return ParameterRange(key, (), low, high)
         integer = _is_integer_text(parts[0]) and _is_integer_text(parts[1])
-        if len(parts) == 2:
-            return ParameterRange(key, (), low, high, integer=integer)
         if not _is_integer_text(parts[2]) or int(parts[2]) < 2:
             raise SweepInputError(f"{where}: N (the number of values) must be an integer of at least 2")
         # 12 significant digits: the values a user means (linspace gives 0.11000000000000001 for 0.11)
@@ -155,8 +155,8 @@ def parameter_points(
     ranges : sequence of ParameterRange
         One per ``--param``; keys must differ.
     random : int, optional
-        Draw this many points uniformly from the ranges (listed values:
-        uniformly among them; integer ranges: uniform integers) with
+        Draw this many points uniformly from the ranges (real numbers; listed
+        values: uniformly among them, so list integers to draw integers) with
         ``numpy.random.default_rng([seed, 1])``, a stream apart from the
         one that draws the starts. Default: the grid, the Cartesian product
         with the last range varying fastest.
@@ -185,8 +185,6 @@ def parameter_points(
     for r in ranges:
         if r.listed:
             columns.append([r.values[int(i)] for i in rng.integers(0, len(r.values), random)])
-        elif r.integer:
-            columns.append([int(v) for v in rng.integers(int(r.low), int(r.high) + 1, random)])
         else:
             columns.append([float(v) for v in r.low + (r.high - r.low) * rng.random(random)])
     return tuple(dict(zip(keys, row)) for row in zip(*columns))
