@@ -201,3 +201,21 @@ def test_a_parameter_value_the_spec_refuses_is_one_line_before_any_work(capsys):
     assert "give --samples N" in capsys.readouterr().err
     assert main(["sweep", SPEC, "--samples", "3", "--box", "-10,30,-10,20", "--param-random", "3"]) == 2
     assert "--param-random draws points from the --param ranges" in capsys.readouterr().err
+
+
+def test_the_parameter_figure_draws_rate_and_least_robustness_per_value():
+    from stlqp.io.figures.sweep import parameter_figure
+
+    rates = [(1.0, 0.8, 1.0), (0.5, 0.3, 0.7), (0.0, 0.0, 0.2)]
+    fig = parameter_figure("s", ["controller.margin"], [[0.3], [0.1], [0.2]], rates, [0.05, -0.2, -math.inf])
+    rate_ax, least_ax = fig.axes
+    assert least_ax.get_xlabel() == "controller.margin"
+    rate_line = rate_ax.containers[0].lines[0]  # the error bar's data line
+    assert list(rate_line.get_xdata()) == [0.1, 0.2, 0.3] and list(rate_line.get_ydata()) == [50.0, 0.0, 100.0]
+    finite, lost = [line for line in least_ax.get_lines() if line.get_label() != "robustness 0"]
+    assert list(finite.get_xdata()) == [0.1, 0.3] and list(finite.get_ydata()) == [-0.2, 0.05]
+    assert list(lost.get_xdata()) == [0.2] and lost.get_ydata()[0] < -0.2  # -inf at the bottom
+    values = [[a, b] for a in (1.0, 2.0) for b in (0.1, 0.2, 0.4)]
+    grid = parameter_figure("s", ["t", "dt"], values, [(k / 5, 0, 1) for k in range(6)], [0.1] * 6, grid=True)
+    rate_map = grid.axes[0].get_images()[0].get_array()
+    assert rate_map.shape == (3, 2) and rate_map[2, 1] == 100.0 and rate_map[0, 1] == 60.0  # row: dt, column: t
