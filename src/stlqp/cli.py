@@ -426,6 +426,15 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _print_run_notes(results, report: dict) -> None:
+    """Below the table: a run that changed planned candidate, and why each failed run failed."""
+    for i, ((traj, _), entry) in enumerate(zip(results, report["runs"])):
+        if traj.switch is not None:
+            print(f"  run {i}: {traj.switch.describe()}")
+        if not entry["satisfied"]:
+            print(f"  run {i}: {entry['diagnosis']['text']}")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -497,9 +506,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if plant is not None:
             print(f"on {plant.describe()}; the controller's model is the spec's")
         print(format_table(problem, results))
-        for i, entry in enumerate(report["runs"]):
-            if not entry["satisfied"]:
-                print(f"  run {i}: {entry['diagnosis']['text']}")
+        _print_run_notes(results, report)
         if plant is not None:
             print("robustness on MuJoCo against the spec's model, same start, same controller:")
             for i, gap in enumerate(report["plant"]["runs"]):

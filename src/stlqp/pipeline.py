@@ -28,6 +28,7 @@ from stlqp.logic.schedule import Schedule, build_schedule
 from stlqp.logic.verify import RunReport, verify_run
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
+from stlqp.plan.rechoice import switch_branch
 from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
 __all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
@@ -146,6 +147,7 @@ def run(
     schedule: Schedule | None = None,
     plans: Sequence[BridgedPlan] | None = None,
     batch: bool = True,
+    rechoice: bool = True,
 ) -> list[tuple[Trajectory, RunReport]]:
     """Simulate the closed loop from every initial state and verify each run.
 
@@ -167,6 +169,11 @@ def run(
         Step the runs that share their phases together on the batch path when
         there are enough of them ([`stlqp.sim.runs.simulate_runs`][stlqp.sim.runs.simulate_runs]); False: one
         by one. The trajectories agree to rounding either way.
+    rechoice : bool, default True
+        When the planner chose among candidates (``schedule.plan``) and a run fails (a stall, a
+        fallback, a missed deadline), continue it from that instant on another candidate that can
+        still be met ([`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch]); the
+        trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch].
 
     Returns
     -------
@@ -202,8 +209,27 @@ def run(
         progress=progress,
     )
     out = []
-    for traj in trajectories:
-        out.append((traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)))
+    for traj, plan in zip(trajectories, plans):
+        report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+        if rechoice and not report.satisfied and schedule.plan is not None:
+            switched = switch_branch(
+                problem.formula,
+                problem.sets,
+                schedule,
+                plan.phases,
+                traj,
+                report,
+                system=problem.system,
+                input_limits=problem.input_limits,
+                options=problem.options,
+                margin=problem.margin,
+                t_final=problem.t_final,
+                substeps=problem.substeps,
+            )
+            if switched is not None:
+                traj = switched
+                report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+        out.append((traj, report))
     return out
 
 

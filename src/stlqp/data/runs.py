@@ -9,6 +9,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from stlqp.data.phases import Phase
+
 
 class StepInfo(NamedTuple):
     """Diagnostics of one controller evaluation (a NamedTuple: one is built per step).
@@ -64,6 +66,47 @@ class QPStats:
 
 
 @dataclass(frozen=True)
+class BranchSwitch:
+    """A run that left its planned candidate for another one (``stlqp.plan.rechoice``).
+
+    Attributes
+    ----------
+    time : float
+        The control instant from which the run followed the new candidate.
+    reason : str
+        What made the first candidate fail (a stall against a barrier, a fallback, a missed deadline).
+    from_formula, to_formula : str
+        The candidate formulas before and after (the planner's, in the fragment).
+    phases : tuple of Phase
+        The phases the run followed: the first candidate's up to ``time``, the new one's after.
+    slack : float
+        The least slack of the new candidate's input-aware reach-time bounds from the state at
+        ``time`` (``inf`` when no bound applies).
+    """
+
+    time: float
+    reason: str
+    from_formula: str
+    to_formula: str
+    phases: tuple[Phase, ...]
+    slack: float
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary (``report.json`` ``runs[i].branch_switch``)."""
+        return {
+            "time": self.time,
+            "reason": self.reason,
+            "from": self.from_formula,
+            "to": self.to_formula,
+            "slack": self.slack if np.isfinite(self.slack) else ("inf" if self.slack > 0 else "-inf"),
+        }
+
+    def describe(self) -> str:
+        """One line for the results table."""
+        return f"switched at t = {self.time:g} ({self.reason}) from '{self.from_formula}' to '{self.to_formula}'"
+
+
+@dataclass(frozen=True)
 class Trajectory:
     """One closed-loop run.
 
@@ -85,6 +128,8 @@ class Trajectory:
         Control period.
     wall_time : float
         Seconds the simulation took.
+    switch : BranchSwitch or None
+        Set when the run changed planned candidate on the way (``stlqp.plan.rechoice``).
     """
 
     t: NDArray[np.float64]
@@ -94,6 +139,7 @@ class Trajectory:
     steps: Sequence[StepInfo]
     dt: float
     wall_time: float
+    switch: BranchSwitch | None = None
 
     @property
     def x0(self) -> NDArray[np.float64]:

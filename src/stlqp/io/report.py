@@ -160,6 +160,9 @@ def report_dict(
     for i, (traj, rep) in enumerate(results):
         entry = {"index": i, **rep.to_dict(), "wall_time": json_float(traj.wall_time)}
         phases = plans[i].phases if plans is not None else schedule.phases
+        if traj.switch is not None:  # the run changed candidate: the phases it followed
+            phases = traj.switch.phases
+            entry["branch_switch"] = traj.switch.to_dict()
         if id(phases) not in controllers:
             controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
         controller = controllers[id(phases)]

@@ -1,0 +1,247 @@
+r"""When the planned candidate fails during a run, continue on another one that can still succeed.
+
+Problem solved
+--------------
+The planner ([`stlqp.logic.planner`][stlqp.logic.planner]) chooses one candidate before
+the run ("visit A, then B"; "reach the dock, not the pad"). A run can still lose it: the
+state stalls against a barrier (a CLF-CBF deadlock), the QP falls back, a deadline passes.
+[`switch_branch`][stlqp.plan.rechoice.switch_branch] finds the first such event from what
+was known at its time (the run's own diagnostics, [`stlqp.logic.diagnosis`][stlqp.logic.diagnosis]:
+a stall is known ``STALL_TIME`` after it began, a fallback at once, a missed deadline at
+the deadline), and from that control instant ``t_s`` and state ``x_s`` continues on the
+best candidate that can still be met:
+
+* for every candidate of the formula (the planner's, before any ordering of visits) its
+  *residual* at ``t_s``: a ``F[a,b] P`` already met on the run so far is dropped, one whose
+  window is over is a failure, else it becomes ``F[max(a, t_s), b] P``; a ``G[a,b] P`` must
+  have held so far and becomes ``G[max(a, t_s), b] P`` (``x_s`` in ``P`` if it is in force);
+* a residual met from ``t_s`` on, joined to the run so far, satisfies the candidate and so
+  the formula (each conjunct is met either on the prefix or on the rest);
+* each residual, and its orderings of visits from ``x_s`` ([`stlqp.logic.visits`][stlqp.logic.visits]),
+  is built into phases and kept when its checks about the formula pass, every keep set in
+  force at ``t_s`` contains ``x_s``, and it differs from the plan that just failed; the one
+  with the largest least slack of the input-aware reach-time bounds from ``x_s`` wins.
+
+The run is then simulated again from ``(t_s, x_s)`` under the joined phases (the old ones
+before ``t_s``, the new ones after), and the [`BranchSwitch`][stlqp.data.runs.BranchSwitch]
+is recorded on the trajectory. The verifier checks the original formula on the joined run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stlqp.control.controller import Controller
+from stlqp.control.feasibility import reach_time_bound
+from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
+from stlqp.data.phases import Phase
+from stlqp.data.runs import BranchSwitch, Trajectory
+from stlqp.logic.diagnosis import STALL_TIME, diagnose
+from stlqp.logic.planner import plan
+from stlqp.logic.rewrite import rewrite
+from stlqp.logic.schedule import Schedule, build_schedule
+from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
+from stlqp.logic.verify import RunReport
+from stlqp.logic.visits import order_visits
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sets.base import Set
+from stlqp.sim.simulate import simulate
+
+__all__ = ["switch_branch", "switch_time", "residual"]
+
+
+def switch_time(traj: Trajectory, report: RunReport) -> tuple[float, str] | None:
+    """The first instant the run's plan is known to fail, and why (``None``: it did not fail).
+
+    A stall is known ``STALL_TIME`` after it began, a fallback of the QP at its first step, a
+    reach task not met by its deadline at the deadline.
+    """
+    if report.satisfied:
+        return None
+    d = diagnose(traj, report)
+    events: list[tuple[float, str]] = []
+    if d.stalled_from is not None:
+        events.append((d.stalled_from + STALL_TIME, f"stalled from t = {d.stalled_from:g}"))
+    if d.fallback_from is not None:
+        events.append((d.fallback_from, "the QP fell back"))
+    for task, deadline, _ in d.late:
+        events.append((deadline, f"'{task}' not reached by its deadline"))
+    if not events:
+        return None
+    return min(events)
+
+
+def _state_at(traj: Trajectory, t: float) -> tuple[int, NDArray[np.float64]]:
+    """Index into ``traj.t`` of the control instant ``t`` and the state there."""
+    i = int(np.clip(np.searchsorted(traj.t, t - 1e-12), 0, len(traj.t) - 1))
+    return i, np.asarray(traj.x[i], dtype=float)
+
+
+def residual(
+    formula: Formula, sets: Mapping[str, Set], t: NDArray[np.float64], x: NDArray[np.float64], now: float
+) -> Formula | None:
+    """What is left of a fragment formula at ``now`` after the run ``(t, x)`` so far (module docstring).
+
+    ``None`` when the run so far already violates it (a window over and unmet, a hold broken).
+    """
+    out: list[Formula] = []
+    for c in conjuncts(formula):
+        if not (isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate)):
+            return None
+        h_set = sets[c.child.name]
+        a, b = c.interval.start, c.interval.end
+        seen = (t >= a - 1e-12) & (t <= min(b, now) + 1e-12)
+        values = np.asarray(h_set.value(x[seen]), dtype=float) if np.any(seen) else np.empty(0)
+        if isinstance(c, Eventually):
+            if values.size and float(values.min()) < 0.0:
+                continue  # met already
+            if b < now:
+                return None
+            out.append(Eventually(Interval(max(a, now), b), c.child))
+        else:
+            if values.size and float(values.max()) >= 0.0:
+                return None
+            if b <= now:
+                continue
+            out.append(Always(Interval(max(a, now), b), c.child))
+    if not out:
+        return None
+    return out[0] if len(out) == 1 else And(*out)
+
+
+def _joined_phases(old: Sequence[Phase], new: Sequence[Phase], now: float) -> tuple[Phase, ...]:
+    before = [Phase(p.start, min(p.end, now), p.keep, p.reach) for p in old if p.start < now]
+    after = [Phase(max(p.start, now), p.end, p.keep, p.reach) for p in new if p.end > now]
+    return tuple(before + after)
+
+
+def _phases_from(
+    phases: Sequence[Phase], now: float
+) -> list[tuple[float, tuple[str, ...], tuple[tuple[str, float], ...]]]:
+    return [
+        (max(p.start, now), tuple(k.label for k in p.keep), tuple((r.label, r.deadline) for r in p.reach))
+        for p in phases
+        if p.end > now
+    ]
+
+
+def _slack(schedule: Schedule, system: ControlAffine, limits: InputPolytope, x: NDArray, now: float) -> float:
+    """The least ``deadline - now - bound`` over the reach tasks after ``now`` (``inf`` when none has a bound)."""
+    slacks = [math.inf]
+    for phase in schedule.phases:
+        if phase.end <= now:
+            continue
+        for task in phase.reach:
+            goal = task.goal if task.goal is not None else task.target
+            bound = reach_time_bound(goal, system, limits, tuple(float(v) for v in x))
+            if bound is not None:
+                slacks.append(task.deadline - now - bound.time)
+    return min(slacks)
+
+
+def _holds(schedule: Schedule, x: NDArray, now: float) -> bool:
+    for phase in schedule.phases:
+        if phase.start <= now < phase.end:
+            return all(float(np.asarray(k.region.value(x)).reshape(-1)[0]) <= 0.0 for k in phase.keep)
+    return True
+
+
+def switch_branch(
+    formula: Formula,
+    sets: Mapping[str, Set],
+    schedule: Schedule,
+    phases: Sequence[Phase],
+    traj: Trajectory,
+    report: RunReport,
+    *,
+    system: ControlAffine,
+    input_limits: InputPolytope,
+    options: ControllerOptions,
+    margin: float,
+    t_final: float,
+    substeps: int = 4,
+) -> Trajectory | None:
+    """The run continued on another candidate from the first failure of its plan (module docstring).
+
+    Parameters
+    ----------
+    formula : Formula
+        The mission as written.
+    sets : mapping str -> Set
+        The exact sets.
+    schedule : Schedule
+        The schedule the run followed (with its [`PlanReport`][stlqp.logic.planner.PlanReport]).
+    phases : sequence of Phase
+        The phases the run followed (the schedule's, or its bridged version).
+    traj, report : Trajectory, RunReport
+        The run and its verification.
+    system, input_limits, options, margin, t_final, substeps
+        As for the run.
+
+    Returns
+    -------
+    Trajectory or None
+        The joined run with its [`BranchSwitch`][stlqp.data.runs.BranchSwitch], or ``None`` when the run
+        did not fail, or no other candidate can still be met from the failure.
+    """
+    event = switch_time(traj, report)
+    if event is None or schedule.plan is None:
+        return None
+    detected, reason = event
+    k = int(np.searchsorted(traj.control_times, detected - 1e-12))
+    if k >= len(traj.control_times) - 1:
+        return None
+    now = float(f"{float(traj.control_times[k]):.12g}")  # the control instant, without float noise
+    i, x_now = _state_at(traj, now)
+    t_seen, x_seen = traj.t[: i + 1], traj.x[: i + 1]
+    failed_plan = _phases_from(phases, now)
+    best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
+    order = 0
+    for cand in plan(formula, sets):
+        fragment, fragment_sets = rewrite(cand.formula, sets)
+        rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
+        if rest is None:
+            continue
+        options_rest = [rest] + [
+            o.formula for o in order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin)
+        ]
+        for f in options_rest:
+            order += 1
+            try:
+                with np.errstate(all="ignore"):
+                    built = build_schedule(f, fragment_sets, options, margin=margin, check=False)
+            except (ValueError, TypeError):
+                continue
+            if built.infeasible_checks or not _holds(built, x_now, now):
+                continue
+            if _phases_from(built.phases, now) == failed_plan:
+                continue
+            slack = _slack(built, system, input_limits, x_now, now)
+            if best is None or (slack, -order) > (best[0], -best[1]):
+                best = (slack, order, f, built, fragment_sets)
+    if best is None:
+        return None
+    slack, _, chosen, built, _ = best
+    joined = _joined_phases(phases, built.phases, now)
+    try:
+        controller = Controller(system, joined, input_limits, options)
+        rest_traj = simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
+    except (ValueError, ArithmeticError, FloatingPointError):
+        return None
+    steps = list(traj.steps)[:k] + list(rest_traj.steps)
+    switch = BranchSwitch(now, reason, schedule.plan.kept.formula, str(chosen), joined, float(slack))
+    return Trajectory(
+        np.concatenate([traj.t[:i], rest_traj.t]),
+        np.concatenate([traj.x[:i], rest_traj.x]),
+        np.concatenate([traj.u[:i], rest_traj.u]),
+        np.concatenate([traj.control_times[:k], rest_traj.control_times]),
+        tuple(steps),
+        traj.dt,
+        traj.wall_time + rest_traj.wall_time,
+        switch,
+    )
