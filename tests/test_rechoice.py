@@ -10,6 +10,7 @@ import pytest
 
 from stlqp.cli import main
 from stlqp.io.spec import parse_spec
+from stlqp.logic.schedule import build_schedule
 from stlqp.logic.stl_parse import parse
 from stlqp.pipeline import build, run
 from stlqp.plan.rechoice import residual, switch_time
@@ -101,3 +102,18 @@ def test_residual_keeps_what_is_left():
     assert residual(parse("F[0,1] B"), SETS, t, x, 2.0) is None
     assert residual(parse("G[0,3] A"), SETS, t, x, 2.0) is None
     assert str(residual(parse("G[0,0.5] A & F[1,4] B"), SETS, t, x, 2.0)) == "F[2,4] B"
+
+
+def test_a_deadline_that_can_no_longer_be_met_triggers_the_switch_before_the_stall():
+    # A by 3 (first branch, chosen without a preference) cannot be met once the wall has held the
+    # state too long: the input-aware reach-time bound exceeds the time left before the stall is known
+    text = SPEC.replace("(F[0,8] A | F[0,8] B)", "(F[0,3] A | F[0,8] B)")
+    problem = parse_spec(tomllib.loads(text), "miss.toml")
+    schedule = build_schedule(problem.formula, problem.sets, problem.options, margin=problem.margin)
+    assert schedule.plan is not None and schedule.plan.kept.formula == "G[0,8] free & F[0,3] A"
+    ((traj, report),) = run(problem, schedule=schedule)
+    assert report.satisfied
+    switch = traj.switch
+    assert switch is not None and "'A by 3' can no longer be met" in switch.reason
+    assert switch.time < 2.8  # the stall of the other test is known at 2.8
+    assert switch.to_formula.endswith("F[" + f"{switch.time:g}" + ",8] B")

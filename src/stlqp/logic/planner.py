@@ -540,17 +540,20 @@ class PlanReport:
         return self.candidates[self.chosen]
 
     def describe(self) -> list[str]:
-        """Readable lines for ``stlqp check``."""
+        """Readable lines for ``stlqp check``: the kept candidate, its rules, every candidate checked."""
         kept = self.kept
         lines = [f"planned: '{self.original}'", f"  as '{kept.formula}'"]
         lines.extend(f"    - {step}" for step in kept.steps)
-        if len(self.candidates) > 1:
-            others = [c for k, c in enumerate(self.candidates) if k != self.chosen]
-            failed = sum(1 for c in others if c.failed)
-            lines.append(
-                f"  {len(self.candidates)} candidate(s) evaluated ({failed} of the others fail checks)"
-                + (f", {self.not_evaluated} more not checked" if self.not_evaluated else "")
-            )
+        if len(self.candidates) > 1 or self.not_evaluated:
+            lines.append("  candidates, in the order checked:")
+            for k, c in enumerate(self.candidates):
+                mark = "kept" if k == self.chosen else ("ok" if not c.failed else "FAIL")
+                verdict = "all checks pass" if not c.failed else f"{c.failed} failed check(s)"
+                if c.score is not None and math.isfinite(c.score):
+                    verdict += f", least reach-time slack {c.score:.3g} s"
+                lines.append(f"    [{mark}] '{c.formula}': {verdict}")
+            if self.not_evaluated:
+                lines.append(f"    ({self.not_evaluated} more not checked: a candidate passed before them)")
         return lines
 
     def to_dict(self) -> dict:

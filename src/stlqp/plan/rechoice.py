@@ -52,14 +52,28 @@ from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 from stlqp.sim.simulate import simulate
 
-__all__ = ["switch_branch", "switch_time", "residual"]
+__all__ = ["MISS_CHECK_PERIOD", "switch_branch", "switch_time", "residual"]
 
 
-def switch_time(traj: Trajectory, report: RunReport) -> tuple[float, str] | None:
+#: How often (seconds) a run is tested for a reach task it can no longer meet.
+MISS_CHECK_PERIOD = 0.05
+
+
+def switch_time(
+    traj: Trajectory,
+    report: RunReport,
+    phases: Sequence[Phase] | None = None,
+    system: ControlAffine | None = None,
+    input_limits: InputPolytope | None = None,
+) -> tuple[float, str] | None:
     """The first instant the run's plan is known to fail, and why (``None``: it did not fail).
 
     A stall is known ``STALL_TIME`` after it began, a fallback of the QP at its first step, a
-    reach task not met by its deadline at the deadline.
+    reach task not met by its deadline at the deadline. With ``phases``, ``system`` and
+    ``input_limits``, also the first instant (tested every ``MISS_CHECK_PERIOD`` s) at which a
+    pending reach task certainly cannot be met any more: its input-aware reach-time bound from
+    the state then ([`stlqp.control.feasibility.reach_time_bound`][stlqp.control.feasibility.reach_time_bound],
+    a lower bound over every path) exceeds the time left.
     """
     if report.satisfied:
         return None
@@ -71,9 +85,40 @@ def switch_time(traj: Trajectory, report: RunReport) -> tuple[float, str] | None
         events.append((d.fallback_from, "the QP fell back"))
     for task, deadline, _ in d.late:
         events.append((deadline, f"'{task}' not reached by its deadline"))
+    if phases is not None and system is not None and input_limits is not None:
+        miss = _certain_miss(traj, phases, system, input_limits, min(events)[0] if events else math.inf)
+        if miss is not None:
+            events.append(miss)
     if not events:
         return None
     return min(events)
+
+
+def _certain_miss(
+    traj: Trajectory, phases: Sequence[Phase], system: ControlAffine, limits: InputPolytope, until: float
+) -> tuple[float, str] | None:
+    """The first tested instant before ``until`` where a pending reach task can no longer be met."""
+    times = np.asarray(traj.control_times, dtype=float)
+    stride = max(1, int(round(MISS_CHECK_PERIOD / traj.dt)))
+    for k in range(0, len(times), stride):
+        now = float(times[k])
+        if now >= until:
+            return None
+        phase = next((p for p in phases if p.start <= now < p.end), None)
+        if phase is None or not phase.reach:
+            continue
+        _, x = _state_at(traj, now)
+        for task in phase.reach:
+            goal = task.goal if task.goal is not None else task.target
+            if float(np.asarray(goal.value(x)).reshape(-1)[0]) <= 0.0:
+                continue
+            bound = reach_time_bound(goal, system, limits, tuple(float(v) for v in x))
+            if bound is not None and bound.time > task.deadline - now + 1e-9:
+                return now, (
+                    f"'{task.label} by {task.deadline:g}' can no longer be met: at least {bound.time:.3g} s "
+                    f"from the state at t = {now:g}, {task.deadline - now:.3g} s left"
+                )
+    return None
 
 
 def _state_at(traj: Trajectory, t: float) -> tuple[int, NDArray[np.float64]]:
@@ -189,7 +234,7 @@ def switch_branch(
         The joined run with its [`BranchSwitch`][stlqp.data.runs.BranchSwitch], or ``None`` when the run
         did not fail, or no other candidate can still be met from the failure.
     """
-    event = switch_time(traj, report)
+    event = switch_time(traj, report, phases, system, input_limits)
     if event is None or schedule.plan is None:
         return None
     detected, reason = event
