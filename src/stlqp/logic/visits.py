@@ -261,11 +261,14 @@ def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], margin: float)
         if a == b:
             return False
         if key not in disjoint_cache:
-            try:
-                depth, _ = intersection_depth([sets[a], sets[b]])
-                disjoint_cache[key] = not depth > margin
-            except (ValueError, TypeError, ArithmeticError):
-                disjoint_cache[key] = False
+            if _common_centre(sets[a], sets[b], margin):
+                disjoint_cache[key] = False  # a deep common point found without a search
+            else:
+                try:
+                    depth, _ = intersection_depth([sets[a], sets[b]])
+                    disjoint_cache[key] = not depth > margin
+                except (ValueError, TypeError, ArithmeticError):
+                    disjoint_cache[key] = False
         return disjoint_cache[key]
 
     conflicts: dict[int, set[int]] = {k: set() for k in range(len(events))}
@@ -275,6 +278,22 @@ def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], margin: float)
             conflicts[i].add(j)
             conflicts[j].add(i)
     return conflicts
+
+
+def _common_centre(a: Set, b: Set, margin: float) -> bool:
+    """Whether the centre of either set's sampling box lies deeper than ``margin`` in both sets."""
+    for s in (a, b):
+        try:
+            box = s.sampling_box()
+            if box is None:
+                continue
+            centre = 0.5 * (np.asarray(box[0], dtype=float) + np.asarray(box[1], dtype=float))
+            with np.errstate(all="ignore"):
+                if max(float(a.value(centre)), float(b.value(centre))) < -margin:
+                    return True
+        except (ValueError, TypeError, ArithmeticError):
+            continue
+    return False
 
 
 def _components(conflicts: dict[int, set[int]]) -> list[set[int]]:
