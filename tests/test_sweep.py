@@ -63,7 +63,7 @@ def test_same_seed_same_report_with_one_and_two_workers():
     assert not np.array_equal(other, drawn)
 
 
-def test_cli_sweep_writes_report_and_histogram(tmp_path):
+def test_cli_sweep_writes_report_and_histogram(tmp_path, capsys):
     code = main(
         [
             "sweep",
@@ -84,6 +84,7 @@ def test_cli_sweep_writes_report_and_histogram(tmp_path):
     )
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert code == (0 if data["satisfied"] == 20 else 1)
+    assert capsys.readouterr().err == ""  # no progress bar off a terminal, no warning from Dask
     assert {"rate", "rate_low", "rate_high", "worst", "qp_failures", "robustness_quantiles"} <= set(data)
     assert (tmp_path / "robustness_hist.png").stat().st_size > 5000
     assert main(["sweep", SPEC, "--samples", "5", "--region", "nowhere"]) == 2

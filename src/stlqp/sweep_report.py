@@ -190,13 +190,21 @@ def _points_table(points: Sequence[PointSummary]) -> list[str]:
     return lines
 
 
+def _quantile(rob: NDArray[np.float64], q: float) -> float:
+    """NumPy's linear quantile; where it interpolates next to ``-inf`` (a diverged or failed run) and gives
+    NaN, the sample value below (``-inf``) instead."""
+    with np.errstate(invalid="ignore"):
+        value = float(np.quantile(rob, q))
+    return float(np.quantile(rob, q, method="lower")) if math.isnan(value) else value
+
+
 def _robustness_quantiles(rob: NDArray[np.float64]) -> dict[str, float]:
     """``min``, ``p01``, ``p10``, ``median`` and ``max`` of the robustness values."""
     return {
         "min": float(rob.min()),
-        "p01": float(np.quantile(rob, 0.01)),
-        "p10": float(np.quantile(rob, 0.10)),
-        "median": float(np.median(rob)),
+        "p01": _quantile(rob, 0.01),
+        "p10": _quantile(rob, 0.10),
+        "median": _quantile(rob, 0.5),
         "max": float(rob.max()),
     }
 
@@ -214,7 +222,7 @@ def _point_summary(point: int, values: Mapping[str, float | int], records: Seque
         rate_low=low,
         rate_high=high,
         least_robustness=float(rob.min()),
-        median_robustness=float(np.median(rob)),
+        median_robustness=_quantile(rob, 0.5),
         qp_failures=sum(r.qp_failures for r in records),
         diverged=sum(r.diverged for r in records),
         failed=sum(r.failed for r in records),
