@@ -1,0 +1,196 @@
+"""Certified safety between samples (issue 13, item 3): the inter-sample margin of the keep rows.
+
+The remainder bounds of every supported set hold (hypothesis), the certificate holds: a sample
+inside the set and any admissible input meeting the tightened row keep the exactly integrated
+state inside over the whole period (hypothesis, random linear systems), and at control periods
+10-50 times the default the arena example leaves its set between samples without the margin and
+never with it. Unsupported models and sets are refused with the reason.
+"""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+
+from stlqp.control.controller import Controller
+from stlqp.control.intersample import IntersampleError, IntersampleMargin, curvature_bounds, gradient_bound
+from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
+from stlqp.data.phases import KeepTask, Phase
+from stlqp.io.spec import load_spec
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.pipeline import run
+from stlqp.sets.base import Complement
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.expression import ExpressionSet
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.smoothing import smooth_inner
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _random_set(rng, n):
+    """One of the kinds the margin supports, as the controller sees it (smoothed, tightened, complemented)."""
+    kind = int(rng.integers(8))
+    c = rng.uniform(-1, 1, n)
+    if kind == 0:
+        return Ball(c, rng.uniform(0.5, 2.0))
+    if kind == 1:
+        return Ellipse(c, rng.uniform(0.5, 2.0, n))
+    if kind == 2:
+        return Halfspace(rng.normal(size=n), rng.normal())
+    if kind == 3:
+        return Complement(Ball(c, rng.uniform(0.3, 1.0)))
+    if kind == 4:
+        return smooth_inner(Box(c - rng.uniform(0.5, 2, n), c + rng.uniform(0.5, 2, n))).smooth
+    if kind == 5:
+        return smooth_inner(NormBall(c, rng.uniform(0.5, 2.0), p=1)).smooth
+    if kind == 6:  # the square minus the disc of scenario 3: a soft maximum of a polytope and an outside
+        square = Box(c - 2.0, c + 2.0)
+        return smooth_inner(Intersection((square, Complement(Ball(c, 0.7))))).smooth.tightened(0.02)
+    inner = Ball(rng.uniform(-1, 1, 2), rng.uniform(0.5, 2.0))
+    return OnCoordinates(inner, (0, 1), n) if n > 2 else inner
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_remainder_bounds_hold(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 4))
+    region = _random_set(rng, n)
+    G = gradient_bound(region)
+    assert G is not None
+    x = rng.uniform(-3, 3, n)
+    radius = float(rng.uniform(0.01, 1.0))
+    bounds = curvature_bounds(region, x, radius)
+    assert bounds is not None
+    lo, up = float(bounds[0]), float(bounds[1])
+    assert lo <= 0.0 <= up
+    h, grad = region.value_and_gradient(x)
+    assert np.linalg.norm(grad) <= G + 1e-12
+    d = rng.normal(size=(200, n))
+    d *= (radius * rng.uniform(0, 1, 200) ** (1 / n) / np.linalg.norm(d, axis=1))[:, None]
+    rem = np.array([region.value(x + di) for di in d]) - h - d @ grad
+    sq = np.sum(d**2, axis=1) / 2
+    tol = 1e-9 * (1 + abs(h))
+    assert np.all(rem <= up * sq + tol), (region.describe(), float((rem - up * sq).max()))
+    assert np.all(rem >= lo * sq - tol), (region.describe(), float((lo * sq - rem).max()))
+
+
+def _linear(A, B):
+    n, m = B.shape
+    return ControlAffine(lambda x: x @ A.T, lambda x: B, n, m, linear=(A, B), vectorized=False)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_sample_that_meets_the_tightened_row_stays_in_the_set_over_the_period(seed):
+    """The certificate: h(x_k) <= 0 and L_f h + L_g h u <= -lam h - nu give h(x(t)) <= 0 on [0, T]."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 4))
+    m = int(rng.integers(1, 4))
+    A = rng.normal(size=(n, n)) * rng.uniform(0, 0.8)
+    B = rng.normal(size=(n, m))
+    T = float(rng.uniform(0.01, 0.2))
+    if np.linalg.norm(A, 2) * T >= 0.9:
+        A *= 0.5 / (np.linalg.norm(A, 2) * T)
+    system = _linear(A, B)
+    bound = rng.uniform(0.5, 5.0, m)
+    limits = InputPolytope.box(-bound, bound)
+    region = _random_set(rng, n)
+    lam = float(rng.uniform(0.1, 5.0))
+    margin = IntersampleMargin.build(T, ["keep"], [region], [1], system, limits, lam)
+    # exact zero-order-hold flow on a fine grid: d/dt [x; u] = [[A, B], [0, 0]] [x; u]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    step = expm(M * (T / 200))
+    powers = [step]
+    for _ in range(199):
+        powers.append(step @ powers[-1])
+    flow = np.stack(powers)  # (200, n + m, n + m)
+    checked = 0
+    for _ in range(40):
+        x = rng.uniform(-3, 3, n)
+        h, grad = region.value_and_gradient(x)
+        if h > 0:
+            continue
+        nu = float(margin.margins(x, np.array([h]))[0])
+        inward = -bound * np.sign(grad @ B)  # the vertex of the box that decreases h fastest
+        inputs = [u for u in np.vstack([inward, rng.uniform(-bound, bound, (20, m))])]
+        meeting = [u for u in inputs if grad @ (A @ x + B @ u) <= -lam * h - nu][:3]
+        for u in meeting:
+            states = flow @ np.concatenate([x, u])
+            worst = float(np.max(region.value(states[:, :n])))
+            assert worst <= 1e-9, (region.describe(), h, nu, worst)
+            checked += 1
+    assume(checked > 0)  # draws where no sampled input meets the row have nothing to check
+
+
+def test_the_margin_vanishes_deep_inside_and_for_an_obstacle_of_a_single_integrator():
+    system = single_integrator(2)
+    box = InputPolytope.box([-1, -1], [1, 1])
+    ball = Ball([0, 0], 2.0)
+    margin = IntersampleMargin.build(0.1, ["arena"], [ball], [1], system, box, 1.0)
+    M, R = margin.travel(np.zeros(2))
+    assert M == pytest.approx(np.sqrt(2)) and R == pytest.approx(0.1 * np.sqrt(2))
+    assert margin.margins(np.array([0.5, 0.0]), np.array([-1.5]))[0] == 0.0  # deeper than G R
+    x = np.array([1.95, 0.0])  # h = -0.05: nu = K M^2 T / 2 + h/T - lam h with K = 1/|x|
+    expected = (1 / 1.95) * 2 * 0.1 / 2 - 0.05 / 0.1 + 0.05
+    assert margin.margins(x, np.array([-0.05]))[0] == pytest.approx(max(expected, 0.0))
+    x = np.array([1.999, 0.0])
+    expected = (1 / 1.999) * 2 * 0.1 / 2 - 0.001 / 0.1 + 0.001
+    assert margin.margins(x, np.array([-0.001]))[0] == pytest.approx(expected)
+    # the outside of a disc is concave: a straight held motion cannot cross into it between samples
+    rock = Complement(Ball([0, 0], 1.0))
+    margin = IntersampleMargin.build(0.1, ["rock"], [rock], [1], system, box, 1.0)
+    assert margin.margins(np.array([1.01, 0.0]), np.array([-0.01]))[0] == 0.0
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.01])
+def test_the_arena_is_left_between_samples_without_the_margin_and_never_with_it(dt):
+    """examples/sampled_arena.toml at 50 and 10 times the default period, 50 exact substeps per period."""
+    problem = load_spec(EXAMPLES / "sampled_arena.toml")
+    assert problem.options.sample_period == problem.dt == 0.05
+    with_margin = replace(problem, options=replace(problem.options, sample_period=dt))
+    without = replace(problem, options=replace(problem.options, sample_period=None))
+    arena = problem.sets["arena"]
+    for traj, rep in run(without, dt=dt):
+        assert not rep.satisfied
+        assert float(arena.value(traj.x).max()) > 0.1  # out by more than 0.1 between (and at) samples
+    for traj, rep in run(with_margin, dt=dt):
+        assert rep.satisfied and rep.qp.failures == 0
+        assert float(arena.value(traj.x).max()) < 0.0  # no substep leaves it
+
+
+def test_what_the_margin_cannot_certify_is_refused():
+    box = InputPolytope.box([-1, -1], [1, 1])
+    keep = Phase(0.0, 5.0, (KeepTask(Ball([0, 0], 1.0), "arena"),), ())
+    options = ControllerOptions(sample_period=0.05)
+    Controller(single_integrator(2), [keep], box, options)  # supported
+    with pytest.raises(IntersampleError, match="linear model"):
+        Controller(
+            paper_scenario1(), [Phase(0.0, 5.0, (KeepTask(Ellipse([0, 0], [9, 0.9]), "S2"),), ())], None, options
+        )
+    with pytest.raises(IntersampleError, match="bounded inputs"):
+        Controller(single_integrator(2), [keep], None, options)
+    blob = ExpressionSet("x**2 + y**2 - 1", ("x", "y"))
+    with pytest.raises(IntersampleError, match="no certified gradient and curvature bound"):
+        Controller(single_integrator(2), [Phase(0.0, 5.0, (KeepTask(blob, "blob"),), ())], box, options)
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    B = np.zeros((4, 2))
+    B[2, 0] = B[3, 1] = 1.0
+    di = _linear(A, B)
+    free = Phase(0.0, 5.0, (KeepTask(Complement(OnCoordinates(Ball([3, 0], 1.0), (0, 1), 4)), "free"),), ())
+    with pytest.raises(IntersampleError, match="relative degree 2"):
+        Controller(di, [free], box, options)
+    fast = ControllerOptions(sample_period=2.0)
+    with pytest.raises(IntersampleError, match=r"\|A\| \* dt < 1"):
+        Controller(_linear(np.eye(2), np.eye(2)), [keep], box, fast)
+    with pytest.raises(ValueError, match="paper formulation"):
+        ControllerOptions(formulation="paper", sample_period=0.05)
