@@ -33,7 +33,7 @@ import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,9 @@ from stlqp.sweep_chunk import ChunkJob, SpecContent, SweepRecord, evaluate_chunk
 from stlqp.sweep_params import ParameterRange, apply_parameters, parameter_points, parse_parameter, point_label
 from stlqp.sweep_report import PointSummary, SweepReport, summarise, wilson_interval
 from stlqp.sweep_store import SweepStore
+
+if TYPE_CHECKING:
+    from stlqp.io.spec import Problem
 
 __all__ = [
     "SweepInputError",
@@ -209,7 +212,7 @@ class _SweepSetup:
     manifest: dict[str, Any]
 
 
-def _point_spec(content: SpecContent, values: dict[str, float | int]):
+def _point_spec(content: SpecContent, values: dict[str, float | int]) -> tuple[SpecContent, Problem]:
     """The spec at one parameter point and its problem; the spec reader's refusal names the ``--param``."""
     if not values:
         return content, content.problem()
@@ -220,7 +223,14 @@ def _point_spec(content: SpecContent, values: dict[str, float | int]):
         raise SpecError(exc.file, f"{exc.key} (with --param {point_label(values)})", exc.message) from None
 
 
-def _starts(problem, samples, region, outside, box, seed) -> NDArray[np.float64]:
+def _starts(
+    problem: Problem,
+    samples: int | None,
+    region: str | None,
+    outside: Sequence[str],
+    box: tuple[Sequence[float], Sequence[float]] | None,
+    seed: int,
+) -> NDArray[np.float64]:
     """The starts of one point: drawn with ``default_rng(seed)`` (the same draws at every point), or the spec's."""
     if samples is None:
         if not problem.x0:
