@@ -83,7 +83,18 @@ MAX_SPEC_BYTES = 1_000_000
 MAX_CONTROL_STEPS = 1_000_000
 MAX_SUBSTEPS = 100
 
-_TOP_KEYS = ("name", "description", "system", "input_limits", "sets", "spec", "controller", "simulation", "team", "plot")
+_TOP_KEYS = (
+    "name",
+    "description",
+    "system",
+    "input_limits",
+    "sets",
+    "spec",
+    "controller",
+    "simulation",
+    "team",
+    "plot",
+)
 _SYSTEM_KEYS = ("state", "input", "model", "f", "g")
 _LIMIT_KEYS = ("box", "A", "b")
 _CONTROLLER_KEYS = (
