@@ -24,6 +24,12 @@ double integrator evaluate states from the whole run on the last phase's
 QP; scenario 3 evaluates the states of its phase window ``[2, 4)`` (the run
 from ``C1`` through ``C2`` to ``C3``) on that phase's QP.
 
+Three variants of scenario 2 (issue 13) time the QP with a reference input,
+``min 1/2 |v - v_ref|^2`` (raw daqp then gets the step's own linear cost,
+``Controller.qp_cost``): ``objective = "deep"``; a nominal policy (a
+proportional law, a Python callable); and ``objective = "deep"`` with the
+inter-sample margin for ``dt = 0.01``.
+
 ``--profile`` additionally runs ``cProfile`` over the scenario-3 and the
 double-integrator steps and prints where the time goes (and the generated
 row code of the double integrator's phase).
@@ -43,6 +49,7 @@ import daqp
 import numpy as np
 
 from stlqp.control.controller import Controller
+from stlqp.control.objective import ExpressionPolicy
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask, reach_and_stay
@@ -126,6 +133,17 @@ def problems():
     )
     c4 = di_controller()
     yield Problem(DI_NAME, c4, c4.system, DI_START, 8.0, 1e-2, 0, (0.0, 8.0))
+    box = InputPolytope.box([-7, -7], [7, 7])
+    deep = Controller(s2, phases, box, ControllerOptions(objective="deep"))
+    yield Problem("scenario 2, objective deep", deep, s2, (-5.0, -5.0), 15.0, 1e-2, 1, (0.0, 15.0))
+    goal = np.array([10.0, 0.0])
+    nominal = Controller(s2, phases, box, ControllerOptions(), nominal=lambda t, x: 0.5 * (goal - x))
+    yield Problem("scenario 2, nominal 0.5 (c2 - x), NumPy callable", nominal, s2, (-5.0, -5.0), 15.0, 1e-2, 1, (0, 15))
+    policy = ExpressionPolicy(("0.5*(10 - x)", "0.5*(0 - y)"), ("x", "y"))
+    nominal = Controller(s2, phases, box, ControllerOptions(), nominal=policy)
+    yield Problem("scenario 2, the same nominal, spec expressions", nominal, s2, (-5.0, -5.0), 15.0, 1e-2, 1, (0, 15))
+    sampled = Controller(s2, phases, box, ControllerOptions(objective="deep", sample_period=1e-2))
+    yield Problem("scenario 2, deep + inter-sample margin", sampled, s2, (-5.0, -5.0), 15.0, 1e-2, 1, (0.0, 15.0))
 
 
 def cvxpy_problem(controller: Controller, phase_index: int):
@@ -137,6 +155,7 @@ def cvxpy_problem(controller: Controller, phase_index: int):
     z = cp.Variable(layout.n_var)
     A = cp.Parameter((n_rows, layout.n_var))
     b = cp.Parameter(n_rows)
+    c = cp.Parameter(layout.n_var)
     nv = layout.n_var
     lo, up = layout.blower[:nv], layout.bupper[:nv]
     cons = [A @ z <= b]
@@ -145,8 +164,8 @@ def cvxpy_problem(controller: Controller, phase_index: int):
             cons.append(z[i] >= lo[i])
         if up[i] < 1e29:
             cons.append(z[i] <= up[i])
-    cost = 0.5 * cp.quad_form(z, layout.H) + layout.cost @ z
-    return cp.Problem(cp.Minimize(cost), cons), z, A, b
+    cost = 0.5 * cp.quad_form(z, layout.H) + c @ z
+    return cp.Problem(cp.Minimize(cost), cons), z, A, b, c
 
 
 def time_call(fn, repeats: int = 3) -> float:
@@ -189,21 +208,25 @@ def main() -> None:
         idx = inside[np.linspace(0, inside.size - 1, args.states).astype(int)]
         states = traj.x[idx]
         step_us, raw_us, cvx_us = [], [], []
-        prob, z, A_par, b_par = cvxpy_problem(controller, k_phase)
+        prob, z, A_par, b_par, c_par = cvxpy_problem(controller, k_phase)
         t = controller.phases[k_phase].start  # every state on phase k_phase's QP
         if name.startswith("scenario 3") or name == DI_NAME:
             profile_input.append((name.split(" (")[0], controller, t, states))
         for j, x in enumerate(states):
             step_us.append(time_call(lambda: controller.step(t, x)) * 1e6)
+            cost = controller.qp_cost(t, x)  # the step's own linear cost (-v_ref on v with a reference input)
             k, layout, A, bupper = controller.assemble(t, x)
             A, bupper = A.copy(), bupper.copy()
-            H, cost, blower, sense = layout.H, layout.cost, layout.blower, layout.sense
+            H, blower, sense = layout.H, layout.blower, layout.sense
             settings = dict(layout.settings)  # the same solver settings as the step uses
             raw_us.append(time_call(lambda: daqp.solve(H, cost, A, bupper, blower, sense, **settings)) * 1e6)
-            if j < args.cvxpy_states:
+            if j < args.cvxpy_states and controller.step(t, x)[1].status != "fallback":
                 A_par.value = A
                 b_par.value = bupper[layout.n_var :]
+                c_par.value = cost
                 cvx_us.append(time_call(lambda: prob.solve(), repeats=1) * 1e6)
+                if prob.status != "optimal":  # CVXPY's default solver stopped short ("optimal_inaccurate")
+                    continue
                 u_ref = z.value[: layout.input_dim]
                 u = controller.step(t, x)[0]
                 assert np.abs(u - u_ref).max() < 1e-4 * max(1.0, np.abs(u).max()), (u, u_ref)

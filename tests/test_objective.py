@@ -16,10 +16,11 @@ from hypothesis import strategies as st
 
 from stlqp.control.batch import step_batch
 from stlqp.control.controller import Controller
-from stlqp.control.objective import REACHED, ExpressionPolicy, deep_reference, deep_reference_batch
+from stlqp.control.objective import REACHED, ExpressionPolicy, deep_reference
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.core.errors import SpecError
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.io.spec import load_spec, parse_spec
 from stlqp.models.dynamics import single_integrator
@@ -49,30 +50,41 @@ def _controller(objective="deep", nominal=None, **kw):
 
 def test_deep_reference_closed_forms():
     # one held row: the gradient descent -c L_g h
-    assert deep_reference([-0.3], [[0.6, -0.8]], 1, 2.0, 0.1) == pytest.approx([-1.2, 1.6])
+    assert deep_reference(FLOAT_OPS, [-0.3], [[0.6, -0.8]], 1, 2.0, 0.1) == pytest.approx([-1.2, 1.6])
     # nothing held (a reach row outside its target): no reference
-    assert deep_reference([0.5], [[1.0, 0.0]], 0, 2.0, 0.1) == [0.0, 0.0]
+    assert deep_reference(FLOAT_OPS, [0.5], [[1.0, 0.0]], 0, 2.0, 0.1) == [0.0, 0.0]
     # a reach row counts as held from h <= REACHED on
-    assert deep_reference([REACHED], [[1.0, 0.0]], 0, 1.0, 0.1) == pytest.approx([-1.0, 0.0])
+    assert deep_reference(FLOAT_OPS, [REACHED], [[1.0, 0.0]], 0, 1.0, 0.1) == pytest.approx([-1.0, 0.0])
     # two held rows at equal depth: the mean of the two descents
-    assert deep_reference([-1.0, -1.0], [[1.0, 0.0], [0.0, 1.0]], 2, 1.0, 0.1) == pytest.approx([-0.5, -0.5])
+    assert deep_reference(FLOAT_OPS, [-1.0, -1.0], [[1.0, 0.0], [0.0, 1.0]], 2, 1.0, 0.1) == pytest.approx([-0.5, -0.5])
     # a row 1 deeper with spread 0.5: weights e^-2 : 1
     w = np.exp(-2.0) / (1 + np.exp(-2.0))
-    assert deep_reference([-2.0, -1.0], [[1.0, 0.0], [0.0, 1.0]], 2, 1.0, 0.5) == pytest.approx([-w, -(1 - w)])
+    assert deep_reference(FLOAT_OPS, [-2.0, -1.0], [[1.0, 0.0], [0.0, 1.0]], 2, 1.0, 0.5) == pytest.approx(
+        [-w, -(1 - w)]
+    )
 
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
-def test_batch_reference_equals_the_single_one(seed):
+def test_the_reference_on_arrays_equals_the_one_on_floats(seed):
     rng = np.random.default_rng(seed)
     N, p, m = 7, int(rng.integers(1, 5)), int(rng.integers(1, 4))
     h = rng.normal(size=(N, p))
     lg = rng.normal(size=(N, p, m))
     n_keep = int(rng.integers(0, p + 1))
     gain, spread = float(rng.uniform(0.1, 5)), float(rng.uniform(0.01, 2))
-    batch = deep_reference_batch(h, lg, n_keep, gain, spread)
+    columns = deep_reference(
+        ARRAY_OPS,
+        [h[:, i] for i in range(p)],
+        [[lg[:, i, c] for c in range(m)] for i in range(p)],
+        n_keep,
+        gain,
+        spread,
+    )
+    batch = np.column_stack([np.broadcast_to(v, (N,)) for v in columns])
     for s in range(N):
-        np.testing.assert_allclose(batch[s], deep_reference(h[s].tolist(), lg[s].tolist(), n_keep, gain, spread))
+        single = deep_reference(FLOAT_OPS, h[s].tolist(), lg[s].tolist(), n_keep, gain, spread)
+        np.testing.assert_allclose(batch[s], single, rtol=1e-13, atol=1e-15)
 
 
 def test_the_rows_do_not_depend_on_the_objective():

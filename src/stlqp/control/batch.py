@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.batchqp import Certified, SharedStructure, active_sets, prepare_structure, solve_rows
 from stlqp.control.controller import SLACK_TOLERANCE, Controller, PhasePlan
-from stlqp.control.objective import deep_reference_batch, nominal_batch
+from stlqp.control.objective import deep_reference, nominal_batch
 from stlqp.control.qp import INF, QPLayout
 from stlqp.control.rows import assemble_arrays, row_values
 from stlqp.core.kernel import ARRAY_OPS
@@ -129,7 +129,7 @@ def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64])
         raise FloatingPointError(
             f"non-finite set value or Lie derivative at t = {t}, x = {X[first].tolist()} (state {first})"
         )
-    if plan.row_h is None:  # neither the objective nor an inter-sample margin needs the rows' h
+    if plan.row_h is None and not plan.deep:  # neither the objective nor an inter-sample margin needs the rows' h
         return _TaskRows(h, lf, lg, A, b)
     with np.errstate(all="ignore"):
         row_h = _stacked(row_values(ARRAY_OPS, plan.rows, values)[0], N)
@@ -543,9 +543,12 @@ def _reference_batch(
     options = controller.options
     if options.objective == "deep":
         assert rows.row_h is not None
-        ref = deep_reference_batch(
-            rows.row_h.T, rows.A[:, :m, :].transpose(2, 0, 1), layout.n_keep, options.deep_gain, options.deep_spread
-        )
+        n_task = layout.n_task_rows
+        lg = [[rows.A[i, c] for c in range(m)] for i in range(n_task)]
+        v_deep = deep_reference(ARRAY_OPS, list(rows.row_h), lg, layout.n_keep, options.deep_gain, options.deep_spread)
+        ref = np.empty((N, m))
+        for c, value in enumerate(v_deep):
+            ref[:, c] = value
     else:
         ref = np.zeros((N, m))
     if controller.nominal is not None:

@@ -40,7 +40,7 @@ from stlqp.control.highorder import (
     reach_gains,
 )
 from stlqp.control.intersample import IntersampleMargin
-from stlqp.control.objective import ExpressionPolicy, deep_reference, nominal_input
+from stlqp.control.objective import ExpressionPolicy, nominal_input
 from stlqp.control.options import ControllerOptions, NominalPolicy
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
@@ -103,6 +103,13 @@ class PhasePlan:
     row_h: NDArray[np.float64] | None = None
     cost_work: NDArray[np.float64] | None = None
     intersample: IntersampleMargin | None = None
+    deep: bool = False
+
+    @property
+    def buffers(self) -> tuple[NDArray[np.float64], ...]:
+        """The generated code's arguments after ``A`` and ``b``: ``row_h`` and ``cost`` where it writes them."""
+        extra = () if self.row_h is None else (self.row_h,)
+        return extra + ((self.cost_work,) if self.deep and self.cost_work is not None else ())
 
 
 class Controller:
@@ -289,7 +296,8 @@ class Controller:
             m = layout.input_dim
             if not (np.array_equal(layout.H[:m, :m], np.eye(m)) and not np.any(layout.H[:m, m:])):
                 raise ValueError(f"formulation {formulation.name!r}: a reference input needs the cost 1/2 |v|^2 on v")
-        with_values = reference or intersample is not None
+        deep = n_task > 0 and opt.objective == "deep"
+        with_values = intersample is not None
         return PhasePlan(
             phase,
             layout,
@@ -308,10 +316,11 @@ class Controller:
             else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(),
             _read_only(np.zeros(len(phase.reach))),
-            compile_assemble(rows, with_values=with_values),
+            compile_assemble(rows, with_values=with_values, with_cost=deep),
             np.zeros(n_task) if with_values else None,
             layout.cost.copy() if reference else None,
             intersample,
+            deep,
         )
 
     def predicted_sets(self) -> tuple[tuple[PredictedSet | None, ...], ...]:
@@ -427,15 +436,15 @@ class Controller:
             if fast and plan.fast_assemble is not None:
                 done = (
                     plan.fast_assemble(state, plan.A_work, plan.bupper_work)
-                    if plan.row_h is None
-                    else plan.fast_assemble(state, plan.A_work, plan.bupper_work, plan.row_h)
+                    if plan.cost_work is None and plan.row_h is None
+                    else plan.fast_assemble(state, plan.A_work, plan.bupper_work, *plan.buffers)
                 )
                 if done:
                     if plan.intersample is not None:
                         self._tighten(plan, x)
                     return k, plan.layout, plan.A_work, plan.bupper_work
             try:
-                assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work, plan.row_h)
+                assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work, plan.row_h, plan.cost_work)
             except FloatingPointError as exc:
                 raise FloatingPointError(f"{exc} (t = {t})") from None
             if plan.intersample is not None:
@@ -458,55 +467,34 @@ class Controller:
         nv = plan.layout.n_var
         plan.bupper_work[nv : nv + p] -= nu
 
-    def reference(self, t: float, x: ArrayLike, k: int | None = None) -> NDArray[np.float64] | None:
-        """The reference input ``v_ref`` of the cost ``1/2 |v - v_ref|^2`` at ``(t, x)``; ``None``: least norm.
-
-        The nominal policy's input plus, for ``objective = "deep"``, the descent of the held rows'
-        soft maximum ([`stlqp.control.objective`][stlqp.control.objective]). Uses the rows of the last
-        [`assemble`][stlqp.control.controller.Controller.assemble] at this state (call it first).
-        """
-        k = self.phase_index(t) if k is None else k
-        if k < 0:
+    def _reference_cost(self, plan: PhasePlan, t: float, x: ArrayLike) -> NDArray[np.float64] | None:
+        """The linear cost ``-v_ref`` on ``v`` (after an assemble at ``x``): the generated code wrote
+        ``-v_deep``, the nominal input is subtracted here."""
+        cost = plan.cost_work
+        if cost is None:
             return None
-        plan = self._plans[k]
-        if plan.cost_work is None:
-            return None
-        return np.array(self._reference(plan, t, np.asarray(x, dtype=float)))
-
-    def _reference(self, plan: PhasePlan, t: float, x: NDArray[np.float64]) -> list[float]:
-        layout = plan.layout
-        m = layout.input_dim
-        if self.options.objective == "deep":
-            assert plan.row_h is not None
-            n_task = layout.n_task_rows
-            ref = deep_reference(
-                plan.row_h.tolist(),
-                plan.A_work[:n_task, :m].tolist(),
-                layout.n_keep,
-                self.options.deep_gain,
-                self.options.deep_spread,
-            )
-        else:
-            ref = [0.0] * m
         if self.nominal is not None:
-            u_nom = nominal_input(self.nominal, t, x, m)
-            ref = [a + b for a, b in zip(ref, u_nom)]
-        return ref
+            m = plan.layout.input_dim
+            u = nominal_input(self.nominal, t, x if type(x) is np.ndarray else np.asarray(x, dtype=float), m)
+            if plan.deep:
+                for c in range(m):
+                    cost[c] -= u[c]
+            else:
+                cost[:m] = [-v for v in u]
+        return cost
 
     def qp_cost(self, t: float, x: ArrayLike) -> NDArray[np.float64] | None:
         """The linear cost of the QP at ``(t, x)`` (``layout.cost`` with ``-v_ref`` on ``v``); ``None`` after the last phase.
 
-        Calls [`assemble`][stlqp.control.controller.Controller.assemble] (which overwrites its buffers).
+        ``v_ref`` is the nominal policy's input plus, for ``objective = "deep"``, the descent of the held rows'
+        soft maximum ([`stlqp.control.objective`][stlqp.control.objective]). Calls
+        [`assemble`][stlqp.control.controller.Controller.assemble] (which overwrites its buffers).
         """
         k, layout, _, _ = self.assemble(t, x)
         if layout is None:
             return None
-        plan = self._plans[k]
-        if plan.cost_work is None:
-            return layout.cost.copy()
-        cost = layout.cost.copy()
-        cost[: layout.input_dim] = [-v for v in self._reference(plan, t, np.asarray(x, dtype=float))]
-        return cost
+        cost = self._reference_cost(self._plans[k], t, x)
+        return layout.cost.copy() if cost is None else cost.copy()
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""
@@ -524,9 +512,8 @@ class Controller:
                 k, "optimal", "no task rows", plan.zero_slack, plan.base_bounds, np.zeros(0), (), 0.0
             )
         m = layout.input_dim
-        cost = plan.cost_work
-        if cost is not None:  # 1/2 |v|^2 - v_ref.v = 1/2 |v - v_ref|^2 + constant
-            cost[:m] = [-v for v in self._reference(plan, t, np.asarray(x, dtype=float))]
+        # 1/2 |v|^2 - v_ref.v = 1/2 |v - v_ref|^2 + constant
+        cost = plan.cost_work if self.nominal is None else self._reference_cost(plan, t, x)
         sol = plan.workspace.solve(A, bupper, cost)
         n_task = layout.n_task_rows
         if sol.ok:

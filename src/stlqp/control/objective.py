@@ -33,15 +33,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.expr import ExpressionFunction, compile_vector
+from stlqp.core.kernel import Ops
 
-__all__ = [
-    "REACHED",
-    "ExpressionPolicy",
-    "deep_reference",
-    "deep_reference_batch",
-    "nominal_input",
-    "nominal_batch",
-]
+__all__ = ["REACHED", "ExpressionPolicy", "deep_reference", "nominal_input", "nominal_batch"]
 
 #: A reach row counts as held once ``h <= REACHED``. Not 0: the PT-CLF rate ``a2 h^(1 - 1/mu)`` falls
 #: below daqp's primal tolerance (1e-9) near ``h = 0``, so the sampled state stalls at ``h ~ 1e-12``
@@ -50,46 +44,40 @@ REACHED = 1e-6
 
 
 def deep_reference(
-    h: Sequence[float], lg: Sequence[Sequence[float]], n_keep: int, gain: float, spread: float
-) -> list[float]:
-    """``v_deep = -c sum_j w_j L_g h_j`` over the held rows at one state (module docstring).
+    ops: Ops, h: Sequence[Any], lg: Sequence[Sequence[Any]], n_keep: int, gain: float, spread: float
+) -> list[Any]:
+    """``v_deep = -c sum_j w_j L_g h_j`` over the held rows (module docstring), with the kernel's ``ops``.
+
+    Written once for one state (``FLOAT_OPS``), batches (``ARRAY_OPS``) and the controller's generated
+    code ([`stlqp.control.rows.compile_assemble`][stlqp.control.rows.compile_assemble]). The weights are taken
+    relative to the largest held ``h`` (so the largest weight is 1 and nothing overflows); with no
+    held row ``v_deep = 0``.
 
     Parameters
     ----------
-    h : sequence of float
+    ops : FloatOps, ArrayOps or CodeOps
+    h : sequence
         Per task row (keep rows, then reach rows) its ``h`` as the formulation sees it.
-    lg : sequence of sequence of float
+    lg : sequence of sequence
         Per task row ``L_g h`` (``m`` entries).
     n_keep : int
         The first ``n_keep`` rows are keep rows (always held); a reach row is held once ``h <= REACHED``.
     gain, spread : float
         ``c`` and ``s``.
     """
-    held = [i for i in range(len(h)) if i < n_keep or h[i] <= REACHED]
     m = len(lg[0]) if len(lg) else 0
-    if not held:
+    if not len(h):
         return [0.0] * m
-    top = max(h[i] for i in held)
-    weights = [math.exp((h[i] - top) / spread) for i in held]
-    scale = -gain / math.fsum(weights)
-    return [scale * math.fsum(w * lg[i][c] for w, i in zip(weights, held)) for c in range(m)]
-
-
-def deep_reference_batch(
-    h: NDArray[np.float64], lg: NDArray[np.float64], n_keep: int, gain: float, spread: float
-) -> NDArray[np.float64]:
-    """[`deep_reference`][stlqp.control.objective.deep_reference] for ``N`` states: ``h`` ``(N, p)``, ``lg`` ``(N, p, m)`` -> ``(N, m)``."""
-    N, p = h.shape
-    held = h <= REACHED
-    held[:, :n_keep] = True
-    if p == 0:
-        return np.zeros((N, lg.shape[2]))
-    top = np.max(np.where(held, h, -np.inf), axis=1, keepdims=True)
-    top = np.where(np.isfinite(top), top, 0.0)
-    weights = np.where(held, np.exp(np.minimum((h - top) / spread, 0.0)), 0.0)
-    total = weights.sum(axis=1, keepdims=True)
-    weights = np.divide(weights, total, out=np.zeros_like(weights), where=total > 0.0)
-    return -gain * np.einsum("sp,spm->sm", weights, lg)
+    pending = [None] * n_keep + [value > REACHED for value in h[n_keep:]]  # reach rows not yet held
+    top = ops.maximum([v if out is None else ops.where(out, -1e300, v) for v, out in zip(h, pending)])
+    weights = []
+    for v, out in zip(h, pending):
+        if out is None:
+            weights.append(ops.exp((v - top) / spread))
+        else:  # exp(0) for a row not held, then weight 0: nothing overflows
+            weights.append(ops.where(out, 0.0, ops.exp((ops.where(out, top, v) - top) / spread)))
+    scale = -gain / ops.maximum([ops.total(weights), 1.0])  # the largest held weight is 1; none held: 0
+    return [scale * ops.total([w * row[c] for w, row in zip(weights, lg)]) for c in range(m)]
 
 
 @dataclass(frozen=True)
@@ -121,7 +109,11 @@ class ExpressionPolicy:
 
     def __call__(self, t: float, x: ArrayLike) -> NDArray[np.float64]:
         """``u_nom(t, x)`` at one state."""
-        return np.array(self.function.floats([float(t), *np.asarray(x, dtype=float).tolist()]))
+        return np.array(self.floats(float(t), np.asarray(x, dtype=float).tolist()))
+
+    def floats(self, t: float, x: list[float]) -> list[float]:
+        """``u_nom(t, x)`` for one state given as floats, in plain Python (the controller's path)."""
+        return self.function.floats([t, *x])
 
     def batch(self, t: float, X: NDArray[np.float64]) -> NDArray[np.float64]:
         """``u_nom(t, x)`` for every row of ``X`` ``(N, n)``: ``(N, m)``."""
@@ -137,16 +129,22 @@ def nominal_input(policy: Any, t: float, x: NDArray[np.float64], m: int) -> list
     FloatingPointError
         If the policy returns anything but ``m`` finite numbers (naming ``t``, ``x`` and what it returned).
     """
+    if isinstance(policy, ExpressionPolicy):
+        u = policy.floats(float(t), x.tolist())
+        if math.isfinite(sum(u)):
+            return u
     raw = policy(t, x)
     try:
-        u = np.asarray(raw, dtype=float).reshape(-1)
+        u = raw.tolist() if type(raw) is np.ndarray and raw.ndim == 1 else np.asarray(raw, dtype=float).ravel().tolist()
     except (TypeError, ValueError):
         raise FloatingPointError(f"the nominal policy returned {raw!r} at t = {t}, x = {x.tolist()}") from None
-    if u.shape != (m,) or not np.all(np.isfinite(u)):
-        raise FloatingPointError(
-            f"the nominal policy must return {m} finite numbers, got {u.tolist()} at t = {t}, x = {x.tolist()}"
-        )
-    return u.tolist()
+    if len(u) != m or not all(isinstance(v, float) for v in u) or not math.isfinite(sum(u)):
+        u = np.asarray(u, dtype=float).tolist() if len(u) == m else u
+        if len(u) != m or not all(math.isfinite(v) for v in u):
+            raise FloatingPointError(
+                f"the nominal policy must return {m} finite numbers, got {u} at t = {t}, x = {x.tolist()}"
+            )
+    return u
 
 
 def nominal_batch(policy: Any, t: float, X: NDArray[np.float64], m: int) -> NDArray[np.float64]:

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
 from stlqp.control.highorder import HighOrderGains, composite
+from stlqp.control.objective import deep_reference
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
 from stlqp.core.dual import DualOps, tangent_of, value_of
@@ -218,11 +219,13 @@ def assemble_floats(
     A: NDArray[np.float64],
     bupper: NDArray[np.float64],
     row_h: NDArray[np.float64] | None = None,
+    cost: NDArray[np.float64] | None = None,
 ) -> None:
     """Write the task rows at one state ``x`` (a list of floats) into ``A`` and ``bupper``.
 
     With ``row_h``, also each row's ``h`` as the formulation sees it (``psi1`` for a high-order
-    CBF row, [`row_values`][stlqp.control.rows.row_values]).
+    CBF row, [`row_values`][stlqp.control.rows.row_values]); with ``cost`` and ``objective = "deep"``,
+    ``-v_deep`` into its first ``m`` entries ([`stlqp.control.objective.deep_reference`][stlqp.control.objective.deep_reference]).
 
     Raises
     ------
@@ -245,6 +248,11 @@ def assemble_floats(
         bupper[nv + i] = value
     if row_h is not None:
         row_h[:] = h
+    if cost is not None and phase.options.objective == "deep":
+        o = phase.options
+        cost[: len(lg[0]) if lg else 0] = [
+            -v for v in deep_reference(FLOAT_OPS, h, lg, phase.layout.n_keep, o.deep_gain, o.deep_spread)
+        ]
 
 
 def assemble_arrays(
@@ -273,11 +281,13 @@ def assemble_arrays(
     return values, A, b
 
 
-def compile_assemble(phase: PhaseRows, with_values: bool = False) -> AssembleFn | None:
+def compile_assemble(phase: PhaseRows, with_values: bool = False, with_cost: bool = False) -> AssembleFn | None:
     """The phase's generated ``assemble(x, A, b) -> bool`` (its text is ``fn.source``).
 
-    ``with_values``: ``assemble(x, A, b, row_h)``, which also writes each row's ``h`` as the
-    formulation sees it into ``row_h`` (for the objective and the inter-sample margin).
+    ``with_values``: a further argument ``row_h``, into which it also writes each row's ``h`` as
+    the formulation sees it (for the inter-sample margin); ``with_cost`` (``objective = "deep"``):
+    a last argument ``cost``, whose first ``m`` entries it sets to ``-v_deep``
+    ([`stlqp.control.objective.deep_reference`][stlqp.control.objective.deep_reference]).
 
     The function writes the task rows at the state ``x`` (a list of floats)
     into the row buffer ``A`` and the upper bounds ``b`` and returns ``True``,
@@ -286,7 +296,7 @@ def compile_assemble(phase: PhaseRows, with_values: bool = False) -> AssembleFn 
     for the precise error. ``None`` when the phase is too large for Python's compiler.
     """
     n = phase.system.state_dim
-    ops = CodeOps(("x", "A", "b", "row_h") if with_values else ("x", "A", "b"))
+    ops = CodeOps(("x", "A", "b") + (("row_h",) if with_values else ()) + (("cost",) if with_cost else ()))
     names = [f"x{i}" for i in range(n)]
     ops.line(f"{', '.join(names)}, = x")
     values = task_values(ops, phase, [ops.symbol(name) for name in names])
@@ -304,5 +314,10 @@ def compile_assemble(phase: PhaseRows, with_values: bool = False) -> AssembleFn 
     if with_values:
         for i, value in enumerate(h):
             ops.line(f"row_h[{i}] = {ops.text(value)}")
+    if with_cost:
+        o = phase.options
+        v_deep = deep_reference(ops, h, lg, phase.layout.n_keep, o.deep_gain, o.deep_spread)
+        for c, value in enumerate(v_deep):
+            ops.line(f"cost[{c}] = {ops.text(-value)}")
     ops.line("return True")
     return ops.compile("assemble", "<stlqp.control.rows: phase rows>")
