@@ -1,0 +1,457 @@
+"""stlpy's seven benchmark formulas in stlqp, and in stlpy when it is installed (issue 11 item 4).
+
+For each benchmark (``ReachAvoid``, ``EitherOr``, ``NarrowPassage``, ``MultiTarget``,
+``RandomMultitarget``, ``DoorPuzzle``, ``SteppingStones``; the specs are
+``examples/stlpy_*.toml``, or written below when stlqp does not meet them yet) this times
+stlqp's planning (``build``: the planner, the phases and the assumption checks), the closed-loop
+runs from every start of the spec (``run``, re-choice included) and their verification, and
+prints the satisfied runs, the least robustness and the planning time.
+
+With ``--stlpy-python PATH`` (an interpreter where ``stlpy`` and ``pydrake`` import; stlqp's own
+environment needs neither), the same formulas over the same boxes are solved by stlpy in that
+interpreter, one subprocess per benchmark: stlpy's ``DrakeSos1Solver`` with Drake's free
+branch-and-bound (``solver='bnb'``), robustness maximised, on the single integrator sampled at
+``--stlpy-dt`` (``x+ = x + dt u``, the input box of the spec; time bounds in steps of ``dt``;
+stlpy's own benchmarks count one step per time unit, ``--stlpy-dt 1``). Printed per benchmark:
+stlpy's solve time per start, the ratio to stlqp's time per start (planning + run +
+verification), stlpy's own robustness (its semantics: at the sampling instants, linear
+predicates) and the robustness of stlpy's plan as stlqp's verifier sees it (the held inputs
+applied to the continuous single integrator, so the path between samples is straight, checked
+in continuous time with the exact sets).
+
+    .venv/bin/python benchmarks/bench_stlpy.py                        # stlqp only, dt = 0.01
+    .venv/bin/python benchmarks/bench_stlpy.py --dt 0.001 --only ReachAvoid EitherOr
+    .venv/bin/python benchmarks/bench_stlpy.py --stlpy-python /tmp/stlpyvenv/bin/python
+
+The child side (``--child``) imports only the standard library, numpy, stlpy and pydrake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+# Specs that stlqp does not meet yet (the failure is printed when the benchmark runs; see
+# benchmarks/README.md). They are kept here rather than in examples/, whose every file must be
+# satisfied from every start it lists. Same conventions as examples/stlpy_*.toml: stlpy's regions,
+# its time bounds with one step = 1 s, a single integrator with stlpy's velocity bound as input box.
+_HEAD = """
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+input = ["vx", "vy"]
+"""
+
+
+def _boxes(**boxes: tuple[float, float, float, float]) -> str:
+    """``[sets.NAME] box`` tables from stlpy's ``(xmin, xmax, ymin, ymax)``."""
+    return "".join(
+        f"[sets.{name}]\nbox = {{ lower = [{x0}, {y0}], upper = [{x1}, {y1}] }}\n"
+        for name, (x0, x1, y0, y1) in boxes.items()
+    )
+
+
+def _spec(name: str, bound: float, boxes: str, formula: str, t_final: float, x0: str) -> str:
+    return (
+        f'name = "{name}"\n{_HEAD}\n[input_limits]\nbox = [[-{bound}, {bound}], [-{bound}, {bound}]]\n\n'
+        f'{boxes}\n[spec]\nformula = "{formula}"\n\n[simulation]\nt_final = {t_final}\nx0 = {x0}\n'
+    )
+
+
+_MT_TARGETS = {
+    "T1a": (5.4249, 6.4249, 4.9039, 5.9039),
+    "T1b": (3.8129, 4.8129, 5.813, 6.813),
+    "T2a": (3.9383, 4.9383, 8.026, 9.026),
+    "T2b": (8.673, 9.673, 3.451, 4.451),
+    "T3a": (7.1255, 8.1255, 4.7601, 5.7601),
+    "T3b": (5.1124, 6.1124, 8.3304, 9.3304),
+    "T4a": (0.6393, 1.6393, 0.7842, 1.7842),
+    "T4b": (0.182, 1.182, 7.4936, 8.4936),
+    "T5a": (7.0034, 8.0034, 7.8301, 8.8301),
+    "T5b": (8.8076, 9.8076, 7.1924, 8.1924),
+}
+_RMT_TARGETS = {
+    "T1a": (1.6763, 2.6763, 3.11, 4.11),
+    "T1b": (3.5709, 4.5709, 4.8494, 5.8494),
+    "T2a": (3.7728, 4.7728, 6.167, 7.167),
+    "T2b": (1.8401, 2.8401, 7.9031, 8.9031),
+    "T3a": (0.2465, 1.2465, 6.0342, 7.0342),
+    "T3b": (3.7557, 4.7557, 5.0282, 6.0282),
+}
+_STONES = [
+    (3.7532, 4.7532, 6.4829, 7.4829),
+    (0.001, 1.001, 2.721, 3.721),
+    (1.3208, 2.3208, 0.831, 1.831),
+    (1.6763, 2.6763, 3.11, 4.11),
+    (3.5709, 4.5709, 4.8494, 5.8494),
+    (3.7728, 4.7728, 6.167, 7.167),
+    (1.8401, 2.8401, 7.9031, 8.9031),
+    (0.2465, 1.2465, 6.0342, 7.0342),
+    (3.7557, 4.7557, 5.0282, 6.0282),
+    (1.2635, 2.2635, 1.7829, 2.7829),
+    (7.2067, 8.2067, 8.7144, 9.7144),
+    (2.8208, 3.8208, 6.2309, 7.2309),
+    (7.8875, 8.8875, 8.0515, 9.0515),
+    (0.7654, 1.7654, 0.3515, 1.3515),
+    (1.5285, 2.5285, 7.9033, 8.9033),
+]
+
+#: RandomMultitarget(1, 5, 2, T = 25, seed = 0), stlpy's examples/multitarget.py, start (5, 2).
+MULTITARGET = _spec(
+    "stlpy MultiTarget (seed 0; single integrator, |v_i| <= 1)",
+    1,
+    _boxes(O1=(4.9393, 6.9393, 6.4367, 8.4367), **_MT_TARGETS),
+    "G[0,25] !O1 & " + " & ".join(f"F[0,25] (T{i}a | T{i}b)" for i in range(1, 6)),
+    25.0,
+    "[[5.0, 2.0], [5.5, 1.5], [4.5, 2.5]]",
+)
+#: RandomMultitarget(3, 3, 2, T = 25, seed = 1); stlpy gives no start: free points near (5, 2).
+RANDOM_MULTITARGET = _spec(
+    "stlpy RandomMultitarget (seed 1; single integrator, |v_i| <= 1)",
+    1,
+    _boxes(
+        O1=(3.7532, 5.7532, 6.4829, 8.4829),
+        O2=(0.001, 2.001, 2.721, 4.721),
+        O3=(1.3208, 3.3208, 0.831, 2.831),
+        **_RMT_TARGETS,
+    ),
+    "G[0,25] (!O1 & !O2 & !O3) & " + " & ".join(f"F[0,25] (T{i}a | T{i}b)" for i in range(1, 4)),
+    25.0,
+    "[[5.0, 2.0], [5.5, 1.5], [6.0, 3.0]]",
+)
+#: DoorPuzzle(T = 25, N = 2), stlpy's examples/door_puzzle.py (|v_i| <= 2 there), start (6, 1).
+DOOR_PUZZLE = _spec(
+    "stlpy DoorPuzzle (2 keys; single integrator, |v_i| <= 2)",
+    2,
+    _boxes(
+        goal=(14.1, 14.9, 4.1, 5.9),
+        O1=(8, 15.01, -0.01, 4),
+        O2=(8, 15.01, 6, 10.01),
+        O3=(3.5, 5, -0.01, 2.5),
+        O4=(-0.01, 2.5, 4, 6),
+        O5=(3.5, 5, 7.5, 10.01),
+        D1=(12.8, 14, 3.99, 6.01),
+        D2=(11.5, 12.7, 3.99, 6.01),
+        K1=(1, 2, 1, 2),
+        K2=(1, 2, 8, 9),
+    ),
+    "G[0,25] (!O1 & !O2 & !O3 & !O4 & !O5) & (!D1 U[0,25] K1) & (!D2 U[0,25] K2) & F[0,25] goal",
+    25.0,
+    "[[6.0, 1.0], [6.5, 1.5], [6.0, 2.5]]",
+)
+#: SteppingStones(15, T = 15, seed = 1), stlpy's examples/stepping_stones.py, start (2, 1.3).
+STEPPING_STONES = _spec(
+    "stlpy SteppingStones (seed 1; single integrator, |v_i| <= 1)",
+    1,
+    _boxes(**{f"S{i}": b for i, b in enumerate(_STONES, start=1)}),
+    "G[0,15] (" + " | ".join(f"S{i}" for i in range(1, 16)) + ") & F[0,15] S15",
+    15.0,
+    "[[2.0, 1.3], [1.8, 1.5], [2.2, 1.1]]",
+)
+
+#: name -> an example file or the TOML text of a spec (above).
+BENCHMARKS: dict[str, str | Path] = {
+    "ReachAvoid": EXAMPLES / "stlpy_reach_avoid.toml",
+    "EitherOr": EXAMPLES / "stlpy_either_or.toml",
+    "NarrowPassage": EXAMPLES / "stlpy_narrow_passage.toml",
+    "MultiTarget": MULTITARGET,
+    "RandomMultitarget": RANDOM_MULTITARGET,
+    "DoorPuzzle": DOOR_PUZZLE,
+    "SteppingStones": STEPPING_STONES,
+}
+
+
+# --------------------------------------------------------------------------
+# stlqp
+# --------------------------------------------------------------------------
+
+
+def load(name: str):
+    """The stlqp Problem of a benchmark."""
+    import tomllib
+
+    from stlqp.io.spec import load_spec, parse_spec
+
+    source = BENCHMARKS[name]
+    if isinstance(source, Path):
+        return load_spec(source)
+    return parse_spec(tomllib.loads(source), f"<bench_stlpy {name}>", default_name=name)
+
+
+def run_stlqp(name: str, dt: float) -> dict:
+    """Plan, run and verify one benchmark in stlqp; the numbers, or the failure's message."""
+    from stlqp.logic.verify import verify_run
+    from stlqp.pipeline import build, run
+
+    problem = load(name)
+    out: dict = {"name": name, "starts": len(problem.x0), "formula": problem.formula_text}
+    t0 = time.perf_counter()
+    try:
+        _, schedule = build(problem)
+    except Exception as exc:  # the planner refuses: report it
+        out.update(plan_time=time.perf_counter() - t0, error=f"{type(exc).__name__}: {exc}")
+        return out
+    out["plan_time"] = time.perf_counter() - t0
+    out["planned"] = str(schedule.plan.kept.formula) if schedule.plan is not None else str(problem.formula)
+    out["failed_checks"] = [c.message for c in schedule.failed_checks]
+    t1 = time.perf_counter()
+    results = run(problem, dt=dt, schedule=schedule)
+    out["run_time"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    for traj, _ in results:
+        verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+    out["verify_time"] = time.perf_counter() - t2
+    out["runs"] = [
+        {
+            "x0": list(rep.x0),
+            "satisfied": bool(rep.satisfied),
+            "robustness": float(rep.robustness),
+            "switch": None if traj.switch is None else f"t = {traj.switch.time:g} ({traj.switch.reason})",
+            "failed": [c.text for c in rep.conjuncts if not c.satisfied],
+        }
+        for traj, rep in results
+    ]
+    return out
+
+
+# --------------------------------------------------------------------------
+# stlpy, in its own interpreter
+# --------------------------------------------------------------------------
+
+
+def formula_tree(text: str) -> list:
+    """stlqp's formula as nested lists for the child: and/or/G/F/U/in/out (times in seconds)."""
+    from stlqp.logic.stl import as_formula
+    from stlqp.logic.stl_formula import Always, And, Eventually, Not, Or, Predicate, Until
+
+    def tree(f) -> list:
+        if isinstance(f, Predicate):
+            return ["in", f.name]
+        if isinstance(f, Not) and isinstance(f.child, Predicate):
+            return ["out", f.child.name]
+        if isinstance(f, And | Or):
+            return ["and" if isinstance(f, And) else "or", *[tree(a) for a in f.args]]
+        if isinstance(f, Always | Eventually):
+            op = "G" if isinstance(f, Always) else "F"
+            return [op, f.interval.start, f.interval.end, tree(f.child)]
+        if isinstance(f, Until):
+            return ["U", f.interval.start, f.interval.end, tree(f.left), tree(f.right)]
+        raise ValueError(f"no stlpy form for {f}")
+
+    return tree(as_formula(text))
+
+
+def stlpy_job(name: str, stlpy_dt: float) -> dict:
+    """What the child needs: the formula tree, the boxes, the input box, the horizon, the starts."""
+    problem = load(name)
+    boxes = {}
+    for set_name in sorted(_predicate_names(problem.formula_text)):
+        s = problem.sets[set_name]  # a box (stlpy's rectangles)
+        boxes[set_name] = [float(s.lower[0]), float(s.upper[0]), float(s.lower[1]), float(s.upper[1])]
+    limits = problem.input_limits
+    return {
+        "name": name,
+        "tree": formula_tree(problem.formula_text),
+        "boxes": boxes,
+        "u_max": float(np.max(limits.b)) if limits is not None else None,
+        "horizon": float(problem.t_final),
+        "dt": stlpy_dt,
+        "x0": [list(x) for x in problem.x0],
+    }
+
+
+def _predicate_names(text: str) -> set[str]:
+    from stlqp.logic.stl import as_formula
+
+    return set(as_formula(text).predicates())
+
+
+def run_stlpy(python: str, name: str, stlpy_dt: float, timeout: float) -> dict:
+    """Solve one benchmark with stlpy in ``python`` (a subprocess); the child's JSON answer."""
+    job = stlpy_job(name, stlpy_dt)
+    try:
+        done = subprocess.run(
+            [python, __file__, "--child"],
+            input=json.dumps(job),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:g} s"}
+    if done.returncode != 0:
+        return {"error": (done.stderr.strip().splitlines() or ["exit " + str(done.returncode)])[-1]}
+    answer = json.loads(done.stdout.strip().splitlines()[-1])
+    problem = load(name)
+    from stlqp.logic.verify import verify_signal
+
+    for res in answer["runs"]:
+        if res.get("x") is None:
+            continue
+        # stlpy's held inputs on the continuous single integrator: straight between samples
+        x = np.asarray(res["x"], dtype=float).T
+        t = np.arange(len(x)) * stlpy_dt
+        fine = np.linspace(0.0, t[-1], 20 * (len(t) - 1) + 1)
+        dense = np.column_stack([np.interp(fine, t, x[:, i]) for i in range(x.shape[1])])
+        rho, _ = verify_signal(problem.formula, problem.sets, fine, dense)
+        res["stlqp_robustness"] = float(rho)
+        del res["x"]
+    return answer
+
+
+def child() -> None:
+    """The stlpy side: read a job on stdin, print one JSON line."""
+    import contextlib
+    import io
+    import types
+
+    import pydrake.solvers as solvers
+
+    # stlpy 0.3.0 imports modules that current Drake wheels no longer have
+    bnb = types.ModuleType("pydrake.solvers.branch_and_bound")
+    bnb.MixedIntegerBranchAndBound = solvers.MixedIntegerBranchAndBound
+    sys.modules.setdefault("pydrake.solvers.branch_and_bound", bnb)
+    sys.modules.setdefault("pydrake.solvers.all", solvers)
+    sys.modules.setdefault("pydrake.solvers.mathematicalprogram", solvers)
+    with contextlib.redirect_stdout(io.StringIO()):  # stlpy prints warnings on import
+        from stlpy.benchmarks.common import inside_rectangle_formula, outside_rectangle_formula
+        from stlpy.solvers import DrakeSos1Solver
+        from stlpy.systems import LinearSystem
+
+    job = json.loads(sys.stdin.read())
+    dt = job["dt"]
+
+    def steps(t: float) -> int:
+        return int(round(t / dt))
+
+    def build(node: list):
+        op = node[0]
+        if op == "in":
+            return inside_rectangle_formula(job["boxes"][node[1]], 0, 1, 2)
+        if op == "out":
+            return outside_rectangle_formula(job["boxes"][node[1]], 0, 1, 2)
+        if op in ("and", "or"):
+            parts = [build(n) for n in node[1:]]
+            f = parts[0]
+            for p in parts[1:]:
+                f = (f & p) if op == "and" else (f | p)
+            return f
+        if op == "G":
+            return build(node[3]).always(steps(node[1]), steps(node[2]))
+        if op == "F":
+            return build(node[3]).eventually(steps(node[1]), steps(node[2]))
+        if op == "U":
+            return build(node[3]).until(build(node[4]), steps(node[1]), steps(node[2]))
+        raise ValueError(op)
+
+    spec = build(job["tree"])
+    spec.simplify()
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    system = LinearSystem(eye, dt * eye, eye, zero)
+    horizon = steps(job["horizon"]) + 1
+    runs = []
+    for x0 in job["x0"]:
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            solver = DrakeSos1Solver(spec, system, np.asarray(x0), horizon, robustness_cost=True, solver="bnb")
+            if job["u_max"] is not None:
+                solver.AddControlBounds(-job["u_max"] * np.ones(2), job["u_max"] * np.ones(2))
+            x, _, rho, _ = solver.Solve()
+        elapsed = time.perf_counter() - t0
+        ok = x is not None
+        runs.append(
+            {
+                "x0": x0,
+                "time": elapsed,
+                "solved": ok,
+                "robustness": float(spec.robustness(x, 0)[0]) if ok else None,
+                "x": x.tolist() if ok else None,
+            }
+        )
+    print(json.dumps({"runs": runs, "steps": horizon}))
+
+
+# --------------------------------------------------------------------------
+# the table
+# --------------------------------------------------------------------------
+
+
+def _fmt(v: float | None, spec: str = ".3f") -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dt", type=float, default=0.01, help="stlqp's control period (default 0.01)")
+    ap.add_argument("--only", nargs="+", choices=list(BENCHMARKS), help="run only these benchmarks")
+    ap.add_argument("--stlpy-python", help="interpreter with stlpy and pydrake: also solve with stlpy")
+    ap.add_argument("--stlpy-dt", type=float, default=1.0, help="stlpy's sampling period (default 1: its own)")
+    ap.add_argument("--stlpy-timeout", type=float, default=300.0, help="seconds per benchmark for stlpy")
+    ap.add_argument("--json", help="also write the numbers to this file")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        child()
+        return 0
+    names = args.only or list(BENCHMARKS)
+    rows = []
+    for name in names:
+        res = run_stlqp(name, args.dt)
+        if args.stlpy_python:
+            res["stlpy"] = run_stlpy(args.stlpy_python, name, args.stlpy_dt, args.stlpy_timeout)
+        rows.append(res)
+        _print(res, args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def _print(res: dict, args) -> None:
+    name = res["name"]
+    if "error" in res:
+        print(f"{name}: refused after {res['plan_time']:.3f} s: {res['error']}", flush=True)
+        return
+    runs = res["runs"]
+    ok = sum(r["satisfied"] for r in runs)
+    least = min(r["robustness"] for r in runs)
+    total = res["plan_time"] + res["run_time"] + res["verify_time"]
+    print(
+        f"{name}: stlqp {ok}/{len(runs)} satisfied, least robustness {least:.4f}, planning {res['plan_time']:.3f} s, "
+        f"runs {res['run_time']:.2f} s (dt = {args.dt:g}, verification again {res['verify_time']:.2f} s)",
+        flush=True,
+    )
+    print(f"    planned: {res['planned']}")
+    for msg in res["failed_checks"]:
+        print(f"    failed check: {msg}")
+    for r in runs:
+        if not r["satisfied"]:
+            sw = f", switched {r['switch']}" if r["switch"] else ""
+            print(f"    x0 = {tuple(r['x0'])}: robustness {r['robustness']:.4f}, fails {', '.join(r['failed'])}{sw}")
+    st = res.get("stlpy")
+    if st is None:
+        return
+    if "error" in st:
+        print(f"    stlpy: {st['error']}")
+        return
+    per_start = total / len(runs)
+    for r in st["runs"]:
+        ratio = r["time"] / per_start
+        print(
+            f"    stlpy x0 = {tuple(r['x0'])}: {r['time']:.2f} s ({ratio:.1f}x stlqp's {per_start:.2f} s per start), "
+            f"robustness {_fmt(r['robustness'])} (stlpy), {_fmt(r.get('stlqp_robustness'))} (continuous, stlqp's verifier)"
+            + ("" if r["solved"] else ", no solution")
+        )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
