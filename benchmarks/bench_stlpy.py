@@ -276,9 +276,10 @@ def _predicate_names(text: str) -> set[str]:
     return set(as_formula(text).predicates())
 
 
-def run_stlpy(python: str, name: str, stlpy_dt: float, timeout: float) -> dict:
+def run_stlpy(python: str, name: str, stlpy_dt: float, timeout: float, starts: int | None = None) -> dict:
     """Solve one benchmark with stlpy in ``python`` (a subprocess); the child's JSON answer."""
     job = stlpy_job(name, stlpy_dt)
+    job["x0"] = job["x0"][:starts]
     try:
         done = subprocess.run(
             [python, __file__, "--child"],
@@ -397,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stlpy-python", help="interpreter with stlpy and pydrake: also solve with stlpy")
     ap.add_argument("--stlpy-dt", type=float, default=1.0, help="stlpy's sampling period (default 1: its own)")
     ap.add_argument("--stlpy-timeout", type=float, default=300.0, help="seconds per benchmark for stlpy")
+    ap.add_argument("--stlpy-starts", type=int, help="solve only the first N starts with stlpy (default: all)")
     ap.add_argument("--json", help="also write the numbers to this file")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -408,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         res = run_stlqp(name, args.dt)
         if args.stlpy_python:
-            res["stlpy"] = run_stlpy(args.stlpy_python, name, args.stlpy_dt, args.stlpy_timeout)
+            res["stlpy"] = run_stlpy(args.stlpy_python, name, args.stlpy_dt, args.stlpy_timeout, args.stlpy_starts)
         rows.append(res)
         _print(res, args)
     if args.json:
