@@ -9,6 +9,8 @@ Two targets of issue 14 (``docs/performance.md``, "The command line"):
   control instants of the trajectories the command wrote, one fresh
   controller per run with that run's phases, nothing else (no integration,
   no diagnostics kept). Target: at most 2x.
+  Also against the **controller and simulator** of the same runs (the closed
+  loops alone, in this process: ``docs/performance.md`` states both).
 * ``stlqp check SPEC`` on every example (a fresh process each) against
   ``python -c "import stlqp"`` (a fresh process). Target: at most 2x.
 
@@ -173,8 +175,11 @@ def main() -> None:
         import_time("stlqp.io.spec, stlqp.pipeline, stlqp.io.report") for _ in range(args.repeats)
     )
     print(f"  of which: imports of spec, pipeline, report in a fresh process {imports:.3f} s")
-    for name, seconds in run_parts(args.spec).items():
+    parts = run_parts(args.spec)
+    for name, seconds in parts.items():
         print(f"  of which: {name:<26} {seconds:7.3f} s")
+    loop = parts["simulation"]
+    print(f"  ratio run / (controller and simulator, the runs' closed loops in process) {run_s / loop:5.2f}")
 
     if not args.no_check:
         print(f'\nstlqp check EXAMPLE against python -c "import stlqp" (median of {args.repeats})')
