@@ -159,3 +159,26 @@ def test_without_the_offset_the_head_on_swap_stalls_and_the_diagnosis_says_so(tm
     labels = [controller.plan(k).labels for k in range(len(controller.phases))]
     found = diagnose(trajectory, report, labels)
     assert found.stalled_from is not None and found.stalled_against == ("apart_1_2",)
+
+
+def test_a_team_run_draws_every_robot_and_the_snapshots(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", str(EXAMPLES / "team_2_headon.toml"), "--out", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"trajectories.png", "snapshots.png", "signals.png"} <= names
+
+
+def test_plot_position_gives_a_3d_view_and_bad_positions_are_one_line(tmp_path, capsys):
+    spec = tmp_path / "visit.toml"
+    text = (EXAMPLES / "visit3d.toml").read_text()
+    spec.write_text(text + '\n[plot]\nposition = ["x", "y", "z"]\n')
+    problem = load_spec(spec)
+    assert problem.plot is not None and problem.plot.positions == ((0, 1, 2),) and problem.plot.dimension == 3
+    out = tmp_path / "out"
+    assert main(["run", str(spec), "--out", str(out), "--x0", "0,0,0"]) == 0
+    assert (out / "trajectories.png").exists()
+    for bad, key in [('["x"]', "plot.position[0]"), ('[["x", "w"]]', "plot.position[0][1]"), ("3", "plot.position")]:
+        spec.write_text(text + f"\n[plot]\nposition = {bad}\n")
+        assert main(["check", str(spec)]) == EXIT_BAD_INPUT
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"{spec}: {key}:" in err

@@ -127,9 +127,9 @@ def box_minimum(box: tuple[NDArray[np.float64], NDArray[np.float64]], a: NDArray
 
 
 def _box_vertices(lower: NDArray[np.float64], upper: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The ``2^m`` corners of a box."""
-    grids = np.meshgrid(*[[lo, hi] for lo, hi in zip(lower, upper)], indexing="ij")
-    return np.unique(np.stack([g.ravel() for g in grids], axis=-1), axis=0)
+    """The corners of a box: ``2^k`` for ``k`` coordinates with ``upper > lower``."""
+    grids = np.meshgrid(*[[lo, hi] if hi > lo else [lo] for lo, hi in zip(lower, upper)], indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=-1)
 
 
 def polytope_vertices(limits: InputPolytope, columns: Sequence[int] | None = None) -> NDArray[np.float64] | None:

@@ -310,18 +310,52 @@ def sampled_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> R
 
 
 def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) -> RelativeDegree | None:
-    """Relative degree 1 with every input, when a sampled state shows each input in ``L_g h``, else ``None``.
+    """Relative degree 1 when sampled states show the inputs in ``L_g h`` and the others are absent by structure, else ``None``.
 
     A state where ``|L_{g_c} h|`` exceeds ``1e-6`` times the size of its
     terms proves ``L_{g_c} h`` is not identically zero (the same evidence the
     symbolic test takes, a non-zero value at a probe state): with every input
     seen, the relative degree is 1 with all inputs and nothing is mixed, the
-    answer SymPy would give, found without it.
+    answer SymPy would give, found without it. For a linear model, an input
+    not seen whose column of ``B`` is zero on every coordinate ``h`` depends
+    on (a set on some coordinates, a separation) is absent exactly; the
+    answer is then relative degree 1 with the inputs seen (mixed inputs sampled,
+    as after the symbolic test).
     """
-    first = _samples(region, system, np.atleast_2d(np.asarray(X, dtype=float)), 1)
-    if len(_present(first.lg, first.size, 1e-6)) < system.input_dim:
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    first = _samples(region, system, X, 1)
+    seen = _present(first.lg, first.size, 1e-6)
+    if len(seen) == system.input_dim:
+        return RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
+    if not seen or system.linear is None:
         return None
-    return RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
+    # a linear model: an input whose column of B is zero on every coordinate h depends on has
+    # L_{g_c} h = 0 exactly (a team's robot never moves another robot's goal)
+    B = system.linear[1]
+    depends = list(_dependencies(region, system.state_dim))
+    absent = [c for c in range(system.input_dim) if not np.any(B[depends, c])]
+    if len(seen) + len(absent) != system.input_dim or set(seen) & set(absent):
+        return None
+    inputs = tuple(sorted(seen))
+    return RelativeDegree(1, inputs, "witnessed", mixed=mixed_inputs(region, system, X, inputs))
+
+
+def _dependencies(region: Set, n: int) -> tuple[int, ...]:
+    """The state coordinates ``h`` depends on, by the set's structure: those of a set on some
+    coordinates or a separation (through complements and tightenings), else all."""
+    from stlqp.sets.base import Complement, Tightened
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.separation import Separation
+
+    if isinstance(region, Tightened):
+        return _dependencies(region.base, n)
+    if isinstance(region, Complement):
+        return _dependencies(region.inner, n)
+    if isinstance(region, OnCoordinates):
+        return region.coordinates
+    if isinstance(region, Separation):
+        return region.first + region.second
+    return tuple(range(n))
 
 
 def mixed_inputs(region: Set, system: ControlAffine, X: NDArray, present: Sequence[int]) -> tuple[int, ...]:

@@ -83,7 +83,15 @@ class Check:
 def _names(role: str, names: Sequence[str], conjuncts: Mapping[str, str] | None = None) -> str:
     """``keep 'A' (G[0,5] A), 'B' (...)``: the set names with the conjuncts that put them in the phase."""
     conjuncts = conjuncts or {}
-    return f"{role} " + ", ".join(f"'{n}'" + (f" ({conjuncts[n]})" if n in conjuncts else "") for n in names)
+    shown = list(names)
+    if len(shown) > LISTED_NAMES:  # a team's pairwise separations: the first few, the last, and how many
+        text = ", ".join(f"'{n}'" for n in shown[: LISTED_NAMES - 1])
+        return f"{role} {len(shown)} sets: {text}, ..., '{shown[-1]}'"
+    return f"{role} " + ", ".join(f"'{n}'" + (f" ({conjuncts[n]})" if n in conjuncts else "") for n in shown)
+
+
+#: Up to this many set names are listed in a message with their conjuncts; more are counted.
+LISTED_NAMES = 4
 
 
 def _phase_conjuncts(phase: Phase, tasks: Sequence[Task]) -> tuple[dict[str, str], dict[str, str]]:
@@ -115,7 +123,7 @@ def _intersection_check(
     label: str, subject: str, obj: str, plural: bool, sets: Sequence[Set], cache: dict, key
 ) -> Check:
     if key not in cache:
-        cache[key] = intersection_depth(sets)
+        cache[key] = intersection_depth(sets, hints=cache.get("hints", ()))
     depth, x = cache[key]
     point = tuple(float(v) for v in x)
     # a negative depth -d: no point is within d of every set; for two sets, a gap of 2 d
@@ -309,7 +317,7 @@ def assumption_checks(
         In the order deadlines, targets, phases, initial states; a check whose
         message another one already has is left out.
     """
-    cache: dict = {}
+    cache: dict = {"hints": tuple(initial_states or ())}  # the initial states: starts of the depth searches
     checks = _deadline_checks(tasks) + _target_checks(targets, margin, cache)
     # (2) sets that must hold together share a point
     for phase in schedule_phases:

@@ -27,9 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from stlqp.sets.base import Set, Tightened
+from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.smooth import Ball, Ellipse
 
 __all__ = ["intersection_depth", "values_at"]
@@ -57,6 +58,12 @@ def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
         return float(base.radius) - shift, base.center.copy()
     if isinstance(base, Ellipse):
         return float(base.semi_axes.min()) - shift, base.center.copy()
+    if isinstance(base, OnCoordinates):  # a cylinder over the inner set: as deep as the inner set, anywhere else
+        inner = _single_closed(base.inner)
+        if inner is not None:
+            x = np.zeros(base.state_dim)
+            x[list(base.coordinates)] = inner[1]
+            return inner[0] - shift, x
     return None
 
 
@@ -99,7 +106,11 @@ class _Epigraph:
 
     def max_h(self, x: NDArray[np.float64]) -> float:
         """``max_i h_i(x)``, ``inf`` when not finite (the function the depth is minus the minimum of)."""
-        v = max(float(s.value(x)) for s in self.sets)
+        point = [float(v) for v in x]
+        try:
+            v = max(s.value_and_gradient_list(point)[0] for s in self.sets)
+        except (ArithmeticError, ValueError):
+            return math.inf
         return v if math.isfinite(v) else math.inf
 
     def objective(self, z: NDArray[np.float64]) -> float:
@@ -114,16 +125,16 @@ class _Epigraph:
 
     def constraint(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """``t - h_i(x)`` for every set (``>= 0`` when feasible)."""
-        x = z[:-1]
-        return z[-1] - np.array([float(s.value(x)) for s in self.sets])
+        x = [float(v) for v in z[:-1]]
+        return z[-1] - np.array([s.value_and_gradient_list(x)[0] for s in self.sets])
 
     def constraint_jac(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Jacobian of ``constraint`` in ``z``."""
-        x = z[:-1]
+        x = [float(v) for v in z[:-1]]
         dim = self.dim
         J = np.empty((len(self.sets), dim + 1))
         for i, s in enumerate(self.sets):
-            J[i, :dim] = -np.asarray(s.gradient(x), dtype=float)
+            J[i, :dim] = -np.asarray(s.value_and_gradient_list(x)[1], dtype=float)
         J[:, dim] = 1.0
         return J
 
@@ -178,14 +189,45 @@ def _center_of(s: Set) -> NDArray[np.float64] | None:
     return c if c.shape == (s.dim,) else None
 
 
-def _start_points(sets: Sequence[Set], seed: int, n_random: int) -> tuple[list[NDArray[np.float64]], _SearchBox]:
+def _partial_center(s: Set) -> tuple[tuple[int, ...], NDArray[np.float64]] | None:
+    """``(coordinates, centre)`` of a set on some coordinates whose inner set has a centre (through tightenings)."""
+    base = s
+    while isinstance(base, Tightened):
+        base = base.base
+    if not isinstance(base, OnCoordinates):
+        return None
+    c = _center_of(base.inner)
+    return None if c is None else (base.coordinates, c)
+
+
+def _composite_start(sets: Sequence[Set], around: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """One point that is at the centre of every set on some coordinates (the first one per coordinate),
+    ``around`` elsewhere: each robot of a team at the centre of its goal."""
+    x = np.array(around, dtype=float)
+    taken: set[int] = set()
+    for s in sets:
+        found = _partial_center(s)
+        if found is None:
+            continue
+        coordinates, centre = found
+        if taken.isdisjoint(coordinates):
+            x[list(coordinates)] = centre
+            taken.update(coordinates)
+    return x if taken else None
+
+
+def _start_points(
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence[NDArray[np.float64]] = ()
+) -> tuple[list[NDArray[np.float64]], _SearchBox]:
     """The starts of the search and its box.
 
-    The starts are, in this order: every set's centre and bounding-box centre
-    (set by set), ``n_random`` seeded uniform points of the box, the box centre.
+    The starts are, in this order: the composite of the centres of the sets
+    on some coordinates (each robot of a team at its goal's centre), every
+    set's centre and bounding-box centre (set by set), ``n_random`` seeded
+    uniform points of the box, the box centre.
     """
     dim = sets[0].dim
-    starts: list[NDArray[np.float64]] = []
+    starts: list[NDArray[np.float64]] = [np.asarray(h, dtype=float) for h in hints]
     lows, highs = [], []
     for s in sets:
         c = _center_of(s)
@@ -202,6 +244,12 @@ def _start_points(sets: Sequence[Set], seed: int, n_random: int) -> tuple[list[N
     else:
         centre = np.mean(starts, axis=0) if starts else np.zeros(dim)
         lo, hi = centre - 10.0, centre + 10.0
+    # the centres of the sets on some coordinates put into the box centre and into each hint
+    for around in [0.5 * (lo + hi), *hints]:
+        composite = _composite_start(sets, np.asarray(around, dtype=float))
+        if composite is not None:
+            lo, hi = np.minimum(lo, composite - 1.0), np.maximum(hi, composite + 1.0)
+            starts.insert(0, composite)
     box = _SearchBox(lo, hi, np.maximum(hi - lo, 1.0))
     rng = np.random.default_rng(seed)
     starts.extend(rng.uniform(lo, hi, size=(n_random, dim)))
@@ -209,7 +257,13 @@ def _start_points(sets: Sequence[Set], seed: int, n_random: int) -> tuple[list[N
     return starts, box
 
 
-def _slsqp_from(problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox) -> NDArray[np.float64] | None:
+#: SLSQP iterations beyond `POLISH_MAX_DIM` coordinates (each costs much there; the witness is checked anyway).
+HIGH_DIM_ITERATIONS = 25
+
+
+def _slsqp_from(
+    problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox, iterations: int = 200
+) -> NDArray[np.float64] | None:
     """The ``x`` SLSQP reaches on the epigraph problem from ``z0``, or None when it raises."""
     from scipy.optimize import minimize
 
@@ -221,7 +275,7 @@ def _slsqp_from(problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox) ->
             method="SLSQP",
             constraints=[{"type": "ineq", "fun": problem.constraint, "jac": problem.constraint_jac}],
             bounds=box.bounds + [(None, None)],
-            options={"maxiter": 200, "ftol": 1e-12},
+            options={"maxiter": iterations, "ftol": 1e-12},
         )
         return np.asarray(res.x[:-1], dtype=float)
     except (ValueError, FloatingPointError):  # pragma: no cover - defensive
@@ -229,17 +283,23 @@ def _slsqp_from(problem: _Epigraph, z0: NDArray[np.float64], box: _SearchBox) ->
 
 
 def _slsqp_search(problem: _Epigraph, starts: Sequence[NDArray[np.float64]], box: _SearchBox) -> _Best:
-    """The best of the first start and of SLSQP from the better half (at least 4) of the starts."""
+    """The best of the first start and of SLSQP from the better half (at least 4) of the starts
+    (beyond `POLISH_MAX_DIM` coordinates the best one, `HIGH_DIM_ITERATIONS` iterations, and none when
+    that start is already inside every set: its depth is then reported, a certified lower bound)."""
     fmax = problem.max_h
     best = _Best(fmax(starts[0]), starts[0])
     scored = sorted(starts, key=fmax)
-    for x0 in scored[: max(4, len(scored) // 2)]:
+    # in a team's stacked state the starts are far apart and each run costs much: the two best only
+    count = max(4, len(scored) // 2) if problem.dim <= POLISH_MAX_DIM else 1
+    for x0 in scored[:count]:
         x0 = box.clip(x0)
         v0 = fmax(x0)
         best = best.improved(v0, x0)
+        if problem.dim > POLISH_MAX_DIM and v0 < 0.0:  # a witness already: its depth is a certified lower bound
+            break
         if not math.isfinite(v0):
             continue
-        x = _slsqp_from(problem, np.append(x0, v0), box)
+        x = _slsqp_from(problem, np.append(x0, v0), box, 200 if problem.dim <= POLISH_MAX_DIM else HIGH_DIM_ITERATIONS)
         if x is not None:
             best = best.improved(fmax(x), x)
     return best
@@ -262,7 +322,9 @@ def _nelder_mead_polish(problem: _Epigraph, best: _Best, box: _SearchBox) -> _Be
     return best.improved(problem.max_h(x), x)
 
 
-def _plain_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+def _plain_depth(
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+) -> tuple[float, NDArray[np.float64]]:
     """``max_x -max_i h_i(x)`` of a few sets: the closed forms where they apply, else the numerical search."""
     if len(sets) == 1:
         closed = _single_closed(sets[0])
@@ -272,15 +334,23 @@ def _plain_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, 
         p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
         if p1 is not None and p2 is not None:
             return _two_balls(p1, p2)
-    return _numeric_depth(sets, seed, n_random)
+    return _numeric_depth(sets, seed, n_random, hints)
 
 
-def _numeric_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+def _numeric_depth(
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+) -> tuple[float, NDArray[np.float64]]:
     """``max_x -max_i h_i(x)`` and a point attaining it, numerically (``intersection_depth``)."""
     problem = _Epigraph(tuple(sets))
-    starts, box = _start_points(sets, seed, n_random)
-    best = _nelder_mead_polish(problem, _slsqp_search(problem, starts, box), box)
+    starts, box = _start_points(sets, seed, n_random, hints)
+    best = _slsqp_search(problem, starts, box)
+    if problem.dim <= POLISH_MAX_DIM:
+        best = _nelder_mead_polish(problem, best, box)
     return -best.value, np.asarray(best.x, dtype=float)
+
+
+#: The Nelder-Mead polish runs up to this dimension; beyond (a team's stacked state), the SLSQP point stands.
+POLISH_MAX_DIM = 6
 
 
 def values_at(sets: Sequence[Set], points: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -301,7 +371,9 @@ DIRECT_SETS = 8
 ADDED_PER_ROUND = 8
 
 
-def _working_set_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[float, NDArray[np.float64]]:
+def _working_set_depth(
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+) -> tuple[float, NDArray[np.float64]]:
     """The depth of many sets by constraint generation (Kelley 1960; Blankenship and Falk 1976).
 
     The search runs on a working set: the bounded sets and the set that binds
@@ -312,15 +384,16 @@ def _working_set_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[f
     positive answer is certain, as for the direct search; far from the point
     a set that never binds costs one evaluation per round.
     """
-    _, box = _start_points(sets, seed, n_random)
-    starts, _ = _start_points([s for s in sets if s.bounding_box() is not None] or list(sets), seed, n_random)
+    _, box = _start_points(sets, seed, n_random, hints)
+    bounded = [s for s in sets if s.bounding_box() is not None] or list(sets)
+    starts, _ = _start_points(bounded, seed, n_random, hints)
     first = values_at(sets, np.asarray([box.clip(x) for x in starts]))
     working = {i for i, s in enumerate(sets) if s.bounding_box() is not None}
     working.update(int(i) for i in np.argmax(first, axis=0))
     best_value, best_x = math.inf, np.asarray(starts[0], dtype=float)
     while True:
         chosen = sorted(working)
-        _, x = _plain_depth([sets[i] for i in chosen], seed, n_random)
+        _, x = _plain_depth([sets[i] for i in chosen], seed, n_random, hints)
         h = values_at(sets, x[None, :])[:, 0]
         worst = float(h.max())
         if worst < best_value:
@@ -332,7 +405,9 @@ def _working_set_depth(sets: Sequence[Set], seed: int, n_random: int) -> tuple[f
         working.update(violated)
 
 
-def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8) -> tuple[float, NDArray[np.float64]]:
+def intersection_depth(
+    sets: Sequence[Set], *, seed: int = 0, n_random: int = 8, hints: Sequence[ArrayLike] = ()
+) -> tuple[float, NDArray[np.float64]]:
     """Depth of the deepest common point, ``max_x -max_i h_i(x)``, and that point.
 
     Positive: the sets intersect, and the returned point is at least that
@@ -360,6 +435,8 @@ def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8)
         Seed of the random starts (the result is deterministic).
     n_random : int, default 8
         Number of random starts.
+    hints : sequence of array_like, optional
+        Points to start from first (the initial states, for the sets they must be in).
 
     Returns
     -------
@@ -372,6 +449,8 @@ def intersection_depth(sets: Sequence[Set], *, seed: int = 0, n_random: int = 8)
     dims = {s.dim for s in sets}
     if len(dims) != 1:
         raise ValueError(f"sets of different dimensions: {sorted(dims)}")
+    points = tuple(np.asarray(h, dtype=float).reshape(-1) for h in hints)
+    points = tuple(h for h in points if h.shape == (sets[0].dim,) and np.all(np.isfinite(h)))
     if len(sets) <= DIRECT_SETS:
-        return _plain_depth(sets, seed, n_random)
-    return _working_set_depth(sets, seed, n_random)
+        return _plain_depth(sets, seed, n_random, points)
+    return _working_set_depth(sets, seed, n_random, points)

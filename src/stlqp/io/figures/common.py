@@ -38,6 +38,7 @@ __all__ = [
     "TaskLine",
     "InputPanel",
     "run_colour",
+    "run_style",
     "set_colours",
     "controller_sets",
     "draw_set",
@@ -126,6 +127,11 @@ def run_colour(i: int) -> str:
         A Matplotlib colour.
     """
     return _RUN_COLOURS[i % len(_RUN_COLOURS)]
+
+
+def run_style(i: int) -> str:
+    """Line style of run ``i``: solid for the first eight runs, then dashed, dash-dotted, dotted (the colours repeat)."""
+    return _RUN_STYLES[(i // len(_RUN_COLOURS)) % len(_RUN_STYLES)]
 
 
 def set_colours(names: Sequence[str]) -> dict[str, str]:

@@ -21,21 +21,22 @@ from matplotlib.figure import Figure
 from stlqp.core.text import format_time
 from stlqp.data.runs import Trajectory
 from stlqp.io.figures.bridges import draw_bridge
-from stlqp.io.figures.common import (
-    SetStyle,
-    controller_sets,
-    draw_set,
-    draw_trajectories,
-    planar_view,
-    plane_coordinates,
-    plane_limits,
-    run_colour,
-    set_colours,
+from stlqp.io.figures.common import SetStyle, draw_set, run_colour, set_colours
+from stlqp.io.figures.spatial import (
+    controller_shared_sets,
+    draw_set_3d,
+    plot_view,
+    robot_colours,
+    shared_sets,
+    snapshot_figure,
+    space_limits,
 )
 from stlqp.io.spec import Problem
+from stlqp.io.spec_plot import PlotView
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 from stlqp.sets.base import Complement
+from stlqp.sets.separation import Separation
 
 __all__ = ["write_figures", "input_bound_view", "verdict"]
 
@@ -89,28 +90,69 @@ def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
     return sorted({p.start for p in schedule.phases if 0 < p.start < t_end})
 
 
-def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plane: tuple[int, int], plans=None):
-    trajs = [t for t, _ in results]
+def _draw_robots(ax, results: Results, view: PlotView, marks: Sequence[float]) -> None:
+    """Every robot's trajectory of every run: start ``o``, end ``x``, a diamond at each phase switch."""
+    robots = len(view.positions)
+    styles = robot_colours(robots, len(results))
+    for i, (traj, rep) in enumerate(results):
+        for r, coordinates in enumerate(view.positions):
+            colour, line = styles[i][r]
+            p = traj.x[:, list(coordinates)]
+            label: str | None
+            if robots == 1:
+                label = f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")"
+            else:
+                label = (f"robot {r + 1}" if len(results) == 1 else f"run {i}, robot {r + 1}") if i < 2 else None
+            ax.plot(*p.T, color=colour, ls=line, lw=1.5, label=label)
+            ax.plot(*p[0], "o", color=colour, ms=6, mfc="white", mew=1.5)
+            ax.plot(*p[-1], "x", color=colour, ms=7, mew=2)
+            for t in marks:  # where the robot is at each phase switch
+                k = min(int(np.searchsorted(traj.t, t)), len(traj.t) - 1)
+                ax.plot(*p[k], "D", color=colour, ms=4.5, mec="k", mew=0.6)
+
+
+def _draw_shared_sets(ax, problem: Problem, schedule: Schedule, view: PlotView, limits) -> dict:
+    """The exact sets (filled) and, in a plane, the controller's (dashed) in the robots' space; the exact ones drawn."""
     n = problem.state_dim
-    used = {name: v for name, v in ((k, planar_view(s, plane, n)) for k, s in problem.used_sets().items()) if v}
-    colours = set_colours(list(problem.used_sets()))
-    lim = plane_limits(list(used.values()), trajs, plane=plane)
-    width, height = lim[1] - lim[0], lim[3] - lim[2]
-    ratio = height / width if width > 0 else 1.0
-    equal = 0.2 <= ratio <= 5.0
-    fig_w = 9.5
-    fig_h = min(9.0, max(4.0, 6.2 * ratio)) if equal else 5.5
-    fig = Figure(figsize=(fig_w, fig_h), layout="constrained")
-    ax = fig.add_subplot()
-    for name, region in used.items():
+    used = problem.used_sets()
+    shared = shared_sets(used, view, n)
+    colours = set_colours(list(used))
+    if view.dimension == 3:
+        for name, (_, region) in shared.items():
+            if draw_set_3d(ax, region, limits, colours[name]):
+                ax.plot([], [], "o", color=colours[name], ms=4, label=f"{name} (boundary)")
+        return shared
+    lim = (limits[0][0], limits[0][1], limits[1][0], limits[1][1])
+    for name, (_, region) in shared.items():
         obstacle = isinstance(region, Complement)
         label = f"{name}: outside the shaded region" if obstacle else name
         draw_set(ax, region, lim, SetStyle(colour=colours[name], alpha=0.16, label=label, invert=obstacle))
-    controller = {k: v for k, v in ((k, planar_view(s, plane, n)) for k, s in controller_sets(schedule).items()) if v}
-    for name, region in controller.items():
+    controller = controller_shared_sets(schedule, view, n)
+    for name, (_, region) in controller.items():
         draw_set(ax, region, lim, SetStyle(colour=colours.get(name, "0.3"), fill=False, linestyle="--"))
     if controller:
         ax.plot([], [], color="0.35", ls="--", lw=1.4, label="used by the controller\n(smooth, tightened)")
+    return shared
+
+
+def _spatial_figure(problem: Problem, schedule: Schedule, results: Results, view: PlotView, plans=None):
+    """``trajectories.png``: the sets and every robot's trajectory in the robots' space (2-D or 3-D)."""
+    trajs = [t for t, _ in results]
+    n = problem.state_dim
+    used = problem.used_sets()
+    limits = space_limits([s for _, s in shared_sets(used, view, n).values()], trajs, view)
+    three = view.dimension == 3
+    if three:
+        fig = Figure(figsize=(10.5, 8.0), layout="constrained")
+        ax = fig.add_subplot(projection="3d")
+        equal = False
+    else:
+        (x0, x1), (y0, y1) = limits
+        ratio = (y1 - y0) / (x1 - x0) if x1 > x0 else 1.0
+        equal = 0.2 <= ratio <= 5.0
+        fig = Figure(figsize=(9.5, min(9.0, max(4.0, 6.2 * ratio)) if equal else 5.5), layout="constrained")
+        ax = fig.add_subplot()
+    shared = _draw_shared_sets(ax, problem, schedule, view, limits)
     if plans is not None and any(plan.bridges for plan in plans) and n == 2:
         for plan in plans:
             for _, bridge in plan.bridges:
@@ -118,25 +160,33 @@ def _plane_figure(problem: Problem, schedule: Schedule, results: Results, plane:
         ax.plot(
             [], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted"
         )
-    labels = [f"run {i}: x0 = (" + ", ".join(f"{v:g}" for v in rep.x0) + ")" for i, (_, rep) in enumerate(results)]
     t_end = max(float(tr.t[-1]) for tr in trajs)
     marks = _phase_marks(schedule, t_end)
-    draw_trajectories(ax, trajs, labels, plane=plane, marks=marks)
+    _draw_robots(ax, results, view, marks)
     ax.plot([], [], "o", color="0.3", mfc="white", label="start")
     ax.plot([], [], "x", color="0.3", mew=2, label="end")
     if marks:
         times = ", ".join(format_time(t) for t in marks)
         ax.plot([], [], "D", color="0.3", ms=4.5, mec="k", mew=0.6, label=f"at t = {times}\n(phase switches)")
-    ax.set_xlim(lim[0], lim[1])
-    ax.set_ylim(lim[2], lim[3])
-    if equal:
+    names = problem.state_names
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
+    ax.set_xlabel(", ".join(dict.fromkeys(names[p[0]] for p in view.positions)))
+    ax.set_ylabel(", ".join(dict.fromkeys(names[p[1]] for p in view.positions)))
+    if three:
+        ax.set_zlim(*limits[2])
+        ax.set_zlabel(", ".join(dict.fromkeys(names[p[2]] for p in view.positions)))
+    elif equal:
         ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel(problem.state_names[plane[0]])
-    ax.set_ylabel(problem.state_names[plane[1]])
     ax.grid(alpha=0.3)
-    scale = "" if equal else "  (axes not to scale)"
-    hidden = sorted(set(problem.used_sets()) - set(used))
-    note = f"\nnot drawn (sets of other coordinates): {', '.join(hidden)}" if hidden else ""
+    scale = "" if equal or three else "  (axes not to scale)"
+    hidden = sorted(set(used) - set(shared))
+    separations = [h for h in hidden if isinstance(used[h], Separation)]
+    others = [h for h in hidden if h not in separations]
+    note = f"\nnot drawn (sets of other coordinates): {', '.join(others)}" if others else ""
+    if separations:
+        d = min(used[h].distance for h in separations)  # type: ignore[attr-defined]  # Separation sets
+        note += f"\npairwise separation of {len(separations)} pair(s), d = {d:g}: see the snapshots and signals"
     ax.set_title(f"{problem.name}: {verdict(results)}\n{_wrapped(problem.formula_text)}{scale}{note}", fontsize=10)
     _legend_outside(ax)
     return fig
@@ -165,6 +215,26 @@ def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: 
         ax.axvline(t, color="0.6", ls=":", lw=0.9)
     ax.set_ylabel(f"h {task.set_name}(x)")
     ax.set_title(task.text, fontsize=9, loc="left")
+    ax.grid(alpha=0.3)
+    _legend_outside(ax)
+
+
+def _separation_panel(ax, problem: Problem, trajs: Sequence[Trajectory], tasks, marks: Sequence[float]) -> None:
+    """The closest pair of robots over time: ``min over pairs |p_i - p_j|`` against the separation ``d``."""
+    pairs = [s for s in (problem.sets[t.set_name] for t in tasks) if isinstance(s, Separation)]
+    for i, tr in enumerate(trajs):
+        closest = np.min(
+            [np.linalg.norm(tr.x[:, list(s.first)] - tr.x[:, list(s.second)], axis=1) for s in pairs], axis=0
+        )
+        ax.plot(tr.t, closest, color=run_colour(i), lw=1.2, label=f"run {i}" if len(trajs) > 1 else None)
+    d = min(s.distance for s in pairs)
+    ax.axhline(d, color="#d62728", ls="--", lw=1.2, label=f"d = {d:g} (must stay above)")
+    for t in marks:
+        ax.axvline(t, color="0.6", ls=":", lw=0.9)
+    ax.set_ylabel("closest pair")
+    ax.set_title(
+        f"distance of the closest of {len(pairs)} pair(s) of robots (G[0,inf) apart_i_j)", fontsize=9, loc="left"
+    )
     ax.grid(alpha=0.3)
     _legend_outside(ax)
 
@@ -202,12 +272,13 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     trajs = [t for t, _ in results]
     n = problem.state_dim
     state_panels = 0 if n == 2 else (n if n <= 4 else 1)
-    tasks = list(schedule.tasks)
+    separations = [t for t in schedule.tasks if isinstance(problem.sets.get(t.set_name), Separation)]
+    tasks = [t for t in schedule.tasks if t not in separations]
     m = problem.input_dim
     per_input = m <= 4  # each u_i(t) against its limits; many inputs: one panel of the aggregated view
     box = problem.input_box is not None
     input_panels = (m + (0 if box or problem.input_limits.A.shape[0] == 0 else 1)) if per_input else 1
-    n_panels = state_panels + input_panels + len(tasks)
+    n_panels = state_panels + input_panels + len(tasks) + bool(separations)
     fig = Figure(figsize=(10.0, 1.9 * n_panels + 1.0), layout="constrained")
     axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False)[:, 0]
     t_end = max(float(tr.t[-1]) for tr in trajs)
@@ -234,14 +305,17 @@ def _signals_figure(problem: Problem, schedule: Schedule, results: Results):
     for task in tasks:
         _task_panel(axes[k], problem, trajs, task, marks)
         k += 1
+    if separations:
+        _separation_panel(axes[k], problem, trajs, separations, marks)
     axes[-1].set_xlabel("t [s]")
     axes[-1].set_xlim(0.0, t_end)
     fig.suptitle(f"{problem.name}: inputs and h(x(t)) per task (h <= 0 inside)\n{verdict(results)}", fontsize=10)
     return fig
 
 
-def _wrapped(formula: str, width: int = 70) -> str:
-    """The formula broken after ``&`` into lines of at most about ``width`` characters (titles)."""
+def _wrapped(formula: str, width: int = 70, max_lines: int = 4) -> str:
+    """The formula broken after ``&`` into lines of at most about ``width`` characters (titles), at most
+    ``max_lines`` of them (then ``...``)."""
     lines, line = [], ""
     for part in formula.split(" & "):
         candidate = part if not line else f"{line} & {part}"
@@ -251,6 +325,8 @@ def _wrapped(formula: str, width: int = 70) -> str:
         else:
             line = candidate
     lines.append(line)
+    if len(lines) > max_lines:
+        lines = lines[:max_lines] + ["..."]
     return "\n".join(lines)
 
 
@@ -293,12 +369,17 @@ def write_figures(
     if not results:
         return written
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        plane = plane_coordinates(problem.used_sets().values(), problem.state_dim)
-        if plane is not None:
-            fig = _plane_figure(problem, schedule, results, plane, plans)
+        view = plot_view(problem)
+        if view is not None:
+            fig = _spatial_figure(problem, schedule, results, view, plans)
             path = out / f"trajectories.{fmt}"
             fig.savefig(path, dpi=130)
             written.append(path)
+            snapshots = snapshot_figure(problem, schedule, [t for t, _ in results], view, verdict(results))
+            if snapshots is not None:
+                path = out / f"snapshots.{fmt}"
+                snapshots.savefig(path, dpi=110)
+                written.append(path)
         fig = _signals_figure(problem, schedule, results)
         path = out / f"signals.{fmt}"
         fig.savefig(path, dpi=110)
