@@ -170,15 +170,33 @@ def test_a_team_run_draws_every_robot_and_the_snapshots(tmp_path):
 
 def test_plot_position_gives_a_3d_view_and_bad_positions_are_one_line(tmp_path, capsys):
     spec = tmp_path / "visit.toml"
-    text = (EXAMPLES / "visit3d.toml").read_text()
+    text = (
+        '[system]\nmodel = "single_integrator"\nstate = ["x", "y", "z"]\n[input_limits]\n'
+        "box = [[-1, 1], [-1, 1], [-1, 1]]\n[sets.A]\nball = { center = [1, 1, 1], radius = 0.5 }\n"
+        '[spec]\nformula = "F[0,3] A"\n[controller]\ndt = 0.05\n[simulation]\nx0 = [[0, 0, 0]]\n'
+    )
     spec.write_text(text + '\n[plot]\nposition = ["x", "y", "z"]\n')
     problem = load_spec(spec)
     assert problem.plot is not None and problem.plot.positions == ((0, 1, 2),) and problem.plot.dimension == 3
     out = tmp_path / "out"
-    assert main(["run", str(spec), "--out", str(out), "--x0", "0,0,0"]) == 0
+    assert main(["run", str(spec), "--out", str(out)]) == 0
     assert (out / "trajectories.png").exists()
     for bad, key in [('["x"]', "plot.position[0]"), ('[["x", "w"]]', "plot.position[0][1]"), ("3", "plot.position")]:
         spec.write_text(text + f"\n[plot]\nposition = {bad}\n")
         assert main(["check", str(spec)]) == EXIT_BAD_INPUT
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"{spec}: {key}:" in err
+
+
+def test_two_double_integrators_swap_head_on_and_keep_apart_between_samples():
+    problem = load_spec(EXAMPLES / "team_2_di.toml")
+    [(trajectory, report)] = run(problem)
+    assert report.satisfied and report.robustness > 0
+    # |a_i| <= 1 per axis: the relative acceleration is at most 2 sqrt(2)
+    assert _clearance(problem, trajectory, relative_acceleration=2 * math.sqrt(2)) >= 0.5
+
+
+@pytest.mark.parametrize("name", ["team_5_circle.toml"])
+def test_the_larger_team_examples_pass_check(name, capsys):
+    assert main(["check", str(EXAMPLES / name)]) == 0
+    assert "checks pass" in capsys.readouterr().out

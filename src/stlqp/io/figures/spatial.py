@@ -236,9 +236,9 @@ def snapshot_figure(
         ax.set_ylim(*limits[1])
         ax.set_aspect("equal", adjustable="box")
         ax.set_title(f"t = {format_time(t_snap)} s" + (f" (due: {', '.join(sorted(due))})" if due else ""), fontsize=9)
-        ax.set_xlabel(problem.state_names[view.positions[0][0]])
+        ax.set_xlabel(", ".join(dict.fromkeys(problem.state_names[p[0]] for p in view.positions)))
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(problem.state_names[view.positions[0][1]])
+    axes[0].set_ylabel(", ".join(dict.fromkeys(problem.state_names[p[1]] for p in view.positions)))
     note = (
         f"\ncircles: radius d/2 = {half:g} around each robot (never overlapping: never closer than d)" if half else ""
     )

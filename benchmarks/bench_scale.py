@@ -1,0 +1,200 @@
+"""How stlqp's cost grows with the mission: obstacles 10/100/1,000 and robots 2/5/10/20, measured in one run.
+
+Two families of missions, written as spec files into a temporary folder:
+
+* **obstacles**: a single integrator (box ``|u_i| <= 5``) crosses from
+  ``(-5, 0)`` to a disc goal at ``(105, 0)`` by ``t = 30`` through a field of
+  ``N`` disc obstacles of radius 0.5 drawn (seeded) in ``[0, 100] x [-200, 200]``
+  with ``|y| >= 3``: few of them near the path (``controller.bridging = "off"``,
+  ``dt = 0.01``);
+* **robots**: ``N`` single integrators (``[team]``, box ``|u_i| <= 1``, pairwise
+  separation ``d = 0.5``) on a circle swap to the antipodal points, each by its
+  deadline: ``N (N - 1) / 2`` separation rows and ``N`` reach rows per QP.
+
+For each mission, in this process and interleaved per state:
+
+* ``step``: the median over states along the way of the best of 3
+  ``Controller.step(t, x)``; ``daqp``: ``daqp.solve`` on the very matrices
+  that step assembled (the floor a Python caller reaches);
+* ``check``: wall time of ``stlqp check SPEC`` (a subprocess: import,
+  translation, every assumption check, feasibility bounds, relative degrees);
+* ``run``: wall time of ``stlqp run SPEC --no-plot`` (the same plus the closed
+  loop and its verification).
+
+Each time is printed with its ratio to the smallest case of its family
+measured in this same run (absolute times move 1.5-2x between runs on the
+shared machine; only these ratios mean anything), and ``step/daqp``. A case
+that exceeds ``--timeout`` seconds is reported as such. Run:
+``python benchmarks/bench_scale.py [--quick] [--timeout S]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import daqp
+import numpy as np
+
+from stlqp.io.spec import load_spec
+from stlqp.pipeline import build
+
+STLQP = [sys.executable, "-m", "stlqp.cli"]
+
+
+def obstacle_spec(n: int) -> str:
+    """The obstacle-field mission with ``n`` discs (module docstring)."""
+    rng = np.random.default_rng(0)
+    lines = [
+        f'name = "field of {n} obstacles"',
+        "[system]",
+        'model = "single_integrator"',
+        'state = ["x", "y"]',
+        'input = ["ux", "uy"]',
+        "[input_limits]",
+        "box = [[-5, 5], [-5, 5]]",
+        "[sets.goal]",
+        "ball = { center = [105, 0], radius = 2 }",
+    ]
+    names = []
+    while len(names) < n:
+        c = rng.uniform([0.0, -200.0], [100.0, 200.0])
+        if abs(c[1]) < 3.0:
+            continue
+        k = len(names)
+        names.append(f"free{k}")
+        lines += [f"[sets.rock{k}]", f"ball = {{ center = [{c[0]:.3f}, {c[1]:.3f}], radius = 0.5 }}"]
+        lines += [f"[sets.free{k}]", f'outside = "rock{k}"']
+    formula = " & ".join(["F[0,30] goal", "G[30,31] goal"] + [f"G[0,31] {name}" for name in names])
+    lines += ["[spec]", f'formula = "{formula}"', "[controller]", 'bridging = "off"', "dt = 0.01"]
+    lines += ["[simulation]", "t_final = 31", "x0 = [[-5, 0]]"]
+    return "\n".join(lines) + "\n"
+
+
+def team_spec(n: int) -> str:
+    """``n`` robots swapping to the antipodal points of a circle (module docstring)."""
+    radius = max(3.0, 0.3 * n)
+    deadline = math.ceil(2.0 * radius + 10.0)
+    lines = [
+        f'name = "{n} robots swap across a circle"',
+        "[team]",
+        f"robots = {n}",
+        'state = ["x", "y"]',
+        'input = ["ux", "uy"]',
+        'model = "single_integrator"',
+        "box = [[-1, 1], [-1, 1]]",
+        'separation = { distance = 0.5, on = ["x", "y"] }',
+    ]
+    x0, conjuncts = [], []
+    for k in range(n):
+        a = 2.0 * math.pi * k / n
+        p = (radius * math.cos(a), radius * math.sin(a))
+        x0 += [round(p[0], 4), round(p[1], 4)]
+        lines += [f"[sets.goal{k + 1}]", f"ball = {{ center = [{-p[0]:.4f}, {-p[1]:.4f}], radius = 0.4 }}"]
+        lines += [f'on = ["x{k + 1}", "y{k + 1}"]']
+        conjuncts += [f"F[0,{deadline}] goal{k + 1}", f"G[{deadline},{deadline + 1}] goal{k + 1}"]
+    lines += ["[spec]", f'formula = "{" & ".join(conjuncts)}"', "[controller]", 'bridging = "off"', "dt = 0.01"]
+    lines += ["[simulation]", f"t_final = {deadline + 1}", f"x0 = [{x0}]"]
+    return "\n".join(lines) + "\n"
+
+
+def best_of(fn, repeats: int = 3) -> float:
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def step_times(spec: Path, states: int) -> tuple[float, float]:
+    """Median ``(step, raw daqp)`` in microseconds over ``states`` states on the straight way of phase 0."""
+    problem = load_spec(spec)
+    controller, _ = build(problem, initial_states=problem.x0)
+    x0 = np.asarray(problem.x0[0], dtype=float)
+    goal = _goal_point(problem, x0)
+    steps, raw = [], []
+    for s in np.linspace(0.0, 0.9, states):
+        x = x0 + s * (goal - x0)
+        steps.append(best_of(lambda: controller.step(0.0, x)) * 1e6)
+        cost = controller.qp_cost(0.0, x)
+        _, layout, A, bupper = controller.assemble(0.0, x)
+        A, bupper = A.copy(), bupper.copy()
+        settings = dict(layout.settings)
+        raw.append(
+            best_of(lambda: daqp.solve(layout.H, cost, A, bupper, layout.blower, layout.sense, **settings)) * 1e6
+        )
+    return statistics.median(steps), statistics.median(raw)
+
+
+def _goal_point(problem, x0: np.ndarray) -> np.ndarray:
+    """Where the robots are headed: every goal's centre on its robot's coordinates (x0 elsewhere)."""
+    goal = x0.copy()
+    for name, s in problem.sets.items():
+        if not name.startswith("goal"):
+            continue
+        inner = getattr(s, "inner", s)
+        centre = np.asarray(inner.center, dtype=float)
+        coordinates = getattr(s, "coordinates", tuple(range(len(centre))))
+        goal[list(coordinates)] = centre
+    return goal
+
+
+def wall(command: list[str], timeout: float) -> float:
+    """Seconds of one command (``inf`` when it runs out of time)."""
+    start = time.perf_counter()
+    try:
+        subprocess.run(command, check=False, capture_output=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return math.inf
+    return time.perf_counter() - start
+
+
+def _ratio(value: float, base: float) -> str:
+    return "   -" if not math.isfinite(value) else f"{value / base:5.2f}x"
+
+
+def _seconds(value: float) -> str:
+    return "timeout" if not math.isfinite(value) else f"{value:6.2f} s"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="obstacles 10/100, robots 2/5 only")
+    parser.add_argument("--states", type=int, default=20, help="states per step measurement (default 20)")
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds per check or run (default 600)")
+    args = parser.parse_args()
+    families = {
+        "obstacles": ((10, 100) if args.quick else (10, 100, 1000), obstacle_spec),
+        "robots": ((2, 5) if args.quick else (2, 5, 10, 20), team_spec),
+    }
+    print(
+        f"{'case':<16} {'step':>9} {'ratio':>6} {'daqp':>9} {'step/daqp':>9}"
+        f" {'check':>9} {'ratio':>6} {'run':>9} {'ratio':>6}"
+    )
+    with tempfile.TemporaryDirectory() as folder:
+        for family, (sizes, write) in families.items():
+            base: tuple[float, float, float] | None = None
+            for n in sizes:
+                spec = Path(folder) / f"{family}_{n}.toml"
+                spec.write_text(write(n))
+                step, raw = step_times(spec, args.states)
+                check = wall([*STLQP, "check", str(spec)], args.timeout)
+                run = wall([*STLQP, "run", str(spec), "--no-plot", "--out", str(Path(folder) / "out")], args.timeout)
+                base = base or (step, check, run)
+                print(
+                    f"{family + ' ' + str(n):<16} {step:7.1f}us {_ratio(step, base[0])} {raw:7.1f}us {step / raw:9.2f}"
+                    f" {_seconds(check):>9} {_ratio(check, base[1])} {_seconds(run):>9} {_ratio(run, base[2])}",
+                    flush=True,
+                )
+    print("(ratios to the smallest case of each family in this run; step: median of the best of 3 per state)")
+
+
+if __name__ == "__main__":
+    main()
