@@ -235,7 +235,8 @@ def snapshot_figure(
         ax.set_xlim(*limits[0])
         ax.set_ylim(*limits[1])
         ax.set_aspect("equal", adjustable="box")
-        ax.set_title(f"t = {format_time(t_snap)} s" + (f" (due: {', '.join(sorted(due))})" if due else ""), fontsize=9)
+        shown = ", ".join(sorted(due)) if len(due) <= 3 else f"{len(due)} sets"
+        ax.set_title(f"t = {format_time(t_snap)} s" + (f" (due: {shown})" if due else ""), fontsize=9)
         ax.set_xlabel(", ".join(dict.fromkeys(problem.state_names[p[0]] for p in view.positions)))
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(", ".join(dict.fromkeys(problem.state_names[p[1]] for p in view.positions)))
