@@ -177,3 +177,19 @@ def test_a_keep_set_the_drift_sweeps_away_fails_check_and_is_refused(tmp_path, c
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_every_example_passes_check(path, capsys):
     assert main(["check", str(path)]) == EXIT_OK, capsys.readouterr().out
+
+
+def test_the_reach_bound_of_one_robot_in_a_large_team_lists_only_its_own_corners():
+    # 20 single integrators (40 inputs): a goal of robot 3 sees only its two inputs, 4 corners
+    # (the 2^40 corners of the whole box were once listed; numpy's meshgrid refuses 40 axes)
+    from stlqp.control.feasibility import polytope_vertices, reach_time_bound
+    from stlqp.control.qp import InputPolytope
+    from stlqp.models.dynamics import single_integrator
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.smooth import Ball
+
+    limits = InputPolytope.box(-np.ones(40), np.ones(40))
+    assert polytope_vertices(limits, [4, 5]).shape == (4, 40)
+    goal = OnCoordinates(Ball([3.0, 4.0], 1.0), (4, 5), 40)
+    bound = reach_time_bound(goal, single_integrator(40), limits, np.zeros(40))
+    assert bound is not None and bound.time == pytest.approx(4.0 / np.sqrt(2.0))

@@ -128,8 +128,11 @@ def box_minimum(box: tuple[NDArray[np.float64], NDArray[np.float64]], a: NDArray
 
 def _box_vertices(lower: NDArray[np.float64], upper: NDArray[np.float64]) -> NDArray[np.float64]:
     """The corners of a box: ``2^k`` for ``k`` coordinates with ``upper > lower``."""
-    grids = np.meshgrid(*[[lo, hi] if hi > lo else [lo] for lo, hi in zip(lower, upper)], indexing="ij")
-    return np.stack([g.ravel() for g in grids], axis=-1)
+    free = np.flatnonzero(upper > lower)
+    corners = np.array(list(itertools.product((0.0, 1.0), repeat=free.size)), dtype=float).reshape(-1, free.size)
+    out = np.tile(lower, (corners.shape[0], 1))
+    out[:, free] = lower[free] + corners * (upper[free] - lower[free])
+    return out
 
 
 def polytope_vertices(limits: InputPolytope, columns: Sequence[int] | None = None) -> NDArray[np.float64] | None:
