@@ -188,7 +188,7 @@ def load(name: str):
     return parse_spec(tomllib.loads(source), f"<bench_stlpy {name}>", default_name=name)
 
 
-def run_stlqp(name: str, dt: float) -> dict:
+def run_stlqp(name: str, dt: float, rechoice: bool = True) -> dict:
     """Plan, run and verify one benchmark in stlqp; the numbers, or the failure's message."""
     from stlqp.logic.verify import verify_run
     from stlqp.pipeline import build, run
@@ -205,7 +205,7 @@ def run_stlqp(name: str, dt: float) -> dict:
     out["planned"] = str(schedule.plan.kept.formula) if schedule.plan is not None else str(problem.formula)
     out["failed_checks"] = [c.message for c in schedule.failed_checks]
     t1 = time.perf_counter()
-    results = run(problem, dt=dt, schedule=schedule)
+    results = run(problem, dt=dt, schedule=schedule, rechoice=rechoice)
     out["run_time"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     for traj, _ in results:
@@ -399,6 +399,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stlpy-dt", type=float, default=1.0, help="stlpy's sampling period (default 1: its own)")
     ap.add_argument("--stlpy-timeout", type=float, default=300.0, help="seconds per benchmark for stlpy")
     ap.add_argument("--stlpy-starts", type=int, help="solve only the first N starts with stlpy (default: all)")
+    ap.add_argument(
+        "--no-rechoice", action="store_true", help="no switch of candidate in failing runs (it can take minutes)"
+    )
     ap.add_argument("--json", help="also write the numbers to this file")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -408,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
     names = args.only or list(BENCHMARKS)
     rows = []
     for name in names:
-        res = run_stlqp(name, args.dt)
+        res = run_stlqp(name, args.dt, rechoice=not args.no_rechoice)
         if args.stlpy_python:
             res["stlpy"] = run_stlpy(args.stlpy_python, name, args.stlpy_dt, args.stlpy_timeout, args.stlpy_starts)
         rows.append(res)
