@@ -169,7 +169,11 @@ def test_spec_keys_of_the_objective():
     o = p.options
     assert (o.objective, o.deep_gain, o.deep_spread) == ("deep", 3.0, 0.2)
     np.testing.assert_allclose(o.nominal(2.0, np.array([0.5, 1.5])), [0.5, -3.0])
-    assert parse_spec(_spec()).options.objective == "margin"
+    assert parse_spec(_spec()).options.objective == "margin"  # the default (docs/method.md says why)
+    assert p.options.objective_for(True) == "deep"  # given explicitly: kept with a nominal policy
+    auto = parse_spec(_spec(objective="auto")).options
+    assert auto.objective_for(False) == "deep" and auto.objective_for(True) == "margin"
+    assert ControllerOptions(formulation="paper", objective="auto").objective_for(False) == "margin"
 
 
 @pytest.mark.parametrize(

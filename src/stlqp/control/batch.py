@@ -541,7 +541,7 @@ def _reference_batch(
     layout = plan.layout
     m, N = layout.input_dim, X.shape[0]
     options = controller.options
-    if options.objective == "deep":
+    if controller.objective == "deep":
         assert rows.row_h is not None
         n_task = layout.n_task_rows
         lg = [[rows.A[i, c] for c in range(m)] for i in range(n_task)]

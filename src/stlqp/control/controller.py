@@ -23,7 +23,7 @@ inter-sample margin ([`stlqp.control.intersample`][stlqp.control.intersample]).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import cast
 
 import numpy as np
@@ -179,6 +179,8 @@ class Controller:
                     raise ValueError(
                         f"task {task.label!r}: set has dimension {region.dim}, the state has {system.state_dim}"
                     )
+        #: the objective in force, "margin" or "deep" (options.objective "auto" resolved)
+        self.objective = self.options.objective_for(self.nominal is not None)
         # relative degree per row: 1, 2 (high-order rows), or refused, never dropped silently
         rows = tuple(self._phase_sets(phase) for phase in phases)
         self.phases = phases
@@ -266,7 +268,11 @@ class Controller:
         return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
 
     def _plan(self, phase: Phase, labels: tuple[str, ...], sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:
-        opt = self.options
+        opt = (
+            self.options
+            if self.options.objective == self.objective
+            else replace(self.options, objective=self.objective)
+        )
         formulation = formulations.get(opt.formulation)
         n_reach = len(phase.reach)
         n_keep = len(sets) - n_reach

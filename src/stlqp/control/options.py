@@ -14,10 +14,10 @@ from stlqp.control.fixedtime import GainRule
 
 __all__ = ["ControllerOptions", "LookAheadPoint", "OBJECTIVES", "NominalPolicy"]
 
-#: The QP's objectives (``controller.objective``): ``margin`` the least-norm input (the paper's cost), ``deep``
-#: the least-norm deviation from a descent of the held sets' soft maximum (docs/method.md, "Robustness beyond the
-#: margin").
-OBJECTIVES = ("margin", "deep")
+#: The QP's objectives (``controller.objective``): ``margin`` (the default) the least-norm input (the paper's
+#: cost), ``deep`` the least-norm deviation from a descent of the held sets' soft maximum, ``auto`` ``deep`` for
+#: the sound formulation without a nominal policy, else ``margin`` (docs/method.md, "Robustness beyond the margin").
+OBJECTIVES = ("margin", "deep", "auto")
 
 
 @runtime_checkable
@@ -86,10 +86,12 @@ class ControllerOptions:
         rest is for the tail ``tau ln(1 + h / m)``).
     look_ahead : LookAheadPoint or None
         Write every row on the look-ahead point of a vehicle (a mixed relative degree: a unicycle's axle).
-    objective : {"margin", "deep"}
+    objective : {"auto", "margin", "deep"}
         ``margin``: ``min 1/2 |v|^2`` (the state parks at the tightened boundaries); ``deep``:
         ``min 1/2 |v - v_deep|^2`` with ``v_deep`` a descent of the soft maximum of the held rows
-        ([`stlqp.control.objective`][stlqp.control.objective]), the rows unchanged.
+        ([`stlqp.control.objective`][stlqp.control.objective]), the rows unchanged; ``auto``:
+        ``deep`` for the sound formulation without a nominal policy, else ``margin``
+        ([`objective_for`][stlqp.control.options.ControllerOptions.objective_for]).
     deep_gain : float
         ``c`` of ``v_deep = -c sum_j w_j L_g h_j`` (1/s for a single integrator).
     deep_spread : float
@@ -171,11 +173,19 @@ class ControllerOptions:
             or not (math.isfinite(period) and period > 0)
         ):
             raise ValueError(f"sample_period must be a positive number, got {period!r}")
-        if self.formulation == "paper" and (self.objective != "margin" or self.nominal is not None or period):
+        if self.formulation == "paper" and (self.objective == "deep" or self.nominal is not None or period):
             raise ValueError(
                 "the paper formulation is QP u P2 as written (cost 1/2 |v|^2, free CBF gains): objective = 'deep', "
                 "a nominal policy and the inter-sample margin need formulation = 'sound'"
             )
+
+    def objective_for(self, nominal: bool) -> str:
+        """The objective in force (``margin`` or ``deep``): ``auto`` is ``deep`` for the sound formulation
+        without a nominal policy (``nominal``: the controller has one), else ``margin`` (a safety filter stays
+        minimally invasive; the paper's QP keeps the paper's cost)."""
+        if self.objective != "auto":
+            return self.objective
+        return "margin" if nominal or self.formulation == "paper" else "deep"
 
     @property
     def gain_rule(self) -> GainRule:

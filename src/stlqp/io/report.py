@@ -86,7 +86,7 @@ def _options_dict(problem: Problem, dt: float) -> dict[str, Any]:
             "position": [problem.state_names[i] for i in o.look_ahead.position],
             "heading": problem.state_names[o.look_ahead.heading],
         },
-        "objective": o.objective,
+        "objective": o.objective_for(o.nominal is not None),
         "deep_gain": o.deep_gain,
         "deep_spread": o.deep_spread,
         "nominal": _nominal_text(o.nominal),
