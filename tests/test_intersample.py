@@ -194,3 +194,18 @@ def test_what_the_margin_cannot_certify_is_refused():
         Controller(_linear(np.eye(2), np.eye(2)), [keep], box, fast)
     with pytest.raises(ValueError, match="paper formulation"):
         ControllerOptions(formulation="paper", sample_period=0.05)
+
+
+def test_spec_files_get_one_line_naming_the_key(tmp_path):
+    from stlqp.core.errors import SpecError
+    from stlqp.pipeline import build
+
+    text = (EXAMPLES / "sampled_arena.toml").read_text()
+    nonlinear = tmp_path / "nonlinear.toml"
+    nonlinear.write_text(text.replace('model = "single_integrator"', 'f = ["x*y", "0"]\ng = [["1", "0"], ["0", "1"]]'))
+    with pytest.raises(SpecError, match=r"nonlinear.toml: controller.intersample: .*linear model"):
+        load_spec(nonlinear)
+    blob = tmp_path / "blob.toml"
+    blob.write_text(text.replace("ball = { center = [0, 0], radius = 1 }", 'expr = "x**2 + y**2 - 1"'))
+    with pytest.raises(SpecError, match=r"blob.toml: spec.formula: task 'arena': the inter-sample margin"):
+        build(load_spec(blob))

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linprog
 
+from stlqp.control.highorder import HighOrderError
 from stlqp.control.qp import InputPolytope
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Complement, Set, Tightened
@@ -46,8 +47,20 @@ __all__ = ["IntersampleError", "IntersampleMargin", "curvature_bounds", "gradien
 UNCERTIFIED = 1e20
 
 
-class IntersampleError(ValueError):
-    """The inter-sample margin cannot be certified for this controller (one line: the row and why)."""
+class IntersampleError(HighOrderError):
+    """The inter-sample margin cannot be certified for this controller (one line: the row, if any, and why).
+
+    A subclass of [`HighOrderError`][stlqp.control.highorder.HighOrderError] for a row (``label``), so that
+    [`stlqp.pipeline.build`][stlqp.pipeline.build] reports it as a spec error naming the task; without a
+    row (the model, the inputs) a plain ``ValueError`` message (the spec reader checks those first).
+    """
+
+    def __init__(self, message: str, label: str | None = None) -> None:
+        if label is None:
+            ValueError.__init__(self, message)
+            self.label = ""
+        else:
+            super().__init__(label, f"the inter-sample margin (controller.intersample): {message}")
 
 
 def gradient_bound(region: Set) -> float | None:
@@ -236,7 +249,8 @@ class IntersampleMargin:
             if order != 1:
                 raise IntersampleError(
                     f"keep row {label!r} has relative degree {order}; the inter-sample "
-                    "margin is certified for rows of relative degree 1 only"
+                    "margin is certified for rows of relative degree 1 only",
+                    label,
                 )
             g = gradient_bound(region)
             probe = curvature_bounds(region, np.zeros(region.dim), 0.0)
@@ -244,7 +258,8 @@ class IntersampleMargin:
                 raise IntersampleError(
                     f"keep row {label!r}: no certified gradient and curvature bound for "
                     f"{region.describe()} (balls, ellipses, half-spaces, their complements and smoothed polytopes "
-                    "have one)"
+                    "have one)",
+                    label,
                 )
             bounds.append(g)
         return cls(

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
+from stlqp.control.intersample import IntersampleError, IntersampleMargin
 from stlqp.control.objective import ExpressionPolicy
 from stlqp.control.options import OBJECTIVES, ControllerOptions, LookAheadPoint
 from stlqp.control.qp import InputPolytope
@@ -330,6 +331,11 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     plot = read_plot(r, data.get("plot"), state_names)
     formula, formula_text, sets = _formula(r, r.table(data["spec"], "spec"), sets)
     options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names, len(input_names))
+    if options.sample_period is not None:  # the model and the inputs the inter-sample margin needs
+        try:
+            IntersampleMargin.build(options.sample_period, [], [], [], system, input_limits, options.cbf_gain)
+        except IntersampleError as exc:
+            r.fail("controller.intersample", str(exc))
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
     return Problem(
