@@ -535,7 +535,7 @@ def _batch_solvable(plan: PhasePlan) -> bool:
 def _reference_batch(
     controller: Controller, plan: PhasePlan, t: float, X: NDArray[np.float64], rows: _TaskRows
 ) -> NDArray[np.float64] | None:
-    """``v_ref`` of every state ``(N, m)`` (``Controller.reference``), ``None`` for the least-norm objective."""
+    """``v_ref`` of every state ``(N, m)`` (``-Controller.qp_cost`` on ``v``), ``None`` for the least-norm objective."""
     if plan.cost_work is None:
         return None
     layout = plan.layout
