@@ -28,6 +28,7 @@ $(VENV)/.stamp-docs: pyproject.toml | $(VENV)/bin/python
 	touch $(VENV)/.stamp-core $@
 
 demo: $(VENV)/.stamp-core
+	@echo "stlqp paper all --out $(OUT): the paper's three scenarios, then the table of its claims (a progress bar per part on a terminal)"
 	$(VENV)/bin/stlqp paper all --out $(OUT)
 
 # Lint (ruff: rules and formatting), types (mypy), then the tests; tests/test_docs.py
