@@ -25,7 +25,7 @@ Each time is printed with its ratio to the smallest case of its family
 measured in this same run (absolute times move 1.5-2x between runs on the
 shared machine; only these ratios mean anything), and ``step/daqp``. A case
 that exceeds ``--timeout`` seconds is reported as such. Run:
-``python benchmarks/bench_scale.py [--quick] [--timeout S]``.
+``python benchmarks/bench_scale.py [--quick] [--only obstacles|robots] [--timeout S]``.
 """
 
 from __future__ import annotations
@@ -169,6 +169,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="obstacles 10/100, robots 2/5 only")
     parser.add_argument("--states", type=int, default=20, help="states per step measurement (default 20)")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds per check or run (default 600)")
+    parser.add_argument("--only", choices=("obstacles", "robots"), help="one family only")
     args = parser.parse_args()
     families = {
         "obstacles": ((10, 100) if args.quick else (10, 100, 1000), obstacle_spec),
@@ -178,6 +179,8 @@ def main() -> None:
         f"{'case':<16} {'step':>9} {'ratio':>6} {'daqp':>9} {'step/daqp':>9}"
         f" {'check':>9} {'ratio':>6} {'run':>9} {'ratio':>6}"
     )
+    if args.only:
+        families = {args.only: families[args.only]}
     with tempfile.TemporaryDirectory() as folder:
         for family, (sizes, write) in families.items():
             base: tuple[float, float, float] | None = None
