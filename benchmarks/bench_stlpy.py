@@ -107,6 +107,9 @@ _STONES = [
 ]
 
 #: RandomMultitarget(1, 5, 2, T = 25, seed = 0), stlpy's examples/multitarget.py, start (5, 2).
+#: Fails: of the 32 branch choices, the planner's eight evaluations all go to unordered ones (five
+#: reaches in [0, 25] held together, "no common point"); their orderings of visits are queued
+#: behind them (a smaller reach slack) and never checked. The runs then miss three groups.
 MULTITARGET = _spec(
     "stlpy MultiTarget (seed 0; single integrator, |v_i| <= 1)",
     1,
@@ -116,6 +119,7 @@ MULTITARGET = _spec(
     "[[5.0, 2.0], [5.5, 1.5], [4.5, 2.5]]",
 )
 #: RandomMultitarget(3, 3, 2, T = 25, seed = 1); stlpy gives no start: free points near (5, 2).
+#: Fails as MultiTarget: its 8 branch choices use the 8 evaluations, no ordering is checked.
 RANDOM_MULTITARGET = _spec(
     "stlpy RandomMultitarget (seed 1; single integrator, |v_i| <= 1)",
     1,
@@ -130,6 +134,9 @@ RANDOM_MULTITARGET = _spec(
     "[[5.0, 2.0], [5.5, 1.5], [6.0, 3.0]]",
 )
 #: DoorPuzzle(T = 25, N = 2), stlpy's examples/door_puzzle.py (|v_i| <= 2 there), start (6, 1).
+#: Fails: each until gets the witness instants 25, 12.5 and 0 only; the keys are disjoint and
+#: behind the doors lies the goal, so no pair of those instants works (both keys at 12.5, or a
+#: door closed until 25); the candidate kept needs x(0) in K2 and in the goal.
 DOOR_PUZZLE = _spec(
     "stlpy DoorPuzzle (2 keys; single integrator, |v_i| <= 2)",
     2,
@@ -150,6 +157,9 @@ DOOR_PUZZLE = _spec(
     "[[6.0, 1.0], [6.5, 1.5], [6.0, 2.5]]",
 )
 #: SteppingStones(15, T = 15, seed = 1), stlpy's examples/stepping_stones.py, start (2, 1.3).
+#: Fails, and cannot be met in continuous time: the stones touching the start stone S3 are S10 and
+#: S14 only, the goal S15 touches only S7 (stlpy's plan jumps between stones between its steps).
+#: The planner keeps one stone for all of G[0,15] (S1 | ... | S15): G[0,15] S15, x(0) not in it.
 STEPPING_STONES = _spec(
     "stlpy SteppingStones (seed 1; single integrator, |v_i| <= 1)",
     1,
