@@ -314,8 +314,10 @@ def test_disjoint_visits_in_one_window_are_ordered():
     sets = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "Ss": Ball([2.5, 0.0], 10.0)}
     s = build_schedule("G[0,5] Ss & F[0,5] A & F[0,5] B", sets, OPT, initial_states=[[-2.0, 0.0]])
     assert s.passed and s.plan is not None
-    as_written = s.plan.candidates[0]
-    assert as_written.formula == "G[0,5] Ss & F[0,5] A & F[0,5] B" and as_written.failed == 1
+    # as written, A and B are reached in one phase and do not meet: ruled out without its checks
+    assert s.plan.ruled_out == 1 and s.plan.to_dict()["ruled_out"] == 1
+    unchecked = build_schedule("G[0,5] Ss & F[5,5] A & F[5,5] B", sets, OPT, check=False)
+    assert len(unchecked.failed_checks) == 1  # when nothing else is left, it is checked, and fails
     # from (-2, 0): A is 1 away, then B 4 further: A first, the window split 1 : 4
     assert s.plan.kept.formula == "G[0,5] Ss & F[0,1] A & F[1,5] B"
     assert s.plan.kept.steps == ("visits in one window ordered: A by 1, then B by 5",)

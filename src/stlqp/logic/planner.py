@@ -527,12 +527,16 @@ class PlanReport:
         Every candidate evaluated, in the order tried.
     not_evaluated : int
         Candidates whose checks were not run (one passed before them, or ``MAX_EVALUATED`` were checked).
+    ruled_out : int
+        Candidates left out without their checks because two sets of one of their phases do not
+        meet (the checks must fail; ``stlqp.logic.candidates.sure_to_fail``).
     """
 
     original: str
     chosen: int
     candidates: tuple[PlannedCandidate, ...]
     not_evaluated: int = 0
+    ruled_out: int = 0
 
     @property
     def kept(self) -> PlannedCandidate:
@@ -544,7 +548,7 @@ class PlanReport:
         kept = self.kept
         lines = [f"planned: '{self.original}'", f"  as '{kept.formula}'"]
         lines.extend(f"    - {step}" for step in kept.steps)
-        if len(self.candidates) > 1 or self.not_evaluated:
+        if len(self.candidates) > 1 or self.not_evaluated or self.ruled_out:
             lines.append("  candidates, in the order checked:")
             for k, c in enumerate(self.candidates):
                 mark = "kept" if k == self.chosen else ("ok" if not c.failed else "FAIL")
@@ -552,8 +556,10 @@ class PlanReport:
                 if c.score is not None and math.isfinite(c.score):
                     verdict += f", least reach-time slack {c.score:.3g} s"
                 lines.append(f"    [{mark}] '{c.formula}': {verdict}")
+            if self.ruled_out:
+                lines.append(f"    ({self.ruled_out} ruled out without checks: two sets of one phase do not meet)")
             if self.not_evaluated:
-                lines.append(f"    ({self.not_evaluated} more not checked: a candidate passed before them)")
+                lines.append(f"    ({self.not_evaluated} more not checked)")
         return lines
 
     def to_dict(self) -> dict:
@@ -564,6 +570,7 @@ class PlanReport:
             "formula": self.kept.formula,
             "candidates": [c.to_dict() for c in self.candidates],
             "not_evaluated": self.not_evaluated,
+            "ruled_out": self.ruled_out,
         }
 
 

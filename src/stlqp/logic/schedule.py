@@ -28,10 +28,12 @@ tasks" and "Margins".
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import math
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 from numpy.typing import ArrayLike
 
@@ -41,6 +43,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.core.jsonsafe import json_float
 from stlqp.core.text import format_time
 from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.logic.candidates import SetMemo, sure_to_fail, tour_length
 from stlqp.logic.checks import Check, assumption_checks, window_text
 from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import FRAGMENT_TEXT as FRAGMENT_TEXT
@@ -68,6 +71,7 @@ __all__ = [
     "format_time",
     "MAX_EVALUATED",
     "PlanReport",
+    "schedule_phases",
     "json_float",
 ]
 
@@ -75,6 +79,10 @@ __all__ = [
 #: Most candidate schedules [`build_schedule`][stlqp.logic.schedule.build_schedule] builds and checks
 #: for one formula (each costs the assumption checks).
 MAX_EVALUATED = 8
+
+#: Most of the planner's candidates a formula's schedule is chosen among (their phases are built
+#: and scored; the rest are counted as not evaluated).
+MAX_STRUCTURAL = 16
 
 
 class ScheduleError(ValueError):
@@ -294,6 +302,21 @@ def _rows(tasks: Sequence[Task], start: float) -> tuple[list[str], list[tuple[st
     return keep, list(reach.items())
 
 
+@dataclass(frozen=True)
+class _Versions:
+    """The controller's versions of one set: smooth (with what was smoothed), keep and reach tightenings."""
+
+    smooth: Set
+    info: SmoothedSet | None
+    keep: Set
+    reach: Set
+
+
+def _versions(name: str, set_: Set, *, margin: float) -> _Versions:
+    smooth, info = _smooth_version(name, set_)
+    return _Versions(smooth, info, _tighten(smooth, margin / 2.0), _tighten(smooth, margin))
+
+
 def _smooth_version(name: str, set_: Set) -> tuple[Set, SmoothedSet | None]:
     if set_.smooth:
         return set_, None
@@ -389,30 +412,58 @@ def build_schedule(
         raise TypeError(f"sets must be a mapping name -> Set, got {type(sets).__name__}")
     original = as_formula(formula)
     candidates = plan(original, sets)
-    # every candidate's phases first (cheap), scored; then the checks (the costly part) in the
-    # order of the score, until one passes; a failed one adds its orderings of visits
-    queue: list[_Pending] = []
-    for cand in candidates:
-        queue.append(_pending(cand.formula, cand.steps, sets, options, margin, initial_states, prefer, len(queue)))
+    memo = SetMemo(margin)
+    structural = [
+        _pending(c.formula, c.steps, sets, options, margin, initial_states, prefer, k, memo)
+        for k, c in enumerate(candidates[:MAX_STRUCTURAL])
+    ]
+    # depth first: the candidates whose checks can pass by the score, then the ones that must
+    # have their visits ordered by the length of their tour; each one's orderings right after it
+    structural.sort(key=lambda p: (p.sure_to_fail, p.tour if p.sure_to_fail else -p.score, p.order))
     tried: list[_Pending] = []
-    while queue and len(tried) < MAX_EVALUATED:
-        queue.sort(key=lambda p: (-p.score, p.order))
-        item = queue.pop(0)
-        checks = assumption_checks(
-            item.schedule.phases, item.schedule.tasks, item.targets, item.sets, margin, initial_states
-        )
-        item = dataclasses.replace(item, schedule=dataclasses.replace(item.schedule, checks=tuple(checks)))
-        tried.append(item)
-        if item.schedule.passed:
+    skipped = max(0, len(candidates) - MAX_STRUCTURAL)
+    ruled_out = 0
+    done = False
+    for k, item in enumerate(structural):
+        if done or len(tried) >= MAX_EVALUATED:
+            skipped += len(structural) - k
             break
-        for ordered in order_visits(item.fragment, item.sets, initial_states=initial_states, margin=margin):
-            steps = item.steps + ordered.steps
-            queue.append(
-                _pending(
-                    ordered.formula, steps, item.sets, options, margin, initial_states, prefer, len(tried) + len(queue)
+        queue = [] if item.sure_to_fail else [item]
+        ruled_out += item.sure_to_fail
+        if item.sure_to_fail or not _checked(item, margin, initial_states, tried).schedule.passed:
+            for ordered in order_visits(
+                item.fragment, item.sets, initial_states=initial_states, margin=margin, memo=memo
+            ):
+                queue.append(
+                    _pending(
+                        ordered.formula,
+                        item.steps + ordered.steps,
+                        item.sets,
+                        options,
+                        margin,
+                        initial_states,
+                        prefer,
+                        len(structural) + len(tried),
+                        memo,
+                    )
                 )
-            )
-    skipped = len(queue)
+            queue = [q for q in queue if q is not item]
+        else:
+            done = True
+            continue
+        for q in queue:
+            if len(tried) >= MAX_EVALUATED:
+                skipped += 1
+                continue
+            if q.sure_to_fail:
+                ruled_out += 1
+                continue
+            if _checked(q, margin, initial_states, tried).schedule.passed:
+                done = True
+                break
+    if not tried:  # every candidate must fail: check the first one, to say why
+        _checked(structural[0], margin, initial_states, tried)
+        ruled_out -= 1
     scores = [p.score for p in tried]
     best = min(
         range(len(tried)),
@@ -424,7 +475,7 @@ def build_schedule(
         ),
     )
     steps_best, schedule = tried[best].steps, tried[best].schedule
-    if len(tried) > 1 or steps_best or skipped:
+    if len(tried) > 1 or steps_best or skipped or ruled_out:
         report = PlanReport(
             str(original),
             best,
@@ -433,6 +484,7 @@ def build_schedule(
                 for p in tried
             ),
             skipped,
+            ruled_out,
         )
         schedule = dataclasses.replace(schedule, plan=report)
     if check and not schedule.passed:
@@ -452,6 +504,8 @@ class _Pending:
     targets: dict[str, Set]
     score: float
     order: int
+    sure_to_fail: bool
+    tour: float
 
 
 def _pending(
@@ -463,10 +517,45 @@ def _pending(
     initial_states: Sequence[ArrayLike] | None,
     prefer: Callable[[Schedule], float] | None,
     order: int,
+    memo: SetMemo,
 ) -> _Pending:
-    schedule, fragment, fragment_sets, targets = _build_candidate(formula, sets, options, margin)
+    schedule, fragment, fragment_sets, targets = _build_candidate(formula, sets, options, margin, memo)
     score = 0.0 if prefer is None else float(prefer(schedule))
-    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order)
+    fails = sure_to_fail(schedule.phases, fragment_sets, memo)
+    tour = tour_length(fragment, fragment_sets, initial_states, memo) if fails else 0.0
+    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order, fails, tour)
+
+
+def _checked(
+    item: _Pending, margin: float, initial_states: Sequence[ArrayLike] | None, tried: list[_Pending]
+) -> _Pending:
+    """``item`` with its assumption checks run, appended to ``tried``."""
+    checks = assumption_checks(
+        item.schedule.phases, item.schedule.tasks, item.targets, item.sets, margin, initial_states
+    )
+    done = dataclasses.replace(item, schedule=dataclasses.replace(item.schedule, checks=tuple(checks)))
+    tried.append(done)
+    return done
+
+
+def schedule_phases(
+    formula: Formula | str,
+    sets: Mapping[str, Set],
+    options: ControllerOptions | None = None,
+    *,
+    margin: float = 0.05,
+    memo: SetMemo | None = None,
+) -> tuple[Schedule, dict[str, Set]]:
+    """The phases of a formula in the fragment, without the assumption checks (cheap).
+
+    For comparing many candidates before checking the few that matter
+    ([`stlqp.plan.rechoice`][stlqp.plan.rechoice]); ``schedule.checks`` is empty, so it says nothing
+    about feasibility. Returns the schedule and the sets after the exact rewrites.
+    """
+    schedule, _, fragment_sets, _ = _build_candidate(
+        as_formula(formula), sets, options or ControllerOptions(), float(margin), memo
+    )
+    return schedule, fragment_sets
 
 
 def _build_candidate(
@@ -474,6 +563,7 @@ def _build_candidate(
     sets: Mapping[str, Set],
     options: ControllerOptions,
     margin: float,
+    memo: SetMemo | None = None,
 ) -> tuple[Schedule, Formula, dict[str, Set], dict[str, Set]]:
     """The phases of one fragment formula (no checks yet), the rewritten formula and sets, the targets."""
     # exact rewrites first (G over &, F over a conjunction of sets, !P, true: stlqp.logic.rewrite)
@@ -492,15 +582,18 @@ def _build_candidate(
             "the sets of the formula have different dimensions: " + ", ".join(f"{n} in R^{d}" for n, d in dims.items())
         )
 
-    smooth: dict[str, Set] = {}
+    memo = memo if memo is not None else SetMemo(margin)
     smoothed: list[SmoothedSet] = []
+    keep_sets: dict[str, Set] = {}
+    reach_sets: dict[str, Set] = {}
     for name in used:
-        s, info = _smooth_version(name, sets[name])
-        smooth[name] = s
-        if info is not None:
-            smoothed.append(info)
-    keep_sets = {n: _tighten(smooth[n], margin / 2.0) for n in used}
-    reach_sets = {n: _tighten(smooth[n], margin) for n in used}
+        # once per set for all the candidates of a formula (SetMemo checks the set by value)
+        versions = cast(
+            _Versions, memo.made("versions", name, sets[name], functools.partial(_versions, name, margin=margin))
+        )
+        if versions.info is not None:
+            smoothed.append(versions.info)
+        keep_sets[name], reach_sets[name] = versions.keep, versions.reach
 
     phases = []
     targets: dict[str, Set] = {}

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.text import format_time
-from stlqp.logic.depth import intersection_depth
+from stlqp.logic.candidates import SetMemo
 from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
 from stlqp.sets.base import Set
 
@@ -75,19 +75,13 @@ class _Event:
 class _Legs:
     """Estimated distances between initial states, sets and sets."""
 
-    def __init__(self, sets: Mapping[str, Set], starts: NDArray[np.float64] | None) -> None:
+    def __init__(self, sets: Mapping[str, Set], starts: NDArray[np.float64] | None, memo: SetMemo) -> None:
         self.sets = sets
         self.starts = starts
-        self._centres: dict[str, NDArray[np.float64] | None] = {}
+        self.memo = memo
 
     def centre(self, name: str) -> NDArray[np.float64] | None:
-        if name not in self._centres:
-            try:
-                depth, point = intersection_depth([self.sets[name]])
-                self._centres[name] = np.asarray(point, dtype=float) if math.isfinite(depth) else None
-            except (ValueError, TypeError, ArithmeticError):
-                self._centres[name] = None
-        return self._centres[name]
+        return self.memo.centre(name, self.sets[name])
 
     def to_set(self, points: NDArray[np.float64], name: str) -> float:
         """The largest estimated distance from ``points`` (rows) to the set ``name``."""
@@ -189,6 +183,7 @@ def order_visits(
     initial_states: Sequence[ArrayLike] | None = None,
     margin: float = 0.05,
     orders: int = 3,
+    memo: SetMemo | None = None,
 ) -> tuple[OrderedVisits, ...]:
     """Orderings of the visits of ``formula`` that conflict in time and space (module docstring).
 
@@ -205,6 +200,9 @@ def order_visits(
         Two sets whose intersection is not deeper than this count as disjoint.
     orders : int, default 3
         Most orderings returned, best ratio first.
+    memo : SetMemo, optional
+        Disjointness and deepest points already computed for these sets (shared by the
+        candidates of one formula).
 
     Returns
     -------
@@ -218,14 +216,15 @@ def order_visits(
             movable = isinstance(c, Eventually) and c.interval.end > c.interval.start
             events.append(_Event(i, c.child.name, c.interval.start, c.interval.end, movable))
     visits = [e for e in events if e.movable]
-    conflicts = _conflicts(events, sets, margin)
+    memo = memo if memo is not None else SetMemo(margin)
+    conflicts = _conflicts(events, sets, memo)
     groups = _components(conflicts)
     if not groups or not visits:
         return ()
     starts = None
     if initial_states is not None and len(initial_states):
         starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in initial_states])
-    legs_of = _Legs(sets, starts)
+    legs_of = _Legs(sets, starts, memo)
 
     per_group: list[list[tuple[float, dict[int, tuple[float, float]], str]]] = []
     for group in groups:
@@ -252,48 +251,15 @@ def order_visits(
     return tuple(out)
 
 
-def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], margin: float) -> dict[int, set[int]]:
+def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], memo: SetMemo) -> dict[int, set[int]]:
     """Pairs of events (at least one a visit) whose windows overlap and whose sets do not meet."""
-    disjoint_cache: dict[frozenset[str], bool] = {}
-
-    def disjoint(a: str, b: str) -> bool:
-        key = frozenset((a, b))
-        if a == b:
-            return False
-        if key not in disjoint_cache:
-            if _common_centre(sets[a], sets[b], margin):
-                disjoint_cache[key] = False  # a deep common point found without a search
-            else:
-                try:
-                    depth, _ = intersection_depth([sets[a], sets[b]])
-                    disjoint_cache[key] = not depth > margin
-                except (ValueError, TypeError, ArithmeticError):
-                    disjoint_cache[key] = False
-        return disjoint_cache[key]
-
     conflicts: dict[int, set[int]] = {k: set() for k in range(len(events))}
     for i, j in itertools.combinations(range(len(events)), 2):
         a, b = events[i], events[j]
-        if (a.movable or b.movable) and _overlap(a, b) and disjoint(a.name, b.name):
+        if (a.movable or b.movable) and _overlap(a, b) and memo.disjoint(a.name, sets[a.name], b.name, sets[b.name]):
             conflicts[i].add(j)
             conflicts[j].add(i)
     return conflicts
-
-
-def _common_centre(a: Set, b: Set, margin: float) -> bool:
-    """Whether the centre of either set's sampling box lies deeper than ``margin`` in both sets."""
-    for s in (a, b):
-        try:
-            box = s.sampling_box()
-            if box is None:
-                continue
-            centre = 0.5 * (np.asarray(box[0], dtype=float) + np.asarray(box[1], dtype=float))
-            with np.errstate(all="ignore"):
-                if max(float(a.value(centre)), float(b.value(centre))) < -margin:
-                    return True
-        except (ValueError, TypeError, ArithmeticError):
-            continue
-    return False
 
 
 def _components(conflicts: dict[int, set[int]]) -> list[set[int]]:

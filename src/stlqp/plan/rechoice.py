@@ -41,10 +41,11 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase
 from stlqp.data.runs import BranchSwitch, Trajectory
+from stlqp.logic.candidates import SetMemo, sure_to_fail
 from stlqp.logic.diagnosis import STALL_TIME, diagnose
 from stlqp.logic.planner import plan
 from stlqp.logic.rewrite import rewrite
-from stlqp.logic.schedule import Schedule, build_schedule
+from stlqp.logic.schedule import MAX_STRUCTURAL, Schedule, build_schedule, schedule_phases
 from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
 from stlqp.logic.verify import RunReport
 from stlqp.logic.visits import order_visits
@@ -52,11 +53,14 @@ from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 from stlqp.sim.simulate import simulate
 
-__all__ = ["MISS_CHECK_PERIOD", "switch_branch", "switch_time", "residual"]
+__all__ = ["MAX_CHECKED", "MISS_CHECK_PERIOD", "switch_branch", "switch_time", "residual"]
 
 
 #: How often (seconds) a run is tested for a reach task it can no longer meet.
 MISS_CHECK_PERIOD = 0.05
+
+#: Most continuations whose assumption checks are run (the most promising by reach-time slack).
+MAX_CHECKED = 3
 
 
 def switch_time(
@@ -245,30 +249,34 @@ def switch_branch(
     i, x_now = _state_at(traj, now)
     t_seen, x_seen = traj.t[: i + 1], traj.x[: i + 1]
     failed_plan = _phases_from(phases, now)
-    best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
-    order = 0
-    for cand in plan(formula, sets):
+    memo = SetMemo(margin)
+    ranked: list[tuple[float, int, Formula, dict[str, Set]]] = []
+    for cand in plan(formula, sets)[:MAX_STRUCTURAL]:
         fragment, fragment_sets = rewrite(cand.formula, sets)
         rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
         if rest is None:
             continue
-        options_rest = [rest] + [
-            o.formula for o in order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin)
-        ]
-        for f in options_rest:
-            order += 1
+        ordered = order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin, memo=memo)
+        for f in [rest] + [o.formula for o in ordered[:2]]:
             try:
                 with np.errstate(all="ignore"):
-                    built = build_schedule(f, fragment_sets, options, margin=margin, check=False)
+                    phases_only, option_sets = schedule_phases(f, fragment_sets, options, margin=margin, memo=memo)
             except (ValueError, TypeError):
                 continue
-            if built.infeasible_checks or not _holds(built, x_now, now):
+            ahead = [p for p in phases_only.phases if p.end > now]
+            if not _holds(phases_only, x_now, now) or _phases_from(phases_only.phases, now) == failed_plan:
                 continue
-            if _phases_from(built.phases, now) == failed_plan:
+            if sure_to_fail(ahead, option_sets, memo):
                 continue
-            slack = _slack(built, system, input_limits, x_now, now)
-            if best is None or (slack, -order) > (best[0], -best[1]):
-                best = (slack, order, f, built, fragment_sets)
+            ranked.append((_slack(phases_only, system, input_limits, x_now, now), len(ranked), f, option_sets))
+    ranked.sort(key=lambda r: (-r[0], r[1]))
+    best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
+    for slack, order, f, option_sets in ranked[:MAX_CHECKED]:  # the checks only for the most promising
+        with np.errstate(all="ignore"):
+            built = build_schedule(f, option_sets, options, margin=margin, check=False)
+        if not built.infeasible_checks:
+            best = (slack, order, f, built, option_sets)
+            break
     if best is None:
         return None
     slack, _, chosen, built, _ = best

@@ -1,0 +1,153 @@
+"""Memos and quick tests for choosing among many candidate schedules of one formula.
+
+Problem solved
+--------------
+A formula with several disjunctions (stlpy's ``MultiTarget``: five visits, each to one of
+two boxes) has dozens of planned candidates ([`stlqp.logic.planner`][stlqp.logic.planner]),
+each with orderings of its visits ([`stlqp.logic.visits`][stlqp.logic.visits]). Building
+each one recomputes the same smooth approximations and tightenings, and the assumption
+checks ([`stlqp.logic.checks`][stlqp.logic.checks]) search the same intersections
+numerically. [`SetMemo`][stlqp.logic.candidates.SetMemo] computes each of those once per
+set (by name, checked by value), and [`sure_to_fail`][stlqp.logic.candidates.sure_to_fail]
+finds the candidates whose checks must fail (two sets that do not meet in one phase)
+without running them. [`tour_length`][stlqp.logic.candidates.tour_length] estimates how far a
+candidate's visits are, to try the short ones first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from stlqp.data.phases import Phase
+from stlqp.logic.depth import intersection_depth
+from stlqp.logic.stl_formula import Eventually, Formula, Predicate, conjuncts
+from stlqp.sets.base import Set
+
+__all__ = ["SetMemo", "sure_to_fail", "tour_length"]
+
+
+class SetMemo:
+    """Per-formula memo of what is computed per set: smooth versions, tightenings, disjointness, centres.
+
+    Entries are keyed by set name and reused only when the set stored under that name is equal
+    (by value) to the one asked about, so a memo can be shared by every candidate of one formula.
+
+    Parameters
+    ----------
+    margin : float
+        Two sets whose common depth is not larger than this count as disjoint.
+    """
+
+    def __init__(self, margin: float) -> None:
+        self.margin = float(margin)
+        self._made: dict[tuple[str, str], tuple[Set, object]] = {}
+        self._disjoint: dict[tuple[str, str], tuple[Set, Set, bool]] = {}
+        self._centres: dict[str, tuple[Set, NDArray[np.float64] | None]] = {}
+
+    def made(self, what: str, name: str, set_: Set, make: Callable[[Set], object]) -> object:
+        """``make(set_)`` once per ``(what, name)`` while the set under ``name`` stays equal."""
+        key = (what, name)
+        hit = self._made.get(key)
+        if hit is not None and hit[0] == set_:
+            return hit[1]
+        value = make(set_)
+        self._made[key] = (set_, value)
+        return value
+
+    def disjoint(self, a: str, set_a: Set, b: str, set_b: Set) -> bool:
+        """Whether the two sets have no common point deeper than ``margin``."""
+        if a == b:
+            return False
+        key = (a, b) if a < b else (b, a)
+        first, second = (set_a, set_b) if a < b else (set_b, set_a)
+        hit = self._disjoint.get(key)
+        if hit is not None and hit[0] == first and hit[1] == second:
+            return hit[2]
+        if _common_centre(set_a, set_b, self.margin):
+            result = False
+        else:
+            try:
+                with np.errstate(all="ignore"):
+                    depth, _ = intersection_depth([set_a, set_b])
+                result = not depth > self.margin
+            except (ValueError, TypeError, ArithmeticError):
+                result = False
+        self._disjoint[key] = (first, second, result)
+        return result
+
+    def centre(self, name: str, set_: Set) -> NDArray[np.float64] | None:
+        """The deepest point of the set (``None`` when it has none that is finite)."""
+        hit = self._centres.get(name)
+        if hit is not None and hit[0] == set_:
+            return hit[1]
+        try:
+            with np.errstate(all="ignore"):
+                depth, point = intersection_depth([set_])
+            value = np.asarray(point, dtype=float) if math.isfinite(depth) else None
+        except (ValueError, TypeError, ArithmeticError):
+            value = None
+        self._centres[name] = (set_, value)
+        return value
+
+
+def _common_centre(a: Set, b: Set, margin: float) -> bool:
+    """Whether the centre of either set's sampling box lies deeper than ``margin`` in both sets."""
+    for s in (a, b):
+        try:
+            box = s.sampling_box()
+            if box is None:
+                continue
+            centre = 0.5 * (np.asarray(box[0], dtype=float) + np.asarray(box[1], dtype=float))
+            with np.errstate(all="ignore"):
+                if max(float(a.value(centre)), float(b.value(centre))) < -margin:
+                    return True
+        except (ValueError, TypeError, ArithmeticError):
+            continue
+    return False
+
+
+def sure_to_fail(phases: Sequence[Phase], sets: Mapping[str, Set], memo: SetMemo) -> bool:
+    """True when some phase asks for two sets that do not meet (its checks must fail).
+
+    Every set a phase keeps or reaches (by the labels, which are set names) must meet every
+    other one there (``docs/method.md``, "Spatio-temporal tasks", checks 2 and 3); two exact sets
+    without a common point deeper than the margin make those checks fail whatever the rest.
+    """
+    for phase in phases:
+        names = [t.label for t in phase.keep] + [t.label for t in phase.reach]
+        names = [n for n in dict.fromkeys(names) if n in sets]
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                if memo.disjoint(a, sets[a], b, sets[b]):
+                    return True
+    return False
+
+
+def tour_length(
+    formula: Formula, sets: Mapping[str, Set], initial_states: Sequence[ArrayLike] | None, memo: SetMemo
+) -> float:
+    """Length of a nearest-neighbour tour from the initial states' mean through the sets the ``F`` visit."""
+    names = [
+        c.child.name
+        for c in conjuncts(formula)
+        if isinstance(c, Eventually) and isinstance(c.child, Predicate) and c.child.name in sets
+    ]
+    points = [memo.centre(n, sets[n]) for n in dict.fromkeys(names)]
+    todo = [p for p in points if p is not None]
+    if not todo:
+        return 0.0
+    if initial_states is not None and len(initial_states):
+        here = np.mean([np.asarray(x, dtype=float).reshape(-1) for x in initial_states], axis=0)
+    else:
+        here = todo.pop(0)
+    total = 0.0
+    while todo:
+        distances = [float(np.linalg.norm(p - here)) for p in todo]
+        k = int(np.argmin(distances))
+        total += distances[k]
+        here = todo.pop(k)
+    return total
