@@ -45,9 +45,12 @@ REF = "reference"
 # docs/ pages in reading order, with their titles in the navigation. Pages that
 # are missing are skipped; pages in docs/ that are not listed follow them.
 KNOWN_PAGES = [
+    ("tutorial.md", "Tutorial"),
     ("method.md", "The method"),
     ("spec-format.md", "Spec format"),
     ("cli.md", "Command line"),
+    ("sweeps.md", "Sweeps"),
+    ("mujoco.md", "MuJoCo plant"),
     ("examples/README.md", "Examples"),
     ("performance.md", "Performance"),
     ("benchmarks/README.md", "Benchmarks"),
