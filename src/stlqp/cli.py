@@ -11,9 +11,11 @@ paper without writing Python:
 * ``stlqp check SPEC [--x0 X,Y,...]...`` translates the formula into phases
   and prints them with every assumption check and its margin
   (``docs/method.md``, "Spatio-temporal tasks"), without simulating;
-* ``stlqp sweep SPEC --samples N (--region NAME | --box LO,HI,...) [--outside NAME]...
-  [--seed S] [--workers K] [--scheduler ADDRESS] [--dt DT] [--out DIR] [--json] [--force]``
-  simulates and verifies ``N`` sampled initial states on Dask ([`stlqp.sweep`][stlqp.sweep]);
+* ``stlqp sweep SPEC [--samples N (--region NAME | --box LO,HI,...) [--outside NAME]...]
+  [--param KEY=RANGE]... [--param-random M] [--seed S] [--workers K] [--scheduler ADDRESS]
+  [--dt DT] [--chunk-size C] [--out DIR] [--resume] [--json] [--force]`` simulates and verifies
+  sampled initial states, or the spec's starts over a grid of its numbers, on Dask
+  ([`stlqp.sweep`][stlqp.sweep], ``docs/sweeps.md``);
 * ``stlqp paper [1|2|3|all] [--out DIR]`` reproduces the paper's scenarios
   ([`stlqp.paper`][stlqp.paper]).
 
