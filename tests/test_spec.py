@@ -514,7 +514,12 @@ def test_paper_scenarios_load_as_the_paper_states():
     assert all(s3.sets["Ss"].value(np.array(x)) < 0 for x in s3.x0)
 
 
-@pytest.mark.parametrize("path", EXAMPLE_FILES, ids=[p.stem for p in EXAMPLE_FILES])
+#: The team examples (one start each, minutes of runs for ten robots) are run by tests/test_team.py
+#: with their own checks (the closest pair between samples); every other example here.
+SINGLE_ROBOT_EXAMPLES = [p for p in EXAMPLE_FILES if not p.stem.startswith("team_")]
+
+
+@pytest.mark.parametrize("path", SINGLE_ROBOT_EXAMPLES, ids=[p.stem for p in SINGLE_ROBOT_EXAMPLES])
 def test_every_example_is_satisfied_at_a_coarse_period(path):
     problem = load_spec(path)
     _, schedule = build(problem)
