@@ -74,7 +74,8 @@ def test_a_stalled_branch_is_left_for_one_that_can_still_be_met():
 def test_the_command_line_says_so(tmp_path, capsys):
     spec = tmp_path / "stall.toml"
     spec.write_text(SPEC)
-    assert main(["run", str(spec), "--no-plot", "--out", str(tmp_path / "out")]) == 0
+    assert main(["run", str(spec), "--out", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "trajectories.png").stat().st_size > 0  # the switch drawn as a star
     out = capsys.readouterr().out
     assert "run 0: switched at t = 2.8 (stalled from t = 2.3)" in out
     report = json.loads((tmp_path / "out" / "report.json").read_text())

@@ -168,6 +168,7 @@ def _spatial_figure(problem: Problem, schedule: Schedule, results: Results, view
     if marks:
         times = ", ".join(format_time(t) for t in marks)
         ax.plot([], [], "D", color="0.3", ms=4.5, mec="k", mew=0.6, label=f"at t = {times}\n(phase switches)")
+    _draw_switches(ax, trajs, view)
     names = problem.state_names
     ax.set_xlim(*limits[0])
     ax.set_ylim(*limits[1])
@@ -187,9 +188,27 @@ def _spatial_figure(problem: Problem, schedule: Schedule, results: Results, view
     if separations:
         d = min(used[h].distance for h in separations)  # type: ignore[attr-defined]  # Separation sets
         note += f"\npairwise separation of {len(separations)} pair(s), d = {d:g}: see the snapshots and signals"
+    if schedule.plan is not None:  # the planner's candidate that ran (stlqp.logic.planner)
+        note += f"\nplanned as: {_wrapped(schedule.plan.kept.formula)}"
     ax.set_title(f"{problem.name}: {verdict(results)}\n{_wrapped(problem.formula_text)}{scale}{note}", fontsize=10)
     _legend_outside(ax)
     return fig
+
+
+def _draw_switches(ax, trajs, view: PlotView) -> None:
+    """A star where a run changed planned candidate (``Trajectory.switch``), on every robot's position."""
+    shown = []
+    for tr in trajs:
+        if tr.switch is None:
+            continue
+        k = min(int(np.searchsorted(tr.t, tr.switch.time - 1e-12)), len(tr.t) - 1)
+        for position in view.positions:
+            ax.plot(*[[tr.x[k, c]] for c in position], "*", color="gold", ms=14, mec="k", mew=0.8, zorder=6)
+        shown.append(format_time(tr.switch.time))
+    if shown:
+        ax.plot(
+            [], [], "*", color="gold", ms=12, mec="k", mew=0.8, label=f"changed candidate at t = {', '.join(shown)}"
+        )
 
 
 def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: Sequence[float]) -> None:
