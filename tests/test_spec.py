@@ -28,6 +28,7 @@ from stlqp.io.spec import (
 )
 from stlqp.logic.schedule import build_schedule
 from stlqp.logic.stl import parse
+from stlqp.logic.stl_formula import Always, Predicate, conjuncts
 from stlqp.logic.verify import verify_run
 from stlqp.models.dynamics import paper_scenario1, single_integrator
 from stlqp.pipeline import build, run
@@ -526,7 +527,11 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
     assert schedule.passed, schedule.failed_checks
     results = run(problem, dt=1e-2, schedule=schedule)
     assert len(results) == len(problem.x0) >= 3
-    windows = [(float(a), float(b), name) for a, b, name in ALWAYS.findall(problem.formula_text)]
+    windows = [  # the top-level G[a,b] NAME conjuncts (not a G inside an F, an until or a patrol)
+        (c.interval.start, c.interval.end, c.child.name)
+        for c in conjuncts(problem.formula)
+        if isinstance(c, Always) and isinstance(c.child, Predicate)
+    ]
     for traj, rep in results:
         assert rep.satisfied and rep.robustness > 0, (path.stem, rep.x0, rep.conjuncts)
         assert rep.input_violation <= 1e-9
@@ -536,10 +541,6 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
         for start, end, name in windows:  # every set to keep, on the dense trajectory (between samples)
             during = (traj.t >= start) & (traj.t <= end)
             assert problem.sets[name].value(traj.x[during]).max() <= 0.0, (path.stem, rep.x0, name)
-
-
-#: ``G[a,b] NAME`` conjuncts of a formula: (a, b, NAME) (not ``G[a,b] F[c,d] NAME``, a patrol).
-ALWAYS = re.compile(r"G\[([^,\]]+),\s*([^\])]+)[\])]\s*(\w+)\b(?!\[)")
 
 
 # --------------------------------------------------------------------------

@@ -10,8 +10,7 @@ checks ([`stlqp.logic.checks`][stlqp.logic.checks]) search the same intersection
 numerically. [`SetMemo`][stlqp.logic.candidates.SetMemo] computes each of those once per
 set (by name, checked by value), and [`sure_to_fail`][stlqp.logic.candidates.sure_to_fail]
 finds the candidates whose checks must fail (two sets that do not meet in one phase)
-without running them. [`tour_length`][stlqp.logic.candidates.tour_length] estimates how far a
-candidate's visits are, to try the short ones first.
+without running them.
 """
 
 from __future__ import annotations
@@ -20,14 +19,13 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from stlqp.data.phases import Phase
 from stlqp.logic.depth import intersection_depth
-from stlqp.logic.stl_formula import Eventually, Formula, Predicate, conjuncts
 from stlqp.sets.base import Set
 
-__all__ = ["SetMemo", "sure_to_fail", "tour_length"]
+__all__ = ["SetMemo", "sure_to_fail"]
 
 
 class SetMemo:
@@ -125,29 +123,3 @@ def sure_to_fail(phases: Sequence[Phase], sets: Mapping[str, Set], memo: SetMemo
                 if memo.disjoint(a, sets[a], b, sets[b]):
                     return True
     return False
-
-
-def tour_length(
-    formula: Formula, sets: Mapping[str, Set], initial_states: Sequence[ArrayLike] | None, memo: SetMemo
-) -> float:
-    """Length of a nearest-neighbour tour from the initial states' mean through the sets the ``F`` visit."""
-    names = [
-        c.child.name
-        for c in conjuncts(formula)
-        if isinstance(c, Eventually) and isinstance(c.child, Predicate) and c.child.name in sets
-    ]
-    points = [memo.centre(n, sets[n]) for n in dict.fromkeys(names)]
-    todo = [p for p in points if p is not None]
-    if not todo:
-        return 0.0
-    if initial_states is not None and len(initial_states):
-        here = np.mean([np.asarray(x, dtype=float).reshape(-1) for x in initial_states], axis=0)
-    else:
-        here = todo.pop(0)
-    total = 0.0
-    while todo:
-        distances = [float(np.linalg.norm(p - here)) for p in todo]
-        k = int(np.argmin(distances))
-        total += distances[k]
-        here = todo.pop(k)
-    return total

@@ -43,7 +43,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.core.jsonsafe import json_float
 from stlqp.core.text import format_time
 from stlqp.data.phases import KeepTask, Phase, ReachTask
-from stlqp.logic.candidates import SetMemo, sure_to_fail, tour_length
+from stlqp.logic.candidates import SetMemo, sure_to_fail
 from stlqp.logic.checks import Check, assumption_checks, window_text
 from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import FRAGMENT_TEXT as FRAGMENT_TEXT
@@ -417,50 +417,49 @@ def build_schedule(
         _pending(c.formula, c.steps, sets, options, margin, initial_states, prefer, k, memo)
         for k, c in enumerate(candidates[:MAX_STRUCTURAL])
     ]
-    # depth first: the candidates whose checks can pass by the score, then the ones that must
-    # have their visits ordered by the length of their tour; each one's orderings right after it
-    structural.sort(key=lambda p: (p.sure_to_fail, p.tour if p.sure_to_fail else -p.score, p.order))
+    # a candidate that must fail its checks (two sets of one phase do not meet) is not checked:
+    # its orderings of visits take its place; the rest are checked in the order of their score
+    # until one passes, and one that fails adds its orderings
     tried: list[_Pending] = []
     skipped = max(0, len(candidates) - MAX_STRUCTURAL)
     ruled_out = 0
-    done = False
-    for k, item in enumerate(structural):
-        if done or len(tried) >= MAX_EVALUATED:
-            skipped += len(structural) - k
-            break
-        queue = [] if item.sure_to_fail else [item]
-        ruled_out += item.sure_to_fail
-        if item.sure_to_fail or not _checked(item, margin, initial_states, tried).schedule.passed:
-            for ordered in order_visits(
-                item.fragment, item.sets, initial_states=initial_states, margin=margin, memo=memo
-            ):
-                queue.append(
-                    _pending(
-                        ordered.formula,
-                        item.steps + ordered.steps,
-                        item.sets,
-                        options,
-                        margin,
-                        initial_states,
-                        prefer,
-                        len(structural) + len(tried),
-                        memo,
-                    )
-                )
-            queue = [q for q in queue if q is not item]
-        else:
-            done = True
-            continue
-        for q in queue:
-            if len(tried) >= MAX_EVALUATED:
-                skipped += 1
-                continue
+    queue: list[_Pending] = []
+
+    def expand(item: _Pending) -> None:
+        nonlocal ruled_out
+        for ordered in order_visits(item.fragment, item.sets, initial_states=initial_states, margin=margin, memo=memo):
+            q = _pending(
+                ordered.formula,
+                item.steps + ordered.steps,
+                item.sets,
+                options,
+                margin,
+                initial_states,
+                prefer,
+                len(structural) + len(queue) + len(tried),
+                memo,
+            )
             if q.sure_to_fail:
                 ruled_out += 1
-                continue
-            if _checked(q, margin, initial_states, tried).schedule.passed:
-                done = True
-                break
+            else:
+                queue.append(q)
+
+    for item in structural:
+        if item.sure_to_fail:
+            ruled_out += 1
+            expand(item)
+        else:
+            queue.append(item)
+    while queue:
+        if len(tried) >= MAX_EVALUATED:
+            skipped += len(queue)
+            break
+        queue.sort(key=lambda p: (-p.score, p.order))
+        item = queue.pop(0)
+        if _checked(item, margin, initial_states, tried).schedule.passed:
+            skipped += len(queue)
+            break
+        expand(item)
     if not tried:  # every candidate must fail: check the first one, to say why
         _checked(structural[0], margin, initial_states, tried)
         ruled_out -= 1
@@ -505,7 +504,6 @@ class _Pending:
     score: float
     order: int
     sure_to_fail: bool
-    tour: float
 
 
 def _pending(
@@ -522,8 +520,7 @@ def _pending(
     schedule, fragment, fragment_sets, targets = _build_candidate(formula, sets, options, margin, memo)
     score = 0.0 if prefer is None else float(prefer(schedule))
     fails = sure_to_fail(schedule.phases, fragment_sets, memo)
-    tour = tour_length(fragment, fragment_sets, initial_states, memo) if fails else 0.0
-    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order, fails, tour)
+    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order, fails)
 
 
 def _checked(

@@ -152,7 +152,7 @@ def _best_ratio(order, holds, legs, t0: float) -> float:
         if hi > 1e12:
             return math.inf
     lo = 0.0
-    for _ in range(60):
+    for _ in range(40):  # the ratio to 1e-12 of its bracket
         mid = 0.5 * (lo + hi)
         if _place(order, holds, legs, t0, mid) is not None:
             lo = mid
