@@ -438,7 +438,9 @@ def test_the_high_order_cbf_keeps_a_double_integrator_out_of_a_disc(angle, dista
 
 def test_the_sampling_overshoot_of_the_high_order_cbf_shrinks_with_the_period():
     # pressed against the disc by a goal behind it, from rest 0.125 outside (a case hypothesis found):
-    # without a margin the held input leaks ~3e-4 into the disc at dt = 0.01, none at dt = 0.001
+    # without a margin the held input leaks into the disc, ~5e-3 at dt = 0.05 and ~2e-3 at dt = 0.02,
+    # none at dt = 0.001 (the simulator is exact for this linear model: an independent solve_ivp
+    # replay of the held inputs agrees to 1e-16)
     system = double_integrator_linear()
     p = ROCK_CENTER + (ROCK_RADIUS + 0.125) * np.array([math.cos(2.5), math.sin(2.5)])
     x0 = np.concatenate([p, [0.0, 0.0]])
@@ -446,12 +448,12 @@ def test_the_sampling_overshoot_of_the_high_order_cbf_shrinks_with_the_period():
         0.0, 8.0, (KeepTask(rock(), "free"),), (ReachTask(on_position(Ball(2 * ROCK_CENTER - p, 0.5), 4), 6.0, "goal"),)
     )
     worst = {}
-    for dt in (0.01, 0.001):
+    for dt in (0.05, 0.02, 0.001):
         options = ControllerOptions(hocbf_gain=1.0, cbf_gain=2.0)
         controller = Controller(system, [phase], InputPolytope.box([-A_MAX, -A_MAX], [A_MAX, A_MAX]), options)
         worst[dt] = float(rock().value(simulate(controller, system, x0, 6.0, dt).x).max())
-    assert 0 < worst[0.01] < 1e-3
-    assert worst[0.001] < 0
+    assert worst[0.05] > worst[0.02] > 0.0 > worst[0.001]
+    assert worst[0.05] < 1e-2
 
 
 @pytest.mark.parametrize(

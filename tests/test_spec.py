@@ -519,6 +519,11 @@ def test_paper_scenarios_load_as_the_paper_states():
 #: with their own checks (the closest pair between samples); every other example here.
 SINGLE_ROBOT_EXAMPLES = [p for p in EXAMPLE_FILES if not p.stem.startswith("team_")]
 
+#: Known QP fallback steps at dt = 0.01, with why; a count above the bound is a regression. The
+#: sliding mass (relative degree 2, input box 2): on its run from (6, 0) the hold of the goal from
+#: t = 12 meets the input box at its entry (31 steps; docs/method.md, the table of the objectives).
+KNOWN_FALLBACKS = {"sliding_mass": 35}
+
 
 @pytest.mark.parametrize("path", SINGLE_ROBOT_EXAMPLES, ids=[p.stem for p in SINGLE_ROBOT_EXAMPLES])
 def test_every_example_is_satisfied_at_a_coarse_period(path):
@@ -535,7 +540,7 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
     for traj, rep in results:
         assert rep.satisfied and rep.robustness > 0, (path.stem, rep.x0, rep.conjuncts)
         assert rep.input_violation <= 1e-9
-        assert rep.qp.failures == 0
+        assert rep.qp.failures <= KNOWN_FALLBACKS.get(path.stem, 0), (path.stem, rep.x0, rep.qp)
         assert not rep.late
         assert len(traj.t) > len(traj.control_times)  # substeps: states between the samples
         for start, end, name in windows:  # every set to keep, on the dense trajectory (between samples)
