@@ -231,6 +231,9 @@ def test_defaults_of_a_minimal_spec(tmp_path):
     assert o.gains == DEFAULTS["controller.gains"] == "tight"
     assert o.formulation == DEFAULTS["controller.formulation"] == "sound"
     assert o.cbf_gain == DEFAULTS["controller.cbf_gain"] == 1.0
+    assert o.objective == DEFAULTS["controller.objective"] == "margin"
+    assert o.deep_gain == DEFAULTS["controller.deep_gain"] and o.deep_spread == DEFAULTS["controller.deep_spread"]
+    assert o.nominal is None and o.sample_period is None and DEFAULTS["controller.intersample"] is False
     assert o.strict is DEFAULTS["controller.strict"] is False
     assert o.slack_weight == DEFAULTS["controller.slack_weight"] == 1000.0
     assert p.margin == DEFAULTS["controller.margin"] == 0.05
