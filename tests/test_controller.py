@@ -194,6 +194,25 @@ def test_fallback_never_trades_safety_for_progress():
     assert safe.value(traj.x).max() <= 1e-9
 
 
+def test_keep_rows_beyond_the_input_limits_are_not_traded_for_progress():
+    """Stage 2 of the fallback: the keep row cannot be met in the box, a target pulls the other way.
+
+    Keep ``x <= -1`` from ``x = 0`` asks ``u_x <= -cbf_gain * h = -1`` with ``|u_x| <= 0.5``; the
+    target at ``x = 10`` asks ``u_x > 0``. The least violation of the keep row alone is at
+    ``u_x = -0.5``; with the reach row in the same stage, their violations summed are flat in
+    ``u_x`` and the input drifted toward the target (the keep violation traded for progress).
+    """
+    system = single_integrator(2)
+    box = InputPolytope.box([-0.5, -0.5], [0.5, 0.5])
+    keep = KeepTask(Halfspace([1.0, 0.0], -1.0), "left")
+    phases = [Phase(0.0, 5.0, (keep,), (ReachTask(Ball([10.0, 0.0], 0.5), 5.0, "T"),))]
+    for strict in (False, True):
+        c = Controller(system, phases, box, ControllerOptions(strict=strict))
+        u, info = c.step(0.0, np.zeros(2))
+        assert info.status == "fallback" and "left" in info.conflicting
+        np.testing.assert_allclose(u, [-0.5, 0.0], atol=1e-6)
+
+
 def test_nan_inputs_raise():
     system = single_integrator(2)
     c = Controller(system, reach_and_stay(Ball([3.0, 0.0], 1.0), 2.0))

@@ -8,9 +8,9 @@ much slack the PT-CLF rows needed and which settling-time bound that slack
 still allows (Garg, Arabi, Panagou 2022, Lemma 1), the solver status and time.
 
 When a solve fails the controller returns the input of a least-violation QP
-(keep rows hard and reach rows relaxed first; every row relaxed only if the
-keep rows conflict with the input limits) and names the rows that
-conflicted. It never returns NaN; a non-finite state, time, set value or Lie
+(keep rows hard and reach rows relaxed first; only if the keep rows conflict
+with the input limits, the keep rows relaxed and the reach rows left out) and
+names the rows that conflicted. It never returns NaN; a non-finite state, time, set value or Lie
 derivative raises ``FloatingPointError``. See ``docs/method.md`` (When the
 QP fails).
 
@@ -569,12 +569,15 @@ class Controller:
         A[:n_task, :m] = A_main[:n_task, :m]
         bupper[fb.n_var : fb.n_var + n_task] = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
         # stage 1: keep rows hard, reach rows relaxed; stage 2 (only if the keep rows
-        # conflict with the input limits): every row relaxed
+        # conflict with the input limits): the keep rows relaxed and the reach rows left
+        # out, so that no violation of a keep row is traded for progress of a reach row
         spent = 0.0
-        for relaxed in (range(p, n_task), range(n_task)):
+        reach_upper = bupper[fb.n_var + p : fb.n_var + n_task].copy()
+        for stage, relaxed in enumerate((range(p, n_task), range(p))):
             A[:n_task, m : m + n_task] = 0.0
             for i in relaxed:
                 A[i, m + i] = -1.0
+            bupper[fb.n_var + p : fb.n_var + n_task] = reach_upper if stage == 0 else INF
             sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense, fb.settings)
             spent += sol.solve_time
             if sol.ok:
