@@ -24,7 +24,7 @@ from stlqp.logic.schedule import build_schedule
 from stlqp.logic.stl_formula import Always, And, Eventually, Interval, Not, Or, Predicate, Until
 from stlqp.logic.stl_parse import parse
 from stlqp.logic.stl_semantics import robustness
-from stlqp.logic.visits import order_visits
+from stlqp.logic.visits import order_visits, resolve_untils
 from stlqp.pipeline import run
 from stlqp.sets.smooth import Ball
 
@@ -37,7 +37,7 @@ SETS = {"A": Ball([0.0, 0.0], 1.0), "B": Ball([5.0, 0.0], 1.0), "C": Ball([0.5, 
         ("G[0,5] A & F[0,3] B", "G[0,5] A & F[0,3] B", 1),  # in the fragment: itself
         ("F[0,5] (A | B)", "F[0,5] A", 2),
         ("F[0,5] A | G[0,2] B", "F[0,5] A", 2),
-        ("A U[1,5] B", "G[0,5] A & G[5,5] B", 3),
+        ("A U[1,5] B", "A U[1,5] B", 4),  # its instant left to the ordering of visits, then b, 3, 1
         ("G[0,10] F[0,4] A", "F[4,4] A & F[8,8] A & F[12,12] A", 1),
         ("G[2,9] F[1,3] A", "F[5,5] A & F[7,7] A & F[9,9] A & F[11,11] A", 1),
         ("G[0,4] F[2,2] A", "G[2,6] A", 1),
@@ -57,7 +57,7 @@ def test_the_rules(text, first, count):
     assert len(candidates) == count
     for cand in candidates:  # every candidate is in the fragment after the exact rewrites
         fragment, sets = rewrite(cand.formula, SETS)
-        fragment_tasks(fragment, sets)
+        fragment_tasks(resolve_untils(fragment), sets)
     if count == 1 and first in (text, "F[0,1] A"):  # in the fragment, or exact rewrites only
         assert candidates[0].steps == ()
     else:
@@ -130,6 +130,8 @@ def test_every_candidate_implies_the_formula(formula, seed):
         rho = robustness(formula, t, sig)
         for cand in candidates:
             assert robustness(cand.formula, t, sig) <= rho + 1e-12, (str(formula), cand.text)
+            # an until left open, released at its deadline when no visit competes with it
+            assert robustness(resolve_untils(cand.formula), t, sig) <= rho + 1e-12, (str(formula), cand.text)
 
 
 @settings(max_examples=60, deadline=None)
@@ -153,6 +155,46 @@ def test_ordered_visits_imply_the_formula(centres, windows, seed):
             x = np.cumsum(rng.normal(size=(t.size, 2)), axis=0) * 0.05 + rng.uniform(-3, 3, size=2)
             sig = {n: -np.asarray(s.value(x)) for n, s in sets.items()}
             assert robustness(ordered.formula, t, sig) <= robustness(formula, t, sig) + 1e-12
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    centres=st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6)), min_size=3, max_size=3),
+    windows=st.lists(st.tuples(st.integers(0, 4), st.integers(1, 6)), min_size=2, max_size=2),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_ordered_untils_imply_the_formula(centres, windows, seed):
+    """``A U[a,b] B`` ordered with a visit of ``C``: ``G[0,s] A & F[s',s] B`` implies the until."""
+    sets = {n: Ball(list(c), 0.8 if n != "A" else 6.0) for n, c in zip(NAMES, centres)}
+    (a1, w1), (a2, w2) = windows
+    formula = parse(f"A U[{a1},{a1 + w1}] B & F[{a2},{a2 + w2}] C")
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 12.0, 0.01)
+    for ordered in order_visits(formula, sets, initial_states=[[0.0, 0.0]]):
+        assert not any(isinstance(c, Until) for c in ordered.formula.args)  # the until got its instant
+        for _ in range(3):
+            x = np.cumsum(rng.normal(size=(t.size, 2)), axis=0) * 0.05 + rng.uniform(-3, 3, size=2)
+            sig = {n: -np.asarray(s.value(x)) for n, s in sets.items()}
+            assert robustness(ordered.formula, t, sig) <= robustness(formula, t, sig) + 1e-12
+
+
+def test_an_until_is_released_at_its_visit_instant():
+    # two doors closed until their keys, the goal behind both: the doors open at the keys' instants
+    sets = {
+        "K1": Ball([-4.0, 3.0], 0.8),
+        "K2": Ball([-4.0, -3.0], 0.8),
+        "goal": Ball([6.0, 0.0], 0.8),
+        "D1": Ball([3.0, 0.0], 1.5),
+        "D2": Ball([4.0, 0.0], 1.5),
+    }
+    formula = "!D1 U[0,15] K1 & !D2 U[0,15] K2 & F[0,15] goal"
+    s = build_schedule(formula, sets, initial_states=[[0.0, 0.0]])
+    assert s.passed and s.plan is not None
+    kept = parse(s.plan.kept.formula)
+    holds = {c.child.name: c.interval.end for c in kept.args if isinstance(c, Always)}
+    visits = {c.child.name: c.interval for c in kept.args if isinstance(c, Eventually)}
+    assert holds["not_D1"] == visits["K1"].end < 15 and holds["not_D2"] == visits["K2"].end < 15
+    assert visits["goal"].start >= max(holds.values())  # the goal after both doors opened
 
 
 def test_visits_that_can_share_a_point_are_not_ordered():
@@ -211,6 +253,9 @@ x0 = [[-4.0, 0.0], [-2.0, 0.5]]
         ("G[0,14] arena & corridor U[0,5] dock & F[5,10] G[0,2] (A | B)", 14.0, "G[0,5] corridor"),
         # A and B in any order within 8 s (disjoint: ordered), then the dock by 12
         ("G[0,12] arena & F[0,8] A & F[0,8] B & F[8,12] dock", 12.0, "F[0,"),
+        # the dock closed until A and until B are visited, then the dock (as stlpy's DoorPuzzle);
+        # with the witness instants 14, 7 and 0 alone no candidate had the dock after both
+        ("G[0,14] arena & !dock U[0,14] A & !dock U[0,14] B & F[0,14] dock", 14.0, "G[0,"),
     ],
 )
 def test_planned_missions_are_satisfied_as_written(formula, t_final, chosen):

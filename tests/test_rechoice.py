@@ -105,6 +105,21 @@ def test_residual_keeps_what_is_left():
     assert str(residual(parse("G[0,0.5] A & F[1,4] B"), SETS, t, x, 2.0)) == "F[2,4] B"
 
 
+def test_residual_of_an_until():
+    t = np.linspace(0.0, 2.0, 21)
+    x = np.column_stack([np.linspace(0.0, 3.0, 21), np.zeros(21)])  # starts in A, leaves it at x = 1
+    near = dict(SETS, wide=Ball([0.0, 0.0], 10.0))
+    # wide held all along and A met at t = 0: the until is met, dropped
+    assert str(residual(parse("wide U[0,5] A & F[0,5] B"), near, t, x, 2.0)) == "F[2,5] B"
+    # A held until it broke at x = 1, B not reached meanwhile: violated
+    assert residual(parse("A U[0,5] B"), near, t, x, 2.0) is None
+    # wide held so far, B not reached yet: from now on, wide still held up to the visit
+    assert str(residual(parse("wide U[1,5] B"), near, t, x, 0.5)) == "wide U[1,5] B"
+    assert str(residual(parse("wide U[0,5] B"), near, t[:5], x[:5], 0.4)) == "wide U[0.4,5] B"
+    # the window over: violated
+    assert residual(parse("wide U[0,1] B"), near, t, x, 2.0) is None
+
+
 def test_a_deadline_that_can_no_longer_be_met_triggers_the_switch_before_the_stall():
     # A by 3 (first branch, chosen without a preference) cannot be met once the wall has held the
     # state too long: the input-aware reach-time bound exceeds the time left before the stall is known

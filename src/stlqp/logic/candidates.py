@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from stlqp.data.phases import Phase
 from stlqp.logic.depth import intersection_depth
-from stlqp.sets.base import Set
+from stlqp.sets.base import Complement, Set
 
 __all__ = ["SetMemo", "sure_to_fail"]
 
@@ -65,7 +65,10 @@ class SetMemo:
         hit = self._disjoint.get(key)
         if hit is not None and hit[0] == first and hit[1] == second:
             return hit[2]
-        if _common_centre(set_a, set_b, self.margin):
+        quick = _quick_disjoint(set_a, set_b, self.margin)
+        if quick is not None:
+            result = quick
+        elif _common_centre(set_a, set_b, self.margin):
             result = False
         else:
             try:
@@ -90,6 +93,36 @@ class SetMemo:
             value = None
         self._centres[name] = (set_, value)
         return value
+
+
+def _outside_of_bounded(s: Set) -> bool:
+    """``s`` is the outside of a bounded set (an obstacle's outside): it holds every far point."""
+    return isinstance(s, Complement) and s.inner.bounding_box() is not None
+
+
+def _quick_disjoint(a: Set, b: Set, margin: float) -> bool | None:
+    """Disjointness decided without a search, or ``None``.
+
+    * The outsides of two bounded sets meet, arbitrarily deep: the points far from both.
+    * Two bounded sets whose bounding boxes do not overlap are disjoint; for distance-like sets a
+      common point deeper than ``margin`` has the ball of radius ``margin`` around it in both
+      (``|h|`` is at most the distance to the boundary), so bounding boxes that overlap by less
+      than ``2 margin`` along some axis also mean no such point.
+    """
+    if _outside_of_bounded(a) and _outside_of_bounded(b):
+        return False
+    try:
+        box_a, box_b = a.bounding_box(), b.bounding_box()
+    except (ValueError, TypeError, ArithmeticError):
+        return None
+    if box_a is None or box_b is None:
+        return None
+    lower = np.maximum(np.asarray(box_a[0], dtype=float), np.asarray(box_b[0], dtype=float))
+    upper = np.minimum(np.asarray(box_a[1], dtype=float), np.asarray(box_b[1], dtype=float))
+    width = float(np.min(upper - lower))
+    if width < 0.0 or (a.distance_like and b.distance_like and width < 2.0 * margin):
+        return True
+    return None
 
 
 def _common_centre(a: Set, b: Set, margin: float) -> bool:

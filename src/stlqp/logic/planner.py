@@ -37,9 +37,15 @@ combinations of set names; times are absolute, shifted by the enclosing operator
 * ``F[a,b] phi`` with ``phi`` temporal (``F[a,b] G[c,d] A``, reach then stay, and any
   other): ``phi`` at one instant ``s`` of ``[a, b]``, for ``s`` in ``b``, the middle and
   ``a``: a witness of the ``F``;
-* ``A U[a,b] B``: for ``s`` in ``b``, the middle and ``a``: ``G[0,s] A & G[s,s] B`` (keep
-  ``A`` while reaching ``B`` by ``s``; then ``A`` is released); the witness ``s`` of the
-  until, with ``A`` held on ``[0, s]`` including ``s`` as the semantics asks.
+* ``A U[a,b] B`` at ``t = 0`` with ``A`` and ``B`` conjunctions of (negated) set names: first
+  the until itself, whose instant ``s`` is chosen later with the other visits
+  ([`stlqp.logic.visits`][stlqp.logic.visits]: ``G[0,s] A & F[s', s] B`` with
+  ``a <= s' <= s <= b``; ``B`` met at some ``tau`` in ``[s', s]`` with ``A`` held on
+  ``[0, s]``, which contains ``[0, tau]``), ``G[0,b] A & F[a,b] B`` when no other visit
+  competes; then, and for an until at ``t > 0``, for ``s`` in ``b``, the middle and ``a``:
+  ``G[t,s] A & G[s,s] B`` (keep ``A`` while reaching ``B`` by ``s``; then ``A`` is
+  released); the witness ``s`` of the until, with ``A`` held on ``[t, s]`` including ``s``
+  as the semantics asks.
 
 Two visits that the fragment would ask for at the same time in disjoint sets (``F[0,5] A
 & F[0,5] B``) are ordered by [`stlqp.logic.visits`][stlqp.logic.visits].
@@ -75,6 +81,7 @@ from stlqp.logic.stl_formula import (
     conjuncts,
 )
 from stlqp.logic.stl_parse import as_formula
+from stlqp.logic.visits import resolve_untils
 from stlqp.sets.base import Set
 
 __all__ = [
@@ -106,7 +113,8 @@ class Candidate:
     formula : Formula
         A conjunction of ``G[a,b] C`` and ``F[a,b] C`` with ``C`` a conjunction of set names and
         negated set names (or ``true``), which [`stlqp.logic.rewrite.rewrite`][stlqp.logic.rewrite.rewrite]
-        turns into the fragment.
+        turns into the fragment, and of untils ``C1 U[a,b] C2`` whose instant the schedule
+        chooses ([`stlqp.logic.visits.resolve_untils`][stlqp.logic.visits.resolve_untils]).
     steps : tuple of str
         The rules applied, one readable line each (empty when the formula was in the fragment).
     """
@@ -471,6 +479,18 @@ def _until(f: Until, t: float, top: str) -> Iterator[_Alt]:
             str(f),
             problem=f"'{f}' has no deadline for its right side; give it one, for example {f.left} U[0,10] {f.right}",
         )
+    if t == 0.0 and is_state_formula(f.right):
+        # the instant left open: chosen with the other visits (stlqp.logic.visits), else b
+        lefts = _dnf(f.left)
+        if len(lefts) == 1:
+            for clause in _dnf(f.right):
+                if clause:
+                    atom = Until(_window(a, b), _clause(lefts[0]), _clause(clause))
+                    step = (
+                        f"'{f}': keep '{atom.left}' until reaching '{atom.right}' in [{format_time(a)},"
+                        f"{format_time(b)}], the instant chosen with the other visits"
+                    )
+                    yield _Alt((atom,), (step,))
     for s in _instants(a, b):
         keeps = _limit(_always(Always(_window(t, s), f.left), 0.0, top))
         reaches = _limit(_alternatives(f.right, s, top))
@@ -592,7 +612,7 @@ def planned_sets(formula: Formula | str, sets: Mapping[str, Set]) -> tuple[dict[
     used: list[str] = []
     for cand in plan(formula, sets):
         fragment, out = rewrite(cand.formula, out)
-        for task in fragment_tasks(fragment, out):
+        for task in fragment_tasks(resolve_untils(fragment), out):
             if task.set_name not in used:
                 used.append(task.set_name)
     return out, tuple(used)

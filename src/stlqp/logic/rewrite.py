@@ -9,7 +9,9 @@ The controller takes a conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME``
   set, the intersection ``P1_and_P2``: at some time in ``[a, b]`` all hold iff the state is in
   the intersection then;
 * ``!P`` under ``G`` or ``F`` into the new set ``not_P``, the closure of the complement of ``P``;
-* ``true`` (alone, or as a part of a conjunction) into nothing.
+* ``true`` (alone, or as a part of a conjunction) into nothing;
+* ``C1 U[a,b] C2`` with ``C1``, ``C2`` conjunctions of (negated) predicates into an until of one
+  set each, as for ``F`` (``true U[a,b] C2`` is ``F[a,b] C2``; ``C1 U[a,b] true`` is ``G[0,a] C1``).
 
 Every rule keeps the robustness exactly (min over time of mins is the min of mins;
 ``min(rho_A, rho_B) = -max(h_A, h_B)``, the intersection's ``h``; ``rho(!P) = h_P``, the
@@ -22,7 +24,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Literal, Not, Predicate, conjuncts
+from stlqp.logic.stl_formula import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Interval,
+    Literal,
+    Not,
+    Predicate,
+    Until,
+    conjuncts,
+)
 from stlqp.sets.base import Complement, Set
 from stlqp.sets.nonsmooth import Intersection
 
@@ -66,17 +79,38 @@ def _conjunct(part: Formula, sets: dict[str, Set]) -> list[Formula]:
         children = [c for c in conjuncts(part.child) if not (isinstance(c, Literal) and c.value)]
         if not children:
             return []
-        names = [_named(c, sets) for c in children]
-        if not all(isinstance(n, Predicate) for n in names):
-            return [part]  # not predicates: the fragment says why
-        if len(names) == 1:
-            return [part if names[0] is part.child else Eventually(part.interval, names[0])]
-        preds = [n for n in names if isinstance(n, Predicate)]
-        if any(p.name not in sets for p in preds):
-            return [part]  # an unknown name: the fragment says which
-        name = _fresh("_and_".join(p.name for p in preds), Intersection(tuple(sets[p.name] for p in preds)), sets)
-        return [Eventually(part.interval, Predicate(name))]
+        one = _one_set(children, sets)
+        if one is None:
+            return [part]  # not predicates, or an unknown name: the fragment says why
+        return [part if one is part.child else Eventually(part.interval, one)]
+    if isinstance(part, Until):
+        # C1 U[a,b] C2 over conjunctions of (negated) names: each side one set, as for F
+        left = [c for c in conjuncts(part.left) if not (isinstance(c, Literal) and c.value)]
+        right = [c for c in conjuncts(part.right) if not (isinstance(c, Literal) and c.value)]
+        named_left: Formula | None = _one_set(left, sets) if left else Literal(True)
+        named_right: Formula | None = _one_set(right, sets) if right else Literal(True)
+        if named_left is None or named_right is None:
+            return [part]
+        if isinstance(named_left, Literal):
+            return [Eventually(part.interval, named_right)] if isinstance(named_right, Predicate) else []
+        if isinstance(named_right, Literal):  # true on the right: met at s = a, C1 held on [0, a]
+            return [Always(Interval(0.0, part.interval.start), named_left)]
+        if named_left is part.left and named_right is part.right:
+            return [part]
+        return [Until(part.interval, named_left, named_right)]
     return [part]
+
+
+def _one_set(children: list[Formula], sets: dict[str, Set]) -> Predicate | None:
+    """One predicate for a conjunction of (negated) predicates: itself, or the intersection's new set."""
+    names = [_named(c, sets) for c in children]
+    preds = [n for n in names if isinstance(n, Predicate)]
+    if len(preds) != len(names) or any(p.name not in sets for p in preds):
+        return None
+    if len(preds) == 1:
+        return preds[0]
+    name = _fresh("_and_".join(p.name for p in preds), Intersection(tuple(sets[p.name] for p in preds)), sets)
+    return Predicate(name)
 
 
 def _named(f: Formula, sets: dict[str, Set]) -> Formula:

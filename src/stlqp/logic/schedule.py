@@ -53,7 +53,7 @@ from stlqp.logic.planner import PlannedCandidate, PlanReport, plan
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.stl_formula import Formula
 from stlqp.logic.stl_parse import as_formula
-from stlqp.logic.visits import order_visits
+from stlqp.logic.visits import order_visits, resolve_untils
 from stlqp.sets.base import Set, Tightened
 
 __all__ = [
@@ -479,7 +479,9 @@ def build_schedule(
             str(original),
             best,
             tuple(
-                PlannedCandidate(str(p.formula), p.steps, len(p.schedule.failed_checks), p.score if prefer else None)
+                PlannedCandidate(
+                    str(resolve_untils(p.formula)), p.steps, len(p.schedule.failed_checks), p.score if prefer else None
+                )
                 for p in tried
             ),
             skipped,
@@ -565,7 +567,8 @@ def _build_candidate(
     """The phases of one fragment formula (no checks yet), the rewritten formula and sets, the targets."""
     # exact rewrites first (G over &, F over a conjunction of sets, !P, true: stlqp.logic.rewrite)
     formula, sets = rewrite(formula, sets)
-    tasks = fragment_tasks(formula, sets)
+    # the untils whose instant no ordering of visits chose: released at their deadlines
+    tasks = fragment_tasks(resolve_untils(formula), sets)
     used = []
     for t in tasks:
         if t.set_name not in used:

@@ -11,6 +11,12 @@ gives each such visit its own instant: ``F[a_i,b_i] P_i`` becomes ``F[s_{i-1}, s
 with ``a_i <= s_i <= b_i`` and the instants in the chosen order, outside the holds of
 disjoint sets. ``F[s_{i-1}, s_i] P_i`` implies ``F[a_i, b_i] P_i`` because
 ``[s_{i-1}, s_i]`` lies in ``[a_i, b_i]``, so every ordered formula implies the original.
+An until ``H U[a_i,b_i] P_i`` that the planner left open is a visit of ``P_i`` too, whose
+held set ``H`` is released at its instant: it becomes ``G[0, s_i] H & F[s_{i-1}, s_i] P_i``
+(``P_i`` met at some ``tau`` in ``[s_{i-1}, s_i]``, ``H`` held on ``[0, s_i]``, which contains
+``[0, tau]``: the until holds with the witness ``tau``); it competes with the visits of sets
+that miss ``P_i`` or ``H``. [`resolve_untils`][stlqp.logic.visits.resolve_untils] gives the
+untils that no visit competes with the instant ``b_i``.
 
 The instants split the time by estimated leg lengths: with ``l_i`` the distance from the
 previous event (an initial state, a visited set, a held set) to ``P_i`` (``h_{P_i}``
@@ -28,16 +34,28 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.text import format_time
 from stlqp.logic.candidates import SetMemo
-from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
+from stlqp.logic.stl_formula import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Interval,
+    Literal,
+    Not,
+    Predicate,
+    Until,
+    conjuncts,
+)
 from stlqp.sets.base import Set
 
-__all__ = ["MAX_PERMUTED", "OrderedVisits", "order_visits"]
+__all__ = ["MAX_PERMUTED", "OrderedVisits", "order_visits", "resolve_untils"]
 
 #: Most visits of one group tried in every order (``5! = 120`` orders).
 MAX_PERMUTED = 5
@@ -70,6 +88,7 @@ class _Event:
     start: float
     end: float
     movable: bool  # a visit with a window (F[a,b], a < b), or a fixed hold (G, or F at an instant)
+    held: str | None = None  # an until's left side, held from t = 0 up to the visit's instant
 
 
 class _Legs:
@@ -215,6 +234,9 @@ def order_visits(
         if isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate) and math.isfinite(c.interval.end):
             movable = isinstance(c, Eventually) and c.interval.end > c.interval.start
             events.append(_Event(i, c.child.name, c.interval.start, c.interval.end, movable))
+        elif isinstance(c, Until) and _is_until(c) and math.isfinite(c.interval.end):
+            a, b = c.interval.start, c.interval.end
+            events.append(_Event(i, cast(Predicate, c.right).name, a, b, b > a, cast(Predicate, c.left).name))
     visits = [e for e in events if e.movable]
     memo = memo if memo is not None else SetMemo(margin)
     conflicts = _conflicts(events, sets, memo)
@@ -245,10 +267,53 @@ def order_visits(
             ratio = min(ratio, r)
             steps.append(text)
             for index, (lo, hi) in windows.items():
-                new_parts[index] = Eventually(Interval(lo, hi), parts[index].child)  # type: ignore[attr-defined]
-        formula_out = new_parts[0] if len(new_parts) == 1 else And(*new_parts)
+                part = parts[index]
+                if isinstance(part, Until):  # held up to the visit's instant (module docstring)
+                    new_parts[index] = And(
+                        Always(Interval(0.0, hi), part.left), Eventually(Interval(lo, hi), part.right)
+                    )
+                else:
+                    new_parts[index] = Eventually(Interval(lo, hi), part.child)  # type: ignore[attr-defined]
+        flat = [c for p in new_parts for c in conjuncts(p)]
+        formula_out = flat[0] if len(flat) == 1 else And(*flat)
         out.append(OrderedVisits(formula_out, tuple(steps), ratio))
     return tuple(out)
+
+
+def _is_until(c: Formula) -> bool:
+    """An until between two set names (left by the planner for its instant to be chosen here)."""
+    return isinstance(c, Until) and isinstance(c.left, Predicate) and isinstance(c.right, Predicate)
+
+
+def _static(f: Formula) -> bool:
+    """No temporal operator in ``f`` (set names, negations, conjunctions, constants)."""
+    if isinstance(f, (Predicate, Literal)):
+        return True
+    if isinstance(f, Not):
+        return _static(f.child)
+    return isinstance(f, And) and all(_static(a) for a in f.args)
+
+
+def resolve_untils(formula: Formula) -> Formula:
+    """Each top-level until ``P U[a,b] Q`` of state formulas in ``formula`` as ``G[0,b] P & F[a,b] Q``.
+
+    The instant of an until that no other visit competes with: ``Q`` reached by ``b`` (at some
+    ``tau`` in ``[a, b]``) with ``P`` held on ``[0, b]``, which contains ``[0, tau]``, so the
+    until holds with the witness ``tau``. Other conjuncts are kept as they are; a formula without
+    such untils is returned as it is.
+    """
+    parts = conjuncts(formula)
+    untils = [isinstance(c, Until) and _static(c.left) and _static(c.right) for c in parts]
+    if not any(untils):
+        return formula
+    out: list[Formula] = []
+    for c, is_until in zip(parts, untils):
+        if is_until:
+            u = cast(Until, c)
+            out += [Always(Interval(0.0, u.interval.end), u.left), Eventually(u.interval, u.right)]
+        else:
+            out.append(c)
+    return out[0] if len(out) == 1 else And(*out)
 
 
 def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], memo: SetMemo) -> dict[int, set[int]]:
@@ -256,10 +321,16 @@ def _conflicts(events: Sequence[_Event], sets: Mapping[str, Set], memo: SetMemo)
     conflicts: dict[int, set[int]] = {k: set() for k in range(len(events))}
     for i, j in itertools.combinations(range(len(events)), 2):
         a, b = events[i], events[j]
-        if (a.movable or b.movable) and _overlap(a, b) and memo.disjoint(a.name, sets[a.name], b.name, sets[b.name]):
+        if (a.movable or b.movable) and _overlap(a, b) and _apart(a, b, sets, memo):
             conflicts[i].add(j)
             conflicts[j].add(i)
     return conflicts
+
+
+def _apart(a: _Event, b: _Event, sets: Mapping[str, Set], memo: SetMemo) -> bool:
+    """The sets of ``a`` and ``b`` do not meet, or one's set misses the other's held set (an until's left)."""
+    pairs = [(a.name, b.name)] + [(a.held, b.name)] * (a.held is not None) + [(a.name, b.held)] * (b.held is not None)
+    return any(memo.disjoint(p, sets[p], q, sets[q]) for p, q in pairs if p is not None and q is not None)
 
 
 def _components(conflicts: dict[int, set[int]]) -> list[set[int]]:

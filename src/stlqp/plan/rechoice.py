@@ -46,7 +46,7 @@ from stlqp.logic.diagnosis import STALL_TIME, diagnose
 from stlqp.logic.planner import plan
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.schedule import MAX_STRUCTURAL, Schedule, build_schedule, schedule_phases
-from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, conjuncts
+from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, Until, conjuncts
 from stlqp.logic.verify import RunReport
 from stlqp.logic.visits import order_visits
 from stlqp.models.dynamics import ControlAffine
@@ -140,6 +140,13 @@ def residual(
     """
     out: list[Formula] = []
     for c in conjuncts(formula):
+        if isinstance(c, Until) and isinstance(c.left, Predicate) and isinstance(c.right, Predicate):
+            rest = _until_residual(c, sets, t, x, now)
+            if rest is False:
+                return None
+            if rest is not True:
+                out.append(rest)
+            continue
         if not (isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate)):
             return None
         h_set = sets[c.child.name]
@@ -161,6 +168,28 @@ def residual(
     if not out:
         return None
     return out[0] if len(out) == 1 else And(*out)
+
+
+def _until_residual(
+    c: Until, sets: Mapping[str, Set], t: NDArray[np.float64], x: NDArray[np.float64], now: float
+) -> Formula | bool:
+    """What is left of ``P U[a,b] Q`` (at time 0) at ``now``: ``True`` met, ``False`` violated, or an until.
+
+    Met when ``Q`` held at some sampled ``tau`` in ``[a, min(b, now)]`` with ``P`` on every sample
+    of ``[0, tau]``; violated when ``P`` broke before any such ``tau`` or the window is over;
+    else ``P U[max(a, now), b] Q``, whose ``P`` on ``[0, now]`` the run so far has met.
+    """
+    a, b = c.interval.start, c.interval.end
+    seen = t <= now + 1e-12
+    p_values = np.asarray(sets[c.left.name].value(x[seen]), dtype=float).reshape(-1)  # type: ignore[attr-defined]
+    q_values = np.asarray(sets[c.right.name].value(x[seen]), dtype=float).reshape(-1)  # type: ignore[attr-defined]
+    held = np.logical_and.accumulate(p_values < 0.0)  # P on every sample up to each one
+    in_window = (t[seen] >= a - 1e-12) & (t[seen] <= b + 1e-12)
+    if np.any(held & in_window & (q_values < 0.0)):
+        return True
+    if (held.size and not held[-1]) or b < now:
+        return False
+    return Until(Interval(max(a, now), b), c.left, c.right)
 
 
 def _joined_phases(old: Sequence[Phase], new: Sequence[Phase], now: float) -> tuple[Phase, ...]:
