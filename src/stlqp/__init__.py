@@ -24,6 +24,7 @@ _PUBLIC: dict[str, str] = {
     "Polytope": "stlqp.sets.nonsmooth",
     "NormBall": "stlqp.sets.nonsmooth",
     "Intersection": "stlqp.sets.nonsmooth",
+    "Union": "stlqp.sets.union",
     "smooth_inner": "stlqp.sets.smoothing",
     # models and inputs
     "ControlAffine": "stlqp.models.dynamics",
@@ -74,6 +75,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
     from stlqp.sets.smooth import Ball, Ellipse, Halfspace
     from stlqp.sets.smoothing import smooth_inner
+    from stlqp.sets.union import Union
     from stlqp.sim.batch import simulate_batch
     from stlqp.sim.simulate import simulate
 

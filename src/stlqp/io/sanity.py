@@ -26,6 +26,7 @@ from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall
 from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sets.union import Union
 
 __all__ = ["sanity_warnings", "undefined_at_starts", "set_size"]
 
@@ -57,6 +58,9 @@ def set_size(region: Set) -> float | None:
     if isinstance(region, Intersection):
         sizes = [s for s in (set_size(p) for p in region.parts) if s is not None]
         return min(sizes) if sizes else None
+    if isinstance(region, Union):  # at least as large as its largest part
+        sizes = [s for s in (set_size(p) for p in region.parts) if s is not None]
+        return max(sizes) if sizes else None
     return None
 
 

@@ -73,4 +73,5 @@ SET_KINDS: tuple[str, ...] = (
     "expr",
     "outside",
     "all_of",
+    "any_of",
 )

@@ -5,7 +5,7 @@ Problem solved
 Each ``[sets.NAME]`` table gives exactly one kind (`SET_KINDS`, the
 spec format, docs/spec-format.md): a primitive (``ball``, ``ellipse``,
 ``norm_ball``, ``box``, ``halfspace``, ``polytope``, ``expr``) or a
-reference to other sets (``outside = "NAME"``, ``all_of = [...]``).
+reference to other sets (``outside = "NAME"``, ``all_of = [...]``, ``any_of = [...]``).
 [`read_sets`][stlqp.io.spec_sets.read_sets] checks the names and fields, builds the primitives, then
 resolves the references in any order, refusing unknown names, cycles and
 chains deeper than `MAX_REFERENCE_DEPTH`. Errors are
@@ -31,6 +31,7 @@ from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.expression import ExpressionSet
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall, Polytope
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.union import Union
 
 __all__ = ["MAX_REFERENCE_DEPTH", "has_nonsmooth_expression", "read_sets"]
 
@@ -49,7 +50,7 @@ _KIND_FIELDS: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = MappingPro
     }
 )
 _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_REFERENCES = ("outside", "all_of")
+_REFERENCES = ("outside", "all_of", "any_of")
 
 
 def read_sets(r: Reader, table: dict, state: tuple[str, ...]) -> dict[str, Set]:
@@ -127,7 +128,7 @@ def _kind_of(r: Reader, name: str, body: object, state: tuple[str, ...]) -> tupl
 
 
 def _references(r: Reader, key: str, kind: str, value: object) -> list[tuple[str, str]]:
-    """``(name, key)`` of each set an ``outside`` or ``all_of`` entry names."""
+    """``(name, key)`` of each set an ``outside``, ``all_of`` or ``any_of`` entry names."""
     if kind == "outside":
         return [(r.string(value, key), key)]
     if not isinstance(value, list) or not value:
@@ -157,7 +158,11 @@ def _resolve(
             cycle = " -> ".join(chain[chain.index(ref) :] + (name, ref)) if ref in chain else f"{name} -> {name}"
             r.fail(ref_key, f"reference cycle {cycle}")
         parts.append(_resolve(r, ref, chain + (name,), kinds, built))
-    result: Set = Complement(parts[0]) if kind == "outside" else Intersection(tuple(parts))
+    result: Set
+    if kind == "outside":
+        result = Complement(parts[0])
+    else:
+        result = Intersection(tuple(parts)) if kind == "all_of" else Union(tuple(parts))
     built[name] = result
     return result
 
@@ -168,7 +173,7 @@ def has_nonsmooth_expression(s: Set) -> bool:
         return not s.smooth
     if isinstance(s, Complement):
         return has_nonsmooth_expression(s.inner)
-    if isinstance(s, Intersection):
+    if isinstance(s, (Intersection, Union)):
         return any(has_nonsmooth_expression(p) for p in s.parts)
     return False
 

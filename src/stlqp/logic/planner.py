@@ -25,8 +25,9 @@ combinations of set names; times are absolute, shifted by the enclosing operator
   disjunction);
 * a state formula ``A`` at time ``t``: ``G[t,t] A``; ``G[a,b] A`` and ``F[a,b] A`` with
   ``A`` in disjunctive normal form ``C1 | C2 | ...``: ``F[a,b] Ci`` for each clause (exact
-  as a disjunction); ``G[a,b] Ci`` for each clause (``G[a,b] Ci`` implies
-  ``G[a,b] (C1 | C2)``);
+  as a disjunction); for ``G``, first ``G[a,b] (C1 | C2 | ...)`` as it is (exact: the rewrite
+  makes it one keep set, the union of the clauses, [`stlqp.sets.union.Union`][stlqp.sets.union.Union]),
+  then ``G[a,b] Ci`` for each clause (``G[a,b] Ci`` implies ``G[a,b] (C1 | C2)``);
 * ``G[a,b] G[c,d] phi = G[a+c, b+d] phi`` and ``F[a,b] F[c,d] phi = F[a+c, b+d] phi``
   (exact); ``G[a,b] (phi & psi) = G[a,b] phi & G[a,b] psi`` (exact);
   ``G[a,b] (phi | psi)`` by a branch kept for the whole window;
@@ -360,6 +361,9 @@ def _always(f: Always, t: float, top: str) -> Iterator[_Alt]:
     child = f.child
     if is_state_formula(child):
         clauses = _dnf(child)
+        if len(clauses) > 1 and all(clauses):  # the union first: any clause at each instant, not one throughout
+            union = Always(_window(a, b), Or(*[_clause(c) for c in clauses]))
+            yield _Alt((union,), (f"'{f}': keep the union of its clauses (one of them at every instant)",))
         for clause in clauses:
             atom = () if not clause else (Always(_window(a, b), _clause(clause)),)
             steps = () if len(clauses) == 1 else (f"'{f}': keep '{_clause(clause)}' on the whole window",)

@@ -1,5 +1,5 @@
-"""Exact rewrites that bring more formulas into the synthesis fragment: G over a conjunction, F over a
-conjunction of predicates, negated predicates, ``true``.
+"""Exact rewrites that bring more formulas into the synthesis fragment: G over a conjunction, G over a
+disjunction of sets, F over a conjunction of predicates, negated predicates, ``true``.
 
 The controller takes a conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME``
 ([`stlqp.logic.fragment`][stlqp.logic.fragment]). [`rewrite`][stlqp.logic.rewrite.rewrite] turns
@@ -8,13 +8,18 @@ The controller takes a conjunction of ``G[a,b] NAME`` and ``F[a,b] NAME``
 * ``F[a,b] (P1 & P2 & ...)`` over predicates (or negated predicates) into ``F[a,b]`` of one new
   set, the intersection ``P1_and_P2``: at some time in ``[a, b]`` all hold iff the state is in
   the intersection then;
+* ``G[a,b] (C1 | C2 | ...)`` with each ``Ci`` a conjunction of (negated) predicates into ``G[a,b]``
+  of one new set, the union ``C1_or_C2`` ([`stlqp.sets.union.Union`][stlqp.sets.union.Union]): at
+  every time in ``[a, b]`` the state is in one of the ``Ci`` (not necessarily the same one) iff it
+  is in their union then;
 * ``!P`` under ``G`` or ``F`` into the new set ``not_P``, the closure of the complement of ``P``;
 * ``true`` (alone, or as a part of a conjunction) into nothing;
 * ``C1 U[a,b] C2`` with ``C1``, ``C2`` conjunctions of (negated) predicates into an until of one
   set each, as for ``F`` (``true U[a,b] C2`` is ``F[a,b] C2``; ``C1 U[a,b] true`` is ``G[0,a] C1``).
 
 Every rule keeps the robustness exactly (min over time of mins is the min of mins;
-``min(rho_A, rho_B) = -max(h_A, h_B)``, the intersection's ``h``; ``rho(!P) = h_P``, the
+``min(rho_A, rho_B) = -max(h_A, h_B)``, the intersection's ``h``; ``max(rho_A, rho_B) = -min(h_A, h_B)``,
+the union's; ``rho(!P) = h_P``, the
 complement's ``-h``), so verifying the rewritten formula is verifying the original, and a
 schedule for it satisfies the original (``docs/method.md``, Rewrites). ``false`` is left as it
 is (refused by the fragment: nothing satisfies it).
@@ -32,12 +37,14 @@ from stlqp.logic.stl_formula import (
     Interval,
     Literal,
     Not,
+    Or,
     Predicate,
     Until,
     conjuncts,
 )
 from stlqp.sets.base import Complement, Set
 from stlqp.sets.nonsmooth import Intersection
+from stlqp.sets.union import Union
 
 __all__ = ["rewrite"]
 
@@ -46,7 +53,7 @@ def rewrite(formula: Formula, sets: Mapping[str, Set]) -> tuple[Formula, dict[st
     """The rewritten formula and the sets with the new ones (module docstring).
 
     Names of new sets: ``not_P`` for the outside of ``P``, ``A_and_B`` for an
-    intersection (with a suffix ``_2``, ``_3``, ... when the spec already has
+    intersection, ``A_or_B`` for a union (with a suffix ``_2``, ``_3``, ... when the spec already has
     that name for another set). A formula the rules do not change is returned as it is.
     """
     out_sets = dict(sets)
@@ -70,6 +77,11 @@ def _conjunct(part: Formula, sets: dict[str, Set]) -> list[Formula]:
             return []
         if len(children) == 1 and children[0] is part.child:
             named = _named(part.child, sets)
+            if isinstance(named, Or):
+                union = _any_set(named, sets)
+                if isinstance(union, Literal):  # a branch is true: so is the whole
+                    return []
+                named = named if union is None else union
             return [part if named is part.child else Always(part.interval, named)]
         out: list[Formula] = []
         for child in children:
@@ -111,6 +123,34 @@ def _one_set(children: list[Formula], sets: dict[str, Set]) -> Predicate | None:
         return preds[0]
     name = _fresh("_and_".join(p.name for p in preds), Intersection(tuple(sets[p.name] for p in preds)), sets)
     return Predicate(name)
+
+
+def _any_set(f: Or, sets: dict[str, Set]) -> Predicate | Literal | None:
+    """One predicate for a disjunction of conjunctions of (negated) predicates: the union's new set.
+
+    ``Literal(True)`` when a branch is ``true``; ``None`` when a branch is not a conjunction of known
+    (negated) predicates (the planner then takes the branches one at a time).
+    """
+    parts: list[Predicate] = []
+    for branch in _disjuncts(f):
+        literals = [c for c in conjuncts(branch) if not (isinstance(c, Literal) and c.value)]
+        if not literals:
+            return Literal(True)
+        one = _one_set(literals, sets)
+        if one is None:
+            return None
+        parts.append(one)
+    names = list(dict.fromkeys(p.name for p in parts))
+    if len(names) == 1:
+        return Predicate(names[0])
+    return Predicate(_fresh("_or_".join(names), Union(tuple(sets[n] for n in names)), sets))
+
+
+def _disjuncts(f: Formula) -> list[Formula]:
+    """The branches of nested disjunctions, in order."""
+    if isinstance(f, Or):
+        return [b for arg in f.args for b in _disjuncts(arg)]
+    return [f]
 
 
 def _named(f: Formula, sets: dict[str, Set]) -> Formula:

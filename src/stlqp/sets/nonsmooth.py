@@ -26,7 +26,7 @@ approximations".
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -41,6 +41,8 @@ __all__ = [
     "Polytope",
     "Intersection",
     "polytope_bounding_box",
+    "checked_parts",
+    "active_part",
 ]
 
 
@@ -72,6 +74,40 @@ def _norm_order(p: object) -> float:
     if order not in (1.0, 2.0, math.inf):
         raise ValueError(message)
     return order
+
+
+def checked_parts(parts: object, what: str) -> tuple[Set, ...]:
+    """The parts of an intersection or a union as a tuple, or ``ValueError`` (at least one set, one dimension)."""
+    if isinstance(parts, Set):
+        raise ValueError(f"{what} parts must be a list of sets, got a single set")
+    try:
+        found = tuple(parts) if isinstance(parts, Iterable) else None
+    except TypeError:
+        found = None
+    if found is None:
+        raise ValueError(f"{what} parts must be a list of sets, got {parts!r}")
+    if not found:
+        raise ValueError(f"{what} needs at least one part")
+    for i, part in enumerate(found):
+        if not isinstance(part, Set):
+            raise ValueError(f"{what} part {i} is not a set: {part!r}")
+    dims = [part.dim for part in found]
+    if len(set(dims)) != 1:
+        raise ValueError(f"{what} parts must have the same dimension, got {dims}")
+    return found
+
+
+def active_part(
+    parts: Sequence[Set], x: NDArray[np.float64], *, largest: bool
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``max_j h_j`` (``largest``) or ``min_j h_j`` of the parts at ``x``, with the active part's gradient."""
+    pairs = [part.value_and_gradient(x) for part in parts]
+    values = np.stack([np.asarray(v, dtype=float) for v, _ in pairs], axis=-1)
+    grads = np.stack([np.broadcast_to(np.asarray(g, dtype=float), x.shape) for _, g in pairs], axis=-2)
+    active = np.argmax(values, axis=-1) if largest else np.argmin(values, axis=-1)
+    value = np.take_along_axis(values, active[..., None], axis=-1)[..., 0]
+    grad = np.take_along_axis(grads, active[..., None, None], axis=-2)[..., 0, :]
+    return value, grad
 
 
 def common_bounding_box(parts: Iterable[Set]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
@@ -455,23 +491,7 @@ class Intersection(Set):
     smooth = False
 
     def __post_init__(self) -> None:
-        if isinstance(self.parts, Set):
-            raise ValueError("intersection parts must be a list of sets, got a single set")
-        try:
-            parts = tuple(self.parts) if isinstance(self.parts, Iterable) else None
-        except TypeError:
-            parts = None
-        if parts is None:
-            raise ValueError(f"intersection parts must be a list of sets, got {self.parts!r}")
-        if not parts:
-            raise ValueError("intersection needs at least one part")
-        for i, part in enumerate(parts):
-            if not isinstance(part, Set):
-                raise ValueError(f"intersection part {i} is not a set: {part!r}")
-        dims = [part.dim for part in parts]
-        if len(set(dims)) != 1:
-            raise ValueError(f"intersection parts must have the same dimension, got {dims}")
-        object.__setattr__(self, "parts", parts)
+        object.__setattr__(self, "parts", checked_parts(self.parts, "intersection"))
 
     @property
     def dim(self) -> int:
@@ -486,14 +506,7 @@ class Intersection(Set):
         return self.value_and_gradient(x)[1]
 
     def value_and_gradient(self, x: ArrayLike) -> tuple[NDArray[np.float64] | np.float64, NDArray[np.float64]]:
-        x = _states(x, self.dim, "this intersection")
-        pairs = [part.value_and_gradient(x) for part in self.parts]
-        values = np.stack([np.asarray(v, dtype=float) for v, _ in pairs], axis=-1)
-        grads = np.stack([np.broadcast_to(np.asarray(g, dtype=float), x.shape) for _, g in pairs], axis=-2)
-        active = np.argmax(values, axis=-1)
-        value = np.take_along_axis(values, active[..., None], axis=-1)[..., 0]
-        grad = np.take_along_axis(grads, active[..., None, None], axis=-2)[..., 0, :]
-        return value, grad
+        return active_part(self.parts, _states(x, self.dim, "this intersection"), largest=True)
 
     def bounding_box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         return common_bounding_box(self.parts)

@@ -48,6 +48,7 @@ from stlqp.sets.nonsmooth import (
     polytope_bounding_box,
 )
 from stlqp.sets.smooth import Halfspace
+from stlqp.sets.union import Union
 
 __all__ = [
     "polytope_facets",
@@ -366,7 +367,7 @@ def _polyhedral_rows(s: Set) -> tuple[NDArray[np.float64], NDArray[np.float64], 
 def _unsupported(s: Set) -> TypeError:
     return TypeError(
         f"no smooth approximation is known for {s.describe()} ({type(s).__name__}); supported: smooth sets, "
-        "NormBall, Box, Polytope, Intersection, Complement, Tightened and OnCoordinates of these"
+        "NormBall, Box, Polytope, Intersection, Union, Complement, Tightened and OnCoordinates of these"
     )
 
 
@@ -418,7 +419,14 @@ def _inner(s: Set, k: float) -> _Approx:
         base = _inner(s.base, k)
         offset = base.offset + s.margin * (1.0 - 1.0 / base.slope)
         return _Approx(Tightened(base.set, s.margin), offset, base.slope, f"({base.method}) tightened by {s.margin:g}")
+    if isinstance(s, Union):  # the outside of the intersection of the parts' outsides (stlqp.sets.union)
+        return _inner(_as_complement(s), k)
     raise _unsupported(s)
+
+
+def _as_complement(s: Union) -> Complement:
+    """``S_1 u ... u S_N`` as the complement of ``S_1^c n ... n S_N^c``: the same ``h = min_j h_j``."""
+    return Complement(Intersection(tuple(_negate(part) for part in s.parts)))
 
 
 def _outer(s: Set, k: float) -> _Approx:
@@ -468,6 +476,8 @@ def _outer(s: Set, k: float) -> _Approx:
         base = _outer(s.base, k)
         offset = base.offset - s.margin * (1.0 - 1.0 / base.slope)
         return _Approx(Tightened(base.set, s.margin), offset, base.slope, f"({base.method}) tightened by {s.margin:g}")
+    if isinstance(s, Union):
+        return _outer(_as_complement(s), k)
     raise _unsupported(s)
 
 
@@ -563,7 +573,7 @@ def smooth_inner(
         The exact set: a smooth [`Set`][stlqp.sets.base.Set] (returned as is), a
         [`NormBall`][stlqp.sets.nonsmooth.NormBall], [`Box`][stlqp.sets.nonsmooth.Box],
         [`Polytope`][stlqp.sets.nonsmooth.Polytope],
-        [`Intersection`][stlqp.sets.nonsmooth.Intersection],
+        [`Intersection`][stlqp.sets.nonsmooth.Intersection], [`Union`][stlqp.sets.union.Union],
         [`Complement`][stlqp.sets.base.Complement] or [`Tightened`][stlqp.sets.base.Tightened]
         (margin ``>= 0``) built from these.
     tightness : float, optional

@@ -28,6 +28,7 @@ from stlqp.data.runs import Trajectory
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Intersection
+from stlqp.sets.union import Union
 
 if TYPE_CHECKING:
     from stlqp.logic.schedule import Schedule
@@ -46,7 +47,6 @@ __all__ = [
     "draw_input_norm",
     "draw_task_values",
     "plane_coordinates",
-    "planar_view",
     "input_figure",
     "plane_limits",
     "overview_figure",
@@ -406,35 +406,9 @@ def _coordinates_of(s: Set) -> tuple[int, ...]:
         return s.coordinates
     if isinstance(s, (Complement, Tightened)):
         return _coordinates_of(s.inner if isinstance(s, Complement) else s.base)
-    if isinstance(s, Intersection):
+    if isinstance(s, (Intersection, Union)):
         return tuple(c for part in s.parts for c in _coordinates_of(part))
     return ()
-
-
-def planar_view(s: Set, plane: tuple[int, int], state_dim: int) -> Set | None:
-    """``s`` as a set of the plane of the coordinates ``plane``, or ``None`` when it depends on others.
-
-    A set on some of the plane's coordinates is drawn over the whole plane
-    (a band for one coordinate); sets of the whole state are drawn only for a 2-D state.
-    """
-    if state_dim == 2 and plane == (0, 1):
-        return s
-    if isinstance(s, OnCoordinates):
-        if not set(s.coordinates) <= set(plane):
-            return None
-        if s.coordinates == plane:
-            return s.inner
-        return OnCoordinates(s.inner, tuple(plane.index(c) for c in s.coordinates), 2)
-    if isinstance(s, Complement):
-        inner = planar_view(s.inner, plane, state_dim)
-        return None if inner is None else Complement(inner)
-    if isinstance(s, Tightened):
-        base = planar_view(s.base, plane, state_dim)
-        return None if base is None else Tightened(base, s.margin)
-    if isinstance(s, Intersection):
-        parts = [planar_view(part, plane, state_dim) for part in s.parts]
-        return None if any(p is None for p in parts) else Intersection(tuple(p for p in parts if p is not None))
-    return None
 
 
 def plane_limits(

@@ -45,6 +45,7 @@ from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Intersection
 from stlqp.sets.separation import Separation
+from stlqp.sets.union import Union
 
 __all__ = [
     "plot_view",
@@ -96,9 +97,9 @@ def view_of(s: Set, coordinates: Sequence[int], state_dim: int) -> Set | None:
     if isinstance(s, Tightened):
         base = view_of(s.base, coordinates, state_dim)
         return None if base is None else Tightened(base, s.margin)
-    if isinstance(s, Intersection):
+    if isinstance(s, (Intersection, Union)):
         parts = [view_of(part, coordinates, state_dim) for part in s.parts]
-        return None if any(p is None for p in parts) else Intersection(tuple(p for p in parts if p is not None))
+        return None if any(p is None for p in parts) else type(s)(tuple(p for p in parts if p is not None))
     return None
 
 
