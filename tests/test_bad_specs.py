@@ -189,6 +189,20 @@ CASES = [
         "sets.P.polytope.b",
         False,
     ),
+    # [disturbance] (issue 13 item 2)
+    ("disturbance_negative", BASE + "[disturbance]\nbound = -0.1\n", "disturbance.bound", False),
+    ("disturbance_kind", BASE + '[disturbance]\nbound = 0.1\nkind = "gusty"\n', "disturbance.kind", False),
+    ("disturbance_norm", BASE + '[disturbance]\nbound = 0.1\nnorm = "l7"\n', "disturbance.norm", False),
+    ("disturbance_no_bound", BASE + '[disturbance]\nkind = "uniform"\n', "disturbance.bound", False),
+    ("disturbance_typo", BASE + "[disturbance]\nbound = 0.1\nbond = 1\n", "disturbance.bond", False),
+    ("disturbance_seed", BASE + "[disturbance]\nbound = 0.1\nseed = -3\n", "disturbance.seed", False),
+    (
+        "disturbance_direction",
+        BASE + "[disturbance]\nbound = 0.1\ndirection = [1, 0, 0]\n",
+        "disturbance.direction",
+        False,
+    ),
+    ("disturbance_robust", BASE + '[disturbance]\nbound = 0.1\nrobust = "yes"\n', "disturbance.robust", False),
     # NaN and inf
     ("nan_center", replace("center = [1, 0]", "center = [1, nan]"), "sets.A.ball.center[1]", False),
     ("inf_t_final", replace("t_final = 2.5", "t_final = inf"), "simulation.t_final", False),

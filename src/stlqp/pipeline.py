@@ -173,7 +173,8 @@ def run(
         When the planner chose among candidates (``schedule.plan``) and a run fails (a stall, a
         fallback, a missed deadline), continue it from that instant on another candidate that can
         still be met ([`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch]); the
-        trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch].
+        trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch]. Not with a disturbance
+        (``problem.disturbance``, simulated on every run).
 
     Returns
     -------
@@ -207,11 +208,13 @@ def run(
         substeps=problem.substeps,
         batch_min_states=BATCH_MIN_STATES if batch else len(states) + 1,
         progress=progress,
+        disturbance=problem.disturbance,
     )
     out = []
     for traj, plan in zip(trajectories, plans):
         report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
-        if rechoice and not report.satisfied and schedule.plan is not None:
+        # a disturbed run is not continued on another candidate (the continuation would be undisturbed)
+        if rechoice and problem.disturbance is None and not report.satisfied and schedule.plan is not None:
             switched = switch_branch(
                 problem.formula,
                 problem.sets,

@@ -32,6 +32,8 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from stlqp.io.spec import Problem
+    from stlqp.logic.stl import Formula
+    from stlqp.logic.verify import RunReport
 
 __all__ = ["SweepRecord", "SpecContent", "ChunkJob", "evaluate_chunk"]
 
@@ -65,6 +67,8 @@ class SweepRecord:
         The evaluation raised; ``error`` says what.
     error : str
         ``Type: message`` of the exception (empty unless ``failed``).
+    safety_exit : bool
+        The run left a set the formula keeps ([`safety_exit`][stlqp.sweep_chunk.safety_exit]).
     """
 
     index: int
@@ -77,6 +81,21 @@ class SweepRecord:
     point: int = 0
     failed: bool = False
     error: str = ""
+    safety_exit: bool = False
+
+
+def safety_exit(formula: Formula, report: RunReport) -> bool:
+    """The run left a kept set: a top-level conjunct ``G[a,b] NAME`` (or ``G[a,b] !NAME``) has robustness ``< 0``.
+
+    A state on the boundary (robustness 0) has not left the closed set ``{h <= 0}``.
+    """
+    from stlqp.logic.stl import Always, Not, Predicate, conjuncts
+
+    def kept(part: Formula) -> bool:
+        child = part.child if isinstance(part, Always) else None
+        return isinstance(child, Predicate) or (isinstance(child, Not) and isinstance(child.child, Predicate))
+
+    return any(kept(part) and c.robustness < 0 for part, c in zip(conjuncts(formula), report.conjuncts))
 
 
 def failed_record(index: int, x0: tuple[float, ...], point: int, exc: BaseException) -> SweepRecord:
@@ -184,6 +203,7 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
             problem.t_final,
             step,
             substeps=problem.substeps,
+            disturbance=problem.disturbance,
         )
         return {
             k: (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
@@ -230,6 +250,7 @@ def _evaluate(job: ChunkJob) -> list[SweepRecord]:
                 int(stats.failures),
                 float(stats.max_slack),
                 point=job.point,
+                safety_exit=safety_exit(problem.formula, report),
             )
         )
     return out

@@ -115,6 +115,8 @@ class SweepReport:
         The verdict at each parameter point; empty without ``--param``.
     parameter_draws : int or None
         The number of random parameter points (``--param-random``); None for the grid.
+    safety_exits : int
+        Runs that left a set the formula keeps (``SweepRecord.safety_exit``).
     """
 
     spec: str
@@ -136,6 +138,7 @@ class SweepReport:
     parameters: tuple[dict[str, Any], ...] = ()
     points: tuple[PointSummary, ...] = ()
     parameter_draws: int | None = None
+    safety_exits: int = 0
 
     def to_dict(self, include_records: bool = True) -> dict:
         """JSON-safe dictionary."""
@@ -154,6 +157,7 @@ class SweepReport:
             "  robustness: " + ", ".join(f"{k} {v:.4f}" for k, v in q.items()),
             f"  QP fallbacks: {self.qp_failures} steps in {self.runs_with_failures} runs",
             f"  diverged (non-finite state or input): {self.diverged} runs",
+            f"  safety exits (left a set the formula keeps, G[a,b] NAME): {self.safety_exits} runs",
         ]
         if self.failed:
             first = next(r for r in self.records if r.failed)
@@ -287,4 +291,5 @@ def summarise(
         parameters=tuple(dict(p) for p in parameters),
         points=tuple(_point_summary(k, values, by_point.get(k, [])) for k, values in enumerate(points)),
         parameter_draws=parameter_draws,
+        safety_exits=sum(r.safety_exit for r in records),
     )

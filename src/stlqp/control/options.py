@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
 from stlqp.control.fixedtime import GainRule
+from stlqp.models.disturbance import Disturbance
 
 __all__ = ["ControllerOptions", "LookAheadPoint", "OBJECTIVES", "NominalPolicy"]
 
@@ -102,6 +103,11 @@ class ControllerOptions:
     sample_period : float or None
         Tighten every keep row by the inter-sample margin for a control period of this length
         ([`stlqp.control.intersample`][stlqp.control.intersample]); ``None``: no margin.
+    disturbance_bound : float
+        ``w_max`` of an additive disturbance ``|w| <= w_max``: every row of relative degree 1 is written with
+        ``L_f h + |dh/dx|_* w_max`` ([`stlqp.control.rows.robust_lie`][stlqp.control.rows.robust_lie]); 0: the nominal rows.
+    disturbance_norm : {"box", "euclidean"}
+        The norm of the bound (``|dh/dx|_1`` or ``|dh/dx|_2`` in the tightening).
     """
 
     mu: float = 5.0
@@ -119,10 +125,16 @@ class ControllerOptions:
     deep_spread: float = 0.1
     nominal: NominalPolicy | None = None
     sample_period: float | None = None
+    disturbance_bound: float = 0.0
+    disturbance_norm: str = "box"
 
     def __post_init__(self) -> None:
         formulations.get(self.formulation)  # an unknown name is an error, never a silent default
         self._check_objective()
+        try:  # the bound's and the norm's checks, named as the options' fields
+            Disturbance(self.disturbance_bound, norm=self.disturbance_norm)
+        except ValueError as exc:
+            raise ValueError(f"disturbance_{exc}") from None
         if not isinstance(self.strict, bool):
             raise ValueError(f"strict must be true or false, got {self.strict!r}")
         for name in ("mu", "cbf_gain", "slack_weight", "approach_share", "hocbf_gain", "prediction_margin"):

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -29,12 +29,13 @@ from numpy.typing import NDArray
 
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
-from stlqp.control.highorder import HighOrderGains, composite
+from stlqp.control.highorder import HighOrderError, HighOrderGains, composite
 from stlqp.control.objective import deep_reference
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
 from stlqp.core.dual import DualOps, tangent_of, value_of
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps, Ops
+from stlqp.models.disturbance import robust_term
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 
@@ -44,6 +45,7 @@ __all__ = [
     "task_values",
     "lie_values",
     "row_values",
+    "robust_lie",
     "task_rows",
     "assemble_floats",
     "assemble_arrays",
@@ -85,6 +87,17 @@ class PhaseRows:
     options: ControllerOptions
     orders: tuple[int, ...] = ()
     high_order: tuple[HighOrderGains | None, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.options.disturbance_bound > 0.0:
+            for i, region in enumerate(self.sets):
+                if self.order(i) != 1:
+                    raise HighOrderError(
+                        region.describe(),
+                        "the robust rows of a bounded disturbance (disturbance.robust) are written for rows of "
+                        "relative degree 1 only; set disturbance.robust = false to simulate the disturbance "
+                        "with the nominal rows",
+                    )
 
     def order(self, i: int) -> int:
         """Relative degree of task row ``i``."""
@@ -190,8 +203,12 @@ def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any
 def row_values(ops: Ops, phase: PhaseRows, values: TaskValues) -> tuple[list[Any], list[Any], list[list[Any]]]:
     """``(h, L_f h, L_g h)`` as the formulation sees them: composite functions for rows of relative degree 2.
 
-    See [`stlqp.control.highorder.composite`][stlqp.control.highorder.composite].
+    See [`stlqp.control.highorder.composite`][stlqp.control.highorder.composite]. With a disturbance bound
+    (``options.disturbance_bound``, [`robust_lie`][stlqp.control.rows.robust_lie]) ``L_f h`` is the worst case
+    over the disturbances.
     """
+    if phase.options.disturbance_bound > 0.0:
+        values = robust_lie(ops, phase, values)
     if not values.lf2:
         return values.h, values.lf, values.lg
     h, lf, lg = list(values.h), list(values.lf), [list(row) for row in values.lg]
@@ -201,6 +218,23 @@ def row_values(ops: Ops, phase: PhaseRows, values: TaskValues) -> tuple[list[Any
             continue
         h[i], lf[i], lg[i] = composite(h[i], lf[i], lg[i], values.lf2[i], lglf, gains)
     return h, lf, lg
+
+
+def robust_lie(ops: Ops, phase: PhaseRows, values: TaskValues) -> TaskValues:
+    """``values`` with ``L_f h + |dh/dx|_* w_max`` in place of ``L_f h`` (rows of relative degree 1).
+
+    Along ``x' = f + g u + w``, ``|w| <= w_max``, every row's ``h' <= L_f h + |dh/dx|_* w_max + L_g h u``
+    ([`stlqp.models.disturbance.robust_term`][stlqp.models.disturbance.robust_term]), so a CBF row written with it
+    keeps its set for every disturbance (Jankovic, Automatica 2018, Sec. 3) and a PT-CLF row gives
+    ``h' <= -a1 h^g1 - a2 h^g2`` (plus the slack term), hence the same settling bound (Polyakov 2012, Lemma 1).
+    Rows of relative degree 2 are refused when the phase is built ([`PhaseRows`][stlqp.control.rows.PhaseRows]).
+    """
+    o = phase.options
+    lf = [
+        a if phase.order(i) != 1 else a + robust_term(ops, gradient, o.disturbance_bound, o.disturbance_norm)
+        for i, (a, gradient) in enumerate(zip(values.lf, values.gradients))
+    ]
+    return replace(values, lf=lf)
 
 
 def task_rows(ops: Ops, phase: PhaseRows, values: TaskValues) -> RowEntries:

@@ -32,7 +32,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -46,6 +46,7 @@ from stlqp.control.objective import ExpressionPolicy
 from stlqp.control.options import OBJECTIVES, ControllerOptions, LookAheadPoint
 from stlqp.control.qp import InputPolytope
 from stlqp.core.errors import SpecError
+from stlqp.io.spec_disturbance import read_disturbance
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
 from stlqp.io.spec_plot import PlotView, read_plot
 from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
@@ -54,6 +55,7 @@ from stlqp.logic.planner import planned_sets
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.schedule import FragmentError, UnknownSetError
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
+from stlqp.models.disturbance import Disturbance
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.models.expression import ExpressionModelError, expression_model
 from stlqp.sets.base import Set
@@ -95,6 +97,7 @@ _TOP_KEYS = (
     "simulation",
     "team",
     "plot",
+    "disturbance",
 )
 _SYSTEM_KEYS = ("state", "input", "model", "f", "g")
 _LIMIT_KEYS = ("box", "A", "b")
@@ -169,6 +172,9 @@ class Problem:
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
     plot : PlotView or None
         ``[plot]``: the position coordinates of each robot in the figures (``None``: chosen from the sets).
+    disturbance : Disturbance or None
+        ``[disturbance]``: the plant is ``x' = f + g u + w``, ``|w| <= bound``; with ``robust``,
+        ``options.disturbance_bound`` is its bound ([`stlqp.io.spec_disturbance`][stlqp.io.spec_disturbance]).
     """
 
     name: str
@@ -190,6 +196,7 @@ class Problem:
     input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     bridging: str = "auto"
     plot: PlotView | None = None
+    disturbance: Disturbance | None = None
 
     @property
     def state_dim(self) -> int:
@@ -336,6 +343,9 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
             IntersampleMargin.build(options.sample_period, [], [], [], system, input_limits, options.cbf_gain)
         except IntersampleError as exc:
             r.fail("controller.intersample", str(exc))
+    disturbance = read_disturbance(r, data.get("disturbance"), state_names)
+    if disturbance is not None and disturbance.robust_bound > 0.0:
+        options = replace(options, disturbance_bound=disturbance.bound, disturbance_norm=disturbance.norm)
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
     return Problem(
@@ -358,6 +368,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         input_box=input_box,
         bridging=bridging,
         plot=plot,
+        disturbance=disturbance,
     )
 
 
@@ -595,7 +606,8 @@ def _controller(
             deep_spread=objective["deep_spread"],
             nominal=objective["nominal"],
             sample_period=objective["sample_period"],
-            **optional,
+            hocbf_gain=optional.get("hocbf_gain"),
+            prediction_margin=optional.get("prediction_margin"),
         )
     except ValueError as exc:  # the paper formulation with objective / nominal / intersample
         r.fail("controller", str(exc))

@@ -48,6 +48,12 @@ DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "simulation.t_final": "last finite breakpoint of the formula + 1",
         "simulation.x0": "none (give --x0 to stlqp run)",
         "simulation.substeps": 4,
+        "disturbance": "none (the plant is the model)",
+        "disturbance.kind": "uniform",
+        "disturbance.norm": "box",
+        "disturbance.seed": 0,
+        "disturbance.direction": "all ones (scaled to the bound)",
+        "disturbance.robust": True,
     }
 )
 

@@ -13,7 +13,9 @@ from stlqp.control.batch import BatchInfo, BatchSteps, Hint, batch_stats, step_w
 from stlqp.control.batchqp import SharedStructure
 from stlqp.control.controller import Controller
 from stlqp.data.runs import Trajectory
+from stlqp.models.disturbance import Disturbance, with_disturbance_input
 from stlqp.models.dynamics import ControlAffine
+from stlqp.sim.disturbed import DisturbanceInputs
 from stlqp.sim.integrate import combine_arrays, rk4, zoh_matrices
 from stlqp.sim.simulate import control_grid, no_gc_pauses
 
@@ -30,9 +32,10 @@ def _batch_loop(
     us: NDArray[np.float64],
     infos: list[BatchInfo],
     progress: Callable[[int, int], None] | None = None,
+    disturbance: DisturbanceInputs | None = None,
 ) -> NDArray[np.float64]:
     """The closed loop of [`simulate_batch`][stlqp.sim.batch.simulate_batch]: fills ``xs``, ``us``, ``infos``; returns
-    the last states."""
+    the last states. With ``disturbance``, ``system`` is the plant with ``w`` as further inputs."""
     dt = h * substeps
     if system.linear is not None:
         phi, gamma = zoh_matrices(system, h)
@@ -48,6 +51,9 @@ def _batch_loop(
         tk = control_times[k]
         U, info, hint = step_with_hint(controller, float(tk), X, hint, refresh=k % 16 == 0, prepared=prepared)
         infos.append(info)
+        us[k * substeps : (k + 1) * substeps] = U
+        if disturbance is not None:  # w held over the period as further inputs of the plant
+            U = np.hstack([U, disturbance(k, float(tk), X)])
         base = 1 + k * substeps
         if system.linear is not None:
             drive = U @ gammaT
@@ -67,7 +73,6 @@ def _batch_loop(
             if not np.all(np.isfinite(U)):
                 raise FloatingPointError(f"controller returned a non-finite input at t = {tk}")
             raise FloatingPointError(f"the state diverged between t = {tk} and t = {tk + dt}")
-        us[k * substeps : (k + 1) * substeps] = U
         if progress is not None and (k + 1) % every == 0:
             progress(k + 1, n_steps)
     if progress is not None:
@@ -85,6 +90,7 @@ def simulate_batch(
     substeps: int = 4,
     t0: float = 0.0,
     progress: Callable[[int, int], None] | None = None,
+    disturbance: Disturbance | None = None,
 ) -> list[Trajectory]:
     """[`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate] from every row of ``X0``, all stepped together.
 
@@ -116,6 +122,8 @@ def simulate_batch(
     progress : callable, optional
         ``progress(k, n_steps)`` after about every hundredth of the ``n_steps``
         control instants, and at the end.
+    disturbance : Disturbance, optional
+        The plant is ``x' = f + g u + w`` ([`stlqp.sim.disturbed`][stlqp.sim.disturbed]).
 
     Returns
     -------
@@ -144,7 +152,11 @@ def simulate_batch(
     infos: list[BatchInfo] = []
     start = time.perf_counter()
     with no_gc_pauses():  # as in simulate: no collector passes inside the timed solves
-        X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos, progress)
+        if disturbance is None:
+            X = _batch_loop(controller, system, X, n_steps, h, substeps, control_times, xs, us, infos, progress)
+        else:
+            plant, inputs = with_disturbance_input(system), DisturbanceInputs.build(disturbance, controller, X, n_steps)
+            X = _batch_loop(controller, plant, X, n_steps, h, substeps, control_times, xs, us, infos, progress, inputs)
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)

@@ -27,8 +27,10 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase
 from stlqp.data.runs import Trajectory
+from stlqp.models.disturbance import Disturbance
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sim.batch import simulate_batch
+from stlqp.sim.disturbed import simulate_disturbed
 from stlqp.sim.simulate import simulate
 
 __all__ = ["BATCH_MIN_STATES", "simulate_runs", "batch_applies"]
@@ -54,6 +56,7 @@ def simulate_runs(
     substeps: int = 4,
     batch_min_states: int = BATCH_MIN_STATES,
     progress: Callable[[int, int], None] | None = None,
+    disturbance: Disturbance | None = None,
 ) -> list[Trajectory]:
     """The closed loop from each initial state, with the phases given for it.
 
@@ -76,6 +79,8 @@ def simulate_runs(
     progress : callable, optional
         ``progress(done, total)`` in runs: after each single run, and during
         a batch as the share of its control instants done times its size.
+    disturbance : Disturbance, optional
+        The plant is ``x' = f + g u + w`` ([`stlqp.sim.disturbed`][stlqp.sim.disturbed]).
 
     Returns
     -------
@@ -106,7 +111,7 @@ def simulate_runs(
 
             X0 = np.array([initial_states[i] for i in members], dtype=float)
             trajectories = simulate_batch(
-                controller, system, X0, t_final, dt, substeps=substeps, progress=batch_progress
+                controller, system, X0, t_final, dt, substeps=substeps, progress=batch_progress, disturbance=disturbance
             )
             for i, trajectory in zip(members, trajectories):
                 out[i] = trajectory
@@ -114,7 +119,12 @@ def simulate_runs(
             continue
         for j, i in enumerate(members):
             run_controller = controller if j == 0 else controller_of(run_phases)
-            out[i] = simulate(run_controller, system, initial_states[i], t_final, dt, substeps=substeps)
+            if disturbance is None:
+                out[i] = simulate(run_controller, system, initial_states[i], t_final, dt, substeps=substeps)
+            else:
+                out[i] = simulate_disturbed(
+                    run_controller, system, disturbance, initial_states[i], t_final, dt, substeps=substeps
+                )
             done += 1
             if progress is not None:
                 progress(done, total)

@@ -1,0 +1,105 @@
+"""Closed loops on a disturbed plant ``x' = f(x) + g(x) u + w``, ``|w| <= w_max``.
+
+The controller plans with its model; the plant adds a disturbance ``w`` held
+over each control period like the input (zero-order hold), drawn by
+[`stlqp.models.disturbance.signal`][stlqp.models.disturbance.signal] or, for the ``adversarial`` kind,
+chosen at each sample from the state: ``w`` maximises ``dh/dx w`` of the most
+active keep row of the phase in force (the largest ``h`` among its keep rows;
+a phase without keep rows: among its reach rows, pushing away from the
+target). The plant is the model with ``w`` as further inputs
+([`with_disturbance_input`][stlqp.models.disturbance.with_disturbance_input]), so the simulators'
+integrators are used as they are: exact for linear models, RK4 otherwise.
+``docs/method.md``, "Bounded disturbances".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from stlqp.control.controller import Controller
+from stlqp.data.runs import StepInfo, Trajectory
+from stlqp.models.disturbance import Disturbance, adversarial, signal, with_disturbance_input
+from stlqp.models.dynamics import ControlAffine
+from stlqp.sim.simulate import control_grid, simulate
+
+__all__ = ["DisturbanceInputs", "simulate_disturbed"]
+
+
+@dataclass(frozen=True)
+class DisturbanceInputs:
+    """The disturbance of a batch of runs, period by period: ``inputs(k, t, X) -> W`` of shape ``(N, n)``.
+
+    Attributes
+    ----------
+    disturbance : Disturbance
+    controller : Controller
+        Whose phase in force gives the keep rows of the ``adversarial`` kind.
+    draws : ndarray or None
+        ``(N, n_steps, n)``: each run's ``w`` per period ([`signal`][stlqp.models.disturbance.signal]);
+        ``None`` for ``adversarial``.
+    """
+
+    disturbance: Disturbance
+    controller: Controller
+    draws: NDArray[np.float64] | None
+
+    @classmethod
+    def build(cls, disturbance: Disturbance, controller: Controller, X0: ArrayLike, n_steps: int) -> DisturbanceInputs:
+        """The inputs of the runs starting at the rows of ``X0`` over ``n_steps`` control periods."""
+        X0 = np.atleast_2d(np.asarray(X0, dtype=float))
+        if disturbance.kind == "adversarial":
+            return cls(disturbance, controller, None)
+        draws = [signal(disturbance, x0, n_steps) for x0 in X0]
+        return cls(disturbance, controller, np.stack([w for w in draws if w is not None]))
+
+    def __call__(self, k: int, t: float, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``w`` of period ``k`` (starting at time ``t``) for the states ``X`` ``(N, n)``."""
+        if self.draws is not None:
+            return self.draws[:, k]
+        phase = self.controller.phase_index(t)
+        if phase < 0:
+            return np.zeros_like(X)
+        plan = self.controller.plan(phase)
+        p = plan.layout.n_keep
+        regions = plan.sets[:p] if p else plan.sets
+        if not regions:
+            return np.zeros_like(X)
+        pairs = [region.value_and_gradient(X) for region in regions]
+        values = np.stack([np.broadcast_to(v, X.shape[:1]) for v, _ in pairs])  # (rows, N)
+        gradients = np.stack([np.broadcast_to(g, X.shape) for _, g in pairs])  # (rows, N, n)
+        active = np.argmax(values, axis=0)
+        return adversarial(self.disturbance, gradients[active, np.arange(X.shape[0])])
+
+
+def simulate_disturbed(
+    controller: Controller,
+    system: ControlAffine,
+    disturbance: Disturbance,
+    x0: ArrayLike,
+    t_final: float,
+    dt: float = 1e-3,
+    *,
+    substeps: int = 4,
+    t0: float = 0.0,
+) -> Trajectory:
+    """[`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate] on the plant ``x' = f + g u + w`` (module docstring).
+
+    The trajectory's ``u`` is the controller's input (without ``w``) and ``steps`` its diagnostics.
+    """
+    x = np.asarray(x0, dtype=float).reshape(-1)
+    n_steps, _ = control_grid(dt, t0, t_final, substeps)
+    inputs = DisturbanceInputs.build(disturbance, controller, x[None, :], n_steps)
+    steps: list[StepInfo] = []
+    period = iter(range(n_steps))
+
+    def law(t: float, state: NDArray[np.float64]) -> NDArray[np.float64]:
+        u, info = controller.step(t, state)
+        steps.append(info)
+        w = inputs(next(period), t, state[None, :])[0]
+        return np.concatenate([u, w])
+
+    traj = simulate(law, with_disturbance_input(system), x, t_final, dt, substeps=substeps, t0=t0)
+    return replace(traj, u=np.ascontiguousarray(traj.u[:, : system.input_dim]), steps=tuple(steps))
