@@ -51,6 +51,7 @@ KNOWN_PAGES = [
     ("cli.md", "Command line"),
     ("sweeps.md", "Sweeps"),
     ("mujoco.md", "MuJoCo plant"),
+    ("robustness.md", "Robustness"),
     ("examples/README.md", "Examples"),
     ("performance.md", "Performance"),
     ("benchmarks/README.md", "Benchmarks"),
