@@ -21,13 +21,20 @@ one by one (``simulate``) and together (``simulate_batch``), which is where
 ``stlqp.sim.runs.BATCH_MIN_STATES`` comes from.
 
 Every time is the median of ``--repeats`` interleaved measurements (shared,
-noisy machine: only the ratios of one run mean anything). Run:
+noisy machine: only the ratios of one run mean anything). The fresh processes
+run with their bytecode cached (``PYTHONPYCACHEPREFIX`` in a temporary folder,
+filled by one untimed run of each command first), as an installed package has
+it; ``--no-bytecode`` measures them as a checkout run with
+``PYTHONDONTWRITEBYTECODE=1``, where every process compiles stlqp's sources.
+The last lines are the two targets' ratios. Run:
 ``python benchmarks/bench_cli.py [--spec examples/scenario2.toml] [--repeats 3] [--batch-states 8,32,64]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import statistics
 import subprocess
 import sys
@@ -41,10 +48,14 @@ ROOT = Path(__file__).resolve().parent.parent
 STLQP = [sys.executable, "-m", "stlqp.cli"]
 
 
+#: The environment of the fresh processes (``main`` sets the bytecode cache).
+ENV = dict(os.environ)
+
+
 def wall(command: list[str]) -> float:
     """Wall time of a fresh process (its exit code 0 or 1: both are answers)."""
     start = time.perf_counter()
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, env=ENV)
     elapsed = time.perf_counter() - start
     if done.returncode not in (0, 1):
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
@@ -158,19 +169,32 @@ def main() -> None:
     parser.add_argument("--batch-states", default="8,32,64", help="comma-separated N for the batch crossover")
     parser.add_argument("--batch-t-final", type=float, default=2.0)
     parser.add_argument("--no-check", action="store_true", help="skip the check timings")
+    parser.add_argument("--no-bytecode", action="store_true", help="fresh processes compile the sources each time")
     args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as cache:
+        if args.no_bytecode:
+            ENV["PYTHONDONTWRITEBYTECODE"] = "1"
+            ENV.pop("PYTHONPYCACHEPREFIX", None)
+        else:
+            ENV.pop("PYTHONDONTWRITEBYTECODE", None)
+            ENV["PYTHONPYCACHEPREFIX"] = cache
+        print(f"fresh processes: {'no bytecode cache' if args.no_bytecode else 'bytecode cached'}")
+        measure(args)
 
+
+def measure(args: argparse.Namespace) -> None:
+    """The measurements of ``main``, in the environment it set."""
     print(f"stlqp run {args.spec} --no-plot against its bare controller steps (median of {args.repeats})")
     runs, steps = [], []
     with tempfile.TemporaryDirectory() as folder:
         out = Path(folder)
+        wall([*STLQP, "run", args.spec, "--no-plot", "--out", str(out)])  # untimed: fills the bytecode cache
         for _ in range(args.repeats):
             runs.append(wall([*STLQP, "run", args.spec, "--no-plot", "--out", str(out)]))
             steps.append(bare_steps(args.spec, out))
     run_s, steps_s = statistics.median(runs), statistics.median(steps)
     print(f"  stlqp run end to end   {run_s:7.3f} s")
     print(f"  bare controller steps  {steps_s:7.3f} s")
-    print(f"  ratio run / steps      {run_s / steps_s:7.2f}   (target <= 2)")
     imports = statistics.median(
         import_time("stlqp.io.spec, stlqp.pipeline, stlqp.io.report") for _ in range(args.repeats)
     )
@@ -181,16 +205,20 @@ def main() -> None:
     loop = parts["simulation"]
     print(f"  ratio run / (controller and simulator, the runs' closed loops in process) {run_s / loop:5.2f}")
 
+    checks: dict[str, float] = {}
+    bare = math.nan
     if not args.no_check:
         print(f'\nstlqp check EXAMPLE against python -c "import stlqp" (median of {args.repeats})')
+        examples = [str(spec.relative_to(ROOT)) for spec in sorted((ROOT / "examples").glob("*.toml"))]
+        for rel in examples:
+            wall([*STLQP, "check", rel])  # untimed: fills the bytecode cache
         bare = statistics.median(import_time("stlqp") for _ in range(args.repeats))
-        heavy = statistics.median(import_time("stlqp.io.spec, stlqp.pipeline") for _ in range(args.repeats))
+        numpy_s = statistics.median(import_time("numpy") for _ in range(args.repeats))
         print(f"  import stlqp                          {bare:7.3f} s")
-        print(f"  import stlqp.io.spec, stlqp.pipeline  {heavy:7.3f} s  ({heavy / bare:.1f}x import stlqp)")
-        for spec in sorted((ROOT / "examples").glob("*.toml")):
-            rel = str(spec.relative_to(ROOT))
-            seconds = statistics.median(wall([*STLQP, "check", rel]) for _ in range(args.repeats))
-            print(f"  {rel:<32} {seconds:7.3f} s  {seconds / bare:6.1f}x import stlqp  {seconds / heavy:5.2f}x imports")
+        print(f"  import numpy (which check needs)      {numpy_s:7.3f} s  ({numpy_s / bare:.1f}x import stlqp)")
+        for rel in examples:
+            checks[rel] = statistics.median(wall([*STLQP, "check", rel]) for _ in range(args.repeats))
+            print(f"  {rel:<32} {checks[rel]:7.3f} s  {checks[rel] / bare:6.1f}x import stlqp")
 
     sizes = [int(v) for v in args.batch_states.split(",") if v]
     if sizes:
@@ -199,6 +227,11 @@ def main() -> None:
             print(
                 f"  N = {n:4d}: one by one {single:7.3f} s, together {together:7.3f} s, speed-up {single / together:5.2f}"
             )
+
+    print("\ntargets (issue 14), each against its baseline measured in this run:")
+    print(f"  run / bare steps     {run_s / steps_s:6.2f}   {args.spec}   (target <= 2)")
+    for rel, seconds in checks.items():
+        print(f"  check / import stlqp {seconds / bare:6.2f}   {rel}   (target <= 2)")
 
 
 if __name__ == "__main__":

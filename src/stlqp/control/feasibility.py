@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
 
 from stlqp.control import formulations
 from stlqp.control.controller import Controller, PhasePlan
@@ -167,6 +166,8 @@ def polytope_vertices(limits: InputPolytope, columns: Sequence[int] | None = Non
             points.append(u)
     if not points:
         return None
+    from scipy.optimize import linprog  # here: SciPy's optimiser costs a second to import
+
     for i in range(m):  # bounded iff every coordinate is bounded both ways
         for sign in (1.0, -1.0):
             c = np.zeros(m)
@@ -401,6 +402,8 @@ class KeepRowsQP:
         bounds = [
             (None if lo <= -INF else lo, None if hi >= INF else hi) for lo, hi in zip(layout.blower[:nv], upper[:nv])
         ]
+        from scipy.optimize import linprog  # here: SciPy's optimiser costs a second to import
+
         result = linprog(
             np.zeros(nv),
             A_ub=np.vstack([A[finite_up], -A[finite_low]]),

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linprog
 
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.qp import InputPolytope
@@ -155,6 +154,8 @@ def input_speed(system: ControlAffine, limits: InputPolytope) -> float:
     B = system.linear[1]
     if limits.A.shape[0] == 0:
         return math.inf if np.any(B) else 0.0
+    from scipy.optimize import linprog  # here: SciPy's optimiser costs a second to import
+
     total = 0.0
     for row in B:
         if not np.any(row):

@@ -27,13 +27,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.expr import ExpressionFunction, compile_vector
 from stlqp.core.kernel import Ops
+
+if TYPE_CHECKING:
+    from stlqp.core.expr import ExpressionFunction
 
 __all__ = ["REACHED", "ExpressionPolicy", "deep_reference", "nominal_input", "nominal_batch"]
 
@@ -99,6 +101,8 @@ class ExpressionPolicy:
     function: ExpressionFunction = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        from stlqp.core.expr import compile_vector  # here: SymPy costs most of a second to import
+
         names = ("t", *self.state_names)
         object.__setattr__(self, "expressions", tuple(self.expressions))
         object.__setattr__(self, "state_names", tuple(self.state_names))

@@ -20,6 +20,8 @@ import daqp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.core.bounds import axis_bounds
+
 __all__ = [
     "INF",
     "InputPolytope",
@@ -82,6 +84,11 @@ class InputPolytope:
         return cls(np.zeros((0, int(input_dim))), np.zeros(0))
 
     def _check_nonempty(self) -> None:
+        box = axis_bounds(self.A, self.b)  # a box needs no linear program (SciPy's optimiser: a second to import)
+        if box is not None:
+            if np.any(box[0] > box[1]):
+                raise ValueError("input_limits: the input polytope A u <= b is empty")
+            return
         from scipy.optimize import linprog
 
         m = self.A.shape[1]

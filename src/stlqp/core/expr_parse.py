@@ -23,9 +23,7 @@ take NumPy's values (``log(0)`` is ``-inf``, ``(-8)**(1/3)`` is ``nan``).
 from __future__ import annotations
 
 import ast
-import keyword
 import math
-import unicodedata
 import warnings
 from collections.abc import Callable, Sequence
 from types import MappingProxyType
@@ -33,6 +31,8 @@ from typing import Any, NamedTuple, NoReturn
 
 import numpy as np
 import sympy
+
+from stlqp.core.expr_names import CONSTANTS, FUNCTIONS, ExpressionError, check_names, refuse, where_prefixed
 
 __all__ = [
     "ExpressionError",
@@ -76,14 +76,6 @@ MAX_CONSTANT_BITS = 4_096
 
 #: Largest accepted total number of arguments of all ``min``/``max`` calls.
 MAX_MINMAX_ARGS = 16
-
-
-#: Functions an expression may call; ``min``/``max`` take two or more arguments.
-FUNCTIONS = frozenset({"sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "abs", "min", "max"})
-
-
-#: Constants an expression may use.
-CONSTANTS = frozenset({"pi", "e"})
 
 
 _VARIADIC = frozenset({"min", "max"})
@@ -138,47 +130,8 @@ _REFUSED_NODES: MappingProxyType[type, str] = MappingProxyType(
 _TOKEN_NODES = (ast.expr_context, ast.operator, ast.unaryop, ast.boolop, ast.cmpop)
 
 
-class ExpressionError(ValueError):
-    """An expression of a spec file is malformed, unsafe or too large.
-
-    The message starts with the ``where`` prefix given by the caller (for
-    example ``"sets.S1.expr"``) and names the offending construct.
-    """
-
-
-def where_prefixed(where: str, message: str) -> str:
-    """``message`` after ``where: `` (``sets.S1.expr: ...``), or alone when ``where`` is empty."""
-    return f"{where}: {message}" if where else message
-
-
-def refuse(where: str, message: str) -> NoReturn:
-    """Raise [`ExpressionError`][stlqp.core.expr_parse.ExpressionError] with ``message`` prefixed by ``where``."""
-    raise ExpressionError(where_prefixed(where, message))
-
-
 def _shorten(text: str, limit: int = 40) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:
-    if isinstance(names, (str, bytes)) or not isinstance(names, Sequence):
-        refuse(where, f"the declared names must be a list of strings, got {type(names).__name__}")
-    out: list[str] = []
-    for name in names:
-        if not isinstance(name, str):
-            refuse(where, f"declared name {name!r} is not a string")
-        if not name.isidentifier() or keyword.iskeyword(name):
-            refuse(where, f"declared name {name!r} is not a valid identifier")
-        if unicodedata.normalize("NFKC", name) != name:
-            refuse(where, f"declared name {name!r} is not in Unicode normal form NFKC")
-        if name.startswith("__"):
-            refuse(where, f"declared name {name!r} must not start with '__'")
-        if name in FUNCTIONS or name in CONSTANTS:
-            refuse(where, f"declared name {name!r} is reserved (a function or constant of expressions)")
-        if name in out:
-            refuse(where, f"name {name!r} is declared twice")
-        out.append(name)
-    return tuple(out)
 
 
 def make_symbols(names: Sequence[str], *, where: str = "") -> tuple[sympy.Symbol, ...]:
@@ -203,7 +156,7 @@ def make_symbols(names: Sequence[str], *, where: str = "") -> tuple[sympy.Symbol
         If a name is not an identifier, is duplicated, starts with ``__`` or
         is one of `FUNCTIONS` or `CONSTANTS`.
     """
-    return tuple(sympy.Symbol(n, real=True) for n in _check_names(names, where))
+    return tuple(sympy.Symbol(n, real=True) for n in check_names(names, where))
 
 
 def _measure(tree: ast.AST) -> tuple[int, int]:

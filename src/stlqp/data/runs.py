@@ -162,7 +162,13 @@ def step_stats(steps: Iterable[StepInfo]) -> QPStats:
     # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
     solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]
     times = np.array([s.solve_time for s in solved]) * 1e6
-    slacks = [float(s.slack.max()) for s in steps if s.slack.size]
+    with_slack = [s.slack for s in steps if s.slack.size]
+    if with_slack:  # each step's largest slack, from one array (a reduction per step costs more than the rest)
+        flat = np.concatenate(with_slack)
+        starts = np.cumsum([0] + [v.size for v in with_slack[:-1]])
+        slacks = np.maximum.reduceat(flat, starts).astype(float).tolist()
+    else:
+        slacks = []
     conflicts: list[str] = []
     for s in steps:
         for c in s.conflicting:

@@ -305,7 +305,7 @@ def format_table(problem: Problem, results: Results) -> str:
 
 
 def save_trajectories(path: str | Path, problem: Problem, results: Results) -> Path:
-    """Write every run to a compressed ``.npz`` file.
+    """Write every run to an (uncompressed) ``.npz`` file.
 
     Arrays: ``run{i}_t`` (shape ``(N,)``), ``run{i}_x`` (``(N, n)``),
     ``run{i}_u`` (``(N, m)``, the input held from each sample on) for run
@@ -332,5 +332,6 @@ def save_trajectories(path: str | Path, problem: Problem, results: Results) -> P
         arrays[f"run{i}_x"] = traj.x
         arrays[f"run{i}_u"] = traj.u
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, allow_pickle=True, **arrays)  # the default, named: no key of arrays can stand for it
+    # uncompressed: zlib took longer than the rest of the report (doubles compress little; numpy.load reads both)
+    np.savez(path, allow_pickle=True, **arrays)  # the default, named: no key of arrays can stand for it
     return path

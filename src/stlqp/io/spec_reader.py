@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stlqp.core.errors import SpecError
-from stlqp.core.expr import ExpressionError, make_symbols
+from stlqp.core.expr_names import ExpressionError, check_names
 
 __all__ = ["Reader", "counted", "first_nonfinite", "join_key", "kind_name", "show", "suggest"]
 
@@ -216,7 +216,7 @@ class Reader:
 
     def names(self, value: object, key: str) -> tuple[str, ...]:
         """A non-empty list of names that expressions may use
-        ([`stlqp.core.expr.make_symbols`][stlqp.core.expr.make_symbols])."""
+        ([`stlqp.core.expr_names.check_names`][stlqp.core.expr_names.check_names])."""
         if not isinstance(value, list):
             self.fail(key, f"must be a list of names (strings), got {kind_name(value)}")
         if not value:
@@ -225,7 +225,7 @@ class Reader:
             if not isinstance(name, str):
                 self.fail(join_key(key, i), f"must be a name (a string), got {kind_name(name)}")
         try:
-            make_symbols(value, where=key)
+            check_names(value, where=key)
         except ExpressionError as exc:
             self.expression_error(exc, key)
         return tuple(value)

@@ -22,7 +22,7 @@ from types import MappingProxyType
 import numpy as np
 
 from stlqp.core.errors import SpecError
-from stlqp.core.expr import ExpressionError
+from stlqp.core.expr_names import ExpressionError
 from stlqp.io.spec_format import DEFAULTS, SET_KINDS
 from stlqp.io.spec_reader import Reader, join_key, show, suggest
 from stlqp.logic.stl import RESERVED_WORDS

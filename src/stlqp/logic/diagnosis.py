@@ -107,29 +107,43 @@ class Diagnosis:
 
 
 def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[float | None, tuple[str, ...]]:
-    """The first stall of a run (module docstring) and the barrier rows active in it."""
+    """The first stall of a run (module docstring) and the barrier rows active in it.
+
+    The speeds are compared on arrays; only the slow steps' diagnostics are read
+    (the steps of a run are Python objects, one per control instant).
+    """
     times = np.asarray(traj.control_times, dtype=float)
     if times.size < 2:
         return None, ()
     states = traj.x[np.minimum(np.searchsorted(traj.t, times), len(traj.t) - 1)]
     speed = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
     top = np.maximum.accumulate(speed)
-    start = None
-    for k, info in enumerate(traj.steps[: len(speed)]):
-        pending = info.phase >= 0 and info.slack.size > 0  # the phase has reach rows
-        n_keep = len(info.multipliers) - info.slack.size
-        barrier = bool(np.any(np.asarray(info.multipliers[:n_keep]) > 1e-9))
-        slow = speed[k] < max(STALL_SHARE * top[k], STALL_SPEED)
-        if slow and pending and barrier:
-            start = times[k] if start is None else start
-            if times[k] - start >= STALL_TIME:
-                active = np.flatnonzero(np.asarray(info.multipliers[:n_keep]) > 1e-9)
-                names: tuple[str, ...] = ()
-                if labels is not None and 0 <= info.phase < len(labels):
-                    names = tuple(dict.fromkeys(labels[info.phase][int(i)] for i in active))
-                return float(start), names
-        else:
-            start = None
+    steps = traj.steps
+    count = min(len(steps), len(speed))
+    slow = speed[:count] < np.maximum(STALL_SHARE * top[:count], STALL_SPEED)
+    keep_parts, owners = [], []  # of the slow steps whose phase has reach rows: the keep rows' multipliers
+    for k in np.flatnonzero(slow).tolist():
+        info = steps[k]
+        if info.phase >= 0 and info.slack.size > 0:
+            part = np.asarray(info.multipliers[: len(info.multipliers) - info.slack.size])
+            if part.size:
+                keep_parts.append(part)
+                owners.append(k)
+    stalling = np.zeros(count + 2, dtype=np.int8)  # per step (shifted by one): slow, reach pending, a barrier active
+    if keep_parts:
+        starts = np.cumsum([0] + [part.size for part in keep_parts[:-1]])
+        stalling[np.asarray(owners) + 1] = np.logical_or.reduceat(np.concatenate(keep_parts) > 1e-9, starts)
+    edges = np.flatnonzero(np.diff(stalling)).reshape(-1, 2)  # [first, after last) of each stretch
+    for first, end in edges.tolist():
+        long_enough = np.flatnonzero(times[first:end] - times[first] >= STALL_TIME)
+        if long_enough.size:
+            info = steps[first + int(long_enough[0])]
+            n_keep = len(info.multipliers) - info.slack.size
+            active = np.flatnonzero(np.asarray(info.multipliers[:n_keep]) > 1e-9)
+            names: tuple[str, ...] = ()
+            if labels is not None and 0 <= info.phase < len(labels):
+                names = tuple(dict.fromkeys(labels[info.phase][int(i)] for i in active))
+            return float(times[first]), names
     return None, ()
 
 

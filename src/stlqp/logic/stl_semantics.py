@@ -10,8 +10,8 @@ Donze and Maler (FORMATS 2010) on the sample times ``T``, vectorised with
 NumPy: a predicate has the signal ``rho_P(t_k) = -h_P(x(t_k))`` and, for
 instance, ``rho(G_I phi, t) = min_{t' in T, t' in t+I} rho(phi, t')``.
 Windows are found with a time tolerance; minima and maxima over them use
-running extrema (unbounded windows), sliding filters (translates of one
-window) or sparse tables (any sampling).
+running extrema (unbounded windows), a block-wise sliding extremum (translates
+of one window) or sparse tables (any sampling).
 
 The semantics in full, the conventions at the end of a trajectory (windows
 past the last sample, empty windows, the time tolerance) and the
@@ -25,7 +25,6 @@ from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from stlqp.logic.stl_formula import (
     Always,
@@ -68,6 +67,25 @@ def _sparse_table(x: NDArray[np.float64], op: np.ufunc, fill: float, max_len: in
     return tab
 
 
+def _sliding(x: NDArray[np.float64], w: int, op: np.ufunc, fill: float) -> NDArray[np.float64]:
+    """``m[i] = op(x[i : i + w])`` for every ``i`` (``x`` continued by ``fill``), in O(n).
+
+    van Herk (1992), Gil and Werman (1993): cut the padded signal into blocks
+    of ``w``; the window starting at ``i`` is the end of ``i``'s block (a
+    running extremum from the right) joined with the start of the next one up
+    to ``i + w - 1`` (a running extremum from the left). Extrema are exact, so
+    the result is exactly that of the direct definition.
+    """
+    n = x.shape[0]
+    blocks = -(-(n + w - 1) // w)
+    padded = np.full(blocks * w, fill)
+    padded[:n] = x
+    rows = padded.reshape(blocks, w)
+    from_left = op.accumulate(rows, axis=1).reshape(-1)
+    from_right = op.accumulate(rows[:, ::-1], axis=1)[:, ::-1].reshape(-1)
+    return op(from_right[:n], from_left[w - 1 : w - 1 + n])
+
+
 def _table_query(
     tab: NDArray[np.float64], op: np.ufunc, fill: float, lo: NDArray[np.int64], hi: NDArray[np.int64]
 ) -> NDArray[np.float64]:
@@ -99,10 +117,7 @@ def _windowed(
     # Translates of one window [k + s, k + e), cut at n: O(n) sliding filter.
     s, e = int(lo[0]), int(hi[0])
     if e > s and np.array_equal(lo, np.minimum(k + s, n)) and np.array_equal(hi, np.minimum(k + e, n)):
-        w = e - s
-        filt = minimum_filter1d if use_min else maximum_filter1d
-        # origin -(w // 2) makes m[i] = op(x[i : i + w]), padded with ``fill``.
-        m = filt(x, size=w, mode="constant", cval=fill, origin=-(w // 2))
+        m = _sliding(x, e - s, op, fill)
         out = np.full(n, fill)
         if s < n:
             out[: n - s] = m[s:]

@@ -23,21 +23,18 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-import sympy
 from numpy.typing import NDArray
 
-from stlqp.core.expr import (
-    Compiled,
-    ExpressionError,
-    ExpressionFunction,
-    compile_matrix,
-    compile_vector,
-    make_symbols,
-)
+from stlqp.core.expr_names import ExpressionError
 from stlqp.models.dynamics import ControlAffine, VectorField
+
+if TYPE_CHECKING:
+    import sympy
+
+    from stlqp.core.expr import Compiled, ExpressionFunction
 
 __all__ = ["ExpressionModelError", "expression_model"]
 
@@ -159,6 +156,8 @@ def expression_model(
         input (key ``WHERE.g``), or compiled functions that do not make a
         valid [`ControlAffine`][stlqp.models.dynamics.ControlAffine] (key ``WHERE``).
     """
+    from stlqp.core.expr import compile_matrix, compile_vector, make_symbols  # SymPy: only for expression models
+
     state = tuple(state_names)
     f_key, g_key = _dotted(where, "f"), _dotted(where, "g")
     fc = _compiled(compile_vector, f_texts, state, f_key)

@@ -21,13 +21,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import sympy
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.expr import ScalarWithGradient, compile_scalar_with_gradient
 from stlqp.sets.base import Set
+
+if TYPE_CHECKING:
+    import sympy
+
+    from stlqp.core.expr import ScalarWithGradient
 
 __all__ = ["ExpressionSet"]
 
@@ -78,6 +82,10 @@ class ExpressionSet(Set):
     _smooth: bool = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        import sympy  # here: SymPy costs most of a second to import, and only expression sets need it
+
+        from stlqp.core.expr import compile_scalar_with_gradient
+
         names = tuple(self.names)
         compiled = compile_scalar_with_gradient(self.text, names, self.where)
         object.__setattr__(self, "names", names)

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.core.bounds import axis_bounds
 from stlqp.sets.base import Set, as_vector, positive_number, unit_rows
 
 __all__ = [
@@ -139,6 +140,10 @@ def polytope_bounding_box(A: ArrayLike, b: ArrayLike) -> tuple[NDArray[np.float6
     (lower, upper) or None
         ``None`` when the polytope is unbounded or empty.
     """
+    box = axis_bounds(A, b)  # every row on one coordinate: the bounds themselves, no linear program
+    if box is not None:
+        finite = bool(np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])))
+        return box if finite and not np.any(box[0] > box[1]) else None
     from scipy.optimize import linprog  # local import: keep module import cheap
 
     A = np.asarray(A, dtype=float)

@@ -97,10 +97,12 @@ def rk4_hold_floats(system: ControlAffine, x: NDArray, u: NDArray, h: float, sub
 def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
     """Exact discretisation of ``x' = A x + B u`` over ``h`` with ``u`` held.
 
-    ``expm([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]]`` (Van Loan 1978).
+    ``expm([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]]`` (Van Loan 1978). When
+    that matrix ``N`` is nilpotent with powers that vanish exactly in floating
+    point (chains of integrators: a strictly triangular ``A``), the exponential
+    is the finite sum ``sum_{k < n + m} N^k / k!`` (the series terminates), and
+    SciPy, which costs most of a second to import, is not needed.
     """
-    from scipy.linalg import expm
-
     if system.linear is None:
         raise ValueError(f"zoh_matrices needs a linear model, got {system.name!r}")
     A, B = system.linear
@@ -108,8 +110,24 @@ def zoh_matrices(system: ControlAffine, h: float) -> tuple[NDArray, NDArray]:
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A
     M[:n, n:] = B
-    E = expm(M * h)
+    E = _nilpotent_exp(M * h)
+    if E is None:
+        from scipy.linalg import expm
+
+        E = expm(M * h)
     return E[:n, :n], E[:n, n:]
+
+
+def _nilpotent_exp(N: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """``exp(N) = sum_k N^k / k!`` when a power ``N^p`` (``p <= dim``) is exactly zero, else ``None``."""
+    term = np.eye(N.shape[0])
+    total = term.copy()
+    for k in range(1, N.shape[0] + 1):
+        term = term @ N / k
+        if not term.any():
+            return total
+        total = total + term
+    return None
 
 
 def adaptive_hold(system: ControlAffine, x: NDArray, u: NDArray, h: float, substeps: int) -> NDArray:
