@@ -220,3 +220,27 @@ def test_nan_inputs_raise():
         c.step(float("nan"), np.zeros(2))
     with pytest.raises(FloatingPointError):
         c.step(0.0, np.array([np.nan, 0.0]))
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_a_fallback_input_just_outside_the_limits_is_moved_into_them(seed):
+    # the solver's tolerance can leave the least-violation input ~1e-9 beyond a corner of U
+    # (tests/test_qp_cvxpy.py, instance 688 of its seed); the controller returns an admissible input
+    rng = np.random.default_rng(seed)
+    phase = Phase(0.0, 5.0, keep=(KeepTask(Ball([0.0, 0.0], 3.0), "arena"),))
+    box = InputPolytope.box(-rng.uniform(0.5, 2.0, size=2), rng.uniform(0.5, 2.0, size=2))
+    triangle = InputPolytope(np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]), np.array([1.0, 1.0, 1.0]))
+    for limits in (box, triangle):
+        controller = Controller(single_integrator(2), [phase], limits)
+        inner = controller._min_norm_input
+        if limits is box:  # a corner: per input its upper (rows 0, 1) or its lower bound (rows 2, 3)
+            corner = np.where(rng.random(2) < 0.5, limits.b[:2], -limits.b[2:])
+        else:  # the vertex of the rows u_x >= -1 and u_x + u_y <= 1
+            corner = np.linalg.solve(limits.A[[0, 2]], limits.b[[0, 2]])
+        outside = corner + rng.uniform(1e-10, 1e-8, size=2) * np.sign(corner - inner + 1e-300)
+        u = controller._admissible(outside, inner)
+        assert np.all(limits.A @ u <= limits.b), (limits, outside, u)
+        assert np.abs(u - outside).max() <= 1e-7
+        inside = inner + 0.5 * (corner - inner)
+        assert np.array_equal(controller._admissible(inside, inner), inside)  # admissible inputs stay

@@ -222,3 +222,22 @@ def test_the_parameter_figure_draws_rate_and_least_robustness_per_value():
     grid = parameter_figure("s", ["t", "dt"], values, [(k / 5, 0, 1) for k in range(6)], [0.1] * 6, grid=True)
     rate_map = grid.axes[0].get_images()[0].get_array()
     assert rate_map.shape == (3, 2) and rate_map[2, 1] == 100.0 and rate_map[0, 1] == 60.0  # row: dt, column: t
+
+
+def test_a_disturbance_bound_is_a_parameter_and_its_safety_exits_are_counted(tmp_path):
+    # --param disturbance.bound: with the nominal rows an adversarial disturbance pushes runs out of
+    # the kept S1 at 0.5 and none at 0; with the robust rows none leaves at 0.5 (docs/robustness.md)
+    base = Path(SPEC).read_text() + '\n[disturbance]\nbound = 0.0\nkind = "adversarial"\nrobust = '
+    exits = {}
+    for robust in ("false", "true"):
+        spec = tmp_path / f"robust_{robust}.toml"
+        spec.write_text(base + robust + "\n")
+        out = tmp_path / robust
+        args = ["sweep", str(spec), "--samples", "6", "--region", "S1", "--dt", "0.02", "--workers", "1"]
+        main([*args, "--param", "disturbance.bound=0,0.5", "--out", str(out)])
+        data = json.loads((out / "sweep.json").read_text())
+        assert [p["values"] for p in data["points"]] == [{"disturbance.bound": 0}, {"disturbance.bound": 0.5}]
+        exits[robust] = [sum(r["safety_exit"] for r in data["records"] if r["point"] == k) for k in (0, 1)]
+        assert data["safety_exits"] == sum(exits[robust])
+    assert exits["false"][0] == 0 and exits["false"][1] > 0
+    assert exits["true"] == [0, 0]

@@ -45,6 +45,7 @@ from stlqp.control.options import ControllerOptions, NominalPolicy
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
+from stlqp.core.bounds import axis_bounds
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
@@ -187,7 +188,9 @@ class Controller:
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
         self._plans = tuple(self._plan(p, *r) for p, r in zip(phases, rows))
-        self._min_norm_input = self._least_norm_input()
+        #: the input box (None for another polytope), for the fallback's last step
+        self._input_box = axis_bounds(self.input_limits.A, self.input_limits.b) if self.input_limits.A.size else None
+        self._min_norm_input = self._admissible(self._least_norm_input(), None)
 
     def plan(self, k: int) -> PhasePlan:
         """What does not change from step to step in phase ``k`` (layout, gains, sets, buffers)."""
@@ -586,7 +589,33 @@ class Controller:
             return self._min_norm_input.copy(), tuple(dict.fromkeys(plan.labels)), np.ones(n_task), spent
         violation = sol.z[m : m + n_task]
         conflicting = tuple(dict.fromkeys(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7))
-        return sol.z[:m].copy(), conflicting, sol.multipliers[:n_task].copy(), spent
+        return self._admissible(sol.z[:m], self._min_norm_input), conflicting, sol.multipliers[:n_task].copy(), spent
+
+    def _admissible(self, u: NDArray[np.float64], inner: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        """``u`` moved into ``A u <= b`` where the solver's tolerance left it just outside (a copy).
+
+        The fallback's QPs are badly scaled by design (violation weights of ``FALLBACK_WEIGHT``,
+        multipliers of 1e6), and daqp's primal tolerance then leaves an input on a corner of the box
+        up to about 1e-9 beyond it. A box: the input clipped to it (the nearest admissible input).
+        Another polytope: moved toward an admissible input ``inner`` (the least-norm input) when it is
+        strictly inside, ``inner + theta (u - inner)`` with the largest ``theta <= 1`` that meets every row.
+        """
+        if self._input_box is not None:
+            return np.clip(u, self._input_box[0], self._input_box[1])
+        A, b = self.input_limits.A, self.input_limits.b
+        if not A.size:
+            return u.copy()
+        over = A @ u - b
+        if over.max() <= 0.0 or inner is None:
+            return u.copy()
+        u0 = inner
+        room = b - A @ u0
+        if room.min() <= 0.0:  # u0 on the boundary: no interior point at hand
+            return u.copy()
+        push = A @ (u - u0)
+        rows = over > 0.0
+        theta = min(1.0, float(np.min(room[rows] / push[rows])))
+        return u0 + theta * (u - u0)
 
 
 def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayout:
