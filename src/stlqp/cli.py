@@ -392,6 +392,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for c in timed:
         late += not c.passed
         print(f"  [{'ok' if c.passed else 'FAIL'}] {c.describe()}")
+    _print_certified(problem, controller, schedule, states)
     unheld = held = 0  # keep sets of relative degree 1 (tested, and with a state no admissible input holds)
     for sample in holdability(controller):
         if not sample.inside:
@@ -426,6 +427,32 @@ def _cmd_check(args: argparse.Namespace) -> int:
         return EXIT_UNSATISFIED
     print(f"all {total} checks pass")
     return EXIT_OK
+
+
+def _print_certified(problem, controller, schedule, states) -> None:
+    """``stlqp check``: per start, the certified upper bound on each reach time under the input limits
+    (docs/method.md, Certified reach times under input limits); not counted among the checks."""
+    from stlqp.control.controller import Controller
+    from stlqp.control.reachbound import leg_bounds
+    from stlqp.pipeline import plan_runs
+
+    plans = plan_runs(problem, schedule, states) if problem.bridging == "auto" else None
+    controllers = {id(schedule.phases): controller}
+    for i, x0 in enumerate(states):
+        phases = plans[i].phases if plans is not None else schedule.phases
+        if id(phases) not in controllers:
+            controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
+        legs = leg_bounds(controllers[id(phases)], x0)
+        if not legs:
+            continue
+        held = sum(leg.holds for leg in legs)
+        start = ", ".join(f"{v:g}" for v in x0)
+        verdict = (
+            "every deadline is guaranteed" if held == len(legs) else f"{held} of {len(legs)} reach rows guaranteed"
+        )
+        print(f"certified reach times from x0 = ({start}): {verdict}")
+        for leg in legs:
+            print(f"  [{'ok' if leg.holds else 'late' if leg.certified else '--'}] {leg.describe()}")
 
 
 def _print_run_notes(results, report: dict) -> None:

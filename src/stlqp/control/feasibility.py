@@ -47,6 +47,7 @@ __all__ = [
     "polytope_vertices",
     "box_bounds",
     "box_minimum",
+    "set_coordinates",
     "StartInHighOrderSet",
     "HoldSample",
     "KeepRowsQP",
@@ -177,10 +178,10 @@ def polytope_vertices(limits: InputPolytope, columns: Sequence[int] | None = Non
     return np.unique(np.round(np.array(points), 12), axis=0)
 
 
-def _coordinates(region: Set, n: int) -> tuple[int, ...]:
+def set_coordinates(region: Set, n: int) -> tuple[int, ...]:
     """The state coordinates ``region`` depends on: those of an ``OnCoordinates`` (through a tightening), else all."""
     if isinstance(region, Tightened):
-        return _coordinates(region.base, n)
+        return set_coordinates(region.base, n)
     if isinstance(region, OnCoordinates):
         return region.coordinates
     return tuple(range(n))
@@ -199,7 +200,7 @@ def reach_time_bound(goal: Set, system: ControlAffine, limits: InputPolytope, x0
     if not math.isfinite(h0):
         return None
     A, B = system.linear
-    p = list(_coordinates(goal, system.state_dim))
+    p = list(set_coordinates(goal, system.state_dim))
     SA, SB = A[p], B[p]
     if h0 <= 0.0:
         return ReachTimeBound(0.0, 0.0, 1, 0.0, 0.0)

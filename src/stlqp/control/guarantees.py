@@ -10,7 +10,9 @@ the smaller of ``start + T(delta_max)`` (Lemma 1 there,
 [`stlqp.control.fixedtime.settling_time_with_slack`][stlqp.control.fixedtime.settling_time_with_slack]) and
 ``t_last + T(0)`` after the last relaxed step; nothing after a fallback step,
 and nothing beyond the end of the row's phase (a row relaxed until its phase
-ends never made the progress a bound would claim).
+ends never made the progress a bound would claim). Where the input-aware
+bound of [`stlqp.control.reachbound`][stlqp.control.reachbound] from the run's
+state at the phase start is certified (slack included), it bounds the time too.
 A reach row of relative degree 2 guarantees its predicted set by then
 ([`stlqp.control.highorder`][stlqp.control.highorder]) and the target itself a tail
 ``tau ln(1 + h / m)`` later, with ``h`` the run's value at that time. See
@@ -28,6 +30,7 @@ from numpy.typing import NDArray
 
 from stlqp.control.highorder import PredictedSet, reach_gains, tail_time
 from stlqp.control.options import ControllerOptions
+from stlqp.control.reachbound import LegBound
 from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
 from stlqp.data.runs import StepInfo
@@ -60,13 +63,18 @@ class ReachGuarantee:
     last_relaxed : float
         End of the last relaxed step (``nan`` when never relaxed or no times given).
     guaranteed_by : float
-        ``min(start + bound, last_relaxed + T(0))`` (module docstring), plus ``tail``; ``inf`` when that is
-        after the phase end.
+        ``min(start + bound, last_relaxed + T(0), certified_by)`` (module docstring; ``certified_by`` only
+        without a fallback step), plus ``tail``; ``inf`` when that is after the phase end.
     holds : bool
         ``guaranteed_by <= deadline``: the deadline is still guaranteed.
     tail : float
         For a row of relative degree 2: ``tau ln(1 + h / m)`` from the time its
         predicted set is guaranteed (``inf`` when that is after the run); 0 otherwise.
+    certified_by : float
+        The input-aware upper bound from the run's state at the phase start
+        ([`stlqp.control.reachbound.leg_bounds`][stlqp.control.reachbound.leg_bounds]; ``inf`` when not certified).
+    certified_reason : str
+        Why it is not certified (empty when it is, or when not computed).
     """
 
     task: str
@@ -81,6 +89,8 @@ class ReachGuarantee:
     guaranteed_by: float
     holds: bool
     tail: float = 0.0
+    certified_by: float = math.inf
+    certified_reason: str = ""
 
     def to_dict(self) -> dict:
         """JSON-safe dictionary (infinities as strings)."""
@@ -100,6 +110,8 @@ class ReachGuarantee:
                 "guaranteed_by": self.guaranteed_by,
                 "holds": self.holds,
                 "tail": self.tail,
+                "certified_by": self.certified_by,
+                "certified_reason": self.certified_reason,
             }
         )
 
@@ -113,6 +125,7 @@ def reach_guarantees(
     *,
     predicted: Sequence[Sequence[PredictedSet | None]] | None = None,
     states: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    certified: Sequence[LegBound] | None = None,
 ) -> tuple[ReachGuarantee, ...]:
     """The [`ReachGuarantee`][stlqp.control.guarantees.ReachGuarantee] of every reach row of every phase the run
     visited.
@@ -133,7 +146,12 @@ def reach_guarantees(
         ([`Controller.predicted_sets`][stlqp.control.controller.Controller.predicted_sets]).
     states : (t, x), optional
         The run's dense times and states (``Trajectory.t``, ``Trajectory.x``), for the tail.
+    certified : sequence of LegBound, optional
+        The input-aware bounds from the run's states at the phase starts
+        ([`stlqp.control.reachbound.leg_bounds`][stlqp.control.reachbound.leg_bounds]): a certified one, in a phase
+        without a fallback step, bounds ``guaranteed_by`` too.
     """
+    legs = {(leg.phase, leg.task): leg for leg in certified or ()}
     per_phase: dict[int, list[int]] = {}
     for n, info in enumerate(steps):
         if info.phase >= 0:
@@ -155,6 +173,10 @@ def reach_guarantees(
                 last = float(times[relaxed[-1]]) + float(dt)
                 if not fallback:  # unrelaxed from then on: T(0) from any state
                     guaranteed_by = min(guaranteed_by, last + gains.settling_bound_with_slack(0.0))
+            leg = legs.get(((phase.start, phase.end), f"{task.label} by {format_time(task.deadline)}"))
+            certified_by = leg.reach_by if leg is not None and leg.certified else math.inf
+            if not fallback:  # the bound holds for the QP's closed loop, not for the fallback's input
+                guaranteed_by = min(guaranteed_by, certified_by)
             if guaranteed_by > phase.end:  # the row ends with its phase: nothing holds after that
                 guaranteed_by = math.inf
             tail = 0.0 if target is None else _tail(target, guaranteed_by, states)
@@ -173,6 +195,8 @@ def reach_guarantees(
                     guaranteed_by,
                     bool(guaranteed_by <= task.deadline * (1.0 + 1e-12)),
                     tail,
+                    certified_by,
+                    "" if leg is None else leg.reason,
                 )
             )
     return tuple(out)

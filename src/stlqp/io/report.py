@@ -27,6 +27,7 @@ import numpy as np
 
 from stlqp.control.controller import Controller
 from stlqp.control.guarantees import reach_guarantees
+from stlqp.control.reachbound import leg_bounds, phase_states
 from stlqp.control.reldeg import relative_degrees
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import Trajectory
@@ -147,7 +148,8 @@ def report_dict(
         ``input_violation``, ``qp`` with ``solves``, ``failures``,
         ``median_us``, ``max_slack``; plus ``index``, ``wall_time`` and
         ``guarantees``, [`stlqp.control.guarantees.reach_guarantees`][stlqp.control.guarantees.reach_guarantees] per
-        reach row, and ``diagnosis``, [`stlqp.logic.diagnosis.diagnose`][stlqp.logic.diagnosis.diagnose]), ``satisfied``
+        reach row, ``certified``, [`stlqp.control.reachbound.leg_bounds`][stlqp.control.reachbound.leg_bounds] from
+        ``x0`` per reach row, and ``diagnosis``, [`stlqp.logic.diagnosis.diagnose`][stlqp.logic.diagnosis.diagnose]), ``satisfied``
         (every run) and ``versions``.
     """
     dt = problem.dt if dt is None else float(dt)
@@ -166,6 +168,7 @@ def report_dict(
         if id(phases) not in controllers:
             controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
         controller = controllers[id(phases)]
+        entry["certified"] = [leg.to_dict() for leg in leg_bounds(controller, traj.x[0])]
         guarantees = reach_guarantees(
             controller.phases,
             traj.steps,
@@ -174,6 +177,7 @@ def report_dict(
             traj.dt,
             predicted=controller.predicted_sets(),
             states=(traj.t, traj.x),
+            certified=leg_bounds(controller, traj.x[0], phase_states(controller.phases, traj)),
         )
         entry["guarantees"] = [g.to_dict() for g in guarantees]
         labels = [controller.plan(k).labels for k in range(len(controller.phases))]
