@@ -213,3 +213,15 @@ def test_check_and_the_report_say_when_the_set_is_certainly_reached(tmp_path, ca
     assert not leg["certified"] and leg["reach_by"] == "inf" and "after its phase ends" in leg["reason"]
     (g,) = report["runs"][0]["guarantees"]
     assert g["certified_by"] == "inf" and g["guaranteed_by"] == "inf"
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_the_grid_dilation_is_scipys_by_the_cube(dim):
+    from scipy.ndimage import binary_dilation
+
+    from stlqp.control.reachbound import _dilate
+
+    rng = np.random.default_rng(dim)
+    for _ in range(30):
+        mask = rng.random((6,) * dim) < 0.15
+        assert np.array_equal(_dilate(mask), binary_dilation(mask, structure=np.ones((3,) * dim, dtype=bool)))

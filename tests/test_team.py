@@ -49,7 +49,7 @@ def test_separation_is_the_signed_distance_in_the_whole_state(x, d):
     y = np.concatenate([x[:2] + shift * u, x[2:] - shift * u])
     assert abs(float(s.value(y))) < 1e-9 and np.linalg.norm(y - x) == pytest.approx(abs(h), abs=1e-9)
     # gradient: central differences
-    e = 1e-6
+    e = min(1e-6, 1e-3 * float(np.linalg.norm(D)))  # well inside the smooth part: |D| is the distance to the kink
     fd = [(float(s.value(x + e * v)) - float(s.value(x - e * v))) / (2 * e) for v in np.eye(4)]
     np.testing.assert_allclose(s.gradient(x), fd, atol=1e-6)
 

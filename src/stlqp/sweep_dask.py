@@ -73,8 +73,10 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
                 # no dashboard; the scheduler's HTTP server (always started) on a free loopback port, so
                 # that another cluster on the default port 8787 costs no warning
                 scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-                # the workers' warnings (a task cancelled by Ctrl-C, a retried task) are not the user's news
-                silence_logs=logging.ERROR,
+                # the workers' warnings and errors (a task cancelled by Ctrl-C, a retried task, a heartbeat
+                # lost while the cluster shuts down after Ctrl-C) are not the user's news: a chunk that
+                # fails is recorded with its message (run_chunks), and the sweep says it was interrupted
+                silence_logs=logging.CRITICAL,
             )
         client = Client(cluster)
     try:

@@ -50,7 +50,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import binary_dilation
 
 from stlqp.control.controller import Controller, PhasePlan
 from stlqp.control.feasibility import box_bounds, set_coordinates
@@ -522,8 +521,22 @@ def _grid(
 
 
 def _dilate(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """``mask`` grown by one grid cell along every axis and diagonal."""
-    return np.asarray(binary_dilation(mask, structure=np.ones((3,) * mask.ndim, dtype=bool)), dtype=bool)
+    """``mask`` grown by one grid cell along every axis and diagonal (a dilation by the ``3^d`` cube).
+
+    The cube is the Minkowski sum of the segments ``{-1, 0, 1}`` along each axis, so the dilation is
+    one along each axis in turn (the separable form; SciPy's ``ndimage``, a second to import on
+    the way of ``stlqp check``, is not needed for it).
+    """
+    out = mask.copy()
+    for axis in range(mask.ndim):
+        grown = out.copy()
+        lead = [slice(None)] * mask.ndim
+        rest = [slice(None)] * mask.ndim
+        lead[axis], rest[axis] = slice(1, None), slice(None, -1)
+        grown[tuple(lead)] |= out[tuple(rest)]  # the neighbour before along the axis
+        grown[tuple(rest)] |= out[tuple(lead)]  # the neighbour after
+        out = grown
+    return out
 
 
 def _variation(values: NDArray[np.float64], shape: tuple[int, ...], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -565,7 +578,7 @@ def _path(reference: NDArray[np.float64], c: NDArray[np.float64], box: tuple[NDA
     """``P_U(v_ref - mu c)`` at ``mu = 0``, at every ``mu > 0`` where an input meets a bound, and at
     ``mu = inf``: shape ``(2 m + 2, m, N)``. Between these the path is linear in ``mu``."""
     lower, upper = (v.reshape(-1, 1) for v in box)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # c = 0 or tiny: no kink (inf, dropped)
         kinks = np.concatenate([(reference - lower) / c, (reference - upper) / c])  # (2m, N)
     kinks = np.where(np.isfinite(kinks) & (kinks > 0.0), kinks, 0.0)
     mus = np.concatenate([np.zeros((1, c.shape[1])), kinks, np.full((1, c.shape[1]), np.inf)])
