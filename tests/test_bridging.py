@@ -490,3 +490,57 @@ def test_draw_bridge_uses_the_given_axes(plans):
     assert len(artists) == n_balls + 2
     with pytest.raises(ValueError, match="2-D"):
         draw_bridge(ax, plans["3d"][0])
+
+
+def test_segments_are_checked_in_one_batch_as_one_by_one():
+    # SearchGrid.segments_ok samples every segment at half the grid spacing in one call of the safe
+    # set; each segment's verdict is that of its own samples (np.linspace, the definition)
+    from stlqp.plan.gridsearch import SearchGrid, grid_points, safe_depth
+    from stlqp.sets.base import Complement
+    from stlqp.sets.nonsmooth import Intersection
+
+    safe = Intersection((Complement(Ball([0.0, 0.0], 1.0)), Complement(Ball([2.5, 1.0], 0.7))))
+    nodes, spacing, shape = grid_points(np.array([-3.0, -3.0]), np.array([4.0, 4.0]), 25)
+    ends = (np.array([-2.5, -2.5]), 0.3, np.array([3.5, 3.0]), 0.3)
+    grid = SearchGrid.build(safe, nodes, safe_depth(safe, nodes), spacing, shape, ends, 0.2)
+    rng = np.random.default_rng(5)
+    a, b = rng.uniform(-3.0, 4.0, size=(200, 2)), rng.uniform(-3.0, 4.0, size=(200, 2))
+    b[:5] = a[:5]  # zero-length segments: their two samples coincide
+    for required in (0.0, 0.2, 0.5):
+        batch = grid.segments_ok(a, b, required)
+        for i in range(a.shape[0]):
+            count = max(2, math.ceil(float(np.linalg.norm(b[i] - a[i])) / (0.5 * spacing)) + 1)
+            pts = a[i] + np.linspace(0.0, 1.0, count)[:, None] * (b[i] - a[i])
+            alone = bool(np.all(safe_depth(safe, pts) >= grid.threshold(pts, required) - 1e-12))
+            assert batch[i] == alone == grid.segment_ok(a[i], b[i], required), (i, required)
+        assert 0 < batch.sum() < batch.size  # both verdicts occur
+    assert grid.segments_ok(a[:0], b[:0], 0.2).shape == (0,)
+
+
+def test_leg_segment_times_in_one_batch_are_the_one_line_definition():
+    # chain.segment_times: per line x -> p, the midpoint rule of ds / v over max(16, min(400, ceil(L / 0.01)))
+    # cells, v = speed inwards and min(speed, lam depth / rate) outwards of the held set tightened by m_half
+    from stlqp.plan.chain import segment_times
+
+    kept = Ball([0.0, 0.0], 2.0)
+    rng = np.random.default_rng(11)
+    starts = rng.uniform(-1.5, 1.5, size=(40, 2))
+    starts[0] = [1.0, 0.5]  # x = p: no time
+    p = np.array([1.0, 0.5])
+    for lam in (None, 1.0, 4.0):
+        batch = segment_times(kept, 0.05, starts, p, 3.0, lam)
+        for x, got in zip(starts, batch):
+            length = float(np.linalg.norm(p - x))
+            if length == 0.0:
+                assert got == 0.0
+                continue
+            count = max(16, min(400, math.ceil(length / 0.01)))
+            pts = x + ((np.arange(count) + 0.5) / count)[:, None] * (p - x)
+            depth = np.maximum(-(np.linalg.norm(pts, axis=1) - 2.0 + 0.05), 0.0)
+            rate = (pts / np.linalg.norm(pts, axis=1)[:, None]) @ ((p - x) / length)
+            v = np.full(count, 3.0)
+            if lam is not None:
+                v = np.where(rate > 1e-12, np.minimum(v, lam * depth / np.maximum(rate, 1e-300)), v)
+            want = math.inf if np.any(v <= 0.0) else float(np.sum((length / count) / v))
+            assert got == pytest.approx(want, rel=1e-12), (x, lam)
+    assert segment_times(kept, 0.05, starts[:1], p, 3.0, 1.0).tolist() == [0.0]

@@ -392,7 +392,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for c in timed:
         late += not c.passed
         print(f"  [{'ok' if c.passed else 'FAIL'}] {c.describe()}")
-    _print_certified(problem, controller, schedule, states)
+    plans = plan_runs(problem, schedule, states) if problem.bridging == "auto" and states else None
+    _print_certified(problem, controller, schedule, states, plans)
     unheld = held = 0  # keep sets of relative degree 1 (tested, and with a state no admissible input holds)
     for sample in holdability(controller):
         if not sample.inside:
@@ -408,8 +409,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
         how = f": {rows[label]}" if label in rows else ""
         print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")
     blocked = 0  # starts whose blocked way to a target no bridge chain could clear
-    if problem.bridging == "auto" and states:
-        for x0, plan in zip(states, plan_runs(problem, schedule, states)):
+    if plans is not None:  # bridging "auto" (planned once, above)
+        for x0, plan in zip(states, plans):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked
     failed = len(schedule.failed_checks) + outside + late + unheld
@@ -429,14 +430,13 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _print_certified(problem, controller, schedule, states) -> None:
+def _print_certified(problem, controller, schedule, states, plans) -> None:
     """``stlqp check``: per start, the certified upper bound on each reach time under the input limits
-    (docs/method.md, Certified reach times under input limits); not counted among the checks."""
+    (docs/method.md, Certified reach times under input limits) of its phases (``plans``: the bridged ones,
+    or ``None`` for the schedule's); not counted among the checks."""
     from stlqp.control.controller import Controller
     from stlqp.control.reachbound import leg_bounds
-    from stlqp.pipeline import plan_runs
 
-    plans = plan_runs(problem, schedule, states) if problem.bridging == "auto" else None
     controllers = {id(schedule.phases): controller}
     for i, x0 in enumerate(states):
         phases = plans[i].phases if plans is not None else schedule.phases

@@ -44,6 +44,7 @@ __all__ = [
     "build_chain",
     "leg_times",
     "sample_cloud",
+    "segment_times",
     "sphere_points",
 ]
 
@@ -365,34 +366,49 @@ def build_chain(spec: ChainSpec, path: NDArray[np.float64], max_sets: int) -> Ch
     return Chain(tuple(balls), tuple(ov for ov, _ in links), np.array([wit for _, wit in links]))
 
 
-def _segment_time(kept: Set, m_half: float, x: NDArray, p: NDArray, speed: float, lam: float | None) -> float:
-    """Time of the straight line ``x -> p`` at the fastest speed the input and the kept set's CBF allow.
+def segment_times(
+    kept: Set, m_half: float, starts: NDArray, p: NDArray, speed: float, lam: float | None
+) -> NDArray[np.float64]:
+    """Time of each straight line ``x -> p`` (``x`` a row of ``starts``) at the fastest speed the input and
+    the kept set's CBF allow.
 
     The speed is ``speed`` where the line goes inwards in ``kept`` (depth not
     decreasing) and ``min(speed, lam depth / rate)`` where it goes outwards:
     the CBF row ``dh/dt <= -lam h`` (paper, QP u P2, with the fixed gain
     ``lam`` of docs/method.md, "The two formulations") of ``kept`` tightened by
     ``m_half`` lets the depth decrease at most at ``lam depth`` (``rate =
-    grad h . direction``). The time is the midpoint rule for ``int ds / v``.
+    grad h . direction``). The time is the midpoint rule for ``int ds / v``
+    over ``max(16, min(400, ceil(length / 0.01)))`` cells per line; the samples of
+    all lines are evaluated in one call of ``kept`` (one call per line costs the set's fixed
+    overhead each time).
     """
-    length = float(np.linalg.norm(p - x))
-    if length == 0.0:
-        return 0.0
-    count = max(16, min(400, math.ceil(length / 0.01)))
-    t = (np.arange(count) + 0.5) / count
-    pts = x + t[:, None] * (p - x)
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    delta = p - starts
+    lengths = np.linalg.norm(delta, axis=1)
+    out = np.zeros(starts.shape[0])
+    moving = np.flatnonzero(lengths > 0.0)
+    if not moving.size:
+        return out
+    counts = np.maximum(16, np.minimum(400, np.ceil(lengths[moving] / 0.01))).astype(np.int64)
+    owner = np.repeat(np.arange(moving.size), counts)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    t = (np.arange(owner.size) - first[owner] + 0.5) / counts[owner]
+    line = moving[owner]
+    pts = starts[line] + t[:, None] * delta[line]
     h, grad = kept.value_and_gradient(pts)
     depth = np.maximum(-(np.asarray(h, dtype=float) + m_half), 0.0)
-    rate = np.asarray(grad, dtype=float) @ ((p - x) / length)
-    v = np.full(count, speed)
+    direction = delta[line] / lengths[line][:, None]
+    rate = np.einsum("ij,ij->i", np.broadcast_to(np.asarray(grad, dtype=float), pts.shape), direction)
+    v = np.full(owner.size, speed)
     if lam is not None:
         outward = rate > 1e-12
         with np.errstate(divide="ignore"):
             limit = np.where(depth > 0.0, lam * depth / np.where(outward, rate, 1.0), 0.0)
         v = np.where(outward, np.minimum(v, limit), v)
-    if np.any(v <= 0.0):
-        return math.inf
-    return float(np.sum((length / count) / v))
+    with np.errstate(divide="ignore"):
+        cell = np.where(v > 0.0, (lengths[line] / counts[owner]) / np.where(v > 0.0, v, 1.0), np.inf)
+    out[moving] = np.add.reduceat(cell, first)
+    return out
 
 
 def _leg_starts(
@@ -461,5 +477,5 @@ def leg_times(
         if math.isinf(speed) and lam is None:
             times.append(0.0)
             continue
-        times.append(max(_segment_time(sets[k - 1], spec.margin / 2, x, p, speed, lam) for x in starts))
+        times.append(float(segment_times(sets[k - 1], spec.margin / 2, starts, p, speed, lam).max()))
     return lengths, times

@@ -254,11 +254,22 @@ class SearchGrid:
 
     def segment_ok(self, a: NDArray[np.float64], b: NDArray[np.float64], required: float) -> bool:
         """Whether samples of ``[a, b]`` at half the grid spacing all meet the required depth."""
-        length = float(np.linalg.norm(b - a))
-        count = max(2, math.ceil(length / (0.5 * self.spacing)) + 1)
-        t = np.linspace(0.0, 1.0, count)[:, None]
-        pts = a + t * (b - a)
-        return bool(np.all(safe_depth(self.safe, pts) >= self.threshold(pts, required) - _TOL))
+        return bool(self.segments_ok(a[None, :], b[None, :], required)[0])
+
+    def segments_ok(self, a: NDArray[np.float64], b: NDArray[np.float64], required: float) -> NDArray[np.bool_]:
+        """[`segment_ok`][stlqp.plan.gridsearch.SearchGrid.segment_ok] of the segments ``[a_i, b_i]`` (rows of
+        ``a`` and ``b``), their samples evaluated in one call of the safe set (one call per segment costs
+        the set's fixed overhead, a millisecond for a smoothed field of obstacles, each time)."""
+        if not a.shape[0]:
+            return np.zeros(0, dtype=bool)
+        lengths = np.linalg.norm(b - a, axis=1)
+        counts = np.maximum(2, np.ceil(lengths / (0.5 * self.spacing)).astype(np.int64) + 1)
+        owner = np.repeat(np.arange(a.shape[0]), counts)
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        t = ((np.arange(owner.size) - first[owner]) / (counts[owner] - 1))[:, None]  # linspace(0, 1, count) per segment
+        pts = a[owner] + t * (b[owner] - a[owner])
+        good = safe_depth(self.safe, pts) >= self.threshold(pts, required) - _TOL
+        return np.logical_and.reduceat(good, first)
 
     def _endpoint_links(
         self, point: NDArray[np.float64], depth: float, pid: int, node_ok: NDArray[np.bool_], required: float
@@ -269,15 +280,10 @@ class SearchGrid:
         dist = np.linalg.norm(self.nodes - point, axis=1)
         near = np.nonzero(node_ok & (dist <= radius))[0]
         near = near[np.argsort(dist[near], kind="stable")][:_ENDPOINT_LINKS]
-        rows: list[NDArray] = []
-        cols: list[NDArray] = []
-        weights: list[NDArray] = []
-        for q in near:
-            if self.segment_ok(point, self.nodes[q], required):
-                rows.append(np.array([pid]))
-                cols.append(np.array([q]))
-                weights.append(np.array([max(dist[q], 1e-12)]))
-        return rows, cols, weights
+        if not near.size:
+            return [], [], []
+        seen = near[self.segments_ok(np.broadcast_to(point, (near.size, dim)), self.nodes[near], required)]
+        return [np.full(seen.size, pid)], [seen], [np.maximum(dist[seen], 1e-12)]
 
     def graph(self, required: float):
         """Sparse graph of the usable nodes and edges at ``required`` depth; start and goal are the last two nodes."""
@@ -346,9 +352,9 @@ class SearchGrid:
         k = 0
         last = raw.shape[0] - 1
         while k < last:
-            nxt = last
-            while nxt > k + 1 and not self.segment_ok(raw[k], raw[nxt], required):
-                nxt -= 1
+            later = np.arange(k + 2, last + 1)  # k + 1 is taken when no farther vertex is seen
+            ok = self.segments_ok(np.broadcast_to(raw[k], (later.size, raw.shape[1])), raw[later], required)
+            nxt = int(later[ok][-1]) if ok.any() else k + 1
             out.append(raw[nxt])
             k = nxt
         return np.array(out)
