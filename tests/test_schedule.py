@@ -345,6 +345,33 @@ def test_initial_state_checks():
         build_schedule("G[0,10] Ss & F[0,5] A", sets, OPT, initial_states=[[3.0, 0.0]])
 
 
+def test_a_ball_deep_inside_the_others_has_its_own_depth_without_a_search():
+    # a goal ball inside an arena box, away from an obstacle: the ball's radius at its centre,
+    # the numerical search's answer too (and the shortcut is not taken where the ball reaches out)
+    from stlqp.logic.depth import _deepest_inside_the_others, _numeric_depth
+    from stlqp.sets.nonsmooth import Box
+
+    rng = np.random.default_rng(8)
+    taken = 0
+    for _ in range(12):
+        centre, radius = rng.uniform(-2.9, 2.9, size=2), float(rng.uniform(0.2, 1.5))
+        sets = [
+            Box([-3.0, -3.0], [3.0, 3.0]),
+            Complement(Ball([2.5, -2.5], 0.5)),
+            Tightened(Ball(centre, radius), 0.05),
+        ]
+        numeric, _ = _numeric_depth(sets, seed=0, n_random=8)
+        shortcut = _deepest_inside_the_others(sets)
+        depth, x = intersection_depth(sets)
+        assert depth == pytest.approx(numeric, abs=1e-6)
+        if shortcut is not None:
+            taken += 1
+            assert shortcut[0] == pytest.approx(radius - 0.05) and np.allclose(shortcut[1], centre)
+        else:  # the ball leaves the box or meets the obstacle's neighbourhood: the search found less
+            assert numeric < radius - 0.05 + 1e-9
+    assert 0 < taken < 12
+
+
 def test_intersection_depth_numeric_matches_closed_forms():
     from stlqp.logic.depth import _numeric_depth
 

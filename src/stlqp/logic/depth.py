@@ -334,7 +334,28 @@ def _plain_depth(
         p1, p2 = _ball_params(sets[0]), _ball_params(sets[1])
         if p1 is not None and p2 is not None:
             return _two_balls(p1, p2)
+    inside = _deepest_inside_the_others(sets)
+    if inside is not None:
+        return inside
     return _numeric_depth(sets, seed, n_random, hints)
+
+
+def _deepest_inside_the_others(sets: Sequence[Set]) -> tuple[float, NDArray[np.float64]] | None:
+    """The depth when the deepest point of one set (a closed form) is at least as deep in every other one.
+
+    For any ``x``, ``-max_i h_i(x) <= -h_k(x) <= d_k``, the depth of set ``k`` alone; its deepest point
+    ``x_k`` attains ``d_k`` when ``-h_i(x_k) >= d_k`` for every ``i`` (a goal ball inside an arena, away
+    from the obstacles), so the depth is ``d_k`` there, exactly, without a search.
+    """
+    for region in sets:
+        closed = _single_closed(region)
+        if closed is None:
+            continue
+        depth, x = closed
+        least = -float(values_at(sets, x[None, :])[:, 0].max())
+        if least >= depth - 1e-12 * max(1.0, abs(depth)):
+            return least, x
+    return None
 
 
 def _numeric_depth(
