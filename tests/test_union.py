@@ -219,3 +219,31 @@ def test_bad_parts_are_refused():
         Union(Ball([0.0, 0.0], 1.0))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="2-dimensional"):
         Union((Ball([0.0, 0.0], 1.0),)).value([1.0, 2.0, 3.0])
+
+
+def _stones(width: float) -> dict[str, Set]:
+    return {f"S{i}": Box([float(i), 0.0], [i + width, 0.8]) for i in range(1, 6)}
+
+
+STONES = "G[0,15] (S1 | S2 | S3 | S4 | S5) & F[0,15] S5"
+
+
+def test_a_union_of_stones_apart_cannot_be_crossed_and_check_says_so():
+    # stones 0.2 apart: a trajectory that keeps their union stays on its first stone (before this
+    # check the schedule passed and every run parked on the edge of S1)
+    with pytest.raises(ScheduleError, match="does not join x0 \\(1.4, 0.4\\) to reach 'S5'"):
+        build_schedule(STONES, _stones(0.8), initial_states=[[1.4, 0.4]])
+    # overlapping stones (by 0.2, deeper than the keep tightening 0.025): joined, the mission runs
+    schedule = build_schedule(STONES, _stones(1.2), initial_states=[[1.4, 0.4]])
+    joined = [c for c in schedule.checks if "joins" in c.message]
+    assert joined and all(c.passed for c in joined) and "5 of its 5 parts" in joined[0].message
+
+
+def test_parts_join_by_the_depth_of_their_overlap():
+    from stlqp.logic.connected import joined_parts
+
+    union = Union(
+        (Box([0.0, 0.0], [1.0, 1.0]), Box([0.9, 0.0], [2.0, 1.0]), Ball([5.0, 0.5], 0.5), Ball([5.8, 0.5], 0.5))
+    )
+    assert sorted(sorted(g) for g in joined_parts(union, 0.025)) == [[0, 1], [2, 3]]  # depths 0.05 and 0.1
+    assert sorted(sorted(g) for g in joined_parts(union, 0.07)) == [[0], [1], [2, 3]]  # the boxes' overlap is 0.05 deep
