@@ -544,3 +544,29 @@ def test_leg_segment_times_in_one_batch_are_the_one_line_definition():
             want = math.inf if np.any(v <= 0.0) else float(np.sum((length / count) / v))
             assert got == pytest.approx(want, rel=1e-12), (x, lam)
     assert segment_times(kept, 0.05, starts[:1], p, 3.0, 1.0).tolist() == [0.0]
+
+
+def test_a_window_short_of_the_cbf_bound_but_not_of_the_speed_alone_gets_an_uncertified_chain():
+    # a wall in the way; the window holds the chain's leg times at the speed alone (each leg's length
+    # over the speed), not its CBF-aware bound
+    from stlqp.plan.bridging import BridgeError, plan_bridge
+    from stlqp.sets.base import Complement
+    from stlqp.sets.nonsmooth import Box, Intersection
+
+    safe = Intersection((Box([-6.0, -6.0], [6.0, 6.0]), Complement(Box([-0.5, -3.0], [0.5, 3.0]))))
+    target = Ball([4.0, 0.0], 0.8)
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    free = plan_bridge([-4.0, 0.0], target, safe, window=(0.0, 100.0), input_limits=limits)
+    travel = np.asarray(free.leg_lengths) / free.speed
+    assert free.certified_time and free.minimal_time > travel.sum()
+    window = (0.0, 0.5 * (free.minimal_time + float(travel.sum())))  # between the two
+    with pytest.raises(BridgeError, match="too short"):
+        plan_bridge([-4.0, 0.0], target, safe, window=window, input_limits=limits)
+    used = plan_bridge([-4.0, 0.0], target, safe, window=window, input_limits=limits, speed_fallback=True)
+    assert not used.certified_time and used.cbf_gain is None
+    assert used.cbf_shortfall == pytest.approx(free.minimal_time - window[1], rel=1e-9)
+    assert np.allclose(used.leg_times, travel, rtol=1e-9) and used.deadlines[-1] == window[1]
+    assert len(used.sets) == len(free.sets) and "not certified in time" in used.describe()
+    with pytest.raises(BridgeError, match="too short"):  # shorter than the speed alone: refused
+        short = (0.0, 0.9 * float(travel.sum()))
+        plan_bridge([-4.0, 0.0], target, safe, window=short, input_limits=limits, speed_fallback=True)

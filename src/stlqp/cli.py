@@ -392,7 +392,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for c in timed:
         late += not c.passed
         print(f"  [{'ok' if c.passed else 'FAIL'}] {c.describe()}")
-    plans = plan_runs(problem, schedule, states) if problem.bridging == "auto" and states else None
+    plans = plan_runs(problem, schedule, states) if problem.bridging != "off" and states else None
     _print_certified(problem, controller, schedule, states, plans)
     unheld = held = 0  # keep sets of relative degree 1 (tested, and with a state no admissible input holds)
     for sample in holdability(controller):
@@ -409,7 +409,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         how = f": {rows[label]}" if label in rows else ""
         print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")
     blocked = 0  # starts whose blocked way to a target no bridge chain could clear
-    if plans is not None:  # bridging "auto" (planned once, above)
+    if plans is not None:  # bridging "auto" or "certified" (planned once, above)
         for x0, plan in zip(states, plans):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked

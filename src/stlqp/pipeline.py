@@ -289,7 +289,9 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
     """The controller phases for each initial state (automatic bridging, [`stlqp.plan.planning`][stlqp.plan.planning]).
 
     With ``controller.bridging = "off"`` every state gets the schedule's
-    phases. When no chain fits a blocked phase ([`BridgeError`][stlqp.plan.bridging.BridgeError],
+    phases; with ``"certified"`` a chain is used only when its window holds the CBF-aware leg-time
+    bound, with ``"auto"`` also when it holds the times at the speed alone (the bridge's
+    ``cbf_shortfall`` says by how much the other bound is missed). When no chain fits a blocked phase ([`BridgeError`][stlqp.plan.bridging.BridgeError],
     e.g. a window too short for the detour), the direct schedule is used and
     the reason is kept in `note` (shown by
     ``stlqp check`` and in ``report.json``).
@@ -313,7 +315,11 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
             plans.append(BridgedPlan(schedule.phases, ()))
             continue
         try:
-            plans.append(plan_phases(schedule, x0, problem.input_limits, problem.options))
+            plans.append(
+                plan_phases(
+                    schedule, x0, problem.input_limits, problem.options, speed_fallback=problem.bridging == "auto"
+                )
+            )
         except BridgeNotApplicable as exc:
             plans.append(BridgedPlan(schedule.phases, (), note=str(exc), applicable=False))
         except BridgeError as exc:

@@ -118,7 +118,12 @@ def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
                 "deadline": json_float(float(deadline)),
             }
         )
-    return {"replaces_phase": phase_index, "length": float(bridge.length), "sets": balls}
+    return {
+        "replaces_phase": phase_index,
+        "length": float(bridge.length),
+        "sets": balls,
+        "cbf_shortfall": float(bridge.cbf_shortfall),
+    }
 
 
 def report_dict(

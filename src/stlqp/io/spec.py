@@ -167,7 +167,7 @@ class Problem:
         ``description`` of the spec.
     input_box : tuple of (lower, upper) arrays, or None
         The box when the limits were given as ``box``.
-    bridging : {"auto", "off"}
+    bridging : {"auto", "certified", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
     plot : PlotView or None
@@ -574,7 +574,9 @@ def _controller(
     slack_weight = r.number(
         table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True
     )
-    bridging = r.choice(table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "off"))
+    bridging = r.choice(
+        table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "certified", "off")
+    )
     optional = {
         name: r.number(table[name], f"controller.{name}", positive=True)
         for name in ("hocbf_gain", "prediction_margin")

@@ -172,6 +172,11 @@ class Bridge:
         The values used (``margin``: the default of [`phases`][stlqp.plan.bridging.Bridge.phases]).
     window : tuple of float
         ``(t0, t1)``.
+    cbf_shortfall : float
+        0 when the window holds the leg-time bound with the CBF gain; else by how many seconds it
+        is short of it, and the leg times (and the window's split) are those of the speed alone
+        (``cbf_gain`` is then ``None``): the chain is used without that bound's certificate
+        ([`plan_bridge`][stlqp.plan.bridging.plan_bridge], ``speed_fallback``).
     """
 
     sets: tuple[Set, ...]
@@ -193,6 +198,12 @@ class Bridge:
     clearance: float
     margin: float
     window: tuple[float, float]
+    cbf_shortfall: float = 0.0
+
+    @property
+    def certified_time(self) -> bool:
+        """The window holds the CBF-aware leg-time bound (``cbf_shortfall == 0``)."""
+        return self.cbf_shortfall <= 0.0
 
     @property
     def minimal_time(self) -> float:
@@ -319,6 +330,12 @@ class Bridge:
             + f", min overlap {self.min_overlap:.3f}, "
             f"min clearance {self.min_clearance:.3f}"
         ]
+        if not self.certified_time:
+            lines.append(
+                f"  not certified in time: the window is {self.cbf_shortfall:.3g} s shorter than the leg-time bound "
+                "with the CBF gain; split by the times at the speed alone (the CBF rows of the held balls may make "
+                "a leg late)"
+            )
         for k, (s, d) in enumerate(zip(self.sets, self.deadlines)):
             if isinstance(s, Ball):
                 what = f"ball centre {np.round(s.center, 4).tolist()} radius {s.radius:.4f}"
@@ -678,6 +695,7 @@ def _assemble(
     start_set: Set | None,
     target: Set,
     safe: Set,
+    cbf_shortfall: float = 0.0,
 ) -> Bridge:
     """The [`Bridge`][stlqp.plan.bridging.Bridge] of the chosen chain, its window split by `_deadlines`."""
     return Bridge(
@@ -700,6 +718,7 @@ def _assemble(
         clearance=req.clearance,
         margin=req.margin,
         window=req.window,
+        cbf_shortfall=cbf_shortfall,
     )
 
 
@@ -718,6 +737,7 @@ def plan_bridge(
     bounds: tuple[ArrayLike, ArrayLike] | None = None,
     resolution: int | None = None,
     cbf_gain: float | None = 1.0,
+    speed_fallback: bool = False,
 ) -> Bridge:
     """Plan bridging sets from ``start`` to ``target`` inside ``safe`` over ``window``.
 
@@ -754,6 +774,12 @@ def plan_bridge(
         Grid points per dimension; default 81 in 2-D, 31 in 3-D.
     cbf_gain : float or None, default 1.0
         The controller's CBF gain (``ControllerOptions.cbf_gain``) in the leg times; ``None``: speed alone.
+    speed_fallback : bool, default False
+        When the window is shorter than the fastest chain's leg-time bound with the CBF gain but holds
+        its times at the speed alone, return that chain with the window split by those times and
+        ``cbf_shortfall`` saying by how much the CBF-aware bound was missed, instead of refusing. The
+        CBF-aware bound is conservative (2.8-3.4 times the travel time on stlpy's MultiTarget, whose
+        closed loops meet every leg with such a chain); a chain used so is not certified in time.
 
     Returns
     -------
@@ -772,6 +798,13 @@ def plan_bridge(
     start_set, start_point = _start(start, req.dim)
     grid, spec = _search_problem(req, safe, start_set, start_point, target, bounds, resolution)
     best = _fastest_chain(grid, spec, req, speed, target)
+    window_length = req.window[1] - req.window[0]
+    shortfall, gain = 0.0, cbf_gain
+    if speed_fallback and req.cbf_gain is not None and best.need > window_length:
+        legs, times = leg_times(spec, best.sets, best.chain.witnesses, speed, None)
+        if sum(times) <= window_length:  # the speed alone fits: use the chain, uncertified in time
+            shortfall, gain = best.need - window_length, None
+            best = replace(best, legs=tuple(legs), times=tuple(times), need=float(sum(times)))
     _check_window(best, req, speed)
     min_clearance = _checked_clearance(best.chain.balls, safe)
-    return _assemble(best, req, speed, cbf_gain, min_clearance, spec.start, start_set, target, safe)
+    return _assemble(best, req, speed, gain, min_clearance, spec.start, start_set, target, safe, shortfall)

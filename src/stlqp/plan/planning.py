@@ -127,6 +127,7 @@ def plan_phases(
     options: ControllerOptions,
     *,
     clearance: float = 0.1,
+    speed_fallback: bool = False,
 ) -> BridgedPlan:
     """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
@@ -142,6 +143,9 @@ def plan_phases(
         The CBF gain enters the leg times.
     clearance : float
         Least depth the straight way must keep in the kept region to count as clear.
+    speed_fallback : bool
+        Passed to [`plan_bridge`][stlqp.plan.bridging.plan_bridge]: a chain whose window misses the
+        CBF-aware leg-time bound but holds the times at the speed alone is used, marked uncertified in time.
 
     Returns
     -------
@@ -180,6 +184,7 @@ def plan_phases(
             clearance=clearance,
             margin=schedule.margin,
             cbf_gain=options.cbf_gain,
+            speed_fallback=speed_fallback,
         )
         phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
         bridges.append((k, bridge))
