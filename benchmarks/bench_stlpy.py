@@ -68,26 +68,6 @@ def _spec(name: str, bound: float, boxes: str, formula: str, t_final: float, x0:
     )
 
 
-_MT_TARGETS = {
-    "T1a": (5.4249, 6.4249, 4.9039, 5.9039),
-    "T1b": (3.8129, 4.8129, 5.813, 6.813),
-    "T2a": (3.9383, 4.9383, 8.026, 9.026),
-    "T2b": (8.673, 9.673, 3.451, 4.451),
-    "T3a": (7.1255, 8.1255, 4.7601, 5.7601),
-    "T3b": (5.1124, 6.1124, 8.3304, 9.3304),
-    "T4a": (0.6393, 1.6393, 0.7842, 1.7842),
-    "T4b": (0.182, 1.182, 7.4936, 8.4936),
-    "T5a": (7.0034, 8.0034, 7.8301, 8.8301),
-    "T5b": (8.8076, 9.8076, 7.1924, 8.1924),
-}
-_RMT_TARGETS = {
-    "T1a": (1.6763, 2.6763, 3.11, 4.11),
-    "T1b": (3.5709, 4.5709, 4.8494, 5.8494),
-    "T2a": (3.7728, 4.7728, 6.167, 7.167),
-    "T2b": (1.8401, 2.8401, 7.9031, 8.9031),
-    "T3a": (0.2465, 1.2465, 6.0342, 7.0342),
-    "T3b": (3.7557, 4.7557, 5.0282, 6.0282),
-}
 _STONES = [
     (3.7532, 4.7532, 6.4829, 7.4829),
     (0.001, 1.001, 2.721, 3.721),
@@ -106,37 +86,10 @@ _STONES = [
     (1.5285, 2.5285, 7.9033, 8.9033),
 ]
 
-#: RandomMultitarget(1, 5, 2, T = 25, seed = 0), stlpy's examples/multitarget.py, start (5, 2).
-#: Fails: of the 32 branch choices, the planner's eight evaluations all go to unordered ones (five
-#: reaches in [0, 25] held together, "no common point"); their orderings of visits are queued
-#: behind them (a smaller reach slack) and never checked. The runs then miss three groups.
-MULTITARGET = _spec(
-    "stlpy MultiTarget (seed 0; single integrator, |v_i| <= 1)",
-    1,
-    _boxes(O1=(4.9393, 6.9393, 6.4367, 8.4367), **_MT_TARGETS),
-    "G[0,25] !O1 & " + " & ".join(f"F[0,25] (T{i}a | T{i}b)" for i in range(1, 6)),
-    25.0,
-    "[[5.0, 2.0], [5.5, 1.5], [4.5, 2.5]]",
-)
-#: RandomMultitarget(3, 3, 2, T = 25, seed = 1); stlpy gives no start: free points near (5, 2).
-#: Fails as MultiTarget: its 8 branch choices use the 8 evaluations, no ordering is checked.
-RANDOM_MULTITARGET = _spec(
-    "stlpy RandomMultitarget (seed 1; single integrator, |v_i| <= 1)",
-    1,
-    _boxes(
-        O1=(3.7532, 5.7532, 6.4829, 8.4829),
-        O2=(0.001, 2.001, 2.721, 4.721),
-        O3=(1.3208, 3.3208, 0.831, 2.831),
-        **_RMT_TARGETS,
-    ),
-    "G[0,25] (!O1 & !O2 & !O3) & " + " & ".join(f"F[0,25] (T{i}a | T{i}b)" for i in range(1, 4)),
-    25.0,
-    "[[5.0, 2.0], [5.5, 1.5], [6.0, 3.0]]",
-)
 #: DoorPuzzle(T = 25, N = 2), stlpy's examples/door_puzzle.py (|v_i| <= 2 there), start (6, 1).
-#: Fails: each until gets the witness instants 25, 12.5 and 0 only; the keys are disjoint and
-#: behind the doors lies the goal, so no pair of those instants works (both keys at 12.5, or a
-#: door closed until 25); the candidate kept needs x(0) in K2 and in the goal.
+#: Fails: the untils are ordered with the visits (both keys planned), but the best candidate visits
+#: the goal first, by 7.7 s, and the way there through the maze is 18.5 long (bridging needs at
+#: least 9.3 s at speed 2): the visits' windows are split by straight-line distances.
 DOOR_PUZZLE = _spec(
     "stlpy DoorPuzzle (2 keys; single integrator, |v_i| <= 2)",
     2,
@@ -159,7 +112,8 @@ DOOR_PUZZLE = _spec(
 #: SteppingStones(15, T = 15, seed = 1), stlpy's examples/stepping_stones.py, start (2, 1.3).
 #: Fails, and cannot be met in continuous time: the stones touching the start stone S3 are S10 and
 #: S14 only, the goal S15 touches only S7 (stlpy's plan jumps between stones between its steps).
-#: The planner keeps one stone for all of G[0,15] (S1 | ... | S15): G[0,15] S15, x(0) not in it.
+#: G[0,15] (S1 | ... | S15) is one keep set, the union of the stones; its check (5) refuses the
+#: mission: a trajectory that stays on the stones cannot leave the start stone's piece of the union.
 STEPPING_STONES = _spec(
     "stlpy SteppingStones (seed 1; single integrator, |v_i| <= 1)",
     1,
@@ -174,8 +128,8 @@ BENCHMARKS: dict[str, str | Path] = {
     "ReachAvoid": EXAMPLES / "stlpy_reach_avoid.toml",
     "EitherOr": EXAMPLES / "stlpy_either_or.toml",
     "NarrowPassage": EXAMPLES / "stlpy_narrow_passage.toml",
-    "MultiTarget": MULTITARGET,
-    "RandomMultitarget": RANDOM_MULTITARGET,
+    "MultiTarget": EXAMPLES / "stlpy_multitarget.toml",
+    "RandomMultitarget": EXAMPLES / "stlpy_random_multitarget.toml",
     "DoorPuzzle": DOOR_PUZZLE,
     "SteppingStones": STEPPING_STONES,
 }

@@ -34,7 +34,13 @@ def _bench():
 
 def test_the_examples_are_there():
     names = {p.stem for p in EXAMPLES}
-    assert {"stlpy_reach_avoid", "stlpy_either_or", "stlpy_narrow_passage"} <= names
+    assert {
+        "stlpy_reach_avoid",
+        "stlpy_either_or",
+        "stlpy_narrow_passage",
+        "stlpy_multitarget",
+        "stlpy_random_multitarget",
+    } <= names
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
