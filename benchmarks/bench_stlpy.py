@@ -86,29 +86,6 @@ _STONES = [
     (1.5285, 2.5285, 7.9033, 8.9033),
 ]
 
-#: DoorPuzzle(T = 25, N = 2), stlpy's examples/door_puzzle.py (|v_i| <= 2 there), start (6, 1).
-#: Fails: the untils are ordered with the visits (both keys planned), but the best candidate visits
-#: the goal first, by 7.7 s, and the way there through the maze is 18.5 long (bridging needs at
-#: least 9.3 s at speed 2): the visits' windows are split by straight-line distances.
-DOOR_PUZZLE = _spec(
-    "stlpy DoorPuzzle (2 keys; single integrator, |v_i| <= 2)",
-    2,
-    _boxes(
-        goal=(14.1, 14.9, 4.1, 5.9),
-        O1=(8, 15.01, -0.01, 4),
-        O2=(8, 15.01, 6, 10.01),
-        O3=(3.5, 5, -0.01, 2.5),
-        O4=(-0.01, 2.5, 4, 6),
-        O5=(3.5, 5, 7.5, 10.01),
-        D1=(12.8, 14, 3.99, 6.01),
-        D2=(11.5, 12.7, 3.99, 6.01),
-        K1=(1, 2, 1, 2),
-        K2=(1, 2, 8, 9),
-    ),
-    "G[0,25] (!O1 & !O2 & !O3 & !O4 & !O5) & (!D1 U[0,25] K1) & (!D2 U[0,25] K2) & F[0,25] goal",
-    25.0,
-    "[[6.0, 1.0], [6.5, 1.5], [6.0, 2.5]]",
-)
 #: SteppingStones(15, T = 15, seed = 1), stlpy's examples/stepping_stones.py, start (2, 1.3).
 #: Fails, and cannot be met in continuous time: the stones touching the start stone S3 are S10 and
 #: S14 only, the goal S15 touches only S7 (stlpy's plan jumps between stones between its steps).
@@ -130,7 +107,7 @@ BENCHMARKS: dict[str, str | Path] = {
     "NarrowPassage": EXAMPLES / "stlpy_narrow_passage.toml",
     "MultiTarget": EXAMPLES / "stlpy_multitarget.toml",
     "RandomMultitarget": EXAMPLES / "stlpy_random_multitarget.toml",
-    "DoorPuzzle": DOOR_PUZZLE,
+    "DoorPuzzle": EXAMPLES / "stlpy_door_puzzle.toml",
     "SteppingStones": STEPPING_STONES,
 }
 

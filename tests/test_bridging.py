@@ -495,7 +495,8 @@ def test_draw_bridge_uses_the_given_axes(plans):
 def test_segments_are_checked_in_one_batch_as_one_by_one():
     # SearchGrid.segments_ok samples every segment at half the grid spacing in one call of the safe
     # set; each segment's verdict is that of its own samples (np.linspace, the definition)
-    from stlqp.plan.gridsearch import SearchGrid, grid_points, safe_depth
+    from stlqp.core.grid import grid_points
+    from stlqp.plan.gridsearch import SearchGrid, safe_depth
     from stlqp.sets.base import Complement
     from stlqp.sets.nonsmooth import Intersection
 

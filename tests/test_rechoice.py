@@ -31,7 +31,7 @@ outside = "wall"
 [sets.A]
 ball = { center = [3.5, 0], radius = 0.5 }
 [sets.B]
-ball = { center = [-1, 3.5], radius = 0.5 }
+ball = { center = [-1, 5.5], radius = 0.5 }
 [spec]
 formula = "G[0,8] free & (F[0,8] A | F[0,8] B)"
 [controller]
@@ -50,7 +50,8 @@ def _problem():
 def test_a_stalled_branch_is_left_for_one_that_can_still_be_met():
     problem = _problem()
     _, schedule = build(problem)
-    # A is nearer, so it is chosen; the wall between makes the CLF-CBF QP stall in front of it
+    # A is nearer, also along the way around the wall, so it is chosen; the wall between makes the
+    # CLF-CBF QP stall in front of it (bridging is off)
     assert schedule.plan is not None and schedule.plan.kept.formula == "G[0,8] free & F[0,8] A"
     ((stuck, report_stuck),) = run(problem, schedule=schedule, rechoice=False)
     assert not report_stuck.satisfied and stuck.switch is None

@@ -372,6 +372,24 @@ def test_a_ball_deep_inside_the_others_has_its_own_depth_without_a_search():
     assert 0 < taken < 12
 
 
+def test_the_depth_of_a_box_or_a_polyhedral_norm_ball_is_its_inradius_at_its_centre():
+    from stlqp.logic.depth import _numeric_depth
+    from stlqp.sets.nonsmooth import Box
+
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        c, half = rng.uniform(-2.0, 2.0, size=3), rng.uniform(0.2, 1.5, size=3)
+        for region, inradius in [
+            (Box(c - half, c + half), half.min()),
+            (NormBall(c, half[0], 1), half[0] / np.sqrt(3)),
+            (NormBall(c, half[0], "inf"), half[0]),
+            (Tightened(Box(c - half, c + half), 0.1), half.min() - 0.1),
+        ]:
+            depth, x = intersection_depth([region])
+            assert depth == pytest.approx(inradius) and np.allclose(x, c)
+            assert _numeric_depth([region], seed=0, n_random=8)[0] == pytest.approx(depth, abs=1e-6)
+
+
 def test_intersection_depth_numeric_matches_closed_forms():
     from stlqp.logic.depth import _numeric_depth
 

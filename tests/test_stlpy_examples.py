@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = sorted((ROOT / "examples").glob("stlpy_*.toml"))
 
 #: ``G[a,b] !NAME`` and ``G[a,b] (!A & !B ...)``: the obstacles a formula must never touch.
-OBSTACLES = re.compile(r"!(\w+)")
+OBSTACLES = re.compile(r"!(\w+)\b(?!\s*U\[)")  # a set kept out of, not the held side of an until (a door)
 
 
 def _bench():
@@ -40,6 +40,7 @@ def test_the_examples_are_there():
         "stlpy_narrow_passage",
         "stlpy_multitarget",
         "stlpy_random_multitarget",
+        "stlpy_door_puzzle",
     } <= names
 
 

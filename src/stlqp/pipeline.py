@@ -24,6 +24,7 @@ from stlqp.core.errors import SpecError
 from stlqp.core.text import format_time
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
+from stlqp.logic.geodesic import KeptDistances
 from stlqp.logic.schedule import Schedule, build_schedule
 from stlqp.logic.verify import RunReport, verify_run
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
@@ -109,6 +110,7 @@ def build(
     states = problem.x0 if initial_states is None else tuple(problem.check_x0(x) for x in initial_states)
     # the intersection checks search the plane numerically and may visit far
     # points where an expression overflows; that is harmless there
+    grids: dict[tuple[str, ...], KeptDistances | None] = {}  # the preference's grids, shared by the candidates
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         schedule = build_schedule(
             problem.formula,
@@ -117,7 +119,7 @@ def build(
             margin=problem.margin,
             check=check,
             initial_states=states or None,
-            prefer=lambda candidate: least_reach_slack(problem, candidate, states),
+            prefer=lambda candidate: least_reach_slack(problem, candidate, states, grids),
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
@@ -249,14 +251,48 @@ def _states_and_step(
     return states, step
 
 
-def least_reach_slack(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> float:
-    """The least ``deadline - bound`` over [`reach_time_checks`][stlqp.pipeline.reach_time_checks] (``inf`` if none).
+def least_reach_slack(
+    problem: Problem,
+    schedule: Schedule,
+    x0s: Sequence[ArrayLike],
+    fields: dict[tuple[str, ...], KeptDistances | None] | None = None,
+) -> float:
+    """The least ``deadline - time`` over [`reach_time_checks`][stlqp.pipeline.reach_time_checks] (``inf`` if none).
 
     The planner's preference among candidate schedules with the same checks
     ([`stlqp.logic.schedule.build_schedule`][stlqp.logic.schedule.build_schedule], ``prefer``):
-    negative when some reach is certainly late.
+    negative when some reach is certainly late. ``time`` is the certified bound, or, for a set the
+    input drives directly, the longer estimate along the way that stays in what the task's phase
+    keeps (the grid distance of [`stlqp.logic.geodesic`][stlqp.logic.geodesic] at the same largest
+    speed): a goal behind an obstacle, or behind a door still closed in that phase, then looks as far
+    as it is. The estimate only ranks candidates; the checks use the certified bound. ``fields``: the
+    grids already made, by the labels of the sets kept (shared by the candidates of one formula, whose
+    sets of one name are the same).
     """
-    slacks = [c.deadline - c.bound.time for c in reach_time_checks(problem, schedule, x0s)]
+    fields = {} if fields is None else fields
+    slacks = []
+    for c in reach_time_checks(problem, schedule, x0s):
+        time = c.bound.time
+        phase = next(
+            (p for p in schedule.phases for t in p.reach if (t.label, t.deadline) == (c.goal, c.deadline)), None
+        )
+        if phase is not None and phase.keep and c.bound.order == 1 and c.bound.distance > 0.0:
+            key = tuple(t.label for t in phase.keep)
+            if key not in fields:
+                starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in x0s])
+                # the box around every set of the problem: the same grid for every candidate
+                fields[key] = KeptDistances.around([t.region for t in phase.keep], starts, list(problem.sets.values()))
+            task = next(t for t in phase.reach if (t.label, t.deadline) == (c.goal, c.deadline))
+            field = fields[key]
+            straight = c.bound.distance
+            way = (
+                None
+                if field is None
+                else field.detour(np.asarray(c.x0, dtype=float), task.goal or task.target, straight)
+            )
+            if way is not None and math.isfinite(c.bound.rate) and c.bound.rate > 0.0:
+                time = max(time, way / c.bound.rate)
+        slacks.append(c.deadline - time)
     return min(slacks) if slacks else math.inf
 
 

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.sets.base import Set, Tightened
 from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.nonsmooth import Box, NormBall
 from stlqp.sets.smooth import Ball, Ellipse
 
 __all__ = ["intersection_depth", "values_at"]
@@ -48,7 +49,7 @@ def _ball_params(s: Set) -> tuple[NDArray[np.float64], float] | None:
 
 
 def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
-    """Depth ``max_x -h(x)`` of one ball or ellipse (tightened or not)."""
+    """Depth ``max_x -h(x)`` of one ball, ellipse, box or 1- or infinity-norm ball (tightened or not)."""
     shift = 0.0
     base = s
     while isinstance(base, Tightened):
@@ -58,6 +59,12 @@ def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
         return float(base.radius) - shift, base.center.copy()
     if isinstance(base, Ellipse):
         return float(base.semi_axes.min()) - shift, base.center.copy()
+    if isinstance(base, Box):  # the exact signed distance: deepest at the centre, by half the smallest side
+        lower, upper = np.asarray(base.lower, dtype=float), np.asarray(base.upper, dtype=float)
+        return float(np.min(upper - lower)) / 2.0 - shift, (lower + upper) / 2.0
+    if isinstance(base, NormBall) and base.p in (1.0, math.inf):  # the signed Euclidean distance: the inradius
+        inradius = float(base.radius) if math.isinf(base.p) else float(base.radius) / math.sqrt(base.dim)
+        return inradius - shift, np.asarray(base.center, dtype=float).copy()
     if isinstance(base, OnCoordinates):  # a cylinder over the inner set: as deep as the inner set, anywhere else
         inner = _single_closed(base.inner)
         if inner is not None:

@@ -19,8 +19,11 @@ that miss ``P_i`` or ``H``. [`resolve_untils`][stlqp.logic.visits.resolve_untils
 untils that no visit competes with the instant ``b_i``.
 
 The instants split the time by estimated leg lengths: with ``l_i`` the distance from the
-previous event (an initial state, a visited set, a held set) to ``P_i`` (``h_{P_i}``
-where ``-h`` is a distance, else the distance to the set's deepest point), the instants
+previous event (an initial state, a visited set, a held set) to ``P_i`` (along a grid of the
+sets held over the whole span of the visits, the obstacles' outsides,
+[`stlqp.logic.geodesic`][stlqp.logic.geodesic]; without such sets, or where the grid cannot
+tell, straight: ``h_{P_i}`` where ``-h`` is a distance, else the distance to the set's deepest
+point), the instants
 maximise the least ratio ``(s_i - s_{i-1}) / l_i``: a bisection over the ratio ``r``
 with the earliest placement ``s_i = max(a_i, s_{i-1} + r l_i)``, feasible when every
 ``s_i <= b_i`` and every hold is reached in time. The estimate only chooses the split;
@@ -32,7 +35,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -41,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.text import format_time
 from stlqp.logic.candidates import SetMemo
+from stlqp.logic.geodesic import KeptDistances
 from stlqp.logic.stl_formula import (
     Always,
     And,
@@ -54,6 +58,7 @@ from stlqp.logic.stl_formula import (
     conjuncts,
 )
 from stlqp.sets.base import Set
+from stlqp.sets.nonsmooth import Intersection
 
 __all__ = ["MAX_PERMUTED", "OrderedVisits", "order_visits", "resolve_untils"]
 
@@ -92,18 +97,37 @@ class _Event:
 
 
 class _Legs:
-    """Estimated distances between initial states, sets and sets."""
+    """Estimated distances between initial states, sets and sets: along the grid of what the leg
+    keeps ([`stlqp.logic.geodesic`][stlqp.logic.geodesic]: the sets held over the whole span, and the
+    held sides of the untils still closed) where there is one, else straight."""
 
-    def __init__(self, sets: Mapping[str, Set], starts: NDArray[np.float64] | None, memo: SetMemo) -> None:
+    def __init__(
+        self,
+        sets: Mapping[str, Set],
+        starts: NDArray[np.float64] | None,
+        memo: SetMemo,
+        kept: Callable[[frozenset[str]], KeptDistances | None] | None = None,
+    ) -> None:
         self.sets = sets
         self.starts = starts
         self.memo = memo
+        self.kept = kept
+        self._known: dict[tuple[str | None, str, frozenset[str]], float | None] = {}
 
     def centre(self, name: str) -> NDArray[np.float64] | None:
         return self.memo.centre(name, self.sets[name])
 
-    def to_set(self, points: NDArray[np.float64], name: str) -> float:
+    def to_set(self, points: NDArray[np.float64], name: str, closed: frozenset[str] = frozenset()) -> float:
         """The largest estimated distance from ``points`` (rows) to the set ``name``."""
+        straight = self._straight(points, name)
+        field = self.kept(closed) if self.kept is not None else None
+        if field is None:
+            return straight
+        around = [field.detour(p, self.sets[name], self._straight(p[None, :], name)) for p in points]
+        return max(float(d) for d in around if d is not None) if all(d is not None for d in around) else straight
+
+    def _straight(self, points: NDArray[np.float64], name: str) -> float:
+        """The largest straight-line estimate from ``points`` to the set ``name``."""
         target = self.sets[name]
         with np.errstate(all="ignore"):
             if target.distance_like:
@@ -118,16 +142,17 @@ class _Legs:
                 d = float(np.max(np.where(inside, 0.0, dist)))
         return d if math.isfinite(d) else 0.0
 
-    def between(self, source: str | None, name: str) -> float | None:
-        """From the previous event (``None``: the initial states) to ``name``; ``None`` if unknown."""
-        if source is None:
-            if self.starts is None:
-                return None
-            return self.to_set(self.starts, name)
-        c = self.centre(source)
-        if c is None:
-            return 0.0
-        return self.to_set(c.reshape(1, -1), name)
+    def between(self, source: str | None, name: str, closed: frozenset[str] = frozenset()) -> float | None:
+        """From the previous event (``None``: the initial states) to ``name`` with the untils ``closed``
+        still held; ``None`` if unknown."""
+        key = (source, name, closed)
+        if key not in self._known:
+            if source is None:
+                self._known[key] = None if self.starts is None else self.to_set(self.starts, name, closed)
+            else:
+                c = self.centre(source)
+                self._known[key] = 0.0 if c is None else self.to_set(c.reshape(1, -1), name, closed)
+        return self._known[key]
 
 
 def _place(
@@ -246,7 +271,7 @@ def order_visits(
     starts = None
     if initial_states is not None and len(initial_states):
         starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in initial_states])
-    legs_of = _Legs(sets, starts, memo)
+    legs_of = _Legs(sets, starts, memo, _kept_distances(parts, events, visits, sets, starts, memo))
 
     per_group: list[list[tuple[float, dict[int, tuple[float, float]], str]]] = []
     for group in groups:
@@ -278,6 +303,39 @@ def order_visits(
         formula_out = flat[0] if len(flat) == 1 else And(*flat)
         out.append(OrderedVisits(formula_out, tuple(steps), ratio))
     return tuple(out)
+
+
+def _kept_distances(
+    parts: Sequence[Formula],
+    events: Sequence[_Event],
+    visits: Sequence[_Event],
+    sets: Mapping[str, Set],
+    starts: NDArray[np.float64] | None,
+    memo: SetMemo,
+) -> Callable[[frozenset[str]], KeptDistances | None]:
+    """Per set of untils still closed: the grid distances inside the sets held over the whole span
+    of the visits and those untils' held sides (``None``: nothing held)."""
+    first, last = min(e.start for e in visits), max(e.end for e in visits)
+    always = {
+        e.name
+        for e in events
+        if not e.movable and isinstance(parts[e.index], Always) and e.start <= first + 1e-9 and e.end >= last - 1e-9
+    }
+    points = starts if starts is not None else np.zeros((0, next(iter(sets.values())).dim))
+    joined = [sets[e.name] for e in visits]
+
+    def field(closed: frozenset[str]) -> KeptDistances | None:
+        held = sorted(always | closed)
+        if not held:
+            return None
+        key = "|".join(held) + "@" + points.tobytes().hex()
+        region = Intersection(tuple(sets[n] for n in held)) if len(held) > 1 else sets[held[0]]
+        made = memo.made(
+            "kept distances", key, region, lambda _: KeptDistances.around([sets[n] for n in held], points, joined)
+        )
+        return cast("KeptDistances | None", made)
+
+    return field
 
 
 def _is_until(c: Formula) -> bool:
@@ -355,18 +413,22 @@ def _orderings(
     visits: Sequence[_Event], holds: Sequence[_Event], legs_of: _Legs, keep: int
 ) -> list[tuple[float, dict[int, tuple[float, float]], str]]:
     names = {e.name for e in visits} | {e.name for e in holds}
-    legs: dict[tuple[str | None, str], float] = {}
-    known: list[float] = []
-    for a in names:
-        for b in names:
-            d = 0.0 if a == b else legs_of.between(a, b)
-            legs[(a, b)] = 0.0 if d is None else d
-            if a != b and d:
-                known.append(d)
+    known = [d for a in names for b in names if a != b and (d := legs_of.between(a, b))]
     fallback = float(np.mean(known)) if known else 1.0
-    for b in names:
-        d = legs_of.between(None, b)
-        legs[(None, b)] = fallback if d is None else d
+
+    def table(order: Sequence[_Event]) -> dict[tuple[str | None, str], float]:
+        """The legs of ``order``: into a visit, with the untils of it and of the later visits still closed."""
+        closed = {v.name: frozenset(w.held for w in order[i:] if w.held) for i, v in enumerate(order)}
+        legs: dict[tuple[str | None, str], float] = {}
+        for b in names:
+            shut = closed.get(b, frozenset())
+            for a in names:
+                d = 0.0 if a == b else legs_of.between(a, b, shut)
+                legs[(a, b)] = 0.0 if d is None else d
+            d = legs_of.between(None, b, shut)
+            legs[(None, b)] = fallback if d is None else d
+        return legs
+
     t0 = min(e.start for e in list(visits) + list(holds))
     if len(visits) <= MAX_PERMUTED:
         candidates = [list(p) for p in itertools.permutations(visits)]
@@ -374,12 +436,13 @@ def _orderings(
         candidates = [sorted(visits, key=lambda e: (e.end, e.start))]
     scored = []
     for order in candidates:
+        legs = table(order)
         r = _best_ratio(order, holds, legs, t0)
         if r > 0.0 or (r == 0.0 and all(legs[k] == 0.0 for k in legs)):
-            scored.append((r, order))
+            scored.append((r, order, legs))
     scored.sort(key=lambda item: -item[0])
     out = []
-    for r, order in scored[:keep]:
+    for r, order, legs in scored[:keep]:
         placed = _place(order, holds, legs, t0, 0.0 if math.isinf(r) else r)
         if placed is None:  # pragma: no cover - r was feasible
             continue

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.qp import InputPolytope
+from stlqp.core.grid import grid_points
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.plan.chain import (
     Chain,
@@ -45,7 +46,7 @@ from stlqp.plan.chain import (
     sample_cloud,
     sphere_points,
 )
-from stlqp.plan.gridsearch import SearchGrid, grid_points, safe_depth
+from stlqp.plan.gridsearch import SearchGrid, safe_depth
 from stlqp.sets.base import Set
 from stlqp.sets.smooth import Ball
 from stlqp.sets.smoothing import smooth_inner

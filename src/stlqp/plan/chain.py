@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.plan.gridsearch import grid_points, safe_depth
+from stlqp.core.grid import grid_points
+from stlqp.plan.gridsearch import safe_depth
 from stlqp.sets.base import Set
 from stlqp.sets.smooth import Ball
 

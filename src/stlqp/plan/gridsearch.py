@@ -29,9 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from stlqp.core.grid import grid_edges
 from stlqp.sets.base import Set
 
-__all__ = ["RELAX_SLOPE", "SearchGrid", "grid_points", "relaxed_depth", "safe_depth"]
+__all__ = ["RELAX_SLOPE", "SearchGrid", "relaxed_depth", "safe_depth"]
 
 #: Slope of the relaxed depth requirement near a shallow start or goal point
 #: (``docs/bridging.md``, step 1).
@@ -69,34 +70,6 @@ def safe_depth(safe: Set, x: NDArray[np.float64]) -> NDArray[np.float64]:
     return -np.asarray(safe.value(x), dtype=float)
 
 
-def grid_points(
-    lower: NDArray[np.float64], upper: NDArray[np.float64], per_dim: int
-) -> tuple[NDArray[np.float64], float, tuple[int, ...]]:
-    """Regular grid over the box ``[lower, upper]``.
-
-    Parameters
-    ----------
-    lower, upper : ndarray, shape (n,)
-        Corners of the box.
-    per_dim : int
-        Points per dimension (both corners included).
-
-    Returns
-    -------
-    points : ndarray, shape (per_dim**n, n)
-        The grid points in C order of the index grid.
-    spacing : float
-        Largest spacing over the dimensions, ``max_i (upper_i - lower_i) / (per_dim - 1)``.
-    shape : tuple of int
-        ``(per_dim,) * n``.
-    """
-    axes = [np.linspace(lo, hi, per_dim) for lo, hi in zip(lower, upper)]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    points = np.stack([m.reshape(-1) for m in mesh], axis=1)
-    spacing = float(np.max((upper - lower) / (per_dim - 1)))
-    return points, spacing, (per_dim,) * lower.shape[0]
-
-
 def relaxed_depth(
     pts: NDArray[np.float64],
     start: NDArray[np.float64],
@@ -127,32 +100,6 @@ def relaxed_depth(
 def _key(depth: NDArray[np.float64], relaxed: NDArray[np.float64]) -> NDArray[np.float64]:
     """Largest required depth a point passes: ``inf`` where it meets the relaxed requirement, else its depth."""
     return np.where(depth >= relaxed - _TOL, np.inf, depth)
-
-
-def _forward_offsets(dim: int) -> NDArray[np.int64]:
-    """The ``(3^n - 1)/2`` neighbour offsets in ``{-1, 0, 1}^n`` whose first nonzero entry is positive."""
-    offs = np.array(np.meshgrid(*([[-1, 0, 1]] * dim), indexing="ij")).reshape(dim, -1).T
-    keep = []
-    for o in offs:
-        nz = np.nonzero(o)[0]
-        if nz.size and o[nz[0]] > 0:
-            keep.append(o)
-    return np.array(keep, dtype=np.int64)
-
-
-def _grid_edges(shape: tuple[int, ...], usable: NDArray[np.bool_]) -> NDArray[np.int64]:
-    """Index pairs of grid neighbours (all ``3^n - 1`` directions, each pair once) with both ends usable."""
-    dim = len(shape)
-    index = np.arange(int(np.prod(shape))).reshape(shape)
-    edges = []
-    for off in _forward_offsets(dim):
-        src = tuple(slice(max(0, -o), s - max(0, o)) for o, s in zip(off, shape))
-        dst = tuple(slice(max(0, o), s - max(0, -o)) for o, s in zip(off, shape))
-        a = index[src].reshape(-1)
-        b = index[dst].reshape(-1)
-        ok = usable[a] & usable[b]
-        edges.append(np.stack([a[ok], b[ok]], axis=1))
-    return np.concatenate(edges) if edges else np.zeros((0, 2), dtype=np.int64)
 
 
 def _edge_keys(
@@ -232,7 +179,7 @@ class SearchGrid:
         safe : Set
             The safe region.
         nodes, node_depth, spacing, shape
-            The grid ([`grid_points`][stlqp.plan.gridsearch.grid_points]) and ``-h_safe`` at its nodes.
+            The grid ([`grid_points`][stlqp.core.grid.grid_points]) and ``-h_safe`` at its nodes.
         ends : (ndarray, float, ndarray, float)
             ``(start, start_depth, goal, goal_depth)``.
         clearance : float
@@ -244,7 +191,7 @@ class SearchGrid:
         """
         start, start_depth, goal, goal_depth = ends
         node_key = _key(node_depth, relaxed_depth(nodes, *ends))
-        edges = _grid_edges(shape, node_depth >= min(clearance, start_depth, goal_depth))
+        edges = grid_edges(shape, node_depth >= min(clearance, start_depth, goal_depth))
         edge_key = _edge_keys(safe, nodes, node_key, edges, ends)
         return cls(safe, nodes, node_depth, node_key, spacing, edges, edge_key, start, start_depth, goal, goal_depth)
 

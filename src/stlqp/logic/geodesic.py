@@ -1,0 +1,152 @@
+r"""Distances inside what the state must keep: the length of the way around the obstacles.
+
+Problem solved
+--------------
+The ordering of visits ([`stlqp.logic.visits`][stlqp.logic.visits]) splits a window over the
+legs in proportion to their estimated lengths. A straight-line distance does not see the
+obstacles: in stlpy's DoorPuzzle the goal is 5.2 from the start in a straight line and 18.5
+along the maze, so the ordering that visits it first, by 7.7 s, looked the best and could not
+be met. [`KeptDistances`][stlqp.logic.geodesic.KeptDistances] measures a leg as the shortest way
+that stays in the sets kept throughout (the obstacles' outsides, an arena).
+
+Method. A regular grid over a box around the starts and the bounded sets
+([`stlqp.core.grid`][stlqp.core.grid]; 81 points per axis in 2-D, 25 in 3-D); a node is free
+when every kept set has ``h <= 0`` there; neighbouring free nodes are joined by edges of their
+Euclidean length (all ``3^n - 1`` directions) and Dijkstra's algorithm gives the distance from
+the free node nearest to a source point to every node. The distance to a set is the least
+distance of a free node inside it, plus the distances from the points to their nodes. An
+estimate: it is within about one grid spacing per corner of the way, can miss passages
+narrower than a spacing, and is used only to split windows; the schedule's checks and the run
+decide whether the split works. Where no free node is near a source or none lies in the target,
+the straight-line distance is used instead (``None`` here); where the free nodes near the source do
+not lead to the target (a goal behind a closed door), the leg is ``UNREACHABLE`` long.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stlqp.core.grid import grid_edges, grid_points
+from stlqp.sets.base import Set
+
+__all__ = ["KeptDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH"]
+
+#: Largest ratio of a grid way to the straight segment it follows, by dimension (2-D: the octile
+#: metric's ``sqrt(4 - 2 sqrt 2)``; 3-D: a bound for the 26 directions).
+GRID_STRETCH = {2: math.sqrt(4.0 - 2.0 * math.sqrt(2.0)), 3: 1.15}
+
+#: The length of a leg no free way joins (finite, so that a window split by it is merely infeasible).
+UNREACHABLE = 1e12
+
+#: Grid points per axis, by the dimension of the state (higher dimensions are not gridded).
+POINTS_PER_AXIS = {2: 81, 3: 25}
+
+
+class KeptDistances:
+    """Shortest distances on a grid of the region every set in ``kept`` holds (module docstring).
+
+    Parameters
+    ----------
+    kept : sequence of Set
+        The sets held along every leg (``h <= 0`` at a free node).
+    box : (ndarray, ndarray)
+        ``(lower, upper)``: the gridded box (around the starts and the sets the legs join).
+    """
+
+    def __init__(self, kept: Sequence[Set], box: tuple[NDArray[np.float64], NDArray[np.float64]]) -> None:
+        from scipy.sparse import coo_matrix
+
+        lower, upper = (np.asarray(v, dtype=float) for v in box)
+        self.nodes, self.spacing, shape = grid_points(lower, upper, POINTS_PER_AXIS[lower.shape[0]])
+        free = np.ones(self.nodes.shape[0], dtype=bool)
+        with np.errstate(all="ignore"):
+            for region in kept:
+                free &= np.asarray(region.value(self.nodes), dtype=float).reshape(-1) <= 0.0
+        self.free = free
+        edges = grid_edges(shape, free)
+        length = np.linalg.norm(self.nodes[edges[:, 0]] - self.nodes[edges[:, 1]], axis=1)
+        n = self.nodes.shape[0]
+        self._graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+        self._from: dict[bytes, tuple[NDArray[np.float64], float] | None] = {}
+        self._inside: dict[Set, NDArray[np.bool_]] = {}
+
+    @classmethod
+    def around(cls, kept: Sequence[Set], points: NDArray[np.float64], joined: Sequence[Set]) -> KeptDistances | None:
+        """The grid over the box of ``points``, the bounded sets of ``joined`` and the bounded kept sets'
+        complements' boxes (padded by a tenth), or ``None`` for a dimension that is not gridded."""
+        dim = points.shape[1] if points.size else (joined[0].dim if joined else 0)
+        if dim not in POINTS_PER_AXIS or not kept:
+            return None
+        corners = [points] if points.size else []
+        for region in list(joined) + [_inner_of(k) for k in kept]:
+            bbox = region.bounding_box() if region is not None else None
+            if bbox is not None and np.all(np.isfinite(bbox[0])) and np.all(np.isfinite(bbox[1])):
+                corners.append(np.stack([np.asarray(bbox[0], float), np.asarray(bbox[1], float)]))
+        if not corners:
+            return None
+        every = np.concatenate(corners)
+        lower, upper = every.min(axis=0), every.max(axis=0)
+        pad = 0.1 * np.maximum(upper - lower, 1e-9)
+        return cls(kept, (lower - pad, upper + pad))
+
+    def _distances(self, point: NDArray[np.float64]) -> tuple[NDArray[np.float64], float] | None:
+        """Distances of every node from the free node nearest ``point``, and ``point``'s distance to it."""
+        key = np.asarray(point, dtype=float).tobytes()
+        if key not in self._from:
+            from scipy.sparse.csgraph import dijkstra
+
+            gap = np.linalg.norm(self.nodes - point, axis=1)
+            gap[~self.free] = np.inf
+            source = int(np.argmin(gap))
+            if not math.isfinite(float(gap[source])) or gap[source] > 2.0 * self.spacing:
+                self._from[key] = None
+            else:
+                self._from[key] = (dijkstra(self._graph, directed=False, indices=source), float(gap[source]))
+        return self._from[key]
+
+    def to_set(self, point: NDArray[np.float64], target: Set) -> float | None:
+        """The grid distance from ``point`` to ``target`` (0 inside it; ``UNREACHABLE`` when no free way leads
+        there); ``None`` when the grid cannot tell (no free node near ``point``, none inside ``target``)."""
+        with np.errstate(all="ignore"):
+            if float(np.asarray(target.value(point)).reshape(-1)[0]) <= 0.0:
+                return 0.0
+            if target not in self._inside:  # sets compare and hash by value
+                self._inside[target] = self.free & (
+                    np.asarray(target.value(self.nodes), dtype=float).reshape(-1) <= 0.0
+                )
+            inside = self._inside[target]
+        found = self._distances(point)
+        if found is None or not inside.any():
+            return None
+        distances, offset = found
+        best = float(np.min(distances[inside]))
+        return best + offset if math.isfinite(best) else UNREACHABLE
+
+    def detour(self, point: NDArray[np.float64], target: Set, straight: float) -> float | None:
+        """The length of the way from ``point`` to ``target``: ``straight`` (the straight-line estimate) unless
+        the grid's way is longer than the grid's own error explains (then the grid's way: the leg must go
+        around something); ``None`` when the grid cannot tell.
+
+        A grid of neighbours in all ``3^n - 1`` directions overestimates a free straight segment by at most
+        the factor ``GRID_STRETCH[n]`` (the octile metric in 2-D: ``sqrt(4 - 2 sqrt 2) = 1.0824``), plus the
+        steps from the ends to their nodes (at most a spacing each, per coordinate).
+        """
+        way = self.to_set(point, target)
+        if way is None:
+            return None
+        dim = self.nodes.shape[1]
+        explained = GRID_STRETCH[dim] * straight + 2.0 * self.spacing * math.sqrt(dim)
+        return way if way > explained else straight
+
+
+def _inner_of(region: Set) -> Set | None:
+    """The bounded set whose outside ``region`` is (an obstacle), for the gridded box; else ``region``."""
+    from stlqp.sets.base import Complement, Tightened
+
+    while isinstance(region, Tightened):
+        region = region.base
+    return region.inner if isinstance(region, Complement) else region

@@ -1,0 +1,95 @@
+"""Distances inside what the state keeps (stlqp.logic.geodesic), and the plans that use them.
+
+Checked against closed forms: in free space the detour is the straight distance itself; around
+a wall the grid's way lies between the exact shortest way (through the wall's corners) and the
+grid's stretch of it; a target enclosed by what is kept is unreachable; the ordering of visits
+goes for a key before the goal its door closes; the planner's preference sees a wall.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from stlqp.logic.geodesic import GRID_STRETCH, UNREACHABLE, KeptDistances
+from stlqp.logic.stl import parse
+from stlqp.logic.visits import order_visits
+from stlqp.sets.base import Complement
+from stlqp.sets.nonsmooth import Box
+from stlqp.sets.smooth import Ball
+
+WALL = Box([-0.1, -1.5], [0.1, 1.5])
+ARENA = Box([-4.0, -4.0], [4.0, 4.0])
+
+
+def _field(*kept):
+    return KeptDistances(list(kept), (np.array([-4.0, -4.0]), np.array([4.0, 4.0])))
+
+
+def test_in_free_space_the_detour_is_the_straight_distance():
+    field = _field(ARENA)
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        x, c = rng.uniform(-3.0, 3.0, size=(2, 2))
+        target = Ball(c, 0.4)
+        straight = max(float(np.linalg.norm(x - c)) - 0.4, 0.0)
+        way = field.to_set(x, target)
+        assert way is not None and straight - 1e-9 <= way <= GRID_STRETCH[2] * straight + 2 * field.spacing * math.sqrt(
+            2
+        )
+        assert field.detour(x, target, straight) == straight
+
+
+def test_around_a_wall_the_way_is_the_shortest_way_through_its_corners():
+    field = _field(ARENA, Complement(WALL))
+    start, target = np.array([-2.0, 0.0]), Ball([2.0, 0.0], 0.3)
+    corners = [np.array([-0.1, 1.5]), np.array([0.1, 1.5])]
+    exact = (
+        np.linalg.norm(corners[0] - start)
+        + np.linalg.norm(corners[1] - corners[0])
+        + np.linalg.norm(np.array([2.0, 0.0]) - corners[1])
+        - 0.3
+    )
+    way = field.to_set(start, target)
+    assert way is not None
+    assert exact - field.spacing <= way <= GRID_STRETCH[2] * exact + 2 * field.spacing * math.sqrt(2)
+    straight = 3.7
+    assert field.detour(start, target, straight) == way > straight  # longer than the grid explains
+
+
+def test_a_target_enclosed_by_what_is_kept_is_unreachable_and_unknown_grids_say_none():
+    target = Ball([2.0, 0.0], 0.3)
+    # a fence of four boxes around the target: kept is the outside of each
+    frame = [
+        Box([1.0, -1.0], [3.0, -0.8]),
+        Box([1.0, 0.8], [3.0, 1.0]),
+        Box([1.0, -1.0], [1.2, 1.0]),
+        Box([2.8, -1.0], [3.0, 1.0]),
+    ]
+    fenced = _field(ARENA, *[Complement(b) for b in frame])
+    assert fenced.to_set(np.array([-2.0, 0.0]), target) == UNREACHABLE
+    # no free node inside the target, a start off the grid, a state of four coordinates: no answer
+    assert _field(ARENA, Complement(Ball([2.0, 0.0], 0.5))).to_set(np.array([-2.0, 0.0]), target) is None
+    assert _field(ARENA).to_set(np.array([9.0, 9.0]), target) is None
+    assert KeptDistances.around([Complement(Ball(np.zeros(4), 1.0))], np.zeros((1, 4)), []) is None
+
+
+def test_a_key_comes_before_the_goal_its_door_closes():
+    # the goal lies behind a door that stays closed until the key; straight, the goal is nearer
+    sets = {
+        "goal": Box([2.5, -0.5], [3.5, 0.5]),
+        "door": Box([1.5, -4.0], [1.9, 4.0]),
+        "key": Box([-3.5, 2.5], [-2.5, 3.5]),
+        "arena": ARENA,
+    }
+    sets["not_door"] = Complement(sets["door"])
+    formula = parse("G[0,20] arena & not_door U[0,20] key & F[0,20] goal")
+    ordered = order_visits(formula, sets, initial_states=[[0.0, 0.0]])
+    assert (
+        ordered
+        and "key by" in ordered[0].steps[0]
+        and ordered[0].steps[0].index("key") < ordered[0].steps[0].index("goal")
+    )
+    goal_first = [o for o in ordered if o.steps[0].index("goal") < o.steps[0].index("key")]
+    assert all(o.ratio < 1e-6 for o in goal_first)  # the goal's leg is unreachable with the door closed
