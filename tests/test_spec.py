@@ -583,7 +583,8 @@ x0 = [[-1, -0.5], [0, 1.5]]
 
 
 def test_cli_numbers_equal_python_api(tmp_path, capsys):
-    path = write(tmp_path, SMALL, "small.toml")
+    # without bridge chains: the Python computation by hand below follows the schedule's own phases
+    path = write(tmp_path, SMALL.replace("dt = 0.01\n", 'dt = 0.01\nbridging = "off"\n'), "small.toml")
     code = main(["run", str(path), "--out", str(tmp_path / "out"), "--json", "--no-plot"])
     out = capsys.readouterr().out
     assert code == 0

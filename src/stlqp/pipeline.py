@@ -284,12 +284,11 @@ def least_reach_slack(
                 fields[key] = KeptDistances.around([t.region for t in phase.keep], starts, list(problem.sets.values()))
             task = next(t for t in phase.reach if (t.label, t.deadline) == (c.goal, c.deadline))
             field = fields[key]
-            straight = c.bound.distance
-            way = (
-                None
-                if field is None
-                else field.detour(np.asarray(c.x0, dtype=float), task.goal or task.target, straight)
-            )
+            goal = task.goal or task.target
+            centre = getattr(goal, "center", None)  # a clear straight way to it needs no grid
+            toward = None if centre is None else np.asarray(centre, dtype=float)
+            x0 = np.asarray(c.x0, dtype=float)
+            way = None if field is None else field.detour(x0, goal, c.bound.distance, toward)
             if way is not None and math.isfinite(c.bound.rate) and c.bound.rate > 0.0:
                 time = max(time, way / c.bound.rate)
         slacks.append(c.deadline - time)

@@ -11,8 +11,8 @@ margins: (1) every deadline leaves time after its window start, (2) the sets
 a phase keeps and reaches share a point, by the depth of
 [`intersection_depth`][stlqp.logic.depth.intersection_depth], (3) every reach target is nonempty
 after tightening, (4) every initial state lies in the sets ``x(0)`` must be
-in, (5) a kept union of sets joins the start of each phase to its targets
-([`stlqp.logic.connected`][stlqp.logic.connected]). Each result is a [`Check`][stlqp.logic.checks.Check] whose message names the conjuncts behind
+in. Check (5), that a kept union of sets joins the start of each phase to
+its targets, is [`stlqp.logic.connected`][stlqp.logic.connected]'s. Each result is a [`Check`][stlqp.logic.checks.Check] whose message names the conjuncts behind
 it. The checks and their margins: ``docs/method.md``, "Spatio-temporal
 tasks" and "Margins".
 """
@@ -295,8 +295,7 @@ def assumption_checks(
     margin: float,
     initial_states: Sequence[ArrayLike] | None,
 ) -> list[Check]:
-    """Every assumption check, one per message: deadlines (1), targets (3), phases (2), initial states (4),
-    kept unions (5).
+    """Every assumption check, one per message: deadlines (1), targets (3), phases (2), initial states (4).
 
     Parameters
     ----------
@@ -316,7 +315,7 @@ def assumption_checks(
     Returns
     -------
     list of Check
-        In the order deadlines, targets, phases, initial states, kept unions; a check whose
+        In the order deadlines, targets, phases, initial states; a check whose
         message another one already has is left out.
     """
     cache: dict = {"hints": tuple(initial_states or ())}  # the initial states: starts of the depth searches
@@ -326,10 +325,6 @@ def assumption_checks(
         checks.extend(_phase_checks(phase, cache, tasks))
     if initial_states is not None:
         checks.extend(_initial_state_checks(tasks, exact, margin, initial_states))
-    # (5) a kept union joins where the state is to what it must reach (here: connected imports Check)
-    from stlqp.logic.connected import union_checks
-
-    checks.extend(union_checks(schedule_phases, exact, margin, initial_states))
     # one check per statement (several phases can ask the same, e.g. a keep set on its own)
     unique: dict[str, Check] = {}
     for c in checks:

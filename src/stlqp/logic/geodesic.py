@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,21 +59,41 @@ class KeptDistances:
     """
 
     def __init__(self, kept: Sequence[Set], box: tuple[NDArray[np.float64], NDArray[np.float64]]) -> None:
-        from scipy.sparse import coo_matrix
-
-        lower, upper = (np.asarray(v, dtype=float) for v in box)
-        self.nodes, self.spacing, shape = grid_points(lower, upper, POINTS_PER_AXIS[lower.shape[0]])
-        free = np.ones(self.nodes.shape[0], dtype=bool)
-        with np.errstate(all="ignore"):
-            for region in kept:
-                free &= np.asarray(region.value(self.nodes), dtype=float).reshape(-1) <= 0.0
-        self.free = free
-        edges = grid_edges(shape, free)
-        length = np.linalg.norm(self.nodes[edges[:, 0]] - self.nodes[edges[:, 1]], axis=1)
-        n = self.nodes.shape[0]
-        self._graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+        self.kept = tuple(kept)
+        self.box = tuple(np.asarray(v, dtype=float) for v in box)
+        self._grid: tuple[NDArray[np.float64], float, NDArray[np.bool_], Any] | None = None
         self._from: dict[bytes, tuple[NDArray[np.float64], float] | None] = {}
         self._inside: dict[Set, NDArray[np.bool_]] = {}
+
+    def _built(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_], Any]:
+        """``(nodes, spacing, free, graph)``, made on first use (a leg whose straight way is clear needs none)."""
+        if self._grid is None:
+            from scipy.sparse import coo_matrix
+
+            lower, upper = self.box
+            nodes, spacing, shape = grid_points(lower, upper, POINTS_PER_AXIS[lower.shape[0]])
+            free = np.ones(nodes.shape[0], dtype=bool)
+            with np.errstate(all="ignore"):
+                for region in self.kept:
+                    free &= np.asarray(region.value(nodes), dtype=float).reshape(-1) <= 0.0
+            edges = grid_edges(shape, free)
+            length = np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1)
+            n = nodes.shape[0]
+            graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+            self._grid = (nodes, spacing, free, graph)
+        return self._grid
+
+    @property
+    def spacing(self) -> float:
+        """The grid's largest spacing."""
+        return self._built()[1]
+
+    def clear(self, a: NDArray[np.float64], b: NDArray[np.float64], samples: int = 64) -> bool:
+        """Whether the straight segment from ``a`` to ``b`` stays in every kept set (sampled, no grid)."""
+        t = np.linspace(0.0, 1.0, samples)[:, None]
+        points = np.asarray(a, dtype=float) + t * (np.asarray(b, dtype=float) - np.asarray(a, dtype=float))
+        with np.errstate(all="ignore"):
+            return all(bool(np.all(np.asarray(k.value(points), dtype=float) <= 0.0)) for k in self.kept)
 
     @classmethod
     def around(cls, kept: Sequence[Set], points: NDArray[np.float64], joined: Sequence[Set]) -> KeptDistances | None:
@@ -99,13 +120,14 @@ class KeptDistances:
         if key not in self._from:
             from scipy.sparse.csgraph import dijkstra
 
-            gap = np.linalg.norm(self.nodes - point, axis=1)
-            gap[~self.free] = np.inf
+            nodes, spacing, free, graph = self._built()
+            gap = np.linalg.norm(nodes - point, axis=1)
+            gap[~free] = np.inf
             source = int(np.argmin(gap))
-            if not math.isfinite(float(gap[source])) or gap[source] > 2.0 * self.spacing:
+            if not math.isfinite(float(gap[source])) or gap[source] > 2.0 * spacing:
                 self._from[key] = None
             else:
-                self._from[key] = (dijkstra(self._graph, directed=False, indices=source), float(gap[source]))
+                self._from[key] = (dijkstra(graph, directed=False, indices=source), float(gap[source]))
         return self._from[key]
 
     def to_set(self, point: NDArray[np.float64], target: Set) -> float | None:
@@ -115,9 +137,8 @@ class KeptDistances:
             if float(np.asarray(target.value(point)).reshape(-1)[0]) <= 0.0:
                 return 0.0
             if target not in self._inside:  # sets compare and hash by value
-                self._inside[target] = self.free & (
-                    np.asarray(target.value(self.nodes), dtype=float).reshape(-1) <= 0.0
-                )
+                nodes, _, free, _ = self._built()
+                self._inside[target] = free & (np.asarray(target.value(nodes), dtype=float).reshape(-1) <= 0.0)
             inside = self._inside[target]
         found = self._distances(point)
         if found is None or not inside.any():
@@ -126,19 +147,24 @@ class KeptDistances:
         best = float(np.min(distances[inside]))
         return best + offset if math.isfinite(best) else UNREACHABLE
 
-    def detour(self, point: NDArray[np.float64], target: Set, straight: float) -> float | None:
+    def detour(
+        self, point: NDArray[np.float64], target: Set, straight: float, toward: NDArray[np.float64] | None = None
+    ) -> float | None:
         """The length of the way from ``point`` to ``target``: ``straight`` (the straight-line estimate) unless
         the grid's way is longer than the grid's own error explains (then the grid's way: the leg must go
-        around something); ``None`` when the grid cannot tell.
+        around something); ``None`` when the grid cannot tell. With ``toward`` (a point of ``target``, its
+        centre) and a clear straight segment to it, ``straight`` without the grid.
 
         A grid of neighbours in all ``3^n - 1`` directions overestimates a free straight segment by at most
         the factor ``GRID_STRETCH[n]`` (the octile metric in 2-D: ``sqrt(4 - 2 sqrt 2) = 1.0824``), plus the
         steps from the ends to their nodes (at most a spacing each, per coordinate).
         """
+        if toward is not None and self.clear(point, toward):
+            return straight
         way = self.to_set(point, target)
         if way is None:
             return None
-        dim = self.nodes.shape[1]
+        dim = point.shape[0]
         explained = GRID_STRETCH[dim] * straight + 2.0 * self.spacing * math.sqrt(dim)
         return way if way > explained else straight
 

@@ -45,6 +45,7 @@ from stlqp.core.text import format_time
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.candidates import SetMemo, sure_to_fail
 from stlqp.logic.checks import Check, assumption_checks, window_text
+from stlqp.logic.connected import union_checks
 from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import FRAGMENT_TEXT as FRAGMENT_TEXT
 from stlqp.logic.fragment import MAX_TIME as MAX_TIME
@@ -531,7 +532,7 @@ def _checked(
     """``item`` with its assumption checks run, appended to ``tried``."""
     checks = assumption_checks(
         item.schedule.phases, item.schedule.tasks, item.targets, item.sets, margin, initial_states
-    )
+    ) + union_checks(item.schedule.phases, item.sets, margin, initial_states)
     done = dataclasses.replace(item, schedule=dataclasses.replace(item.schedule, checks=tuple(checks)))
     tried.append(done)
     return done

@@ -123,7 +123,8 @@ class _Legs:
         field = self.kept(closed) if self.kept is not None else None
         if field is None:
             return straight
-        around = [field.detour(p, self.sets[name], self._straight(p[None, :], name)) for p in points]
+        toward = self.centre(name)
+        around = [field.detour(p, self.sets[name], self._straight(p[None, :], name), toward) for p in points]
         return max(float(d) for d in around if d is not None) if all(d is not None for d in around) else straight
 
     def _straight(self, points: NDArray[np.float64], name: str) -> float:
