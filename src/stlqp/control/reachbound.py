@@ -67,7 +67,7 @@ from stlqp.sets.composed import OnCoordinates
 __all__ = ["LegBound", "leg_bounds", "phase_states", "comparison_time", "projected_inputs", "GRID_POINTS"]
 
 #: Grid points per axis of the region of a leg, by the number of the set's coordinates.
-GRID_POINTS = {1: 2001, 2: 241, 3: 49}
+GRID_POINTS = {1: 2001, 2: 161, 3: 49}
 
 
 @dataclass(frozen=True)
