@@ -128,6 +128,7 @@ def test_the_rewrite_rules():
         "G[0,5] (A | B)": "G[0,5] A_or_B",
         "G[0,5] (A | B & !C)": "G[0,5] A_or_B_and_not_C",
         "G[0,5] (A | (B | C))": "G[0,5] A_or_B_or_C",
+        "G[0,5] (A | B | C | !A)": "G[0,5] A_or_3_more",
         "G[0,5] (A | A)": "G[0,5] A",
         "G[0,5] (A | true) & F[0,2] B": "F[0,2] B",
         "G[0,5] (A | F[0,1] B)": "G[0,5] (A | F[0,1] B)",  # not over sets: the planner's branches

@@ -53,7 +53,7 @@ def rewrite(formula: Formula, sets: Mapping[str, Set]) -> tuple[Formula, dict[st
     """The rewritten formula and the sets with the new ones (module docstring).
 
     Names of new sets: ``not_P`` for the outside of ``P``, ``A_and_B`` for an
-    intersection, ``A_or_B`` for a union (with a suffix ``_2``, ``_3``, ... when the spec already has
+    intersection, ``A_or_B`` for a union (``S1_or_14_more`` beyond three parts; with a suffix ``_2``, ``_3``, ... when the spec already has
     that name for another set). A formula the rules do not change is returned as it is.
     """
     out_sets = dict(sets)
@@ -143,7 +143,9 @@ def _any_set(f: Or, sets: dict[str, Set]) -> Predicate | Literal | None:
     names = list(dict.fromkeys(p.name for p in parts))
     if len(names) == 1:
         return Predicate(names[0])
-    return Predicate(_fresh("_or_".join(names), Union(tuple(sets[n] for n in names)), sets))
+    # up to three parts named in full (A_or_B_or_C), more by the first and their count (S1_or_14_more)
+    base = "_or_".join(names) if len(names) <= 3 else f"{names[0]}_or_{len(names) - 1}_more"
+    return Predicate(_fresh(base, Union(tuple(sets[n] for n in names)), sets))
 
 
 def _disjuncts(f: Formula) -> list[Formula]:
