@@ -23,7 +23,9 @@ inter-sample margin ([`stlqp.control.intersample`][stlqp.control.intersample]).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import cast
 
 import numpy as np
@@ -42,6 +44,7 @@ from stlqp.control.highorder import (
 from stlqp.control.intersample import IntersampleMargin
 from stlqp.control.objective import ExpressionPolicy, nominal_input
 from stlqp.control.options import ControllerOptions, NominalPolicy
+from stlqp.control.pruning import RowPruner, SpeedBound
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
@@ -105,6 +108,7 @@ class PhasePlan:
     cost_work: NDArray[np.float64] | None = None
     intersample: IntersampleMargin | None = None
     deep: bool = False
+    pruner: RowPruner[PhasePlan] | None = None
 
     @property
     def buffers(self) -> tuple[NDArray[np.float64], ...]:
@@ -131,6 +135,11 @@ class Controller:
         A nominal policy ``u_nom(t, x)`` returning ``m`` numbers: the QP minimises
         ``1/2 |v - u_nom(t, x)|^2`` under the same rows (a safety filter). Defaults to
         ``options.nominal``.
+    prune : bool, default True
+        Leave out of each step's QP the keep rows that every admissible input satisfies
+        ([`stlqp.control.pruning`][stlqp.control.pruning]; the answer is the same QP's). It applies to the
+        sound formulation with bounded inputs, the ``margin`` objective (or a nominal policy) and no
+        inter-sample margin; ``StepInfo.pruned`` counts the rows left out.
 
     Notes
     -----
@@ -146,6 +155,7 @@ class Controller:
         options: ControllerOptions | None = None,
         backend: QPBackend | None = None,
         nominal: NominalPolicy | None = None,
+        prune: bool = True,
     ) -> None:
         self.system = system
         self.options = options or ControllerOptions()
@@ -183,7 +193,9 @@ class Controller:
         #: the objective in force, "margin" or "deep" (options.objective "auto" resolved)
         self.objective = self.options.objective_for(self.nominal is not None)
         # relative degree per row: 1, 2 (high-order rows), or refused, never dropped silently
+        self._known_orders: dict[Set, int] = {}
         rows = tuple(self._phase_sets(phase) for phase in phases)
+        self._speed = SpeedBound(system, self.input_limits) if prune else None
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
@@ -218,12 +230,12 @@ class Controller:
                         "h is not known to be one: write it as a ball, box, polytope or half-space)",
                     )
                 sets[i] = LookAhead(region, point.position, point.heading, point.distance)
-        orders = list(check_rows(labels, sets, self.system))
+        orders = list(self._orders(labels, sets))
         n_keep = len(phase.keep)
         for i in range(n_keep, len(sets)):
             if orders[i] == 2:
                 sets[i] = self._predicted(labels[i], sets[i])
-                orders[i] = check_rows([labels[i]], [sets[i]], self.system)[0]
+                orders[i] = self._orders([labels[i]], [sets[i]])[0]
                 if orders[i] != 1:
                     raise HighOrderError(
                         labels[i],
@@ -236,10 +248,23 @@ class Controller:
             if facets is None:
                 rows.append((labels[i], sets[i], orders[i]))
                 continue
-            facet_orders = check_rows([labels[i]] * len(facets), facets, self.system)
+            facet_orders = self._orders([labels[i]] * len(facets), facets)
             rows.extend((labels[i], f, order) for f, order in zip(facets, facet_orders))
         rows.extend(zip(labels[n_keep:], sets[n_keep:], orders[n_keep:]))
         return tuple(r[0] for r in rows), tuple(r[1] for r in rows), tuple(r[2] for r in rows)
+
+    def _orders(self, labels: Sequence[str], sets: Sequence[Set]) -> tuple[int, ...]:
+        """[`check_rows`][stlqp.control.reldeg.check_rows], once per distinct (hashable) set over all phases."""
+        known = self._known_orders
+        keys = [_memo_key(region) for region in sets]
+        fresh = [i for i, key in enumerate(keys) if key is None or key not in known]
+        new = check_rows([labels[i] for i in fresh], [sets[i] for i in fresh], self.system) if fresh else ()
+        found = dict(zip(fresh, new))
+        for i, order in found.items():
+            key = keys[i]
+            if key is not None:
+                known[key] = order
+        return tuple(found[i] if key is None or i in found else known[key] for i, key in enumerate(keys))
 
     def _predicted(self, label: str, target: Set) -> PredictedSet:
         """The predicted set of a reach target of relative degree 2 (``tau = 1 / lam1``)."""
@@ -270,7 +295,14 @@ class Controller:
                 )
         return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
 
-    def _plan(self, phase: Phase, labels: tuple[str, ...], sets: tuple[Set, ...], orders: tuple[int, ...]) -> PhasePlan:
+    def _plan(
+        self,
+        phase: Phase,
+        labels: tuple[str, ...],
+        sets: tuple[Set, ...],
+        orders: tuple[int, ...],
+        prune: bool = True,
+    ) -> PhasePlan:
         opt = (
             self.options
             if self.options.objective == self.objective
@@ -307,6 +339,14 @@ class Controller:
                 raise ValueError(f"formulation {formulation.name!r}: a reference input needs the cost 1/2 |v|^2 on v")
         deep = n_task > 0 and opt.objective == "deep"
         with_values = intersample is not None
+        pruner = None
+        speed = self._speed
+        if prune and speed is not None and speed.bounded and formulation.name == "sound" and not deep:
+            if intersample is None and opt.cbf_gain > 0.0:
+                working_plan = partial(self._working_plan, phase, labels, sets, orders)  # a copy rebinds it
+                pruner = RowPruner(sets, orders, n_keep, speed, opt.cbf_gain, working_plan)
+                if not pruner.candidates:
+                    pruner = None
         return PhasePlan(
             phase,
             layout,
@@ -325,12 +365,25 @@ class Controller:
             else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(),
             _read_only(np.zeros(len(phase.reach))),
-            compile_assemble(rows, with_values=with_values, with_cost=deep),
+            _Deferred(rows, with_values, deep) if pruner is not None else compile_assemble(rows, with_values, deep),
             np.zeros(n_task) if with_values else None,
             layout.cost.copy() if reference else None,
             intersample,
             deep,
+            pruner,
         )
+
+    def _working_plan(
+        self,
+        phase: Phase,
+        labels: tuple[str, ...],
+        sets: tuple[Set, ...],
+        orders: tuple[int, ...],
+        rows: tuple[int, ...],
+    ) -> PhasePlan:
+        """The plan of the task rows ``rows`` of a phase: a working set of [`stlqp.control.pruning`][stlqp.control.pruning]."""
+        pick = tuple(labels[i] for i in rows), tuple(sets[i] for i in rows), tuple(orders[i] for i in rows)
+        return self._plan(phase, *pick, prune=False)
 
     def predicted_sets(self) -> tuple[tuple[PredictedSet | None, ...], ...]:
         """Per phase and reach row, the predicted set of a row of relative degree 2 (``None`` for degree 1)."""
@@ -431,6 +484,17 @@ class Controller:
     def _assemble(
         self, t: float, x: ArrayLike, fast: bool
     ) -> tuple[int, QPLayout | None, NDArray | None, NDArray | None]:
+        k, plan, _ = self._assemble_plan(t, x, fast, prune=False)
+        if plan is None:
+            return k, None, None, None
+        return k, plan.layout, plan.A_work, plan.bupper_work
+
+    def _assemble_plan(
+        self, t: float, x: ArrayLike, fast: bool, prune: bool
+    ) -> tuple[int, PhasePlan | None, tuple[NDArray[np.intp], int] | None]:
+        """The rows at ``(t, x)`` written into the buffers of the plan returned: the phase's, or with ``prune``
+        that of its working set ([`stlqp.control.pruning`][stlqp.control.pruning]), with the working set's
+        task rows among the phase's and how many were left out."""
         x = np.asarray(x, dtype=float)
         if not math.isfinite(t):
             raise FloatingPointError(f"non-finite time t = {t}")
@@ -438,10 +502,14 @@ class Controller:
             raise ValueError(f"state must have shape ({self.system.state_dim},), got {x.shape}")
         k = self.phase_index(t)
         if k < 0:
-            return k, None, None, None
+            return k, None, None
         plan = self._plans[k]
+        working = None
         try:  # Python's float ** and math functions raise OverflowError instead of giving inf
             state = x.tolist()
+            if prune and plan.pruner is not None:
+                plan, index, dropped = plan.pruner.working(state)
+                working = (index, dropped)
             if fast and plan.fast_assemble is not None:
                 done = (
                     plan.fast_assemble(state, plan.A_work, plan.bupper_work)
@@ -451,14 +519,14 @@ class Controller:
                 if done:
                     if plan.intersample is not None:
                         self._tighten(plan, x)
-                    return k, plan.layout, plan.A_work, plan.bupper_work
+                    return k, plan, working
             try:
                 assemble_floats(plan.rows, state, plan.A_work, plan.bupper_work, plan.row_h, plan.cost_work)
             except FloatingPointError as exc:
                 raise FloatingPointError(f"{exc} (t = {t})") from None
             if plan.intersample is not None:
                 self._tighten(plan, x)
-            return k, plan.layout, plan.A_work, plan.bupper_work
+            return k, plan, working
         except OverflowError:
             raise FloatingPointError(_overflow_message(t, x)) from None
         except (ValueError, ZeroDivisionError) as exc:  # a math domain error of a model or a set formula
@@ -507,14 +575,14 @@ class Controller:
 
     def step(self, t: float, x: ArrayLike) -> tuple[NDArray[np.float64], StepInfo]:
         """Input and diagnostics at time ``t`` and state ``x``."""
-        # layout, A and bupper are None only for k < 0, returned at once (a cast: no test per step)
-        k, layout, A, bupper = cast(
-            "tuple[int, QPLayout, NDArray[np.float64], NDArray[np.float64]]", self.assemble(t, x)
+        # the plan is None only for k < 0, returned at once (a cast: no test per step)
+        k, plan, working = cast(
+            "tuple[int, PhasePlan, tuple[NDArray[np.intp], int] | None]", self._assemble_plan(t, x, True, True)
         )
         if k < 0:
             _finite_state(x)
             return self._min_norm_input.copy(), _IDLE
-        plan = self._plans[k]
+        layout, A, bupper = plan.layout, plan.A_work, plan.bupper_work
         if plan.workspace is None:  # nothing to keep or reach in this phase
             _finite_state(x)
             return self._min_norm_input.copy(), StepInfo(
@@ -527,19 +595,29 @@ class Controller:
         n_task = layout.n_task_rows
         if sol.ok:
             z = sol.z
+            pruned = 0
+            if working is None:
+                multipliers = sol.multipliers[:n_task]
+            else:  # the rows left out have multiplier 0 (pruning module docstring)
+                index, pruned = working
+                multipliers = np.zeros(n_task + pruned)
+                multipliers[index] = sol.multipliers[:n_task]
             if plan.slack_list:
                 slack = z[m:]  # slack columns are the last ones (formulations.sound)
                 if max(slack.tolist()) > SLACK_TOLERANCE:
                     slack = np.maximum(slack, 0.0)
                     bounds = np.array([g.slack_bound(d) for g, d in zip(plan.gains, slack.tolist())])
                     return z[:m], StepInfo(
-                        k, "relaxed", sol.status, slack, bounds, sol.multipliers[:n_task], (), sol.solve_time
+                        k, "relaxed", sol.status, slack, bounds, multipliers, (), sol.solve_time, pruned
                     )
             else:
                 slack = plan.zero_slack
             return z[:m], StepInfo(
-                k, "optimal", sol.status, slack, plan.base_bounds, sol.multipliers[:n_task], (), sol.solve_time
+                k, "optimal", sol.status, slack, plan.base_bounds, multipliers, (), sol.solve_time, pruned
             )
+        if working is not None:  # the same QP fails with every row: the fallback sees them all
+            k, whole, _ = cast("tuple[int, PhasePlan, None]", self._assemble_plan(t, x, True, False))
+            layout, A, bupper = whole.layout, whole.A_work, whole.bupper_work
         u, conflicting, multipliers, extra_time = self._fallback(k, A, bupper, layout)
         return u, StepInfo(
             k,
@@ -616,6 +694,42 @@ class Controller:
         rows = over > 0.0
         theta = min(1.0, float(np.min(room[rows] / push[rows])))
         return u0 + theta * (u - u0)
+
+
+def _memo_key(region: Set) -> Set | None:
+    """``region`` as a dictionary key (sets compare by value), ``None`` when it cannot be hashed."""
+    try:
+        hash(region)
+    except TypeError:
+        return None
+    return region
+
+
+class _Deferred:
+    """[`compile_assemble`][stlqp.control.rows.compile_assemble] on first use: a phase whose steps run on
+    working sets ([`stlqp.control.pruning`][stlqp.control.pruning]) needs all its rows only for
+    [`Controller.assemble`][stlqp.control.controller.Controller.assemble] and the fallback."""
+
+    def __init__(self, rows: PhaseRows, with_values: bool, with_cost: bool) -> None:
+        self._arguments = (rows, with_values, with_cost)
+        self._fn: AssembleFn | None = None
+        self._done = False
+
+    def _compiled(self) -> AssembleFn | None:
+        if not self._done:
+            self._fn = compile_assemble(*self._arguments)
+            self._done = True
+        return self._fn
+
+    def __call__(self, *args: object) -> bool:
+        fn = self._compiled()
+        return False if fn is None else fn(*args)  # False: the caller runs the generic rows
+
+    @property
+    def source(self) -> str:
+        """The generated code's text."""
+        fn = self._compiled()
+        return "" if fn is None else str(getattr(fn, "source", ""))
 
 
 def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayout:

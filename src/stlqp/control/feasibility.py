@@ -101,21 +101,7 @@ MAX_VERTEX_CANDIDATES = 50_000
 
 def box_bounds(limits: InputPolytope) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """``(lower, upper)`` when ``{u | A u <= b}`` is a bounded box (each row bounds one input), else ``None``."""
-    A, b = limits.A, limits.b
-    m = limits.input_dim
-    lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
-    for row, bound in zip(A, b):
-        nonzero = np.flatnonzero(row)
-        if nonzero.size != 1:
-            return None
-        i = int(nonzero[0])
-        if row[i] > 0:
-            upper[i] = min(upper[i], bound / row[i])
-        else:
-            lower[i] = max(lower[i], bound / row[i])
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        return None
-    return lower, upper
+    return limits.box_bounds()
 
 
 def box_minimum(box: tuple[NDArray[np.float64], NDArray[np.float64]], a: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -96,6 +96,23 @@ class InputPolytope:
         if res.status == 2:
             raise ValueError("input_limits: the input polytope A u <= b is empty")
 
+    def box_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """``(lower, upper)`` when ``U`` is a bounded box (each row bounds one input), else ``None``."""
+        m = self.input_dim
+        lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
+        for row, bound in zip(self.A, self.b):
+            nonzero = np.flatnonzero(row)
+            if nonzero.size != 1:
+                return None
+            i = int(nonzero[0])
+            if row[i] > 0:
+                upper[i] = min(upper[i], bound / row[i])
+            else:
+                lower[i] = max(lower[i], bound / row[i])
+        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+            return None
+        return lower, upper
+
     def contains(self, u: ArrayLike, tol: float = 1e-9) -> NDArray[np.bool_]:
         """True where ``A u <= b + tol``; ``u`` of shape ``(..., m)``."""
         u = np.asarray(u, dtype=float)

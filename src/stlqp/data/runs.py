@@ -35,6 +35,9 @@ class StepInfo(NamedTuple):
         Labels of the rows that could not be met (fallback only).
     solve_time : float
         Seconds spent in the solver (main solve plus fallback).
+    pruned : int
+        Keep rows left out of the QP because every admissible input satisfies them
+        ([`stlqp.control.pruning`][stlqp.control.pruning]; their multipliers are 0).
     """
 
     phase: int
@@ -45,6 +48,7 @@ class StepInfo(NamedTuple):
     multipliers: NDArray[np.float64]
     conflicting: tuple[str, ...]
     solve_time: float
+    pruned: int = 0
 
     @property
     def active(self) -> NDArray[np.bool_]:
@@ -54,7 +58,11 @@ class StepInfo(NamedTuple):
 
 @dataclass(frozen=True)
 class QPStats:
-    """Solver statistics of one run (``report.json``: ``qp``)."""
+    """Solver statistics of one run (``report.json``: ``qp``).
+
+    ``pruned_rows`` is the number of keep rows left out of the QPs, summed over the run's steps
+    ([`stlqp.control.pruning`][stlqp.control.pruning]).
+    """
 
     solves: int
     failures: int
@@ -63,6 +71,7 @@ class QPStats:
     max_us: float
     max_slack: float
     conflicts: tuple[str, ...]
+    pruned_rows: int = 0
 
 
 @dataclass(frozen=True)
@@ -182,4 +191,5 @@ def step_stats(steps: Iterable[StepInfo]) -> QPStats:
         max_us=float(times.max()) if times.size else 0.0,
         max_slack=max(slacks) if slacks else 0.0,
         conflicts=tuple(conflicts),
+        pruned_rows=sum(s.pruned for s in steps),
     )

@@ -147,12 +147,17 @@ def sure_to_fail(phases: Sequence[Phase], sets: Mapping[str, Set], memo: SetMemo
     Every set a phase keeps or reaches (by the labels, which are set names) must meet every
     other one there (``docs/method.md``, "Spatio-temporal tasks", checks 2 and 3); two exact sets
     without a common point deeper than the margin make those checks fail whatever the rest.
+    Pairs of outsides of bounded sets are not formed (they meet far away, as
+    [`SetMemo.disjoint`][stlqp.logic.candidates.SetMemo.disjoint] would answer): a field of ``N``
+    obstacles costs ``N`` pairs per other set, not ``N^2 / 2`` look-ups.
     """
     for phase in phases:
         names = [t.label for t in phase.keep] + [t.label for t in phase.reach]
         names = [n for n in dict.fromkeys(names) if n in sets]
-        for i, a in enumerate(names):
-            for b in names[i + 1 :]:
+        outside = [n for n in names if _outside_of_bounded(sets[n])]
+        others = [n for n in names if not _outside_of_bounded(sets[n])]
+        for i, a in enumerate(others):
+            for b in others[i + 1 :] + outside:
                 if memo.disjoint(a, sets[a], b, sets[b]):
                     return True
     return False

@@ -152,6 +152,7 @@ class RunReport:
                 "max_us": json_float(qp.max_us),
                 "max_slack": json_float(qp.max_slack),
                 "conflicts": list(qp.conflicts),
+                "pruned_rows": qp.pruned_rows,
             },
             "horizon": json_float(self.horizon),
             "complete": self.complete,

@@ -92,6 +92,9 @@ class Set(ABC):
     #: True when ``h`` is a convex function (the reach rows of relative degree 2 need it,
     #: ``stlqp.control.highorder``); False unless a kind says so.
     convex: bool = False
+    #: A number ``L`` with ``|dh/dx| <= L`` everywhere (so ``h`` is ``L``-Lipschitz), or ``None`` when not known.
+    #: A signed distance has ``L = 1``. The controller's row pruning needs it (``stlqp.control.pruning``).
+    gradient_bound: float | None = None
 
     @property
     @abstractmethod
@@ -214,6 +217,10 @@ class Complement(Set):
         return self.inner.distance_like
 
     @property
+    def gradient_bound(self) -> float | None:  # type: ignore[override]  # |d(-h)/dx| = |dh/dx|
+        return self.inner.gradient_bound
+
+    @property
     def dim(self) -> int:
         return self.inner.dim
 
@@ -250,6 +257,10 @@ class Tightened(Set):
     @property
     def distance_like(self) -> bool:  # type: ignore[override]  # from the base set
         return self.base.distance_like
+
+    @property
+    def gradient_bound(self) -> float | None:  # type: ignore[override]  # h + margin: the same gradient
+        return self.base.gradient_bound
 
     @property
     def convex(self) -> bool:  # type: ignore[override]  # h + margin is convex when h is

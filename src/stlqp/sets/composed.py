@@ -69,6 +69,10 @@ class OnCoordinates(Set):
         return self.inner.convex
 
     @property
+    def gradient_bound(self) -> float | None:  # type: ignore[override]  # the inner gradient, zeros elsewhere
+        return self.inner.gradient_bound
+
+    @property
     def dim(self) -> int:
         return self.state_dim
 

@@ -94,6 +94,9 @@ class Separation(Set):
                 shift[0], shift[1] = offset * math.cos(OFFSET_ANGLE), offset * math.sin(OFFSET_ANGLE)
         object.__setattr__(self, "_shift", tuple(shift))
 
+    #: |dh/dx| = |unit| (1 / sqrt 2) sqrt 2 = 1 (or 0 at D = e)
+    gradient_bound = 1.0
+
     @property
     def dim(self) -> int:
         return self.state_dim

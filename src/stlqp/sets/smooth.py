@@ -40,6 +40,7 @@ class Ball(Set):
     """
 
     convex = True  # a norm (of an affine map) minus a constant, or affine
+    gradient_bound = 1.0  # the gradient is a unit vector (or 0 at the centre)
 
     center: NDArray[np.float64]
     radius: float
@@ -88,6 +89,7 @@ class Ellipse(Set):
     """
 
     convex = True  # a norm (of an affine map) minus a constant, or affine
+    gradient_bound = 1.0  # |dh/dx| = a_min |(x - c) / a^2| / q <= a_min / a_min = 1
 
     center: NDArray[np.float64]
     semi_axes: NDArray[np.float64]
@@ -138,6 +140,7 @@ class Halfspace(Set):
     """Half-space ``a . x <= b``; ``h = (a . x - b) / |a|`` (signed distance)."""
 
     convex = True  # a norm (of an affine map) minus a constant, or affine
+    gradient_bound = 1.0  # the unit normal
 
     normal: NDArray[np.float64]
     offset: float

@@ -1,0 +1,189 @@
+"""Exact row pruning (issue 16, item 1): the pruned QP has the unpruned QP's answer, and pruning happens.
+
+``Controller(prune=True)`` leaves out keep rows that every admissible input
+satisfies (``stlqp.control.pruning``); the reference is the same controller
+with ``prune=False``. Over random missions (disc obstacles, a goal, a box or a
+triangle of inputs, a single integrator, a linear model with drift, the
+paper's nonlinear scenario-1 model, with and without a nominal policy) and
+random states visited in sequence (so that the working set is re-centred and
+reused), inputs, statuses, slacks and multipliers agree, and every row left
+out is checked independently of the certificate: its exact row at the state,
+``L_f h + L_g h u + lam h <= 0``, holds at every vertex of the input polytope
+(a linear function's maximum over a polytope is at a vertex).
+
+The comparison can fail: a set that claims a gradient bound it does not have
+(``_Overclaimed``) makes the certificate wrong, and
+``test_a_wrong_certificate_is_caught`` shows that both checks then fail.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import stlqp as sq
+from stlqp.control.controller import Controller
+from stlqp.control.feasibility import polytope_vertices
+from stlqp.control.pruning import SpeedBound, input_radius
+from stlqp.control.qp import InputPolytope
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.data.runs import step_stats
+from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+
+TRIANGLE = InputPolytope(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]]), np.array([1.0, 1.0, 1.0]))
+
+
+class _Overclaimed(sq.Ball):
+    """A ball claiming ``|dh/dx| <= 0.01`` (its gradient is a unit vector): a wrong certificate."""
+
+    gradient_bound = 0.01
+
+
+def _linear_drift(rng: np.random.Generator) -> ControlAffine:
+    A = rng.uniform(-0.3, 0.3, size=(2, 2))
+    B = np.eye(2) + rng.uniform(-0.2, 0.2, size=(2, 2))
+    return ControlAffine(
+        lambda x: x @ A.T, lambda x: np.broadcast_to(B, x.shape[:-1] + (2, 2)), 2, 2, vectorized=True, linear=(A, B)
+    )
+
+
+def _mission(seed: int, count: int, model: str, objective: str = "margin", inputs: str = "box", nominal=False):
+    rng = np.random.default_rng(seed)
+    if model == "scenario1":
+        system = paper_scenario1()
+        limits = InputPolytope.box([-2.0], [2.0])
+    else:
+        system = single_integrator(2) if model == "single" else _linear_drift(rng)
+        limits = InputPolytope.box([-1.0, -1.5], [1.5, 1.0]) if inputs == "box" else TRIANGLE
+    keep = []
+    for i in range(count):
+        centre = rng.uniform(-30.0, 30.0, size=2)
+        keep.append(KeepTask(sq.Complement(sq.Ball(centre, float(rng.uniform(0.3, 1.5)))), f"free{i}"))
+    goal = sq.Ball(rng.uniform(-5.0, 5.0, size=2), 1.0)
+    phases = [Phase(0.0, 20.0, tuple(keep), (ReachTask(goal, 15.0, "goal"),)), Phase(20.0, 30.0, tuple(keep))]
+    options = sq.ControllerOptions(objective=objective)
+    policy = None
+    if nominal:
+        push = rng.uniform(-1.0, 1.0, size=system.input_dim)
+
+        def policy(t, x):
+            return push * np.cos(t)
+
+    pruned = Controller(system, phases, limits, options, nominal=policy)
+    whole = Controller(system, phases, limits, options, nominal=policy, prune=False)
+    return pruned, whole, limits, rng
+
+
+def _vertices(limits: InputPolytope) -> np.ndarray:
+    vertices = polytope_vertices(limits)
+    assert vertices is not None
+    return vertices
+
+
+def _compare(pruned: Controller, whole: Controller, limits: InputPolytope, t: float, x: np.ndarray) -> int:
+    u, info = pruned.step(t, x)
+    u_ref, ref = whole.step(t, x)
+    assert (info.status, info.solver_status, info.phase) == (ref.status, ref.solver_status, ref.phase)
+    np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(info.slack, ref.slack, rtol=0, atol=1e-8)
+    assert info.multipliers.shape == ref.multipliers.shape
+    np.testing.assert_allclose(info.multipliers, ref.multipliers, rtol=1e-6, atol=1e-8)
+    assert info.conflicting == ref.conflicting
+    if info.pruned:
+        # every row left out holds for every admissible input, checked on its exact row (the polytope's vertices)
+        _, kept, dropped = pruned.plan(info.phase).pruner.working(x.tolist())  # the step's working set
+        assert dropped == info.pruned
+        left_out = np.setdiff1d(np.arange(len(ref.multipliers)), kept)
+        h, lf, lg = whole.rows(info.phase, x)
+        worst = (lg[left_out] @ _vertices(limits).T).max(axis=1) + lf[left_out] + whole.options.cbf_gain * h[left_out]
+        assert np.all(worst <= 0.0)
+        assert np.all(ref.multipliers[left_out] == 0.0)
+    return info.pruned
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    count=st.integers(1, 60),
+    model=st.sampled_from(["single", "linear", "scenario1"]),
+    inputs=st.sampled_from(["box", "triangle"]),
+    nominal=st.booleans(),
+    steps=st.integers(1, 12),
+)
+def test_the_pruned_qp_has_the_answer_of_the_whole_qp(seed, count, model, inputs, nominal, steps):
+    pruned, whole, limits, rng = _mission(seed, count, model, inputs=inputs, nominal=nominal)
+    x = rng.uniform(-8.0, 8.0, size=2)
+    for _ in range(steps):
+        t = float(rng.uniform(0.0, 30.0))
+        _compare(pruned, whole, limits, t, x)
+        x = x + rng.normal(scale=float(rng.choice([0.01, 0.5, 5.0])), size=2)  # near and far moves
+
+
+@pytest.mark.parametrize("model", ["single", "linear"])
+@pytest.mark.parametrize("inputs", ["box", "triangle"])
+def test_a_far_field_is_pruned_and_the_count_is_reported(model, inputs):
+    """(Scenario 1's drift grows like ``x^2``: its ``S(x) / lam`` reaches 30 by ``x = 3`` and little is pruned.)"""
+    pruned, whole, limits, rng = _mission(3, 200, model, inputs=inputs)
+    x = np.array([0.0, 0.0])
+    counts = []
+    for k in range(300):  # a straight walk: the working set is re-centred along the way
+        counts.append(_compare(pruned, whole, limits, 0.01 * k, x + [0.02 * k, 0.0]))
+    assert min(counts) > 150  # most of the 200 obstacles are far from every state visited
+    steps = [pruned.step(0.0, x)[1] for _ in range(3)]
+    assert step_stats(steps).pruned_rows == 3 * steps[0].pruned > 0
+
+
+def test_a_wrong_certificate_is_caught():
+    """With an obstacle that overclaims its gradient bound on the way, pruning drops a row that binds."""
+    system = single_integrator(2)
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    phases = [
+        Phase(
+            0.0,
+            20.0,
+            (KeepTask(sq.Complement(_Overclaimed([2.0, 0.0], 1.0)), "wall"),),
+            (ReachTask(sq.Ball([6.0, 0.0], 0.5), 10.0, "goal"),),
+        )
+    ]
+    options = sq.ControllerOptions(objective="margin")
+    pruned = Controller(system, phases, limits, options)
+    whole = Controller(system, phases, limits, options, prune=False)
+    x = np.array([0.6, 0.05])  # 0.4 from the obstacle, heading for it
+    assert pruned.step(0.0, x)[1].pruned == 1  # the certificate (wrongly) says the row never binds
+    with pytest.raises(AssertionError):
+        _compare(pruned, whole, limits, 0.0, x)
+    h, lf, lg = whole.rows(0, x)
+    worst = (lg @ _vertices(limits).T).max(axis=1) + lf + options.cbf_gain * h
+    assert worst[0] > 0.0  # the independent check alone also rejects it
+
+
+def test_without_bounded_inputs_nothing_is_pruned():
+    system = single_integrator(2)
+    phase = Phase(0.0, 10.0, (KeepTask(sq.Complement(sq.Ball([50.0, 0.0], 1.0)), "far"),))
+    controller = Controller(system, [phase], None, sq.ControllerOptions(objective="margin"))
+    assert controller.plan(0).pruner is None
+    assert controller.step(0.0, np.zeros(2))[1].pruned == 0
+
+
+def test_the_deep_objective_is_not_pruned():
+    pruned, _, _, _ = _mission(1, 5, "single", objective="deep")
+    assert pruned.plan(0).pruner is None  # its reference input weighs every keep row
+
+
+def test_speed_bounds_are_upper_bounds_of_the_state_speed():
+    rng = np.random.default_rng(0)
+    limits = InputPolytope.box([-1.0, -1.5], [1.5, 1.0])
+    assert input_radius(limits) == pytest.approx(np.hypot(1.5, 1.5))
+    assert input_radius(TRIANGLE) >= np.hypot(2.0, 1.0) - 1e-9  # the vertex (-2, 1)
+    assert input_radius(InputPolytope.unbounded(2)) == np.inf
+    for system in (single_integrator(2), _linear_drift(rng), paper_scenario1()):
+        boxes = (limits, TRIANGLE) if system.input_dim == 2 else (InputPolytope.box([-2.0], [2.0]),)
+        for box in boxes:
+            speed = SpeedBound(system, box)
+            for _ in range(20):
+                x = rng.uniform(-3.0, 3.0, size=2)
+                f, g = system.f(x), system.g(x)
+                fastest = max(np.linalg.norm(f + g @ u) for u in _vertices(box))
+                assert speed.at(x.tolist()) >= fastest - 1e-12
