@@ -5,15 +5,19 @@ satisfies (``stlqp.control.pruning``); the reference is the same controller
 with ``prune=False``. Over random missions (disc obstacles, a goal, a box or a
 triangle of inputs, a single integrator, a linear model with drift, the
 paper's nonlinear scenario-1 model, with and without a nominal policy) and
+with and without a bounded disturbance (robust rows), and
 random states visited in sequence (so that the working set is re-centred and
 reused), inputs, statuses, slacks and multipliers agree, and every row left
 out is checked independently of the certificate: its exact row at the state,
-``L_f h + L_g h u + lam h <= 0``, holds at every vertex of the input polytope
+``L_f h + |dh/dx|_* w_max + L_g h u + lam h <= 0``, holds at every vertex of the input polytope
 (a linear function's maximum over a polytope is at a vertex).
 
 The comparison can fail: a set that claims a gradient bound it does not have
 (``_Overclaimed``) makes the certificate wrong, and
-``test_a_wrong_certificate_is_caught`` shows that both checks then fail.
+``test_a_wrong_certificate_is_caught`` shows that both checks then fail; the
+walk into an obstacle along its worst direction makes the certificate nearly
+tight, so that a certificate without the disturbance's term, or with balls'
+gradient bound 0.6 instead of 1, fails it (both tried by hand).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from hypothesis import strategies as st
 import stlqp as sq
 from stlqp.control.controller import Controller
 from stlqp.control.feasibility import polytope_vertices
-from stlqp.control.pruning import SpeedBound, input_radius
+from stlqp.control.pruning import SpeedBound, disturbance_radius, input_radius
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.data.runs import step_stats
@@ -49,7 +53,15 @@ def _linear_drift(rng: np.random.Generator) -> ControlAffine:
     )
 
 
-def _mission(seed: int, count: int, model: str, objective: str = "margin", inputs: str = "box", nominal=False):
+def _mission(
+    seed: int,
+    count: int,
+    model: str,
+    objective: str = "margin",
+    inputs: str = "box",
+    nominal: bool = False,
+    disturbance: tuple[float, str] = (0.0, "box"),
+):
     rng = np.random.default_rng(seed)
     if model == "scenario1":
         system = paper_scenario1()
@@ -63,7 +75,9 @@ def _mission(seed: int, count: int, model: str, objective: str = "margin", input
         keep.append(KeepTask(sq.Complement(sq.Ball(centre, float(rng.uniform(0.3, 1.5)))), f"free{i}"))
     goal = sq.Ball(rng.uniform(-5.0, 5.0, size=2), 1.0)
     phases = [Phase(0.0, 20.0, tuple(keep), (ReachTask(goal, 15.0, "goal"),)), Phase(20.0, 30.0, tuple(keep))]
-    options = sq.ControllerOptions(objective=objective)
+    options = sq.ControllerOptions(
+        objective=objective, disturbance_bound=disturbance[0], disturbance_norm=disturbance[1]
+    )
     policy = None
     if nominal:
         push = rng.uniform(-1.0, 1.0, size=system.input_dim)
@@ -82,6 +96,15 @@ def _vertices(limits: InputPolytope) -> np.ndarray:
     return vertices
 
 
+def _worst_rows(controller: Controller, k: int, x: np.ndarray, limits: InputPolytope) -> np.ndarray:
+    """Per task row, ``max_{u in U} L_f h + |dh/dx|_* w_max + L_g h u + lam h`` (over the vertices of ``U``)."""
+    o = controller.options
+    h, lf, lg = controller.rows(k, x)
+    gradients = np.array([region.gradient(x) for region in controller.plan(k).sets])
+    dual = np.abs(gradients).sum(axis=1) if o.disturbance_norm == "box" else np.linalg.norm(gradients, axis=1)
+    return (lg @ _vertices(limits).T).max(axis=1) + lf + o.disturbance_bound * dual + o.cbf_gain * h
+
+
 def _compare(pruned: Controller, whole: Controller, limits: InputPolytope, t: float, x: np.ndarray) -> int:
     u, info = pruned.step(t, x)
     u_ref, ref = whole.step(t, x)
@@ -96,9 +119,8 @@ def _compare(pruned: Controller, whole: Controller, limits: InputPolytope, t: fl
         _, kept, dropped = pruned.plan(info.phase).pruner.working(x.tolist())  # the step's working set
         assert dropped == info.pruned
         left_out = np.setdiff1d(np.arange(len(ref.multipliers)), kept)
-        h, lf, lg = whole.rows(info.phase, x)
-        worst = (lg[left_out] @ _vertices(limits).T).max(axis=1) + lf[left_out] + whole.options.cbf_gain * h[left_out]
-        assert np.all(worst <= 0.0)
+        worst = _worst_rows(whole, info.phase, x, limits)
+        assert np.all(worst[left_out] <= 0.0)
         assert np.all(ref.multipliers[left_out] == 0.0)
     return info.pruned
 
@@ -110,10 +132,11 @@ def _compare(pruned: Controller, whole: Controller, limits: InputPolytope, t: fl
     model=st.sampled_from(["single", "linear", "scenario1"]),
     inputs=st.sampled_from(["box", "triangle"]),
     nominal=st.booleans(),
+    disturbance=st.tuples(st.sampled_from([0.0, 0.0, 0.2, 1.0]), st.sampled_from(["box", "euclidean"])),
     steps=st.integers(1, 12),
 )
-def test_the_pruned_qp_has_the_answer_of_the_whole_qp(seed, count, model, inputs, nominal, steps):
-    pruned, whole, limits, rng = _mission(seed, count, model, inputs=inputs, nominal=nominal)
+def test_the_pruned_qp_has_the_answer_of_the_whole_qp(seed, count, model, inputs, nominal, disturbance, steps):
+    pruned, whole, limits, rng = _mission(seed, count, model, inputs=inputs, nominal=nominal, disturbance=disturbance)
     x = rng.uniform(-8.0, 8.0, size=2)
     for _ in range(steps):
         t = float(rng.uniform(0.0, 30.0))
@@ -123,9 +146,10 @@ def test_the_pruned_qp_has_the_answer_of_the_whole_qp(seed, count, model, inputs
 
 @pytest.mark.parametrize("model", ["single", "linear"])
 @pytest.mark.parametrize("inputs", ["box", "triangle"])
-def test_a_far_field_is_pruned_and_the_count_is_reported(model, inputs):
+@pytest.mark.parametrize("disturbance", [(0.0, "box"), (0.5, "box")])
+def test_a_far_field_is_pruned_and_the_count_is_reported(model, inputs, disturbance):
     """(Scenario 1's drift grows like ``x^2``: its ``S(x) / lam`` reaches 30 by ``x = 3`` and little is pruned.)"""
-    pruned, whole, limits, rng = _mission(3, 200, model, inputs=inputs)
+    pruned, whole, limits, rng = _mission(3, 200, model, inputs=inputs, disturbance=disturbance)
     x = np.array([0.0, 0.0])
     counts = []
     for k in range(300):  # a straight walk: the working set is re-centred along the way
@@ -154,9 +178,7 @@ def test_a_wrong_certificate_is_caught():
     assert pruned.step(0.0, x)[1].pruned == 1  # the certificate (wrongly) says the row never binds
     with pytest.raises(AssertionError):
         _compare(pruned, whole, limits, 0.0, x)
-    h, lf, lg = whole.rows(0, x)
-    worst = (lg @ _vertices(limits).T).max(axis=1) + lf + options.cbf_gain * h
-    assert worst[0] > 0.0  # the independent check alone also rejects it
+    assert _worst_rows(whole, 0, x, limits)[0] > 0.0  # the independent check alone also rejects it
 
 
 def test_without_bounded_inputs_nothing_is_pruned():
@@ -182,8 +204,36 @@ def test_speed_bounds_are_upper_bounds_of_the_state_speed():
         boxes = (limits, TRIANGLE) if system.input_dim == 2 else (InputPolytope.box([-2.0], [2.0]),)
         for box in boxes:
             speed = SpeedBound(system, box)
+            disturbed = SpeedBound(system, box, disturbance_radius(0.5, "box", 2))
             for _ in range(20):
                 x = rng.uniform(-3.0, 3.0, size=2)
                 f, g = system.f(x), system.g(x)
                 fastest = max(np.linalg.norm(f + g @ u) for u in _vertices(box))
                 assert speed.at(x.tolist()) >= fastest - 1e-12
+                worst_w = max(
+                    np.linalg.norm(f + g @ u + w)
+                    for u in _vertices(box)
+                    for w in [[0.5, 0.5], [-0.5, 0.5], [0.5, -0.5], [-0.5, -0.5]]
+                )
+                assert disturbed.at(x.tolist()) >= worst_w - 1e-12
+
+
+@pytest.mark.parametrize("disturbance", [(0.0, "box"), (1.0, "box"), (1.0, "euclidean")])
+def test_a_walk_into_an_obstacle_along_its_worst_direction(disturbance):
+    """Straight at an obstacle along the diagonal, where ``max_U L_g h u`` and the box's ``|dh/dx|_1 w_max``
+    are largest: the rows are left out until the certificate's bound is nearly tight, so a bound missing a
+    term (the disturbance's, a gradient bound too small) leaves out a row the vertex check rejects."""
+    system = single_integrator(2)
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    obstacle = sq.Complement(sq.Ball([0.0, 0.0], 1.0))
+    phases = [
+        Phase(0.0, 100.0, (KeepTask(obstacle, "wall"),), (ReachTask(sq.Ball([-30.0, -30.0], 1.0), 90.0, "goal"),))
+    ]
+    options = sq.ControllerOptions(
+        objective="margin", disturbance_bound=disturbance[0], disturbance_norm=disturbance[1]
+    )
+    pruned = Controller(system, phases, limits, options)
+    whole = Controller(system, phases, limits, options, prune=False)
+    direction = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    counts = [_compare(pruned, whole, limits, 0.0, (20.0 - 0.005 * k) * direction) for k in range(3800)]
+    assert counts[0] == 1 and counts[-1] == 0  # left out far away, in the QP near the obstacle

@@ -44,7 +44,7 @@ from stlqp.control.highorder import (
 from stlqp.control.intersample import IntersampleMargin
 from stlqp.control.objective import ExpressionPolicy, nominal_input
 from stlqp.control.options import ControllerOptions, NominalPolicy
-from stlqp.control.pruning import RowPruner, SpeedBound
+from stlqp.control.pruning import RowPruner, SpeedBound, disturbance_radius
 from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
@@ -195,7 +195,9 @@ class Controller:
         # relative degree per row: 1, 2 (high-order rows), or refused, never dropped silently
         self._known_orders: dict[Set, int] = {}
         rows = tuple(self._phase_sets(phase) for phase in phases)
-        self._speed = SpeedBound(system, self.input_limits) if prune else None
+        opt = self.options
+        disturbance = disturbance_radius(opt.disturbance_bound, opt.disturbance_norm, system.state_dim)
+        self._speed = SpeedBound(system, self.input_limits, disturbance) if prune else None
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0

@@ -21,7 +21,9 @@ keeps the working set of the rows with ``mu < T = 2 S(x_r) / lam`` and measures 
 generated code compiled once per working set. ``S``: for a linear model (``f = A x``, ``g = B``)
 ``|A x_r| + ||A||_2 |x - x_r| + max_{u in U} |B u|`` (the last over the corners of a box input set, else
 ``||B||_2 R_U``), otherwise ``|f(x)| + ||g(x)||_F R_U``, with ``R_U >= max_{u in U} |u|``.
-See ``docs/method.md`` (Row pruning).
+With a bounded additive disturbance ``|w| <= w_max`` the robust row adds ``max_w dh/dx w <= L |w|_2``
+([`robust_term`][stlqp.models.disturbance.robust_term]), so ``S`` adds ``R_W = max |w|_2`` (``w_max`` for
+the Euclidean norm, ``sqrt(n) w_max`` for the box). See ``docs/method.md`` (Row pruning).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from stlqp.core.kernel import FLOAT_OPS
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
 
-__all__ = ["SpeedBound", "RowPruner", "input_radius", "MAX_CORNERS", "ROUNDING"]
+__all__ = ["SpeedBound", "RowPruner", "input_radius", "disturbance_radius", "MAX_CORNERS", "ROUNDING"]
 
 #: Inputs of a box up to which ``max |B u|`` is taken over its ``2^m`` corners (else ``||B||_2 R_U``).
 MAX_CORNERS = 12
@@ -73,17 +75,24 @@ def input_radius(limits: InputPolytope) -> float:
     return float(np.linalg.norm(largest)) * (1.0 + ROUNDING)
 
 
+def disturbance_radius(bound: float, norm: str, n: int) -> float:
+    """``R_W = max |w|_2`` over ``|w| <= w_max``: ``w_max`` for ``"euclidean"``, ``sqrt(n) w_max`` for ``"box"``."""
+    return float(bound) * (1.0 if norm == "euclidean" else math.sqrt(n)) * (1.0 + ROUNDING)
+
+
 class SpeedBound:
     """``S(x) >= max_{u in U} |f(x) + g(x) u|``, the bound of the module docstring.
 
     For a linear model, [`at`][stlqp.control.pruning.SpeedBound.at] is exact in ``|A x|`` and
     ``drift_gain = ||A||_2`` bounds how fast it grows with ``|x - x_r|``; otherwise ``drift_gain`` is
-    ``None`` and ``S`` must be measured at every state.
+    ``None`` and ``S`` must be measured at every state. ``disturbance`` is ``R_W``
+    ([`disturbance_radius`][stlqp.control.pruning.disturbance_radius]), added to every bound.
     """
 
-    def __init__(self, system: ControlAffine, limits: InputPolytope) -> None:
+    def __init__(self, system: ControlAffine, limits: InputPolytope, disturbance: float = 0.0) -> None:
         self.system = system
         self.radius = input_radius(limits)
+        self.disturbance = float(disturbance)
         self.drift_gain: float | None = None
         self._A: NDArray[np.float64] | None = None
         self._input_speed = math.inf
@@ -107,13 +116,13 @@ class SpeedBound:
         """``S(x)``."""
         if self._A is not None:
             drift = float(np.linalg.norm(self._A @ np.asarray(x))) if self.drift_gain else 0.0
-            return drift * (1.0 + ROUNDING) + self._input_speed
+            return drift * (1.0 + ROUNDING) + self._input_speed + self.disturbance
         f, g = self.system.vector_field(FLOAT_OPS, x)
         drift = 0.0 if f is None else math.hypot(*f)
         if g is None:  # the identity
-            return (drift + self.radius) * (1.0 + ROUNDING)
+            return (drift + self.radius) * (1.0 + ROUNDING) + self.disturbance
         frobenius = math.sqrt(sum(v * v for row in g for v in row))
-        return (drift + frobenius * self.radius) * (1.0 + ROUNDING)
+        return (drift + frobenius * self.radius) * (1.0 + ROUNDING) + self.disturbance
 
 
 class RowPruner(Generic[Plan]):
