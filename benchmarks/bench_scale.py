@@ -11,15 +11,21 @@ Two families of missions, written as spec files into a temporary folder:
   separation ``d = 0.5``) on a circle swap to the antipodal points, each by its
   deadline: ``N (N - 1) / 2`` separation rows and ``N`` reach rows per QP.
 
-For each mission, in this process and interleaved per state:
+For each mission, in this process and interleaved per state, with row
+pruning on (``controller.prune = true``, the default: the keep rows every
+admissible input satisfies are left out of the QP, ``stlqp.control.pruning``)
+and off (``false``, every row in every QP):
 
 * ``step``: the median over states along the way of the best of 3
-  ``Controller.step(t, x)``; ``daqp``: ``daqp.solve`` on the very matrices
-  that step assembled (the floor a Python caller reaches);
+  ``Controller.step(t, x)``, pruning on and off (two controllers of the same
+  schedule; their inputs are checked to agree to 1e-8); ``daqp``:
+  ``daqp.solve`` on the matrices of the whole QP (every row) at the same state
+  (the floor a Python caller reaches on the mission's QP); ``rows``/``kept``:
+  task rows of the QP and the median number the pruned QP keeps;
 * ``check``: wall time of ``stlqp check SPEC`` (a subprocess: import,
   translation, every assumption check, feasibility bounds, relative degrees);
 * ``run``: wall time of ``stlqp run SPEC --no-plot`` (the same plus the closed
-  loop and its verification).
+  loop and its verification), pruning on and off.
 
 Each time is printed with its ratio to the smallest case of its family
 measured in this same run (absolute times move 1.5-2x between runs on the
@@ -38,10 +44,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import daqp
 import numpy as np
 
+from stlqp.control.controller import Controller
 from stlqp.io.spec import load_spec
 from stlqp.pipeline import build
 
@@ -113,24 +121,44 @@ def best_of(fn, repeats: int = 3) -> float:
     return best
 
 
-def step_times(spec: Path, states: int) -> tuple[float, float]:
-    """Median ``(step, raw daqp)`` in microseconds over ``states`` states on the straight way of phase 0."""
+class Steps(NamedTuple):
+    """Medians over the states, microseconds (``on``/``off``: pruning) and rows."""
+
+    on: float
+    off: float
+    daqp: float
+    rows: int
+    kept: float
+
+
+def step_times(spec: Path, states: int) -> Steps:
+    """Median step times (pruning on and off) and raw daqp over ``states`` states on the straight way of phase 0."""
     problem = load_spec(spec)
-    controller, _ = build(problem, initial_states=problem.x0)
+    pruned, _ = build(problem, initial_states=problem.x0)
+    c = pruned
+    whole = Controller(c.system, c.phases, c.input_limits, c.options, nominal=c.nominal, prune=False)
     x0 = np.asarray(problem.x0[0], dtype=float)
     goal = _goal_point(problem, x0)
-    steps, raw = [], []
+    on, off, raw, kept = [], [], [], []
+    rows = 0
     for s in np.linspace(0.0, 0.9, states):
         x = x0 + s * (goal - x0)
-        steps.append(best_of(lambda: controller.step(0.0, x)) * 1e6)
-        cost = controller.qp_cost(0.0, x)
-        _, layout, A, bupper = controller.assemble(0.0, x)
+        u_on, info = pruned.step(0.0, x)
+        u_off, _ = whole.step(0.0, x)
+        if not np.allclose(u_on, u_off, rtol=0.0, atol=1e-8):
+            raise AssertionError(f"{spec.name}: pruned and whole inputs differ at x = {x}: {u_on} vs {u_off}")
+        rows = info.multipliers.size
+        kept.append(rows - info.pruned)
+        on.append(best_of(lambda: pruned.step(0.0, x)) * 1e6)
+        off.append(best_of(lambda: whole.step(0.0, x)) * 1e6)
+        cost = whole.qp_cost(0.0, x)
+        _, layout, A, bupper = whole.assemble(0.0, x)
         A, bupper = A.copy(), bupper.copy()
         settings = dict(layout.settings)
         raw.append(
             best_of(lambda: daqp.solve(layout.H, cost, A, bupper, layout.blower, layout.sense, **settings)) * 1e6
         )
-    return statistics.median(steps), statistics.median(raw)
+    return Steps(statistics.median(on), statistics.median(off), statistics.median(raw), rows, statistics.median(kept))
 
 
 def _goal_point(problem, x0: np.ndarray) -> np.ndarray:
@@ -157,7 +185,15 @@ def wall(command: list[str], timeout: float) -> float:
 
 
 def _ratio(value: float, base: float) -> str:
-    return "   -" if not math.isfinite(value) else f"{value / base:5.2f}x"
+    return "    -" if not (math.isfinite(value) and math.isfinite(base)) else f"{value / base:5.2f}x"
+
+
+def _without_pruning(spec: Path) -> Path:
+    """The same spec with ``controller.prune = false`` (next to it)."""
+    text = spec.read_text().replace("[controller]\n", "[controller]\nprune = false\n", 1)
+    out = spec.with_name(spec.stem + "_whole.toml")
+    out.write_text(text)
+    return out
 
 
 def _seconds(value: float) -> str:
@@ -175,28 +211,39 @@ def main() -> None:
         "obstacles": ((10, 100) if args.quick else (10, 100, 1000), obstacle_spec),
         "robots": ((2, 5) if args.quick else (2, 5, 10, 20), team_spec),
     }
-    print(
-        f"{'case':<16} {'step':>9} {'ratio':>6} {'daqp':>9} {'step/daqp':>9}"
-        f" {'check':>9} {'ratio':>6} {'run':>9} {'ratio':>6}"
+    header = (
+        f"{'case':<14} {'rows':>5} {'kept':>5} | {'step on':>9} {'ratio':>6} {'off':>9} {'ratio':>6} {'on/off':>6}"
+        f" | {'daqp':>9} {'on/daqp':>7} {'off/daqp':>8} | {'check':>8} {'ratio':>6}"
+        f" | {'run on':>8} {'ratio':>6} {'off':>8} {'ratio':>6} {'on/off':>6}"
     )
+    print(header)
     if args.only:
         families = {args.only: families[args.only]}
     with tempfile.TemporaryDirectory() as folder:
         for family, (sizes, write) in families.items():
-            base: tuple[float, float, float] | None = None
+            base: tuple[float, ...] | None = None
             for n in sizes:
                 spec = Path(folder) / f"{family}_{n}.toml"
                 spec.write_text(write(n))
-                step, raw = step_times(spec, args.states)
+                whole_spec = _without_pruning(spec)
+                t = step_times(spec, args.states)
                 check = wall([*STLQP, "check", str(spec)], args.timeout)
-                run = wall([*STLQP, "run", str(spec), "--no-plot", "--out", str(Path(folder) / "out")], args.timeout)
-                base = base or (step, check, run)
+                out = str(Path(folder) / "out")
+                run_on = wall([*STLQP, "run", str(spec), "--no-plot", "--out", out], args.timeout)
+                run_off = wall([*STLQP, "run", str(whole_spec), "--no-plot", "--out", out], args.timeout)
+                base = base or (t.on, t.off, check, run_on, run_off)
                 print(
-                    f"{family + ' ' + str(n):<16} {step:7.1f}us {_ratio(step, base[0])} {raw:7.1f}us {step / raw:9.2f}"
-                    f" {_seconds(check):>9} {_ratio(check, base[1])} {_seconds(run):>9} {_ratio(run, base[2])}",
+                    f"{family[:9] + ' ' + str(n):<14} {t.rows:5d} {t.kept:5.0f} |"
+                    f" {t.on:7.1f}us {_ratio(t.on, base[0])} {t.off:7.1f}us {_ratio(t.off, base[1])}"
+                    f" {_ratio(t.on, t.off)} | {t.daqp:7.1f}us {t.on / t.daqp:7.2f} {t.off / t.daqp:8.2f} |"
+                    f" {_seconds(check):>8} {_ratio(check, base[2])} | {_seconds(run_on):>8} {_ratio(run_on, base[3])}"
+                    f" {_seconds(run_off):>8} {_ratio(run_off, base[4])} {_ratio(run_on, run_off)}",
                     flush=True,
                 )
-    print("(ratios to the smallest case of each family in this run; step: median of the best of 3 per state)")
+    print(
+        "(ratio: to the smallest case of each family in this run; step: median over the states of the best of 3;"
+        " daqp: raw daqp.solve on the whole QP at the same state; on/off: row pruning)"
+    )
 
 
 if __name__ == "__main__":

@@ -223,10 +223,34 @@ def test_very_large_phases_compile_and_match(kind):
     c = Controller(system, [Phase(0.0, 5.0, keep, (ReachTask(Ball([1.0, 0.0], 0.5), 4.0, "goal"),))])
     assert c.plan(0).fast_assemble is not None
     x = np.array([0.3, -0.2])
+    plan = c.plan(0)
+    assert plan.fast_assemble(x.tolist(), plan.A_work.copy(), plan.bupper_work.copy())  # the generated code ran
     fast = [M.copy() for M in c.assemble(0.0, x)[2:]]
     ref = [M.copy() for M in c.assemble_generic(0.0, x)[2:]]
     for a, b in zip(fast, ref):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_a_thousand_obstacles_run_on_generated_code_with_and_without_pruning():
+    """Issue 16 item 3: a phase of 1,001 rows and its pruned working sets are written by generated code."""
+    rng = np.random.default_rng(2)
+    keep = tuple(KeepTask(Complement(Ball(rng.uniform(-100.0, 100.0, 2), 0.5)), f"o{i}") for i in range(1000))
+    phases = [Phase(0.0, 5.0, keep, (ReachTask(Ball([1.0, 0.0], 0.5), 4.0, "goal"),))]
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    x = np.array([0.3, -0.2])
+    for prune in (False, True):
+        c = Controller(single_integrator(2), phases, limits, ControllerOptions(objective="margin", prune=prune))
+        plan = c.plan(0)
+        assert plan.fast_assemble(x.tolist(), plan.A_work.copy(), plan.bupper_work.copy())
+        fast = [M.copy() for M in c.assemble(0.0, x)[2:]]
+        ref = [M.copy() for M in c.assemble_generic(0.0, x)[2:]]
+        for a, b in zip(fast, ref):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        info = c.step(0.0, x)[1]
+        assert (info.pruned > 900) == prune
+        if prune:
+            working, _, _ = plan.pruner.working(x.tolist())
+            assert working.fast_assemble(x.tolist(), working.A_work.copy(), working.bupper_work.copy())
 
 
 def test_a_deep_copy_of_a_controller_gives_the_same_inputs():

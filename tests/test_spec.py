@@ -235,6 +235,7 @@ def test_defaults_of_a_minimal_spec(tmp_path):
     assert o.deep_gain == DEFAULTS["controller.deep_gain"] and o.deep_spread == DEFAULTS["controller.deep_spread"]
     assert o.nominal is None and o.sample_period is None and DEFAULTS["controller.intersample"] is False
     assert o.strict is DEFAULTS["controller.strict"] is False
+    assert o.prune is DEFAULTS["controller.prune"] is True
     assert o.slack_weight == DEFAULTS["controller.slack_weight"] == 1000.0
     assert p.margin == DEFAULTS["controller.margin"] == 0.05
     assert p.dt == DEFAULTS["controller.dt"] == 1e-3

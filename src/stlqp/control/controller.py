@@ -135,11 +135,11 @@ class Controller:
         A nominal policy ``u_nom(t, x)`` returning ``m`` numbers: the QP minimises
         ``1/2 |v - u_nom(t, x)|^2`` under the same rows (a safety filter). Defaults to
         ``options.nominal``.
-    prune : bool, default True
+    prune : bool or None
         Leave out of each step's QP the keep rows that every admissible input satisfies
         ([`stlqp.control.pruning`][stlqp.control.pruning]; the answer is the same QP's). It applies to the
         sound formulation with bounded inputs, the ``margin`` objective (or a nominal policy) and no
-        inter-sample margin; ``StepInfo.pruned`` counts the rows left out.
+        inter-sample margin; ``StepInfo.pruned`` counts the rows left out. Defaults to ``options.prune``.
 
     Notes
     -----
@@ -155,7 +155,7 @@ class Controller:
         options: ControllerOptions | None = None,
         backend: QPBackend | None = None,
         nominal: NominalPolicy | None = None,
-        prune: bool = True,
+        prune: bool | None = None,
     ) -> None:
         self.system = system
         self.options = options or ControllerOptions()
@@ -197,6 +197,7 @@ class Controller:
         rows = tuple(self._phase_sets(phase) for phase in phases)
         opt = self.options
         disturbance = disturbance_radius(opt.disturbance_bound, opt.disturbance_norm, system.state_dim)
+        prune = opt.prune if prune is None else prune
         self._speed = SpeedBound(system, self.input_limits, disturbance) if prune else None
         self.phases = phases
         self._starts = np.array([p.start for p in phases])

@@ -108,6 +108,9 @@ class ControllerOptions:
         ``L_f h + |dh/dx|_* w_max`` ([`stlqp.control.rows.robust_lie`][stlqp.control.rows.robust_lie]); 0: the nominal rows.
     disturbance_norm : {"box", "euclidean"}
         The norm of the bound (``|dh/dx|_1`` or ``|dh/dx|_2`` in the tightening).
+    prune : bool
+        Leave out of each step's QP the keep rows that every admissible input satisfies
+        ([`stlqp.control.pruning`][stlqp.control.pruning]): the same answer, a smaller QP.
     """
 
     mu: float = 5.0
@@ -127,6 +130,7 @@ class ControllerOptions:
     sample_period: float | None = None
     disturbance_bound: float = 0.0
     disturbance_norm: str = "box"
+    prune: bool = True
 
     def __post_init__(self) -> None:
         formulations.get(self.formulation)  # an unknown name is an error, never a silent default
@@ -135,8 +139,9 @@ class ControllerOptions:
             Disturbance(self.disturbance_bound, norm=self.disturbance_norm)
         except ValueError as exc:
             raise ValueError(f"disturbance_{exc}") from None
-        if not isinstance(self.strict, bool):
-            raise ValueError(f"strict must be true or false, got {self.strict!r}")
+        for flag in ("strict", "prune"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"{flag} must be true or false, got {getattr(self, flag)!r}")
         for name in ("mu", "cbf_gain", "slack_weight", "approach_share", "hocbf_gain", "prediction_margin"):
             value = getattr(self, name)
             if value is None and name in ("hocbf_gain", "prediction_margin"):

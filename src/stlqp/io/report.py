@@ -75,6 +75,7 @@ def _options_dict(problem: Problem, dt: float) -> dict[str, Any]:
         "cbf_gain": o.cbf_gain,
         "margin": problem.margin,
         "strict": o.strict,
+        "prune": o.prune,
         "dt": dt,
         "slack_weight": o.slack_weight,
         "hocbf_gain": o.first_gain,

@@ -120,6 +120,7 @@ _CONTROLLER_KEYS = (
     "deep_spread",
     "nominal",
     "intersample",
+    "prune",
 )
 _SIMULATION_KEYS = ("t_final", "x0", "substeps")
 
@@ -570,6 +571,7 @@ def _controller(
     cbf_gain = r.number(table.get("cbf_gain", d["controller.cbf_gain"]), "controller.cbf_gain", positive=True)
     margin = r.number(table.get("margin", d["controller.margin"]), "controller.margin", nonnegative=True)
     strict = r.boolean(table.get("strict", d["controller.strict"]), "controller.strict")
+    prune = r.boolean(table.get("prune", d["controller.prune"]), "controller.prune")
     dt = r.number(table.get("dt", d["controller.dt"]), "controller.dt", positive=True)
     slack_weight = r.number(
         table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True
@@ -601,6 +603,7 @@ def _controller(
             cbf_gain=cbf_gain,
             slack_weight=slack_weight,
             strict=strict,
+            prune=prune,
             approach_share=share,
             look_ahead=look_ahead,
             objective=objective["objective"],

@@ -45,6 +45,7 @@ DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "controller.deep_spread": 0.1,
         "controller.nominal": "none (no nominal policy)",
         "controller.intersample": False,
+        "controller.prune": True,
         "simulation.t_final": "last finite breakpoint of the formula + 1",
         "simulation.x0": "none (give --x0 to stlqp run)",
         "simulation.substeps": 4,
