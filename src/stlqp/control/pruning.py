@@ -142,6 +142,8 @@ class RowPruner(Generic[Plan]):
     make_plan : callable
         The QP of a working set, given the indices of its task rows (sorted, keep rows first).
 
+    Notes
+    -----
     Holds the reference state between steps (like the controller's scratch buffers, not thread-safe).
     """
 
