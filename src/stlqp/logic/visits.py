@@ -197,7 +197,7 @@ def _best_ratio(order, holds, legs, t0: float) -> float:
         if hi > 1e12:
             return math.inf
     lo = 0.0
-    for _ in range(40):  # the ratio to 1e-12 of its bracket
+    for _ in range(24):  # the ratio to 6e-8 of its bracket (the windows are rounded to 1 % of the span after)
         mid = 0.5 * (lo + hi)
         if _place(order, holds, legs, t0, mid) is not None:
             lo = mid
