@@ -225,3 +225,35 @@ def test_the_grid_dilation_is_scipys_by_the_cube(dim):
     for _ in range(30):
         mask = rng.random((6,) * dim) < 0.15
         assert np.array_equal(_dilate(mask), binary_dilation(mask, structure=np.ones((3,) * dim, dtype=bool)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), count=st.integers(1, 30))
+def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
+    # a field of obstacles, most far from the leg: leaving out the rows that no input can make
+    # active on the grid's box (reachbound._inactive) gives the same bound, the same reason
+    import stlqp.control.reachbound as rb
+
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-30.0, 30.0, size=(count, 2))
+    obstacles = [Complement(Ball(c, float(rng.uniform(0.3, 1.5)))) for c in centres]
+    goal = Ball(rng.uniform(-3.0, 3.0, size=2), 0.8)
+    x0 = rng.uniform(-4.0, 4.0, size=2)
+    if any(float(o.value(x0)) > -0.1 for o in obstacles):
+        return
+    keep = tuple(KeepTask(o, f"free{k}") for k, o in enumerate(obstacles))
+    phase = Phase(0.0, 10.0, keep=keep, reach=(ReachTask(goal, 10.0, "goal"),))
+    controller = Controller(single_integrator(2), [phase], InputPolytope.box([-1.0, -1.0], [1.0, 1.0]))
+    skipped = leg_bounds(controller, x0)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(rb, "_inactive", lambda *args: False)
+        every = leg_bounds(controller, x0)
+    assert [(b.reach_by, b.reason) for b in skipped] == [(b.reach_by, b.reason) for b in every]
+
+
+def test_far_obstacles_are_left_out_of_the_grid():
+    import stlqp.control.reachbound as rb
+
+    near, far = Complement(Ball([2.0, 2.5], 0.5)), Complement(Ball([40.0, 40.0], 0.5))
+    assert not rb._inactive(near, np.zeros(2), 3.0, 1.5, 1.0)  # the box reaches the obstacle
+    assert rb._inactive(far, np.zeros(2), 3.0, 1.5, 1.0)  # 56 away: L S + lam (h + L R) = 1.5 - 56 + 3 < 0

@@ -56,6 +56,7 @@ from stlqp.control.feasibility import box_bounds, set_coordinates
 from stlqp.control.fixedtime import FixedTimeGains, settling_time_with_slack
 from stlqp.control.highorder import PredictedSet
 from stlqp.control.objective import deep_reference
+from stlqp.control.pruning import SpeedBound, disturbance_radius
 from stlqp.control.rows import lie_values
 from stlqp.core.kernel import ARRAY_OPS
 from stlqp.core.text import format_time
@@ -391,7 +392,15 @@ def _leg(controller: Controller, plan: PhasePlan, j: int, label: str, target: Se
     gains = plan.gains[j]
     if h0 <= 0.0:
         return LegBound(label, span, task.deadline, h0, math.nan, 0.0, phase.start)
-    grid = _grid(target, coords, box_p, start_box, h0, plan, n)
+    o = controller.options
+    speed = (
+        SpeedBound(
+            plan.rows.system, controller.input_limits, disturbance_radius(o.disturbance_bound, o.disturbance_norm, n)
+        )
+        if controller.objective != "deep"
+        else None
+    )
+    grid = _grid(target, coords, box_p, start_box, h0, plan, n, speed)
     if grid is None:
         return refused("the target's h has no known bound on its slope, so the region of the leg is not bounded", h0)
     rate, why = _rate(controller, plan, j, grid, h0)
@@ -465,6 +474,7 @@ class _Grid:
     keep: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]  # per keep row h, L_f h, L_g h
     inside: NDArray[np.bool_]  # in {h <= h0} and the keep sets
     relevant: NDArray[np.bool_]  # within one cell of those (for the margins)
+    keep_rows: tuple[int, ...] = ()  # the phase's keep rows in ``keep`` (the others are inactive on the whole grid)
 
 
 def _grid(
@@ -475,9 +485,18 @@ def _grid(
     h0: float,
     plan: PhasePlan,
     n: int,
+    speed: SpeedBound | None = None,
 ) -> _Grid | None:
     """The grid over ``{h <= h0}`` (the target's box grown by ``h0 / |grad h|_min``, or until ``h > h0`` on
-    its boundary for a convex ``h``) and the starts."""
+    its boundary for a convex ``h``) and the starts.
+
+    With ``speed`` (the objective is not ``deep``, whose reference weighs every keep row), a keep row
+    that no admissible input can make active anywhere on the grid's box is left out: with ``c`` the
+    box's centre, ``R`` its half diagonal, ``L`` the set's gradient bound and ``S`` a bound of
+    ``|f + g u|`` over the box and the inputs (``stlqp.control.pruning.SpeedBound``),
+    ``L_f h + L_g h u + lam h <= L S + lam (h(c) + L R) < 0`` there, so the row holds along the QP's
+    whole path and contains the box (a field of 1,000 obstacles far from the leg costs nothing).
+    """
     if len(coords) not in GRID_POINTS:
         return None
     slope = _slope_floor(target)
@@ -498,7 +517,14 @@ def _grid(
     for c, axis_values in zip(coords, mesh):
         states[:, c] = axis_values.reshape(-1)
     columns = [states[:, c] for c in range(n)]
-    sets = list(plan.sets[: plan.layout.n_keep]) + [target]
+    rows = list(range(plan.layout.n_keep))
+    if speed is not None and speed.drift_gain is not None and rows:  # a linear model: S grows by ||A|| |x - c|
+        centre = np.zeros(n)
+        centre[list(coords)] = (lower + upper) / 2.0
+        radius = float(np.linalg.norm(upper - lower)) / 2.0
+        reach = speed.at(centre.tolist()) + speed.drift_gain * radius
+        rows = [i for i in rows if not _inactive(plan.sets[i], centre, radius, reach, plan.rows.options.cbf_gain)]
+    sets = [plan.sets[i] for i in rows] + [target]
     with np.errstate(all="ignore"):
         values = lie_values(ARRAY_OPS, sets, plan.rows.system, columns, [1] * len(sets))
     N = states.shape[0]
@@ -517,7 +543,17 @@ def _grid(
     for hk, _, _ in keep:
         inside &= hk <= 0.0
     relevant = _dilate(inside.reshape(shape)).reshape(-1)
-    return _Grid(states, shape, h, lg, keep, inside, relevant)
+    return _Grid(states, shape, h, lg, keep, inside, relevant, tuple(rows))
+
+
+def _inactive(region: Set, centre: NDArray[np.float64], radius: float, speed: float, gain: float) -> bool:
+    """``L S + lam (h(c) + L R) < 0``: the keep row of ``region`` is inactive on the whole box (``_grid``)."""
+    bound = region.gradient_bound
+    if bound is None or not math.isfinite(speed):
+        return False
+    with np.errstate(all="ignore"):
+        value = float(np.asarray(region.value(centre)).reshape(-1)[0])
+    return bool(math.isfinite(value) and bound * speed + gain * (value + bound * radius) < 0.0)
 
 
 def _dilate(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -615,7 +651,7 @@ def _rate(controller: Controller, plan: PhasePlan, j: int, grid: _Grid, h0: floa
         if box is None:
             return math.nan, f"keep row '{plan.labels[0]}' can block (no input limits: some input is always too large)"
         path = _path(reference, grid.lg, box)  # (K, m, N)
-        for i, (hk, lfk, lgk) in enumerate(grid.keep):
+        for i, (hk, lfk, lgk) in zip(grid.keep_rows, grid.keep):
             row = np.max(lfk + np.einsum("kmn,mn->kn", path, lgk), axis=0) + opt.cbf_gain * hk  # <= 0: inactive
             bad = grid.inside & ~(row <= -_variation(row, grid.shape, relevant))
             if np.any(bad):
