@@ -2,18 +2,23 @@
 
 Two tables, both with and without the robust rows (``docs/robustness.md``):
 
-* **disturbance**: ``stlqp.sweep.run_sweep`` on each example with a ``[disturbance]`` table
-  appended (``--bound``, ``--kinds``, ``robust = true`` and ``false``): the share of runs that
-  satisfy the formula, the runs that leave a kept set (safety exits), QP fallbacks;
-* **mismatch**: the controller plans with the spec's model ``x' = u`` (scenarios 2 and 3), the
-  plant is ``x' = (1 + delta) u - c x`` (an actuator gain off by ``delta``, unmodelled damping
-  ``c``), stepped on the batch path; the robust rows take the mismatch as a disturbance,
-  ``|w_i| = |delta u_i - c x_i| <= |delta| u_max + c x_max`` (``x_max`` bounds ``|x_i|`` over the
-  sampling box and the sets; the bound is stated with each row).
+* **disturbance**: ``stlqp.sweep.run_sweep`` on each example of ``EXAMPLES`` (the examples whose
+  rows are all of relative degree 1; ``RELATIVE_DEGREE_2`` lists the others, which the robust rows
+  refuse) with a ``[disturbance]`` table appended (the example's ``bound`` or ``--bound``,
+  ``--kinds``, ``robust = true`` and ``false``): the share of runs that satisfy the formula, the
+  runs that leave a kept set (safety exits), QP fallbacks, the least robustness;
+* **mismatch**: the controller plans with the spec's model ``x' = f + g u`` (scenarios 2 and 3,
+  the river's expression model), the plant is ``x' = f - c x + (1 + delta) g u`` (an actuator gain
+  off by ``delta``, unmodelled damping ``c``), stepped on the batch path; the robust rows take the
+  mismatch as a disturbance, ``|w_i| = |delta (g u)_i - c x_i| <= |delta| max_i sum_j |g_ij| u_max_j
+  + c x_max`` (``g`` constant, ``x_max`` of ``MISMATCH`` bounds ``|x_i|`` over the sets a run visits;
+  the bound is stated with each row).
 
-Not a timing benchmark: it counts. Run (the numbers in docs/robustness.md):
-``python benchmarks/bench_disturbance.py --samples 1000`` (``--only disturbance|mismatch``,
-``--examples scenario2,wall``, ``--workers 1``).
+Not a timing benchmark: it counts. Run (the numbers in docs/robustness.md, one worker, ``--dt``
+the control period of every example whose own is finer):
+``python benchmarks/bench_disturbance.py --only disturbance --kinds adversarial --samples 1000
+--nominal-samples 150 --dt 0.02 --examples scenario2,wall``;
+``python benchmarks/bench_disturbance.py --only mismatch --samples 100 --dt 0.02``.
 """
 
 from __future__ import annotations
@@ -36,12 +41,46 @@ from stlqp.sweep_chunk import safety_exit
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Per example: the sampling of the starts (region, box) as ``stlqp sweep`` takes them.
+#: Per example: the sampling of the starts (region, box) as ``stlqp sweep`` takes them, and the
+#: disturbance bound of its row (0.5, or less where the input box cannot cancel ``|dh/dx|_1 w_max``
+#: and the rows of a reach would need more than the inputs: docs/robustness.md says which).
 EXAMPLES = {
-    "scenario2": {"region": "S1", "box": ((-10.0, -15.0), (30.0, 25.0))},
-    "scenario3": {"region": "Ss", "box": ((-2.0, -2.0), (2.0, 2.0))},
-    "wall": {"region": "safe", "box": ((-5.0, -3.0), (-1.0, 3.0))},
-    "safety_filter": {"region": None, "box": ((-1.0, -1.0), (1.0, 1.0))},
+    "scenario1": {"region": "S2", "box": ((-9.0, -0.9), (9.0, 0.9)), "bound": 0.5},
+    "scenario2": {"region": "S1", "box": ((-10.0, -15.0), (30.0, 25.0)), "bound": 0.5},
+    "scenario3": {"region": "Ss", "box": ((-2.0, -2.0), (2.0, 2.0)), "bound": 0.5},
+    "wall": {"region": "safe", "box": ((-5.0, -3.0), (-1.0, 3.0)), "bound": 0.5},
+    "safety_filter": {"region": None, "box": ((-1.0, -1.0), (1.0, 1.0)), "bound": 0.5},
+    "patrol": {"region": "arena", "box": ((-2.5, -1.5), (2.5, 1.5)), "bound": 0.5},
+    "corridor": {"region": "hall", "box": ((-4.5, -0.6), (-3.0, 0.6)), "bound": 0.5},
+    "river": {"region": "channel", "box": ((-2.5, -2.8), (2.5, -1.0)), "bound": 0.5},
+    "unicycle": {"region": "free", "box": ((-0.2, -0.6, -3.0), (0.6, 1.1, 3.0)), "bound": 0.5},
+    "visit3d": {"region": "safe", "box": ((-0.6, -0.7, -0.2), (0.3, 0.6, 1.1)), "bound": 0.5},
+    "stlpy_reach_avoid": {"region": None, "box": ((0.5, 0.5), (2.5, 2.5)), "bound": 0.25},
+    "stlpy_either_or": {"region": None, "box": ((2.0, 2.0), (3.0, 3.0)), "bound": 0.25},
+    "team_2_headon": {"region": None, "box": ((-3.3, -0.3, 2.7, -0.3), (-2.7, 0.3, 3.3, 0.3)), "bound": 0.5},
+    "sampled_arena": {"region": "arena", "box": ((-0.7, -0.7), (0.7, 0.7)), "bound": 0.5},
+}
+
+#: Examples with rows of relative degree 2 (positions of a double integrator, angles of an arm, the
+#: axle of a unicycle): the robust rows refuse them (``control.rows``: ``|dh/dx| w`` enters ``h''``
+#: through ``L_g L_f h``, not ``h'``), so they are not in the table.
+RELATIVE_DEGREE_2 = (
+    "pendulum_arm",
+    "quadrotor_di",
+    "reach_avoid_di",
+    "sliding_mass",
+    "speed_limit_di",
+    "team_2_di",
+    "team_5_di",
+    "unicycle_axle",
+)
+
+#: Per example of the mismatch table: the sampling (as above) and ``x_max``, a bound of ``|x_i|`` over
+#: every state a run visits (the kept set, the targets, the sampling box) for the damping ``c x``.
+MISMATCH = {
+    "scenario2": {"x_max": 30.0},
+    "scenario3": {"x_max": 2.0},
+    "river": {"x_max": 3.5},
 }
 
 
@@ -52,80 +91,142 @@ def _disturbed_spec(source: Path, folder: Path, bound: float, kind: str, robust:
     return path
 
 
-def disturbance_table(names: list[str], samples: int, bound: float, kinds: list[str], workers: int) -> None:
-    print(f"## disturbance |w_i| <= {bound} (box), {samples} runs per row")
-    print("| example | kind | robust rows | satisfied | safety exits | QP fallback steps (runs) | wall s |")
-    print("| --- | --- | --- | ---: | ---: | ---: | ---: |")
+def _period(spec: Path, dt: float | None) -> float | None:
+    """The control period of a run: ``dt``, or the spec's own when that is coarser (or ``dt`` is ``None``)."""
+    return None if dt is None or load_spec(spec).dt >= dt else dt
+
+
+def disturbance_table(
+    names: list[str],
+    samples: tuple[int, int],
+    bound: float | None,
+    kinds: list[str],
+    workers: int,
+    dt: float | None,
+) -> None:
+    """One row per example, kind and robust/nominal rows: ``samples = (robust runs, nominal runs)``."""
+    print(f"## disturbance, box norm; {samples[0]} runs with the robust rows, {samples[1]} without; dt {dt or 'spec'}")
+    print(
+        "| example | w_max | dt | kind | robust rows | satisfied | safety exits | QP fallback steps (runs) "
+        "| least robustness | wall s |"
+    )
+    print("| --- | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             sampling = EXAMPLES[name]
+            w_max = sampling["bound"] if bound is None else bound
+            source = ROOT / "examples" / f"{name}.toml"
+            step = _period(source, dt)
             for kind in kinds:
-                for robust in (False, True):
-                    spec = _disturbed_spec(ROOT / "examples" / f"{name}.toml", Path(tmp), bound, kind, robust)
+                for robust, n in zip((True, False), samples):
+                    if n < 1:
+                        continue
+                    spec = _disturbed_spec(source, Path(tmp), w_max, kind, robust)
                     start = time.perf_counter()
                     report = run_sweep(
-                        spec, samples, region=sampling["region"], box=sampling["box"], workers=workers, seed=0
+                        spec, n, region=sampling["region"], box=sampling["box"], workers=workers, seed=0, dt=step
                     )
                     print(
-                        f"| {name} | {kind} | {'yes' if robust else 'no'} | {report.satisfied}/{report.samples} "
-                        f"| {report.safety_exits} | {report.qp_failures} ({report.runs_with_failures}) "
-                        f"| {time.perf_counter() - start:.0f} |",
+                        f"| {name} | {w_max:g} | {step or load_spec(source).dt:g} | {kind} | {'yes' if robust else 'no'} "
+                        f"| {report.satisfied}/{report.samples} | {report.safety_exits} "
+                        f"| {report.qp_failures} ({report.runs_with_failures}) "
+                        f"| {report.robustness_quantiles['min']:+.4f} | {time.perf_counter() - start:.0f} |",
                         flush=True,
                     )
 
 
-def mismatch_table(samples: int, cases: list[tuple[float, float]]) -> None:
-    print(f"## model mismatch: plant x' = (1 + delta) u - c x, model x' = u; {samples} starts per row")
-    print("| example | delta | c | w_max (bound of the mismatch) | robust rows | satisfied | safety exits |")
-    print("| --- | ---: | ---: | ---: | --- | ---: | ---: |")
-    for name in ("scenario2", "scenario3"):
+def _mismatched_plant(system: ControlAffine, delta: float, c: float) -> ControlAffine:
+    """The plant ``x' = f(x) - c x + (1 + delta) g(x) u`` of the model ``x' = f(x) + g(x) u`` (module docstring)."""
+    n, m = system.state_dim, system.input_dim
+    linear = None
+    if system.linear is not None:
+        A, B = system.linear
+        linear = (np.asarray(A) - c * np.eye(n), (1 + delta) * np.asarray(B))
+    return ControlAffine(
+        lambda x: system.drift(x) - c * np.asarray(x, dtype=float),
+        lambda x: (1 + delta) * system.input_matrix(x),
+        n,
+        m,
+        name=f"{system.name}, gain {1 + delta:g}, damping {c:g}",
+        vectorized=True,
+        linear=linear,
+    )
+
+
+def _box_limits(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``max |u_j|`` over an input box ``A u <= b`` (rows ``+-e_j``); raises for another polytope."""
+    m = A.shape[1]
+    u_max = np.zeros(m)
+    for row, bound in zip(A, b):
+        j = int(np.argmax(np.abs(row)))
+        if np.count_nonzero(row) != 1 or abs(row[j]) != 1.0:
+            raise ValueError("the mismatch bound is written for an input box")
+        u_max[j] = max(u_max[j], abs(bound))
+    return u_max
+
+
+def mismatch_table(names: list[str], samples: int, cases: list[tuple[float, float]], dt: float | None) -> None:
+    """One row per example, case ``(delta, c)`` and robust/nominal rows, ``samples`` starts each."""
+    print(f"## model mismatch: plant x' = f - c x + (1 + delta) g u, model x' = f + g u; {samples} starts per row")
+    print(
+        "| example | delta | c | w_max (bound of the mismatch) | robust rows | satisfied | safety exits "
+        "| QP fallback steps (runs) |"
+    )
+    print("| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |")
+    for name in names:
         problem = load_spec(ROOT / "examples" / f"{name}.toml")
+        step = problem.dt if dt is None else max(dt, problem.dt)
         sampling = EXAMPLES[name]
         region = problem.sets[sampling["region"]] if sampling["region"] else None
         box = tuple(np.asarray(b, dtype=float) for b in sampling["box"])
-        X0 = sample_initial_states(samples, np.random.default_rng(0), dim=2, region=region, box=box)
-        u_max = float(np.max(np.abs(problem.input_limits.b)))
-        x_max = float(np.max(np.abs(np.concatenate(box))))
+        X0 = sample_initial_states(samples, np.random.default_rng(0), dim=problem.state_dim, region=region, box=box)
+        # |(g u)_i| <= sum_j |g_ij| |u_j|: g is constant in these examples (checked at the starts)
+        G = np.abs(problem.system.input_matrix(X0))
+        if not np.allclose(G, G[0]):
+            raise ValueError(f"{name}: the mismatch bound is written for a constant g")
+        u_max = _box_limits(problem.input_limits.A, problem.input_limits.b)
+        gu_max = float(np.max(G[0] @ u_max))
+        x_max = MISMATCH[name]["x_max"]
         for delta, c in cases:
-            n = problem.state_dim
-            plant = ControlAffine(
-                lambda x, c=c: -c * x,
-                lambda x, delta=delta, n=n: np.broadcast_to((1 + delta) * np.eye(n), np.shape(x)[:-1] + (n, n)),
-                n,
-                n,
-                name="mismatched plant",
-                vectorized=True,
-                linear=(-c * np.eye(n), (1 + delta) * np.eye(n)),
-            )
-            w_max = abs(delta) * u_max + c * x_max
+            plant = _mismatched_plant(problem.system, delta, c)
+            w_max = abs(delta) * gu_max + c * x_max
             for robust in (False, True):
                 options = replace(problem.options, disturbance_bound=w_max if robust else 0.0)
                 p = replace(problem, options=options)
                 controller, schedule = build(p, initial_states=[tuple(x) for x in X0])
-                trajs = simulate_batch(controller, plant, X0, p.t_final, p.dt, substeps=p.substeps)
+                trajs = simulate_batch(controller, plant, X0, p.t_final, step, substeps=p.substeps)
                 reports = [verify_run(p.formula, p.sets, t, p.input_limits, schedule) for t in trajs]
                 satisfied = sum(r.satisfied for r in reports)
                 exits = sum(safety_exit(p.formula, r) for r in reports)
+                stats = [t.qp_stats() for t in trajs]
+                fallbacks = sum(s.failures for s in stats)
                 print(
                     f"| {name} | {delta:+.2f} | {c:g} | {w_max:.3g} | {'yes' if robust else 'no'} "
-                    f"| {satisfied}/{samples} | {exits} |",
+                    f"| {satisfied}/{samples} | {exits} | {fallbacks} ({sum(s.failures > 0 for s in stats)}) |",
                     flush=True,
                 )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=100)
-    parser.add_argument("--bound", type=float, default=0.5)
+    parser.add_argument("--samples", type=int, default=100, help="runs per row with the robust rows")
+    parser.add_argument("--nominal-samples", type=int, help="runs per row without them (default: --samples)")
+    parser.add_argument("--bound", type=float, help="w_max of every example (default: each example's, EXAMPLES)")
     parser.add_argument("--kinds", default="adversarial,constant,uniform")
     parser.add_argument("--examples", default=",".join(EXAMPLES))
+    parser.add_argument("--mismatch-examples", default=",".join(MISMATCH))
+    parser.add_argument("--dt", type=float, help="control period (a spec's own when coarser; default: the spec's)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--only", choices=("disturbance", "mismatch"))
     args = parser.parse_args()
+    nominal = args.samples if args.nominal_samples is None else args.nominal_samples
     if args.only != "mismatch":
-        disturbance_table(args.examples.split(","), args.samples, args.bound, args.kinds.split(","), args.workers)
+        disturbance_table(
+            args.examples.split(","), (args.samples, nominal), args.bound, args.kinds.split(","), args.workers, args.dt
+        )
     if args.only != "disturbance":
-        mismatch_table(args.samples, [(-0.3, 0.0), (-0.1, 0.0), (0.3, 0.0), (0.0, 0.05), (-0.3, 0.05)])
+        cases = [(-0.3, 0.0), (0.3, 0.0), (0.0, 0.1), (0.0, 0.3), (-0.3, 0.1), (0.3, 0.1)]
+        mismatch_table(args.mismatch_examples.split(","), args.samples, cases, args.dt)
 
 
 if __name__ == "__main__":
