@@ -571,3 +571,21 @@ def test_a_window_short_of_the_cbf_bound_but_not_of_the_speed_alone_gets_an_unce
     with pytest.raises(BridgeError, match="too short"):  # shorter than the speed alone: refused
         short = (0.0, 0.9 * float(travel.sum()))
         plan_bridge([-4.0, 0.0], target, safe, window=short, input_limits=limits, speed_fallback=True)
+
+
+def test_uncertified_chains_only_when_the_spec_asks_for_them():
+    # stlpy's MultiTarget: two legs' chains fit only the speed-alone times; "auto" (the default)
+    # refuses them (the direct schedule, noted), "uncertified" uses them with their shortfall
+    import dataclasses
+    from pathlib import Path
+
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs
+
+    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / "stlpy_multitarget.toml")
+    assert problem.bridging == "uncertified"
+    _, schedule = build(problem)
+    (used,) = plan_runs(problem, schedule, problem.x0[:1])
+    assert any(not bridge.certified_time for _, bridge in used.bridges)
+    (refused,) = plan_runs(dataclasses.replace(problem, bridging="auto"), schedule, problem.x0[:1])
+    assert all(bridge.certified_time for _, bridge in refused.bridges) and "too short" in refused.note

@@ -134,5 +134,5 @@ def test_every_command_of_the_tutorial(tmp_path):
             ran += 1
     assert ran >= 8
     # the files the tutorial says were written
-    for path in ("out/first/trajectories.png", "out/first/signals.png", "out/nobridge-sweep/robustness_hist.png"):
+    for path in ("out/first/trajectories.png", "out/first/signals.png", "out/first-sweep/robustness_hist.png"):
         assert (tmp_path / path).stat().st_size > 10_000, path

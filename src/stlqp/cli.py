@@ -409,7 +409,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         how = f": {rows[label]}" if label in rows else ""
         print(f"  relative degree of {label}: {degree.describe(problem.input_names)}{how}")
     blocked = 0  # starts whose blocked way to a target no bridge chain could clear
-    if plans is not None:  # bridging "auto" or "certified" (planned once, above)
+    if plans is not None:  # bridging "auto" or "uncertified" (planned once, above)
         for x0, plan in zip(states, plans):
             print(f"bridging from x0 = ({', '.join(f'{v:g}' for v in x0)}): {plan.describe()}")
             blocked += plan.blocked

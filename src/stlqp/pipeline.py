@@ -324,8 +324,8 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
     """The controller phases for each initial state (automatic bridging, [`stlqp.plan.planning`][stlqp.plan.planning]).
 
     With ``controller.bridging = "off"`` every state gets the schedule's
-    phases; with ``"certified"`` a chain is used only when its window holds the CBF-aware leg-time
-    bound, with ``"auto"`` also when it holds the times at the speed alone (the bridge's
+    phases; with ``"auto"`` a chain is used only when its window holds the CBF-aware leg-time
+    bound, with ``"uncertified"`` also when it holds the times at the speed alone (the bridge's
     ``cbf_shortfall`` says by how much the other bound is missed). When no chain fits a blocked phase ([`BridgeError`][stlqp.plan.bridging.BridgeError],
     e.g. a window too short for the detour), the direct schedule is used and
     the reason is kept in `note` (shown by
@@ -352,7 +352,11 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
         try:
             plans.append(
                 plan_phases(
-                    schedule, x0, problem.input_limits, problem.options, speed_fallback=problem.bridging == "auto"
+                    schedule,
+                    x0,
+                    problem.input_limits,
+                    problem.options,
+                    speed_fallback=problem.bridging == "uncertified",
                 )
             )
         except BridgeNotApplicable as exc:

@@ -168,7 +168,7 @@ class Problem:
         ``description`` of the spec.
     input_box : tuple of (lower, upper) arrays, or None
         The box when the limits were given as ``box``.
-    bridging : {"auto", "certified", "off"}
+    bridging : {"auto", "uncertified", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
     plot : PlotView or None
@@ -577,7 +577,7 @@ def _controller(
         table.get("slack_weight", d["controller.slack_weight"]), "controller.slack_weight", positive=True
     )
     bridging = r.choice(
-        table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "certified", "off")
+        table.get("bridging", d["controller.bridging"]), "controller.bridging", ("auto", "uncertified", "off")
     )
     optional = {
         name: r.number(table[name], f"controller.{name}", positive=True)
