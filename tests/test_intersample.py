@@ -167,6 +167,23 @@ def test_the_arena_is_left_between_samples_without_the_margin_and_never_with_it(
         assert float(arena.value(traj.x).max()) < 0.0  # no substep leaves it
 
 
+@pytest.mark.parametrize("dt", [0.1, 0.08])
+def test_a_run_at_another_period_gets_the_margin_of_that_period(dt):
+    """The spec's margin is for its dt = 0.05; run at a coarser --dt, the margin is rebuilt for it.
+
+    With the spec's margin kept (before pipeline.at_period) every run left the arena between samples,
+    by 0.1 at dt = 0.1 and 0.024 at dt = 0.08; with the margin of the period none does.
+    """
+    from stlqp.pipeline import at_period
+
+    problem = load_spec(EXAMPLES / "sampled_arena.toml")
+    assert at_period(problem, problem.dt) is problem
+    assert at_period(problem, dt).options.sample_period == dt
+    arena = problem.sets["arena"]
+    for traj, rep in run(problem, dt=dt):
+        assert rep.satisfied and float(arena.value(traj.x).max()) < 0.0
+
+
 def test_what_the_margin_cannot_certify_is_refused():
     box = InputPolytope.box([-1, -1], [1, 1])
     keep = Phase(0.0, 5.0, (KeepTask(Ball([0, 0], 1.0), "arena"),), ())

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -32,7 +32,7 @@ from stlqp.plan.planning import BridgedPlan, plan_phases
 from stlqp.plan.rechoice import switch_branch
 from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
-__all__ = ["build", "run", "plan_runs", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
+__all__ = ["build", "run", "plan_runs", "at_period", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
 
 
 @dataclass(frozen=True)
@@ -195,6 +195,7 @@ def run(
         For a bad ``dt``.
     """
     states, step = _states_and_step(problem, x0s, dt)
+    problem = at_period(problem, step)
     if schedule is None:
         _, schedule = build(problem, initial_states=states, refuse_starts=True)
     if plans is None:
@@ -236,6 +237,19 @@ def run(
                 report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
         out.append((traj, report))
     return out
+
+
+def at_period(problem: Problem, dt: float) -> Problem:
+    """``problem`` with its inter-sample margin for the control period ``dt`` (``controller.intersample``).
+
+    The spec reader builds the margin for the spec's own ``controller.dt``; a run or a sweep at another
+    period (``--dt``) needs the margin of that period, or the keep rows are certified for the wrong one
+    (a coarser period leaves the sets between samples). Without the margin, ``problem`` as it is.
+    """
+    o = problem.options
+    if o.sample_period is None or o.sample_period == dt:
+        return problem
+    return replace(problem, options=replace(o, sample_period=float(dt)))
 
 
 def _states_and_step(

@@ -215,10 +215,11 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
 
 def _evaluate(job: ChunkJob) -> list[SweepRecord]:
     """[`evaluate_chunk`][stlqp.sweep_chunk.evaluate_chunk] without the warning filters."""
-    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.pipeline import at_period, build, plan_runs, run
 
     problem = job.spec.problem()
     step = problem.dt if job.dt is None else float(job.dt)
+    problem = at_period(problem, step)  # the inter-sample margin of the period the sweep runs at
     _, schedule = build(problem)
     x0s = [tuple(float(v) for v in x) for x in job.starts]
     try:
