@@ -30,6 +30,7 @@ from stlqp.logic.verify import RunReport, verify_run
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
 from stlqp.plan.rechoice import switch_branch
+from stlqp.sets.base import Set
 from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
 __all__ = ["build", "run", "plan_runs", "at_period", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
@@ -111,6 +112,7 @@ def build(
     # the intersection checks search the plane numerically and may visit far
     # points where an expression overflows; that is harmless there
     grids: dict[tuple[str, ...], KeptDistances | None] = {}  # the preference's grids, shared by the candidates
+    bounds: dict[tuple[Set, tuple[float, ...]], ReachTimeBound | None] = {}  # and its reach-time bounds
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         schedule = build_schedule(
             problem.formula,
@@ -119,7 +121,7 @@ def build(
             margin=problem.margin,
             check=check,
             initial_states=states or None,
-            prefer=lambda candidate: least_reach_slack(problem, candidate, states, grids),
+            prefer=lambda candidate: least_reach_slack(problem, candidate, states, grids, bounds),
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
@@ -270,6 +272,7 @@ def least_reach_slack(
     schedule: Schedule,
     x0s: Sequence[ArrayLike],
     fields: dict[tuple[str, ...], KeptDistances | None] | None = None,
+    known: dict[tuple[Set, tuple[float, ...]], ReachTimeBound | None] | None = None,
 ) -> float:
     """The least ``deadline - time`` over [`reach_time_checks`][stlqp.pipeline.reach_time_checks] (``inf`` if none).
 
@@ -285,7 +288,7 @@ def least_reach_slack(
     """
     fields = {} if fields is None else fields
     slacks = []
-    for c in reach_time_checks(problem, schedule, x0s):
+    for c in reach_time_checks(problem, schedule, x0s, known):
         time = c.bound.time
         phase = next(
             (p for p in schedule.phases for t in p.reach if (t.label, t.deadline) == (c.goal, c.deadline)), None
@@ -309,14 +312,21 @@ def least_reach_slack(
     return min(slacks) if slacks else math.inf
 
 
-def reach_time_checks(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[ReachTimeCheck, ...]:
+def reach_time_checks(
+    problem: Problem,
+    schedule: Schedule,
+    x0s: Sequence[ArrayLike],
+    known: dict[tuple[Set, tuple[float, ...]], ReachTimeBound | None] | None = None,
+) -> tuple[ReachTimeCheck, ...]:
     """Every reach task of ``schedule`` against its certified reach-time bound from each start.
 
     A bound from ``x0`` holds for any path, so it applies to every reach task,
     whatever phase it is in, with the time from ``t = 0`` to its deadline.
     Tasks whose model or set gives no bound are left out
-    ([`reach_time_bound`][stlqp.control.feasibility.reach_time_bound]).
+    ([`reach_time_bound`][stlqp.control.feasibility.reach_time_bound]). ``known``: bounds already
+    computed, by goal set (sets compare by value) and start (shared by the candidates of one formula).
     """
+    known = {} if known is None else known
     out = []
     for x0 in x0s:
         start = tuple(float(v) for v in np.asarray(x0, dtype=float).reshape(-1))
@@ -327,7 +337,9 @@ def reach_time_checks(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayL
                     continue
                 seen.add((task.label, task.deadline))
                 goal = task.goal if task.goal is not None else task.target
-                bound = reach_time_bound(goal, problem.system, problem.input_limits, start)
+                if (goal, start) not in known:
+                    known[(goal, start)] = reach_time_bound(goal, problem.system, problem.input_limits, start)
+                bound = known[(goal, start)]
                 if bound is not None:
                     label = f"{task.label} by {format_time(task.deadline)}"
                     out.append(ReachTimeCheck(start, label, task.label, task.deadline, bound))
