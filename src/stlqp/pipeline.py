@@ -283,23 +283,24 @@ def least_reach_slack(
     keeps (the grid distance of [`stlqp.logic.geodesic`][stlqp.logic.geodesic] at the same largest
     speed): a goal behind an obstacle, or behind a door still closed in that phase, then looks as far
     as it is. The estimate only ranks candidates; the checks use the certified bound. ``fields``: the
-    grids already made, by the labels of the sets kept (shared by the candidates of one formula, whose
-    sets of one name are the same).
+    grids already made, by the labels of the sets kept, and ``known``: the bounds already computed
+    ([`reach_time_checks`][stlqp.pipeline.reach_time_checks]); both shared by the candidates of one
+    formula, whose sets of one name are the same.
     """
     fields = {} if fields is None else fields
     slacks = []
     for c in reach_time_checks(problem, schedule, x0s, known):
         time = c.bound.time
-        phase = next(
-            (p for p in schedule.phases for t in p.reach if (t.label, t.deadline) == (c.goal, c.deadline)), None
+        phase, task = next(
+            ((p, t) for p in schedule.phases for t in p.reach if (t.label, t.deadline) == (c.goal, c.deadline)),
+            (None, None),
         )
-        if phase is not None and phase.keep and c.bound.order == 1 and c.bound.distance > 0.0:
+        if phase is not None and task is not None and phase.keep and c.bound.order == 1 and c.bound.distance > 0.0:
             key = tuple(t.label for t in phase.keep)
             if key not in fields:
                 starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in x0s])
                 # the box around every set of the problem: the same grid for every candidate
                 fields[key] = KeptDistances.around([t.region for t in phase.keep], starts, list(problem.sets.values()))
-            task = next(t for t in phase.reach if (t.label, t.deadline) == (c.goal, c.deadline))
             field = fields[key]
             goal = task.goal or task.target
             centre = getattr(goal, "center", None)  # a clear straight way to it needs no grid

@@ -29,12 +29,12 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.grid import grid_edges, grid_points
-from stlqp.sets.base import Set
+from stlqp.sets.base import Complement, Set, Tightened
 
-__all__ = ["KeptDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH"]
+__all__ = ["KeptDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH", "segment_clearance"]
 
 #: Largest ratio of a grid way to the straight segment it follows, by dimension (2-D: the octile
 #: metric's ``sqrt(4 - 2 sqrt 2)``; 3-D: a bound for the 26 directions).
@@ -90,10 +90,8 @@ class KeptDistances:
 
     def clear(self, a: NDArray[np.float64], b: NDArray[np.float64], samples: int = 64) -> bool:
         """Whether the straight segment from ``a`` to ``b`` stays in every kept set (sampled, no grid)."""
-        t = np.linspace(0.0, 1.0, samples)[:, None]
-        points = np.asarray(a, dtype=float) + t * (np.asarray(b, dtype=float) - np.asarray(a, dtype=float))
         with np.errstate(all="ignore"):
-            return all(bool(np.all(np.asarray(k.value(points), dtype=float) <= 0.0)) for k in self.kept)
+            return all(segment_clearance(k, a, b, samples) >= 0.0 for k in self.kept)
 
     @classmethod
     def around(cls, kept: Sequence[Set], points: NDArray[np.float64], joined: Sequence[Set]) -> KeptDistances | None:
@@ -169,10 +167,32 @@ class KeptDistances:
         return way if way > explained else straight
 
 
+def segment_clearance(region: Set, start: ArrayLike, end: ArrayLike, samples: int = 200) -> float:
+    """Smallest depth ``-h`` of ``region`` along the segment from ``start`` to ``end``.
+
+    Parameters
+    ----------
+    region : Set
+        The region (distance-like ``h``: the depth bounds the distance to its
+        boundary, docs/method.md, Conventions).
+    start, end : array_like, shape (n,)
+        The segment's ends.
+    samples : int, default 200
+        Equally spaced points checked, both ends included.
+
+    Returns
+    -------
+    float
+        ``min_s -h(start + s (end - start))`` over the samples; negative when
+        the segment leaves the region.
+    """
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    return float(-region.value(start + s * (end - start)).max())
+
+
 def _inner_of(region: Set) -> Set | None:
     """The bounded set whose outside ``region`` is (an obstacle), for the gridded box; else ``region``."""
-    from stlqp.sets.base import Complement, Tightened
-
     while isinstance(region, Tightened):
         region = region.base
     return region.inner if isinstance(region, Complement) else region

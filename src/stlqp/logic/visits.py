@@ -119,13 +119,14 @@ class _Legs:
 
     def to_set(self, points: NDArray[np.float64], name: str, closed: frozenset[str] = frozenset()) -> float:
         """The largest estimated distance from ``points`` (rows) to the set ``name``."""
-        straight = self._straight(points, name)
         field = self.kept(closed) if self.kept is not None else None
         if field is None:
-            return straight
+            return self._straight(points, name)
         toward = self.centre(name)
         around = [field.detour(p, self.sets[name], self._straight(p[None, :], name), toward) for p in points]
-        return max(float(d) for d in around if d is not None) if all(d is not None for d in around) else straight
+        if all(d is not None for d in around):
+            return max(float(d) for d in around if d is not None)
+        return self._straight(points, name)  # the grid cannot tell for some point: straight
 
     def _straight(self, points: NDArray[np.float64], name: str) -> float:
         """The largest straight-line estimate from ``points`` to the set ``name``."""

@@ -34,12 +34,13 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase, ReachTask
+from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.plan.bridging import Bridge, plan_bridge
 from stlqp.sets.base import Set
 from stlqp.sets.nonsmooth import Intersection
 
-__all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]
+__all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]  # segment_clearance: from stlqp.logic.geodesic
 
 
 @dataclass(frozen=True)
@@ -65,30 +66,6 @@ class BridgedPlan:
         if not self.bridges:
             return "no bridging needed: every reach phase has a clear straight way"
         return "\n".join(f"phase {k} bridged:\n{bridge.describe()}" for k, bridge in self.bridges)
-
-
-def segment_clearance(region: Set, start: ArrayLike, end: ArrayLike, samples: int = 200) -> float:
-    """Smallest depth ``-h`` of ``region`` along the segment from ``start`` to ``end``.
-
-    Parameters
-    ----------
-    region : Set
-        The region (distance-like ``h``: the depth bounds the distance to its
-        boundary, docs/method.md, Conventions).
-    start, end : array_like, shape (n,)
-        The segment's ends.
-    samples : int, default 200
-        Equally spaced points checked, both ends included.
-
-    Returns
-    -------
-    float
-        ``min_s -h(start + s (end - start))`` over the samples; negative when
-        the segment leaves the region.
-    """
-    start, end = np.asarray(start, float), np.asarray(end, float)
-    s = np.linspace(0.0, 1.0, samples)[:, None]
-    return float(-region.value(start + s * (end - start)).max())
 
 
 def _deepest_point(region: Set) -> NDArray[np.float64]:
