@@ -606,7 +606,9 @@ class Controller:
                 multipliers = np.zeros(n_task + pruned)
                 multipliers[index] = sol.multipliers[:n_task]
             if plan.slack_list:
-                slack = z[m:]  # slack columns are the last ones (formulations.sound)
+                # slack columns are the last ones (formulations.sound); a copy, not a view of daqp's z
+                # (the garbage collector's objects behind it, qp._daqp_result)
+                slack = z[m:].copy()
                 if max(slack.tolist()) > SLACK_TOLERANCE:
                     slack = np.maximum(slack, 0.0)
                     bounds = np.array([g.slack_bound(d) for g, d in zip(plan.gains, slack.tolist())])

@@ -317,10 +317,14 @@ _DAQP_STATUS = {
 def _daqp_result(z, exitflag, info, n_var: int, elapsed: float) -> QPSolution:
     # exitflag 1: optimal. The caller guarantees finite problem data (the
     # controller checks its rows), so an optimal z is finite.
+    # The multipliers are copied: daqp's arrays are views of Cython memoryviews (four objects the cyclic
+    # garbage collector tracks), and a closed loop keeps every step's multipliers (StepInfo); a view would
+    # keep those objects alive too, 8 per step, whose collection cost 40 ms per 16,000-step run.
+    multipliers = info["lam"][n_var:].copy()
     if exitflag == 1:
-        return QPSolution(z, True, 1, "optimal", info["lam"][n_var:], elapsed)
+        return QPSolution(z, True, 1, "optimal", multipliers, elapsed)
     status = _DAQP_STATUS.get(int(exitflag), f"exitflag {exitflag}")
-    return QPSolution(np.zeros(n_var), False, int(exitflag), status, info["lam"][n_var:], elapsed)
+    return QPSolution(np.zeros(n_var), False, int(exitflag), status, multipliers, elapsed)
 
 
 @dataclass(frozen=True)

@@ -415,8 +415,7 @@ def build_schedule(
     candidates = plan(original, sets)
     memo = SetMemo(margin)
     structural = [
-        _pending(c.formula, c.steps, sets, options, margin, initial_states, prefer, k, memo)
-        for k, c in enumerate(candidates[:MAX_STRUCTURAL])
+        _pending(c.formula, c.steps, sets, options, margin, k, memo) for k, c in enumerate(candidates[:MAX_STRUCTURAL])
     ]
     # a candidate that must fail its checks (two sets of one phase do not meet) is not checked:
     # its orderings of visits take its place; the rest are checked in the order of their score
@@ -425,6 +424,7 @@ def build_schedule(
     skipped = max(0, len(candidates) - MAX_STRUCTURAL)
     ruled_out = 0
     queue: list[_Pending] = []
+    score = _Scores(prefer)
 
     def expand(item: _Pending) -> None:
         nonlocal ruled_out
@@ -435,8 +435,6 @@ def build_schedule(
                 item.sets,
                 options,
                 margin,
-                initial_states,
-                prefer,
                 len(structural) + len(queue) + len(tried),
                 memo,
             )
@@ -455,7 +453,8 @@ def build_schedule(
         if len(tried) >= MAX_EVALUATED:
             skipped += len(queue)
             break
-        queue.sort(key=lambda p: (-p.score, p.order))
+        if len(queue) > 1:
+            queue.sort(key=lambda p: (-score(p), p.order))
         item = queue.pop(0)
         if _checked(item, margin, initial_states, tried).schedule.passed:
             skipped += len(queue)
@@ -464,7 +463,7 @@ def build_schedule(
     if not tried:  # every candidate must fail: check the first one, to say why
         _checked(structural[0], margin, initial_states, tried)
         ruled_out -= 1
-    scores = [p.score for p in tried]
+    scores = [score(p) for p in tried] if len(tried) > 1 else [0.0]
     best = min(
         range(len(tried)),
         key=lambda k: (
@@ -481,7 +480,7 @@ def build_schedule(
             best,
             tuple(
                 PlannedCandidate(
-                    str(resolve_untils(p.formula)), p.steps, len(p.schedule.failed_checks), p.score if prefer else None
+                    str(resolve_untils(p.formula)), p.steps, len(p.schedule.failed_checks), score(p) if prefer else None
                 )
                 for p in tried
             ),
@@ -494,6 +493,22 @@ def build_schedule(
     return schedule
 
 
+class _Scores:
+    """``prefer`` of a candidate, computed once and only where candidates are compared (a formula with
+    one candidate never asks for it: the planner's preference measures legs on grids); 0 without it."""
+
+    def __init__(self, prefer: Callable[[Schedule], float] | None) -> None:
+        self._prefer = prefer
+        self._known: dict[int, float] = {}
+
+    def __call__(self, item: _Pending) -> float:
+        if self._prefer is None:
+            return 0.0
+        if item.order not in self._known:  # a candidate's order is unique in one build_schedule
+            self._known[item.order] = float(self._prefer(item.schedule))
+        return self._known[item.order]
+
+
 @dataclass(frozen=True)
 class _Pending:
     """A candidate with its phases built; ``schedule.checks`` are filled in when it is evaluated."""
@@ -504,7 +519,6 @@ class _Pending:
     fragment: Formula
     sets: dict[str, Set]
     targets: dict[str, Set]
-    score: float
     order: int
     sure_to_fail: bool
 
@@ -515,15 +529,12 @@ def _pending(
     sets: Mapping[str, Set],
     options: ControllerOptions,
     margin: float,
-    initial_states: Sequence[ArrayLike] | None,
-    prefer: Callable[[Schedule], float] | None,
     order: int,
     memo: SetMemo,
 ) -> _Pending:
     schedule, fragment, fragment_sets, targets = _build_candidate(formula, sets, options, margin, memo)
-    score = 0.0 if prefer is None else float(prefer(schedule))
     fails = sure_to_fail(schedule.phases, fragment_sets, memo)
-    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, score, order, fails)
+    return _Pending(formula, steps, schedule, fragment, fragment_sets, targets, order, fails)
 
 
 def _checked(

@@ -96,24 +96,36 @@ def simulate(
     if hold is rk4_hold and system.fg_list is not None:
         hold = rk4_hold_floats
 
-    xs = np.empty((n_steps * substeps + 1, n))
-    held = np.empty((n_steps, m))  # u_k per period, spread over the substeps after the loop
+    # zeros, not empty: after a loop stopped early the periods not reached read as finite (_first_divergence)
+    xs = np.zeros((n_steps * substeps + 1, n))
+    held = np.zeros((n_steps, m))  # u_k per period, spread over the substeps after the loop
     xs[0] = x
     control_times = t0 + dt * np.arange(n_steps, dtype=float)
     steps: list[StepInfo] = []
     law: Callable[[float, NDArray], tuple[NDArray, StepInfo | None]]
     log: Callable[[Any], None]
-    if isinstance(controller, Controller):
+    # a Controller checks every state it is given (a non-finite one raises, Controller.step) and never
+    # returns a non-finite input, so its loop checks the whole trajectory once at the end; a plain law
+    # may return anything: its loop checks each period
+    checked = isinstance(controller, Controller)
+    if checked:
         law, log = controller.step, steps.append
     else:
         law, log = _plain_law(controller, m), _ignore
     if system.linear is not None:
-        loop = _linear_loop(hold_matrix(system, h, substeps))
+        loop = _linear_loop(hold_matrix(system, h, substeps), checked)
     else:
-        loop = _integrated_loop(hold, system, h, substeps)
+        loop = _integrated_loop(hold, system, h, substeps, checked)
     start = time.perf_counter()
-    with no_gc_pauses():
-        loop(law, log, xs, held, control_times.tolist(), dt)
+    times = control_times.tolist()
+    try:
+        with no_gc_pauses():
+            loop(law, log, xs, held, times, dt)
+    except FloatingPointError:
+        _first_divergence(xs, held, times, dt, substeps)  # the state diverged before the law saw it
+        raise
+    if checked:
+        _first_divergence(xs, held, times, dt, substeps)
     us = np.empty((n_steps * substeps + 1, m))
     us[:-1] = np.repeat(held, substeps, axis=0)
     us[-1] = us[-2] if n_steps else 0.0
@@ -159,8 +171,12 @@ def _plain_law(law: Callable[[float, NDArray], NDArray], m: int) -> Callable[[fl
 Loop = Callable[[Callable, Callable, NDArray, NDArray, list, float], None]
 
 
-def _linear_loop(M: NDArray[np.float64]) -> Loop:
-    """The sampled-data loop for a linear model: each period one product ``M [x; u]`` written into ``xs``."""
+def _linear_loop(M: NDArray[np.float64], checked: bool) -> Loop:
+    """The sampled-data loop for a linear model: each period one product ``M [x; u]`` written into ``xs``.
+
+    ``checked``: the law checks the states it is given (no test per period here, module docstring of
+    [`simulate`][stlqp.sim.simulate.simulate]).
+    """
 
     def loop(law, log, xs, held, times, dt) -> None:
         n = xs.shape[1]
@@ -168,16 +184,15 @@ def _linear_loop(M: NDArray[np.float64]) -> Loop:
         flat = xs[1:].reshape(len(times), block)  # a view: period k's substeps are row k
         xu = np.empty(M.shape[1])
         x = xs[0]
-        for k, tk in enumerate(times):
+        for k, (tk, row) in enumerate(zip(times, flat)):
             u, info = law(tk, x)
             log(info)
             xu[:n] = x
             xu[n:] = u
-            row = flat[k]
             np.dot(M, xu, out=row)
-            if not math.isfinite(row.sum()):  # one reduction: a non-finite u or state propagates into it
-                _diverged(tk, dt, u)
             held[k] = u
+            if not checked and not math.isfinite(row.sum()):  # a non-finite u or state propagates into it
+                _diverged(tk, dt, u)
             x = row[block - n :]
 
     return loop
@@ -203,8 +218,9 @@ def no_gc_pauses():
             gc.enable()
 
 
-def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int) -> Loop:
-    """The sampled-data loop for any model: ``hold`` (RK4 or DOP853) integrates each period."""
+def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int, checked: bool) -> Loop:
+    """The sampled-data loop for any model: ``hold`` (RK4 or DOP853) integrates each period (``checked``:
+    as for [`_linear_loop`][stlqp.sim.simulate._linear_loop])."""
 
     def loop(law, log, xs, held, times, dt) -> None:
         x = xs[0]
@@ -212,14 +228,26 @@ def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int) -> Lo
             u, info = law(tk, x)
             log(info)
             block = hold(system, x, u, h, substeps)
-            if not math.isfinite(block.sum()):
+            held[k] = u
+            if not checked and not math.isfinite(block.sum()):
                 _diverged(tk, dt, u)
             base = 1 + k * substeps
             xs[base : base + substeps] = block
-            held[k] = u
             x = xs[base + substeps - 1]
 
     return loop
+
+
+def _first_divergence(xs: NDArray, held: NDArray, times: list, dt: float, substeps: int) -> None:
+    """[`_diverged`][stlqp.sim.simulate._diverged] for the first period whose states or input are not all
+    finite (nothing when all are; ``xs`` and ``held`` are filled up to where the loop stopped, zeros after)."""
+    n_periods = len(times)
+    bad_x = ~np.isfinite(xs[1:].reshape(n_periods, -1)).all(axis=1) if n_periods else np.zeros(0, bool)
+    bad_u = ~np.isfinite(held).all(axis=1)
+    if not (bad_x.any() or bad_u.any()):
+        return
+    k = int(np.argmax(bad_x | bad_u))
+    _diverged(times[k], dt, held[k])
 
 
 def _diverged(tk: float, dt: float, u: NDArray) -> NoReturn:
