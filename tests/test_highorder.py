@@ -622,3 +622,26 @@ def test_extreme_high_order_settings_are_one_clear_line(tmp_path, capsys, key, v
     assert main(["check", str(path)]) == EXIT_BAD_INPUT
     (err,) = capsys.readouterr().err.splitlines()
     assert err.startswith(f"stlqp: {path}: controller.{key}: ") and message in err, err
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_predicted_set_of_a_linear_model_equals_its_dual_number_form(seed):
+    import dataclasses
+
+    system = double_integrator_linear()
+    assert system.linear is not None
+    plain = dataclasses.replace(system, linear=None)  # the same model, seen as nonlinear: dual numbers
+    rng = np.random.default_rng(seed)
+    base = on_position(random_convex(rng, 2), 4)
+    tau, margin = float(rng.uniform(0.1, 2)), float(rng.uniform(0.01, 0.5))
+    fast, slow = PredictedSet(base, system, tau, margin), PredictedSet(base, plain, tau, margin)
+    X = rng.uniform(-3, 3, (8, 4))
+    for x in X:
+        h1, g1 = fast.value_and_gradient_list(x.tolist())
+        h2, g2 = slow.value_and_gradient_list(x.tolist())
+        assert h1 == pytest.approx(h2, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(g1, g2, rtol=1e-10, atol=1e-10)  # the same sums in another order
+    np.testing.assert_allclose(fast.value(X), slow.value(X), rtol=1e-12, atol=1e-12)
+    # it depends on the positions and on the velocities that move them (x + tau A x), nothing else
+    assert fast.dependencies() == (0, 1, 2, 3) and slow.dependencies() is None

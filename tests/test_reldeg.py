@@ -19,7 +19,7 @@ import pytest
 import stlqp as sq
 from stlqp.cli import EXIT_BAD_INPUT, main
 from stlqp.control.highorder import HighOrderError
-from stlqp.control.reldeg import RelativeDegreeError, relative_degree, sample_states
+from stlqp.control.reldeg import RelativeDegreeError, check_rows, relative_degree, sample_states
 from stlqp.control.reldeg import sampled_relative_degree as sampled_degree
 from stlqp.models.dynamics import paper_scenario1
 from stlqp.models.expression import expression_model
@@ -215,3 +215,52 @@ def test_a_flat_position_set_of_a_double_integrator_is_still_refused():
     away = ExpressionSet("exp(-(px - 30)**2) - 0.5", STATE4)
     with pytest.raises(RelativeDegreeError):
         sq.Controller(double_integrator(), sq.reach_and_stay(sq.Complement(away), 5.0), None)
+
+
+def _team_of_double_integrators(robots: int):
+    """``robots`` planar double integrators stacked ``(x, y, vx, vy)`` per robot, as an expression model."""
+    state, inputs, f, g = [], [], [], []
+    for r in range(1, robots + 1):
+        state += [f"x{r}", f"y{r}", f"vx{r}", f"vy{r}"]
+        inputs += [f"ax{r}", f"ay{r}"]
+        f += [f"vx{r}", f"vy{r}", "0", "0"]
+    for i in range(4 * robots):
+        row = ["0"] * (2 * robots)
+        robot, k = divmod(i, 4)
+        if k >= 2:
+            row[2 * robot + k - 2] = "1"
+        g.append(row)
+    return expression_model(tuple(state), tuple(inputs), f, g)
+
+
+@pytest.mark.parametrize("robots", [1, 2, 3])
+def test_a_linear_model_gets_relative_degree_two_by_structure_as_sympy_does(robots):
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.separation import Separation
+
+    system = _team_of_double_integrators(robots)
+    n = system.state_dim
+    assert system.linear is not None
+    regions = [OnCoordinates(sq.Ball([1.0, -2.0], 0.5), (4 * (robots - 1), 4 * (robots - 1) + 1), n)]
+    regions.append(OnCoordinates(sq.Box([-1.0, 0.0], [2.0, 1.0]), (0, 1), n).complement())
+    if robots > 1:
+        regions.append(Separation((0, 1), (4, 5), 0.5, n))
+    for region in regions:
+        witnessed = relative_degree(region, system)
+        exact = relative_degree(region, system, witness=False)
+        assert witnessed.method == "witnessed"  # the box has no symbolic form: there the answer is sampled
+        assert exact.method == ("sampled" if isinstance(region, sq.Complement) else "symbolic")
+        assert (witnessed.degree, witnessed.inputs, witnessed.mixed) == (exact.degree, exact.inputs, exact.mixed)
+        assert witnessed.degree == 2
+        assert check_rows(["task"], [region], system) == (2,)  # the controller's own check agrees
+
+
+def test_the_structural_answer_declines_where_an_input_touches_the_set():
+    # a ball over the whole state of a double integrator: B is not zero on its coordinates, so the
+    # structure proves nothing at order 2 and the answer (order 1 through the velocities) is the witness's
+    from stlqp.control.reldeg import witnessed_relative_degree
+
+    system = double_integrator()
+    region = sq.Ball([0.0, 0.0, 0.0, 0.0], 1.0)
+    answer = witnessed_relative_degree(region, system, sample_states(region, 4))
+    assert answer is not None and answer.degree == 1

@@ -67,3 +67,27 @@ def test_the_witness_gives_the_symbolic_answer(region):
     witnessed, exact = relative_degree(region, system), relative_degree(region, system, witness=False)
     assert witnessed.method == "witnessed" and exact.method == "symbolic"
     assert (witnessed.degree, witnessed.inputs, witnessed.mixed) == (exact.degree, exact.inputs, exact.mixed)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_depth_of_sets_on_a_few_coordinates_is_searched_there(seed):
+    # two robots' goals and their separation in the stacked 8-D state of two double integrators: the
+    # search runs on the 4 positions; the answer is the same as the search over the whole state,
+    # and the point is as deep in the original sets
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.separation import Separation
+
+    rng = np.random.default_rng(seed)
+    goals = [
+        OnCoordinates(sq.Ball(rng.uniform(-2, 2, 2), float(rng.uniform(0.5, 1.5))), (0, 1), 8),
+        OnCoordinates(sq.Box([-1.0, -1.0], [1.0, 1.0]), (4, 5), 8),
+        Separation((0, 1), (4, 5), 0.3, 8),
+    ]
+    depth, point = intersection_depth(goals)
+    whole, _ = _numeric_depth(goals, 0, 8)
+    assert depth >= whole - 1e-6
+    assert -values_at(goals, point[None, :])[:, 0].max() == pytest.approx(depth, abs=1e-9)
+    # sets on the same coordinates keep their closed forms: a ball's depth is its radius, exactly
+    ball = OnCoordinates(sq.Ball([1.0, 2.0], 0.7), (2, 3), 4)
+    d, p = intersection_depth([ball, OnCoordinates(sq.Ball([1.0, 2.0], 5.0), (2, 3), 4)])
+    assert d == pytest.approx(0.7, abs=1e-12) and p[2:] == pytest.approx([1.0, 2.0])

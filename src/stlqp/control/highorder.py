@@ -43,6 +43,7 @@ from stlqp.core.dual import DualOps
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set, Tightened, positive_number
 from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.dependencies import set_dependencies
 
 __all__ = [
     "HighOrderError",
@@ -141,6 +142,8 @@ class PredictedSet(Set):
 
     def formula(self, ops, x):
         n, tau = len(x), self.horizon
+        if self.system.linear is not None:  # f = A x, J_f = A: no dual numbers (same h and gradient)
+            return self._linear_formula(ops, x)
         dual = DualOps(ops, n)
         fd, _ = self.system.vector_field(dual, dual.variables(x))
         if fd is None:  # no drift: the prediction is the state itself
@@ -152,6 +155,28 @@ class PredictedSet(Set):
         gradient = [gy[j] + tau * ops.dot([row[j] for row in jacobian], gy) for j in range(n)]
         return h + self.margin, gradient
 
+    def _linear_formula(self, ops, x):
+        """[`formula`][stlqp.control.highorder.PredictedSet.formula] for ``f = A x``: the prediction
+        ``x + tau A x`` and the gradient ``(I + tau A)' dh/dx``, with the zero entries of ``A`` left out
+        (the generated row code of a team's block-diagonal ``A`` stays short)."""
+        A = self.system.linear[0]  # checked by the caller
+        n, tau = len(x), self.horizon
+        rows = [[(j, float(A[i, j])) for j in np.flatnonzero(A[i]).tolist()] for i in range(n)]
+        predicted = [x[i] + tau * _combination(ops, row, x) if row else x[i] for i, row in enumerate(rows)]
+        h, gy = self.base.formula(ops, predicted)
+        columns = [[(i, float(A[i, j])) for i in np.flatnonzero(A[:, j]).tolist()] for j in range(n)]
+        gradient = [gy[j] + tau * _combination(ops, col, gy) if col else gy[j] for j, col in enumerate(columns)]
+        return h + self.margin, gradient
+
+    def dependencies(self) -> tuple[int, ...] | None:
+        """The coordinates ``h`` depends on for a linear model: the base set's ``D`` and every ``j`` with
+        ``A[D, j] != 0`` (``x + tau A x`` on ``D``); ``None`` for another model."""
+        if self.system.linear is None:
+            return None
+        base = list(set_dependencies(self.base, self.system.state_dim))
+        A = self.system.linear[0]
+        return tuple(sorted(set(base) | set(np.flatnonzero(np.any(A[base] != 0.0, axis=0)).tolist())))
+
     def bounding_box(self):
         return None
 
@@ -160,6 +185,15 @@ class PredictedSet(Set):
 
     def describe(self) -> str:
         return f"({self.base.describe()}) at the state predicted {self.horizon:g} s ahead, tightened by {self.margin:g}"
+
+
+def _combination(ops, terms: list[tuple[int, float]], values):
+    """``sum_k a_k values[j_k]`` over ``terms = [(j_k, a_k)]`` (non-empty), unit coefficients without a product."""
+    total = None
+    for j, a in terms:
+        term = values[j] if a == 1.0 else a * values[j]
+        total = term if total is None else total + term
+    return total
 
 
 def reach_gains(window: float, order: int, options: ControllerOptions) -> FixedTimeGains:

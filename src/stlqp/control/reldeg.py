@@ -31,6 +31,7 @@ from stlqp.core.kernel import ARRAY_OPS
 from stlqp.data.phases import Phase
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
+from stlqp.sets.dependencies import set_dependencies
 
 __all__ = [
     "RelativeDegree",
@@ -65,7 +66,8 @@ class RelativeDegree:
         reaches its axle position only at order 2).
     method : str
         ``"symbolic"`` (exact, SymPy), ``"witnessed"`` (exact: relative degree 1 with every input,
-        shown by sampled states where each ``L_{g_c} h`` is clearly non-zero,
+        shown by sampled states where each ``L_{g_c} h`` is clearly non-zero, or for a linear model the
+        inputs absent by structure and the others seen, at order 1 or 2,
         [`witnessed_relative_degree`][stlqp.control.reldeg.witnessed_relative_degree]) or
         ``"sampled"`` (``L_g h`` on sampled states).
     conclusive : bool
@@ -211,6 +213,8 @@ class _Samples:
         Some term ``dh/dx_i g_ic`` is non-zero at some state.
     lglf : ndarray, shape (N, m), optional
         ``L_g L_f h`` (only when asked for order 2).
+    grad : ndarray, shape (N, n), optional
+        ``dh/dx``.
     """
 
     states: NDArray[np.float64]
@@ -220,6 +224,7 @@ class _Samples:
     steep: bool
     touched: bool
     lglf: NDArray[np.float64] | None = None
+    grad: NDArray[np.float64] | None = None
 
 
 def _samples(region: Set, system: ControlAffine, X: NDArray, order: int) -> _Samples:
@@ -272,6 +277,7 @@ def _samples(region: Set, system: ControlAffine, X: NDArray, order: int) -> _Sam
         steep,
         bool(np.any(size[finite] != 0.0)),
         None if lglf is None else lglf[finite],
+        grad[finite],
     )
 
 
@@ -320,19 +326,22 @@ def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) ->
     not seen whose column of ``B`` is zero on every coordinate ``h`` depends
     on (a set on some coordinates, a separation) is absent exactly; the
     answer is then relative degree 1 with the inputs seen (mixed inputs sampled,
-    as after the symbolic test).
+    as after the symbolic test). For a linear model whose inputs act on none of those coordinates,
+    relative degree 2 by the same kind of evidence ([`_linear_second_order`][stlqp.control.reldeg._linear_second_order]).
     """
     X = np.atleast_2d(np.asarray(X, dtype=float))
     first = _samples(region, system, X, 1)
     seen = _present(first.lg, first.size, 1e-6)
     if len(seen) == system.input_dim:
         return RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
-    if not seen or system.linear is None:
+    if system.linear is None:
         return None
+    if not seen:
+        return _linear_second_order(region, system, first)
     # a linear model: an input whose column of B is zero on every coordinate h depends on has
     # L_{g_c} h = 0 exactly (a team's robot never moves another robot's goal)
     B = system.linear[1]
-    depends = list(_dependencies(region, system.state_dim))
+    depends = list(set_dependencies(region, system.state_dim))
     absent = [c for c in range(system.input_dim) if not np.any(B[depends, c])]
     if len(seen) + len(absent) != system.input_dim or set(seen) & set(absent):
         return None
@@ -340,22 +349,34 @@ def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) ->
     return RelativeDegree(1, inputs, "witnessed", mixed=mixed_inputs(region, system, X, inputs))
 
 
-def _dependencies(region: Set, n: int) -> tuple[int, ...]:
-    """The state coordinates ``h`` depends on, by the set's structure: those of a set on some
-    coordinates or a separation (through complements and tightenings), else all."""
-    from stlqp.sets.base import Complement, Tightened
-    from stlqp.sets.composed import OnCoordinates
-    from stlqp.sets.separation import Separation
+def _linear_second_order(region: Set, system: ControlAffine, first: _Samples) -> RelativeDegree | None:
+    """Relative degree 2 of a linear model ``x' = A x + B u`` by structure and witness, else ``None``.
 
-    if isinstance(region, Tightened):
-        return _dependencies(region.base, n)
-    if isinstance(region, Complement):
-        return _dependencies(region.inner, n)
-    if isinstance(region, OnCoordinates):
-        return region.coordinates
-    if isinstance(region, Separation):
-        return region.first + region.second
-    return tuple(range(n))
+    With ``D`` the coordinates ``h`` depends on by its structure and ``B[D] = 0``, ``L_g h = dh/dx B = 0``
+    exactly. Then ``L_f h = sum_{i in D} dh/dx_i (A x)_i`` and, for an input ``c``, every ``j`` with
+    ``B_jc != 0`` lies outside ``D``, where ``d^2 h / dx_j dx_i = 0``: ``L_{g_c} L_f h = dh/dx (A B)_c``
+    exactly (Isidori 1995, Sec. 4.1, for the Lie derivatives). An input with ``(A B)[D, c] = 0`` is absent at
+    order 2 exactly; one whose ``dh/dx (A B)_c`` is clearly non-zero at a sampled state is present (the
+    witness of [`witnessed_relative_degree`][stlqp.control.reldeg.witnessed_relative_degree]). When every
+    input is one or the other and some is present, the answer is relative degree 2 with those inputs, the
+    one SymPy gives (nothing is mixed: ``L_{g_j} h = 0`` for every ``j``), found without SymPy or second
+    derivatives; otherwise ``None`` (the symbolic or sampled test decides).
+    """
+    if first.grad is None or not first.states.shape[0]:
+        return None
+    A, B = system.linear  # type: ignore[misc]  # the caller checked that the model is linear
+    depends = list(set_dependencies(region, system.state_dim))
+    if np.any(B[depends]):
+        return None
+    AB = A @ B
+    absent = {c for c in range(system.input_dim) if not np.any(AB[depends, c])}
+    with np.errstate(all="ignore"):
+        terms = first.grad @ AB
+        size = np.abs(first.grad) @ np.abs(AB)
+    seen = _present(terms, size, 1e-6)
+    if not seen or seen & absent or len(seen) + len(absent) != system.input_dim:
+        return None
+    return RelativeDegree(2, tuple(sorted(seen)), "witnessed")
 
 
 def mixed_inputs(region: Set, system: ControlAffine, X: NDArray, present: Sequence[int]) -> tuple[int, ...]:
@@ -422,7 +443,9 @@ def check_rows(
     """
     orders = []
     for label, region in zip(labels, sets):
-        result = sampled_relative_degree(region, system, sample_states(region, system.state_dim, count=16))
+        X = sample_states(region, system.state_dim, count=16)
+        # the exact witness first (cheap: first derivatives only), the second-order samples when it cannot tell
+        result = witnessed_relative_degree(region, system, X) or sampled_relative_degree(region, system, X)
         if not result.conclusive:
             orders.append(1)
             continue

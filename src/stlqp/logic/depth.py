@@ -22,6 +22,7 @@ point found (constraint generation). Its use in the checks: ``docs/method.md``,
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,9 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.sets.base import Set, Tightened
+from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.dependencies import set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
+from stlqp.sets.separation import Separation
 from stlqp.sets.smooth import Ball, Ellipse
 
 __all__ = ["intersection_depth", "values_at"]
@@ -102,14 +105,23 @@ class _Epigraph:
     ----------
     sets : tuple of Set
         The sets ``S_i`` (all of one dimension).
+    budget : int, optional
+        The dimension the search's effort is chosen for (starts, iterations, polish; `POLISH_MAX_DIM`):
+        the state's, when the search runs in the few coordinates the sets depend on; default ``dim``.
     """
 
     sets: tuple[Set, ...]
+    budget: int | None = None
 
     @property
     def dim(self) -> int:
         """Dimension of ``x``."""
         return self.sets[0].dim
+
+    @property
+    def budget_dim(self) -> int:
+        """``budget``, or ``dim`` without one."""
+        return self.dim if self.budget is None else self.budget
 
     def max_h(self, x: NDArray[np.float64]) -> float:
         """``max_i h_i(x)``, ``inf`` when not finite (the function the depth is minus the minimum of)."""
@@ -297,16 +309,18 @@ def _slsqp_search(problem: _Epigraph, starts: Sequence[NDArray[np.float64]], box
     best = _Best(fmax(starts[0]), starts[0])
     scored = sorted(starts, key=fmax)
     # in a team's stacked state the starts are far apart and each run costs much: the two best only
-    count = max(4, len(scored) // 2) if problem.dim <= POLISH_MAX_DIM else 1
+    count = max(4, len(scored) // 2) if problem.budget_dim <= POLISH_MAX_DIM else 1
     for x0 in scored[:count]:
         x0 = box.clip(x0)
         v0 = fmax(x0)
         best = best.improved(v0, x0)
-        if problem.dim > POLISH_MAX_DIM and v0 < 0.0:  # a witness already: its depth is a certified lower bound
+        if problem.budget_dim > POLISH_MAX_DIM and v0 < 0.0:  # a witness already: its depth is a certified lower bound
             break
         if not math.isfinite(v0):
             continue
-        x = _slsqp_from(problem, np.append(x0, v0), box, 200 if problem.dim <= POLISH_MAX_DIM else HIGH_DIM_ITERATIONS)
+        x = _slsqp_from(
+            problem, np.append(x0, v0), box, 200 if problem.budget_dim <= POLISH_MAX_DIM else HIGH_DIM_ITERATIONS
+        )
         if x is not None:
             best = best.improved(fmax(x), x)
     return best
@@ -330,7 +344,7 @@ def _nelder_mead_polish(problem: _Epigraph, best: _Best, box: _SearchBox) -> _Be
 
 
 def _plain_depth(
-    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = (), budget: int | None = None
 ) -> tuple[float, NDArray[np.float64]]:
     """``max_x -max_i h_i(x)`` of a few sets: the closed forms where they apply, else the numerical search."""
     if len(sets) == 1:
@@ -344,7 +358,7 @@ def _plain_depth(
     inside = _deepest_inside_the_others(sets)
     if inside is not None:
         return inside
-    return _numeric_depth(sets, seed, n_random, hints)
+    return _numeric_depth(sets, seed, n_random, hints, budget)
 
 
 def _deepest_inside_the_others(sets: Sequence[Set]) -> tuple[float, NDArray[np.float64]] | None:
@@ -366,13 +380,13 @@ def _deepest_inside_the_others(sets: Sequence[Set]) -> tuple[float, NDArray[np.f
 
 
 def _numeric_depth(
-    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = (), budget: int | None = None
 ) -> tuple[float, NDArray[np.float64]]:
     """``max_x -max_i h_i(x)`` and a point attaining it, numerically (``intersection_depth``)."""
-    problem = _Epigraph(tuple(sets))
+    problem = _Epigraph(tuple(sets), budget)
     starts, box = _start_points(sets, seed, n_random, hints)
     best = _slsqp_search(problem, starts, box)
-    if problem.dim <= POLISH_MAX_DIM:
+    if problem.budget_dim <= POLISH_MAX_DIM:
         best = _nelder_mead_polish(problem, best, box)
     return -best.value, np.asarray(best.x, dtype=float)
 
@@ -400,7 +414,7 @@ ADDED_PER_ROUND = 8
 
 
 def _working_set_depth(
-    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = ()
+    sets: Sequence[Set], seed: int, n_random: int, hints: Sequence = (), budget: int | None = None
 ) -> tuple[float, NDArray[np.float64]]:
     """The depth of many sets by constraint generation (Kelley 1960; Blankenship and Falk 1976).
 
@@ -421,7 +435,7 @@ def _working_set_depth(
     best_value, best_x = math.inf, np.asarray(starts[0], dtype=float)
     while True:
         chosen = sorted(working)
-        _, x = _plain_depth([sets[i] for i in chosen], seed, n_random, hints)
+        _, x = _plain_depth([sets[i] for i in chosen], seed, n_random, hints, budget)
         h = values_at(sets, x[None, :])[:, 0]
         worst = float(h.max())
         if worst < best_value:
@@ -479,6 +493,94 @@ def intersection_depth(
         raise ValueError(f"sets of different dimensions: {sorted(dims)}")
     points = tuple(np.asarray(h, dtype=float).reshape(-1) for h in hints)
     points = tuple(h for h in points if h.shape == (sets[0].dim,) and np.all(np.isfinite(h)))
+    n = sets[0].dim
+    used = sorted({i for region in sets for i in set_dependencies(region, n)})
+    if len(used) < n:  # the search in the coordinates the sets depend on; the others kept at a hint's
+        rest = points[0].copy() if points else np.zeros(n)
+        rest[used] = 0.0
+        lifted = [_restricted(region, tuple(used), rest) for region in sets]
+        # the search's effort as for the whole state (a team's positions: the few starts of a large state)
+        depth, y = _depth(lifted, seed, n_random, tuple(h[used] for h in points), n)
+        x = rest.copy()
+        x[used] = y
+        return depth, x
+    return _depth(sets, seed, n_random, points)
+
+
+def _depth(
+    sets: Sequence[Set], seed: int, n_random: int, points: Sequence, budget: int | None = None
+) -> tuple[float, NDArray[np.float64]]:
+    """[`intersection_depth`][stlqp.logic.depth.intersection_depth] of checked sets and hints (``budget``: the
+    dimension the numerical search's effort is chosen for, [`_Epigraph`][stlqp.logic.depth._Epigraph])."""
     if len(sets) <= DIRECT_SETS:
-        return _plain_depth(sets, seed, n_random, points)
-    return _working_set_depth(sets, seed, n_random, points)
+        return _plain_depth(sets, seed, n_random, points, budget)
+    return _working_set_depth(sets, seed, n_random, points, budget)
+
+
+def _restricted(region: Set, used: tuple[int, ...], rest: NDArray[np.float64]) -> Set:
+    """``region`` as a set of the coordinates ``used`` (its ``h`` depends on no other one): a set on some
+    coordinates or a separation renumbered (through complements and tightenings, so that the closed forms
+    and the starts at centres still apply; a set on exactly ``used`` is its inner set), else
+    [`_Restricted`][stlqp.logic.depth._Restricted]."""
+    index = {c: k for k, c in enumerate(used)}
+    if isinstance(region, Tightened):
+        return Tightened(_restricted(region.base, used, rest), region.margin)
+    if isinstance(region, Complement):
+        return Complement(_restricted(region.inner, used, rest))
+    if isinstance(region, OnCoordinates):
+        if tuple(region.coordinates) == used:
+            return region.inner
+        return OnCoordinates(region.inner, tuple(index[c] for c in region.coordinates), len(used), region.names)
+    if isinstance(region, Separation):
+        return dataclasses.replace(
+            region,
+            first=tuple(index[c] for c in region.first),
+            second=tuple(index[c] for c in region.second),
+            state_dim=len(used),
+        )
+    return _Restricted(region, used, rest)
+
+
+@dataclass(frozen=True, eq=False)
+class _Restricted(Set):
+    """A set that depends only on the coordinates ``used``, as a set of those coordinates.
+
+    ``h(y) = h_base(x)`` with ``x[used] = y`` and the other coordinates at ``rest``: exact for every ``rest``,
+    as ``h_base`` does not depend on them ([`set_dependencies`][stlqp.sets.dependencies.set_dependencies]), and so is the gradient, ``dh_base/dx[used]``.
+    The depth of sets on a few coordinates of a larger state (positions of a double integrator) is
+    searched in those coordinates.
+    """
+
+    base: Set
+    used: tuple[int, ...]
+    rest: NDArray[np.float64]
+
+    @property
+    def dim(self) -> int:
+        return len(self.used)
+
+    @property
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set
+        return self.base.smooth
+
+    @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # distances in the used coordinates
+        return self.base.distance_like
+
+    def formula(self, ops, x):
+        full = [float(v) for v in self.rest]
+        for i, v in zip(self.used, x):
+            full[i] = v
+        h, gradient = self.base.formula(ops, full)
+        return h, [gradient[i] for i in self.used]
+
+    def bounding_box(self):
+        box = self.base.bounding_box()
+        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
+
+    def sampling_box(self):
+        box = self.base.sampling_box()
+        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
+
+    def describe(self) -> str:
+        return self.base.describe()

@@ -107,9 +107,9 @@ def simulate(
     # a Controller checks every state it is given (a non-finite one raises, Controller.step) and never
     # returns a non-finite input, so its loop checks the whole trajectory once at the end; a plain law
     # may return anything: its loop checks each period
-    checked = isinstance(controller, Controller)
-    if checked:
-        law, log = controller.step, steps.append
+    checked = False
+    if isinstance(controller, Controller):
+        checked, law, log = True, controller.step, steps.append
     else:
         law, log = _plain_law(controller, m), _ignore
     if system.linear is not None:
