@@ -193,3 +193,36 @@ def test_the_reach_bound_of_one_robot_in_a_large_team_lists_only_its_own_corners
     goal = OnCoordinates(Ball([3.0, 4.0], 1.0), (4, 5), 40)
     bound = reach_time_bound(goal, single_integrator(40), limits, np.zeros(40))
     assert bound is not None and bound.time == pytest.approx(4.0 / np.sqrt(2.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_without_input_limits_the_closed_form_holdability_is_the_linear_programs(seed):
+    # U = R^m: one row a.v <= b is feasible iff a != 0 or b >= 0 (the closed form, no SciPy); the LP of the
+    # same rows must agree at every sample, here on a model whose input vanishes on a line (x = 0)
+    from stlqp.control.feasibility import KeepRowsQP
+
+    rng = np.random.default_rng(seed)
+    drift = rng.normal(size=2)
+    system = ControlAffine(lambda x: drift, lambda x: np.array([[x[0]], [0.0]]), 2, 1)
+    from stlqp.data.phases import KeepTask, Phase
+
+    controller = Controller(system, [Phase(0.0, 3.0, (KeepTask(Ball(rng.normal(size=2), 1.0), "dock"),))], None)
+    qp = KeepRowsQP.of(controller)
+    X = rng.uniform(-2, 2, (60, 2))
+    X[:10, 0] = 0.0  # the input acts nowhere there: only a row already met by the drift holds
+    region = controller.plan(0).sets[0]
+    h = region.value(X)
+    grad = np.array([region.gradient(x) for x in X])
+    lf = grad @ drift
+    lg = grad[:, 0] * X[:, 0]
+    closed = qp.admissible_batch([(h, lf, [lg])], np.ones(60, dtype=bool))
+    assert not closed.all() or np.all(lg != 0)
+    for k in range(60):
+        lowest = qp._minimum(np.array([lg[k]]))  # the scalar path takes the same closed form
+        assert lowest is not None
+        from scipy.optimize import linprog
+
+        layout = qp.layout(1)
+        row = -(lf[k] + controller.options.cbf_gain * h[k])  # L_g h v <= -L_f h - lam h
+        lp = linprog([0.0], A_ub=[[lg[k]]], b_ub=[row], bounds=[(None, None)], method="highs")
+        assert bool(closed[k]) == (lp.status == 0), (k, lg[k], row, layout.n_var)

@@ -91,3 +91,25 @@ def test_the_depth_of_sets_on_a_few_coordinates_is_searched_there(seed):
     ball = OnCoordinates(sq.Ball([1.0, 2.0], 0.7), (2, 3), 4)
     d, p = intersection_depth([ball, OnCoordinates(sq.Ball([1.0, 2.0], 5.0), (2, 3), 4)])
     assert d == pytest.approx(0.7, abs=1e-12) and p[2:] == pytest.approx([1.0, 2.0])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_sets_on_disjoint_coordinates_have_the_least_of_their_depths(seed):
+    # each robot's goal and arena on its own coordinates: max_x min_i -h_i = min over robots of each one's depth
+    from stlqp.sets.composed import OnCoordinates
+
+    rng = np.random.default_rng(seed)
+    robots = 4
+    sets, alone = [], []
+    for r in range(robots):
+        goal = sq.Ball(rng.uniform(-3, 3, 2), float(rng.uniform(0.2, 1.0)))
+        arena = sq.Box([-2.0, -2.0], [2.0, 2.0])
+        block = [
+            OnCoordinates(goal, (2 * r, 2 * r + 1), 2 * robots),
+            OnCoordinates(arena, (2 * r, 2 * r + 1), 2 * robots),
+        ]
+        sets += block
+        alone.append(intersection_depth([goal, arena])[0])
+    depth, point = intersection_depth(sets)
+    assert depth == pytest.approx(min(alone), abs=1e-7)
+    assert -values_at(sets, point[None, :])[:, 0].max() == pytest.approx(depth, abs=1e-9)

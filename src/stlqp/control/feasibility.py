@@ -347,11 +347,14 @@ class KeepRowsQP:
         return cls(controller.options, limits, None if box is not None else polytope_vertices(limits), box=box)
 
     def _minimum(self, a: NDArray[np.float64]) -> NDArray[np.float64] | None:
-        """``min over u in U of a . u`` (columns of ``a``), or ``None`` when neither a box nor listed vertices."""
+        """``min over u in U of a . u`` (columns of ``a``), or ``None`` when neither a box, listed vertices
+        nor no limits at all (``U = R^m``: ``-inf`` unless ``a = 0``)."""
         if self.box is not None:
             return box_minimum(self.box, a)
         if self.vertices is not None:
             return (self.vertices @ a).min(axis=0)
+        if self.input_limits.A.shape[0] == 0:
+            return np.where(np.any(a != 0.0, axis=0), -np.inf, 0.0)
         return None
 
     def layout(self, n_keep: int) -> QPLayout:
@@ -411,7 +414,8 @@ class KeepRowsQP:
         formulation = formulations.get(self.options.formulation)
         layout = self.layout(len(rows))
         m = self.input_limits.input_dim
-        if len(rows) == 1 and layout.n_var == m and (self.box is not None or self.vertices is not None):
+        unbounded = self.input_limits.A.shape[0] == 0
+        if len(rows) == 1 and layout.n_var == m and (self.box is not None or self.vertices is not None or unbounded):
             psi, lf, lg = rows[0]
             entries = formulation.rows(ARRAY_OPS, [psi], [lf], [lg], layout, (), self.options)
             a = np.zeros((m, n))

@@ -327,7 +327,7 @@ def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) ->
     on (a set on some coordinates, a separation) is absent exactly; the
     answer is then relative degree 1 with the inputs seen (mixed inputs sampled,
     as after the symbolic test). For a linear model whose inputs act on none of those coordinates,
-    relative degree 2 by the same kind of evidence ([`_linear_second_order`][stlqp.control.reldeg._linear_second_order]).
+    relative degree 2 by the same kind of evidence (``_linear_second_order``).
     """
     X = np.atleast_2d(np.asarray(X, dtype=float))
     first = _samples(region, system, X, 1)

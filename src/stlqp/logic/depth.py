@@ -494,6 +494,16 @@ def intersection_depth(
     points = tuple(np.asarray(h, dtype=float).reshape(-1) for h in hints)
     points = tuple(h for h in points if h.shape == (sets[0].dim,) and np.all(np.isfinite(h)))
     n = sets[0].dim
+    blocks = _blocks(sets, n)
+    if len(blocks) > 1:  # sets on disjoint coordinates: each block on its own (a team's goals)
+        x = points[0].copy() if points else np.zeros(n)
+        depth = math.inf
+        for block in blocks:
+            block_depth, y = intersection_depth(block, seed=seed, n_random=n_random, hints=points)
+            coordinates = sorted({i for region in block for i in set_dependencies(region, n)})
+            x[coordinates] = y[coordinates]
+            depth = min(depth, block_depth)
+        return depth, x
     used = sorted({i for region in sets for i in set_dependencies(region, n)})
     if len(used) < n:  # the search in the coordinates the sets depend on; the others kept at a hint's
         rest = points[0].copy() if points else np.zeros(n)
@@ -507,11 +517,30 @@ def intersection_depth(
     return _depth(sets, seed, n_random, points)
 
 
+def _blocks(sets: Sequence[Set], n: int) -> list[list[Set]]:
+    """The sets grouped so that no two groups depend on a common coordinate (connected components).
+
+    Then ``max_x min_i -h_i(x)`` is the least over the groups of each group's own maximum, attained by the
+    point made of each group's deepest point on its coordinates (the maxima are over disjoint variables).
+    """
+    groups: list[tuple[set[int], list[Set]]] = []
+    for region in sets:
+        coordinates = set(set_dependencies(region, n))
+        joined = [g for g in groups if g[0] & coordinates]
+        merged: tuple[set[int], list[Set]] = (coordinates, [region])
+        for g in joined:
+            merged[0].update(g[0])
+            merged[1][:0] = g[1]
+            groups.remove(g)
+        groups.append(merged)
+    return [g[1] for g in groups]
+
+
 def _depth(
     sets: Sequence[Set], seed: int, n_random: int, points: Sequence, budget: int | None = None
 ) -> tuple[float, NDArray[np.float64]]:
     """[`intersection_depth`][stlqp.logic.depth.intersection_depth] of checked sets and hints (``budget``: the
-    dimension the numerical search's effort is chosen for, [`_Epigraph`][stlqp.logic.depth._Epigraph])."""
+    dimension the numerical search's effort is chosen for, ``_Epigraph``)."""
     if len(sets) <= DIRECT_SETS:
         return _plain_depth(sets, seed, n_random, points, budget)
     return _working_set_depth(sets, seed, n_random, points, budget)
@@ -521,7 +550,7 @@ def _restricted(region: Set, used: tuple[int, ...], rest: NDArray[np.float64]) -
     """``region`` as a set of the coordinates ``used`` (its ``h`` depends on no other one): a set on some
     coordinates or a separation renumbered (through complements and tightenings, so that the closed forms
     and the starts at centres still apply; a set on exactly ``used`` is its inner set), else
-    [`_Restricted`][stlqp.logic.depth._Restricted]."""
+    ``_Restricted``."""
     index = {c: k for k, c in enumerate(used)}
     if isinstance(region, Tightened):
         return Tightened(_restricted(region.base, used, rest), region.margin)

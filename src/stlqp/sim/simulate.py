@@ -220,7 +220,7 @@ def no_gc_pauses():
 
 def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int, checked: bool) -> Loop:
     """The sampled-data loop for any model: ``hold`` (RK4 or DOP853) integrates each period (``checked``:
-    as for [`_linear_loop`][stlqp.sim.simulate._linear_loop])."""
+    as for ``_linear_loop``)."""
 
     def loop(law, log, xs, held, times, dt) -> None:
         x = xs[0]
@@ -239,7 +239,7 @@ def _integrated_loop(hold, system: ControlAffine, h: float, substeps: int, check
 
 
 def _first_divergence(xs: NDArray, held: NDArray, times: list, dt: float, substeps: int) -> None:
-    """[`_diverged`][stlqp.sim.simulate._diverged] for the first period whose states or input are not all
+    """``_diverged`` for the first period whose states or input are not all
     finite (nothing when all are; ``xs`` and ``held`` are filled up to where the loop stopped, zeros after)."""
     n_periods = len(times)
     bad_x = ~np.isfinite(xs[1:].reshape(n_periods, -1)).all(axis=1) if n_periods else np.zeros(0, bool)

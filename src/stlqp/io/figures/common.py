@@ -56,7 +56,11 @@ __all__ = [
 #: Colours of the sets, given out in the order the sets are named
 #: ([`set_colours`][stlqp.io.figures.common.set_colours]).
 #: Colours of the sets (ColorBrewer Set2: muted, apart from the saturated run colours below).
-SET_COLOURS = ("#66c2a5", "#8da0cb", "#fc8d62", "#e78ac3", "#a6d854", "#ffd92f", "#e5c494", "#b3b3b3")
+#: ColorBrewer's Set2, then Dark2 (the same hues, darker: a ninth to sixteenth set stays distinct), then repeating.
+SET_COLOURS = (
+    "#66c2a5", "#8da0cb", "#fc8d62", "#e78ac3", "#a6d854", "#ffd92f", "#e5c494", "#b3b3b3",
+    "#1b9e77", "#7570b3", "#d95f02", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666",
+)  # fmt: skip
 _RUN_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
 #: Line styles of runs 0-7, 8-15, ... (the colours repeat after eight runs).
 _RUN_STYLES = ("-", "--", "-.", ":")

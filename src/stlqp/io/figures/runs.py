@@ -11,6 +11,7 @@ optionally, the bridge chains of each run; the table, ``report.json`` and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -78,12 +79,39 @@ def verdict(results: Results) -> str:
     return f"satisfied {n_ok} of {len(results)}, least robustness {least:.3g}"
 
 
+#: Legend text lines per column beyond which the legend of a figure gets a second column.
+LEGEND_LINES = 18
+#: Height of one legend text line at font size 8, in inches (with its spacing).
+LEGEND_LINE_HEIGHT = 0.19
+#: Width added to a figure for the second legend column, in inches.
+LEGEND_COLUMN_WIDTH = 3.4
+
+
 def _legend_outside(ax, **kwargs) -> None:
+    """The axes' legend to the right of them, in two columns when it is long, and the figure made tall
+    enough for it (a mission with ten sets and eight runs lists some thirty entries)."""
     handles, labels = ax.get_legend_handles_labels()
-    if handles:
-        ax.legend(
-            handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0, **kwargs
-        )
+    if not handles:
+        return
+    lines = sum(1 + label.count("\n") for label in labels)
+    ncol = 1 if lines <= LEGEND_LINES else 2
+    ax.legend(
+        handles,
+        labels,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=8,
+        borderaxespad=0.0,
+        ncol=ncol,
+        **kwargs,
+    )
+    fig = ax.get_figure()
+    if fig is None:
+        return
+    needed = LEGEND_LINE_HEIGHT * math.ceil(lines / ncol) + 1.0  # the title's and the axes' margins
+    width, height = fig.get_size_inches()
+    # the second column gets its own room: the axes (and the title above them) keep their width
+    fig.set_size_inches(width + (LEGEND_COLUMN_WIDTH if ncol == 2 else 0.0), max(height, needed))
 
 
 def _phase_marks(schedule: Schedule, t_end: float) -> list[float]:
