@@ -164,7 +164,9 @@ def test_bad_disturbances_are_refused(kwargs, message):
         Disturbance(**kwargs)
 
 
-def test_rows_of_relative_degree_two_refuse_the_robust_rows():
+def test_rows_of_relative_degree_two_take_the_robust_rows():
+    # no longer refused (tests/test_robust_highorder.py checks the rows): the keep row of p - 2 on a
+    # double integrator is tighter with the robust rows than without
     data = {
         "system": {"state": ["p", "v"], "f": ["v", "0"], "g": [["0"], ["1"]]},
         "input_limits": {"box": [[-5, 5]]},
@@ -173,7 +175,14 @@ def test_rows_of_relative_degree_two_refuse_the_robust_rows():
         "simulation": {"x0": [[0, 0]]},
         "disturbance": {"bound": 0.1},
     }
-    with pytest.raises(ValueError, match="relative degree 1 only"):
-        build(parse_spec(data))
+    robust, _ = build(parse_spec(data))
     data["disturbance"]["robust"] = False
-    build(parse_spec(data))  # the nominal rows on the disturbed plant
+    nominal, _ = build(parse_spec(data))  # the nominal rows on the disturbed plant
+    x = [0.5, 0.3]
+    _, layout, _, b1 = robust.assemble(0.0, x)
+    _, _, _, b0 = nominal.assemble(0.0, x)
+    # psi1 = v + sigma1 + lam1 h, sigma1 = 0.1 (sqrt(1 + eps^2) + eps) (the expression's dh/dv is a
+    # computed 0, which the smooth bound counts as eps); |dpsi1/dx|_1 = lam1 + 1 (lam1 = lam2 = 1)
+    lam1, lam2 = robust.options.first_gain, robust.options.cbf_gain
+    sigma1 = 0.1 * (math.sqrt(1 + 1e-6) + 1e-3)
+    assert b0[layout.n_var] - b1[layout.n_var] == pytest.approx(lam2 * sigma1 + 0.1 * (lam1 + 1), abs=1e-12)

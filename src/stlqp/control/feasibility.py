@@ -23,7 +23,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -31,12 +31,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
 from stlqp.control.controller import Controller, PhasePlan
-from stlqp.control.highorder import HighOrderGains, composite, first_gain_for_starts
+from stlqp.control.highorder import HighOrderGains, first_gain_for_starts
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, InputPolytope, QPLayout
 from stlqp.control.reldeg import sample_states
-from stlqp.control.rows import lie_values
+from stlqp.control.rows import TaskValues, high_order_row, lie_values
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
+from stlqp.models.disturbance import robust_term
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set, Tightened
 from stlqp.sets.composed import OnCoordinates
@@ -216,7 +217,8 @@ class StartInHighOrderSet:
     ----------
     label : str
     h, rate : float
-        ``h`` and ``L_f h`` at the start.
+        ``h`` and ``L_f h`` at the start; with the robust rows of a disturbance bound ``rate`` is
+        ``L_f h + sigma1``, ``sigma1 >= |dh/dx|_* w_max`` ([`stlqp.control.highorder`][stlqp.control.highorder]).
     first_gain : float
         The ``lam1`` used.
     needed : float or None
@@ -458,12 +460,17 @@ def _hold_sample(controller: Controller, qp: KeepRowsQP, plan: PhasePlan, i: int
     rows_of = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
     sets = [plan.sets[j] for j in rows_of]
     orders = [plan.rows.order(j) for j in rows_of]
-    gains = HighOrderGains(controller.options.first_gain)
+    o = controller.options
+    gains = HighOrderGains(o.first_gain)
+    disturbance = _disturbance(controller)
     X = sample_states(sets[0], controller.system.state_dim, count=count, seed=seed)
     with np.errstate(all="ignore"):  # all samples at once, with the kernel's array evaluator
-        values = lie_values(ARRAY_OPS, sets, controller.system, [X[:, c] for c in range(X.shape[1])], orders)
+        columns = [X[:, c] for c in range(X.shape[1])]
+        values = lie_values(ARRAY_OPS, sets, controller.system, columns, orders, disturbance)
+        if disturbance is not None:  # the relative-degree-1 rows' worst case, as the phase's rows have it
+            values = replace(values, lf=_robust_lf(values, orders, disturbance))
         rows = [
-            composite(values.h[k], values.lf[k], values.lg[k], values.lf2[k], values.lglf[k] or [], gains)
+            high_order_row(ARRAY_OPS, values, k, gains, o.disturbance_bound, o.disturbance_norm)
             if orders[k] == 2
             else (values.h[k], values.lf[k], values.lg[k])
             for k in range(len(sets))
@@ -482,12 +489,28 @@ def _hold_sample(controller: Controller, qp: KeepRowsQP, plan: PhasePlan, i: int
     return HoldSample(label, int(inside.sum()), int(unheld.size), example, max(orders))
 
 
+def _disturbance(controller: Controller) -> tuple[float, str] | None:
+    """``(w_max, norm)`` of the controller's robust rows, ``None`` without them."""
+    o = controller.options
+    return (o.disturbance_bound, o.disturbance_norm) if o.disturbance_bound > 0.0 else None
+
+
+def _robust_lf(values: TaskValues, orders: Sequence[int], disturbance: tuple[float, str]) -> list[Any]:
+    """``L_f h + |dh/dx|_* w_max`` for the rows of relative degree 1 (``robust_lie``), ``L_f h`` for the others."""
+    return [
+        a if order != 1 else a + robust_term(ARRAY_OPS, gradient, *disturbance)
+        for a, gradient, order in zip(values.lf, values.gradients, orders)
+    ]
+
+
 def high_order_starts(controller: Controller, x0: ArrayLike) -> tuple[StartInHighOrderSet, ...]:
     """Whether ``x0`` lies in the high-order safe set of each keep row of relative degree 2 at ``t = 0``.
 
     The high-order CBF keeps ``{h <= 0} & {psi1 = L_f h + lam1 h <= 0}``
     invariant only from a start inside it (Xiao and Belta 2019, Thm. 4;
-    [`stlqp.control.highorder`][stlqp.control.highorder]).
+    [`stlqp.control.highorder`][stlqp.control.highorder]); with the robust rows of a
+    disturbance bound, ``psi1 = L_f h + sigma1 + lam1 h`` (the start's ``rate`` is then
+    ``L_f h + sigma1``).
     """
     k = controller.phase_index(0.0)
     if k < 0:
@@ -495,20 +518,24 @@ def high_order_starts(controller: Controller, x0: ArrayLike) -> tuple[StartInHig
     plan = controller.plan(k)
     qp = KeepRowsQP.of(controller)
     x = np.asarray(x0, dtype=float).tolist()
+    o = controller.options
+    disturbance = _disturbance(controller)
     out = []
     for i, order in enumerate(plan.rows.orders[: plan.layout.n_keep]):
         if order != 2:
             continue
-        values = lie_values(FLOAT_OPS, [plan.sets[i]], controller.system, x, [2])
+        values = lie_values(FLOAT_OPS, [plan.sets[i]], controller.system, x, [2], disturbance)
         if not all(math.isfinite(v) for v in values.checked()):
             continue  # undefined at the start: the run reports it at t = 0
         h, rate = float(values.h[0]), float(values.lf[0])
-        lam1 = controller.options.first_gain
+        if disturbance is not None:  # the robust psi1 = L_f h + sigma1 + lam1 h (control.highorder)
+            rate += float(values.sigma[0])
+        lam1 = o.first_gain
         needed = first_gain_for_starts(np.array([h]), np.array([rate]), lam1)
         # can the inputs hold the row at x0 (with the gain that puts x0 inside)?
         gain = lam1 if needed is None else max(needed, lam1)
-        psi, lf_psi, lg_psi = composite(
-            h, rate, values.lg[0], values.lf2[0], values.lglf[0] or [], HighOrderGains(gain)
+        psi, lf_psi, lg_psi = high_order_row(
+            FLOAT_OPS, values, 0, HighOrderGains(gain), o.disturbance_bound, o.disturbance_norm
         )
         brakes = qp.admissible([psi], [lf_psi], [lg_psi])
         out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes))

@@ -24,6 +24,18 @@ Relative degree 2):
   ``h + m`` decays at least as ``e^(-t/tau)`` and ``h <= 0`` within
   ``tau ln(1 + h(t1) / m)`` more ([`tail_time`][stlqp.control.highorder.tail_time]);
   the state is then in the high-order safe set of a keep row on the target.
+
+**Robust keep rows** (a bounded disturbance ``x' = f + g u + w``, ``|w| <= w_max``,
+``docs/method.md``, Bounded disturbances): ``h' = L_f h + dh/dx w <= L_f h + sigma1``
+with ``sigma1 >= |dh/dx|_* w_max`` (Jankovic, Automatica 2018, Sec. 3), so the row is
+written on ``psi1 = L_f h + sigma1 + lam1 h``, a function of ``x`` alone: ``psi1 <= 0``
+gives ``h' <= -lam1 h`` for every disturbance, and ``psi1' <= L_f psi1 + L_g psi1 u +
+|dpsi1/dx|_* w_max`` is tightened the same way (a robust high-order CBF in the sense of
+Tan, Cortez and Dimarogonas, IEEE TAC 67 (2022), Sec. IV, with linear class-K
+functions; [`robust_composite`][stlqp.control.highorder.robust_composite]). ``sigma1`` is
+the smooth upper bound [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]
+of the dual norm, so that ``dpsi1/dx`` exists everywhere and the row is sound also where
+a component of ``dh/dx`` changes sign.
 """
 
 from __future__ import annotations
@@ -39,7 +51,9 @@ from numpy.typing import NDArray
 from stlqp.control import formulations
 from stlqp.control.fixedtime import FixedTimeGains, gains_for_deadline
 from stlqp.control.options import ControllerOptions
-from stlqp.core.dual import DualOps
+from stlqp.core.dual import DualOps, add, mul
+from stlqp.core.kernel import Ops
+from stlqp.models.disturbance import robust_term
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set, Tightened, positive_number
 from stlqp.sets.composed import OnCoordinates
@@ -50,6 +64,9 @@ __all__ = [
     "HighOrderGains",
     "PredictedSet",
     "composite",
+    "robust_composite",
+    "smooth_robust_term",
+    "SMOOTHING",
     "reach_gains",
     "tail_time",
     "prediction_margin",
@@ -95,6 +112,68 @@ def composite(
     """
     lam1 = gains.first_gain
     return lf + lam1 * h, lf2 + lam1 * lf, [a + lam1 * b for a, b in zip(lglf, lg)]
+
+
+#: ``eps`` of [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]: ``|a| <= sqrt(a^2 + eps^2)``;
+#: it adds at most ``w_max n eps`` (box) or ``w_max eps`` (ball) to ``psi1`` (units of ``dh/dx``; a
+#: distance-like set has ``|dh/dx|_2 = 1``).
+SMOOTHING = 1e-3
+
+
+def smooth_robust_term(ops: Any, gradient: Sequence[Any], bound: float, norm: str) -> Any:
+    """``sigma1``: a smooth upper bound of ``|dh/dx|_* w_max`` (the worst ``dh/dx w``, Hoelder).
+
+    ``norm = "box"``: ``w_max sum_i sqrt((dh/dx_i)^2 + eps^2) >= w_max |dh/dx|_1``; ``"euclidean"``:
+    ``w_max sqrt(|dh/dx|_2^2 + eps^2) >= w_max |dh/dx|_2`` (``eps`` = [`SMOOTHING`][stlqp.control.highorder.SMOOTHING]).
+    The dual norm itself is not differentiable where a component of ``dh/dx`` (box) or the whole
+    gradient (ball) is 0: the row on ``psi1`` would then hold for one one-sided derivative only (its
+    Clarke gradient is a segment; Glotfelter, Cortes and Egerstedt, IEEE L-CSS 1 (2017), nonsmooth
+    barrier functions, need the row for every active piece). The bound is smooth, its derivative
+    ``w_max a_i a_i' / sqrt(a_i^2 + eps^2)`` is as large as that of ``|a_i|`` at most, and it exceeds the
+    dual norm by at most ``w_max n eps``. Entries that are exact zeros (a set on other coordinates) are
+    left out: they are 0 everywhere. On [`stlqp.core.dual.DualOps`][stlqp.core.dual.DualOps] the tangent
+    is ``dsigma1/dx = w_max H a / sqrt(a^2 + eps^2)`` (componentwise for the box), ``H`` the Hessian of ``h``.
+    """
+    live = [v for v in gradient if not (isinstance(v, (int, float)) and v == 0.0)]
+    eps2 = SMOOTHING * SMOOTHING
+    if norm == "box":
+        return bound * ops.total([ops.sqrt(v * v + eps2) for v in live]) if live else bound * 0.0
+    return bound * ops.sqrt(ops.total([v * v for v in live] + [eps2]))
+
+
+def robust_composite(
+    ops: Ops,
+    h: Any,
+    lf: Any,
+    gradient: Sequence[Any],
+    lf_slope: Sequence[Any],
+    sigma: Any,
+    sigma_slope: Sequence[Any],
+    f: Sequence[Any] | None,
+    g: Sequence[Sequence[Any]] | None,
+    m: int,
+    gains: HighOrderGains,
+    bound: float,
+    norm: str,
+) -> tuple[Any, Any, list[Any]]:
+    """``(psi1, L_f psi1 + |dpsi1/dx|_* w_max, L_g psi1)`` of a robust keep row of relative degree 2.
+
+    ``psi1 = L_f h + sigma1 + lam1 h`` (module docstring), ``dpsi1/dx = d(L_f h)/dx + dsigma1/dx +
+    lam1 dh/dx`` (``lf_slope``, ``sigma_slope``, ``gradient``); the formulation's CBF row on it,
+    ``L_f psi1 + |dpsi1/dx|_* w_max + L_g psi1 v <= -lam2 psi1``, gives ``psi1' <= -lam2 psi1`` along every
+    disturbance, so ``{h <= 0} & {psi1 <= 0}`` is invariant (Xiao and Belta 2019, Thm. 4, with the
+    bounds of Jankovic 2018, Sec. 3). Without the ``sigma1`` terms and with ``w_max = 0`` it is
+    [`composite`][stlqp.control.highorder.composite].
+    """
+    lam1 = gains.first_gain
+    slope = [add(add(a, b), mul(lam1, c)) for a, b, c in zip(lf_slope, sigma_slope, gradient)]
+    psi = lf + sigma + lam1 * h
+    lf_psi: Any = 0.0 if f is None else ops.dot(slope, f)
+    if g is None:
+        lg_psi = list(slope)
+    else:
+        lg_psi = [ops.dot(slope, [row[c] for row in g]) for c in range(m)]
+    return psi, lf_psi + robust_term(ops, slope, bound, norm), lg_psi
 
 
 @dataclass(frozen=True, eq=False)

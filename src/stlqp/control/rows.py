@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
-from stlqp.control.highorder import HighOrderError, HighOrderGains, composite
+from stlqp.control.highorder import HighOrderGains, composite, robust_composite, smooth_robust_term
 from stlqp.control.objective import deep_reference
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
@@ -46,6 +46,7 @@ __all__ = [
     "lie_values",
     "row_values",
     "robust_lie",
+    "high_order_row",
     "task_rows",
     "assemble_floats",
     "assemble_arrays",
@@ -88,17 +89,6 @@ class PhaseRows:
     orders: tuple[int, ...] = ()
     high_order: tuple[HighOrderGains | None, ...] = ()
 
-    def __post_init__(self) -> None:
-        if self.options.disturbance_bound > 0.0:
-            for i, region in enumerate(self.sets):
-                if self.order(i) != 1:
-                    raise HighOrderError(
-                        region.describe(),
-                        "the robust rows of a bounded disturbance (disturbance.robust) are written for rows of "
-                        "relative degree 1 only; set disturbance.robust = false to simulate the disturbance "
-                        "with the nominal rows",
-                    )
-
     def order(self, i: int) -> int:
         """Relative degree of task row ``i``."""
         return self.orders[i] if self.orders else 1
@@ -109,7 +99,11 @@ class TaskValues:
     """The kernel's values at a state: per task row ``h``, ``dh/dx``, ``L_f h``, ``L_g h``; the model's ``f``, ``g``.
 
     For rows of relative degree 2 also ``L_f^2 h`` (``lf2``) and ``L_g L_f h``
-    (``lglf``); ``None`` for the other rows.
+    (``lglf``); ``None`` for the other rows. With a disturbance bound
+    ([`lie_values`][stlqp.control.rows.lie_values]' ``disturbance``), rows of relative degree 2 also
+    have ``d(L_f h)/dx`` (``lf_slope``), ``sigma1`` (``sigma``,
+    [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]) and ``dsigma1/dx``
+    (``sigma_slope``), for [`robust_composite`][stlqp.control.highorder.robust_composite].
     """
 
     h: list[Any]
@@ -120,6 +114,9 @@ class TaskValues:
     g: list[list[Any]] | None
     lf2: list[Any] = field(default_factory=list)
     lglf: list[list[Any] | None] = field(default_factory=list)
+    lf_slope: list[list[Any] | None] = field(default_factory=list)
+    sigma: list[Any] = field(default_factory=list)
+    sigma_slope: list[list[Any] | None] = field(default_factory=list)
 
     def checked(self) -> list[Any]:
         """Every value whose finiteness the rows need: ``h``, ``dh/dx``, ``g``, the Lie derivatives."""
@@ -128,6 +125,8 @@ class TaskValues:
         if self.g is not None:
             out += [v for row in self.g for v in row]
         out += [v for v in self.lf2 if v is not None] + [v for row in self.lglf if row is not None for v in row]
+        out += [v for v in self.sigma if v is not None]
+        out += [v for rows in (self.lf_slope, self.sigma_slope) for row in rows if row is not None for v in row]
         return out
 
 
@@ -144,15 +143,28 @@ def task_values(ops: Ops, phase: PhaseRows, x: list[Any]) -> TaskValues:
 
     [`lie_values`][stlqp.control.rows.lie_values] of the phase's sets.
     """
-    return lie_values(ops, phase.sets, phase.system, x, [phase.order(i) for i in range(len(phase.sets))])
+    o = phase.options
+    disturbance = (o.disturbance_bound, o.disturbance_norm) if o.disturbance_bound > 0.0 else None
+    return lie_values(ops, phase.sets, phase.system, x, [phase.order(i) for i in range(len(phase.sets))], disturbance)
 
 
-def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any], orders: Sequence[int]) -> TaskValues:
+def lie_values(
+    ops: Ops,
+    sets: Sequence[Set],
+    system: ControlAffine,
+    x: list[Any],
+    orders: Sequence[int],
+    disturbance: tuple[float, str] | None = None,
+) -> TaskValues:
     """``h``, ``dh/dx`` and the Lie derivatives of ``sets`` at ``x``, to order 2 where ``orders`` asks.
 
     Sets of order 2 run their and the model's formulas on dual numbers
     ([`stlqp.core.dual`][stlqp.core.dual]): ``d(L_f h)/dx`` gives
     ``L_f^2 h = d(L_f h)/dx f`` and ``L_g L_f h = d(L_f h)/dx g`` (Isidori 1995, Sec. 4.1).
+    With ``disturbance = (w_max, norm)`` they also give ``sigma1`` of the robust high-order row and
+    its gradient: ``sigma1`` is computed from the dual gradient, whose tangents are the rows of the
+    Hessian of ``h``, so ``dsigma1/dx`` is a Hessian-vector product
+    ([`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]).
     """
     m = system.input_dim
     second = [order == 2 for order in orders]
@@ -174,6 +186,9 @@ def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any
     lg: list[list[Any]] = []
     lf2: list[Any] = []
     lglf: list[list[Any] | None] = []
+    lf_slope: list[list[Any] | None] = []
+    sigma: list[Any] = []
+    sigma_slope: list[list[Any] | None] = []
     for region, is_second in zip(sets, second):
         if not is_second:
             value, gradient = region.formula(ops, x)
@@ -184,6 +199,9 @@ def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any
             lg.append(b)
             lf2.append(None)
             lglf.append(None)
+            lf_slope.append(None)
+            sigma.append(None)
+            sigma_slope.append(None)
             continue
         value, gradient = region.formula(dual, xd)
         rate = 0.0 if fd is None else dual.dot(gradient, fd)  # L_f h as a dual number
@@ -197,7 +215,13 @@ def lie_values(ops: Ops, sets: Sequence[Set], system: ControlAffine, x: list[Any
         lg.append(b)
         lf2.append(0.0 if f is None else ops.dot(slope, f))
         lglf.append(_lie(ops, slope, None, g, m)[1])
-    return TaskValues(h, gradients, lf, lg, f, g, lf2, lglf)
+        if disturbance is None:
+            continue
+        term = smooth_robust_term(dual, gradient, *disturbance)
+        lf_slope.append(list(slope))
+        sigma.append(value_of(term))
+        sigma_slope.append(list(tangent_of(term, len(x))))
+    return TaskValues(h, gradients, lf, lg, f, g, lf2, lglf, lf_slope, sigma, sigma_slope)
 
 
 def row_values(ops: Ops, phase: PhaseRows, values: TaskValues) -> tuple[list[Any], list[Any], list[list[Any]]]:
@@ -207,17 +231,50 @@ def row_values(ops: Ops, phase: PhaseRows, values: TaskValues) -> tuple[list[Any
     (``options.disturbance_bound``, [`robust_lie`][stlqp.control.rows.robust_lie]) ``L_f h`` is the worst case
     over the disturbances.
     """
-    if phase.options.disturbance_bound > 0.0:
+    o = phase.options
+    if o.disturbance_bound > 0.0:
         values = robust_lie(ops, phase, values)
     if not values.lf2:
         return values.h, values.lf, values.lg
     h, lf, lg = list(values.h), list(values.lf), [list(row) for row in values.lg]
     for i, gains in enumerate(phase.high_order):
-        lglf = values.lglf[i]
-        if gains is None or lglf is None:
-            continue
-        h[i], lf[i], lg[i] = composite(h[i], lf[i], lg[i], values.lf2[i], lglf, gains)
+        if gains is not None and values.lglf[i] is not None:
+            h[i], lf[i], lg[i] = high_order_row(ops, values, i, gains, o.disturbance_bound, o.disturbance_norm)
     return h, lf, lg
+
+
+def high_order_row(
+    ops: Ops, values: TaskValues, i: int, gains: HighOrderGains, bound: float = 0.0, norm: str = "box"
+) -> tuple[Any, Any, list[Any]]:
+    """``(psi1, L_f psi1, L_g psi1)`` of row ``i`` (relative degree 2) as the formulation sees them.
+
+    [`composite`][stlqp.control.highorder.composite]; with ``bound > 0`` (``values`` from
+    [`lie_values`][stlqp.control.rows.lie_values] with that disturbance) the robust row of
+    [`robust_composite`][stlqp.control.highorder.robust_composite], whose ``L_f psi1`` includes
+    ``|dpsi1/dx|_* w_max``.
+    """
+    lglf = values.lglf[i] or []
+    if bound <= 0.0:
+        return composite(values.h[i], values.lf[i], values.lg[i], values.lf2[i], lglf, gains)
+    lf_slope, sigma_slope = values.lf_slope[i], values.sigma_slope[i]
+    if lf_slope is None or sigma_slope is None:
+        raise ValueError("the values of a robust high-order row need lie_values with the disturbance")
+    m = len(values.lg[i])
+    return robust_composite(
+        ops,
+        values.h[i],
+        values.lf[i],
+        values.gradients[i],
+        lf_slope,
+        values.sigma[i],
+        sigma_slope,
+        values.f,
+        values.g,
+        m,
+        gains,
+        bound,
+        norm,
+    )
 
 
 def robust_lie(ops: Ops, phase: PhaseRows, values: TaskValues) -> TaskValues:
@@ -227,7 +284,8 @@ def robust_lie(ops: Ops, phase: PhaseRows, values: TaskValues) -> TaskValues:
     ([`stlqp.models.disturbance.robust_term`][stlqp.models.disturbance.robust_term]), so a CBF row written with it
     keeps its set for every disturbance (Jankovic, Automatica 2018, Sec. 3) and a PT-CLF row gives
     ``h' <= -a1 h^g1 - a2 h^g2`` (plus the slack term), hence the same settling bound (Polyakov 2012, Lemma 1).
-    Rows of relative degree 2 are refused when the phase is built ([`PhaseRows`][stlqp.control.rows.PhaseRows]).
+    Rows of relative degree 2 are left to [`high_order_row`][stlqp.control.rows.high_order_row] (their
+    ``sigma1`` enters ``psi1``, not ``L_f h``).
     """
     o = phase.options
     lf = [

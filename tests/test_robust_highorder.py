@@ -1,0 +1,218 @@
+"""Robust keep rows of relative degree 2 (stlqp.control.highorder.robust_composite, rows.high_order_row).
+
+On the disturbed plant ``x' = f + g u + w``, ``|w| <= w_max``, the keep row of a
+position set of a double integrator is written on
+``psi1 = L_f h + sigma1 + lam1 h`` with ``sigma1 = w_max sum_i sqrt(h_i^2 + eps^2)``
+(box) or ``w_max sqrt(|dh/dx|^2 + eps^2)`` (ball), and tightened by
+``|dpsi1/dx|_* w_max``::
+
+    L_f psi1 + |dpsi1/dx|_* w_max + L_g psi1 v <= -lam2 psi1.
+
+Checked here: ``sigma1`` against its closed form on a disc obstacle; the row of
+the controller (generated code, generic loops, NumPy batch) against an
+independent NumPy formula built from the set's own ``h`` and ``dh/dx`` with
+``dpsi1/dx`` by central differences of ``psi1``, for a disc obstacle and a
+smooth box set, in both norms; the start check uses the robust ``psi1``; and a
+double integrator under an adversarial disturbance leaves its kept set with
+the nominal rows and never with the robust ones (re-integrated with 40
+substeps per control period).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from stlqp.control.feasibility import high_order_starts
+from stlqp.control.highorder import SMOOTHING, smooth_robust_term
+from stlqp.control.rows import assemble_arrays
+from stlqp.core.kernel import FLOAT_OPS
+from stlqp.io.spec import parse_spec
+from stlqp.pipeline import build
+from stlqp.sim.batch import simulate_batch
+from stlqp.sim.disturbed import simulate_disturbed
+
+DI = {
+    "state": ["px", "py", "vx", "vy"],
+    "input": ["ax", "ay"],
+    "f": ["vx", "vy", "0", "0"],
+    "g": [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]],
+}
+
+
+def _spec(sets: dict, formula: str, disturbance: dict | None, x0=(0.0, 0.0, 0.0, 0.0), t_final=4.0) -> dict:
+    data = {
+        "system": dict(DI),
+        "input_limits": {"box": [[-4, 4], [-4, 4]]},
+        "sets": sets,
+        "spec": {"formula": formula},
+        "controller": {"dt": 0.01},
+        "simulation": {"t_final": t_final, "x0": [list(x0)]},
+    }
+    if disturbance is not None:
+        data["disturbance"] = disturbance
+    return data
+
+
+DISC = {
+    "obstacle": {"ball": {"center": [1.0, 0.5], "radius": 1.0}, "on": ["px", "py"]},
+    "free": {"outside": "obstacle"},
+}
+BOX = {"room": {"box": {"lower": [-2.0, -1.5], "upper": [2.5, 2.0]}, "on": ["px", "py"]}}
+ELLIPSE = {"E": {"ellipse": {"center": [0.0, 0.5], "semi_axes": [2.0, 1.2]}, "on": ["px", "py"]}}
+
+
+def _live(region):
+    """The entries of ``dh/dx`` that are not 0 everywhere (at some of 20 random states)."""
+    X = np.random.default_rng(1).uniform(-3, 3, size=(20, 4))
+    _, grad = region.value_and_gradient(X)
+    return np.flatnonzero(np.any(np.asarray(grad) != 0.0, axis=0))
+
+
+def _psi1(region, x, lam1, w, norm):
+    """``L_f h + sigma1 + lam1 h`` of the double integrator from the set's own ``h`` and ``dh/dx`` (NumPy)."""
+    h, grad = region.value_and_gradient(np.asarray(x, dtype=float))
+    grad = np.asarray(grad, dtype=float)
+    f = np.array([x[2], x[3], 0.0, 0.0])
+    if norm == "box":  # entries 0 everywhere are left out (the velocities'; a facet's other coordinate)
+        sigma = w * np.sum(np.sqrt(grad[_live(region)] ** 2 + SMOOTHING**2))
+    else:
+        sigma = w * math.sqrt(grad @ grad + SMOOTHING**2)
+    return float(grad @ f + sigma + lam1 * h)
+
+
+def _independent_row(region, x, lam1, lam2, w, norm, step=1e-6):
+    """``(A row, upper bound)`` of the robust row: ``dpsi1/dx`` by central differences of ``psi1``."""
+    psi = _psi1(region, x, lam1, w, norm)
+    slope = np.zeros(4)
+    for i in range(4):
+        e = np.zeros(4)
+        e[i] = step
+        slope[i] = (_psi1(region, x + e, lam1, w, norm) - _psi1(region, x - e, lam1, w, norm)) / (2 * step)
+    f = np.array([x[2], x[3], 0.0, 0.0])
+    g = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    dual = np.abs(slope).sum() if norm == "box" else np.linalg.norm(slope)
+    return slope @ g, -(slope @ f) - w * dual - lam2 * psi
+
+
+def test_sigma1_of_a_disc_has_its_closed_form():
+    # h of the free space is r - |p - c| (the obstacle's distance, negated): dh/dp = -(p - c)/|p - c|
+    w = 0.3
+    problem = parse_spec(_spec(DISC, "G[0,4] free", {"bound": w}))
+    controller, _ = build(problem)
+    region = controller.plan(0).sets[0]
+    x = np.array([2.2, 1.4, 0.3, -0.2])
+    _, grad = region.value_and_gradient(x)
+    d = x[:2] - np.array([1.0, 0.5])
+    n = d / np.linalg.norm(d)
+    assert np.allclose(np.asarray(grad)[:2], -n, atol=1e-12) and np.allclose(np.asarray(grad)[2:], 0.0)
+    box = smooth_robust_term(FLOAT_OPS, list(grad), w, "box")
+    ball = smooth_robust_term(FLOAT_OPS, list(grad), w, "euclidean")
+    assert box == pytest.approx(w * np.sum(np.sqrt(n**2 + SMOOTHING**2)), abs=1e-14)
+    assert ball == pytest.approx(w * math.sqrt(1.0 + SMOOTHING**2), abs=1e-14)
+    # an upper bound of the dual norm, by at most w n eps
+    assert w * np.abs(n).sum() <= box <= w * np.abs(n).sum() + 2 * w * SMOOTHING
+    assert w <= ball <= w + w * SMOOTHING
+
+
+@pytest.mark.parametrize("norm", ["box", "euclidean"])
+@pytest.mark.parametrize(
+    ("sets", "formula", "states"),
+    [
+        # the second state has dh/dpx = 0, where |dh/dx|_1 has no derivative (the smooth bound has)
+        (DISC, "G[0,4] free", [[2.2, 1.4, 0.3, -0.2], [1.0, 2.0, -0.1, -0.5], [-0.3, 0.2, 0.4, 0.0]]),
+        # a box keeps one row per facet (constant dh/dx: sigma1 constant)
+        (BOX, "G[0,4] room", [[0.3, 0.2, 0.5, -0.4], [2.1, 1.7, 0.2, 0.1], [-1.6, 0.0, -0.3, 0.2]]),
+        (ELLIPSE, "G[0,4] E", [[0.3, 0.2, 0.5, -0.4], [1.5, 1.1, 0.2, 0.1], [0.0, -0.4, -0.3, 0.2]]),
+    ],
+)
+def test_the_robust_row_equals_an_independent_formula_on_every_evaluator(norm, sets, formula, states):
+    w = 0.25
+    controller, _ = build(parse_spec(_spec(sets, formula, {"bound": w, "norm": norm})))
+    nominal, _ = build(parse_spec(_spec(sets, formula, None)))
+    o = controller.options
+    plan = controller.plan(0)
+    assert all(order == 2 for order in plan.rows.orders)
+    X = np.array(states, dtype=float)
+    _, A3, b3 = assemble_arrays(plan.rows, X)
+    for s, x in enumerate(X):
+        _, layout, A1, b1 = controller.assemble(0.0, x)
+        A1, b1 = A1.copy(), b1.copy()
+        _, _, A2, b2 = controller.assemble_generic(0.0, x)
+        _, _, _, b0 = nominal.assemble(0.0, x)
+        nv = layout.n_var
+        for r in range(layout.n_keep):
+            lg, upper = _independent_row(plan.sets[r], x, o.first_gain, o.cbf_gain, w, norm)
+            assert A1[r, :2] == pytest.approx(lg, abs=1e-6)
+            assert b1[nv + r] == pytest.approx(upper, abs=1e-6)
+            assert A2[r, :2] == pytest.approx(A1[r, :2], abs=1e-12)
+            assert b2[nv + r] == pytest.approx(b1[nv + r], abs=1e-12)
+            assert A3[r, :2, s] == pytest.approx(A1[r, :2], abs=1e-12)
+            assert b3[r, s] == pytest.approx(b1[nv + r], abs=1e-12)
+            assert b1[nv + r] < b0[nv + r]  # tighter than the nominal row
+
+
+def test_the_gradient_of_sigma1_is_a_hessian_vector_product():
+    # d sigma1 / dp = w H n / sqrt(n^2 + eps^2) (box, componentwise), H = (I - n n') / |d| the Hessian of -|d|
+    from stlqp.control.rows import lie_values
+
+    w = 0.4
+    controller, _ = build(parse_spec(_spec(DISC, "G[0,4] free", {"bound": w})))
+    region = controller.plan(0).sets[0]
+    x = [2.2, 1.4, 0.3, -0.2]
+    values = lie_values(FLOAT_OPS, [region], controller.system, x, [2], (w, "box"))
+    d = np.array(x[:2]) - np.array([1.0, 0.5])
+    r = np.linalg.norm(d)
+    n = d / r
+    H = -(np.eye(2) - np.outer(n, n)) / r  # Hessian of h = radius - |d| (tightening: a constant)
+    a = -n  # dh/dp
+    expected = w * H @ (a / np.sqrt(a**2 + SMOOTHING**2))
+    assert np.allclose(values.sigma_slope[0][:2], expected, atol=1e-12)
+    assert np.allclose(values.sigma_slope[0][2:], 0.0)
+    assert values.lf_slope[0] == pytest.approx(list(H @ np.array(x[2:])) + list(a), abs=1e-12)
+
+
+def test_the_start_check_uses_the_robust_psi1():
+    # a start at rest at depth 0.1 inside the room: psi1 = lam1 h < 0 nominally; robustly sigma1 = w (1 + eps)
+    # and more pushes psi1 above 0 when w > lam1 * 0.1
+    sets = {"room": {"box": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}, "on": ["px", "py"]}}
+    x0 = (0.9 - 0.025, 0.0, 0.0, 0.0)  # the keep set is tightened by the controller's margin 0.025
+    nominal, _ = build(parse_spec(_spec(sets, "G[0,4] room", None, x0)))
+    robust, _ = build(parse_spec(_spec(sets, "G[0,4] room", {"bound": 0.5}, x0)))
+    (start_n,) = high_order_starts(nominal, x0)
+    (start_r,) = high_order_starts(robust, x0)
+    assert start_n.inside and start_n.psi == pytest.approx(-0.1 * nominal.options.first_gain, abs=1e-9)
+    assert start_r.rate == pytest.approx(start_n.rate + 0.5 * math.sqrt(1 + SMOOTHING**2), abs=1e-9)
+    assert not start_r.inside and start_r.needed is not None
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_adversarial_disturbance_leaves_with_the_nominal_high_order_rows_only(robust):
+    # a double integrator in a disc, started near its boundary and moving out; w = 0.3 sign(dh/dx) pushes the
+    # position outward: the nominal row holds v.n <= -lam1 h only, so p' = v + w settles outside by about
+    # |n|_1 w / lam1; the robust row keeps h <= 0 (checked on 40 substeps per period of 0.01 s)
+    sets = {"S": {"ball": {"center": [0.0, 0.0], "radius": 2.0}, "on": ["px", "py"]}}
+    disturbance = {"bound": 0.3, "kind": "adversarial", "robust": robust}
+    x0 = (1.2, 1.0, 0.3, 0.2)
+    problem = parse_spec(_spec(sets, "G[0,6] S", disturbance, x0, t_final=6.0))
+    controller, _ = build(problem)
+    traj = simulate_disturbed(controller, problem.system, problem.disturbance, x0, 6.0, 0.01, substeps=40)
+    worst = float(np.max(np.linalg.norm(traj.x[:, :2], axis=1)) - 2.0)
+    if robust:
+        assert worst <= 0.0
+    else:
+        assert worst > 0.1
+
+
+def test_the_batch_path_steps_the_robust_high_order_rows_as_the_single_path():
+    sets = {"S": {"ball": {"center": [0.0, 0.0], "radius": 2.0}, "on": ["px", "py"]}}
+    problem = parse_spec(_spec(sets, "G[0,3] S", {"bound": 0.3, "kind": "adversarial"}, t_final=3.0))
+    controller, _ = build(problem)
+    X0 = np.array([[1.2, 1.0, 0.3, 0.2], [-0.5, 1.4, 0.0, 0.4], [0.0, 0.0, -0.5, 0.0]])
+    batch = simulate_batch(controller, problem.system, X0, 3.0, 0.01, disturbance=problem.disturbance)
+    for x0, traj in zip(X0, batch):
+        single = simulate_disturbed(build(problem)[0], problem.system, problem.disturbance, x0, 3.0, 0.01)
+        assert np.allclose(traj.x, single.x, atol=1e-7)
+        assert np.max(np.linalg.norm(traj.x[:, :2], axis=1)) <= 2.0
