@@ -124,7 +124,7 @@ def smooth_robust_term(ops: Any, gradient: Sequence[Any], bound: float, norm: st
     """``sigma1``: a smooth upper bound of ``|dh/dx|_* w_max`` (the worst ``dh/dx w``, Hoelder).
 
     ``norm = "box"``: ``w_max sum_i sqrt((dh/dx_i)^2 + eps^2) >= w_max |dh/dx|_1``; ``"euclidean"``:
-    ``w_max sqrt(|dh/dx|_2^2 + eps^2) >= w_max |dh/dx|_2`` (``eps`` = [`SMOOTHING`][stlqp.control.highorder.SMOOTHING]).
+    ``w_max sqrt(|dh/dx|_2^2 + eps^2) >= w_max |dh/dx|_2`` (``eps`` = ``SMOOTHING``).
     The dual norm itself is not differentiable where a component of ``dh/dx`` (box) or the whole
     gradient (ball) is 0: the row on ``psi1`` would then hold for one one-sided derivative only (its
     Clarke gradient is a segment; Glotfelter, Cortes and Egerstedt, IEEE L-CSS 1 (2017), nonsmooth
