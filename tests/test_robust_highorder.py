@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from stlqp.control.feasibility import high_order_starts
-from stlqp.control.highorder import SMOOTHING, smooth_robust_term
+from stlqp.control.highorder import SMOOTHING, dual_norm_bound, smooth_robust_term
 from stlqp.control.rows import assemble_arrays
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.io.spec import parse_spec
@@ -62,10 +62,14 @@ DISC = {
 }
 BOX = {"room": {"box": {"lower": [-2.0, -1.5], "upper": [2.5, 2.0]}, "on": ["px", "py"]}}
 ELLIPSE = {"E": {"ellipse": {"center": [0.0, 0.5], "semi_axes": [2.0, 1.2]}, "on": ["px", "py"]}}
+EXPR = {"E": {"expr": "0.25*px**2 + 0.5*(py - 0.5)**2 - 1"}}  # no gradient bound: sigma1 of the state
 
 
 def _live(region):
-    """The entries of ``dh/dx`` that are not 0 everywhere (at some of 20 random states)."""
+    """The entries of ``dh/dx`` the kernel does not know to be 0: all of an expression's (its derivatives
+    are computed), else those not 0 at some of 20 random states (a set on the positions: not the velocities)."""
+    if "expression" in region.describe():
+        return np.arange(4)
     X = np.random.default_rng(1).uniform(-3, 3, size=(20, 4))
     _, grad = region.value_and_gradient(X)
     return np.flatnonzero(np.any(np.asarray(grad) != 0.0, axis=0))
@@ -76,11 +80,22 @@ def _psi1(region, x, lam1, w, norm):
     h, grad = region.value_and_gradient(np.asarray(x, dtype=float))
     grad = np.asarray(grad, dtype=float)
     f = np.array([x[2], x[3], 0.0, 0.0])
-    if norm == "box":  # entries 0 everywhere are left out (the velocities'; a facet's other coordinate)
-        sigma = w * np.sum(np.sqrt(grad[_live(region)] ** 2 + SMOOTHING**2))
+    live = grad[_live(region)]
+    if region_bound(region, norm) is not None:  # a gradient bound c: sigma1 = w c, a constant
+        sigma = w * region_bound(region, norm)
+    elif norm == "box":
+        sigma = w * np.sum(np.sqrt(live**2 + SMOOTHING**2))
     else:
-        sigma = w * math.sqrt(grad @ grad + SMOOTHING**2)
+        sigma = w * math.sqrt(live @ live + SMOOTHING**2)
     return float(grad @ f + sigma + lam1 * h)
+
+
+def region_bound(region, norm):
+    """``c >= |dh/dx|_*``: 1 (ball) or sqrt(2) (box norm) for a ball or ellipse on the positions, else None."""
+    text = region.describe()
+    if "ball" in text or "ellipse" in text:
+        return 1.0 if norm == "euclidean" else math.sqrt(2.0)
+    return None
 
 
 def _independent_row(region, x, lam1, lam2, w, norm, step=1e-6):
@@ -126,6 +141,8 @@ def test_sigma1_of_a_disc_has_its_closed_form():
         # a box keeps one row per facet (constant dh/dx: sigma1 constant)
         (BOX, "G[0,4] room", [[0.3, 0.2, 0.5, -0.4], [2.1, 1.7, 0.2, 0.1], [-1.6, 0.0, -0.3, 0.2]]),
         (ELLIPSE, "G[0,4] E", [[0.3, 0.2, 0.5, -0.4], [1.5, 1.1, 0.2, 0.1], [0.0, -0.4, -0.3, 0.2]]),
+        # dh/dpx = 0 at the third state
+        (EXPR, "G[0,4] E", [[0.3, 0.2, 0.5, -0.4], [1.5, 1.1, 0.2, 0.1], [0.0, -0.4, -0.3, 0.2]]),
     ],
 )
 def test_the_robust_row_equals_an_independent_formula_on_every_evaluator(norm, sets, formula, states):
@@ -155,28 +172,39 @@ def test_the_robust_row_equals_an_independent_formula_on_every_evaluator(norm, s
 
 
 def test_the_gradient_of_sigma1_is_a_hessian_vector_product():
-    # d sigma1 / dp = w H n / sqrt(n^2 + eps^2) (box, componentwise), H = (I - n n') / |d| the Hessian of -|d|
+    # d sigma1 / dp = w H a / sqrt(a^2 + eps^2) (box, componentwise), H = -(I - n n') / |d| the Hessian of
+    # h = r - |d|, a = dh/dp = -n: smooth_robust_term on the dual gradient (the state-dependent sigma1)
     from stlqp.control.rows import lie_values
+    from stlqp.core.dual import DualOps
 
     w = 0.4
     controller, _ = build(parse_spec(_spec(DISC, "G[0,4] free", {"bound": w})))
     region = controller.plan(0).sets[0]
     x = [2.2, 1.4, 0.3, -0.2]
-    values = lie_values(FLOAT_OPS, [region], controller.system, x, [2], (w, "box"))
     d = np.array(x[:2]) - np.array([1.0, 0.5])
     r = np.linalg.norm(d)
     n = d / r
-    H = -(np.eye(2) - np.outer(n, n)) / r  # Hessian of h = radius - |d| (tightening: a constant)
-    a = -n  # dh/dp
-    expected = w * H @ (a / np.sqrt(a**2 + SMOOTHING**2))
-    assert np.allclose(values.sigma_slope[0][:2], expected, atol=1e-12)
-    assert np.allclose(values.sigma_slope[0][2:], 0.0)
+    H = -(np.eye(2) - np.outer(n, n)) / r
+    a = -n
+    dual = DualOps(FLOAT_OPS, 4)
+    _, gradient = region.formula(dual, dual.variables(x))
+    for norm, expected in (
+        ("box", w * H @ (a / np.sqrt(a**2 + SMOOTHING**2))),
+        ("euclidean", w * H @ a / math.sqrt(1.0 + SMOOTHING**2)),
+    ):
+        term = smooth_robust_term(dual, gradient, w, norm)
+        assert np.allclose(dual.tangent(term)[:2], expected, atol=1e-12)
+        assert np.allclose(dual.tangent(term)[2:], 0.0)
+    # the disc bounds its gradient (|dh/dx|_2 = 1): the rows take sigma1 = w sqrt(2) (box), a constant
+    values = lie_values(FLOAT_OPS, [region], controller.system, x, [2], (w, "box"))
+    assert dual_norm_bound(region, "box") == pytest.approx(math.sqrt(2.0))
+    assert values.sigma[0] == pytest.approx(w * math.sqrt(2.0)) and not any(values.sigma_slope[0])
     assert values.lf_slope[0] == pytest.approx(list(H @ np.array(x[2:])) + list(a), abs=1e-12)
 
 
 def test_the_start_check_uses_the_robust_psi1():
-    # a start at rest at depth 0.1 inside the room: psi1 = lam1 h < 0 nominally; robustly sigma1 = w (1 + eps)
-    # and more pushes psi1 above 0 when w > lam1 * 0.1
+    # a start at rest at depth 0.1 inside the room (its facet x <= 1): psi1 = lam1 h < 0 nominally; robustly
+    # sigma1 = w sqrt(1 + eps^2) (the facet's normal (1, 0)) pushes psi1 above 0 when w > lam1 * 0.1
     sets = {"room": {"box": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}, "on": ["px", "py"]}}
     x0 = (0.9 - 0.025, 0.0, 0.0, 0.0)  # the keep set is tightened by the controller's margin 0.025
     nominal, _ = build(parse_spec(_spec(sets, "G[0,4] room", None, x0)))
@@ -216,3 +244,70 @@ def test_the_batch_path_steps_the_robust_high_order_rows_as_the_single_path():
         single = simulate_disturbed(build(problem)[0], problem.system, problem.disturbance, x0, 3.0, 0.01)
         assert np.allclose(traj.x, single.x, atol=1e-7)
         assert np.max(np.linalg.norm(traj.x[:, :2], axis=1)) <= 2.0
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        {"goal": {"ball": {"center": [3.0, 1.0], "radius": 1.0}, "on": ["px", "py"]}},
+        {"goal": {"box": {"lower": [2.0, 0.0], "upper": [4.0, 2.0]}, "on": ["px", "py"]}},
+    ],
+)
+def test_the_robust_predicted_set_adds_tau_sigma1_and_implies_the_robust_psi1(sets):
+    # {h(x + tau f) + tau sigma1(x) + m <= 0}: reached, it gives L_f h + sigma1 + lam1 h <= -m / tau (h convex)
+    from stlqp.control.highorder import PredictedSet
+    from stlqp.control.rows import lie_values
+
+    w = 0.2
+    controller, _ = build(parse_spec(_spec(sets, "F[0,4] goal", {"bound": w})))
+    target = controller.plan(0).sets[0]
+    assert isinstance(target, PredictedSet) and target.disturbance == (w, "box")
+    nominal = PredictedSet(target.base, target.system, target.horizon, target.margin)
+    tau, m = target.horizon, target.margin
+    rng = np.random.default_rng(3)
+    X = np.column_stack([rng.uniform(1.5, 4.5, 300), rng.uniform(-0.5, 2.5, 300), rng.normal(0, 0.6, (300, 2))])
+    inside = 0
+    for x in X:
+        h_pred, grad = target.value_and_gradient(x)
+        values = lie_values(FLOAT_OPS, [target.base], controller.system, list(x), [2], (w, "box"))
+        sigma = values.sigma[0]
+        assert h_pred == pytest.approx(float(nominal.value(x)) + tau * sigma, abs=1e-12)
+        step = 1e-6
+        fd = [(target.value(x + step * e) - target.value(x - step * e)) / (2 * step) for e in np.eye(4)]
+        assert np.allclose(grad, fd, atol=1e-5)
+        if h_pred <= 0.0:
+            inside += 1
+            psi = values.lf[0] + sigma + values.h[0] / tau
+            assert psi <= -m / tau + 1e-12
+    assert inside > 10
+
+
+def test_a_target_no_deeper_than_tau_sigma1_is_refused():
+    # a goal of radius 0.3 (depth 0.3 - 0.025 after the margin) against tau sigma1 = w sqrt(2) / lam1
+    from stlqp.control.highorder import HighOrderError
+
+    sets = {"goal": {"ball": {"center": [3.0, 1.0], "radius": 0.3}, "on": ["px", "py"]}}
+    build(parse_spec(_spec(sets, "F[0,4] goal", {"bound": 0.1})))
+    with pytest.raises((HighOrderError, ValueError), match="robust predicted set is empty"):
+        build(parse_spec(_spec(sets, "F[0,4] goal", {"bound": 0.5})))
+
+
+def test_the_robust_predicted_set_of_a_set_without_a_gradient_bound_has_its_gradient():
+    # an expression has no gradient bound: tau sigma1(x) of the state, its gradient a Hessian-vector product
+    from stlqp.control.highorder import PredictedSet
+
+    problem = parse_spec(_spec(EXPR, "F[0,4] E", None))
+    base = problem.sets["E"]
+    assert dual_norm_bound(base, "box") is None
+    for norm in ("box", "euclidean"):
+        target = PredictedSet(base, problem.system, 0.5, 0.1, (0.3, norm))
+        nominal = PredictedSet(base, problem.system, 0.5, 0.1)
+        for x in np.random.default_rng(5).normal(0.0, 1.0, (20, 4)):
+            grad = np.asarray(base.value_and_gradient(x)[1], dtype=float)
+            sigma = 0.3 * (
+                np.sqrt(grad**2 + SMOOTHING**2).sum() if norm == "box" else math.sqrt(grad @ grad + SMOOTHING**2)
+            )
+            value, gradient = target.value_and_gradient(x)
+            assert value == pytest.approx(float(nominal.value(x)) + 0.5 * sigma, abs=1e-12)
+            fd = [(target.value(x + 1e-6 * e) - target.value(x - 1e-6 * e)) / 2e-6 for e in np.eye(4)]
+            assert np.allclose(gradient, fd, atol=1e-5)

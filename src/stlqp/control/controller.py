@@ -40,6 +40,7 @@ from stlqp.control.highorder import (
     depth_upper_bound,
     prediction_margin,
     reach_gains,
+    robust_depth,
 )
 from stlqp.control.intersample import IntersampleMargin
 from stlqp.control.objective import ExpressionPolicy, nominal_input
@@ -279,7 +280,10 @@ class Controller:
             )
         samples = sample_states(target, self.system.state_dim, count=512, seed=4)
         deepest = prediction_margin(target, samples, share=1.0)  # the largest depth found, a lower bound
-        margin = self.options.prediction_margin
+        o = self.options
+        tau = 1.0 / o.first_gain
+        disturbance = (o.disturbance_bound, o.disturbance_norm) if o.disturbance_bound > 0.0 else None
+        margin = o.prediction_margin
         if margin is None:
             if deepest is None:
                 raise HighOrderError(
@@ -287,6 +291,17 @@ class Controller:
                     "no sampled state lies inside its target, so the prediction margin cannot be chosen; "
                     "set controller.prediction_margin",
                 )
+            if disturbance is not None:  # room for the robust predicted set: depth beyond tau sigma1
+                room = robust_depth(target, samples, tau, disturbance)
+                if room is None:
+                    raise HighOrderError(
+                        label,
+                        f"no sampled state of its target is deeper than tau sigma1 (tau = 1/hocbf_gain = {tau:g}, "
+                        f"sigma1 >= |dh/dx|_* w_max, w_max = {o.disturbance_bound:g}; the target's depth found is "
+                        f"{deepest:.3g}): under the disturbance bound the robust predicted set is empty; a smaller "
+                        "disturbance.bound or a larger controller.hocbf_gain",
+                    )
+                deepest = room
             margin = 0.5 * deepest
         else:
             most = depth_upper_bound(target)
@@ -296,7 +311,7 @@ class Controller:
                     f"controller.prediction_margin = {margin:g} leaves no state of its target that deep (its depth "
                     f"is at most {most:.3g}): the predicted set would be empty; choose a smaller margin",
                 )
-        return PredictedSet(target, self.system, 1.0 / self.options.first_gain, margin)
+        return PredictedSet(target, self.system, tau, margin, disturbance)
 
     def _plan(
         self,

@@ -36,6 +36,16 @@ functions; [`robust_composite`][stlqp.control.highorder.robust_composite]). ``si
 the smooth upper bound [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]
 of the dual norm, so that ``dpsi1/dx`` exists everywhere and the row is sound also where
 a component of ``dh/dx`` changes sign.
+
+**Robust reach rows**: the predicted set becomes ``{h(x + tau f(x)) + tau sigma1(x) + m <= 0}``
+(a function of ``x``, of relative degree 1, whose PT-CLF row is tightened by
+``|dh_pred/dx|_* w_max`` as every row of relative degree 1). Once it is reached (and kept),
+convexity gives ``h + tau L_f h + tau sigma1 + m <= 0``, i.e. the robust ``psi1 <= -m / tau``,
+so ``h' <= L_f h + sigma1 <= -(h + m) / tau`` for every disturbance: the same tail
+``tau ln(1 + h / m)`` as without one, and the state is then in the robust high-order safe set
+of a keep row on the target. The margin's default is half of the largest ``-h - tau sigma1``
+found inside the target ([`robust_depth`][stlqp.control.highorder.robust_depth]); a target
+no deeper than ``tau sigma1`` is refused.
 """
 
 from __future__ import annotations
@@ -55,9 +65,11 @@ from stlqp.core.dual import DualOps, add, mul
 from stlqp.core.kernel import Ops
 from stlqp.models.disturbance import robust_term
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Set, Tightened, positive_number
+from stlqp.sets.base import Complement, Set, Tightened, positive_number
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import set_dependencies
+from stlqp.sets.smooth import Halfspace
+from stlqp.sets.smoothing import SoftMaxAffine
 
 __all__ = [
     "HighOrderError",
@@ -66,10 +78,13 @@ __all__ = [
     "composite",
     "robust_composite",
     "smooth_robust_term",
+    "dual_norm_bound",
+    "first_robust_term",
     "SMOOTHING",
     "reach_gains",
     "tail_time",
     "prediction_margin",
+    "robust_depth",
     "first_gain_for_starts",
     "depth_upper_bound",
 ]
@@ -141,6 +156,39 @@ def smooth_robust_term(ops: Any, gradient: Sequence[Any], bound: float, norm: st
     return bound * ops.sqrt(ops.total([v * v for v in live] + [eps2]))
 
 
+def dual_norm_bound(region: Set, norm: str) -> float | None:
+    """A constant ``c >= |dh/dx|_*`` at every state, for a set whose ``h`` is not affine; ``None`` otherwise.
+
+    From the set's ``gradient_bound`` ``G >= |dh/dx|_2`` (balls, ellipses, separations: 1; a soft
+    maximum of unit-normal facets: 1, its gradient being a convex combination of the normals),
+    through tightenings, complements and sets on some coordinates; for the box norm
+    ``|a|_1 <= sqrt(k) |a|_2`` with ``k`` the number of coordinates ``h`` depends on. ``None`` for a
+    half-space (its gradient is constant: the state's own dual norm is exact) and for sets without a
+    bound (expressions).
+    """
+    inner = region
+    while isinstance(inner, (Tightened, Complement, OnCoordinates)):
+        inner = inner.base if isinstance(inner, Tightened) else inner.inner
+    if isinstance(inner, Halfspace):
+        return None
+    bound = 1.0 if isinstance(inner, SoftMaxAffine) else inner.gradient_bound
+    if bound is None:
+        return None
+    return float(bound) if norm == "euclidean" else math.sqrt(inner.dim) * float(bound)
+
+
+def first_robust_term(ops: Any, region: Set, gradient: Sequence[Any], bound: float, norm: str) -> Any:
+    """``sigma1 >= |dh/dx|_* w_max`` of a high-order row: ``w_max c`` when ``c`` of
+    [`dual_norm_bound`][stlqp.control.highorder.dual_norm_bound] is known (a constant: no Hessian terms in the row),
+    else [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term] of ``gradient``.
+
+    A constant avoids the Hessian of ``h`` in ``dpsi1/dx``, which for a sharp smoothed set (a soft
+    maximum of sharpness ``k``: ``|H| ~ k``) tightens the row far more than ``sigma1`` itself gains.
+    """
+    c = dual_norm_bound(region, norm)
+    return bound * c if c is not None else smooth_robust_term(ops, gradient, bound, norm)
+
+
 def robust_composite(
     ops: Ops,
     h: Any,
@@ -194,12 +242,18 @@ class PredictedSet(Set):
         ``tau > 0``.
     margin : float
         ``m > 0``.
+    disturbance : (float, str) or None
+        ``(w_max, norm)`` of the robust rows: the set is then
+        ``{h_base(x + tau f(x)) + tau sigma1(x) + m <= 0}``, ``sigma1`` of
+        [`first_robust_term`][stlqp.control.highorder.first_robust_term] on ``dh_base/dx`` at ``x``, so that
+        reaching it gives the robust ``psi1 = L_f h + sigma1 + lam1 h <= -m / tau`` (module docstring).
     """
 
     base: Set
     system: ControlAffine = field(repr=False)
     horizon: float
     margin: float
+    disturbance: tuple[float, str] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", positive_number(self.horizon, "prediction horizon"))
@@ -221,22 +275,33 @@ class PredictedSet(Set):
 
     def formula(self, ops, x):
         n, tau = len(x), self.horizon
-        if self.system.linear is not None:  # f = A x, J_f = A: no dual numbers (same h and gradient)
-            return self._linear_formula(ops, x)
         dual = DualOps(ops, n)
-        fd, _ = self.system.vector_field(dual, dual.variables(x))
-        if fd is None:  # no drift: the prediction is the state itself
-            h, gradient = self.base.formula(ops, x)
-            return h + self.margin, gradient
-        f = [dual.value(v) for v in fd]
-        jacobian = [dual.tangent(v) for v in fd]  # J_f[i][j] = d f_i / d x_j
-        h, gy = self.base.formula(ops, [xi + tau * fi for xi, fi in zip(x, f)])
-        gradient = [gy[j] + tau * ops.dot([row[j] for row in jacobian], gy) for j in range(n)]
+        if self.system.linear is not None:  # f = A x, J_f = A: no dual numbers (same h and gradient)
+            h, gradient = self._linear_formula(ops, x)
+        else:
+            fd, _ = self.system.vector_field(dual, dual.variables(x))
+            if fd is None:  # no drift: the prediction is the state itself
+                h, gradient = self.base.formula(ops, x)
+            else:
+                f = [dual.value(v) for v in fd]
+                jacobian = [dual.tangent(v) for v in fd]  # J_f[i][j] = d f_i / d x_j
+                h, gy = self.base.formula(ops, [xi + tau * fi for xi, fi in zip(x, f)])
+                gradient = [gy[j] + tau * ops.dot([row[j] for row in jacobian], gy) for j in range(n)]
+        if self.disturbance is not None:  # + tau sigma1(x), its gradient from the Hessian of h at x
+            w, norm = self.disturbance
+            c = dual_norm_bound(self.base, norm)
+            if c is not None:  # first_robust_term's constant
+                h = h + tau * w * c
+            else:
+                _, gx = self.base.formula(dual, dual.variables(x))
+                term = smooth_robust_term(dual, gx, w, norm)
+                h = h + tau * dual.value(term)
+                gradient = [add(a, mul(tau, b)) for a, b in zip(gradient, dual.tangent(term))]
         return h + self.margin, gradient
 
     def _linear_formula(self, ops, x):
-        """[`formula`][stlqp.control.highorder.PredictedSet.formula] for ``f = A x``: the prediction
-        ``x + tau A x`` and the gradient ``(I + tau A)' dh/dx``, with the zero entries of ``A`` left out
+        """``h(x + tau A x)`` (without the margin) for [`formula`][stlqp.control.highorder.PredictedSet.formula]
+        when ``f = A x``, and the gradient ``(I + tau A)' dh/dx``, with the zero entries of ``A`` left out
         (the generated row code of a team's block-diagonal ``A`` stays short)."""
         A = self.system.linear[0]  # checked by the caller
         n, tau = len(x), self.horizon
@@ -245,7 +310,7 @@ class PredictedSet(Set):
         h, gy = self.base.formula(ops, predicted)
         columns = [[(i, float(A[i, j])) for i in np.flatnonzero(A[:, j]).tolist()] for j in range(n)]
         gradient = [gy[j] + tau * _combination(ops, col, gy) if col else gy[j] for j, col in enumerate(columns)]
-        return h + self.margin, gradient
+        return h, gradient
 
     def dependencies(self) -> tuple[int, ...] | None:
         """The coordinates ``h`` depends on for a linear model: the base set's ``D`` and every ``j`` with
@@ -263,7 +328,38 @@ class PredictedSet(Set):
         return self.base.sampling_box()
 
     def describe(self) -> str:
-        return f"({self.base.describe()}) at the state predicted {self.horizon:g} s ahead, tightened by {self.margin:g}"
+        text = f"({self.base.describe()}) at the state predicted {self.horizon:g} s ahead, tightened by {self.margin:g}"
+        if self.disturbance is not None:
+            text += f" and by {self.horizon:g} sigma1 of the disturbance bound {self.disturbance[0]:g}"
+        return text
+
+
+def robust_depth(
+    target: Set, states: NDArray[np.float64], horizon: float, disturbance: tuple[float, str]
+) -> float | None:
+    """The largest ``-h - tau sigma1`` of ``target`` at ``states`` inside it: the room left for the margin ``m``.
+
+    A state with ``h + tau sigma1 + m <= 0`` at rest lies in the robust predicted set
+    ([`PredictedSet`][stlqp.control.highorder.PredictedSet] with ``disturbance``), so ``m`` below this keeps
+    that set non-empty. ``None`` when no sample is inside or none has room.
+    """
+    with np.errstate(all="ignore"):
+        values, gradients = target.value_and_gradient(states)
+    values = np.broadcast_to(np.asarray(values, dtype=float), states.shape[:1])
+    gradients = np.broadcast_to(np.asarray(gradients, dtype=float), states.shape)
+    w, norm = disturbance
+    live = gradients[:, np.any(gradients != 0.0, axis=0)]  # entries that are 0 everywhere: left out, as in the rows
+    eps2 = SMOOTHING * SMOOTHING
+    c = dual_norm_bound(target, norm)
+    if c is not None:  # first_robust_term's constant
+        sigma = np.full(values.shape, w * c)
+    elif norm == "box":
+        sigma = w * np.sqrt(live**2 + eps2).sum(axis=1)
+    else:
+        sigma = w * np.sqrt((live**2).sum(axis=1) + eps2)
+    room = -values - horizon * sigma
+    room = room[np.isfinite(room) & (values < 0.0) & (room > 0.0)]
+    return float(room.max()) if room.size else None
 
 
 def _combination(ops, terms: list[tuple[int, float]], values):

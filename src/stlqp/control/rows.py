@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.formulations import Formulation, RowEntries
-from stlqp.control.highorder import HighOrderGains, composite, robust_composite, smooth_robust_term
+from stlqp.control.highorder import HighOrderGains, composite, first_robust_term, robust_composite
 from stlqp.control.objective import deep_reference
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import QPLayout
@@ -102,7 +102,7 @@ class TaskValues:
     (``lglf``); ``None`` for the other rows. With a disturbance bound
     ([`lie_values`][stlqp.control.rows.lie_values]' ``disturbance``), rows of relative degree 2 also
     have ``d(L_f h)/dx`` (``lf_slope``), ``sigma1`` (``sigma``,
-    [`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]) and ``dsigma1/dx``
+    [`first_robust_term`][stlqp.control.highorder.first_robust_term]) and ``dsigma1/dx``
     (``sigma_slope``), for [`robust_composite`][stlqp.control.highorder.robust_composite].
     """
 
@@ -162,9 +162,9 @@ def lie_values(
     ([`stlqp.core.dual`][stlqp.core.dual]): ``d(L_f h)/dx`` gives
     ``L_f^2 h = d(L_f h)/dx f`` and ``L_g L_f h = d(L_f h)/dx g`` (Isidori 1995, Sec. 4.1).
     With ``disturbance = (w_max, norm)`` they also give ``sigma1`` of the robust high-order row and
-    its gradient: ``sigma1`` is computed from the dual gradient, whose tangents are the rows of the
-    Hessian of ``h``, so ``dsigma1/dx`` is a Hessian-vector product
-    ([`smooth_robust_term`][stlqp.control.highorder.smooth_robust_term]).
+    its gradient: ``sigma1`` is a constant where the set bounds its gradient, else computed from the
+    dual gradient, whose tangents are the rows of the Hessian of ``h``, so ``dsigma1/dx`` is a
+    Hessian-vector product ([`first_robust_term`][stlqp.control.highorder.first_robust_term]).
     """
     m = system.input_dim
     second = [order == 2 for order in orders]
@@ -217,7 +217,7 @@ def lie_values(
         lglf.append(_lie(ops, slope, None, g, m)[1])
         if disturbance is None:
             continue
-        term = smooth_robust_term(dual, gradient, *disturbance)
+        term = first_robust_term(dual, region, gradient, *disturbance)
         lf_slope.append(list(slope))
         sigma.append(value_of(term))
         sigma_slope.append(list(tangent_of(term, len(x))))
