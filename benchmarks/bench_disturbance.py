@@ -2,9 +2,8 @@
 
 Two tables, both with and without the robust rows (``docs/robustness.md``):
 
-* **disturbance**: ``stlqp.sweep.run_sweep`` on each example of ``EXAMPLES`` (the examples whose
-  rows are all of relative degree 1; ``RELATIVE_DEGREE_2`` lists the others, which the robust rows
-  refuse) with a ``[disturbance]`` table appended (the example's ``bound`` or ``--bound``,
+* **disturbance**: ``stlqp.sweep.run_sweep`` on each example of ``EXAMPLES`` (rows of relative
+  degree 1, and of relative degree 2 with the robust high-order rows of ``control.highorder``) with a ``[disturbance]`` table appended (the example's ``bound`` or ``--bound``,
   ``--kinds``, ``robust = true`` and ``false``): the share of runs that satisfy the formula, the
   runs that leave a kept set (safety exits), QP fallbacks, the least robustness;
 * **mismatch**: the controller plans with the spec's model ``x' = f + g u`` (scenarios 2 and 3,
@@ -41,6 +40,27 @@ from stlqp.sweep_chunk import safety_exit
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: The largest start speed per component of the examples of relative degree 2 (sampled starts nearly at rest).
+V = 0.05
+#: The spec's starts of team_5_di (a circle of radius 4).
+_CIRCLE5 = ((4.0, 0.0), (1.236, 3.804), (-3.236, 2.351), (-3.236, -2.351), (1.236, -3.804))
+
+
+def _team_di_box(positions, half: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A box of half-width ``half`` around each robot's position, velocities within ``V`` (states ``x, y, vx, vy``)."""
+    lower = [v for x, y in positions for v in (x - half, y - half, -V, -V)]
+    upper = [v for x, y in positions for v in (x + half, y + half, V, V)]
+    return tuple(lower), tuple(upper)
+
+
+def _team_box(count: int, half: float, radius: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A box of half-width ``half`` around ``count`` robots evenly on a circle (single integrators)."""
+    centres = [(radius * np.cos(2 * np.pi * k / count), radius * np.sin(2 * np.pi * k / count)) for k in range(count)]
+    lower = [v for x, y in centres for v in (x - half, y - half)]
+    upper = [v for x, y in centres for v in (x + half, y + half)]
+    return tuple(lower), tuple(upper)
+
+
 #: Per example: the sampling of the starts (region, box) as ``stlqp sweep`` takes them, and the
 #: disturbance bound of its row (0.5, or less where the input box cannot cancel ``|dh/dx|_1 w_max``
 #: and the rows of a reach would need more than the inputs: docs/robustness.md says which).
@@ -59,21 +79,22 @@ EXAMPLES = {
     "stlpy_either_or": {"region": None, "box": ((2.0, 2.0), (3.0, 3.0)), "bound": 0.25},
     "team_2_headon": {"region": None, "box": ((-3.3, -0.3, 2.7, -0.3), (-2.7, 0.3, 3.3, 0.3)), "bound": 0.5},
     "sampled_arena": {"region": "arena", "box": ((-0.7, -0.7), (0.7, 0.7)), "bound": 0.5},
+    "team_5_circle": {"region": None, "box": _team_box(5, 0.2, 4.0), "bound": 0.5},
+    "team_10_circle": {"region": None, "box": _team_box(10, 0.2, 5.0), "bound": 0.5},
+    "stlpy_narrow_passage": {"region": None, "box": ((2.0, 3.0), (3.0, 3.6)), "bound": 0.25},
+    # relative degree 2 (positions of a double integrator, an arm's angle, a unicycle's axle): robust
+    # high-order rows (control.highorder.robust_composite); starts nearly at rest (|v_i| <= V) near the spec's own;
+    # the bound the largest of 0.25, 0.1, 0.05 whose robust rows did not fall back in probes of 2 runs (a thin
+    # target's two facets need lam2 (width - 2 sigma1 / lam1) >= 2 |dpsi1/dx|_1 w_max: docs/robustness.md)
+    "pendulum_arm": {"region": None, "box": ((-0.5, -0.05), (0.5, 0.05)), "bound": 0.05},
+    "quadrotor_di": {"region": None, "box": ((0.0, -0.5, 0.3, -V, -V, -V), (0.5, 0.5, 1.0, V, V, V)), "bound": 0.1},
+    "reach_avoid_di": {"region": None, "box": ((-0.5, -0.5, -V, -V), (0.5, 0.5, V, V)), "bound": 0.1},
+    "sliding_mass": {"region": None, "box": ((-0.5, -0.5, -V, -V), (0.5, 0.5, V, V)), "bound": 0.1},
+    "speed_limit_di": {"region": None, "box": ((-0.5, -0.5, -V, -V), (0.5, 0.5, V, V)), "bound": 0.25},
+    "team_2_di": {"region": None, "box": _team_di_box(((3.0, 0.0), (-3.0, 0.0)), 0.3), "bound": 0.1},
+    "team_5_di": {"region": None, "box": _team_di_box(_CIRCLE5, 0.2), "bound": 0.1},
+    "unicycle_axle": {"region": None, "box": ((-0.2, -0.2, -0.5), (0.2, 0.2, 0.5)), "bound": 0.25},
 }
-
-#: Examples with rows of relative degree 2 (positions of a double integrator, angles of an arm, the
-#: axle of a unicycle): the robust rows refuse them (``control.rows``: ``|dh/dx| w`` enters ``h''``
-#: through ``L_g L_f h``, not ``h'``), so they are not in the table.
-RELATIVE_DEGREE_2 = (
-    "pendulum_arm",
-    "quadrotor_di",
-    "reach_avoid_di",
-    "sliding_mass",
-    "speed_limit_di",
-    "team_2_di",
-    "team_5_di",
-    "unicycle_axle",
-)
 
 #: Per example of the mismatch table: the sampling (as above) and ``x_max``, a bound of ``|x_i|`` over
 #: every state a run visits (the kept set, the targets, the sampling box) for the damping ``c x``.
