@@ -311,3 +311,15 @@ def test_the_robust_predicted_set_of_a_set_without_a_gradient_bound_has_its_grad
             assert value == pytest.approx(float(nominal.value(x)) + 0.5 * sigma, abs=1e-12)
             fd = [(target.value(x + 1e-6 * e) - target.value(x - 1e-6 * e)) / 2e-6 for e in np.eye(4)]
             assert np.allclose(gradient, fd, atol=1e-5)
+
+
+def test_a_separation_bounds_its_dual_norm_on_its_two_positions():
+    # h = (d - |p_i - p_j|) / sqrt(2): |dh/dx|_2 = 1 over the 4 position entries, so |dh/dx|_1 <= 2 (not sqrt(8))
+    from stlqp.sets.separation import Separation
+
+    region = Separation((0, 1), (4, 5), 0.5, 8)
+    assert dual_norm_bound(region, "box") == pytest.approx(2.0)
+    assert dual_norm_bound(region, "euclidean") == pytest.approx(1.0)
+    for x in np.random.default_rng(2).normal(0.0, 2.0, (50, 8)):
+        grad = np.asarray(region.value_and_gradient(x)[1], dtype=float)
+        assert np.abs(grad).sum() <= 2.0 + 1e-12 and np.linalg.norm(grad) <= 1.0 + 1e-12

@@ -68,6 +68,7 @@ from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Complement, Set, Tightened, positive_number
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import set_dependencies
+from stlqp.sets.separation import Separation
 from stlqp.sets.smooth import Halfspace
 from stlqp.sets.smoothing import SoftMaxAffine
 
@@ -174,7 +175,9 @@ def dual_norm_bound(region: Set, norm: str) -> float | None:
     bound = 1.0 if isinstance(inner, SoftMaxAffine) else inner.gradient_bound
     if bound is None:
         return None
-    return float(bound) if norm == "euclidean" else math.sqrt(inner.dim) * float(bound)
+    # a separation depends on the two robots' positions only (the other entries are exact zeros)
+    k = len(inner.first) + len(inner.second) if isinstance(inner, Separation) else inner.dim
+    return float(bound) if norm == "euclidean" else math.sqrt(k) * float(bound)
 
 
 def first_robust_term(ops: Any, region: Set, gradient: Sequence[Any], bound: float, norm: str) -> Any:
