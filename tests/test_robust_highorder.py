@@ -323,3 +323,10 @@ def test_a_separation_bounds_its_dual_norm_on_its_two_positions():
     for x in np.random.default_rng(2).normal(0.0, 2.0, (50, 8)):
         grad = np.asarray(region.value_and_gradient(x)[1], dtype=float)
         assert np.abs(grad).sum() <= 2.0 + 1e-12 and np.linalg.norm(grad) <= 1.0 + 1e-12
+
+
+def test_the_start_check_names_the_robust_psi1():
+    sets = {"room": {"box": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}, "on": ["px", "py"]}}
+    x0 = (0.875, 0.0, 0.0, 0.0)
+    (start,) = high_order_starts(build(parse_spec(_spec(sets, "G[0,4] room", {"bound": 0.5}, x0)))[0], x0)
+    assert start.robust and "L_f h + sigma1 + lam1 h" in start.describe()

@@ -226,6 +226,8 @@ class StartInHighOrderSet:
     brakes : bool
         Some admissible input satisfies the row at the start (with ``needed`` when the start needs a larger
         gain); else the inputs cannot brake in time from it.
+    robust : bool
+        ``rate`` includes ``sigma1`` (the robust rows of a disturbance bound).
     """
 
     label: str
@@ -234,6 +236,7 @@ class StartInHighOrderSet:
     first_gain: float
     needed: float | None
     brakes: bool = True
+    robust: bool = False
 
     @property
     def psi(self) -> float:
@@ -253,7 +256,8 @@ class StartInHighOrderSet:
     def describe(self) -> str:
         """One line for ``stlqp check`` and errors."""
         psi = self.psi
-        text = f"'{self.label}': dh/dt + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
+        rate = "L_f h + sigma1" if self.robust else "dh/dt"
+        text = f"'{self.label}': {rate} + lam1 h = {self.rate:.3g} + {self.first_gain:g} * ({self.h:.3g}) = {psi:.3g}"
         if self.inside and self.brakes:
             return text + " <= 0"
         if self.inside:
@@ -538,7 +542,7 @@ def high_order_starts(controller: Controller, x0: ArrayLike) -> tuple[StartInHig
             FLOAT_OPS, values, 0, HighOrderGains(gain), o.disturbance_bound, o.disturbance_norm
         )
         brakes = qp.admissible([psi], [lf_psi], [lg_psi])
-        out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes))
+        out.append(StartInHighOrderSet(plan.labels[i], h, rate, lam1, needed, brakes, disturbance is not None))
     worst: dict[str, StartInHighOrderSet] = {}  # per task, its worst row (a polytope has one per facet)
     for start in out:
         known = worst.get(start.label)
