@@ -113,3 +113,32 @@ def test_sets_on_disjoint_coordinates_have_the_least_of_their_depths(seed):
     depth, point = intersection_depth(sets)
     assert depth == pytest.approx(min(alone), abs=1e-7)
     assert -values_at(sets, point[None, :])[:, 0].max() == pytest.approx(depth, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_deepest_point_of_a_soft_polytope_is_found_without_the_search(seed):
+    # damped Newton on the convex log-sum-exp against the numerical search (SLSQP and Nelder-Mead)
+    from stlqp.logic.depth import _soft_polytope_deepest
+    from stlqp.sets.smoothing import SoftMaxAffine
+
+    rng = np.random.default_rng(seed)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 8))))
+    angles = np.linspace(0, 2 * np.pi, angles.size, endpoint=False) + rng.uniform(-0.3, 0.3, angles.size)
+    normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    region = SoftMaxAffine(normals, rng.uniform(0.5, 2.0, angles.size), k=float(rng.uniform(2, 40)))
+    found = _soft_polytope_deepest(region)
+    assert found is not None
+    depth, point = found
+    searched, _ = _numeric_depth([region], 0, 8)
+    assert depth >= searched - 1e-9
+    assert -float(region.value(point[None, :])[0]) == pytest.approx(depth, abs=1e-12)
+    assert intersection_depth([region.tightened(0.1)])[0] == pytest.approx(depth - 0.1, abs=1e-12)
+
+
+def test_outsides_of_bounded_sets_meet_far_away_without_the_search():
+    obstacles = [sq.Ball([float(i), 0.0], 0.4).complement() for i in range(5)] + [
+        sq.Box([0.0, 2.0], [1.0, 3.0]).complement()
+    ]
+    depth, point = intersection_depth(obstacles)
+    assert depth > 1e12  # what the checks report as unbounded
+    assert -values_at(obstacles, point[None, :])[:, 0].max() == pytest.approx(depth)

@@ -36,6 +36,7 @@ from stlqp.sets.dependencies import set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
 from stlqp.sets.separation import Separation
 from stlqp.sets.smooth import Ball, Ellipse
+from stlqp.sets.smoothing import SoftMaxAffine
 
 __all__ = ["intersection_depth", "values_at"]
 
@@ -68,6 +69,10 @@ def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
     if isinstance(base, NormBall) and base.p in (1.0, math.inf):  # the signed Euclidean distance: the inradius
         inradius = float(base.radius) if math.isinf(base.p) else float(base.radius) / math.sqrt(base.dim)
         return inradius - shift, np.asarray(base.center, dtype=float).copy()
+    if isinstance(base, SoftMaxAffine) and base.bounding_box() is not None:
+        found = _soft_polytope_deepest(base)
+        if found is not None:
+            return found[0] - shift, found[1]
     if isinstance(base, OnCoordinates):  # a cylinder over the inner set: as deep as the inner set, anywhere else
         inner = _single_closed(base.inner)
         if inner is not None:
@@ -75,6 +80,87 @@ def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
             x[list(base.coordinates)] = inner[1]
             return inner[0] - shift, x
     return None
+
+
+def _soft_polytope_deepest(region: SoftMaxAffine) -> tuple[float, NDArray[np.float64]] | None:
+    """``max_x -h(x)`` of a bounded soft-max polytope and its point, by damped Newton steps.
+
+    ``h = (1/k) log sum_i exp(k (a_i.x - b_i)) - shift`` is smooth and convex (Boyd and Vandenberghe 2004,
+    Sec. 3.1.5), with gradient ``A' p`` and Hessian ``k (A' diag(p) A - A' p p' A)``, ``p`` the softmax
+    weights; on a bounded polytope it has a minimiser, which Newton's method with a backtracking line
+    search reaches (Boyd and Vandenberghe, Sec. 9.5). The depth is ``-h`` evaluated at the point found (a
+    witness, like every answer of this module); ``None`` when the steps do not settle (the search decides).
+    """
+    A, b, k = region.normals, region.offsets, region.k
+    lower, upper = region.bounding_box()  # type: ignore[misc]  # bounded: checked by the caller
+
+    def value(x: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        z = k * (A @ x - b)
+        top = float(z.max())
+        w = np.exp(z - top)
+        total = float(w.sum())
+        return (top + math.log(total)) / k - region.shift, w / total
+
+    x = 0.5 * (np.asarray(lower, dtype=float) + np.asarray(upper, dtype=float))
+    f, p = value(x)
+    scale = 1.0 + float(np.max(np.asarray(upper) - np.asarray(lower)))
+    for _ in range(200):
+        g = A.T @ p
+        if float(np.linalg.norm(g)) <= 1e-12:
+            break
+        H = k * ((A.T * p) @ A - np.outer(g, g))
+        try:  # the Newton direction (a descent direction: H is positive semi-definite), at most `scale` long
+            step = -np.linalg.solve(H + 1e-12 * np.eye(x.size), g)
+        except np.linalg.LinAlgError:
+            step = -g
+        if not np.all(np.isfinite(step)):
+            step = -g
+        length = float(np.linalg.norm(step))
+        if length > scale:
+            step *= scale / length
+        t = 1.0
+        while t > 1e-12:
+            trial = x + t * step
+            f_trial, p_trial = value(trial)
+            if f_trial <= f + 1e-4 * t * float(g @ step):
+                break
+            t *= 0.5
+        else:
+            break  # no descent along the step: as good as the arithmetic allows
+        x, f, p = trial, f_trial, p_trial
+    else:
+        return None
+    witness = float(np.asarray(region.value(x[None, :])).reshape(-1)[0])
+    return -witness, x
+
+
+#: How far beyond the obstacles' boxes (in multiples of their size) the outsides are measured to meet.
+FAR = 1e13
+
+
+def _far_apart_outsides(sets: Sequence[Set]) -> tuple[float, NDArray[np.float64]] | None:
+    """The depth of outsides of bounded sets alone, at a point far from all of them (``None`` otherwise).
+
+    Outsides of bounded sets always meet, far away, where the depth grows without bound; the search would
+    chase it (``1e270`` and more). A point beyond every inner set's box by ``FAR`` times their size is
+    returned with its depth, a witness (``-max_i h_i`` evaluated there; a lower bound of the unbounded
+    depth, beyond what the checks report as unbounded for distance-like sets), when that depth is positive.
+    """
+    boxes = []
+    for region in sets:
+        base = region
+        while isinstance(base, Tightened):
+            base = base.base
+        box = base.inner.bounding_box() if isinstance(base, Complement) else None
+        if box is None or not (np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1]))):
+            return None
+        boxes.append(box)
+    lower = np.min([np.asarray(bx[0], dtype=float) for bx in boxes], axis=0)
+    upper = np.max([np.asarray(bx[1], dtype=float) for bx in boxes], axis=0)
+    x = upper.copy()
+    x[0] += FAR * (1.0 + float(np.max(upper - lower)))
+    depth = -float(values_at(sets, x[None, :])[:, 0].max())
+    return (depth, x) if depth > 0.0 else None
 
 
 def _two_balls(p1, p2) -> tuple[float, NDArray[np.float64]]:
@@ -358,6 +444,9 @@ def _plain_depth(
     inside = _deepest_inside_the_others(sets)
     if inside is not None:
         return inside
+    far = _far_apart_outsides(sets)
+    if far is not None:
+        return far
     return _numeric_depth(sets, seed, n_random, hints, budget)
 
 
