@@ -231,7 +231,8 @@ def test_the_grid_dilation_is_scipys_by_the_cube(dim):
 @given(seed=st.integers(0, 2**31 - 1), count=st.integers(1, 30))
 def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
     # a field of obstacles, most far from the leg: leaving out the rows that no input can make
-    # active on the grid's box (reachbound._inactive) gives the same bound, the same reason
+    # active on the grid's box (reachbound._inactive), and each row's tiles where it cannot be
+    # active (reachbound._inactive_tiles), gives the same bound, the same reason
     import stlqp.control.reachbound as rb
 
     rng = np.random.default_rng(seed)
@@ -247,6 +248,7 @@ def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
     skipped = leg_bounds(controller, x0)
     with pytest.MonkeyPatch.context() as m:
         m.setattr(rb, "_inactive", lambda *args: False)
+        m.setattr(rb, "_inactive_tiles", lambda region, centres, *args: np.zeros(len(centres), dtype=bool))
         every = leg_bounds(controller, x0)
     assert [(b.reach_by, b.reason) for b in skipped] == [(b.reach_by, b.reason) for b in every]
 
@@ -257,3 +259,29 @@ def test_far_obstacles_are_left_out_of_the_grid():
     near, far = Complement(Ball([2.0, 2.5], 0.5)), Complement(Ball([40.0, 40.0], 0.5))
     assert not rb._inactive(near, np.zeros(2), 3.0, 1.5, 1.0)  # the box reaches the obstacle
     assert rb._inactive(far, np.zeros(2), 3.0, 1.5, 1.0)  # 56 away: L S + lam (h + L R) = 1.5 - 56 + 3 < 0
+
+
+def test_a_keep_row_is_evaluated_on_the_tiles_near_its_obstacle_only():
+    # reachbound._grid: an obstacle near one corner of the leg's box is evaluated on a small sub-grid
+    # around it, one far from every tile on none; the rows' values there are those of the whole grid
+    import stlqp.control.reachbound as rb
+    from stlqp.control.pruning import SpeedBound
+
+    near, far = Complement(Ball([1.0, 1.0], 0.5)), Complement(Ball([11.0, 24.0], 0.5))
+    goal = Ball([20.0, 0.0], 1.0)
+    keep = (KeepTask(near, "near"), KeepTask(far, "far"))
+    phase = Phase(0.0, 40.0, keep=keep, reach=(ReachTask(goal, 40.0, "goal"),))
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    controller = Controller(single_integrator(2), [phase], limits)
+    plan = controller.plan(0)
+    x0 = np.zeros(2)
+    h0 = float(goal.value(x0))
+    speed = SpeedBound(controller.system, limits)
+    grid = rb._grid(goal, (0, 1), (np.array([19.0, -1.0]), np.array([21.0, 1.0])), (x0, x0), h0, plan, 2, speed)
+    assert not rb._inactive(far, np.array([20.0, 0.0]), 20.0 * 2**0.5, 2**0.5, 1.0)  # the whole box cannot tell
+    assert grid is not None and grid.keep_rows == (0,)  # the far obstacle on no tile (4 beyond the box)
+    (part,) = grid.keep
+    assert part.h.size < grid.h.size / 10  # about the tiles within L S / lam + R of the obstacle
+    states = grid.states.reshape(*grid.shape, 2)[part.index].reshape(-1, 2)
+    assert np.array_equal(part.h, near.value(states))
+    assert np.all(part.tested.reshape(part.shape)[1:-1, 1:-1])  # the rim is for the margins only

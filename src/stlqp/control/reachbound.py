@@ -464,6 +464,18 @@ def _grow_convex(
 
 
 @dataclass(frozen=True)
+class _Part:
+    """What a keep row sees on the sub-grid it is evaluated on (``_grid``): flat arrays over ``shape``."""
+
+    index: tuple[slice, ...]  # the sub-grid in the grid's index space
+    shape: tuple[int, ...]
+    tested: NDArray[np.bool_]  # (size,) the points tested (the sub-grid without its one-point rim, unless a grid edge)
+    h: NDArray[np.float64]
+    lf: NDArray[np.float64]
+    lg: NDArray[np.float64]  # (m, size)
+
+
+@dataclass(frozen=True)
 class _Grid:
     """States on a grid over the leg's region, with what the rows see there."""
 
@@ -471,10 +483,14 @@ class _Grid:
     shape: tuple[int, ...]
     h: NDArray[np.float64]  # the target's h
     lg: NDArray[np.float64]  # (m, N) the target's L_g h
-    keep: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]  # per keep row h, L_f h, L_g h
+    keep: list[_Part]  # per keep row that can be active somewhere on the grid
     inside: NDArray[np.bool_]  # in {h <= h0} and the keep sets
     relevant: NDArray[np.bool_]  # within one cell of those (for the margins)
     keep_rows: tuple[int, ...] = ()  # the phase's keep rows in ``keep`` (the others are inactive on the whole grid)
+
+
+#: Grid cells per axis of a tile (``_grid``): a keep row is evaluated only on the tiles where it can be active.
+TILE_CELLS = {1: 100, 2: 8, 3: 6}
 
 
 def _grid(
@@ -490,12 +506,16 @@ def _grid(
     """The grid over ``{h <= h0}`` (the target's box grown by ``h0 / |grad h|_min``, or until ``h > h0`` on
     its boundary for a convex ``h``) and the starts.
 
-    With ``speed`` (the objective is not ``deep``, whose reference weighs every keep row), a keep row
-    that no admissible input can make active anywhere on the grid's box is left out: with ``c`` the
-    box's centre, ``R`` its half diagonal, ``L`` the set's gradient bound and ``S`` a bound of
+    With ``speed`` (the objective is not ``deep``, whose reference weighs every keep row) and a linear
+    model, a keep row that no admissible input can make active on a box is left out of it: with ``c``
+    the box's centre, ``R`` its half diagonal, ``L`` the set's gradient bound and ``S`` a bound of
     ``|f + g u|`` over the box and the inputs (``stlqp.control.pruning.SpeedBound``),
     ``L_f h + L_g h u + lam h <= L S + lam (h(c) + L R) < 0`` there, so the row holds along the QP's
-    whole path and contains the box (a field of 1,000 obstacles far from the leg costs nothing).
+    whole path at every state of the box and the keep set contains it. The test runs on the whole grid's
+    box, then on tiles of ``TILE_CELLS`` cells per axis (neighbouring tiles share their boundary points,
+    so every cell lies in one tile's box); a row is evaluated and tested only on the smallest sub-grid
+    that holds its tiles where it can be active, plus one point around for the margins (a field of 1,000
+    obstacles costs about what the obstacles near the leg cost).
     """
     if len(coords) not in GRID_POINTS:
         return None
@@ -516,34 +536,87 @@ def _grid(
     states = np.zeros((mesh[0].size, n))
     for c, axis_values in zip(coords, mesh):
         states[:, c] = axis_values.reshape(-1)
-    columns = [states[:, c] for c in range(n)]
     rows = list(range(plan.layout.n_keep))
+    whole = tuple(slice(0, count) for _ in coords)
+    boxes: list[tuple[slice, ...]] = [whole] * len(rows)
+    gain = plan.rows.options.cbf_gain
     if speed is not None and speed.drift_gain is not None and rows:  # a linear model: S grows by ||A|| |x - c|
         centre = np.zeros(n)
         centre[list(coords)] = (lower + upper) / 2.0
         radius = float(np.linalg.norm(upper - lower)) / 2.0
         reach = speed.at(centre.tolist()) + speed.drift_gain * radius
-        rows = [i for i in rows if not _inactive(plan.sets[i], centre, radius, reach, plan.rows.options.cbf_gain)]
-    sets = [plan.sets[i] for i in rows] + [target]
+        rows = [i for i in rows if not _inactive(plan.sets[i], centre, radius, reach, gain)]
+        boxes = _active_boxes([plan.sets[i] for i in rows], axes, coords, n, speed, gain)
+        rows, boxes = [i for i, b in zip(rows, boxes) if b is not None], [b for b in boxes if b is not None]
     with np.errstate(all="ignore"):
-        values = lie_values(ARRAY_OPS, sets, plan.rows.system, columns, [1] * len(sets))
+        values = lie_values(ARRAY_OPS, [target], plan.rows.system, [states[:, c] for c in range(n)], [1])
     N = states.shape[0]
+    grid_states = states.reshape(*shape, n)
 
-    def full(v) -> NDArray[np.float64]:
-        return np.broadcast_to(np.asarray(v, dtype=float), (N,)).copy()
+    def full(v, size: int) -> NDArray[np.float64]:
+        return np.broadcast_to(np.asarray(v, dtype=float), (size,)).copy()
 
     m = len(values.lg[0])
-    h = full(values.h[-1])
-    lg = np.array([full(values.lg[-1][c]) for c in range(m)])
-    keep = [
-        (full(values.h[i]), full(values.lf[i]), np.array([full(values.lg[i][c]) for c in range(m)]))
-        for i in range(len(sets) - 1)
-    ]
-    inside = h <= h0
-    for hk, _, _ in keep:
-        inside &= hk <= 0.0
+    h = full(values.h[0], N)
+    lg = np.array([full(values.lg[0][c], N) for c in range(m)])
+    inside = (h <= h0).reshape(shape)
+    keep: list[_Part] = []
+    for i, tested in zip(rows, boxes):
+        index = tuple(slice(max(t.start - 1, 0), min(t.stop + 1, count)) for t in tested)  # one point around
+        sub = grid_states[index].reshape(-1, n)
+        with np.errstate(all="ignore"):
+            v = lie_values(ARRAY_OPS, [plan.sets[i]], plan.rows.system, [sub[:, c] for c in range(n)], [1])
+        size = sub.shape[0]
+        sub_shape = tuple(s.stop - s.start for s in index)
+        mask = np.zeros(sub_shape, dtype=bool)
+        mask[tuple(slice(t.start - s.start, t.stop - s.start) for s, t in zip(index, tested))] = True
+        part = _Part(
+            index,
+            sub_shape,
+            mask.reshape(-1),
+            full(v.h[0], size),
+            full(v.lf[0], size),
+            np.array([full(v.lg[0][c], size) for c in range(m)]).reshape(m, size),
+        )
+        inside[index] &= (part.h <= 0.0).reshape(sub_shape)  # elsewhere h < 0: the row is inactive there
+        keep.append(part)
+    inside = inside.reshape(-1)
     relevant = _dilate(inside.reshape(shape)).reshape(-1)
     return _Grid(states, shape, h, lg, keep, inside, relevant, tuple(rows))
+
+
+def _active_boxes(
+    sets: Sequence[Set],
+    axes: Sequence[NDArray[np.float64]],
+    coords: tuple[int, ...],
+    n: int,
+    speed: SpeedBound,
+    gain: float,
+) -> list[tuple[slice, ...] | None]:
+    """Per set, the smallest sub-grid (index slices) holding every tile where its keep row can be active
+    (``_inactive`` on the tile's box fails), or ``None`` when it is inactive on every tile (``_grid``)."""
+    count = axes[0].size
+    cells = TILE_CELLS[len(coords)]
+    starts = np.arange(0, count - 1, cells)
+    stops = np.minimum(starts + cells, count - 1)  # inclusive last index: neighbouring tiles share it
+    spans = np.meshgrid(*[np.arange(starts.size)] * len(coords), indexing="ij")
+    tiles = np.stack([s.reshape(-1) for s in spans], axis=1)  # (T, d) tile numbers per axis
+    lo = np.stack([a[starts[tiles[:, k]]] for k, a in enumerate(axes)], axis=1)
+    hi = np.stack([a[stops[tiles[:, k]]] for k, a in enumerate(axes)], axis=1)
+    centres = np.zeros((tiles.shape[0], n))
+    centres[:, list(coords)] = (lo + hi) / 2.0
+    radii = np.linalg.norm(hi - lo, axis=1) / 2.0
+    assert speed.drift_gain is not None
+    reach = np.array([speed.at(c) for c in centres.tolist()]) + speed.drift_gain * radii
+    out: list[tuple[slice, ...] | None] = []
+    for region in sets:
+        active = tiles[~_inactive_tiles(region, centres, radii, reach, gain)]
+        if not active.shape[0]:
+            out.append(None)
+            continue
+        first, last = active.min(axis=0), active.max(axis=0)
+        out.append(tuple(slice(int(starts[a]), int(stops[b]) + 1) for a, b in zip(first, last)))
+    return out
 
 
 def _inactive(region: Set, centre: NDArray[np.float64], radius: float, speed: float, gain: float) -> bool:
@@ -554,6 +627,18 @@ def _inactive(region: Set, centre: NDArray[np.float64], radius: float, speed: fl
     with np.errstate(all="ignore"):
         value = float(np.asarray(region.value(centre)).reshape(-1)[0])
     return bool(math.isfinite(value) and bound * speed + gain * (value + bound * radius) < 0.0)
+
+
+def _inactive_tiles(
+    region: Set, centres: NDArray[np.float64], radii: NDArray[np.float64], speed: NDArray[np.float64], gain: float
+) -> NDArray[np.bool_]:
+    """``_inactive`` on many boxes at once (centres ``(T, n)``, half diagonals and speed bounds ``(T,)``)."""
+    bound = region.gradient_bound
+    if bound is None:
+        return np.zeros(centres.shape[0], dtype=bool)
+    with np.errstate(all="ignore"):
+        value = np.asarray(region.value(centres), dtype=float).reshape(-1)
+        return np.isfinite(value) & np.isfinite(speed) & (bound * speed + gain * (value + bound * radii) < 0.0)
 
 
 def _dilate(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -637,11 +722,12 @@ def _rate(controller: Controller, plan: PhasePlan, j: int, grid: _Grid, h0: floa
     if controller.objective == "deep" and n_keep:
         if len(plan.phase.reach) > 1:
             return math.nan, "the deep objective couples the reach rows of the phase through its keep rows"
+        # every keep row on the whole grid (no speed bound, _grid): its flat arrays are the grid's
         with np.errstate(all="ignore"):
             rows = deep_reference(
                 ARRAY_OPS,
-                [hk for hk, _, _ in grid.keep] + [grid.h],
-                [list(lgk) for _, _, lgk in grid.keep] + [list(grid.lg)],
+                [part.h for part in grid.keep] + [grid.h],
+                [list(part.lg) for part in grid.keep] + [list(grid.lg)],
                 n_keep,
                 opt.deep_gain,
                 opt.deep_spread,
@@ -650,12 +736,17 @@ def _rate(controller: Controller, plan: PhasePlan, j: int, grid: _Grid, h0: floa
     if n_keep:
         if box is None:
             return math.nan, f"keep row '{plan.labels[0]}' can block (no input limits: some input is always too large)"
-        path = _path(reference, grid.lg, box)  # (K, m, N)
-        for i, (hk, lfk, lgk) in zip(grid.keep_rows, grid.keep):
-            row = np.max(lfk + np.einsum("kmn,mn->kn", path, lgk), axis=0) + opt.cbf_gain * hk  # <= 0: inactive
-            bad = grid.inside & ~(row <= -_variation(row, grid.shape, relevant))
+        path = _path(reference, grid.lg, box).reshape(-1, m, *grid.shape)  # (K, m, grid)
+        inside = grid.inside.reshape(grid.shape)
+        near = relevant.reshape(grid.shape)
+        states = grid.states.reshape(*grid.shape, -1)
+        for i, part in zip(grid.keep_rows, grid.keep):
+            on = path[(slice(None), slice(None), *part.index)].reshape(path.shape[0], m, -1)
+            row = np.max(part.lf + np.einsum("kmn,mn->kn", on, part.lg), axis=0) + opt.cbf_gain * part.h  # <= 0
+            margin = _variation(row, part.shape, near[part.index].reshape(-1))
+            bad = part.tested & inside[part.index].reshape(-1) & ~(row <= -margin)
             if np.any(bad):
-                where = grid.states[np.flatnonzero(bad)[np.argmax(row[bad])]]
+                where = states[part.index].reshape(-1, states.shape[-1])[np.flatnonzero(bad)[np.argmax(row[bad])]]
                 point = ", ".join(f"{v:.3g}" for v in where)
                 return (
                     math.nan,
