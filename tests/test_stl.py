@@ -37,6 +37,7 @@ from stlqp.logic.stl import (
     parse,
     robustness,
     robustness_signal,
+    robustness_signals,
 )
 from stlqp.logic.stl_semantics import _sparse_table, _table_query, _windowed
 
@@ -405,6 +406,22 @@ def test_matches_reference_definition(case: tuple) -> None:
 
 
 @settings(max_examples=100, deadline=None)
+@given(st.booleans().flatmap(sampled), st.data())
+def test_one_evaluation_of_a_formula_and_its_parts_is_each_on_its_own(case: tuple, data: st.DataObject) -> None:
+    # robustness_signals shares subformulas' signals and the windows of an interval between the parts;
+    # each part (a conjunct, a subformula, another formula on the same signals) is what it is alone
+    f, t, sig = case
+    other = data.draw(formulas(st.sampled_from([A, B, C]), intervals(quarter), max_depth=2))
+    parts = [*conjuncts(And(f, other)), f, other, Always(Interval(0.25, 1.0), f)]
+    whole, each = robustness_signals(And(f, other), t, sig, parts)
+    np.testing.assert_array_equal(whole, robustness_signal(And(f, other), t, sig))
+    for part, got in zip(parts, each):
+        np.testing.assert_array_equal(got, robustness_signal(part, t, sig))
+    with pytest.raises(ValueError, match="no signal"):
+        robustness_signals(f, t, sig, [Predicate("zz")])
+
+
+@settings(max_examples=100, deadline=None)
 @given(st.booleans().flatmap(sampled))
 def test_dualities(case: tuple) -> None:
     f, t, sig = case
@@ -595,7 +612,7 @@ def test_rtamt_until_convention_differs() -> None:
 #: Every public name stlqp.logic.stl defined before it was split into three modules.
 STL_NAMES = (
     "Always And Eventually Formula Interval Literal Not Or Predicate RESERVED_WORDS STLSyntaxError Until "
-    "as_formula conjuncts parse robustness robustness_signal"
+    "as_formula conjuncts parse robustness robustness_signal robustness_signals"
 ).split()
 
 

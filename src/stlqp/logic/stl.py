@@ -45,7 +45,7 @@ from stlqp.logic.stl_formula import (
     conjuncts,
 )
 from stlqp.logic.stl_parse import STLSyntaxError, as_formula, parse
-from stlqp.logic.stl_semantics import robustness, robustness_signal
+from stlqp.logic.stl_semantics import robustness, robustness_signal, robustness_signals
 
 __all__ = [
     "STLSyntaxError",
@@ -64,5 +64,6 @@ __all__ = [
     "as_formula",
     "robustness",
     "robustness_signal",
+    "robustness_signals",
     "conjuncts",
 ]

@@ -21,7 +21,7 @@ algorithms: ``docs/method.md``, "Verification".
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,7 +40,7 @@ from stlqp.logic.stl_formula import (
     check_formula,
 )
 
-__all__ = ["robustness", "robustness_signal"]
+__all__ = ["robustness", "robustness_signal", "robustness_signals"]
 
 
 #: Relative tolerance of time comparisons (capped at a quarter of the sample spacing).
@@ -232,7 +232,12 @@ def _evaluate(
     times: NDArray[np.float64],
     sig: dict[str, NDArray[np.float64]],
     memo: dict[Formula, NDArray[np.float64]],
+    windows: dict[Interval, tuple[NDArray[np.int64], NDArray[np.int64]]] | None = None,
 ) -> NDArray[np.float64]:
+    """The robustness signal of ``f``, its subformulas' in ``memo`` and the index windows per interval in
+    ``windows`` (one search per interval: a formula over 1,000 obstacles has 1,000 ``G[0, T]``)."""
+    if windows is None:
+        windows = {}
     hit = memo.get(f)
     if hit is not None:
         return hit
@@ -241,19 +246,19 @@ def _evaluate(
     elif isinstance(f, Literal):
         r = np.full(times.shape, math.inf if f.value else -math.inf)
     elif isinstance(f, Not):
-        r = -_evaluate(f.child, times, sig, memo)
+        r = -_evaluate(f.child, times, sig, memo, windows)
     elif isinstance(f, And):
-        r = np.minimum.reduce([_evaluate(a, times, sig, memo) for a in f.args])
+        r = np.minimum.reduce([_evaluate(a, times, sig, memo, windows) for a in f.args])
     elif isinstance(f, Or):
-        r = np.maximum.reduce([_evaluate(a, times, sig, memo) for a in f.args])
+        r = np.maximum.reduce([_evaluate(a, times, sig, memo, windows) for a in f.args])
     elif isinstance(f, (Always, Eventually)):
-        lo, hi = _windows(times, f.interval)
-        r = _windowed(_evaluate(f.child, times, sig, memo), lo, hi, isinstance(f, Always))
+        lo, hi = _window_of(times, f.interval, windows)
+        r = _windowed(_evaluate(f.child, times, sig, memo, windows), lo, hi, isinstance(f, Always))
     elif isinstance(f, Until):
-        lo, hi = _windows(times, f.interval)
+        lo, hi = _window_of(times, f.interval, windows)
         r = _until(
-            _evaluate(f.left, times, sig, memo),
-            _evaluate(f.right, times, sig, memo),
+            _evaluate(f.left, times, sig, memo, windows),
+            _evaluate(f.right, times, sig, memo, windows),
             lo,
             hi,
         )
@@ -261,6 +266,37 @@ def _evaluate(
         raise TypeError(f"unknown formula node {type(f).__name__}")
     memo[f] = r
     return r
+
+
+def _window_of(
+    times: NDArray[np.float64],
+    interval: Interval,
+    windows: dict[Interval, tuple[NDArray[np.int64], NDArray[np.int64]]],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``_windows(times, interval)``, once per interval."""
+    hit = windows.get(interval)
+    if hit is None:
+        hit = windows[interval] = _windows(times, interval)
+    return hit
+
+
+def robustness_signals(
+    formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike], parts: Sequence[Formula]
+) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+    """[`robustness_signal`][stlqp.logic.stl_semantics.robustness_signal] of ``formula`` and of each of
+    ``parts`` (its subformulas, e.g. its conjuncts), in one evaluation: a subformula's signal is computed
+    once for all."""
+    t, sig = _check_inputs(formula, times, signals)
+    memo: dict[Formula, NDArray[np.float64]] = {}
+    windows: dict[Interval, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+    whole = _evaluate(formula, t, sig, memo, windows)
+    out = []
+    for part in parts:
+        missing = sorted(part.predicates() - set(sig))
+        if missing:
+            raise ValueError(f"no signal for predicate(s) {', '.join(missing)}")
+        out.append(np.array(_evaluate(part, t, sig, memo, windows), dtype=float, copy=True))
+    return np.array(whole, dtype=float, copy=True), out
 
 
 def robustness_signal(formula: Formula, times: ArrayLike, signals: Mapping[str, ArrayLike]) -> NDArray[np.float64]:

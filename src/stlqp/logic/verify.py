@@ -38,7 +38,7 @@ from stlqp.control.qp import InputPolytope
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import QPStats, Trajectory
 from stlqp.logic.schedule import Schedule
-from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signal
+from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signals
 from stlqp.sets.base import Set
 
 __all__ = [
@@ -219,12 +219,13 @@ def verify_signal(
     f = as_formula(formula)
     t = np.asarray(times, dtype=float)
     sig = predicate_signals(f, sets, states)
-    rho = float(robustness_signal(f, t, sig)[0])
-    parts = []
-    for c in conjuncts(f):
-        r = float(robustness_signal(c, t, {n: sig[n] for n in c.predicates()})[0])
-        parts.append(ConjunctReport(str(c), r, r > 0))
-    return rho, tuple(parts)
+    parts = conjuncts(f)
+    whole, each = robustness_signals(f, t, sig, parts)  # the conjuncts' signals are the formula's subformulas'
+    out = []
+    for c, signal in zip(parts, each):
+        r = float(signal[0])
+        out.append(ConjunctReport(str(c), r, r > 0))
+    return float(whole[0]), tuple(out)
 
 
 def closest_approach(
