@@ -18,10 +18,13 @@ and off (``false``, every row in every QP):
 
 * ``step``: the median over states along the way of the best of 3
   ``Controller.step(t, x)``, pruning on and off (two controllers of the same
-  schedule; their inputs are checked to agree to 1e-8); ``daqp``:
+  schedule; their inputs are checked to agree to 1e-8), and pruning with the
+  whole state's speed bound for every row (``Controller(row_speeds=False)``,
+  the certificate before the per-row bound: ``whole S``); ``daqp``:
   ``daqp.solve`` on the matrices of the whole QP (every row) at the same state
   (the floor a Python caller reaches on the mission's QP); ``rows``/``kept``:
-  task rows of the QP and the median number the pruned QP keeps;
+  task rows of the QP and the median number the pruned QP keeps (``kept S``:
+  with the whole state's speed bound);
 * ``check``: wall time of ``stlqp check SPEC`` (a subprocess: import,
   translation, every assumption check, feasibility bounds, relative degrees);
 * ``run``: wall time of ``stlqp run SPEC --no-plot`` (the same plus the closed
@@ -129,6 +132,8 @@ class Steps(NamedTuple):
     daqp: float
     rows: int
     kept: float
+    coarse: float
+    kept_coarse: float
 
 
 def step_times(spec: Path, states: int) -> Steps:
@@ -137,20 +142,25 @@ def step_times(spec: Path, states: int) -> Steps:
     pruned, _ = build(problem, initial_states=problem.x0)
     c = pruned
     whole = Controller(c.system, c.phases, c.input_limits, c.options, nominal=c.nominal, prune=False)
+    coarse = Controller(c.system, c.phases, c.input_limits, c.options, nominal=c.nominal, row_speeds=False)
     x0 = np.asarray(problem.x0[0], dtype=float)
     goal = _goal_point(problem, x0)
-    on, off, raw, kept = [], [], [], []
+    on, off, raw, kept, slow, kept_slow = [], [], [], [], [], []
     rows = 0
     for s in np.linspace(0.0, 0.9, states):
         x = x0 + s * (goal - x0)
         u_on, info = pruned.step(0.0, x)
         u_off, _ = whole.step(0.0, x)
-        if not np.allclose(u_on, u_off, rtol=0.0, atol=1e-8):
-            raise AssertionError(f"{spec.name}: pruned and whole inputs differ at x = {x}: {u_on} vs {u_off}")
+        u_coarse, info_coarse = coarse.step(0.0, x)
+        for u in (u_on, u_coarse):
+            if not np.allclose(u, u_off, rtol=0.0, atol=1e-8):
+                raise AssertionError(f"{spec.name}: pruned and whole inputs differ at x = {x}: {u} vs {u_off}")
         rows = info.multipliers.size
         kept.append(rows - info.pruned)
+        kept_slow.append(rows - info_coarse.pruned)
         on.append(best_of(lambda: pruned.step(0.0, x)) * 1e6)
         off.append(best_of(lambda: whole.step(0.0, x)) * 1e6)
+        slow.append(best_of(lambda: coarse.step(0.0, x)) * 1e6)
         cost = whole.qp_cost(0.0, x)
         _, layout, A, bupper = whole.assemble(0.0, x)
         A, bupper = A.copy(), bupper.copy()
@@ -158,7 +168,15 @@ def step_times(spec: Path, states: int) -> Steps:
         raw.append(
             best_of(lambda: daqp.solve(layout.H, cost, A, bupper, layout.blower, layout.sense, **settings)) * 1e6
         )
-    return Steps(statistics.median(on), statistics.median(off), statistics.median(raw), rows, statistics.median(kept))
+    return Steps(
+        statistics.median(on),
+        statistics.median(off),
+        statistics.median(raw),
+        rows,
+        statistics.median(kept),
+        statistics.median(slow),
+        statistics.median(kept_slow),
+    )
 
 
 def _goal_point(problem, x0: np.ndarray) -> np.ndarray:
@@ -212,7 +230,8 @@ def main() -> None:
         "robots": ((2, 5) if args.quick else (2, 5, 10, 20), team_spec),
     }
     header = (
-        f"{'case':<14} {'rows':>5} {'kept':>5} | {'step on':>9} {'ratio':>6} {'off':>9} {'ratio':>6} {'on/off':>6}"
+        f"{'case':<14} {'rows':>5} {'kept':>5} {'kept S':>6} | {'step on':>9} {'ratio':>6} {'off':>9} {'ratio':>6}"
+        f" {'on/off':>6} {'whole S':>9}"
         f" | {'daqp':>9} {'on/daqp':>7} {'off/daqp':>8} | {'check':>8} {'ratio':>6}"
         f" | {'run on':>8} {'ratio':>6} {'off':>8} {'ratio':>6} {'on/off':>6}"
     )
@@ -233,16 +252,17 @@ def main() -> None:
                 run_off = wall([*STLQP, "run", str(whole_spec), "--no-plot", "--out", out], args.timeout)
                 base = base or (t.on, t.off, check, run_on, run_off)
                 print(
-                    f"{family[:9] + ' ' + str(n):<14} {t.rows:5d} {t.kept:5.0f} |"
+                    f"{family[:9] + ' ' + str(n):<14} {t.rows:5d} {t.kept:5.0f} {t.kept_coarse:6.0f} |"
                     f" {t.on:7.1f}us {_ratio(t.on, base[0])} {t.off:7.1f}us {_ratio(t.off, base[1])}"
-                    f" {_ratio(t.on, t.off)} | {t.daqp:7.1f}us {t.on / t.daqp:7.2f} {t.off / t.daqp:8.2f} |"
+                    f" {_ratio(t.on, t.off)} {t.coarse:7.1f}us | {t.daqp:7.1f}us {t.on / t.daqp:7.2f} {t.off / t.daqp:8.2f} |"
                     f" {_seconds(check):>8} {_ratio(check, base[2])} | {_seconds(run_on):>8} {_ratio(run_on, base[3])}"
                     f" {_seconds(run_off):>8} {_ratio(run_off, base[4])} {_ratio(run_on, run_off)}",
                     flush=True,
                 )
     print(
         "(ratio: to the smallest case of each family in this run; step: median over the states of the best of 3;"
-        " daqp: raw daqp.solve on the whole QP at the same state; on/off: row pruning)"
+        " daqp: raw daqp.solve on the whole QP at the same state; on/off: row pruning;"
+        " kept S, whole S: pruning with the whole state's speed bound for every row)"
     )
 
 

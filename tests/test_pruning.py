@@ -22,6 +22,8 @@ gradient bound 0.6 instead of 1, fails it (both tried by hand).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -30,11 +32,13 @@ from hypothesis import strategies as st
 import stlqp as sq
 from stlqp.control.controller import Controller
 from stlqp.control.feasibility import polytope_vertices
-from stlqp.control.pruning import SpeedBound, disturbance_radius, input_radius
+from stlqp.control.pruning import RowSpeeds, SpeedBound, disturbance_radius, input_radius, row_coordinates
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.data.runs import step_stats
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.separation import Separation
 
 TRIANGLE = InputPolytope(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]]), np.array([1.0, 1.0, 1.0]))
 
@@ -97,12 +101,18 @@ def _vertices(limits: InputPolytope) -> np.ndarray:
 
 
 def _worst_rows(controller: Controller, k: int, x: np.ndarray, limits: InputPolytope) -> np.ndarray:
-    """Per task row, ``max_{u in U} L_f h + |dh/dx|_* w_max + L_g h u + lam h`` (over the vertices of ``U``)."""
+    """Per task row, ``max_{u in U} L_f h + |dh/dx|_* w_max + L_g h u + lam h`` (over the vertices of ``U``,
+    or coordinate by coordinate for a box)."""
     o = controller.options
     h, lf, lg = controller.rows(k, x)
     gradients = np.array([region.gradient(x) for region in controller.plan(k).sets])
     dual = np.abs(gradients).sum(axis=1) if o.disturbance_norm == "box" else np.linalg.norm(gradients, axis=1)
-    return (lg @ _vertices(limits).T).max(axis=1) + lf + o.disturbance_bound * dual + o.cbf_gain * h
+    box = limits.box_bounds()
+    if box is not None:  # max over a box of a linear function, coordinate by coordinate (its corners: too many)
+        most = np.maximum(lg * box[0], lg * box[1]).sum(axis=1)
+    else:
+        most = (lg @ _vertices(limits).T).max(axis=1)
+    return most + lf + o.disturbance_bound * dual + o.cbf_gain * h
 
 
 def _compare(pruned: Controller, whole: Controller, limits: InputPolytope, t: float, x: np.ndarray) -> int:
@@ -237,3 +247,145 @@ def test_a_walk_into_an_obstacle_along_its_worst_direction(disturbance):
     direction = np.array([1.0, 1.0]) / np.sqrt(2.0)
     counts = [_compare(pruned, whole, limits, 0.0, (20.0 - 0.005 * k) * direction) for k in range(3800)]
     assert counts[0] == 1 and counts[-1] == 0  # left out far away, in the QP near the obstacle
+
+
+# ----------------------------------------------------------------- teams: a speed bound per row
+
+
+def _team_system(rng: np.random.Generator, robots: int, drift: bool) -> ControlAffine:
+    """``robots`` planar robots, decoupled: single integrators, or each ``p' = A_i p + B_i u_i``."""
+    n = 2 * robots
+    if not drift:
+        return single_integrator(n)
+    A, B = np.zeros((n, n)), np.zeros((n, n))
+    for r in range(robots):
+        block = slice(2 * r, 2 * r + 2)
+        A[block, block] = rng.uniform(-0.2, 0.2, size=(2, 2))
+        B[block, block] = np.eye(2) + rng.uniform(-0.2, 0.2, size=(2, 2))
+    return ControlAffine(
+        lambda x: x @ A.T, lambda x: np.broadcast_to(B, x.shape[:-1] + (n, n)), n, n, vectorized=True, linear=(A, B)
+    )
+
+
+def _team(
+    seed: int, robots: int, drift: bool = False, disturbance: tuple[float, str] = (0.0, "box"), per_row: bool = True
+):
+    """Robots around a circle of radius ``robots``, pairwise separations (with symmetry breaking) and a goal each."""
+    rng = np.random.default_rng(seed)
+    system = _team_system(rng, robots, drift)
+    n = 2 * robots
+    limits = InputPolytope.box(-np.ones(n), np.ones(n))
+    keep = []
+    for a in range(robots):
+        for b in range(a + 1, robots):
+            pair = Separation((2 * a, 2 * a + 1), (2 * b, 2 * b + 1), 0.5, n, breaking=float(rng.choice([0.0, 0.2])))
+            keep.append(KeepTask(pair.tightened(0.01), f"sep{a}_{b}"))
+    keep.append(KeepTask(OnCoordinates(sq.Complement(sq.Ball([0.0, 0.0], 0.5)), (0, 1), n), "pillar"))
+    reach = tuple(
+        ReachTask(OnCoordinates(sq.Ball(rng.uniform(-2.0, 2.0, size=2), 0.4), (2 * r, 2 * r + 1), n), 20.0, f"g{r}")
+        for r in range(robots)
+    )
+    phases = [Phase(0.0, 20.0, tuple(keep), reach)]
+    options = sq.ControllerOptions(
+        objective="margin", disturbance_bound=disturbance[0], disturbance_norm=disturbance[1]
+    )
+    pruned = Controller(system, phases, limits, options, row_speeds=per_row)
+    whole = Controller(system, phases, limits, options, prune=False)
+    angles = 2.0 * np.pi * np.arange(robots) / robots
+    x0 = robots * np.stack([np.cos(angles), np.sin(angles)], axis=1).reshape(-1)
+    return pruned, whole, limits, rng, x0
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    robots=st.integers(2, 7),
+    drift=st.booleans(),
+    disturbance=st.tuples(st.sampled_from([0.0, 0.0, 0.2]), st.sampled_from(["box", "euclidean"])),
+    steps=st.integers(1, 10),
+)
+def test_a_team_pruned_per_pair_has_the_answer_of_the_whole_qp(seed, robots, drift, disturbance, steps):
+    pruned, whole, limits, rng, x = _team(seed, robots, drift, disturbance)
+    for _ in range(steps):
+        _compare(pruned, whole, limits, float(rng.uniform(0.0, 20.0)), x)
+        x = x + rng.normal(scale=float(rng.choice([0.01, 0.3, 2.0])), size=x.size)  # near and far moves
+
+
+def test_far_pairs_are_pruned_with_the_pair_speed_not_the_whole_teams():
+    """10 robots on a circle of radius 10: a pair's speed is ``2`` (two robots at ``|u_i| <= 1`` per axis),
+    the team's ``sqrt(20)``; every pair apart by more than about ``2 S_C / lam`` is left out."""
+    pair, _, limits, _, x = _team(1, 10)
+    team, whole, _, _, _ = _team(1, 10, per_row=False)
+    by_pair = _compare(pair, whole, limits, 0.0, x)
+    by_team = _compare(team, whole, limits, 0.0, x)
+    assert by_team < by_pair
+    assert by_pair >= 30  # of 45 pairs, those farther than about 4 (at most 3 neighbours either side are nearer)
+    for k in range(50):  # a walk inward: re-centred on the way, always the whole QP's answer
+        _compare(pair, whole, limits, 0.1 * k, x * (1.0 - 0.01 * k))
+
+
+def test_the_row_speeds_bound_the_speed_of_the_rows_coordinates():
+    rng = np.random.default_rng(5)
+    for drift in (False, True):
+        system = _team_system(rng, 4, drift)
+        n = 8
+        for limits in (InputPolytope.box(-np.ones(n), 2.0 * np.ones(n)), None):
+            if limits is None:  # a polytope that is not a box: |u|_1 <= 3
+                signs = np.array(list(itertools.product([-1.0, 1.0], repeat=n)))
+                limits = InputPolytope(signs, np.full(len(signs), 3.0))
+            box = limits.box_bounds()
+            if box is not None:
+                vertices = np.array(list(itertools.product(*zip(box[0], box[1]))))
+            else:  # the l1 ball's: +-3 e_i
+                vertices = 3.0 * np.vstack([np.eye(n), -np.eye(n)])
+            for w_max, norm in ((0.0, "box"), (0.3, "box"), (0.3, "euclidean")):
+                speed = SpeedBound(system, limits, disturbance_radius(w_max, norm, n), norm)
+                sets = [
+                    Separation((0, 1), (4, 5), 0.5, n),
+                    OnCoordinates(sq.Ball([0.0, 0.0], 1.0), (3, 2), n),
+                    sq.Complement(sq.Ball(np.zeros(n), 1.0)),
+                ]
+                coordinates = [row_coordinates(s, n) for s in sets]
+                assert coordinates == [(0, 1, 4, 5), (2, 3), tuple(range(n))]
+                rows = RowSpeeds(speed, coordinates)
+                for _ in range(10):
+                    x = rng.uniform(-3.0, 3.0, size=n)
+                    got = rows.at(x.tolist())
+                    for k, C in enumerate(coordinates):
+                        C = list(C)
+                        v = np.array([(system.f(x) + system.g(x) @ u)[C] for u in vertices])
+                        if norm == "box":
+                            corners = w_max * np.array(list(itertools.product([-1, 1], repeat=len(C))))
+                            fastest = max(np.linalg.norm(a + w) for a in v for w in corners)
+                        else:
+                            fastest = np.linalg.norm(v, axis=1).max() + w_max
+                        assert got[k] >= fastest - 1e-12
+                    assert got[2] <= speed.at(x.tolist()) + 1e-9  # all coordinates: the whole state's bound
+
+
+@pytest.mark.parametrize("disturbance", [(0.0, "box"), (0.5, "box"), (0.5, "euclidean")])
+def test_two_robots_head_on_along_the_worst_direction(disturbance):
+    """Two robots of a team of three approach along the diagonal, where ``max_U L_g h u = 2`` is the pair's
+    speed bound and the box's ``|dh/dx|_1 w_max = 2 w_max`` its disturbance term: the row is left out until
+    the certificate is nearly tight, so a pair bound that misses a robot's coordinates (``sqrt 2`` for 2)
+    leaves out a row the vertex check rejects (tried by hand)."""
+    n = 6
+    system = single_integrator(n)
+    limits = InputPolytope.box(-np.ones(n), np.ones(n))
+    pair = Separation((0, 1), (2, 3), 0.5, n)
+    keep = (KeepTask(pair, "apart"), KeepTask(Separation((0, 1), (4, 5), 0.5, n), "far"))
+    phases = [Phase(0.0, 100.0, keep, (ReachTask(OnCoordinates(sq.Ball([50.0, 0.0], 1.0), (4, 5), n), 90.0, "g"),))]
+    options = sq.ControllerOptions(
+        objective="margin", disturbance_bound=disturbance[0], disturbance_norm=disturbance[1]
+    )
+    whole = Controller(system, phases, limits, options, prune=False)
+    direction = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    for start in (10.0, 10.3, 10.6, 10.9, 11.2):
+        pruned = Controller(system, phases, limits, options)
+        counts = []
+        for k in range(0, 2000):
+            p = (start - 0.005 * k) * direction
+            if np.linalg.norm(2.0 * p) < 0.6:
+                break
+            counts.append(_compare(pruned, whole, limits, 0.0, np.concatenate([p, -p, [60.0, 60.0]])))
+        assert max(counts) == 2 and counts[-1] <= 1  # both left out far apart, 'apart' in the QP near

@@ -141,6 +141,10 @@ class Controller:
         ([`stlqp.control.pruning`][stlqp.control.pruning]; the answer is the same QP's). It applies to the
         sound formulation with bounded inputs, the ``margin`` objective (or a nominal policy) and no
         inter-sample margin; ``StepInfo.pruned`` counts the rows left out. Defaults to ``options.prune``.
+    row_speeds : bool, default True
+        Prune each row with the speed bound of the state coordinates its ``h`` depends on (a separation
+        row: its two robots'; [`RowSpeeds`][stlqp.control.pruning.RowSpeeds]); False: the whole state's
+        for every row, a looser certificate (the same answers; for comparison).
 
     Notes
     -----
@@ -157,8 +161,10 @@ class Controller:
         backend: QPBackend | None = None,
         nominal: NominalPolicy | None = None,
         prune: bool | None = None,
+        row_speeds: bool = True,
     ) -> None:
         self.system = system
+        self._row_speeds = row_speeds
         self.options = options or ControllerOptions()
         self.nominal = nominal if nominal is not None else self.options.nominal
         if self.nominal is not None:
@@ -199,7 +205,7 @@ class Controller:
         opt = self.options
         disturbance = disturbance_radius(opt.disturbance_bound, opt.disturbance_norm, system.state_dim)
         prune = opt.prune if prune is None else prune
-        self._speed = SpeedBound(system, self.input_limits, disturbance) if prune else None
+        self._speed = SpeedBound(system, self.input_limits, disturbance, opt.disturbance_norm) if prune else None
         self.phases = phases
         self._starts = np.array([p.start for p in phases])
         self._last_phase = 0
@@ -362,7 +368,7 @@ class Controller:
         if prune and speed is not None and speed.bounded and formulation.name == "sound" and not deep:
             if intersample is None and opt.cbf_gain > 0.0:
                 working_plan = partial(self._working_plan, phase, labels, sets, orders)  # a copy rebinds it
-                pruner = RowPruner(sets, orders, n_keep, speed, opt.cbf_gain, working_plan)
+                pruner = RowPruner(sets, orders, n_keep, speed, opt.cbf_gain, working_plan, self._row_speeds)
                 if not pruner.candidates:
                     pruner = None
         return PhasePlan(

@@ -1,29 +1,44 @@
 """Exact row pruning: the keep rows that every admissible input satisfies are left out of the step's QP.
 
 A keep row of the sound formulation reads ``L_f h + L_g h v <= -lam h`` (CBF with a fixed ``lam > 0``,
-[`stlqp.control.formulations.sound`][stlqp.control.formulations.sound]). For every admissible input
-``u`` in ``U`` (Cauchy-Schwarz)::
+[`stlqp.control.formulations.sound`][stlqp.control.formulations.sound]). When ``h`` depends only on the
+state coordinates ``C`` (``dh/dx_j = 0`` for ``j`` not in ``C``: a set on some coordinates, the
+separation of two robots; ``C`` is every coordinate otherwise, [`row_coordinates`][stlqp.control.pruning.row_coordinates]),
+for every admissible input ``u`` in ``U`` (Cauchy-Schwarz on the coordinates ``C``)::
 
-    L_f h + L_g h u = dh/dx (f(x) + g(x) u) <= |dh/dx| |f(x) + g(x) u| <= L S(x)
+    L_f h + L_g h u = dh/dx_C (f(x) + g(x) u)_C <= |dh/dx| |(f(x) + g(x) u)_C| <= L S_C(x)
 
 with ``L >= |dh/dx|`` the set's gradient bound (``Set.gradient_bound``; 1 for a signed distance) and
-``S(x) >= max_{u in U} |f(x) + g(x) u|``. A row with ``L S(x) <= -lam h(x)`` holds for every input the
-QP may choose (the rows ``A_u v <= b_u`` are in it): left out, the feasible set is the same, so the
-strictly convex QP has the same optimum and the row's multiplier is 0. As ``h`` is ``L``-Lipschitz,
-``h(x) <= h(x_r) + L |x - x_r|``, so with the margin ``mu = -h(x_r) / L`` measured once at a reference
-state ``x_r`` every row with::
+``S_C(x) >= max_{u in U} |(f(x) + g(x) u)_C|``, the speed of the coordinates the row sees (for a
+decoupled team and a separation row: the two robots' speeds, not the whole team's). A row with
+``L S_C(x) <= -lam h(x)`` holds for every input the QP may choose (the rows ``A_u v <= b_u`` are in it):
+left out, the feasible set is the same, so the strictly convex QP has the same optimum and the row's
+multiplier is 0. As ``h`` is ``L``-Lipschitz, ``h(x) <= h(x_r) + L |x - x_r|``, so with the margin
+``mu = -h(x_r) / L`` measured once at a reference state ``x_r`` every row with::
 
-    mu >= S(x) / lam + |x - x_r|                                                   (1)
+    mu >= S_C(x) / lam + |x - x_r|                                                 (1)
 
-is redundant at ``x``, and its gradient is never evaluated. [`RowPruner`][stlqp.control.pruning.RowPruner]
-keeps the working set of the rows with ``mu < T = 2 S(x_r) / lam`` and measures again (re-centres) when
-``S(x) / lam + |x - x_r|`` exceeds ``T``; the controller solves the QP of the working set, whose rows are
-generated code compiled once per working set. ``S``: for a linear model (``f = A x``, ``g = B``)
-``|A x_r| + ||A||_2 |x - x_r| + max_{u in U} |B u|`` (the last over the corners of a box input set, else
-``||B||_2 R_U``), otherwise ``|f(x)| + ||g(x)||_F R_U``, with ``R_U >= max_{u in U} |u|``.
-With a bounded additive disturbance ``|w| <= w_max`` the robust row adds ``max_w dh/dx w <= L |w|_2``
-([`robust_term`][stlqp.models.disturbance.robust_term]), so ``S`` adds ``R_W = max |w|_2`` (``w_max`` for
-the Euclidean norm, ``sqrt(n) w_max`` for the box). See ``docs/method.md`` (Row pruning).
+is redundant at ``x``, and its gradient is never evaluated. For a linear model (``f = A x``, ``g = B``)
+``S_C(x) = |A_C x_r| (1 + eps) + ||A||_2 |x - x_r| + max_{u in U} |B_C u| (1 + eps)`` (``A_C``, ``B_C``: the
+rows of ``C``; the maximum over the corners of the box of the inputs that act on ``C``, else
+``||B_C||_2`` times the largest ``|u|`` of those inputs; ``eps`` the rounding allowance), so with
+``E = max_C S_C(x_r) / lam`` over the rows, every row with ``mu >= S_C(x_r) / lam + E`` satisfies (1)
+while ``(1 + ||A||_2 / lam) |x - x_r| <= E``. [`RowPruner`][stlqp.control.pruning.RowPruner] keeps the
+working set of the other rows and measures again (re-centres) when ``|x - x_r|`` passes that. For other
+models ``S_C = S``, the whole state's ``|f(x)| + ||g(x)||_F R_U`` (``R_U >= max_{u in U} |u|``), the
+working set holds the rows with ``mu < T = 2 S(x_r) / lam`` and is re-centred when
+``S(x) / lam + |x - x_r|`` exceeds ``T``. The controller solves the QP of the working set, whose rows
+are generated code compiled once per working set.
+
+A re-centring does not evaluate every row: the margin measured at an earlier state ``z`` bounds it,
+``mu(x) >= mu(z) - |x - z|`` (the same Lipschitz bound), so only the rows whose bound is below their cut
+are evaluated (one NumPy expression over all rows; a field of 1,000 obstacles evaluates the few near the
+way), which gives the working set of evaluating them all.
+
+With a bounded additive disturbance ``|w| <= w_max`` the robust row adds ``max_w dh/dx w = |dh/dx|_* w_max``
+([`robust_term`][stlqp.models.disturbance.robust_term]), at most ``L R_W,C`` with ``R_W,C = w_max`` for the
+Euclidean norm and ``sqrt(|C|) w_max`` for the box (``|v|_1 <= sqrt(|C|) |v|_2`` for a ``v`` on ``|C|``
+coordinates), so ``S_C`` adds ``R_W,C``. See ``docs/method.md`` (Row pruning).
 """
 
 from __future__ import annotations
@@ -39,9 +54,20 @@ from numpy.typing import NDArray
 from stlqp.control.qp import InputPolytope
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Set
+from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.separation import Separation
 
-__all__ = ["SpeedBound", "RowPruner", "input_radius", "disturbance_radius", "MAX_CORNERS", "ROUNDING"]
+__all__ = [
+    "SpeedBound",
+    "RowSpeeds",
+    "RowPruner",
+    "row_coordinates",
+    "input_radius",
+    "disturbance_radius",
+    "MAX_CORNERS",
+    "ROUNDING",
+]
 
 #: Inputs of a box up to which ``max |B u|`` is taken over its ``2^m`` corners (else ``||B||_2 R_U``).
 MAX_CORNERS = 12
@@ -86,13 +112,22 @@ class SpeedBound:
     For a linear model, [`at`][stlqp.control.pruning.SpeedBound.at] is exact in ``|A x|`` and
     ``drift_gain = ||A||_2`` bounds how fast it grows with ``|x - x_r|``; otherwise ``drift_gain`` is
     ``None`` and ``S`` must be measured at every state. ``disturbance`` is ``R_W``
-    ([`disturbance_radius`][stlqp.control.pruning.disturbance_radius]), added to every bound.
+    ([`disturbance_radius`][stlqp.control.pruning.disturbance_radius]), added to every bound;
+    ``disturbance_norm`` its norm (``"box"``: on ``|C|`` coordinates ``R_W,C = sqrt(|C| / n) R_W``).
     """
 
-    def __init__(self, system: ControlAffine, limits: InputPolytope, disturbance: float = 0.0) -> None:
+    def __init__(
+        self,
+        system: ControlAffine,
+        limits: InputPolytope,
+        disturbance: float = 0.0,
+        disturbance_norm: str = "euclidean",
+    ) -> None:
         self.system = system
+        self.limits = limits
         self.radius = input_radius(limits)
         self.disturbance = float(disturbance)
+        self.disturbance_norm = disturbance_norm
         self.drift_gain: float | None = None
         self._A: NDArray[np.float64] | None = None
         self._input_speed = math.inf
@@ -125,6 +160,81 @@ class SpeedBound:
         return (drift + frobenius * self.radius) * (1.0 + ROUNDING) + self.disturbance
 
 
+def row_coordinates(region: Set, n: int) -> tuple[int, ...]:
+    """The state coordinates ``h`` of ``region`` can depend on, by its structure (every other ``dh/dx_j`` is 0).
+
+    A set on some coordinates (``OnCoordinates``, through outsides and tightenings): those; the separation
+    of two robots: their two positions' coordinates; any other set: all ``n``.
+    """
+    while isinstance(region, (Complement, Tightened)):
+        region = region.inner if isinstance(region, Complement) else region.base
+    if isinstance(region, OnCoordinates):
+        return tuple(sorted(region.coordinates))
+    if isinstance(region, Separation):
+        return tuple(sorted(region.first + region.second))
+    return tuple(range(n))
+
+
+class RowSpeeds:
+    """Per row, ``S_C(x) >= max_{u in U} |(f(x) + g(x) u)_C| + R_W,C`` on the coordinates ``C`` of its ``h``.
+
+    For a linear model (``speed.drift_gain`` not ``None``): ``|A_C x| (1 + eps) + max_{u in U} |B_C u| (1 + eps)
+    + R_W,C`` (module docstring), one NumPy expression for all rows; the maximum over ``U`` is taken over
+    the corners of the box of the inputs with a non-zero column in ``B_C`` (at most ``MAX_CORNERS``), else
+    ``||B_C||_2`` times ``max |u|`` over those inputs (``R_U`` for another polytope). For other models every
+    row gets the whole state's [`SpeedBound.at`][stlqp.control.pruning.SpeedBound.at].
+
+    Parameters
+    ----------
+    speed : SpeedBound
+    coordinates : sequence of tuple of int
+        Per row, the coordinates ``C`` ([`row_coordinates`][stlqp.control.pruning.row_coordinates]).
+    """
+
+    def __init__(self, speed: SpeedBound, coordinates: Sequence[tuple[int, ...]]) -> None:
+        self.speed = speed
+        self.count = len(coordinates)
+        self._A = speed._A
+        n = speed.system.state_dim
+        self._mask: NDArray[np.float64] | None = None
+        self._base = np.zeros(self.count)
+        if self._A is None:
+            return
+        A, B = speed.system.linear  # type: ignore[misc]  # _A is set only for a linear model
+        limits = speed.limits
+        box = limits.box_bounds()
+        known: dict[tuple[int, ...], float] = {}
+        mask = np.zeros((self.count, n))
+        for k, C in enumerate(coordinates):
+            mask[k, list(C)] = 1.0
+            if C not in known:
+                BC = B[list(C)]
+                acting = np.flatnonzero(np.any(BC != 0.0, axis=0))
+                if acting.size == 0:
+                    fastest = 0.0
+                elif box is not None and acting.size <= MAX_CORNERS:
+                    corners = np.array(list(itertools.product(*zip(box[0][acting], box[1][acting]))), dtype=float)
+                    fastest = float(np.linalg.norm(corners @ BC[:, acting].T, axis=1).max())
+                elif box is not None:
+                    largest = np.maximum(np.abs(box[0][acting]), np.abs(box[1][acting]))
+                    fastest = float(np.linalg.norm(BC[:, acting], 2) * np.linalg.norm(largest))
+                else:
+                    fastest = float(np.linalg.norm(BC, 2)) * speed.radius
+                share = math.sqrt(len(C) / n) if speed.disturbance_norm == "box" else 1.0
+                known[C] = fastest * (1.0 + ROUNDING) + speed.disturbance * share
+            self._base[k] = known[C]
+        self._mask = mask if np.any(self._A) else None
+
+    def at(self, x: list[float]) -> NDArray[np.float64]:
+        """``S_C(x)`` per row, shape ``(count,)``."""
+        if self._A is None:
+            return np.full(self.count, self.speed.at(x))
+        if self._mask is None:  # no drift
+            return self._base.copy()
+        drift = self._A @ np.asarray(x, dtype=float)
+        return np.sqrt(self._mask @ (drift * drift)) * (1.0 + ROUNDING) + self._base
+
+
 class RowPruner(Generic[Plan]):
     """The working set of a phase's task rows at a state, by (1) of the module docstring.
 
@@ -141,10 +251,14 @@ class RowPruner(Generic[Plan]):
         ``lam > 0``.
     make_plan : callable
         The QP of a working set, given the indices of its task rows (sorted, keep rows first).
+    per_row : bool, default True
+        Each row's speed bound on the coordinates of its ``h`` ([`RowSpeeds`][stlqp.control.pruning.RowSpeeds]);
+        False: the whole state's for every row (a looser certificate, for comparison).
 
     Notes
     -----
-    Holds the reference state between steps (like the controller's scratch buffers, not thread-safe).
+    Holds the reference state and the margins measured between steps (like the controller's scratch
+    buffers, not thread-safe).
     """
 
     def __init__(
@@ -155,6 +269,7 @@ class RowPruner(Generic[Plan]):
         speed: SpeedBound,
         cbf_gain: float,
         make_plan: Callable[[tuple[int, ...]], Plan],
+        per_row: bool = True,
     ) -> None:
         self.candidates = [i for i in range(n_keep) if orders[i] == 1 and (sets[i].gradient_bound or 0.0) > 0.0]
         chosen = set(self.candidates)
@@ -162,6 +277,11 @@ class RowPruner(Generic[Plan]):
         self.n_rows = len(sets)
         self._sets = [sets[i] for i in self.candidates]
         self._bounds = [float(sets[i].gradient_bound or 0.0) for i in self.candidates]
+        self._index = np.array(self.candidates, dtype=np.intp)
+        n = speed.system.state_dim
+        whole = tuple(range(n))
+        coordinates = [row_coordinates(sets[i], n) if per_row else whole for i in self.candidates]
+        self._row_speeds = RowSpeeds(speed, coordinates)
         self._speed = speed
         self._gain = float(cbf_gain)
         self._make = make_plan
@@ -169,6 +289,9 @@ class RowPruner(Generic[Plan]):
         self._ref: list[float] | None = None
         self._limit = -math.inf  # linear model: largest |x - x_r|; otherwise: largest S(x)/lam + |x - x_r|
         self._current: tuple[Plan, NDArray[np.intp], int] | None = None
+        # per candidate row, a margin measured at the state in the same row of _at (-inf: none yet)
+        self._margins = np.full(len(self.candidates), -math.inf)
+        self._at = np.zeros((len(self.candidates), n))
 
     def working(self, x: list[float]) -> tuple[Plan, NDArray[np.intp], int]:
         """``(plan of the working set, its rows' indices among the phase's task rows, rows left out)`` at ``x``."""
@@ -184,30 +307,40 @@ class RowPruner(Generic[Plan]):
         return self._recentre(x)
 
     def rows_at(self, x: list[float]) -> tuple[tuple[int, ...], float]:
-        """The task rows (1) keeps at ``x`` as the reference state, and the threshold ``T``."""
-        s = self._speed.at(x)
-        threshold = 2.0 * s / self._gain
-        cut = threshold * (1.0 + ROUNDING) + ROUNDING
-        kept: list[int] = []
-        nearest: tuple[float, int] | None = None
-        for i, region, bound in zip(self.candidates, self._sets, self._bounds):
-            margin = -region.value_and_gradient_list(x)[0] / bound
-            if not margin >= cut:  # also a value that is not finite: kept, its row then names it
-                kept.append(i)
-            elif not self.always and (nearest is None or margin < nearest[0]):
-                nearest = (margin, i)
-        if not kept and not self.always and nearest is not None:  # one row, redundant: still a QP to solve
-            kept.append(nearest[1])
-        return tuple(sorted(self.always + kept)), threshold
+        """The task rows (1) keeps at ``x`` as the reference state, and the excess ``E`` (module docstring).
+
+        A row is left out when its margin is at least its cut ``S_C(x) / lam + E`` (with the rounding
+        allowance): its margin measured at an earlier state ``z`` minus ``|x - z|`` is a lower bound, and
+        only the rows whose bound is below their cut are evaluated.
+        """
+        speeds = self._row_speeds.at(x)
+        if self._speed.drift_gain is not None:
+            excess = float(speeds.max(initial=0.0)) / self._gain
+        else:
+            excess = self._speed.at(x) / self._gain  # speeds = S(x) for every row: T = 2 S / lam
+        cut = (speeds / self._gain + excess) * (1.0 + ROUNDING) + ROUNDING
+        here = np.asarray(x, dtype=float)
+        with np.errstate(invalid="ignore"):
+            lower = self._margins - np.sqrt(((here - self._at) ** 2).sum(axis=1))
+            stale = np.flatnonzero(~(lower >= cut))  # also a value that is not finite
+        for j in stale.tolist():
+            margin = -self._sets[j].value_and_gradient_list(x)[0] / self._bounds[j]
+            self._margins[j] = margin
+            self._at[j] = here
+            lower[j] = margin
+        with np.errstate(invalid="ignore"):
+            kept = self._index[~(lower >= cut)].tolist()  # a value that is not finite: kept, its row then names it
+        if not kept and not self.always and self.candidates:  # every row redundant: still a QP to solve
+            kept = [int(self._index[int(np.argmin(lower))])]
+        return tuple(sorted(self.always + kept)), excess
 
     def _recentre(self, x: list[float]) -> tuple[Plan, NDArray[np.intp], int]:
-        rows, threshold = self.rows_at(x)
-        s = self._speed.at(x)
+        rows, excess = self.rows_at(x)
         gain = self._speed.drift_gain
-        if gain is not None:  # (|A x_r| + ||A|| d + max |B u|) / lam + d <= T
-            self._limit = (threshold - s / self._gain) / (1.0 + gain / self._gain)
-        else:
-            self._limit = threshold
+        if gain is not None:  # (1 + ||A|| / lam) |x - x_r| <= E
+            self._limit = excess / (1.0 + gain / self._gain)
+        else:  # S(x) / lam + |x - x_r| <= T = 2 S(x_r) / lam
+            self._limit = 2.0 * excess
         entry = self._cache.get(rows)
         if entry is None:
             if len(self._cache) >= CACHE_SIZE:
