@@ -546,8 +546,8 @@ def _grid(
         radius = float(np.linalg.norm(upper - lower)) / 2.0
         reach = speed.at(centre.tolist()) + speed.drift_gain * radius
         rows = [i for i in rows if not _inactive(plan.sets[i], centre, radius, reach, gain)]
-        boxes = _active_boxes([plan.sets[i] for i in rows], axes, coords, n, speed, gain)
-        rows, boxes = [i for i, b in zip(rows, boxes) if b is not None], [b for b in boxes if b is not None]
+        found = _active_boxes([plan.sets[i] for i in rows], axes, coords, n, speed, gain)
+        rows, boxes = [i for i, b in zip(rows, found) if b is not None], [b for b in found if b is not None]
     with np.errstate(all="ignore"):
         values = lie_values(ARRAY_OPS, [target], plan.rows.system, [states[:, c] for c in range(n)], [1])
     N = states.shape[0]
@@ -559,7 +559,7 @@ def _grid(
     m = len(values.lg[0])
     h = full(values.h[0], N)
     lg = np.array([full(values.lg[0][c], N) for c in range(m)])
-    inside = (h <= h0).reshape(shape)
+    inside_grid = (h <= h0).reshape(shape)
     keep: list[_Part] = []
     for i, tested in zip(rows, boxes):
         index = tuple(slice(max(t.start - 1, 0), min(t.stop + 1, count)) for t in tested)  # one point around
@@ -578,9 +578,9 @@ def _grid(
             full(v.lf[0], size),
             np.array([full(v.lg[0][c], size) for c in range(m)]).reshape(m, size),
         )
-        inside[index] &= (part.h <= 0.0).reshape(sub_shape)  # elsewhere h < 0: the row is inactive there
+        inside_grid[index] &= (part.h <= 0.0).reshape(sub_shape)  # elsewhere h < 0: the row is inactive there
         keep.append(part)
-    inside = inside.reshape(-1)
+    inside = inside_grid.reshape(-1)
     relevant = _dilate(inside.reshape(shape)).reshape(-1)
     return _Grid(states, shape, h, lg, keep, inside, relevant, tuple(rows))
 
