@@ -244,3 +244,30 @@ def test_a_fallback_input_just_outside_the_limits_is_moved_into_them(seed):
         assert np.abs(u - outside).max() <= 1e-7
         inside = inner + 0.5 * (corner - inner)
         assert np.array_equal(controller._admissible(inside, inner), inside)  # admissible inputs stay
+
+
+def test_controllers_of_one_model_share_the_rows_relative_degrees(monkeypatch):
+    # Controller(orders=other.row_orders): check_rows runs once per set for every controller of the model
+    import stlqp.control.controller as module
+
+    calls: list[int] = []
+    real = module.check_rows
+
+    def counting(labels, sets, system, *args):
+        calls.append(len(sets))
+        return real(labels, sets, system, *args)
+
+    monkeypatch.setattr(module, "check_rows", counting)
+    system = single_integrator(2)
+    keep = tuple(KeepTask(Complement(Ball([3.0 * k, 5.0], 0.5)), f"free{k}") for k in range(4))
+    phases = [Phase(0.0, 10.0, keep, (ReachTask(Ball([6.0, 0.0], 1.0), 8.0, "goal"),))]
+    first = Controller(system, phases)
+    assert sum(calls) == 5
+    second = Controller(system, phases[:1], orders=first.row_orders)
+    assert sum(calls) == 5 and second.row_orders is first.row_orders  # nothing sampled again
+    later = [Phase(0.0, 10.0, keep, (ReachTask(Ball([-6.0, 0.0], 1.0), 8.0, "other"),))]
+    Controller(system, later, orders=first.row_orders)
+    assert sum(calls) == 6  # the new goal only
+    np.testing.assert_array_equal(first.step(0.0, np.zeros(2))[0], second.step(0.0, np.zeros(2))[0])
+    with pytest.raises(ValueError, match="another model"):
+        Controller(single_integrator(2), phases, orders=first.row_orders)

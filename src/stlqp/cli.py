@@ -441,7 +441,9 @@ def _print_certified(problem, controller, schedule, states, plans) -> None:
     for i, x0 in enumerate(states):
         phases = plans[i].phases if plans is not None else schedule.phases
         if id(phases) not in controllers:
-            controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
+            controllers[id(phases)] = Controller(
+                problem.system, phases, problem.input_limits, problem.options, orders=controller.row_orders
+            )
         legs = leg_bounds(controllers[id(phases)], x0)
         if not legs:
             continue
@@ -497,7 +499,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         # a diverging state is reported below (FloatingPointError), not as NumPy warnings
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             plans = plan_runs(problem, schedule, states)
-            results = run(problem, states, dt, progress, schedule=schedule, plans=plans)
+            results = run(problem, states, dt, progress, schedule=schedule, plans=plans, orders=controller.row_orders)
             if plant is not None:
                 model_results = results
                 results = _run_on_plant(problem, plant, states, dt, schedule, plans, args.json)
@@ -506,7 +508,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_UNSATISFIED
     finally:
         progress.close()
-    report = report_dict(problem, schedule, results, dt, plans)
+    report = report_dict(problem, schedule, results, dt, plans, orders=controller.row_orders)
     if plant is not None:
         from stlqp.sim.mujoco_plant import plant_gaps
 

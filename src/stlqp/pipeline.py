@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike
 
-from stlqp.control.controller import Controller
+from stlqp.control.controller import Controller, RowOrders
 from stlqp.control.feasibility import ReachTimeBound, high_order_starts, reach_time_bound
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError
@@ -152,6 +152,7 @@ def run(
     plans: Sequence[BridgedPlan] | None = None,
     batch: bool = True,
     rechoice: bool = True,
+    orders: RowOrders | None = None,
 ) -> list[tuple[Trajectory, RunReport]]:
     """Simulate the closed loop from every initial state and verify each run.
 
@@ -179,6 +180,9 @@ def run(
         still be met ([`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch]); the
         trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch]. Not with a disturbance
         (``problem.disturbance``, simulated on every run).
+    orders : RowOrders, optional
+        The rows' relative degrees found by another controller of ``problem.system`` (``build``'s
+        ``controller.row_orders``), so that they are not sampled again.
 
     Returns
     -------
@@ -214,6 +218,7 @@ def run(
         batch_min_states=BATCH_MIN_STATES if batch else len(states) + 1,
         progress=progress,
         disturbance=problem.disturbance,
+        orders=orders,
     )
     out = []
     for traj, plan in zip(trajectories, plans):

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import cast
 
@@ -75,6 +75,20 @@ def _read_only(array: NDArray) -> NDArray:
 _IDLE = StepInfo(
     -1, "optimal", "no phase", _read_only(np.zeros(0)), _read_only(np.zeros(0)), _read_only(np.zeros(0)), (), 0.0
 )
+
+
+@dataclass(frozen=True)
+class RowOrders:
+    """The sampled relative degree of each set's row on one model, shared by the controllers of that model.
+
+    A mission's command builds several controllers of one model (the schedule's, the simulation's, the
+    report's: ``Controller(..., orders=other.row_orders)``); [`check_rows`][stlqp.control.reldeg.check_rows]
+    then runs once per distinct set for all of them (about 0.3 ms a set; 1,000 obstacles). The answer
+    depends on the set and the model only.
+    """
+
+    system: ControlAffine
+    known: dict[Set, int] = field(default_factory=dict, compare=False)
 
 
 @dataclass(frozen=True)
@@ -141,6 +155,8 @@ class Controller:
         ([`stlqp.control.pruning`][stlqp.control.pruning]; the answer is the same QP's). It applies to the
         sound formulation with bounded inputs, the ``margin`` objective (or a nominal policy) and no
         inter-sample margin; ``StepInfo.pruned`` counts the rows left out. Defaults to ``options.prune``.
+    orders : RowOrders, optional
+        The relative degrees found by other controllers of ``system`` (``other.row_orders``), added to.
     row_speeds : bool, default True
         Prune each row with the speed bound of the state coordinates its ``h`` depends on (a separation
         row: its two robots'; [`RowSpeeds`][stlqp.control.pruning.RowSpeeds]); False: the whole state's
@@ -162,8 +178,13 @@ class Controller:
         nominal: NominalPolicy | None = None,
         prune: bool | None = None,
         row_speeds: bool = True,
+        orders: RowOrders | None = None,
     ) -> None:
+        if orders is not None and orders.system is not system:
+            raise ValueError("orders: the relative degrees of another model")
         self.system = system
+        #: the rows' relative degrees, per set (pass to another controller of this model)
+        self.row_orders = orders if orders is not None else RowOrders(system)
         self._row_speeds = row_speeds
         self.options = options or ControllerOptions()
         self.nominal = nominal if nominal is not None else self.options.nominal
@@ -200,7 +221,7 @@ class Controller:
         #: the objective in force, "margin" or "deep" (options.objective "auto" resolved)
         self.objective = self.options.objective_for(self.nominal is not None)
         # relative degree per row: 1, 2 (high-order rows), or refused, never dropped silently
-        self._known_orders: dict[Set, int] = {}
+        self._known_orders = self.row_orders.known
         rows = tuple(self._phase_sets(phase) for phase in phases)
         opt = self.options
         disturbance = disturbance_radius(opt.disturbance_bound, opt.disturbance_norm, system.state_dim)

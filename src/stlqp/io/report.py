@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from stlqp.control.controller import Controller
+from stlqp.control.controller import Controller, RowOrders
 from stlqp.control.guarantees import reach_guarantees
 from stlqp.control.reachbound import leg_bounds, phase_states
 from stlqp.control.reldeg import relative_degrees
@@ -128,7 +128,12 @@ def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
 
 
 def report_dict(
-    problem: Problem, schedule: Schedule, results: Results, dt: float | None = None, plans=None
+    problem: Problem,
+    schedule: Schedule,
+    results: Results,
+    dt: float | None = None,
+    plans=None,
+    orders: RowOrders | None = None,
 ) -> dict[str, Any]:
     """The content of ``report.json``.
 
@@ -141,6 +146,8 @@ def report_dict(
         The control period used (default ``problem.dt``).
     plans : sequence of BridgedPlan, optional
         Per run: the bridge chains used (``runs[i].bridges``).
+    orders : RowOrders, optional
+        Relative degrees known for ``problem.system`` (another controller's ``row_orders``).
 
     Returns
     -------
@@ -162,7 +169,7 @@ def report_dict(
     runs = []
     controllers: dict[int, Controller] = {}  # per distinct phases: which reach rows have relative degree 2
     controllers[id(schedule.phases)] = Controller(
-        problem.system, schedule.phases, problem.input_limits, problem.options
+        problem.system, schedule.phases, problem.input_limits, problem.options, orders=orders
     )
     rows = controllers[id(schedule.phases)].row_descriptions()
     for i, (traj, rep) in enumerate(results):
@@ -172,7 +179,9 @@ def report_dict(
             phases = traj.switch.phases
             entry["branch_switch"] = traj.switch.to_dict()
         if id(phases) not in controllers:
-            controllers[id(phases)] = Controller(problem.system, phases, problem.input_limits, problem.options)
+            controllers[id(phases)] = Controller(
+                problem.system, phases, problem.input_limits, problem.options, orders=orders
+            )
         controller = controllers[id(phases)]
         entry["certified"] = [leg.to_dict() for leg in leg_bounds(controller, traj.x[0])]
         guarantees = reach_guarantees(

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from stlqp.control.controller import Controller
+from stlqp.control.controller import Controller, RowOrders
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase
@@ -57,6 +57,7 @@ def simulate_runs(
     batch_min_states: int = BATCH_MIN_STATES,
     progress: Callable[[int, int], None] | None = None,
     disturbance: Disturbance | None = None,
+    orders: RowOrders | None = None,
 ) -> list[Trajectory]:
     """The closed loop from each initial state, with the phases given for it.
 
@@ -81,6 +82,8 @@ def simulate_runs(
         a batch as the share of its control instants done times its size.
     disturbance : Disturbance, optional
         The plant is ``x' = f + g u + w`` ([`stlqp.sim.disturbed`][stlqp.sim.disturbed]).
+    orders : RowOrders, optional
+        Relative degrees known for ``system`` (another controller's ``row_orders``).
 
     Returns
     -------
@@ -98,7 +101,7 @@ def simulate_runs(
     done = 0
 
     def controller_of(run_phases: tuple[Phase, ...]) -> Controller:
-        return Controller(system, run_phases, input_limits, options)
+        return Controller(system, run_phases, input_limits, options, orders=orders)
 
     for run_phases, members in groups.items():
         controller = controller_of(run_phases)
