@@ -248,7 +248,7 @@ def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
     skipped = leg_bounds(controller, x0)
     with pytest.MonkeyPatch.context() as m:
         m.setattr(rb, "_inactive", lambda *args: False)
-        m.setattr(rb, "_inactive_tiles", lambda region, centres, *args: np.zeros(len(centres), dtype=bool))
+        m.setattr(rb, "_inactive_tiles", lambda values, *args: np.zeros(values.shape, dtype=bool))
         every = leg_bounds(controller, x0)
     assert [(b.reach_by, b.reason) for b in skipped] == [(b.reach_by, b.reason) for b in every]
 

@@ -63,6 +63,7 @@ from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
 from stlqp.data.runs import Trajectory
 from stlqp.sets.base import Set, Tightened
+from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
 
 __all__ = ["LegBound", "leg_bounds", "phase_states", "comparison_time", "projected_inputs", "GRID_POINTS"]
@@ -608,9 +609,13 @@ def _active_boxes(
     radii = np.linalg.norm(hi - lo, axis=1) / 2.0
     assert speed.drift_gain is not None
     reach = np.array([speed.at(c) for c in centres.tolist()]) + speed.drift_gain * radii
+    with np.errstate(all="ignore"):
+        values = batch_values(sets, centres)  # (K, T)
+    bounds = np.array([math.nan if s.gradient_bound is None else float(s.gradient_bound) for s in sets])
+    inactive = _inactive_tiles(values, bounds, radii, reach, gain)
     out: list[tuple[slice, ...] | None] = []
-    for region in sets:
-        active = tiles[~_inactive_tiles(region, centres, radii, reach, gain)]
+    for row in inactive:
+        active = tiles[~row]
         if not active.shape[0]:
             out.append(None)
             continue
@@ -630,15 +635,18 @@ def _inactive(region: Set, centre: NDArray[np.float64], radius: float, speed: fl
 
 
 def _inactive_tiles(
-    region: Set, centres: NDArray[np.float64], radii: NDArray[np.float64], speed: NDArray[np.float64], gain: float
+    values: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    gain: float,
 ) -> NDArray[np.bool_]:
-    """``_inactive`` on many boxes at once (centres ``(T, n)``, half diagonals and speed bounds ``(T,)``)."""
-    bound = region.gradient_bound
-    if bound is None:
-        return np.zeros(centres.shape[0], dtype=bool)
+    """``_inactive`` of many sets on many boxes: ``h`` at the boxes' centres ``(K, T)``, the sets' gradient
+    bounds ``(K,)`` (NaN: none), the boxes' half diagonals and speed bounds ``(T,)``; shape ``(K, T)``."""
+    L = bounds[:, None]
     with np.errstate(all="ignore"):
-        value = np.asarray(region.value(centres), dtype=float).reshape(-1)
-        return np.isfinite(value) & np.isfinite(speed) & (bound * speed + gain * (value + bound * radii) < 0.0)
+        test = L * speed[None, :] + gain * (values + L * radii[None, :]) < 0.0
+    return np.isfinite(values) & np.isfinite(L) & np.isfinite(speed)[None, :] & test
 
 
 def _dilate(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:

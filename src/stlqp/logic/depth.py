@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
@@ -487,11 +488,12 @@ POLISH_MAX_DIM = 6
 def values_at(sets: Sequence[Set], points: NDArray[np.float64]) -> NDArray[np.float64]:
     """``h_i(x_k)`` of every set at every point, shape ``(len(sets), len(points))``; ``inf`` where not finite.
 
-    Each set is evaluated once, on all the points at once (its batch path).
+    Each set is evaluated once, on all the points at once (its batch path), and a field of balls and
+    their outsides in one expression ([`stlqp.sets.batch.values`][stlqp.sets.batch.values]).
     """
     points = np.atleast_2d(np.asarray(points, dtype=float))
     with np.errstate(all="ignore"):
-        out = np.array([np.asarray(s.value(points), dtype=float).reshape(points.shape[0]) for s in sets])
+        out = batch_values(sets, points)
     return np.where(np.isfinite(out), out, np.inf)
 
 

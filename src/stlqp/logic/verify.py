@@ -40,6 +40,7 @@ from stlqp.data.runs import QPStats, Trajectory
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signals
 from stlqp.sets.base import Set
+from stlqp.sets.batch import values as batch_values
 
 __all__ = [
     "ConjunctReport",
@@ -184,16 +185,16 @@ def predicate_signals(
     x = np.asarray(states, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"states must have shape (N, n), got {x.shape}")
-    out = {}
-    for name in sorted(f.predicates()):
+    names = sorted(f.predicates())
+    for name in names:
         if name not in sets:
             known = ", ".join(sorted(sets)) or "(none)"
             raise ValueError(f"unknown set '{name}' in the formula; known sets: {known}")
         s = sets[name]
         if s.dim != x.shape[1]:
             raise ValueError(f"set '{name}' is in R^{s.dim} but the states have {x.shape[1]} entries")
-        out[name] = -np.asarray(s.value(x), dtype=float).reshape(x.shape[0])
-    return out
+    h = batch_values([sets[name] for name in names], x)  # a field of obstacles in one expression
+    return {name: -h[k] for k, name in enumerate(names)}
 
 
 def verify_signal(

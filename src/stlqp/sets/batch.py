@@ -1,0 +1,81 @@
+"""``h`` of many sets at many points: one NumPy expression per family of balls, their outsides and tightenings.
+
+A field of 1,000 obstacles is 1,000 sets ``Complement(Ball(c_k, r_k))`` (perhaps tightened); evaluated
+one by one on the same points, each costs its own pass through the kernel
+([`Set.value`][stlqp.sets.base.Set.value], about 50 us however few the points).
+[`values`][stlqp.sets.batch.values] evaluates the sets that are a plain [`Ball`][stlqp.sets.smooth.Ball]
+under a chain of [`Complement`][stlqp.sets.base.Complement] and [`Tightened`][stlqp.sets.base.Tightened]
+with one chain of the same kinds together, on arrays of shape ``(sets, points)``, with the operations of
+their own formulas in the same order (``d_i = x_i - c_i``, ``|d|`` by ``numpy.hypot`` one coordinate after
+the other, ``- r``, then ``+ margin`` or ``-`` outward): the values are those of ``Set.value``, bit for bit.
+Every other set is evaluated by its own ``value``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.smooth import Ball
+
+__all__ = ["values", "CHUNK"]
+
+#: Values per block of sets evaluated together (1,000 obstacles on a run's 12,000 states: blocks of 87 sets).
+CHUNK = 1 << 20
+
+
+def _chain(region: Set) -> tuple[Ball, tuple[tuple[bool, float], ...]] | None:
+    """``(ball, steps)`` when ``region`` is a ball under complements and tightenings, else ``None``;
+    ``steps`` from the ball outward, ``(True, 0)`` a complement (``-h``), ``(False, m)`` a tightening (``h + m``)."""
+    steps: list[tuple[bool, float]] = []
+    while True:
+        if type(region) is Complement:
+            steps.append((True, 0.0))
+            region = region.inner
+        elif type(region) is Tightened:
+            steps.append((False, region.margin))
+            region = region.base
+        else:
+            break
+    if type(region) is not Ball:
+        return None
+    return region, tuple(reversed(steps))
+
+
+def values(sets: Sequence[Set], points: ArrayLike) -> NDArray[np.float64]:
+    """``h_k(x_p)`` of every set at every point, shape ``(len(sets), len(points))`` (``points``: ``(P, n)``).
+
+    Equal to ``[s.value(points) for s in sets]`` (module docstring); a set that cannot be evaluated on
+    arrays raises as its ``value`` does.
+    """
+    x = np.atleast_2d(np.asarray(points, dtype=float))
+    out = np.empty((len(sets), x.shape[0]))
+    groups: dict[tuple, list[tuple[int, Ball, tuple[tuple[bool, float], ...]]]] = {}
+    for k, region in enumerate(sets):
+        found = _chain(region)
+        if found is None or found[0].dim != x.shape[1]:
+            out[k] = np.broadcast_to(np.asarray(region.value(x), dtype=float), (x.shape[0],))
+            continue
+        ball, steps = found
+        groups.setdefault((ball.dim, tuple(flip for flip, _ in steps)), []).append((k, ball, steps))
+    size = max(1, CHUNK // max(x.shape[0], 1))  # sets per block: its arrays hold about CHUNK values
+    blocks = [(key, members[i : i + size]) for key, members in groups.items() for i in range(0, len(members), size)]
+    for (dim, flips), members in blocks:
+        rows = np.array([k for k, _, _ in members])
+        centres = np.array([ball.center for _, ball, _ in members])  # (K, dim)
+        radii = np.array([ball.radius for _, ball, _ in members])[:, None]
+        d = [x[None, :, i] - centres[:, i, None] for i in range(dim)]  # Ball.formula: x_i - c_i
+        norm = np.abs(d[0]) if dim == 1 else np.hypot(d[0], d[1])  # ARRAY_OPS.hypot
+        for v in d[2:]:
+            norm = np.hypot(norm, v)
+        h = norm - radii
+        for j, flip in enumerate(flips):
+            if flip:
+                h = -h
+            else:
+                h = h + np.array([steps[j][1] for _, _, steps in members])[:, None]
+        out[rows] = h
+    return out

@@ -1,0 +1,75 @@
+"""``stlqp.sets.batch.values``: many sets at many points, bit for bit ``Set.value`` of each."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import stlqp as sq
+from stlqp.sets.base import Complement, Tightened
+from stlqp.sets.batch import values
+from stlqp.sets.composed import OnCoordinates
+
+
+def _wrapped(ball: sq.Ball, steps: list[tuple[bool, float]]):
+    region = ball
+    for flip, margin in steps:
+        region = Complement(region) if flip else Tightened(region, margin)
+    return region
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.integers(1, 4),
+    count=st.integers(0, 40),
+    points=st.integers(1, 30),
+    chains=st.lists(st.lists(st.tuples(st.booleans(), st.floats(-0.5, 0.5)), max_size=3), min_size=1, max_size=4),
+)
+def test_the_batch_is_each_sets_value(seed, dim, count, points, chains):
+    rng = np.random.default_rng(seed)
+    sets = []
+    for k in range(count):
+        ball = sq.Ball(rng.uniform(-5.0, 5.0, size=dim), float(rng.uniform(0.1, 3.0)))
+        sets.append(_wrapped(ball, chains[k % len(chains)]))
+        if k % 7 == 3:  # sets of other kinds, evaluated by their own value, in between
+            sets.append(sq.Box(-np.ones(dim), np.ones(dim)))
+        if k % 11 == 5 and dim > 1:
+            sets.append(OnCoordinates(sq.Ball([0.5], 1.0), (dim - 1,), dim))
+    x = rng.uniform(-8.0, 8.0, size=(points, dim))
+    if sets:
+        x[0] = rng.uniform(-5.0, 5.0, size=dim)
+        first = sets[0]
+        while isinstance(first, (Complement, Tightened)):
+            first = first.inner if isinstance(first, Complement) else first.base
+        if isinstance(first, sq.Ball):
+            x[-1] = first.center  # at a centre, where the gradient is taken as 0
+    got = values(sets, x)
+    assert got.shape == (len(sets), points)
+    for k, region in enumerate(sets):
+        assert np.array_equal(got[k], np.asarray(region.value(x), dtype=float), equal_nan=True), region
+
+
+def test_a_subclass_of_ball_is_evaluated_by_its_own_value():
+    class Shifted(sq.Ball):
+        def formula(self, ops, x):
+            h, gradient = super().formula(ops, x)
+            return h + 1.0, gradient
+
+    x = np.zeros((3, 2))
+    got = values([Complement(Shifted([1.0, 0.0], 0.5)), Complement(sq.Ball([1.0, 0.0], 0.5))], x)
+    np.testing.assert_array_equal(got[0], [-1.5, -1.5, -1.5])
+    np.testing.assert_array_equal(got[1], [-0.5, -0.5, -0.5])
+
+
+def test_blocks_of_sets_give_the_same_values(monkeypatch):
+    import stlqp.sets.batch as batch
+
+    rng = np.random.default_rng(3)
+    sets = [Complement(sq.Ball(rng.uniform(-5.0, 5.0, size=2), 0.5)) for _ in range(25)]
+    x = rng.uniform(-8.0, 8.0, size=(6, 2))
+    whole = values(sets, x)
+    monkeypatch.setattr(batch, "CHUNK", 13)  # two sets per block
+    np.testing.assert_array_equal(values(sets, x), whole)
+    np.testing.assert_array_equal(whole, np.array([s.value(x) for s in sets]))
