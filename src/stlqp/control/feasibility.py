@@ -453,15 +453,19 @@ def holdability(controller: Controller, count: int = 400, seed: int = 5) -> tupl
     qp = KeepRowsQP.of(controller)
     seen: dict[str, HoldSample] = {}
     for plan in (controller.plan(k) for k in range(len(controller.phases))):
+        rows: dict[str, list[int]] = {}  # per task, its keep rows (a polytope: one per facet)
         for i in range(plan.layout.n_keep):
-            if plan.labels[i] not in seen:
-                seen[plan.labels[i]] = _hold_sample(controller, qp, plan, i, count, seed)
+            rows.setdefault(plan.labels[i], []).append(i)
+        for label, rows_of in rows.items():
+            if label not in seen:
+                seen[label] = _hold_sample(controller, qp, plan, rows_of, count, seed)
     return tuple(seen.values())
 
 
-def _hold_sample(controller: Controller, qp: KeepRowsQP, plan: PhasePlan, i: int, count: int, seed: int) -> HoldSample:
-    label = plan.labels[i]
-    rows_of = [j for j in range(plan.layout.n_keep) if plan.labels[j] == label]  # a polytope: every facet
+def _hold_sample(
+    controller: Controller, qp: KeepRowsQP, plan: PhasePlan, rows_of: list[int], count: int, seed: int
+) -> HoldSample:
+    label = plan.labels[rows_of[0]]
     sets = [plan.sets[j] for j in rows_of]
     orders = [plan.rows.order(j) for j in rows_of]
     o = controller.options
