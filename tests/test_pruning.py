@@ -32,12 +32,13 @@ from hypothesis import strategies as st
 import stlqp as sq
 from stlqp.control.controller import Controller
 from stlqp.control.feasibility import polytope_vertices
-from stlqp.control.pruning import RowSpeeds, SpeedBound, disturbance_radius, input_radius, row_coordinates
+from stlqp.control.pruning import RowSpeeds, SpeedBound, disturbance_radius, input_radius
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.data.runs import step_stats
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.dependencies import set_dependencies
 from stlqp.sets.separation import Separation
 
 TRIANGLE = InputPolytope(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]]), np.array([1.0, 1.0, 1.0]))
@@ -345,7 +346,7 @@ def test_the_row_speeds_bound_the_speed_of_the_rows_coordinates():
                     OnCoordinates(sq.Ball([0.0, 0.0], 1.0), (3, 2), n),
                     sq.Complement(sq.Ball(np.zeros(n), 1.0)),
                 ]
-                coordinates = [row_coordinates(s, n) for s in sets]
+                coordinates = [set_dependencies(s, n) for s in sets]
                 assert coordinates == [(0, 1, 4, 5), (2, 3), tuple(range(n))]
                 rows = RowSpeeds(speed, coordinates)
                 for _ in range(10):

@@ -3,7 +3,7 @@
 A keep row of the sound formulation reads ``L_f h + L_g h v <= -lam h`` (CBF with a fixed ``lam > 0``,
 [`stlqp.control.formulations.sound`][stlqp.control.formulations.sound]). When ``h`` depends only on the
 state coordinates ``C`` (``dh/dx_j = 0`` for ``j`` not in ``C``: a set on some coordinates, the
-separation of two robots; ``C`` is every coordinate otherwise, [`row_coordinates`][stlqp.control.pruning.row_coordinates]),
+separation of two robots; ``C`` is every coordinate otherwise, [`set_dependencies`][stlqp.sets.dependencies.set_dependencies]),
 for every admissible input ``u`` in ``U`` (Cauchy-Schwarz on the coordinates ``C``)::
 
     L_f h + L_g h u = dh/dx_C (f(x) + g(x) u)_C <= |dh/dx| |(f(x) + g(x) u)_C| <= L S_C(x)
@@ -54,15 +54,13 @@ from numpy.typing import NDArray
 from stlqp.control.qp import InputPolytope
 from stlqp.core.kernel import FLOAT_OPS
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Complement, Set, Tightened
-from stlqp.sets.composed import OnCoordinates
-from stlqp.sets.separation import Separation
+from stlqp.sets.base import Set
+from stlqp.sets.dependencies import set_dependencies
 
 __all__ = [
     "SpeedBound",
     "RowSpeeds",
     "RowPruner",
-    "row_coordinates",
     "input_radius",
     "disturbance_radius",
     "MAX_CORNERS",
@@ -160,21 +158,6 @@ class SpeedBound:
         return (drift + frobenius * self.radius) * (1.0 + ROUNDING) + self.disturbance
 
 
-def row_coordinates(region: Set, n: int) -> tuple[int, ...]:
-    """The state coordinates ``h`` of ``region`` can depend on, by its structure (every other ``dh/dx_j`` is 0).
-
-    A set on some coordinates (``OnCoordinates``, through outsides and tightenings): those; the separation
-    of two robots: their two positions' coordinates; any other set: all ``n``.
-    """
-    while isinstance(region, (Complement, Tightened)):
-        region = region.inner if isinstance(region, Complement) else region.base
-    if isinstance(region, OnCoordinates):
-        return tuple(sorted(region.coordinates))
-    if isinstance(region, Separation):
-        return tuple(sorted(region.first + region.second))
-    return tuple(range(n))
-
-
 class RowSpeeds:
     """Per row, ``S_C(x) >= max_{u in U} |(f(x) + g(x) u)_C| + R_W,C`` on the coordinates ``C`` of its ``h``.
 
@@ -188,7 +171,7 @@ class RowSpeeds:
     ----------
     speed : SpeedBound
     coordinates : sequence of tuple of int
-        Per row, the coordinates ``C`` ([`row_coordinates`][stlqp.control.pruning.row_coordinates]).
+        Per row, the coordinates ``C`` ([`set_dependencies`][stlqp.sets.dependencies.set_dependencies]).
     """
 
     def __init__(self, speed: SpeedBound, coordinates: Sequence[tuple[int, ...]]) -> None:
@@ -280,7 +263,7 @@ class RowPruner(Generic[Plan]):
         self._index = np.array(self.candidates, dtype=np.intp)
         n = speed.system.state_dim
         whole = tuple(range(n))
-        coordinates = [row_coordinates(sets[i], n) if per_row else whole for i in self.candidates]
+        coordinates = [set_dependencies(sets[i], n) if per_row else whole for i in self.candidates]
         self._row_speeds = RowSpeeds(speed, coordinates)
         self._speed = speed
         self._gain = float(cbf_gain)
