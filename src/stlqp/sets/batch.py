@@ -68,14 +68,14 @@ def values(sets: Sequence[Set], points: ArrayLike) -> NDArray[np.float64]:
         centres = np.array([ball.center for _, ball, _ in members])  # (K, dim)
         radii = np.array([ball.radius for _, ball, _ in members])[:, None]
         d = [x[None, :, i] - centres[:, i, None] for i in range(dim)]  # Ball.formula: x_i - c_i
-        norm = np.abs(d[0]) if dim == 1 else np.hypot(d[0], d[1])  # ARRAY_OPS.hypot
+        h = np.abs(d[0], out=d[0]) if dim == 1 else np.hypot(d[0], d[1], out=d[0])  # ARRAY_OPS.hypot
         for v in d[2:]:
-            norm = np.hypot(norm, v)
-        h = norm - radii
+            np.hypot(h, v, out=h)
+        h -= radii  # the same operations in place: no temporaries of (sets, points)
         for j, flip in enumerate(flips):
             if flip:
-                h = -h
+                np.negative(h, out=h)
             else:
-                h = h + np.array([steps[j][1] for _, _, steps in members])[:, None]
+                h += np.array([steps[j][1] for _, _, steps in members])[:, None]
         out[rows] = h
     return out
