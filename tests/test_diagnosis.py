@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlqp.cli import EXIT_UNSATISFIED, main
 from stlqp.io.spec import parse_spec
@@ -79,3 +81,68 @@ def test_the_table_and_report_json_carry_the_diagnosis(tmp_path, capsys):
     assert entry["missed"] == ["F[0,8] goal"] and entry["stalled_against"] == ["free"]
     assert entry["late"] == [{"task": "goal by 8", "deadline": 8.0, "reached": "inf"}]
     assert entry["text"] == line.removeprefix("  run 0: ")
+
+
+def _reference_stall(times, speed, steps, share, floor, duration):
+    """The first stall by the definition, step by step (the module's sampled scan must agree)."""
+    top = np.maximum.accumulate(speed)
+    flags = []
+    for k in range(min(len(steps), len(speed))):
+        info = steps[k]
+        keep = info.multipliers[: len(info.multipliers) - info.slack.size]
+        flags.append(
+            bool(speed[k] < max(share * top[k], floor))
+            and info.phase >= 0
+            and info.slack.size > 0
+            and bool(np.any(keep > 1e-9))
+        )
+    k = 0
+    while k < len(flags):
+        if not flags[k]:
+            k += 1
+            continue
+        end = k
+        while end < len(flags) and flags[end]:
+            end += 1
+        if times[end - 1] - times[k] >= duration:
+            return float(times[k])
+        k = end
+    return None
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dt=st.sampled_from([0.01, 0.05, 0.1, 0.3]))
+def test_the_sampled_stall_scan_finds_the_first_stall_by_its_definition(seed, dt):
+    from stlqp.data.runs import StepInfo, Trajectory
+    from stlqp.logic import diagnosis
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 400))
+    times = dt * np.arange(n)
+    # piecewise speeds: moving, then resting stretches of random lengths; barrier rows on and off
+    speed = np.where(rng.random(n) < 0.5, 0.0, 1.0)
+    speed = np.repeat(speed[:: max(1, n // 10)], max(1, n // 10))[:n]
+    speed = np.pad(speed, (0, n - speed.size), constant_values=0.0)
+    x = np.concatenate([[0.0], np.cumsum(speed[:-1] * dt)])[:, None] * np.array([[1.0, 0.0]])
+    active = np.repeat(rng.random(n // 5 + 1) < 0.6, 5)[:n]
+    reach = rng.random() < 0.9
+    steps = tuple(
+        StepInfo(
+            0,
+            "optimal",
+            "optimal",
+            np.zeros(1 if reach else 0),
+            np.zeros(1),
+            np.array([1.0 if a else 0.0, 0.0]),
+            (),
+            0.0,
+        )
+        for a in active
+    )
+    traj = Trajectory(times, x, np.zeros((n, 2)), times, steps, dt, 0.0)
+    found, _ = diagnosis._stall(traj, None)
+    speeds = np.linalg.norm(np.diff(x, axis=0), axis=1) / dt
+    expected = _reference_stall(
+        times, speeds, steps, diagnosis.STALL_SHARE, diagnosis.STALL_SPEED, diagnosis.STALL_TIME
+    )
+    assert found == expected

@@ -109,8 +109,11 @@ class Diagnosis:
 def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[float | None, tuple[str, ...]]:
     """The first stall of a run (module docstring) and the barrier rows active in it.
 
-    The speeds are compared on arrays; only the slow steps' diagnostics are read
-    (the steps of a run are Python objects, one per control instant).
+    A step *stalls* when the state is slow there, a reach row is pending (its phase has reach rows) and a
+    barrier row is active; a stall is a stretch of such steps lasting ``STALL_TIME``. The speeds are
+    compared on arrays; the steps' diagnostics (Python objects, one per control instant) are read only at
+    every ``stride``-th step and around those that stall: a stretch of ``L`` steps or more contains one of
+    them when ``stride <= L``, so the first stall found is the first one there is.
     """
     times = np.asarray(traj.control_times, dtype=float)
     if times.size < 2:
@@ -120,21 +123,30 @@ def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[fl
     top = np.maximum.accumulate(speed)
     steps = traj.steps
     count = min(len(steps), len(speed))
-    slow = speed[:count] < np.maximum(STALL_SHARE * top[:count], STALL_SPEED)
-    keep_parts, owners = [], []  # of the slow steps whose phase has reach rows: the keep rows' multipliers
-    for k in np.flatnonzero(slow).tolist():
+    slow = (speed[:count] < np.maximum(STALL_SHARE * top[:count], STALL_SPEED)).tolist()
+
+    def stalling(k: int) -> bool:
+        if not slow[k]:
+            return False
         info = steps[k]
-        if info.phase >= 0 and info.slack.size > 0:
-            part = np.asarray(info.multipliers[: len(info.multipliers) - info.slack.size])
-            if part.size:
-                keep_parts.append(part)
-                owners.append(k)
-    stalling = np.zeros(count + 2, dtype=np.int8)  # per step (shifted by one): slow, reach pending, a barrier active
-    if keep_parts:
-        starts = np.cumsum([0] + [part.size for part in keep_parts[:-1]])
-        stalling[np.asarray(owners) + 1] = np.logical_or.reduceat(np.concatenate(keep_parts) > 1e-9, starts)
-    edges = np.flatnonzero(np.diff(stalling)).reshape(-1, 2)  # [first, after last) of each stretch
-    for first, end in edges.tolist():
+        if info.phase < 0 or info.slack.size == 0:
+            return False
+        keep = np.asarray(info.multipliers[: len(info.multipliers) - info.slack.size])
+        return bool(keep.size and np.any(keep > 1e-9))
+
+    # a stretch lasting STALL_TIME has more than STALL_TIME / (largest gap between instants) steps
+    gap = float(np.max(np.diff(times)))
+    stride = max(1, int(STALL_TIME / gap)) if gap > 0.0 else 1
+    k = 0
+    while k < count:
+        if not stalling(k):
+            k += stride
+            continue
+        first, end = k, k + 1
+        while first > 0 and stalling(first - 1):
+            first -= 1
+        while end < count and stalling(end):
+            end += 1
         long_enough = np.flatnonzero(times[first:end] - times[first] >= STALL_TIME)
         if long_enough.size:
             info = steps[first + int(long_enough[0])]
@@ -144,6 +156,7 @@ def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[fl
             if labels is not None and 0 <= info.phase < len(labels):
                 names = tuple(dict.fromkeys(labels[info.phase][int(i)] for i in active))
             return float(times[first]), names
+        k = end + 1  # the next stretch starts after this one
     return None, ()
 
 
