@@ -22,7 +22,6 @@ point found (constraint generation). Its use in the checks: ``docs/method.md``,
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,9 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
-from stlqp.sets.dependencies import set_dependencies
+from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
-from stlqp.sets.separation import Separation
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sets.smoothing import SoftMaxAffine
 
@@ -599,7 +597,7 @@ def intersection_depth(
     if len(used) < n:  # the search in the coordinates the sets depend on; the others kept at a hint's
         rest = points[0].copy() if points else np.zeros(n)
         rest[used] = 0.0
-        lifted = [_restricted(region, tuple(used), rest) for region in sets]
+        lifted = [restricted(region, tuple(used), rest) for region in sets]
         # the search's effort as for the whole state (a team's positions: the few starts of a large state)
         depth, y = _depth(lifted, seed, n_random, tuple(h[used] for h in points), n)
         x = rest.copy()
@@ -635,72 +633,3 @@ def _depth(
     if len(sets) <= DIRECT_SETS:
         return _plain_depth(sets, seed, n_random, points, budget)
     return _working_set_depth(sets, seed, n_random, points, budget)
-
-
-def _restricted(region: Set, used: tuple[int, ...], rest: NDArray[np.float64]) -> Set:
-    """``region`` as a set of the coordinates ``used`` (its ``h`` depends on no other one): a set on some
-    coordinates or a separation renumbered (through complements and tightenings, so that the closed forms
-    and the starts at centres still apply; a set on exactly ``used`` is its inner set), else
-    ``_Restricted``."""
-    index = {c: k for k, c in enumerate(used)}
-    if isinstance(region, Tightened):
-        return Tightened(_restricted(region.base, used, rest), region.margin)
-    if isinstance(region, Complement):
-        return Complement(_restricted(region.inner, used, rest))
-    if isinstance(region, OnCoordinates):
-        if tuple(region.coordinates) == used:
-            return region.inner
-        return OnCoordinates(region.inner, tuple(index[c] for c in region.coordinates), len(used), region.names)
-    if isinstance(region, Separation):
-        return dataclasses.replace(
-            region,
-            first=tuple(index[c] for c in region.first),
-            second=tuple(index[c] for c in region.second),
-            state_dim=len(used),
-        )
-    return _Restricted(region, used, rest)
-
-
-@dataclass(frozen=True, eq=False)
-class _Restricted(Set):
-    """A set that depends only on the coordinates ``used``, as a set of those coordinates.
-
-    ``h(y) = h_base(x)`` with ``x[used] = y`` and the other coordinates at ``rest``: exact for every ``rest``,
-    as ``h_base`` does not depend on them ([`set_dependencies`][stlqp.sets.dependencies.set_dependencies]), and so is the gradient, ``dh_base/dx[used]``.
-    The depth of sets on a few coordinates of a larger state (positions of a double integrator) is
-    searched in those coordinates.
-    """
-
-    base: Set
-    used: tuple[int, ...]
-    rest: NDArray[np.float64]
-
-    @property
-    def dim(self) -> int:
-        return len(self.used)
-
-    @property
-    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set
-        return self.base.smooth
-
-    @property
-    def distance_like(self) -> bool:  # type: ignore[override]  # distances in the used coordinates
-        return self.base.distance_like
-
-    def formula(self, ops, x):
-        full = [float(v) for v in self.rest]
-        for i, v in zip(self.used, x):
-            full[i] = v
-        h, gradient = self.base.formula(ops, full)
-        return h, [gradient[i] for i in self.used]
-
-    def bounding_box(self):
-        box = self.base.bounding_box()
-        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
-
-    def sampling_box(self):
-        box = self.base.sampling_box()
-        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
-
-    def describe(self) -> str:
-        return self.base.describe()

@@ -13,11 +13,17 @@ and intersections; all coordinates otherwise.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.separation import Separation
 
-__all__ = ["set_dependencies"]
+__all__ = ["set_dependencies", "restricted", "Restricted"]
 
 
 def set_dependencies(region: Set, n: int) -> tuple[int, ...]:
@@ -36,3 +42,72 @@ def set_dependencies(region: Set, n: int) -> tuple[int, ...]:
     own = getattr(region, "dependencies", None)  # e.g. a predicted set of a linear model (control.highorder)
     found = own() if callable(own) else None
     return tuple(range(n)) if found is None else tuple(sorted(found))
+
+
+def restricted(region: Set, used: tuple[int, ...], rest: NDArray[np.float64]) -> Set:
+    """``region`` as a set of the coordinates ``used`` (its ``h`` depends on no other one): a set on some
+    coordinates or a separation renumbered (through complements and tightenings, so that the closed forms
+    and the starts at centres still apply; a set on exactly ``used`` is its inner set), else
+    [`Restricted`][stlqp.sets.dependencies.Restricted]."""
+    index = {c: k for k, c in enumerate(used)}
+    if isinstance(region, Tightened):
+        return Tightened(restricted(region.base, used, rest), region.margin)
+    if isinstance(region, Complement):
+        return Complement(restricted(region.inner, used, rest))
+    if isinstance(region, OnCoordinates):
+        if tuple(region.coordinates) == used:
+            return region.inner
+        return OnCoordinates(region.inner, tuple(index[c] for c in region.coordinates), len(used), region.names)
+    if isinstance(region, Separation):
+        return dataclasses.replace(
+            region,
+            first=tuple(index[c] for c in region.first),
+            second=tuple(index[c] for c in region.second),
+            state_dim=len(used),
+        )
+    return Restricted(region, used, rest)
+
+
+@dataclass(frozen=True, eq=False)
+class Restricted(Set):
+    """A set that depends only on the coordinates ``used``, as a set of those coordinates.
+
+    ``h(y) = h_base(x)`` with ``x[used] = y`` and the other coordinates at ``rest``: exact for every ``rest``,
+    as ``h_base`` does not depend on them ([`set_dependencies`][stlqp.sets.dependencies.set_dependencies]), and so is the gradient, ``dh_base/dx[used]``.
+    The depth of sets on a few coordinates of a larger state (positions of a double integrator) is
+    searched in those coordinates.
+    """
+
+    base: Set
+    used: tuple[int, ...]
+    rest: NDArray[np.float64]
+
+    @property
+    def dim(self) -> int:
+        return len(self.used)
+
+    @property
+    def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set
+        return self.base.smooth
+
+    @property
+    def distance_like(self) -> bool:  # type: ignore[override]  # distances in the used coordinates
+        return self.base.distance_like
+
+    def formula(self, ops, x):
+        full = [float(v) for v in self.rest]
+        for i, v in zip(self.used, x):
+            full[i] = v
+        h, gradient = self.base.formula(ops, full)
+        return h, [gradient[i] for i in self.used]
+
+    def bounding_box(self):
+        box = self.base.bounding_box()
+        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
+
+    def sampling_box(self):
+        box = self.base.sampling_box()
+        return None if box is None else (np.asarray(box[0])[list(self.used)], np.asarray(box[1])[list(self.used)])
+
+    def describe(self) -> str:
+        return self.base.describe()
