@@ -589,3 +589,59 @@ def test_uncertified_chains_only_when_the_spec_asks_for_them():
     assert any(not bridge.certified_time for _, bridge in used.bridges)
     (refused,) = plan_runs(dataclasses.replace(problem, bridging="auto"), schedule, problem.x0[:1])
     assert all(bridge.certified_time for _, bridge in refused.bridges) and "too short" in refused.note
+
+
+def test_a_double_integrator_is_bridged_in_its_positions_when_uncertified_chains_are_asked_for():
+    # stlpy's ReachAvoid for a double integrator from stlpy's start (1, 2): the straight way runs into
+    # the obstacle; the chain is planned in the positions, its balls are sets of (x, y) (relative
+    # degree 2), the velocity box is kept in every phase of it
+    import dataclasses
+    from pathlib import Path
+
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs, run
+    from stlqp.sets.composed import OnCoordinates
+
+    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / "stlpy_reach_avoid_di.toml")
+    assert problem.bridging == "uncertified"
+    _, schedule = build(problem)
+    start = [(1.0, 2.0, 0.0, 0.0)]
+    (plan,) = plan_runs(problem, schedule, start)
+    assert plan.bridges and not plan.note
+    chain = plan.phases[:-1]
+    for phase in chain:
+        assert {t.label for t in schedule.phases[0].keep} <= {t.label for t in phase.keep}  # obstacle, speed
+        for task in phase.reach:
+            assert isinstance(task.target, OnCoordinates) and task.target.coordinates == (0, 1)
+    ((traj, rep),) = run(problem, start, 0.01, schedule=schedule, plans=[plan])
+    assert rep.satisfied and rep.robustness > 0 and rep.qp.failures == 0
+    # certified chains only ("auto"): a double integrator gets none, and the same start fails
+    auto = dataclasses.replace(problem, bridging="auto")
+    (direct,) = plan_runs(auto, schedule, start)
+    assert not direct.bridges and not direct.applicable
+    ((_, rep_direct),) = run(auto, start, 0.01, schedule=schedule, plans=[direct])
+    assert not rep_direct.satisfied
+
+
+def test_second_order_positions_are_those_the_inputs_move_through_their_velocities():
+    from stlqp.models.expression import expression_model
+    from stlqp.plan.planning import second_order_positions
+    from stlqp.sets.composed import OnCoordinates
+
+    di = expression_model(
+        ("x", "y", "vx", "vy"), ("ax", "ay"), ["vx", "vy", "0", "0"], [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]]
+    )
+    goal = OnCoordinates(Ball([1.0, 1.0], 0.5), (0, 1), 4)
+    phase = Phase(0.0, 5.0, (), (ReachTask(goal, 5.0, "goal"),))
+    assert second_order_positions(di, phase) == (0, 1)
+    # a set of a velocity is moved at first order, a set of x only with no way to move it: none
+    assert (
+        second_order_positions(
+            di, Phase(0.0, 5.0, (), (ReachTask(OnCoordinates(Ball([0.0], 0.5), (2,), 4), 5.0, "v"),))
+        )
+        is None
+    )
+    # a single integrator (every coordinate moved at first order) and a nonlinear model: none
+    si_phase = Phase(0.0, 5.0, (), (ReachTask(Ball([1.0, 1.0], 0.5), 5.0, "goal"),))
+    assert second_order_positions(single_integrator(2), si_phase) is None
+    assert second_order_positions(None, phase) is None

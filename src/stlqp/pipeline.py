@@ -389,6 +389,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
                     problem.input_limits,
                     problem.options,
                     speed_fallback=problem.bridging == "uncertified",
+                    system=problem.system,
                 )
             )
         except BridgeNotApplicable as exc:

@@ -33,11 +33,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
-from stlqp.data.phases import Phase, ReachTask
+from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
+from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.bridging import Bridge, plan_bridge
 from stlqp.sets.base import Set
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.nonsmooth import Intersection
 
 __all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]  # segment_clearance: from stlqp.logic.geodesic
@@ -97,6 +100,42 @@ def _bridge_target(task: ReachTask) -> Set:
     return task.goal if task.goal is not None and task.goal.smooth else task.target
 
 
+def second_order_positions(system: ControlAffine | None, phase: Phase) -> tuple[int, ...] | None:
+    """The coordinates a double integrator's bridge is planned in, or ``None`` (plan in the whole state).
+
+    For a linear model ``x' = A x + B u`` and a phase whose reach target depends on the coordinates
+    ``P`` only (``stlqp.sets.dependencies``) with ``B[P] = 0`` and ``(A B)[P]`` of full row rank, the
+    inputs move ``P`` at second order in every direction (positions driven through their velocities).
+    The chain of balls is planned in ``P``, among the kept sets that depend on ``P`` only; the balls are
+    sets of ``P`` (relative degree 2: high-order CBF rows, predicted-state PT-CLF rows).
+    """
+    if system is None or system.linear is None or len(phase.reach) != 1:
+        return None
+    A, B = system.linear
+    n = system.state_dim
+    P = tuple(set_dependencies(phase.reach[0].target, n))
+    if len(P) == n or np.any(B[list(P)]):
+        return None
+    AB = (A @ B)[list(P)]
+    return P if np.linalg.matrix_rank(AB) == len(P) else None
+
+
+def _lifted(phase: Phase, positions: tuple[int, ...], n: int, keep: tuple[KeepTask, ...]) -> Phase:
+    """A chain phase planned in ``positions`` as a phase of the state: its sets on those coordinates, and ``keep``."""
+
+    def on(region: Set) -> Set:
+        return OnCoordinates(region, positions, n)
+
+    return Phase(
+        phase.start,
+        phase.end,
+        keep + tuple(KeepTask(on(t.region), t.label) for t in phase.keep),
+        tuple(
+            ReachTask(on(t.target), t.deadline, t.label, None if t.goal is None else on(t.goal)) for t in phase.reach
+        ),
+    )
+
+
 def plan_phases(
     schedule: Schedule,
     x0: ArrayLike,
@@ -105,6 +144,7 @@ def plan_phases(
     *,
     clearance: float = 0.1,
     speed_fallback: bool = False,
+    system: ControlAffine | None = None,
 ) -> BridgedPlan:
     """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
@@ -123,6 +163,10 @@ def plan_phases(
     speed_fallback : bool
         Passed to [`plan_bridge`][stlqp.plan.bridging.plan_bridge]: a chain whose window misses the
         CBF-aware leg-time bound but holds the times at the speed alone is used, marked uncertified in time.
+    system : ControlAffine, optional
+        The model: with ``speed_fallback`` (uncertified chains asked for), a double integrator's chains
+        are planned in its positions ([`second_order_positions`][stlqp.plan.planning.second_order_positions]),
+        with no time bound of the legs (the window is split by their lengths; not certified in time).
 
     Returns
     -------
@@ -145,25 +189,79 @@ def plan_phases(
                 position = _deepest_point(task.target)
             continue
         task = phase.reach[0]
-        keep_region = _kept_region(phase)
         goal = _deepest_point(task.target)
         inside_already = float(task.target.value(position)) <= 0.0
-        if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
-            phases.append(phase)
-            position = goal
-            continue
-        bridge = plan_bridge(
-            position,
-            _bridge_target(task),
-            keep_region,
-            window=(phase.start, phase.end),
-            input_limits=input_limits,
-            clearance=clearance,
-            margin=schedule.margin,
-            cbf_gain=options.cbf_gain,
-            speed_fallback=speed_fallback,
-        )
-        phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
+        # a double integrator's chains are not certified in time: only where uncertified chains are asked for
+        positions = second_order_positions(system, phase) if speed_fallback else None
+        if positions is None:
+            keep_region = _kept_region(phase)
+            if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
+                phases.append(phase)
+                position = goal
+                continue
+            bridge = plan_bridge(
+                position,
+                _bridge_target(task),
+                keep_region,
+                window=(phase.start, phase.end),
+                input_limits=input_limits,
+                clearance=clearance,
+                margin=schedule.margin,
+                cbf_gain=options.cbf_gain,
+                speed_fallback=speed_fallback,
+            )
+            phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
+        else:
+            found = _second_order_bridge(phase, positions, position, goal, schedule.margin, clearance, inside_already)
+            if found is None:
+                phases.append(phase)
+                position = goal
+                continue
+            bridge, chain = found
+            phases.extend(chain)
         bridges.append((k, bridge))
         position = goal
     return BridgedPlan(tuple(phases), tuple(bridges))
+
+
+def _second_order_bridge(
+    phase: Phase,
+    positions: tuple[int, ...],
+    position: NDArray[np.float64],
+    goal: NDArray[np.float64],
+    margin: float,
+    clearance: float,
+    inside_already: bool,
+) -> tuple[Bridge, list[Phase]] | None:
+    """The chain of a double integrator's phase in its ``positions`` (``None``: none needed), its phases lifted.
+
+    The kept sets that depend on the positions only make the safe region there; the others (a velocity
+    box) are kept in every phase of the chain as they were. No leg-time bound is known for relative
+    degree 2, so the window is split by leg length (not certified in time).
+    """
+    n = position.shape[0]
+    rest = np.zeros(n)
+    spatial = [t for t in phase.keep if set(set_dependencies(t.region, n)) <= set(positions)]
+    if inside_already or not spatial:
+        return None
+    safe_sets = [restricted(t.region, positions, rest) for t in spatial]
+    keep_region = safe_sets[0] if len(safe_sets) == 1 else Intersection(tuple(safe_sets))
+    start, end = position[list(positions)], goal[list(positions)]
+    if segment_clearance(keep_region, start, end) >= clearance:
+        return None
+    task = phase.reach[0]
+    bridge = plan_bridge(
+        start,
+        restricted(_bridge_target(task), positions, rest),
+        keep_region,
+        window=(phase.start, phase.end),
+        clearance=clearance,
+        margin=margin,
+        cbf_gain=None,
+    )
+    planar = bridge.phases((), label_prefix=f"{task.label}-bridge", check_keep=False)
+    chain = [_lifted(p, positions, n, phase.keep) for p in planar]
+    # the chain's last phase reaches the phase's own target (in the whole state, as planned)
+    last = chain[-1]
+    chain[-1] = Phase(last.start, last.end, last.keep, (task,))
+    return bridge, chain
