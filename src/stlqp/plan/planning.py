@@ -37,7 +37,7 @@ from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.models.dynamics import ControlAffine
-from stlqp.plan.bridging import Bridge, plan_bridge
+from stlqp.plan.bridging import Bridge, BridgeNotApplicable, plan_bridge
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
@@ -191,14 +191,18 @@ def plan_phases(
         task = phase.reach[0]
         goal = _deepest_point(task.target)
         inside_already = float(task.target.value(position)) <= 0.0
-        # a double integrator's chains are not certified in time: only where uncertified chains are asked for
-        positions = second_order_positions(system, phase) if speed_fallback else None
-        if positions is None:
+        positions = second_order_positions(system, phase)
+        if positions is None or not speed_fallback:
             keep_region = _kept_region(phase)
             if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
                 phases.append(phase)
                 position = goal
                 continue
+            if positions is not None:  # a double integrator's chains are not certified in time
+                raise BridgeNotApplicable(
+                    "a double integrator's chains (planned in its positions) have no leg-time bound: they are "
+                    'used with controller.bridging = "uncertified" (docs/bridging.md, Double integrators)'
+                )
             bridge = plan_bridge(
                 position,
                 _bridge_target(task),
