@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from stlqp.logic.geodesic import GRID_STRETCH, UNREACHABLE, KeptDistances
 from stlqp.logic.stl import parse
@@ -93,3 +94,34 @@ def test_a_key_comes_before_the_goal_its_door_closes():
     )
     goal_first = [o for o in ordered if o.steps[0].index("goal") < o.steps[0].index("key")]
     assert all(o.ratio < 1e-6 for o in goal_first)  # the goal's leg is unreachable with the door closed
+
+
+def test_a_double_integrator_measures_its_legs_in_its_positions():
+    # stlpy's DoorPuzzle boxes on the positions of (x, y, vx, vy), a velocity box kept too: the grid is
+    # made in (x, y) from the obstacles' and doors' outsides (the velocity box is another group of
+    # coordinates) and gives the single integrator's distances
+    from pathlib import Path
+
+    from stlqp.io.spec import load_spec
+    from stlqp.logic.geodesic import KeptDistances, ProjectedDistances
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.nonsmooth import Box
+
+    planar = load_spec(Path(__file__).resolve().parents[1] / "examples" / "stlpy_door_puzzle.toml")
+    names = ["not_O1", "not_O2", "not_O3", "not_O4", "not_O5", "not_D1", "not_D2"]
+    x0 = np.array(planar.x0)
+    flat = KeptDistances.around([planar.sets[n] for n in names], x0, list(planar.sets.values()))
+
+    def lifted(region):
+        return OnCoordinates(region, (0, 1), 4)
+
+    speed = OnCoordinates(Box([-1.0, -1.0], [1.0, 1.0]), (2, 3), 4)
+    kept = [lifted(planar.sets[n]) for n in names] + [speed]
+    joined = [lifted(s) for s in planar.sets.values()] + [speed]
+    x0_4 = np.hstack([x0, np.zeros((len(x0), 2))])
+    field = KeptDistances.around(kept, x0_4, joined)
+    assert isinstance(field, ProjectedDistances) and field.used == (0, 1)
+    for name in ("goal", "K1", "K2"):
+        target = planar.sets[name]
+        assert field.to_set(x0_4[0], lifted(target)) == pytest.approx(flat.to_set(x0[0], target))
+    assert field.to_set(x0_4[0], speed) is None  # a set of other coordinates: no answer from the grid

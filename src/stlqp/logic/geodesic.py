@@ -33,8 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.grid import grid_edges, grid_points
 from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.dependencies import restricted, set_dependencies
 
-__all__ = ["KeptDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH", "segment_clearance"]
+__all__ = ["KeptDistances", "ProjectedDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH", "segment_clearance"]
 
 #: Largest ratio of a grid way to the straight segment it follows, by dimension (2-D: the octile
 #: metric's ``sqrt(4 - 2 sqrt 2)``; 3-D: a bound for the 26 directions).
@@ -98,8 +99,10 @@ class KeptDistances:
         """The grid over the box of ``points``, the bounded sets of ``joined`` and the bounded kept sets'
         complements' boxes (padded by a tenth), or ``None`` for a dimension that is not gridded."""
         dim = points.shape[1] if points.size else (joined[0].dim if joined else 0)
-        if dim not in POINTS_PER_AXIS or not kept:
+        if not kept:
             return None
+        if dim not in POINTS_PER_AXIS:  # the coordinates the kept sets depend on, if few (positions)
+            return ProjectedDistances.around_positions(kept, points, joined, dim)
         corners = [points] if points.size else []
         for region in list(joined) + [_inner_of(k) for k in kept]:
             bbox = region.bounding_box() if region is not None else None
@@ -165,6 +168,80 @@ class KeptDistances:
         dim = point.shape[0]
         explained = GRID_STRETCH[dim] * straight + 2.0 * self.spacing * math.sqrt(dim)
         return way if way > explained else straight
+
+
+class ProjectedDistances(KeptDistances):
+    """[`KeptDistances`][stlqp.logic.geodesic.KeptDistances] in the few coordinates ``used`` that the kept
+    sets depend on (the positions of a double integrator): points are projected on them, sets
+    restricted to them ([`stlqp.sets.dependencies`][stlqp.sets.dependencies]); a target that depends on
+    other coordinates too gets no answer (``None``: the straight estimate)."""
+
+    def __init__(self, inner: KeptDistances, used: tuple[int, ...], dim: int) -> None:
+        super().__init__(inner.kept, (inner.box[0], inner.box[1]))
+        self.inner, self.used, self.dim = inner, used, dim
+
+    @classmethod
+    def around_positions(
+        cls, kept: Sequence[Set], points: NDArray[np.float64], joined: Sequence[Set], dim: int
+    ) -> KeptDistances | None:
+        """The projected grid, or ``None`` when no group of kept sets lives on few enough coordinates.
+
+        The kept sets are grouped by the coordinates they depend on (groups sharing none); the region
+        they keep is the product of the groups' regions, so its projection on a group's coordinates is
+        that group's region (the others being nonempty). The group on two or three coordinates that the
+        most sets of ``joined`` (the legs' ends) live on is gridded: the positions, not a velocity box.
+        """
+        groups: list[tuple[set[int], list[Set]]] = []
+        for k in kept:
+            coordinates = set(set_dependencies(k, dim))
+            joined_groups = [g for g in groups if g[0] & coordinates]
+            merged: tuple[set[int], list[Set]] = (coordinates, [k])
+            for g in joined_groups:
+                merged[0].update(g[0])
+                merged[1].extend(g[1])
+                groups.remove(g)
+            groups.append(merged)
+
+        def ends_on(coordinates: set[int]) -> int:
+            return sum(1 for j in joined if set(set_dependencies(j, dim)) <= coordinates)
+
+        usable = [g for g in groups if len(g[0]) in POINTS_PER_AXIS and len(g[0]) < dim and ends_on(g[0])]
+        if not usable:
+            return None
+        chosen = max(usable, key=lambda g: ends_on(g[0]))
+        used = tuple(sorted(chosen[0]))
+        rest = np.zeros(dim)
+        inner = KeptDistances.around(
+            [restricted(k, used, rest) for k in chosen[1]],
+            points[:, list(used)] if points.size else np.zeros((0, len(used))),
+            [restricted(j, used, rest) for j in joined if set(set_dependencies(j, dim)) <= set(used)],
+        )
+        return None if inner is None else cls(inner, used, dim)
+
+    def _target(self, target: Set) -> Set | None:
+        if not set(set_dependencies(target, self.dim)) <= set(self.used):
+            return None
+        return restricted(target, self.used, np.zeros(self.dim))
+
+    @property
+    def spacing(self) -> float:
+        return self.inner.spacing
+
+    def clear(self, a: NDArray[np.float64], b: NDArray[np.float64], samples: int = 64) -> bool:
+        return self.inner.clear(np.asarray(a)[list(self.used)], np.asarray(b)[list(self.used)], samples)
+
+    def to_set(self, point: NDArray[np.float64], target: Set) -> float | None:
+        region = self._target(target)
+        return None if region is None else self.inner.to_set(np.asarray(point)[list(self.used)], region)
+
+    def detour(
+        self, point: NDArray[np.float64], target: Set, straight: float, toward: NDArray[np.float64] | None = None
+    ) -> float | None:
+        region = self._target(target)
+        if region is None:
+            return None
+        projected = None if toward is None else np.asarray(toward)[list(self.used)]
+        return self.inner.detour(np.asarray(point)[list(self.used)], region, straight, projected)
 
 
 def segment_clearance(region: Set, start: ArrayLike, end: ArrayLike, samples: int = 200) -> float:
