@@ -34,7 +34,8 @@ Each time is printed with its ratio to the smallest case of its family
 measured in this same run (absolute times move 1.5-2x between runs on the
 shared machine; only these ratios mean anything), and ``step/daqp``. A case
 that exceeds ``--timeout`` seconds is reported as such. Run:
-``python benchmarks/bench_scale.py [--quick] [--only obstacles|robots] [--timeout S]``.
+``python benchmarks/bench_scale.py [--quick] [--only obstacles|robots] [--timeout S] [--repeat K]``
+(``--repeat``: each ``check`` and ``run`` the best of ``K``, against the shared machine's noise).
 """
 
 from __future__ import annotations
@@ -192,14 +193,17 @@ def _goal_point(problem, x0: np.ndarray) -> np.ndarray:
     return goal
 
 
-def wall(command: list[str], timeout: float) -> float:
-    """Seconds of one command (``inf`` when it runs out of time)."""
-    start = time.perf_counter()
-    try:
-        subprocess.run(command, check=False, capture_output=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return math.inf
-    return time.perf_counter() - start
+def wall(command: list[str], timeout: float, repeat: int = 1) -> float:
+    """Seconds of one command, the best of ``repeat`` (``inf`` when it runs out of time)."""
+    best = math.inf
+    for _ in range(repeat):
+        start = time.perf_counter()
+        try:
+            subprocess.run(command, check=False, capture_output=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return math.inf
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 def _ratio(value: float, base: float) -> str:
@@ -224,6 +228,7 @@ def main() -> None:
     parser.add_argument("--states", type=int, default=20, help="states per step measurement (default 20)")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds per check or run (default 600)")
     parser.add_argument("--only", choices=("obstacles", "robots"), help="one family only")
+    parser.add_argument("--repeat", type=int, default=1, help="check and run: the best of this many (default 1)")
     args = parser.parse_args()
     families = {
         "obstacles": ((10, 100) if args.quick else (10, 100, 1000), obstacle_spec),
@@ -246,10 +251,10 @@ def main() -> None:
                 spec.write_text(write(n))
                 whole_spec = _without_pruning(spec)
                 t = step_times(spec, args.states)
-                check = wall([*STLQP, "check", str(spec)], args.timeout)
+                check = wall([*STLQP, "check", str(spec)], args.timeout, args.repeat)
                 out = str(Path(folder) / "out")
-                run_on = wall([*STLQP, "run", str(spec), "--no-plot", "--out", out], args.timeout)
-                run_off = wall([*STLQP, "run", str(whole_spec), "--no-plot", "--out", out], args.timeout)
+                run_on = wall([*STLQP, "run", str(spec), "--no-plot", "--out", out], args.timeout, args.repeat)
+                run_off = wall([*STLQP, "run", str(whole_spec), "--no-plot", "--out", out], args.timeout, args.repeat)
                 base = base or (t.on, t.off, check, run_on, run_off)
                 print(
                     f"{family[:9] + ' ' + str(n):<14} {t.rows:5d} {t.kept:5.0f} {t.kept_coarse:6.0f} |"

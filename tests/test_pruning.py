@@ -390,3 +390,30 @@ def test_two_robots_head_on_along_the_worst_direction(disturbance):
                 break
             counts.append(_compare(pruned, whole, limits, 0.0, np.concatenate([p, -p, [60.0, 60.0]])))
         assert max(counts) == 2 and counts[-1] <= 1  # both left out far apart, 'apart' in the QP near
+
+
+def test_a_compiled_working_set_that_holds_the_rows_needed_is_used_again():
+    """Robots gathering and parting again: the working sets needed on the way out are subsets of ones
+    compiled on the way in, which are used again (their other rows are certified redundant too)."""
+    pruned, whole, limits, _, x0 = _team(2, 6)
+    pruner = pruned.plan(0).pruner
+    needed: set[tuple[int, ...]] = set()
+    compiled: list[tuple[int, ...]] = []
+    rows_at, make = pruner.rows_at, pruner._make
+
+    def recording_rows_at(x):
+        out = rows_at(x)
+        needed.add(out[0])
+        return out
+
+    def recording_make(rows):
+        compiled.append(rows)
+        return make(rows)
+
+    pruner.rows_at, pruner._make = recording_rows_at, recording_make
+    for s in np.linspace(1.0, 0.3, 40):  # all gather
+        _compare(pruned, whole, limits, 0.0, s * x0)
+    half = np.repeat([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], 2)
+    for s in np.linspace(0.3, 1.2, 40):  # three go back out, further than they came from
+        _compare(pruned, whole, limits, 0.0, (0.3 + (s - 0.3) * half) * x0)
+    assert len(set(compiled)) == len(compiled) < len(needed)  # some needed sets ran on an earlier plan

@@ -24,7 +24,9 @@ rows of ``C``; the maximum over the corners of the box of the inputs that act on
 ``||B_C||_2`` times the largest ``|u|`` of those inputs; ``eps`` the rounding allowance), so with
 ``E = max_C S_C(x_r) / lam`` over the rows, every row with ``mu >= S_C(x_r) / lam + E`` satisfies (1)
 while ``(1 + ||A||_2 / lam) |x - x_r| <= E``. [`RowPruner`][stlqp.control.pruning.RowPruner] keeps the
-working set of the other rows and measures again (re-centres) when ``|x - x_r|`` passes that. For other
+working set of the other rows and measures again (re-centres) when ``|x - x_r|`` passes that; a working
+set compiled before that holds every row it needs is used instead of a new one (its other rows are
+redundant too: the same QP answer, and no compilation as a team's pairs come and go). For other
 models ``S_C = S``, the whole state's ``|f(x)| + ||g(x)||_F R_U`` (``R_U >= max_{u in U} |u|``), the
 working set holds the rows with ``mu < T = 2 S(x_r) / lam`` and is re-centred when
 ``S(x) / lam + |x - x_r|`` exceeds ``T``. The controller solves the QP of the working set, whose rows
@@ -325,6 +327,10 @@ class RowPruner(Generic[Plan]):
         else:  # S(x) / lam + |x - x_r| <= T = 2 S(x_r) / lam
             self._limit = 2.0 * excess
         entry = self._cache.get(rows)
+        if entry is None:  # a compiled working set holding every row needed: the others are certified redundant
+            covering = [key for key in self._cache if len(key) > len(rows) and set(rows).issubset(key)]
+            if covering:
+                entry = self._cache[min(covering, key=len)]
         if entry is None:
             if len(self._cache) >= CACHE_SIZE:
                 self._cache.pop(next(iter(self._cache)))
