@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import stlqp as sq
@@ -28,6 +28,7 @@ def _field(seed: int, count: int, spread: float = 6.0):
 
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10_000), count=st.integers(DIRECT_SETS + 1, 40))
+@example(seed=393, count=23)  # the working set settled 0.08 shallower while it started only around the goal
 def test_the_working_set_finds_the_depth_of_the_direct_search(seed, count):
     rng = np.random.default_rng(seed + 1)
     goal = sq.Ball(rng.uniform(-4, 4, size=2), float(rng.uniform(0.8, 2.5)))

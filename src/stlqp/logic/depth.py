@@ -515,7 +515,11 @@ def _working_set_depth(
     positive answer is certain, as for the direct search; far from the point
     a set that never binds costs one evaluation per round.
     """
-    _, box = _start_points(sets, seed, n_random, hints)
+    every, box = _start_points(sets, seed, n_random, hints)
+    # the working set's searches also start where the search over all sets would (its random points of
+    # the whole box): a working set of few sets otherwise starts only around them and can settle in a
+    # shallower pocket than the direct search finds
+    hints = tuple(every)
     bounded = [s for s in sets if s.bounding_box() is not None] or list(sets)
     starts, _ = _start_points(bounded, seed, n_random, hints)
     first = values_at(sets, np.asarray([box.clip(x) for x in starts]))
