@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
-from stlqp.sets.dependencies import restricted, set_dependencies
+from stlqp.sets.dependencies import coordinate_groups, restricted, set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
 from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sets.smoothing import SoftMaxAffine
@@ -587,14 +587,15 @@ def intersection_depth(
     points = tuple(np.asarray(h, dtype=float).reshape(-1) for h in hints)
     points = tuple(h for h in points if h.shape == (sets[0].dim,) and np.all(np.isfinite(h)))
     n = sets[0].dim
-    blocks = _blocks(sets, n)
+    # max_x min_i -h_i(x) over groups on disjoint coordinates: the least of the groups' own maxima, at
+    # the point made of each group's deepest point on its coordinates (maxima over disjoint variables)
+    blocks = coordinate_groups(sets, n)
     if len(blocks) > 1:  # sets on disjoint coordinates: each block on its own (a team's goals)
         x = points[0].copy() if points else np.zeros(n)
         depth = math.inf
-        for block in blocks:
+        for coordinates, block in blocks:
             block_depth, y = intersection_depth(block, seed=seed, n_random=n_random, hints=points)
-            coordinates = sorted({i for region in block for i in set_dependencies(region, n)})
-            x[coordinates] = y[coordinates]
+            x[sorted(coordinates)] = y[sorted(coordinates)]
             depth = min(depth, block_depth)
         return depth, x
     used = sorted({i for region in sets for i in set_dependencies(region, n)})
@@ -608,25 +609,6 @@ def intersection_depth(
         x[used] = y
         return depth, x
     return _depth(sets, seed, n_random, points)
-
-
-def _blocks(sets: Sequence[Set], n: int) -> list[list[Set]]:
-    """The sets grouped so that no two groups depend on a common coordinate (connected components).
-
-    Then ``max_x min_i -h_i(x)`` is the least over the groups of each group's own maximum, attained by the
-    point made of each group's deepest point on its coordinates (the maxima are over disjoint variables).
-    """
-    groups: list[tuple[set[int], list[Set]]] = []
-    for region in sets:
-        coordinates = set(set_dependencies(region, n))
-        joined = [g for g in groups if g[0] & coordinates]
-        merged: tuple[set[int], list[Set]] = (coordinates, [region])
-        for g in joined:
-            merged[0].update(g[0])
-            merged[1][:0] = g[1]
-            groups.remove(g)
-        groups.append(merged)
-    return [g[1] for g in groups]
 
 
 def _depth(

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.grid import grid_edges, grid_points
 from stlqp.sets.base import Complement, Set, Tightened
-from stlqp.sets.dependencies import restricted, set_dependencies
+from stlqp.sets.dependencies import coordinate_groups, restricted, set_dependencies
 
 __all__ = ["KeptDistances", "ProjectedDistances", "POINTS_PER_AXIS", "UNREACHABLE", "GRID_STRETCH", "segment_clearance"]
 
@@ -191,16 +191,7 @@ class ProjectedDistances(KeptDistances):
         that group's region (the others being nonempty). The group on two or three coordinates that the
         most sets of ``joined`` (the legs' ends) live on is gridded: the positions, not a velocity box.
         """
-        groups: list[tuple[set[int], list[Set]]] = []
-        for k in kept:
-            coordinates = set(set_dependencies(k, dim))
-            joined_groups = [g for g in groups if g[0] & coordinates]
-            merged: tuple[set[int], list[Set]] = (coordinates, [k])
-            for g in joined_groups:
-                merged[0].update(g[0])
-                merged[1].extend(g[1])
-                groups.remove(g)
-            groups.append(merged)
+        groups = coordinate_groups(kept, dim)
 
         def ends_on(coordinates: set[int]) -> int:
             return sum(1 for j in joined if set(set_dependencies(j, dim)) <= coordinates)

@@ -14,6 +14,7 @@ and intersections; all coordinates otherwise.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,7 @@ from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.separation import Separation
 
-__all__ = ["set_dependencies", "restricted", "Restricted"]
+__all__ = ["set_dependencies", "coordinate_groups", "restricted", "Restricted"]
 
 
 def set_dependencies(region: Set, n: int) -> tuple[int, ...]:
@@ -42,6 +43,22 @@ def set_dependencies(region: Set, n: int) -> tuple[int, ...]:
     own = getattr(region, "dependencies", None)  # e.g. a predicted set of a linear model (control.highorder)
     found = own() if callable(own) else None
     return tuple(range(n)) if found is None else tuple(sorted(found))
+
+
+def coordinate_groups(sets: Sequence[Set], n: int) -> list[tuple[set[int], list[Set]]]:
+    """``sets`` grouped so that no two groups depend on a common coordinate (connected components), each
+    group with the coordinates its sets depend on. A region all the sets keep is then the product of the
+    groups' regions: each group's on its own coordinates."""
+    groups: list[tuple[set[int], list[Set]]] = []
+    for region in sets:
+        coordinates = set(set_dependencies(region, n))
+        merged: tuple[set[int], list[Set]] = (coordinates, [region])
+        for group in [g for g in groups if g[0] & coordinates]:
+            merged[0].update(group[0])
+            merged[1][:0] = group[1]
+            groups.remove(group)
+        groups.append(merged)
+    return groups
 
 
 def restricted(region: Set, used: tuple[int, ...], rest: NDArray[np.float64]) -> Set:
