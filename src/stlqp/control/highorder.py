@@ -257,12 +257,20 @@ class PredictedSet(Set):
     horizon: float
     margin: float
     disturbance: tuple[float, str] | None = None
+    #: For ``f = A x``: the non-zero entries of ``A`` by row and by column, ``(j, A_ij)`` and ``(i, A_ij)``.
+    _sparse: tuple[list, list] | None = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", positive_number(self.horizon, "prediction horizon"))
         object.__setattr__(self, "margin", positive_number(self.margin, "prediction margin"))
         if self.base.dim != self.system.state_dim:
             raise ValueError(f"the set has dimension {self.base.dim}, the state has {self.system.state_dim}")
+        if self.system.linear is not None:  # read once, not at every evaluation
+            A = self.system.linear[0]
+            n = A.shape[0]
+            rows = [[(j, float(A[i, j])) for j in np.flatnonzero(A[i]).tolist()] for i in range(n)]
+            columns = [[(i, float(A[i, j])) for i in np.flatnonzero(A[:, j]).tolist()] for j in range(n)]
+            object.__setattr__(self, "_sparse", (rows, columns))
 
     @property
     def smooth(self) -> bool:  # type: ignore[override]  # read-only, from the base set; a class attribute elsewhere
@@ -306,12 +314,10 @@ class PredictedSet(Set):
         """``h(x + tau A x)`` (without the margin) for [`formula`][stlqp.control.highorder.PredictedSet.formula]
         when ``f = A x``, and the gradient ``(I + tau A)' dh/dx``, with the zero entries of ``A`` left out
         (the generated row code of a team's block-diagonal ``A`` stays short)."""
-        A = self.system.linear[0]  # checked by the caller
-        n, tau = len(x), self.horizon
-        rows = [[(j, float(A[i, j])) for j in np.flatnonzero(A[i]).tolist()] for i in range(n)]
+        rows, columns = self._sparse  # set for a linear model (the caller checked)
+        tau = self.horizon
         predicted = [x[i] + tau * _combination(ops, row, x) if row else x[i] for i, row in enumerate(rows)]
         h, gy = self.base.formula(ops, predicted)
-        columns = [[(i, float(A[i, j])) for i in np.flatnonzero(A[:, j]).tolist()] for j in range(n)]
         gradient = [gy[j] + tau * _combination(ops, col, gy) if col else gy[j] for j, col in enumerate(columns)]
         return h, gradient
 
