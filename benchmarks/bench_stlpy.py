@@ -22,6 +22,7 @@ in continuous time with the exact sets).
     .venv/bin/python benchmarks/bench_stlpy.py                        # stlqp only, dt = 0.01
     .venv/bin/python benchmarks/bench_stlpy.py --dt 0.001 --only ReachAvoid EitherOr
     .venv/bin/python benchmarks/bench_stlpy.py --stlpy-python /tmp/stlpyvenv/bin/python
+    .venv/bin/python benchmarks/bench_stlpy.py --di                   # the double-integrator versions
 
 The child side (``--child``) imports only the standard library, numpy, stlpy and pydrake.
 """
@@ -111,30 +112,42 @@ BENCHMARKS: dict[str, str | Path] = {
     "SteppingStones": STEPPING_STONES,
 }
 
+#: The double-integrator versions (``--di``): stlpy's own kind of robot, the velocity kept in a box,
+#: the acceleration bounded (examples/stlpy_*_di.toml; SteppingStones is refused for any model).
+BENCHMARKS_DI: dict[str, str | Path] = {
+    "ReachAvoid": EXAMPLES / "stlpy_reach_avoid_di.toml",
+    "EitherOr": EXAMPLES / "stlpy_either_or_di.toml",
+    "NarrowPassage": EXAMPLES / "stlpy_narrow_passage_di.toml",
+    "MultiTarget": EXAMPLES / "stlpy_multitarget_di.toml",
+    "RandomMultitarget": EXAMPLES / "stlpy_random_multitarget_di.toml",
+    "DoorPuzzle": EXAMPLES / "stlpy_door_puzzle_di.toml",
+}
+
 
 # --------------------------------------------------------------------------
 # stlqp
 # --------------------------------------------------------------------------
 
 
-def load(name: str):
-    """The stlqp Problem of a benchmark."""
+def load(name: str, di: bool = False):
+    """The stlqp Problem of a benchmark (``di``: its double-integrator version)."""
     import tomllib
 
     from stlqp.io.spec import load_spec, parse_spec
 
-    source = BENCHMARKS[name]
+    source = BENCHMARKS_DI[name] if di else BENCHMARKS[name]
     if isinstance(source, Path):
         return load_spec(source)
     return parse_spec(tomllib.loads(source), f"<bench_stlpy {name}>", default_name=name)
 
 
-def run_stlqp(name: str, dt: float, rechoice: bool = True) -> dict:
-    """Plan, run and verify one benchmark in stlqp; the numbers, or the failure's message."""
+def run_stlqp(name: str, dt: float, rechoice: bool = True, di: bool = False) -> dict:
+    """Plan, run and verify one benchmark in stlqp (``di``: its double-integrator version); the numbers,
+    or the failure's message."""
     from stlqp.logic.verify import verify_run
     from stlqp.pipeline import build, run
 
-    problem = load(name)
+    problem = load(name, di)
     out: dict = {"name": name, "starts": len(problem.x0), "formula": problem.formula_text}
     t0 = time.perf_counter()
     try:
@@ -157,6 +170,7 @@ def run_stlqp(name: str, dt: float, rechoice: bool = True) -> dict:
             "x0": list(rep.x0),
             "satisfied": bool(rep.satisfied),
             "robustness": float(rep.robustness),
+            "fallback_steps": int(rep.qp.failures),
             "switch": None if traj.switch is None else f"t = {traj.switch.time:g} ({traj.switch.reason})",
             "failed": [c.text for c in rep.conjuncts if not c.satisfied],
         }
@@ -336,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dt", type=float, default=0.01, help="stlqp's control period (default 0.01)")
     ap.add_argument("--only", nargs="+", choices=list(BENCHMARKS), help="run only these benchmarks")
+    ap.add_argument("--di", action="store_true", help="the double-integrator versions (stlqp only)")
     ap.add_argument("--stlpy-python", help="interpreter with stlpy and pydrake: also solve with stlpy")
     ap.add_argument("--stlpy-dt", type=float, default=1.0, help="stlpy's sampling period (default 1: its own)")
     ap.add_argument("--stlpy-timeout", type=float, default=300.0, help="seconds per benchmark for stlpy")
@@ -349,10 +364,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         child()
         return 0
-    names = args.only or list(BENCHMARKS)
+    if args.di and args.stlpy_python:
+        ap.error("--di runs stlqp only (the stlpy side solves the single integrator)")
+    names = [n for n in (args.only or list(BENCHMARKS)) if not args.di or n in BENCHMARKS_DI]
     rows = []
     for name in names:
-        res = run_stlqp(name, args.dt, rechoice=not args.no_rechoice)
+        res = run_stlqp(name, args.dt, rechoice=not args.no_rechoice, di=args.di)
         if args.stlpy_python:
             res["stlpy"] = run_stlpy(args.stlpy_python, name, args.stlpy_dt, args.stlpy_timeout, args.stlpy_starts)
         rows.append(res)
@@ -371,8 +388,10 @@ def _print(res: dict, args) -> None:
     ok = sum(r["satisfied"] for r in runs)
     least = min(r["robustness"] for r in runs)
     total = res["plan_time"] + res["run_time"] + res["verify_time"]
+    fallback = sum(r["fallback_steps"] for r in runs)
     print(
-        f"{name}: stlqp {ok}/{len(runs)} satisfied, least robustness {least:.4f}, planning {res['plan_time']:.3f} s, "
+        f"{name}: stlqp {ok}/{len(runs)} satisfied, least robustness {least:.4f}, fallback steps {fallback}, "
+        f"planning {res['plan_time']:.3f} s, "
         f"runs {res['run_time']:.2f} s (dt = {args.dt:g}, verification again {res['verify_time']:.2f} s)",
         flush=True,
     )

@@ -3,9 +3,9 @@
 Each example is stlpy's formula over stlpy's boxes (one step of stlpy = 1 s) for a single
 integrator: planned, satisfied from stlpy's start with positive robustness (every start:
 tests/test_spec.py), and never inside an obstacle, also between the control instants. The
-``*_di`` examples are four of them for a double integrator (relative degree 2, the velocity kept
-in a box), satisfied from their first start (stlpy's, except for ReachAvoid and EitherOr, whose
-straight way from stlpy's start is blocked: bridging is for single integrators). The benchmark's specs (those stlqp does
+``*_di`` examples are six of them for a double integrator (relative degree 2, the velocity kept
+in a box), satisfied from their first start (stlpy's, except for EitherOr, whose goal from stlpy's
+start is reached late around the obstacle's corner). The benchmark's specs (those stlqp does
 not meet yet included) parse, and their stlpy form has the structure of stlpy's formulas.
 """
 
@@ -48,6 +48,8 @@ def test_the_examples_are_there():
         "stlpy_either_or_di",
         "stlpy_narrow_passage_di",
         "stlpy_random_multitarget_di",
+        "stlpy_multitarget_di",
+        "stlpy_door_puzzle_di",
     } <= names
 
 

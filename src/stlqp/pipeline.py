@@ -20,12 +20,14 @@ from stlqp.control.controller import Controller, RowOrders
 from stlqp.control.feasibility import ReachTimeBound, high_order_starts, reach_time_bound
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError
+from stlqp.control.traveltime import SecondOrderRates, second_order_rates
 from stlqp.core.errors import SpecError
 from stlqp.core.text import format_time
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
 from stlqp.logic.geodesic import KeptDistances
 from stlqp.logic.schedule import Schedule, build_schedule
+from stlqp.logic.stl_formula import Always, Predicate, conjuncts
 from stlqp.logic.verify import RunReport, verify_run
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
@@ -33,7 +35,16 @@ from stlqp.plan.rechoice import switch_branch
 from stlqp.sets.base import Set
 from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 
-__all__ = ["build", "run", "plan_runs", "at_period", "ReachTimeCheck", "least_reach_slack", "reach_time_checks"]
+__all__ = [
+    "build",
+    "run",
+    "plan_runs",
+    "at_period",
+    "ReachTimeCheck",
+    "least_reach_slack",
+    "reach_time_checks",
+    "double_integrator_rates",
+]
 
 
 @dataclass(frozen=True)
@@ -113,6 +124,7 @@ def build(
     # points where an expression overflows; that is harmless there
     grids: dict[tuple[str, ...], KeptDistances | None] = {}  # the preference's grids, shared by the candidates
     bounds: dict[tuple[Set, tuple[float, ...]], ReachTimeBound | None] = {}  # and its reach-time bounds
+    rates = double_integrator_rates(problem)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         schedule = build_schedule(
             problem.formula,
@@ -121,7 +133,8 @@ def build(
             margin=problem.margin,
             check=check,
             initial_states=states or None,
-            prefer=lambda candidate: least_reach_slack(problem, candidate, states, grids, bounds),
+            prefer=lambda candidate: least_reach_slack(problem, candidate, states, grids, bounds, rates),
+            leg_time=None if rates is None else rates.rest_to_rest,
         )
     try:
         controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
@@ -272,12 +285,35 @@ def _states_and_step(
     return states, step
 
 
+#: A way at most this many times the straight distance is not a detour for the double integrator's estimate.
+SECOND_ORDER_DETOUR = 1.5
+
+
+def double_integrator_rates(problem: Problem) -> SecondOrderRates | None:
+    """The acceleration and speed of a double integrator's positions
+    ([`stlqp.control.traveltime.second_order_rates`][stlqp.control.traveltime.second_order_rates]), the
+    velocity bounded by the sets the formula keeps (``G[0,T] NAME``) over its whole horizon; ``None`` for
+    other models."""
+    horizon = problem.formula.horizon()
+    kept = [
+        problem.sets[c.child.name]
+        for c in conjuncts(problem.formula)
+        if isinstance(c, Always)
+        and isinstance(c.child, Predicate)
+        and c.interval.start <= 0.0
+        and c.interval.end >= horizon
+        and c.child.name in problem.sets
+    ]
+    return second_order_rates(problem.system, problem.input_limits, kept)
+
+
 def least_reach_slack(
     problem: Problem,
     schedule: Schedule,
     x0s: Sequence[ArrayLike],
     fields: dict[tuple[str, ...], KeptDistances | None] | None = None,
     known: dict[tuple[Set, tuple[float, ...]], ReachTimeBound | None] | None = None,
+    rates: SecondOrderRates | None = None,
 ) -> float:
     """The least ``deadline - time`` over [`reach_time_checks`][stlqp.pipeline.reach_time_checks] (``inf`` if none).
 
@@ -290,7 +326,15 @@ def least_reach_slack(
     as it is. The estimate only ranks candidates; the checks use the certified bound. ``fields``: the
     grids already made, by the labels of the sets kept, and ``known``: the bounds already computed
     ([`reach_time_checks`][stlqp.pipeline.reach_time_checks]); both shared by the candidates of one
-    formula, whose sets of one name are the same.
+    formula, whose sets of one name are the same. For a double integrator (``rates``, of
+    [`double_integrator_rates`][stlqp.pipeline.double_integrator_rates]) the time along the way is the
+    estimate from rest to rest under the acceleration and the kept speed available in every direction
+    ([`stlqp.control.traveltime.rest_to_rest_time`][stlqp.control.traveltime.rest_to_rest_time]): the
+    certified bound of relative degree 2 sees the acceleration alone, so a far goal behind a maze looked
+    near. The way replaces the straight distance there only when it is a real detour, longer than
+    `SECOND_ORDER_DETOUR` times the straight distance (stlpy's DoorPuzzle: 1.63 to the goal behind the
+    closed doors); below that the grid's own error in a narrow passage (1.2 on stlpy's NarrowPassage) would
+    rank a branch the direct controller cannot meet above one it meets.
     """
     fields = {} if fields is None else fields
     slacks = []
@@ -300,7 +344,14 @@ def least_reach_slack(
             ((p, t) for p in schedule.phases for t in p.reach if (t.label, t.deadline) == (c.goal, c.deadline)),
             (None, None),
         )
-        if phase is not None and task is not None and phase.keep and c.bound.order == 1 and c.bound.distance > 0.0:
+        second = c.bound.order == 2 and rates is not None
+        if (
+            phase is not None
+            and task is not None
+            and phase.keep
+            and (c.bound.order == 1 or second)
+            and c.bound.distance > 0.0
+        ):
             key = tuple(t.label for t in phase.keep)
             if key not in fields:
                 starts = np.asarray([np.asarray(x, dtype=float).reshape(-1) for x in x0s])
@@ -312,7 +363,10 @@ def least_reach_slack(
             toward = None if centre is None else np.asarray(centre, dtype=float)
             x0 = np.asarray(c.x0, dtype=float)
             way = None if field is None else field.detour(x0, goal, c.bound.distance, toward)
-            if way is not None and math.isfinite(c.bound.rate) and c.bound.rate > 0.0:
+            if second and rates is not None:
+                detour = way is not None and way > SECOND_ORDER_DETOUR * c.bound.distance
+                time = max(time, rates.rest_to_rest(way if detour and way is not None else c.bound.distance))
+            elif way is not None and math.isfinite(c.bound.rate) and c.bound.rate > 0.0:
                 time = max(time, way / c.bound.rate)
         slacks.append(c.deadline - time)
     return min(slacks) if slacks else math.inf
@@ -377,6 +431,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
         One per initial state, in order.
     """
     plans = []
+    rates = double_integrator_rates(problem) if problem.bridging == "uncertified" else None
     for x0 in x0s:
         if problem.bridging == "off":
             plans.append(BridgedPlan(schedule.phases, ()))
@@ -390,6 +445,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
                     problem.options,
                     speed_fallback=problem.bridging == "uncertified",
                     system=problem.system,
+                    rates=rates,
                 )
             )
         except BridgeNotApplicable as exc:

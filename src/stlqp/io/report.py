@@ -124,6 +124,7 @@ def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
         "length": float(bridge.length),
         "sets": balls,
         "cbf_shortfall": float(bridge.cbf_shortfall),
+        "times_estimated": bool(bridge.times_estimated),
     }
 
 

@@ -357,6 +357,7 @@ def build_schedule(
     check: bool = True,
     initial_states: Sequence[ArrayLike] | None = None,
     prefer: Callable[[Schedule], float] | None = None,
+    leg_time: Callable[[float], float] | None = None,
 ) -> Schedule:
     """Translate ``formula`` into phases for the controller and check the assumptions.
 
@@ -390,6 +391,10 @@ def build_schedule(
     prefer : callable Schedule -> float, optional
         A score of a candidate schedule, larger is better (the command line passes the least
         slack of the input-aware reach-time bounds), used to rank candidates with the same checks.
+    leg_time : callable, optional
+        The estimated time of a leg of a given length, for the split of a window among ordered
+        visits ([`stlqp.logic.visits.order_visits`][stlqp.logic.visits.order_visits]; a double
+        integrator's); ``None``: split by length.
 
     Returns
     -------
@@ -428,7 +433,9 @@ def build_schedule(
 
     def expand(item: _Pending) -> None:
         nonlocal ruled_out
-        for ordered in order_visits(item.fragment, item.sets, initial_states=initial_states, margin=margin, memo=memo):
+        for ordered in order_visits(
+            item.fragment, item.sets, initial_states=initial_states, margin=margin, memo=memo, leg_time=leg_time
+        ):
             q = _pending(
                 ordered.formula,
                 item.steps + ordered.steps,

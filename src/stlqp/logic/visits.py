@@ -25,7 +25,10 @@ sets held over the whole span of the visits, the obstacles' outsides,
 tell, straight: ``h_{P_i}`` where ``-h`` is a distance, else the distance to the set's deepest
 point), the instants
 maximise the least ratio ``(s_i - s_{i-1}) / l_i``: a bisection over the ratio ``r``
-with the earliest placement ``s_i = max(a_i, s_{i-1} + r l_i)``, feasible when every
+with the earliest placement ``s_i = max(a_i, s_{i-1} + r l_i)``. With ``leg_time`` (a double
+integrator: [`stlqp.control.traveltime`][stlqp.control.traveltime], from rest to rest under its
+acceleration and kept speed) ``l_i`` is replaced by that estimated time of the leg, so that short legs,
+which a double integrator spends mostly accelerating and braking, get their share; feasible when every
 ``s_i <= b_i`` and every hold is reached in time. The estimate only chooses the split;
 the schedule's checks and the run decide whether it works. Up to ``MAX_PERMUTED`` visits
 are tried in every order; more in the order of their deadlines.
@@ -230,6 +233,7 @@ def order_visits(
     margin: float = 0.05,
     orders: int = 3,
     memo: SetMemo | None = None,
+    leg_time: Callable[[float], float] | None = None,
 ) -> tuple[OrderedVisits, ...]:
     """Orderings of the visits of ``formula`` that conflict in time and space (module docstring).
 
@@ -249,6 +253,8 @@ def order_visits(
     memo : SetMemo, optional
         Disjointness and deepest points already computed for these sets (shared by the
         candidates of one formula).
+    leg_time : callable, optional
+        The estimated time of a leg of a given length (module docstring); ``None``: the length itself.
 
     Returns
     -------
@@ -282,7 +288,7 @@ def order_visits(
         holds = [e for e in members if not e.movable]
         if not group_visits:
             continue
-        per_group.append(_orderings(group_visits, holds, legs_of, orders))
+        per_group.append(_orderings(group_visits, holds, legs_of, orders, leg_time))
     if not per_group or any(not g for g in per_group):
         return ()
     out: list[OrderedVisits] = []
@@ -412,11 +418,16 @@ def _components(conflicts: dict[int, set[int]]) -> list[set[int]]:
 
 
 def _orderings(
-    visits: Sequence[_Event], holds: Sequence[_Event], legs_of: _Legs, keep: int
+    visits: Sequence[_Event],
+    holds: Sequence[_Event],
+    legs_of: _Legs,
+    keep: int,
+    leg_time: Callable[[float], float] | None = None,
 ) -> list[tuple[float, dict[int, tuple[float, float]], str]]:
     names = {e.name for e in visits} | {e.name for e in holds}
     known = [d for a in names for b in names if a != b and (d := legs_of.between(a, b))]
     fallback = float(np.mean(known)) if known else 1.0
+    timed = (lambda d: d) if leg_time is None else (lambda d: 0.0 if d <= 0.0 else float(leg_time(d)))
 
     def table(order: Sequence[_Event]) -> dict[tuple[str | None, str], float]:
         """The legs of ``order``: into a visit, with the untils of it and of the later visits still closed."""
@@ -426,9 +437,9 @@ def _orderings(
             shut = closed.get(b, frozenset())
             for a in names:
                 d = 0.0 if a == b else legs_of.between(a, b, shut)
-                legs[(a, b)] = 0.0 if d is None else d
+                legs[(a, b)] = 0.0 if d is None else timed(d)
             d = legs_of.between(None, b, shut)
-            legs[(None, b)] = fallback if d is None else d
+            legs[(None, b)] = timed(fallback if d is None else d)
         return legs
 
     t0 = min(e.start for e in list(visits) + list(holds))

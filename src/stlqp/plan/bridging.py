@@ -178,6 +178,9 @@ class Bridge:
         is short of it, and the leg times (and the window's split) are those of the speed alone
         (``cbf_gain`` is then ``None``): the chain is used without that bound's certificate
         ([`plan_bridge`][stlqp.plan.bridging.plan_bridge], ``speed_fallback``).
+    times_estimated : bool
+        ``leg_times`` are estimates, not bounds: a double integrator's legs from rest to rest under its
+        acceleration and kept speed (``docs/bridging.md``, Double integrators); not certified in time.
     """
 
     sets: tuple[Set, ...]
@@ -200,6 +203,7 @@ class Bridge:
     margin: float
     window: tuple[float, float]
     cbf_shortfall: float = 0.0
+    times_estimated: bool = False
 
     @property
     def certified_time(self) -> bool:
@@ -324,9 +328,14 @@ class Bridge:
         """The chain, one line per set: centre, radius, deadline, leg length, overlap."""
         t0, t1 = self.window
         speed = "unbounded" if math.isinf(self.speed) else f"{self.speed:g}"
+        timing = (
+            f"estimated time {self.minimal_time:.3f} s from rest to rest per leg at speed {speed}"
+            if self.times_estimated
+            else f"minimal time {self.minimal_time:.3f} s at speed {speed}"
+        )
         lines = [
             f"bridge of {len(self.sets)} sets over [{t0:g}, {t1:g}]: path length {self.length:.3f}, "
-            f"minimal time {self.minimal_time:.3f} s at speed {speed}"
+            + timing
             + ("" if self.cbf_gain is None else f" and CBF gain {self.cbf_gain:g}")
             + f", min overlap {self.min_overlap:.3f}, "
             f"min clearance {self.min_clearance:.3f}"
@@ -345,8 +354,9 @@ class Bridge:
             if k == 0:
                 when = f"held at t = {d:g} (start {np.round(self.start, 4).tolist()})"
             else:
+                how = "estimated" if self.times_estimated else "at least"
                 when = (
-                    f"reach by {d:.4f} (leg {self.leg_lengths[k - 1]:.3f} long, at least "
+                    f"reach by {d:.4f} (leg {self.leg_lengths[k - 1]:.3f} long, {how} "
                     f"{self.leg_times[k - 1]:.3f} s; overlap {self.overlaps[k - 1]:.3f})"
                 )
             lines.append(f"  S_{k}: {what}; {when}")

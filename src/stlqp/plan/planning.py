@@ -26,13 +26,14 @@ The rule in full: ``docs/bridging.md`` (Where a chain is needed); see docs/metho
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
+from stlqp.control.traveltime import SecondOrderRates
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
@@ -145,6 +146,7 @@ def plan_phases(
     clearance: float = 0.1,
     speed_fallback: bool = False,
     system: ControlAffine | None = None,
+    rates: SecondOrderRates | None = None,
 ) -> BridgedPlan:
     """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
@@ -167,6 +169,10 @@ def plan_phases(
         The model: with ``speed_fallback`` (uncertified chains asked for), a double integrator's chains
         are planned in its positions ([`second_order_positions`][stlqp.plan.planning.second_order_positions]),
         with no time bound of the legs (the window is split by their lengths; not certified in time).
+    rates : SecondOrderRates, optional
+        A double integrator's acceleration and kept speed: its chain's window is split by the legs'
+        estimated times from rest to rest ([`stlqp.control.traveltime.rest_to_rest_time`][stlqp.control.traveltime.rest_to_rest_time])
+        instead of their lengths (still not certified in time).
 
     Returns
     -------
@@ -216,7 +222,9 @@ def plan_phases(
             )
             phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
         else:
-            found = _second_order_bridge(phase, positions, position, goal, schedule.margin, clearance, inside_already)
+            found = _second_order_bridge(
+                phase, positions, position, goal, schedule.margin, clearance, inside_already, rates
+            )
             if found is None:
                 phases.append(phase)
                 position = goal
@@ -236,12 +244,17 @@ def _second_order_bridge(
     margin: float,
     clearance: float,
     inside_already: bool,
+    rates: SecondOrderRates | None = None,
 ) -> tuple[Bridge, list[Phase]] | None:
     """The chain of a double integrator's phase in its ``positions`` (``None``: none needed), its phases lifted.
 
-    The kept sets that depend on the positions only make the safe region there; the others (a velocity
-    box) are kept in every phase of the chain as they were. No leg-time bound is known for relative
-    degree 2, so the window is split by leg length (not certified in time).
+    The kept sets that depend on the positions only make the safe region there; every kept set (the
+    obstacles' outsides, a velocity box) is kept in every phase of the chain as it was, and the balls are
+    waypoints: each phase reaches the next ball and does not hold the one it starts in (a held ball's
+    high-order row fails at the switch when the state arrives at speed with only its predicted
+    position inside). No leg-time bound is known for relative
+    degree 2, so the window is split by leg length, or with ``rates`` by the legs' estimated times from
+    rest to rest (not certified in time either way).
     """
     n = position.shape[0]
     rest = np.zeros(n)
@@ -263,9 +276,24 @@ def _second_order_bridge(
         margin=margin,
         cbf_gain=None,
     )
+    if rates is not None:
+        bridge = _split_by_estimates(bridge, rates)
     planar = bridge.phases((), label_prefix=f"{task.label}-bridge", check_keep=False)
-    chain = [_lifted(p, positions, n, phase.keep) for p in planar]
+    # the balls are waypoints, reached and not held (docs/bridging.md, Double integrators)
+    chain = [_lifted(Phase(p.start, p.end, (), p.reach), positions, n, phase.keep) for p in planar]
     # the chain's last phase reaches the phase's own target (in the whole state, as planned)
     last = chain[-1]
     chain[-1] = Phase(last.start, last.end, last.keep, (task,))
     return bridge, chain
+
+
+def _split_by_estimates(bridge: Bridge, rates: SecondOrderRates) -> Bridge:
+    """``bridge`` with its window split in proportion to the legs' times from rest to rest (an estimate:
+    accelerate, cruise at the kept speed, brake; ``docs/bridging.md``, Double integrators)."""
+    times = tuple(rates.rest_to_rest(length) for length in bridge.leg_lengths)
+    t0, t1 = bridge.window
+    weights = np.maximum(np.asarray(times, dtype=float), 1e-9 * max(sum(times), 1e-300))
+    fractions = np.cumsum(weights) / np.sum(weights)
+    deadlines = (t0,) + tuple(float(t0 + (t1 - t0) * f) for f in fractions[:-1]) + (t1,)
+    speed = rates.speed_all
+    return replace(bridge, deadlines=deadlines, leg_times=times, speed=speed, times_estimated=True)
