@@ -169,3 +169,23 @@ def test_a_double_integrators_chain_reaches_its_balls_without_holding_them():
     ((_, rep),) = run(problem, start, 0.01, schedule=schedule, plans=[plan])
     assert rep.satisfied and rep.robustness > 0
     assert rep.qp.failures == 0  # about 100 fallback steps at the switches with the balls held
+
+
+def test_visits_in_one_window_are_split_by_the_legs_times_when_given():
+    # from the origin: A is 1 away, B 9 beyond A's centre; by length the first visit gets 1/10 of the
+    # window, by the time from rest to rest at a = 1 (2 sqrt(d): 2 s and 6 s) it gets 2/8
+    from stlqp.logic.stl import as_formula
+    from stlqp.logic.stl_formula import Eventually, Interval, conjuncts
+    from stlqp.logic.visits import order_visits
+
+    sets = {"A": Ball([2.0, 0.0], 1.0), "B": Ball([12.0, 0.0], 1.0)}
+    formula = "F[0,10] A & F[0,10] B"
+
+    def first_instant(**kw) -> float:
+        (best, *_) = order_visits(as_formula(formula), sets, initial_states=[(0.0, 0.0)], **kw)
+        windows = {c.child.name: c.interval for c in conjuncts(best.formula) if isinstance(c, Eventually)}
+        assert windows["B"] == Interval(windows["A"].end, 10.0)
+        return windows["A"].end
+
+    assert first_instant() == pytest.approx(1.0)
+    assert first_instant(leg_time=lambda d: rest_to_rest_time(d, 1.0)) == pytest.approx(2.5)

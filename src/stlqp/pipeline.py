@@ -219,6 +219,7 @@ def run(
         _, schedule = build(problem, initial_states=states, refuse_starts=True)
     if plans is None:
         plans = plan_runs(problem, schedule, states)
+    rates = double_integrator_rates(problem) if rechoice else None  # the re-choice's split of visits
     trajectories = simulate_runs(
         problem.system,
         [plan.phases for plan in plans],
@@ -251,6 +252,7 @@ def run(
                 margin=problem.margin,
                 t_final=problem.t_final,
                 substeps=problem.substeps,
+                leg_time=None if rates is None else rates.rest_to_rest,
             )
             if switched is not None:
                 traj = switched

@@ -30,7 +30,7 @@ is recorded on the trajectory. The verifier checks the original formula on the j
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -243,6 +243,7 @@ def switch_branch(
     margin: float,
     t_final: float,
     substeps: int = 4,
+    leg_time: Callable[[float], float] | None = None,
 ) -> Trajectory | None:
     """The run continued on another candidate from the first failure of its plan (module docstring).
 
@@ -260,6 +261,10 @@ def switch_branch(
         The run and its verification.
     system, input_limits, options, margin, t_final, substeps
         As for the run.
+    leg_time : callable, optional
+        The estimated time of a leg of a given length for the split of a residual's ordered visits
+        ([`stlqp.logic.visits.order_visits`][stlqp.logic.visits.order_visits]; a double integrator's, as
+        in the planning before the run); ``None``: split by length.
 
     Returns
     -------
@@ -285,7 +290,7 @@ def switch_branch(
         rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
         if rest is None:
             continue
-        ordered = order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin, memo=memo)
+        ordered = order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin, memo=memo, leg_time=leg_time)
         for f in [rest] + [o.formula for o in ordered[:2]]:
             try:
                 with np.errstate(all="ignore"):
