@@ -28,7 +28,7 @@ from stlqp.cli import main
 from stlqp.control.batch import BatchSteps
 from stlqp.control.qp import InputPolytope
 from stlqp.core.bounds import axis_bounds
-from stlqp.data.runs import StepInfo, Trajectory, step_stats
+from stlqp.data.runs import StepInfo, StepLog, Trajectory, step_stats
 from stlqp.io.report import report_dict
 from stlqp.io.spec import load_spec
 from stlqp.logic import diagnosis
@@ -205,6 +205,105 @@ def test_the_largest_slack_is_the_largest_of_the_steps(case):
     traj, _ = case
     slacks = [float(s.slack.max()) for s in traj.steps if s.slack.size]
     assert step_stats(traj.steps).max_slack == (max(slacks) if slacks else 0.0)
+
+
+def _stats_step_by_step(steps) -> tuple:
+    """``step_stats``'s definitions, one step at a time (the reference of the columnar version)."""
+    steps = list(steps)
+    solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]
+    times = np.array([s.solve_time for s in solved]) * 1e6
+    slacks = [float(s.slack.max()) for s in steps if s.slack.size]
+    conflicts: list[str] = []
+    for s in steps:
+        conflicts.extend(c for c in s.conflicting if c not in conflicts)
+    return (
+        int(times.size),
+        sum(1 for s in steps if s.status == "fallback"),
+        sum(1 for s in steps if s.status == "relaxed"),
+        float(np.median(times)) if times.size else 0.0,
+        float(times.max()) if times.size else 0.0,
+        max(slacks) if slacks else 0.0,
+        tuple(conflicts),
+        sum(s.pruned for s in steps),
+    )
+
+
+def _random_steps(seed: int, count: int) -> list[StepInfo]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        phase = int(rng.integers(-1, 3))
+        n_reach = 0 if phase < 0 else phase % 2 + 1  # one length per phase, as the controller's
+        status = str(rng.choice(["optimal", "relaxed", "fallback"]))
+        slack = np.abs(rng.normal(0.0, 0.1, n_reach)) * (rng.random(n_reach) < 0.4)
+        conflicting = tuple(rng.choice(["a", "b", "c"], int(rng.integers(0, 3)))) if status == "fallback" else ()
+        solver = str(rng.choice(["optimal", "no task rows", "infeasible"]))
+        multipliers = rng.random(int(rng.integers(0, 4)))
+        out.append(
+            StepInfo(
+                phase,
+                status,
+                solver,
+                slack,
+                slack + 1.0,
+                multipliers,
+                conflicting,
+                float(rng.random()),
+                int(rng.integers(0, 5)),
+            )
+        )
+    return out
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 60))
+def test_a_step_log_is_the_sequence_of_its_steps_and_its_statistics_their_definitions(seed, count):
+    steps = _random_steps(seed, count)
+    log = StepLog.from_steps(steps)
+    assert len(log) == count
+    assert list(log) == steps and all(type(s) is StepInfo for s in log)  # equal fields, arrays by identity
+    assert [log[k] for k in range(count)] == steps
+    assert list(log[2:7]) == steps[2:7]
+    assert list(log[:3] + StepLog.from_steps(steps[3:])) == steps
+    assert StepLog.from_steps(log) is log
+    stats = step_stats(log)
+    assert (
+        stats.solves,
+        stats.failures,
+        stats.relaxed,
+        stats.median_us,
+        stats.max_us,
+        stats.max_slack,
+        stats.conflicts,
+        stats.pruned_rows,
+    ) == _stats_step_by_step(steps)
+
+
+def test_a_closed_loop_keeps_no_step_objects_for_the_garbage_collector(tmp_path):
+    """The steps of a run are kept as columns: no StepInfo survives the loop (each would be one more object
+    for every full collection to scan), and each entry read back equals what the controller returned."""
+    import gc
+
+    from stlqp.control.controller import Controller
+    from stlqp.sim.simulate import simulate
+
+    problem = load_spec(Path(__file__).resolve().parent.parent / "examples" / "scenario2.toml")
+    _, schedule = build(problem)
+    controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    gc.collect()
+    before = sum(type(o) is StepInfo for o in gc.get_objects())  # constants, other tests' leftovers
+    traj = simulate(controller, problem.system, problem.x0[0], 6.0, problem.dt, substeps=problem.substeps)
+    gc.collect()
+    assert sum(type(o) is StepInfo for o in gc.get_objects()) <= before  # not one per step (6,000)
+    assert isinstance(traj.steps, StepLog) and len(traj.steps) == len(traj.control_times)
+    replay = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    states = traj.x[:: problem.substeps]
+    for k, logged in enumerate(traj.steps):
+        _, info = replay.step(float(traj.control_times[k]), states[k])
+        assert type(logged) is StepInfo
+        for a, b in zip(logged._replace(solve_time=0.0), info._replace(solve_time=0.0)):
+            assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+    assert step_stats(traj.steps) == traj.qp_stats()
 
 
 def _verdicts(report: dict) -> list[tuple]:

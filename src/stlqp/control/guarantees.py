@@ -33,7 +33,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.reachbound import LegBound
 from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
-from stlqp.data.runs import StepInfo
+from stlqp.data.runs import StepInfo, step_columns
 
 __all__ = ["ReachGuarantee", "reach_guarantees"]
 
@@ -135,7 +135,7 @@ def reach_guarantees(
     phases : sequence of Phase
         The controller's phases for this run (with bridge chains spliced in).
     steps : sequence of StepInfo
-        The run's diagnostics (``Trajectory.steps``).
+        The run's diagnostics (``Trajectory.steps``; read as a [`StepLog`][stlqp.data.runs.StepLog]).
     options : ControllerOptions
         ``mu`` and the gain rule, as the controller used them.
     times, dt : optional
@@ -152,25 +152,25 @@ def reach_guarantees(
         without a fallback step, bounds ``guaranteed_by`` too.
     """
     legs = {(leg.phase, leg.task): leg for leg in certified or ()}
-    per_phase: dict[int, list[int]] = {}
-    for n, info in enumerate(steps):
-        if info.phase >= 0:
-            per_phase.setdefault(info.phase, []).append(n)
+    cols = step_columns(steps)
     out = []
-    for k, indices in sorted(per_phase.items()):
+    for k in np.unique(cols.phase[cols.phase >= 0]).tolist():
         phase = phases[k]
-        infos = [steps[n] for n in indices]
-        fallback = sum(1 for i in infos if i.status == "fallback")
+        indices = np.flatnonzero(cols.phase == k)
+        status = cols.status[indices]
+        fallback = int(np.count_nonzero(status == "fallback"))
+        slack = cols.phase_slack(indices)
         for j, task in enumerate(phase.reach):
             target = predicted[k][j] if predicted is not None else None
             gains = reach_gains(task.deadline - phase.start, 1 if target is None else 2, options)
-            relaxed = [n for n, i in zip(indices, infos) if i.status == "relaxed" and i.slack[j] > 0.0]
-            max_slack = max([0.0] + [float(steps[n].slack[j]) for n in relaxed])
+            relaxed_here = (status == "relaxed") & (slack[:, j] > 0.0)
+            relaxed = indices[relaxed_here]
+            max_slack = max(0.0, float(np.max(slack[relaxed_here, j]))) if relaxed.size else 0.0
             bound = math.inf if fallback else gains.settling_bound_with_slack(max_slack)
             guaranteed_by = phase.start + bound
             last = math.nan
-            if relaxed and times is not None and dt is not None:
-                last = float(times[relaxed[-1]]) + float(dt)
+            if relaxed.size and times is not None and dt is not None:
+                last = float(times[int(relaxed[-1])]) + float(dt)
                 if not fallback:  # unrelaxed from then on: T(0) from any state
                     guaranteed_by = min(guaranteed_by, last + gains.settling_bound_with_slack(0.0))
             leg = legs.get(((phase.start, phase.end), f"{task.label} by {format_time(task.deadline)}"))
@@ -186,8 +186,8 @@ def reach_guarantees(
                     f"{task.label} by {format_time(task.deadline)}",
                     (phase.start, phase.end),
                     task.deadline,
-                    len(infos),
-                    len(relaxed),
+                    int(indices.size),
+                    int(relaxed.size),
                     fallback,
                     max_slack,
                     bound,

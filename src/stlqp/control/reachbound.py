@@ -212,8 +212,19 @@ class _Start:
     coords: tuple[int, ...] = ()
 
 
+def _start_key(start: _Start) -> tuple:
+    """What identifies ``start`` exactly (bytes of its arrays), for the memo of ``leg_bounds``."""
+    point = None if start.point is None else start.point.tobytes()
+    box = None if start.box is None else (start.box[0].tobytes(), start.box[1].tobytes())
+    return point, box, start.coords
+
+
 def leg_bounds(
-    controller: Controller, x0: ArrayLike, states: Mapping[int, ArrayLike] | None = None
+    controller: Controller,
+    x0: ArrayLike,
+    states: Mapping[int, ArrayLike] | None = None,
+    *,
+    memo: dict[tuple, LegBound] | None = None,
 ) -> tuple[LegBound, ...]:
     """The [`LegBound`][stlqp.control.reachbound.LegBound] of every reach row of every phase, from ``x0``.
 
@@ -226,6 +237,11 @@ def leg_bounds(
     states : mapping int -> array_like, optional
         Per phase index, the state at its start (a run's, for the run-time guarantee); phases not given
         start from the previous phase's certified target.
+    memo : dict, optional
+        Bounds already computed with this ``controller``, by phase, row and start; filled here. A bound
+        depends on nothing else, so the calls of one controller can share one (a report bounds each run
+        from ``x0`` and from its phase starts: the first phase's legs and the legs from a previous
+        target are the same in both, and in every run).
     """
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     out: list[LegBound] = []
@@ -266,7 +282,13 @@ def leg_bounds(
             else:
                 start = _previous_target([(out[i], t, s) for i, t, s in previous], phase.start)
             current.append((len(out), target, start))
-            out.append(_leg(controller, plan, j, label, target, start))
+            key = (k, j, *_start_key(start))
+            leg = memo.get(key) if memo is not None else None
+            if leg is None:
+                leg = _leg(controller, plan, j, label, target, start)
+                if memo is not None:
+                    memo[key] = leg
+            out.append(leg)
         for i, _, _ in previous:  # a leg not done by its phase's end holds by the next phase's bound
             leg = out[i]
             if leg.certified and leg.reach_by > leg.phase[1]:

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import cached_property
+from typing import NamedTuple, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -162,34 +163,145 @@ class Trajectory:
         from the steps one by one ([`step_stats`][stlqp.data.runs.step_stats]).
         """
         own = getattr(self.steps, "qp_stats", None)
-        return own() if own is not None else step_stats(self.steps)
+        return own() if own is not None else step_stats(self.columns)
+
+    @cached_property
+    def columns(self) -> StepLog:
+        """``steps`` as a [`StepLog`][stlqp.data.runs.StepLog] (``steps`` itself when it is one; built on first use
+        and kept otherwise: the run's summaries all read it)."""
+        return step_columns(self.steps)
+
+
+class StepLog(Sequence[StepInfo]):
+    """A run's per-step diagnostics kept as columns: a read-only sequence of [`StepInfo`][stlqp.data.runs.StepInfo].
+
+    A closed loop makes one ``StepInfo`` per control instant (16,000 per run of scenario 2). Kept as
+    objects, each is one more container for Python's cyclic garbage collector to scan at every full
+    collection for the rest of the process (a named tuple is never untracked, unlike a plain tuple), and
+    every summary of the run (solver statistics, reach guarantees, the diagnosis) loops over them in
+    Python. This log keeps the same fields as one tuple per field, transposed once; an entry read by index
+    is built into a ``StepInfo`` on access, equal to the one the controller returned. The summaries read
+    the fields as arrays ([`phase`][stlqp.data.runs.StepLog.phase],
+    [`status`][stlqp.data.runs.StepLog.status], ...).
+
+    Parameters
+    ----------
+    fields : tuple of tuple
+        The ``StepInfo`` fields, one tuple per field in ``StepInfo._fields`` order, each of one length.
+    """
+
+    def __init__(self, fields: tuple[tuple, ...]) -> None:
+        if len(fields) != len(StepInfo._fields) or len({len(f) for f in fields}) > 1:
+            raise ValueError(f"StepLog: expected {len(StepInfo._fields)} fields of one length")
+        self._fields = fields
+        self._arrays: dict[str, NDArray] = {}
+
+    @classmethod
+    def from_steps(cls, steps: Iterable[StepInfo]) -> StepLog:
+        """The log of ``steps`` (a ``StepLog`` is returned as it is)."""
+        if isinstance(steps, StepLog):
+            return steps
+        steps = list(steps)
+        if not steps:
+            return cls(tuple(() for _ in StepInfo._fields))
+        return cls(tuple(zip(*steps)))
+
+    def __len__(self) -> int:
+        return len(self._fields[0])
+
+    @overload
+    def __getitem__(self, index: int) -> StepInfo: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> StepLog: ...
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return StepLog(tuple(f[index] for f in self._fields))
+        return tuple.__new__(StepInfo, [f[index] for f in self._fields])  # StepInfo(*...) without its __new__
+
+    def __iter__(self) -> Iterator[StepInfo]:
+        new = tuple.__new__
+        return (new(StepInfo, row) for row in zip(*self._fields))
+
+    def __add__(self, other: StepLog) -> StepLog:
+        """The steps of ``self`` followed by those of ``other`` (a run continued on another plan)."""
+        return StepLog(tuple(a + b for a, b in zip(self._fields, StepLog.from_steps(other)._fields)))
+
+    def _array(self, name: str, dtype: type) -> NDArray:
+        if name not in self._arrays:
+            self._arrays[name] = np.array(self._fields[StepInfo._fields.index(name)], dtype=dtype)
+        return self._arrays[name]
+
+    @property
+    def phase(self) -> NDArray[np.int64]:
+        """``StepInfo.phase`` per step."""
+        return self._array("phase", np.int64)
+
+    @property
+    def status(self) -> NDArray[np.str_]:
+        """``StepInfo.status`` per step."""
+        return self._array("status", np.str_)
+
+    @property
+    def solve_time(self) -> NDArray[np.float64]:
+        """``StepInfo.solve_time`` per step (seconds)."""
+        return self._array("solve_time", np.float64)
+
+    @property
+    def pruned(self) -> NDArray[np.int64]:
+        """``StepInfo.pruned`` per step."""
+        return self._array("pruned", np.int64)
+
+    @property
+    def solver_status(self) -> tuple[str, ...]:
+        """``StepInfo.solver_status`` per step."""
+        return self._fields[2]
+
+    @property
+    def slack(self) -> tuple[NDArray[np.float64], ...]:
+        """``StepInfo.slack`` per step (length: the reach rows of the step's phase)."""
+        return self._fields[3]
+
+    @property
+    def conflicting(self) -> tuple[tuple[str, ...], ...]:
+        """``StepInfo.conflicting`` per step."""
+        return self._fields[6]
+
+    def conflicts(self) -> tuple[str, ...]:
+        """Every label in ``conflicting``, once each, in order of first appearance."""
+        return tuple(dict.fromkeys(c for names in self.conflicting if names for c in names))
+
+    def phase_slack(self, indices: NDArray[np.intp]) -> NDArray[np.float64]:
+        """The slack of the steps ``indices`` (all of one phase) as one ``(len(indices), n_reach)`` array."""
+        if not indices.size:
+            return np.zeros((0, 0))
+        slack = self.slack
+        return np.array([slack[i] for i in indices.tolist()], dtype=float).reshape(indices.size, -1)
+
+
+def step_columns(steps: Iterable[StepInfo]) -> StepLog:
+    """``steps`` as a [`StepLog`][stlqp.data.runs.StepLog] (itself when it is one)."""
+    return StepLog.from_steps(steps)
 
 
 def step_stats(steps: Iterable[StepInfo]) -> QPStats:
     """[`QPStats`][stlqp.data.runs.QPStats] of a sequence of controller diagnostics."""
-    steps = list(steps)
+    cols = step_columns(steps)
     # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
-    solved = [s for s in steps if s.phase >= 0 and s.solver_status != "no task rows"]
-    times = np.array([s.solve_time for s in solved]) * 1e6
-    with_slack = [s.slack for s in steps if s.slack.size]
-    if with_slack:  # each step's largest slack, from one array (a reduction per step costs more than the rest)
-        flat = np.concatenate(with_slack)
-        starts = np.cumsum([0] + [v.size for v in with_slack[:-1]])
-        slacks = np.maximum.reduceat(flat, starts).astype(float).tolist()
-    else:
-        slacks = []
-    conflicts: list[str] = []
-    for s in steps:
-        for c in s.conflicting:
-            if c not in conflicts:
-                conflicts.append(c)
+    solved = cols.phase >= 0
+    if "no task rows" in cols.solver_status:
+        solved &= np.array([s != "no task rows" for s in cols.solver_status])
+    times = cols.solve_time[solved] * 1e6
+    with_slack = [v for v in cols.slack if v.size]
+    max_slack = float(np.max(np.concatenate(with_slack))) if with_slack else 0.0
     return QPStats(
         solves=int(times.size),
-        failures=sum(1 for s in steps if s.status == "fallback"),
-        relaxed=sum(1 for s in steps if s.status == "relaxed"),
+        failures=int(np.count_nonzero(cols.status == "fallback")),
+        relaxed=int(np.count_nonzero(cols.status == "relaxed")),
         median_us=float(np.median(times)) if times.size else 0.0,
         max_us=float(times.max()) if times.size else 0.0,
-        max_slack=max(slacks) if slacks else 0.0,
-        conflicts=tuple(conflicts),
-        pruned_rows=sum(s.pruned for s in steps),
+        max_slack=max_slack,
+        conflicts=cols.conflicts(),
+        pruned_rows=int(cols.pruned.sum()),
     )

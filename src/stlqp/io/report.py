@@ -169,6 +169,7 @@ def report_dict(
     dt = problem.dt if dt is None else float(dt)
     runs = []
     controllers: dict[int, Controller] = {}  # per distinct phases: which reach rows have relative degree 2
+    memos: dict[int, dict] = {}  # per controller: its legs' bounds, shared by its runs (leg_bounds)
     controllers[id(schedule.phases)] = Controller(
         problem.system, schedule.phases, problem.input_limits, problem.options, orders=orders
     )
@@ -184,16 +185,17 @@ def report_dict(
                 problem.system, phases, problem.input_limits, problem.options, orders=orders
             )
         controller = controllers[id(phases)]
-        entry["certified"] = [leg.to_dict() for leg in leg_bounds(controller, traj.x[0])]
+        memo = memos.setdefault(id(phases), {})
+        entry["certified"] = [leg.to_dict() for leg in leg_bounds(controller, traj.x[0], memo=memo)]
         guarantees = reach_guarantees(
             controller.phases,
-            traj.steps,
+            traj.columns,
             problem.options,
             traj.control_times,
             traj.dt,
             predicted=controller.predicted_sets(),
             states=(traj.t, traj.x),
-            certified=leg_bounds(controller, traj.x[0], phase_states(controller.phases, traj)),
+            certified=leg_bounds(controller, traj.x[0], phase_states(controller.phases, traj), memo=memo),
         )
         entry["guarantees"] = [g.to_dict() for g in guarantees]
         labels = [controller.plan(k).labels for k in range(len(controller.phases))]

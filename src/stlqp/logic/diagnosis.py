@@ -172,25 +172,24 @@ def diagnose(traj: Trajectory, report: RunReport, labels: Sequence[Sequence[str]
         Per controller phase, the task label of each row
         ([`Controller.plan`][stlqp.control.controller.Controller.plan]``(k).labels``), to name the barrier a stall is against.
     """
-    steps = list(traj.steps)
+    cols = traj.columns
     missed = tuple(c.text for c in report.conjuncts if not c.satisfied)
     late = tuple(
         (task, report.deadlines[task], float(t))
         for task, t in report.reach_times.items()
         if not t <= report.deadlines[task] + 1e-9
     )
-    relaxed = sum(1 for s in steps if s.status == "relaxed")
-    fallback = [k for k, s in enumerate(steps) if s.status == "fallback"]
-    conflicts = tuple(dict.fromkeys(c for s in steps for c in s.conflicting))
+    relaxed = int(np.count_nonzero(cols.status == "relaxed"))
+    fallback = np.flatnonzero(cols.status == "fallback")
     times = traj.control_times
     stalled_from, against = _stall(traj, labels)
     return Diagnosis(
         missed,
         late,
-        relaxed / len(steps) if steps else 0.0,
-        float(times[fallback[0]]) if fallback else None,
-        len(fallback),
-        conflicts,
+        relaxed / len(cols) if len(cols) else 0.0,
+        float(times[int(fallback[0])]) if fallback.size else None,
+        int(fallback.size),
+        cols.conflicts(),
         stalled_from,
         against,
     )

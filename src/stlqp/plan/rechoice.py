@@ -40,7 +40,7 @@ from stlqp.control.feasibility import reach_time_bound
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase
-from stlqp.data.runs import BranchSwitch, Trajectory
+from stlqp.data.runs import BranchSwitch, StepLog, Trajectory
 from stlqp.logic.candidates import SetMemo, sure_to_fail
 from stlqp.logic.diagnosis import STALL_TIME, diagnose
 from stlqp.logic.planner import plan
@@ -320,14 +320,14 @@ def switch_branch(
         rest_traj = simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
     except (ValueError, ArithmeticError, FloatingPointError):
         return None
-    steps = list(traj.steps)[:k] + list(rest_traj.steps)
+    steps = StepLog.from_steps(traj.steps)[:k] + StepLog.from_steps(rest_traj.steps)
     switch = BranchSwitch(now, reason, schedule.plan.kept.formula, str(chosen), joined, float(slack))
     return Trajectory(
         np.concatenate([traj.t[:i], rest_traj.t]),
         np.concatenate([traj.x[:i], rest_traj.x]),
         np.concatenate([traj.u[:i], rest_traj.u]),
         np.concatenate([traj.control_times[:k], rest_traj.control_times]),
-        tuple(steps),
+        steps,
         traj.dt,
         traj.wall_time + rest_traj.wall_time,
         switch,

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.controller import Controller
-from stlqp.data.runs import StepInfo, Trajectory
+from stlqp.data.runs import StepInfo, StepLog, Trajectory
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sim.integrate import adaptive_hold, rk4_hold, rk4_hold_floats, zoh_matrices
 
@@ -121,6 +121,9 @@ def simulate(
     try:
         with no_gc_pauses():
             loop(law, log, xs, held, times, dt)
+            # one tuple per field, made before the collector runs again: it never scans the step objects
+            step_log = StepLog.from_steps(steps)
+            steps.clear()
     except FloatingPointError:
         _first_divergence(xs, held, times, dt, substeps)  # the state diverged before the law saw it
         raise
@@ -131,7 +134,7 @@ def simulate(
     us[-1] = us[-2] if n_steps else 0.0
     wall = time.perf_counter() - start
     t = t0 + h * np.arange(n_steps * substeps + 1, dtype=float)
-    return Trajectory(t, xs, us, control_times, tuple(steps), float(dt), wall)
+    return Trajectory(t, xs, us, control_times, step_log, float(dt), wall)
 
 
 def hold_matrix(system: ControlAffine, h: float, substeps: int) -> NDArray[np.float64]:
