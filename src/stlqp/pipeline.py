@@ -23,6 +23,7 @@ from stlqp.control.reldeg import RelativeDegreeError
 from stlqp.control.traveltime import SecondOrderRates, second_order_rates
 from stlqp.core.errors import SpecError
 from stlqp.core.text import format_time
+from stlqp.data.phases import Phase
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
 from stlqp.logic.geodesic import KeptDistances
@@ -38,6 +39,7 @@ from stlqp.sim.runs import BATCH_MIN_STATES, simulate_runs
 __all__ = [
     "build",
     "run",
+    "continued",
     "plan_runs",
     "at_period",
     "ReachTimeCheck",
@@ -190,9 +192,11 @@ def run(
     rechoice : bool, default True
         When the planner chose among candidates (``schedule.plan``) and a run fails (a stall, a
         fallback, a missed deadline), continue it from that instant on another candidate that can
-        still be met ([`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch]); the
-        trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch]. Not with a disturbance
-        (``problem.disturbance``, simulated on every run).
+        still be met ([`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch]); when
+        none is left (or there was one candidate) and the run stalled, continue it on a plan out of
+        the stall ([`stlqp.plan.recovery`][stlqp.plan.recovery], unless ``controller.bridging = "off"``).
+        The trajectory then carries the [`BranchSwitch`][stlqp.data.runs.BranchSwitch]. Not with a
+        disturbance (``problem.disturbance``, simulated on every run).
     orders : RowOrders, optional
         The rows' relative degrees found by another controller of ``problem.system`` (``build``'s
         ``controller.row_orders``), so that they are not sampled again.
@@ -237,28 +241,57 @@ def run(
     out = []
     for traj, plan in zip(trajectories, plans):
         report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
-        # a disturbed run is not continued on another candidate (the continuation would be undisturbed)
-        if rechoice and problem.disturbance is None and not report.satisfied and schedule.plan is not None:
-            switched = switch_branch(
-                problem.formula,
-                problem.sets,
-                schedule,
-                plan.phases,
-                traj,
-                report,
-                system=problem.system,
-                input_limits=problem.input_limits,
-                options=problem.options,
-                margin=problem.margin,
-                t_final=problem.t_final,
-                substeps=problem.substeps,
-                leg_time=None if rates is None else rates.rest_to_rest,
-            )
-            if switched is not None:
-                traj = switched
-                report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
-        out.append((traj, report))
+        out.append(continued(problem, schedule, plan.phases, traj, report, rates) if rechoice else (traj, report))
     return out
+
+
+def continued(
+    problem: Problem,
+    schedule: Schedule,
+    phases: Sequence[Phase],
+    traj: Trajectory,
+    report: RunReport,
+    rates: SecondOrderRates | None = None,
+) -> tuple[Trajectory, RunReport]:
+    """A failed run continued from its first failure on another candidate or out of its stall, verified again.
+
+    [`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch] (its recovery from a stall unless
+    ``controller.bridging = "off"``); the run as it is when it was satisfied, nothing applies, or it is
+    disturbed (``problem.disturbance``: the continuation would be undisturbed).
+
+    Parameters
+    ----------
+    problem : Problem
+    schedule : Schedule
+    phases : sequence of Phase
+        The phases the run followed (its [`BridgedPlan`][stlqp.plan.planning.BridgedPlan]'s).
+    traj, report : Trajectory, RunReport
+        The run and its verification.
+    rates : SecondOrderRates, optional
+        A double integrator's rates ([`double_integrator_rates`][stlqp.pipeline.double_integrator_rates]): the
+        continuation splits its visits' windows by their times from rest to rest.
+    """
+    if report.satisfied or problem.disturbance is not None:
+        return traj, report
+    switched = switch_branch(
+        problem.formula,
+        problem.sets,
+        schedule,
+        phases,
+        traj,
+        report,
+        system=problem.system,
+        input_limits=problem.input_limits,
+        options=problem.options,
+        margin=problem.margin,
+        t_final=problem.t_final,
+        substeps=problem.substeps,
+        recover=problem.bridging != "off",
+        leg_time=None if rates is None else rates.rest_to_rest,
+    )
+    if switched is None:
+        return traj, report
+    return switched, verify_run(problem.formula, problem.sets, switched, problem.input_limits, schedule)
 
 
 def at_period(problem: Problem, dt: float) -> Problem:

@@ -215,7 +215,7 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
 
 def _evaluate(job: ChunkJob) -> list[SweepRecord]:
     """[`evaluate_chunk`][stlqp.sweep_chunk.evaluate_chunk] without the warning filters."""
-    from stlqp.pipeline import at_period, build, plan_runs, run
+    from stlqp.pipeline import at_period, build, continued, double_integrator_rates, plan_runs, run
 
     problem = job.spec.problem()
     step = problem.dt if job.dt is None else float(job.dt)
@@ -227,6 +227,9 @@ def _evaluate(job: ChunkJob) -> list[SweepRecord]:
     except Exception:  # noqa: BLE001 - planned one start at a time below, where a failure is recorded
         plans = [None] * len(x0s)
     results = _batch_results(problem, schedule, x0s, plans, step)
+    rates = double_integrator_rates(problem) if results else None
+    for k, (traj, report) in list(results.items()):  # as stlqp run: a failed run continues (re-choice, recovery)
+        results[k] = continued(problem, schedule, schedule.phases, traj, report, rates)
     out = []
     for k, x0 in enumerate(x0s):
         index = job.first_index + k

@@ -92,6 +92,10 @@ class BranchSwitch:
     slack : float
         The least slack of the new candidate's input-aware reach-time bounds from the state at
         ``time`` (``inf`` when no bound applies).
+    recovery : str
+        Empty for a switch to another candidate; for a plan out of a stall on the same candidate
+        ([`stlqp.plan.recovery`][stlqp.plan.recovery]: a retreat, then a bridge chain), what it is
+        (``to_formula`` is then ``from_formula``).
     """
 
     time: float
@@ -100,6 +104,7 @@ class BranchSwitch:
     to_formula: str
     phases: tuple[Phase, ...]
     slack: float
+    recovery: str = ""
 
     def to_dict(self) -> dict:
         """JSON-safe dictionary (``report.json`` ``runs[i].branch_switch``)."""
@@ -109,10 +114,13 @@ class BranchSwitch:
             "from": self.from_formula,
             "to": self.to_formula,
             "slack": self.slack if np.isfinite(self.slack) else ("inf" if self.slack > 0 else "-inf"),
+            "recovery": self.recovery,
         }
 
     def describe(self) -> str:
         """One line for the results table."""
+        if self.recovery:
+            return f"at t = {self.time:g} ({self.reason}): {self.recovery}"
         return f"switched at t = {self.time:g} ({self.reason}) from '{self.from_formula}' to '{self.to_formula}'"
 
 

@@ -51,7 +51,15 @@ from stlqp.sets.base import Set
 from stlqp.sets.smooth import Ball
 from stlqp.sets.smoothing import smooth_inner
 
-__all__ = ["Bridge", "BridgeError", "BridgeNotApplicable", "ball_overlap_depth", "guaranteed_speed", "plan_bridge"]
+__all__ = [
+    "Bridge",
+    "BridgeError",
+    "BridgeNotApplicable",
+    "BridgeWindowError",
+    "ball_overlap_depth",
+    "guaranteed_speed",
+    "plan_bridge",
+]
 
 #: Fractions of the way from the least useful depth to the bottleneck depth tried for the path.
 _DEPTH_FRACTIONS = (0.9, 0.7, 0.5, 0.3, 0.0)
@@ -66,6 +74,18 @@ class BridgeError(ValueError):
 
 class BridgeNotApplicable(BridgeError):
     """Bridging does not apply to the model (it plans for a single integrator with a speed bound)."""
+
+
+class BridgeWindowError(BridgeError):
+    """A chain was found, but the window is shorter than its leg-time bound (the message says by how much).
+
+    ``need`` is the bound (seconds), ``available`` the window's length.
+    """
+
+    def __init__(self, message: str, need: float, available: float) -> None:
+        super().__init__(message)
+        self.need = need
+        self.available = available
 
 
 # --------------------------------------------------------------------- helpers
@@ -659,10 +679,12 @@ def _check_window(best: _Candidate, req: _Request, speed: float) -> None:
     t0, t1 = req.window
     need = best.need
     if need > t1 - t0:
-        raise BridgeError(
+        raise BridgeWindowError(
             f"the window [{t0:g}, {t1:g}] ({t1 - t0:.4g} s) is too short by {need - (t1 - t0):.4g} s: the fastest "
             f"bridge found ({len(best.sets)} sets, path length {_path_length(best.path):.3f}) needs at least "
-            f"{need:.4g} s at speed {speed:g}" + ("" if req.cbf_gain is None else f" with CBF gain {req.cbf_gain:g}")
+            f"{need:.4g} s at speed {speed:g}" + ("" if req.cbf_gain is None else f" with CBF gain {req.cbf_gain:g}"),
+            need,
+            t1 - t0,
         )
 
 

@@ -50,6 +50,7 @@ from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, 
 from stlqp.logic.verify import RunReport
 from stlqp.logic.visits import order_visits
 from stlqp.models.dynamics import ControlAffine
+from stlqp.plan.recovery import recovery_phases
 from stlqp.sets.base import Set
 from stlqp.sim.simulate import simulate
 
@@ -79,20 +80,32 @@ def switch_time(
     the state then ([`stlqp.control.feasibility.reach_time_bound`][stlqp.control.feasibility.reach_time_bound],
     a lower bound over every path) exceeds the time left.
     """
+    event = _first_event(traj, report, phases, system, input_limits)
+    return None if event is None else (event[0], event[1])
+
+
+def _first_event(
+    traj: Trajectory,
+    report: RunReport,
+    phases: Sequence[Phase] | None,
+    system: ControlAffine | None,
+    input_limits: InputPolytope | None,
+) -> tuple[float, str, str] | None:
+    """``switch_time``'s ``(time, reason)`` and what it is: ``"stall"``, ``"fallback"``, ``"late"`` or ``"miss"``."""
     if report.satisfied:
         return None
     d = diagnose(traj, report)
-    events: list[tuple[float, str]] = []
+    events: list[tuple[float, str, str]] = []
     if d.stalled_from is not None:
-        events.append((d.stalled_from + STALL_TIME, f"stalled from t = {d.stalled_from:g}"))
+        events.append((d.stalled_from + STALL_TIME, f"stalled from t = {d.stalled_from:g}", "stall"))
     if d.fallback_from is not None:
-        events.append((d.fallback_from, "the QP fell back"))
+        events.append((d.fallback_from, "the QP fell back", "fallback"))
     for task, deadline, _ in d.late:
-        events.append((deadline, f"'{task}' not reached by its deadline"))
+        events.append((deadline, f"'{task}' not reached by its deadline", "late"))
     if phases is not None and system is not None and input_limits is not None:
         miss = _certain_miss(traj, phases, system, input_limits, min(events)[0] if events else math.inf)
         if miss is not None:
-            events.append(miss)
+            events.append((*miss, "miss"))
     if not events:
         return None
     return min(events)
@@ -208,10 +221,10 @@ def _phases_from(
     ]
 
 
-def _slack(schedule: Schedule, system: ControlAffine, limits: InputPolytope, x: NDArray, now: float) -> float:
+def _slack(phases: Sequence[Phase], system: ControlAffine, limits: InputPolytope, x: NDArray, now: float) -> float:
     """The least ``deadline - now - bound`` over the reach tasks after ``now`` (``inf`` when none has a bound)."""
     slacks = [math.inf]
-    for phase in schedule.phases:
+    for phase in phases:
         if phase.end <= now:
             continue
         for task in phase.reach:
@@ -244,8 +257,13 @@ def switch_branch(
     t_final: float,
     substeps: int = 4,
     leg_time: Callable[[float], float] | None = None,
+    recover: bool = True,
 ) -> Trajectory | None:
     """The run continued on another candidate from the first failure of its plan (module docstring).
+
+    When no other candidate can be met and the failure is a stall, the run continues on a plan out of
+    the stall from its state ([`stlqp.plan.recovery`][stlqp.plan.recovery]: a retreat, then a bridge
+    chain to the stalled phase's target), with ``recover``.
 
     Parameters
     ----------
@@ -265,17 +283,19 @@ def switch_branch(
         The estimated time of a leg of a given length for the split of a residual's ordered visits
         ([`stlqp.logic.visits.order_visits`][stlqp.logic.visits.order_visits]; a double integrator's, as
         in the planning before the run); ``None``: split by length.
+    recover : bool, default True
+        Plan out of a stall when no other candidate is left (``controller.bridging`` not ``"off"``).
 
     Returns
     -------
     Trajectory or None
         The joined run with its [`BranchSwitch`][stlqp.data.runs.BranchSwitch], or ``None`` when the run
-        did not fail, or no other candidate can still be met from the failure.
+        did not fail, or neither another candidate nor a recovery can still be met from the failure.
     """
-    event = switch_time(traj, report, phases, system, input_limits)
-    if event is None or schedule.plan is None:
+    event = _first_event(traj, report, phases, system, input_limits)
+    if event is None or (schedule.plan is None and not (recover and event[2] == "stall")):
         return None
-    detected, reason = event
+    detected, reason, kind = event
     k = int(np.searchsorted(traj.control_times, detected - 1e-12))
     if k >= len(traj.control_times) - 1:
         return None
@@ -285,7 +305,7 @@ def switch_branch(
     failed_plan = _phases_from(phases, now)
     memo = SetMemo(margin)
     ranked: list[tuple[float, int, Formula, dict[str, Set]]] = []
-    for cand in plan(formula, sets)[:MAX_STRUCTURAL]:
+    for cand in plan(formula, sets)[:MAX_STRUCTURAL] if schedule.plan is not None else ():
         fragment, fragment_sets = rewrite(cand.formula, sets)
         rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
         if rest is None:
@@ -302,7 +322,7 @@ def switch_branch(
                 continue
             if sure_to_fail(ahead, option_sets, memo):
                 continue
-            ranked.append((_slack(phases_only, system, input_limits, x_now, now), len(ranked), f, option_sets))
+            ranked.append((_slack(phases_only.phases, system, input_limits, x_now, now), len(ranked), f, option_sets))
     ranked.sort(key=lambda r: (-r[0], r[1]))
     best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
     for slack, order, f, option_sets in ranked[:MAX_CHECKED]:  # the checks only for the most promising
@@ -311,17 +331,30 @@ def switch_branch(
         if not built.infeasible_checks:
             best = (slack, order, f, built, option_sets)
             break
-    if best is None:
+    planned = str(formula) if schedule.plan is None else schedule.plan.kept.formula
+    recovery = ""
+    if best is not None:
+        slack, _, chosen, built, _ = best
+        joined = _joined_phases(phases, built.phases, now)
+        to_formula = str(chosen)
+    elif recover and kind == "stall":
+        found = recovery_phases(
+            phases, now, x_now, system=system, input_limits=input_limits, options=options, margin=margin
+        )
+        if isinstance(found, str):
+            return None
+        joined = _joined_phases(phases, found.phases, now)
+        slack = _slack(found.phases, system, input_limits, x_now, now)
+        to_formula, recovery = planned, found.describe()
+    else:
         return None
-    slack, _, chosen, built, _ = best
-    joined = _joined_phases(phases, built.phases, now)
     try:
         controller = Controller(system, joined, input_limits, options)
         rest_traj = simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
     except (ValueError, ArithmeticError, FloatingPointError):
         return None
     steps = StepLog.from_steps(traj.steps)[:k] + StepLog.from_steps(rest_traj.steps)
-    switch = BranchSwitch(now, reason, schedule.plan.kept.formula, str(chosen), joined, float(slack))
+    switch = BranchSwitch(now, reason, planned, to_formula, joined, float(slack), recovery)
     return Trajectory(
         np.concatenate([traj.t[:i], rest_traj.t]),
         np.concatenate([traj.x[:i], rest_traj.x]),

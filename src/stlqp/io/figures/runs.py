@@ -38,6 +38,7 @@ from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 from stlqp.sets.base import Complement
 from stlqp.sets.separation import Separation
+from stlqp.sets.smooth import Ball
 
 __all__ = ["write_figures", "input_bound_view", "verdict"]
 
@@ -224,19 +225,38 @@ def _spatial_figure(problem: Problem, schedule: Schedule, results: Results, view
 
 
 def _draw_switches(ax, trajs, view: PlotView) -> None:
-    """A star where a run changed planned candidate (``Trajectory.switch``), on every robot's position."""
-    shown = []
+    """A star where a run changed planned candidate or recovered from a stall (``Trajectory.switch``), on every
+    robot's position; a recovery's retreat and chain balls dashed (a 2-D state)."""
+    from matplotlib.patches import Circle  # local import: no import-time cost or side effect
+
+    switched: list[str] = []
+    recovered: list[str] = []
+    chains = False
     for tr in trajs:
         if tr.switch is None:
             continue
         k = min(int(np.searchsorted(tr.t, tr.switch.time - 1e-12)), len(tr.t) - 1)
         for position in view.positions:
             ax.plot(*[[tr.x[k, c]] for c in position], "*", color="gold", ms=14, mec="k", mew=0.8, zorder=6)
-        shown.append(format_time(tr.switch.time))
-    if shown:
+        (recovered if tr.switch.recovery else switched).append(format_time(tr.switch.time))
+        if not tr.switch.recovery or tr.x.shape[1] != 2 or tuple(view.positions) != ((0, 1),):
+            continue
+        for phase in tr.switch.phases:
+            for task in phase.reach:
+                if phase.start >= tr.switch.time and "-recovery" in task.label and isinstance(task.goal, Ball):
+                    ball = task.goal
+                    ax.add_patch(Circle(tuple(ball.center), ball.radius, fill=False, ls="--", lw=0.9, ec="tab:brown"))
+                    chains = True
+    if switched:
         ax.plot(
-            [], [], "*", color="gold", ms=12, mec="k", mew=0.8, label=f"changed candidate at t = {', '.join(shown)}"
+            [], [], "*", color="gold", ms=12, mec="k", mew=0.8, label=f"changed candidate at t = {', '.join(switched)}"
         )
+    if recovered:
+        ax.plot(
+            [], [], "*", color="gold", ms=12, mec="k", mew=0.8, label=f"stall recovered at t = {', '.join(recovered)}"
+        )
+    if chains:
+        ax.plot([], [], color="tab:brown", ls="--", lw=0.9, label="recovery: retreat and chain balls")
 
 
 def _task_panel(ax, problem: Problem, trajs: Sequence[Trajectory], task, marks: Sequence[float]) -> None:
