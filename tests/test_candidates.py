@@ -59,3 +59,37 @@ def test_two_boxes_depth_in_closed_form():
     depth, point = intersection_depth([Box([0, 0], [1, 1]), Box([0.5, 0], [1.5, 1])])
     assert depth == pytest.approx(0.25, abs=1e-6)
     assert np.all(np.abs(point - [0.75, 0.5]) <= [1e-4, 0.25 + 1e-6])
+
+
+def test_sets_of_a_double_integrators_positions_are_decided_in_the_positions(monkeypatch):
+    # boxes on (x, y) of a state (x, y, vx, vy): unbounded in the velocities, so their own bounding
+    # boxes say nothing; their restrictions to (x, y) are decided without a search, as in the plane
+    from stlqp.sets.composed import OnCoordinates
+
+    _no_search(monkeypatch)
+    memo = SetMemo(0.05)
+
+    def on(region):
+        return OnCoordinates(region, (0, 1), 4)
+
+    assert on(Box([0, 0], [1, 1])).bounding_box() is None
+    assert memo.disjoint("a", on(Box([0, 0], [1, 1])), "b", on(Box([2, 0], [3, 1]))) is True
+    assert memo.disjoint("c", on(Box([0, 0], [1, 1])), "d", on(Box([0.92, 0], [2, 1]))) is True
+    assert memo.disjoint("e", Complement(on(Box([0, 0], [1, 1]))), "f", on(Complement(Ball([5.0, 0.0], 3.0)))) is False
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    corners=st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=2, max_size=2),
+    sizes=st.lists(st.tuples(st.floats(0.05, 2), st.floats(0.05, 2)), min_size=2, max_size=2),
+)
+def test_the_memo_on_positions_agrees_with_the_depth_in_the_plane(corners, sizes):
+    from stlqp.sets.composed import OnCoordinates
+
+    margin = 0.05
+    boxes = [Box(list(c), [c[0] + s[0], c[1] + s[1]]) for c, s in zip(corners, sizes)]
+    depth, _ = intersection_depth(boxes)
+    if abs(depth - margin) < 1e-6:
+        return
+    lifted = [OnCoordinates(b, (0, 1), 4) for b in boxes]
+    assert SetMemo(margin).disjoint("a", lifted[0], "b", lifted[1]) is (not depth > margin)

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from stlqp.data.phases import Phase
 from stlqp.logic.depth import intersection_depth
 from stlqp.sets.base import Complement, Set
+from stlqp.sets.dependencies import restricted, set_dependencies
 
 __all__ = ["SetMemo", "sure_to_fail"]
 
@@ -108,9 +109,18 @@ def _quick_disjoint(a: Set, b: Set, margin: float) -> bool | None:
       common point deeper than ``margin`` has the ball of radius ``margin`` around it in both
       (``|h|`` is at most the distance to the boundary), so bounding boxes that overlap by less
       than ``2 margin`` along some axis also mean no such point.
+    * Two sets that depend only on some coordinates ``P`` (the positions of a double integrator,
+      unbounded in its velocities) are decided as their restrictions to ``P``: the sets are those
+      restrictions times the other coordinates' space, with the same ``h``, so they meet as deep as
+      their restrictions do.
     """
     if _outside_of_bounded(a) and _outside_of_bounded(b):
         return False
+    n = a.dim
+    used = tuple(sorted(set(set_dependencies(a, n)) | set(set_dependencies(b, n))))
+    if 0 < len(used) < n and b.dim == n:
+        rest = np.zeros(n)
+        return _quick_disjoint(restricted(a, used, rest), restricted(b, used, rest), margin)
     try:
         box_a, box_b = a.bounding_box(), b.bounding_box()
     except (ValueError, TypeError, ArithmeticError):
