@@ -39,6 +39,7 @@ from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.bridging import Bridge, BridgeNotApplicable, plan_bridge
+from stlqp.plan.lookahead import look_ahead_bridge
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
@@ -187,7 +188,7 @@ def plan_phases(
     """
     phases: list[Phase] = []
     bridges: list[tuple[int, Bridge]] = []
-    position = np.asarray(x0, dtype=float)
+    position = start = np.asarray(x0, dtype=float)
     for k, phase in enumerate(schedule.phases):
         if not _bridgeable(phase):
             phases.append(phase)
@@ -197,6 +198,32 @@ def plan_phases(
         task = phase.reach[0]
         goal = _deepest_point(task.target)
         inside_already = float(task.target.value(position)) <= 0.0
+        if options.look_ahead is not None and system is not None:  # rows on the point ahead of an axle
+            found = (
+                None
+                if inside_already
+                else look_ahead_bridge(
+                    phase,
+                    options.look_ahead,
+                    position,
+                    goal,
+                    system=system,
+                    input_limits=input_limits,
+                    options=options,
+                    margin=schedule.margin,
+                    clearance=clearance,
+                    target=_bridge_target(task),
+                    speed_fallback=speed_fallback,
+                    at_start=not bridges and position is start,
+                )
+            )
+            if found is not None:
+                bridges.append((k, found[0]))
+                phases.extend(found[1])
+            else:
+                phases.append(phase)
+            position = goal
+            continue
         positions = second_order_positions(system, phase)
         if positions is None or not speed_fallback:
             keep_region = _kept_region(phase)

@@ -182,10 +182,13 @@ def _spatial_figure(problem: Problem, schedule: Schedule, results: Results, view
         fig = Figure(figsize=(9.5, min(9.0, max(4.0, 6.2 * ratio)) if equal else 5.5), layout="constrained")
         ax = fig.add_subplot()
     shared = _draw_shared_sets(ax, problem, schedule, view, limits)
-    if plans is not None and any(plan.bridges for plan in plans) and n == 2:
-        for plan in plans:
-            for _, bridge in plan.bridges:
-                draw_bridge(ax, bridge, label=None)
+    # chains are planned in the plane of the state or of the positions (a double integrator's, a look-ahead
+    # point's): drawn when the figure shows one robot's plane
+    planar = n == 2 or (len(view.positions) == 1 and len(view.positions[0]) == 2)
+    drawn = [b for plan in plans or () for _, b in plan.bridges if b.start.shape[0] == 2] if planar else []
+    if drawn:
+        for bridge in drawn:
+            draw_bridge(ax, bridge, label=None)
         ax.plot(
             [], [], color="tab:purple", ls=":", lw=1.5, label="bridge chains (automatic):\nballs dashed, path dotted"
         )
