@@ -73,3 +73,11 @@ def test_a_unicycle_goes_around_the_table_on_chains_planned_for_its_look_ahead_p
     )
     ((traj, report),) = direct
     assert not report.satisfied
+
+
+def test_a_model_bridging_does_not_plan_for_is_told_what_it_plans_for():
+    """No undocumented name (the API's ``speed_bound``) in the note a spec's user reads."""
+    problem = load_spec(EXAMPLE.parent / "unicycle.toml")  # a unicycle without a look-ahead point
+    _, schedule = build(problem)
+    notes = {plan.note for plan in plan_runs(problem, schedule, problem.x0)}
+    assert notes and all("speed_bound" not in n and "controller.look_ahead" in n for n in notes), notes

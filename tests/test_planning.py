@@ -78,3 +78,36 @@ def test_spec_with_a_wall_is_bridged_end_to_end(tmp_path):
     off = tmp_path / "off.toml"
     off.write_text(spec.read_text().replace("cbf_gain = 3.0", 'cbf_gain = 3.0\nbridging = "off"'))
     assert main(["run", str(off), "--out", str(tmp_path / "off"), "--dt", "0.01", "--no-plot", "--x0", "-4,0"]) == 1
+
+
+def test_a_phase_whose_chain_fails_keeps_its_direct_schedule_and_the_others_their_chains():
+    """Per-phase fallback: from (1, 3) the chain around the table to the charger fits [0, 20]; the chain
+    back home does not fit [20, 30] (its leg-time bound is 13.8 s). Before, that one leg dropped both."""
+    import pytest
+
+    from stlqp.plan.bridging import BridgeError
+    from stlqp.sets.nonsmooth import Box as _Box
+
+    sets = {
+        "room": _Box([0.0, 0.0], [10.0, 6.0]),
+        "floor": Complement(Ball([5.0, 3.0], 1.2)),
+        "home": Ball([1.0, 3.0], 0.5),
+        "charger": Ball([9.0, 3.0], 0.5),
+    }
+    options = ControllerOptions()
+    schedule = build_schedule(
+        "G[0,30] room & G[0,30] floor & F[0,20] charger & F[20,30] home",
+        sets,
+        options,
+        margin=0.05,
+        check=False,
+    )
+    limits = InputPolytope.box([-1, -1], [1, 1])
+    plan = plan_phases(schedule, [1.0, 3.0], limits, options, system=single_integrator(2))
+    assert [k for k, _ in plan.bridges] == [0]
+    assert plan.note.startswith("phase 1: the window [20, 30] (10 s) is too short by")
+    assert plan.blocked and "they keep their direct schedule" in plan.describe()
+    direct = [p for p in plan.phases if p.start >= 20.0]
+    assert [(p.start, p.end, [t.label for t in p.reach]) for p in direct] == [(20.0, 30.0, ["home"])]
+    with pytest.raises(BridgeError, match="too short"):
+        plan_phases(schedule, [1.0, 3.0], limits, options, system=single_integrator(2), per_phase=False)

@@ -38,14 +38,19 @@ from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import segment_clearance
 from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.models.dynamics import ControlAffine
-from stlqp.plan.bridging import Bridge, BridgeNotApplicable, plan_bridge
+from stlqp.plan.bridging import Bridge, BridgeError, BridgeNotApplicable, plan_bridge
 from stlqp.plan.lookahead import look_ahead_bridge
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.nonsmooth import Intersection
 
-__all__ = ["BridgedPlan", "plan_phases", "segment_clearance"]  # segment_clearance: from stlqp.logic.geodesic
+__all__ = [
+    "APPLIES_TO",
+    "BridgedPlan",
+    "plan_phases",
+    "segment_clearance",
+]  # segment_clearance: from stlqp.logic.geodesic
 
 
 @dataclass(frozen=True)
@@ -63,14 +68,24 @@ class BridgedPlan:
         return bool(self.note) and self.applicable
 
     def describe(self) -> str:
-        """The bridges, one block each."""
+        """The bridges, one block each, and the phases left direct with why."""
         if self.note and not self.applicable:
             return f"bridging does not apply to this model, the direct schedule is used: {self.note}"
-        if self.note:
+        if self.note and not self.bridges:
             return f"bridging failed, the direct schedule is used: {self.note}"
         if not self.bridges:
             return "no bridging needed: every reach phase has a clear straight way"
-        return "\n".join(f"phase {k} bridged:\n{bridge.describe()}" for k, bridge in self.bridges)
+        blocks = [f"phase {k} bridged:\n{bridge.describe()}" for k, bridge in self.bridges]
+        if self.note:
+            blocks.append(f"bridging failed for the other phases, they keep their direct schedule: {self.note}")
+        return "\n".join(blocks)
+
+
+#: The models bridging plans chains for (said when it does not apply).
+APPLIES_TO = (
+    "chains are planned for x' = u, for a double integrator's positions (controller.bridging = "
+    '"uncertified") and for a vehicle\'s look-ahead point (controller.look_ahead)'
+)
 
 
 def _deepest_point(region: Set) -> NDArray[np.float64]:
@@ -148,6 +163,7 @@ def plan_phases(
     speed_fallback: bool = False,
     system: ControlAffine | None = None,
     rates: SecondOrderRates | None = None,
+    per_phase: bool = True,
 ) -> BridgedPlan:
     """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
@@ -174,6 +190,10 @@ def plan_phases(
         A double integrator's acceleration and kept speed: its chain's window is split by the legs'
         estimated times from rest to rest ([`stlqp.control.traveltime.rest_to_rest_time`][stlqp.control.traveltime.rest_to_rest_time])
         instead of their lengths (still not certified in time).
+    per_phase : bool, default True
+        A phase whose chain fails (a window too short, no path) keeps its direct schedule and the others
+        keep their chains; the failures are in ``note``, one ``phase k: why`` each (just ``why`` when the
+        only blocked phase failed). False: the first failure raises.
 
     Returns
     -------
@@ -182,85 +202,121 @@ def plan_phases(
 
     Raises
     ------
+    BridgeNotApplicable
+        When bridging does not apply to the model.
     BridgeError
-        When a blocked phase admits no chain (from
+        With ``per_phase = False``, when a blocked phase admits no chain (from
         [`stlqp.plan.bridging.plan_bridge`][stlqp.plan.bridging.plan_bridge]).
     """
     phases: list[Phase] = []
     bridges: list[tuple[int, Bridge]] = []
-    position = start = np.asarray(x0, dtype=float)
+    failed: list[tuple[int, str]] = []  # phases left direct because their chain failed, with why
+    start = np.asarray(x0, dtype=float)
+    position = start
     for k, phase in enumerate(schedule.phases):
         if not _bridgeable(phase):
             phases.append(phase)
             for task in phase.reach:
                 position = _deepest_point(task.target)
             continue
-        task = phase.reach[0]
-        goal = _deepest_point(task.target)
-        inside_already = float(task.target.value(position)) <= 0.0
-        if options.look_ahead is not None and system is not None:  # rows on the point ahead of an axle
-            found = (
-                None
-                if inside_already
-                else look_ahead_bridge(
-                    phase,
-                    options.look_ahead,
-                    position,
-                    goal,
-                    system=system,
-                    input_limits=input_limits,
-                    options=options,
-                    margin=schedule.margin,
-                    clearance=clearance,
-                    target=_bridge_target(task),
-                    speed_fallback=speed_fallback,
-                    at_start=not bridges and position is start,
-                )
-            )
-            if found is not None:
-                bridges.append((k, found[0]))
-                phases.extend(found[1])
-            else:
-                phases.append(phase)
-            position = goal
-            continue
-        positions = second_order_positions(system, phase)
-        if positions is None or not speed_fallback:
-            keep_region = _kept_region(phase)
-            if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
-                phases.append(phase)
-                position = goal
-                continue
-            if positions is not None:  # a double integrator's chains are not certified in time
-                raise BridgeNotApplicable(
-                    "a double integrator's chains (planned in its positions) have no leg-time bound: they are "
-                    'used with controller.bridging = "uncertified" (docs/bridging.md, Double integrators)'
-                )
-            bridge = plan_bridge(
+        goal = _deepest_point(phase.reach[0].target)
+        try:
+            chain, bridge = _plan_phase(
+                phase,
                 position,
-                _bridge_target(task),
-                keep_region,
-                window=(phase.start, phase.end),
+                goal,
+                at_start=position is start,
+                schedule=schedule,
                 input_limits=input_limits,
+                options=options,
                 clearance=clearance,
-                margin=schedule.margin,
-                cbf_gain=options.cbf_gain,
                 speed_fallback=speed_fallback,
+                system=system,
+                rates=rates,
             )
-            phases.extend(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False))
-        else:
-            found = _second_order_bridge(
-                phase, positions, position, goal, schedule.margin, clearance, inside_already, rates
-            )
-            if found is None:
-                phases.append(phase)
-                position = goal
-                continue
-            bridge, chain = found
-            phases.extend(chain)
-        bridges.append((k, bridge))
+        except BridgeNotApplicable:
+            raise
+        except BridgeError as exc:
+            if not per_phase:
+                raise
+            failed.append((k, str(exc)))
+            chain, bridge = [phase], None
+        phases.extend(chain)
+        if bridge is not None:
+            bridges.append((k, bridge))
         position = goal
-    return BridgedPlan(tuple(phases), tuple(bridges))
+    if len(failed) == 1 and not bridges:
+        note = failed[0][1]
+    else:
+        note = "; ".join(f"phase {k}: {why}" for k, why in failed)
+    return BridgedPlan(tuple(phases), tuple(bridges), note=note)
+
+
+def _plan_phase(
+    phase: Phase,
+    position: NDArray[np.float64],
+    goal: NDArray[np.float64],
+    *,
+    at_start: bool,
+    schedule: Schedule,
+    input_limits: InputPolytope | None,
+    options: ControllerOptions,
+    clearance: float,
+    speed_fallback: bool,
+    system: ControlAffine | None,
+    rates: SecondOrderRates | None,
+) -> tuple[list[Phase], Bridge | None]:
+    """One bridgeable phase as it is, or its chain, from ``position`` (``plan_phases``)."""
+    task = phase.reach[0]
+    inside_already = float(task.target.value(position)) <= 0.0
+    if options.look_ahead is not None and system is not None:  # rows on the point ahead of an axle
+        if inside_already:
+            return [phase], None
+        found = look_ahead_bridge(
+            phase,
+            options.look_ahead,
+            position,
+            goal,
+            system=system,
+            input_limits=input_limits,
+            options=options,
+            margin=schedule.margin,
+            clearance=clearance,
+            target=_bridge_target(task),
+            speed_fallback=speed_fallback,
+            at_start=at_start,
+        )
+        return ([phase], None) if found is None else (found[1], found[0])
+    positions = second_order_positions(system, phase)
+    if positions is not None and speed_fallback:
+        found = _second_order_bridge(
+            phase, positions, position, goal, schedule.margin, clearance, inside_already, rates
+        )
+        return ([phase], None) if found is None else (found[1], found[0])
+    keep_region = _kept_region(phase)
+    if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
+        return [phase], None
+    if positions is not None:  # a double integrator's chains are not certified in time
+        raise BridgeNotApplicable(
+            "a double integrator's chains (planned in its positions) have no leg-time bound: they are "
+            'used with controller.bridging = "uncertified" (docs/bridging.md, Double integrators)'
+        )
+    try:
+        bridge = plan_bridge(
+            position,
+            _bridge_target(task),
+            keep_region,
+            window=(phase.start, phase.end),
+            input_limits=input_limits,
+            clearance=clearance,
+            margin=schedule.margin,
+            cbf_gain=options.cbf_gain,
+            speed_fallback=speed_fallback,
+        )
+    except BridgeNotApplicable as exc:  # said for the spec: the API's speed_bound is no spec key
+        reason = str(exc).split(" (give speed_bound")[0].split("; pass speed_bound")[0]
+        raise BridgeNotApplicable(f"{reason}; {APPLIES_TO}") from None
+    return list(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False)), bridge
 
 
 def _second_order_bridge(
