@@ -144,3 +144,42 @@ def test_a_recovery_is_refused_where_it_does_not_apply():
         phases, 25.0, x, system=single_integrator(2), input_limits=LIMITS, options=OPTIONS, margin=0.05
     )
     assert said == "no phase is running"
+
+
+LATE = """
+name = "Ten metres in two seconds"
+[system]
+model = "single_integrator"
+state = ["x", "y"]
+input = ["ux", "uy"]
+[input_limits]
+box = [[-1, 1], [-1, 1]]
+[sets.arena]
+box = { lower = [-2, -3], upper = [12, 3] }
+[sets.goal]
+ball = { center = [10, 0], radius = 0.4 }
+[spec]
+formula = "G[0,15] arena & F[0,2] goal"
+[controller]
+dt = 0.01
+[simulation]
+t_final = 15.0
+x0 = [[0, 0]]
+"""
+
+
+def test_after_a_missed_deadline_the_reach_row_keeps_running_and_the_report_says_when():
+    """The issue's mission: 9.6 from the goal at speed 1.41 takes at least 6.8 s, the window has 2 s.
+    Before, the row ended at t = 2 and the report said 'never reached'."""
+    problem = parse_spec(tomllib.loads(LATE), "late.toml")
+    ((before, before_report),) = run(problem, rechoice=False)
+    assert before_report.reach_times["goal by 2"] == np.inf
+    ((traj, report),) = run(problem)
+    assert not report.satisfied  # the formula stays violated: the deadline was missed
+    reached = report.reach_times["goal by 2"]
+    assert 6.79 <= reached < 15.0  # no sooner than the certified lower bound, and within the run
+    assert problem.sets["goal"].value(traj.x[np.searchsorted(traj.t, reached)]) <= 0.0
+    assert traj.switch is not None and traj.switch.time == pytest.approx(2.0)
+    assert "keeps running after the deadline" in traj.switch.recovery
+    assert f"'goal by 2' reached {reached - 2.0:.3g} s late" in diagnose(traj, report).describe()
+    assert float(np.max(problem.sets["arena"].value(traj.x))) <= 0.0  # its keep rows still hold

@@ -39,7 +39,8 @@ from stlqp.control.controller import Controller
 from stlqp.control.feasibility import reach_time_bound
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
-from stlqp.data.phases import Phase
+from stlqp.core.text import format_time
+from stlqp.data.phases import Phase, ReachTask
 from stlqp.data.runs import BranchSwitch, StepLog, Trajectory
 from stlqp.logic.candidates import SetMemo, sure_to_fail
 from stlqp.logic.diagnosis import STALL_TIME, diagnose
@@ -242,6 +243,81 @@ def _holds(schedule: Schedule, x: NDArray, now: float) -> bool:
     return True
 
 
+def _late_phases(
+    phases: Sequence[Phase], report: RunReport, now: float, t_final: float
+) -> tuple[tuple[Phase, ...], tuple[str, ...]] | None:
+    """The phases from ``now`` on with every reach task missed by ``now`` running on to ``t_final``.
+
+    A reach row ends with its phase; after a missed deadline the run would never say when, if ever, the
+    set was reached (issue: "how late the robot would have been"). The missed rows are added to every
+    later phase (their keep rows still hold) and to a last phase up to ``t_final``; their gains are for
+    the time left to ``t_final``. ``None`` when no missed task is found or no time is left.
+    """
+    late_keys = set(report.late)
+    missed: dict[str, ReachTask] = {}
+    for phase in phases:
+        for task in phase.reach:
+            key = f"{task.label} by {format_time(task.deadline)}"
+            if key in late_keys and task.deadline <= now + 1e-9 and key not in missed:
+                missed[key] = task
+    if not missed or not t_final > now:
+        return None
+    rows = tuple(ReachTask(t.target, t_final, f"{t.label} (late)", t.goal) for t in missed.values())
+    after = [Phase(max(p.start, now), p.end, p.keep, p.reach + rows) for p in phases if p.end > now]
+    last = after[-1].end if after else now
+    if last < t_final:
+        after.append(Phase(last, t_final, (), rows))
+    return tuple(after), tuple(missed)
+
+
+def _best_candidate(
+    formula: Formula,
+    sets: Mapping[str, Set],
+    phases: Sequence[Phase],
+    t_seen: NDArray[np.float64],
+    x_seen: NDArray[np.float64],
+    now: float,
+    x_now: NDArray[np.float64],
+    *,
+    system: ControlAffine,
+    input_limits: InputPolytope,
+    options: ControllerOptions,
+    margin: float,
+    leg_time: Callable[[float], float] | None,
+) -> tuple[float, int, Formula, Schedule, dict[str, Set]] | None:
+    """The candidate the run continues on from ``(now, x_now)`` (module docstring), or ``None``."""
+    failed_plan = _phases_from(phases, now)
+    memo = SetMemo(margin)
+    ranked: list[tuple[float, int, Formula, dict[str, Set]]] = []
+    for cand in plan(formula, sets)[:MAX_STRUCTURAL]:
+        fragment, fragment_sets = rewrite(cand.formula, sets)
+        rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
+        if rest is None:
+            continue
+        ordered = order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin, memo=memo, leg_time=leg_time)
+        for f in [rest] + [o.formula for o in ordered[:2]]:
+            try:
+                with np.errstate(all="ignore"):
+                    phases_only, option_sets = schedule_phases(f, fragment_sets, options, margin=margin, memo=memo)
+            except (ValueError, TypeError):
+                continue
+            ahead = [p for p in phases_only.phases if p.end > now]
+            if not _holds(phases_only, x_now, now) or _phases_from(phases_only.phases, now) == failed_plan:
+                continue
+            if sure_to_fail(ahead, option_sets, memo):
+                continue
+            ranked.append((_slack(phases_only.phases, system, input_limits, x_now, now), len(ranked), f, option_sets))
+    ranked.sort(key=lambda r: (-r[0], r[1]))
+    best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
+    for slack, order, f, option_sets in ranked[:MAX_CHECKED]:  # the checks only for the most promising
+        with np.errstate(all="ignore"):
+            built = build_schedule(f, option_sets, options, margin=margin, check=False)
+        if not built.infeasible_checks:
+            best = (slack, order, f, built, option_sets)
+            break
+    return best
+
+
 def switch_branch(
     formula: Formula,
     sets: Mapping[str, Set],
@@ -293,44 +369,36 @@ def switch_branch(
         did not fail, or neither another candidate nor a recovery can still be met from the failure.
     """
     event = _first_event(traj, report, phases, system, input_limits)
-    if event is None or (schedule.plan is None and not (recover and event[2] == "stall")):
+    if event is None:
         return None
     detected, reason, kind = event
+    missed_at = min((deadline for _, deadline, _ in diagnose(traj, report).late), default=math.inf)
+    if schedule.plan is None and not ((recover and kind == "stall") or math.isfinite(missed_at)):
+        return None
     k = int(np.searchsorted(traj.control_times, detected - 1e-12))
     if k >= len(traj.control_times) - 1:
         return None
     now = float(f"{float(traj.control_times[k]):.12g}")  # the control instant, without float noise
     i, x_now = _state_at(traj, now)
     t_seen, x_seen = traj.t[: i + 1], traj.x[: i + 1]
-    failed_plan = _phases_from(phases, now)
-    memo = SetMemo(margin)
-    ranked: list[tuple[float, int, Formula, dict[str, Set]]] = []
-    for cand in plan(formula, sets)[:MAX_STRUCTURAL] if schedule.plan is not None else ():
-        fragment, fragment_sets = rewrite(cand.formula, sets)
-        rest = residual(fragment, fragment_sets, t_seen, x_seen, now)
-        if rest is None:
-            continue
-        ordered = order_visits(rest, fragment_sets, initial_states=[x_now], margin=margin, memo=memo, leg_time=leg_time)
-        for f in [rest] + [o.formula for o in ordered[:2]]:
-            try:
-                with np.errstate(all="ignore"):
-                    phases_only, option_sets = schedule_phases(f, fragment_sets, options, margin=margin, memo=memo)
-            except (ValueError, TypeError):
-                continue
-            ahead = [p for p in phases_only.phases if p.end > now]
-            if not _holds(phases_only, x_now, now) or _phases_from(phases_only.phases, now) == failed_plan:
-                continue
-            if sure_to_fail(ahead, option_sets, memo):
-                continue
-            ranked.append((_slack(phases_only.phases, system, input_limits, x_now, now), len(ranked), f, option_sets))
-    ranked.sort(key=lambda r: (-r[0], r[1]))
-    best: tuple[float, int, Formula, Schedule, dict[str, Set]] | None = None
-    for slack, order, f, option_sets in ranked[:MAX_CHECKED]:  # the checks only for the most promising
-        with np.errstate(all="ignore"):
-            built = build_schedule(f, option_sets, options, margin=margin, check=False)
-        if not built.infeasible_checks:
-            best = (slack, order, f, built, option_sets)
-            break
+    best = (
+        _best_candidate(
+            formula,
+            sets,
+            phases,
+            t_seen,
+            x_seen,
+            now,
+            x_now,
+            system=system,
+            input_limits=input_limits,
+            options=options,
+            margin=margin,
+            leg_time=leg_time,
+        )
+        if schedule.plan is not None
+        else None
+    )
     planned = str(formula) if schedule.plan is None else schedule.plan.kept.formula
     recovery = ""
     if best is not None:
@@ -346,6 +414,26 @@ def switch_branch(
         joined = _joined_phases(phases, found.phases, now)
         slack = _slack(found.phases, system, input_limits, x_now, now)
         to_formula, recovery = planned, found.describe()
+    elif kind != "stall" and math.isfinite(missed_at):  # no other way: say when the missed set is reached
+        k = int(np.searchsorted(traj.control_times, missed_at - 1e-12))
+        if k >= len(traj.control_times) - 1:
+            return None
+        now = float(f"{float(traj.control_times[k]):.12g}")
+        i, x_now = _state_at(traj, now)
+        reason = next(
+            f"'{task}' not reached by its deadline" for task, d, _ in diagnose(traj, report).late if d == missed_at
+        )
+        late = _late_phases(phases, report, now, t_final)
+        if late is None:
+            return None
+        after, missed = late
+        joined = _joined_phases(phases, after, now)
+        slack = -math.inf  # the formula is already violated: the rest only says when the set is reached
+        to_formula = planned
+        recovery = (
+            f"{', '.join(repr(m) for m in missed)} missed: its reach row keeps running after the deadline "
+            f"(to t = {t_final:g}), to say when the set is reached"
+        )
     else:
         return None
     try:
