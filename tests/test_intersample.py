@@ -23,6 +23,7 @@ from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.io.spec import load_spec
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
+from stlqp.models.expression import expression_model
 from stlqp.pipeline import run
 from stlqp.sets.base import Complement
 from stlqp.sets.composed import OnCoordinates
@@ -131,6 +132,97 @@ def test_a_sample_that_meets_the_tightened_row_stays_in_the_set_over_the_period(
     assume(checked > 0)  # draws where no sampled input meets the row have nothing to check
 
 
+NONLINEAR = {
+    "scenario1": paper_scenario1(),
+    "vortex": expression_model(
+        ["x", "y"], ["u", "v"], ["-y*(x**2 + y**2)", "x*(x**2 + y**2)"], [["1", "0"], ["0", "1"]]
+    ),
+    "pendulum": expression_model(["q", "w"], ["u"], ["w", "-2*sin(q) - 0.1*w"], [["0.2*cos(q)"], ["1"]]),
+}
+
+
+def _rk4_held(system, x, u, w_of, T, steps):
+    """States of the plant x' = f + g u + w(x) under the held inputs ``u`` from ``x`` (rows), on ``steps`` points."""
+    dt = T / steps
+    out = [x]
+
+    def rhs(z):
+        return system.drift(z) + np.einsum("...ij,...j->...i", system.input_matrix(z), u) + w_of(z)
+
+    for _ in range(steps):
+        k1 = rhs(x)
+        k2 = rhs(x + 0.5 * dt * k1)
+        k3 = rhs(x + 0.5 * dt * k2)
+        k4 = rhs(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(x)
+    return np.stack(out)  # (steps + 1, N, n)
+
+
+@pytest.mark.parametrize("name", sorted(NONLINEAR))
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_nonlinear_models_under_a_disturbance_stay_in_the_set_over_the_period(name, seed):
+    """The certificate for x' = f(x) + g(x) u + w, |w_i| <= w_max: a sample inside, an input meeting the
+    robust row tightened by nu (L from interval Jacobians, |w|_2 in M), an adversarial w pushing out along
+    dh/dx at every instant: h <= 0 over the whole period (RK4 on 200 points)."""
+    system = NONLINEAR[name]
+    rng = np.random.default_rng(seed)
+    n, m = system.state_dim, system.input_dim
+    T = float(rng.uniform(0.005, 0.05))
+    bound = rng.uniform(0.5, 4.0, m)
+    limits = InputPolytope.box(-bound, bound)
+    region = _random_set(rng, n)
+    lam = float(rng.uniform(0.1, 5.0))
+    w_max = float(rng.choice([0.0, rng.uniform(0.0, 0.5)]))
+    margin = IntersampleMargin.build(T, ["keep"], [region], [1], system, limits, lam, disturbance=np.sqrt(n) * w_max)
+    X, U = [], []
+    for _ in range(40):
+        x = rng.uniform(-2, 2, n)
+        h, grad = region.value_and_gradient(x)
+        if h > 0:
+            continue
+        nu = float(margin.margins(x, np.array([h]))[0])
+        if nu >= 1e19:  # no certified bound at this state: the row cannot be met
+            continue
+        f, g = system.drift(x), system.input_matrix(x)
+        inward = -bound * np.sign(grad @ g)  # the vertex of the box that decreases h fastest
+        for u in np.vstack([inward, rng.uniform(-bound, bound, (20, m))]):
+            if grad @ (f + g @ u) + w_max * np.abs(grad).sum() <= -lam * h - nu:  # the robust, tightened row
+                X.append(x)
+                U.append(u)
+                if len(X) % 3 == 0:
+                    break
+    assume(X)  # draws where no sampled input meets the row have nothing to check
+
+    def push(z):  # the adversary: w = w_max sign(dh/dx) at the current state, within |w_i| <= w_max
+        return w_max * np.sign(np.broadcast_to(region.value_and_gradient(z)[1], z.shape))
+
+    states = _rk4_held(system, np.array(X), np.array(U), push, T, 200)
+    worst = float(np.max(region.value(states.reshape(-1, n))))
+    assert worst <= 1e-9, (region.describe(), worst)
+
+
+def test_the_disturbance_enters_the_travel_and_reaches_the_controllers_margin():
+    system = NONLINEAR["vortex"]
+    box = InputPolytope.box([-1, -1], [1, 1])
+    ball = Ball([0, 0], 1.0)
+    calm = IntersampleMargin.build(0.02, ["arena"], [ball], [1], system, box, 1.0)
+    windy = IntersampleMargin.build(0.02, ["arena"], [ball], [1], system, box, 1.0, disturbance=0.3)
+    x = np.array([0.7069, 0.7069])  # h = -0.0003
+    (M0, _, L0), (M1, _, L1) = calm.travel_and_lipschitz(x), windy.travel_and_lipschitz(x)
+    assert M0 == pytest.approx((np.linalg.norm(system.drift(x)) + np.sqrt(2)) / (1 - L0 * 0.02))
+    assert M1 == pytest.approx((np.linalg.norm(system.drift(x)) + np.sqrt(2) + 0.3) / (1 - L1 * 0.02))
+    h = np.array([float(ball.value(x))])
+    assert 0.0 < calm.margins(x, h)[0] < windy.margins(x, h)[0]
+    keep = Phase(0.0, 5.0, (KeepTask(ball, "arena"),), ())
+    options = ControllerOptions(sample_period=0.02, disturbance_bound=0.2, disturbance_norm="box")
+    plan = Controller(system, [keep], box, options).plan(0)
+    assert plan.intersample is not None and plan.intersample.disturbance == pytest.approx(0.2 * np.sqrt(2))
+    options = replace(options, disturbance_norm="euclidean")
+    assert Controller(system, [keep], box, options).plan(0).intersample.disturbance == pytest.approx(0.2)
+
+
 def test_the_margin_vanishes_deep_inside_and_for_an_obstacle_of_a_single_integrator():
     system = single_integrator(2)
     box = InputPolytope.box([-1, -1], [1, 1])
@@ -167,6 +259,70 @@ def test_the_arena_is_left_between_samples_without_the_margin_and_never_with_it(
         assert float(arena.value(traj.x).max()) < 0.0  # no substep leaves it
 
 
+@pytest.mark.parametrize("dt", [0.05, 0.01])
+def test_the_vortex_is_left_between_samples_without_the_margin_and_never_with_it(dt):
+    """examples/sampled_vortex.toml (a nonlinear drift r^2 (-y, x)) at 50 and 10 times the default period,
+    50 RK4 substeps per period: without the margin every run leaves the disc (by 0.59 at dt = 0.05, 0.12 at
+    dt = 0.01), with it no substep does and no step falls back."""
+    problem = load_spec(EXAMPLES / "sampled_vortex.toml")
+    assert problem.system.linear is None and problem.options.sample_period == problem.dt == 0.05
+    with_margin = replace(problem, options=replace(problem.options, sample_period=dt))
+    without = replace(problem, options=replace(problem.options, sample_period=None))
+    arena = problem.sets["arena"]
+    for traj, rep in run(without, dt=dt):
+        assert not rep.satisfied
+        assert float(arena.value(traj.x).max()) > 0.05
+    for traj, rep in run(with_margin, dt=dt):
+        assert rep.satisfied and rep.qp.failures == 0
+        assert float(arena.value(traj.x).max()) < 0.0
+
+
+def test_the_vortex_under_an_adversarial_disturbance_with_robust_rows_and_the_margin(tmp_path):
+    """|w_i| <= 0.3 pushing out along dh/dx, at dt = 0.02: with the robust rows alone the state leaves the disc;
+    with the margin too (|w|_2 in its travel, the robust row's |dh/dx|_1 w_max for the first-order term) no
+    substep leaves and no step falls back."""
+    text = (EXAMPLES / "sampled_vortex.toml").read_text() + (
+        '\n[disturbance]\nbound = 0.3\nkind = "adversarial"\nrobust = true\n'
+    )
+    spec = tmp_path / "windy.toml"
+    spec.write_text(text)
+    problem = load_spec(spec)
+    arena = problem.sets["arena"]
+    assert problem.options.disturbance_bound == 0.3
+    without = replace(problem, options=replace(problem.options, sample_period=None))
+    worst = max(float(arena.value(traj.x).max()) for traj, _ in run(without, dt=0.02))
+    assert worst > 0.05
+    for traj, rep in run(replace(problem, options=replace(problem.options, sample_period=0.02)), dt=0.02):
+        assert rep.satisfied and rep.qp.failures == 0
+        assert float(arena.value(traj.x).max()) < 0.0
+
+
+def test_scenario1_with_bounded_inputs_is_left_between_samples_without_the_margin_and_not_with_it(tmp_path):
+    """Scenario 1 (x1' = -x2 + x1^2 + x1 u, ...) with |u| <= 20 at dt = 0.02 (20x the default), from the start
+    next to S2's boundary whose robust run left S2 in docs/robustness.md: the drift carries the state out
+    between samples without the margin (h = +0.0027, 40 RK4 substeps per period); with it S2 holds. Where
+    the margin has no certified bound (the first samples, |x1| > 7: L T >= 1 or a box that does not close)
+    the row's bound is set just beyond every admissible input, and the fallback pushes inward as hard as
+    the inputs allow; with the former bound of 1e20 that fallback returned u = 0 and the state diverged."""
+    text = (EXAMPLES / "scenario1.toml").read_text()
+    text = text.replace(
+        "# no [input_limits]: the paper uses no input bound in this scenario", "[input_limits]\nbox = [[-20, 20]]"
+    )
+    text = text.replace("t_final = 12.0", "t_final = 1.5\nsubsteps = 40").replace(
+        "x0 = [[-8.5, 0.1], [8.5, -0.1], [-4.0, 0.6], [3.0, -0.8]]", "x0 = [[-7.48, -0.472], [-8.5, 0.1]]"
+    )
+    spec = tmp_path / "scenario1_bounded.toml"
+    spec.write_text(text)
+    problem = load_spec(spec)
+    S2 = problem.sets["S2"]
+    without = replace(problem, options=replace(problem.options, sample_period=None))
+    worst = [float(S2.value(traj.x).max()) for traj, _ in run(without, dt=0.02)]
+    assert worst[0] > 0.001
+    with_margin = replace(problem, options=replace(problem.options, sample_period=0.02))
+    for traj, _ in run(with_margin, dt=0.02):
+        assert float(S2.value(traj.x).max()) < 0.0
+
+
 @pytest.mark.parametrize("dt", [0.1, 0.08])
 def test_a_run_at_another_period_gets_the_margin_of_that_period(dt):
     """The spec's margin is for its dt = 0.05; run at a coarser --dt, the margin is rebuilt for it.
@@ -189,10 +345,13 @@ def test_what_the_margin_cannot_certify_is_refused():
     keep = Phase(0.0, 5.0, (KeepTask(Ball([0, 0], 1.0), "arena"),), ())
     options = ControllerOptions(sample_period=0.05)
     Controller(single_integrator(2), [keep], box, options)  # supported
-    with pytest.raises(IntersampleError, match="linear model"):
-        Controller(
-            paper_scenario1(), [Phase(0.0, 5.0, (KeepTask(Ellipse([0, 0], [9, 0.9]), "S2"),), ())], None, options
-        )
+    s2 = Phase(0.0, 5.0, (KeepTask(Ellipse([0, 0], [9, 0.9]), "S2"),), ())
+    Controller(paper_scenario1(), [s2], InputPolytope.box([-5], [5]), options)  # nonlinear, with a kernel formula
+    with pytest.raises(IntersampleError, match="bounded inputs"):
+        Controller(paper_scenario1(), [s2], None, options)
+    opaque = ControlAffine(lambda x: np.array([x[1] ** 2, 0.0]), lambda x: np.eye(2), 2, 2)
+    with pytest.raises(IntersampleError, match="only as Python functions"):
+        Controller(opaque, [keep], box, options)
     with pytest.raises(IntersampleError, match="bounded inputs"):
         Controller(single_integrator(2), [keep], None, options)
     blob = ExpressionSet("x**2 + y**2 - 1", ("x", "y"))
@@ -218,11 +377,36 @@ def test_spec_files_get_one_line_naming_the_key(tmp_path):
     from stlqp.pipeline import build
 
     text = (EXAMPLES / "sampled_arena.toml").read_text()
-    nonlinear = tmp_path / "nonlinear.toml"
-    nonlinear.write_text(text.replace('model = "single_integrator"', 'f = ["x*y", "0"]\ng = [["1", "0"], ["0", "1"]]'))
-    with pytest.raises(SpecError, match=r"nonlinear.toml: controller.intersample: .*linear model"):
-        load_spec(nonlinear)
+    unbounded = tmp_path / "unbounded.toml"
+    unbounded.write_text(
+        text.replace('model = "single_integrator"', 'f = ["x*y", "0"]\ng = [["1", "0"], ["0", "1"]]').replace(
+            "[input_limits]\nbox = [[-7, 7], [-7, 7]]\n", ""
+        )
+    )
+    with pytest.raises(SpecError, match=r"unbounded.toml: controller.intersample: .*bounded inputs"):
+        load_spec(unbounded)
     blob = tmp_path / "blob.toml"
     blob.write_text(text.replace("ball = { center = [0, 0], radius = 1 }", 'expr = "x**2 + y**2 - 1"'))
     with pytest.raises(SpecError, match=r"blob.toml: spec.formula: task 'arena': the inter-sample margin"):
         build(load_spec(blob))
+
+
+def test_the_batch_path_writes_the_same_tightened_rows_as_the_single_path():
+    """assemble_batch against Controller.assemble for the vortex with its margin, at states where the margin is
+    0 (deep), positive (near the boundary) and not certified (far out: L T >= 1), where the row's bound is
+    set just beyond every admissible input."""
+    from stlqp.control.batch import assemble_batch
+    from stlqp.pipeline import build
+
+    problem = load_spec(EXAMPLES / "sampled_vortex.toml")
+    controller, _ = build(problem)
+    margin = controller.plan(0).intersample
+    X = np.array([[0.1, 0.2], [0.7, 0.69], [0.0, 0.995], [-0.9, 0.3], [6.0, 5.0]])
+    nu = margin.margins(X, controller.plan(0).sets[0].value(X)[:, None])[:, 0]
+    assert nu[0] == 0.0 and 0.0 < nu[2] < 1e19 and nu[4] >= 1e19
+    batch = assemble_batch(controller, 0.5, X)
+    for i, x in enumerate(X):
+        _, _, A, bupper = controller.assemble(0.5, x)
+        assert np.allclose(batch.A[i], A) and np.allclose(batch.bupper[i], bupper, rtol=1e-12, atol=1e-12)
+    row = controller.plan(0).layout.n_var
+    assert batch.bupper[4, row] == pytest.approx(-np.abs(batch.A[4, 0, :2]).sum() * 4.0 - 1.0)

@@ -134,8 +134,8 @@ def _task_rows(controller: Controller, k: int, t: float, X: NDArray[np.float64])
     with np.errstate(all="ignore"):
         row_h = _stacked(row_values(ARRAY_OPS, plan.rows, values)[0], N)
     if plan.intersample is not None:  # Controller._tighten, for every state
-        p = plan.layout.n_keep
-        b[:p] -= plan.intersample.margins(X, row_h[:p].T).T
+        p, m = plan.layout.n_keep, plan.layout.input_dim
+        plan.intersample.tighten(X, row_h[:p].T, A[:p, :m], b[:p])
     return _TaskRows(h, lf, lg, A, b, row_h)
 
 

@@ -42,7 +42,7 @@ from stlqp.control.highorder import (
     reach_gains,
     robust_depth,
 )
-from stlqp.control.intersample import IntersampleMargin
+from stlqp.control.intersample import IntersampleMargin, disturbance_norm_bound
 from stlqp.control.objective import ExpressionPolicy, nominal_input
 from stlqp.control.options import ControllerOptions, NominalPolicy
 from stlqp.control.pruning import RowPruner, SpeedBound, disturbance_radius
@@ -376,6 +376,7 @@ class Controller:
                 self.system,
                 self.input_limits,
                 opt.cbf_gain,
+                disturbance_norm_bound(opt.disturbance_bound, opt.disturbance_norm, self.system.state_dim),
             )
         reference = n_task > 0 and (opt.objective == "deep" or self.nominal is not None)
         if reference:
@@ -583,11 +584,10 @@ class Controller:
     def _tighten(plan: PhasePlan, x: NDArray[np.float64]) -> None:
         """Subtract the inter-sample margins from the keep rows' upper bounds (module docstring)."""
         margin = cast(IntersampleMargin, plan.intersample)
-        p = plan.layout.n_keep
+        p, m = plan.layout.n_keep, plan.layout.input_dim
         assert plan.row_h is not None
-        nu = margin.margins(x, plan.row_h[:p])
         nv = plan.layout.n_var
-        plan.bupper_work[nv : nv + p] -= nu
+        margin.tighten(x, plan.row_h[:p], plan.A_work[:p, :m], plan.bupper_work[nv : nv + p])
 
     def _reference_cost(self, plan: PhasePlan, t: float, x: ArrayLike) -> NDArray[np.float64] | None:
         """The linear cost ``-v_ref`` on ``v`` (after an assemble at ``x``): the generated code wrote

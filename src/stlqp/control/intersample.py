@@ -7,38 +7,52 @@ Panagou, "Control barrier functions in sampled-data systems", IEEE L-CSS 6
 (2022) 367-372 (a margin from Lipschitz bounds of the row over what the state
 can reach in one period), every keep row is tightened to
 
-    L_f h + L_g h v <= -lam h - nu,    nu = [(K M + G |A|) M T / 2 + G w_max + h_k / T - lam h_k]+,
+    L_f h + L_g h v <= -lam h - nu,    nu = [(K M + G L) M T / 2 + h_k / T - lam h_k]+,
 
-for a linear model ``x' = A x + B u (+ w)``: over the ball ``B(x_k, R)``,
+for a control-affine model ``x' = f(x) + g(x) u (+ w)``: over the ball ``B(x_k, R)``,
 ``R = M T``, that the state cannot leave within ``T``, ``M`` bounds
-``|A x + B u + w|`` for every admissible ``u``; ``G`` bounds ``|dh/dx|`` and
+``|f(x) + g(x) u + w|`` for every admissible ``u`` and ``L`` is a Lipschitz constant of
+``f + g u`` there (``|A|`` for a linear model ``f = A x``, ``g = B``; for a nonlinear one from
+interval enclosures of the Jacobians on a box around the sample,
+[`stlqp.models.lipschitz`][stlqp.models.lipschitz]); ``G`` bounds ``|dh/dx|`` and
 ``K`` the quadratic remainder ``h(x_k + d) - h(x_k) - dh/dx(x_k) . d <= K |d|^2 / 2``
 (0 for an obstacle's outside, which is concave). Then
-``h(x(t)) <= h_k + phi_k t + (K M + G |A|) M t^2 / 2 <= 0`` on the whole period,
+``h(x(t)) <= h_k + phi_k t + (K M + G L) M t^2 / 2 <= 0`` on the whole period,
 ``phi_k`` the row's ``L_f h + L_g h u`` at the sample; a sample deeper than
-``G R`` needs no margin (``nu = 0``). The argument in full: ``docs/method.md``, "Certified safety
-between samples". ``w_max`` bounds an additive disturbance ``|w| <= w_max``
-(``disturbance`` below, 0 here; not yet offered in spec files).
+``G R`` needs no margin (``nu = 0``). A bounded disturbance ``|w| <= w_max`` enters ``M``
+(``disturbance``, a bound of ``|w|_2``), and its first-order term ``dh/dx(x_k) . w`` is covered by
+the robust row's ``|dh/dx|_* w_max`` (``docs/method.md``, "Bounded disturbances"). The argument
+in full: ``docs/method.md``, "Certified safety between samples".
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.qp import InputPolytope
+from stlqp.core.bounds import axis_bounds
 from stlqp.models.dynamics import ControlAffine
+from stlqp.models.lipschitz import enclosable, lipschitz_bound
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.smoothing import SoftL1Ball, SoftMax, SoftMaxAffine
 
-__all__ = ["IntersampleError", "IntersampleMargin", "curvature_bounds", "gradient_bound", "input_speed"]
+__all__ = [
+    "IntersampleError",
+    "IntersampleMargin",
+    "curvature_bounds",
+    "gradient_bound",
+    "input_speed",
+    "input_magnitudes",
+    "disturbance_norm_bound",
+]
 
 
 #: The margin where no bound exists at a state (its ball reaches a point where ``h`` is not twice
@@ -170,6 +184,37 @@ def input_speed(system: ControlAffine, limits: InputPolytope) -> float:
     return math.sqrt(total)
 
 
+def input_magnitudes(limits: InputPolytope) -> NDArray[np.float64]:
+    """``ubar``: ``ubar_c >= |u_c|`` for every ``u`` in ``U`` (``inf`` where ``U`` does not bound ``u_c``).
+
+    A box's bounds directly ([`stlqp.core.bounds.axis_bounds`][stlqp.core.bounds.axis_bounds]); another
+    polytope: two linear programs per input coordinate.
+    """
+    m = limits.input_dim
+    if limits.A.shape[0] == 0:
+        return np.full(m, math.inf)
+    box = axis_bounds(limits.A, limits.b)
+    if box is not None:
+        return np.maximum(np.abs(box[0]), np.abs(box[1]))
+    from scipy.optimize import linprog  # here: SciPy's optimiser costs a second to import
+
+    out = np.zeros(m)
+    for c in range(m):
+        for sign in (1.0, -1.0):
+            res = linprog(-sign * np.eye(m)[c], A_ub=limits.A, b_ub=limits.b, bounds=(None, None), method="highs")
+            out[c] = max(out[c], -float(res.fun)) if res.status == 0 else math.inf
+    return out
+
+
+def disturbance_norm_bound(bound: float, norm: str, n: int) -> float:
+    """A bound on ``|w|_2`` for ``|w| <= bound`` in ``norm``: ``sqrt(n) bound`` for the box, ``bound`` for the ball."""
+    return float(bound) * (math.sqrt(n) if norm == "box" else 1.0)
+
+
+#: Enlargements of the box on which the Lipschitz bound of a nonlinear model is taken (``IntersampleMargin.travel``).
+BOX_TRIES = 6
+
+
 @dataclass(frozen=True)
 class IntersampleMargin:
     """The inter-sample margins ``nu`` of a phase's keep rows (module docstring).
@@ -184,27 +229,38 @@ class IntersampleMargin:
         Their sets.
     gradient_bounds : tuple of float
         ``G`` per row.
-    drift : ndarray
-        ``A`` of the linear model ``x' = A x + B u``.
+    drift : ndarray or None
+        ``A`` of a linear model ``x' = A x + B u``; ``None`` for a nonlinear one.
     drift_norm : float
-        ``|A|_2``, the Lipschitz constant of ``f``.
+        ``|A|_2``, the Lipschitz constant of ``f`` (linear model; 0 otherwise).
     speed : float
-        A bound on ``max_{u in U} |B u|`` ([`input_speed`][stlqp.control.intersample.input_speed]).
+        A bound on ``max_{u in U} |B u|`` ([`input_speed`][stlqp.control.intersample.input_speed]; linear model).
     cbf_gain : float
         ``lam`` of the CBF rows.
     disturbance : float
-        ``w_max`` of an additive disturbance ``|w| <= w_max`` (0: none).
+        A bound on ``|w|_2`` of an additive disturbance (0: none); it enters the travel ``M``. Its
+        first-order term ``dh/dx(x_k) . w`` is the robust row's own ``|dh/dx|_* w_max``
+        ([`stlqp.models.disturbance.robust_term`][stlqp.models.disturbance.robust_term]).
+    system : ControlAffine or None
+        A nonlinear model (``None`` for a linear one): ``f``, ``g`` at the sample and the Lipschitz bound
+        [`lipschitz_bound`][stlqp.models.lipschitz.lipschitz_bound] on a box around it.
+    input_bound : ndarray or None
+        ``ubar`` of [`input_magnitudes`][stlqp.control.intersample.input_magnitudes]: the nonlinear model's
+        Lipschitz bound, and the bound of a row that has no certified margin at a state
+        ([`tighten`][stlqp.control.intersample.IntersampleMargin.tighten]).
     """
 
     period: float
     rows: tuple[int, ...]
     regions: tuple[Set, ...]
     gradient_bounds: tuple[float, ...]
-    drift: NDArray[np.float64]
+    drift: NDArray[np.float64] | None
     drift_norm: float
     speed: float
     cbf_gain: float
     disturbance: float = 0.0
+    system: ControlAffine | None = field(default=None, repr=False)
+    input_bound: NDArray[np.float64] | None = None
 
     @classmethod
     def build(
@@ -220,26 +276,38 @@ class IntersampleMargin:
     ) -> IntersampleMargin:
         """The margins of the keep rows ``regions`` (labels and relative degrees alongside).
 
+        ``disturbance`` bounds ``|w|_2`` ([`disturbance_norm_bound`][stlqp.control.intersample.disturbance_norm_bound]).
+
         Raises
         ------
         IntersampleError
-            For a nonlinear model, unbounded inputs, ``|A| period >= 1``, a row
-            of relative degree 2, or a set with no certified curvature bound;
-            the message names the row.
+            For unbounded inputs, ``|A| period >= 1`` (linear model), a nonlinear model whose Jacobians
+            have no interval enclosure (given only as Python functions), a row of relative degree 2, or a
+            set with no certified curvature bound; the message names the row.
         """
-        if system.linear is None:
-            raise IntersampleError(
-                f"the inter-sample margin needs a linear model (x' = A x + B u) for its "
-                f"Lipschitz bounds, got {system.name}"
-            )
-        A = system.linear[0]
-        drift_norm = float(np.linalg.norm(A, 2))
-        if drift_norm * period >= 1.0:
-            raise IntersampleError(
-                f"the inter-sample margin needs |A| * dt < 1, got {drift_norm * period:g} must be below 1 "
-                "(the bound on the distance travelled in one period)"
-            )
-        speed = input_speed(system, limits)
+        nonlinear = system.linear is None
+        ubar: NDArray[np.float64] | None
+        if nonlinear:
+            reason = enclosable(system)
+            if reason is not None:
+                raise IntersampleError(
+                    f"the inter-sample margin needs bounds of the model's Jacobians on a box, and {system.name} "
+                    f"has none: {reason}"
+                )
+            A, drift_norm = None, 0.0
+            ubar = input_magnitudes(limits)
+            speed = math.inf if not np.all(np.isfinite(ubar)) else 0.0
+        else:
+            assert system.linear is not None
+            A = np.asarray(system.linear[0], dtype=float)
+            drift_norm = float(np.linalg.norm(A, 2))
+            if drift_norm * period >= 1.0:
+                raise IntersampleError(
+                    f"the inter-sample margin needs |A| * dt < 1, got {drift_norm * period:g} must be below 1 "
+                    "(the bound on the distance travelled in one period)"
+                )
+            ubar = input_magnitudes(limits) if limits.A.shape[0] else None
+            speed = input_speed(system, limits)
         if not math.isfinite(speed):
             raise IntersampleError(
                 "the inter-sample margin needs bounded inputs (input_limits), "
@@ -268,22 +336,72 @@ class IntersampleMargin:
             tuple(range(len(regions))),
             tuple(regions),
             tuple(bounds),
-            np.asarray(A, dtype=float),
+            A,
             drift_norm,
             speed,
             float(cbf_gain),
             float(disturbance),
+            system if nonlinear else None,
+            ubar,
         )
 
     def travel(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(M, R)``: the speed bound on ``B(x, R)`` and ``R = M T``, for states ``x`` ``(n,)`` or ``(N, n)``.
 
-        ``|x' | <= |A x_k| + |A| R + s + w_max`` on the ball; ``M`` solves ``M = |A x_k| + |A| M T + s + w_max``,
-        so the state cannot reach the ball's boundary before ``T`` (``|x(t) - x_k| <= M t``).
+        ``M = inf`` where no bound is certified (a nonlinear model whose box could not be closed).
         """
-        drift = np.linalg.norm(np.asarray(x, dtype=float) @ self.drift.T, axis=-1)
-        M = (drift + self.speed + self.disturbance) / (1.0 - self.drift_norm * self.period)
-        return M, M * self.period
+        M, R, _ = self.travel_and_lipschitz(x)
+        return M, R
+
+    def travel_and_lipschitz(
+        self, x: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(M, R, L)``: the speed bound ``M`` on ``B(x, R)``, ``R = M T``, and the Lipschitz constant ``L`` of
+        ``f + g u`` (every ``u`` in ``U``) on that ball.
+
+        Linear model: ``L = |A|``, ``|x'| <= |A x_k| + |A| R + s + |w|`` on the ball, and
+        ``M = (|A x_k| + s + |w|) / (1 - |A| T)``. Nonlinear model: at the sample ``c_k = |f(x_k)| + s_k + |w|``
+        with ``s_k = sqrt(sum_i (sum_c |g_ic(x_k)| ubar_c)^2) >= |g(x_k) u|``; on the box ``|x - x_k|_inf <= r``
+        (which contains the ball of radius ``r``) ``L`` is
+        [`lipschitz_bound`][stlqp.models.lipschitz.lipschitz_bound], so ``|x'| <= c_k + L |x - x_k|`` there and
+        ``M = c_k / (1 - L T)``, ``R = M T``; valid when ``L T < 1`` and ``R <= r``. ``r`` starts at
+        ``2 c_k T`` and is enlarged (to twice the ``R`` found) up to ``BOX_TRIES`` times. Either way the
+        state cannot reach the sphere of radius ``R`` before ``T`` (its speed is below ``M`` inside), so
+        ``|x(t) - x_k| <= M t`` on the period.
+        """
+        x = np.asarray(x, dtype=float)
+        T, w = self.period, self.disturbance
+        if self.system is None:
+            assert self.drift is not None
+            drift = np.linalg.norm(x @ self.drift.T, axis=-1)
+            M = (drift + self.speed + w) / (1.0 - self.drift_norm * T)
+            return M, M * T, np.full(np.shape(M), self.drift_norm)
+        assert self.input_bound is not None
+        system, ubar = self.system, self.input_bound
+        with np.errstate(over="ignore", invalid="ignore"):
+            f = system.drift(x)
+            g = system.input_matrix(x)
+            s = np.sqrt(np.sum((np.abs(g) @ ubar) ** 2, axis=-1))
+            c = np.linalg.norm(f, axis=-1) + s + w
+        c = np.where(np.isfinite(c), c, np.inf)
+        r = np.maximum(2.0 * c * T, 1e-12)
+        M = np.full(c.shape, np.inf)
+        L = np.full(c.shape, np.inf)
+        open_ = np.isfinite(c)
+        for _ in range(BOX_TRIES):
+            if not np.any(open_):
+                break
+            radius = np.where(open_, r, 0.0)[..., None]
+            with np.errstate(over="ignore", invalid="ignore"):
+                lip = np.asarray(lipschitz_bound(system, x - radius, x + radius, ubar), dtype=float)
+                fits = open_ & (lip * T < 1.0)
+                m_new = np.where(fits, c / np.where(fits, 1.0 - lip * T, 1.0), np.inf)
+            closed = fits & (m_new * T <= r)
+            M = np.where(closed, m_new, M)
+            L = np.where(closed, lip, L)
+            open_ = open_ & ~closed & fits
+            r = np.where(open_, 2.0 * m_new * T, r)
+        return M, M * T, L
 
     def margins(self, x: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
         """``nu`` per keep row at states ``x`` (``(n,)`` or ``(N, n)``) with row values ``h`` (``(p,)`` or ``(N, p)``).
@@ -293,18 +411,46 @@ class IntersampleMargin:
         """
         x = np.asarray(x, dtype=float)
         h = np.asarray(h, dtype=float)
-        M, R = self.travel(x)
+        M, R, L = self.travel_and_lipschitz(x)
         out = np.zeros(h.shape)
+        certified = np.isfinite(M)
+        Rf = np.where(certified, R, 0.0)
         for j, (region, G) in enumerate(zip(self.regions, self.gradient_bounds)):
-            near = h[..., j] > -G * R  # deeper than G R: h cannot reach 0 within the period
+            near = ~certified | (h[..., j] > -G * Rf)  # deeper than G R: h cannot reach 0 within the period
             if not np.any(near):
                 continue
-            bounds = curvature_bounds(region, x, R)
+            bounds = curvature_bounds(region, x, Rf)
             assert bounds is not None  # checked in build
-            growth = (np.maximum(bounds[1], 0.0) * M + G * self.drift_norm) * M  # the t^2/2 coefficient
-            T, hj = self.period, h[..., j]
-            # h(t) <= h_k + (phi_k + G w) t + growth t^2/2 <= 0 on (0, T] with phi_k <= -lam h_k - nu: the bound
-            # nu >= growth t/2 + G w + h_k/t - lam h_k increases with t (h_k <= 0), so t = T is the worst
-            nu = np.maximum(0.5 * growth * T + G * self.disturbance + hj / T - self.cbf_gain * hj, 0.0)
+            with np.errstate(over="ignore", invalid="ignore"):
+                Mf = np.where(certified, M, 0.0)
+                growth = (np.maximum(bounds[1], 0.0) * Mf + G * np.where(certified, L, 0.0)) * Mf  # the t^2/2 term
+                T, hj = self.period, h[..., j]
+                # h(t) <= h_k + phi_k t + growth t^2/2 <= 0 on (0, T] with phi_k <= -lam h_k - nu: the bound
+                # nu >= growth t/2 + h_k/t - lam h_k increases with t (h_k <= 0), so t = T is the worst
+                nu = np.maximum(0.5 * growth * T + hj / T - self.cbf_gain * hj, 0.0)
+                nu = np.where(certified & np.isfinite(nu), nu, UNCERTIFIED)
             out[..., j] = np.where(near, np.minimum(nu, UNCERTIFIED), 0.0)
         return out
+
+    def tighten(
+        self, x: NDArray[np.float64], h: NDArray[np.float64], A: NDArray[np.float64], b: NDArray[np.float64]
+    ) -> None:
+        """Subtract the margins from the keep rows' upper bounds ``b`` in place (``A`` their ``v`` columns).
+
+        One state: ``x`` ``(n,)``, ``h`` and ``b`` ``(p,)``, ``A`` ``(p, m)``; a batch: ``x`` ``(N, n)``, ``h``
+        ``(N, p)``, ``b`` ``(p, N)``, ``A`` ``(p, m, N)``. Where a row has no certified margin
+        (``UNCERTIFIED``) its bound becomes ``-sum_c |A_c| ubar_c - 1``: below ``A v`` for every admissible
+        ``v``, so the row cannot be met (the fallback names it), and the least-violation fallback
+        decreases ``h`` as fast as the inputs allow. A bound of ``1e20`` instead would swamp the
+        fallback's objective (its input came out as 0, leaving the state to the drift).
+        """
+        nu = self.margins(x, h)
+        batch = np.ndim(x) == 2
+        nu = nu.T if batch else nu
+        bad = nu >= UNCERTIFIED
+        b -= np.where(bad, 0.0, nu)
+        if np.any(bad):
+            ubar = self.input_bound
+            assert ubar is not None  # bounded inputs: checked in build
+            floor = -np.einsum("pm...,m->p...", np.abs(A), np.where(np.isfinite(ubar), ubar, 0.0)) - 1.0
+            b[bad] = floor[bad]

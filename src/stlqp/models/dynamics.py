@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.kernel import Ops
+from stlqp.core.kernel import FLOAT_OPS, Ops
 from stlqp.core.sympy_kernel import Unsupported, evaluate
 
 __all__ = ["ControlAffine", "single_integrator", "paper_scenario1"]
@@ -66,6 +66,13 @@ class ControlAffine:
         ``(symbols, f, g)``: the state's SymPy symbols and ``f``, ``g`` as SymPy
         matrices, when the model is known symbolically (expression models);
         used for exact relative degrees ([`stlqp.control.reldeg`][stlqp.control.reldeg]).
+    formula : callable, optional
+        ``formula(ops, x) -> (f, g)``: the same ``f`` and ``g`` written with the row kernel's
+        operations ([`stlqp.core.kernel`][stlqp.core.kernel]), like a set's ``formula``. Evaluators that
+        must see into the model (dual numbers, for exact derivatives instead of central differences;
+        intervals, for the Jacobian bounds of the inter-sample margin,
+        [`stlqp.models.lipschitz`][stlqp.models.lipschitz]) use it; the controller's generated code still
+        calls ``fg_list``. Checked against ``f`` and ``g`` at construction.
     """
 
     f: VectorField
@@ -77,6 +84,9 @@ class ControlAffine:
     linear: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     fg_list: FieldLists | None = None
     symbolic: tuple[Any, Any, Any] | None = field(default=None, repr=False, compare=False)
+    formula: Callable[[Ops, list[Any]], tuple[list[Any], list[list[Any]]]] | None = field(
+        default=None, repr=False, compare=False
+    )
     _linear_lists: tuple[list[list[float]], list[list[float]]] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -99,6 +109,13 @@ class ControlAffine:
             )
             if not same:
                 raise ValueError("fg_list does not match f and g")
+        if self.formula is not None:
+            f_k, g_k = self.formula(FLOAT_OPS, probe.tolist())
+            same = np.allclose(np.asarray(f_k, dtype=float), fx, equal_nan=True) and np.allclose(
+                np.asarray(g_k, dtype=float).reshape(n, m), gx, equal_nan=True
+            )
+            if not same:
+                raise ValueError("formula does not match f and g")
         if self.linear is not None:
             A, B = (np.asarray(M, dtype=float) for M in self.linear)
             if A.shape != (n, n) or B.shape != (n, m):
@@ -137,6 +154,8 @@ class ControlAffine:
             A, B = self._linear_lists
             f = None if self.drift_free else [ops.dot(row, x) for row in A]
             return f, (None if self.identity_input else B)
+        if self.formula is not None and ops.inline_symbolic:
+            return self.formula(ops, x)
         if self.symbolic is not None and ops.inline_symbolic:
             try:
                 return self._symbolic_field(ops, x)
@@ -229,4 +248,8 @@ def paper_scenario1() -> ControlAffine:
         x1, x2 = x
         return [-x2 + x1 * x1, x1 + x2 * math.tanh(x2)], [[x1], [x2]]
 
-    return ControlAffine(f, g, 2, 1, name="paper_scenario1", vectorized=True, fg_list=fg_list)
+    def formula(ops: Ops, x: list[Any]) -> tuple[list[Any], list[list[Any]]]:
+        x1, x2 = x
+        return [-x2 + x1 * x1, x1 + x2 * ops.tanh(x2)], [[x1], [x2]]
+
+    return ControlAffine(f, g, 2, 1, name="paper_scenario1", vectorized=True, fg_list=fg_list, formula=formula)
