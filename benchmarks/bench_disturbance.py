@@ -23,6 +23,7 @@ the control period of every example whose own is finer):
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import time
 from dataclasses import replace
@@ -117,6 +118,35 @@ def _period(spec: Path, dt: float | None) -> float | None:
     return None if dt is None or load_spec(spec).dt >= dt else dt
 
 
+def kept_from_zero(spec: Path, records: Path, step: float | None) -> int:
+    """How many of the sweep's flagged runs (``safety_exit``) left a set kept from ``t = 0``.
+
+    The sweep's safety exits also count the conjuncts ``G[a,b] NAME`` with ``a > 0`` that keep a target
+    after its deadline, which a run that misses the target leaves; the flagged starts are re-simulated
+    (``stlqp.pipeline.run``, the spec's disturbance) and a run counts when a conjunct ``G[0,b] NAME`` (or
+    ``!NAME``: an obstacle's outside, a separation, a speed limit) has negative robustness.
+    """
+    from stlqp.logic.stl import Always, Not, Predicate, conjuncts
+    from stlqp.pipeline import run
+
+    flagged = [json.loads(line) for line in records.read_text().splitlines() if line.strip()]
+    starts = [tuple(r["x0"]) for r in flagged if r.get("safety_exit")]
+    if not starts:
+        return 0
+    problem = load_spec(spec)
+    parts = conjuncts(problem.formula)
+
+    def from_zero(part) -> bool:
+        child = part.child if isinstance(part, Always) else None
+        kept = isinstance(child, Predicate) or (isinstance(child, Not) and isinstance(child.child, Predicate))
+        return kept and part.interval.start == 0.0
+
+    count = 0
+    for _, report in run(problem, starts, dt=step):
+        count += any(from_zero(part) and c.robustness < 0 for part, c in zip(parts, report.conjuncts))
+    return count
+
+
 def disturbance_table(
     names: list[str],
     samples: tuple[int, int],
@@ -124,14 +154,21 @@ def disturbance_table(
     kinds: list[str],
     workers: int,
     dt: float | None,
+    kept: bool = False,
 ) -> None:
-    """One row per example, kind and robust/nominal rows: ``samples = (robust runs, nominal runs)``."""
+    """One row per example, kind and robust/nominal rows: ``samples = (robust runs, nominal runs)``.
+
+    ``kept``: also the column of ``kept_from_zero`` (re-simulates the flagged runs).
+    """
     print(f"## disturbance, box norm; {samples[0]} runs with the robust rows, {samples[1]} without; dt {dt or 'spec'}")
+    extra = " left a set kept from t = 0 |" if kept else ""
     print(
-        "| example | w_max | dt | kind | robust rows | satisfied | safety exits | QP fallback steps (runs) "
+        "| example | w_max | dt | kind | robust rows | satisfied | safety exits |"
+        + extra
+        + " QP fallback steps (runs) "
         "| least robustness | wall s |"
     )
-    print("| --- | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | --- | --- | ---: | ---: |" + (" ---: |" if kept else "") + " ---: | ---: | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             sampling = EXAMPLES[name]
@@ -144,13 +181,22 @@ def disturbance_table(
                         continue
                     spec = _disturbed_spec(source, Path(tmp), w_max, kind, robust)
                     start = time.perf_counter()
+                    out = Path(tmp) / f"{spec.stem}-records"
                     report = run_sweep(
-                        spec, n, region=sampling["region"], box=sampling["box"], workers=workers, seed=0, dt=step
+                        spec,
+                        n,
+                        region=sampling["region"],
+                        box=sampling["box"],
+                        workers=workers,
+                        seed=0,
+                        dt=step,
+                        out=out if kept else None,
                     )
+                    column = f" {kept_from_zero(spec, out / 'sweep-records.jsonl', step)} |" if kept else ""
                     print(
                         f"| {name} | {w_max:g} | {step or load_spec(source).dt:g} | {kind} | {'yes' if robust else 'no'} "
-                        f"| {report.satisfied}/{report.samples} | {report.safety_exits} "
-                        f"| {report.qp_failures} ({report.runs_with_failures}) "
+                        f"| {report.satisfied}/{report.samples} | {report.safety_exits} |{column}"
+                        f" {report.qp_failures} ({report.runs_with_failures}) "
                         f"| {report.robustness_quantiles['min']:+.4f} | {time.perf_counter() - start:.0f} |",
                         flush=True,
                     )
@@ -239,11 +285,22 @@ def main() -> None:
     parser.add_argument("--dt", type=float, help="control period (a spec's own when coarser; default: the spec's)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--only", choices=("disturbance", "mismatch"))
+    parser.add_argument(
+        "--kept-from-zero",
+        action="store_true",
+        help="also count the flagged runs that left a set kept from t = 0 (re-simulated)",
+    )
     args = parser.parse_args()
     nominal = args.samples if args.nominal_samples is None else args.nominal_samples
     if args.only != "mismatch":
         disturbance_table(
-            args.examples.split(","), (args.samples, nominal), args.bound, args.kinds.split(","), args.workers, args.dt
+            args.examples.split(","),
+            (args.samples, nominal),
+            args.bound,
+            args.kinds.split(","),
+            args.workers,
+            args.dt,
+            args.kept_from_zero,
         )
     if args.only != "disturbance":
         cases = [(-0.3, 0.0), (0.3, 0.0), (0.0, 0.1), (0.0, 0.3), (-0.3, 0.1), (0.3, 0.1)]

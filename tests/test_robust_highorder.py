@@ -221,11 +221,17 @@ def test_adversarial_disturbance_leaves_with_the_nominal_high_order_rows_only(ro
     # a double integrator in a disc, started near its boundary and moving out; w = 0.3 sign(dh/dx) pushes the
     # position outward: the nominal row holds v.n <= -lam1 h only, so p' = v + w settles outside by about
     # |n|_1 w / lam1; the robust row keeps h <= 0 (checked on 40 substeps per period of 0.01 s)
+    # (the adversary pushes along dpsi1/dx, the velocity outward too). hocbf_gain = 2.5 puts the start inside the
+    # robust high-order safe set {L_f h + sigma1 + lam1 h <= 0}: with the default 1 it is outside (psi1 = +0.35),
+    # the row only drives psi1 down at the rate lam2, and the state leaves by 0.017 before it is back
     sets = {"S": {"ball": {"center": [0.0, 0.0], "radius": 2.0}, "on": ["px", "py"]}}
     disturbance = {"bound": 0.3, "kind": "adversarial", "robust": robust}
     x0 = (1.2, 1.0, 0.3, 0.2)
-    problem = parse_spec(_spec(sets, "G[0,6] S", disturbance, x0, t_final=6.0))
+    data = _spec(sets, "G[0,6] S", disturbance, x0, t_final=6.0)
+    data["controller"]["hocbf_gain"] = 2.5
+    problem = parse_spec(data)
     controller, _ = build(problem)
+    assert all(start.holds for start in high_order_starts(controller, x0))
     traj = simulate_disturbed(controller, problem.system, problem.disturbance, x0, 6.0, 0.01, substeps=40)
     worst = float(np.max(np.linalg.norm(traj.x[:, :2], axis=1)) - 2.0)
     if robust:
@@ -236,9 +242,12 @@ def test_adversarial_disturbance_leaves_with_the_nominal_high_order_rows_only(ro
 
 def test_the_batch_path_steps_the_robust_high_order_rows_as_the_single_path():
     sets = {"S": {"ball": {"center": [0.0, 0.0], "radius": 2.0}, "on": ["px", "py"]}}
-    problem = parse_spec(_spec(sets, "G[0,3] S", {"bound": 0.3, "kind": "adversarial"}, t_final=3.0))
+    data = _spec(sets, "G[0,3] S", {"bound": 0.3, "kind": "adversarial"}, t_final=3.0)
+    data["controller"]["hocbf_gain"] = 2.5  # every start in the robust high-order safe set
+    problem = parse_spec(data)
     controller, _ = build(problem)
     X0 = np.array([[1.2, 1.0, 0.3, 0.2], [-0.5, 1.4, 0.0, 0.4], [0.0, 0.0, -0.5, 0.0]])
+    assert all(start.holds for x0 in X0 for start in high_order_starts(controller, x0))
     batch = simulate_batch(controller, problem.system, X0, 3.0, 0.01, disturbance=problem.disturbance)
     for x0, traj in zip(X0, batch):
         single = simulate_disturbed(build(problem)[0], problem.system, problem.disturbance, x0, 3.0, 0.01)
@@ -330,3 +339,94 @@ def test_the_start_check_names_the_robust_psi1():
     x0 = (0.875, 0.0, 0.0, 0.0)
     (start,) = high_order_starts(build(parse_spec(_spec(sets, "G[0,4] room", {"bound": 0.5}, x0)))[0], x0)
     assert start.robust and "L_f h + sigma1 + lam1 h" in start.describe()
+
+
+def test_a_user_prediction_margin_is_checked_against_tau_sigma1():
+    # goal of radius 0.5 on the positions, tightened by the spec's margin 0.05: depth at most 0.45; w_max = 0.1
+    # (box): sigma1 = w sqrt(2), tau = 1/hocbf_gain = 0.5, tau sigma1 = 0.0707: a prediction margin of 0.42 fits
+    # without the disturbance, not with it
+    from stlqp.core.errors import SpecError
+
+    sets = {"goal": {"ball": {"center": [3.0, 1.0], "radius": 0.5}, "on": ["px", "py"]}}
+
+    def spec(margin, bound):
+        data = _spec(sets, "F[0,4] goal", {"bound": bound} if bound else None)
+        data["controller"] = {"dt": 0.01, "prediction_margin": margin, "hocbf_gain": 2.0}
+        return parse_spec(data)
+
+    build(spec(0.42, 0.0))
+    build(spec(0.3, 0.1))
+    with pytest.raises(SpecError, match=r"prediction_margin = 0.42 plus tau sigma1 .* robust predicted set would be"):
+        build(spec(0.42, 0.1))
+    # a half-space (no depth bound; sigma1 of the state) is checked on the sampled states
+    half = {"H": {"halfspace": {"a": [-1.0, 0.0], "b": -3.0}, "on": ["px", "py"]}}
+    data = _spec(half, "F[0,4] H", {"bound": 0.3})
+    data["controller"] = {"dt": 0.01, "prediction_margin": 1000.0}
+    build(parse_spec({**data, "controller": {"dt": 0.01, "prediction_margin": 0.5}}))
+    with pytest.raises(SpecError, match="no sampled state of its target is deeper than the margin"):
+        build(parse_spec(data))
+
+
+def test_stlqp_check_names_a_prediction_margin_too_large_for_the_disturbance(tmp_path, capsys):
+    from stlqp.cli import main
+
+    text = (
+        'name = "goal"\n[system]\nstate = ["px", "py", "vx", "vy"]\ninput = ["ax", "ay"]\n'
+        'f = ["vx", "vy", "0", "0"]\ng = [["0", "0"], ["0", "0"], ["1", "0"], ["0", "1"]]\n'
+        "[input_limits]\nbox = [[-4, 4], [-4, 4]]\n"
+        '[sets.goal]\nball = { center = [3, 1], radius = 0.5 }\non = ["px", "py"]\n'
+        '[spec]\nformula = "F[0,4] goal"\n[controller]\ndt = 0.01\nprediction_margin = 0.42\nhocbf_gain = 2\n'
+        "[disturbance]\nbound = 0.1\n[simulation]\nx0 = [[0, 0, 0, 0]]\n"
+    )
+    spec = tmp_path / "goal.toml"
+    spec.write_text(text)
+    assert main(["check", str(spec)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "prediction_margin = 0.42 plus tau sigma1" in err[0] and "goal.toml" in err[0]
+
+
+def test_the_adversary_of_a_high_order_row_pushes_along_dpsi1_dx():
+    """For a disc kept by a double integrator, psi1 = v.n + lam1 h: dpsi1/dx = (H v + lam1 n, n), so the box
+    adversary pushes the velocity outward too (w_v = w_max sign(n)); along dh/dx alone (n, 0) it never did."""
+    from stlqp.sim.disturbed import DisturbanceInputs, high_order_gradient
+
+    sets = {"S": {"ball": {"center": [0.0, 0.0], "radius": 2.0}, "on": ["px", "py"]}}
+    problem = parse_spec(_spec(sets, "G[0,6] S", {"bound": 0.3, "kind": "adversarial", "robust": False}))
+    controller, _ = build(problem)
+    X = np.array([[1.2, 1.0, 0.3, -0.2], [-1.5, 0.4, 0.0, 0.0], [0.3, -1.1, -0.5, 0.5]])
+    lam1 = controller.plan(0).rows.high_order[0].first_gain
+    slope = high_order_gradient(controller.plan(0).sets[0], problem.system, lam1, X)
+    for x, got in zip(X, slope):  # central differences of psi1 = grad h . v + lam1 h
+
+        def psi(z):
+            h, grad = problem.sets["S"].value_and_gradient(z)
+            return float(np.asarray(grad) @ np.array([z[2], z[3], 0.0, 0.0]) + lam1 * h)
+
+        fd = [(psi(x + 1e-6 * e) - psi(x - 1e-6 * e)) / 2e-6 for e in np.eye(4)]
+        assert np.allclose(got, fd, atol=1e-6)
+    w = DisturbanceInputs.build(problem.disturbance, controller, X, 10)(0, 0.0, X)
+    n = X[:, :2] / np.linalg.norm(X[:, :2], axis=1, keepdims=True)
+    assert np.array_equal(w[:, 2:], 0.3 * np.sign(n))  # the velocity pushed outward
+    assert np.array_equal(w, 0.3 * np.sign(slope))
+
+
+def test_the_fallback_keeps_the_set_the_state_is_in_before_a_set_it_has_not_reached():
+    """examples/reach_avoid_di.toml under the psi1 adversary (|w_i| <= 0.1, robust rows, dt = 0.02) from a start
+    whose way to the goal runs into the obstacle's corner: the state parks there (a CBF deadlock) until t = 15,
+    when G[15,18] goal asks for the goal from outside it and the QP is infeasible. The fallback used to relax
+    every keep row alike and drove into the obstacle (h of `free` +0.53); now the obstacle's row, whose set
+    holds the state, stays hard while the goal's is relaxed: `free` is never left (the goal is still missed)."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    data = tomllib.loads((root / "examples" / "reach_avoid_di.toml").read_text())
+    data["disturbance"] = {"bound": 0.1, "kind": "adversarial", "robust": True}
+    x0 = (-0.416, 0.333, 0.029, -0.026)
+    data["simulation"] = {"t_final": 17.0, "x0": [list(x0)]}
+    problem = parse_spec(data)
+    controller, _ = build(problem, initial_states=[x0])
+    traj = simulate_disturbed(controller, problem.system, problem.disturbance, x0, 17.0, 0.02, substeps=8)
+    fallback = [s for s in traj.steps if s.status == "fallback"]
+    assert fallback and all("free" not in s.conflicting for s in fallback)
+    assert float(np.max(problem.sets["free"].value(traj.x))) < 0.0

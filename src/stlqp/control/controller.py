@@ -38,6 +38,7 @@ from stlqp.control.highorder import (
     HighOrderGains,
     PredictedSet,
     depth_upper_bound,
+    dual_norm_bound,
     prediction_margin,
     reach_gains,
     robust_depth,
@@ -54,7 +55,7 @@ from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Set
+from stlqp.sets.base import Set, Tightened
 from stlqp.sets.composed import LookAhead
 from stlqp.sets.smoothing import polytope_facets
 
@@ -338,7 +339,47 @@ class Controller:
                     f"controller.prediction_margin = {margin:g} leaves no state of its target that deep (its depth "
                     f"is at most {most:.3g}): the predicted set would be empty; choose a smaller margin",
                 )
+            if disturbance is not None:
+                self._check_robust_margin(label, target, samples, tau, margin, disturbance, most)
         return PredictedSet(target, self.system, tau, margin, disturbance)
+
+    @staticmethod
+    def _check_robust_margin(
+        label: str,
+        target: Set,
+        samples: NDArray[np.float64],
+        tau: float,
+        margin: float,
+        disturbance: tuple[float, str],
+        most: float | None,
+    ) -> None:
+        """Refuse a user's ``prediction_margin`` that leaves the robust predicted set empty.
+
+        At rest the robust predicted set is ``{h + tau sigma1 + m <= 0}``: it needs a state deeper than
+        ``m + tau sigma1``. Where ``sigma1 = w_max c`` is a constant
+        ([`dual_norm_bound`][stlqp.control.highorder.dual_norm_bound]) and the target's depth has an upper bound,
+        ``m + tau w_max c`` at least that bound is refused for certain; otherwise ``m`` at least the largest
+        ``-h - tau sigma1`` of the sampled states inside ([`robust_depth`][stlqp.control.highorder.robust_depth]).
+        """
+        w, norm = disturbance
+        c = dual_norm_bound(target, norm)
+        need = f"tau sigma1 (tau = 1/hocbf_gain = {tau:g}, sigma1 >= |dh/dx|_* w_max, w_max = {w:g})"
+        if c is not None and most is not None and margin + tau * w * c >= most:
+            raise HighOrderError(
+                label,
+                f"controller.prediction_margin = {margin:g} plus {need} = {tau * w * c:.3g} leaves no state of its "
+                f"target that deep (its depth is at most {most:.3g}): under the disturbance bound the robust "
+                "predicted set would be empty; choose a smaller margin",
+            )
+        room = robust_depth(target, samples, tau, disturbance)
+        if room is None or margin >= room:
+            found = "none is deeper than tau sigma1" if room is None else f"the most room found is {room:.3g}"
+            raise HighOrderError(
+                label,
+                f"controller.prediction_margin = {margin:g}: no sampled state of its target is deeper than the margin "
+                f"plus {need} ({found}): under the disturbance bound the robust predicted set is empty; "
+                "choose a smaller margin",
+            )
 
     def _plan(
         self,
@@ -665,7 +706,7 @@ class Controller:
         if working is not None:  # the same QP fails with every row: the fallback sees them all
             k, whole, _ = cast("tuple[int, PhasePlan, None]", self._assemble_plan(t, x, True, False))
             layout, A, bupper = whole.layout, whole.A_work, whole.bupper_work
-        u, conflicting, multipliers, extra_time = self._fallback(k, A, bupper, layout)
+        u, conflicting, multipliers, extra_time = self._fallback(k, A, bupper, layout, x)
         return u, StepInfo(
             k,
             "fallback",
@@ -681,10 +722,16 @@ class Controller:
         """The input ``u = k(t, x)``."""
         return self.step(t, x)[0]
 
-    def _fallback(self, k: int, A_main, b_main, layout: QPLayout) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
-        """Least-violation input (module docstring).
+    def _fallback(
+        self, k: int, A_main, b_main, layout: QPLayout, x: ArrayLike | None = None
+    ) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
+        """Least-violation input (module docstring; ``docs/method.md``, "When the QP fails").
 
-        Returns ``(u, conflicting rows, multipliers of the task rows, time)``.
+        Stage 1: every keep row hard, the reach rows relaxed. Stage 2 (when stage 1 is infeasible and the state
+        ``x`` lies in some kept sets and outside others, such as ``G[15,18] goal`` asked from outside the goal):
+        the keep rows of the sets that contain ``x`` hard, those of the others relaxed with the reach rows, so
+        that a set the state is in is not left for a set it has not reached. Stage 3: every keep row relaxed,
+        the reach rows left out. Returns ``(u, conflicting rows, multipliers of the task rows, time)``.
         """
         plan = self._plans[k]
         fb = plan.fallback
@@ -696,16 +743,22 @@ class Controller:
         # task rows: the v part of the main QP, bounds from the formulation
         A[:n_task, :m] = A_main[:n_task, :m]
         bupper[fb.n_var : fb.n_var + n_task] = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
-        # stage 1: keep rows hard, reach rows relaxed; stage 2 (only if the keep rows
-        # conflict with the input limits): the keep rows relaxed and the reach rows left
-        # out, so that no violation of a keep row is traded for progress of a reach row
+        # stage 1: keep rows hard, reach rows relaxed; stage 2: the keep rows of the sets the state is in
+        # hard, the others relaxed with the reach rows; stage 3 (only if the keep rows the state needs
+        # conflict with the input limits): the keep rows relaxed and the reach rows left out, so that no
+        # violation of a keep row is traded for progress of a reach row
         spent = 0.0
         reach_upper = bupper[fb.n_var + p : fb.n_var + n_task].copy()
-        for stage, relaxed in enumerate((range(p, n_task), range(p))):
+        stages: list[tuple[list[int], bool]] = [(list(range(p, n_task)), True)]
+        outside = self._outside_keep_rows(plan, p, x)
+        if outside and len(outside) < p:
+            stages.append((outside + list(range(p, n_task)), True))
+        stages.append((list(range(p)), False))
+        for relaxed, with_reach in stages:
             A[:n_task, m : m + n_task] = 0.0
             for i in relaxed:
                 A[i, m + i] = -1.0
-            bupper[fb.n_var + p : fb.n_var + n_task] = reach_upper if stage == 0 else INF
+            bupper[fb.n_var + p : fb.n_var + n_task] = reach_upper if with_reach else INF
             sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense, fb.settings)
             spent += sol.solve_time
             if sol.ok:
@@ -715,6 +768,21 @@ class Controller:
         violation = sol.z[m : m + n_task]
         conflicting = tuple(dict.fromkeys(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7))
         return self._admissible(sol.z[:m], self._min_norm_input), conflicting, sol.multipliers[:n_task].copy(), spent
+
+    @staticmethod
+    def _outside_keep_rows(plan: PhasePlan, p: int, x: ArrayLike | None) -> list[int]:
+        """The keep rows whose set (before its tightening by the margin) does not contain ``x``."""
+        if x is None or p == 0:
+            return []
+        state = np.asarray(x, dtype=float)
+        out = []
+        for i, region in enumerate(plan.sets[:p]):
+            base = region.base if isinstance(region, Tightened) else region
+            with np.errstate(all="ignore"):
+                value = float(np.asarray(base.value(state)))
+            if not value <= 0.0:
+                out.append(i)
+        return out
 
     def _admissible(self, u: NDArray[np.float64], inner: NDArray[np.float64] | None) -> NDArray[np.float64]:
         """``u`` moved into ``A u <= b`` where the solver's tolerance left it just outside (a copy).

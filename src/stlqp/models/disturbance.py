@@ -19,7 +19,8 @@ the run's initial state (the same start gives the same draws in ``stlqp run``
 and in a sweep); ``constant`` is ``w_max`` times a fixed direction scaled to
 the boundary; ``adversarial`` pushes out of the most active keep row,
 ``w = w_max sign(dh/dx)`` (box) or ``w_max dh/dx / |dh/dx|`` (ball), the
-maximiser of ``dh/dx w``.
+maximiser of ``dh/dx w`` (for a row of relative degree 2 the same with ``dpsi1/dx``,
+[`stlqp.sim.disturbed`][stlqp.sim.disturbed]).
 """
 
 from __future__ import annotations

@@ -3,10 +3,14 @@
 The controller plans with its model; the plant adds a disturbance ``w`` held
 over each control period like the input (zero-order hold), drawn by
 [`stlqp.models.disturbance.signal`][stlqp.models.disturbance.signal] or, for the ``adversarial`` kind,
-chosen at each sample from the state: ``w`` maximises ``dh/dx w`` of the most
+chosen at each sample from the state: ``w`` maximises the rate at which the most
 active keep row of the phase in force (the largest ``h`` among its keep rows;
 a phase without keep rows: among its reach rows, pushing away from the
-target). The plant is the model with ``w`` as further inputs
+target) is pushed toward its boundary: ``dh/dx w`` for a row of relative degree 1, and
+``dpsi1/dx w`` for a high-order row on ``psi1 = L_f h + lam1 h`` (relative degree 2), whose
+condition the disturbance attacks through every coordinate of ``dpsi1/dx``. For a position set
+of a double integrator that is ``(H v + lam1 dh/dp, dh/dp)``: the velocity is pushed outward
+too, which ``dh/dx`` (zero in the velocity) never does. The plant is the model with ``w`` as further inputs
 ([`with_disturbance_input`][stlqp.models.disturbance.with_disturbance_input]), so the simulators'
 integrators are used as they are: exact for linear models, RK4 otherwise.
 ``docs/method.md``, "Bounded disturbances".
@@ -20,12 +24,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control.controller import Controller
+from stlqp.core.dual import DualOps, tangent_of, value_of
+from stlqp.core.kernel import ARRAY_OPS
 from stlqp.data.runs import StepInfo, Trajectory
 from stlqp.models.disturbance import Disturbance, adversarial, signal, with_disturbance_input
 from stlqp.models.dynamics import ControlAffine
+from stlqp.sets.base import Set
 from stlqp.sim.simulate import control_grid, simulate
 
-__all__ = ["DisturbanceInputs", "simulate_disturbed"]
+__all__ = ["DisturbanceInputs", "simulate_disturbed", "high_order_gradient"]
 
 
 @dataclass(frozen=True)
@@ -69,9 +76,36 @@ class DisturbanceInputs:
             return np.zeros_like(X)
         pairs = [region.value_and_gradient(X) for region in regions]
         values = np.stack([np.broadcast_to(v, X.shape[:1]) for v, _ in pairs])  # (rows, N)
-        gradients = np.stack([np.broadcast_to(g, X.shape) for _, g in pairs])  # (rows, N, n)
+        gradients = np.stack([np.broadcast_to(g, X.shape) for _, g in pairs]).copy()  # (rows, N, n)
+        gains = plan.rows.high_order[:p] if p else ()
+        for i, gain in enumerate(gains):
+            if gain is not None:  # a high-order row: push along dpsi1/dx
+                gradients[i] = high_order_gradient(regions[i], self.controller.system, gain.first_gain, X)
         active = np.argmax(values, axis=0)
         return adversarial(self.disturbance, gradients[active, np.arange(X.shape[0])])
+
+
+def high_order_gradient(
+    region: Set, system: ControlAffine, first_gain: float, X: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``dpsi1/dx = d(L_f h)/dx + lam1 dh/dx`` of ``psi1 = L_f h + lam1 h`` at the states ``X`` ``(N, n)``.
+
+    The set's and the model's formulas on dual numbers over NumPy batches ([`stlqp.core.dual`][stlqp.core.dual]),
+    as the high-order rows compute ``d(L_f h)/dx``.
+    """
+    n = X.shape[1]
+    dual = DualOps(ARRAY_OPS, n)
+    xd = dual.variables([X[:, j] for j in range(n)])
+    fd, _ = system.vector_field(dual, xd)
+    _, gradient = region.formula(dual, xd)
+    rate = 0.0 if fd is None else dual.dot(gradient, fd)
+    slope = tangent_of(rate, n)
+    out = np.zeros(X.shape)
+    for j in range(n):
+        out[:, j] = np.broadcast_to(slope[j], X.shape[:1]) + first_gain * np.broadcast_to(
+            value_of(gradient[j]), X.shape[:1]
+        )
+    return out
 
 
 def simulate_disturbed(
