@@ -67,6 +67,8 @@ def _team_box(count: int, half: float, radius: float) -> tuple[tuple[float, ...]
 #: and the rows of a reach would need more than the inputs: docs/robustness.md says which).
 EXAMPLES = {
     "scenario1": {"region": "S2", "box": ((-9.0, -0.9), (9.0, 0.9)), "bound": 0.5},
+    # scenario 1 with |u| <= 20 at dt = 0.02 and the inter-sample margin (nonlinear model, with w_max in its travel)
+    "scenario1_sampled": {"region": "S2", "box": ((-9.0, -0.9), (9.0, 0.9)), "bound": 0.5},
     "scenario2": {"region": "S1", "box": ((-10.0, -15.0), (30.0, 25.0)), "bound": 0.5},
     "scenario3": {"region": "Ss", "box": ((-2.0, -2.0), (2.0, 2.0)), "bound": 0.5},
     "wall": {"region": "safe", "box": ((-5.0, -3.0), (-1.0, 3.0)), "bound": 0.5},

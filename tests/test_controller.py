@@ -271,3 +271,34 @@ def test_controllers_of_one_model_share_the_rows_relative_degrees(monkeypatch):
     np.testing.assert_array_equal(first.step(0.0, np.zeros(2))[0], second.step(0.0, np.zeros(2))[0])
     with pytest.raises(ValueError, match="another model"):
         Controller(single_integrator(2), phases, orders=first.row_orders)
+
+
+def _drifting_plane():
+    """x' = (2, 0) + u: a constant drift to +x that the input box |u_i| <= 1 cannot cancel."""
+    from stlqp.models.dynamics import ControlAffine
+
+    return ControlAffine(
+        lambda x: np.broadcast_to(np.array([2.0, 0.0]), np.shape(x)).copy(),
+        lambda x: np.broadcast_to(np.eye(2), np.shape(x)[:-1] + (2, 2)).copy(),
+        2,
+        2,
+        vectorized=True,
+    )
+
+
+def test_the_fallback_does_not_trade_a_set_the_state_is_in_for_one_it_has_not_reached():
+    """Kept: the half-plane x <= 0 (the state inside, at x = -0.01) and a disc around (5, 0) (the state outside,
+    as a keep asked at a phase switch). The drift makes the half-plane's row infeasible (u_x <= -1.99), so the
+    fallback runs. Relaxing both rows alike balanced their violations (the disc pulling to +x); the half-plane's
+    row relaxed alone, the disc's left out, gives the input that leaves the half-plane slowest, u_x = -1."""
+    phase = Phase(0.0, 5.0, (KeepTask(Halfspace([1.0, 0.0], 0.0), "half"), KeepTask(Ball([5.0, 0.0], 1.0), "disc")), ())
+    controller = Controller(_drifting_plane(), [phase], InputPolytope.box([-1, -1], [1, 1]))
+    u, info = controller.step(0.0, np.array([-0.01, 0.0]))
+    assert info.status == "fallback" and info.conflicting == ("half",)
+    assert u[0] == pytest.approx(-1.0, abs=1e-9)
+    # the state in every kept set: the last stage relaxes them all, as before
+    both = Phase(0.0, 5.0, (KeepTask(Halfspace([1.0, 0.0], 0.0), "half"), KeepTask(Ball([0.0, 0.0], 3.0), "big")), ())
+    u, info = Controller(_drifting_plane(), [both], InputPolytope.box([-1, -1], [1, 1])).step(
+        0.0, np.array([-0.01, 0.0])
+    )
+    assert info.status == "fallback" and u[0] == pytest.approx(-1.0, abs=1e-9)

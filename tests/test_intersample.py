@@ -297,29 +297,23 @@ def test_the_vortex_under_an_adversarial_disturbance_with_robust_rows_and_the_ma
         assert float(arena.value(traj.x).max()) < 0.0
 
 
-def test_scenario1_with_bounded_inputs_is_left_between_samples_without_the_margin_and_not_with_it(tmp_path):
-    """Scenario 1 (x1' = -x2 + x1^2 + x1 u, ...) with |u| <= 20 at dt = 0.02 (20x the default), from the start
-    next to S2's boundary whose robust run left S2 in docs/robustness.md: the drift carries the state out
-    between samples without the margin (h = +0.0027, 40 RK4 substeps per period); with it S2 holds. Where
-    the margin has no certified bound (the first samples, |x1| > 7: L T >= 1 or a box that does not close)
-    the row's bound is set just beyond every admissible input, and the fallback pushes inward as hard as
-    the inputs allow; with the former bound of 1e20 that fallback returned u = 0 and the state diverged."""
-    text = (EXAMPLES / "scenario1.toml").read_text()
-    text = text.replace(
-        "# no [input_limits]: the paper uses no input bound in this scenario", "[input_limits]\nbox = [[-20, 20]]"
-    )
-    text = text.replace("t_final = 12.0", "t_final = 1.5\nsubsteps = 40").replace(
-        "x0 = [[-8.5, 0.1], [8.5, -0.1], [-4.0, 0.6], [3.0, -0.8]]", "x0 = [[-7.48, -0.472], [-8.5, 0.1]]"
-    )
-    spec = tmp_path / "scenario1_bounded.toml"
-    spec.write_text(text)
-    problem = load_spec(spec)
+def test_scenario1_with_bounded_inputs_is_left_between_samples_without_the_margin_and_not_with_it():
+    """examples/scenario1_sampled.toml: scenario 1 (x1' = -x2 + x1^2 + x1 u, ...) with |u| <= 20 at dt = 0.02
+    (20x the default), from the start next to S2's boundary whose robust run left S2 in docs/robustness.md:
+    the drift carries the state out between samples without the margin (h = +0.0027, 40 RK4 substeps per
+    period); with it S2 holds. Where the margin has no certified bound (the first samples, |x1| > 7: L T >= 1
+    or a box that does not close) the row's bound is set just beyond every admissible input, and the fallback
+    pushes inward as hard as the inputs allow; with the former bound of 1e20 that fallback returned u = 0 and
+    the state diverged."""
+    problem = load_spec(EXAMPLES / "scenario1_sampled.toml")
+    assert problem.options.sample_period == problem.dt == 0.02 and problem.substeps == 40
+    problem = replace(problem, t_final=1.5)
+    starts = [(-7.48, -0.472), (-8.5, 0.1)]
     S2 = problem.sets["S2"]
     without = replace(problem, options=replace(problem.options, sample_period=None))
-    worst = [float(S2.value(traj.x).max()) for traj, _ in run(without, dt=0.02)]
+    worst = [float(S2.value(traj.x).max()) for traj, _ in run(without, starts)]
     assert worst[0] > 0.001
-    with_margin = replace(problem, options=replace(problem.options, sample_period=0.02))
-    for traj, _ in run(with_margin, dt=0.02):
+    for traj, _ in run(problem, starts):
         assert float(S2.value(traj.x).max()) < 0.0
 
 

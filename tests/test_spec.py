@@ -526,7 +526,10 @@ SINGLE_ROBOT_EXAMPLES = [p for p in EXAMPLE_FILES if not p.stem.startswith("team
 #: Known QP fallback steps at dt = 0.01, with why; a count above the bound is a regression. The
 #: sliding mass (relative degree 2, input box 2): on its run from (6, 0) the hold of the goal from
 #: t = 12 meets the input box at its entry (31 steps; docs/method.md, the table of the objectives).
-KNOWN_FALLBACKS = {"sliding_mass": 35}
+#: Scenario 1 with its inter-sample margin (|u| <= 20): at the first samples, where |x1| is large, the margin
+#: has no certified bound (L dt >= 1 or a box that does not close), 3-10 steps per run (docs/method.md,
+#: "Certified safety between samples").
+KNOWN_FALLBACKS = {"sliding_mass": 35, "scenario1_sampled": 12}
 
 
 @pytest.mark.parametrize("path", SINGLE_ROBOT_EXAMPLES, ids=[p.stem for p in SINGLE_ROBOT_EXAMPLES])

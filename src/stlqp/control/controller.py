@@ -727,11 +727,13 @@ class Controller:
     ) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
         """Least-violation input (module docstring; ``docs/method.md``, "When the QP fails").
 
-        Stage 1: every keep row hard, the reach rows relaxed. Stage 2 (when stage 1 is infeasible and the state
-        ``x`` lies in some kept sets and outside others, such as ``G[15,18] goal`` asked from outside the goal):
-        the keep rows of the sets that contain ``x`` hard, those of the others relaxed with the reach rows, so
-        that a set the state is in is not left for a set it has not reached. Stage 3: every keep row relaxed,
-        the reach rows left out. Returns ``(u, conflicting rows, multipliers of the task rows, time)``.
+        Stage 1: every keep row hard, the reach rows relaxed. When stage 1 is infeasible and the state ``x`` lies
+        in some kept sets and outside others (such as ``G[15,18] goal`` asked from outside the goal), stage 2:
+        the keep rows of the sets that contain ``x`` hard, those of the others relaxed with the reach rows;
+        stage 3: the keep rows of the sets that contain ``x`` relaxed, the others and the reach rows left out,
+        so that a set the state is in is not left for a set it has not reached. Otherwise the last stage:
+        every keep row relaxed, the reach rows left out. Returns ``(u, conflicting rows, multipliers of the
+        task rows, time)``.
         """
         plan = self._plans[k]
         fb = plan.fallback
@@ -743,22 +745,28 @@ class Controller:
         # task rows: the v part of the main QP, bounds from the formulation
         A[:n_task, :m] = A_main[:n_task, :m]
         bupper[fb.n_var : fb.n_var + n_task] = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
-        # stage 1: keep rows hard, reach rows relaxed; stage 2: the keep rows of the sets the state is in
-        # hard, the others relaxed with the reach rows; stage 3 (only if the keep rows the state needs
-        # conflict with the input limits): the keep rows relaxed and the reach rows left out, so that no
-        # violation of a keep row is traded for progress of a reach row
+        # stage 1: keep rows hard, reach rows relaxed. When the state is in some kept sets and outside others,
+        # stage 2: the keep rows of the sets it is in hard, the others relaxed with the reach rows; stage 3:
+        # the keep rows of the sets it is in relaxed, the others and the reach rows left out. Last stage: every
+        # keep row relaxed, the reach rows left out. So no violation of a row that keeps the state where it is
+        # is traded for progress toward a set it is not in (a reach row, a keep row asked from outside)
         spent = 0.0
-        reach_upper = bupper[fb.n_var + p : fb.n_var + n_task].copy()
-        stages: list[tuple[list[int], bool]] = [(list(range(p, n_task)), True)]
+        task_upper = bupper[fb.n_var : fb.n_var + n_task].copy()
+        reach = list(range(p, n_task))
+        stages: list[tuple[list[int], list[int]]] = [(reach, [])]  # (relaxed rows, rows left out)
         outside = self._outside_keep_rows(plan, p, x)
         if outside and len(outside) < p:
-            stages.append((outside + list(range(p, n_task)), True))
-        stages.append((list(range(p)), False))
-        for relaxed, with_reach in stages:
+            inside = [i for i in range(p) if i not in outside]
+            stages += [(outside + reach, []), (inside, outside + reach)]
+        else:
+            stages.append((list(range(p)), reach))
+        for relaxed, left_out in stages:
             A[:n_task, m : m + n_task] = 0.0
             for i in relaxed:
                 A[i, m + i] = -1.0
-            bupper[fb.n_var + p : fb.n_var + n_task] = reach_upper if with_reach else INF
+            bupper[fb.n_var : fb.n_var + n_task] = task_upper
+            for i in left_out:
+                bupper[fb.n_var + i] = INF
             sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense, fb.settings)
             spent += sol.solve_time
             if sol.ok:
