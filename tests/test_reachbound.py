@@ -209,9 +209,12 @@ def test_check_and_the_report_say_when_the_set_is_certainly_reached(tmp_path, ca
     assert line.endswith("is after its phase ends at 2 (the row stops then)")
     assert main(["run", str(path), "--no-plot", "--force", "--out", str(tmp_path / "o")]) == EXIT_UNSATISFIED
     report = json.loads((tmp_path / "o" / "report.json").read_text())
-    (leg,) = report["runs"][0]["certified"]
-    assert not leg["certified"] and leg["reach_by"] == "inf" and "after its phase ends" in leg["reason"]
-    (g,) = report["runs"][0]["guarantees"]
+    legs = {leg["task"]: leg for leg in report["runs"][0]["certified"]}
+    leg = legs["goal by 2"]
+    assert not leg["certified"] and leg["reach_by"] == "inf" and "when its phase ends" in leg["reason"]
+    # after the missed deadline the row keeps running to t_final (its own leg, not certified either)
+    assert set(legs) == {"goal by 2", "goal (late) by 14"} and not legs["goal (late) by 14"]["certified"]
+    g = {g["task"]: g for g in report["runs"][0]["guarantees"]}["goal by 2"]
     assert g["certified_by"] == "inf" and g["guaranteed_by"] == "inf"
 
 
