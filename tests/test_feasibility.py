@@ -22,7 +22,7 @@ from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import reach_and_stay
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.sets.composed import OnCoordinates
-from stlqp.sets.smooth import Ball
+from stlqp.sets.smooth import Ball, Ellipse
 from stlqp.sim.simulate import simulate
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
@@ -226,3 +226,45 @@ def test_without_input_limits_the_closed_form_holdability_is_the_linear_programs
         row = -(lf[k] + controller.options.cbf_gain * h[k])  # L_g h v <= -L_f h - lam h
         lp = linprog([0.0], A_ub=[[lg[k]]], b_ub=[row], bounds=[(None, None)], method="highs")
         assert bool(closed[k]) == (lp.status == 0), (k, lg[k], row, layout.n_var)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    members=st.integers(1, 12),
+    drift=st.floats(0.0, 1.5),
+    limits=st.sampled_from(["box", "polytope", "none"]),
+)
+def test_keep_tasks_sampled_together_hold_as_each_alone(seed, members, drift, limits):
+    """holdability samples the keep tasks on balls under complements and tightenings together; each
+    task's sample (states inside, unheld, the example) is what it is on its own, also where a drift
+    ``x' = a x + u`` the inputs cannot hold sweeps states out and for input limits of every kind."""
+    from stlqp.control import feasibility
+    from stlqp.data.phases import KeepTask, Phase, ReachTask
+
+    rng = np.random.default_rng(seed)
+    A = drift * np.eye(2)
+    system = ControlAffine(lambda x: A @ x, lambda x: np.eye(2), 2, 2, name="drift", linear=(A, np.eye(2)))
+    keep = []
+    for k in range(members):
+        region = Ball(rng.uniform(-3, 3, size=2), float(rng.uniform(0.3, 2.0)))
+        region = region.complement() if k % 2 else region
+        keep.append(KeepTask(region.tightened(0.05) if k % 3 else region, f"k{k}"))
+    keep.append(KeepTask(Ellipse([0.0, 0.0], [4.0, 2.0]), "ellipse"))  # not a ball: on its own
+    goal = Ball([0.5, 0.5], 0.5)
+    phases = [Phase(0.0, 2.0, tuple(keep), (ReachTask(goal, 2.0, "goal", goal),)), Phase(2.0, 3.0, tuple(keep[::-1]))]
+    polytopes = {
+        "box": InputPolytope.box([-1, -1], [1, 1]),
+        "polytope": InputPolytope(np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 1.0, 1.0])),
+        "none": None,
+    }
+    controller = Controller(system, phases, polytopes[limits])
+    together = holdability(controller, count=60)
+    original = feasibility.ball_chains
+    feasibility.ball_chains = lambda regions, dim: ([], list(range(len(regions))))  # every task on its own
+    try:
+        alone = holdability(controller, count=60)
+    finally:
+        feasibility.ball_chains = original
+    assert together == alone
+    assert [s.label for s in together] == [t.label for t in keep[: members + 1]]

@@ -15,13 +15,15 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import stlqp as sq
 from stlqp.cli import EXIT_BAD_INPUT, main
 from stlqp.control.highorder import HighOrderError
 from stlqp.control.reldeg import RelativeDegreeError, check_rows, relative_degree, sample_states
 from stlqp.control.reldeg import sampled_relative_degree as sampled_degree
-from stlqp.models.dynamics import paper_scenario1
+from stlqp.models.dynamics import ControlAffine, paper_scenario1
 from stlqp.models.expression import expression_model
 from stlqp.sets.expression import ExpressionSet
 
@@ -264,3 +266,63 @@ def test_the_structural_answer_declines_where_an_input_touches_the_set():
     region = sq.Ball([0.0, 0.0, 0.0, 0.0], 1.0)
     answer = witnessed_relative_degree(region, system, sample_states(region, 4))
     assert answer is not None and answer.degree == 1
+
+
+def _one_input_model():
+    """``x' = (u1, 0)``: the second input never acts (the witness cannot see every input)."""
+    B = np.array([[1.0, 0.0], [0.0, 0.0]])
+    return ControlAffine(lambda x: np.zeros_like(x), lambda x: B, 2, 2, name="one input", linear=(np.zeros((2, 2)), B))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), members=st.integers(1, 15), model=st.sampled_from(range(5)))
+def test_the_witness_of_many_sets_at_once_is_each_sets_witness(seed, members, model):
+    """witnessed_first_order (balls under complements and tightenings evaluated together) is True exactly
+    where witnessed_relative_degree on the set's own sample states proves degree 1 with every input; and
+    check_rows and relative_degrees give what they give one set at a time."""
+    from stlqp.control import reldeg
+    from stlqp.control.reldeg import relative_degrees, witnessed_first_order, witnessed_relative_degree
+    from stlqp.data.phases import KeepTask, Phase
+
+    system = [
+        sq.single_integrator(2),
+        double_integrator(),
+        unicycle_at_the_axle(),
+        paper_scenario1(),
+        _one_input_model(),
+    ][model]
+    n = system.state_dim
+    rng = np.random.default_rng(seed)
+    sets = []
+    for k in range(members):
+        region = sq.Ball(rng.uniform(-5, 5, size=n), float(rng.uniform(0.1, 2.0)))
+        if k % 2:
+            region = sq.Complement(region)
+        if k % 3:
+            region = region.tightened(float(rng.uniform(0.0, 0.05)))
+        sets.append(region)
+        if k % 5 == 4:
+            sets.append(sq.Ellipse(np.zeros(n), np.arange(1.0, n + 1.0)))  # not a ball: decided one by one
+    every = reldeg.RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
+    for count, seed_ in ((16, 0), (12, 1)):
+        got = witnessed_first_order(sets, system, count, seed_)
+        alone = [witnessed_relative_degree(s, system, sample_states(s, n, count=count, seed=seed_)) for s in sets]
+        assert got == [not isinstance(s, sq.Ellipse) and a == every for s, a in zip(sets, alone)]
+    labels = [f"s{k}" for k in range(len(sets))]
+    phases = [Phase(0.0, 1.0, keep=tuple(KeepTask(s, label) for label, s in zip(labels, sets)))]
+    try:
+        fast = check_rows(labels, sets, system)
+    except RelativeDegreeError as exc:
+        fast = exc.label
+    fast_degrees = relative_degrees(phases, system)
+    original = reldeg.witnessed_first_order
+    reldeg.witnessed_first_order = lambda regions, *_: [False] * len(regions)  # every set on its own
+    try:
+        try:
+            slow = check_rows(labels, sets, system)
+        except RelativeDegreeError as exc:
+            slow = exc.label
+        assert fast == slow
+        assert fast_degrees == relative_degrees(phases, system)
+    finally:
+        reldeg.witnessed_first_order = original

@@ -73,3 +73,38 @@ def test_blocks_of_sets_give_the_same_values(monkeypatch):
     monkeypatch.setattr(batch, "CHUNK", 13)  # two sets per block
     np.testing.assert_array_equal(values(sets, x), whole)
     np.testing.assert_array_equal(whole, np.array([s.value(x) for s in sets]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.integers(1, 4),
+    members=st.integers(1, 12),
+    count=st.integers(1, 20),
+    steps=st.lists(st.tuples(st.booleans(), st.floats(-0.5, 0.5)), max_size=3),
+)
+def test_a_family_of_ball_chains_is_each_members_formula(seed, dim, members, count, steps):
+    """BallChains.formula on member k's block of points is member k's own formula there, bit for bit,
+    on arrays (the kernel's ARRAY_OPS) and also at a centre, where the gradient is taken as 0."""
+    from stlqp.core.kernel import ARRAY_OPS
+    from stlqp.sets.batch import BallChains, ball_chains
+
+    rng = np.random.default_rng(seed)
+    sets = [
+        _wrapped(sq.Ball(rng.uniform(-5, 5, size=dim), float(rng.uniform(0.1, 3.0))), steps) for _ in range(members)
+    ]
+    groups, rest = ball_chains([*sets, sq.Box(-np.ones(dim), np.ones(dim))], dim)
+    assert groups == [list(range(members))] and rest == [members]
+    X = rng.uniform(-8.0, 8.0, size=(members, count, dim))
+    first = sets[0]
+    while isinstance(first, (Complement, Tightened)):
+        first = first.inner if isinstance(first, Complement) else first.base
+    X[0, 0] = first.center
+    flat = X.reshape(-1, dim)
+    h, grad = BallChains(sets, count).formula(ARRAY_OPS, [flat[:, i] for i in range(dim)])
+    for k, region in enumerate(sets):
+        own_h, own_grad = region.formula(ARRAY_OPS, [X[k, :, i] for i in range(dim)])
+        part = slice(k * count, (k + 1) * count)
+        np.testing.assert_array_equal(np.broadcast_to(h, (members * count,))[part], own_h)
+        for g, own in zip(grad, own_grad):
+            np.testing.assert_array_equal(np.broadcast_to(g, (members * count,))[part], own)

@@ -8,6 +8,7 @@ import math
 import pickle
 import re
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -497,6 +498,20 @@ def test_packaged_scenarios_are_the_examples():
     assert set(packaged) == {"scenario1", "scenario2", "scenario3"}
     for stem, path in packaged.items():
         assert path.read_bytes() == (EXAMPLES / f"{stem}.toml").read_bytes()
+
+
+@pytest.mark.parametrize("path", EXAMPLE_FILES, ids=lambda p: p.stem)
+def test_used_sets_kept_from_reading_are_the_planned_ones(path):
+    """Problem.used_sets keeps the names planned while reading (before the rewrites' sets were added):
+    planning again on the problem's own formula and sets names the same sets in the same order."""
+    from stlqp.logic.planner import planned_sets
+
+    problem = load_spec(path)
+    kept = problem.used_sets()
+    _, used = planned_sets(problem.formula, problem.sets)
+    assert list(kept) == list(used) and all(kept[name] is problem.sets[name] for name in used)
+    fresh = replace(problem, sets=dict(problem.sets))  # a copy without the cache plans its own
+    assert "_used_names" not in fresh.__dict__ and list(fresh.used_sets()) == list(used)
 
 
 def test_paper_scenarios_load_as_the_paper_states():

@@ -34,12 +34,13 @@ from stlqp.control.controller import Controller, PhasePlan
 from stlqp.control.highorder import HighOrderGains, first_gain_for_starts
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import INF, InputPolytope, QPLayout
-from stlqp.control.reldeg import sample_states
+from stlqp.control.reldeg import sample_states, stacked_samples
 from stlqp.control.rows import TaskValues, high_order_row, lie_values
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS
 from stlqp.models.disturbance import robust_term
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set, Tightened
+from stlqp.sets.batch import CHUNK, BallChains, ball_chains
 from stlqp.sets.composed import OnCoordinates
 
 __all__ = [
@@ -451,15 +452,65 @@ def holdability(controller: Controller, count: int = 400, seed: int = 5) -> tupl
     approach too fast to brake (docs/method.md, When the QP fails, Relative degree 2).
     """
     qp = KeepRowsQP.of(controller)
-    seen: dict[str, HoldSample] = {}
+    tasks: dict[str, tuple[PhasePlan, list[int]]] = {}  # per task, its first phase and keep rows there
     for plan in (controller.plan(k) for k in range(len(controller.phases))):
         rows: dict[str, list[int]] = {}  # per task, its keep rows (a polytope: one per facet)
         for i in range(plan.layout.n_keep):
             rows.setdefault(plan.labels[i], []).append(i)
         for label, rows_of in rows.items():
-            if label not in seen:
-                seen[label] = _hold_sample(controller, qp, plan, rows_of, count, seed)
-    return tuple(seen.values())
+            tasks.setdefault(label, (plan, rows_of))
+    # one row of relative degree 1 without a disturbance on a ball under complements and tightenings:
+    # the tasks are sampled together (_hold_samples), the others one by one
+    single = [
+        label
+        for label, (plan, rows_of) in tasks.items()
+        if len(rows_of) == 1 and plan.rows.order(rows_of[0]) == 1 and _disturbance(controller) is None
+    ]
+    regions = [tasks[label][0].sets[tasks[label][1][0]] for label in single]
+    groups, _ = ball_chains(regions, controller.system.state_dim)
+    found: dict[str, HoldSample] = {}
+    for group in groups:
+        found.update(
+            _hold_samples(controller, qp, [single[k] for k in group], [regions[k] for k in group], count, seed)
+        )
+    return tuple(
+        found[label] if label in found else _hold_sample(controller, qp, plan, rows_of, count, seed)
+        for label, (plan, rows_of) in tasks.items()
+    )
+
+
+def _hold_samples(
+    controller: Controller, qp: KeepRowsQP, labels: Sequence[str], regions: Sequence[Set], count: int, seed: int
+) -> dict[str, HoldSample]:
+    """``_hold_sample`` of keep tasks of one row of relative degree 1 (no disturbance) whose sets are balls
+    under one chain of complements and tightenings, evaluated together: the states of each are its
+    ``sample_states`` ([`stacked_samples`][stlqp.control.reldeg.stacked_samples]), the kernel's values, the
+    formulation's row and the minimum over the input limits are computed elementwise by the same
+    operations as for one task, so each task's sample is the one ``_hold_sample`` gives
+    (tests/test_feasibility.py compares). Tasks whose sets have no finite box are left out."""
+    n = controller.system.state_dim
+    draws = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(count, n))  # sample_states' draws
+    out: dict[str, HoldSample] = {}
+    for block, X in stacked_samples(regions, n, draws, max(1, CHUNK // (count * 16))):
+        family = BallChains([regions[k] for k in block], count)
+        N = X.shape[0]
+        with np.errstate(all="ignore"):
+            columns = [X[:, c] for c in range(n)]
+            values = lie_values(ARRAY_OPS, [family], controller.system, columns, [1])  # type: ignore[list-item]  # a family evaluates as its members
+            rows = [(values.h[0], values.lf[0], values.lg[0])]
+            finite = np.logical_and.reduce([np.broadcast_to(np.isfinite(v), (N,)) for v in values.checked()])
+            inside = finite & np.broadcast_to((values.h[0] <= 0.0) & (values.h[0] <= 0.0), (N,))
+        held = qp.admissible_batch(rows, inside)
+        psi = np.broadcast_to(values.h[0], (N,))
+        for j, k in enumerate(block):
+            part = slice(j * count, (j + 1) * count)
+            inside_k = inside[part]
+            unheld = np.flatnonzero(inside_k & ~held[part])
+            example = None
+            if unheld.size:  # the one closest to the boundary psi1 = 0
+                example = tuple(X[part][unheld[np.argmax(psi[part][unheld])]].tolist())
+            out[labels[k]] = HoldSample(labels[k], int(inside_k.sum()), int(unheld.size), example, 1)
+    return out
 
 
 def _hold_sample(

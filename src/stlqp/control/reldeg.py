@@ -31,6 +31,7 @@ from stlqp.core.kernel import ARRAY_OPS
 from stlqp.data.phases import Phase
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set
+from stlqp.sets.batch import CHUNK, BallChains, ball_chains
 from stlqp.sets.dependencies import set_dependencies
 
 __all__ = [
@@ -38,9 +39,11 @@ __all__ = [
     "RelativeDegreeError",
     "relative_degree",
     "witnessed_relative_degree",
+    "witnessed_first_order",
     "sampled_relative_degree",
     "mixed_inputs",
     "sample_states",
+    "stacked_samples",
     "check_rows",
     "relative_degrees",
 ]
@@ -349,6 +352,82 @@ def witnessed_relative_degree(region: Set, system: ControlAffine, X: NDArray) ->
     return RelativeDegree(1, inputs, "witnessed", mixed=mixed_inputs(region, system, X, inputs))
 
 
+def witnessed_first_order(regions: Sequence[Set], system: ControlAffine, count: int, seed: int) -> list[bool]:
+    """Per set, True when [`witnessed_relative_degree`][stlqp.control.reldeg.witnessed_relative_degree] at
+    ``sample_states(region, n, count, seed)`` is relative degree 1 with every input; False when not, or
+    not decided here (the caller then runs the test of that set).
+
+    The balls under a chain of complements and tightenings (a field of obstacles) are evaluated together
+    ([`BallChains`][stlqp.sets.batch.BallChains]): their sample states are those of
+    [`sample_states`][stlqp.control.reldeg.sample_states] (the same random draws, scaled and shifted by the
+    same operations per set), and ``L_g h``, the size of its terms and the finite states are computed
+    elementwise by the same operations as the test of one set, so the inputs seen are the same and a
+    True here is that test's answer (tests/test_reldeg.py compares). Other sets are False.
+    """
+    n, m = system.state_dim, system.input_dim
+    out = [False] * len(regions)
+    groups, _ = ball_chains(regions, n)
+    U = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(count, n))  # sample_states' draws
+    size = max(1, CHUNK // (count * max(n * m, 1)))  # members per block
+    for group in groups:
+        for block, X in stacked_samples([regions[k] for k in group], n, U, size):
+            seen = _seen_first_order(BallChains([regions[group[k]] for k in block], count), system, X)
+            if seen is None:
+                continue
+            every: list[bool] = np.all(np.any(seen.reshape(len(block), count, m), axis=1), axis=1).tolist()
+            for k, proved in zip(block, every):
+                out[group[k]] = bool(proved)
+    return out
+
+
+def stacked_samples(regions: Sequence[Set], n: int, draws: NDArray, size: int) -> list[tuple[list[int], NDArray]]:
+    """[`sample_states`][stlqp.control.reldeg.sample_states] of many sets at once, by blocks of ``size`` sets.
+
+    ``draws`` is ``np.random.default_rng(seed).uniform(-1, 1, size=(count, n))``, the draws
+    ``sample_states(region, n, count, seed)`` scales and shifts into a set's widened box; the sets with a
+    finite box are taken, each block as ``(positions in regions, states)`` with the states of its sets one
+    after the other, ``count`` each, equal to their ``sample_states`` (the same operations per element).
+    """
+    finite = []
+    for k, region in enumerate(regions):
+        box = region.sampling_box()
+        if box is not None and np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])):
+            finite.append((k, np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)))
+    out = []
+    for i in range(0, len(finite), size):
+        block = finite[i : i + size]
+        lower = np.array([b[1] for b in block]).reshape(len(block), n)
+        upper = np.array([b[2] for b in block]).reshape(len(block), n)
+        half = 0.75 * (upper - lower) + 1.0
+        centre = 0.5 * (lower + upper)
+        out.append(([b[0] for b in block], (centre[:, None, :] + draws[None, :, :] * half[:, None, :]).reshape(-1, n)))
+    return out
+
+
+def _seen_first_order(family: BallChains, system: ControlAffine, X: NDArray) -> NDArray[np.bool_] | None:
+    """Per state of ``X`` and input ``c``: the state's values are finite and ``|L_{g_c} h| > 1e-6`` times
+    the size of its terms, as ``_samples`` and ``_present`` find it for one set (``None``: the kernel raised)."""
+    count, n = X.shape
+    from stlqp.control.rows import lie_values
+
+    try:
+        with np.errstate(all="ignore"):
+            values = lie_values(ARRAY_OPS, [family], system, [X[:, i] for i in range(n)], [1])  # type: ignore[list-item]  # a family evaluates as its members
+    except (ArithmeticError, ValueError, TypeError):
+        return None
+    h = _columns([values.h[0]], count)[:, 0]
+    grad = _columns(values.gradients[0], count)
+    lg = _columns(values.lg[0], count)
+    if values.g is None:
+        G = np.broadcast_to(np.eye(n), (count, n, n))
+    else:
+        G = np.stack([_columns(row, count) for row in values.g], axis=1)  # (count, n, m)
+    with np.errstate(all="ignore"):
+        size = np.abs(grad[:, :, None] * G).sum(axis=1)
+        finite = np.isfinite(h) & np.isfinite(grad).all(axis=1) & np.isfinite(G).all(axis=(1, 2))
+        return finite[:, None] & np.isfinite(lg) & (np.abs(lg) > 1e-6 * size)
+
+
 def _linear_second_order(region: Set, system: ControlAffine, first: _Samples) -> RelativeDegree | None:
     """Relative degree 2 of a linear model ``x' = A x + B u`` by structure and witness, else ``None``.
 
@@ -422,12 +501,17 @@ def relative_degrees(phases: Sequence[Phase], system: ControlAffine) -> tuple[tu
     Exact (SymPy) where the set and the model have symbolic forms, else sampled
     ([`relative_degree`][stlqp.control.reldeg.relative_degree]).
     """
-    seen: dict[str, RelativeDegree] = {}
+    tasks: dict[str, Set] = {}
     for phase in phases:
         for label, region in [(t.label, t.region) for t in phase.keep] + [(t.label, t.target) for t in phase.reach]:
-            if label not in seen:  # once per task (setdefault would compute it again for every phase)
-                seen[label] = relative_degree(region, system)
-    return tuple(seen.items())
+            tasks.setdefault(label, region)  # once per task
+    # relative_degree's first test, on its probes (12 states, seed 1), for the sets evaluated together
+    proved = witnessed_first_order(list(tasks.values()), system, 12, 1)
+    every = RelativeDegree(1, tuple(range(system.input_dim)), "witnessed")
+    return tuple(
+        (label, every if first else relative_degree(region, system))
+        for (label, region), first in zip(tasks.items(), proved)
+    )
 
 
 def check_rows(
@@ -442,7 +526,11 @@ def check_rows(
     [`relative_degree`][stlqp.control.reldeg.relative_degree] (``stlqp check``).
     """
     orders = []
-    for label, region in zip(labels, sets):
+    proved = witnessed_first_order(sets, system, 16, 0)  # the witness below for the sets evaluated together
+    for label, region, first in zip(labels, sets, proved):
+        if first:  # relative degree 1 with every input, witnessed: conclusive, nothing mixed
+            orders.append(1)
+            continue
         X = sample_states(region, system.state_dim, count=16)
         # the exact witness first (cheap: first derivatives only), the second-order samples when it cannot tell
         result = witnessed_relative_degree(region, system, X) or sampled_relative_degree(region, system, X)

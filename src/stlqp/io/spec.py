@@ -210,9 +210,19 @@ class Problem:
         return self.system.input_dim
 
     def used_sets(self) -> dict[str, Set]:
-        """The sets the formula names, in order of first use."""
-        _, used = planned_sets(self.formula, self.sets)
-        return {name: self.sets[name] for name in used}
+        """The sets the formula names, in order of first use.
+
+        The names are planned once per problem (the planner's candidates of a formula of 1,000
+        conjuncts take a tenth of a second, and ``stlqp check`` asks three times): a problem is
+        frozen and its sets a read-only mapping, so the names cannot change; the cache is checked
+        against the formula and the sets it was computed for all the same.
+        """
+        cached = self.__dict__.get("_used_names")
+        if cached is None or cached[0] is not self.formula or cached[1] != self.sets:
+            _, used = planned_sets(self.formula, self.sets)
+            cached = (self.formula, dict(self.sets), used)
+            object.__setattr__(self, "_used_names", cached)  # a cache, not a field: not compared or copied
+        return {name: self.sets[name] for name in cached[2]}
 
     def check_x0(self, x0: ArrayLike, key: str = "x0") -> tuple[float, ...]:
         """``x0`` as a tuple of floats, or [`SpecError`][stlqp.core.errors.SpecError] (wrong length, not finite)."""
@@ -337,7 +347,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     input_limits, input_box = _input_limits(r, data.get("input_limits"), system.input_dim, input_names)
     sets = read_sets(r, r.table(data["sets"], "sets"), state_names) | team_sets
     plot = read_plot(r, data.get("plot"), state_names)
-    formula, formula_text, sets = _formula(r, r.table(data["spec"], "spec"), sets)
+    formula, formula_text, sets, used = _formula(r, r.table(data["spec"], "spec"), sets)
     options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names, len(input_names))
     if options.sample_period is not None:  # the model and the inputs the inter-sample margin needs
         try:
@@ -349,7 +359,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         options = replace(options, disturbance_bound=disturbance.bound, disturbance_norm=disturbance.norm)
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
-    return Problem(
+    problem = Problem(
         name=name,
         source=source,
         system=system,
@@ -371,6 +381,11 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         plot=plot,
         disturbance=disturbance,
     )
+    # the names the candidates use, planned above on the sets before their rewrites added theirs: the
+    # same names (the rewrites name their sets deterministically; tests/test_spec.py compares), kept
+    # for Problem.used_sets
+    object.__setattr__(problem, "_used_names", (formula, dict(sets), used))
+    return problem
 
 
 # --------------------------------------------------------------------------
@@ -512,7 +527,7 @@ def _input_rows(r: Reader, raw_A: object, raw_b: object, m: int, input_names: tu
 # --------------------------------------------------------------------------
 
 
-def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, str, dict[str, Set]]:
+def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, str, dict[str, Set], tuple[str, ...]]:
     r.keys(table, "spec", ("formula",), ("formula",))
     text = r.string(table["formula"], "spec.formula")
     try:
@@ -534,7 +549,7 @@ def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, 
     except FragmentError as exc:
         r.fail("spec.formula", str(exc))
     _check_smooth(r, used, sets)
-    return formula, text, sets
+    return formula, text, sets, used
 
 
 def _check_smooth(r: Reader, used: Sequence[str], sets: Mapping[str, Set]) -> None:

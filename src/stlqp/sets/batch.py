@@ -9,11 +9,19 @@ with one chain of the same kinds together, on arrays of shape ``(sets, points)``
 their own formulas in the same order (``d_i = x_i - c_i``, ``|d|`` by ``numpy.hypot`` one coordinate after
 the other, ``- r``, then ``+ margin`` or ``-`` outward): the values are those of ``Set.value``, bit for bit.
 Every other set is evaluated by its own ``value``.
+
+[`ball_chains`][stlqp.sets.batch.ball_chains] groups such sets into
+[`BallChains`][stlqp.sets.batch.BallChains], one object per group whose ``formula(ops, x)`` is the
+members' formula with their parameters laid along the points (member ``k`` on its own block of points):
+the row kernel ([`stlqp.core.kernel`][stlqp.core.kernel]) then evaluates ``h``, ``dh/dx`` and the Lie
+derivatives of every member on its own states in one pass of array operations, each element computed by
+the same operations, in the same order, as the member's own formula on its states.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.smooth import Ball
 
-__all__ = ["values", "CHUNK"]
+__all__ = ["values", "CHUNK", "BallChains", "ball_chains"]
 
 #: Values per block of sets evaluated together (1,000 obstacles on a run's 12,000 states: blocks of 87 sets).
 CHUNK = 1 << 20
@@ -79,3 +87,70 @@ def values(sets: Sequence[Set], points: ArrayLike) -> NDArray[np.float64]:
                 h += np.array([steps[j][1] for _, _, steps in members])[:, None]
         out[rows] = h
     return out
+
+
+class BallChains:
+    """Balls under one chain of complements and tightenings, member ``k`` on points ``k * count ...``.
+
+    ``formula(ops, x)`` takes coordinates of ``len(members) * count`` points, the first ``count`` for
+    the first member, the next for the second, and so on, and returns each member's ``h`` and ``dh/dx``
+    at its own points: [`Ball.formula`][stlqp.sets.smooth.Ball.formula] (``d_i = x_i - c_i``,
+    ``|d|`` by ``ops.hypot``, ``- r``, the gradient ``ops.divide_or_zero(d, |d|)``), then each
+    [`Complement`][stlqp.sets.base.Complement] (``-h``, ``-dh/dx``) and
+    [`Tightened`][stlqp.sets.base.Tightened] (``h + margin``) from the ball outward, with the members'
+    parameters repeated along their points: elementwise the same operations as each member's formula,
+    so the values equal theirs bit for bit (tests/test_sets_batch.py compares).
+
+    Parameters
+    ----------
+    members : sequence of Set
+        Each a ball under the chain ``steps`` ([`ball_chains`][stlqp.sets.batch.ball_chains]).
+    count : int
+        Points per member.
+    """
+
+    def __init__(self, members: Sequence[Set], count: int) -> None:
+        chains = [_chain(region) for region in members]
+        if not chains or any(c is None for c in chains):
+            raise ValueError("every member must be a ball under complements and tightenings")
+        found = [c for c in chains if c is not None]
+        flips = tuple(flip for flip, _ in found[0][1])
+        if any(tuple(flip for flip, _ in steps) != flips or ball.dim != found[0][0].dim for ball, steps in found):
+            raise ValueError("the members must share their chain of complements and tightenings and dimension")
+        self.members = tuple(members)
+        self.count = int(count)
+        self.flips = flips
+        self.dim = found[0][0].dim
+        centres = np.array([ball.center for ball, _ in found], dtype=float).reshape(len(found), self.dim)
+        self._centres = [np.repeat(centres[:, i], self.count) for i in range(self.dim)]
+        self._radii = np.repeat(np.array([ball.radius for ball, _ in found], dtype=float), self.count)
+        self._margins = [
+            None if flip else np.repeat(np.array([steps[j][1] for _, steps in found], dtype=float), self.count)
+            for j, flip in enumerate(flips)
+        ]
+
+    def formula(self, ops: Any, x: Sequence[Any]) -> tuple[Any, list[Any]]:
+        """``h`` and ``dh/dx`` of every member at its points (class docstring)."""
+        d = [xi - ci for xi, ci in zip(x, self._centres)]
+        norm = ops.hypot(d)
+        h, grad = norm - self._radii, ops.divide_or_zero(d, norm)
+        for flip, margin in zip(self.flips, self._margins):
+            if flip:
+                h, grad = -h, [-g for g in grad]
+            else:
+                h = h + margin
+        return h, grad
+
+
+def ball_chains(sets: Sequence[Set], dim: int) -> tuple[list[list[int]], list[int]]:
+    """The positions of ``sets`` grouped by chain (balls of dimension ``dim`` under one chain of complements
+    and tightenings, [`BallChains`][stlqp.sets.batch.BallChains]), and the positions of the others."""
+    groups: dict[tuple[bool, ...], list[int]] = {}
+    rest: list[int] = []
+    for k, region in enumerate(sets):
+        found = _chain(region)
+        if found is None or found[0].dim != dim:
+            rest.append(k)
+            continue
+        groups.setdefault(tuple(flip for flip, _ in found[1]), []).append(k)
+    return list(groups.values()), rest
