@@ -260,8 +260,9 @@ def test_far_obstacles_are_left_out_of_the_grid():
     import stlqp.control.reachbound as rb
 
     near, far = Complement(Ball([2.0, 2.5], 0.5)), Complement(Ball([40.0, 40.0], 0.5))
-    assert not rb._inactive(near, np.zeros(2), 3.0, 1.5, 1.0)  # the box reaches the obstacle
-    assert rb._inactive(far, np.zeros(2), 3.0, 1.5, 1.0)  # 56 away: L S + lam (h + L R) = 1.5 - 56 + 3 < 0
+    origin = np.zeros(2)
+    assert not rb._inactive(near, float(near.value(origin)), 3.0, 1.5, 1.0)  # the box reaches the obstacle
+    assert rb._inactive(far, float(far.value(origin)), 3.0, 1.5, 1.0)  # 56 away: L S + lam (h + L R) = 1.5 - 56 + 3 < 0
 
 
 def test_a_keep_row_is_evaluated_on_the_tiles_near_its_obstacle_only():
@@ -281,10 +282,56 @@ def test_a_keep_row_is_evaluated_on_the_tiles_near_its_obstacle_only():
     h0 = float(goal.value(x0))
     speed = SpeedBound(controller.system, limits)
     grid = rb._grid(goal, (0, 1), (np.array([19.0, -1.0]), np.array([21.0, 1.0])), (x0, x0), h0, plan, 2, speed)
-    assert not rb._inactive(far, np.array([20.0, 0.0]), 20.0 * 2**0.5, 2**0.5, 1.0)  # the whole box cannot tell
+    at_centre = float(far.value(np.array([20.0, 0.0])))
+    assert not rb._inactive(far, at_centre, 20.0 * 2**0.5, 2**0.5, 1.0)  # the whole box cannot tell
     assert grid is not None and grid.keep_rows == (0,)  # the far obstacle on no tile (4 beyond the box)
     (part,) = grid.keep
     assert part.h.size < grid.h.size / 10  # about the tiles within L S / lam + R of the obstacle
     states = grid.states.reshape(*grid.shape, 2)[part.index].reshape(-1, 2)
     assert np.array_equal(part.h, near.value(states))
     assert np.all(part.tested.reshape(part.shape)[1:-1, 1:-1])  # the rim is for the margins only
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), count=st.integers(1, 40), drift=st.floats(0.0, 0.3))
+def test_keep_rows_evaluated_together_on_their_sub_grids_give_each_rows_values(seed, count, drift):
+    """reachbound._grid evaluates the keep rows on balls under complements and tightenings together, each
+    on its own sub-grid (sets.batch.BallChains with one count per row); the parts' values are those of each
+    row alone, bit for bit, and the bounds the same, also with a drift (L_f h != 0) and sets of other kinds."""
+    import stlqp.control.reachbound as rb
+    from stlqp.control.pruning import SpeedBound
+    from stlqp.sets.smooth import Ellipse
+
+    rng = np.random.default_rng(seed)
+    keep = []
+    for k in range(count):
+        region = Complement(Ball(rng.uniform(-12.0, 12.0, size=2), float(rng.uniform(0.2, 1.0))))
+        keep.append(KeepTask(region.tightened(0.02) if k % 2 else region, f"free{k}"))
+    keep.append(KeepTask(Complement(Ellipse(rng.uniform(-8.0, 8.0, size=2), [0.5, 0.3])), "ellipse"))
+    x0 = np.zeros(2)
+    if any(float(t.region.value(x0)) > -0.1 for t in keep):
+        return
+    goal = Ball(rng.uniform(4.0, 8.0, size=2), 0.8)
+    phase = Phase(0.0, 30.0, keep=tuple(keep), reach=(ReachTask(goal, 30.0, "goal"),))
+    A = drift * np.eye(2)
+    system = ControlAffine(lambda x: A @ x, lambda x: np.eye(2), 2, 2, name="drift", linear=(A, np.eye(2)))
+    limits = InputPolytope.box([-1.0, -1.0], [1.0, 1.0])
+    controller = Controller(system, [phase], limits)
+    plan = controller.plan(0)
+    h0 = float(goal.value(x0))
+    speed = SpeedBound(controller.system, limits)
+    box = (goal.center - 0.8, goal.center + 0.8)
+
+    def grid_and_bounds():
+        return rb._grid(goal, (0, 1), box, (x0, x0), h0, plan, 2, speed), leg_bounds(controller, x0)
+
+    together, bounds = grid_and_bounds()
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(rb, "ball_chains", lambda sets, n: ([], list(range(len(sets)))))  # every row on its own
+        alone, alone_bounds = grid_and_bounds()
+    assert bounds == alone_bounds
+    assert together is not None and alone is not None and together.keep_rows == alone.keep_rows
+    for a, b in zip(together.keep, alone.keep):
+        assert a.index == b.index
+        for x, y in ((a.h, b.h), (a.lf, b.lf), (a.lg, b.lg), (a.tested, b.tested)):
+            np.testing.assert_array_equal(x, y)

@@ -120,3 +120,17 @@ def test_tightening_is_sound():
 def test_bad_parameters(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_a_sets_hash_is_kept_but_not_pickled():
+    """A set's hash is computed once (controllers hash a field of obstacles for their memo) and equals
+    that of an equal set; a pickle leaves it out (the hash of a kind is not the same in another process,
+    where a Dask worker unpickles the sets), and the copy hashes and compares as the original."""
+    import pickle
+
+    region = Ball([1.0, 2.0], 1.0).complement().tightened(0.1)
+    assert hash(region) == hash(Ball([1.0, 2.0], 1.0).complement().tightened(0.1))
+    assert region.__dict__["_hash"] == hash(region)
+    copy = pickle.loads(pickle.dumps(region))
+    assert "_hash" not in copy.__dict__ and "_hash" not in copy.base.__dict__
+    assert copy == region and hash(copy) == hash(region) and {region: 1}[copy] == 1

@@ -108,3 +108,29 @@ def test_a_family_of_ball_chains_is_each_members_formula(seed, dim, members, cou
         np.testing.assert_array_equal(np.broadcast_to(h, (members * count,))[part], own_h)
         for g, own in zip(grad, own_grad):
             np.testing.assert_array_equal(np.broadcast_to(g, (members * count,))[part], own)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.integers(1, 4),
+    count=st.integers(0, 30),
+    chains=st.lists(st.lists(st.tuples(st.booleans(), st.floats(-0.5, 0.5)), max_size=3), min_size=1, max_size=4),
+)
+def test_values_at_one_state_are_each_sets_value(seed, dim, count, chains):
+    """point_values at one state: each set's value there (its formula on Python floats), exactly."""
+    from stlqp.sets.batch import point_values
+
+    rng = np.random.default_rng(seed)
+    sets = []
+    for k in range(count):
+        sets.append(
+            _wrapped(sq.Ball(rng.uniform(-5.0, 5.0, size=dim), float(rng.uniform(0.1, 3.0))), chains[k % len(chains)])
+        )
+        if k % 4 == 1:
+            sets.append(sq.Box(-np.ones(dim), np.ones(dim)))
+    x = rng.uniform(-8.0, 8.0, size=dim)
+    if sets and rng.random() < 0.3:
+        x = np.array(sets[0].center if isinstance(sets[0], sq.Ball) else x)
+    got = point_values(sets, x.tolist())
+    assert got == [float(s.value(x)) for s in sets]

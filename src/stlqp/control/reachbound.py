@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -62,7 +63,9 @@ from stlqp.core.kernel import ARRAY_OPS
 from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
 from stlqp.data.runs import Trajectory
+from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Set, Tightened
+from stlqp.sets.batch import BallChains, ball_chains, point_values
 from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
 
@@ -568,7 +571,9 @@ def _grid(
         centre[list(coords)] = (lower + upper) / 2.0
         radius = float(np.linalg.norm(upper - lower)) / 2.0
         reach = speed.at(centre.tolist()) + speed.drift_gain * radius
-        rows = [i for i in rows if not _inactive(plan.sets[i], centre, radius, reach, gain)]
+        with np.errstate(all="ignore"):
+            at_centre = point_values([plan.sets[i] for i in rows], centre.tolist())
+        rows = [i for i, v in zip(rows, at_centre) if not _inactive(plan.sets[i], v, radius, reach, gain)]
         found = _active_boxes([plan.sets[i] for i in rows], axes, coords, n, speed, gain)
         rows, boxes = [i for i, b in zip(rows, found) if b is not None], [b for b in found if b is not None]
     with np.errstate(all="ignore"):
@@ -584,11 +589,10 @@ def _grid(
     lg = np.array([full(values.lg[0][c], N) for c in range(m)])
     inside_grid = (h <= h0).reshape(shape)
     keep: list[_Part] = []
-    for i, tested in zip(rows, boxes):
-        index = tuple(slice(max(t.start - 1, 0), min(t.stop + 1, count)) for t in tested)  # one point around
-        sub = grid_states[index].reshape(-1, n)
-        with np.errstate(all="ignore"):
-            v = lie_values(ARRAY_OPS, [plan.sets[i]], plan.rows.system, [sub[:, c] for c in range(n)], [1])
+    indices = [tuple(slice(max(t.start - 1, 0), min(t.stop + 1, count)) for t in tested) for tested in boxes]
+    subs = [grid_states[index].reshape(-1, n) for index in indices]  # each row's sub-grid, one point around
+    seen = _sub_grid_values([plan.sets[i] for i in rows], subs, plan.rows.system)
+    for tested, index, sub, (h_i, lf_i, lg_i) in zip(boxes, indices, subs, seen):
         size = sub.shape[0]
         sub_shape = tuple(s.stop - s.start for s in index)
         mask = np.zeros(sub_shape, dtype=bool)
@@ -597,9 +601,9 @@ def _grid(
             index,
             sub_shape,
             mask.reshape(-1),
-            full(v.h[0], size),
-            full(v.lf[0], size),
-            np.array([full(v.lg[0][c], size) for c in range(m)]).reshape(m, size),
+            full(h_i, size),
+            full(lf_i, size),
+            np.array([full(lg_i[c], size) for c in range(m)]).reshape(m, size),
         )
         inside_grid[index] &= (part.h <= 0.0).reshape(sub_shape)  # elsewhere h < 0: the row is inactive there
         keep.append(part)
@@ -646,13 +650,50 @@ def _active_boxes(
     return out
 
 
-def _inactive(region: Set, centre: NDArray[np.float64], radius: float, speed: float, gain: float) -> bool:
-    """``L S + lam (h(c) + L R) < 0``: the keep row of ``region`` is inactive on the whole box (``_grid``)."""
+def _sub_grid_values(
+    sets: Sequence[Set], subs: Sequence[NDArray[np.float64]], system: ControlAffine
+) -> list[tuple[Any, Any, list[Any]]]:
+    """``(h, L_f h, L_g h)`` of each set on its own states (``subs``), the kernel's values on arrays.
+
+    The balls under one chain of complements and tightenings are evaluated together
+    ([`BallChains`][stlqp.sets.batch.BallChains] with one count per set): elementwise the same operations
+    as each set's own formula and Lie derivatives on its states, so each set's slice is its own values
+    (tests/test_reachbound.py compares the bounds). The others one by one."""
+    n = system.state_dim
+    out: list[tuple[Any, Any, list[Any]] | None] = [None] * len(sets)
+    groups, rest = ball_chains(sets, n)
+    for group in groups:
+        counts = [subs[k].shape[0] for k in group]
+        states = np.concatenate([subs[k] for k in group]) if group else np.zeros((0, n))
+        with np.errstate(all="ignore"):
+            family: Any = BallChains([sets[k] for k in group], counts)  # evaluates as its members
+            v = lie_values(ARRAY_OPS, [family], system, [states[:, c] for c in range(n)], [1])
+        stops = np.cumsum(counts).tolist()
+        for k, start, stop in zip(group, [0, *stops[:-1]], stops):
+            out[k] = (
+                _slice(v.h[0], start, stop),
+                _slice(v.lf[0], start, stop),
+                [_slice(g, start, stop) for g in v.lg[0]],
+            )
+    for k in rest:
+        sub = subs[k]
+        with np.errstate(all="ignore"):
+            v = lie_values(ARRAY_OPS, [sets[k]], system, [sub[:, c] for c in range(n)], [1])
+        out[k] = (v.h[0], v.lf[0], list(v.lg[0]))
+    return [o for o in out if o is not None]
+
+
+def _slice(value: Any, start: int, stop: int) -> Any:
+    """``value[start:stop]`` of an array over the stacked states (a constant stays itself)."""
+    return value if np.ndim(value) == 0 else np.asarray(value)[start:stop]
+
+
+def _inactive(region: Set, value: float, radius: float, speed: float, gain: float) -> bool:
+    """``L S + lam (h(c) + L R) < 0`` with ``value = h(c)``: the keep row of ``region`` is inactive on the
+    whole box (``_grid``)."""
     bound = region.gradient_bound
     if bound is None or not math.isfinite(speed):
         return False
-    with np.errstate(all="ignore"):
-        value = float(np.asarray(region.value(centre)).reshape(-1)[0])
     return bool(math.isfinite(value) and bound * speed + gain * (value + bound * radius) < 0.0)
 
 

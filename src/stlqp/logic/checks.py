@@ -31,6 +31,7 @@ from stlqp.data.phases import Phase
 from stlqp.logic.depth import intersection_depth
 from stlqp.logic.fragment import Task
 from stlqp.sets.base import Set
+from stlqp.sets.batch import values as batch_values
 
 __all__ = ["Check", "assumption_checks", "window_text"]
 
@@ -242,11 +243,11 @@ def _target_checks(targets: Mapping[str, Set], margin: float, cache: dict) -> li
 
 def _initial_sets(tasks: Sequence[Task]) -> list[tuple[str, str]]:
     """``(set name, conjunct)`` of every set ``x(0)`` must be in, first conjunct per set, in formula order."""
-    names: list[tuple[str, str]] = []
+    names: dict[str, str] = {}
     for t in tasks:
-        if t.initial and t.set_name not in [n for n, _ in names]:
-            names.append((t.set_name, t.text))
-    return names
+        if t.initial:
+            names.setdefault(t.set_name, t.text)
+    return list(names.items())
 
 
 def _initial_state_check(x: NDArray[np.float64], name: str, text: str, h: float, margin: float) -> Check:
@@ -267,7 +268,8 @@ def _initial_state_checks(
 ) -> list[Check]:
     """Check (4): every initial state is in every (exact) set ``x(0)`` must be in.
 
-    Each set is evaluated once, on all the initial states together (its batch path).
+    The sets are evaluated on all the initial states together ([`values`][stlqp.sets.batch.values]: a
+    field of balls in one array expression, each value that of the set's batch path).
     """
     names = _initial_sets(tasks)
     states = [np.asarray(x0, dtype=float).reshape(-1) for x0 in initial_states]
@@ -279,7 +281,8 @@ def _initial_state_checks(
                 xt = "(" + ", ".join(f"{v:g}" for v in x) + ")"
                 raise ValueError(f"initial state {xt} has {x.shape[0]} entries, set '{name}' is in R^{exact[name].dim}")
     X = np.stack(states)
-    h = {name: np.asarray(exact[name].value(X), dtype=float).reshape(len(states)) for name, _ in names}
+    table = batch_values([exact[name] for name, _ in names], X)  # (sets, states)
+    h = {name: table[k] for k, (name, _) in enumerate(names)}
     return [
         _initial_state_check(x, name, text, float(h[name][k]), margin)
         for k, x in enumerate(states)

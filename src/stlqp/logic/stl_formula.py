@@ -19,7 +19,7 @@ quantitative semantics of Donze and Maler (FORMATS 2010), is in
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 __all__ = [
@@ -121,6 +121,16 @@ class Interval:
     def bounded(self) -> bool:
         """True when ``end`` is finite."""
         return math.isfinite(self.end)
+
+
+def _kept_text(node: object, text: Callable[[], str]) -> str:
+    """``text()`` once per (immutable) formula node, kept in its ``__dict__`` (not a field: not compared):
+    the planner and the fragment name tasks by the text of conjuncts of 1,000 obstacles again and again."""
+    known = node.__dict__.get("_str")
+    if known is None:
+        known = text()
+        object.__setattr__(node, "_str", known)
+    return known
 
 
 class Formula:
@@ -299,7 +309,7 @@ class _NAry(Formula):
         object.__setattr__(self, "args", tuple(args))
 
     def __str__(self) -> str:
-        return f" {self._symbol} ".join(self._wrap(a, self._prec + 1) for a in self.args)
+        return _kept_text(self, lambda: f" {self._symbol} ".join(self._wrap(a, self._prec + 1) for a in self.args))
 
     def horizon(self) -> float:
         return max(a.horizon() for a in self.args)
@@ -358,7 +368,7 @@ class _Temporal(Formula):
         check_formula(self.child, f"operand of '{self._symbol}'")
 
     def __str__(self) -> str:
-        return f"{self._symbol}{self.interval} {self._wrap(self.child, _PREC_UNARY)}"
+        return _kept_text(self, lambda: f"{self._symbol}{self.interval} {self._wrap(self.child, _PREC_UNARY)}")
 
     def horizon(self) -> float:
         return self.interval.end + self.child.horizon()

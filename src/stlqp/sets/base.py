@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -199,7 +199,38 @@ class Set(ABC):
         return self._identity() == other._identity()
 
     def __hash__(self) -> int:
-        return hash(self._identity())
+        # kept after the first call: a set is a frozen value (its arrays are read at construction, as a
+        # ball's centre list is), and a field of 1,000 obstacles is hashed by every controller's memo of
+        # relative degrees, each hash walking the whole chain of complements and tightenings
+        state = getattr(self, "__dict__", None)
+        known = None if state is None else state.get("_hash")
+        if known is None:
+            known = hash(self._identity())
+            if state is not None:
+                object.__setattr__(self, "_hash", known)
+        return known
+
+    def __getstate__(self) -> Any:
+        # without what was kept (kept_value): the hash of a kind (a class) differs from one process to the next
+        state = getattr(self, "__dict__", None)
+        if state is None:  # a kind of set with slots keeps nothing
+            return super().__getstate__()  # object's (Python 3.11): the slots' state
+        return {k: v for k, v in state.items() if k != "_hash" and not k.startswith("_kept_")}
+
+
+def kept_value(region: Set, key: str, compute: Callable[[], Any]) -> Any:
+    """``compute()`` once per set under ``key``, kept in the set's ``__dict__`` (a set is a frozen value):
+    for what is asked again and again of each of 1,000 obstacles (its structure, its dependencies).
+    Not compared, hashed or pickled; a set without a ``__dict__`` computes it each time."""
+    state = getattr(region, "__dict__", None)
+    if state is None:
+        return compute()
+    name = "_kept_" + key
+    if name in state:
+        return state[name]
+    value = compute()
+    object.__setattr__(region, name, value)
+    return value
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,16 +20,17 @@ the same operations, in the same order, as the member's own formula on its state
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.base import Complement, Set, Tightened, kept_value
 from stlqp.sets.smooth import Ball
 
-__all__ = ["values", "CHUNK", "BallChains", "ball_chains"]
+__all__ = ["values", "CHUNK", "BallChains", "ball_chains", "point_values"]
 
 #: Values per block of sets evaluated together (1,000 obstacles on a run's 12,000 states: blocks of 87 sets).
 CHUNK = 1 << 20
@@ -37,7 +38,12 @@ CHUNK = 1 << 20
 
 def _chain(region: Set) -> tuple[Ball, tuple[tuple[bool, float], ...]] | None:
     """``(ball, steps)`` when ``region`` is a ball under complements and tightenings, else ``None``;
-    ``steps`` from the ball outward, ``(True, 0)`` a complement (``-h``), ``(False, m)`` a tightening (``h + m``)."""
+    ``steps`` from the ball outward, ``(True, 0)`` a complement (``-h``), ``(False, m)`` a tightening (``h + m``).
+    Found once per set (every evaluation of a field of obstacles asks)."""
+    return kept_value(region, "chain", lambda: _find_chain(region))
+
+
+def _find_chain(region: Set) -> tuple[Ball, tuple[tuple[bool, float], ...]] | None:
     steps: list[tuple[bool, float]] = []
     while True:
         if type(region) is Complement:
@@ -105,11 +111,12 @@ class BallChains:
     ----------
     members : sequence of Set
         Each a ball under the chain ``steps`` ([`ball_chains`][stlqp.sets.batch.ball_chains]).
-    count : int
-        Points per member.
+    count : int or sequence of int
+        Points per member (the same for all, or one count per member: member ``k`` then on the points
+        after those of the members before it).
     """
 
-    def __init__(self, members: Sequence[Set], count: int) -> None:
+    def __init__(self, members: Sequence[Set], count: int | Sequence[int]) -> None:
         chains = [_chain(region) for region in members]
         if not chains or any(c is None for c in chains):
             raise ValueError("every member must be a ball under complements and tightenings")
@@ -118,14 +125,14 @@ class BallChains:
         if any(tuple(flip for flip, _ in steps) != flips or ball.dim != found[0][0].dim for ball, steps in found):
             raise ValueError("the members must share their chain of complements and tightenings and dimension")
         self.members = tuple(members)
-        self.count = int(count)
+        repeats = np.asarray(count, dtype=np.intp)
         self.flips = flips
         self.dim = found[0][0].dim
         centres = np.array([ball.center for ball, _ in found], dtype=float).reshape(len(found), self.dim)
-        self._centres = [np.repeat(centres[:, i], self.count) for i in range(self.dim)]
-        self._radii = np.repeat(np.array([ball.radius for ball, _ in found], dtype=float), self.count)
+        self._centres = [np.repeat(centres[:, i], repeats) for i in range(self.dim)]
+        self._radii = np.repeat(np.array([ball.radius for ball, _ in found], dtype=float), repeats)
         self._margins = [
-            None if flip else np.repeat(np.array([steps[j][1] for _, steps in found], dtype=float), self.count)
+            None if flip else np.repeat(np.array([steps[j][1] for _, steps in found], dtype=float), repeats)
             for j, flip in enumerate(flips)
         ]
 
@@ -140,6 +147,28 @@ class BallChains:
             else:
                 h = h + margin
         return h, grad
+
+
+def point_values(sets: Sequence[Set], x: Sequence[float]) -> list[float]:
+    """``float(s.value(x))`` of every set at one state ``x``, equal to it: a set's ``value`` at one state
+    runs its formula on Python floats ([`Set.value_and_gradient`][stlqp.sets.base.Set.value_and_gradient]),
+    and for a ball under complements and tightenings these are the same float operations written out
+    (``d_i = x_i - c_i``, ``math.hypot`` as the float kernel's ``hypot``, ``- r``, then ``-h`` or
+    ``h + margin`` outward) without the kernel's calls; other sets are evaluated by their ``value``."""
+    state = [float(v) for v in x]
+    point = np.asarray(state, dtype=float)
+    out = []
+    for region in sets:
+        found = _chain(region)
+        if found is None or found[0].dim != len(state):
+            out.append(float(region.value(point)))
+            continue
+        ball, steps = found
+        h = math.hypot(*[xi - ci for xi, ci in zip(state, ball.center.tolist())]) - ball.radius
+        for flip, margin in steps:
+            h = -h if flip else h + margin
+        out.append(h)
+    return out
 
 
 def ball_chains(sets: Sequence[Set], dim: int) -> tuple[list[list[int]], list[int]]:

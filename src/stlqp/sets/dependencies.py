@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.base import Complement, Set, Tightened, kept_value
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.separation import Separation
 
@@ -28,7 +28,18 @@ __all__ = ["set_dependencies", "coordinate_groups", "restricted", "Restricted"]
 
 
 def set_dependencies(region: Set, n: int) -> tuple[int, ...]:
-    """The sorted state coordinates ``h`` of ``region`` may depend on (module docstring); ``n``: the state dimension."""
+    """The sorted state coordinates ``h`` of ``region`` may depend on (module docstring); ``n``: the state dimension.
+
+    Found once per set and ``n`` (the depth, the pruner and the grids ask again for each of 1,000 obstacles).
+    """
+    known: dict[int, tuple[int, ...]] = kept_value(region, "dependencies", dict)
+    found = known.get(n)
+    if found is None:
+        found = known[n] = _dependencies(region, n)
+    return found
+
+
+def _dependencies(region: Set, n: int) -> tuple[int, ...]:
     if isinstance(region, Tightened):
         return set_dependencies(region.base, n)
     if isinstance(region, Complement):
