@@ -134,3 +134,53 @@ def test_values_at_one_state_are_each_sets_value(seed, dim, count, chains):
         x = np.array(sets[0].center if isinstance(sets[0], sq.Ball) else x)
     got = point_values(sets, x.tolist())
     assert got == [float(s.value(x)) for s in sets]
+
+
+def test_the_prepared_field_follows_the_sets_it_was_prepared_for():
+    """values keeps the stacked parameters of its last fields of sets (a depth search evaluates one field
+    at point after point); a field that differs in one set, or in the state dimension, is prepared anew."""
+    field = [_wrapped(sq.Ball([float(k), 0.0], 0.5), [(True, 0.0), (False, 0.1)]) for k in range(6)]
+    x = np.array([[0.5, 0.2], [3.0, -1.0]])
+    first = values(field, x)
+    again = values(field, x)
+    np.testing.assert_array_equal(first, again)
+    changed = list(field)
+    changed[3] = _wrapped(sq.Ball([3.0, 5.0], 0.5), [(True, 0.0), (False, 0.1)])
+    np.testing.assert_array_equal(values(changed, x), [s.value(x) for s in changed])
+    np.testing.assert_array_equal(values(field, x), first)
+    line = [sq.Ball([float(k)], 0.5) for k in range(3)]
+    np.testing.assert_array_equal(values(line, x[:, :1]), [s.value(x[:, :1]) for s in line])
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.integers(1, 3),
+    count=st.integers(1, 25),
+    points=st.integers(1, 400),
+    chains=st.lists(st.lists(st.tuples(st.booleans(), st.floats(-0.5, 0.5)), max_size=3), min_size=1, max_size=4),
+    spread=st.sampled_from([0.01, 1.0, 100.0]),
+)
+def test_the_extremes_over_points_are_those_of_every_value(seed, dim, count, points, chains, spread):
+    """extremes (blocks of points skipped by their bounding boxes) is values(...).max or .min exactly,
+    for paths near and far from the balls, at a centre, and for sets of other kinds."""
+    from stlqp.sets.batch import extremes
+
+    rng = np.random.default_rng(seed)
+    sets = []
+    for k in range(count):
+        ball = sq.Ball(rng.uniform(-5.0, 5.0, size=dim) * spread, float(rng.uniform(0.1, 3.0)))
+        sets.append(_wrapped(ball, chains[k % len(chains)]))
+        if k % 6 == 2:
+            sets.append(sq.Box(-np.ones(dim), np.ones(dim)))
+    steps = rng.normal(size=(points, dim)) * rng.uniform(0.01, 1.0)
+    x = np.cumsum(steps, axis=0) + rng.uniform(-5.0, 5.0, size=dim)  # a path, as a run's samples
+    if rng.random() < 0.3:
+        first = sets[0]
+        while isinstance(first, (Complement, Tightened)):
+            first = first.inner if isinstance(first, Complement) else first.base
+        x[rng.integers(points)] = first.center
+    largest = [bool(v) for v in rng.integers(0, 2, size=len(sets))]
+    every = values(sets, x)
+    want = [row.max() if big else row.min() for row, big in zip(every, largest)]
+    assert extremes(sets, x, largest).tolist() == want

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlqp.control.controller import Controller
 from stlqp.control.options import ControllerOptions
@@ -201,3 +203,42 @@ def test_scenario1_paper_formulation_leaves_the_ellipse():
     s2 = [next(c for c in r.conjuncts if c.text == "G[0,inf) S2") for r in reports]
     assert any(c.robustness < 0 for c in s2), [c.robustness for c in s2]
     assert not all(r.satisfied for r in reports)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    count=st.integers(2, 30),
+    samples=st.integers(1, 300),
+    window=st.sampled_from(["[0,5]", "[0,1.5]", "(0.5,2]", "[1,1]", "[9,10]"]),
+)
+def test_the_conjuncts_of_one_predicate_are_their_general_robustness(seed, count, samples, window):
+    """verify_signal finds G[a,b] P and F[a,b] P at t_0 from the extremes over their window: the numbers
+    (formula and every conjunct) are those of the robustness signals, with other conjuncts in between,
+    empty windows, and a signal that touches zero (which takes the general path)."""
+    import stlqp.logic.verify as V
+    from stlqp.sets.base import Complement
+
+    rng = np.random.default_rng(seed)
+    sets = {}
+    conjuncts = []
+    for k in range(count):
+        ball = Ball(rng.uniform(-4.0, 4.0, size=2), float(rng.uniform(0.2, 1.5)))
+        sets[f"s{k}"] = Complement(ball) if k % 2 else ball.tightened(0.05) if k % 3 == 0 else ball
+        operator = "G" if k % 4 else "F"
+        conjuncts.append(f"{operator}{window} s{k}" if k % 5 != 4 else f"F[0,2] (s{k} | s0)")
+    sets["e"] = Ellipse([0.0, 0.0], [2.0, 1.0])
+    conjuncts.append(f"G{window} e")
+    formula = " & ".join(conjuncts)
+    t = np.sort(rng.uniform(0.0, 6.0, size=samples)) if samples > 1 else np.zeros(1)
+    t = np.unique(t)
+    x = np.cumsum(rng.normal(size=(t.size, 2)) * 0.3, axis=0)
+    if rng.random() < 0.2:  # a sample on a boundary: a robustness of exactly 0
+        b = sets["s0"]
+        x[0] = b.center + np.array([b.radius, 0.0]) if isinstance(b, Ball) else x[0]
+    fast = verify_signal(formula, sets, t, x)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(V, "_simple_conjuncts", lambda *args: None)
+        general = verify_signal(formula, sets, t, x)
+    assert fast == general
+    assert [math.copysign(1.0, c.robustness) for c in fast[1]] == [math.copysign(1.0, c.robustness) for c in general[1]]

@@ -40,7 +40,7 @@ from stlqp.logic.stl_formula import (
     check_formula,
 )
 
-__all__ = ["robustness", "robustness_signal", "robustness_signals"]
+__all__ = ["robustness", "robustness_signal", "robustness_signals", "start_window"]
 
 
 #: Relative tolerance of time comparisons (capped at a quarter of the sample spacing).
@@ -197,6 +197,14 @@ def _windows(times: NDArray[np.float64], interval: Interval) -> tuple[NDArray[np
     lo = np.maximum(lo.astype(np.int64), np.arange(n))  # a no-op, as eps < spacing
     hi = np.maximum(hi.astype(np.int64), lo)
     return lo, hi
+
+
+def start_window(times: ArrayLike, interval: Interval) -> tuple[int, int]:
+    """The samples ``[lo, hi)`` in the window ``t_0 + interval`` of the first sample time, those the
+    robustness of ``G`` or ``F`` over ``interval`` takes at ``t_0`` (the same tolerance at the ends)."""
+    t = np.asarray(times, dtype=float)
+    lo, hi = _windows(t, interval)
+    return int(lo[0]), int(hi[0])
 
 
 def _check_inputs(

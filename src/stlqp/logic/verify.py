@@ -38,8 +38,20 @@ from stlqp.control.qp import InputPolytope
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import QPStats, Trajectory
 from stlqp.logic.schedule import Schedule
-from stlqp.logic.stl import Formula, as_formula, conjuncts, robustness_signals
+from stlqp.logic.stl import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Interval,
+    Predicate,
+    as_formula,
+    conjuncts,
+    robustness_signals,
+)
+from stlqp.logic.stl_semantics import start_window
 from stlqp.sets.base import Set
+from stlqp.sets.batch import extremes
 from stlqp.sets.batch import values as batch_values
 
 __all__ = [
@@ -219,14 +231,76 @@ def verify_signal(
     """
     f = as_formula(formula)
     t = np.asarray(times, dtype=float)
-    sig = predicate_signals(f, sets, states)
+    x = np.asarray(states, dtype=float)
     parts = conjuncts(f)
-    whole, each = robustness_signals(f, t, sig, parts)  # the conjuncts' signals are the formula's subformulas'
-    out = []
-    for c, signal in zip(parts, each):
-        r = float(signal[0])
-        out.append(ConjunctReport(str(c), r, r > 0))
-    return float(whole[0]), tuple(out)
+    simple = _simple_conjuncts(parts, sets, t, x)
+    values: list[float] | None = None
+    if simple is not None:
+        others = [c for c, value in zip(parts, simple) if value is None]
+        found: list[float] = []
+        if others:
+            rest = others[0] if len(others) == 1 else And(*others)
+            sig = predicate_signals(rest, sets, states)
+            _, each = robustness_signals(rest, t, sig, others)
+            found = [float(signal[0]) for signal in each]
+        it = iter(found)
+        values = [next(it) if value is None else value for value in simple]
+        # the robustness of a conjunction at t_0 is the least of its conjuncts' there (the minimum of their
+        # signals, elementwise and exact: the number the formula's signal has at t_0); a zero takes the
+        # general path, whose minima decide the sign of a zero the same way every time
+        rho = min(values)
+        if any(value == 0.0 for value in values):
+            values = None
+    if values is None:  # the formula's robustness signal and its conjuncts' (the general path)
+        sig = predicate_signals(f, sets, states)
+        whole, each = robustness_signals(f, t, sig, parts)  # the conjuncts' signals are the formula's subformulas'
+        values = [float(signal[0]) for signal in each]
+        rho = float(whole[0])
+    return rho, tuple(ConjunctReport(str(c), r, r > 0) for c, r in zip(parts, values))
+
+
+def _simple_conjuncts(
+    parts: Sequence[Formula], sets: Mapping[str, Set], t: NDArray[np.float64], x: NDArray[np.float64]
+) -> list[float | None] | None:
+    """The robustness at ``t_0`` of each conjunct ``G[a,b] P`` or ``F[a,b] P`` (``P`` a predicate), ``None``
+    for the others; ``None`` for all when the general path must run (fewer than 2 such conjuncts, or
+    inputs it checks: states not finite or of the wrong shape, times not increasing, unknown sets).
+
+    Such a conjunct's robustness at ``t_0`` is ``min`` (``G``) or ``max`` (``F``) of ``rho_P = -h_P(x_k)``
+    over the samples of its window at ``t_0`` (``+inf``/``-inf`` when empty), which the robustness signal's
+    windowed minimum gives there too, exactly (a minimum is exact in any order): so only the extremes
+    over the window are found ([`extremes`][stlqp.sets.batch.extremes]), and no signal is formed for the
+    other sample times (tests/test_verify.py compares with the general path).
+    """
+    if len(parts) < 2 or x.ndim != 2 or t.ndim != 1 or t.shape[0] != x.shape[0] or not t.shape[0]:
+        return None
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        return None
+    out: list[float | None] = [None] * len(parts)
+    windows: dict[tuple[Interval, bool], list[tuple[int, Set]]] = {}
+    for k, c in enumerate(parts):
+        if isinstance(c, (Always, Eventually)) and isinstance(c.child, Predicate):
+            region = sets.get(c.child.name)
+            if region is None or region.dim != x.shape[1]:
+                return None
+            windows.setdefault((c.interval, isinstance(c, Always)), []).append((k, region))
+    if sum(len(v) for v in windows.values()) < 2:
+        return None
+    for (interval, always), members in windows.items():
+        lo, hi = start_window(t, interval)
+        if hi <= lo:
+            for k, _ in members:
+                out[k] = math.inf if always else -math.inf
+            continue
+        # min over the window of rho = -h is -(max h) (G), max of rho is -(min h) (F): a field of balls'
+        # extremes without evaluating every ball at every sample (sets.batch.extremes)
+        with np.errstate(all="ignore"):
+            h = extremes([region for _, region in members], x[lo:hi], [always] * len(members))
+        if np.any(np.isnan(h)):
+            return None  # the general path says which signal
+        for (k, _), value in zip(members, (-h).tolist()):
+            out[k] = value
+    return out
 
 
 def closest_approach(
