@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -335,3 +336,20 @@ def test_keep_rows_evaluated_together_on_their_sub_grids_give_each_rows_values(s
         assert a.index == b.index
         for x, y in ((a.h, b.h), (a.lf, b.lf), (a.lg, b.lg), (a.tested, b.tested)):
             np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("name", ["scenario2", "corridor", "reach_avoid_di"])
+def test_the_report_may_take_the_built_controller(name):
+    """report_dict may take build's controller (not stepped) instead of building its own: the same report."""
+    from pathlib import Path
+
+    from stlqp.io.report import report_dict
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, run
+
+    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / f"{name}.toml")
+    controller, schedule = build(problem)
+    results = run(problem, problem.x0[:2], schedule=schedule, orders=controller.row_orders)
+    shared = report_dict(problem, schedule, results, orders=controller.row_orders, controller=controller)
+    alone = report_dict(problem, schedule, results, orders=controller.row_orders)
+    assert json.dumps(shared, sort_keys=True) == json.dumps(alone, sort_keys=True)

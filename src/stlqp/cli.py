@@ -508,7 +508,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_UNSATISFIED
     finally:
         progress.close()
-    report = report_dict(problem, schedule, results, dt, plans, orders=controller.row_orders)
+    report = report_dict(problem, schedule, results, dt, plans, orders=controller.row_orders, controller=controller)
     if plant is not None:
         from stlqp.sim.mujoco_plant import plant_gaps
 

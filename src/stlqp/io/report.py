@@ -135,6 +135,7 @@ def report_dict(
     dt: float | None = None,
     plans=None,
     orders: RowOrders | None = None,
+    controller: Controller | None = None,
 ) -> dict[str, Any]:
     """The content of ``report.json``.
 
@@ -149,6 +150,9 @@ def report_dict(
         Per run: the bridge chains used (``runs[i].bridges``).
     orders : RowOrders, optional
         Relative degrees known for ``problem.system`` (another controller's ``row_orders``).
+    controller : Controller, optional
+        The controller of ``schedule.phases`` ([`build`][stlqp.pipeline.build]'s, not stepped since), used
+        instead of building it again (the report reads its rows and plans only).
 
     Returns
     -------
@@ -170,7 +174,7 @@ def report_dict(
     runs = []
     controllers: dict[int, Controller] = {}  # per distinct phases: which reach rows have relative degree 2
     memos: dict[int, dict] = {}  # per controller: its legs' bounds, shared by its runs (leg_bounds)
-    controllers[id(schedule.phases)] = Controller(
+    controllers[id(schedule.phases)] = controller or Controller(
         problem.system, schedule.phases, problem.input_limits, problem.options, orders=orders
     )
     rows = controllers[id(schedule.phases)].row_descriptions()

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.sets.base import Complement, Set, Tightened
+from stlqp.sets.base import Complement, Set, Tightened, kept_value
 from stlqp.sets.batch import values as batch_values
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import coordinate_groups, restricted, set_dependencies
@@ -294,7 +294,12 @@ def _center_of(s: Set) -> NDArray[np.float64] | None:
 
 
 def _partial_center(s: Set) -> tuple[tuple[int, ...], NDArray[np.float64]] | None:
-    """``(coordinates, centre)`` of a set on some coordinates whose inner set has a centre (through tightenings)."""
+    """``(coordinates, centre)`` of a set on some coordinates whose inner set has a centre (through tightenings);
+    found once per set (every start of every search over a field of obstacles asks)."""
+    return kept_value(s, "partial_center", lambda: _find_partial_center(s))
+
+
+def _find_partial_center(s: Set) -> tuple[tuple[int, ...], NDArray[np.float64]] | None:
     base = s
     while isinstance(base, Tightened):
         base = base.base

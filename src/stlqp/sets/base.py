@@ -194,6 +194,8 @@ class Set(ABC):
         return (type(self), tuple(parts))
 
     def __eq__(self, other: object) -> bool:
+        if other is self:  # a set's parameters are finite numbers: it equals itself
+            return True
         if type(other) is not type(self):
             return NotImplemented
         return self._identity() == other._identity()
