@@ -93,3 +93,39 @@ def test_the_memo_on_positions_agrees_with_the_depth_in_the_plane(corners, sizes
         return
     lifted = [OnCoordinates(b, (0, 1), 4) for b in boxes]
     assert SetMemo(margin).disjoint("a", lifted[0], "b", lifted[1]) is (not depth > margin)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), count=st.integers(1, 25), margin=st.floats(0.0, 0.5))
+def test_pairs_decided_together_are_the_pairs_decided_one_by_one(seed, count, margin):
+    """sure_to_fail asks SetMemo.any_disjoint for each set against the others: the pairs a ball chain's
+    value at the first set's centre decides are found together; the answer, and every pair's entry in
+    the memo, are those of disjoint asked pair by pair."""
+    from stlqp.data.phases import KeepTask, Phase, ReachTask
+    from stlqp.logic.candidates import sure_to_fail
+    from stlqp.sets.smooth import Ball, Ellipse
+
+    rng = np.random.default_rng(seed)
+    sets = {}
+    for k in range(count):
+        ball = Ball(rng.uniform(-6.0, 6.0, size=2), float(rng.uniform(0.2, 2.0)))
+        sets[f"o{k}"] = Complement(ball) if k % 3 else ball
+    sets["goal"] = Ball(rng.uniform(-6.0, 6.0, size=2), float(rng.uniform(0.5, 3.0)))
+    sets["zone"] = Ellipse(rng.uniform(-2.0, 2.0, size=2), [3.0, 1.5])
+    keep = tuple(KeepTask(s, name) for name, s in sets.items() if name != "goal")
+    phases = [Phase(0.0, 5.0, keep, (ReachTask(sets["goal"], 5.0, "goal"),))]
+
+    def pair_by_pair(memo, a, set_a, others):
+        return any(memo.disjoint(a, set_a, b, set_b) for b, set_b in others)
+
+    together, alone = SetMemo(margin), SetMemo(margin)
+    found = sure_to_fail(phases, sets, together)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(SetMemo, "any_disjoint", pair_by_pair)
+        expected = sure_to_fail(phases, sets, alone)
+    assert found == expected
+    for key, (_, _, result) in together._disjoint.items():
+        fresh = SetMemo(margin)
+        assert result == fresh.disjoint(
+            key[0], sets[key[0]] if key[0] != "goal" else sets["goal"], key[1], sets[key[1]]
+        )

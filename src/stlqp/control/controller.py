@@ -23,7 +23,7 @@ inter-sample margin ([`stlqp.control.intersample`][stlqp.control.intersample]).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import cast
@@ -110,7 +110,7 @@ class PhasePlan:
     layout: QPLayout
     gains: tuple[FixedTimeGains, ...]
     labels: tuple[str, ...]
-    fallback: QPLayout
+    least_violation: Callable[[], QPLayout]  # the fallback's layout, made on first use
     sets: tuple[Set, ...]
     base_bounds: NDArray[np.float64]
     A_work: NDArray[np.float64]
@@ -125,6 +125,12 @@ class PhasePlan:
     intersample: IntersampleMargin | None = None
     deep: bool = False
     pruner: RowPruner[PhasePlan] | None = None
+
+    @property
+    def fallback(self) -> QPLayout:
+        """The least-violation fallback's QP layout (made when a step first needs it: its ``H`` is the
+        identity over the inputs and one variable per row, 8 MB for a phase of 1,000 rows)."""
+        return self.least_violation()
 
     @property
     def buffers(self) -> tuple[NDArray[np.float64], ...]:
@@ -439,7 +445,7 @@ class Controller:
             layout,
             gains,
             labels,
-            _least_violation_layout(self.input_limits, n_task),
+            _Once(partial(_least_violation_layout, self.input_limits, n_task)),
             sets,
             base_bounds,
             layout.A.copy(),
@@ -853,6 +859,20 @@ class _Deferred:
         """The generated code's text."""
         fn = self._compiled()
         return "" if fn is None else str(getattr(fn, "source", ""))
+
+
+class _Once:
+    """``make()`` on the first call, the same object after."""
+
+    def __init__(self, make: Callable[[], QPLayout]) -> None:
+        self._make: Callable[[], QPLayout] | None = make
+        self._value: QPLayout | None = None
+
+    def __call__(self) -> QPLayout:
+        if self._value is None:
+            assert self._make is not None
+            self._value, self._make = self._make(), None
+        return self._value
 
 
 def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayout:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from stlqp.data.phases import Phase
 from stlqp.logic.depth import intersection_depth
 from stlqp.sets.base import Complement, Set
+from stlqp.sets.batch import ball_chains, point_values
 from stlqp.sets.dependencies import restricted, set_dependencies
 
 __all__ = ["SetMemo", "sure_to_fail"]
@@ -81,6 +82,43 @@ class SetMemo:
         self._disjoint[key] = (first, second, result)
         return result
 
+    def any_disjoint(self, a: str, set_a: Set, others: Sequence[tuple[str, Set]]) -> bool:
+        """``any(self.disjoint(a, set_a, b, set_b) for b, set_b in others)``, the pairs that the quick test
+        leaves open and the centre of ``set_a``'s sampling box decides (it lies deeper than ``margin`` in
+        both: they meet) found together: the balls under complements and tightenings among ``others`` are
+        evaluated at that centre at once ([`point_values`][stlqp.sets.batch.point_values], each equal to
+        the set's ``value`` there) and compared as ``_common_centre`` compares them. The other pairs, in
+        order, by ``disjoint``."""
+        open_: list[tuple[str, Set]] = []
+        for b, set_b in others:
+            if a == b:
+                continue
+            key = (a, b) if a < b else (b, a)
+            first, second = (set_a, set_b) if a < b else (set_b, set_a)
+            hit = self._disjoint.get(key)
+            if hit is not None and hit[0] == first and hit[1] == second:
+                if hit[2]:
+                    return True
+                continue
+            open_.append((b, set_b))
+        centre = _box_centre(set_a)
+        chains = [(b, set_b) for b, set_b in open_ if ball_chains([set_b], set_b.dim)[0]]
+        met: set[str] = set()
+        if centre is not None and chains and centre.shape == (set_a.dim,):
+            try:
+                with np.errstate(all="ignore"):
+                    value_a = float(set_a.value(centre))
+                    at_centre = point_values([set_b for _, set_b in chains], centre.tolist())
+            except (ValueError, TypeError, ArithmeticError):
+                at_centre = []
+            for (b, set_b), value_b in zip(chains, at_centre):
+                if _quick_disjoint(set_a, set_b, self.margin) is None and max(value_a, value_b) < -self.margin:
+                    key = (a, b) if a < b else (b, a)
+                    first, second = (set_a, set_b) if a < b else (set_b, set_a)
+                    self._disjoint[key] = (first, second, False)  # what disjoint finds: a common centre
+                    met.add(b)
+        return any(self.disjoint(a, set_a, b, set_b) for b, set_b in open_ if b not in met)
+
     def centre(self, name: str, set_: Set) -> NDArray[np.float64] | None:
         """The deepest point of the set (``None`` when it has none that is finite)."""
         hit = self._centres.get(name)
@@ -135,6 +173,17 @@ def _quick_disjoint(a: Set, b: Set, margin: float) -> bool | None:
     return None
 
 
+def _box_centre(s: Set) -> NDArray[np.float64] | None:
+    """The centre of ``s``'s sampling box (``None`` without one, or when it cannot be found)."""
+    try:
+        box = s.sampling_box()
+        if box is None:
+            return None
+        return 0.5 * (np.asarray(box[0], dtype=float) + np.asarray(box[1], dtype=float))
+    except (ValueError, TypeError, ArithmeticError):
+        return None
+
+
 def _common_centre(a: Set, b: Set, margin: float) -> bool:
     """Whether the centre of either set's sampling box lies deeper than ``margin`` in both sets."""
     for s in (a, b):
@@ -167,7 +216,6 @@ def sure_to_fail(phases: Sequence[Phase], sets: Mapping[str, Set], memo: SetMemo
         outside = [n for n in names if _outside_of_bounded(sets[n])]
         others = [n for n in names if not _outside_of_bounded(sets[n])]
         for i, a in enumerate(others):
-            for b in others[i + 1 :] + outside:
-                if memo.disjoint(a, sets[a], b, sets[b]):
-                    return True
+            if memo.any_disjoint(a, sets[a], [(b, sets[b]) for b in others[i + 1 :] + outside]):
+                return True
     return False
