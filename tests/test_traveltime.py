@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from stlqp.control.qp import InputPolytope
@@ -34,8 +34,14 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _distance_of_profile(T: float, a: float, V: float, v0: float, steps: int = 20_000) -> float:
-    """Distance covered in ``T`` by accelerating at ``a`` from ``v0`` up to ``V`` (numerical quadrature)."""
-    t = np.linspace(0.0, T, steps + 1)
+    """Distance covered in ``T`` by accelerating at ``a`` from ``v0`` up to ``V`` (numerical quadrature).
+
+    The speed is piecewise linear with one kink, where it reaches ``V``: with the kink a node of the grid the
+    trapezoidal rule is exact (without it, a long cruise after a short ramp, d = 30, a = 5, V = 0.203, left
+    a relative error of 1.1e-6 from the cell around the kink).
+    """
+    kink = (V - v0) / a
+    t = np.union1d(np.linspace(0.0, T, steps + 1), [kink] if 0.0 < kink < T else [])
     speed = np.minimum(v0 + a * t, V)
     return float(np.trapezoid(speed, t))
 
@@ -60,6 +66,7 @@ def test_least_travel_time_closed_forms():
     V=st.floats(0.2, 5.0),
     v0_share=st.floats(0.0, 1.0),
 )
+@example(d=30.0, a=5.0, V=0.203125, v0_share=0.0)  # a long cruise after a 0.04 s ramp
 def test_the_accelerate_then_cruise_profile_attains_the_least_time(d, a, V, v0_share):
     v0 = v0_share * V
     T = least_travel_time(d, a, V, v0)
