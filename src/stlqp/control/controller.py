@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.control import formulations
+from stlqp.control.fallback import Once, admissible_input, least_violation_input, least_violation_layout
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.highorder import (
     HighOrderError,
@@ -47,7 +48,7 @@ from stlqp.control.intersample import IntersampleMargin, disturbance_norm_bound
 from stlqp.control.objective import ExpressionPolicy, nominal_input
 from stlqp.control.options import ControllerOptions, NominalPolicy
 from stlqp.control.pruning import RowPruner, SpeedBound, disturbance_radius
-from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace, qp_layout
+from stlqp.control.qp import INF, DaqpBackend, InputPolytope, QPBackend, QPLayout, QPWorkspace
 from stlqp.control.reldeg import check_rows, sample_states
 from stlqp.control.rows import AssembleFn, PhaseRows, assemble_floats, compile_assemble, task_values
 from stlqp.core.bounds import axis_bounds
@@ -55,13 +56,9 @@ from stlqp.core.kernel import FLOAT_OPS
 from stlqp.data.phases import KeepTask, Phase
 from stlqp.data.runs import StepInfo
 from stlqp.models.dynamics import ControlAffine
-from stlqp.sets.base import Set, Tightened
+from stlqp.sets.base import Set
 from stlqp.sets.composed import LookAhead
 from stlqp.sets.smoothing import polytope_facets
-
-#: Weight of the violation variables of the least-violation fallback.
-FALLBACK_WEIGHT = 1e6
-
 
 #: Slack values below this count as zero (status "optimal", not "relaxed").
 SLACK_TOLERANCE = 1e-9
@@ -445,7 +442,7 @@ class Controller:
             layout,
             gains,
             labels,
-            _Once(partial(_least_violation_layout, self.input_limits, n_task)),
+            Once(partial(least_violation_layout, self.input_limits, n_task)),
             sets,
             base_bounds,
             layout.A.copy(),
@@ -731,98 +728,20 @@ class Controller:
     def _fallback(
         self, k: int, A_main, b_main, layout: QPLayout, x: ArrayLike | None = None
     ) -> tuple[NDArray, tuple[str, ...], NDArray, float]:
-        """Least-violation input (module docstring; ``docs/method.md``, "When the QP fails").
-
-        Stage 1: every keep row hard, the reach rows relaxed. When stage 1 is infeasible and the state ``x`` lies
-        in some kept sets and outside others (such as ``G[15,18] goal`` asked from outside the goal), stage 2:
-        the keep rows of the sets that contain ``x`` hard, those of the others relaxed with the reach rows;
-        stage 3: the keep rows of the sets that contain ``x`` relaxed, the others and the reach rows left out,
-        so that a set the state is in is not left for a set it has not reached. Otherwise the last stage:
-        every keep row relaxed, the reach rows left out. Returns ``(u, conflicting rows, multipliers of the
-        task rows, time)``.
-        """
+        """Least-violation input ([`stlqp.control.fallback`][stlqp.control.fallback]): ``(u, conflicting rows,
+        multipliers of the task rows, time)``; the least-norm input when every stage is infeasible."""
         plan = self._plans[k]
-        fb = plan.fallback
-        m = layout.input_dim
-        p = layout.n_keep
-        n_task = layout.n_task_rows
-        A = fb.A.copy()
-        bupper = fb.bupper.copy()
-        # task rows: the v part of the main QP, bounds from the formulation
-        A[:n_task, :m] = A_main[:n_task, :m]
-        bupper[fb.n_var : fb.n_var + n_task] = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
-        # stage 1: keep rows hard, reach rows relaxed. When the state is in some kept sets and outside others,
-        # stage 2: the keep rows of the sets it is in hard, the others relaxed with the reach rows; stage 3:
-        # the keep rows of the sets it is in relaxed, the others and the reach rows left out. Last stage: every
-        # keep row relaxed, the reach rows left out. So no violation of a row that keeps the state where it is
-        # is traded for progress toward a set it is not in (a reach row, a keep row asked from outside)
-        spent = 0.0
-        task_upper = bupper[fb.n_var : fb.n_var + n_task].copy()
-        reach = list(range(p, n_task))
-        stages: list[tuple[list[int], list[int]]] = [(reach, [])]  # (relaxed rows, rows left out)
-        outside = self._outside_keep_rows(plan, p, x)
-        if outside and len(outside) < p:
-            inside = [i for i in range(p) if i not in outside]
-            stages += [(outside + reach, []), (inside, outside + reach)]
-        else:
-            stages.append((list(range(p)), reach))
-        for relaxed, left_out in stages:
-            A[:n_task, m : m + n_task] = 0.0
-            for i in relaxed:
-                A[i, m + i] = -1.0
-            bupper[fb.n_var : fb.n_var + n_task] = task_upper
-            for i in left_out:
-                bupper[fb.n_var + i] = INF
-            sol = self.backend.solve(fb.H, fb.cost, A, bupper, fb.blower, fb.sense, fb.settings)
-            spent += sol.solve_time
-            if sol.ok:
-                break
-        else:
-            return self._min_norm_input.copy(), tuple(dict.fromkeys(plan.labels)), np.ones(n_task), spent
-        violation = sol.z[m : m + n_task]
-        conflicting = tuple(dict.fromkeys(lbl for lbl, v in zip(plan.labels, violation) if v > 1e-7))
-        return self._admissible(sol.z[:m], self._min_norm_input), conflicting, sol.multipliers[:n_task].copy(), spent
-
-    @staticmethod
-    def _outside_keep_rows(plan: PhasePlan, p: int, x: ArrayLike | None) -> list[int]:
-        """The keep rows whose set (before its tightening by the margin) does not contain ``x``."""
-        if x is None or p == 0:
-            return []
-        state = np.asarray(x, dtype=float)
-        out = []
-        for i, region in enumerate(plan.sets[:p]):
-            base = region.base if isinstance(region, Tightened) else region
-            with np.errstate(all="ignore"):
-                value = float(np.asarray(base.value(state)))
-            if not value <= 0.0:
-                out.append(i)
-        return out
+        task_upper = plan.rows.formulation.fallback_upper(A_main, b_main, layout)
+        u, conflicting, multipliers, spent = least_violation_input(
+            self.backend, plan.fallback, task_upper, A_main, layout, plan.sets, plan.labels, x
+        )
+        if u is None:
+            return self._min_norm_input.copy(), conflicting, multipliers, spent
+        return self._admissible(u, self._min_norm_input), conflicting, multipliers, spent
 
     def _admissible(self, u: NDArray[np.float64], inner: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """``u`` moved into ``A u <= b`` where the solver's tolerance left it just outside (a copy).
-
-        The fallback's QPs are badly scaled by design (violation weights of ``FALLBACK_WEIGHT``,
-        multipliers of 1e6), and daqp's primal tolerance then leaves an input on a corner of the box
-        up to about 1e-9 beyond it. A box: the input clipped to it (the nearest admissible input).
-        Another polytope: moved toward an admissible input ``inner`` (the least-norm input) when it is
-        strictly inside, ``inner + theta (u - inner)`` with the largest ``theta <= 1`` that meets every row.
-        """
-        if self._input_box is not None:
-            return np.clip(u, self._input_box[0], self._input_box[1])
-        A, b = self.input_limits.A, self.input_limits.b
-        if not A.size:
-            return u.copy()
-        over = A @ u - b
-        if over.max() <= 0.0 or inner is None:
-            return u.copy()
-        u0 = inner
-        room = b - A @ u0
-        if room.min() <= 0.0:  # u0 on the boundary: no interior point at hand
-            return u.copy()
-        push = A @ (u - u0)
-        rows = over > 0.0
-        theta = min(1.0, float(np.min(room[rows] / push[rows])))
-        return u0 + theta * (u - u0)
+        """[`admissible_input`][stlqp.control.fallback.admissible_input] under this controller's input limits."""
+        return admissible_input(u, self.input_limits, self._input_box, inner)
 
 
 def _memo_key(region: Set) -> Set | None:
@@ -859,46 +778,6 @@ class _Deferred:
         """The generated code's text."""
         fn = self._compiled()
         return "" if fn is None else str(getattr(fn, "source", ""))
-
-
-class _Once:
-    """``make()`` on the first call, the same object after."""
-
-    def __init__(self, make: Callable[[], QPLayout]) -> None:
-        self._make: Callable[[], QPLayout] | None = make
-        self._value: QPLayout | None = None
-
-    def __call__(self) -> QPLayout:
-        if self._value is None:
-            assert self._make is not None
-            self._value, self._make = self._make(), None
-        return self._value
-
-
-def _least_violation_layout(input_limits: InputPolytope, n_rows: int) -> QPLayout:
-    """The fallback's QP: variables ``(v, s_1..s_n)``, ``min 1/2 |v|^2 + W sum (s + s^2/2)``, ``s >= 0``.
-
-    Its rows are the task rows' ``v`` parts with ``-s`` (filled in per solve), then the input rows.
-    """
-    m = input_limits.input_dim
-    n_var = m + n_rows
-    H = np.eye(n_var)
-    H[m:, m:] *= FALLBACK_WEIGHT
-    cost = np.zeros(n_var)
-    cost[m:] = FALLBACK_WEIGHT
-    lower = np.full(n_var, -INF)
-    lower[m:] = 0.0
-    return qp_layout(
-        "least violation",
-        input_limits,
-        0,
-        n_rows,
-        H,
-        cost,
-        lower,
-        np.full(n_var, INF),
-        slack_columns=np.arange(m, n_var, dtype=np.intp),
-    )
 
 
 def _finite_state(x: ArrayLike) -> None:
