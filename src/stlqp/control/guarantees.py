@@ -33,7 +33,7 @@ from stlqp.control.options import ControllerOptions
 from stlqp.control.reachbound import LegBound
 from stlqp.core.text import format_time
 from stlqp.data.phases import Phase
-from stlqp.data.runs import StepInfo, step_columns
+from stlqp.data.runs import StepInfo, StepLog
 
 __all__ = ["ReachGuarantee", "reach_guarantees"]
 
@@ -152,7 +152,7 @@ def reach_guarantees(
         without a fallback step, bounds ``guaranteed_by`` too.
     """
     legs = {(leg.phase, leg.task): leg for leg in certified or ()}
-    cols = step_columns(steps)
+    cols = StepLog.from_steps(steps)
     out = []
     for k in np.unique(cols.phase[cols.phase >= 0]).tolist():
         phase = phases[k]

@@ -177,7 +177,7 @@ class Trajectory:
     def columns(self) -> StepLog:
         """``steps`` as a [`StepLog`][stlqp.data.runs.StepLog] (``steps`` itself when it is one; built on first use
         and kept otherwise: the run's summaries all read it)."""
-        return step_columns(self.steps)
+        return StepLog.from_steps(self.steps)
 
 
 class StepLog(Sequence[StepInfo]):
@@ -288,14 +288,9 @@ class StepLog(Sequence[StepInfo]):
         return np.array([slack[i] for i in indices.tolist()], dtype=float).reshape(indices.size, -1)
 
 
-def step_columns(steps: Iterable[StepInfo]) -> StepLog:
-    """``steps`` as a [`StepLog`][stlqp.data.runs.StepLog] (itself when it is one)."""
-    return StepLog.from_steps(steps)
-
-
 def step_stats(steps: Iterable[StepInfo]) -> QPStats:
     """[`QPStats`][stlqp.data.runs.QPStats] of a sequence of controller diagnostics."""
-    cols = step_columns(steps)
+    cols = StepLog.from_steps(steps)
     # steps with a QP (not the idle ones after the last phase or in a phase without tasks)
     solved = cols.phase >= 0
     if "no task rows" in cols.solver_status:

@@ -43,7 +43,7 @@ from stlqp.core.text import format_time
 from stlqp.data.phases import Phase, ReachTask
 from stlqp.data.runs import BranchSwitch, StepLog, Trajectory
 from stlqp.logic.candidates import SetMemo, sure_to_fail
-from stlqp.logic.diagnosis import STALL_TIME, diagnose
+from stlqp.logic.diagnosis import STALL_TIME, Diagnosis, diagnose
 from stlqp.logic.planner import plan
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.schedule import MAX_STRUCTURAL, Schedule, build_schedule, schedule_phases
@@ -81,21 +81,21 @@ def switch_time(
     the state then ([`stlqp.control.feasibility.reach_time_bound`][stlqp.control.feasibility.reach_time_bound],
     a lower bound over every path) exceeds the time left.
     """
-    event = _first_event(traj, report, phases, system, input_limits)
+    if report.satisfied:
+        return None
+    event = _first_event(traj, diagnose(traj, report), phases, system, input_limits)
     return None if event is None else (event[0], event[1])
 
 
 def _first_event(
     traj: Trajectory,
-    report: RunReport,
+    d: Diagnosis,
     phases: Sequence[Phase] | None,
     system: ControlAffine | None,
     input_limits: InputPolytope | None,
 ) -> tuple[float, str, str] | None:
-    """``switch_time``'s ``(time, reason)`` and what it is: ``"stall"``, ``"fallback"``, ``"late"`` or ``"miss"``."""
-    if report.satisfied:
-        return None
-    d = diagnose(traj, report)
+    """``switch_time``'s ``(time, reason)`` from the run's diagnosis ``d``, and what it is: ``"stall"``,
+    ``"fallback"``, ``"late"`` or ``"miss"``."""
     events: list[tuple[float, str, str]] = []
     if d.stalled_from is not None:
         events.append((d.stalled_from + STALL_TIME, f"stalled from t = {d.stalled_from:g}", "stall"))
@@ -368,11 +368,14 @@ def switch_branch(
         The joined run with its [`BranchSwitch`][stlqp.data.runs.BranchSwitch], or ``None`` when the run
         did not fail, or neither another candidate nor a recovery can still be met from the failure.
     """
-    event = _first_event(traj, report, phases, system, input_limits)
+    if report.satisfied:
+        return None
+    diagnosis = diagnose(traj, report)
+    event = _first_event(traj, diagnosis, phases, system, input_limits)
     if event is None:
         return None
     detected, reason, kind = event
-    missed_at = min((deadline for _, deadline, _ in diagnose(traj, report).late), default=math.inf)
+    missed_at = min((deadline for _, deadline, _ in diagnosis.late), default=math.inf)
     if schedule.plan is None and not ((recover and kind == "stall") or math.isfinite(missed_at)):
         return None
     k = int(np.searchsorted(traj.control_times, detected - 1e-12))
@@ -420,9 +423,7 @@ def switch_branch(
             return None
         now = float(f"{float(traj.control_times[k]):.12g}")
         i, x_now = _state_at(traj, now)
-        reason = next(
-            f"'{task}' not reached by its deadline" for task, d, _ in diagnose(traj, report).late if d == missed_at
-        )
+        reason = next(f"'{task}' not reached by its deadline" for task, d, _ in diagnosis.late if d == missed_at)
         late = _late_phases(phases, report, now, t_final)
         if late is None:
             return None
