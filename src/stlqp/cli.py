@@ -340,6 +340,10 @@ def _describe_problem(problem, n_states: int | None = None) -> str:
     for name, s in problem.sets.items():
         lines.append(f"  {name}: {s.describe()}")
     lines.append(f"formula: {problem.formula_text}")
+    if problem.sampled is not None:
+        lines.append(f"semantics: sampled, the formula holds at t = k {problem.sample_every:g} s; the controller runs")
+        lines.append(f"  '{problem.sampled.formula}'")
+        lines.extend(f"    - {step}" for step in problem.sampled.steps)
     n_states = len(problem.x0) if n_states is None else n_states
     lines.append(f"simulation: t_final = {problem.t_final:g}, dt = {problem.dt:g}, {n_states} initial state(s)")
     return "\n".join(lines)
@@ -582,7 +586,19 @@ def _run_on_plant(problem, plant, states, dt: float, schedule, plans, quiet: boo
         for i, (x0, plan) in enumerate(zip(states, plans)):
             controller = Controller(problem.system, plan.phases, problem.input_limits, problem.options)
             traj = simulate_mujoco(controller, plant, x0, problem.t_final, dt)
-            out.append((traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)))
+            out.append(
+                (
+                    traj,
+                    verify_run(
+                        problem.formula,
+                        problem.sets,
+                        traj,
+                        problem.input_limits,
+                        schedule,
+                        sample_every=problem.sample_every,
+                    ),
+                )
+            )
             progress(i + 1, len(states))
     finally:
         progress.close()

@@ -129,7 +129,7 @@ def build(
     rates = double_integrator_rates(problem)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         schedule = build_schedule(
-            problem.formula,
+            problem.synthesis_formula,
             problem.sets,
             problem.options,
             margin=problem.margin,
@@ -240,7 +240,9 @@ def run(
     )
     out = []
     for traj, plan in zip(trajectories, plans):
-        report = verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+        report = verify_run(
+            problem.formula, problem.sets, traj, problem.input_limits, schedule, sample_every=problem.sample_every
+        )
         out.append(continued(problem, schedule, plan.phases, traj, report, rates) if rechoice else (traj, report))
     return out
 
@@ -271,7 +273,7 @@ def continued(
         A double integrator's rates ([`double_integrator_rates`][stlqp.pipeline.double_integrator_rates]): the
         continuation splits its visits' windows by their times from rest to rest.
     """
-    if report.satisfied or problem.disturbance is not None:
+    if report.satisfied or problem.disturbance is not None or problem.sampled is not None:
         return traj, report
     switched = switch_branch(
         problem.formula,
@@ -291,7 +293,9 @@ def continued(
     )
     if switched is None:
         return traj, report
-    return switched, verify_run(problem.formula, problem.sets, switched, problem.input_limits, schedule)
+    return switched, verify_run(
+        problem.formula, problem.sets, switched, problem.input_limits, schedule, sample_every=problem.sample_every
+    )
 
 
 def at_period(problem: Problem, dt: float) -> Problem:

@@ -206,7 +206,17 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
             disturbance=problem.disturbance,
         )
         return {
-            k: (traj, verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule))
+            k: (
+                traj,
+                verify_run(
+                    problem.formula,
+                    problem.sets,
+                    traj,
+                    problem.input_limits,
+                    schedule,
+                    sample_every=problem.sample_every,
+                ),
+            )
             for k, traj in zip(shared, trajs)
         }
     except Exception:  # noqa: BLE001 - a start diverged or raised: each is redone alone, and recorded

@@ -219,6 +219,14 @@ def report_dict(
             "input": list(problem.input_names),
             "t_final": json_float(problem.t_final),
             "controller": _options_dict(problem, dt),
+            "semantics": "continuous"
+            if problem.sampled is None
+            else {
+                "kind": "sampled",
+                "sample_every": problem.sample_every,
+                "synthesised": str(problem.sampled.formula),
+                "steps": list(problem.sampled.steps),
+            },
         },
         "schedule": schedule.to_dict(),
         "relative_degrees": [
@@ -321,6 +329,12 @@ def format_table(problem: Problem, results: Results) -> str:
     incomplete = [i for i, (_, rep) in enumerate(results) if not rep.complete]
     if incomplete:
         summary += f" (checked up to t = {results[0][1].horizon:g}: the formula's horizon is longer)"
+    continuous = [rep.continuous_robustness for _, rep in results if rep.continuous_robustness is not None]
+    if problem.sample_every is not None and continuous:
+        summary += (
+            f' at the instants k {problem.sample_every:g} s (spec.semantics = "sampled"); in continuous time '
+            f"the least robustness is {min(continuous):.4g}"
+        )
     out.append(summary)
     return "\n".join(out)
 

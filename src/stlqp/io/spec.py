@@ -50,9 +50,11 @@ from stlqp.io.spec_disturbance import read_disturbance
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
 from stlqp.io.spec_plot import PlotView, read_plot
 from stlqp.io.spec_reader import Reader, counted, first_nonfinite, kind_name, show, suggest
+from stlqp.io.spec_semantics import read_sample_every
 from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
 from stlqp.logic.planner import planned_sets
 from stlqp.logic.rewrite import rewrite
+from stlqp.logic.sampled import SampledPlan, sampled_strengthening
 from stlqp.logic.schedule import FragmentError, UnknownSetError
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
 from stlqp.models.disturbance import Disturbance
@@ -176,6 +178,13 @@ class Problem:
     disturbance : Disturbance or None
         ``[disturbance]``: the plant is ``x' = f + g u + w``, ``|w| <= bound``; with ``robust``,
         ``options.disturbance_bound`` is its bound ([`stlqp.io.spec_disturbance`][stlqp.io.spec_disturbance]).
+    sample_every : float or None
+        ``spec.sample_every`` with ``spec.semantics = "sampled"``: the formula is verified at the instants
+        ``k T`` only; ``None``: in continuous time.
+    sampled : SampledPlan or None
+        With ``sample_every``: the continuous-time strengthening the controller runs, planned for ``x0``
+        ([`stlqp.logic.sampled.sampled_strengthening`][stlqp.logic.sampled.sampled_strengthening]); its
+        waypoint sets are in ``sets``.
     """
 
     name: str
@@ -198,6 +207,13 @@ class Problem:
     bridging: str = "auto"
     plot: PlotView | None = None
     disturbance: Disturbance | None = None
+    sample_every: float | None = None
+    sampled: SampledPlan | None = None
+
+    @property
+    def synthesis_formula(self) -> Formula:
+        """The formula the planner and the controller take: ``formula``, or its sampled strengthening."""
+        return self.formula if self.sampled is None else self.sampled.formula
 
     @property
     def state_dim(self) -> int:
@@ -359,6 +375,10 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         options = replace(options, disturbance_bound=disturbance.bound, disturbance_norm=disturbance.norm)
     t_final, x0, substeps = _simulation(r, data.get("simulation", {}), formula, state_names)
     _check_run_size(r, dt, t_final, substeps)
+    sample_every = read_sample_every(r, data["spec"], dt)
+    sampled = None
+    if sample_every is not None:
+        sampled, sets, used = _sampled(r, formula, sets, sample_every, system, input_box, x0, margin, t_final)
     problem = Problem(
         name=name,
         source=source,
@@ -380,6 +400,8 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         bridging=bridging,
         plot=plot,
         disturbance=disturbance,
+        sample_every=sample_every,
+        sampled=sampled,
     )
     # the names the candidates use, planned above on the sets before their rewrites added theirs: the
     # same names (the rewrites name their sets deterministically; tests/test_spec.py compares), kept
@@ -528,7 +550,7 @@ def _input_rows(r: Reader, raw_A: object, raw_b: object, m: int, input_names: tu
 
 
 def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, str, dict[str, Set], tuple[str, ...]]:
-    r.keys(table, "spec", ("formula",), ("formula",))
+    r.keys(table, "spec", ("formula", "semantics", "sample_every"), ("formula",))
     text = r.string(table["formula"], "spec.formula")
     try:
         formula = parse(text)
@@ -550,6 +572,38 @@ def _formula(r: Reader, table: dict, sets: Mapping[str, Set]) -> tuple[Formula, 
         r.fail("spec.formula", str(exc))
     _check_smooth(r, used, sets)
     return formula, text, sets, used
+
+
+def _sampled(
+    r: Reader,
+    formula: Formula,
+    sets: dict[str, Set],
+    period: float,
+    system: ControlAffine,
+    input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    x0: tuple[tuple[float, ...], ...],
+    margin: float,
+    t_final: float,
+) -> tuple[SampledPlan, dict[str, Set], tuple[str, ...]]:
+    """The sampled strengthening of ``spec.semantics = "sampled"``, its sets added (``spec.formula`` on failure)."""
+    if not x0:
+        r.fail("simulation.x0", 'spec.semantics = "sampled" plans the instants from the initial states: give them')
+    try:
+        plan = sampled_strengthening(
+            formula,
+            sets,
+            period,
+            initial_states=x0,
+            input_box=input_box,
+            single_integrator=system.identity_input and system.drift_free,
+            margin=margin,
+            horizon=t_final,
+        )
+        with_plan, used = planned_sets(plan.formula, {**sets, **plan.sets})
+    except FragmentError as exc:
+        r.fail("spec.formula", f"sampled every {period:g} s: {exc}")
+    _check_smooth(r, used, with_plan)
+    return plan, with_plan, used
 
 
 def _check_smooth(r: Reader, used: Sequence[str], sets: Mapping[str, Set]) -> None:

@@ -27,6 +27,7 @@ DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "system.input": "u for one input, else u1, u2, ... (one per input)",
         "input_limits": "none (unbounded inputs)",
         "sets.NAME.norm_ball.p": 2,
+        "spec.semantics": "continuous",
         "controller.mu": 5.0,
         "controller.gains": "tight",
         "controller.formulation": "sound",

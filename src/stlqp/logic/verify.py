@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from stlqp.control.qp import InputPolytope
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import QPStats, Trajectory
+from stlqp.logic.sampled import sample_indices
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.stl import (
     Always,
@@ -121,6 +122,12 @@ class RunReport:
     complete : bool
         The trajectory covers the formula's horizon (``False`` for a formula
         with an unbounded interval).
+    sample_every : float or None
+        With sampled semantics (``spec.sample_every``): ``satisfied``, ``robustness`` and
+        ``conjuncts`` are those of the samples at ``t = k T``; ``None``: of every sample.
+    continuous_robustness : float or None
+        With ``sample_every``: the robustness on every sample of the run, for comparison (``None``
+        otherwise, where it is ``robustness``).
     """
 
     x0: tuple[float, ...]
@@ -135,6 +142,8 @@ class RunReport:
     deadlines: dict[str, float]
     horizon: float
     complete: bool
+    sample_every: float | None = None
+    continuous_robustness: float | None = None
 
     @property
     def late(self) -> tuple[str, ...]:
@@ -169,7 +178,11 @@ class RunReport:
             },
             "horizon": json_float(self.horizon),
             "complete": self.complete,
-        }
+        } | (
+            {}
+            if self.sample_every is None
+            else {"sample_every": self.sample_every, "robustness_continuous": json_float(self.continuous_robustness)}
+        )
 
 
 def predicate_signals(
@@ -368,6 +381,8 @@ def verify_run(
     trajectory: Trajectory,
     input_limits: InputPolytope | None = None,
     schedule: Schedule | None = None,
+    *,
+    sample_every: float | None = None,
 ) -> RunReport:
     """Verify one closed-loop run on the exact sets.
 
@@ -385,6 +400,10 @@ def verify_run(
         When given, the first entry time of each of its reach tasks is
         reported. Tasks with the same key (``"S1 by 5"``) are merged, with
         the latest of their window starts.
+    sample_every : float, optional
+        Sampled semantics (``docs/method.md``, "Sampled semantics"): the formula is checked on the
+        samples at ``t = k T`` (which must be samples of the run), as a discrete-time tool checks it
+        at its steps; the robustness on every sample is kept as ``continuous_robustness``.
 
     Returns
     -------
@@ -396,7 +415,13 @@ def verify_run(
     u = np.asarray(trajectory.u, dtype=float)
     if x.ndim != 2 or x.shape[0] != t.shape[0]:
         raise ValueError(f"trajectory states have shape {x.shape}, expected ({t.shape[0]}, n)")
-    rho, parts = verify_signal(f, sets, t, x)
+    continuous = None
+    if sample_every is None:
+        rho, parts = verify_signal(f, sets, t, x)
+    else:
+        at = sample_indices(t, sample_every)
+        rho, parts = verify_signal(f, sets, t[at], x[at])
+        continuous = verify_signal(f, sets, t, x)[0]
 
     starts: dict[str, float] = {}
     deadlines: dict[str, float] = {}
@@ -441,4 +466,6 @@ def verify_run(
         deadlines,
         float(t[-1]),
         complete,
+        sample_every,
+        continuous,
     )

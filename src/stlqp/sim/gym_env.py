@@ -178,7 +178,14 @@ class SafetyFilterEnv(gymnasium.Env):
     def episode_report(self) -> RunReport:
         """The formula verified on the episode so far ([`stlqp.logic.verify.verify_run`][stlqp.logic.verify.verify_run])."""
         problem = self.problem
-        return verify_run(problem.formula, problem.sets, self.episode_trajectory(), problem.input_limits, self.schedule)
+        return verify_run(
+            problem.formula,
+            problem.sets,
+            self.episode_trajectory(),
+            problem.input_limits,
+            self.schedule,
+            sample_every=problem.sample_every,
+        )
 
     def _observation(self, t: float) -> NDArray[np.float64]:
         return np.append(self._xs[self._k * self.substeps], t)
