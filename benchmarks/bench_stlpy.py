@@ -2,7 +2,8 @@
 
 For each benchmark (``ReachAvoid``, ``EitherOr``, ``NarrowPassage``, ``MultiTarget``,
 ``RandomMultitarget``, ``DoorPuzzle``, ``SteppingStones``; the specs are
-``examples/stlpy_*.toml``, or written below when stlqp does not meet them yet) this times
+``examples/stlpy_*.toml``; SteppingStones with ``spec.semantics = "sampled"``, stlpy's reading at its
+steps) this times
 stlqp's planning (``build``: the planner, the phases and the assumption checks), the closed-loop
 runs from every start of the spec (``run``, re-choice included) and their verification, and
 prints the satisfied runs, the least robustness and the planning time.
@@ -42,66 +43,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 
-# Specs that stlqp does not meet yet (the failure is printed when the benchmark runs; see
-# benchmarks/README.md). They are kept here rather than in examples/, whose every file must be
-# satisfied from every start it lists. Same conventions as examples/stlpy_*.toml: stlpy's regions,
-# its time bounds with one step = 1 s, a single integrator with stlpy's velocity bound as input box.
-_HEAD = """
-[system]
-model = "single_integrator"
-state = ["x", "y"]
-input = ["vx", "vy"]
-"""
-
-
-def _boxes(**boxes: tuple[float, float, float, float]) -> str:
-    """``[sets.NAME] box`` tables from stlpy's ``(xmin, xmax, ymin, ymax)``."""
-    return "".join(
-        f"[sets.{name}]\nbox = {{ lower = [{x0}, {y0}], upper = [{x1}, {y1}] }}\n"
-        for name, (x0, x1, y0, y1) in boxes.items()
-    )
-
-
-def _spec(name: str, bound: float, boxes: str, formula: str, t_final: float, x0: str) -> str:
-    return (
-        f'name = "{name}"\n{_HEAD}\n[input_limits]\nbox = [[-{bound}, {bound}], [-{bound}, {bound}]]\n\n'
-        f'{boxes}\n[spec]\nformula = "{formula}"\n\n[simulation]\nt_final = {t_final}\nx0 = {x0}\n'
-    )
-
-
-_STONES = [
-    (3.7532, 4.7532, 6.4829, 7.4829),
-    (0.001, 1.001, 2.721, 3.721),
-    (1.3208, 2.3208, 0.831, 1.831),
-    (1.6763, 2.6763, 3.11, 4.11),
-    (3.5709, 4.5709, 4.8494, 5.8494),
-    (3.7728, 4.7728, 6.167, 7.167),
-    (1.8401, 2.8401, 7.9031, 8.9031),
-    (0.2465, 1.2465, 6.0342, 7.0342),
-    (3.7557, 4.7557, 5.0282, 6.0282),
-    (1.2635, 2.2635, 1.7829, 2.7829),
-    (7.2067, 8.2067, 8.7144, 9.7144),
-    (2.8208, 3.8208, 6.2309, 7.2309),
-    (7.8875, 8.8875, 8.0515, 9.0515),
-    (0.7654, 1.7654, 0.3515, 1.3515),
-    (1.5285, 2.5285, 7.9033, 8.9033),
-]
-
-#: SteppingStones(15, T = 15, seed = 1), stlpy's examples/stepping_stones.py, start (2, 1.3).
-#: Fails, and cannot be met in continuous time: the stones touching the start stone S3 are S10 and
-#: S14 only, the goal S15 touches only S7 (stlpy's plan jumps between stones between its steps).
-#: G[0,15] (S1 | ... | S15) is one keep set, the union of the stones; its check (5) refuses the
-#: mission: a trajectory that stays on the stones cannot leave the start stone's piece of the union.
-STEPPING_STONES = _spec(
-    "stlpy SteppingStones (seed 1; single integrator, |v_i| <= 1)",
-    1,
-    _boxes(**{f"S{i}": b for i, b in enumerate(_STONES, start=1)}),
-    "G[0,15] (" + " | ".join(f"S{i}" for i in range(1, 16)) + ") & F[0,15] S15",
-    15.0,
-    "[[2.0, 1.3], [1.8, 1.5], [2.2, 1.1]]",
-)
-
-#: name -> an example file or the TOML text of a spec (above).
+#: name -> an example file (or the TOML text of a spec that is no example yet).
 BENCHMARKS: dict[str, str | Path] = {
     "ReachAvoid": EXAMPLES / "stlpy_reach_avoid.toml",
     "EitherOr": EXAMPLES / "stlpy_either_or.toml",
@@ -109,11 +51,11 @@ BENCHMARKS: dict[str, str | Path] = {
     "MultiTarget": EXAMPLES / "stlpy_multitarget.toml",
     "RandomMultitarget": EXAMPLES / "stlpy_random_multitarget.toml",
     "DoorPuzzle": EXAMPLES / "stlpy_door_puzzle.toml",
-    "SteppingStones": STEPPING_STONES,
+    "SteppingStones": EXAMPLES / "stlpy_stepping_stones.toml",
 }
 
 #: The double-integrator versions (``--di``): stlpy's own kind of robot, the velocity kept in a box,
-#: the acceleration bounded (examples/stlpy_*_di.toml; SteppingStones is refused for any model).
+#: the acceleration bounded (examples/stlpy_*_di.toml; SteppingStones is planned for single integrators only).
 BENCHMARKS_DI: dict[str, str | Path] = {
     "ReachAvoid": EXAMPLES / "stlpy_reach_avoid_di.toml",
     "EitherOr": EXAMPLES / "stlpy_either_or_di.toml",
@@ -156,14 +98,16 @@ def run_stlqp(name: str, dt: float, rechoice: bool = True, di: bool = False) -> 
         out.update(plan_time=time.perf_counter() - t0, error=f"{type(exc).__name__}: {exc}")
         return out
     out["plan_time"] = time.perf_counter() - t0
-    out["planned"] = str(schedule.plan.kept.formula) if schedule.plan is not None else str(problem.formula)
+    out["planned"] = str(schedule.plan.kept.formula) if schedule.plan is not None else str(problem.synthesis_formula)
     out["failed_checks"] = [c.message for c in schedule.failed_checks]
     t1 = time.perf_counter()
     results = run(problem, dt=dt, schedule=schedule, rechoice=rechoice)
     out["run_time"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     for traj, _ in results:
-        verify_run(problem.formula, problem.sets, traj, problem.input_limits, schedule)
+        verify_run(
+            problem.formula, problem.sets, traj, problem.input_limits, schedule, sample_every=problem.sample_every
+        )
     out["verify_time"] = time.perf_counter() - t2
     out["runs"] = [
         {
@@ -249,6 +193,7 @@ def run_stlpy(python: str, name: str, stlpy_dt: float, timeout: float, starts: i
         return {"error": (done.stderr.strip().splitlines() or ["exit " + str(done.returncode)])[-1]}
     answer = json.loads(done.stdout.strip().splitlines()[-1])
     problem = load(name)
+    from stlqp.logic.sampled import sample_indices
     from stlqp.logic.verify import verify_signal
 
     for res in answer["runs"]:
@@ -259,6 +204,9 @@ def run_stlpy(python: str, name: str, stlpy_dt: float, timeout: float, starts: i
         t = np.arange(len(x)) * stlpy_dt
         fine = np.linspace(0.0, t[-1], 20 * (len(t) - 1) + 1)
         dense = np.column_stack([np.interp(fine, t, x[:, i]) for i in range(x.shape[1])])
+        if problem.sample_every is not None:  # sampled semantics: the instants k T of the run (stlpy's steps)
+            at = sample_indices(fine, problem.sample_every)
+            fine, dense = fine[at], dense[at]
         rho, _ = verify_signal(problem.formula, problem.sets, fine, dense)
         res["stlqp_robustness"] = float(rho)
         del res["x"]

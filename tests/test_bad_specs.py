@@ -281,6 +281,61 @@ CASES = [
         False,
     ),
     ("time_overflows", replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "F[0,1e400] A"'), "spec.formula", False),
+    # sampled semantics (spec.semantics, spec.sample_every)
+    (
+        "semantics_unknown",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[0,2] B & F[0,2] A"\nsemantics = "discrete"'),
+        "spec.semantics",
+        False,
+    ),
+    (
+        "sampled_without_period",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[0,2] B & F[0,2] A"\nsemantics = "sampled"'),
+        "spec.semantics",
+        False,
+    ),
+    (
+        "period_without_sampled",
+        replace('formula = "G[0,2] B & F[0,2] A"', 'formula = "G[0,2] B & F[0,2] A"\nsample_every = 1'),
+        "spec.sample_every",
+        False,
+    ),
+    (
+        "period_off_the_control_grid",
+        replace(
+            'formula = "G[0,2] B & F[0,2] A"',
+            'formula = "G[0,2] B & F[0,2] A"\nsemantics = "sampled"\nsample_every = 0.015',
+        ),
+        "spec.sample_every",
+        False,
+    ),
+    (
+        "period_negative",
+        replace(
+            'formula = "G[0,2] B & F[0,2] A"',
+            'formula = "G[0,2] B & F[0,2] A"\nsemantics = "sampled"\nsample_every = -1',
+        ),
+        "spec.sample_every",
+        False,
+    ),
+    (
+        "sampled_nested_temporal",
+        replace(
+            'formula = "G[0,2] B & F[0,2] A"',
+            'formula = "G[0,2] B & F[0,2] G[0,1] A"\nsemantics = "sampled"\nsample_every = 0.5',
+        ),
+        "spec.formula",
+        False,
+    ),
+    (
+        "sampled_no_instant_in_window",
+        replace(
+            'formula = "G[0,2] B & F[0,2] A"',
+            'formula = "G[0,2] B & F[0.2,0.4] A"\nsemantics = "sampled"\nsample_every = 0.5',
+        ),
+        "spec.formula",
+        False,
+    ),
     ("mu_huge", replace("dt = 0.01", "dt = 0.01\nmu = 1e308"), "controller", False),
     ("dt_tiny", replace("dt = 0.01", "dt = 1e-12"), "controller.dt", False),
     ("dt_subnormal", replace("dt = 0.01", "dt = 5e-324"), "controller.dt", False),

@@ -27,6 +27,7 @@ from stlqp.io.spec import (
     packaged_scenarios,
     parse_spec,
 )
+from stlqp.logic.sampled import sample_indices
 from stlqp.logic.schedule import build_schedule
 from stlqp.logic.stl import parse
 from stlqp.logic.stl_formula import Always, Predicate, conjuncts
@@ -508,7 +509,7 @@ def test_used_sets_kept_from_reading_are_the_planned_ones(path):
 
     problem = load_spec(path)
     kept = problem.used_sets()
-    _, used = planned_sets(problem.formula, problem.sets)
+    _, used = planned_sets(problem.synthesis_formula, problem.sets)
     assert list(kept) == list(used) and all(kept[name] is problem.sets[name] for name in used)
     fresh = replace(problem, sets=dict(problem.sets))  # a copy without the cache plans its own
     assert "_used_names" not in fresh.__dict__ and list(fresh.used_sets()) == list(used)
@@ -565,8 +566,12 @@ def test_every_example_is_satisfied_at_a_coarse_period(path):
         assert rep.qp.failures <= KNOWN_FALLBACKS.get(path.stem, 0), (path.stem, rep.x0, rep.qp)
         assert not rep.late
         assert len(traj.t) > len(traj.control_times)  # substeps: states between the samples
-        for start, end, name in windows:  # every set to keep, on the dense trajectory (between samples)
-            during = (traj.t >= start) & (traj.t <= end)
+        # every set to keep, on the dense trajectory (between samples); with sampled semantics at k T only
+        at = np.zeros(len(traj.t), bool)
+        if problem.sample_every is not None:
+            at[sample_indices(traj.t, problem.sample_every)] = True
+        for start, end, name in windows:
+            during = (traj.t >= start) & (traj.t <= end) & (at if problem.sample_every is not None else True)
             assert problem.sets[name].value(traj.x[during]).max() <= 0.0, (path.stem, rep.x0, name)
 
 

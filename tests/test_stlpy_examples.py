@@ -62,7 +62,7 @@ def test_stlpy_example_is_satisfied_and_never_touches_an_obstacle(path):
     # stlpy's own start (the first); tests/test_spec.py runs every start at dt = 0.01
     results = run(problem, x0s=problem.x0[:1], dt=0.02, schedule=schedule)
     obstacles = set(OBSTACLES.findall(problem.formula_text))
-    assert obstacles
+    assert obstacles or problem.sample_every is not None  # SteppingStones: stones at the instants, no obstacle
     for traj, rep in results:
         assert rep.satisfied and rep.robustness > 0, (path.stem, rep.x0, rep.conjuncts)
         assert rep.qp.failures == 0

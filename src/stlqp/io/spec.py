@@ -226,7 +226,8 @@ class Problem:
         return self.system.input_dim
 
     def used_sets(self) -> dict[str, Set]:
-        """The sets the formula names, in order of first use.
+        """The sets the formula names, in order of first use (of ``synthesis_formula``: with sampled semantics
+        the waypoint boxes are among them).
 
         The names are planned once per problem (the planner's candidates of a formula of 1,000
         conjuncts take a tenth of a second, and ``stlqp check`` asks three times): a problem is
@@ -234,9 +235,10 @@ class Problem:
         against the formula and the sets it was computed for all the same.
         """
         cached = self.__dict__.get("_used_names")
-        if cached is None or cached[0] is not self.formula or cached[1] != self.sets:
-            _, used = planned_sets(self.formula, self.sets)
-            cached = (self.formula, dict(self.sets), used)
+        formula = self.synthesis_formula  # with sampled semantics, the waypoints are among them
+        if cached is None or cached[0] is not formula or cached[1] != self.sets:
+            _, used = planned_sets(formula, self.sets)
+            cached = (formula, dict(self.sets), used)
             object.__setattr__(self, "_used_names", cached)  # a cache, not a field: not compared or copied
         return {name: self.sets[name] for name in cached[2]}
 
@@ -406,7 +408,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     # the names the candidates use, planned above on the sets before their rewrites added theirs: the
     # same names (the rewrites name their sets deterministically; tests/test_spec.py compares), kept
     # for Problem.used_sets
-    object.__setattr__(problem, "_used_names", (formula, dict(sets), used))
+    object.__setattr__(problem, "_used_names", (problem.synthesis_formula, dict(sets), used))
     return problem
 
 

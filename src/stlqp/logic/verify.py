@@ -180,7 +180,7 @@ class RunReport:
             "complete": self.complete,
         } | (
             {}
-            if self.sample_every is None
+            if self.sample_every is None or self.continuous_robustness is None
             else {"sample_every": self.sample_every, "robustness_continuous": json_float(self.continuous_robustness)}
         )
 
