@@ -90,7 +90,6 @@ def run_parts(spec: str) -> dict[str, float]:
     """``stlqp run``'s work split into parts, in this process (imports already done)."""
     from stlqp.io.report import report_dict, save_trajectories
     from stlqp.io.spec import load_spec
-    from stlqp.logic.verify import verify_run
     from stlqp.pipeline import build, plan_runs, reach_time_checks
     from stlqp.sim.runs import simulate_runs
 
@@ -114,9 +113,7 @@ def run_parts(spec: str) -> dict[str, float]:
     )
     parts["simulation"] = time.perf_counter() - start
     start = time.perf_counter()
-    results = [
-        (tr, verify_run(problem.formula, problem.sets, tr, problem.input_limits, schedule)) for tr in trajectories
-    ]
+    results = [(tr, problem.verify_run(tr, schedule)) for tr in trajectories]
     parts["verification"] = time.perf_counter() - start
     start = time.perf_counter()
     report_dict(problem, schedule, results, problem.dt, plans)

@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from stlqp.io.spec import load_spec
-from stlqp.logic.verify import verify_run
 from stlqp.models.dynamics import ControlAffine
 from stlqp.pipeline import build
 from stlqp.sim.batch import simulate_batch
@@ -264,7 +263,7 @@ def mismatch_table(names: list[str], samples: int, cases: list[tuple[float, floa
                 p = replace(problem, options=options)
                 controller, schedule = build(p, initial_states=[tuple(x) for x in X0])
                 trajs = simulate_batch(controller, plant, X0, p.t_final, step, substeps=p.substeps)
-                reports = [verify_run(p.formula, p.sets, t, p.input_limits, schedule) for t in trajs]
+                reports = [p.verify_run(t, schedule) for t in trajs]
                 satisfied = sum(r.satisfied for r in reports)
                 exits = sum(safety_exit(p.formula, r) for r in reports)
                 stats = [t.qp_stats() for t in trajs]

@@ -86,7 +86,6 @@ def load(name: str, di: bool = False):
 def run_stlqp(name: str, dt: float, rechoice: bool = True, di: bool = False) -> dict:
     """Plan, run and verify one benchmark in stlqp (``di``: its double-integrator version); the numbers,
     or the failure's message."""
-    from stlqp.logic.verify import verify_run
     from stlqp.pipeline import build, run
 
     problem = load(name, di)
@@ -105,9 +104,7 @@ def run_stlqp(name: str, dt: float, rechoice: bool = True, di: bool = False) -> 
     out["run_time"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     for traj, _ in results:
-        verify_run(
-            problem.formula, problem.sets, traj, problem.input_limits, schedule, sample_every=problem.sample_every
-        )
+        problem.verify_run(traj, schedule)
     out["verify_time"] = time.perf_counter() - t2
     out["runs"] = [
         {

@@ -577,7 +577,6 @@ def _load_plant(path: str, problem, dt: float):
 def _run_on_plant(problem, plant, states, dt: float, schedule, plans, quiet: bool):
     """Every start on the MuJoCo plant, each with a fresh controller of its phases, verified on MuJoCo's run."""
     from stlqp.control.controller import Controller
-    from stlqp.logic.verify import verify_run
     from stlqp.sim.mujoco_plant import simulate_mujoco
 
     progress = Progress(sys.stderr, "running on MuJoCo", enabled=(not quiet) and sys.stderr.isatty())
@@ -589,14 +588,7 @@ def _run_on_plant(problem, plant, states, dt: float, schedule, plans, quiet: boo
             out.append(
                 (
                     traj,
-                    verify_run(
-                        problem.formula,
-                        problem.sets,
-                        traj,
-                        problem.input_limits,
-                        schedule,
-                        sample_every=problem.sample_every,
-                    ),
+                    problem.verify_run(traj, schedule),
                 )
             )
             progress(i + 1, len(states))

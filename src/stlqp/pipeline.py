@@ -29,7 +29,7 @@ from stlqp.io.spec import Problem
 from stlqp.logic.geodesic import KeptDistances
 from stlqp.logic.schedule import Schedule, build_schedule
 from stlqp.logic.stl_formula import Always, Predicate, conjuncts
-from stlqp.logic.verify import RunReport, verify_run
+from stlqp.logic.verify import RunReport
 from stlqp.plan.bridging import BridgeError, BridgeNotApplicable
 from stlqp.plan.planning import BridgedPlan, plan_phases
 from stlqp.plan.rechoice import switch_branch
@@ -240,9 +240,7 @@ def run(
     )
     out = []
     for traj, plan in zip(trajectories, plans):
-        report = verify_run(
-            problem.formula, problem.sets, traj, problem.input_limits, schedule, sample_every=problem.sample_every
-        )
+        report = problem.verify_run(traj, schedule)
         out.append(continued(problem, schedule, plan.phases, traj, report, rates) if rechoice else (traj, report))
     return out
 
@@ -293,9 +291,7 @@ def continued(
     )
     if switched is None:
         return traj, report
-    return switched, verify_run(
-        problem.formula, problem.sets, switched, problem.input_limits, schedule, sample_every=problem.sample_every
-    )
+    return switched, problem.verify_run(switched, schedule)
 
 
 def at_period(problem: Problem, dt: float) -> Problem:

@@ -188,7 +188,6 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
     """``{k: (trajectory, report)}`` of the starts the batch simulator can step together (none if it raises)."""
     from stlqp.control import formulations
     from stlqp.control.controller import Controller
-    from stlqp.logic.verify import verify_run
     from stlqp.sim.batch import simulate_batch
 
     shared = [k for k, plan in enumerate(plans) if plan is not None and not plan.bridges]
@@ -208,14 +207,7 @@ def _batch_results(problem, schedule, x0s, plans, step) -> dict[int, tuple]:
         return {
             k: (
                 traj,
-                verify_run(
-                    problem.formula,
-                    problem.sets,
-                    traj,
-                    problem.input_limits,
-                    schedule,
-                    sample_every=problem.sample_every,
-                ),
+                problem.verify_run(traj, schedule),
             )
             for k, traj in zip(shared, trajs)
         }

@@ -46,6 +46,7 @@ from stlqp.control.objective import ExpressionPolicy
 from stlqp.control.options import OBJECTIVES, ControllerOptions, LookAheadPoint
 from stlqp.control.qp import InputPolytope
 from stlqp.core.errors import SpecError
+from stlqp.data.runs import Trajectory
 from stlqp.io.spec_disturbance import read_disturbance
 from stlqp.io.spec_format import DEFAULTS, MODELS, SET_KINDS, T_FINAL_PAD
 from stlqp.io.spec_plot import PlotView, read_plot
@@ -55,8 +56,9 @@ from stlqp.io.spec_sets import has_nonsmooth_expression, read_sets
 from stlqp.logic.planner import planned_sets
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.sampled import SampledPlan, sampled_strengthening
-from stlqp.logic.schedule import FragmentError, UnknownSetError
+from stlqp.logic.schedule import FragmentError, Schedule, UnknownSetError
 from stlqp.logic.stl import Formula, STLSyntaxError, parse
+from stlqp.logic.verify import RunReport, verify_run
 from stlqp.models.disturbance import Disturbance
 from stlqp.models.dynamics import ControlAffine, paper_scenario1, single_integrator
 from stlqp.models.expression import ExpressionModelError, expression_model
@@ -241,6 +243,13 @@ class Problem:
             cached = (formula, dict(self.sets), used)
             object.__setattr__(self, "_used_names", cached)  # a cache, not a field: not compared or copied
         return {name: self.sets[name] for name in cached[2]}
+
+    def verify_run(self, trajectory: Trajectory, schedule: Schedule | None = None) -> RunReport:
+        """[`verify_run`][stlqp.logic.verify.verify_run] of a run against this problem: its formula as written,
+        its exact sets, its input limits, and its semantics (``sample_every``)."""
+        return verify_run(
+            self.formula, self.sets, trajectory, self.input_limits, schedule, sample_every=self.sample_every
+        )
 
     def check_x0(self, x0: ArrayLike, key: str = "x0") -> tuple[float, ...]:
         """``x0`` as a tuple of floats, or [`SpecError`][stlqp.core.errors.SpecError] (wrong length, not finite)."""

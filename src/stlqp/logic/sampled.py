@@ -232,9 +232,10 @@ def sampled_strengthening(
         assert isinstance(union, Always)
         absorbed = [c for c in parts if _box_visit(c, sets)]
         rest = [c for c in parts if c is not union and c not in absorbed]
-        path = _stepping_atoms(
-            union, absorbed, sets, period, initial_states, input_box, single_integrator, margin, horizon
+        robot = _Robot(
+            period, np.atleast_2d(np.asarray(initial_states, float)), input_box, single_integrator, margin, horizon
         )
+        path = _stepping_atoms(union, absorbed, sets, robot)
         atoms.extend(path.atoms)
         new_sets.update(path.sets)
         steps.append(path.step)
@@ -302,6 +303,30 @@ def _box_visit(f: Formula, sets: Mapping[str, Set]) -> bool:
 
 
 @dataclass(frozen=True)
+class _Robot:
+    """What the stepping search needs of the mission besides the formula (``sampled_strengthening``'s arguments)."""
+
+    period: float
+    starts: NDArray[np.float64]
+    input_box: tuple[ArrayLike, ArrayLike] | None
+    single_integrator: bool
+    margin: float
+    horizon: float
+
+
+@dataclass(frozen=True)
+class _Stepping:
+    """One path search: the stones, the visits ``(box, instants, name)``, the instants, the starts, the input box."""
+
+    stones: Sequence[Box]
+    targets: Sequence[tuple[Box, list[float], str]]
+    ks: Sequence[float]
+    starts: NDArray[np.float64]
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class _Path:
     atoms: tuple[Formula, ...]
     sets: dict[str, Set]
@@ -320,20 +345,12 @@ class _Node:
     moves: int = 0  # changes of stone so far: the search prefers paths that stay
 
 
-def _stepping_atoms(
-    union: Always,
-    visits: Sequence[Formula],
-    sets: Mapping[str, Set],
-    period: float,
-    initial_states: Sequence[ArrayLike],
-    input_box: tuple[ArrayLike, ArrayLike] | None,
-    single_integrator: bool,
-    margin: float,
-    horizon: float,
-) -> _Path:
+def _stepping_atoms(union: Always, visits: Sequence[Formula], sets: Mapping[str, Set], robot: _Robot) -> _Path:
     """The stepping-stone rule of the module docstring."""
+    period, input_box, margin, horizon = robot.period, robot.input_box, robot.margin, robot.horizon
+    starts = robot.starts
     text = str(union)
-    if not single_integrator or input_box is None:
+    if not robot.single_integrator or input_box is None:
         raise FragmentError(
             text,
             problem="stepping between stones at the instants is planned for x' = u under a box of inputs "
@@ -345,7 +362,6 @@ def _stepping_atoms(
     ks = instants(union.interval, period, horizon)
     if not ks:
         raise FragmentError(text, problem=f"no instant k {format_time(period)} s in its window")
-    starts = np.atleast_2d(np.asarray(initial_states, dtype=float))
     lo, hi = (np.asarray(v, dtype=float) for v in input_box)
     targets: list[tuple[Box, list[float], str]] = []
     for v in visits:
@@ -356,38 +372,28 @@ def _stepping_atoms(
         if not window:
             raise FragmentError(str(v), problem=f"no instant of its window lies in that of '{text}'")
         targets.append((box, window, v.child.name))
+    search = _Stepping(stones, targets, ks, starts, lo, hi)
     for w in WAYPOINT_WIDTHS:
         if w <= 2.0 * margin:
             break
-        found = _search(stones, targets, ks, starts, lo, hi, w)
+        found = _search(search, w)
         if found is not None:
             return _path_atoms(found, names, [t[2] for t in targets], ks, (lo, hi), w, union, sets)
-    raise FragmentError(text, problem=_no_path(stones, targets, ks, starts, lo, hi, margin, period))
+    raise FragmentError(text, problem=_no_path(search, margin, period))
 
 
-def _no_path(
-    stones: Sequence[Box],
-    targets: Sequence[tuple[Box, list[float], str]],
-    ks: Sequence[float],
-    starts: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    margin: float,
-    period: float,
-) -> str:
+def _no_path(search: _Stepping, margin: float, period: float) -> str:
     """Why no path: the fraction of the input box the gaps need with the narrowest waypoints (bisection)."""
     w = 2.0 * margin + 1e-6
     head = (
         f"no path over the stones at the instants k {format_time(period)} s with legs of {SPEED_USE:g} of the input box"
     )
-    if _search(stones, targets, ks, starts, lo, hi, w, speed_use=4.0) is None:
+    if _search(search, w, speed_use=4.0) is None:
         return head + " (nor at 4 times the input box: the stones do not lead to the visits in time)"
     low, high = SPEED_USE, 4.0
     for _ in range(30):
         mid = 0.5 * (low + high)
-        low, high = (
-            (low, mid) if _search(stones, targets, ks, starts, lo, hi, w, speed_use=mid) is not None else (mid, high)
-        )
+        low, high = (low, mid) if _search(search, w, speed_use=mid) is not None else (mid, high)
     return (
         head + f"; the gaps need {high:.3g} of it over each period even with waypoint boxes of half-width "
         f"{w:.3g} (a continuous robot must leave room for its reach rows: widen the input box by "
@@ -407,17 +413,9 @@ def _expand(boxes: list[_Node], keep: int = MAX_BOXES) -> list[_Node]:
     return out
 
 
-def _search(
-    stones: Sequence[Box],
-    targets: Sequence[tuple[Box, list[float], str]],
-    ks: Sequence[float],
-    starts: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    w: float,
-    speed_use: float = SPEED_USE,
-) -> list[_Node] | None:
+def _search(search: _Stepping, w: float, speed_use: float = SPEED_USE) -> list[_Node] | None:
     """Breadth-first reachability over boxes (module docstring); the nodes of one path, or ``None``."""
+    stones, targets, ks, starts, lo, hi = search.stones, search.targets, search.ks, search.starts, search.lo, search.hi
     shrunk = [(s.lower + w, s.upper - w) for s in stones]
     first = 1 if ks[0] == 0.0 else 0  # x(0) is the start itself: its stone is a fact of x0
     if first == len(ks):

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from stlqp.control.controller import Controller
 from stlqp.data.runs import StepInfo, Trajectory
 from stlqp.logic.schedule import Schedule
-from stlqp.logic.verify import RunReport, verify_run
+from stlqp.logic.verify import RunReport
 from stlqp.sim.mujoco_plant import MujocoPlant
 from stlqp.sim.simulate import control_grid
 
@@ -178,14 +178,7 @@ class SafetyFilterEnv(gymnasium.Env):
     def episode_report(self) -> RunReport:
         """The formula verified on the episode so far ([`stlqp.logic.verify.verify_run`][stlqp.logic.verify.verify_run])."""
         problem = self.problem
-        return verify_run(
-            problem.formula,
-            problem.sets,
-            self.episode_trajectory(),
-            problem.input_limits,
-            self.schedule,
-            sample_every=problem.sample_every,
-        )
+        return problem.verify_run(self.episode_trajectory(), self.schedule)
 
     def _observation(self, t: float) -> NDArray[np.float64]:
         return np.append(self._xs[self._k * self.substeps], t)
