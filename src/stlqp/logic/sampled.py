@@ -378,7 +378,7 @@ def _stepping_atoms(union: Always, visits: Sequence[Formula], sets: Mapping[str,
             break
         found = _search(search, w)
         if found is not None:
-            return _path_atoms(found, names, [t[2] for t in targets], ks, (lo, hi), w, union, sets)
+            return _path_atoms(found, stones, names, [t[2] for t in targets], ks, (lo, hi), w, union, sets)
     raise FragmentError(text, problem=_no_path(search, margin, period))
 
 
@@ -481,6 +481,7 @@ def _visited(node: _Node, targets: Sequence[tuple[Box, list[float], str]], t: fl
 
 def _path_atoms(
     path: Sequence[_Node],
+    stones: Sequence[Box],
     names: Sequence[str],
     targets: Sequence[str],
     ks: Sequence[float],
@@ -524,7 +525,10 @@ def _path_atoms(
             + "".join(f" (in {t})" for t in visited)
         )
         name = _fresh(f"{stone}_at_{format_time(times[k]).replace('.', '_')}", sets, new_sets)
-        new_sets[name] = Box(points[k] - w, points[k] + w)
+        # corners rounded to 1e-6 for people, kept in the stone
+        stone_box = stones[path[k].stone]
+        lower = np.maximum(np.round(points[k] - w, 6), stone_box.lower)
+        new_sets[name] = Box(lower, np.minimum(np.round(points[k] + w, 6), stone_box.upper))
         op = Always if end > k else Eventually
         atoms.append(op(Interval(times[k], times[end]), Predicate(name)))
         k = end + 1
