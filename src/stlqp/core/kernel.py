@@ -384,6 +384,8 @@ class CodeOps:
 
     name = "code"
     inline_symbolic = False
+    #: The class of the values written (a subclass may write some shortcuts out).
+    sym_class: type[Sym] = Sym
 
     def __init__(self, arguments: Sequence[str]) -> None:
         self.arguments = tuple(arguments)
@@ -432,13 +434,13 @@ class CodeOps:
         self._count += 1
         name = f"t{self._count}"
         self.lines.append(f"    {name} = {expression}")
-        sym = Sym(name, self)
+        sym = self.sym_class(name, self)
         self._written[expression] = sym
         return sym
 
     def symbol(self, code: str) -> Sym:
         """A symbol for source text that needs no assignment (a parameter, an unpacked name)."""
-        return Sym(code, self)
+        return self.sym_class(code, self)
 
     def line(self, text: str) -> None:
         """Append a statement."""

@@ -21,6 +21,7 @@ Key points
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
@@ -28,7 +29,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from stlqp.core.expr_names import ExpressionError
+from stlqp.core.expr_names import ExpressionError, check_names
 from stlqp.models.dynamics import ControlAffine, VectorField
 
 if TYPE_CHECKING:
@@ -118,6 +119,62 @@ def _linear_part(
     return A, B
 
 
+#: A number as a spec's ``g`` may write it: digits, an optional fraction and sign (no exponent, no names).
+_PLAIN_NUMBER = re.compile(r"-?[0-9]{1,15}(\.[0-9]{1,15})?")
+
+
+@dataclass(frozen=True)
+class _Selection:
+    """``f`` or ``g`` of a plain linear model (``_plain_linear``) on states ``(n,)`` or ``(..., n)``: each entry
+    a state coordinate (``sources[k] >= 0``) or the constant ``constants[k]``, in the shape ``shape``; the
+    values the compiled expressions give (a coordinate copied, a constant as a float)."""
+
+    sources: tuple[int, ...]
+    constants: tuple[float, ...]
+    shape: tuple[int, ...]
+
+    def __call__(self, x: Any) -> NDArray[np.float64]:
+        arr = np.asarray(x, dtype=float)
+        flat = np.empty(arr.shape[:-1] + (len(self.sources),))
+        for k, (i, c) in enumerate(zip(self.sources, self.constants)):
+            flat[..., k] = arr[..., i] if i >= 0 else c
+        return flat.reshape(arr.shape[:-1] + self.shape)
+
+
+def _plain_linear(
+    state_names: Sequence[str], input_names: Sequence[str], f_texts: Sequence[str], g_texts: Sequence[Sequence[str]]
+) -> ControlAffine | None:
+    """The model without SymPy when every ``f_i`` is a state name or ``0`` and every ``g_ij`` a plain number
+    (a double integrator: ``f = ["vx", "vy", "0", "0"]``), else ``None`` (the general path, which also gives
+    every error). The same model as the general path: ``f(x) = A x`` with one 1 per row that names a state,
+    the constant ``g = B``, ``linear = (A, B)``; its exact relative degrees come from ``(A, B)``
+    (``stlqp.core.symbolic``)."""
+    try:
+        state = check_names(state_names)
+    except ExpressionError:
+        return None
+    n, m = len(state), len(input_names)
+    texts = [t for t in f_texts] + [t for row in g_texts for t in row] if len(f_texts) == n else []
+    if not texts or not all(isinstance(t, str) for t in texts) or m < 1:
+        return None
+    if len(g_texts) != n or any(isinstance(row, str) or len(row) != m for row in g_texts):
+        return None
+    index = {name: i for i, name in enumerate(state)}
+    sources = [index.get(t, -1) for t in f_texts]
+    if any(i < 0 and t != "0" for i, t in zip(sources, f_texts)):
+        return None
+    if not all(_PLAIN_NUMBER.fullmatch(t) for row in g_texts for t in row):
+        return None
+    A = np.zeros((n, n))
+    for row, i in enumerate(sources):
+        if i >= 0:
+            A[row, i] = 1.0
+    B = np.array([[float(t) for t in row] for row in g_texts], dtype=float)
+    f = _Selection(tuple(sources), (0.0,) * n, (n,))
+    g = _Selection((-1,) * (n * m), tuple(B.ravel().tolist()), (n, m))
+    return ControlAffine(f, g, n, m, name="expression model", vectorized=True, linear=(A, B))
+
+
 def expression_model(
     state_names: Sequence[str],
     input_names: Sequence[str],
@@ -156,6 +213,9 @@ def expression_model(
         input (key ``WHERE.g``), or compiled functions that do not make a
         valid [`ControlAffine`][stlqp.models.dynamics.ControlAffine] (key ``WHERE``).
     """
+    fast = _plain_linear(state_names, input_names, f_texts, g_texts)
+    if fast is not None:  # a double integrator's "vx" and "1": no SymPy needed
+        return fast
     from stlqp.core.expr import compile_matrix, compile_vector, make_symbols  # SymPy: only for expression models
 
     state = tuple(state_names)

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, Ops
+from stlqp.sets.pointcode import point_kernel
 
 
 def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArray[np.float64]:
@@ -138,7 +139,7 @@ class Set(ABC):
         if x.ndim == 0 or x.shape[-1] != self.dim:
             raise ValueError(f"states must have shape (..., {self.dim}), got {x.shape}")
         if x.ndim == 1:  # one state: plain floats are far cheaper than 0-d arrays
-            h, grad = self.formula(FLOAT_OPS, x.tolist())
+            h, grad = self._point_formula(x.tolist())
             return np.float64(h), np.array(grad, dtype=float)
         h, grad = self.formula(ARRAY_OPS, [x[..., i] for i in range(self.dim)])
         shape = x.shape[:-1]
@@ -150,8 +151,16 @@ class Set(ABC):
         if not self._has_formula():
             h, g = self.value_and_gradient(np.asarray(x, dtype=float))
             return float(h), np.asarray(g, dtype=float).tolist()
-        h, grad = self.formula(FLOAT_OPS, x)
+        h, grad = self._point_formula(x)
         return float(h), [float(v) for v in grad]
+
+    def _point_formula(self, x: list[float]) -> tuple[Any, list[Any]]:
+        """The formula on the floats ``x``: compiled once the set was asked often (``stlqp.sets.pointcode``,
+        the same numbers bit for bit), else on the float kernel."""
+        compiled = point_kernel(self)
+        if compiled is None or len(x) != self.dim:
+            return self.formula(FLOAT_OPS, x)
+        return compiled(*x)
 
     def contains(self, x: ArrayLike) -> NDArray[np.bool_] | np.bool_:
         """Boolean mask of the states with ``h(x) <= 0``."""

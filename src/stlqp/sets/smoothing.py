@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import FLOAT_OPS
-from stlqp.sets.base import Complement, Set, Tightened, as_vector, positive_number, unit_rows
+from stlqp.sets.base import Complement, Set, Tightened, as_vector, kept_value, positive_number, unit_rows
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import (
     Box,
@@ -608,9 +608,17 @@ def smooth_inner(
         raise ValueError(f"samples must be a non-negative integer, got {samples!r}")
     if set_.smooth:
         return SmoothApproximation(set_, set_, 0.0, 0.0, "already smooth: used as is", k)
+    # a set is a frozen value and the approximation a function of it and of (k, samples, seed): made once
+    # per set (the spec's check and the schedule both ask, each a 2,500-point boundary projection)
+    return kept_value(
+        set_, f"smooth_inner {k!r} {int(samples)} {seed!r}", lambda: _smooth_inner(set_, k, int(samples), seed)
+    )
+
+
+def _smooth_inner(set_: Set, k: float, samples: int, seed: int) -> SmoothApproximation:
     approx = _inner(set_, k)
     gap = approx.gap
-    measured, looks_empty = _measure(set_, approx.set, gap, int(samples), seed)
+    measured, looks_empty = _measure(set_, approx.set, gap, samples, seed)
     if looks_empty:
         raise ValueError(
             f"the smooth inner approximation of {set_.describe()} is empty at tightness {k:g} "

@@ -1,0 +1,185 @@
+"""A fast ``stlqp check`` (issue 14 item 4, issue 16 item 2, issue 11 item 6): each shortcut against what it replaces.
+
+* a set's formula compiled for one state gives the float kernel's numbers bit for bit
+  (``stlqp.sets.pointcode``), also the sign of a zero;
+* a smooth inner approximation is made once per set;
+* a double integrator written as expressions is read without SymPy, as the same model.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+import stlqp.models.expression as expression
+from stlqp.core.kernel import FLOAT_OPS, CodeOps
+from stlqp.models.expression import expression_model
+from stlqp.sets.base import Set
+from stlqp.sets.composed import OnCoordinates
+from stlqp.sets.nonsmooth import Box, Intersection, NormBall
+from stlqp.sets.pointcode import COMPILE_AFTER, _compile, point_kernel
+from stlqp.sets.separation import Separation
+from stlqp.sets.smooth import Ball, Ellipse, Halfspace
+from stlqp.sets.smoothing import SoftL1Ball, smooth_inner
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bits(value: float) -> bytes:
+    return struct.pack("<d", float(value))
+
+
+def _same(a: tuple, b: tuple) -> bool:
+    return _bits(a[0]) == _bits(b[0]) and [_bits(v) for v in a[1]] == [_bits(v) for v in b[1]]
+
+
+def _region(kind: int, rng: np.random.Generator) -> Set:
+    """A set of one of the kinds a check evaluates (smooth approximations of boxes, on some coordinates, ...)."""
+    c = rng.uniform(-2, 2, 2)
+    if kind == 0:
+        return Ball(c, float(rng.uniform(0.2, 2)))
+    if kind == 1:
+        return Ellipse(c, rng.uniform(0.3, 2, 2))
+    if kind == 2:
+        return Halfspace(rng.normal(size=2), float(rng.normal()))
+    if kind == 3:  # a box's log-sum-exp of facets, outside it, on (x, y) of a double integrator
+        box = Box(c - 0.5, c + 0.5)
+        return OnCoordinates(smooth_inner(box.complement()).smooth, (0, 1), 4)
+    if kind == 4:
+        return SoftL1Ball(c, float(rng.uniform(0.3, 2)), 30.0, 0.01)
+    if kind == 5:  # a soft maximum of parts, tightened
+        return smooth_inner(Intersection((Box(c - 1, c + 1), NormBall(c, 1.2, 1.0)))).smooth.tightened(0.05)
+    return Separation((0, 1), (2, 3), float(rng.uniform(0.2, 1)), 4)
+
+
+@settings(max_examples=150, deadline=None)
+@given(kind=st.integers(0, 6), seed=st.integers(0, 2**32 - 1), zeros=st.booleans())
+def test_a_compiled_formula_is_the_float_kernel_bit_for_bit(kind, seed, zeros):
+    rng = np.random.default_rng(seed)
+    region = _region(kind, rng)
+    fn = _compile(region)
+    assert fn is not None
+    points = rng.uniform(-4, 4, (20, region.dim)).tolist()
+    if zeros:  # signed zeros and points on the set's own numbers
+        points += [[-0.0] * region.dim, [0.0] * region.dim]
+    for x in points:
+        assert _same(fn(*x), region.formula(FLOAT_OPS, x)), x
+
+
+def test_a_compiled_formula_keeps_the_sign_of_a_zero():
+    # h of a ball centred at -0.0, at x = -0.0: d = x - c is -0.0 - (-0.0) = 0.0 on floats, and the gradient
+    # d / |d| entry 0.0; the generated code's shortcut "v - 0.0 is v" would give -0.0
+    region = Ball([1.0, -0.0], 0.5)
+    x = [-0.0, -0.0]
+    expected = region.formula(FLOAT_OPS, x)
+    assert _same(_compile(region)(*x), expected)
+    plain = CodeOps(["x0", "x1"])
+    h, g = region.formula(plain, [plain.symbol("x0"), plain.symbol("x1")])
+    plain.line(f"return {plain.text(h)}, [{', '.join(plain.text(v) for v in g)}]")
+    assert not _same(plain.compile("f", "<test>")(*x), expected)  # what this module writes differently
+
+
+def test_a_set_compiles_its_formula_once_after_being_asked_often():
+    region = OnCoordinates(smooth_inner(Box([0, 0], [1, 2]).complement()).smooth, (0, 1), 4)
+    x = [0.3, 2.5, 1.0, -1.0]
+    first = region.value_and_gradient_list(x)
+    for _ in range(COMPILE_AFTER):
+        assert point_kernel(region) is None or region.value_and_gradient_list(x) == first
+    kernel = point_kernel(region)
+    assert kernel is not None and point_kernel(region) is kernel  # kept with the set
+    assert region.value_and_gradient_list(x) == first
+    h, g = region.value_and_gradient(np.asarray(x))
+    assert _bits(h) == _bits(first[0]) and g.tolist() == first[1]
+
+
+def test_a_smooth_inner_approximation_is_made_once_per_set():
+    box = Box([0, 0], [1, 2])
+    first = smooth_inner(box)
+    assert smooth_inner(box) is first
+    assert smooth_inner(Box([0, 0], [1, 2])) is not first  # kept with the set, not in a global table
+    assert smooth_inner(box, samples=100) is not first
+    assert smooth_inner(box, samples=100).gap_measured == smooth_inner(Box([0, 0], [1, 2]), samples=100).gap_measured
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    seed=st.integers(0, 2**32 - 1),
+)
+@example(n=4, m=2, seed=0)
+def test_a_plain_linear_expression_model_is_the_sympy_model(n, m, seed):
+    rng = np.random.default_rng(seed)
+    state = [f"s{i}" for i in range(n)]
+    f = [state[int(j)] if j < n else "0" for j in rng.integers(0, n + 1, n)]
+    numbers = ["0", "1", "-1", "2.5", "0.1", "-0.75", "3"]
+    g = [[numbers[int(k)] for k in rng.integers(0, len(numbers), m)] for _ in range(n)]
+    inputs = [f"u{c}" for c in range(m)]
+    plain = expression_model(state, inputs, f, g)
+    original = expression._plain_linear
+    expression._plain_linear = lambda *args: None  # the general path (SymPy)
+    try:
+        general = expression_model(state, inputs, f, g)
+    finally:
+        expression._plain_linear = original
+    assert plain.symbolic is None and general.symbolic is not None
+    for a, b in zip(plain.linear, general.linear):
+        np.testing.assert_array_equal(a, b)
+    X = rng.normal(size=(5, n))
+    for x in (X, X[0], X[None], X.reshape(5, 1, n)):
+        for field in ("drift", "input_matrix"):
+            u, v = getattr(plain, field)(x), getattr(general, field)(x)
+            assert u.shape == v.shape and np.array_equal(u, v)
+    assert plain.name == general.name and plain.fg_list is None and general.fg_list is None
+
+
+@pytest.mark.parametrize(
+    ("f", "g"),
+    [
+        (["vx", "1"], [["0"], ["1"]]),  # a constant drift: not linear
+        (["2*vx", "0"], [["0"], ["1"]]),  # a coefficient: the general path
+        (["vx", "0"], [["0"], ["cos(x)"]]),  # g not constant
+        (["vx", "0"], [["0"], ["1e3"]]),  # an exponent: the general path reads it
+        (["vx", "0"], [["0"], ["nan"]]),
+        (["vx", "0"], [["0", "1"], ["1"]]),  # ragged: the general path's error
+    ],
+)
+def test_anything_but_names_and_plain_numbers_takes_the_general_path(f, g):
+    assert expression._plain_linear(["x", "vx"], ["a"], f, g) is None
+
+
+def test_checking_a_double_integrator_imports_no_sympy():
+    code = textwrap.dedent(
+        f"""
+        import contextlib, io, sys
+        from stlqp.cli import main
+        with contextlib.redirect_stdout(io.StringIO()):
+            main(["check", {str(ROOT / "examples" / "reach_avoid_di.toml")!r}])
+        print("sympy" in sys.modules)
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert done.stdout.strip() == "False", done.stdout + done.stderr
+
+
+def test_a_formula_that_tests_a_value_keeps_the_float_kernel():
+    class Kinked(Set):
+        dim = 1  # type: ignore[assignment]
+
+        def formula(self, ops, x):
+            return (x[0] if x[0] > 0 else -x[0]), [1.0 if x[0] > 0 else -1.0]  # a truth value: not generated
+
+    region = Kinked()
+    assert _compile(region) is None
+    for _ in range(COMPILE_AFTER + 2):
+        assert region.value_and_gradient_list([-2.0]) == (2.0, [-1.0])
+    assert point_kernel(region) is None and math.isfinite(region.value_and_gradient_list([3.0])[0])
