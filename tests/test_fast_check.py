@@ -3,7 +3,9 @@
 * a set's formula compiled for one state gives the float kernel's numbers bit for bit
   (``stlqp.sets.pointcode``), also the sign of a zero;
 * a smooth inner approximation is made once per set;
-* a double integrator written as expressions is read without SymPy, as the same model.
+* a double integrator written as expressions is read without SymPy, as the same model;
+* orders of visits that cannot be among the best are not searched, and a field's legs are measured once;
+* a controller compiles its rows on its first step (``stlqp check`` never steps most of them).
 """
 
 from __future__ import annotations
@@ -20,10 +22,18 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+import stlqp.logic.visits as visits
 import stlqp.models.expression as expression
+from stlqp.control.controller import Controller
+from stlqp.control.qp import InputPolytope
 from stlqp.core.kernel import FLOAT_OPS, CodeOps
+from stlqp.data.phases import KeepTask, Phase, ReachTask
+from stlqp.logic.geodesic import KeptDistances
+from stlqp.logic.stl_parse import parse
+from stlqp.logic.visits import order_visits
+from stlqp.models.dynamics import single_integrator
 from stlqp.models.expression import expression_model
-from stlqp.sets.base import Set
+from stlqp.sets.base import Complement, Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall
 from stlqp.sets.pointcode import COMPILE_AFTER, _compile, point_kernel
@@ -183,3 +193,79 @@ def test_a_formula_that_tests_a_value_keeps_the_float_kernel():
     for _ in range(COMPILE_AFTER + 2):
         assert region.value_and_gradient_list([-2.0]) == (2.0, [-1.0])
     assert point_kernel(region) is None and math.isfinite(region.value_and_gradient_list([3.0])[0])
+
+
+NAMES5 = ("A", "B", "C", "D", "E")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    centres=st.lists(st.tuples(st.floats(-8, 8), st.floats(-8, 8)), min_size=5, max_size=5),
+    windows=st.lists(st.tuples(st.integers(0, 6), st.integers(1, 12)), min_size=5, max_size=5),
+    count=st.integers(3, 5),
+    keep=st.integers(1, 4),
+    arena=st.booleans(),
+)
+def test_orders_left_out_early_are_never_among_the_best(centres, windows, count, keep, arena):
+    # an order that cannot be placed at the least kept ratio is not searched (visits._cannot_enter): the
+    # orderings returned are those of the full search of every order, in the same order, with the same ratios
+    sets = {n: Ball(list(c), 0.7) for n, c in zip(NAMES5[:count], centres)}
+    text = " & ".join(f"F[{a},{a + w}] {n}" for n, (a, w) in zip(NAMES5[:count], windows))
+    if arena:  # a held set over the whole span: legs measured on its grid
+        sets["arena"] = Ball([0.0, 0.0], 14.0)
+        text += " & G[0,20] arena"
+    formula = parse(text)
+    fast = order_visits(formula, sets, initial_states=[[0.0, 0.0], [1.0, -1.0]], orders=keep)
+    original = visits._cannot_enter
+    visits._cannot_enter = lambda *args: False
+    try:
+        full = order_visits(formula, sets, initial_states=[[0.0, 0.0], [1.0, -1.0]], orders=keep)
+    finally:
+        visits._cannot_enter = original
+    assert [(str(o.formula), o.steps, o.ratio) for o in fast] == [(str(o.formula), o.steps, o.ratio) for o in full]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    legs=st.lists(st.floats(0, 20), min_size=4, max_size=4),
+    windows=st.lists(st.tuples(st.floats(0, 10), st.floats(0, 10)), min_size=3, max_size=3),
+    r=st.floats(0, 50),
+    s=st.floats(0, 50),
+)
+def test_placing_visits_without_holds_is_monotone_in_the_ratio(legs, windows, r, s):
+    # what visits._cannot_enter relies on: placeable at a ratio means placeable at any smaller one
+    events = [visits._Event(i, n, a, a + w, True) for i, (n, (a, w)) in enumerate(zip("ABC", windows))]
+    table = {(None, "A"): legs[0], ("A", "B"): legs[1], ("B", "C"): legs[2], (None, "B"): legs[3]}
+    table.update({(a, b): 1.0 for a in (None, "A", "B", "C") for b in "ABC" if (a, b) not in table})
+    low, high = min(r, s), max(r, s)
+    if visits._place(events, (), table, 0.0, high) is not None:
+        assert visits._place(events, (), table, 0.0, low) is not None
+
+
+def test_a_kept_field_answers_a_leg_it_measured_before_as_a_fresh_one():
+    obstacle = Complement(Box([-1.0, -3.0], [1.0, 3.0]))
+    target = Ball([4.0, 0.0], 0.5)
+    points = np.array([[-4.0, 0.0], [-4.0, 1.0]])
+    field = KeptDistances.around([obstacle], points, [target])
+    first = [field.detour(p, target, float(np.linalg.norm(p - target.center)), target.center) for p in points]
+    again = [field.detour(p, target, float(np.linalg.norm(p - target.center)), target.center) for p in points]
+    fresh = KeptDistances.around([obstacle], points, [target])
+    other = [fresh.detour(p, target, float(np.linalg.norm(p - target.center)), target.center) for p in points]
+    assert first == again == other and first[0] > 8.0  # around the wall, longer than the straight 8
+    assert field.clear(points[0], target.center) is False and field.clear(points[0], points[1]) is True
+
+
+def test_a_controller_compiles_its_rows_on_the_first_step_only():
+    system = single_integrator(2)
+    phase = Phase(0.0, 10.0, (KeepTask(Ball([0, 0], 5.0), "safe"),), (ReachTask(Ball([2, 0], 0.5), 5.0, "goal"),))
+    limits = InputPolytope.box([-1, -1], [1, 1])
+    lazy = Controller(system, [phase], limits, prune=False)
+    assert lazy.plan(0).fast_assemble._fn is None and not lazy.plan(0).fast_assemble._done  # nothing compiled yet
+    x = np.array([-2.0, 0.5])
+    u, _ = lazy.step(0.0, x)
+    assert lazy.plan(0).fast_assemble._done and lazy.plan(0).fast_assemble._fn is not None
+    fast = [M.copy() for M in lazy.assemble(0.0, x)[2:]]
+    generic = [M.copy() for M in lazy.assemble_generic(0.0, x)[2:]]
+    for a, b in zip(fast, generic):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(Controller(system, [phase], limits, prune=False).step(0.0, x)[0], u)

@@ -455,7 +455,9 @@ class Controller:
             else None,  # a phase without tasks needs no QP: least-norm input
             layout.slack_columns.tolist(),
             _read_only(np.zeros(len(phase.reach))),
-            _Deferred(rows, with_values, deep) if pruner is not None else compile_assemble(rows, with_values, deep),
+            _Deferred(
+                rows, with_values, deep
+            ),  # compiled on the first step: `stlqp check` builds controllers it never steps
             np.zeros(n_task) if with_values else None,
             layout.cost.copy() if reference else None,
             intersample,
@@ -754,9 +756,11 @@ def _memo_key(region: Set) -> Set | None:
 
 
 class _Deferred:
-    """[`compile_assemble`][stlqp.control.rows.compile_assemble] on first use: a phase whose steps run on
-    working sets ([`stlqp.control.pruning`][stlqp.control.pruning]) needs all its rows only for
-    [`Controller.assemble`][stlqp.control.controller.Controller.assemble] and the fallback."""
+    """[`compile_assemble`][stlqp.control.rows.compile_assemble] on first use: a controller that is never
+    stepped (``stlqp check``'s certified reach times and holdability build one per bridged plan) compiles
+    nothing, and a phase whose steps run on working sets ([`stlqp.control.pruning`][stlqp.control.pruning])
+    needs all its rows only for [`Controller.assemble`][stlqp.control.controller.Controller.assemble] and the
+    fallback."""
 
     def __init__(self, rows: PhaseRows, with_values: bool, with_cost: bool) -> None:
         self._arguments = (rows, with_values, with_cost)

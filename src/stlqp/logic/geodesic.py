@@ -65,6 +65,10 @@ class KeptDistances:
         self._grid: tuple[NDArray[np.float64], float, NDArray[np.bool_], Any] | None = None
         self._from: dict[bytes, tuple[NDArray[np.float64], float] | None] = {}
         self._inside: dict[Set, NDArray[np.bool_]] = {}
+        # answers by their arguments (sets hash by value): the orderings of one formula's candidates ask the
+        # same legs of one field again and again (stlpy's MultiTarget: 1,280 detours, 118 different)
+        self._clear: dict[tuple[bytes, bytes, int], bool] = {}
+        self._detours: dict[tuple[bytes, Set, bytes, bytes | None], float | None] = {}
 
     def _built(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_], Any]:
         """``(nodes, spacing, free, graph)``, made on first use (a leg whose straight way is clear needs none)."""
@@ -91,8 +95,11 @@ class KeptDistances:
 
     def clear(self, a: NDArray[np.float64], b: NDArray[np.float64], samples: int = 64) -> bool:
         """Whether the straight segment from ``a`` to ``b`` stays in every kept set (sampled, no grid)."""
-        with np.errstate(all="ignore"):
-            return all(segment_clearance(k, a, b, samples) >= 0.0 for k in self.kept)
+        key = (np.asarray(a, dtype=float).tobytes(), np.asarray(b, dtype=float).tobytes(), int(samples))
+        if key not in self._clear:
+            with np.errstate(all="ignore"):
+                self._clear[key] = all(segment_clearance(k, a, b, samples) >= 0.0 for k in self.kept)
+        return self._clear[key]
 
     @classmethod
     def around(cls, kept: Sequence[Set], points: NDArray[np.float64], joined: Sequence[Set]) -> KeptDistances | None:
@@ -160,6 +167,19 @@ class KeptDistances:
         the factor ``GRID_STRETCH[n]`` (the octile metric in 2-D: ``sqrt(4 - 2 sqrt 2) = 1.0824``), plus the
         steps from the ends to their nodes (at most a spacing each, per coordinate).
         """
+        key = (
+            np.asarray(point, dtype=float).tobytes(),
+            target,
+            np.float64(straight).tobytes(),  # by its bits: a -0.0 is answered as itself
+            None if toward is None else np.asarray(toward, dtype=float).tobytes(),
+        )
+        if key not in self._detours:
+            self._detours[key] = self._detour(point, target, straight, toward)
+        return self._detours[key]
+
+    def _detour(
+        self, point: NDArray[np.float64], target: Set, straight: float, toward: NDArray[np.float64] | None
+    ) -> float | None:
         if toward is not None and self.clear(point, toward):
             return straight
         way = self.to_set(point, target)

@@ -132,7 +132,12 @@ class _Legs:
         return self._straight(points, name)  # the grid cannot tell for some point: straight
 
     def _straight(self, points: NDArray[np.float64], name: str) -> float:
-        """The largest straight-line estimate from ``points`` to the set ``name``."""
+        """The largest straight-line estimate from ``points`` to the set ``name`` (once per points and set for
+        all the candidates of a formula: kept in the shared memo)."""
+        key = "straight from " + np.ascontiguousarray(points, dtype=float).tobytes().hex()
+        return cast(float, self.memo.made(key, name, self.sets[name], lambda _: self._measured(points, name)))
+
+    def _measured(self, points: NDArray[np.float64], name: str) -> float:
         target = self.sets[name]
         with np.errstate(all="ignore"):
             if target.distance_like:
@@ -208,6 +213,21 @@ def _best_ratio(order, holds, legs, t0: float) -> float:
         else:
             hi = mid
     return lo
+
+
+def _cannot_enter(order, holds, legs, t0: float, least: float) -> bool:
+    """Whether the ratio of ``order`` is surely below ``least`` (the smallest of the best ratios kept), so
+    that the order cannot be among them: without holds, placing at a ratio is monotone (each instant
+    ``min(max(a_i, s_{i-1} + r l_i), b_i)`` grows with ``r`` and with the previous one, also in floats, whose
+    rounding is monotone, for legs ``l_i >= 0``), so an order that cannot be placed at ``least`` has a
+    bisected ratio below it (the ratio found is a placeable one); an order that ties ``least`` comes after
+    the kept ones (a stable sort) and would not enter either. With holds, or an infinite ``least``, decided
+    by the full search (``False``) unless ``least`` is infinite."""
+    if math.isinf(least):
+        return least > 0.0  # nothing exceeds an infinite ratio
+    if holds or not all(v >= 0.0 for v in legs.values()):
+        return False
+    return _place(order, holds, legs, t0, least) is None
 
 
 def _overlap(a: _Event, b: _Event) -> bool:
@@ -448,11 +468,15 @@ def _orderings(
     else:
         candidates = [sorted(visits, key=lambda e: (e.end, e.start))]
     scored = []
+    kept_ratios: list[float] = []  # the `keep` best ratios so far, largest first
     for order in candidates:
         legs = table(order)
+        if keep > 0 and len(kept_ratios) == keep and _cannot_enter(order, holds, legs, t0, kept_ratios[-1]):
+            continue
         r = _best_ratio(order, holds, legs, t0)
         if r > 0.0 or (r == 0.0 and all(legs[k] == 0.0 for k in legs)):
             scored.append((r, order, legs))
+            kept_ratios = sorted([*kept_ratios, r], reverse=True)[:keep]
     scored.sort(key=lambda item: -item[0])
     out = []
     for r, order, legs in scored[:keep]:
