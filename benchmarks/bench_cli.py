@@ -1,4 +1,4 @@
-"""The command line end to end: ``stlqp run`` against its bare controller steps, ``stlqp check`` against an import.
+"""The command line end to end: ``stlqp run`` against its bare controller steps, ``stlqp check`` against its imports.
 
 Two targets of issue 14 (``docs/performance.md``, "The command line"):
 
@@ -12,7 +12,11 @@ Two targets of issue 14 (``docs/performance.md``, "The command line"):
   Also against the **controller and simulator** of the same runs (the closed
   loops alone, in this process: ``docs/performance.md`` states both).
 * ``stlqp check SPEC`` on every example (a fresh process each) against
-  ``python -c "import stlqp"`` (a fresh process). Target: at most 2x.
+  ``python -c "import stlqp.io.spec, stlqp.pipeline"`` (a fresh process): the modules
+  ``check`` needs, measured in the same run. Target: at most 2x. (Issue 14 wrote the target
+  against ``python -c "import stlqp"``, which imports nothing heavy since the package became
+  lazy, so that 2x of it is below NumPy's own import; ``import stlqp`` and ``import numpy``
+  are still printed, for comparison.)
 
 It also splits ``run`` into its parts in this process (imports, spec and
 checks, simulation, verification, report, files), so that the ratio can be
@@ -27,7 +31,8 @@ filled by one untimed run of each command first), as an installed package has
 it; ``--no-bytecode`` measures them as a checkout run with
 ``PYTHONDONTWRITEBYTECODE=1``, where every process compiles stlqp's sources.
 The last lines are the two targets' ratios. Run:
-``python benchmarks/bench_cli.py [--spec examples/scenario2.toml] [--repeats 3] [--batch-states 8,32,64]``.
+``python benchmarks/bench_cli.py [--spec examples/scenario2.toml] [--repeats 3] [--batch-states 8,32,64]``
+(``--no-check``: only ``run``; ``--no-run``: only ``check``, its rounds interleaved with the baseline's).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -48,18 +54,28 @@ ROOT = Path(__file__).resolve().parent.parent
 STLQP = [sys.executable, "-m", "stlqp.cli"]
 
 
+#: The modules ``stlqp check`` needs (its baseline, issue 14 item 4 as restated in the module docstring).
+CHECK_IMPORTS = "stlqp.io.spec, stlqp.pipeline"
+
 #: The environment of the fresh processes (``main`` sets the bytecode cache).
 ENV = dict(os.environ)
 
 
 def wall(command: list[str]) -> float:
     """Wall time of a fresh process (its exit code 0 or 1: both are answers)."""
+    return timed(command)[0]
+
+
+def timed(command: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of a fresh process (its exit code 0 or 1: both are answers)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, env=ENV)
     elapsed = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode not in (0, 1):
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
-    return elapsed
+    return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def bare_steps(spec: str, out_dir: Path) -> float:
@@ -166,6 +182,7 @@ def main() -> None:
     parser.add_argument("--batch-states", default="8,32,64", help="comma-separated N for the batch crossover")
     parser.add_argument("--batch-t-final", type=float, default=2.0)
     parser.add_argument("--no-check", action="store_true", help="skip the check timings")
+    parser.add_argument("--no-run", action="store_true", help="only the check timings (no run, steps or batch paths)")
     parser.add_argument("--no-bytecode", action="store_true", help="fresh processes compile the sources each time")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as cache:
@@ -181,6 +198,30 @@ def main() -> None:
 
 def measure(args: argparse.Namespace) -> None:
     """The measurements of ``main``, in the environment it set."""
+    run_s = steps_s = math.nan
+    if not args.no_run:
+        run_s, steps_s = measure_run(args)
+    checks, bare = ({}, math.nan) if args.no_check else measure_checks(args)
+    sizes = [int(v) for v in args.batch_states.split(",") if v] if not args.no_run else []
+    if sizes:
+        print(f"\nsimulation paths on {args.spec}, t_final = {args.batch_t_final:g}: one by one vs together")
+        for n, single, together in batch_crossover(args.spec, sizes, args.batch_t_final):
+            print(
+                f"  N = {n:4d}: one by one {single:7.3f} s, together {together:7.3f} s, speed-up {single / together:5.2f}"
+            )
+
+    print("\ntargets (issue 14), each against its baseline measured in this run:")
+    if not args.no_run:
+        print(f"  run / bare steps     {run_s / steps_s:6.2f}   {args.spec}   (target <= 2)")
+    for rel, seconds in checks.items():
+        print(f"  check / imports      {seconds / bare:6.2f}   {rel}   (target <= 2)")
+    if checks:
+        within = sum(seconds / bare <= 2.0 for seconds in checks.values())
+        print(f"  check within 2x the imports on {within} of {len(checks)} examples")
+
+
+def measure_run(args: argparse.Namespace) -> tuple[float, float]:
+    """``stlqp run`` end to end, its bare steps and its parts: ``(run, bare steps)`` seconds."""
     print(f"stlqp run {args.spec} --no-plot against its bare controller steps (median of {args.repeats})")
     runs, steps = [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -201,34 +242,40 @@ def measure(args: argparse.Namespace) -> None:
         print(f"  of which: {name:<26} {seconds:7.3f} s")
     loop = parts["simulation"]
     print(f"  ratio run / (controller and simulator, the runs' closed loops in process) {run_s / loop:5.2f}")
+    return run_s, steps_s
 
-    checks: dict[str, float] = {}
-    bare = math.nan
-    if not args.no_check:
-        print(f'\nstlqp check EXAMPLE against python -c "import stlqp" (median of {args.repeats})')
-        examples = [str(spec.relative_to(ROOT)) for spec in sorted((ROOT / "examples").glob("*.toml"))]
-        for rel in examples:
-            wall([*STLQP, "check", rel])  # untimed: fills the bytecode cache
-        bare = statistics.median(import_time("stlqp") for _ in range(args.repeats))
-        numpy_s = statistics.median(import_time("numpy") for _ in range(args.repeats))
-        print(f"  import stlqp                          {bare:7.3f} s")
-        print(f"  import numpy (which check needs)      {numpy_s:7.3f} s  ({numpy_s / bare:.1f}x import stlqp)")
-        for rel in examples:
-            checks[rel] = statistics.median(wall([*STLQP, "check", rel]) for _ in range(args.repeats))
-            print(f"  {rel:<32} {checks[rel]:7.3f} s  {checks[rel] / bare:6.1f}x import stlqp")
 
-    sizes = [int(v) for v in args.batch_states.split(",") if v]
-    if sizes:
-        print(f"\nsimulation paths on {args.spec}, t_final = {args.batch_t_final:g}: one by one vs together")
-        for n, single, together in batch_crossover(args.spec, sizes, args.batch_t_final):
-            print(
-                f"  N = {n:4d}: one by one {single:7.3f} s, together {together:7.3f} s, speed-up {single / together:5.2f}"
-            )
+def measure_checks(args: argparse.Namespace) -> tuple[dict[str, float], float]:
+    """``stlqp check`` of every example and its baseline, the imports it needs: ``(seconds per example, imports)``.
 
-    print("\ntargets (issue 14), each against its baseline measured in this run:")
-    print(f"  run / bare steps     {run_s / steps_s:6.2f}   {args.spec}   (target <= 2)")
-    for rel, seconds in checks.items():
-        print(f"  check / import stlqp {seconds / bare:6.2f}   {rel}   (target <= 2)")
+    The baseline and the checks are interleaved, one round of every command per repeat, so that a change
+    of the machine's load moves both; wall and CPU time (user + system, less sensitive to the other jobs
+    of a shared machine) are both printed, the targets read on wall time."""
+    print(f'\nstlqp check EXAMPLE against python -c "import {CHECK_IMPORTS}" (median of {args.repeats})')
+    examples = [str(spec.relative_to(ROOT)) for spec in sorted((ROOT / "examples").glob("*.toml"))]
+    for rel in examples:
+        wall([*STLQP, "check", rel])  # untimed: fills the bytecode cache
+    commands = {
+        "<imports>": [sys.executable, "-c", f"import {CHECK_IMPORTS}"],
+        "<stlqp>": [sys.executable, "-c", "import stlqp"],
+        "<numpy>": [sys.executable, "-c", "import numpy"],
+    } | {rel: [*STLQP, "check", rel] for rel in examples}
+    times: dict[str, list[tuple[float, float]]] = {key: [] for key in commands}
+    for _ in range(args.repeats):
+        for key, command in commands.items():
+            times[key].append(timed(command))
+    wall_s = {key: statistics.median(w for w, _ in values) for key, values in times.items()}
+    cpu_s = {key: statistics.median(c for _, c in values) for key, values in times.items()}
+    bare, bare_cpu = wall_s["<imports>"], cpu_s["<imports>"]
+    print(f"  {'':32} {'wall':>7}   {'cpu':>7}   ratios to the imports (wall, cpu)")
+    print(f"  import {CHECK_IMPORTS:<25} {bare:7.3f} s {bare_cpu:7.3f} s  (the baseline)")
+    print(f"  {'import stlqp (lazy)':<32} {wall_s['<stlqp>']:7.3f} s {cpu_s['<stlqp>']:7.3f} s")
+    print(f"  {'import numpy':<32} {wall_s['<numpy>']:7.3f} s {cpu_s['<numpy>']:7.3f} s")
+    for rel in examples:
+        print(
+            f"  {rel:<32} {wall_s[rel]:7.3f} s {cpu_s[rel]:7.3f} s  {wall_s[rel] / bare:6.2f} {cpu_s[rel] / bare_cpu:6.2f}"
+        )
+    return {rel: wall_s[rel] for rel in examples}, bare
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """A fast ``stlqp check`` (issue 14 item 4, issue 16 item 2, issue 11 item 6): each shortcut against what it replaces.
 
-* a set's formula compiled for one state gives the float kernel's numbers bit for bit
+* a set's formula compiled for one state or for batches gives the kernel's numbers bit for bit
   (``stlqp.sets.pointcode``), also the sign of a zero;
 * a smooth inner approximation is made once per set;
 * a double integrator written as expressions is read without SymPy, as the same model;
@@ -26,7 +26,7 @@ import stlqp.logic.visits as visits
 import stlqp.models.expression as expression
 from stlqp.control.controller import Controller
 from stlqp.control.qp import InputPolytope
-from stlqp.core.kernel import FLOAT_OPS, CodeOps
+from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, CodeOps
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import KeptDistances
 from stlqp.logic.stl_parse import parse
@@ -36,7 +36,7 @@ from stlqp.models.expression import expression_model
 from stlqp.sets.base import Complement, Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Box, Intersection, NormBall
-from stlqp.sets.pointcode import COMPILE_AFTER, _compile, point_kernel
+from stlqp.sets.pointcode import ARRAY_COMPILE_AFTER, COMPILE_AFTER, _ArrayCode, _compile, array_kernel, point_kernel
 from stlqp.sets.separation import Separation
 from stlqp.sets.smooth import Ball, Ellipse, Halfspace
 from stlqp.sets.smoothing import SoftL1Ball, smooth_inner
@@ -269,3 +269,25 @@ def test_a_controller_compiles_its_rows_on_the_first_step_only():
     for a, b in zip(fast, generic):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(Controller(system, [phase], limits, prune=False).step(0.0, x)[0], u)
+
+
+@settings(max_examples=100, deadline=None)
+@given(kind=st.integers(0, 6), seed=st.integers(0, 2**32 - 1), size=st.sampled_from([1, 2, 7, 64, 300]))
+def test_a_formula_compiled_for_batches_is_the_array_kernel_bit_for_bit(kind, seed, size):
+    rng = np.random.default_rng(seed)
+    region = _region(kind, rng)
+    names = [f"x{i}" for i in range(region.dim)]
+    full, value = _compile(region, _ArrayCode(names)), _compile(region, _ArrayCode(names), value_only=True)
+    X = rng.uniform(-4, 4, (size, region.dim))
+    X[0] = -0.0
+    columns = [X[:, i] for i in range(region.dim)]
+    h, g = region.formula(ARRAY_OPS, columns)
+    fh, fg = full(*columns)
+    as_bytes = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (size,)).tobytes()  # noqa: E731
+    assert as_bytes(fh) == as_bytes(h) == as_bytes(value(*columns))
+    assert [as_bytes(v) for v in fg] == [as_bytes(v) for v in g]
+    lines = len(value.source.splitlines()), len(full.source.splitlines())
+    assert lines[0] < lines[1] if kind in (3, 4, 5) else lines[0] <= lines[1]  # h alone: the gradient's lines left out
+    region_values = [region.value(X) for _ in range(ARRAY_COMPILE_AFTER + 1)]  # through the kept kernel
+    assert array_kernel(region, value_only=True) is not None
+    assert all(v.tobytes() == as_bytes(h) for v in region_values)

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from stlqp.core.kernel import ARRAY_OPS, FLOAT_OPS, Ops
-from stlqp.sets.pointcode import point_kernel
+from stlqp.sets.pointcode import array_kernel, point_kernel
 
 
 def as_vector(values: ArrayLike, name: str, length: int | None = None) -> NDArray[np.float64]:
@@ -119,9 +119,18 @@ class Set(ABC):
 
     def value(self, x: ArrayLike) -> NDArray[np.float64] | np.float64:
         """``h(x)`` for states ``x`` of shape ``(..., dim)``; shape ``(...)``."""
-        if not self._has_formula() and type(self).value_and_gradient is Set.value_and_gradient:
-            raise NotImplementedError(f"{type(self).__name__} defines neither formula nor value")
-        return self.value_and_gradient(x)[0]
+        if not self._has_formula():
+            if type(self).value_and_gradient is Set.value_and_gradient:
+                raise NotImplementedError(f"{type(self).__name__} defines neither formula nor value")
+            return self.value_and_gradient(x)[0]
+        x = np.asarray(x, dtype=float)
+        if x.ndim < 2 or x.shape[-1] != self.dim or type(self).value_and_gradient is not Set.value_and_gradient:
+            return self.value_and_gradient(x)[0]
+        compiled = array_kernel(self, value_only=True)  # h alone: the same operations, without the gradient's
+        if compiled is None:
+            return self.value_and_gradient(x)[0]
+        h = compiled(*[x[..., i] for i in range(self.dim)])
+        return np.broadcast_to(h, x.shape[:-1]).astype(float, copy=True)
 
     def gradient(self, x: ArrayLike) -> NDArray[np.float64]:
         """``dh/dx`` for states of shape ``(..., dim)``; shape ``(..., dim)``."""
@@ -141,7 +150,9 @@ class Set(ABC):
         if x.ndim == 1:  # one state: plain floats are far cheaper than 0-d arrays
             h, grad = self._point_formula(x.tolist())
             return np.float64(h), np.array(grad, dtype=float)
-        h, grad = self.formula(ARRAY_OPS, [x[..., i] for i in range(self.dim)])
+        columns = [x[..., i] for i in range(self.dim)]
+        compiled = array_kernel(self, value_only=False)
+        h, grad = self.formula(ARRAY_OPS, columns) if compiled is None else compiled(*columns)
         shape = x.shape[:-1]
         gradient = np.stack([np.broadcast_to(g, shape) for g in grad], axis=-1)
         return np.broadcast_to(h, shape).astype(float, copy=True), gradient
