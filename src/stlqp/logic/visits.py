@@ -449,9 +449,19 @@ def _orderings(
     fallback = float(np.mean(known)) if known else 1.0
     timed = (lambda d: d) if leg_time is None else (lambda d: 0.0 if d <= 0.0 else float(leg_time(d)))
 
+    tables: dict[tuple[frozenset[str], ...], dict[tuple[str | None, str], float]] = {}
+    ordered_names = sorted(names)
+
     def table(order: Sequence[_Event]) -> dict[tuple[str | None, str], float]:
-        """The legs of ``order``: into a visit, with the untils of it and of the later visits still closed."""
+        """The legs of ``order``: into a visit, with the untils of it and of the later visits still closed
+        (one table per pattern of closed untils, read only: without untils every order shares one)."""
         closed = {v.name: frozenset(w.held for w in order[i:] if w.held) for i, v in enumerate(order)}
+        key = tuple(closed.get(b, frozenset()) for b in ordered_names)
+        if key not in tables:
+            tables[key] = legs_for(closed)
+        return tables[key]
+
+    def legs_for(closed: dict[str, frozenset[str]]) -> dict[tuple[str | None, str], float]:
         legs: dict[tuple[str | None, str], float] = {}
         for b in names:
             shut = closed.get(b, frozenset())
