@@ -615,10 +615,11 @@ def test_a_double_integrator_is_bridged_in_its_positions_when_uncertified_chains
             assert isinstance(task.target, OnCoordinates) and task.target.coordinates == (0, 1)
     ((traj, rep),) = run(problem, start, 0.01, schedule=schedule, plans=[plan])
     assert rep.satisfied and rep.robustness > 0 and rep.qp.failures == 0
-    # certified chains only ("auto"): a double integrator gets none, and the same start fails
+    # certified chains only ("auto"): this chain's legs have no certified bound (docs/method.md, Leg times
+    # of relative degree 2), the phase stays direct with the reason, and the same start fails
     auto = dataclasses.replace(problem, bridging="auto")
     (direct,) = plan_runs(auto, schedule, start)
-    assert not direct.bridges and not direct.applicable
+    assert not direct.bridges and direct.applicable and "not certified in time: leg" in direct.note
     ((_, rep_direct),) = run(auto, start, 0.01, schedule=schedule, plans=[direct])
     assert not rep_direct.satisfied
 

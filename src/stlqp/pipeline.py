@@ -466,7 +466,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
         One per initial state, in order.
     """
     plans = []
-    rates = double_integrator_rates(problem) if problem.bridging == "uncertified" else None
+    rates = double_integrator_rates(problem) if problem.bridging != "off" else None
     for x0 in x0s:
         if problem.bridging == "off":
             plans.append(BridgedPlan(schedule.phases, ()))

@@ -125,6 +125,10 @@ def _bridge_dict(phase_index: int, bridge) -> dict[str, Any]:
         "sets": balls,
         "cbf_shortfall": float(bridge.cbf_shortfall),
         "times_estimated": bool(bridge.times_estimated),
+        "certified": bool(bridge.certified_time),
+        "relative_degree": int(bridge.relative_degree),
+        "leg_times": [json_float(float(t)) for t in bridge.leg_times],
+        "not_certified_because": bridge.leg_note or None,
     }
 
 

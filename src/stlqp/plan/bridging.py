@@ -201,6 +201,10 @@ class Bridge:
     times_estimated : bool
         ``leg_times`` are estimates, not bounds: a double integrator's legs from rest to rest under its
         acceleration and kept speed (``docs/bridging.md``, Double integrators); not certified in time.
+    relative_degree : int
+        2 for a double integrator's chain (planned in its positions), else 1.
+    leg_note : str
+        Why a double integrator's chain is not certified in time (empty when it is, or for ``relative_degree`` 1).
     """
 
     sets: tuple[Set, ...]
@@ -224,11 +228,13 @@ class Bridge:
     window: tuple[float, float]
     cbf_shortfall: float = 0.0
     times_estimated: bool = False
+    relative_degree: int = 1
+    leg_note: str = ""
 
     @property
     def certified_time(self) -> bool:
-        """The window holds the CBF-aware leg-time bound (``cbf_shortfall == 0``)."""
-        return self.cbf_shortfall <= 0.0
+        """The window holds the legs' certified time bounds (``cbf_shortfall == 0``, not estimates)."""
+        return self.cbf_shortfall <= 0.0 and not self.times_estimated
 
     @property
     def minimal_time(self) -> float:
@@ -360,7 +366,14 @@ class Bridge:
             + f", min overlap {self.min_overlap:.3f}, "
             f"min clearance {self.min_clearance:.3f}"
         ]
-        if not self.certified_time:
+        if self.relative_degree == 2:
+            lines.append(
+                "  certified in time: each leg's bound of relative degree 2 (docs/method.md, Leg times of relative "
+                "degree 2) fits its window"
+                if self.certified_time
+                else f"  not certified in time: {self.leg_note or 'no leg-time bound'}; split by estimates"
+            )
+        elif not self.certified_time:
             lines.append(
                 f"  not certified in time: the window is {self.cbf_shortfall:.3g} s shorter than the leg-time bound "
                 "with the CBF gain; split by the times at the speed alone (the CBF rows of the held balls may make "

@@ -40,6 +40,7 @@ from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.bridging import Bridge, BridgeError, BridgeNotApplicable, plan_bridge
 from stlqp.plan.lookahead import look_ahead_bridge
+from stlqp.plan.rd2chain import certify_chain, retimed
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
@@ -83,8 +84,9 @@ class BridgedPlan:
 
 #: The models bridging plans chains for (said when it does not apply).
 APPLIES_TO = (
-    "chains are planned for x' = u, for a double integrator's positions (controller.bridging = "
-    '"uncertified") and for a vehicle\'s look-ahead point (controller.look_ahead)'
+    "chains are planned for x' = u, for a double integrator's positions (certified in time by the leg "
+    'bound of relative degree 2, else used with controller.bridging = "uncertified") and for a '
+    "vehicle's look-ahead point (controller.look_ahead)"
 )
 
 
@@ -288,19 +290,25 @@ def _plan_phase(
         )
         return ([phase], None) if found is None else (found[1], found[0])
     positions = second_order_positions(system, phase)
-    if positions is not None and speed_fallback:
+    if positions is not None and system is not None:
         found = _second_order_bridge(
             phase, positions, position, goal, schedule.margin, clearance, inside_already, rates
         )
-        return ([phase], None) if found is None else (found[1], found[0])
+        if found is None:
+            return [phase], None
+        bridge, chain = found
+        cert = certify_chain(chain, position if at_start else None, system, input_limits, options)
+        if cert.certified:  # the legs' certified times split the window (docs/bridging.md, Double integrators)
+            chain = retimed(chain, cert.deadlines)
+            return chain, replace(
+                bridge, deadlines=cert.deadlines, leg_times=cert.times, times_estimated=False, relative_degree=2
+            )
+        if not speed_fallback:
+            raise BridgeError(f"a double integrator's chain is not certified in time: {cert.reason}")
+        return chain, replace(bridge, leg_note=cert.reason, relative_degree=2)
     keep_region = _kept_region(phase)
     if inside_already or segment_clearance(keep_region, position, goal) >= clearance:
         return [phase], None
-    if positions is not None:  # a double integrator's chains are not certified in time
-        raise BridgeNotApplicable(
-            "a double integrator's chains (planned in its positions) have no leg-time bound: they are "
-            'used with controller.bridging = "uncertified" (docs/bridging.md, Double integrators)'
-        )
     try:
         bridge = plan_bridge(
             position,
