@@ -46,6 +46,7 @@ __all__ = [
     "least_reach_slack",
     "reach_time_checks",
     "double_integrator_rates",
+    "leg_gain_cap",
 ]
 
 
@@ -441,6 +442,13 @@ def reach_time_checks(
     return tuple(out)
 
 
+def leg_gain_cap(dt: float) -> float:
+    """The largest CBF gain a bridge leg gets, ``0.5 / dt``: the sampled row ``h_(k+1) ~ (1 - lam dt) h_k``
+    then halves ``h`` at most per control period, the rest of the held input's overshoot being what the
+    kept sets' ``margin / 2`` is for (docs/bridging.md, step 5)."""
+    return 0.5 / float(dt)
+
+
 def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) -> tuple[BridgedPlan, ...]:
     """The controller phases for each initial state (automatic bridging, [`stlqp.plan.planning`][stlqp.plan.planning]).
 
@@ -481,6 +489,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
                     speed_fallback=problem.bridging == "uncertified",
                     system=problem.system,
                     rates=rates,
+                    leg_gain_cap=leg_gain_cap(problem.dt),
                 )
             )
         except BridgeNotApplicable as exc:

@@ -397,6 +397,8 @@ class Controller:
             if self.options.objective == self.objective
             else replace(self.options, objective=self.objective)
         )
+        if phase.cbf_gain is not None:  # a bridge leg's own CBF gain (docs/bridging.md, step 5)
+            opt = replace(opt, cbf_gain=float(phase.cbf_gain))
         formulation = formulations.get(opt.formulation)
         n_reach = len(phase.reach)
         n_keep = len(sets) - n_reach

@@ -37,12 +37,17 @@ class ReachTask:
 
 @dataclass(frozen=True)
 class Phase:
-    """Time window ``[start, end)`` with its keep and reach tasks."""
+    """Time window ``[start, end)`` with its keep and reach tasks.
+
+    ``cbf_gain``, when given, replaces the controller's ``cbf_gain`` in this phase's rows (a bridge leg's
+    own gain: docs/bridging.md, step 5).
+    """
 
     start: float
     end: float
     keep: tuple[KeepTask, ...] = ()
     reach: tuple[ReachTask, ...] = ()
+    cbf_gain: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.start) and self.end > self.start):

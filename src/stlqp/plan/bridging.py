@@ -201,6 +201,9 @@ class Bridge:
     times_estimated : bool
         ``leg_times`` are estimates, not bounds: a double integrator's legs from rest to rest under its
         acceleration and kept speed (``docs/bridging.md``, Double integrators); not certified in time.
+    leg_gains : tuple of float
+        The CBF gain of each leg's phase (``docs/bridging.md``, step 5: large enough that the held ball's row
+        does not slow the leg at the speed, at most ``leg_gain_cap``); empty: ``cbf_gain`` in every leg.
     relative_degree : int
         2 for a double integrator's chain (planned in its positions), else 1.
     leg_note : str
@@ -228,6 +231,7 @@ class Bridge:
     window: tuple[float, float]
     cbf_shortfall: float = 0.0
     times_estimated: bool = False
+    leg_gains: tuple[float, ...] = ()
     relative_degree: int = 1
     leg_note: str = ""
 
@@ -341,7 +345,8 @@ class Bridge:
                 tightened[k - 1],
                 f"{label_prefix}{k - 1}" if k > 1 or self.start_set is None else f"{label_prefix}-start",
             )
-            phases.append(Phase(self.deadlines[k - 1], self.deadlines[k], keep + (held,), (reach,)))
+            gain = self.leg_gains[k - 1] if self.leg_gains else None
+            phases.append(Phase(self.deadlines[k - 1], self.deadlines[k], keep + (held,), (reach,), gain))
         return phases
 
     def _hold_phase(self, keep: tuple[KeepTask, ...], target: Set, hold_until: float, label_prefix: str) -> Phase:
@@ -363,6 +368,7 @@ class Bridge:
             f"bridge of {len(self.sets)} sets over [{t0:g}, {t1:g}]: path length {self.length:.3f}, "
             + timing
             + ("" if self.cbf_gain is None else f" and CBF gain {self.cbf_gain:g}")
+            + ("" if not self.leg_gains else f" (per leg: {', '.join(f'{g:.3g}' for g in self.leg_gains)})")
             + f", min overlap {self.min_overlap:.3f}, "
             f"min clearance {self.min_clearance:.3f}"
         ]
@@ -408,6 +414,8 @@ class _Request:
     overlaps: tuple[float, ...]  # the overlap depths tried
     cbf_gain: float | None
     max_sets: int
+    leg_gain_cap: float | None = None
+    first_leg_gain: bool = True  # False: the first leg keeps cbf_gain (its start is not certain)
 
     @property
     def overlap(self) -> float:
@@ -425,6 +433,7 @@ class _Candidate:
     legs: tuple[float, ...]
     times: tuple[float, ...]
     need: float  # sum of the leg times: the least window the chain needs
+    gains: tuple[float, ...] = ()  # per-leg CBF gains (empty: req.cbf_gain)
 
     @property
     def key(self) -> tuple[float, int]:
@@ -656,8 +665,25 @@ def _chain_on(spec: ChainSpec, path: NDArray, req: _Request, speed: float) -> _C
         return chain
     first: tuple[Set, ...] = (spec.first.region,) if spec.first is not None else ()
     sets = first + chain.balls + (spec.target.region,)
-    legs, times = leg_times(spec, sets, chain.witnesses, speed, req.cbf_gain)
-    return _Candidate(path, chain, sets, tuple(legs), tuple(times), sum(times))
+    gains = _leg_gains(chain.overlaps, req, speed)
+    legs, times = leg_times(spec, sets, chain.witnesses, speed, gains or req.cbf_gain)
+    return _Candidate(path, chain, sets, tuple(legs), tuple(times), sum(times), gains)
+
+
+def _leg_gains(overlaps: Sequence[float], req: _Request, speed: float) -> tuple[float, ...]:
+    """Per leg ``lam_k = min(cap, max(cbf_gain, speed / (overlap_k - margin / 2)))`` (``docs/bridging.md``,
+    step 5): the held ball's row ``dh/dt <= -lam_k h`` then allows the speed wherever the depth is at least
+    the witness's; empty without a cap, a CBF gain or a speed. Without ``req.first_leg_gain`` the first leg
+    keeps ``cbf_gain``: a state that starts outside its held set (a later phase's chain starts from the
+    previous target's deepest point, where the state may not be) is then asked to return at rate
+    ``cbf_gain h``, not ``lam_1 h``, which the inputs may not have."""
+    cap, base = req.leg_gain_cap, req.cbf_gain
+    if cap is None or base is None or not math.isfinite(speed):
+        return ()
+    gains = [float(min(cap, max(base, speed / max(ov - 0.5 * req.margin, 1e-9)))) for ov in overlaps]
+    if not req.first_leg_gain:
+        gains[0] = float(base)
+    return tuple(gains)
 
 
 def _fastest_chain(grid: SearchGrid, spec: ChainSpec, req: _Request, speed: float, target: Set) -> _Candidate:
@@ -765,6 +791,7 @@ def _assemble(
         margin=req.margin,
         window=req.window,
         cbf_shortfall=cbf_shortfall,
+        leg_gains=best.gains,
     )
 
 
@@ -784,6 +811,8 @@ def plan_bridge(
     resolution: int | None = None,
     cbf_gain: float | None = 1.0,
     speed_fallback: bool = False,
+    leg_gain_cap: float | None = None,
+    first_leg_gain: bool = True,
 ) -> Bridge:
     """Plan bridging sets from ``start`` to ``target`` inside ``safe`` over ``window``.
 
@@ -826,6 +855,12 @@ def plan_bridge(
         ``cbf_shortfall`` saying by how much the CBF-aware bound was missed, instead of refusing. The
         CBF-aware bound is conservative (2.8-3.4 times the travel time on stlpy's MultiTarget, whose
         closed loops meet every leg with such a chain); a chain used so is not certified in time.
+    leg_gain_cap : float, optional
+        Give each leg's phase its own CBF gain, ``speed / (overlap - margin / 2)`` (at least ``cbf_gain``, at
+        most this cap): the held ball's row no longer slows the leg, whose bound approaches its length over the
+        speed (``docs/bridging.md``, step 5). ``None``: ``cbf_gain`` in every leg.
+    first_leg_gain : bool, default True
+        False: the first leg keeps ``cbf_gain`` (for a chain whose start point is a plan, not the state).
 
     Returns
     -------
@@ -840,6 +875,10 @@ def plan_bridge(
         the safe set, or a safe set whose ``h`` is not distance-like.
     """
     req = _checked_request(target, safe, window, clearance, margin, overlap, cbf_gain, max_sets)
+    if leg_gain_cap is not None:
+        if not (math.isfinite(leg_gain_cap) and leg_gain_cap > 0.0):
+            raise BridgeError(f"leg_gain_cap must be a positive number, got {leg_gain_cap}")
+        req = replace(req, leg_gain_cap=float(leg_gain_cap), first_leg_gain=bool(first_leg_gain))
     speed = _speed(speed_bound, input_limits, req.dim)
     start_set, start_point = _start(start, req.dim)
     grid, spec = _search_problem(req, safe, start_set, start_point, target, bounds, resolution)

@@ -443,7 +443,7 @@ def _leg_starts(
 
 
 def leg_times(
-    spec: ChainSpec, sets: Sequence[Set], witnesses: NDArray, speed: float, lam: float | None
+    spec: ChainSpec, sets: Sequence[Set], witnesses: NDArray, speed: float, lam: float | Sequence[float] | None
 ) -> tuple[list[float], list[float]]:
     """Per leg: the distance bound ``l_k`` and the time bound (``docs/bridging.md``, step 5).
 
@@ -457,8 +457,8 @@ def leg_times(
         ``witnesses[k-1]`` in ``S_{k-1}`` and ``S_k``: the end of leg ``k``.
     speed : float
         Speed available in every direction (``inf``: none).
-    lam : float or None
-        CBF gain of the held sets (``None``: speed alone).
+    lam : float, sequence of float, or None
+        CBF gain of the held sets, or one per leg (``None``: speed alone).
 
     Returns
     -------
@@ -478,5 +478,6 @@ def leg_times(
         if math.isinf(speed) and lam is None:
             times.append(0.0)
             continue
-        times.append(float(segment_times(sets[k - 1], spec.margin / 2, starts, p, speed, lam).max()))
+        gain = lam[k - 1] if isinstance(lam, Sequence) else lam
+        times.append(float(segment_times(sets[k - 1], spec.margin / 2, starts, p, speed, gain).max()))
     return lengths, times

@@ -130,13 +130,15 @@ def look_ahead_bridge(
     target: Set,
     speed_fallback: bool,
     at_start: bool,
+    leg_gain_cap: float | None = None,
 ) -> tuple[Bridge, list[Phase]] | None:
     """The chain of a phase for the look-ahead point (module docstring), or ``None`` when none is needed.
 
     ``position`` is where the phase starts: the initial state (``at_start``: its look-ahead point starts
     the chain), else the deepest point of the previous target, whose axle position starts it (the heading
     there is not known in advance; the point is within ``d`` of it). ``goal`` is the deepest point of the
-    target, ``target`` the set the chain ends in (the exact goal when smooth).
+    target, ``target`` the set the chain ends in (the exact goal when smooth); ``leg_gain_cap`` gives each
+    leg its own CBF gain ([`plan_bridge`][stlqp.plan.bridging.plan_bridge]).
 
     Raises
     ------
@@ -173,6 +175,8 @@ def look_ahead_bridge(
         margin=margin,
         cbf_gain=options.cbf_gain,
         speed_fallback=speed_fallback,
+        leg_gain_cap=leg_gain_cap,
+        first_leg_gain=at_start,
     )
     planar = bridge.phases((), label_prefix=f"{task.label}-bridge", check_keep=False)
 
@@ -188,8 +192,8 @@ def look_ahead_bridge(
             ReachTask(handed(t.target), t.deadline, t.label, None if t.goal is None else handed(t.goal))
             for t in p.reach
         )
-        chain.append(Phase(p.start, p.end, phase.keep + held, reach))
+        chain.append(Phase(p.start, p.end, phase.keep + held, reach, p.cbf_gain))
     last = planar[-1]
     held = tuple(KeepTask(handed(t.region), t.label) for t in last.keep)
-    chain.append(Phase(last.start, last.end, phase.keep + held, (task,)))
+    chain.append(Phase(last.start, last.end, phase.keep + held, (task,), last.cbf_gain))
     return bridge, chain

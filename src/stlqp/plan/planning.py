@@ -166,6 +166,7 @@ def plan_phases(
     system: ControlAffine | None = None,
     rates: SecondOrderRates | None = None,
     per_phase: bool = True,
+    leg_gain_cap: float | None = None,
 ) -> BridgedPlan:
     """The schedule's phases with blocked reach phases replaced by bridge chains (``docs/bridging.md``).
 
@@ -196,6 +197,9 @@ def plan_phases(
         A phase whose chain fails (a window too short, no path) keeps its direct schedule and the others
         keep their chains; the failures are in ``note``, one ``phase k: why`` each (just ``why`` when the
         only blocked phase failed). False: the first failure raises.
+    leg_gain_cap : float, optional
+        Give each leg of a chain of ``x' = u`` or of a look-ahead point its own CBF gain, at most this
+        ([`plan_bridge`][stlqp.plan.bridging.plan_bridge]; ``docs/bridging.md``, step 5).
 
     Returns
     -------
@@ -235,6 +239,7 @@ def plan_phases(
                 speed_fallback=speed_fallback,
                 system=system,
                 rates=rates,
+                leg_gain_cap=leg_gain_cap,
             )
         except BridgeNotApplicable:
             raise
@@ -267,6 +272,7 @@ def _plan_phase(
     speed_fallback: bool,
     system: ControlAffine | None,
     rates: SecondOrderRates | None,
+    leg_gain_cap: float | None = None,
 ) -> tuple[list[Phase], Bridge | None]:
     """One bridgeable phase as it is, or its chain, from ``position`` (``plan_phases``)."""
     task = phase.reach[0]
@@ -287,6 +293,7 @@ def _plan_phase(
             target=_bridge_target(task),
             speed_fallback=speed_fallback,
             at_start=at_start,
+            leg_gain_cap=leg_gain_cap,
         )
         return ([phase], None) if found is None else (found[1], found[0])
     positions = second_order_positions(system, phase)
@@ -320,6 +327,8 @@ def _plan_phase(
             margin=schedule.margin,
             cbf_gain=options.cbf_gain,
             speed_fallback=speed_fallback,
+            leg_gain_cap=leg_gain_cap,
+            first_leg_gain=at_start,  # a later phase starts where the state is planned to be, not known to be
         )
     except BridgeNotApplicable as exc:  # said for the spec: the API's speed_bound is no spec key
         reason = str(exc).split(" (give speed_bound")[0].split("; pass speed_bound")[0]
