@@ -85,3 +85,28 @@ def test_a_phase_gain_replaces_the_controllers_in_its_rows():
         bounds[gain] = float(upper[layout.n_var])  # the keep row: L_g h v <= -lam h (L_f h = 0)
     assert bounds[None] == pytest.approx(-1.0 * h) and bounds[7.0] == pytest.approx(-7.0 * h)
     assert math.isclose(leg_gain_cap(0.01), 50.0)
+
+
+def test_the_spec_key_turns_leg_gains_on_and_a_bad_value_is_one_line(tmp_path, capsys):
+    import dataclasses
+    from pathlib import Path
+
+    from stlqp.cli import main
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs
+
+    wall_spec = Path(__file__).resolve().parents[1] / "examples" / "wall.toml"
+    problem = load_spec(wall_spec)
+    assert not problem.leg_gains  # off by default: the chains of the gain-1 bound
+    _, schedule = build(problem)
+    (plain,) = plan_runs(problem, schedule, problem.x0[:1])
+    (fast,) = plan_runs(dataclasses.replace(problem, leg_gains=True), schedule, problem.x0[:1])
+    assert all(not b.leg_gains for _, b in plain.bridges) and all(b.leg_gains for _, b in fast.bridges)
+    for (_, slow), (_, quick) in zip(plain.bridges, fast.bridges):
+        travel = sum(quick.leg_lengths) / quick.speed
+        assert quick.minimal_time <= 1.35 * travel < slow.minimal_time
+    bad = tmp_path / "bad.toml"
+    bad.write_text(wall_spec.read_text().replace("[controller]", "[controller]\nleg_gains = 3"))
+    assert main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controller.leg_gains" in err[0]

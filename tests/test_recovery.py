@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +14,9 @@ from stlqp.cli import main
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
-from stlqp.io.spec import load_spec, parse_spec
+from stlqp.io.spec import parse_spec
 from stlqp.logic.diagnosis import STALL_TIME, diagnose
-from stlqp.models.dynamics import single_integrator
+from stlqp.models.dynamics import ControlAffine, single_integrator
 from stlqp.pipeline import run
 from stlqp.plan.recovery import RETREAT_DEPTH, recovery_phases
 from stlqp.sets.base import Complement
@@ -135,11 +134,9 @@ def test_a_recovery_is_refused_where_it_does_not_apply():
     free = Complement(DISC)
     phases = (Phase(0.0, 20.0, (KeepTask(free, "free"),), (ReachTask(Ball([-4, 0], 0.5), 20.0, "goal"),)),)
     x = np.array([1.1, 0.0])
-    double = load_spec(Path(__file__).resolve().parent.parent / "examples" / "reach_avoid_di.toml").system
-    said = recovery_phases(
-        phases, 2.0, np.r_[x, 0, 0], system=double, input_limits=LIMITS, options=OPTIONS, margin=0.05
-    )
-    assert said == "a recovery bridge is planned for single integrators x' = u"
+    damped = ControlAffine(lambda x: -x, lambda x: np.eye(2), 2, 2, linear=(-np.eye(2), np.eye(2)))  # x' = -x + u
+    said = recovery_phases(phases, 2.0, x, system=damped, input_limits=LIMITS, options=OPTIONS, margin=0.05)
+    assert said == "a recovery bridge is planned for x' = u, a double integrator's positions and a look-ahead point"
     said = recovery_phases(
         phases, 25.0, x, system=single_integrator(2), input_limits=LIMITS, options=OPTIONS, margin=0.05
     )

@@ -489,7 +489,7 @@ def plan_runs(problem: Problem, schedule: Schedule, x0s: Sequence[ArrayLike]) ->
                     speed_fallback=problem.bridging == "uncertified",
                     system=problem.system,
                     rates=rates,
-                    leg_gain_cap=leg_gain_cap(problem.dt),
+                    leg_gain_cap=leg_gain_cap(problem.dt) if problem.leg_gains else None,
                 )
             )
         except BridgeNotApplicable as exc:

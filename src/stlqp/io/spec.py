@@ -115,6 +115,7 @@ _CONTROLLER_KEYS = (
     "dt",
     "slack_weight",
     "bridging",
+    "leg_gains",
     "hocbf_gain",
     "prediction_margin",
     "approach_share",
@@ -175,6 +176,9 @@ class Problem:
     bridging : {"auto", "uncertified", "off"}
         ``controller.bridging``: splice bridge chains into reach phases whose
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
+    leg_gains : bool
+        ``controller.leg_gains``: give each bridge leg its own CBF gain (at most ``0.5 / dt``), so that its
+        leg-time bound is its travel time (docs/bridging.md, step 5).
     plot : PlotView or None
         ``[plot]``: the position coordinates of each robot in the figures (``None``: chosen from the sets).
     disturbance : Disturbance or None
@@ -207,6 +211,7 @@ class Problem:
     description: str = ""
     input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     bridging: str = "auto"
+    leg_gains: bool = False
     plot: PlotView | None = None
     disturbance: Disturbance | None = None
     sample_every: float | None = None
@@ -375,7 +380,12 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     sets = read_sets(r, r.table(data["sets"], "sets"), state_names) | team_sets
     plot = read_plot(r, data.get("plot"), state_names)
     formula, formula_text, sets, used = _formula(r, r.table(data["spec"], "spec"), sets)
-    options, margin, dt, bridging = _controller(r, data.get("controller", {}), state_names, len(input_names))
+    controller = data.get("controller", {})
+    options, margin, dt, bridging = _controller(r, controller, state_names, len(input_names))
+    leg_gains = r.boolean(
+        controller.get("leg_gains", DEFAULTS["controller.leg_gains"]) if isinstance(controller, dict) else False,
+        "controller.leg_gains",
+    )
     if options.sample_period is not None:  # the model and the inputs the inter-sample margin needs
         try:
             IntersampleMargin.build(options.sample_period, [], [], [], system, input_limits, options.cbf_gain)
@@ -409,6 +419,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
         description=description,
         input_box=input_box,
         bridging=bridging,
+        leg_gains=leg_gains,
         plot=plot,
         disturbance=disturbance,
         sample_every=sample_every,

@@ -36,6 +36,11 @@ STALL_SPEED = 1e-3
 #: At rest for at least this long (seconds) with a reach row pending and a barrier row active: a stall.
 STALL_TIME = 0.5
 
+#: The speed is the step's, or the state's displacement over the last this long (seconds) divided by it
+#: when smaller: a double integrator pressed against a barrier chatters (its velocity flips by ``a dt``
+#: every step) while it does not move.
+STALL_WINDOW = 0.1
+
 
 @dataclass(frozen=True)
 class Diagnosis:
@@ -119,7 +124,13 @@ def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[fl
     if times.size < 2:
         return None, ()
     states = traj.x[np.minimum(np.searchsorted(traj.t, times), len(traj.t) - 1)]
-    speed = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
+    step = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
+    # ... or the displacement over the STALL_WINDOW before, when smaller (a chattering velocity)
+    back = np.searchsorted(times, times[1:] - STALL_WINDOW - 1e-12)
+    span = times[1:] - times[back]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        window = np.where(span > 0.0, np.linalg.norm(states[1:] - states[back], axis=1) / span, np.inf)
+    speed = np.minimum(step, window)
     top = np.maximum.accumulate(speed)
     steps = traj.steps
     count = min(len(steps), len(speed))

@@ -44,7 +44,7 @@ from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.nonsmooth import Intersection
 from stlqp.sets.smooth import Ball
 
-__all__ = ["HEADING_SAMPLES", "look_ahead_bridge", "look_ahead_point", "look_ahead_speed"]
+__all__ = ["HEADING_SAMPLES", "look_ahead_bridge", "look_ahead_phases", "look_ahead_point", "look_ahead_speed"]
 
 #: Headings at which ``M(x)`` is sampled (and positions: the start and the goal).
 HEADING_SAMPLES = 72
@@ -178,7 +178,20 @@ def look_ahead_bridge(
         leg_gain_cap=leg_gain_cap,
         first_leg_gain=at_start,
     )
-    planar = bridge.phases((), label_prefix=f"{task.label}-bridge", check_keep=False)
+    return bridge, look_ahead_phases(bridge, phase, look, n, f"{task.label}-bridge")
+
+
+def look_ahead_phases(bridge: Bridge, phase: Phase, look: LookAheadPoint, n: int, label: str) -> list[Phase]:
+    """The phases of a chain planned for the look-ahead point (module docstring), on the whole state.
+
+    Each ball ``B(c, r)`` of the point is handed over as ``B(c, r + d)`` on the position coordinates (the
+    controller tightens it by ``d`` at the point); every phase keeps what ``phase`` kept, and the last one
+    reaches ``phase``'s own target.
+    """
+    coords = tuple(look.position)
+    d = look.distance
+    task = phase.reach[0]
+    planar = bridge.phases((), label_prefix=label, check_keep=False)
 
     def handed(region: Set) -> Set:  # a ball of q handed over as B(c, r + d) on the position coordinates
         if not isinstance(region, Ball):
@@ -196,4 +209,4 @@ def look_ahead_bridge(
     last = planar[-1]
     held = tuple(KeepTask(handed(t.region), t.label) for t in last.keep)
     chain.append(Phase(last.start, last.end, phase.keep + held, (task,), last.cbf_gain))
-    return bridge, chain
+    return chain

@@ -49,7 +49,10 @@ from stlqp.sets.nonsmooth import Intersection
 __all__ = [
     "APPLIES_TO",
     "BridgedPlan",
+    "lifted",
     "plan_phases",
+    "second_order_positions",
+    "split_by_estimates",
     "segment_clearance",
 ]  # segment_clearance: from stlqp.logic.geodesic
 
@@ -139,7 +142,7 @@ def second_order_positions(system: ControlAffine | None, phase: Phase) -> tuple[
     return P if np.linalg.matrix_rank(AB) == len(P) else None
 
 
-def _lifted(phase: Phase, positions: tuple[int, ...], n: int, keep: tuple[KeepTask, ...]) -> Phase:
+def lifted(phase: Phase, positions: tuple[int, ...], n: int, keep: tuple[KeepTask, ...]) -> Phase:
     """A chain phase planned in ``positions`` as a phase of the state: its sets on those coordinates, and ``keep``."""
 
     def on(region: Set) -> Set:
@@ -377,17 +380,17 @@ def _second_order_bridge(
         cbf_gain=None,
     )
     if rates is not None:
-        bridge = _split_by_estimates(bridge, rates)
+        bridge = split_by_estimates(bridge, rates)
     planar = bridge.phases((), label_prefix=f"{task.label}-bridge", check_keep=False)
     # the balls are waypoints, reached and not held (docs/bridging.md, Double integrators)
-    chain = [_lifted(Phase(p.start, p.end, (), p.reach), positions, n, phase.keep) for p in planar]
+    chain = [lifted(Phase(p.start, p.end, (), p.reach), positions, n, phase.keep) for p in planar]
     # the chain's last phase reaches the phase's own target (in the whole state, as planned)
     last = chain[-1]
     chain[-1] = Phase(last.start, last.end, last.keep, (task,))
     return bridge, chain
 
 
-def _split_by_estimates(bridge: Bridge, rates: SecondOrderRates) -> Bridge:
+def split_by_estimates(bridge: Bridge, rates: SecondOrderRates) -> Bridge:
     """``bridge`` with its window split in proportion to the legs' times from rest to rest (an estimate:
     accelerate, cruise at the kept speed, brake; ``docs/bridging.md``, Double integrators)."""
     times = tuple(rates.rest_to_rest(length) for length in bridge.leg_lengths)
