@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from stlqp.control.rows import assemble_arrays
@@ -122,12 +122,16 @@ def test_uniform_runs_are_reproducible_and_seeded():
     seed=st.integers(0, 2**31),
     x0=st.lists(st.floats(-5, 5), min_size=1, max_size=4),
 )
+# a bound so small that |w|^2 is subnormal: the norm of w itself is computed inexactly (1.4744e-161 for
+# a draw of 1.4740e-161), so sizes are compared in units of the bound (found by hypothesis)
+@example(bound=1.4740100862270523e-161, norm="euclidean", seed=0, x0=[0.0])
 def test_signals_stay_inside_their_bound(bound, norm, seed, x0):
     d = Disturbance(bound, "uniform", norm, seed)
     w = signal(d, x0, 50)
     assert w.shape == (50, len(x0))
-    size = np.abs(w).max(axis=1) if norm == "box" else np.linalg.norm(w, axis=1)
-    assert np.all(size <= bound * (1 + 1e-12))
+    scaled = w / bound if bound > 0.0 else w
+    size = np.abs(scaled).max(axis=1) if norm == "box" else np.linalg.norm(scaled, axis=1)
+    assert np.all(size <= (1.0 if bound > 0.0 else 0.0) * (1 + 1e-12))
     assert np.array_equal(w, signal(d, x0, 50))  # the same start, the same draws
     constant = signal(Disturbance(bound, "constant", norm, direction=tuple(range(1, len(x0) + 1))), x0, 3)
     csize = np.abs(constant).max(axis=1) if norm == "box" else np.linalg.norm(constant, axis=1)
