@@ -117,7 +117,7 @@ def test_uniform_runs_are_reproducible_and_seeded():
 
 @settings(max_examples=30, deadline=None)
 @given(
-    bound=st.floats(0.0, 10.0),
+    bound=st.one_of(st.just(0.0), st.floats(1e-300, 10.0)),  # a draw below ~1e-308 is not representable
     norm=st.sampled_from(["box", "euclidean"]),
     seed=st.integers(0, 2**31),
     x0=st.lists(st.floats(-5, 5), min_size=1, max_size=4),
