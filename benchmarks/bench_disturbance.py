@@ -156,10 +156,12 @@ def disturbance_table(
     workers: int,
     dt: float | None,
     kept: bool = False,
+    seed: int = 0,
 ) -> None:
     """One row per example, kind and robust/nominal rows: ``samples = (robust runs, nominal runs)``.
 
-    ``kept``: also the column of ``kept_from_zero`` (re-simulates the flagged runs).
+    ``kept``: also the column of ``kept_from_zero`` (re-simulates the flagged runs). ``seed`` draws the starts
+    (another seed: other starts, so that a long measurement can run in parts).
     """
     print(f"## disturbance, box norm; {samples[0]} runs with the robust rows, {samples[1]} without; dt {dt or 'spec'}")
     extra = " left a set kept from t = 0 |" if kept else ""
@@ -189,7 +191,7 @@ def disturbance_table(
                         region=sampling["region"],
                         box=sampling["box"],
                         workers=workers,
-                        seed=0,
+                        seed=seed,
                         dt=step,
                         out=out if kept else None,
                     )
@@ -286,6 +288,7 @@ def main() -> None:
     parser.add_argument("--dt", type=float, help="control period (a spec's own when coarser; default: the spec's)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--only", choices=("disturbance", "mismatch"))
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled starts (other seeds, other starts)")
     parser.add_argument(
         "--kept-from-zero",
         action="store_true",
@@ -302,6 +305,7 @@ def main() -> None:
             args.workers,
             args.dt,
             args.kept_from_zero,
+            args.seed,
         )
     if args.only != "disturbance":
         cases = [(-0.3, 0.0), (0.3, 0.0), (0.0, 0.1), (0.0, 0.3), (-0.3, 0.1), (0.3, 0.1)]

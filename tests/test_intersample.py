@@ -351,14 +351,7 @@ def test_what_the_margin_cannot_certify_is_refused():
     blob = ExpressionSet("x**2 + y**2 - 1", ("x", "y"))
     with pytest.raises(IntersampleError, match="no certified gradient and curvature bound"):
         Controller(single_integrator(2), [Phase(0.0, 5.0, (KeepTask(blob, "blob"),), ())], box, options)
-    A = np.zeros((4, 4))
-    A[0, 2] = A[1, 3] = 1.0
-    B = np.zeros((4, 2))
-    B[2, 0] = B[3, 1] = 1.0
-    di = _linear(A, B)
-    free = Phase(0.0, 5.0, (KeepTask(Complement(OnCoordinates(Ball([3, 0], 1.0), (0, 1), 4)), "free"),), ())
-    with pytest.raises(IntersampleError, match="relative degree 2"):
-        Controller(di, [free], box, options)
+    # rows of relative degree 2 have their own margin (tests/test_intersample_ho.py)
     fast = ControllerOptions(sample_period=2.0)
     with pytest.raises(IntersampleError, match=r"\|A\| \* dt < 1"):
         Controller(_linear(np.eye(2), np.eye(2)), [keep], box, fast)

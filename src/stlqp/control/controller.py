@@ -423,6 +423,8 @@ class Controller:
                 self.input_limits,
                 opt.cbf_gain,
                 disturbance_norm_bound(opt.disturbance_bound, opt.disturbance_norm, self.system.state_dim),
+                opt.first_gain,
+                (opt.disturbance_bound, opt.disturbance_norm) if opt.disturbance_bound > 0.0 else None,
             )
         reference = n_task > 0 and (opt.objective == "deep" or self.nominal is not None)
         if reference:

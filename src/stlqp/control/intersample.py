@@ -29,14 +29,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stlqp.control.highorder import HighOrderError
+from stlqp.control.intersample_ho import HighOrderSampledMargin
 from stlqp.control.qp import InputPolytope
 from stlqp.core.bounds import axis_bounds
+from stlqp.core.interval import NotEnclosed
 from stlqp.models.dynamics import ControlAffine
 from stlqp.models.lipschitz import enclosable, lipschitz_bound
 from stlqp.sets.base import Complement, Set, Tightened
@@ -248,6 +250,10 @@ class IntersampleMargin:
         ``ubar`` of [`input_magnitudes`][stlqp.control.intersample.input_magnitudes]: the nonlinear model's
         Lipschitz bound, and the bound of a row that has no certified margin at a state
         ([`tighten`][stlqp.control.intersample.IntersampleMargin.tighten]).
+    second : HighOrderSampledMargin or None
+        The margins of the keep rows of relative degree 2
+        ([`stlqp.control.intersample_ho`][stlqp.control.intersample_ho]); ``rows``, ``regions`` and
+        ``gradient_bounds`` are those of relative degree 1.
     """
 
     period: float
@@ -261,6 +267,7 @@ class IntersampleMargin:
     disturbance: float = 0.0
     system: ControlAffine | None = field(default=None, repr=False)
     input_bound: NDArray[np.float64] | None = None
+    second: HighOrderSampledMargin | None = None
 
     @classmethod
     def build(
@@ -273,27 +280,36 @@ class IntersampleMargin:
         limits: InputPolytope,
         cbf_gain: float,
         disturbance: float = 0.0,
+        first_gain: float | None = None,
+        robust: tuple[float, str] | None = None,
     ) -> IntersampleMargin:
         """The margins of the keep rows ``regions`` (labels and relative degrees alongside).
 
         ``disturbance`` bounds ``|w|_2`` ([`disturbance_norm_bound`][stlqp.control.intersample.disturbance_norm_bound]).
+        Rows of relative degree 2 need ``first_gain`` (``lam1`` of their ``psi1``) and, for robust rows,
+        ``robust = (w_max, norm)``; their margin is
+        [`HighOrderSampledMargin`][stlqp.control.intersample_ho.HighOrderSampledMargin].
 
         Raises
         ------
         IntersampleError
-            For unbounded inputs, ``|A| period >= 1`` (linear model), a nonlinear model whose Jacobians
-            have no interval enclosure (given only as Python functions), a row of relative degree 2, or a
-            set with no certified curvature bound; the message names the row.
+            For unbounded inputs, ``|A| period >= 1`` (linear model, with rows of relative degree 1), a
+            model whose Jacobians have no interval enclosure (given only as Python functions), a row of
+            relative degree 2 without ``first_gain`` or whose set has no interval enclosure, or a set with no
+            certified curvature bound; the message names the row.
         """
         nonlinear = system.linear is None
+        first = [i for i, order in enumerate(orders) if order == 1]
+        second = [i for i, order in enumerate(orders) if order != 1]
         ubar: NDArray[np.float64] | None
-        if nonlinear:
+        if nonlinear or second:
             reason = enclosable(system)
             if reason is not None:
                 raise IntersampleError(
                     f"the inter-sample margin needs bounds of the model's Jacobians on a box, and {system.name} "
                     f"has none: {reason}"
                 )
+        if nonlinear:
             A, drift_norm = None, 0.0
             ubar = input_magnitudes(limits)
             speed = math.inf if not np.all(np.isfinite(ubar)) else 0.0
@@ -301,7 +317,7 @@ class IntersampleMargin:
             assert system.linear is not None
             A = np.asarray(system.linear[0], dtype=float)
             drift_norm = float(np.linalg.norm(A, 2))
-            if drift_norm * period >= 1.0:
+            if first and drift_norm * period >= 1.0:
                 raise IntersampleError(
                     f"the inter-sample margin needs |A| * dt < 1, got {drift_norm * period:g} must be below 1 "
                     "(the bound on the distance travelled in one period)"
@@ -314,13 +330,8 @@ class IntersampleMargin:
                 "the inputs here can move the state arbitrarily fast"
             )
         bounds = []
-        for label, region, order in zip(labels, regions, orders):
-            if order != 1:
-                raise IntersampleError(
-                    f"keep row {label!r} has relative degree {order}; the inter-sample "
-                    "margin is certified for rows of relative degree 1 only",
-                    label,
-                )
+        for i in first:
+            label, region = labels[i], regions[i]
             g = gradient_bound(region)
             probe = curvature_bounds(region, np.zeros(region.dim), 0.0)
             if g is None or probe is None:
@@ -331,10 +342,23 @@ class IntersampleMargin:
                     label,
                 )
             bounds.append(g)
+        high = None
+        if second:
+            high = _second_order(
+                period,
+                [labels[i] for i in second],
+                second,
+                [regions[i] for i in second],
+                system,
+                limits,
+                cbf_gain,
+                first_gain,
+                robust,
+            )
         return cls(
             float(period),
-            tuple(range(len(regions))),
-            tuple(regions),
+            tuple(first),
+            tuple(regions[i] for i in first),
             tuple(bounds),
             A,
             drift_norm,
@@ -343,6 +367,7 @@ class IntersampleMargin:
             float(disturbance),
             system if nonlinear else None,
             ubar,
+            high,
         )
 
     def travel(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -411,11 +436,17 @@ class IntersampleMargin:
         """
         x = np.asarray(x, dtype=float)
         h = np.asarray(h, dtype=float)
-        M, R, L = self.travel_and_lipschitz(x)
         out = np.zeros(h.shape)
+        if self.second is not None:
+            columns = list(self.second.rows)
+            nu2 = self.second.margins(x, h[..., columns])
+            out[..., columns] = np.where(np.isfinite(nu2), np.minimum(nu2, UNCERTIFIED), UNCERTIFIED)
+        if not self.rows:
+            return out
+        M, R, L = self.travel_and_lipschitz(x)
         certified = np.isfinite(M)
         Rf = np.where(certified, R, 0.0)
-        for j, (region, G) in enumerate(zip(self.regions, self.gradient_bounds)):
+        for j, region, G in zip(self.rows, self.regions, self.gradient_bounds):
             near = ~certified | (h[..., j] > -G * Rf)  # deeper than G R: h cannot reach 0 within the period
             if not np.any(near):
                 continue
@@ -454,3 +485,40 @@ class IntersampleMargin:
             assert ubar is not None  # bounded inputs: checked in build
             floor = -np.einsum("pm...,m->p...", np.abs(A), np.where(np.isfinite(ubar), ubar, 0.0)) - 1.0
             b[bad] = floor[bad]
+
+
+def _second_order(
+    period: float,
+    labels: Sequence[str],
+    rows: Sequence[int],
+    regions: Sequence[Set],
+    system: ControlAffine,
+    limits: InputPolytope,
+    cbf_gain: float,
+    first_gain: float | None,
+    robust: tuple[float, str] | None,
+) -> HighOrderSampledMargin:
+    """The margin of the keep rows of relative degree 2 (``IntersampleMargin.build``), after checking that each
+    set has an interval enclosure and that the input set is bounded."""
+    if first_gain is None:
+        raise IntersampleError(
+            f"keep row {labels[0]!r} has relative degree 2 and no gain lam1 was given for its psi1", labels[0]
+        )
+    box = axis_bounds(limits.A, limits.b) if limits.A.shape[0] else None
+    if box is not None and np.all(np.isfinite(box[0])) and np.all(np.isfinite(box[1])):
+        inputs = (np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float))
+    else:
+        ubar = input_magnitudes(limits)
+        inputs = (-ubar, ubar)
+    margin = HighOrderSampledMargin.build(period, rows, regions, system, inputs, first_gain, cbf_gain, robust)
+    n = system.state_dim
+    for j, label in enumerate(labels):
+        probe = replace(margin, rows=(rows[j],), regions=(regions[j],))
+        try:
+            probe.margins(np.zeros(n), np.zeros(1))
+        except NotEnclosed as exc:
+            raise IntersampleError(
+                f"keep row {label!r} (relative degree 2): {regions[j].describe()} has no interval enclosure ({exc})",
+                label,
+            ) from None
+    return margin
