@@ -107,9 +107,19 @@ MISMATCH = {
 }
 
 
-def _disturbed_spec(source: Path, folder: Path, bound: float, kind: str, robust: bool) -> Path:
-    text = source.read_text() + f'\n[disturbance]\nbound = {bound!r}\nkind = "{kind}"\nrobust = {str(robust).lower()}\n'
-    path = folder / f"{source.stem}-{kind}-{'robust' if robust else 'nominal'}.toml"
+#: Integration substeps per control period of the runs with ``--intersample`` (the state between samples).
+INTERSAMPLE_SUBSTEPS = 20
+
+
+def _disturbed_spec(source: Path, folder: Path, bound: float, kind: str, robust: bool, margin: bool = False) -> Path:
+    """The example with a ``[disturbance]`` table; ``margin``: also ``controller.intersample = true`` (the
+    inter-sample margin for the run's period) and ``INTERSAMPLE_SUBSTEPS`` substeps (the spec has both tables)."""
+    text = source.read_text()
+    if margin:
+        text = text.replace("\n[controller]\n", "\n[controller]\nintersample = true\n", 1)
+        text = text.replace("\n[simulation]\n", f"\n[simulation]\nsubsteps = {INTERSAMPLE_SUBSTEPS}\n", 1)
+    text += f'\n[disturbance]\nbound = {bound!r}\nkind = "{kind}"\nrobust = {str(robust).lower()}\n'
+    path = folder / f"{source.stem}-{kind}-{'robust' if robust else 'nominal'}{'-margin' if margin else ''}.toml"
     path.write_text(text)
     return path
 
@@ -157,11 +167,13 @@ def disturbance_table(
     dt: float | None,
     kept: bool = False,
     seed: int = 0,
+    margin: bool = False,
 ) -> None:
     """One row per example, kind and robust/nominal rows: ``samples = (robust runs, nominal runs)``.
 
     ``kept``: also the column of ``kept_from_zero`` (re-simulates the flagged runs). ``seed`` draws the starts
     (another seed: other starts, so that a long measurement can run in parts).
+    ``margin``: the runs with the inter-sample margin (``_disturbed_spec``).
     """
     print(f"## disturbance, box norm; {samples[0]} runs with the robust rows, {samples[1]} without; dt {dt or 'spec'}")
     extra = " left a set kept from t = 0 |" if kept else ""
@@ -182,7 +194,7 @@ def disturbance_table(
                 for robust, n in zip((True, False), samples):
                     if n < 1:
                         continue
-                    spec = _disturbed_spec(source, Path(tmp), w_max, kind, robust)
+                    spec = _disturbed_spec(source, Path(tmp), w_max, kind, robust, margin)
                     start = time.perf_counter()
                     out = Path(tmp) / f"{spec.stem}-records"
                     report = run_sweep(
@@ -290,6 +302,11 @@ def main() -> None:
     parser.add_argument("--only", choices=("disturbance", "mismatch"))
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled starts (other seeds, other starts)")
     parser.add_argument(
+        "--intersample",
+        action="store_true",
+        help=f"controller.intersample = true and {INTERSAMPLE_SUBSTEPS} substeps per period",
+    )
+    parser.add_argument(
         "--kept-from-zero",
         action="store_true",
         help="also count the flagged runs that left a set kept from t = 0 (re-simulated)",
@@ -306,6 +323,7 @@ def main() -> None:
             args.dt,
             args.kept_from_zero,
             args.seed,
+            args.intersample,
         )
     if args.only != "disturbance":
         cases = [(-0.3, 0.0), (0.3, 0.0), (0.0, 0.1), (0.0, 0.3), (-0.3, 0.1), (0.3, 0.1)]

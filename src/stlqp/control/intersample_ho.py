@@ -28,7 +28,8 @@ the row's left side can change over the period:
    ``psi1(t) <= psi1_k (1 - t / T) + (e - nu + psi1_k / T - lam2 psi1_k) t <= 0`` on ``(0, T]`` for
    ``psi1_k <= 0`` (``psi1_k / t`` grows with ``t``: ``t = T`` is the worst case). A sample with
    ``psi1_k > 0`` (outside the high-order safe set) gets ``nu = e``: ``psi1`` then decreases over the
-   period as the row asks at the sample (``psi1(t) <= psi1_k (1 - lam2 t)``).
+   period as the row asks at the sample (``psi1(t) <= psi1_k (1 - lam2 t)``). Where the enclosure of ``psi1``
+   itself on the box is ``<= 0``, ``psi1 <= 0`` holds on the period whatever the input, and ``nu = 0``.
 
 The argument in full: ``docs/method.md``, "Certified safety between samples, relative degree 2".
 """
@@ -211,7 +212,7 @@ class HighOrderSampledMargin:
         ubar = np.maximum(np.abs(self.inputs[0]), np.abs(self.inputs[1]))
         out = np.zeros(psi.shape)
         T, lam2 = self.period, self.cbf_gain
-        for j, ((_, lf_box, lg_box), (_, lf_at, lg_at)) in enumerate(zip(over, at)):
+        for j, ((psi_box, lf_box, lg_box), (_, lf_at, lg_at)) in enumerate(zip(over, at)):
             e = _ends(lf_box, shape)[1] - _ends(lf_at, shape)[0]
             for c, (a, b) in enumerate(zip(lg_box, lg_at)):
                 (a_lo, a_hi), (b_lo, b_hi) = _ends(a, shape), _ends(b, shape)
@@ -219,6 +220,7 @@ class HighOrderSampledMargin:
             p = psi[..., j]
             with np.errstate(all="ignore"):
                 nu = np.where(p <= 0.0, np.maximum(e + p / T - lam2 * p, 0.0), np.maximum(e, 0.0))
+                nu = np.where(_ends(psi_box, shape)[1] <= 0.0, 0.0, nu)  # psi1 <= 0 on the whole box: nothing to add
             out[..., j] = np.where(closed & zero[..., j] & np.isfinite(nu), nu, np.inf)
         return out
 
