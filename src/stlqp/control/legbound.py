@@ -33,13 +33,16 @@ from numpy.typing import NDArray
 from stlqp.control.controller import Controller
 from stlqp.control.fixedtime import FixedTimeGains
 from stlqp.control.highorder import PredictedSet
+from stlqp.control.options import ControllerOptions
+from stlqp.control.qp import InputPolytope
 from stlqp.core.bounds import axis_bounds
+from stlqp.models.dynamics import ControlAffine
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.smooth import Halfspace
 
-__all__ = ["LegBound", "canonical_double_integrator", "leg_bound", "excess_time", "start_excess"]
+__all__ = ["LegBound", "canonical_double_integrator", "leg_bound", "excess_time", "precheck", "start_excess"]
 
 
 @dataclass(frozen=True)
@@ -77,10 +80,9 @@ def _refused(reason: str, excess: float = math.nan) -> LegBound:
     return LegBound(math.inf, 0.0, excess, 0.0, reason)
 
 
-def canonical_double_integrator(controller: Controller) -> tuple[list[int], list[int]] | None:
+def canonical_double_integrator(system: ControlAffine) -> tuple[list[int], list[int]] | None:
     """``(P, Q)`` when the model is ``p' = v``, ``v' = u`` on coordinates ``P`` and ``Q``
     (``A[P, Q] = I``, ``B[Q] = I`` and no other entries), else ``None``."""
-    system = controller.system
     if system.linear is None:
         return None
     A, B = system.linear
@@ -328,7 +330,7 @@ def leg_bound(controller: Controller, k: int, excess: float, *, last: bool = Fal
     opt = controller.options
     if opt.formulation != "sound" or opt.strict or controller.nominal is not None:
         return _refused("the argument needs the sound formulation with slack and no nominal policy", excess)
-    found = canonical_double_integrator(controller)
+    found = canonical_double_integrator(controller.system)
     if found is None:
         return _refused("the model is not p' = v, v' = u", excess)
     P, Q = found
@@ -376,6 +378,36 @@ def leg_bound(controller: Controller, k: int, excess: float, *, last: bool = Fal
         speed = float(np.linalg.norm(vbox))
         tail = tau * math.log(tau * speed / m) if tau * speed > m else 0.0
     return LegBound(time + tail, rho, excess, tail)
+
+
+def precheck(
+    system: ControlAffine, limits: InputPolytope | None, keep: Sequence[Set], options: ControllerOptions
+) -> str:
+    """Why no leg kept so can have a bound, read off the model, the inputs, the kept sets and the options
+    before any chain is planned (empty: [`leg_bound`][stlqp.control.legbound.leg_bound] may give one)."""
+    if options.formulation != "sound" or options.strict or options.nominal is not None:
+        return "the argument needs the sound formulation with slack and no nominal policy"
+    found = canonical_double_integrator(system)
+    if found is None:
+        return "the model is not p' = v, v' = u"
+    _, Q = found
+    n = system.state_dim
+    bounds = axis_bounds(limits.A, limits.b) if limits is not None and limits.A.size else None
+    if bounds is None:
+        return "the inputs are not bounded by a box"
+    if options.first_gain > options.cbf_gain:
+        return f"hocbf_gain {options.first_gain:g} exceeds cbf_gain {options.cbf_gain:g}"
+    velocity = [s for s in keep if set(set_dependencies(s, n)) <= set(Q) and s.convex]
+    vbox = _velocity_box(velocity, Q, n) if velocity else None
+    if vbox is None:
+        return "no velocity set is kept (the speed is unbounded)"
+    accel = np.minimum(-bounds[0], bounds[1])
+    if np.any(accel / options.first_gain <= vbox):
+        return (
+            f"the acceleration {accel.min():g} cannot turn the kept speed {vbox.max():g} at hocbf_gain "
+            f"{options.first_gain:g} (needs a_i > lam1 |v_i| on the kept velocity box)"
+        )
+    return ""
 
 
 def start_excess(previous: PredictedSet, target: PredictedSet, P: Sequence[int], n: int) -> float:

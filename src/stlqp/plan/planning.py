@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stlqp.control.legbound import precheck
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.control.traveltime import SecondOrderRates
@@ -301,8 +302,16 @@ def _plan_phase(
         return ([phase], None) if found is None else (found[1], found[0])
     positions = second_order_positions(system, phase)
     if positions is not None and system is not None:
+        refuse = ""  # what makes every chain uncertified, known before planning one
+        if not speed_fallback:
+            why = (
+                precheck(system, input_limits, [t.region for t in phase.keep], options)
+                if at_start
+                else "the state where the chain starts is not known in advance (a later phase)"
+            )
+            refuse = f"a double integrator's chain is not certified in time: leg 1: {why}" if why else ""
         found = _second_order_bridge(
-            phase, positions, position, goal, schedule.margin, clearance, inside_already, rates
+            phase, positions, position, goal, schedule.margin, clearance, inside_already, rates, refuse
         )
         if found is None:
             return [phase], None
@@ -348,6 +357,7 @@ def _second_order_bridge(
     clearance: float,
     inside_already: bool,
     rates: SecondOrderRates | None = None,
+    refuse: str = "",
 ) -> tuple[Bridge, list[Phase]] | None:
     """The chain of a double integrator's phase in its ``positions`` (``None``: none needed), its phases lifted.
 
@@ -355,9 +365,10 @@ def _second_order_bridge(
     obstacles' outsides, a velocity box) is kept in every phase of the chain as it was, and the balls are
     waypoints: each phase reaches the next ball and does not hold the one it starts in (a held ball's
     high-order row fails at the switch when the state arrives at speed with only its predicted
-    position inside). No leg-time bound is known for relative
-    degree 2, so the window is split by leg length, or with ``rates`` by the legs' estimated times from
-    rest to rest (not certified in time either way).
+    position inside). The window is split by leg length, or with ``rates`` by the legs' estimated times
+    from rest to rest ([`stlqp.plan.rd2chain.certify_chain`][stlqp.plan.rd2chain.certify_chain] may then
+    split it by certified bounds); with ``refuse``, a phase that needs a chain raises
+    [`BridgeError`][stlqp.plan.bridging.BridgeError] with it instead of planning one (no chain could be used).
     """
     n = position.shape[0]
     rest = np.zeros(n)
@@ -369,6 +380,8 @@ def _second_order_bridge(
     start, end = position[list(positions)], goal[list(positions)]
     if segment_clearance(keep_region, start, end) >= clearance:
         return None
+    if refuse:  # a chain is needed, and none could be used
+        raise BridgeError(refuse)
     task = phase.reach[0]
     bridge = plan_bridge(
         start,

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from stlqp.control.controller import Controller
 from stlqp.control.highorder import PredictedSet
-from stlqp.control.legbound import LegBound, canonical_double_integrator, leg_bound, start_excess
+from stlqp.control.legbound import LegBound, canonical_double_integrator, leg_bound, precheck, start_excess
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import Phase
@@ -113,8 +113,11 @@ def certify_chain(
     """
     if x0 is None:
         return ChainCertificate((), (), "the state where the chain starts is not known in advance (a later phase)")
+    reason = precheck(system, input_limits, [t.region for t in chain[0].keep], options)
+    if reason:
+        return ChainCertificate((), (), f"leg 1: {reason}")
     controller = Controller(system, chain, input_limits, options)
-    found = canonical_double_integrator(controller)
+    found = canonical_double_integrator(system)
     if found is None:
         return ChainCertificate((), (), "the model is not p' = v, v' = u")
     P = found[0]
