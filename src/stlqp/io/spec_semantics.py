@@ -13,8 +13,6 @@ rules: ``docs/method.md``, "Sampled semantics".
 
 from __future__ import annotations
 
-import math
-
 from stlqp.io.spec_format import DEFAULTS
 from stlqp.io.spec_reader import Reader
 
@@ -49,4 +47,4 @@ def read_sample_every(r: Reader, table: dict, dt: float) -> float | None:
             "spec.sample_every",
             f"must be a multiple of controller.dt = {dt:g} (the instants are read on the run's samples), got {period:g}",
         )
-    return float(period) if math.isfinite(period) else None
+    return float(period)

@@ -7,13 +7,13 @@ time unit: ``G[0,15] (S1 | ... | S15)`` asks the robot to stand on one of the st
 ``t = 0, 1, ..., 15``, and it may cross the gaps between the stones between two steps. In
 continuous time the same formula keeps the robot on the stones at every instant, and stones
 that do not touch cannot be crossed ([`stlqp.logic.connected`][stlqp.logic.connected] refuses such
-a mission). ``[spec] semantics = "sampled"`` with ``sample_period = T`` asks for the discrete
+a mission). ``[spec] semantics = "sampled"`` with ``sample_every = T`` asks for the discrete
 reading. [`sampled_strengthening`][stlqp.logic.sampled.sampled_strengthening] turns the formula
 into a continuous-time formula that implies it at the instants (every continuous trajectory
 that satisfies the result has samples ``x(kT)`` that satisfy the formula in discrete time); the
 planner and the controller take the result as any other formula, and the verifier checks the
 *original* formula on the samples ([`stlqp.logic.verify.verify_run`][stlqp.logic.verify.verify_run],
-``sample_period``).
+``sample_every``).
 
 Rules, each a strengthening (``A`` a state formula, ``I`` an interval, ``K(I)`` its instants
 ``kT``):
@@ -173,7 +173,7 @@ def sample_indices(t: ArrayLike, period: float) -> NDArray[np.intp]:
     off = np.abs(times[idx] - wanted)
     if np.any(off > _TOL * max(1.0, period)):
         k = int(np.argmax(off))
-        raise ValueError(f"the instant t = {wanted[k]:g} of sample_period {period:g} is not a sample of the trajectory")
+        raise ValueError(f"the instant t = {wanted[k]:g} of sample_every {period:g} is not a sample of the trajectory")
     return idx
 
 
@@ -217,25 +217,25 @@ def sampled_strengthening(
         For a construct without a discrete-time strengthening, or a stepping path that does not exist.
     """
     if not (math.isfinite(period) and period > 0.0):
-        raise ValueError(f"sample_period must be a finite number > 0, got {period}")
+        raise ValueError(f"sample_every must be a finite number > 0, got {period}")
     original = as_formula(formula)
     f = to_nnf(original)
     parts = list(f.args) if isinstance(f, And) else [f]
-    stepping = [c for c in parts if _stepping_union(c, sets) is not None]
+    stepping = [(c, found) for c in parts if (found := _stepping_union(c, sets)) is not None]
     steps: list[str] = []
     new_sets: dict[str, Set] = {}
     atoms: list[Formula] = []
     if len(stepping) > 1:
-        raise FragmentError(str(stepping[1]), problem="sampled semantics plans one kept union of stones, not two")
+        raise FragmentError(str(stepping[1][0]), problem="sampled semantics plans one kept union of stones, not two")
     if stepping:
-        union = stepping[0]
+        union, (names, stones) = stepping[0]
         assert isinstance(union, Always)
         absorbed = [c for c in parts if _box_visit(c, sets)]
         rest = [c for c in parts if c is not union and c not in absorbed]
         robot = _Robot(
             period, np.atleast_2d(np.asarray(initial_states, float)), input_box, single_integrator, margin, horizon
         )
-        path = _stepping_atoms(union, absorbed, sets, robot)
+        path = _stepping_atoms(union, names, stones, absorbed, sets, robot)
         atoms.extend(path.atoms)
         new_sets.update(path.sets)
         steps.append(path.step)
@@ -345,7 +345,14 @@ class _Node:
     moves: int = 0  # changes of stone so far: the search prefers paths that stay
 
 
-def _stepping_atoms(union: Always, visits: Sequence[Formula], sets: Mapping[str, Set], robot: _Robot) -> _Path:
+def _stepping_atoms(
+    union: Always,
+    names: Sequence[str],
+    stones: Sequence[Box],
+    visits: Sequence[Formula],
+    sets: Mapping[str, Set],
+    robot: _Robot,
+) -> _Path:
     """The stepping-stone rule of the module docstring."""
     period, input_box, margin, horizon = robot.period, robot.input_box, robot.margin, robot.horizon
     starts = robot.starts
@@ -356,9 +363,6 @@ def _stepping_atoms(union: Always, visits: Sequence[Formula], sets: Mapping[str,
             problem="stepping between stones at the instants is planned for x' = u under a box of inputs "
             "([input_limits] box); for other models keep the stones connected",
         )
-    found_stones = _stepping_union(union, sets)
-    assert found_stones is not None
-    names, stones = found_stones
     ks = instants(union.interval, period, horizon)
     if not ks:
         raise FragmentError(text, problem=f"no instant k {format_time(period)} s in its window")
