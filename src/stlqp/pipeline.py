@@ -257,8 +257,8 @@ def continued(
     """A failed run continued from its first failure on another candidate or out of its stall, verified again.
 
     [`stlqp.plan.rechoice.switch_branch`][stlqp.plan.rechoice.switch_branch] (its recovery from a stall unless
-    ``controller.bridging = "off"``); the run as it is when it was satisfied, nothing applies, or it is
-    disturbed (``problem.disturbance``: the continuation would be undisturbed).
+    ``controller.bridging = "off"``); the run as it is when it was satisfied or nothing applies. A disturbed
+    run (``problem.disturbance``) continues on the same disturbed plant.
 
     Parameters
     ----------
@@ -272,7 +272,7 @@ def continued(
         A double integrator's rates ([`double_integrator_rates`][stlqp.pipeline.double_integrator_rates]): the
         continuation splits its visits' windows by their times from rest to rest.
     """
-    if report.satisfied or problem.disturbance is not None or problem.sampled is not None:
+    if report.satisfied or problem.sampled is not None:
         return traj, report
     switched = switch_branch(
         problem.formula,
@@ -289,6 +289,7 @@ def continued(
         substeps=problem.substeps,
         recover=problem.bridging != "off",
         leg_time=None if rates is None else rates.rest_to_rest,
+        disturbance=problem.disturbance,
     )
     if switched is None:
         return traj, report

@@ -32,7 +32,7 @@ from stlqp.control.reldeg import relative_degrees
 from stlqp.core.jsonsafe import json_float
 from stlqp.data.runs import Trajectory
 from stlqp.io.spec import Problem
-from stlqp.logic.diagnosis import diagnose
+from stlqp.logic.diagnosis import diagnose, progress_coordinates
 from stlqp.logic.schedule import Schedule
 from stlqp.logic.verify import RunReport
 
@@ -207,7 +207,8 @@ def report_dict(
         )
         entry["guarantees"] = [g.to_dict() for g in guarantees]
         labels = [controller.plan(k).labels for k in range(len(controller.phases))]
-        entry["diagnosis"] = diagnose(traj, rep, labels).to_dict()
+        moving = progress_coordinates(controller.phases, traj.x.shape[1])
+        entry["diagnosis"] = diagnose(traj, rep, labels, moving).to_dict()
         if plans is not None:
             entry["bridges"] = [_bridge_dict(k, bridge) for k, bridge in plans[i].bridges]
             if plans[i].note:

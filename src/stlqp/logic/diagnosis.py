@@ -10,7 +10,10 @@ which rows conflicted, and a *stall*: the state almost at rest (slower than
 a tenth of its own top speed so far, for half a second) while a reach row is
 pending and a barrier row is active, the deadlock of a CLF-CBF QP against
 an obstacle (the barrier slows the approach exponentially, so the speed
-falls through any fixed threshold late).
+falls through any fixed threshold late). The speed is that of the coordinates
+the reach targets depend on ([`progress_coordinates`][stlqp.logic.diagnosis.progress_coordinates]):
+a double integrator parked at an obstacle's corner under a disturbance has a
+velocity that flips by ``a dt`` at every step while its position does not move.
 """
 
 from __future__ import annotations
@@ -22,10 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from stlqp.core.jsonsafe import jsonable
+from stlqp.data.phases import Phase
 from stlqp.data.runs import Trajectory
 from stlqp.logic.verify import RunReport
+from stlqp.sets.dependencies import set_dependencies
 
-__all__ = ["Diagnosis", "diagnose"]
+__all__ = ["Diagnosis", "diagnose", "progress_coordinates"]
 
 #: A state moving slower than this share of its top speed so far counts as almost at rest.
 STALL_SHARE = 0.1
@@ -111,7 +116,21 @@ class Diagnosis:
         )
 
 
-def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[float | None, tuple[str, ...]]:
+def progress_coordinates(phases: Sequence[Phase], n: int) -> tuple[int, ...] | None:
+    """The state coordinates whose motion is progress toward the phases' reach targets, or ``None`` (all).
+
+    The union, over every reach task, of the coordinates its target's ``h`` depends on
+    ([`stlqp.sets.dependencies.set_dependencies`][stlqp.sets.dependencies.set_dependencies]): a
+    double integrator's positions when its targets are sets of the positions; ``None`` when that is the
+    whole state or no phase reaches.
+    """
+    found = sorted({i for phase in phases for task in phase.reach for i in set_dependencies(task.target, n)})
+    return tuple(found) if found and len(found) < n else None
+
+
+def _stall(
+    traj: Trajectory, labels: Sequence[Sequence[str]] | None, coordinates: Sequence[int] | None = None
+) -> tuple[float | None, tuple[str, ...]]:
     """The first stall of a run (module docstring) and the barrier rows active in it.
 
     A step *stalls* when the state is slow there, a reach row is pending (its phase has reach rows) and a
@@ -124,6 +143,8 @@ def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[fl
     if times.size < 2:
         return None, ()
     states = traj.x[np.minimum(np.searchsorted(traj.t, times), len(traj.t) - 1)]
+    if coordinates is not None:  # the motion that is progress toward the targets (module docstring)
+        states = states[:, list(coordinates)]
     step = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
     # ... or the displacement over the STALL_WINDOW before, when smaller (a chattering velocity)
     back = np.searchsorted(times, times[1:] - STALL_WINDOW - 1e-12)
@@ -171,7 +192,12 @@ def _stall(traj: Trajectory, labels: Sequence[Sequence[str]] | None) -> tuple[fl
     return None, ()
 
 
-def diagnose(traj: Trajectory, report: RunReport, labels: Sequence[Sequence[str]] | None = None) -> Diagnosis:
+def diagnose(
+    traj: Trajectory,
+    report: RunReport,
+    labels: Sequence[Sequence[str]] | None = None,
+    coordinates: Sequence[int] | None = None,
+) -> Diagnosis:
     """The [`Diagnosis`][stlqp.logic.diagnosis.Diagnosis] of one run.
 
     Parameters
@@ -182,6 +208,9 @@ def diagnose(traj: Trajectory, report: RunReport, labels: Sequence[Sequence[str]
     labels : sequence of sequence of str, optional
         Per controller phase, the task label of each row
         ([`Controller.plan`][stlqp.control.controller.Controller.plan]``(k).labels``), to name the barrier a stall is against.
+    coordinates : sequence of int, optional
+        The coordinates whose speed tells a stall
+        ([`progress_coordinates`][stlqp.logic.diagnosis.progress_coordinates] of the run's phases); all by default.
     """
     cols = traj.columns
     missed = tuple(c.text for c in report.conjuncts if not c.satisfied)
@@ -193,7 +222,7 @@ def diagnose(traj: Trajectory, report: RunReport, labels: Sequence[Sequence[str]
     relaxed = int(np.count_nonzero(cols.status == "relaxed"))
     fallback = np.flatnonzero(cols.status == "fallback")
     times = traj.control_times
-    stalled_from, against = _stall(traj, labels)
+    stalled_from, against = _stall(traj, labels, coordinates)
     return Diagnosis(
         missed,
         late,

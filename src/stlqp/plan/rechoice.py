@@ -43,16 +43,18 @@ from stlqp.core.text import format_time
 from stlqp.data.phases import Phase, ReachTask
 from stlqp.data.runs import BranchSwitch, StepLog, Trajectory
 from stlqp.logic.candidates import SetMemo, sure_to_fail
-from stlqp.logic.diagnosis import STALL_TIME, Diagnosis, diagnose
+from stlqp.logic.diagnosis import STALL_TIME, Diagnosis, diagnose, progress_coordinates
 from stlqp.logic.planner import plan
 from stlqp.logic.rewrite import rewrite
 from stlqp.logic.schedule import MAX_STRUCTURAL, Schedule, build_schedule, schedule_phases
 from stlqp.logic.stl_formula import Always, And, Eventually, Formula, Interval, Predicate, Until, conjuncts
 from stlqp.logic.verify import RunReport
 from stlqp.logic.visits import order_visits
+from stlqp.models.disturbance import Disturbance
 from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.recovery import recovery_phases
 from stlqp.sets.base import Set
+from stlqp.sim.disturbed import simulate_disturbed
 from stlqp.sim.simulate import simulate
 
 __all__ = ["MAX_CHECKED", "MISS_CHECK_PERIOD", "switch_branch", "switch_time", "residual"]
@@ -83,7 +85,8 @@ def switch_time(
     """
     if report.satisfied:
         return None
-    event = _first_event(traj, diagnose(traj, report), phases, system, input_limits)
+    moving = None if phases is None else progress_coordinates(phases, traj.x.shape[1])
+    event = _first_event(traj, diagnose(traj, report, coordinates=moving), phases, system, input_limits)
     return None if event is None else (event[0], event[1])
 
 
@@ -334,6 +337,7 @@ def switch_branch(
     substeps: int = 4,
     leg_time: Callable[[float], float] | None = None,
     recover: bool = True,
+    disturbance: Disturbance | None = None,
 ) -> Trajectory | None:
     """The run continued on another candidate from the first failure of its plan (module docstring).
 
@@ -361,6 +365,11 @@ def switch_branch(
         in the planning before the run); ``None``: split by length.
     recover : bool, default True
         Plan out of a stall when no other candidate is left (``controller.bridging`` not ``"off"``).
+    disturbance : Disturbance, optional
+        The run's disturbance ([`stlqp.models.disturbance`][stlqp.models.disturbance]): the continuation is
+        simulated on the same disturbed plant
+        ([`simulate_disturbed`][stlqp.sim.disturbed.simulate_disturbed], its generator drawn again from the
+        switch on).
 
     Returns
     -------
@@ -370,7 +379,7 @@ def switch_branch(
     """
     if report.satisfied:
         return None
-    diagnosis = diagnose(traj, report)
+    diagnosis = diagnose(traj, report, coordinates=progress_coordinates(phases, traj.x.shape[1]))
     event = _first_event(traj, diagnosis, phases, system, input_limits)
     if event is None:
         return None
@@ -439,7 +448,11 @@ def switch_branch(
         return None
     try:
         controller = Controller(system, joined, input_limits, options)
-        rest_traj = simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
+        rest_traj = (
+            simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
+            if disturbance is None
+            else simulate_disturbed(controller, system, disturbance, x_now, t_final, traj.dt, substeps=substeps, t0=now)
+        )
     except (ValueError, ArithmeticError, FloatingPointError):
         return None
     steps = StepLog.from_steps(traj.steps)[:k] + StepLog.from_steps(rest_traj.steps)
