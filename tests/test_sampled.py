@@ -203,7 +203,7 @@ def test_several_starts_share_one_path_reached_from_each():
 
 
 def test_stepping_is_refused_for_other_models_with_a_reason():
-    with pytest.raises(FragmentError, match="x' = u under a box of inputs"):
+    with pytest.raises(FragmentError, match="planned for x' = u, or for p' = v, v' = u"):
         sampled_strengthening(
             "G[0,2] (S1 | S2) & F[0,2] S2",
             _chain([0.3]),

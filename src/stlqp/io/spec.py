@@ -610,6 +610,8 @@ def _sampled(
     """The sampled strengthening of ``spec.semantics = "sampled"``, its sets added (``spec.formula`` on failure)."""
     if not x0:
         r.fail("simulation.x0", 'spec.semantics = "sampled" plans the instants from the initial states: give them')
+    from stlqp.control.legbound import canonical_double_integrator  # local: only sampled specs need it
+
     try:
         plan = sampled_strengthening(
             formula,
@@ -618,6 +620,7 @@ def _sampled(
             initial_states=x0,
             input_box=input_box,
             single_integrator=system.identity_input and system.drift_free,
+            double_integrator=canonical_double_integrator(system),
             margin=margin,
             horizon=t_final,
         )

@@ -75,10 +75,19 @@ from stlqp.logic.stl_formula import (
 )
 from stlqp.logic.stl_parse import as_formula
 from stlqp.sets.base import Set
+from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.nonsmooth import Box
 from stlqp.sets.union import Union
 
-__all__ = ["SPEED_USE", "WAYPOINT_WIDTHS", "SampledPlan", "instants", "sample_indices", "sampled_strengthening"]
+__all__ = [
+    "SPEED_USE",
+    "WAYPOINT_WIDTHS",
+    "SampledPlan",
+    "instants",
+    "rest_to_rest_reach",
+    "sample_indices",
+    "sampled_strengthening",
+]
 
 #: Fraction of the input box a planned leg asks for over its period (module docstring).
 SPEED_USE = 0.6
@@ -187,6 +196,7 @@ def sampled_strengthening(
     single_integrator: bool,
     margin: float,
     horizon: float,
+    double_integrator: tuple[Sequence[int], Sequence[int]] | None = None,
 ) -> SampledPlan:
     """A continuous-time formula whose every satisfying trajectory satisfies ``formula`` at ``k T``.
 
@@ -201,11 +211,15 @@ def sampled_strengthening(
     input_box : (lower, upper) or None
         The input box, when the limits are one.
     single_integrator : bool
-        The model is ``x' = u`` (stepping paths are planned for it only).
+        The model is ``x' = u`` (stepping paths are planned for it and for a double integrator).
     margin : float
         The reach tightening (waypoint boxes are wider than twice it).
     horizon : float
         End of the instants of unbounded intervals (``t_final``).
+    double_integrator : (positions, velocities), optional
+        The coordinates ``P`` and ``Q`` when the model is ``p' = v``, ``v' = u`` (``x[P] = p``,
+        ``x[Q] = v``, input ``i`` the acceleration of ``p_i``): stepping paths are then planned for
+        legs from rest to rest (module docstring).
 
     Returns
     -------
@@ -233,7 +247,14 @@ def sampled_strengthening(
         absorbed = [c for c in parts if _box_visit(c, sets)]
         rest = [c for c in parts if c is not union and c not in absorbed]
         robot = _Robot(
-            period, np.atleast_2d(np.asarray(initial_states, float)), input_box, single_integrator, margin, horizon
+            period,
+            np.atleast_2d(np.asarray(initial_states, float)),
+            input_box,
+            single_integrator,
+            margin,
+            horizon,
+            None if double_integrator is None else (tuple(double_integrator[0]), tuple(double_integrator[1])),
+            _speed_bound(parts, sets, double_integrator, union.interval),
         )
         path = _stepping_atoms(union, names, stones, absorbed, sets, robot)
         atoms.extend(path.atoms)
@@ -291,15 +312,54 @@ def _stepping_union(f: Formula, sets: Mapping[str, Set]) -> tuple[list[str], lis
         sets = {**sets, **dict(zip(names, union.parts))}
     else:
         return None
-    stones = [sets.get(n) for n in names]
-    if len(names) < 2 or not all(isinstance(b, Box) for b in stones):
+    stones = [_as_box(sets.get(n)) for n in names]
+    boxes = [b for b in stones if b is not None]
+    if len(names) < 2 or len(boxes) < len(names) or len({b[1] for b in boxes}) > 1:
         return None
-    return names, [b for b in stones if isinstance(b, Box)]
+    return names, [b[0] for b in boxes]
+
+
+def _as_box(s: Set | None) -> tuple[Box, tuple[int, ...] | None] | None:
+    """A box, or a box on some coordinates (``on`` in a spec), with those coordinates (``None`` for all)."""
+    if isinstance(s, Box):
+        return s, None
+    if isinstance(s, OnCoordinates) and isinstance(s.inner, Box):
+        return s.inner, s.coordinates
+    return None
 
 
 def _box_visit(f: Formula, sets: Mapping[str, Set]) -> bool:
-    """``F[J] Q`` over a box."""
-    return isinstance(f, Eventually) and isinstance(f.child, Predicate) and isinstance(sets.get(f.child.name), Box)
+    """``F[J] Q`` over a box (or a box on some coordinates)."""
+    return isinstance(f, Eventually) and isinstance(f.child, Predicate) and _as_box(sets.get(f.child.name)) is not None
+
+
+def _speed_bound(
+    parts: Sequence[Formula],
+    sets: Mapping[str, Set],
+    double_integrator: tuple[Sequence[int], Sequence[int]] | None,
+    window: Interval,
+) -> NDArray[np.float64] | None:
+    """``V_i`` with ``|v_i| <= V_i`` kept over ``window`` by a conjunct ``G[I] speed`` over a box on the
+    velocities (``None`` without one, or for another model)."""
+    if double_integrator is None:
+        return None
+    velocities = list(double_integrator[1])
+    best = np.full(len(velocities), math.inf)
+    for c in parts:
+        if not (isinstance(c, Always) and isinstance(c.child, Predicate)):
+            continue
+        if c.interval.start > window.start + _TOL or c.interval.end < window.end - _TOL:
+            continue
+        found = _as_box(sets.get(c.child.name))
+        coords = None if found is None else found[1]
+        if found is None or coords is None or sorted(coords) != sorted(velocities):
+            continue
+        box = found[0]
+        where = [coords.index(q) for q in velocities]
+        lower, upper = box.lower[where], box.upper[where]
+        if np.all(lower < 0.0) and np.all(upper > 0.0):
+            best = np.minimum(best, np.minimum(-lower, upper))
+    return best if np.all(np.isfinite(best)) else None
 
 
 @dataclass(frozen=True)
@@ -312,11 +372,14 @@ class _Robot:
     single_integrator: bool
     margin: float
     horizon: float
+    double_integrator: tuple[tuple[int, ...], tuple[int, ...]] | None = None
+    speed: NDArray[np.float64] | None = None  # V_i of a kept velocity box (a double integrator's)
 
 
 @dataclass(frozen=True)
 class _Stepping:
-    """One path search: the stones, the visits ``(box, instants, name)``, the instants, the starts, the input box."""
+    """One path search: the stones, the visits ``(box, instants, name)``, the instants, the starts (positions),
+    the input box (on the stones' coordinates), and for a double integrator the kept speed (``inf`` without)."""
 
     stones: Sequence[Box]
     targets: Sequence[tuple[Box, list[float], str]]
@@ -324,6 +387,44 @@ class _Stepping:
     starts: NDArray[np.float64]
     lo: NDArray[np.float64]
     hi: NDArray[np.float64]
+    speed: NDArray[np.float64] | None = None
+
+    def leg(self, tau: float, share: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The box of displacements of one leg of ``tau`` with ``share`` of the input box (module docstring):
+        ``share tau [lo, hi]`` for ``x' = u``; ``+-D(tau)`` from rest to rest for a double integrator."""
+        if self.speed is None:
+            return share * tau * self.lo, share * tau * self.hi
+        reach = rest_to_rest_reach(tau, share * -self.lo, share * self.hi, share * self.speed)
+        return -reach, reach
+
+
+def rest_to_rest_reach(tau: float, brake: ArrayLike, accelerate: ArrayLike, speed: ArrayLike) -> NDArray[np.float64]:
+    """The largest displacement ``D`` from rest to rest in time ``tau`` of ``p'' = a``, ``-b <= a <= c``, ``|p'| <= V``.
+
+    Bang-bang with a cruise at ``V`` when it is reached (the time-optimal trapezoidal profile; L. Biagiotti
+    and C. Melchiorri, *Trajectory Planning for Automatic Machines and Robots*, Springer 2008, Sec. 3.2.1):
+    accelerating at ``c`` then braking at ``b`` peaks at ``v = tau b c / (b + c)``, so ``D = v tau / 2``
+    when ``v <= V``, else ``D = V tau - V^2 (1/b + 1/c) / 2``; the same in both directions. Every
+    displacement of ``[-D, D]`` is reached (scale the profile down). Per coordinate (the box decouples them).
+
+    Parameters
+    ----------
+    tau : float
+        ``> 0``.
+    brake, accelerate : array_like
+        ``b > 0`` and ``c > 0`` per coordinate (the input box ``[-b, c]``).
+    speed : array_like
+        ``V > 0`` per coordinate (``inf`` without a kept speed).
+
+    Returns
+    -------
+    ndarray
+    """
+    b, c, V = (np.asarray(v, dtype=float) for v in (brake, accelerate, speed))
+    peak = tau * b * c / (b + c)
+    with np.errstate(invalid="ignore"):
+        cruise = V * tau - 0.5 * V * V * (1.0 / b + 1.0 / c)
+    return np.where(peak <= V, 0.5 * peak * tau, cruise)
 
 
 @dataclass(frozen=True)
@@ -355,34 +456,55 @@ def _stepping_atoms(
 ) -> _Path:
     """The stepping-stone rule of the module docstring."""
     period, input_box, margin, horizon = robot.period, robot.input_box, robot.margin, robot.horizon
-    starts = robot.starts
     text = str(union)
-    if not robot.single_integrator or input_box is None:
+    placed = _as_box(sets.get(names[0]))
+    coords = None if placed is None else placed[1]
+    di = robot.double_integrator
+    if input_box is None or not (
+        (robot.single_integrator and coords is None)
+        or (di is not None and coords is not None and set(coords) == set(di[0]))
+    ):
         raise FragmentError(
             text,
-            problem="stepping between stones at the instants is planned for x' = u under a box of inputs "
-            "([input_limits] box); for other models keep the stones connected",
+            problem="stepping between stones at the instants is planned for x' = u, or for p' = v, v' = u "
+            "with the stones on the positions, under a box of inputs ([input_limits] box); for other models "
+            "keep the stones connected",
         )
     ks = instants(union.interval, period, horizon)
     if not ks:
         raise FragmentError(text, problem=f"no instant k {format_time(period)} s in its window")
     lo, hi = (np.asarray(v, dtype=float) for v in input_box)
+    starts, speed = robot.starts, None
+    if di is not None and coords is not None:  # the input driving each coordinate of the stones
+        order = [di[0].index(c) for c in coords]
+        lo, hi = lo[order], hi[order]
+        if np.any(starts[:, [di[1][i] for i in order]] != 0.0):
+            raise FragmentError(
+                text, problem="stepping paths of a double integrator are planned from rest: give starts of velocity 0"
+            )
+        if np.any(lo >= 0.0) or np.any(hi <= 0.0):
+            raise FragmentError(text, problem="a double integrator's legs from rest to rest need inputs of both signs")
+        starts = starts[:, list(coords)]
+        speed = np.full(len(coords), math.inf) if robot.speed is None else robot.speed[order]
     targets: list[tuple[Box, list[float], str]] = []
     for v in visits:
         assert isinstance(v, Eventually) and isinstance(v.child, Predicate)
-        box = sets[v.child.name]
-        assert isinstance(box, Box)
+        visit = _as_box(sets[v.child.name])
+        assert visit is not None
+        box, on = visit
+        if on != coords:
+            raise FragmentError(str(v), problem=f"its box is not on the coordinates of the stones of '{text}'")
         window = [t for t in instants(v.interval, period, horizon) if ks[0] - _TOL <= t <= ks[-1] + _TOL]
         if not window:
             raise FragmentError(str(v), problem=f"no instant of its window lies in that of '{text}'")
         targets.append((box, window, v.child.name))
-    search = _Stepping(stones, targets, ks, starts, lo, hi)
+    search = _Stepping(stones, targets, ks, starts, lo, hi, speed)
     for w in WAYPOINT_WIDTHS:
         if w <= 2.0 * margin:
             break
         found = _search(search, w)
         if found is not None:
-            return _path_atoms(found, stones, names, [t[2] for t in targets], ks, (lo, hi), w, union, sets)
+            return _path_atoms(found, search, names, [t[2] for t in targets], w, union, sets)
     raise FragmentError(text, problem=_no_path(search, margin, period))
 
 
@@ -419,14 +541,14 @@ def _expand(boxes: list[_Node], keep: int = MAX_BOXES) -> list[_Node]:
 
 def _search(search: _Stepping, w: float, speed_use: float = SPEED_USE) -> list[_Node] | None:
     """Breadth-first reachability over boxes (module docstring); the nodes of one path, or ``None``."""
-    stones, targets, ks, starts, lo, hi = search.stones, search.targets, search.ks, search.starts, search.lo, search.hi
+    stones, targets, ks, starts = search.stones, search.targets, search.ks, search.starts
     shrunk = [(s.lower + w, s.upper - w) for s in stones]
     first = 1 if ks[0] == 0.0 else 0  # x(0) is the start itself: its stone is a fact of x0
     if first == len(ks):
         return []
     # the first waypoint: points every start reaches by ks[first]
-    tau = speed_use * ks[first]
-    reach_lo, reach_hi = np.max(starts, axis=0) + tau * lo, np.min(starts, axis=0) + tau * hi
+    d_lo, d_hi = search.leg(ks[first], speed_use)
+    reach_lo, reach_hi = np.max(starts, axis=0) + d_lo, np.min(starts, axis=0) + d_hi
     layer: dict[tuple[int, frozenset[int]], list[_Node]] = {}
     for i, (a, b) in enumerate(shrunk):
         box = _meet(reach_lo, reach_hi, a, b)
@@ -434,11 +556,11 @@ def _search(search: _Stepping, w: float, speed_use: float = SPEED_USE) -> list[_
             for node in _visited(_Node(box[0], box[1], i, frozenset(), None), targets, ks[first], w):
                 layer.setdefault((i, node.met), []).append(node)
     for k in range(first + 1, len(ks)):
-        step = speed_use * (ks[k] - ks[k - 1])
+        d_lo, d_hi = search.leg(ks[k] - ks[k - 1], speed_use)
         grown: dict[tuple[int, frozenset[int]], list[_Node]] = {}
         for boxes in layer.values():
             for node in boxes:
-                g_lo, g_hi = node.lower + step * lo, node.upper + step * hi
+                g_lo, g_hi = node.lower + d_lo, node.upper + d_hi
                 for i, (a, b) in enumerate(shrunk):
                     box = _meet(g_lo, g_hi, a, b)
                     if box is None:
@@ -485,25 +607,24 @@ def _visited(node: _Node, targets: Sequence[tuple[Box, list[float], str]], t: fl
 
 def _path_atoms(
     path: Sequence[_Node],
-    stones: Sequence[Box],
+    search: _Stepping,
     names: Sequence[str],
     targets: Sequence[str],
-    ks: Sequence[float],
-    box: tuple[NDArray[np.float64], NDArray[np.float64]],
     w: float,
     union: Always,
     sets: Mapping[str, Set],
 ) -> _Path:
     """Waypoints read back from the last box (module docstring) and the formula's atoms."""
-    lo, hi = box
+    stones, ks = search.stones, search.ks
+    placed = sets.get(names[0])  # a stone on some coordinates: the waypoint boxes are placed the same way
     times = list(ks[len(ks) - len(path) :])  # the instants of the path's nodes (t = 0 is the start's)
     points: list[NDArray[np.float64]] = [0.5 * (path[-1].lower + path[-1].upper)] if path else []
     for k in range(len(path) - 2, -1, -1):
         node, after = path[k], points[-1]
-        step = SPEED_USE * (times[k + 1] - times[k])
-        # q_k must reach q_{k+1}: q_{k+1} - q_k in step [lo, hi]; that box meets the node's (its child came from it)
-        lower = np.maximum(node.lower, after - step * hi)
-        upper = np.minimum(node.upper, after - step * lo)
+        d_lo, d_hi = search.leg(times[k + 1] - times[k], SPEED_USE)
+        # q_k must reach q_{k+1}: q_{k+1} - q_k in [d_lo, d_hi]; that box meets the node's (its child came from it)
+        lower = np.maximum(node.lower, after - d_hi)
+        upper = np.minimum(node.upper, after - d_lo)
         points.append(np.clip(0.5 * (node.lower + node.upper), lower, np.maximum(lower, upper)))
     points.reverse()
     # readable waypoints: rounded to 1e-4, kept in their boxes
@@ -532,7 +653,10 @@ def _path_atoms(
         # corners rounded to 1e-6 for people, kept in the stone
         stone_box = stones[path[k].stone]
         lower = np.maximum(np.round(points[k] - w, 6), stone_box.lower)
-        new_sets[name] = Box(lower, np.minimum(np.round(points[k] + w, 6), stone_box.upper))
+        waypoint: Set = Box(lower, np.minimum(np.round(points[k] + w, 6), stone_box.upper))
+        if isinstance(placed, OnCoordinates):
+            waypoint = OnCoordinates(waypoint, placed.coordinates, placed.state_dim, placed.names)
+        new_sets[name] = waypoint
         op = Always if end > k else Eventually
         atoms.append(op(Interval(times[k], times[end]), Predicate(name)))
         k = end + 1
