@@ -55,7 +55,8 @@ BENCHMARKS: dict[str, str | Path] = {
 }
 
 #: The double-integrator versions (``--di``): stlpy's own kind of robot, the velocity kept in a box,
-#: the acceleration bounded (examples/stlpy_*_di.toml; SteppingStones is planned for single integrators only).
+#: the acceleration bounded (examples/stlpy_*_di.toml; SteppingStones read at stlpy's steps, its legs from
+#: rest to rest: |a_i| <= 16, docs/method.md, Sampled semantics).
 BENCHMARKS_DI: dict[str, str | Path] = {
     "ReachAvoid": EXAMPLES / "stlpy_reach_avoid_di.toml",
     "EitherOr": EXAMPLES / "stlpy_either_or_di.toml",
@@ -63,6 +64,7 @@ BENCHMARKS_DI: dict[str, str | Path] = {
     "MultiTarget": EXAMPLES / "stlpy_multitarget_di.toml",
     "RandomMultitarget": EXAMPLES / "stlpy_random_multitarget_di.toml",
     "DoorPuzzle": EXAMPLES / "stlpy_door_puzzle_di.toml",
+    "SteppingStones": EXAMPLES / "stlpy_stepping_stones_di.toml",
 }
 
 

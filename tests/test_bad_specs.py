@@ -336,6 +336,14 @@ CASES = [
         "spec.formula",
         False,
     ),
+    (
+        "sampled_double_integrator_not_at_rest",  # stepping paths of a double integrator start at rest
+        (Path(__file__).resolve().parent.parent / "examples" / "stlpy_stepping_stones_di.toml")
+        .read_text()
+        .replace("x0 = [[2.0, 1.3, 0, 0]", "x0 = [[2.0, 1.3, 0.5, 0]"),
+        "spec.formula",
+        False,
+    ),
     ("mu_huge", replace("dt = 0.01", "dt = 0.01\nmu = 1e308"), "controller", False),
     ("dt_tiny", replace("dt = 0.01", "dt = 1e-12"), "controller.dt", False),
     ("dt_subnormal", replace("dt = 0.01", "dt = 5e-324"), "controller.dt", False),

@@ -26,7 +26,7 @@ Rules, each a strengthening (``A`` a state formula, ``I`` an interval, ``K(I)`` 
   (a witness instant; three candidates joined by ``|``, which the planner flattens);
 * **stepping stones**: a conjunct ``G[I] (P1 | ... | Pm)`` over ``m >= 2`` boxes, with the
   conjuncts ``F[J] Q`` over a box ``Q``, for a single integrator ``x' = u`` under a box of
-  inputs. A *path of waypoints* ``q_k`` (one per instant ``t_k`` of ``K(I)``) is searched
+  inputs, or a double integrator ``p' = v``, ``v' = u`` with the boxes on its positions (below). A *path of waypoints* ``q_k`` (one per instant ``t_k`` of ``K(I)``) is searched
   (below), and the conjuncts become ``G[t_0, t_0] P_{i_0}`` (the start, a fact of ``x0``) and
   ``F[t_k, t_k] W_k`` with ``W_k`` the box of half-width ``w`` around ``q_k``, inside the stone
   ``P_{i_k}``: at every instant the robot is in a stone, and in ``Q`` at an instant of ``J``
@@ -49,6 +49,17 @@ path is read back from the last layer, each waypoint the point of its box neares
 centre that still reaches the next one. The search is breadth first over ``(instant, stone,
 met conjuncts)``, with the boxes of one node that another contains dropped. The half-width
 ``w`` is the largest of ``WAYPOINT_WIDTHS`` (above twice the margin) that admits a path.
+
+A double integrator (``x[P] = p``, ``x[Q] = v``, starts at rest) gets the same rule with the
+waypoint boxes on ``P``: ``p(t_k)`` in ``W_k`` puts it in the stone whatever the velocity, so the
+strengthening holds as above. Its reach rows of relative degree 2 arrive braked, so each leg is
+planned from rest to rest: per coordinate, under ``-b <= u_i <= c`` and a kept velocity box
+``|v_i| <= V`` (a ``G`` conjunct over the window; ``V = inf`` without), the displacements reachable
+in time ``tau`` are ``[-D, D]`` with ``D`` of
+[`rest_to_rest_reach`][stlqp.logic.sampled.rest_to_rest_reach] (the trapezoidal profile), and the
+search runs with ``[-D, D]`` at ``rho`` of ``b``, ``c`` and ``V`` in place of ``rho tau [lo, hi]``
+(from anywhere in ``W_k`` at rest the displacement into ``W_{k+1}`` is again at most ``|q_{k+1} -
+q_k|``).
 """
 
 from __future__ import annotations
