@@ -129,3 +129,48 @@ def test_pairs_decided_together_are_the_pairs_decided_one_by_one(seed, count, ma
         assert result == fresh.disjoint(
             key[0], sets[key[0]] if key[0] != "goal" else sets["goal"], key[1], sets[key[1]]
         )
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), robots=st.integers(2, 4), margin=st.floats(0.0, 0.6))
+def test_sets_on_disjoint_coordinates_are_decided_by_each_sets_own_depth_found_once(seed, robots, margin):
+    """A team's goals (balls on one robot's position) and separations (two robots' positions): a pair on
+    disjoint coordinates is decided by the lesser of the two sets' own depths, each found once, with
+    the answer of the search over the pair; a pair on common coordinates still searches the pair."""
+    from stlqp.sets.base import Tightened
+    from stlqp.sets.composed import OnCoordinates
+    from stlqp.sets.separation import Separation
+
+    rng = np.random.default_rng(seed)
+    n = 2 * robots
+    sets = {}
+    for i in range(robots):
+        goal = OnCoordinates(Ball(rng.uniform(-5.0, 5.0, size=2), float(rng.uniform(0.05, 1.0))), (2 * i, 2 * i + 1), n)
+        sets[f"goal{i}"] = Tightened(goal, float(rng.uniform(0.0, 0.3))) if i % 2 else goal
+        for j in range(i + 1, robots):
+            sets[f"apart{i}{j}"] = Separation((2 * i, 2 * i + 1), (2 * j, 2 * j + 1), float(rng.uniform(0.2, 1.0)), n)
+    asked: list[list[str]] = []
+    names = {id(s): name for name, s in sets.items()}
+
+    def counted(regions, **kwargs):
+        asked.append(sorted(names.get(id(r), "?") for r in regions))
+        return intersection_depth(regions, **kwargs)
+
+    memo = SetMemo(margin)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(candidates, "intersection_depth", counted)
+        found = {(a, b): memo.disjoint(a, sets[a], b, sets[b]) for a in sets for b in sets if a < b}
+    for (a, b), result in found.items():
+        assert result is (not intersection_depth([sets[a], sets[b]])[0] > margin), (a, b)
+    singles = [q[0] for q in asked if len(q) == 1]
+    assert len(singles) == len(set(singles))  # each set's own depth once
+    assert all(len(q) == 1 or not _apart(q[0], q[1]) for q in asked)  # pairs on disjoint coordinates: no pair search
+
+
+def _apart(a: str, b: str) -> bool:
+    """Whether two of the test's sets (``goal<i>``, ``apart<i><j>``) are on no common robot."""
+
+    def robots(name: str) -> set[str]:
+        return {name[4:]} if name.startswith("goal") else set(name[5:])
+
+    return robots(a).isdisjoint(robots(b))

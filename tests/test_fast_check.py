@@ -291,3 +291,46 @@ def test_a_formula_compiled_for_batches_is_the_array_kernel_bit_for_bit(kind, se
     region_values = [region.value(X) for _ in range(ARRAY_COMPILE_AFTER + 1)]  # through the kept kernel
     assert array_kernel(region, value_only=True) is not None
     assert all(v.tobytes() == as_bytes(h) for v in region_values)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    dim=st.integers(1, 4),
+    seed=st.integers(0, 2**32 - 1),
+    k=st.floats(2.0, 80.0),
+    margin=st.floats(0.0, 0.2),
+)
+def test_a_soft_one_ball_is_deepest_at_its_centre_without_a_search(dim, seed, k, margin):
+    """The soft 1-ball's depth is read at its centre (its ``h`` is a sum of even convex functions of the
+    coordinates' offsets): never shallower than the numerical search finds, and with no search run."""
+    import stlqp.logic.depth as depth
+
+    rng = np.random.default_rng(seed)
+    region = SoftL1Ball(rng.uniform(-3, 3, dim), float(rng.uniform(0.2, 2.0)), k).tightened(margin)
+    searched, _ = depth._numeric_depth([region], 0, 8)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(depth, "_numeric_depth", lambda *args, **kwargs: pytest.fail("the numerical search ran"))
+        found, point = depth.intersection_depth([region])
+    assert np.array_equal(point, region.base.center)
+    assert found == -float(region.value(point))
+    assert found >= searched - 1e-12 * max(1.0, abs(searched))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from([0, 1, 0.0, -0.0, 2.5, True, False, np.float64(0.0), np.float64(-1.5)]),
+            st.sampled_from([0, 3, 0.0, -0.0, -2.0, np.float64(0.0), np.float64(0.25), 1e-300]),
+        ),
+        max_size=12,
+    )
+)
+def test_the_float_kernels_dot_skips_exact_zeros_as_written(pairs):
+    """``FLOAT_OPS.dot`` is ``sum(c v for the pairs without an exact number zero)``, bit for bit."""
+    from stlqp.core.kernel import _is_zero
+
+    coefficients, values = [c for c, _ in pairs], [v for _, v in pairs]
+    expected = sum([c * v for c, v in pairs if not (_is_zero(c) or _is_zero(v))], 0.0)
+    got = FLOAT_OPS.dot(coefficients, values)
+    assert type(got) is type(expected) and _bits(got) == _bits(expected)

@@ -35,8 +35,12 @@ __all__ = ["Ops", "FloatOps", "ArrayOps", "CodeOps", "Sym", "FLOAT_OPS", "ARRAY_
 _CHAIN_TERMS = 64
 
 
+#: The types of the numbers a formula compares with 0 and 1 (its other values are arrays or symbols).
+_NUMBERS = (int, float)
+
+
 def _is_zero(value: object) -> bool:
-    return isinstance(value, (int, float)) and value == 0.0
+    return isinstance(value, _NUMBERS) and value == 0.0
 
 
 def _is_one(value: object) -> bool:
@@ -166,7 +170,13 @@ class FloatOps:
     @staticmethod
     def dot(coefficients: Sequence[Any], values: Sequence[Any]) -> Any:
         """``sum_i c_i v_i``, exact zeros skipped."""
-        terms = [c * v for c, v in zip(coefficients, values) if not (_is_zero(c) or _is_zero(v))]
+        # `_is_zero` written out: a dual number's Lie derivatives of a team's state call this for every
+        # coordinate of every tangent (hundreds of thousands of terms in one `stlqp check`)
+        terms = [
+            c * v
+            for c, v in zip(coefficients, values)
+            if not ((isinstance(c, _NUMBERS) and c == 0.0) or (isinstance(v, _NUMBERS) and v == 0.0))
+        ]
         return sum(terms, 0.0)
 
     @staticmethod

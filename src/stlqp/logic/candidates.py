@@ -47,6 +47,7 @@ class SetMemo:
         self._made: dict[tuple[str, str], tuple[Set, object]] = {}
         self._disjoint: dict[tuple[str, str], tuple[Set, Set, bool]] = {}
         self._centres: dict[str, tuple[Set, NDArray[np.float64] | None]] = {}
+        self._alone: dict[str, tuple[Set, float]] = {}
 
     def made(self, what: str, name: str, set_: Set, make: Callable[[Set], object]) -> object:
         """``make(set_)`` once per ``(what, name)`` while the set under ``name`` stays equal."""
@@ -75,12 +76,28 @@ class SetMemo:
         else:
             try:
                 with np.errstate(all="ignore"):
-                    depth, _ = intersection_depth([set_a, set_b])
+                    depth = self._pair_depth(a, set_a, b, set_b)
                 result = not depth > self.margin
             except (ValueError, TypeError, ArithmeticError):
                 result = False
         self._disjoint[key] = (first, second, result)
         return result
+
+    def _pair_depth(self, a: str, set_a: Set, b: str, set_b: Set) -> float:
+        """``intersection_depth([set_a, set_b])``'s depth. Two sets on disjoint coordinates (two robots' goals
+        and separations of a team) meet as deep as the lesser of their own depths, which is what
+        ``intersection_depth`` finds for them, set by set; each set's own depth is found once here."""
+        n = set_a.dim
+        if set_b.dim == n and set(set_dependencies(set_a, n)).isdisjoint(set_dependencies(set_b, n)):
+            depth = math.inf
+            for name, region in ((a, set_a), (b, set_b)):
+                hit = self._alone.get(name)
+                if hit is None or hit[0] != region:
+                    hit = (region, intersection_depth([region])[0])
+                    self._alone[name] = hit
+                depth = min(depth, hit[1])
+            return depth
+        return intersection_depth([set_a, set_b])[0]
 
     def any_disjoint(self, a: str, set_a: Set, others: Sequence[tuple[str, Set]]) -> bool:
         """``any(self.disjoint(a, set_a, b, set_b) for b, set_b in others)``, the pairs that the quick test

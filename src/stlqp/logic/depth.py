@@ -12,7 +12,8 @@ intersect (the point is that deep in each), negative when they do not (no
 point is within ``|depth|`` of all of them, as ``h_i(y) <= dist(y, S_i)``).
 
 It is exact for one ball or ellipse and for two balls,
-``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``, and numerical otherwise: SLSQP on
+``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``, read at the centre for one soft
+1-ball (its ``h`` is least there), and numerical otherwise: SLSQP on
 the epigraph form ``min t s.t. h_i(x) <= t`` from several starts, then a
 Nelder-Mead polish of ``max_i h_i``; for many sets (a field of obstacles)
 on a working set of those that bind, grown from the sets violated at the
@@ -35,7 +36,7 @@ from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import coordinate_groups, restricted, set_dependencies
 from stlqp.sets.nonsmooth import Box, NormBall
 from stlqp.sets.smooth import Ball, Ellipse
-from stlqp.sets.smoothing import SoftMaxAffine
+from stlqp.sets.smoothing import SoftL1Ball, SoftMaxAffine
 
 __all__ = ["intersection_depth", "values_at"]
 
@@ -52,7 +53,12 @@ def _ball_params(s: Set) -> tuple[NDArray[np.float64], float] | None:
 
 
 def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
-    """Depth ``max_x -h(x)`` of one ball, ellipse, box or 1- or infinity-norm ball (tightened or not)."""
+    """Depth ``max_x -h(x)`` of one ball, ellipse, box, 1- or infinity-norm ball or soft 1-ball (tightened or not).
+
+    The soft 1-ball's ``h = (1/k) sum_j log(2 cosh(k z_j)) - r/sqrt(n) - shift``, ``z = (x - c)/sqrt(n)``
+    ([`SoftL1Ball`][stlqp.sets.smoothing.SoftL1Ball]), is a sum of functions each even and convex in one
+    ``z_j``, so least at ``z = 0``: its depth is ``-h(c)``, evaluated as the numerical search evaluates it.
+    """
     shift = 0.0
     base = s
     while isinstance(base, Tightened):
@@ -68,6 +74,9 @@ def _single_closed(s: Set) -> tuple[float, NDArray[np.float64]] | None:
     if isinstance(base, NormBall) and base.p in (1.0, math.inf):  # the signed Euclidean distance: the inradius
         inradius = float(base.radius) if math.isinf(base.p) else float(base.radius) / math.sqrt(base.dim)
         return inradius - shift, np.asarray(base.center, dtype=float).copy()
+    if isinstance(base, SoftL1Ball):  # least at its centre (docstring); -h of the whole set there, tightenings included
+        x = base.center.copy()
+        return -float(s.value_and_gradient_list(x.tolist())[0]), x
     if isinstance(base, SoftMaxAffine) and base.bounding_box() is not None:
         found = _soft_polytope_deepest(base)
         if found is not None:
@@ -556,7 +565,8 @@ def intersection_depth(
     ``|depth|`` of all sets (``h_i(y) <= dist(y, S_i)`` outside).
 
     Exact for one ball or ellipse and for two balls (tightened or not):
-    ``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``. Otherwise numerical: SLSQP on
+    ``min((r1 + r2 - |c1 - c2|)/2, r1, r2)``; a soft 1-ball's ``-h`` at its
+    centre, where its ``h`` is least. Otherwise numerical: SLSQP on
     the epigraph form ``min t s.t. h_i(x) <= t`` from the sets' centres and
     bounding-box centres and ``n_random`` seeded random points of the union
     of their bounding boxes, then a Nelder-Mead polish of ``max_i h_i``.
