@@ -157,30 +157,24 @@ def test_a_model_or_set_without_an_interval_enclosure_is_refused():
         Controller(opaque, [free], box, options)
 
 
-@pytest.mark.parametrize("dt", [0.02, 0.01])
-def test_the_double_integrator_arena_is_left_between_samples_without_the_margin_and_never_with_it(dt):
-    """examples/sampled_arena_di.toml at 20 and 10 times the default period, 50 exact substeps per period: without
-    the margin every run leaves the disc between samples (no QP fails: the row holds at every sample), with it no
-    substep leaves and no step falls back."""
-    problem = load_spec(EXAMPLES / "sampled_arena_di.toml")
-    assert problem.options.sample_period == problem.dt == 0.02
-    arena = problem.sets["arena"]
-    without = replace(problem, options=replace(problem.options, sample_period=None))
-    for traj, rep in run(without, dt=dt):
-        assert rep.qp.failures == 0 and not rep.satisfied
-        assert float(arena.value(traj.x).max()) > 0.0
-    for traj, rep in run(replace(problem, options=replace(problem.options, sample_period=dt)), dt=dt):
-        assert rep.satisfied and rep.qp.failures == 0
-        assert float(arena.value(traj.x).max()) < 0.0
+@pytest.mark.parametrize(
+    ("example", "period", "dt"),
+    [
+        ("sampled_arena_di.toml", 0.02, 0.02),
+        ("sampled_arena_di.toml", 0.02, 0.01),
+        ("sampled_arena_di_coarse.toml", 0.05, 0.05),
+        ("sampled_arena_di_coarse.toml", 0.05, 0.02),
+        ("sampled_arena_di_coarse.toml", 0.05, 0.01),
+    ],
+)
+def test_the_double_integrator_arena_is_left_between_samples_without_the_margin_and_never_with_it(example, period, dt):
+    """The arenas of relative degree 2 at 10-50 times the default period, 50 exact substeps per period.
 
-
-@pytest.mark.parametrize("dt", [0.05, 0.02, 0.01])
-def test_the_coarse_arena_is_left_without_the_margin_and_never_with_it_up_to_50_times_the_period(dt):
-    """examples/sampled_arena_di_coarse.toml (|a_i| <= 10, a slower patrol, lam1 = 2, lam2 = 4) at 50, 20 and 10
-    times the default period, 50 exact substeps per period: without the margin every run leaves the disc with no
-    QP failing; with it no substep leaves, no step falls back and every run is satisfied."""
-    problem = load_spec(EXAMPLES / "sampled_arena_di_coarse.toml")
-    assert problem.options.sample_period == problem.dt == 0.05
+    examples/sampled_arena_di.toml (|a_i| <= 40, a fast patrol) at 20x and 10x; examples/sampled_arena_di_coarse.toml
+    (|a_i| <= 10, a slower patrol, lam1 = 2, lam2 = 4) at 50x, 20x and 10x. Without the margin every run leaves the
+    disc (no QP fails: the row holds at every sample), with it no substep leaves and no step falls back."""
+    problem = load_spec(EXAMPLES / example)
+    assert problem.options.sample_period == problem.dt == period
     arena = problem.sets["arena"]
     without = replace(problem, options=replace(problem.options, sample_period=None))
     for traj, rep in run(without, dt=dt):
