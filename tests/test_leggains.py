@@ -97,10 +97,13 @@ def test_the_spec_key_turns_leg_gains_on_and_a_bad_value_is_one_line(tmp_path, c
 
     wall_spec = Path(__file__).resolve().parents[1] / "examples" / "wall.toml"
     problem = load_spec(wall_spec)
-    assert not problem.leg_gains  # off by default: the chains of the gain-1 bound
+    assert problem.leg_gains  # on by default: chains whose leg-time bounds are their travel times
+    off = tmp_path / "off.toml"
+    off.write_text(wall_spec.read_text().replace("[controller]", "[controller]\nleg_gains = false"))
+    assert not load_spec(off).leg_gains
     _, schedule = build(problem)
-    (plain,) = plan_runs(problem, schedule, problem.x0[:1])
-    (fast,) = plan_runs(dataclasses.replace(problem, leg_gains=True), schedule, problem.x0[:1])
+    (plain,) = plan_runs(dataclasses.replace(problem, leg_gains=False), schedule, problem.x0[:1])
+    (fast,) = plan_runs(problem, schedule, problem.x0[:1])
     assert all(not b.leg_gains for _, b in plain.bridges) and all(b.leg_gains for _, b in fast.bridges)
     for (_, slow), (_, quick) in zip(plain.bridges, fast.bridges):
         travel = sum(quick.leg_lengths) / quick.speed
@@ -110,3 +113,24 @@ def test_the_spec_key_turns_leg_gains_on_and_a_bad_value_is_one_line(tmp_path, c
     assert main(["check", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "controller.leg_gains" in err[0]
+
+
+def test_by_default_the_tutorial_start_in_front_of_the_table_gets_a_certified_chain():
+    """docs/tutorial.md, step 4: from (1, 3) the gain-1 bound (13.8 s) missed the 12 s window, the run was
+    planned straight and stalled; with the default per-leg gains the chain's bound is its travel time."""
+    import dataclasses
+    import tomllib
+
+    from stlqp.io.spec import parse_spec
+    from stlqp.pipeline import build, plan_runs
+    from test_recovery import SPEC
+
+    problem = parse_spec(tomllib.loads(SPEC.replace("BRIDGING", "auto").replace("-0.5, 1]", "-1, 1]")), "t.toml")
+    assert problem.leg_gains
+    _, schedule = build(problem)
+    (on,) = plan_runs(problem, schedule, [(1.0, 3.0)])
+    (off,) = plan_runs(dataclasses.replace(problem, leg_gains=False), schedule, [(1.0, 3.0)])
+    assert not off.bridges and "too short" in off.note
+    ((_, bridge),) = on.bridges
+    travel = sum(bridge.leg_lengths) / bridge.speed
+    assert bridge.certified_time and bridge.minimal_time == pytest.approx(travel, rel=0.02) and travel < 12.0

@@ -22,8 +22,9 @@ from stlqp.plan.recovery import RETREAT_DEPTH, recovery_phases
 from stlqp.sets.base import Complement
 from stlqp.sets.smooth import Ball
 
-# the tutorial's first mission: from (1, 3) the straight way to the charger runs through the table's
-# centre, and no certified chain fits the window from there, so the run is planned straight and stalls
+# the tutorial's robot that backs up at half speed (docs/tutorial.md, step 4): from (1, 3) the straight way
+# to the charger runs through the table's centre, and no certified chain fits the window from there (a
+# chain counts on the speed of every direction, 0.5 m/s), so the run is planned straight and stalls
 SPEC = """
 name = "To the charger around the table"
 [system]
@@ -31,7 +32,7 @@ model = "single_integrator"
 state = ["x", "y"]
 input = ["vx", "vy"]
 [input_limits]
-box = [[-1, 1], [-1, 1]]
+box = [[-0.5, 1], [-1, 1]]
 [sets.room]
 box = { lower = [0, 0], upper = [10, 6] }
 [sets.table]
@@ -83,7 +84,10 @@ def test_no_recovery_without_bridging_or_without_a_stall():
     ((traj, report),) = run(_problem("off"))
     assert not report.satisfied and traj.switch is None  # bridging off: no chain, not even out of a stall
     problem = _problem()
-    ((traj, report),) = run(problem, x0s=[[1, 1]])  # a start whose chain was planned before the run
+    ((traj, report),) = run(problem, x0s=[[1, 1]])  # a start off the line: it slides around the table
+    assert report.satisfied and traj.switch is None
+    full = parse_spec(tomllib.loads(SPEC.replace("BRIDGING", "auto").replace("-0.5, 1]", "-1, 1]")), "t.toml")
+    ((traj, report),) = run(full, x0s=[[1, 3]])  # full speed backwards: a certified chain, planned before
     assert report.satisfied and traj.switch is None
 
 

@@ -177,7 +177,7 @@ class Problem:
         ``controller.bridging``: splice bridge chains into reach phases whose
         straight way is blocked ([`stlqp.plan.planning`][stlqp.plan.planning]), per initial state.
     leg_gains : bool
-        ``controller.leg_gains``: give each bridge leg its own CBF gain (at most ``0.5 / dt``), so that its
+        ``controller.leg_gains`` (default true): give each bridge leg its own CBF gain (at most ``0.5 / dt``), so that its
         leg-time bound is its travel time (docs/bridging.md, step 5).
     plot : PlotView or None
         ``[plot]``: the position coordinates of each robot in the figures (``None``: chosen from the sets).
@@ -211,7 +211,7 @@ class Problem:
     description: str = ""
     input_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     bridging: str = "auto"
-    leg_gains: bool = False
+    leg_gains: bool = True
     plot: PlotView | None = None
     disturbance: Disturbance | None = None
     sample_every: float | None = None
@@ -383,7 +383,7 @@ def parse_spec(data: Mapping[str, Any], source: str = "<spec>", *, default_name:
     controller = data.get("controller", {})
     options, margin, dt, bridging = _controller(r, controller, state_names, len(input_names))
     leg_gains = r.boolean(
-        controller.get("leg_gains", DEFAULTS["controller.leg_gains"]) if isinstance(controller, dict) else False,
+        controller.get("leg_gains", DEFAULTS["controller.leg_gains"]) if isinstance(controller, dict) else True,
         "controller.leg_gains",
     )
     if options.sample_period is not None:  # the model and the inputs the inter-sample margin needs

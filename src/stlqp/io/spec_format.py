@@ -37,7 +37,7 @@ DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "controller.dt": 1e-3,
         "controller.slack_weight": 1000.0,
         "controller.bridging": "auto",
-        "controller.leg_gains": False,
+        "controller.leg_gains": True,
         "controller.hocbf_gain": "cbf_gain, raised until every start is in the high-order safe set",
         "controller.prediction_margin": "half the depth of the target",
         "controller.approach_share": 0.5,
