@@ -159,3 +159,33 @@ def test_a_double_integrators_chain_is_certified_in_time_and_meets_its_deadlines
         (bridge,) = run["bridges"]
         assert bridge["certified"] and bridge["relative_degree"] == 2 and not bridge["times_estimated"]
         assert sum(bridge["leg_times"]) <= 25.0
+
+
+def test_the_pond_example_gets_certified_chains_of_small_balls_that_its_runs_follow_in_time():
+    """examples/pond_di.toml: with the balls as deep as the free space allows, leg 1 can visit the far side of
+    the pond (its region is the ball of radius ``r_1 + e0`` around ``c_1``), where the pond's row stops the
+    predicted point, so no chain was certified; capped at the prediction offset ``V / lam1 = 1`` every leg is.
+    Each run's predicted point ``p + v / lam1`` enters every ball by its deadline, and the goal is met."""
+    from pathlib import Path
+
+    from stlqp.control.legbound import prediction_offset
+    from stlqp.io.spec import load_spec
+    from stlqp.pipeline import build, plan_runs, run
+
+    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / "pond_di.toml")
+    _, schedule = build(problem)
+    keep = [t.region for t in schedule.phases[0].keep]
+    cap = prediction_offset(problem.system, keep, problem.options)
+    assert cap == pytest.approx(1.0)
+    plans = plan_runs(problem, schedule, problem.x0)
+    results = run(problem, schedule=schedule, plans=plans)
+    lam1 = problem.options.first_gain
+    for plan, (traj, report) in zip(plans, results):
+        ((_, bridge),) = plan.bridges
+        assert bridge.certified_time and bridge.relative_degree == 2 and not bridge.times_estimated
+        assert all(b.radius <= cap + 1e-12 for b in bridge.sets[:-1]) and sum(bridge.leg_times) <= 20.0
+        assert report.satisfied and report.qp.failures == 0
+        predicted = traj.x[:, :2] + traj.x[:, 2:] / lam1
+        for ball, deadline in zip(bridge.sets[1:-1], bridge.deadlines[1:-1]):
+            inside = np.linalg.norm(predicted - ball.center, axis=1) <= ball.radius
+            assert np.any(inside & (traj.t <= deadline)), (report.x0, ball.center, deadline)

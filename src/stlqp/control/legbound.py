@@ -42,7 +42,19 @@ from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.smooth import Halfspace
 
-__all__ = ["LegBound", "canonical_double_integrator", "leg_bound", "excess_time", "precheck", "start_excess"]
+__all__ = [
+    "NO_RATE",
+    "LegBound",
+    "canonical_double_integrator",
+    "leg_bound",
+    "excess_time",
+    "precheck",
+    "prediction_offset",
+    "start_excess",
+]
+
+#: Why a leg is not certified when its rate vanishes somewhere in the states it can visit.
+NO_RATE = "the obstacles' rows can stop the predicted point on the way (no certified rate)"
 
 
 @dataclass(frozen=True)
@@ -366,7 +378,7 @@ def leg_bound(controller: Controller, k: int, excess: float, *, last: bool = Fal
     rate[live] = _rates(states[live], rows, P, Q, lam1, lam2, vq[live])
     rho = _grid_min(rate.reshape(shape))
     if not rho > 0.0:
-        return _refused("the obstacles' rows can stop the predicted point on the way (no certified rate)", excess)
+        return _refused(NO_RATE, excess)
     ubar = float(np.linalg.norm(accel))  # |u_bar| <= |a| componentwise
     kappa = ubar * ubar / (2.0 * opt.slack_weight)
     time = excess_time(excess, rho, rows.gains, kappa)
@@ -408,6 +420,21 @@ def precheck(
             f"{options.first_gain:g} (needs a_i > lam1 |v_i| on the kept velocity box)"
         )
     return ""
+
+
+def prediction_offset(system: ControlAffine, keep: Sequence[Set], options: ControllerOptions) -> float | None:
+    """``max_i V_i / lam1``: how far, along an axis, the predicted point ``q = p + v / lam1`` of a row of relative
+    degree 2 can lie from the position under the kept velocity box ``|v_i| <= V_i`` (``None``: no such box,
+    or not ``p' = v, v' = u``). The radius of a double integrator's chain balls is capped at it, then at half
+    of it, when the uncapped chain has no certified rate (docs/method.md, Leg times of relative degree 2)."""
+    found = canonical_double_integrator(system)
+    if found is None:
+        return None
+    _, Q = found
+    n = system.state_dim
+    velocity = [s for s in keep if set(set_dependencies(s, n)) <= set(Q) and s.convex]
+    vbox = _velocity_box(velocity, Q, n) if velocity else None
+    return None if vbox is None else float(np.max(vbox)) / options.first_gain
 
 
 def start_excess(previous: PredictedSet, target: PredictedSet, P: Sequence[int], n: int) -> float:

@@ -88,7 +88,6 @@ class BridgeWindowError(BridgeError):
         self.available = available
 
 
-# --------------------------------------------------------------------- helpers
 def guaranteed_speed(input_limits: InputPolytope) -> float:
     """Speed a single integrator ``x' = u`` can reach in every direction under ``A u <= b``.
 
@@ -143,7 +142,6 @@ def _smooth(set_: Set) -> Set:
     return smooth_inner(set_).smooth
 
 
-# ----------------------------------------------------------------- the result
 @dataclass(frozen=True, eq=False)
 class Bridge:
     """A chain of overlapping sets from a start to a target, with deadlines.
@@ -402,7 +400,6 @@ class Bridge:
         return "\n".join(lines)
 
 
-# ---------------------------------------------------------------- the planner
 @dataclass(frozen=True)
 class _Request:
     """The checked arguments of [`plan_bridge`][stlqp.plan.bridging.plan_bridge] that every step uses."""
@@ -416,6 +413,7 @@ class _Request:
     max_sets: int
     leg_gain_cap: float | None = None
     first_leg_gain: bool = True  # False: the first leg keeps cbf_gain (its start is not certain)
+    max_radius: float = math.inf  # the largest ball (ChainSpec.max_radius)
 
     @property
     def overlap(self) -> float:
@@ -641,7 +639,8 @@ def _search_problem(
     first, target_s = _sampled_ends(start_set, target, lower, upper)
     ends = _path_ends(req, safe, nodes, start_point, first, target_s)
     grid = SearchGrid.build(safe, nodes, node_depth, spacing, shape, ends, req.clearance)
-    return grid, ChainSpec(safe, ends[0], spacing, req.clearance, req.overlap, req.margin, first, target_s)
+    spec = ChainSpec(safe, ends[0], spacing, req.clearance, req.overlap, req.margin, first, target_s, req.max_radius)
+    return grid, spec
 
 
 def _bottleneck(grid: SearchGrid, req: _Request, target: Set) -> tuple[float, float]:
@@ -813,6 +812,7 @@ def plan_bridge(
     speed_fallback: bool = False,
     leg_gain_cap: float | None = None,
     first_leg_gain: bool = True,
+    max_radius: float | None = None,
 ) -> Bridge:
     """Plan bridging sets from ``start`` to ``target`` inside ``safe`` over ``window``.
 
@@ -861,6 +861,8 @@ def plan_bridge(
         speed (``docs/bridging.md``, step 5). ``None``: ``cbf_gain`` in every leg.
     first_leg_gain : bool, default True
         False: the first leg keeps ``cbf_gain`` (for a chain whose start point is a plan, not the state).
+    max_radius : float, optional
+        The largest radius of a ball (default: each ball as deep as the safe set allows, less the clearance).
 
     Returns
     -------
@@ -879,6 +881,8 @@ def plan_bridge(
         if not (math.isfinite(leg_gain_cap) and leg_gain_cap > 0.0):
             raise BridgeError(f"leg_gain_cap must be a positive number, got {leg_gain_cap}")
         req = replace(req, leg_gain_cap=float(leg_gain_cap), first_leg_gain=bool(first_leg_gain))
+    if max_radius is not None:  # a cap below the overlap leaves no usable ball: the chain says so
+        req = replace(req, max_radius=float(max_radius))
     speed = _speed(speed_bound, input_limits, req.dim)
     start_set, start_point = _start(start, req.dim)
     grid, spec = _search_problem(req, safe, start_set, start_point, target, bounds, resolution)

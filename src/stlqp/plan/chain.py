@@ -217,6 +217,10 @@ class ChainSpec:
         The smooth start set; ``None`` for a start point.
     target : SampledSet
         The smooth target, the last set of the chain.
+    max_radius : float
+        The largest radius of a ball (``inf``: ``depth - clearance``). A smaller ball ``B(c, min(r, rho))``
+        lies in ``B(c, r)``, so it keeps the clearance too; a double integrator's chain is certified with
+        small balls where large ones are not (docs/method.md, Leg times of relative degree 2).
     """
 
     safe: Set
@@ -227,6 +231,7 @@ class ChainSpec:
     margin: float
     first: SampledSet | None
     target: SampledSet
+    max_radius: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -273,7 +278,7 @@ def _resample(path: NDArray[np.float64], step: float) -> tuple[NDArray, NDArray]
 
 def _candidates(spec: ChainSpec, path: NDArray[np.float64]) -> _Candidates:
     q, arc = _resample(path, min(0.5 * spec.spacing, 0.5 * spec.overlap))
-    radius = safe_depth(spec.safe, q) - spec.clearance
+    radius = np.minimum(safe_depth(spec.safe, q) - spec.clearance, spec.max_radius)
     return _Candidates(q, radius, radius >= spec.overlap, arc + radius)
 
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.control.legbound import precheck
+from stlqp.control.legbound import NO_RATE, precheck, prediction_offset
 from stlqp.control.options import ControllerOptions
 from stlqp.control.qp import InputPolytope
 from stlqp.control.traveltime import SecondOrderRates
@@ -41,7 +41,7 @@ from stlqp.logic.schedule import Schedule, intersection_depth
 from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.bridging import Bridge, BridgeError, BridgeNotApplicable, plan_bridge
 from stlqp.plan.lookahead import look_ahead_bridge
-from stlqp.plan.rd2chain import certify_chain, retimed
+from stlqp.plan.rd2chain import ChainCertificate, certify_chain, retimed
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
@@ -317,6 +317,11 @@ def _plan_phase(
             return [phase], None
         bridge, chain = found
         cert = certify_chain(chain, position if at_start else None, system, input_limits, options)
+        if NO_RATE in cert.reason:  # smaller balls: each leg visits less around an obstacle (docs/method.md)
+            args = (schedule.margin, clearance, rates, options, system, input_limits)
+            small = _smaller_balls(phase, positions, position, goal, *args)
+            if small is not None:
+                bridge, chain, cert = small
         if cert.certified:  # the legs' certified times split the window (docs/bridging.md, Double integrators)
             chain = retimed(chain, cert.deadlines)
             return chain, replace(
@@ -348,6 +353,35 @@ def _plan_phase(
     return list(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False)), bridge
 
 
+def _smaller_balls(
+    phase: Phase,
+    positions: tuple[int, ...],
+    position: NDArray[np.float64],
+    goal: NDArray[np.float64],
+    margin: float,
+    clearance: float,
+    rates: SecondOrderRates | None,
+    options: ControllerOptions,
+    system: ControlAffine,
+    input_limits: InputPolytope | None,
+) -> tuple[Bridge, list[Phase], ChainCertificate] | None:
+    """A double integrator's chain from ``x0`` certified with balls of radius at most the prediction offset
+    ``max_i V_i / lam1``, else half of it ([`prediction_offset`][stlqp.control.legbound.prediction_offset]);
+    ``None`` when neither is."""
+    offset = prediction_offset(system, [t.region for t in phase.keep], options)
+    for cap in () if offset is None else (offset, offset / 2.0):
+        try:
+            found = _second_order_bridge(phase, positions, position, goal, margin, clearance, False, rates, "", cap)
+        except BridgeError:
+            continue
+        if found is None:
+            return None
+        cert = certify_chain(found[1], position, system, input_limits, options)
+        if cert.certified:
+            return found[0], found[1], cert
+    return None
+
+
 def _second_order_bridge(
     phase: Phase,
     positions: tuple[int, ...],
@@ -358,6 +392,7 @@ def _second_order_bridge(
     inside_already: bool,
     rates: SecondOrderRates | None = None,
     refuse: str = "",
+    max_radius: float | None = None,
 ) -> tuple[Bridge, list[Phase]] | None:
     """The chain of a double integrator's phase in its ``positions`` (``None``: none needed), its phases lifted.
 
@@ -368,7 +403,8 @@ def _second_order_bridge(
     position inside). The window is split by leg length, or with ``rates`` by the legs' estimated times
     from rest to rest ([`stlqp.plan.rd2chain.certify_chain`][stlqp.plan.rd2chain.certify_chain] may then
     split it by certified bounds); with ``refuse``, a phase that needs a chain raises
-    [`BridgeError`][stlqp.plan.bridging.BridgeError] with it instead of planning one (no chain could be used).
+    [`BridgeError`][stlqp.plan.bridging.BridgeError] with it instead of planning one (no chain could be used);
+    ``max_radius`` caps the balls' radii ([`plan_bridge`][stlqp.plan.bridging.plan_bridge]).
     """
     n = position.shape[0]
     rest = np.zeros(n)
@@ -391,6 +427,7 @@ def _second_order_bridge(
         clearance=clearance,
         margin=margin,
         cbf_gain=None,
+        max_radius=max_radius,
     )
     if rates is not None:
         bridge = split_by_estimates(bridge, rates)
