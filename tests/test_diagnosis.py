@@ -94,6 +94,7 @@ def _reference_stall(times, speed, steps, share, floor, duration):
             bool(speed[k] < max(share * top[k], floor))
             and info.phase >= 0
             and info.slack.size > 0
+            and info.status != "optimal"  # a reach row relaxed
             and bool(np.any(keep > 1e-9))
         )
     k = 0
@@ -126,10 +127,11 @@ def test_the_sampled_stall_scan_finds_the_first_stall_by_its_definition(seed, dt
     x = np.concatenate([[0.0], np.cumsum(speed[:-1] * dt)])[:, None] * np.array([[1.0, 0.0]])
     active = np.repeat(rng.random(n // 5 + 1) < 0.6, 5)[:n]
     reach = rng.random() < 0.9
+    relaxed = np.repeat(rng.random(n // 7 + 1) < 0.8, 7)[:n]  # the reach row relaxed in stretches
     steps = tuple(
         StepInfo(
             0,
-            "optimal",
+            "relaxed" if r else "optimal",
             "optimal",
             np.zeros(1 if reach else 0),
             np.zeros(1),
@@ -137,7 +139,7 @@ def test_the_sampled_stall_scan_finds_the_first_stall_by_its_definition(seed, dt
             (),
             0.0,
         )
-        for a in active
+        for a, r in zip(active, relaxed)
     )
     traj = Trajectory(times, x, np.zeros((n, 2)), times, steps, dt, 0.0)
     found, _ = diagnosis._stall(traj, None)

@@ -150,7 +150,7 @@ def _stall_step_by_step(traj, labels):
     top = np.maximum.accumulate(speed)
     start = None
     for k, info in enumerate(traj.steps[: len(speed)]):
-        pending = info.phase >= 0 and info.slack.size > 0
+        pending = info.phase >= 0 and info.slack.size > 0 and info.status != "optimal"  # a reach row relaxed
         n_keep = len(info.multipliers) - info.slack.size
         barrier = bool(np.any(np.asarray(info.multipliers[:n_keep]) > 1e-9))
         if speed[k] < max(diagnosis.STALL_SHARE * top[k], diagnosis.STALL_SPEED) and pending and barrier:

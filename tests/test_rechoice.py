@@ -63,7 +63,7 @@ def test_a_stalled_branch_is_left_for_one_that_can_still_be_met():
     switch = traj.switch
     assert switch is not None
     assert switch.time == pytest.approx(event[0], abs=problem.dt)
-    assert switch.to_formula.endswith("F[2.8,8] B")
+    assert switch.to_formula.endswith("F[2.4,8] B")
     # the prefix is the stuck run's, and the joined run is one trajectory on one time grid
     before = traj.t < switch.time
     np.testing.assert_allclose(traj.x[before], stuck.x[: int(before.sum())])
@@ -78,10 +78,10 @@ def test_the_command_line_says_so(tmp_path, capsys):
     assert main(["run", str(spec), "--out", str(tmp_path / "out")]) == 0
     assert (tmp_path / "out" / "trajectories.png").stat().st_size > 0  # the switch drawn as a star
     out = capsys.readouterr().out
-    assert "run 0: switched at t = 2.8 (stalled from t = 2.3)" in out
+    assert "run 0: switched at t = 2.4 (stalled from t = 2.3)" in out
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     entry = report["runs"][0]
-    assert entry["satisfied"] and entry["branch_switch"]["to"] == "G[2.8,8] free & F[2.8,8] B"
+    assert entry["satisfied"] and entry["branch_switch"]["to"] == "G[2.4,8] free & F[2.4,8] B"
     assert entry["branch_switch"]["from"] == report["schedule"]["plan"]["formula"]
 
 

@@ -67,7 +67,7 @@ def test_a_stall_is_answered_by_a_plan_from_the_stall_state():
     assert report.satisfied and report.robustness > 0.0
     switch = traj.switch
     assert switch is not None and switch.recovery.startswith("recovered by a bridge of")
-    assert switch.time == pytest.approx(stalled_from + STALL_TIME)  # known half a second after it began
+    assert switch.time == pytest.approx(stalled_from + STALL_TIME)  # known STALL_TIME (0.1 s) after it began
     assert switch.from_formula == switch.to_formula  # the same candidate, a new plan
     # the recovery's sets lie in what the phase keeps, and the run never left it (the verifier says so
     # on the exact sets; the dense trajectory checked here on the table and the room too)
@@ -97,7 +97,7 @@ def test_the_command_line_reports_the_recovery(tmp_path, capsys):
     code = main(["run", str(spec), "--out", str(tmp_path / "out"), "--no-plot"])
     out = capsys.readouterr().out
     assert code == 0
-    assert "run 0: at t = 4.57 (stalled from t = 4.07): recovered by a bridge of" in out
+    assert "run 0: at t = 4.17 (stalled from t = 4.07): recovered by a bridge of" in out
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     switch = report["runs"][0]["branch_switch"]
     assert switch["recovery"].startswith("recovered by a bridge of") and switch["reason"] == "stalled from t = 4.07"

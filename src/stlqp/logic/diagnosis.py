@@ -7,11 +7,16 @@ diagnostics ([`stlqp.data.runs`][stlqp.data.runs]) and its verification
 conjuncts it missed, each reach task late or never reached, how often a reach
 row was relaxed, from when the QP fell back to the least-violation input and
 which rows conflicted, and a *stall*: the state almost at rest (slower than
-a tenth of its own top speed so far, for half a second) while a reach row is
-pending and a barrier row is active, the deadlock of a CLF-CBF QP against
-an obstacle (the barrier slows the approach exponentially, so the speed
-falls through any fixed threshold late). The speed is that of the coordinates
-the reach targets depend on ([`progress_coordinates`][stlqp.logic.diagnosis.progress_coordinates]):
+a tenth of its own top speed so far, for ``STALL_TIME`` = 0.1 s) while a reach
+row is relaxed (the QP could not meet it: at rest the PT-CLF row asks for a
+decrease no input gives) and a barrier row is active, the deadlock of a CLF-CBF
+QP against an obstacle (the barrier slows the approach exponentially, so the
+speed falls through any fixed threshold late). The relaxed row is what tells
+a deadlock from a state that is merely slow while a barrier is active (the
+examples' unstable scenario 1 near its start, a turn along a wall): with it
+no example run has a stall it did not have at 0.5 s (docs/method.md,
+Re-choice during a run). The speed is that of the coordinates the reach
+targets depend on ([`progress_coordinates`][stlqp.logic.diagnosis.progress_coordinates]):
 a double integrator parked at an obstacle's corner under a disturbance has a
 velocity that flips by ``a dt`` at every step while its position does not move.
 """
@@ -38,8 +43,8 @@ STALL_SHARE = 0.1
 #: ... and always below this speed (state units per second).
 STALL_SPEED = 1e-3
 
-#: At rest for at least this long (seconds) with a reach row pending and a barrier row active: a stall.
-STALL_TIME = 0.5
+#: At rest for at least this long (seconds) with a reach row relaxed and a barrier row active: a stall.
+STALL_TIME = 0.1
 
 #: The speed is the step's, or the state's displacement over the last this long (seconds) divided by it
 #: when smaller: a double integrator pressed against a barrier chatters (its velocity flips by ``a dt``
@@ -91,7 +96,7 @@ class Diagnosis:
                 parts.append(f"'{task}' reached {reached - deadline:.3g} s late")
         if self.stalled_from is not None:
             against = f" against {', '.join(repr(a) for a in self.stalled_against)}" if self.stalled_against else ""
-            parts.append(f"stalled from t = {self.stalled_from:.3g}{against} (almost at rest, a reach row pending)")
+            parts.append(f"stalled from t = {self.stalled_from:.3g}{against} (almost at rest, a reach row relaxed)")
         if self.relaxed_share > 0:
             parts.append(f"a reach row relaxed at {self.relaxed_share:.0%} of the steps")
         if self.fallback_from is not None:
@@ -133,8 +138,8 @@ def _stall(
 ) -> tuple[float | None, tuple[str, ...]]:
     """The first stall of a run (module docstring) and the barrier rows active in it.
 
-    A step *stalls* when the state is slow there, a reach row is pending (its phase has reach rows) and a
-    barrier row is active; a stall is a stretch of such steps lasting ``STALL_TIME``. The speeds are
+    A step *stalls* when the state is slow there, a reach row is relaxed (not ``"optimal"``) and a barrier
+    row is active; a stall is a stretch of such steps lasting ``STALL_TIME``. The speeds are
     compared on arrays; the steps' diagnostics (Python objects, one per control instant) are read only at
     every ``stride``-th step and around those that stall: a stretch of ``L`` steps or more contains one of
     them when ``stride <= L``, so the first stall found is the first one there is.
@@ -161,7 +166,7 @@ def _stall(
         if not slow[k]:
             return False
         info = steps[k]
-        if info.phase < 0 or info.slack.size == 0:
+        if info.phase < 0 or info.slack.size == 0 or info.status == "optimal":  # a reach row met: no deadlock
             return False
         keep = np.asarray(info.multipliers[: len(info.multipliers) - info.slack.size])
         return bool(keep.size and np.any(keep > 1e-9))
