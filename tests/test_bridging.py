@@ -574,21 +574,25 @@ def test_a_window_short_of_the_cbf_bound_but_not_of_the_speed_alone_gets_an_unce
 
 
 def test_uncertified_chains_only_when_the_spec_asks_for_them():
-    # stlpy's MultiTarget: two legs' chains fit only the speed-alone times; "auto" (the default)
-    # refuses them (the direct schedule, noted), "uncertified" uses them with their shortfall
+    # stlpy's MultiTarget with every leg at cbf_gain (leg_gains = false): two legs' chains fit only the
+    # speed-alone times; "auto" (the default) refuses them (the direct schedule, noted), "uncertified" uses
+    # them with their shortfall. With the default per-leg gains both are certified (docs/bridging.md, step 5)
     import dataclasses
     from pathlib import Path
 
     from stlqp.io.spec import load_spec
     from stlqp.pipeline import build, plan_runs
 
-    problem = load_spec(Path(__file__).resolve().parents[1] / "examples" / "stlpy_multitarget.toml")
-    assert problem.bridging == "uncertified"
+    default = load_spec(Path(__file__).resolve().parents[1] / "examples" / "stlpy_multitarget.toml")
+    assert default.bridging == "uncertified" and default.leg_gains
+    problem = dataclasses.replace(default, leg_gains=False)
     _, schedule = build(problem)
     (used,) = plan_runs(problem, schedule, problem.x0[:1])
     assert any(not bridge.certified_time for _, bridge in used.bridges)
     (refused,) = plan_runs(dataclasses.replace(problem, bridging="auto"), schedule, problem.x0[:1])
     assert all(bridge.certified_time for _, bridge in refused.bridges) and "too short" in refused.note
+    (fast,) = plan_runs(default, schedule, problem.x0[:1])
+    assert len(fast.bridges) == 2 and all(bridge.certified_time for _, bridge in fast.bridges)
 
 
 def test_a_double_integrator_is_bridged_in_its_positions_when_uncertified_chains_are_asked_for():
