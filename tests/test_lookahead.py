@@ -81,3 +81,14 @@ def test_a_model_bridging_does_not_plan_for_is_told_what_it_plans_for():
     _, schedule = build(problem)
     notes = {plan.note for plan in plan_runs(problem, schedule, problem.x0)}
     assert notes and all("speed_bound" not in n and "controller.look_ahead" in n for n in notes), notes
+
+
+def test_a_chain_refused_for_its_window_says_which_input_limit_sets_its_speed():
+    """examples/unicycle_axle.toml: the chains need 7.3 - 8.0 s in 5 s windows; the refusal names the input limit
+    that makes the look-ahead point's speed in every direction 0.5 (the reverse speed), before any run."""
+    problem = load_spec(EXAMPLE.with_name("unicycle_axle.toml"))
+    _, schedule = build(problem)
+    for plan in plan_runs(problem, schedule, problem.x0):
+        assert not plan.bridges and "too short by" in plan.note
+        assert "0.5 is the look-ahead point's speed in every direction" in plan.note
+        assert "set by the input limit u1 >= -0.5" in plan.note

@@ -37,7 +37,7 @@ from stlqp.control.qp import InputPolytope
 from stlqp.data.phases import KeepTask, Phase, ReachTask
 from stlqp.logic.geodesic import segment_clearance
 from stlqp.models.dynamics import ControlAffine
-from stlqp.plan.bridging import Bridge, BridgeNotApplicable, plan_bridge
+from stlqp.plan.bridging import Bridge, BridgeNotApplicable, BridgeWindowError, plan_bridge
 from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
@@ -116,6 +116,18 @@ def look_ahead_speed(
     return speed
 
 
+def _binding_limit(system: ControlAffine, limits: InputPolytope, look: LookAheadPoint, x: NDArray[np.float64]) -> str:
+    """Which input limit ``a_i . u <= b_i`` sets the look-ahead point's speed in every direction at ``x``: the row
+    of least ``b_i / |(A M^-1)_i|`` (module docstring), written for the inputs (``u1``, ``u2``)."""
+    rows = limits.A @ np.linalg.inv(_velocity_map(system, look, x))
+    i = int(np.argmin(limits.b / np.linalg.norm(rows, axis=1)))
+    a, b = limits.A[i], float(limits.b[i])
+    if np.count_nonzero(a) == 1:  # a bound of one input
+        k = int(np.flatnonzero(a)[0])
+        return f"u{k + 1} {'<=' if a[k] > 0 else '>='} {b / a[k]:g}"
+    return " + ".join(f"{c:g} u{k + 1}" for k, c in enumerate(a) if c) + f" <= {b:g}"
+
+
 def look_ahead_bridge(
     phase: Phase,
     look: LookAheadPoint,
@@ -165,19 +177,29 @@ def look_ahead_bridge(
     speed = math.inf
     if input_limits is not None:
         speed = look_ahead_speed(system, input_limits, look, [np.asarray(position, float), np.asarray(goal, float)])
-    bridge = plan_bridge(
-        start,
-        q_target,
-        kept,
-        window=(phase.start, phase.end),
-        speed_bound=speed if math.isfinite(speed) else None,
-        clearance=clearance,
-        margin=margin,
-        cbf_gain=options.cbf_gain,
-        speed_fallback=speed_fallback,
-        leg_gain_cap=leg_gain_cap,
-        first_leg_gain=at_start,
-    )
+    try:
+        bridge = plan_bridge(
+            start,
+            q_target,
+            kept,
+            window=(phase.start, phase.end),
+            speed_bound=speed if math.isfinite(speed) else None,
+            clearance=clearance,
+            margin=margin,
+            cbf_gain=options.cbf_gain,
+            speed_fallback=speed_fallback,
+            leg_gain_cap=leg_gain_cap,
+            first_leg_gain=at_start,
+        )
+    except BridgeWindowError as exc:  # say where the speed comes from: a chain's legs count on no more
+        if input_limits is None or not math.isfinite(speed):
+            raise
+        why = (
+            f"; {speed:g} is the look-ahead point's speed in every direction (the largest ball inside M(x) U), "
+            f"set by the input limit {_binding_limit(system, input_limits, look, np.asarray(position, float))}: "
+            "a leg may need to move the point that way"
+        )
+        raise BridgeWindowError(str(exc) + why, exc.need, exc.available) from None
     return bridge, look_ahead_phases(bridge, phase, look, n, f"{task.label}-bridge")
 
 
