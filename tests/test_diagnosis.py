@@ -83,6 +83,20 @@ def test_the_table_and_report_json_carry_the_diagnosis(tmp_path, capsys):
     assert entry["text"] == line.removeprefix("  run 0: ")
 
 
+def _window_speeds(times, x, dt, window):
+    """Each step's speed, or the displacement over the ``window`` before it divided by its length when smaller
+    (the module's speed: a chattering velocity), one step at a time."""
+    out = []
+    for k in range(1, len(times)):
+        step = float(np.linalg.norm(x[k] - x[k - 1])) / dt
+        j = 0
+        while times[j] < times[k] - window - 1e-12:
+            j += 1
+        span = times[k] - times[j]
+        out.append(min(step, float(np.linalg.norm(x[k] - x[j])) / span) if span > 0 else step)
+    return np.array(out)
+
+
 def _reference_stall(times, speed, steps, share, floor, duration):
     """The first stall by the definition, step by step (the module's sampled scan must agree)."""
     top = np.maximum.accumulate(speed)
@@ -143,7 +157,7 @@ def test_the_sampled_stall_scan_finds_the_first_stall_by_its_definition(seed, dt
     )
     traj = Trajectory(times, x, np.zeros((n, 2)), times, steps, dt, 0.0)
     found, _ = diagnosis._stall(traj, None)
-    speeds = np.linalg.norm(np.diff(x, axis=0), axis=1) / dt
+    speeds = _window_speeds(times, x, dt, diagnosis.STALL_WINDOW)
     expected = _reference_stall(
         times, speeds, steps, diagnosis.STALL_SHARE, diagnosis.STALL_SPEED, diagnosis.STALL_TIME
     )

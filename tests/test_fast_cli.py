@@ -146,7 +146,12 @@ def _stall_step_by_step(traj, labels):
     if times.size < 2:
         return None, ()
     states = traj.x[np.minimum(np.searchsorted(traj.t, times), len(traj.t) - 1)]
-    speed = np.linalg.norm(np.diff(states, axis=0), axis=1) / traj.dt
+    speed = []
+    for k in range(1, len(times)):  # the step's speed, or the displacement over STALL_WINDOW when smaller
+        j = next(i for i in range(k + 1) if times[i] >= times[k] - diagnosis.STALL_WINDOW - 1e-12)
+        step = float(np.linalg.norm(states[k] - states[k - 1])) / traj.dt
+        span = times[k] - times[j]
+        speed.append(min(step, float(np.linalg.norm(states[k] - states[j])) / span) if span > 0 else step)
     top = np.maximum.accumulate(speed)
     start = None
     for k, info in enumerate(traj.steps[: len(speed)]):
