@@ -26,6 +26,7 @@ The rule in full: ``docs/bridging.md`` (Where a chain is needed); see docs/metho
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -46,6 +47,7 @@ from stlqp.sets.base import Set
 from stlqp.sets.composed import OnCoordinates
 from stlqp.sets.dependencies import restricted, set_dependencies
 from stlqp.sets.nonsmooth import Intersection
+from stlqp.sets.smooth import Ball
 
 __all__ = [
     "APPLIES_TO",
@@ -319,7 +321,7 @@ def _plan_phase(
         cert = certify_chain(chain, position if at_start else None, system, input_limits, options)
         if NO_RATE in cert.reason:  # smaller balls: each leg visits less around an obstacle (docs/method.md)
             args = (schedule.margin, clearance, rates, options, system, input_limits)
-            small = _smaller_balls(phase, positions, position, goal, *args)
+            small = _smaller_balls(phase, positions, position, goal, *args, largest=_largest_ball(bridge))
             if small is not None:
                 bridge, chain, cert = small
         if cert.certified:  # the legs' certified times split the window (docs/bridging.md, Double integrators)
@@ -353,6 +355,12 @@ def _plan_phase(
     return list(bridge.phases(phase.keep, label_prefix=f"{task.label}-bridge", check_keep=False)), bridge
 
 
+def _largest_ball(bridge: Bridge) -> float:
+    """The largest radius among a chain's balls (the target excluded)."""
+    radii = [float(s.radius) for s in bridge.sets[:-1] if isinstance(s, Ball)]
+    return max(radii, default=0.0)
+
+
 def _smaller_balls(
     phase: Phase,
     positions: tuple[int, ...],
@@ -364,12 +372,16 @@ def _smaller_balls(
     options: ControllerOptions,
     system: ControlAffine,
     input_limits: InputPolytope | None,
+    largest: float = math.inf,
 ) -> tuple[Bridge, list[Phase], ChainCertificate] | None:
     """A double integrator's chain from ``x0`` certified with balls of radius at most the prediction offset
     ``max_i V_i / lam1``, else half of it ([`prediction_offset`][stlqp.control.legbound.prediction_offset]);
-    ``None`` when neither is."""
+    ``None`` when neither is. A cap not below ``largest`` (the uncapped chain's largest ball) changes
+    nothing and is not tried."""
     offset = prediction_offset(system, [t.region for t in phase.keep], options)
     for cap in () if offset is None else (offset, offset / 2.0):
+        if cap >= largest:
+            continue
         try:
             found = _second_order_bridge(phase, positions, position, goal, margin, clearance, False, rates, "", cap)
         except BridgeError:
