@@ -231,7 +231,10 @@ def _evaluate(job: ChunkJob) -> list[SweepRecord]:
     results = _batch_results(problem, schedule, x0s, plans, step)
     rates = double_integrator_rates(problem) if results else None
     for k, (traj, report) in list(results.items()):  # as stlqp run: a failed run continues (re-choice, recovery)
-        results[k] = continued(problem, schedule, schedule.phases, traj, report, rates)
+        try:
+            results[k] = continued(problem, schedule, schedule.phases, traj, report, rates)
+        except Exception:  # noqa: BLE001 - redone alone below, where a failure is recorded with its message
+            del results[k]
     out = []
     for k, x0 in enumerate(x0s):
         index = job.first_index + k

@@ -266,7 +266,10 @@ def _late_phases(
     if not missed or not t_final > now:
         return None
     rows = tuple(ReachTask(t.target, t_final, f"{t.label} (late)", t.goal) for t in missed.values())
-    after = [Phase(max(p.start, now), p.end, p.keep, p.reach + rows) for p in phases if p.end > now]
+    # the phases from now to t_final (a phase from t_final on is never run, and a row due at t_final cannot start there)
+    after = [
+        Phase(max(p.start, now), p.end, p.keep, p.reach + rows) for p in phases if p.end > now and p.start < t_final
+    ]
     last = after[-1].end if after else now
     if last < t_final:
         after.append(Phase(last, t_final, (), rows))
