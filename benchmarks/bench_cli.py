@@ -30,7 +30,8 @@ run with their bytecode cached (``PYTHONPYCACHEPREFIX`` in a temporary folder,
 filled by one untimed run of each command first), as an installed package has
 it; ``--no-bytecode`` measures them as a checkout run with
 ``PYTHONDONTWRITEBYTECODE=1``, where every process compiles stlqp's sources.
-The last lines are the two targets' ratios. Run:
+The last lines are the two targets' ratios (on wall time), then how many examples are within 2x in
+CPU time (user + system) as well. Run:
 ``python benchmarks/bench_cli.py [--spec examples/scenario2.toml] [--repeats 3] [--batch-states 8,32,64]``
 (``--no-check``: only ``run``; ``--no-run``: only ``check``, its rounds interleaved with the baseline's).
 """
@@ -201,7 +202,7 @@ def measure(args: argparse.Namespace) -> None:
     run_s = steps_s = math.nan
     if not args.no_run:
         run_s, steps_s = measure_run(args)
-    checks, bare = ({}, math.nan) if args.no_check else measure_checks(args)
+    checks, bare, checks_cpu, bare_cpu = ({}, math.nan, {}, math.nan) if args.no_check else measure_checks(args)
     sizes = [int(v) for v in args.batch_states.split(",") if v] if not args.no_run else []
     if sizes:
         print(f"\nsimulation paths on {args.spec}, t_final = {args.batch_t_final:g}: one by one vs together")
@@ -217,7 +218,9 @@ def measure(args: argparse.Namespace) -> None:
         print(f"  check / imports      {seconds / bare:6.2f}   {rel}   (target <= 2)")
     if checks:
         within = sum(seconds / bare <= 2.0 for seconds in checks.values())
+        within_cpu = sum(seconds / bare_cpu <= 2.0 for seconds in checks_cpu.values())
         print(f"  check within 2x the imports on {within} of {len(checks)} examples")
+        print(f"  (in CPU time, user + system: within 2x on {within_cpu} of {len(checks_cpu)})")
 
 
 def measure_run(args: argparse.Namespace) -> tuple[float, float]:
@@ -245,8 +248,9 @@ def measure_run(args: argparse.Namespace) -> tuple[float, float]:
     return run_s, steps_s
 
 
-def measure_checks(args: argparse.Namespace) -> tuple[dict[str, float], float]:
-    """``stlqp check`` of every example and its baseline, the imports it needs: ``(seconds per example, imports)``.
+def measure_checks(args: argparse.Namespace) -> tuple[dict[str, float], float, dict[str, float], float]:
+    """``stlqp check`` of every example and its baseline, the imports it needs: ``(wall seconds per example,
+    imports' wall seconds, CPU seconds per example, imports' CPU seconds)``.
 
     The baseline and the checks are interleaved, one round of every command per repeat, so that a change
     of the machine's load moves both; wall and CPU time (user + system, less sensitive to the other jobs
@@ -275,7 +279,7 @@ def measure_checks(args: argparse.Namespace) -> tuple[dict[str, float], float]:
         print(
             f"  {rel:<32} {wall_s[rel]:7.3f} s {cpu_s[rel]:7.3f} s  {wall_s[rel] / bare:6.2f} {cpu_s[rel] / bare_cpu:6.2f}"
         )
-    return {rel: wall_s[rel] for rel in examples}, bare
+    return {rel: wall_s[rel] for rel in examples}, bare, {rel: cpu_s[rel] for rel in examples}, bare_cpu
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@
   (``stlqp.sets.pointcode``), also the sign of a zero;
 * a smooth inner approximation is made once per set;
 * a double integrator written as expressions is read without SymPy, as the same model;
+* the visits' grid distances need no SciPy sparse graphs;
 * orders of visits that cannot be among the best are not searched, and a field's legs are measured once;
 * a controller compiles its rows on its first step (``stlqp check`` never steps most of them).
 """
@@ -167,18 +168,31 @@ def test_anything_but_names_and_plain_numbers_takes_the_general_path(f, g):
     assert expression._plain_linear(["x", "vx"], ["a"], f, g) is None
 
 
-def test_checking_a_double_integrator_imports_no_sympy():
+def _imported_by_check(example: str, module: str) -> bool:
+    """Whether ``stlqp check examples/EXAMPLE`` imports ``module`` (in a fresh process)."""
     code = textwrap.dedent(
         f"""
         import contextlib, io, sys
         from stlqp.cli import main
         with contextlib.redirect_stdout(io.StringIO()):
-            main(["check", {str(ROOT / "examples" / "reach_avoid_di.toml")!r}])
-        print("sympy" in sys.modules)
+            main(["check", {str(ROOT / "examples" / example)!r}])
+        print({module!r} in sys.modules)
         """
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
-    assert done.stdout.strip() == "False", done.stdout + done.stderr
+    assert done.stdout.strip() in ("True", "False"), done.stdout + done.stderr
+    return done.stdout.strip() == "True"
+
+
+def test_checking_a_double_integrator_imports_no_sympy():
+    assert not _imported_by_check("reach_avoid_di.toml", "sympy")
+
+
+def test_ordering_visits_on_a_grid_imports_no_sparse_graphs():
+    # stlpy's EitherOr for a double integrator: its visit orders are measured on a grid of the kept sets
+    # (stlqp.core.grid.GridGraph), and its check plans no bridge chain: no SciPy sparse graphs, whose
+    # import costs more than those few searches
+    assert not _imported_by_check("stlpy_either_or_di.toml", "scipy.sparse")
 
 
 def test_a_formula_that_tests_a_value_keeps_the_float_kernel():

@@ -3,7 +3,8 @@
 Checked against closed forms: in free space the detour is the straight distance itself; around
 a wall the grid's way lies between the exact shortest way (through the wall's corners) and the
 grid's stretch of it; a target enclosed by what is kept is unreachable; the ordering of visits
-goes for a key before the goal its door closes; the planner's preference sees a wall.
+goes for a key before the goal its door closes; the planner's preference sees a wall. The grid's
+own Dijkstra gives SciPy's distances bit for bit.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from stlqp.core.grid import GridGraph, grid_edges, grid_points
 from stlqp.logic.geodesic import GRID_STRETCH, UNREACHABLE, KeptDistances
 from stlqp.logic.stl import parse
 from stlqp.logic.visits import order_visits
@@ -125,3 +129,27 @@ def test_a_double_integrator_measures_its_legs_in_its_positions():
         target = planar.sets[name]
         assert field.to_set(x0_4[0], lifted(target)) == pytest.approx(flat.to_set(x0[0], target))
     assert field.to_set(x0_4[0], speed) is None  # a set of other coordinates: no answer from the grid
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dim=st.sampled_from([2, 3]), blocked=st.floats(0.0, 0.6))
+def test_grid_distances_are_scipys_dijkstra_bit_for_bit(seed, dim, blocked):
+    """The grid's Dijkstra (``GridGraph.distances``) gives SciPy's ``csgraph.dijkstra`` distances on the same
+    edges, bit for bit: random grids with a random share of their nodes blocked, from a random free node."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(seed)
+    lower = rng.uniform(-5.0, 0.0, dim)
+    nodes, _, shape = grid_points(lower, lower + rng.uniform(0.5, 9.0, dim), 21 if dim == 2 else 9)
+    free = rng.uniform(size=nodes.shape[0]) >= blocked
+    free[0] = True
+    edges = grid_edges(shape, free)
+    length = np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1)
+    n = nodes.shape[0]
+    source = int(rng.choice(np.nonzero(free)[0]))
+    ours = GridGraph.of(n, edges, length).distances(source)
+    theirs = dijkstra(
+        coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr(), directed=False, indices=source
+    )
+    assert ours.tobytes() == theirs.tobytes()

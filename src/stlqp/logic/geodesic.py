@@ -26,12 +26,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from stlqp.core.grid import grid_edges, grid_points
+from stlqp.core.grid import GridGraph, grid_edges, grid_points
 from stlqp.sets.base import Complement, Set, Tightened
 from stlqp.sets.dependencies import coordinate_groups, restricted, set_dependencies
 
@@ -62,7 +61,7 @@ class KeptDistances:
     def __init__(self, kept: Sequence[Set], box: tuple[NDArray[np.float64], NDArray[np.float64]]) -> None:
         self.kept = tuple(kept)
         self.box = tuple(np.asarray(v, dtype=float) for v in box)
-        self._grid: tuple[NDArray[np.float64], float, NDArray[np.bool_], Any] | None = None
+        self._grid: tuple[NDArray[np.float64], float, NDArray[np.bool_], GridGraph] | None = None
         self._from: dict[bytes, tuple[NDArray[np.float64], float] | None] = {}
         self._inside: dict[Set, NDArray[np.bool_]] = {}
         # answers by their arguments (sets hash by value): the orderings of one formula's candidates ask the
@@ -70,11 +69,9 @@ class KeptDistances:
         self._clear: dict[tuple[bytes, bytes, int], bool] = {}
         self._detours: dict[tuple[bytes, Set, bytes, bytes | None], float | None] = {}
 
-    def _built(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_], Any]:
+    def _built(self) -> tuple[NDArray[np.float64], float, NDArray[np.bool_], GridGraph]:
         """``(nodes, spacing, free, graph)``, made on first use (a leg whose straight way is clear needs none)."""
         if self._grid is None:
-            from scipy.sparse import coo_matrix
-
             lower, upper = self.box
             nodes, spacing, shape = grid_points(lower, upper, POINTS_PER_AXIS[lower.shape[0]])
             free = np.ones(nodes.shape[0], dtype=bool)
@@ -83,9 +80,7 @@ class KeptDistances:
                     free &= np.asarray(region.value(nodes), dtype=float).reshape(-1) <= 0.0
             edges = grid_edges(shape, free)
             length = np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1)
-            n = nodes.shape[0]
-            graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
-            self._grid = (nodes, spacing, free, graph)
+            self._grid = (nodes, spacing, free, GridGraph.of(nodes.shape[0], edges, length))
         return self._grid
 
     @property
@@ -126,8 +121,6 @@ class KeptDistances:
         """Distances of every node from the free node nearest ``point``, and ``point``'s distance to it."""
         key = np.asarray(point, dtype=float).tobytes()
         if key not in self._from:
-            from scipy.sparse.csgraph import dijkstra
-
             nodes, spacing, free, graph = self._built()
             gap = np.linalg.norm(nodes - point, axis=1)
             gap[~free] = np.inf
@@ -135,7 +128,7 @@ class KeptDistances:
             if not math.isfinite(float(gap[source])) or gap[source] > 2.0 * spacing:
                 self._from[key] = None
             else:
-                self._from[key] = (dijkstra(graph, directed=False, indices=source), float(gap[source]))
+                self._from[key] = (graph.distances(source), float(gap[source]))
         return self._from[key]
 
     def to_set(self, point: NDArray[np.float64], target: Set) -> float | None:
