@@ -77,10 +77,8 @@ class BridgeNotApplicable(BridgeError):
 
 
 class BridgeWindowError(BridgeError):
-    """A chain was found, but the window is shorter than its leg-time bound (the message says by how much).
-
-    ``need`` is the bound (seconds), ``available`` the window's length.
-    """
+    """A chain was found, but the window is shorter than its leg-time bound (the message says by how much):
+    ``need`` is the bound (seconds), ``available`` the window's length."""
 
     def __init__(self, message: str, need: float, available: float) -> None:
         super().__init__(message)
@@ -714,13 +712,14 @@ def _fastest_chain(grid: SearchGrid, spec: ChainSpec, req: _Request, speed: floa
 
 def _check_window(best: _Candidate, req: _Request, speed: float) -> None:
     """Refuse a window shorter than the chain's minimal time, saying by how much."""
-    t0, t1 = req.window
-    need = best.need
+    (t0, t1), need = req.window, best.need
     if need > t1 - t0:
         raise BridgeWindowError(
             f"the window [{t0:g}, {t1:g}] ({t1 - t0:.4g} s) is too short by {need - (t1 - t0):.4g} s: the fastest "
             f"bridge found ({len(best.sets)} sets, path length {_path_length(best.path):.3f}) needs at least "
-            f"{need:.4g} s at speed {speed:g}" + ("" if req.cbf_gain is None else f" with CBF gain {req.cbf_gain:g}"),
+            f"{need:.4g} s at speed {speed:g}"
+            + ("" if req.cbf_gain is None else f" with CBF gain {req.cbf_gain:g}")
+            + ("" if req.leg_gain_cap is None else f" (raised per leg, up to {req.leg_gain_cap:g})"),
             need,
             t1 - t0,
         )
