@@ -190,3 +190,41 @@ def test_rows_of_relative_degree_two_take_the_robust_rows():
     lam1, lam2 = robust.options.first_gain, robust.options.cbf_gain
     sigma1 = 0.1 * (math.sqrt(1 + 1e-6) + 1e-3)
     assert b0[layout.n_var] - b1[layout.n_var] == pytest.approx(lam2 * sigma1 + 0.1 * (lam1 + 1), abs=1e-12)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), spread=st.floats(0.05, 2.0))
+def test_the_adversary_pushes_along_the_most_active_row_of_every_state(seed, spread):
+    """``DisturbanceInputs`` (values of every keep row, then the gradient of each state's most active row only)
+    against the definition written out: every row's value and gradient (``dpsi1/dx`` for the high-order rows of a
+    team of double integrators), the largest value's gradient per state, pushed along by ``adversarial``."""
+    import tomllib
+    from pathlib import Path
+
+    from stlqp.control.controller import Controller
+    from stlqp.sim.disturbed import DisturbanceInputs, high_order_gradient
+
+    text = (Path(__file__).resolve().parents[1] / "examples" / "team_5_di.toml").read_text()
+    problem = parse_spec(tomllib.loads(text + '\n[disturbance]\nbound = 0.1\nkind = "adversarial"\nrobust = true\n'))
+    _, schedule = build(problem)
+    controller = Controller(problem.system, schedule.phases, problem.input_limits, problem.options)
+    rng = np.random.default_rng(seed)
+    x0 = np.asarray(problem.x0[0], dtype=float)
+    X = x0 + rng.normal(0.0, spread, (9, x0.size))
+    X[:3, 0:2] = X[:3, 4:6] + rng.normal(0.0, 0.1, (3, 2))  # robots 1 and 2 close: their separation most active
+    got = DisturbanceInputs.build(problem.disturbance, controller, X, 1)(0, 0.0, X)
+    plan = controller.plan(0)
+    regions = plan.sets[: plan.layout.n_keep]
+    expected = np.empty_like(X)
+    for s, x in enumerate(X):
+        values = [float(np.asarray(r.value_and_gradient(x[None])[0]).reshape(-1)[0]) for r in regions]
+        i = int(np.argmax(values))
+        gain = plan.rows.high_order[i]
+        gradient = (
+            high_order_gradient(regions[i], problem.system, gain.first_gain, x[None])
+            if gain is not None
+            else np.broadcast_to(regions[i].value_and_gradient(x[None])[1], (1, x.size))
+        )
+        expected[s] = adversarial(problem.disturbance, gradient)[0]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    assert np.all(np.abs(got) <= problem.disturbance.bound + 1e-12)

@@ -74,15 +74,18 @@ class DisturbanceInputs:
         regions = plan.sets[:p] if p else plan.sets
         if not regions:
             return np.zeros_like(X)
-        pairs = [region.value_and_gradient(X) for region in regions]
-        values = np.stack([np.broadcast_to(v, X.shape[:1]) for v, _ in pairs])  # (rows, N)
-        gradients = np.stack([np.broadcast_to(g, X.shape) for _, g in pairs]).copy()  # (rows, N, n)
-        gains = plan.rows.high_order[:p] if p else ()
-        for i, gain in enumerate(gains):
-            if gain is not None:  # a high-order row: push along dpsi1/dx
-                gradients[i] = high_order_gradient(regions[i], self.controller.system, gain.first_gain, X)
+        values = np.stack([np.broadcast_to(region.value(X), X.shape[:1]) for region in regions])  # (rows, N)
         active = np.argmax(values, axis=0)
-        return adversarial(self.disturbance, gradients[active, np.arange(X.shape[0])])
+        gains = plan.rows.high_order[:p] if p else ()
+        gradients = np.empty(X.shape)
+        for i in np.unique(active).tolist():  # the gradient of each state's most active row only
+            states = np.flatnonzero(active == i)
+            gain = gains[i] if i < len(gains) else None
+            if gain is not None:  # a high-order row: push along dpsi1/dx
+                gradients[states] = high_order_gradient(regions[i], self.controller.system, gain.first_gain, X[states])
+            else:
+                gradients[states] = np.broadcast_to(regions[i].value_and_gradient(X[states])[1], X[states].shape)
+        return adversarial(self.disturbance, gradients)
 
 
 def high_order_gradient(
