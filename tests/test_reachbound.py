@@ -234,6 +234,7 @@ def test_the_grid_dilation_is_scipys_by_the_cube(dim):
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), count=st.integers(1, 30))
 @example(seed=114448, count=17)  # the whole grid's spurious block at the goal's centre (below)
+@example(seed=6368, count=30)  # both refuse, naming different rows (below)
 def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
     # a field of obstacles, most far from the leg: leaving out the rows that no input can make
     # active on the grid's box (reachbound._inactive), and each row's tiles where it cannot be
@@ -257,15 +258,24 @@ def test_keep_rows_inactive_on_the_whole_grid_change_no_bound(seed, count):
         every = leg_bounds(controller, x0)
     if [(b.reach_by, b.reason) for b in skipped] == [(b.reach_by, b.reason) for b in every]:
         return
+    speed = math.sqrt(2.0)  # |dh/dt| <= |grad h| |u| <= sqrt(2) on the box; the CBF gain is 1
+
+    def blocking(reason: str) -> tuple[int, np.ndarray]:
+        k = int(reason.split("'free")[1].split("'")[0])
+        return k, np.array([float(v) for v in reason.split("x = (")[1].split(")")[0].split(",")])
+
+    (alone,), (whole,) = skipped, every
+    if alone.reach_by == whole.reach_by == math.inf and alone.reason.startswith("keep row 'free"):
+        # the same bound: both refuse the leg, each naming the first row its grid found that can block; the
+        # rows are met in another order when some are left out (seed 6368, count 30: 'free26' and 'free19')
+        assert whole.reason.startswith("keep row 'free")
+        return
     # they may differ in one way only: the whole grid says a row can block where that row cannot be active
     # (its variation margin between grid neighbours is large where the QP's input turns fast, at the
     # goal's centre: seed 114448, count 17, 'free12' "at x = (-1.09, -2.53)", 2.08 from its obstacle),
     # and the skipped evaluation, which never looks at the row there, certifies the leg
-    (alone,), (whole,) = skipped, every
     assert not alone.reason and whole.reason.startswith("keep row 'free")
-    k = int(whole.reason.split("'free")[1].split("'")[0])
-    point = np.array([float(v) for v in whole.reason.split("x = (")[1].split(")")[0].split(",")])
-    speed = math.sqrt(2.0)  # |dh/dt| <= |grad h| |u| <= sqrt(2) on the box; the CBF gain is 1
+    k, point = blocking(whole.reason)
     assert float(obstacles[k].value(point)) < -speed  # L_f h + L_g h u + h < 0 for every input: inactive
 
 
