@@ -55,7 +55,6 @@ from stlqp.models.dynamics import ControlAffine
 from stlqp.plan.recovery import recovery_phases
 from stlqp.sets.base import Set
 from stlqp.sim.disturbed import simulate_disturbed
-from stlqp.sim.simulate import simulate
 
 __all__ = ["MAX_CHECKED", "MISS_CHECK_PERIOD", "switch_branch", "switch_time", "residual"]
 
@@ -451,10 +450,8 @@ def switch_branch(
         return None
     try:
         controller = Controller(system, joined, input_limits, options)
-        rest_traj = (
-            simulate(controller, system, x_now, t_final, traj.dt, substeps=substeps, t0=now)
-            if disturbance is None
-            else simulate_disturbed(controller, system, disturbance, x_now, t_final, traj.dt, substeps=substeps, t0=now)
+        rest_traj = simulate_disturbed(
+            controller, system, disturbance, x_now, t_final, traj.dt, substeps=substeps, t0=now
         )
     except (ValueError, ArithmeticError, FloatingPointError):
         return None

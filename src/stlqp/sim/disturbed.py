@@ -114,7 +114,7 @@ def high_order_gradient(
 def simulate_disturbed(
     controller: Controller,
     system: ControlAffine,
-    disturbance: Disturbance,
+    disturbance: Disturbance | None,
     x0: ArrayLike,
     t_final: float,
     dt: float = 1e-3,
@@ -124,8 +124,12 @@ def simulate_disturbed(
 ) -> Trajectory:
     """[`stlqp.sim.simulate.simulate`][stlqp.sim.simulate.simulate] on the plant ``x' = f + g u + w`` (module docstring).
 
-    The trajectory's ``u`` is the controller's input (without ``w``) and ``steps`` its diagnostics.
+    The trajectory's ``u`` is the controller's input (without ``w``) and ``steps`` its diagnostics. With
+    ``disturbance = None`` the plant is the model (``simulate`` itself), as for
+    [`simulate_batch`][stlqp.sim.batch.simulate_batch].
     """
+    if disturbance is None:
+        return simulate(controller, system, x0, t_final, dt, substeps=substeps, t0=t0)
     x = np.asarray(x0, dtype=float).reshape(-1)
     n_steps, _ = control_grid(dt, t0, t_final, substeps)
     inputs = DisturbanceInputs.build(disturbance, controller, x[None, :], n_steps)

@@ -31,7 +31,6 @@ from stlqp.models.disturbance import Disturbance
 from stlqp.models.dynamics import ControlAffine
 from stlqp.sim.batch import simulate_batch
 from stlqp.sim.disturbed import simulate_disturbed
-from stlqp.sim.simulate import simulate
 
 __all__ = ["BATCH_MIN_STATES", "simulate_runs", "batch_applies"]
 
@@ -122,12 +121,9 @@ def simulate_runs(
             continue
         for j, i in enumerate(members):
             run_controller = controller if j == 0 else controller_of(run_phases)
-            if disturbance is None:
-                out[i] = simulate(run_controller, system, initial_states[i], t_final, dt, substeps=substeps)
-            else:
-                out[i] = simulate_disturbed(
-                    run_controller, system, disturbance, initial_states[i], t_final, dt, substeps=substeps
-                )
+            out[i] = simulate_disturbed(
+                run_controller, system, disturbance, initial_states[i], t_final, dt, substeps=substeps
+            )
             done += 1
             if progress is not None:
                 progress(done, total)
